@@ -1,0 +1,221 @@
+"""The rotation group SO(3): a minimal closed-form core, vectorised over leading axes.
+
+Shape contract (every function): vectors are (..., 3), matrices (..., 3, 3), quaternions (..., 4);
+any leading batch axes are kept. Rotation matrices hold the body axes as columns,
+R = [x_B y_B z_B] (the paper's convention), so R maps body vectors to the earth frame.
+
+Core: `hat`, `vee`, `exp` (Rodrigues), `log` (closed form, exact up to and at theta = pi through a
+named branch). Derived: `rotation_angle`, `geodesic_distance`, `project_to_so3` (nearest rotation,
+polar factor), Euler angles (ZYX, aerospace) and quaternions (`quat_wxyz`, MAVLink's order).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+NEAR_PI_RAD = np.pi - 1e-2
+"""Above this angle `log` takes the axis from the symmetric part of R (the near-pi branch).
+
+Below it the axis comes from the antisymmetric part, whose error grows like eps / sin(theta):
+at the threshold that is below 1e-13 rad. Above it the symmetric part gives the axis to machine
+precision and the antisymmetric part only its sign.
+"""
+
+
+def hat(w: np.ndarray) -> np.ndarray:
+    """Skew-symmetric matrix of w: hat(w) @ v = cross(w, v). (..., 3) -> (..., 3, 3)."""
+    w = np.asarray(w, dtype=float)
+    if w.shape[-1:] != (3,):
+        raise ValueError(f"hat expects (..., 3), got {w.shape}")
+    x, y, z = w[..., 0], w[..., 1], w[..., 2]
+    o = np.zeros_like(x)
+    return np.stack(
+        [np.stack([o, -z, y], -1), np.stack([z, o, -x], -1), np.stack([-y, x, o], -1)], -2
+    )
+
+
+def vee(W: np.ndarray) -> np.ndarray:
+    """Inverse of hat, from the antisymmetric part: (..., 3, 3) -> (..., 3)."""
+    W = np.asarray(W, dtype=float)
+    _check_mat(W, "vee")
+    return 0.5 * np.stack(
+        [W[..., 2, 1] - W[..., 1, 2], W[..., 0, 2] - W[..., 2, 0], W[..., 1, 0] - W[..., 0, 1]], -1
+    )
+
+
+def _check_mat(R: np.ndarray, name: str) -> None:
+    if R.shape[-2:] != (3, 3):
+        raise ValueError(f"{name} expects (..., 3, 3), got {R.shape}")
+
+
+def _sinc(x: np.ndarray) -> np.ndarray:
+    """sin(x) / x, exact at 0 (numpy's normalised sinc, rescaled)."""
+    return np.sinc(x / np.pi)
+
+
+def exp(w: np.ndarray) -> np.ndarray:
+    """Rodrigues: exp(hat(w)) = I + sinc(t) hat(w) + (1 - cos t) / t^2 hat(w)^2, t = |w|.
+
+    (1 - cos t) / t^2 is computed as sinc(t / 2)^2 / 2, which has no cancellation at small t.
+    (..., 3) -> (..., 3, 3).
+    """
+    w = np.asarray(w, dtype=float)
+    t = np.linalg.norm(w, axis=-1)[..., None, None]
+    W = hat(w)
+    a = _sinc(t)
+    b = 0.5 * _sinc(0.5 * t) ** 2
+    return np.eye(3) + a * W + b * (W @ W)
+
+
+def rotation_angle(R: np.ndarray) -> np.ndarray:
+    """The angle theta in [0, pi] of R, as atan2(|vee(R - R^T)|, (tr R - 1) / 2). (..., 3, 3) -> (...)."""
+    R = np.asarray(R, dtype=float)
+    _check_mat(R, "rotation_angle")
+    s = np.linalg.norm(vee(R), axis=-1)  # sin(theta)
+    c = 0.5 * (np.trace(R, axis1=-2, axis2=-1) - 1.0)  # cos(theta)
+    return np.arctan2(s, c)
+
+
+def log(R: np.ndarray) -> np.ndarray:
+    """Rotation vector w with exp(w) = R and |w| in [0, pi]. (..., 3, 3) -> (..., 3).
+
+    Generic branch: w = theta / sin(theta) * vee(R) = vee(R) / sinc(theta) (exact at theta = 0).
+    Near-pi branch (theta > NEAR_PI_RAD): with c = cos(theta), (R + R^T)/2 - c I = (1 - c) a a^T, so
+    the axis a is the largest column of that matrix, normalised, with its sign taken from vee(R)
+    (= sin(theta) a). At theta = pi exactly both signs are logarithms; the sign with a non-negative
+    first non-zero component is returned.
+    """
+    R = np.asarray(R, dtype=float)
+    _check_mat(R, "log")
+    theta = rotation_angle(R)
+    v = vee(R)
+    w = v / _sinc(theta)[..., None]
+
+    near = theta > NEAR_PI_RAD
+    if np.any(near):
+        Rn, tn, vn = R[near], theta[near], v[near]
+        c = np.cos(tn)[:, None, None]
+        B = 0.5 * (Rn + np.swapaxes(Rn, -1, -2)) - c * np.eye(3)
+        idx = np.argmax(np.diagonal(B, axis1=-2, axis2=-1), axis=-1)
+        col = np.take_along_axis(B, idx[:, None, None], axis=-1)[..., 0]
+        a = col / np.linalg.norm(col, axis=-1, keepdims=True)
+        sgn = np.sign(np.sum(a * vn, axis=-1))
+        # At exactly pi vee(R) vanishes: choose the sign canonically.
+        first = a[np.arange(len(a)), np.argmax(np.abs(a) > 1e-12, axis=-1)]
+        sgn = np.where(sgn == 0.0, np.sign(first), sgn)
+        w[near] = (sgn * tn)[:, None] * a
+    return w
+
+
+def geodesic_distance(R1: np.ndarray, R2: np.ndarray) -> np.ndarray:
+    """Angle of the rotation R1^T R2, in [0, pi]. (..., 3, 3), (..., 3, 3) -> (...)."""
+    R1 = np.asarray(R1, dtype=float)
+    R2 = np.asarray(R2, dtype=float)
+    return rotation_angle(np.swapaxes(R1, -1, -2) @ R2)
+
+
+def project_to_so3(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest rotation to M in the Frobenius norm (the polar factor, determinant forced to +1).
+
+    Returns (R, deviation) where deviation = max |M - R| elementwise over the last two axes.
+    (..., 3, 3) -> (..., 3, 3), (...).
+    """
+    M = np.asarray(M, dtype=float)
+    _check_mat(M, "project_to_so3")
+    U, _, Vt = np.linalg.svd(M)
+    d = np.sign(np.linalg.det(U @ Vt))
+    d = np.where(d == 0.0, 1.0, d)
+    D = np.ones(M.shape[:-1])
+    D[..., 2] = d
+    R = (U * D[..., None, :]) @ Vt
+    return R, np.max(np.abs(M - R), axis=(-2, -1))
+
+
+def is_rotation(R: np.ndarray, tol: float = 1e-9) -> np.ndarray:
+    """True where R^T R = I and det R = 1 to within tol. (..., 3, 3) -> (...) bool."""
+    R = np.asarray(R, dtype=float)
+    _check_mat(R, "is_rotation")
+    orth = np.max(np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)), axis=(-2, -1))
+    return (orth <= tol) & (np.abs(np.linalg.det(R) - 1.0) <= tol)
+
+
+def matrix_from_euler(roll_rad, pitch_rad, yaw_rad) -> np.ndarray:
+    """R_ned_frd = Rz(yaw) Ry(pitch) Rx(roll), the aerospace ZYX sequence. (...) -> (..., 3, 3)."""
+    phi, th, psi = np.broadcast_arrays(
+        np.asarray(roll_rad, float), np.asarray(pitch_rad, float), np.asarray(yaw_rad, float)
+    )
+    cf, sf, ct, st, cp, sp = np.cos(phi), np.sin(phi), np.cos(th), np.sin(th), np.cos(psi), np.sin(psi)
+    return np.stack(
+        [
+            np.stack([ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp], -1),
+            np.stack([ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp], -1),
+            np.stack([-st, sf * ct, cf * ct], -1),
+        ],
+        -2,
+    )
+
+
+def euler_from_matrix(R: np.ndarray) -> np.ndarray:
+    """(roll, pitch, yaw) in rad of R_ned_frd, ZYX; yaw in (-pi, pi]. (..., 3, 3) -> (..., 3).
+
+    At pitch = +-90 deg (gimbal lock) roll is set to 0 and the whole heading goes to yaw.
+    """
+    R = np.asarray(R, dtype=float)
+    _check_mat(R, "euler_from_matrix")
+    pitch = -np.arcsin(np.clip(R[..., 2, 0], -1.0, 1.0))
+    roll = np.arctan2(R[..., 2, 1], R[..., 2, 2])
+    yaw = np.arctan2(R[..., 1, 0], R[..., 0, 0])
+    lock = np.hypot(R[..., 2, 1], R[..., 2, 2]) < 1e-12
+    roll = np.where(lock, 0.0, roll)
+    yaw = np.where(lock, np.arctan2(-R[..., 0, 1], R[..., 1, 1]), yaw)
+    return np.stack([roll, pitch, yaw], -1)
+
+
+def quat_wxyz_from_matrix(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion (w, x, y, z) of R with w >= 0. (..., 3, 3) -> (..., 4).
+
+    Shepperd's method: the largest of 4 w^2, 4 x^2, 4 y^2, 4 z^2 (read off the trace and the
+    diagonal) is the pivot, so no division by a small number occurs.
+    """
+    R = np.asarray(R, dtype=float)
+    _check_mat(R, "quat_wxyz_from_matrix")
+    d0, d1, d2 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
+    cand = np.stack([1 + d0 + d1 + d2, 1 + d0 - d1 - d2, 1 - d0 + d1 - d2, 1 - d0 - d1 + d2], -1)
+    k = np.argmax(cand, axis=-1)
+    s = np.sqrt(np.maximum(np.take_along_axis(cand, k[..., None], -1)[..., 0], 0.0))  # 2|q_k|
+    a21, a12 = R[..., 2, 1], R[..., 1, 2]
+    a02, a20 = R[..., 0, 2], R[..., 2, 0]
+    a10, a01 = R[..., 1, 0], R[..., 0, 1]
+    q = np.stack(
+        [
+            np.select([k == 0, k == 1, k == 2], [s * s, a21 - a12, a02 - a20], a10 - a01),
+            np.select([k == 0, k == 1, k == 2], [a21 - a12, s * s, a01 + a10], a02 + a20),
+            np.select([k == 0, k == 1, k == 2], [a02 - a20, a01 + a10, s * s], a12 + a21),
+            np.select([k == 0, k == 1, k == 2], [a10 - a01, a02 + a20, a12 + a21], s * s),
+        ],
+        -1,
+    ) / (2.0 * s[..., None])
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    return np.where(q[..., :1] < 0.0, -q, q)
+
+
+def matrix_from_quat_wxyz(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a quaternion (w, x, y, z), normalised first. (..., 4) -> (..., 3, 3).
+
+    Raises ValueError for a zero or non-finite quaternion.
+    """
+    q = np.asarray(q, dtype=float)
+    if q.shape[-1:] != (4,):
+        raise ValueError(f"matrix_from_quat_wxyz expects (..., 4), got {q.shape}")
+    n = np.linalg.norm(q, axis=-1, keepdims=True)
+    if not np.all(np.isfinite(n)) or np.any(n < 1e-9):
+        raise ValueError("quaternion must be finite and non-zero")
+    w, x, y, z = np.moveaxis(q / n, -1, 0)
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )

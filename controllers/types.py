@@ -1,0 +1,182 @@
+"""Typed values that cross rooms: vehicle state, attitude target, actuator command, flight mode.
+
+Both `aircraft/` (the vehicle side) and `bridge/` (MAVLink) import these, and neither imports the
+other, so they live here. Conventions (DESIGN.md section 4): earth frame NED, body frame FRD, SI
+units, `R_ned_frd` maps FRD vectors to NED (`v_ned = R_ned_frd @ v_frd`), quaternions name their
+order (`quat_wxyz`).
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+G_MPS2 = 9.80665
+"""Standard gravity, m/s^2."""
+
+G_NED_MPS2 = np.array([0.0, 0.0, G_MPS2])
+"""Gravity in NED (down positive)."""
+
+
+def _vec(name: str, value, shape: tuple[int, ...]) -> np.ndarray:
+    arr = np.array(value, dtype=float)
+    if arr.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
+    arr.setflags(write=False)
+    return arr
+
+
+class FlightMode(enum.Enum):
+    """The stand-in autopilot's modes, named for what they do.
+
+    The wire names and numbers depend on the personality (bridge/dialects.py): `EXTERNAL` is PX4
+    OFFBOARD or ArduPlane GUIDED; `HOLD` is PX4 AUTO.LOITER (Hold) or ArduPlane LOITER.
+    """
+
+    HOLD = "HOLD"
+    EXTERNAL = "EXTERNAL"
+
+
+class Personality(enum.Enum):
+    """Which autopilot the vehicle side imitates and the bridge speaks to."""
+
+    PX4 = "px4"
+    ARDUPILOT = "ardupilot"
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleState:
+    """One aircraft's state: what the FDM reports and what the bridge decodes from telemetry.
+
+    Fields the telemetry does not carry (alpha, beta, load factor, height above ground) are NaN on
+    the bridge side.
+    """
+
+    t_s: float
+    pos_ned_m: np.ndarray
+    vel_ned_mps: np.ndarray
+    R_ned_frd: np.ndarray
+    rate_frd_rps: np.ndarray
+    airspeed_mps: float
+    lat_deg: float = float("nan")
+    lon_deg: float = float("nan")
+    alt_msl_m: float = float("nan")
+    alpha_rad: float = float("nan")
+    beta_rad: float = float("nan")
+    load_factor: float = float("nan")
+    h_agl_m: float = float("nan")
+    throttle: float = float("nan")
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "pos_ned_m", _vec("pos_ned_m", self.pos_ned_m, (3,)))
+        object.__setattr__(self, "vel_ned_mps", _vec("vel_ned_mps", self.vel_ned_mps, (3,)))
+        object.__setattr__(self, "R_ned_frd", _vec("R_ned_frd", self.R_ned_frd, (3, 3)))
+        object.__setattr__(self, "rate_frd_rps", _vec("rate_frd_rps", self.rate_frd_rps, (3,)))
+
+    def is_finite(self) -> bool:
+        """True when every kinematic field is finite (position, velocity, attitude, rates, speed)."""
+        return bool(
+            np.all(np.isfinite(self.pos_ned_m))
+            and np.all(np.isfinite(self.vel_ned_mps))
+            and np.all(np.isfinite(self.R_ned_frd))
+            and np.all(np.isfinite(self.rate_frd_rps))
+            and np.isfinite(self.airspeed_mps)
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class AttitudeTarget:
+    """The content of one SET_ATTITUDE_TARGET, decoded: each part None when its ignore bit is set.
+
+    - `rate_frd_rps`: body rates (roll, pitch, yaw) in FRD, rad/s (PX4 rate offboard).
+    - `quat_wxyz`: attitude R_ned_frd as a unit quaternion (ArduPlane GUIDED takes roll and pitch).
+    - `thrust`: raw throttle in [0, 1].
+    """
+
+    rate_frd_rps: np.ndarray | None = None
+    quat_wxyz: np.ndarray | None = None
+    thrust: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.rate_frd_rps is not None:
+            object.__setattr__(
+                self, "rate_frd_rps", _vec("rate_frd_rps", self.rate_frd_rps, (3,))
+            )
+        if self.quat_wxyz is not None:
+            object.__setattr__(self, "quat_wxyz", _vec("quat_wxyz", self.quat_wxyz, (4,)))
+        if self.thrust is not None:
+            object.__setattr__(self, "thrust", float(self.thrust))
+
+    def is_finite(self) -> bool:
+        """True when every part that is present is finite."""
+        parts = [p for p in (self.rate_frd_rps, self.quat_wxyz) if p is not None]
+        if self.thrust is not None:
+            parts.append(np.array([self.thrust]))
+        return all(bool(np.all(np.isfinite(p))) for p in parts)
+
+
+@dataclass(frozen=True, slots=True)
+class ActuatorCommand:
+    """Normalised surface and throttle commands, in JSBSim's conventions (fcs/*-cmd-norm).
+
+    aileron, elevator, rudder in [-1, 1] (+aileron rolls right, +elevator pitches nose down,
+    +rudder yaws nose left, as measured on c172x); throttle in [0, 1].
+    """
+
+    aileron: float = 0.0
+    elevator: float = 0.0
+    rudder: float = 0.0
+    throttle: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class ParamSpec:
+    """One parameter of the stand-in autopilot, as the MAVLink parameter protocol shows it."""
+
+    name: str
+    value: float
+    minimum: float = -float("inf")
+    maximum: float = float("inf")
+    description: str = ""
+
+
+@dataclass(slots=True)
+class AutopilotStatus:
+    """What the vehicle-side endpoint reports about its autopilot, besides the state."""
+
+    mode: FlightMode = FlightMode.HOLD
+    armed: bool = True
+    crashed: bool = False
+    failsafes: int = 0
+    setpoints_accepted: int = 0
+    setpoints_rejected: int = 0
+    extra: dict = field(default_factory=dict)
+
+
+class Autopilot(Protocol):
+    """The vehicle-side autopilot as the MAVLink endpoint sees it (aircraft/flight_stack.py).
+
+    The endpoint in bridge/ speaks MAVLink on behalf of an object of this shape; sitl/ wires a flight
+    stack to an endpoint, so neither room imports the other.
+    """
+
+    personality: Personality
+
+    def state(self) -> VehicleState: ...
+
+    def status(self) -> AutopilotStatus: ...
+
+    def request_mode(self, mode: FlightMode, t_s: float) -> bool: ...
+
+    def request_arm(self, arm: bool, t_s: float) -> bool: ...
+
+    def offer_setpoint(self, target: AttitudeTarget, t_s: float) -> bool: ...
+
+    def params(self) -> list[ParamSpec]: ...
+
+    def set_param(self, name: str, value: float) -> bool: ...
+
+    def max_rate_frd_rps(self) -> np.ndarray: ...
