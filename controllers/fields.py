@@ -1,9 +1,9 @@
 """Scalar fields sigma(p) to seek: models evaluated at positions, vectorised over leading axes.
 
-A field is any callable `(..., 3) positions in metres -> (...) readings`. The vehicle side reads it at
-the aircraft's position (NAMED_VALUE_FLOAT "sigma"); the coordinator may evaluate it at reported
-positions (a virtual field). Positions are in whatever frame the field was defined in (local NED for
-the aircraft, the paper's own frame for `sitl.paper`).
+A field is any callable `(..., 3) positions in metres -> (...) readings`. The vehicle side
+reads it at the aircraft's position (NAMED_VALUE_FLOAT "sigma"); the coordinator may evaluate it
+at reported positions (a virtual field). Positions are in whatever frame the field was defined
+in (local NED for the aircraft, the paper's own frame for `sitl.paper`).
 """
 
 from __future__ import annotations

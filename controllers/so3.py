@@ -68,7 +68,7 @@ def exp(w: np.ndarray) -> np.ndarray:
 
 
 def rotation_angle(R: np.ndarray) -> np.ndarray:
-    """The angle theta in [0, pi] of R, as atan2(|vee(R - R^T)|, (tr R - 1) / 2). (..., 3, 3) -> (...)."""
+    """The angle theta in [0, pi] of R: atan2(|vee(R)|, (tr R - 1) / 2). (..., 3, 3) -> (...)."""
     R = np.asarray(R, dtype=float)
     _check_mat(R, "rotation_angle")
     s = np.linalg.norm(vee(R), axis=-1)  # sin(theta)
@@ -144,7 +144,9 @@ def matrix_from_euler(roll_rad, pitch_rad, yaw_rad) -> np.ndarray:
     phi, th, psi = np.broadcast_arrays(
         np.asarray(roll_rad, float), np.asarray(pitch_rad, float), np.asarray(yaw_rad, float)
     )
-    cf, sf, ct, st, cp, sp = np.cos(phi), np.sin(phi), np.cos(th), np.sin(th), np.cos(psi), np.sin(psi)
+    cf, sf = np.cos(phi), np.sin(phi)
+    ct, st = np.cos(th), np.sin(th)
+    cp, sp = np.cos(psi), np.sin(psi)
     return np.stack(
         [
             np.stack([ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp], -1),

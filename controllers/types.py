@@ -77,7 +77,7 @@ class VehicleState:
         object.__setattr__(self, "rate_frd_rps", _vec("rate_frd_rps", self.rate_frd_rps, (3,)))
 
     def is_finite(self) -> bool:
-        """True when every kinematic field is finite (position, velocity, attitude, rates, speed)."""
+        """True when position, velocity, attitude, rates and airspeed are all finite."""
         return bool(
             np.all(np.isfinite(self.pos_ned_m))
             and np.all(np.isfinite(self.vel_ned_mps))
@@ -102,9 +102,7 @@ class AttitudeTarget:
 
     def __post_init__(self) -> None:
         if self.rate_frd_rps is not None:
-            object.__setattr__(
-                self, "rate_frd_rps", _vec("rate_frd_rps", self.rate_frd_rps, (3,))
-            )
+            object.__setattr__(self, "rate_frd_rps", _vec("rate_frd_rps", self.rate_frd_rps, (3,)))
         if self.quat_wxyz is not None:
             object.__setattr__(self, "quat_wxyz", _vec("quat_wxyz", self.quat_wxyz, (4,)))
         if self.thrust is not None:
@@ -159,8 +157,8 @@ class AutopilotStatus:
 class Autopilot(Protocol):
     """The vehicle-side autopilot as the MAVLink endpoint sees it (aircraft/flight_stack.py).
 
-    The endpoint in bridge/ speaks MAVLink on behalf of an object of this shape; sitl/ wires a flight
-    stack to an endpoint, so neither room imports the other.
+    The endpoint in bridge/ speaks MAVLink on behalf of an object of this shape; sitl/ wires a
+    flight stack to an endpoint, so neither room imports the other.
     """
 
     personality: Personality
