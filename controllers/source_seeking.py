@@ -1,0 +1,244 @@
+"""Source seeking: the swarm's deployment, the ascending direction L_sigma and its completion B(m).
+
+Shape contract: positions p are (..., N, 3) (N robots, any leading batch axes), readings sigma are
+(..., N), and the per-swarm results are (..., 3) or (..., 3, 3). An optional boolean mask `live`
+(..., N) removes absent robots: the centroid, the radius D and the count N are then taken over the
+live robots only, and an absent robot's position and reading are never read (they may be NaN).
+
+Definitions (the paper's Prop. 3 and eq. l_sigma, eq. md):
+
+    p_c = (1/N) sum_i p_i                     centroid
+    x_i = p_i - p_c                           centroid-relative deployment
+    P   = (1/N) sum_i x_i x_i^T               deployment covariance
+    D   = max_i |x_i|
+    L_sigma = 1/(N D^2) sum_i sigma_i x_i     (eq: l_sigma)
+    m_d = L_sigma / |L_sigma|                 (eq: md)
+
+A deployment with lambda_min(P) ~ 0 (all robots on a plane) makes L_sigma blind to the normal
+direction and Prop. 3's gain k2 infinite: `check_deployment` refuses it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+DEFAULT_MIN_LAMBDA_M2 = 1e-9
+"""Absolute floor on lambda_min(P), m^2, below which a deployment is degenerate."""
+
+DEFAULT_REL_LAMBDA = 1e-9
+"""Relative floor: a deployment is also degenerate when lambda_min(P) <= this * lambda_max(P).
+
+Rounding alone leaves lambda_min of a planar deployment near 1e-16 lambda_max, so at large
+scale an absolute floor alone would miss it.
+"""
+
+ZERO_L_SIGMA = 1e-300
+"""|L_sigma| at or below this has no direction (`ascent_direction` raises)."""
+
+BASIS_SWITCH_VZ = -0.99999999
+"""Below this vz the authors' basis switches n to (0, -1, 0) (B(m) is singular at m = -e_z)."""
+
+
+class DegenerateDeploymentError(ValueError):
+    """The deployment spans less than 3D (lambda_min(P) ~ 0); the message names the value."""
+
+    def __init__(self, message: str, lambda_min_m2: float | np.ndarray | None = None) -> None:
+        super().__init__(message)
+        self.lambda_min_m2 = lambda_min_m2
+
+
+class VanishingAscentError(ValueError):
+    """L_sigma is zero (or not finite), so there is no ascending direction m_d."""
+
+    def __init__(self, message: str, norm: float | np.ndarray | None = None) -> None:
+        super().__init__(message)
+        self.norm = norm
+
+
+def _positions(p: np.ndarray, name: str = "p") -> np.ndarray:
+    p = np.asarray(p, dtype=float)
+    if p.ndim < 2 or p.shape[-1] != 3:
+        raise ValueError(f"{name} must be (..., N, 3), got shape {p.shape}")
+    return p
+
+
+def _live_weights(p: np.ndarray, live: np.ndarray | None) -> np.ndarray | None:
+    """(..., N) float weights (1 live, 0 absent), or None when everyone is live."""
+    if live is None:
+        return None
+    live = np.asarray(live)
+    if live.dtype != bool:
+        raise ValueError(f"live must be a boolean mask, got dtype {live.dtype}")
+    try:
+        live = np.broadcast_to(live, p.shape[:-1])
+    except ValueError:
+        raise ValueError(
+            f"live of shape {live.shape} does not match p of shape {p.shape}"
+        ) from None
+    n_live = np.sum(live, axis=-1)
+    if np.any(n_live == 0):
+        raise ValueError("live mask has no live robot in at least one swarm")
+    return live.astype(float)
+
+
+def centroid(p: np.ndarray, live: np.ndarray | None = None) -> np.ndarray:
+    """p_c = (1/N) sum_i p_i over the (live) robots. (..., N, 3) -> (..., 3)."""
+    p = _positions(p)
+    w = _live_weights(p, live)
+    if w is None:
+        return np.mean(p, axis=-2)
+    pz = np.where(w[..., None] > 0, p, 0.0)
+    return np.sum(pz, axis=-2) / np.sum(w, axis=-1)[..., None]
+
+
+def deployment(p: np.ndarray, live: np.ndarray | None = None) -> np.ndarray:
+    """x_i = p_i - p_c. (..., N, 3) -> (..., N, 3); absent robots get x_i = 0."""
+    p = _positions(p)
+    x = p - centroid(p, live)[..., None, :]
+    if live is not None:
+        x = np.where(np.broadcast_to(np.asarray(live), p.shape[:-1])[..., None], x, 0.0)
+    return x
+
+
+def covariance(x: np.ndarray, live: np.ndarray | None = None) -> np.ndarray:
+    """P = (1/N) sum_i x_i x_i^T of a centroid-relative deployment. (..., N, 3) -> (..., 3, 3).
+
+    With `live`, absent rows are ignored and N counts the live robots.
+    """
+    x = _positions(x, "x")
+    w = _live_weights(x, live)
+    if w is None:
+        return np.einsum("...ni,...nj->...ij", x, x) / x.shape[-2]
+    xz = np.where(w[..., None] > 0, x, 0.0)
+    return np.einsum("...ni,...nj->...ij", xz, xz) / np.sum(w, axis=-1)[..., None, None]
+
+
+def lambda_min(P: np.ndarray) -> np.ndarray:
+    """Smallest eigenvalue of the symmetric P (eigvalsh). (..., 3, 3) -> (...)."""
+    P = np.asarray(P, dtype=float)
+    if P.shape[-2:] != (3, 3):
+        raise ValueError(f"lambda_min expects (..., 3, 3), got {P.shape}")
+    return np.linalg.eigvalsh(P)[..., 0]
+
+
+def radius(x: np.ndarray, live: np.ndarray | None = None) -> np.ndarray:
+    """D = max_i |x_i| over the (live) robots. (..., N, 3) -> (...)."""
+    x = _positions(x, "x")
+    r = np.linalg.norm(x, axis=-1)
+    if live is not None:
+        r = np.where(np.broadcast_to(np.asarray(live), r.shape), r, -np.inf)
+    return np.max(r, axis=-1)
+
+
+def is_degenerate(
+    P: np.ndarray,
+    min_lambda_m2: float = DEFAULT_MIN_LAMBDA_M2,
+    rel_lambda: float = DEFAULT_REL_LAMBDA,
+) -> np.ndarray:
+    """True where lambda_min(P) <= max(min_lambda_m2, rel_lambda * lambda_max(P)). (...)."""
+    ev = np.linalg.eigvalsh(np.asarray(P, dtype=float))
+    lam_min, lam_max = ev[..., 0], ev[..., -1]
+    return ~(lam_min > np.maximum(min_lambda_m2, rel_lambda * lam_max))
+
+
+def check_deployment(
+    x: np.ndarray,
+    min_lambda_m2: float = DEFAULT_MIN_LAMBDA_M2,
+    rel_lambda: float = DEFAULT_REL_LAMBDA,
+    live: np.ndarray | None = None,
+) -> np.ndarray:
+    """Refuse a degenerate deployment; return lambda_min(P) (...) when it is not.
+
+    x is centroid-relative, (..., N, 3). Raises DegenerateDeploymentError naming the smallest
+    lambda_min(P) found and the threshold it failed.
+    """
+    x = _positions(x, "x")
+    P = covariance(x, live)
+    ev = np.linalg.eigvalsh(P)
+    lam_min, lam_max = ev[..., 0], ev[..., -1]
+    floor = np.maximum(min_lambda_m2, rel_lambda * lam_max)
+    bad = ~(lam_min > floor)
+    if np.any(bad):
+        worst = float(np.min(np.where(bad, lam_min, np.inf)))
+        n_bad = int(np.sum(bad))
+        where = "" if bad.ndim == 0 else f" in {n_bad} of {bad.size} swarms"
+        raise DegenerateDeploymentError(
+            f"degenerate deployment{where}: lambda_min(P) = {worst:.3e} m^2 is not above "
+            f"{float(np.max(np.where(bad, floor, -np.inf))):.3e} m^2 (robots on a plane, a line or "
+            "a point; Prop. 3 has no finite gain)",
+            lambda_min_m2=worst,
+        )
+    return lam_min
+
+
+def l_sigma(p: np.ndarray, sigma: np.ndarray, live: np.ndarray | None = None) -> np.ndarray:
+    """L_sigma = 1/(N D^2) sum_i sigma_i x_i (eq: l_sigma). (..., N, 3), (..., N) -> (..., 3).
+
+    x_i is centroid-relative and D = max_i |x_i|; with `live` only the live robots count.
+    A swarm with D = 0 (all robots at one point) gives L_sigma = 0.
+    """
+    p = _positions(p)
+    sigma = np.asarray(sigma, dtype=float)
+    if sigma.shape != p.shape[:-1]:
+        raise ValueError(f"sigma must have shape {p.shape[:-1]} to match p, got {sigma.shape}")
+    x = deployment(p, live)
+    w = _live_weights(p, live)
+    if w is None:
+        n = float(p.shape[-2])
+        s = sigma
+    else:
+        n = np.sum(w, axis=-1)
+        s = np.where(w > 0, sigma, 0.0)
+    D = radius(x, live)
+    total = np.einsum("...n,...ni->...i", s, x)
+    denom = n * D**2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = total / np.asarray(denom)[..., None]
+    return np.where(np.asarray(denom)[..., None] > 0, out, 0.0)
+
+
+def ascent_direction(
+    p: np.ndarray,
+    sigma: np.ndarray,
+    live: np.ndarray | None = None,
+    min_norm: float = ZERO_L_SIGMA,
+) -> np.ndarray:
+    """m_d = L_sigma / |L_sigma| (eq: md), unit (..., 3).
+
+    Raises VanishingAscentError (with the smallest norm) when |L_sigma| <= min_norm or is not
+    finite in any swarm: there is then no direction to seek. Use `l_sigma` to handle that case
+    yourself.
+    """
+    L = l_sigma(p, sigma, live)
+    norm = np.linalg.norm(L, axis=-1)
+    bad = ~(norm > min_norm) | ~np.isfinite(norm)
+    if np.any(bad):
+        worst = float(np.min(np.where(bad, norm, np.inf)))
+        raise VanishingAscentError(
+            f"|L_sigma| = {worst:.3e} in {int(np.sum(bad))} of {bad.size} swarms: no ascending "
+            "direction (equal readings, or all robots at one point)",
+            norm=worst,
+        )
+    return L / norm[..., None]
+
+
+def basis_from_direction(m: np.ndarray) -> np.ndarray:
+    """B(m) = [m y_Bd z_Bd], the authors' completion of a unit m to a right-handed frame.
+
+    With m = (vx, vy, vz): n = (1 - vx^2 / (1 + vz), -vx vy / (1 + vz), -vx), z_Bd = -n,
+    y_Bd = z_Bd x m. For a unit m, n is a unit vector orthogonal to m, so B(m) is a rotation.
+    B is singular at m = -e_z: for vz < BASIS_SWITCH_VZ the authors' code uses n = (0, -1, 0),
+    which is reproduced here as is (B is then a rotation only to within |(vx, vy)| <= 1.5e-4).
+    (..., 3) -> (..., 3, 3); columns are the body axes.
+    """
+    m = np.asarray(m, dtype=float)
+    if m.shape[-1:] != (3,):
+        raise ValueError(f"basis_from_direction expects (..., 3), got {m.shape}")
+    vx, vy, vz = m[..., 0], m[..., 1], m[..., 2]
+    switch = vz < BASIS_SWITCH_VZ
+    a = np.where(switch, 1.0, 1.0 + vz)
+    n = np.stack([1.0 - vx * vx / a, -vx * vy / a, -vx], axis=-1)
+    n = np.where(switch[..., None], np.array([0.0, -1.0, 0.0]), n)
+    z = -n
+    y = np.cross(z, m)
+    return np.stack([m, y, z], axis=-1)
