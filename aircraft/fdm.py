@@ -1,0 +1,698 @@
+"""JSBSim behind one typed face: the only module of the project that imports jsbsim.
+
+- `PROPERTIES` is the one catalogue of the JSBSim property paths used, each with its JSBSim unit
+  and the factor that turns it into SI; feet, knots, psf and pounds are converted here and nowhere
+  else.
+- `Airframe` is an airframe's data (limits and gains), loaded from `aircraft/airframes.toml` by
+  `load_airframe(name)`; another airframe is another table in that file.
+- `Aircraft` is one JSBSim instance started airborne and trimmed (JSBSim's own full trim, engine
+  running) at a local NED position about a geodetic origin. It steps at a fixed physics rate,
+  reports `VehicleState` on demand, and treats ground contact or a non-finite state as a crash:
+  `step()` raises `CrashError` then and on every later call.
+
+Speed: every property is read through a cached property node (about 0.05 us a read). `step()` does
+one `run()` plus two node reads for the crash check; `VehicleState` (which converts geodetic to NED
+through controllers.geodesy) is built only when `state()` is called.
+
+JSBSim facts this leans on (measured with jsbsim 1.3.3): `do_trim(1)` raises `TrimFailureError`
+and leaves the elevator trim in `fcs/pitch-trim-cmd-norm` and the aileron and rudder trims in
+`fcs/aileron-cmd-norm` / `fcs/rudder-cmd-norm` (moved here to the roll and yaw trim inputs so that
+the commands start at zero); `simulation/trim-completed` reads 1 after a good trim. Several
+instances may live in one process; create the first before starting any thread (JSBSim issue 666).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import jsbsim
+import numpy as np
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
+
+from controllers.geodesy import GeodeticOrigin, geodetic_from_ned, ned_from_geodetic
+from controllers.so3 import matrix_from_euler
+from controllers.types import ActuatorCommand, VehicleState
+
+logger = logging.getLogger(__name__)
+
+# Unit factors: SI value = JSBSim value * factor.
+M_PER_FT = 0.3048
+MPS_PER_KT = 1852.0 / 3600.0
+PA_PER_PSF = 47.88025898033584
+N_PER_LBF = 4.4482216152605
+KGM3_PER_SLUGFT3 = 515.3788183931961
+
+DEFAULT_ORIGIN = GeodeticOrigin(47.397742, 8.545594, 488.0)
+"""PX4 SITL's default home (Zurich), used when no origin is given."""
+
+AIRFRAMES_TOML = Path(__file__).with_name("airframes.toml")
+"""The airframe catalogue shipped with the package."""
+
+TURBULENCE_LEVELS: dict[str, tuple[int, float]] = {
+    "none": (0, 0.0),
+    "light": (3, 15.0 * MPS_PER_KT),
+    "moderate": (4, 30.0 * MPS_PER_KT),
+    "severe": (6, 45.0 * MPS_PER_KT),
+}
+"""Turbulence level -> (JSBSim milspec probability-of-exceedance index, wind at 20 ft in m/s).
+
+Indices as JSBSim documents them (3 light, 4 moderate, 6 severe); the 20 ft winds are
+MIL-F-8785C's low-altitude values (15, 30, 45 kt).
+"""
+
+
+@dataclass(frozen=True, slots=True)
+class Prop:
+    """One JSBSim property: its path, its unit in JSBSim, and the factor to SI."""
+
+    path: str
+    unit: str
+    to_si: float = 1.0
+    writable: bool = False
+
+
+PROPERTIES: dict[str, Prop] = {
+    # position
+    "lat_deg": Prop("position/lat-geod-deg", "deg"),
+    "lon_deg": Prop("position/long-gc-deg", "deg"),
+    # JSBSim's sea level is the WGS-84 ellipsoid (no geoid), so this is the ellipsoidal height.
+    "alt_msl_m": Prop("position/h-sl-ft", "ft", M_PER_FT),
+    "h_agl_m": Prop("position/h-agl-ft", "ft", M_PER_FT),
+    "terrain_alt_m": Prop("position/terrain-elevation-asl-ft", "ft", M_PER_FT, True),
+    # velocity over the earth, NED
+    "vn_mps": Prop("velocities/v-north-fps", "ft/s", M_PER_FT),
+    "ve_mps": Prop("velocities/v-east-fps", "ft/s", M_PER_FT),
+    "vd_mps": Prop("velocities/v-down-fps", "ft/s", M_PER_FT),
+    # attitude (ZYX Euler of R_ned_frd) and body rates (FRD)
+    "roll_rad": Prop("attitude/phi-rad", "rad"),
+    "pitch_rad": Prop("attitude/theta-rad", "rad"),
+    "yaw_rad": Prop("attitude/psi-rad", "rad"),
+    "p_rps": Prop("velocities/p-rad_sec", "rad/s"),
+    "q_rps": Prop("velocities/q-rad_sec", "rad/s"),
+    "r_rps": Prop("velocities/r-rad_sec", "rad/s"),
+    # air data
+    "airspeed_mps": Prop("velocities/vt-fps", "ft/s", M_PER_FT),  # true airspeed
+    "calibrated_airspeed_mps": Prop("velocities/vc-kts", "kt", MPS_PER_KT),
+    "alpha_rad": Prop("aero/alpha-rad", "rad"),
+    "beta_rad": Prop("aero/beta-rad", "rad"),
+    "qbar_pa": Prop("aero/qbar-psf", "psf", PA_PER_PSF),
+    "rho_kgm3": Prop("atmosphere/rho-slugs_ft3", "slug/ft^3", KGM3_PER_SLUGFT3),
+    "load_factor": Prop("accelerations/Nz", "g"),  # +1 in level flight
+    # ground reactions: any contact (gear or structure) makes this non-zero
+    "gear_force_z_n": Prop("forces/fbz-gear-lbs", "lbf", N_PER_LBF),
+    # controls, normalised
+    "aileron_cmd": Prop("fcs/aileron-cmd-norm", "norm", 1.0, True),
+    "elevator_cmd": Prop("fcs/elevator-cmd-norm", "norm", 1.0, True),
+    "rudder_cmd": Prop("fcs/rudder-cmd-norm", "norm", 1.0, True),
+    "throttle_cmd": Prop("fcs/throttle-cmd-norm", "norm", 1.0, True),
+    "roll_trim": Prop("fcs/roll-trim-cmd-norm", "norm", 1.0, True),
+    "pitch_trim": Prop("fcs/pitch-trim-cmd-norm", "norm", 1.0, True),
+    "yaw_trim": Prop("fcs/yaw-trim-cmd-norm", "norm", 1.0, True),
+    # atmosphere
+    "wind_n_mps": Prop("atmosphere/wind-north-fps", "ft/s", M_PER_FT, True),
+    "wind_e_mps": Prop("atmosphere/wind-east-fps", "ft/s", M_PER_FT, True),
+    "wind_d_mps": Prop("atmosphere/wind-down-fps", "ft/s", M_PER_FT, True),
+    "turb_type": Prop("atmosphere/turb-type", "enum", 1.0, True),
+    "turb_severity": Prop("atmosphere/turbulence/milspec/severity", "index", 1.0, True),
+    "turb_wind_20ft_mps": Prop(
+        "atmosphere/turbulence/milspec/windspeed_at_20ft_AGL-fps", "ft/s", M_PER_FT, True
+    ),
+    # initial conditions and simulation
+    "ic_lat_deg": Prop("ic/lat-geod-deg", "deg", 1.0, True),
+    "ic_lon_deg": Prop("ic/long-gc-deg", "deg", 1.0, True),
+    "ic_alt_msl_m": Prop("ic/h-sl-ft", "ft", M_PER_FT, True),
+    "ic_terrain_alt_m": Prop("ic/terrain-elevation-ft", "ft", M_PER_FT, True),
+    "ic_airspeed_mps": Prop("ic/vt-fps", "ft/s", M_PER_FT, True),
+    "ic_heading_rad": Prop("ic/psi-true-rad", "rad", 1.0, True),
+    "ic_gamma_rad": Prop("ic/gamma-rad", "rad", 1.0, True),
+    "ic_roll_rad": Prop("ic/phi-rad", "rad", 1.0, True),
+    "engine_set_running": Prop("propulsion/set-running", "flag", 1.0, True),
+    "trim_completed": Prop("simulation/trim-completed", "flag"),
+    "random_seed": Prop("simulation/randomseed", "int", 1.0, True),
+    "atmosphere_random_seed": Prop("atmosphere/randomseed", "int", 1.0, True),
+}
+"""Every JSBSim property this project touches, by SI name."""
+
+
+# --------------------------------------------------------------------------------------------
+# errors
+
+
+class FdmError(Exception):
+    """Base of the errors raised by aircraft.fdm."""
+
+
+class UnknownAirframeError(FdmError, KeyError):
+    """An airframe name that the catalogue does not hold."""
+
+    def __init__(self, name: str, known: list[str], path: Path) -> None:
+        self.name, self.known, self.path = name, known, path
+        super().__init__(name)
+
+    def __str__(self) -> str:
+        return f"unknown airframe {self.name!r} in {self.path}; known: {', '.join(self.known)}"
+
+
+class AirframeDataError(FdmError, ValueError):
+    """An airframe table that is missing a key or holds a bad value."""
+
+
+class TrimError(FdmError):
+    """The aircraft could not be started trimmed at the requested condition."""
+
+    def __init__(self, airspeed_mps: float, alt_msl_m: float, condition: str) -> None:
+        self.airspeed_mps, self.alt_msl_m, self.condition = airspeed_mps, alt_msl_m, condition
+        super().__init__(
+            f"cannot trim at airspeed {airspeed_mps:g} m/s, altitude {alt_msl_m:g} m: {condition}"
+        )
+
+
+class TrimAirspeedError(TrimError, ValueError):
+    """An airspeed outside the airframe's trim range, refused before JSBSim is asked."""
+
+
+class CrashError(FdmError):
+    """Ground contact or a non-finite state: the simulation of this aircraft is over."""
+
+    def __init__(self, t_s: float, reason: str, h_agl_m: float) -> None:
+        self.t_s, self.reason, self.h_agl_m = t_s, reason, h_agl_m
+        super().__init__(
+            f"crashed at t = {t_s:.3f} s: {reason} (height above ground {h_agl_m:g} m)"
+        )
+
+
+# --------------------------------------------------------------------------------------------
+# airframes
+
+
+@dataclass(frozen=True, slots=True)
+class AxisGains:
+    """Rate-loop PI with feed-forward for one axis, at the reference dynamic pressure.
+
+    Command u = s (kff sp + kp e) + I with I integrating s ki e and |I| <= i_max, where s is the
+    dynamic-pressure gain scale. Units: normalised surface command per rad/s (ki per rad).
+    """
+
+    kp: float
+    ki: float
+    kff: float = 0.0
+    i_max: float = 0.5
+
+    def __post_init__(self) -> None:
+        for name in ("kp", "ki", "kff", "i_max"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0.0):
+                raise AirframeDataError(f"rate gain {name} must be finite and >= 0, got {v}")
+
+
+@dataclass(frozen=True, slots=True)
+class HoldGains:
+    """Gains of HOLD's own loops: orbit guidance, altitude, airspeed and attitude."""
+
+    loiter_radius_m: float
+    bank_max_rad: float
+    k_orbit: float
+    k_course: float
+    alt_kp: float
+    alt_ki: float
+    alt_kd: float
+    speed_kp: float
+    speed_ki: float
+    roll_tau_s: float
+    pitch_tau_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class Airframe:
+    """One airframe of the catalogue: the JSBSim model, its flight envelope, limits and gains."""
+
+    name: str
+    jsbsim_model: str
+    description: str
+    cruise_airspeed_mps: float
+    min_trim_airspeed_mps: float
+    max_trim_airspeed_mps: float
+    max_rate_frd_rps: tuple[float, float, float]
+    bank_limit_rad: float
+    pitch_min_rad: float
+    pitch_max_rad: float
+    load_factor_min: float
+    load_factor_max: float
+    flight_path_limit_rad: float
+    surface_limits: tuple[float, float, float]
+    gain_ref_qbar_pa: float
+    gain_scale_min: float
+    gain_scale_max: float
+    roll_gains: AxisGains
+    pitch_gains: AxisGains
+    yaw_gains: AxisGains
+    hold: HoldGains
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.min_trim_airspeed_mps < self.max_trim_airspeed_mps:
+            raise AirframeDataError(
+                f"airframe {self.name!r}: trim airspeed range "
+                f"[{self.min_trim_airspeed_mps}, {self.max_trim_airspeed_mps}] m/s is empty"
+            )
+        if not self.min_trim_airspeed_mps <= self.cruise_airspeed_mps <= self.max_trim_airspeed_mps:
+            raise AirframeDataError(
+                f"airframe {self.name!r}: cruise airspeed {self.cruise_airspeed_mps} m/s outside "
+                f"its trim range [{self.min_trim_airspeed_mps}, {self.max_trim_airspeed_mps}]"
+            )
+        if len(self.max_rate_frd_rps) != 3 or min(self.max_rate_frd_rps) <= 0.0:
+            raise AirframeDataError(
+                f"airframe {self.name!r}: max body rates must be 3 positive values, "
+                f"got {self.max_rate_frd_rps}"
+            )
+        if len(self.surface_limits) != 3 or not all(0.0 < s <= 1.0 for s in self.surface_limits):
+            raise AirframeDataError(
+                f"airframe {self.name!r}: surface limits must be 3 values in (0, 1], "
+                f"got {self.surface_limits}"
+            )
+        if not (self.gain_ref_qbar_pa > 0.0 and 0.0 < self.gain_scale_min <= self.gain_scale_max):
+            raise AirframeDataError(f"airframe {self.name!r}: bad gain schedule data")
+
+    def check_trim_airspeed(self, airspeed_mps: float, alt_msl_m: float = float("nan")) -> None:
+        """Raise TrimAirspeedError unless the airframe can be trimmed at this airspeed."""
+        lo, hi = self.min_trim_airspeed_mps, self.max_trim_airspeed_mps
+        if not (math.isfinite(airspeed_mps) and lo <= airspeed_mps <= hi):
+            raise TrimAirspeedError(
+                airspeed_mps,
+                alt_msl_m,
+                f"airframe {self.name!r} trims only from {lo:g} to {hi:g} m/s",
+            )
+
+
+def _read_catalogue(path: Path) -> dict:
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except OSError as e:
+        raise AirframeDataError(f"cannot read the airframe catalogue {path}: {e}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise AirframeDataError(f"airframe catalogue {path} is not valid TOML: {e}") from None
+
+
+def airframe_names(path: Path | str = AIRFRAMES_TOML) -> list[str]:
+    """The names of the airframes in a catalogue file."""
+    return sorted(_read_catalogue(Path(path)))
+
+
+def load_airframe(name: str = "c172x", path: Path | str = AIRFRAMES_TOML) -> Airframe:
+    """The airframe `name` of the catalogue at `path` (the shipped one by default).
+
+    Raises UnknownAirframeError (listing the known names) or AirframeDataError.
+    """
+    path = Path(path)
+    catalogue = _read_catalogue(path)
+    if name not in catalogue:
+        raise UnknownAirframeError(name, sorted(catalogue), path)
+    t = catalogue[name]
+    try:
+        rl, hd = t["rate_loop"], t["hold"]
+
+        def axis(key: str) -> AxisGains:
+            v = [float(x) for x in rl[key]]
+            if len(v) != 4:
+                raise AirframeDataError(
+                    f"airframe {name!r}: rate_loop.{key} needs [kp, ki, kff, i_max], got {v}"
+                )
+            return AxisGains(*v)
+
+        def pair(key: str) -> tuple[float, float]:
+            v = [float(x) for x in t[key]]
+            if len(v) != 2:
+                raise AirframeDataError(f"airframe {name!r}: {key} needs 2 values, got {v}")
+            return v[0], v[1]
+
+        rad = math.radians
+        pitch_lo, pitch_hi = pair("pitch_limit_deg")
+        n_lo, n_hi = pair("load_factor_limits")
+        return Airframe(
+            name=name,
+            jsbsim_model=str(t["jsbsim_model"]),
+            description=str(t.get("description", "")),
+            cruise_airspeed_mps=float(t["cruise_airspeed_mps"]),
+            min_trim_airspeed_mps=float(t["min_trim_airspeed_mps"]),
+            max_trim_airspeed_mps=float(t["max_trim_airspeed_mps"]),
+            max_rate_frd_rps=tuple(rad(float(x)) for x in t["max_rate_frd_dps"]),
+            bank_limit_rad=rad(float(t["bank_limit_deg"])),
+            pitch_min_rad=rad(pitch_lo),
+            pitch_max_rad=rad(pitch_hi),
+            load_factor_min=n_lo,
+            load_factor_max=n_hi,
+            flight_path_limit_rad=rad(float(t["flight_path_limit_deg"])),
+            surface_limits=tuple(float(x) for x in t["surface_limits"]),
+            gain_ref_qbar_pa=float(rl["gain_ref_qbar_pa"]),
+            gain_scale_min=float(rl["gain_scale_min"]),
+            gain_scale_max=float(rl["gain_scale_max"]),
+            roll_gains=axis("roll"),
+            pitch_gains=axis("pitch"),
+            yaw_gains=axis("yaw"),
+            hold=HoldGains(
+                loiter_radius_m=float(hd["loiter_radius_m"]),
+                bank_max_rad=rad(float(hd["bank_max_deg"])),
+                k_orbit=float(hd["k_orbit"]),
+                k_course=float(hd["k_course"]),
+                alt_kp=float(hd["alt_kp"]),
+                alt_ki=float(hd["alt_ki"]),
+                alt_kd=float(hd["alt_kd"]),
+                speed_kp=float(hd["speed_kp"]),
+                speed_ki=float(hd["speed_ki"]),
+                roll_tau_s=float(hd["roll_tau_s"]),
+                pitch_tau_s=float(hd["pitch_tau_s"]),
+            ),
+        )
+    except KeyError as e:
+        raise AirframeDataError(f"airframe {name!r} in {path} lacks the key {e}") from None
+    except (TypeError, ValueError) as e:
+        if isinstance(e, AirframeDataError):
+            raise
+        raise AirframeDataError(f"airframe {name!r} in {path}: {e}") from None
+
+
+# --------------------------------------------------------------------------------------------
+# the JSBSim instance
+
+
+class _QuietLogger(jsbsim.FGLogger):
+    """A JSBSim logger that drops every message (JSBSim otherwise writes to stdout)."""
+
+    def set_level(self, level) -> None:  # noqa: D102
+        pass
+
+    def file_location(self, filename, line) -> None:  # noqa: D102
+        pass
+
+    def message(self, message) -> None:  # noqa: D102
+        pass
+
+    def format(self, format) -> None:  # noqa: D102
+        pass
+
+    def flush(self) -> None:  # noqa: D102
+        pass
+
+
+_QUIET = None
+
+
+def _silence_jsbsim() -> None:
+    """Silence JSBSim's console: debug level 0 before the first FDM, a do-nothing logger.
+
+    The logger is per thread in JSBSim, so this runs for every new instance.
+    """
+    global _QUIET
+    if _QUIET is None:
+        jsbsim.FGJSBBase().debug_lvl = 0
+        _QUIET = _QuietLogger()
+    jsbsim.set_logger(_QUIET)
+
+
+class Aircraft:
+    """One JSBSim aircraft, started airborne and trimmed, stepped at a fixed physics rate.
+
+    Args:
+        airframe: an `Airframe` or the name of one in the shipped catalogue.
+        origin: the geodetic origin of the local NED frame.
+        pos_ned_m: start position in that frame (down = -height above the origin).
+        heading_rad: true heading at the start (0 north, pi/2 east).
+        airspeed_mps: true airspeed to trim at; the airframe's cruise airspeed by default.
+        physics_hz: physics rate; one `step()` advances 1 / physics_hz seconds.
+        terrain_alt_m: terrain altitude (flat) of the same datum as origin.alt_m; the origin's
+            altitude by default, so that the origin lies on the ground as PX4's home does.
+        seed: JSBSim's random seed (turbulence); fixed, so runs repeat.
+
+    Raises TrimAirspeedError (airspeed outside the airframe's range), TrimError (start below the
+    terrain, or JSBSim's trim failed), ValueError for non-finite inputs.
+    """
+
+    def __init__(
+        self,
+        airframe: Airframe | str = "c172x",
+        origin: GeodeticOrigin | None = None,
+        pos_ned_m=(0.0, 0.0, -300.0),
+        heading_rad: float = 0.0,
+        airspeed_mps: float | None = None,
+        physics_hz: float = 120.0,
+        terrain_alt_m: float | None = None,
+        seed: int = 0,
+    ) -> None:
+        self.airframe = load_airframe(airframe) if isinstance(airframe, str) else airframe
+        self.origin = origin if origin is not None else DEFAULT_ORIGIN
+        pos = np.asarray(pos_ned_m, dtype=float)
+        if pos.shape != (3,) or not np.all(np.isfinite(pos)):
+            raise ValueError(f"pos_ned_m must be 3 finite values, got {pos_ned_m!r}")
+        if not math.isfinite(heading_rad):
+            raise ValueError(f"heading_rad must be finite, got {heading_rad}")
+        if not (math.isfinite(physics_hz) and physics_hz > 0.0):
+            raise ValueError(f"physics_hz must be positive, got {physics_hz}")
+        airspeed = self.airframe.cruise_airspeed_mps if airspeed_mps is None else airspeed_mps
+        self.physics_hz = float(physics_hz)
+        self.dt_s = 1.0 / self.physics_hz
+        terrain = self.origin.alt_m if terrain_alt_m is None else float(terrain_alt_m)
+        lat, lon, alt = (float(v) for v in geodetic_from_ned(pos, self.origin))
+        if alt - terrain <= 1.0:
+            raise TrimError(
+                airspeed, alt, f"start {alt - terrain:g} m above the terrain at {terrain:g} m"
+            )
+        self.airframe.check_trim_airspeed(airspeed, alt)
+
+        _silence_jsbsim()
+        fdm = jsbsim.FGFDMExec(None)
+        fdm.set_debug_level(0)
+        if not fdm.load_model(self.airframe.jsbsim_model):
+            raise TrimError(airspeed, alt, f"JSBSim cannot load {self.airframe.jsbsim_model!r}")
+        fdm.set_dt(self.dt_s)
+        self._fdm = fdm
+        pm = fdm.get_property_manager()
+        self._nodes = {}
+        for key, prop in PROPERTIES.items():
+            node = pm.get_node(prop.path)
+            if node is None:
+                raise FdmError(f"{self.airframe.jsbsim_model}: no JSBSim property {prop.path}")
+            self._nodes[key] = (node, prop.to_si)
+
+        self.write("random_seed", float(seed))
+        self.write("atmosphere_random_seed", float(seed))
+        self.write("ic_lat_deg", lat)
+        self.write("ic_lon_deg", lon)
+        self.write("ic_alt_msl_m", alt)
+        self.write("ic_terrain_alt_m", terrain)
+        self.write("ic_airspeed_mps", airspeed)
+        self.write("ic_heading_rad", heading_rad % (2.0 * math.pi))
+        self.write("ic_gamma_rad", 0.0)
+        self.write("ic_roll_rad", 0.0)
+        if not fdm.run_ic():
+            raise TrimError(airspeed, alt, "JSBSim refused the initial conditions")
+        self.write("engine_set_running", -1.0)
+        try:
+            fdm.do_trim(1)
+        except (jsbsim.TrimFailureError, RuntimeError) as e:
+            raise TrimError(airspeed, alt, f"JSBSim's full trim failed ({e})") from None
+        if self.read("trim_completed") != 1.0:
+            raise TrimError(airspeed, alt, "JSBSim's trim did not complete")
+        # Move the aileron and rudder trims to the trim inputs: the commands start at zero.
+        self.write("roll_trim", self.read("roll_trim") + self.read("aileron_cmd"))
+        self.write("yaw_trim", self.read("yaw_trim") + self.read("rudder_cmd"))
+        self.write("aileron_cmd", 0.0)
+        self.write("rudder_cmd", 0.0)
+        self.write("elevator_cmd", 0.0)
+        self.trim_airspeed_mps = float(airspeed)
+        self.trim_throttle = self.read("throttle_cmd")
+        self.trim_pitch_rad = self.read("pitch_rad")
+        self.trim_alpha_rad = self.read("alpha_rad")
+
+        # hot-path nodes
+        self._run = fdm.run
+        self._n_hagl = self._nodes["h_agl_m"][0]
+        self._n_gear = self._nodes["gear_force_z_n"][0]
+        self._n_p = self._nodes["p_rps"][0]
+        self._n_q = self._nodes["q_rps"][0]
+        self._n_r = self._nodes["r_rps"][0]
+        self._n_qbar = self._nodes["qbar_pa"][0]
+        self._n_ail = self._nodes["aileron_cmd"][0]
+        self._n_ele = self._nodes["elevator_cmd"][0]
+        self._n_rud = self._nodes["rudder_cmd"][0]
+        self._n_thr = self._nodes["throttle_cmd"][0]
+        self._steps = 0
+        self.crashed = False
+        self.crash: CrashError | None = None
+        self._check_crash()
+        logger.debug(
+            "%s trimmed at %.1f m/s, %.1f m: throttle %.3f, alpha %.2f deg",
+            self.airframe.name,
+            airspeed,
+            alt,
+            self.trim_throttle,
+            math.degrees(self.trim_alpha_rad),
+        )
+
+    # ---- properties by SI name
+
+    def read(self, key: str) -> float:
+        """The SI value of the catalogued property `key` (see PROPERTIES)."""
+        node, k = self._nodes[key]
+        return node.get_double_value() * k
+
+    def write(self, key: str, value: float) -> None:
+        """Set the catalogued property `key` from an SI value."""
+        prop = PROPERTIES[key]
+        if not prop.writable:
+            raise FdmError(f"property {key} ({prop.path}) is read-only here")
+        node, k = self._nodes[key]
+        node.set_double_value(float(value) / k)
+
+    # ---- time
+
+    @property
+    def t_s(self) -> float:
+        """Simulated time since the trimmed start, s (steps times dt, no accumulated error)."""
+        return self._steps * self.dt_s
+
+    @property
+    def steps(self) -> int:
+        """Physics steps run since the start."""
+        return self._steps
+
+    # ---- controls and stepping
+
+    def set_controls(self, aileron: float, elevator: float, rudder: float, throttle: float) -> None:
+        """Set the normalised commands (JSBSim's conventions, see ActuatorCommand), clipped."""
+        self._n_ail.set_double_value(min(1.0, max(-1.0, aileron)))
+        self._n_ele.set_double_value(min(1.0, max(-1.0, elevator)))
+        self._n_rud.set_double_value(min(1.0, max(-1.0, rudder)))
+        self._n_thr.set_double_value(min(1.0, max(0.0, throttle)))
+
+    def apply(self, cmd: ActuatorCommand) -> None:
+        """Set the controls from an ActuatorCommand; non-finite values are refused."""
+        vals = (cmd.aileron, cmd.elevator, cmd.rudder, cmd.throttle)
+        if not all(math.isfinite(v) for v in vals):
+            raise ValueError(f"actuator command must be finite, got {cmd}")
+        self.set_controls(*vals)
+
+    def controls(self) -> ActuatorCommand:
+        """The commands currently set."""
+        return ActuatorCommand(
+            aileron=self._n_ail.get_double_value(),
+            elevator=self._n_ele.get_double_value(),
+            rudder=self._n_rud.get_double_value(),
+            throttle=self._n_thr.get_double_value(),
+        )
+
+    def step(self, cmd: ActuatorCommand | None = None) -> None:
+        """Optionally set the controls, then run one physics step of 1 / physics_hz seconds.
+
+        Raises CrashError on ground contact, a height above ground <= 0 or a non-finite state,
+        and again on every later call.
+        """
+        if self.crashed:
+            raise self.crash
+        if cmd is not None:
+            self.apply(cmd)
+        ok = self._run()
+        self._steps += 1
+        h = self._n_hagl.get_double_value()
+        if not (h > 0.0) or self._n_gear.get_double_value() != 0.0 or not ok:
+            self._check_crash(ran=ok)
+
+    def _check_crash(self, ran: bool = True) -> None:
+        h = self.read("h_agl_m")
+        if not math.isfinite(h):
+            reason = "non-finite state"
+        elif self.read("gear_force_z_n") != 0.0:
+            reason = "ground contact"
+        elif h <= 0.0:
+            reason = "below the terrain"
+        elif not ran:
+            reason = "JSBSim stopped the run"
+        else:
+            return
+        self.crashed = True
+        self.crash = CrashError(self.t_s, reason, h)
+        logger.warning("%s", self.crash)
+        raise self.crash
+
+    # ---- fast reads for a rate loop
+
+    def rates_frd_rps(self) -> tuple[float, float, float]:
+        """Body rates p, q, r (FRD), rad/s."""
+        return (
+            self._n_p.get_double_value(),
+            self._n_q.get_double_value(),
+            self._n_r.get_double_value(),
+        )
+
+    def qbar_pa(self) -> float:
+        """Dynamic pressure, Pa."""
+        return self._n_qbar.get_double_value() * PA_PER_PSF
+
+    # ---- state
+
+    def R_ned_frd(self) -> np.ndarray:
+        """Attitude, from JSBSim's ZYX Euler angles."""
+        return matrix_from_euler(
+            self.read("roll_rad"), self.read("pitch_rad"), self.read("yaw_rad")
+        )
+
+    def state(self) -> VehicleState:
+        """The full state now (geodetic and NED position, NED velocity, attitude, air data).
+
+        Raises CrashError if the state is not finite.
+        """
+        r = self.read
+        lat, lon, alt = r("lat_deg"), r("lon_deg"), r("alt_msl_m")
+        st = VehicleState(
+            t_s=self.t_s,
+            pos_ned_m=ned_from_geodetic(lat, lon, alt, self.origin),
+            vel_ned_mps=(r("vn_mps"), r("ve_mps"), r("vd_mps")),
+            R_ned_frd=matrix_from_euler(r("roll_rad"), r("pitch_rad"), r("yaw_rad")),
+            rate_frd_rps=self.rates_frd_rps(),
+            airspeed_mps=r("airspeed_mps"),
+            lat_deg=lat,
+            lon_deg=lon,
+            alt_msl_m=alt,
+            alpha_rad=r("alpha_rad"),
+            beta_rad=r("beta_rad"),
+            load_factor=r("load_factor"),
+            h_agl_m=r("h_agl_m"),
+            throttle=r("throttle_cmd"),
+        )
+        if not st.is_finite() and not self.crashed:
+            self.crashed = True
+            self.crash = CrashError(self.t_s, "non-finite state", st.h_agl_m)
+            raise self.crash
+        return st
+
+    # ---- atmosphere
+
+    def set_wind_ned_mps(self, wind_ned_mps) -> None:
+        """Steady wind, NED, m/s (the velocity of the air: [5, 0, 0] blows towards the north)."""
+        w = np.asarray(wind_ned_mps, dtype=float)
+        if w.shape != (3,) or not np.all(np.isfinite(w)):
+            raise ValueError(f"wind must be 3 finite NED values in m/s, got {wind_ned_mps!r}")
+        self.write("wind_n_mps", w[0])
+        self.write("wind_e_mps", w[1])
+        self.write("wind_d_mps", w[2])
+
+    def wind_ned_mps(self) -> np.ndarray:
+        """The steady wind set, NED, m/s."""
+        return np.array([self.read("wind_n_mps"), self.read("wind_e_mps"), self.read("wind_d_mps")])
+
+    def set_turbulence(self, level: str) -> None:
+        """Turbulence: 'none', 'light', 'moderate' or 'severe' (JSBSim's milspec Dryden model)."""
+        if level not in TURBULENCE_LEVELS:
+            raise ValueError(
+                f"turbulence level {level!r} unknown; choose from {', '.join(TURBULENCE_LEVELS)}"
+            )
+        severity, w20 = TURBULENCE_LEVELS[level]
+        self.write("turb_type", 3.0 if severity else 0.0)
+        self.write("turb_severity", float(severity))
+        self.write("turb_wind_20ft_mps", w20)
