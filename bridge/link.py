@@ -1,0 +1,433 @@
+"""One MAVLink link per vehicle, seen from the bridge (an onboard controller / ground station).
+
+A `VehicleLink` reads its transport, decodes the vehicle's telemetry into typed values (through
+bridge/codec.py), follows its HEARTBEAT mode, sends attitude targets and commands, and runs the
+engage / release sequence of its dialect:
+
+- PX4 (OFFBOARD): stream setpoints for at least `stream_before_engage_s` (PX4 enters OFFBOARD
+  only after setpoints above 2 Hz for more than 1 s), then COMMAND_LONG DO_SET_MODE OFFBOARD,
+  resent until an ACK arrives; engaged once ACCEPTED and the HEARTBEAT shows OFFBOARD.
+- ArduPilot (GUIDED): DO_SET_MODE GUIDED, then attitude targets (the quaternion's roll and pitch).
+- Release: DO_SET_MODE back to the dialect's hold mode (PX4 AUTO.LOITER, ArduPlane LOITER), resent
+  until the HEARTBEAT confirms it.
+
+Time comes in as `t_s` (any monotonic clock the caller owns); nothing here reads the wall clock.
+Nothing a peer sends can raise out of `poll`: undecodable messages are counted and dropped.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bridge import codec, dialects
+from bridge.dialects import Dialect
+from bridge.mavlink import MavlinkStream, mavlink
+from bridge.transport import Transport
+from controllers.geodesy import GeodeticOrigin
+from controllers.types import AttitudeTarget, FlightMode, VehicleState
+
+log = logging.getLogger(__name__)
+
+BRIDGE_SYSID = 200
+"""The bridge's own system id (an onboard controller; not 245/255, which ground stations use)."""
+BRIDGE_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
+AUTOPILOT_COMPID = 1
+MAV_TYPE_GCS = 6
+MAV_TYPE_ONBOARD_CONTROLLER = 18
+MAV_AUTOPILOT_INVALID = 8
+MAV_STATE_ACTIVE = 4
+MAV_RESULT_ACCEPTED = 0
+MAV_RESULT_NAMES = {
+    0: "ACCEPTED",
+    1: "TEMPORARILY_REJECTED",
+    2: "DENIED",
+    3: "UNSUPPORTED",
+    4: "FAILED",
+    5: "IN_PROGRESS",
+    6: "CANCELLED",
+}
+MAV_CMD_DO_SET_MODE = 176
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
+NON_VEHICLE_TYPES = (MAV_TYPE_GCS, MAV_TYPE_ONBOARD_CONTROLLER, 26, 27)  # + gimbal, ADS-B
+
+
+class EngageState(enum.Enum):
+    """Where a link is in its engage / release sequence."""
+
+    IDLE = "idle"  # watching only
+    STREAMING = "streaming"  # PX4: setpoints flowing before the mode request
+    REQUESTED = "requested"  # DO_SET_MODE sent, waiting for the ACK and the HEARTBEAT
+    ENGAGED = "engaged"
+    RELEASING = "releasing"
+    RELEASED = "released"
+    FAILED = "failed"
+
+
+class LinkError(RuntimeError):
+    """A vehicle that does not answer or refuses what it is asked; names the vehicle and why."""
+
+
+@dataclass(slots=True)
+class LinkCounters:
+    """What crossed one link."""
+
+    messages: int = 0
+    decode_errors: int = 0
+    setpoints_sent: int = 0
+    commands_sent: int = 0
+    heartbeats_sent: int = 0
+    failsafes: int = 0
+    mode_changes: list = field(default_factory=list)  # (t_s, mode name)
+
+
+@dataclass(frozen=True, slots=True)
+class LinkTiming:
+    """Timeouts and periods of the engage / release sequence, seconds."""
+
+    telemetry_timeout_s: float = 0.5  # a state older than this is stale
+    heartbeat_timeout_s: float = 3.0  # MAVSDK and PX4 drop a system after about 3 s
+    stream_before_engage_s: float = 1.2  # PX4: > 1 s of setpoints above 2 Hz before OFFBOARD
+    command_retry_s: float = 0.5
+    engage_timeout_s: float = 5.0
+    release_timeout_s: float = 5.0
+
+
+class VehicleLink:
+    """The bridge's side of one vehicle's MAVLink link.
+
+    `name` is what messages call the vehicle (its connection string). The vehicle's system id is
+    learned from its first autopilot HEARTBEAT unless `expected_sysid` is given; its dialect from
+    that HEARTBEAT's autopilot field unless `dialect` is given.
+    """
+
+    def __init__(
+        self,
+        transport: Transport,
+        name: str,
+        *,
+        stream: MavlinkStream | None = None,
+        expected_sysid: int | None = None,
+        dialect: Dialect | None = None,
+        timing: LinkTiming | None = None,
+    ) -> None:
+        self.transport = transport
+        self.name = name
+        self.stream = stream or MavlinkStream(BRIDGE_SYSID, BRIDGE_COMPID)
+        self.sysid: int | None = expected_sysid
+        self.dialect: Dialect | None = dialect
+        self._forced_dialect = dialect is not None
+        self.timing = timing or LinkTiming()
+        self.counters = LinkCounters()
+
+        self.last_heartbeat_t_s = -math.inf
+        self.custom_mode: int | None = None
+        self.mode: FlightMode | None = None
+        self.mode_name = "unknown"
+        self.armed = False
+        self.attitude: codec.AttitudeReading | None = None
+        self.attitude_t_s = -math.inf
+        self.position: codec.GlobalPosition | None = None
+        self.position_t_s = -math.inf
+        self.air: codec.AirData | None = None
+        self.air_t_s = -math.inf
+        self.home: codec.HomePosition | None = None
+        self.sigma: float | None = None
+        self.sigma_t_s = -math.inf
+        self.acks: dict[int, tuple[int, float]] = {}  # command -> (result, t_s)
+
+        self.engage_state = EngageState.IDLE
+        self.engage_reason = ""
+        self._phase_t_s = 0.0
+        self._last_command_t_s = -math.inf
+        self._want_engaged = False
+        self._target_mode: FlightMode | None = None
+        self._has_quaternion = False
+
+    # --- receiving --------------------------------------------------------------------------
+
+    def poll(self, t_s: float) -> int:
+        """Read and decode whatever has arrived; returns the number of messages taken."""
+        taken = 0
+        for chunk in self.transport.recv():
+            for msg in self.stream.parse(chunk):
+                try:
+                    if self._handle(msg, t_s):
+                        taken += 1
+                except (codec.CodecError, ValueError, TypeError, AttributeError) as exc:
+                    self.counters.decode_errors += 1
+                    log.debug("%s: dropped %s: %s", self.name, msg.get_type(), exc)
+        return taken
+
+    def _handle(self, msg, t_s: float) -> bool:
+        kind = msg.get_type()
+        src_sys, src_comp = msg.get_srcSystem(), msg.get_srcComponent()
+        if kind == "HEARTBEAT":
+            if src_comp != AUTOPILOT_COMPID or int(msg.type) in NON_VEHICLE_TYPES:
+                return False
+            if self.sysid is None:
+                self.sysid = src_sys
+                log.info("%s: vehicle is system %d", self.name, src_sys)
+            if src_sys != self.sysid:
+                return False
+            self._on_heartbeat(msg, t_s)
+            self.counters.messages += 1
+            return True
+        if self.sysid is None or src_sys != self.sysid or src_comp != AUTOPILOT_COMPID:
+            return False
+        self.counters.messages += 1
+        if kind == "ATTITUDE_QUATERNION":
+            self.attitude = codec.attitude_quaternion_from_message(msg)
+            self.attitude_t_s = t_s
+            self._has_quaternion = True
+        elif kind == "ATTITUDE" and not self._has_quaternion:
+            self.attitude = codec.attitude_from_message(msg)
+            self.attitude_t_s = t_s
+        elif kind == "GLOBAL_POSITION_INT":
+            self.position = codec.global_position_from_message(msg)
+            self.position_t_s = t_s
+        elif kind == "VFR_HUD":
+            self.air = codec.vfr_hud_from_message(msg)
+            self.air_t_s = t_s
+        elif kind == "HOME_POSITION":
+            self.home = codec.home_position_from_message(msg)
+        elif kind == "NAMED_VALUE_FLOAT":
+            value = codec.sigma_from_message(msg)
+            if value is not None and math.isfinite(value):
+                self.sigma, self.sigma_t_s = value, t_s
+        elif kind == "COMMAND_ACK":
+            tgt = getattr(msg, "target_system", 0)
+            if tgt in (0, self.stream.sysid):
+                self.acks[int(msg.command)] = (int(msg.result), t_s)
+        return True
+
+    def _on_heartbeat(self, msg, t_s: float) -> None:
+        if not self._forced_dialect:
+            found = dialects.dialect_from_heartbeat(int(msg.autopilot))
+            if found is not None:
+                self.dialect = found
+        self.last_heartbeat_t_s = t_s
+        self.armed = bool(int(msg.base_mode) & dialects.MAV_MODE_FLAG_SAFETY_ARMED)
+        custom = int(msg.custom_mode)
+        if self.dialect is None:
+            self.mode, self.mode_name = None, f"autopilot {int(msg.autopilot)}"
+            return
+        mode = self.dialect.mode_from_custom_mode(custom)
+        name = self.dialect.mode_name(custom)
+        if custom != self.custom_mode:
+            self.counters.mode_changes.append((t_s, name))
+            if self.engage_state is EngageState.ENGAGED and mode is not FlightMode.EXTERNAL:
+                self.counters.failsafes += 1
+                log.warning("%s: left %s for %s", self.name, self.dialect.external_name, name)
+        self.custom_mode, self.mode, self.mode_name = custom, mode, name
+
+    # --- what the bridge knows ---------------------------------------------------------------
+
+    def alive(self, t_s: float) -> bool:
+        """A HEARTBEAT within the heartbeat timeout."""
+        return t_s - self.last_heartbeat_t_s <= self.timing.heartbeat_timeout_s
+
+    def state(self, t_s: float, origin: GeodeticOrigin) -> VehicleState | None:
+        """The vehicle's state in the local NED of `origin`, or None when any part is missing,
+        older than the telemetry timeout, or not finite (stale telemetry never makes a setpoint)."""
+        oldest = min(self.attitude_t_s, self.position_t_s, self.air_t_s)
+        if self.attitude is None or self.position is None or self.air is None:
+            return None
+        if t_s - oldest > self.timing.telemetry_timeout_s:
+            return None
+        try:
+            st = codec.vehicle_state_from_telemetry(
+                t_s, self.attitude, self.position, self.air, origin
+            )
+        except (ValueError, codec.CodecError):
+            return None
+        return st if st.is_finite() else None
+
+    def fresh_sigma(self, t_s: float) -> float | None:
+        """The last field reading if it is within the telemetry timeout."""
+        if self.sigma is None or t_s - self.sigma_t_s > self.timing.telemetry_timeout_s:
+            return None
+        return self.sigma
+
+    # --- sending ----------------------------------------------------------------------------
+
+    def _send(self, name: str, fields: dict) -> None:
+        self.transport.send(self.stream.encode(name, fields))
+
+    def send_heartbeat(self, t_s: float) -> None:
+        """The bridge's own HEARTBEAT, as an onboard controller."""
+        self._send(
+            "HEARTBEAT",
+            dict(
+                type=MAV_TYPE_ONBOARD_CONTROLLER,
+                autopilot=MAV_AUTOPILOT_INVALID,
+                base_mode=0,
+                custom_mode=0,
+                system_status=MAV_STATE_ACTIVE,
+                mavlink_version=dialects.MAVLINK_VERSION,
+            ),
+        )
+        self.counters.heartbeats_sent += 1
+
+    def send_setpoint(self, target: AttitudeTarget, t_s: float) -> bool:
+        """One SET_ATTITUDE_TARGET to the vehicle; False (nothing sent) before its sysid is known
+        or for a non-finite target."""
+        if self.sysid is None:
+            return False
+        try:
+            fields = codec.attitude_target_fields(
+                target, self.sysid, AUTOPILOT_COMPID, codec.time_boot_ms(t_s)
+            )
+        except codec.CodecError:
+            return False
+        self._send("SET_ATTITUDE_TARGET", fields)
+        self.counters.setpoints_sent += 1
+        return True
+
+    def send_command(self, command: int, params: tuple[float, ...]) -> bool:
+        """COMMAND_LONG to the vehicle's autopilot; params padded to seven."""
+        if self.sysid is None:
+            return False
+        p = [float(v) for v in params] + [0.0] * (7 - len(params))
+        self._send(
+            "COMMAND_LONG",
+            dict(
+                target_system=self.sysid,
+                target_component=AUTOPILOT_COMPID,
+                command=int(command),
+                confirmation=0,
+                param1=p[0], param2=p[1], param3=p[2], param4=p[3],
+                param5=p[4], param6=p[5], param7=p[6],
+            ),
+        )  # fmt: skip
+        self.counters.commands_sent += 1
+        return True
+
+    def set_message_interval(self, message_name: str, rate_hz: float) -> bool:
+        """MAV_CMD_SET_MESSAGE_INTERVAL for one telemetry message (rate_hz <= 0: the default)."""
+        msg_id = getattr(mavlink, f"MAVLINK_MSG_ID_{message_name}")
+        interval_us = 0.0 if rate_hz <= 0 else 1e6 / rate_hz
+        return self.send_command(MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, interval_us))
+
+    # --- engage / release ---------------------------------------------------------------------
+
+    @property
+    def wants_setpoints(self) -> bool:
+        """True while setpoints should stream (before and during engagement)."""
+        return self.engage_state in (
+            EngageState.STREAMING,
+            EngageState.REQUESTED,
+            EngageState.ENGAGED,
+        )
+
+    @property
+    def engaged(self) -> bool:
+        return self.engage_state is EngageState.ENGAGED
+
+    def engage(self, t_s: float) -> None:
+        """Start the dialect's engage sequence (idempotent); advance it with `update`."""
+        self._want_engaged = True
+        if self.engage_state in (EngageState.STREAMING, EngageState.REQUESTED, EngageState.ENGAGED):
+            return
+        self._enter(EngageState.STREAMING, t_s)
+
+    def release(self, t_s: float) -> None:
+        """Start handing the vehicle back to its hold mode; advance it with `update`."""
+        self._want_engaged = False
+        if self.engage_state in (EngageState.IDLE, EngageState.RELEASED):
+            return
+        self._enter(EngageState.RELEASING, t_s)
+        self._last_command_t_s = -math.inf
+
+    def _enter(self, state: EngageState, t_s: float, reason: str = "") -> None:
+        if state is not self.engage_state:
+            log.info("%s: %s -> %s %s", self.name, self.engage_state.value, state.value, reason)
+        self.engage_state, self._phase_t_s = state, t_s
+        if reason:
+            self.engage_reason = reason
+
+    def _request_mode(self, mode: FlightMode, t_s: float) -> None:
+        if t_s - self._last_command_t_s < self.timing.command_retry_s or self.dialect is None:
+            return
+        if self._target_mode is not mode:
+            self.acks.pop(MAV_CMD_DO_SET_MODE, None)
+        self._target_mode = mode
+        self.send_command(MAV_CMD_DO_SET_MODE, self.dialect.do_set_mode_params(mode, self.armed))
+        self._last_command_t_s = t_s
+
+    def _refused(self) -> str | None:
+        ack = self.acks.get(MAV_CMD_DO_SET_MODE)
+        if ack is None or ack[0] in (MAV_RESULT_ACCEPTED, 5):  # 5: IN_PROGRESS
+            return None
+        if ack[0] == 1:  # TEMPORARILY_REJECTED: retry until the timeout
+            return None
+        return MAV_RESULT_NAMES.get(ack[0], str(ack[0]))
+
+    def update(self, t_s: float) -> None:
+        """Advance the engage / release sequence; re-engage a vehicle that fell into failsafe."""
+        s, tm = self.engage_state, self.timing
+        since = t_s - self._phase_t_s
+        if s is EngageState.STREAMING:
+            if self.dialect is None or self.sysid is None:
+                if since > tm.engage_timeout_s:
+                    self._enter(EngageState.FAILED, t_s, "no HEARTBEAT from an autopilot")
+                return
+            need = tm.stream_before_engage_s if self.dialect is dialects.PX4 else 0.0
+            if since >= need:
+                self._enter(EngageState.REQUESTED, t_s)
+                self._last_command_t_s = -math.inf
+                self.acks.pop(MAV_CMD_DO_SET_MODE, None)
+                self._request_mode(FlightMode.EXTERNAL, t_s)
+        elif s is EngageState.REQUESTED:
+            refused = self._refused()
+            if refused is not None:
+                self._enter(
+                    EngageState.FAILED, t_s,
+                    f"{self.dialect.external_name} refused ({refused})",
+                )  # fmt: skip
+                return
+            if self.mode is FlightMode.EXTERNAL:
+                self._enter(EngageState.ENGAGED, t_s)
+                return
+            if since > tm.engage_timeout_s:
+                ack = self.acks.get(MAV_CMD_DO_SET_MODE)
+                why = "no COMMAND_ACK" if ack is None else f"HEARTBEAT still shows {self.mode_name}"
+                self._enter(
+                    EngageState.FAILED, t_s, f"{self.dialect.external_name} not entered: {why}"
+                )
+                return
+            self._request_mode(FlightMode.EXTERNAL, t_s)
+        elif s is EngageState.ENGAGED:
+            if self.mode is not FlightMode.EXTERNAL and self._want_engaged:
+                # the vehicle fell back (setpoint loss failsafe, pilot): ask again
+                self._enter(EngageState.STREAMING, t_s, f"vehicle in {self.mode_name}")
+        elif s is EngageState.RELEASING:
+            if self.mode is FlightMode.HOLD:
+                self._enter(EngageState.RELEASED, t_s)
+                return
+            if since > tm.release_timeout_s:
+                self._enter(
+                    EngageState.FAILED, t_s,
+                    f"release to {self.dialect.hold_name if self.dialect else 'hold'} "
+                    f"not confirmed (HEARTBEAT shows {self.mode_name})",
+                )  # fmt: skip
+                return
+            self._request_mode(FlightMode.HOLD, t_s)
+
+    def describe(self) -> str:
+        """One line for humans: who, which autopilot, which mode, where in the sequence."""
+        who = f"system {self.sysid}" if self.sysid is not None else "no heartbeat yet"
+        ap = self.dialect.personality.value if self.dialect else "?"
+        return f"{self.name} ({who}, {ap}, {self.mode_name}, {self.engage_state.value})"
+
+
+def setpoint_for(dialect: Dialect, rate_frd_rps: np.ndarray, quat_wxyz: np.ndarray, thrust: float):
+    """The dialect's form of one command: PX4 takes body rates + thrust (attitude ignored);
+    ArduPlane GUIDED takes the attitude quaternion (roll, pitch) + thrust (rates ignored)."""
+    if dialect is dialects.ARDUPILOT:
+        return AttitudeTarget(quat_wxyz=quat_wxyz, thrust=thrust)
+    return AttitudeTarget(rate_frd_rps=rate_frd_rps, thrust=thrust)
