@@ -1,0 +1,645 @@
+"""The fixed-wing adaptation (DESIGN.md section 6): the paper's omega on the path frame -> rates.
+
+A fixed-wing aircraft moves along its velocity and turns its velocity only by banking its lift.
+So the paper's attitude R is the *path frame* R_ned_path = [x_P y_P z_P]:
+
+    x_P = v_ned / |v_ned|,  z_P = body z made orthogonal to x_P,  y_P = z_P x x_P.
+
+The lift acts along -z_P ("up" in FRD), whatever alpha and beta are. The conversion, per aircraft:
+
+1. omega = (omega_x, omega_y, omega_z) from the paper's law with R = R_ned_path (path axes). The
+   commanded turn of the path is Omega_perp = R_ned_path [0, omega_y, omega_z] and the acceleration
+   it needs is a_cmd = V Omega_perp x x_P = V (omega_z y_P - omega_y z_P).
+2. Flight-path angle: the part of a_cmd along e_g (the upward normal of the path in its vertical
+   plane, so gamma_dot = a_g / V) is bounded to [V k_gamma (-gamma_max - gamma),
+   V k_gamma (gamma_max - gamma)]: an aircraft beyond the limit is pushed back at rate k_gamma.
+3. Lift L = a_cmd - g (its part orthogonal to x_P), in the wings-level path frame W = [x_P e_h
+   -e_g] (e_h the horizontal right-hand normal): L_h = a_h, L_g = a_g + g cos(gamma). The commanded
+   bank is phi_c = atan2(L_h, |L_g|), the bank about x_P from W to the desired lift direction
+   (a downward lift request is flown as a push-over at low load factor, never inverted);
+   |phi_c| <= phi_max; the load factor n = max(L_g, 0) / (g cos phi_c), which keeps the vertical
+   part of the lift when the bank is limited, then n in [n_min, n_max].
+4. The roll channel replaces the paper's omega_x: roll_rate = k_bank wrap(phi_c - phi) about x_P,
+   plus the roll of W itself (-chi_dot sin(gamma)), so that a steady climbing turn holds its bank.
+5. Body rates: rate_frd = R_ned_frd^T (Omega_turn + roll_rate x_P), each axis limited.
+
+Which path turn Omega_turn the rates carry (`turn`):
+- "coordinated" (default): the turn that the *current* bank makes when the lift keeps the
+  commanded vertical part, a = n_now g (-z_P) + g_perp with n_now g cos(phi) = L_g (limited to
+  [n_min, n_max]). The yaw rate is then always the coordinated one, and the heading follows the
+  bank as it rolls in; in steady flight (phi = phi_c) it equals "commanded".
+- "commanded": DESIGN.md section 6 step 4 literally, Omega_turn = x_P x a_cmd / V with a_cmd after
+  the limits. While the bank is still rolling in this asks the rate loop for a flat (skidding) yaw.
+
+The ArduPilot form of the same computation is the attitude W Ry(gamma_c - gamma) Rx(phi_c)
+(R_ned_path^T R_ned_frd): the commanded bank, the flight path gamma_c = gamma + a_g / (V k_gamma)
+(within +-gamma_max) and the aircraft's present alpha and beta.
+
+Every function takes any leading batch shape (..., 3) / (..., 3, 3) and has no loop over aircraft.
+Rows with non-finite input, a non-rotation attitude or an absurd speed are flagged `valid = False`
+and get zero rates; no output is ever NaN.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from controllers import so3
+from controllers.types import G_MPS2
+
+MIN_SPEED_MPS = 1.0
+"""Below this speed the velocity has no usable direction: the path frame is the body frame."""
+
+MAX_SPEED_MPS = 1.0e4
+"""A speed above this is not an aircraft's: the row is invalid."""
+
+PARALLEL_TOL = 1e-6
+"""|z_B - (z_B . x_P) x_P| below this (body z along the velocity): z_P comes from body y instead."""
+
+VERTICAL_TOL = 1e-6
+"""cos(gamma) below this (vertical velocity): the wings-level lateral axis is a reference's."""
+
+ROTATION_TOL = 1e-6
+"""R_ned_frd must be a rotation to within this (R^T R = I, det R = 1)."""
+
+OMEGA_SANE_RPS = 1.0e3
+"""|omega| above this is scaled down to it (direction kept): every limit saturates long before."""
+
+COS_BANK_MIN = float(np.cos(np.radians(85.0)))
+"""In "coordinated" turns a bank beyond 85 deg (cos below this) holds n_min: no vertical lift."""
+
+COS_GAMMA_FF_MIN = float(np.cos(np.radians(80.0)))
+"""The bank-frame roll feed-forward -chi_dot sin(gamma) is dropped when cos(gamma) is below this."""
+
+PATH_OK = 0
+"""Path frame from velocity and body z."""
+PATH_LOW_SPEED = 1
+"""|v| < MIN_SPEED_MPS: the path frame is the body frame."""
+PATH_BODY_Z_ALONG_VELOCITY = 2
+"""Body z (anti)parallel to the velocity: y_P is body y made orthogonal to x_P, z_P = x_P x y_P."""
+
+TURN_MODES = ("coordinated", "commanded")
+"""The values of `rate_setpoint(..., turn=...)`."""
+
+
+@dataclass(frozen=True, slots=True)
+class FixedWingLimits:
+    """Limits and the two tracking gains of the conversion. Angles in rad, rates in rad/s.
+
+    Defaults are for JSBSim's c172x at 30 m/s near 3000 ft (measured with JSBSim's own trim):
+    - gamma_max 5 deg: at 30 m/s the c172x holds a 6 deg climb at full throttle (trim fails at
+      6.5 deg) and glides at about -3.5 deg near idle, so +-5 deg is what constant airspeed can
+      follow; steeper paths trade airspeed.
+    - phi_max 40 deg: turn rate g tan(phi_max) / V = 0.27 rad/s at 30 m/s (radius 110 m), load
+      factor 1.31 in the level turn.
+    - n in [0.5, 1.8]: the c172x trims down to about 21-22 m/s, so at 30 m/s it stalls near
+      (30/21)^2 = 2.0 g; 1.8 keeps a margin and covers the 1.31 g bank-limit turn plus a pull-up.
+    - body rates (0.8, 0.5, 0.5) rad/s (roll, pitch, yaw): a light aircraft's roll rate at low
+      speed, and pitch and yaw rates well above what the turns need (0.27 rad/s).
+    - k_gamma 1/s: the flight-path push-back (time constant 1 s).
+    - k_bank 2/s: the bank tracking (time constant 0.5 s, as PX4's FW_R_TC 0.4 s order).
+    """
+
+    gamma_max_rad: float = float(np.radians(5.0))
+    phi_max_rad: float = float(np.radians(40.0))
+    n_min: float = 0.5
+    n_max: float = 1.8
+    max_rate_frd_rps: tuple[float, float, float] = (0.8, 0.5, 0.5)
+    k_gamma_per_s: float = 1.0
+    k_bank_per_s: float = 2.0
+
+    def __post_init__(self) -> None:
+        def positive(name: str, value: float) -> None:
+            if not (np.isfinite(value) and value > 0.0):
+                raise ValueError(f"FixedWingLimits.{name} must be finite and > 0, got {value}")
+
+        rates = tuple(float(v) for v in np.asarray(self.max_rate_frd_rps, dtype=float).ravel())
+        if len(rates) != 3:
+            raise ValueError(f"FixedWingLimits.max_rate_frd_rps needs 3 values, got {rates}")
+        for i, r in enumerate(rates):
+            positive(f"max_rate_frd_rps[{i}]", r)
+        object.__setattr__(self, "max_rate_frd_rps", rates)
+        positive("k_gamma_per_s", self.k_gamma_per_s)
+        positive("k_bank_per_s", self.k_bank_per_s)
+        if not (np.isfinite(self.gamma_max_rad) and 0.0 < self.gamma_max_rad < np.pi / 2):
+            raise ValueError(
+                f"FixedWingLimits.gamma_max_rad must be in (0, pi/2), got {self.gamma_max_rad}"
+            )
+        if not (np.isfinite(self.phi_max_rad) and 0.0 < self.phi_max_rad < np.pi / 2):
+            raise ValueError(
+                f"FixedWingLimits.phi_max_rad must be in (0, pi/2), got {self.phi_max_rad}"
+            )
+        if not (np.isfinite(self.n_min) and np.isfinite(self.n_max)):
+            raise ValueError(f"load factor limits must be finite, got {self.n_min}, {self.n_max}")
+        if not 0.0 <= self.n_min < 1.0:
+            raise ValueError(f"FixedWingLimits.n_min must be in [0, 1), got {self.n_min}")
+        if not self.n_max * np.cos(self.phi_max_rad) > 1.0:
+            raise ValueError(
+                f"n_max = {self.n_max} cannot hold a level turn at phi_max = "
+                f"{np.degrees(self.phi_max_rad):.1f} deg (needs n_max > 1 / cos(phi_max) = "
+                f"{1.0 / np.cos(self.phi_max_rad):.3f})"
+            )
+
+    def turn_rate_max_rps(self, speed_mps: float) -> float:
+        """Level turn rate at the bank limit, g tan(phi_max) / V: the airframe's omega_m_max."""
+        if not (np.isfinite(speed_mps) and speed_mps > 0.0):
+            raise ValueError(f"speed must be finite and > 0, got {speed_mps}")
+        return float(G_MPS2 * np.tan(self.phi_max_rad) / speed_mps)
+
+
+def _as_vectors(name: str, a: np.ndarray) -> np.ndarray:
+    a = np.asarray(a, dtype=float)
+    if a.shape[-1:] != (3,):
+        raise ValueError(f"{name} must have shape (..., 3), got {a.shape}")
+    return a
+
+
+def _as_matrices(name: str, a: np.ndarray, lead: tuple[int, ...]) -> np.ndarray:
+    a = np.asarray(a, dtype=float)
+    if a.shape != lead + (3, 3):
+        raise ValueError(f"{name} must have shape {lead + (3, 3)}, got {a.shape}")
+    return a
+
+
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.sum(a * b, axis=-1)
+
+
+def _norm(a: np.ndarray) -> np.ndarray:
+    """Euclidean norm over the last axis without overflow for huge finite entries."""
+    s = np.max(np.abs(a), axis=-1)
+    s_safe = np.where(s > 0.0, s, 1.0)
+    return s * np.linalg.norm(a / s_safe[..., None], axis=-1)
+
+
+def _unit(a: np.ndarray, n: np.ndarray) -> np.ndarray:
+    return a / np.where(n > 0.0, n, 1.0)[..., None]
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    """Angle wrapped to (-pi, pi]."""
+    return np.pi - np.mod(np.pi - a, 2.0 * np.pi)
+
+
+def _frame(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
+    return np.stack([x, y, z], axis=-1)
+
+
+def _rot_x(a: np.ndarray) -> np.ndarray:
+    c, s, o, i = np.cos(a), np.sin(a), np.zeros_like(a), np.ones_like(a)
+    return np.stack(
+        [np.stack([i, o, o], -1), np.stack([o, c, -s], -1), np.stack([o, s, c], -1)], -2
+    )
+
+
+def _rot_y(a: np.ndarray) -> np.ndarray:
+    c, s, o, i = np.cos(a), np.sin(a), np.zeros_like(a), np.ones_like(a)
+    return np.stack(
+        [np.stack([c, o, s], -1), np.stack([o, i, o], -1), np.stack([-s, o, c], -1)], -2
+    )
+
+
+def _path_frame_core(v: np.ndarray, speed: np.ndarray, R: np.ndarray):
+    """(R_ned_path, fallback code) for (M, 3) velocities of the given speeds and (M, 3, 3) R."""
+    low = speed < MIN_SPEED_MPS
+    x = np.where(low[:, None], R[:, :, 0], _unit(v, speed))
+    zb = R[:, :, 2]
+    zp = zb - _dot(zb, x)[:, None] * x
+    nz = np.linalg.norm(zp, axis=-1)
+    along = (nz < PARALLEL_TOL) & ~low
+    yb = R[:, :, 1]
+    yf = yb - _dot(yb, x)[:, None] * x
+    yf = _unit(yf, np.linalg.norm(yf, axis=-1))
+    z = np.where(along[:, None], np.cross(x, yf), _unit(zp, nz))
+    y = np.cross(z, x)
+    code = np.where(low, PATH_LOW_SPEED, np.where(along, PATH_BODY_Z_ALONG_VELOCITY, PATH_OK))
+    return np.where(low[:, None, None], R, _frame(x, y, z)), code.astype(np.int8)
+
+
+def path_frame(vel_ned_mps: np.ndarray, R_ned_frd: np.ndarray) -> np.ndarray:
+    """R_ned_path = [x_P y_P z_P] (DESIGN.md 6.1). (..., 3), (..., 3, 3) -> (..., 3, 3).
+
+    x_P = v / |v|, z_P = body z made orthogonal to x_P, y_P = z_P x x_P. Named fallbacks
+    (see `path_frame_fallback`): PATH_LOW_SPEED (|v| < MIN_SPEED_MPS: the body frame) and
+    PATH_BODY_Z_ALONG_VELOCITY (y_P = body y made orthogonal to x_P, z_P = x_P x y_P).
+    """
+    return path_frame_fallback(vel_ned_mps, R_ned_frd)[0]
+
+
+def path_frame_fallback(
+    vel_ned_mps: np.ndarray, R_ned_frd: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(R_ned_path (..., 3, 3), fallback code (...) int8: PATH_OK, PATH_LOW_SPEED, ...)."""
+    v = _as_vectors("vel_ned_mps", vel_ned_mps)
+    lead = v.shape[:-1]
+    R = _as_matrices("R_ned_frd", R_ned_frd, lead)
+    vf, Rf = v.reshape(-1, 3), R.reshape(-1, 3, 3)
+    Rp, code = _path_frame_core(vf, _norm(vf), Rf)
+    return Rp.reshape(lead + (3, 3)), code.reshape(lead)
+
+
+def _wings_level_core(x: np.ndarray, R_ref: np.ndarray) -> np.ndarray:
+    """W = [x e_h x_cross_e_h] with e_h = e_D x x / |.| (horizontal, to the right of x).
+
+    x unit (M, 3). When x is vertical (cos(gamma) < VERTICAL_TOL) e_h is R_ref's y made orthogonal
+    to x, or R_ref's z when that y is itself along x.
+    """
+    e_h = np.stack([-x[:, 1], x[:, 0], np.zeros_like(x[:, 0])], axis=-1)  # e_D x x
+    nh = np.linalg.norm(e_h, axis=-1)
+    vertical = nh < VERTICAL_TOL
+    if np.any(vertical):
+        yr, zr = R_ref[:, :, 1], R_ref[:, :, 2]
+        yo = yr - _dot(yr, x)[:, None] * x
+        zo = zr - _dot(zr, x)[:, None] * x
+        ny, nz = np.linalg.norm(yo, axis=-1), np.linalg.norm(zo, axis=-1)
+        ref = np.where((ny >= nz)[:, None], _unit(yo, ny), _unit(zo, nz))
+        e_h = np.where(vertical[:, None], ref, _unit(e_h, nh))
+    else:
+        e_h = _unit(e_h, nh)
+    return _frame(x, e_h, np.cross(x, e_h))
+
+
+def wings_level_frame(x_ned: np.ndarray, R_ref: np.ndarray) -> np.ndarray:
+    """The wings-level frame along the direction x: [x, e_h, x x e_h], e_h horizontal to the right.
+
+    (..., 3), (..., 3, 3) -> (..., 3, 3). x need not be unit (a zero x raises ValueError). It is
+    the frame of heading chi and flight-path angle gamma with zero bank, i.e.
+    matrix_from_euler(0, gamma, chi). For a vertical x the lateral axis is taken from R_ref (its y
+    axis, or its z axis when that y is along x), so the frame is defined everywhere.
+    """
+    x = _as_vectors("x_ned", x_ned)
+    lead = x.shape[:-1]
+    R_ref = _as_matrices("R_ref", R_ref, lead)
+    xf = x.reshape(-1, 3)
+    n = _norm(xf)
+    if not np.all(np.isfinite(n) & (n > 0.0)):
+        raise ValueError("wings_level_frame: x_ned must be finite and non-zero")
+    return _wings_level_core(_unit(xf, n), R_ref.reshape(-1, 3, 3)).reshape(lead + (3, 3))
+
+
+def path_bank(R_ned_path: np.ndarray) -> np.ndarray:
+    """Bank about x_P of a path frame from its wings-level frame, (-pi, pi]. (..., 3, 3) -> (...).
+
+    Positive is right wing down (lift tilted to the right), as the Euler roll of R_ned_path.
+    """
+    R = _as_matrices("R_ned_path", R_ned_path, np.shape(R_ned_path)[:-2])
+    Rf = R.reshape(-1, 3, 3)
+    W = _wings_level_core(Rf[:, :, 0], Rf)
+    y = Rf[:, :, 1]
+    return np.arctan2(_dot(y, W[:, :, 2]), _dot(y, W[:, :, 1])).reshape(R.shape[:-2])
+
+
+def desired_path_attitude(
+    m_d_ned: np.ndarray, R_ned_path: np.ndarray, roll: str = "aircraft"
+) -> np.ndarray:
+    """The fixed-wing R_d with x = m_d. (..., 3), (..., 3, 3) -> (..., 3, 3).
+
+    roll = "aircraft" (default): R_d = W(m_d) Rx(phi), wings-level along m_d then banked by the
+    aircraft's own path bank phi. The paper's free roll of R_d is spent on the bank (DESIGN.md
+    section 6), so the bank is never an attitude error: log(R_d^T R_path) = Rx(-phi) log(W(m_d)^T
+    W(x_P)) and the commanded path turn R_path omega is the same whatever the aircraft's bank.
+    roll = "level": R_d = W(m_d), wings level. A banked aircraft then carries a roll error phi in
+    R_e, and the logarithm mixes it into the turn axes (about phi / 2 of rotation, by BCH), so part
+    of a heading error becomes a pitch command.
+    For a vertical m_d the lateral axis comes from the aircraft's path frame.
+    """
+    m = _as_vectors("m_d_ned", m_d_ned)
+    lead = m.shape[:-1]
+    Rp = _as_matrices("R_ned_path", R_ned_path, lead)
+    Wd = wings_level_frame(m, Rp)
+    if roll == "level":
+        return Wd
+    if roll != "aircraft":
+        raise ValueError(f"roll must be 'aircraft' or 'level', got {roll!r}")
+    return Wd @ _rot_x(path_bank(Rp))
+
+
+def path_rotation_error(R_ned_path: np.ndarray, R_d: np.ndarray) -> np.ndarray:
+    """R_e = R_d^T R_ned_path, the paper's attitude error with the path frame as R. (..., 3, 3)."""
+    R = np.asarray(R_ned_path, dtype=float)
+    R_d = _as_matrices("R_d", R_d, R.shape[:-2])
+    return np.swapaxes(R_d, -1, -2) @ R
+
+
+@dataclass(frozen=True, slots=True)
+class FixedWingCommand:
+    """One conversion's result; every array has the batch shape (...) of the inputs.
+
+    - valid: the row's input was usable (finite, R a rotation, speed sane); otherwise its rates are
+      zero, its bank and load factor 0 and 1, and its quaternion the identity.
+    - rate_frd_rps (..., 3): the body-rate setpoint (PX4), after the body-rate limits.
+    - quat_wxyz (..., 4), roll_cmd_rad, pitch_cmd_rad: the attitude target (ArduPilot), Euler ZYX.
+    - bank_rad / bank_cmd_rad: present and commanded bank of the path frame about x_P.
+    - load_factor: commanded n after the limits; load_factor_now: the n behind the rates.
+    - a_cmd_ned_mps2 (..., 3): the commanded path acceleration after the limits (orthogonal to
+      x_P); a_turn_ned_mps2: the acceleration whose turn the rates carry (see `turn`).
+    - turn_rate_ned_rps (..., 3): Omega_turn; roll_rate_rps: the roll rate about x_P.
+    - gamma_rad / gamma_cmd_rad: present and commanded flight-path angle.
+    - gamma_limited, bank_limited, load_limited, rate_limited: which limits acted on this row.
+    - path_fallback: PATH_OK, PATH_LOW_SPEED or PATH_BODY_Z_ALONG_VELOCITY.
+    """
+
+    valid: np.ndarray
+    rate_frd_rps: np.ndarray
+    quat_wxyz: np.ndarray
+    roll_cmd_rad: np.ndarray
+    pitch_cmd_rad: np.ndarray
+    bank_rad: np.ndarray
+    bank_cmd_rad: np.ndarray
+    load_factor: np.ndarray
+    load_factor_now: np.ndarray
+    a_cmd_ned_mps2: np.ndarray
+    a_turn_ned_mps2: np.ndarray
+    turn_rate_ned_rps: np.ndarray
+    roll_rate_rps: np.ndarray
+    gamma_rad: np.ndarray
+    gamma_cmd_rad: np.ndarray
+    speed_mps: np.ndarray
+    R_ned_path: np.ndarray
+    gamma_limited: np.ndarray
+    bank_limited: np.ndarray
+    load_limited: np.ndarray
+    rate_limited: np.ndarray
+    path_fallback: np.ndarray
+
+    def __post_init__(self) -> None:
+        lead = np.shape(self.valid)
+        tails = {
+            "rate_frd_rps": (3,),
+            "quat_wxyz": (4,),
+            "a_cmd_ned_mps2": (3,),
+            "a_turn_ned_mps2": (3,),
+            "turn_rate_ned_rps": (3,),
+            "R_ned_path": (3, 3),
+        }
+        for name in self.__slots__:
+            value = np.asarray(getattr(self, name))
+            want = lead + tails.get(name, ())
+            if value.shape != want:
+                raise ValueError(
+                    f"FixedWingCommand.{name} must have shape {want}, got {value.shape}"
+                )
+            value.setflags(write=False)
+            object.__setattr__(self, name, value)
+
+    @property
+    def any_limited(self) -> np.ndarray:
+        """True where any limit acted."""
+        return self.gamma_limited | self.bank_limited | self.load_limited | self.rate_limited
+
+
+def rate_setpoint(
+    omega_path_rps: np.ndarray,
+    vel_ned_mps: np.ndarray,
+    R_ned_frd: np.ndarray,
+    limits: FixedWingLimits | None = None,
+    *,
+    turn: str = "coordinated",
+) -> FixedWingCommand:
+    """The conversion of DESIGN.md section 6, vectorised. (..., 3), (..., 3), (..., 3, 3).
+
+    omega_path_rps is the paper's omega (eq: omega_control_know) computed with R = R_ned_path, in
+    path axes; its x part is not used (the roll channel replaces it). See the module docstring.
+    """
+    if turn not in TURN_MODES:
+        raise ValueError(f"turn must be one of {TURN_MODES}, got {turn!r}")
+    lim = FixedWingLimits() if limits is None else limits
+    w = _as_vectors("omega_path_rps", omega_path_rps)
+    lead = w.shape[:-1]
+    v = _as_vectors("vel_ned_mps", vel_ned_mps)
+    if v.shape != w.shape:
+        raise ValueError(f"vel_ned_mps must have shape {w.shape}, got {v.shape}")
+    R = _as_matrices("R_ned_frd", R_ned_frd, lead)
+    w, v, R = w.reshape(-1, 3), v.reshape(-1, 3), R.reshape(-1, 3, 3)
+    g = G_MPS2
+
+    # Validity and sanitising: invalid rows compute on benign values and are zeroed at the end.
+    with np.errstate(all="ignore"):
+        finite = (
+            np.all(np.isfinite(w), axis=-1)
+            & np.all(np.isfinite(v), axis=-1)
+            & np.all(np.isfinite(R), axis=(-2, -1))
+        )
+        Rs = np.where(finite[:, None, None], R, np.eye(3))
+        orth = np.max(np.abs(np.swapaxes(Rs, -1, -2) @ Rs - np.eye(3)), axis=(-2, -1))
+        is_rot = (orth <= ROTATION_TOL) & (np.abs(np.linalg.det(Rs) - 1.0) <= ROTATION_TOL)
+        speed = np.where(finite, _norm(np.where(finite[:, None], v, 0.0)), 0.0)
+    valid = finite & is_rot & (speed <= MAX_SPEED_MPS)
+    w = np.where(valid[:, None], w, 0.0)
+    v = np.where(valid[:, None], v, 0.0)
+    R = np.where(valid[:, None, None], R, np.eye(3))
+    speed = np.where(valid, speed, 0.0)
+    wn = _norm(w)
+    w = w * np.minimum(1.0, OMEGA_SANE_RPS / np.where(wn > 0.0, wn, 1.0))[:, None]
+
+    # 1. Path frame and its wings-level frame W = [x_P e_h -e_g].
+    Rp, fallback = _path_frame_core(v, speed, R)
+    xP, yP, zP = Rp[:, :, 0], Rp[:, :, 1], Rp[:, :, 2]
+    W = _wings_level_core(xP, Rp)
+    e_h, e_g = W[:, :, 1], -W[:, :, 2]
+    gamma = np.arctan2(-xP[:, 2], np.hypot(xP[:, 0], xP[:, 1]))
+    cos_g = np.cos(gamma)
+    bank = np.arctan2(-_dot(yP, e_g), _dot(yP, e_h))
+    low = fallback == PATH_LOW_SPEED
+    V = np.where(low, 0.0, speed)
+
+    # 2. Commanded path acceleration a_cmd = V Omega_perp x x_P, in W components.
+    a = V[:, None] * (w[:, 2:3] * yP - w[:, 1:2] * zP)
+    a_h, a_g = _dot(a, e_h), _dot(a, e_g)
+
+    # 5a. Flight-path angle, with push-back.
+    k_g, g_max = lim.k_gamma_per_s, lim.gamma_max_rad
+    a_g_lo, a_g_hi = V * k_g * (-g_max - gamma), V * k_g * (g_max - gamma)
+    gamma_limited = (a_g < a_g_lo) | (a_g > a_g_hi)
+    a_g = np.clip(a_g, a_g_lo, a_g_hi)
+
+    # 3. Lift, 5b bank, 5c load factor.
+    L_h, L_g = a_h, a_g + g * cos_g
+    phi_raw = np.arctan2(L_h, np.abs(L_g))
+    bank_limited = np.abs(phi_raw) > lim.phi_max_rad
+    phi_c = np.clip(phi_raw, -lim.phi_max_rad, lim.phi_max_rad)
+    n_raw = np.maximum(L_g, 0.0) / (g * np.cos(phi_c))
+    load_limited = (n_raw < lim.n_min) | (n_raw > lim.n_max)
+    n_c = np.clip(n_raw, lim.n_min, lim.n_max)
+    L_h, L_g = n_c * g * np.sin(phi_c), n_c * g * np.cos(phi_c)
+    a_h, a_g = L_h, L_g - g * cos_g
+    a_cmd = a_h[:, None] * e_h + a_g[:, None] * e_g
+
+    # The path turn the rates carry.
+    if turn == "commanded":
+        n_now = n_c
+        a_turn = a_cmd
+    else:
+        cb = np.cos(bank)
+        n_now = np.where(
+            cb > COS_BANK_MIN,
+            np.clip(L_g / (g * np.maximum(cb, COS_BANK_MIN)), lim.n_min, lim.n_max),
+            lim.n_min,
+        )
+        g_ned = np.array([0.0, 0.0, g])
+        g_perp = g_ned - (g * xP[:, 2])[:, None] * xP
+        a_turn = -(n_now * g)[:, None] * zP + g_perp
+    V_div = np.where(low, 1.0, V)
+    turn_rate = np.where(low[:, None], 0.0, np.cross(xP, a_turn) / V_div[:, None])
+
+    # 4. Roll about x_P: bank tracking plus the roll of W (-chi_dot sin(gamma)).
+    chi_dot = _dot(a_turn, e_h) / (V_div * np.maximum(cos_g, COS_GAMMA_FF_MIN))
+    roll_ff = np.where(low | (cos_g < COS_GAMMA_FF_MIN), 0.0, -chi_dot * np.sin(gamma))
+    roll_rate = roll_ff + lim.k_bank_per_s * _wrap(phi_c - bank)
+    Omega = turn_rate + roll_rate[:, None] * xP
+
+    # 5d. Body rates.
+    rate_raw = np.einsum("nji,nj->ni", R, Omega)
+    r_max = np.asarray(lim.max_rate_frd_rps)
+    rate_limited = np.any(np.abs(rate_raw) > r_max, axis=-1)
+    rate = np.clip(rate_raw, -r_max, r_max)
+
+    # The ArduPilot form: the commanded bank and flight path, the present alpha and beta.
+    gamma_c = np.where(low, gamma, np.clip(gamma + a_g / (V_div * k_g), -g_max, g_max))
+    R_cmd = W @ _rot_y(gamma_c - gamma) @ _rot_x(phi_c) @ (np.swapaxes(Rp, -1, -2) @ R)
+    euler = so3.euler_from_matrix(R_cmd)
+    quat = so3.quat_wxyz_from_matrix(R_cmd)
+
+    def out(x: np.ndarray, fill: float, tail: tuple[int, ...] = ()) -> np.ndarray:
+        m = valid.reshape(valid.shape + (1,) * len(tail))
+        return np.where(m, x, fill).reshape(lead + tail)
+
+    quat = np.where(valid[:, None], quat, np.array([1.0, 0.0, 0.0, 0.0]))
+    return FixedWingCommand(
+        valid=valid.reshape(lead),
+        rate_frd_rps=out(rate, 0.0, (3,)),
+        quat_wxyz=quat.reshape(lead + (4,)),
+        roll_cmd_rad=out(euler[:, 0], 0.0),
+        pitch_cmd_rad=out(euler[:, 1], 0.0),
+        bank_rad=out(bank, 0.0),
+        bank_cmd_rad=out(phi_c, 0.0),
+        load_factor=out(n_c, 1.0),
+        load_factor_now=out(n_now, 1.0),
+        a_cmd_ned_mps2=out(a_cmd, 0.0, (3,)),
+        a_turn_ned_mps2=out(a_turn, 0.0, (3,)),
+        turn_rate_ned_rps=out(turn_rate, 0.0, (3,)),
+        roll_rate_rps=out(roll_rate, 0.0),
+        gamma_rad=out(gamma, 0.0),
+        gamma_cmd_rad=out(gamma_c, 0.0),
+        speed_mps=out(speed, 0.0),
+        R_ned_path=np.where(valid[:, None, None], Rp, np.eye(3)).reshape(lead + (3, 3)),
+        gamma_limited=out(gamma_limited, False),
+        bank_limited=out(bank_limited, False),
+        load_limited=out(load_limited, False),
+        rate_limited=out(rate_limited, False),
+        path_fallback=out(fallback, PATH_OK).astype(np.int8),
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class AirspeedHoldGains:
+    """Gains of the airspeed hold; thrust is raw throttle (PX4 rate offboard bypasses TECS).
+
+    thrust = trim_thrust + k_climb sin(gamma) + kp e + ki integral(e), e = V_cmd - V, in
+    [thrust_min, thrust_max]. Defaults from JSBSim's c172x trim at 30 m/s, 3000 ft: throttle 0.588
+    level, 0.724 / 0.833 / 0.959 at gamma 2 / 4 / 6 deg, i.e. about 3.6 per unit sin(gamma).
+    """
+
+    kp_per_mps: float = 0.15
+    ki_per_mps_s: float = 0.04
+    k_climb: float = 3.6
+    trim_thrust: float = 0.588
+    thrust_min: float = 0.0
+    thrust_max: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("kp_per_mps", "ki_per_mps_s", "k_climb"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0.0):
+                raise ValueError(f"AirspeedHoldGains.{name} must be finite and >= 0, got {value}")
+        if not (0.0 <= self.thrust_min < self.thrust_max <= 1.0):
+            raise ValueError(
+                f"thrust limits must satisfy 0 <= min < max <= 1, got "
+                f"{self.thrust_min}, {self.thrust_max}"
+            )
+        if not (self.thrust_min <= self.trim_thrust <= self.thrust_max):
+            raise ValueError(
+                f"trim_thrust {self.trim_thrust} outside [{self.thrust_min}, {self.thrust_max}]"
+            )
+
+
+class AirspeedHold:
+    """PI airspeed hold with a climb feed-forward, vectorised over n aircraft (DESIGN.md 6.6).
+
+    State: one integrator per aircraft (throttle units). Anti-windup: the integrator does not grow
+    while the output is saturated in the error's direction, and it is clamped to the thrust span.
+    A row whose airspeed or gamma is not finite (or that is not `active`) keeps its integrator and
+    gets trim plus whatever feed-forward is finite.
+    """
+
+    def __init__(self, n: int, gains: AirspeedHoldGains | None = None) -> None:
+        if int(n) != n or n < 1:
+            raise ValueError(f"AirspeedHold needs n >= 1 aircraft, got {n}")
+        self.gains = AirspeedHoldGains() if gains is None else gains
+        self._n = int(n)
+        self._i = np.zeros(self._n)
+
+    @property
+    def n(self) -> int:
+        return self._n
+
+    @property
+    def integrator(self) -> np.ndarray:
+        """A copy of the integrator, throttle units, (n,)."""
+        return self._i.copy()
+
+    def reset(self, mask: np.ndarray | None = None) -> None:
+        """Zero the integrator of every aircraft, or of those where mask is True."""
+        if mask is None:
+            self._i[:] = 0.0
+        else:
+            self._i[np.broadcast_to(np.asarray(mask, dtype=bool), (self._n,))] = 0.0
+
+    def update(
+        self,
+        dt_s: float,
+        airspeed_mps: np.ndarray,
+        airspeed_cmd_mps: np.ndarray | float,
+        gamma_rad: np.ndarray,
+        active: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Advance the integrator by dt_s and return thrust (n,) in [thrust_min, thrust_max]."""
+        if not (np.isfinite(dt_s) and dt_s >= 0.0):
+            raise ValueError(f"dt_s must be finite and >= 0, got {dt_s}")
+        gn = self.gains
+        shape = (self._n,)
+
+        def arr(name: str, x) -> np.ndarray:
+            a = np.asarray(x, dtype=float)
+            try:
+                return np.broadcast_to(a, shape)
+            except ValueError:
+                raise ValueError(f"{name} must broadcast to {shape}, got {a.shape}") from None
+
+        V = arr("airspeed_mps", airspeed_mps)
+        V_cmd = arr("airspeed_cmd_mps", airspeed_cmd_mps)
+        gam = arr("gamma_rad", gamma_rad)
+        act = (
+            np.ones(shape, bool)
+            if active is None
+            else np.broadcast_to(np.asarray(active, bool), shape)
+        )
+        e = V_cmd - V
+        ok = np.isfinite(e) & act
+        e = np.where(ok, e, 0.0)
+        ff = np.where(
+            np.isfinite(gam), gn.k_climb * np.sin(np.where(np.isfinite(gam), gam, 0.0)), 0.0
+        )
+        base = gn.trim_thrust + ff
+        u_now = base + gn.kp_per_mps * e + self._i
+        sat_hi = (u_now >= gn.thrust_max) & (e > 0.0)
+        sat_lo = (u_now <= gn.thrust_min) & (e < 0.0)
+        grow = ok & ~sat_hi & ~sat_lo
+        span = gn.thrust_max - gn.thrust_min
+        self._i = np.clip(
+            np.where(grow, self._i + gn.ki_per_mps_s * e * dt_s, self._i), -span, span
+        )
+        u = base + gn.kp_per_mps * e + self._i
+        return np.clip(u, gn.thrust_min, gn.thrust_max)
