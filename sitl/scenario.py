@@ -1,0 +1,242 @@
+"""The swarm scenario: every value of a run, from defaults, a TOML file, and the command line.
+
+`SwarmScenario()` is the embedded default that `python -m sitl.swarm --n 10` flies: N aircraft of
+the default airframe at 30 m/s on a common heading, spread non-degenerately in 3D (order of 100 m
+apart horizontally, tens of metres vertically, drawn from `seed`), and a Gaussian field whose source
+lies a few kilometres away and higher up, so both the horizontal and the vertical seeking matter.
+
+A TOML file holds the same keys at its top level (see `SwarmScenario` for names and units); unknown
+keys, wrong types and impossible values are refused with a `ScenarioError` naming the key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from controllers.fields import GaussianField
+from controllers.geodesy import GeodeticOrigin
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+MIN_AIRCRAFT = 4
+"""Fewer than four aircraft cannot span 3D (lambda_min(P) = 0)."""
+
+
+class ScenarioError(ValueError):
+    """A scenario value that is unknown, of the wrong type or impossible; names the key."""
+
+
+@dataclass(frozen=True)
+class SwarmScenario:
+    """One swarm run. Positions are local NED about `origin` (down negative above it)."""
+
+    n: int = 10
+    seed: int = 1
+    t_end_s: float = 360.0
+    model: str = "jsbsim"  # jsbsim | unicycle
+    airframe: str = "c172x"
+    autopilot: str = "px4"  # px4 | ardupilot
+    airspeed_mps: float = 30.0
+    origin: tuple[float, float, float] = (47.397742, 8.545594, 488.0)  # lat deg, lon deg, alt m
+    alt_m: float = 300.0  # mean start height above the origin
+    heading_deg: float = 0.0  # common start heading
+    spread_horizontal_m: float = 150.0  # start positions: uniform in +-spread north and east
+    spread_vertical_m: float = 30.0  # and +-spread in height
+    min_separation_m: float = 40.0  # no two aircraft start closer than this
+    source_ned_m: tuple[float, float, float] = (2500.0, 1500.0, -450.0)
+    field_scale_m: tuple[float, float, float] = (1200.0, 1200.0, 600.0)
+    field: str = "measured"  # measured (NAMED_VALUE_FLOAT from each vehicle) | virtual
+    mu_star_rad: float = 0.4
+    physics_hz: int = 120
+    control_hz: int = 60
+    setpoint_hz: int = 24
+    speedup: float = 1.0  # real time only: wall-clock pace multiplier
+    realtime: bool = False
+    base_port: int = 14540
+
+    def __post_init__(self) -> None:
+        _validate(self)
+
+    # --- derived ------------------------------------------------------------------------------
+
+    @property
+    def geodetic_origin(self) -> GeodeticOrigin:
+        return GeodeticOrigin(*self.origin)
+
+    @property
+    def source(self) -> np.ndarray:
+        return np.asarray(self.source_ned_m, dtype=float)
+
+    def gaussian_field(self) -> GaussianField:
+        return GaussianField(tuple(self.source_ned_m), tuple(self.field_scale_m), 1.0)
+
+    def start_positions_ned_m(self) -> np.ndarray:
+        """(n, 3) start positions, reproducible from `seed`, at least min_separation_m apart."""
+        rng = np.random.default_rng(self.seed)
+        pos: list[np.ndarray] = []
+        tries = 0
+        while len(pos) < self.n:
+            tries += 1
+            if tries > 100_000:
+                raise ScenarioError(
+                    f"spread_horizontal_m = {self.spread_horizontal_m} is too small for "
+                    f"{self.n} aircraft at least {self.min_separation_m} m apart"
+                )
+            h = self.spread_horizontal_m
+            p = np.array(
+                [
+                    rng.uniform(-h, h),
+                    rng.uniform(-h, h),
+                    -self.alt_m + rng.uniform(-self.spread_vertical_m, self.spread_vertical_m),
+                ]
+            )
+            if all(np.linalg.norm(p - q) >= self.min_separation_m for q in pos):
+                pos.append(p)
+        return np.array(pos)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+_CHOICES = {
+    "model": ("jsbsim", "unicycle"),
+    "autopilot": ("px4", "ardupilot"),
+    "field": ("measured", "virtual"),
+}
+_VECTORS = {"origin": 3, "source_ned_m": 3, "field_scale_m": 3}
+
+
+def _validate(s: SwarmScenario) -> None:
+    def bad(key: str, why: str) -> ScenarioError:
+        return ScenarioError(f"scenario key {key!r}: {why}")
+
+    for f in dataclasses.fields(s):
+        v = getattr(s, f.name)
+        if f.name in _VECTORS:
+            if not (isinstance(v, (tuple, list)) and len(v) == _VECTORS[f.name]):
+                raise bad(f.name, f"needs {_VECTORS[f.name]} numbers, got {v!r}")
+            if not all(isinstance(x, (int, float)) and math.isfinite(x) for x in v):
+                raise bad(f.name, f"needs finite numbers, got {v!r}")
+        elif f.type in ("int",):
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise bad(f.name, f"must be an integer, got {v!r}")
+        elif f.type in ("float",):
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise bad(f.name, f"must be a finite number, got {v!r}")
+        elif f.type in ("bool",):
+            if not isinstance(v, bool):
+                raise bad(f.name, f"must be true or false, got {v!r}")
+        elif f.type in ("str",):
+            if not isinstance(v, str):
+                raise bad(f.name, f"must be a string, got {v!r}")
+    for key, choices in _CHOICES.items():
+        if getattr(s, key) not in choices:
+            raise bad(key, f"must be one of {', '.join(choices)}, got {getattr(s, key)!r}")
+    if s.n < MIN_AIRCRAFT:
+        raise bad("n", f"must be at least {MIN_AIRCRAFT} (fewer cannot span 3D), got {s.n}")
+    if s.n > 500:
+        raise bad("n", f"at most 500 aircraft, got {s.n}")
+    if s.t_end_s <= 0:
+        raise bad("t_end_s", f"must be > 0, got {s.t_end_s}")
+    if s.airspeed_mps <= 0:
+        raise bad("airspeed_mps", f"must be > 0, got {s.airspeed_mps}")
+    if s.alt_m <= 50:
+        raise bad("alt_m", f"must be more than 50 m above the origin, got {s.alt_m}")
+    if s.spread_vertical_m >= s.alt_m - 50:
+        raise bad("spread_vertical_m", "would start aircraft within 50 m of the origin's height")
+    if -s.source_ned_m[2] + s.origin[2] <= 0:
+        raise bad(
+            "source_ned_m",
+            f"puts the source at {s.origin[2] - s.source_ned_m[2]:.0f} m above sea level, "
+            "inside the ground (down is negative above the origin)",
+        )
+    if s.source_ned_m[2] > 0:
+        raise bad("source_ned_m", "puts the source below the origin, inside the ground")
+    if any(v <= 0 for v in s.field_scale_m):
+        raise bad("field_scale_m", f"scales must be > 0, got {s.field_scale_m}")
+    if s.spread_horizontal_m <= 0 or s.spread_vertical_m <= 0:
+        raise bad("spread_horizontal_m", "spreads must be > 0 (a flat swarm cannot span 3D)")
+    if not 0 < s.mu_star_rad < math.pi:
+        raise bad("mu_star_rad", f"must be in (0, pi), got {s.mu_star_rad}")
+    if s.physics_hz <= 0 or s.control_hz <= 0 or s.setpoint_hz <= 0:
+        raise bad("physics_hz", "rates must be > 0")
+    if s.physics_hz % s.control_hz:
+        raise bad(
+            "control_hz",
+            f"{s.control_hz} Hz does not divide the physics rate {s.physics_hz} Hz",
+        )
+    if s.physics_hz % s.setpoint_hz:
+        raise bad(
+            "setpoint_hz",
+            f"{s.setpoint_hz} Hz does not divide the physics rate {s.physics_hz} Hz",
+        )
+    if s.setpoint_hz < 20:
+        raise bad("setpoint_hz", f"must be at least 20 Hz, got {s.setpoint_hz}")
+    if s.speedup <= 0:
+        raise bad("speedup", f"must be > 0, got {s.speedup}")
+    if not 1024 <= s.base_port <= 65535 - s.n:
+        raise bad("base_port", f"must leave room for {s.n} ports below 65536, got {s.base_port}")
+    try:
+        GeodeticOrigin(*s.origin)
+    except ValueError as exc:
+        raise bad("origin", str(exc)) from None
+
+
+def field_names() -> list[str]:
+    return [f.name for f in dataclasses.fields(SwarmScenario)]
+
+
+def _coerce(key: str, value):
+    """TOML gives ints for whole numbers and lists for vectors: bring them to the field types."""
+    ftype = {f.name: f.type for f in dataclasses.fields(SwarmScenario)}[key]
+    if key in _VECTORS:
+        if not isinstance(value, (list, tuple)):
+            raise ScenarioError(f"scenario key {key!r}: needs a list of numbers, got {value!r}")
+        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+            raise ScenarioError(f"scenario key {key!r}: needs numbers, got {value!r}")
+        return tuple(float(v) for v in value)
+    if ftype == "float" and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    return value
+
+
+def scenario_from_mapping(values: dict, base: SwarmScenario | None = None) -> SwarmScenario:
+    """A scenario from `base` (default: the embedded one) with `values` replacing its keys."""
+    known = set(field_names())
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ScenarioError(
+            f"unknown scenario key(s) {', '.join(map(repr, unknown))}; known keys: "
+            f"{', '.join(sorted(known))}"
+        )
+    changes = {k: _coerce(k, v) for k, v in values.items()}
+    return dataclasses.replace(base or SwarmScenario(), **changes)
+
+
+def load_scenario(path: str | Path, base: SwarmScenario | None = None) -> SwarmScenario:
+    """A scenario from a TOML file; ScenarioError naming the file and the key otherwise."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ScenarioError(f"cannot read scenario file {str(p)!r}: {exc.strerror}") from None
+    try:
+        values = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"scenario file {str(p)!r} is not valid TOML: {exc}") from None
+    for k, v in values.items():
+        if isinstance(v, dict):
+            raise ScenarioError(f"scenario file {str(p)!r}: key {k!r} is a table; keys are flat")
+    try:
+        return scenario_from_mapping(values, base)
+    except ScenarioError as exc:
+        raise ScenarioError(f"scenario file {str(p)!r}: {exc}") from None
