@@ -20,6 +20,7 @@ from __future__ import annotations
 import enum
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -114,8 +115,10 @@ class VehicleLink:
         expected_sysid: int | None = None,
         dialect: Dialect | None = None,
         timing: LinkTiming | None = None,
+        on_message: Callable[[float, bytes], None] | None = None,
     ) -> None:
         self.transport = transport
+        self.on_message = on_message  # (t_s, raw bytes) of every valid message, e.g. a tlog
         self.name = name
         self.stream = stream or MavlinkStream(BRIDGE_SYSID, BRIDGE_COMPID)
         self.sysid: int | None = expected_sysid
@@ -155,6 +158,8 @@ class VehicleLink:
         taken = 0
         for chunk in self.transport.recv():
             for msg in self.stream.parse(chunk):
+                if self.on_message is not None:
+                    self.on_message(t_s, bytes(msg.get_msgbuf()))
                 try:
                     if self._handle(msg, t_s):
                         taken += 1
