@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -197,16 +198,19 @@ class AxisGains:
     """Rate-loop PI with feed-forward for one axis, at the reference dynamic pressure.
 
     Command u = s (kff sp + kp e) + I with I integrating s ki e and |I| <= i_max, where s is the
-    dynamic-pressure gain scale. Units: normalised surface command per rad/s (ki per rad).
+    dynamic-pressure gain scale, sp the setpoint after a first-order prefilter of time constant
+    tau (s; 0 = none) and e = sp - measured. Units: normalised surface command per rad/s (ki per
+    rad).
     """
 
     kp: float
     ki: float
     kff: float = 0.0
     i_max: float = 0.5
+    tau: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ("kp", "ki", "kff", "i_max"):
+        for name in ("kp", "ki", "kff", "i_max", "tau"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise AirframeDataError(f"rate gain {name} must be finite and >= 0, got {v}")
@@ -239,6 +243,7 @@ class Airframe:
     cruise_airspeed_mps: float
     min_trim_airspeed_mps: float
     max_trim_airspeed_mps: float
+    min_cruise_airspeed_mps: float
     max_rate_frd_rps: tuple[float, float, float]
     bank_limit_rad: float
     pitch_min_rad: float
@@ -261,7 +266,20 @@ class Airframe:
                 f"airframe {self.name!r}: trim airspeed range "
                 f"[{self.min_trim_airspeed_mps}, {self.max_trim_airspeed_mps}] m/s is empty"
             )
-        if not self.min_trim_airspeed_mps <= self.cruise_airspeed_mps <= self.max_trim_airspeed_mps:
+        if (
+            not self.min_trim_airspeed_mps
+            <= self.min_cruise_airspeed_mps
+            <= self.max_trim_airspeed_mps
+        ):
+            raise AirframeDataError(
+                f"airframe {self.name!r}: minimum cruise airspeed {self.min_cruise_airspeed_mps} "
+                f"m/s outside its trim range"
+            )
+        if (
+            not self.min_cruise_airspeed_mps
+            <= self.cruise_airspeed_mps
+            <= self.max_trim_airspeed_mps
+        ):
             raise AirframeDataError(
                 f"airframe {self.name!r}: cruise airspeed {self.cruise_airspeed_mps} m/s outside "
                 f"its trim range [{self.min_trim_airspeed_mps}, {self.max_trim_airspeed_mps}]"
@@ -320,9 +338,9 @@ def load_airframe(name: str = "c172x", path: Path | str = AIRFRAMES_TOML) -> Air
 
         def axis(key: str) -> AxisGains:
             v = [float(x) for x in rl[key]]
-            if len(v) != 4:
+            if len(v) != 5:
                 raise AirframeDataError(
-                    f"airframe {name!r}: rate_loop.{key} needs [kp, ki, kff, i_max], got {v}"
+                    f"airframe {name!r}: rate_loop.{key} needs [kp, ki, kff, i_max, tau], got {v}"
                 )
             return AxisGains(*v)
 
@@ -342,6 +360,7 @@ def load_airframe(name: str = "c172x", path: Path | str = AIRFRAMES_TOML) -> Air
             cruise_airspeed_mps=float(t["cruise_airspeed_mps"]),
             min_trim_airspeed_mps=float(t["min_trim_airspeed_mps"]),
             max_trim_airspeed_mps=float(t["max_trim_airspeed_mps"]),
+            min_cruise_airspeed_mps=float(t["min_cruise_airspeed_mps"]),
             max_rate_frd_rps=tuple(rad(float(x)) for x in t["max_rate_frd_dps"]),
             bank_limit_rad=rad(float(t["bank_limit_deg"])),
             pitch_min_rad=rad(pitch_lo),
@@ -470,6 +489,12 @@ class Aircraft:
         fdm.set_debug_level(0)
         if not fdm.load_model(self.airframe.jsbsim_model):
             raise TrimError(airspeed, alt, f"JSBSim cannot load {self.airframe.jsbsim_model!r}")
+        # A model's own <output> (c172x has one) would write a CSV file into the working
+        # directory: point every output at the null device and disable them.
+        i = 0
+        while fdm.set_output_filename(i, os.devnull):
+            i += 1
+        fdm.disable_output()
         fdm.set_dt(self.dt_s)
         self._fdm = fdm
         pm = fdm.get_property_manager()
@@ -523,6 +548,8 @@ class Aircraft:
         self._n_rud = self._nodes["rudder_cmd"][0]
         self._n_thr = self._nodes["throttle_cmd"][0]
         self._steps = 0
+        self._state: VehicleState | None = None
+        self._state_step = -1
         self.crashed = False
         self.crash: CrashError | None = None
         self._check_crash()
@@ -566,6 +593,7 @@ class Aircraft:
 
     def set_controls(self, aileron: float, elevator: float, rudder: float, throttle: float) -> None:
         """Set the normalised commands (JSBSim's conventions, see ActuatorCommand), clipped."""
+        self._state = None
         self._n_ail.set_double_value(min(1.0, max(-1.0, aileron)))
         self._n_ele.set_double_value(min(1.0, max(-1.0, elevator)))
         self._n_rud.set_double_value(min(1.0, max(-1.0, rudder)))
@@ -645,17 +673,30 @@ class Aircraft:
     def state(self) -> VehicleState:
         """The full state now (geodetic and NED position, NED velocity, attitude, air data).
 
+        Built on demand (about 50 us, most of it the geodetic -> NED conversion and the Euler ->
+        matrix map) and cached until the next step, so several readers per step pay once.
         Raises CrashError if the state is not finite.
         """
+        if self._state_step == self._steps and self._state is not None:
+            return self._state
         r = self.read
         lat, lon, alt = r("lat_deg"), r("lon_deg"), r("alt_msl_m")
+        vel = (r("vn_mps"), r("ve_mps"), r("vd_mps"))
+        euler = (r("roll_rad"), r("pitch_rad"), r("yaw_rad"))
+        rates = self.rates_frd_rps()
+        airspeed = r("airspeed_mps")
+        if not math.isfinite(lat + lon + alt + sum(vel) + sum(euler) + sum(rates) + airspeed):
+            if not self.crashed:
+                self.crashed = True
+                self.crash = CrashError(self.t_s, "non-finite state", r("h_agl_m"))
+            raise self.crash
         st = VehicleState(
             t_s=self.t_s,
             pos_ned_m=ned_from_geodetic(lat, lon, alt, self.origin),
-            vel_ned_mps=(r("vn_mps"), r("ve_mps"), r("vd_mps")),
-            R_ned_frd=matrix_from_euler(r("roll_rad"), r("pitch_rad"), r("yaw_rad")),
-            rate_frd_rps=self.rates_frd_rps(),
-            airspeed_mps=r("airspeed_mps"),
+            vel_ned_mps=vel,
+            R_ned_frd=matrix_from_euler(*euler),
+            rate_frd_rps=rates,
+            airspeed_mps=airspeed,
             lat_deg=lat,
             lon_deg=lon,
             alt_msl_m=alt,
@@ -665,10 +706,7 @@ class Aircraft:
             h_agl_m=r("h_agl_m"),
             throttle=r("throttle_cmd"),
         )
-        if not st.is_finite() and not self.crashed:
-            self.crashed = True
-            self.crash = CrashError(self.t_s, "non-finite state", st.h_agl_m)
-            raise self.crash
+        self._state, self._state_step = st, self._steps
         return st
 
     # ---- atmosphere

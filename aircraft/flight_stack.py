@@ -1,0 +1,610 @@
+"""The stand-in autopilot: a small fixed-wing flight stack flying an `Aircraft`, on simulated time.
+
+It implements `controllers.types.Autopilot`, the face the vehicle-side MAVLink endpoint drives, and
+imitates a PX4 fixed-wing (OFFBOARD) or, with `Personality.ARDUPILOT`, ArduPlane (GUIDED):
+
+- Rate loop (every control step): per axis PI plus feed-forward from FRD body-rate setpoints to
+  aileron, elevator and rudder, gains scheduled on dynamic pressure (scale qbar_ref / qbar, as PX4
+  scales its rate gains with airspeed squared), integrator clamp and conditional integration
+  (anti-windup), surface limits. Signs (c172x): +aileron -> +p, +elevator -> -q, +rudder -> -r.
+- EXTERNAL (PX4 OFFBOARD / ArduPlane GUIDED): PX4 takes body rates (clamped to the airframe's
+  limits) and thrust as raw throttle in [0, 1]; a PX4 setpoint with the rates ignored but an
+  attitude given is flown as an attitude setpoint. ArduPlane takes the quaternion's roll and
+  pitch (the attitude loop makes the body rates, with a coordinated-turn yaw rate) plus thrust,
+  and ignores the body rates. Without thrust, the airspeed loop holds the cruise airspeed. Every
+  accepted setpoint is proof of life; `loss_timeout_s` (COM_OF_LOSS_T / GUID_TIMEOUT) after the
+  last one it falls back to HOLD and counts a failsafe (checked every control step, so it fires
+  between loss_timeout_s and loss_timeout_s + 1 / control_hz after the last setpoint).
+- HOLD (PX4 AUTO.LOITER / ArduPlane LOITER, the start mode): a clockwise level orbit, entered
+  tangentially (centre one loiter radius to the right of the course at entry), at the altitude of
+  entry and the cruise airspeed, with its own course-to-bank, altitude-to-pitch and
+  airspeed-to-throttle loops feeding the same attitude and rate loops.
+- Entering EXTERNAL: PX4 refuses OFFBOARD unless a setpoint was accepted within the last
+  loss_timeout_s (PX4 wants a setpoint stream before it switches; this is the simple version of
+  that check). In HOLD, PX4 accepts and stores setpoints (the stream that makes OFFBOARD possible)
+  but does not fly them; ArduPlane rejects setpoints outside GUIDED. Entering GUIDED is always
+  allowed; until the first setpoint arrives it keeps orbiting, and the loss timer runs from entry.
+
+`cruise_airspeed_mps` defaults to the airspeed the aircraft was trimmed at (raised to the
+airframe's minimum cruise airspeed, which keeps elevator authority for a level turn), so an
+aircraft started at 25 m/s holds 25 m/s. Time is the aircraft's simulated time (`t_s`); nothing
+reads the wall clock. A crash (aircraft.fdm.CrashError) propagates out of `step()` and
+`run_until()`.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from controllers.so3 import euler_from_matrix, matrix_from_quat_wxyz
+from controllers.types import (
+    G_MPS2,
+    AttitudeTarget,
+    AutopilotStatus,
+    FlightMode,
+    ParamSpec,
+    Personality,
+    VehicleState,
+)
+
+from .fdm import Aircraft
+
+logger = logging.getLogger(__name__)
+
+_TWO_PI = 2.0 * math.pi
+
+
+class ControlRateError(ValueError):
+    """A control rate that is not positive or does not divide the physics rate."""
+
+    def __init__(self, control_hz: float, physics_hz: float, reason: str) -> None:
+        self.control_hz, self.physics_hz = control_hz, physics_hz
+        super().__init__(
+            f"control rate {control_hz:g} Hz with physics rate {physics_hz:g} Hz: {reason}"
+        )
+
+
+def control_decimation(physics_hz: float, control_hz: float) -> int:
+    """Physics steps per control step; ControlRateError unless control_hz divides physics_hz."""
+    if not (math.isfinite(physics_hz) and physics_hz > 0.0):
+        raise ControlRateError(control_hz, physics_hz, "the physics rate must be positive")
+    if not (math.isfinite(control_hz) and control_hz > 0.0):
+        raise ControlRateError(control_hz, physics_hz, "the control rate must be positive")
+    if control_hz > physics_hz:
+        raise ControlRateError(control_hz, physics_hz, "the control rate exceeds the physics rate")
+    ratio = physics_hz / control_hz
+    n = round(ratio)
+    if abs(ratio - n) > 1e-9 * ratio:
+        raise ControlRateError(
+            control_hz, physics_hz, f"it does not divide the physics rate (ratio {ratio:g})"
+        )
+    return n
+
+
+@dataclass(frozen=True, slots=True)
+class _Param:
+    key: str
+    px4: str
+    ardupilot: str
+    minimum: float
+    maximum: float
+    description: str
+
+
+_AXES = ("roll", "pitch", "yaw")
+_GAIN_FIELDS = ("kp", "ki", "kff", "i_max", "tau")
+_PX4_AXIS = {"roll": "FW_RR", "pitch": "FW_PR", "yaw": "FW_YR"}
+_APM_AXIS = {"roll": "RLL_RATE", "pitch": "PTCH_RATE", "yaw": "YAW_RATE"}
+_SUFFIX = {"kp": "P", "ki": "I", "kff": "FF", "i_max": "IMAX", "tau": "TAU"}
+_GAIN_MAX = {"kp": 500.0, "ki": 500.0, "kff": 500.0, "i_max": 1.0, "tau": 2.0}
+
+
+def _param_table(min_airspeed_mps: float, max_airspeed_mps: float) -> list[_Param]:
+    table = [
+        _Param(
+            "loss_timeout_s",
+            "COM_OF_LOSS_T",
+            "GUID_TIMEOUT",
+            0.1,
+            60.0,
+            "Setpoint loss timeout, s: after it without a setpoint, fall back to HOLD",
+        ),
+        _Param(
+            "cruise_airspeed_mps",
+            "FW_AIRSPD_TRIM",
+            "AIRSPEED_CRUISE",
+            min_airspeed_mps,
+            max_airspeed_mps,
+            "Cruise (true) airspeed held in HOLD and when no thrust is commanded, m/s",
+        ),
+        _Param(
+            "loiter_radius_m",
+            "NAV_LOITER_RAD",
+            "WP_LOITER_RAD",
+            25.0,
+            10000.0,
+            "HOLD orbit radius, m",
+        ),
+    ]
+    for axis in _AXES:
+        for f in _GAIN_FIELDS:
+            what = {
+                "kp": "proportional gain",
+                "ki": "integral gain",
+                "kff": "feed-forward gain",
+                "i_max": "integrator limit",
+                "tau": "setpoint prefilter time constant (s)",
+            }[f]
+            table.append(
+                _Param(
+                    f"{axis}.{f}",
+                    f"{_PX4_AXIS[axis]}_{_SUFFIX[f]}",
+                    f"{_APM_AXIS[axis]}_{_SUFFIX[f]}",
+                    0.0,
+                    _GAIN_MAX[f],
+                    f"{axis.capitalize()} rate {what} at the reference dynamic pressure "
+                    "(normalised surface per rad/s)",
+                )
+            )
+    return table
+
+
+def _wrap_pi(a: float) -> float:
+    return (a + math.pi) % _TWO_PI - math.pi
+
+
+def _clip(x: float, lo: float, hi: float) -> float:
+    return lo if x < lo else hi if x > hi else x
+
+
+class FlightStack:
+    """The stand-in autopilot flying one `Aircraft` (see the module docstring).
+
+    Args:
+        aircraft: the trimmed aircraft to fly; its physics rate is the stack's physics rate.
+        personality: PX4 (default) or ARDUPILOT, or their values 'px4' / 'ardupilot'.
+        physics_hz: if given, must equal the aircraft's physics rate.
+        control_hz: rate of the control loops; must divide the physics rate (ControlRateError).
+        loss_timeout_s: setpoint loss timeout (COM_OF_LOSS_T / GUID_TIMEOUT), s.
+        cruise_airspeed_mps: airspeed of HOLD; the aircraft's trim airspeed by default.
+        loiter_radius_m: HOLD's orbit radius; the airframe's by default.
+    """
+
+    def __init__(
+        self,
+        aircraft: Aircraft,
+        personality: Personality | str = Personality.PX4,
+        physics_hz: float | None = None,
+        control_hz: float = 60.0,
+        loss_timeout_s: float = 1.0,
+        cruise_airspeed_mps: float | None = None,
+        loiter_radius_m: float | None = None,
+    ) -> None:
+        if physics_hz is not None and abs(physics_hz - aircraft.physics_hz) > 1e-9:
+            raise ControlRateError(
+                control_hz,
+                physics_hz,
+                f"the aircraft steps at {aircraft.physics_hz:g} Hz, not {physics_hz:g} Hz",
+            )
+        try:
+            self.personality = Personality(personality)
+        except ValueError:
+            raise ValueError(
+                f"personality {personality!r} unknown; choose from "
+                f"{', '.join(p.value for p in Personality)}"
+            ) from None
+        self._decimation = control_decimation(aircraft.physics_hz, control_hz)
+        self.aircraft = aircraft
+        self.airframe = af = aircraft.airframe
+        self.physics_hz = aircraft.physics_hz
+        self.control_hz = aircraft.physics_hz / self._decimation
+        self._dt_c = 1.0 / self.control_hz
+
+        self._values: dict[str, float] = {
+            "loss_timeout_s": float(loss_timeout_s),
+            "cruise_airspeed_mps": float(
+                _clip(
+                    aircraft.trim_airspeed_mps,
+                    af.min_cruise_airspeed_mps,
+                    af.max_trim_airspeed_mps,
+                )
+                if cruise_airspeed_mps is None
+                else cruise_airspeed_mps
+            ),
+            "loiter_radius_m": float(
+                af.hold.loiter_radius_m if loiter_radius_m is None else loiter_radius_m
+            ),
+        }
+        for axis, g in zip(_AXES, (af.roll_gains, af.pitch_gains, af.yaw_gains), strict=True):
+            for f in _GAIN_FIELDS:
+                self._values[f"{axis}.{f}"] = float(getattr(g, f))
+        self._table = _param_table(af.min_cruise_airspeed_mps, af.max_trim_airspeed_mps)
+        self._by_key = {p.key: p for p in self._table}
+        for p in self._table:
+            v = self._values[p.key]
+            if not (math.isfinite(v) and p.minimum <= v <= p.maximum):
+                raise ValueError(
+                    f"{p.key} ({p.px4}) = {v:g} outside [{p.minimum:g}, {p.maximum:g}]"
+                )
+        self._load_gains()
+
+        self._max_rate = tuple(af.max_rate_frd_rps)
+        # Surface limits apply to trim + command (JSBSim sums them): command ranges per axis, in
+        # each axis's positive sense (+p, +q, +r), from the trims the aircraft was started with.
+        trims = (aircraft.read("roll_trim"), aircraft.read("pitch_trim"), aircraft.read("yaw_trim"))
+        self._u_lo, self._u_hi = [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]
+        for i, (lim, trim, sign) in enumerate(
+            zip(af.surface_limits, trims, (1.0, -1.0, -1.0), strict=True)
+        ):
+            lo, hi = -lim - trim, lim - trim  # JSBSim command range
+            self._u_lo[i], self._u_hi[i] = (lo, hi) if sign > 0 else (-hi, -lo)
+        self._int = [0.0, 0.0, 0.0]  # rate-loop integrators, in axis-positive command units
+        self._rate_sp = (0.0, 0.0, 0.0)
+        self._sp_filt = [0.0, 0.0, 0.0]  # rate setpoints after the first-order prefilter
+
+        self._mode = FlightMode.HOLD
+        self._t_last_sp: float | None = None
+        self._t_mode_s = 0.0
+        self._sp_kind: str | None = None  # "rates" | "attitude" | None
+        self._sp_rates = (0.0, 0.0, 0.0)
+        self._sp_att = (0.0, 0.0)
+        self._sp_thrust: float | None = None
+        self._failsafes = 0
+        self._last_failsafe_t_s = float("nan")
+        self._accepted = 0
+        self._rejected = 0
+        self._rejected_why: dict[str, int] = {}
+        self._speed_loop_on = False
+        self._thr_int = aircraft.trim_throttle
+        self._throttle = aircraft.trim_throttle
+        self._enter_hold()
+
+    # ---------------------------------------------------------------------------------- time
+
+    @property
+    def t_s(self) -> float:
+        """Simulated time, s (the aircraft's)."""
+        return self.aircraft.t_s
+
+    @property
+    def mode(self) -> FlightMode:
+        return self._mode
+
+    @property
+    def rate_setpoint_frd_rps(self) -> tuple[float, float, float]:
+        """The body-rate setpoint the rate loop used at the last control step."""
+        return self._rate_sp
+
+    def step(self) -> None:
+        """One physics step; the control loops run first when a control step is due."""
+        ac = self.aircraft
+        if ac._steps % self._decimation == 0:
+            self._control()
+        ac.step()
+
+    def run_until(self, t_s: float) -> None:
+        """Step until the simulated time reaches t_s (to within half a physics step)."""
+        n = math.ceil(t_s * self.physics_hz - 0.5)
+        while self.aircraft.steps < n:
+            self.step()
+
+    # ------------------------------------------------------------------------ Autopilot face
+
+    def state(self) -> VehicleState:
+        return self.aircraft.state()
+
+    def status(self) -> AutopilotStatus:
+        return AutopilotStatus(
+            mode=self._mode,
+            armed=True,
+            crashed=self.aircraft.crashed,
+            failsafes=self._failsafes,
+            setpoints_accepted=self._accepted,
+            setpoints_rejected=self._rejected,
+            extra={
+                "personality": self.personality.value,
+                "t_s": self.t_s,
+                "last_setpoint_t_s": self._t_last_sp,
+                "last_failsafe_t_s": self._last_failsafe_t_s,
+                "rejected_by_reason": dict(self._rejected_why),
+                "rate_setpoint_frd_rps": self._rate_sp,
+                "cruise_airspeed_mps": self._values["cruise_airspeed_mps"],
+                "hold_alt_msl_m": self._h_ref,
+                "hold_center_ned_m": (self._c_n, self._c_e),
+                "hold_radius_m": self._hold_radius_m(),
+                "crash": str(self.aircraft.crash) if self.aircraft.crash else "",
+            },
+        )
+
+    def request_mode(self, mode: FlightMode, t_s: float) -> bool:
+        """Switch mode; False (and no change) when the switch is refused."""
+        if mode is self._mode:
+            return True
+        if mode is FlightMode.HOLD:
+            self._set_mode(FlightMode.HOLD, t_s)
+            return True
+        if mode is not FlightMode.EXTERNAL:
+            return False
+        if self.personality is Personality.PX4:
+            fresh = (
+                self._t_last_sp is not None
+                and t_s - self._t_last_sp < self._values["loss_timeout_s"]
+            )
+            if not fresh:
+                logger.info("OFFBOARD refused at t = %.3f s: no setpoint stream", t_s)
+                return False
+        else:
+            self._sp_kind = None
+            self._sp_thrust = None
+            self._t_last_sp = t_s
+        self._set_mode(FlightMode.EXTERNAL, t_s)
+        return True
+
+    def request_arm(self, arm: bool, t_s: float) -> bool:
+        """Always armed in flight: arming succeeds, disarming is refused."""
+        return bool(arm)
+
+    def offer_setpoint(self, target: AttitudeTarget, t_s: float) -> bool:
+        """Take one decoded SET_ATTITUDE_TARGET received at t_s (this stack's clock).
+
+        Rejected (False, counted, nothing changes): non-finite values, nothing usable for this
+        personality, a zero quaternion, or (ArduPilot) any setpoint outside GUIDED.
+        """
+        if not isinstance(target, AttitudeTarget):
+            return self._reject("not an AttitudeTarget")
+        rates, quat, thrust = target.rate_frd_rps, target.quat_wxyz, target.thrust
+        # One sum of every number present is finite iff each is (cheaper than numpy per part).
+        total = t_s + (0.0 if thrust is None else thrust)
+        if rates is not None:
+            rates = rates.tolist()
+            total += rates[0] + rates[1] + rates[2]
+        if quat is not None:
+            total += float(quat.sum())
+        if not math.isfinite(total):
+            return self._reject("non-finite")
+        if self.personality is Personality.ARDUPILOT:
+            if self._mode is not FlightMode.EXTERNAL:
+                return self._reject("not in GUIDED")
+            if quat is None:
+                return self._reject("no attitude")
+            rates = None
+        elif rates is None and quat is None:
+            return self._reject("no rates or attitude")
+        att = None
+        if rates is None:
+            if not float(np.linalg.norm(quat)) > 1e-6:
+                return self._reject("zero quaternion")
+            roll, pitch, _ = euler_from_matrix(matrix_from_quat_wxyz(quat))
+            att = (float(roll), float(pitch))
+        if rates is not None:
+            lim = self._max_rate
+            self._sp_rates = (
+                _clip(rates[0], -lim[0], lim[0]),
+                _clip(rates[1], -lim[1], lim[1]),
+                _clip(rates[2], -lim[2], lim[2]),
+            )
+            self._sp_kind = "rates"
+        else:
+            self._sp_att = att
+            self._sp_kind = "attitude"
+        self._sp_thrust = None if thrust is None else _clip(thrust, 0.0, 1.0)
+        self._t_last_sp = t_s if self._t_last_sp is None else max(self._t_last_sp, t_s)
+        self._accepted += 1
+        return True
+
+    def params(self) -> list[ParamSpec]:
+        """The parameters, under this personality's names, with their bounds."""
+        return [
+            ParamSpec(
+                name=self._name(p),
+                value=self._values[p.key],
+                minimum=p.minimum,
+                maximum=p.maximum,
+                description=p.description,
+            )
+            for p in self._table
+        ]
+
+    def set_param(self, name: str, value: float) -> bool:
+        """Set a parameter by name; False (unchanged) if unknown, non-finite or out of bounds."""
+        for p in self._table:
+            if self._name(p) == name:
+                break
+        else:
+            return False
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            return False
+        if not (math.isfinite(v) and p.minimum <= v <= p.maximum):
+            return False
+        self._values[p.key] = v
+        self._load_gains()
+        logger.info("parameter %s = %g", name, v)
+        return True
+
+    def get_param(self, name: str) -> float:
+        """A parameter's value by name; KeyError naming the known names otherwise."""
+        for p in self._table:
+            if self._name(p) == name:
+                return self._values[p.key]
+        raise KeyError(f"no parameter {name!r}; known: {', '.join(map(self._name, self._table))}")
+
+    def max_rate_frd_rps(self) -> np.ndarray:
+        return np.array(self._max_rate)
+
+    # ------------------------------------------------------------------------------ internals
+
+    def _name(self, p: _Param) -> str:
+        return p.px4 if self.personality is Personality.PX4 else p.ardupilot
+
+    def _reject(self, why: str) -> bool:
+        self._rejected += 1
+        self._rejected_why[why] = self._rejected_why.get(why, 0) + 1
+        return False
+
+    def _load_gains(self) -> None:
+        v = self._values
+        self._sp_alpha = [
+            1.0 if v[f"{axis}.tau"] <= 0.0 else self._dt_c / (v[f"{axis}.tau"] + self._dt_c)
+            for axis in _AXES
+        ]
+        self._gains = tuple(
+            tuple(v[f"{axis}.{f}"] for f in _GAIN_FIELDS) for axis in _AXES
+        )  # ((kp, ki, kff, i_max) per axis)
+
+    def _set_mode(self, mode: FlightMode, t_s: float) -> None:
+        logger.info("mode %s -> %s at t = %.3f s", self._mode.value, mode.value, t_s)
+        self._mode = mode
+        self._t_mode_s = t_s
+        if mode is FlightMode.HOLD or self._sp_kind is None:
+            self._enter_hold()
+
+    def _enter_hold(self) -> None:
+        """Anchor HOLD here: altitude now, centre one radius to the right of the course."""
+        ac = self.aircraft
+        st = ac.state()
+        vn, ve = float(st.vel_ned_mps[0]), float(st.vel_ned_mps[1])
+        chi = math.atan2(ve, vn) if math.hypot(vn, ve) > 1.0 else ac.read("yaw_rad")
+        radius = self._hold_radius_m()
+        self._pos_n, self._pos_e = float(st.pos_ned_m[0]), float(st.pos_ned_m[1])
+        self._c_n = self._pos_n - radius * math.sin(chi)
+        self._c_e = self._pos_e + radius * math.cos(chi)
+        self._h_ref = st.alt_msl_m
+        self._alt_int = 0.0
+        self._theta0 = ac.trim_alpha_rad
+
+    def _hold_radius_m(self) -> float:
+        """The loiter radius, raised where the cruise airspeed would need more than 85 % of
+        HOLD's bank limit (V^2 / (g tan(phi)), the minimum turn radius)."""
+        v = self._values["cruise_airspeed_mps"]
+        r_min = v * v / (G_MPS2 * math.tan(0.85 * self.airframe.hold.bank_max_rad))
+        return max(self._values["loiter_radius_m"], r_min)
+
+    def _failsafe(self, t: float) -> None:
+        self._failsafes += 1
+        self._last_failsafe_t_s = t
+        logger.warning(
+            "setpoint loss at t = %.3f s (last at %.3f s): falling back to HOLD", t, self._t_last_sp
+        )
+        self._set_mode(FlightMode.HOLD, t)
+
+    def _control(self) -> None:
+        t = self.t_s
+        ext = self._mode is FlightMode.EXTERNAL
+        if ext and t - self._t_last_sp >= self._values["loss_timeout_s"]:
+            self._failsafe(t)
+            ext = False
+        kind = self._sp_kind if ext else None
+        if kind == "rates":
+            rates = self._sp_rates
+        elif kind == "attitude":
+            rates = self._attitude_loop(*self._sp_att)
+        else:
+            rates = self._attitude_loop(*self._hold_guidance())
+        if ext and kind is not None and self._sp_thrust is not None:
+            throttle = self._sp_thrust
+            self._speed_loop_on = False
+        else:
+            throttle = self._speed_loop()
+        self._throttle = throttle
+        self._rate_sp = rates
+        self._rate_loop(rates, throttle)
+
+    def _rate_loop(self, rates, throttle: float) -> None:
+        ac = self.aircraft
+        p, q, r = ac.rates_frd_rps()
+        qbar = ac.qbar_pa()
+        af = self.airframe
+        s = af.gain_ref_qbar_pa / qbar if qbar > 1.0 else af.gain_scale_max
+        s = _clip(s, af.gain_scale_min, af.gain_scale_max)
+        dt = self._dt_c
+        g = self._gains
+        it = self._int
+        out = [0.0, 0.0, 0.0]
+        u_lo, u_hi = self._u_lo, self._u_hi
+        spf = self._sp_filt
+        a = self._sp_alpha
+        for i, (sp, meas) in enumerate(((rates[0], p), (rates[1], q), (rates[2], r))):
+            kp, ki, kff, imax, _ = g[i]
+            sp = spf[i] = spf[i] + a[i] * (sp - spf[i])
+            e = sp - meas
+            u = s * (kff * sp + kp * e) + it[i]
+            lo, hi = u_lo[i], u_hi[i]
+            di = s * ki * e * dt
+            # conditional integration: never integrate further into saturation
+            if not ((u >= hi and di > 0.0) or (u <= lo and di < 0.0)):
+                it[i] = _clip(it[i] + di, -imax, imax)
+                u += di
+            out[i] = _clip(u, lo, hi)
+        # +aileron -> +p; +elevator -> -q; +rudder -> -r
+        ac.set_controls(out[0], -out[1], -out[2], throttle)
+
+    def _attitude_loop(self, roll_cmd_rad: float, pitch_cmd_rad: float):
+        """Roll and pitch commands -> FRD body rates, with a coordinated-turn yaw rate.
+
+        Euler-rate commands (angle error / time constant) and psi_dot = g tan(phi) / V go to body
+        rates through p = phi_dot - psi_dot sin(theta), q = theta_dot cos(phi) + psi_dot sin(phi)
+        cos(theta), r = -theta_dot sin(phi) + psi_dot cos(phi) cos(theta).
+        """
+        ac = self.aircraft
+        af = self.airframe
+        hd = af.hold
+        phi, theta = ac.read("roll_rad"), ac.read("pitch_rad")
+        v = max(ac.read("airspeed_mps"), 1.0)
+        phi_c = _clip(roll_cmd_rad, -af.bank_limit_rad, af.bank_limit_rad)
+        theta_c = _clip(pitch_cmd_rad, af.pitch_min_rad, af.pitch_max_rad)
+        phi_dot = (phi_c - phi) / hd.roll_tau_s
+        theta_dot = (theta_c - theta) / hd.pitch_tau_s
+        psi_dot = G_MPS2 * math.tan(_clip(phi, -1.4, 1.4)) / v
+        sf, cf, st, ct = math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta)
+        lp, lq, lr = self._max_rate
+        return (
+            _clip(phi_dot - psi_dot * st, -lp, lp),
+            _clip(theta_dot * cf + psi_dot * sf * ct, -lq, lq),
+            _clip(-theta_dot * sf + psi_dot * cf * ct, -lr, lr),
+        )
+
+    def _hold_guidance(self) -> tuple[float, float]:
+        """HOLD's orbit (course -> bank) and altitude (-> pitch) loops: (roll, pitch) commands."""
+        ac = self.aircraft
+        hd = self.airframe.hold
+        dt = self._dt_c
+        vn, ve, vd = ac.read("vn_mps"), ac.read("ve_mps"), ac.read("vd_mps")
+        # dead-reckoned horizontal position since HOLD was anchored
+        self._pos_n += vn * dt
+        self._pos_e += ve * dt
+        radius = self._hold_radius_m()
+        dn, de = self._pos_n - self._c_n, self._pos_e - self._c_e
+        rho = math.hypot(dn, de)
+        bearing = math.atan2(de, dn)
+        # clockwise orbit (Beard and McLain's orbit follower, lambda = +1)
+        chi_d = bearing + 0.5 * math.pi + math.atan(hd.k_orbit * (rho - radius) / radius)
+        vg2 = vn * vn + ve * ve
+        chi = math.atan2(ve, vn)
+        phi_ff = math.atan(vg2 / (G_MPS2 * radius))
+        phi_c = _clip(
+            phi_ff + hd.k_course * _wrap_pi(chi_d - chi), -hd.bank_max_rad, hd.bank_max_rad
+        )
+        # altitude: PID to pitch about the trim angle of attack
+        e_h = self._h_ref - ac.read("alt_msl_m")
+        af = self.airframe
+        self._alt_int = _clip(
+            self._alt_int + hd.alt_ki * e_h * dt, af.pitch_min_rad, af.pitch_max_rad
+        )
+        theta_c = self._theta0 + hd.alt_kp * e_h + self._alt_int + hd.alt_kd * vd
+        return phi_c, theta_c
+
+    def _speed_loop(self) -> float:
+        """Airspeed -> throttle, PI; bumpless (starts from the throttle in use)."""
+        hd = self.airframe.hold
+        if not self._speed_loop_on:
+            self._thr_int = self._throttle
+            self._speed_loop_on = True
+        e_v = self._values["cruise_airspeed_mps"] - self.aircraft.read("airspeed_mps")
+        self._thr_int = _clip(self._thr_int + hd.speed_ki * e_v * self._dt_c, 0.0, 1.0)
+        return _clip(self._thr_int + hd.speed_kp * e_v, 0.0, 1.0)

@@ -1,0 +1,169 @@
+"""Rate-loop step responses of the stand-in flight stack, and what the stack costs per physics step.
+
+For each airspeed (25, 30, 35 m/s) and axis (p 0.3, q 0.1, r 0.1 rad/s) the aircraft starts trimmed,
+enters EXTERNAL (PX4 rate offboard, thrust = trim throttle) with zero rates, and after 0.5 s gets a
+step on one axis (the others held at zero). Printed per case: 90 % rise time, overshoot and steady
+error (mean of the last 0.5 s of a 2 s window). Targets: rise <= 0.5 s on p and <= 0.7 s on q and r,
+overshoot < 15 %, steady error < 5 %.
+
+Then the cost: physics steps per second of bare JSBSim `run()` and of `FlightStack.step()` in
+EXTERNAL and in HOLD, measured in this run, printed as ratios.
+
+    python bench/bench_rate_loop.py
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from aircraft.fdm import Aircraft
+from aircraft.flight_stack import FlightStack
+from controllers.types import AttitudeTarget, FlightMode
+
+AIRSPEEDS_MPS = (25.0, 30.0, 35.0)
+STEPS = (("p", 0, 0.3, 0.5), ("q", 1, 0.1, 0.7), ("r", 2, 0.1, 0.7))  # axis, index, size, rise
+PRE_S, WINDOW_S, STEADY_S, SETPOINT_PERIOD_S = 0.5, 1.5, 0.5, 0.05
+MAX_OVERSHOOT, MAX_STEADY_ERROR = 0.15, 0.05
+
+
+@dataclass(frozen=True, slots=True)
+class StepResult:
+    airspeed_mps: float
+    axis: str
+    amplitude_rps: float
+    rise_s: float
+    overshoot: float
+    steady_error: float
+    rise_target_s: float
+
+    @property
+    def ok(self) -> bool:
+        return (
+            self.rise_s <= self.rise_target_s
+            and self.overshoot < MAX_OVERSHOOT
+            and self.steady_error < MAX_STEADY_ERROR
+        )
+
+
+def rate_step(
+    airspeed_mps: float, index: int, amplitude_rps: float, params: dict[str, float] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Time (from the step) and measured body rate on axis `index` for one rate step."""
+    ac = Aircraft(airspeed_mps=airspeed_mps, pos_ned_m=(0.0, 0.0, -300.0))
+    fs = FlightStack(ac)
+    for name, value in (params or {}).items():
+        if not fs.set_param(name, value):
+            raise ValueError(f"parameter {name} = {value} refused")
+    thrust = ac.trim_throttle
+    zero = AttitudeTarget(rate_frd_rps=np.zeros(3), thrust=thrust)
+    sp = np.zeros(3)
+    sp[index] = amplitude_rps
+    step = AttitudeTarget(rate_frd_rps=sp, thrust=thrust)
+    fs.offer_setpoint(zero, fs.t_s)
+    if not fs.request_mode(FlightMode.EXTERNAL, fs.t_s):
+        raise RuntimeError("EXTERNAL refused")
+    t_next = 0.0
+    ts, ys = [], []
+    while fs.t_s < PRE_S + WINDOW_S - 1e-9:
+        if fs.t_s >= t_next - 1e-9:
+            fs.offer_setpoint(zero if fs.t_s < PRE_S - 1e-9 else step, fs.t_s)
+            t_next += SETPOINT_PERIOD_S
+        fs.step()
+        if fs.t_s >= PRE_S - 1e-9:
+            ts.append(fs.t_s - PRE_S)
+            ys.append(ac.rates_frd_rps()[index])
+    return np.array(ts), np.array(ys)
+
+
+def metrics(t: np.ndarray, y: np.ndarray, amplitude: float) -> tuple[float, float, float]:
+    """(90 % rise time, overshoot fraction, steady error fraction) of a step of `amplitude`."""
+    yn = y / amplitude
+    above = np.nonzero(yn >= 0.9)[0]
+    rise = float(t[above[0]]) if above.size else float("inf")
+    overshoot = max(0.0, float(yn.max()) - 1.0)
+    steady = abs(float(yn[t >= t[-1] - STEADY_S].mean()) - 1.0)
+    return rise, overshoot, steady
+
+
+def step_table(params: dict[str, float] | None = None) -> list[StepResult]:
+    out = []
+    for v in AIRSPEEDS_MPS:
+        for axis, index, amplitude, rise_target in STEPS:
+            t, y = rate_step(v, index, amplitude, params)
+            rise, over, steady = metrics(t, y, amplitude)
+            out.append(StepResult(v, axis, amplitude, rise, over, steady, rise_target))
+    return out
+
+
+def cost_table(n_steps: int = 12000) -> list[tuple[str, float]]:
+    """Physics steps per second: bare JSBSim run(), FlightStack.step() in EXTERNAL and HOLD."""
+    rows = []
+    ac = Aircraft(pos_ned_m=(0.0, 0.0, -1000.0))
+    run = ac._fdm.run  # the bare JSBSim step, for the reference figure only
+    t0 = time.perf_counter()
+    for _ in range(n_steps):
+        run()
+    rows.append(("JSBSim run() alone", n_steps / (time.perf_counter() - t0)))
+
+    ac = Aircraft(pos_ned_m=(0.0, 0.0, -1000.0))
+    t0 = time.perf_counter()
+    for _ in range(n_steps):
+        ac.step()
+    rows.append(("Aircraft.step() (run + crash check)", n_steps / (time.perf_counter() - t0)))
+
+    for mode in (FlightMode.EXTERNAL, FlightMode.HOLD):
+        ac = Aircraft(pos_ned_m=(0.0, 0.0, -1000.0))
+        fs = FlightStack(ac)
+        sp = AttitudeTarget(rate_frd_rps=np.zeros(3), thrust=ac.trim_throttle)
+        fs.offer_setpoint(sp, 0.0)
+        fs.request_mode(mode, 0.0)
+        t0 = time.perf_counter()
+        for i in range(n_steps):
+            if i % 6 == 0:  # a setpoint stream at 20 Hz, as MAVSDK sends it
+                fs.offer_setpoint(sp, fs.t_s)
+            fs.step()
+        rows.append((f"FlightStack.step() in {mode.value}", n_steps / (time.perf_counter() - t0)))
+        if fs.mode is not mode:
+            raise RuntimeError(f"left {mode.value} during the cost run")
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--param", action="append", default=[], metavar="NAME=VALUE", help="PX4 parameter"
+    )
+    parser.add_argument("--no-cost", action="store_true", help="skip the cost measurement")
+    args = parser.parse_args(argv)
+    params = {}
+    for item in args.param:
+        name, _, value = item.partition("=")
+        params[name] = float(value)
+    results = step_table(params)
+    print(
+        f"{'V m/s':>6} {'axis':>4} {'step':>6} {'rise s':>7} {'target':>6} "
+        f"{'overshoot':>9} {'steady err':>10}  ok"
+    )
+    for r in results:
+        print(
+            f"{r.airspeed_mps:6.1f} {r.axis:>4} {r.amplitude_rps:6.2f} {r.rise_s:7.3f} "
+            f"{r.rise_target_s:6.2f} {100 * r.overshoot:8.1f}% {100 * r.steady_error:9.1f}%  "
+            f"{'yes' if r.ok else 'NO'}"
+        )
+    print(f"all targets met: {all(r.ok for r in results)}")
+    if not args.no_cost:
+        rows = cost_table()
+        base = rows[0][1]
+        print(f"\n{'what':<40} {'steps/s':>9} {'cost vs run()':>13}")
+        for name, rate in rows:
+            print(f"{name:<40} {rate:9.0f} {base / rate:12.2f}x")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
