@@ -6,17 +6,38 @@ tests in tests/sitl/test_vehicle.py fly the real JSBSim flight stack.
 
 from __future__ import annotations
 
+import math
 import socket
 import time
+from collections import Counter
 
+import numpy as np
 import pytest
 
-from bridge.mavlink import MavlinkStream
+from bridge import codec, dialects
+from bridge.endpoint import (
+    CAPABILITIES,
+    DEFAULT_RATES_HZ,
+    UID_BASE,
+    VehicleEndpoint,
+)
+from bridge.mavlink import MavlinkStream, mavlink, message_id
 from bridge.transport import (
     TransportError,
     memory_pair,
     normalise_url,
     open_transport,
+)
+from controllers import so3
+from controllers.fields import GaussianField
+from controllers.geodesy import GeodeticOrigin
+from controllers.types import (
+    AttitudeTarget,
+    AutopilotStatus,
+    FlightMode,
+    ParamSpec,
+    Personality,
+    VehicleState,
 )
 
 # --- transports --------------------------------------------------------------------------------
@@ -128,3 +149,495 @@ def test_tcp_transport_carries_bytes_both_ways():
     finally:
         client.close()
         server.close()
+
+
+# --- the endpoint against a fake autopilot -----------------------------------------------------
+
+NAN = float("nan")
+SYSID = 3
+GCS = (255, 190)
+HOME = GeodeticOrigin(47.397742, 8.545594, 488.0)
+
+
+class FakeAutopilot:
+    """Just enough of aircraft.flight_stack.FlightStack to drive the endpoint; records calls."""
+
+    def __init__(self, personality: Personality = Personality.PX4) -> None:
+        self.personality = personality
+        self.mode = FlightMode.HOLD
+        self.armed = True
+        self.crashed = False
+        self.offered: list[tuple[AttitudeTarget, float]] = []
+        self.mode_requests: list[tuple[FlightMode, float]] = []
+        self.values = {"COM_OF_LOSS_T": 1.0, "FW_AIRSPD_TRIM": 30.0, "FW_RR_P": 0.05}
+        self.bounds = {"COM_OF_LOSS_T": (0.0, 60.0), "FW_AIRSPD_TRIM": (22.0, 40.0)}
+        self.last_sp_t: float | None = None
+        self.pos_ned_m = np.array([100.0, -50.0, -300.0])
+        self.raise_in: set[str] = set()
+
+    def _maybe_raise(self, name: str) -> None:
+        if name in self.raise_in:
+            raise RuntimeError(f"fake {name} failure")
+
+    def state(self) -> VehicleState:
+        self._maybe_raise("state")
+        nan = float("nan") if self.crashed else 0.0
+        return VehicleState(
+            t_s=0.0,
+            pos_ned_m=self.pos_ned_m,
+            vel_ned_mps=[30.0, 0.0, nan],
+            R_ned_frd=so3.matrix_from_euler(0.0, 0.05, 0.0),
+            rate_frd_rps=[0.0, 0.0, 0.0],
+            airspeed_mps=30.0,
+            lat_deg=47.398,
+            lon_deg=8.545,
+            alt_msl_m=788.0,
+            throttle=0.6,
+        )
+
+    def status(self) -> AutopilotStatus:
+        self._maybe_raise("status")
+        return AutopilotStatus(mode=self.mode, armed=self.armed, crashed=self.crashed)
+
+    def request_mode(self, mode: FlightMode, t_s: float) -> bool:
+        self._maybe_raise("request_mode")
+        self.mode_requests.append((mode, t_s))
+        if mode is FlightMode.EXTERNAL and self.personality is Personality.PX4:
+            if self.last_sp_t is None or t_s - self.last_sp_t > 1.0:
+                return False
+        self.mode = mode
+        return True
+
+    def request_arm(self, arm: bool, t_s: float) -> bool:
+        return bool(arm)  # armed in flight; disarming refused
+
+    def offer_setpoint(self, target: AttitudeTarget, t_s: float) -> bool:
+        self._maybe_raise("offer_setpoint")
+        self.offered.append((target, t_s))
+        self.last_sp_t = t_s
+        return True
+
+    def params(self) -> list[ParamSpec]:
+        return [
+            ParamSpec(n, v, *self.bounds.get(n, (-math.inf, math.inf)))
+            for n, v in self.values.items()
+        ]
+
+    def set_param(self, name: str, value: float) -> bool:
+        lo, hi = self.bounds.get(name, (-math.inf, math.inf))
+        if name not in self.values or not lo <= value <= hi:
+            return False
+        self.values[name] = value
+        return True
+
+    def max_rate_frd_rps(self) -> np.ndarray:
+        return np.array([1.0, 0.5, 0.5])
+
+
+class Gcs:
+    """A ground station on the other end: encodes with its own MAVLink stream, parses replies."""
+
+    def __init__(self, ep: VehicleEndpoint) -> None:
+        self.ep = ep
+        self.tx = MavlinkStream(*GCS)
+        self.rx = MavlinkStream(*GCS)
+
+    def send(self, name: str, t_s: float = 0.0, **fields) -> None:
+        self.ep.receive(self.tx.encode(name, fields), t_s)
+
+    def poll(self, t_s: float = 0.0) -> list:
+        return [m for f in self.ep.poll(t_s) for m in self.rx.parse(f)]
+
+    def command(self, command: int, *params, t_s: float = 0.0, target=(SYSID, 1), ints=False):
+        p = list(params) + [0.0] * (7 - len(params))
+        if ints:
+            self.send(
+                "COMMAND_INT", t_s, target_system=target[0], target_component=target[1],
+                frame=0, command=command, current=0, autocontinue=0, param1=p[0], param2=p[1],
+                param3=p[2], param4=p[3], x=int(p[4]), y=int(p[5]), z=p[6],
+            )  # fmt: skip
+        else:
+            self.send(
+                "COMMAND_LONG", t_s, target_system=target[0], target_component=target[1],
+                command=command, confirmation=0, param1=p[0], param2=p[1], param3=p[2],
+                param4=p[3], param5=p[4], param6=p[5], param7=p[6],
+            )  # fmt: skip
+        return self.poll(t_s)
+
+    def setpoint(self, t_s=0.0, target=(SYSID, 1), type_mask=128, rates=(0.1, 0.0, 0.0),
+                 q=(1.0, 0.0, 0.0, 0.0), thrust=0.5) -> None:  # fmt: skip
+        self.send(
+            "SET_ATTITUDE_TARGET", t_s, time_boot_ms=0, target_system=target[0],
+            target_component=target[1], type_mask=type_mask, q=list(q),
+            body_roll_rate=rates[0], body_pitch_rate=rates[1], body_yaw_rate=rates[2],
+            thrust=thrust,
+        )  # fmt: skip
+
+
+def make(personality=Personality.PX4, **kw):
+    ap = FakeAutopilot(personality)
+    ep = VehicleEndpoint(ap, SYSID, home=kw.pop("home", HOME), **kw)
+    return ap, ep, Gcs(ep)
+
+
+def acks(msgs) -> list[tuple[int, int]]:
+    return [(m.command, m.result) for m in msgs if m.get_type() == "COMMAND_ACK"]
+
+
+def of_type(msgs, name: str) -> list:
+    return [m for m in msgs if m.get_type() == name]
+
+
+def run_for(gcs: Gcs, t0: float, t1: float, hz: float) -> Counter:
+    n = round((t1 - t0) * hz)
+    seen: Counter = Counter()
+    for k in range(n):
+        seen.update(m.get_type() for m in gcs.poll(t0 + k / hz))
+    return seen
+
+
+# --- heartbeat and telemetry rates
+
+
+@pytest.mark.parametrize(
+    "personality, autopilot, custom",
+    [(Personality.PX4, 12, 0x03040000), (Personality.ARDUPILOT, 3, 12)],
+)
+def test_heartbeat_1hz_from_component_1_in_the_dialect(personality, autopilot, custom):
+    _, ep, gcs = make(personality)
+    msgs = []
+    for k in range(1000):  # 10 s at 100 Hz
+        msgs += gcs.poll(k / 100.0)
+    hbs = of_type(msgs, "HEARTBEAT")
+    assert len(hbs) == 10
+    hb = hbs[0]
+    assert (hb.get_srcSystem(), hb.get_srcComponent()) == (SYSID, 1)
+    assert (hb.type, hb.autopilot, hb.base_mode, hb.custom_mode, hb.system_status) == (
+        1, autopilot, 129, custom, 4,
+    )  # fmt: skip
+    assert hb.get_header().incompat_flags == 0 and hb.get_msgbuf()[0] == 0xFD  # MAVLink 2
+
+
+def test_default_rates_at_least_20hz_for_attitude_and_position():
+    _, ep, gcs = make(field=GaussianField((0, 0, -300), (500, 500, 500)))
+    seen = run_for(gcs, 0.0, 10.0, 120.0)
+    for name, hz in DEFAULT_RATES_HZ.items():
+        assert abs(seen[name] - 10 * hz) <= 1, (name, seen[name])
+    for name in ("ATTITUDE_QUATERNION", "ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"):
+        assert seen[name] >= 200
+
+
+def test_telemetry_carries_the_state_and_home():
+    ap, ep, gcs = make(field=GaussianField((100, -50, -300), (500, 500, 500), 2.0))
+    msgs = gcs.poll(1.5)
+    gp = codec.global_position_from_message(of_type(msgs, "GLOBAL_POSITION_INT")[0])
+    assert (gp.lat_deg, gp.lon_deg, gp.alt_msl_m, gp.relative_alt_m) == (47.398, 8.545, 788, 300)
+    assert gp.time_boot_ms == 1500
+    lp = codec.local_position_from_message(of_type(msgs, "LOCAL_POSITION_NED")[0])
+    np.testing.assert_allclose(lp.pos_ned_m, [100, -50, -300])
+    home = codec.home_position_from_message(of_type(msgs, "HOME_POSITION")[0])
+    assert home.origin() == HOME and list(home.pos_ned_m) == [0, 0, 0]
+    (sigma,) = of_type(msgs, "NAMED_VALUE_FLOAT")
+    assert codec.sigma_from_message(sigma) == pytest.approx(2.0)  # at the centre of the field
+    att = codec.attitude_quaternion_from_message(of_type(msgs, "ATTITUDE_QUATERNION")[0])
+    np.testing.assert_allclose(att.euler_rad, [0, 0.05, 0], atol=1e-7)
+
+
+def test_no_field_no_sigma_and_home_defaults_to_first_position():
+    ap = FakeAutopilot()
+    ep = VehicleEndpoint(ap, SYSID)
+    msgs = Gcs(ep).poll(0.0)
+    assert not of_type(msgs, "NAMED_VALUE_FLOAT")
+    home = codec.home_position_from_message(of_type(msgs, "HOME_POSITION")[0])
+    assert (home.lat_deg, home.lon_deg, home.alt_m) == (47.398, 8.545, 788.0)
+    np.testing.assert_allclose(home.pos_ned_m, [100, -50, -300])
+
+
+def test_rates_settable_in_the_constructor_and_by_name():
+    _, ep, gcs = make(rates_hz={"ATTITUDE": 50, "GPS_RAW_INT": 0})
+    ep.set_rate_hz("VFR_HUD", None)
+    seen = run_for(gcs, 0.0, 2.0, 100.0)
+    assert seen["ATTITUDE"] == 100 and seen["GPS_RAW_INT"] == 0 and seen["VFR_HUD"] == 0
+    assert ep.rates_hz["ATTITUDE"] == 50.0
+    with pytest.raises(KeyError, match="not a telemetry stream"):
+        ep.set_rate_hz("HEARTBEAT", 2.0)
+    with pytest.raises(ValueError, match=">= 0 Hz"):
+        ep.set_rate_hz("ATTITUDE", -1.0)
+
+
+@pytest.mark.parametrize("ints", [False, True])
+def test_set_message_interval_semantics(ints):
+    _, ep, gcs = make()
+    att = message_id("ATTITUDE")
+    cmd = mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
+    # each command is answered at t, then the next 2 s hold 2 s worth of the new rate
+    assert acks(gcs.command(cmd, att, 100_000, ints=ints)) == [(cmd, 0)]  # 10 Hz
+    assert run_for(gcs, 0.01, 2.01, 100.0)["ATTITUDE"] == 20
+    assert acks(gcs.command(cmd, att, -1, t_s=2.01, ints=ints)) == [(cmd, 0)]  # off
+    assert run_for(gcs, 2.02, 4.02, 100.0)["ATTITUDE"] == 0
+    assert acks(gcs.command(cmd, att, 0, t_s=4.02, ints=ints)) == [(cmd, 0)]  # default again
+    assert run_for(gcs, 4.03, 6.03, 100.0)["ATTITUDE"] == 2 * DEFAULT_RATES_HZ["ATTITUDE"]
+    for bad in ((message_id("HEARTBEAT"), 100_000), (9999, 1000), (att, -5), (att, NAN)):
+        assert acks(gcs.command(cmd, *bad, ints=ints)) == [(cmd, 2)]  # DENIED
+
+
+# --- commands
+
+
+def test_do_set_mode_px4_needs_a_setpoint_stream_then_heartbeat_shows_offboard():
+    ap, ep, gcs = make()
+    gcs.poll(0.0)
+    set_mode = mavlink.MAV_CMD_DO_SET_MODE
+    assert acks(gcs.command(set_mode, 129, 6, t_s=0.1)) == [(set_mode, 1)]  # TEMP. REJECTED
+    gcs.setpoint(t_s=0.2)
+    msgs = gcs.command(set_mode, 129, 6, t_s=0.3)  # what MAVSDK's Offboard.start() sends
+    assert acks(msgs) == [(set_mode, 0)]
+    (hb,) = of_type(msgs, "HEARTBEAT")  # sent at once on the mode change, not a second later
+    assert hb.custom_mode == 6 << 16
+    assert dialects.PX4.mode_from_custom_mode(hb.custom_mode) is FlightMode.EXTERNAL
+    assert acks(gcs.command(set_mode, 129, 4, 3, t_s=0.4)) == [(set_mode, 0)]
+    assert ap.mode is FlightMode.HOLD
+    assert acks(gcs.command(set_mode, 129, 2, t_s=0.5)) == [(set_mode, 2)]  # ALTCTL: DENIED
+    assert acks(gcs.command(set_mode, NAN, NAN, NAN, t_s=0.5)) == [(set_mode, 2)]
+
+
+def test_do_set_mode_ardupilot_guided_and_set_mode_message():
+    ap, ep, gcs = make(Personality.ARDUPILOT)
+    set_mode = mavlink.MAV_CMD_DO_SET_MODE
+    assert acks(gcs.command(set_mode, 1, 15, ints=True)) == [(set_mode, 0)]
+    assert ap.mode is FlightMode.EXTERNAL
+    gcs.send("SET_MODE", target_system=SYSID, base_mode=1, custom_mode=12)
+    msgs = gcs.poll(0.1)
+    assert acks(msgs) == [(set_mode, 0)]
+    assert ap.mode is FlightMode.HOLD and of_type(msgs, "HEARTBEAT")[0].custom_mode == 12
+    assert acks(gcs.command(set_mode, 1, 11)) == [(set_mode, 2)]  # RTL is no mode of ours
+
+
+def test_arm_disarm():
+    _, ep, gcs = make()
+    arm = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+    assert acks(gcs.command(arm, 1)) == [(arm, 0)]
+    assert acks(gcs.command(arm, 0)) == [(arm, 1)]  # disarm in flight refused
+    assert acks(gcs.command(arm, 0.5)) == [(arm, 2)]
+
+
+def test_request_message_autopilot_version_golden_and_streamed_messages():
+    _, ep, gcs = make()
+    req = mavlink.MAV_CMD_REQUEST_MESSAGE
+    msgs = gcs.command(req, message_id("AUTOPILOT_VERSION"), t_s=3.0)
+    assert acks(msgs) == [(req, 0)]
+    (av,) = of_type(msgs, "AUTOPILOT_VERSION")
+    assert av.capabilities == CAPABILITIES == 8192 | 64 | 8 | 2  # MAVLink 2, SET_ATT, CMD_INT
+    assert av.flight_sw_version == 0x00010000  # 0.1.0, development
+    assert av.uid == UID_BASE | SYSID
+    gcs.poll(3.0)
+    msgs = gcs.command(req, message_id("HOME_POSITION"), t_s=3.01)  # not due by its rate
+    assert acks(msgs) == [(req, 0)] and len(of_type(msgs, "HOME_POSITION")) == 1
+    assert acks(gcs.command(req, 9999, t_s=3.02)) == [(req, 2)]
+
+
+@pytest.mark.parametrize("ints", [False, True])
+def test_unsupported_commands_get_unsupported_addressed_to_the_sender(ints):
+    _, ep, gcs = make()
+    for cmd in (mavlink.MAV_CMD_NAV_TAKEOFF, mavlink.MAV_CMD_DO_REPOSITION, 31337):
+        (ack,) = of_type(gcs.command(cmd, 1, 2, 3, ints=ints), "COMMAND_ACK")
+        assert (ack.command, ack.result) == (cmd, mavlink.MAV_RESULT_UNSUPPORTED)
+        assert (ack.target_system, ack.target_component) == GCS
+    assert ep.counters.commands_unsupported == 3
+
+
+def test_commands_and_setpoints_for_others_are_ignored():
+    ap, ep, gcs = make()
+    gcs.poll(0.0)
+    set_mode = mavlink.MAV_CMD_DO_SET_MODE
+    for target in ((SYSID + 1, 1), (SYSID, 2)):
+        assert gcs.command(set_mode, 129, 4, 3, target=target, t_s=0.01) == []
+        gcs.setpoint(target=target)
+        gcs.send("PARAM_REQUEST_LIST", target_system=target[0], target_component=target[1])
+        assert gcs.poll(0.01) == []
+    assert ap.offered == [] and ap.mode_requests == []
+    assert ep.counters.ignored_other_target == 6
+    gcs.setpoint(target=(0, 0), t_s=0.02)  # broadcast, as PX4 accepts
+    assert len(ap.offered) == 1
+
+
+# --- setpoints
+
+
+def test_setpoint_rates_and_thrust_are_clamped_then_offered():
+    ap, ep, gcs = make()
+    gcs.setpoint(t_s=1.25, rates=(3.0, -0.2, -9.0), thrust=1.7)
+    ((target, t_s),) = ap.offered
+    assert t_s == 1.25
+    np.testing.assert_allclose(target.rate_frd_rps, [1.0, -0.2, -0.5], rtol=1e-7)  # limits
+    assert target.thrust == 1.0 and target.quat_wxyz is None
+    gcs.setpoint(thrust=-0.5, type_mask=7, q=(0.9, 0.1, 0.0, 0.0))
+    target = ap.offered[-1][0]
+    assert target.thrust == 0.0 and target.rate_frd_rps is None
+    np.testing.assert_allclose(target.quat_wxyz, [0.9, 0.1, 0, 0], rtol=1e-7)
+
+
+@pytest.mark.parametrize(
+    "kw",
+    [
+        dict(rates=(NAN, 0.0, 0.0)),
+        dict(rates=(0.0, math.inf, 0.0)),
+        dict(thrust=NAN),
+        dict(q=(NAN, 0, 0, 0)),  # even in the ignored attitude
+        dict(type_mask=199, rates=(0.0, 0.0, -math.inf)),  # even when everything is ignored
+    ],
+)
+def test_non_finite_setpoints_are_rejected_whole(kw):
+    ap, ep, gcs = make()
+    gcs.setpoint(**kw)
+    assert ap.offered == []
+    assert ep.counters.setpoints_nonfinite == 1 and ep.counters.setpoints_received == 1
+
+
+# --- parameters
+
+
+def test_param_request_list_read_and_set():
+    ap, ep, gcs = make()
+    gcs.send("PARAM_REQUEST_LIST", target_system=SYSID, target_component=1)
+    pv = of_type(gcs.poll(), "PARAM_VALUE")
+    assert [(p.param_id, p.param_index, p.param_count, p.param_type) for p in pv] == [
+        ("COM_OF_LOSS_T", 0, 3, 9),
+        ("FW_AIRSPD_TRIM", 1, 3, 9),
+        ("FW_RR_P", 2, 3, 9),
+    ]
+    assert pv[2].param_value == pytest.approx(0.05)
+
+    def read(**kw):
+        gcs.send("PARAM_REQUEST_READ", target_system=SYSID, target_component=1, **kw)
+        return [(p.param_id, p.param_value) for p in of_type(gcs.poll(), "PARAM_VALUE")]
+
+    assert read(param_id=b"FW_AIRSPD_TRIM", param_index=-1) == [("FW_AIRSPD_TRIM", 30.0)]
+    assert read(param_id=b"", param_index=0) == [("COM_OF_LOSS_T", 1.0)]
+    assert read(param_id=b"", param_index=7) == []
+    assert read(param_id=b"NO_SUCH", param_index=-1) == []
+
+    def set_(name: bytes, value: float):
+        gcs.send("PARAM_SET", target_system=SYSID, target_component=1, param_id=name,
+                 param_value=value, param_type=9)  # fmt: skip
+        return [(p.param_id, p.param_value) for p in of_type(gcs.poll(), "PARAM_VALUE")]
+
+    assert set_(b"COM_OF_LOSS_T", 2.5) == [("COM_OF_LOSS_T", 2.5)]
+    assert ap.values["COM_OF_LOSS_T"] == 2.5
+    assert set_(b"FW_AIRSPD_TRIM", 99.0) == [("FW_AIRSPD_TRIM", 30.0)]  # refused: old value
+    assert set_(b"FW_AIRSPD_TRIM", NAN) == [("FW_AIRSPD_TRIM", 30.0)]
+    assert set_(b"NO_SUCH", 1.0) == []
+    assert ep.counters.params_unknown == 3
+
+
+# --- robustness and determinism
+
+
+def test_garbage_never_raises_and_changes_nothing():
+    ap, ep, gcs = make()
+    rng = np.random.default_rng(1234)
+    good = MavlinkStream(*GCS)
+    frame = good.encode(
+        "COMMAND_LONG",
+        dict(target_system=SYSID, target_component=1, command=176, confirmation=0, param1=129,
+             param2=6, param3=0, param4=0, param5=0, param6=0, param7=0),
+    )  # fmt: skip
+    for k in range(3000):
+        kind = k % 4
+        if kind == 0:  # random bytes
+            data = rng.integers(0, 256, rng.integers(1, 300)).astype(np.uint8).tobytes()
+        elif kind == 1:  # random bytes after a MAVLink 2 magic
+            data = b"\xfd" + rng.integers(0, 256, rng.integers(1, 300)).astype(np.uint8).tobytes()
+        elif kind == 2:  # a valid frame with one byte flipped (bad CRC, length or header)
+            b = bytearray(frame)
+            b[int(rng.integers(1, len(b)))] ^= 1 << int(rng.integers(0, 8))
+            data = bytes(b)
+        else:  # a truncated frame
+            data = frame[: int(rng.integers(1, len(frame)))]
+        ep.receive(data, k * 0.01)
+        ep.poll(k * 0.01)
+    assert ap.offered == [] and ap.mode_requests == [] and ap.mode is FlightMode.HOLD
+    assert ep.counters.parse_errors > 1000
+    # after all that the link still works
+    gcs2 = Gcs(ep)
+    gcs2.setpoint(t_s=31.0)
+    assert len(ap.offered) == 1
+    status = codec.sys_status_from_message(
+        of_type(gcs2.command(mavlink.MAV_CMD_REQUEST_MESSAGE, 1, t_s=31.0), "SYS_STATUS")[0]
+    )
+    assert status.errors_comm == min(ep.counters.parse_errors, 65535)
+
+
+def test_strange_but_valid_messages_never_raise():
+    ap, ep, gcs = make()
+    gcs.send("PARAM_SET", target_system=SYSID, target_component=1, param_id=b"\xff\xfe\x00",
+             param_value=1.0, param_type=9)  # fmt: skip
+    gcs.send("PARAM_REQUEST_READ", target_system=SYSID, target_component=1, param_id=b"",
+             param_index=32767)  # fmt: skip
+    for cmd in (511, 512, 176, 400):
+        gcs.command(cmd, math.inf, -math.inf, NAN, 1e30, 0, 0, NAN)
+        gcs.command(cmd, 1e30, 1e30, 1e30, 1e30, 2**31 - 1, -(2**31), 1e30, ints=True)
+    gcs.send("SET_MODE", target_system=SYSID, base_mode=255, custom_mode=2**32 - 1)
+    gcs.send("HEARTBEAT", type=6, autopilot=8, base_mode=0, custom_mode=0, system_status=4,
+             mavlink_version=3)  # fmt: skip
+    gcs.poll(1.0)
+    assert ep.counters.handler_errors == 0
+    assert ap.offered == [] and ap.mode is FlightMode.HOLD
+
+
+def test_autopilot_faults_do_not_escape():
+    ap, ep, gcs = make()
+    ap.raise_in = {"state", "status", "offer_setpoint", "request_mode"}
+    gcs.setpoint()
+    msgs = gcs.command(mavlink.MAV_CMD_DO_SET_MODE, 129, 6)
+    assert acks(msgs) == [(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_RESULT_FAILED)]
+    assert of_type(msgs, "HEARTBEAT")[0].system_status == 6  # no status: reported EMERGENCY
+    assert not of_type(msgs, "ATTITUDE")
+    assert ep.counters.handler_errors >= 4
+
+
+def test_crashed_vehicle_still_heartbeats_and_skips_bad_telemetry():
+    ap, ep, gcs = make()
+    ap.crashed = True
+    msgs = gcs.poll(0.0)
+    assert of_type(msgs, "HEARTBEAT")[0].system_status == 6  # MAV_STATE_EMERGENCY
+    assert not of_type(msgs, "GLOBAL_POSITION_INT")  # non-finite velocity: not sent
+    assert of_type(msgs, "EXTENDED_SYS_STATE")[0].landed_state == 1
+    assert ep.counters.telemetry_skipped > 0
+
+
+def test_no_wall_clock_and_deterministic(monkeypatch):
+    """pymavlink's MAVLink constructor reads time.time() once (an unused startup_time), so the
+    clock is cut off after construction: receiving, dispatching and polling never read it."""
+
+    def script(ep: VehicleEndpoint, gcs: Gcs) -> list[bytes]:
+        out = []
+        for k in range(300):
+            t = k / 60.0
+            gcs.setpoint(t_s=t)
+            if k == 70:
+                gcs.command(mavlink.MAV_CMD_DO_SET_MODE, 129, 6, t_s=t)
+            out += ep.poll(t)
+        return out
+
+    def boom(*_a):
+        raise AssertionError("the endpoint read the wall clock")
+
+    field = GaussianField((0, 0, 0), (1000, 1000, 1000))
+    _, ep1, gcs1 = make(field=field)
+    _, ep2, gcs2 = make(field=field)
+    first = script(ep1, gcs1)
+    for name in ("time", "monotonic", "perf_counter", "time_ns", "monotonic_ns"):
+        monkeypatch.setattr(time, name, boom)
+    second = script(ep2, gcs2)
+    monkeypatch.undo()
+    assert first == second and len(first) > 300
+
+
+def test_bad_construction_is_refused():
+    with pytest.raises(ValueError, match="system id"):
+        VehicleEndpoint(FakeAutopilot(), 0)
+    ap = FakeAutopilot()
+    ap.values["A_PARAMETER_NAME_TOO_LONG"] = 1.0
+    with pytest.raises(ValueError, match="16 characters"):
+        VehicleEndpoint(ap, 1)

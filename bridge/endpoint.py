@@ -1,0 +1,577 @@
+"""The vehicle side of the MAVLink link: speaks for an autopilot (controllers.types.Autopilot) the
+way PX4 fixed-wing (or ArduPlane) does, byte in, byte out, on the caller's clock.
+
+Contract (DESIGN.md section 7):
+- HEARTBEAT at 1 Hz from component 1 in the autopilot's dialect (bridge/dialects.py), and once
+  more right after a mode change, so that a client sees the new mode without waiting a second.
+- Telemetry streams at settable rates (DEFAULT_RATES_HZ; SET_MESSAGE_INTERVAL changes them):
+  ATTITUDE_QUATERNION, ATTITUDE, LOCAL_POSITION_NED, GLOBAL_POSITION_INT, VFR_HUD, SYS_STATUS,
+  GPS_RAW_INT, HOME_POSITION, EXTENDED_SYS_STATE, and the field reading at the aircraft position as
+  NAMED_VALUE_FLOAT "sigma" (when a field is given; its stream is NAMED_VALUE_FLOAT's id).
+- Commands, in COMMAND_LONG or COMMAND_INT, each answered by COMMAND_ACK to its sender:
+  DO_SET_MODE (also the SET_MODE message, acknowledged as DO_SET_MODE the way ArduPilot does),
+  COMPONENT_ARM_DISARM, REQUEST_MESSAGE (AUTOPILOT_VERSION and any streamed message),
+  SET_MESSAGE_INTERVAL (param2 interval in us; 0 restores the default, -1 stops the stream).
+  Everything else: MAV_RESULT_UNSUPPORTED.
+- Parameters: PARAM_REQUEST_LIST, PARAM_REQUEST_READ (by name or index) and PARAM_SET on the
+  autopilot's own parameters, answered with PARAM_VALUE (MAV_PARAM_TYPE_REAL32). A refused
+  PARAM_SET is answered with the unchanged value, as the parameter protocol specifies.
+- SET_ATTITUDE_TARGET: taken when addressed to this system (or broadcast, system 0) and this
+  component (or 0), as PX4 does; one with any non-finite field, used or ignored, is rejected whole
+  and counted; body rates are clamped to the airframe's limits and thrust to [0, 1], then the
+  autopilot decides (it knows its mode and personality).
+- Messages and commands for another system or component are ignored (counted).
+
+`receive()` never raises, whatever the bytes; `poll()` never raises either. Time comes only from
+the `t_s` arguments (seconds since the vehicle booted).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from bridge import codec, dialects
+from bridge.dialects import Dialect
+from bridge.mavlink import MavlinkStream, mavlink, message_id
+from controllers.geodesy import GeodeticOrigin
+from controllers.types import AttitudeTarget, Autopilot, AutopilotStatus, FlightMode, VehicleState
+
+log = logging.getLogger(__name__)
+
+AUTOPILOT_COMPID = 1  # MAV_COMP_ID_AUTOPILOT1
+HEARTBEAT_HZ = 1.0
+
+DEFAULT_RATES_HZ: dict[str, float] = {
+    "ATTITUDE_QUATERNION": 25.0,
+    "ATTITUDE": 20.0,
+    "LOCAL_POSITION_NED": 25.0,
+    "GLOBAL_POSITION_INT": 25.0,
+    "VFR_HUD": 10.0,
+    "NAMED_VALUE_FLOAT": 10.0,  # sigma
+    "GPS_RAW_INT": 5.0,
+    "SYS_STATUS": 1.0,
+    "EXTENDED_SYS_STATE": 1.0,
+    "HOME_POSITION": 0.5,
+}
+"""Default telemetry rates in Hz, by message name; 0 or None means off."""
+
+FIRMWARE_VERSION = (0, 1, 0)
+CAPABILITIES = (
+    mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+    | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+)
+UID_BASE = 0x534F_3300_0000_0000  # "SO3", then the system id
+
+ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
+DENIED = mavlink.MAV_RESULT_DENIED
+UNSUPPORTED = mavlink.MAV_RESULT_UNSUPPORTED
+FAILED = mavlink.MAV_RESULT_FAILED
+
+_ID_HEARTBEAT = message_id("HEARTBEAT")
+_ID_AUTOPILOT_VERSION = message_id("AUTOPILOT_VERSION")
+_EPS_S = 1e-9
+
+Field = Callable[[np.ndarray], np.ndarray]
+
+
+@dataclass(slots=True)
+class EndpointCounters:
+    """What the endpoint has seen and done, for logs, tests and SYS_STATUS errors_comm."""
+
+    messages_received: int = 0
+    parse_errors: int = 0
+    handler_errors: int = 0
+    ignored_other_target: int = 0
+    setpoints_received: int = 0
+    setpoints_nonfinite: int = 0
+    setpoints_accepted: int = 0
+    setpoints_refused: int = 0
+    commands_received: int = 0
+    commands_unsupported: int = 0
+    params_unknown: int = 0
+    telemetry_skipped: int = 0
+    messages_sent: int = 0
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass(slots=True)
+class _Stream:
+    name: str
+    default_hz: float
+    interval_s: float | None
+    next_due_s: float | None = None  # None: due at the next poll
+
+
+@dataclass(frozen=True, slots=True)
+class _Command:
+    command: int
+    params: tuple[float, float, float, float, float, float, float]
+    src_system: int
+    src_component: int
+
+
+class VehicleEndpoint:
+    """MAVLink endpoint of one vehicle (see the module docstring).
+
+    Args:
+        autopilot: the autopilot it speaks for (aircraft.flight_stack.FlightStack in SITL).
+        sysid: MAVLink system id of the vehicle (1..255).
+        compid: its component id (1, the autopilot).
+        field: sigma at local NED positions, (..., 3) -> (...); None sends no "sigma".
+        home: the geodetic home, which is the origin of the autopilot's local NED frame
+            (LOCAL_POSITION_NED and HOME_POSITION x, y, z are relative to it). None takes the
+            aircraft's first reported position, at its reported local position.
+        rates_hz: telemetry rates by message name, overriding DEFAULT_RATES_HZ (0 or None: off).
+        dialect: the wire dialect; by default the autopilot's personality's.
+    """
+
+    def __init__(
+        self,
+        autopilot: Autopilot,
+        sysid: int,
+        *,
+        compid: int = AUTOPILOT_COMPID,
+        field: Field | None = None,
+        home: GeodeticOrigin | None = None,
+        rates_hz: Mapping[str, float | None] | None = None,
+        dialect: Dialect | None = None,
+    ) -> None:
+        if not (isinstance(sysid, int) and 1 <= sysid <= 255):
+            raise ValueError(f"system id must be an integer in [1, 255], got {sysid!r}")
+        self.autopilot = autopilot
+        self.sysid = sysid
+        self.compid = compid
+        self.field = field
+        self.dialect = dialect or dialects.dialect_for(autopilot.personality)
+        self.stream = MavlinkStream(sysid, compid)
+        self.counters = EndpointCounters()
+
+        if home is None:
+            s0 = autopilot.state()
+            self.home = GeodeticOrigin(s0.lat_deg, s0.lon_deg, s0.alt_msl_m)
+            self.home_pos_ned_m = np.array(s0.pos_ned_m, dtype=float)
+        else:
+            self.home = home
+            self.home_pos_ned_m = np.zeros(3)
+
+        self._streams: dict[int, _Stream] = {}
+        for name, hz in DEFAULT_RATES_HZ.items():
+            self._streams[message_id(name)] = _Stream(name, hz, _interval(hz))
+        for name, hz in (rates_hz or {}).items():
+            self.set_rate_hz(name, hz)
+        self._hb_next_s: float | None = None
+        self._hb_mode: FlightMode | None = None
+        self._replies: list[tuple[str, dict]] = []
+        self._once: list[int] = []  # streamed messages asked for by REQUEST_MESSAGE
+
+        self._params = list(autopilot.params())
+        for p in self._params:
+            if len(p.name.encode("ascii")) > 16:
+                raise ValueError(f"parameter name {p.name!r} longer than MAVLink's 16 characters")
+
+    # ---------------------------------------------------------------------------------- rates
+
+    def set_rate_hz(self, name: str, rate_hz: float | None) -> None:
+        """Set a telemetry rate by message name; 0 or None stops it. KeyError naming the streams
+        if `name` is not one; ValueError for a negative or non-finite rate."""
+        try:
+            mid = message_id(name)
+            stream = self._streams[mid]
+        except KeyError:
+            raise KeyError(
+                f"{name!r} is not a telemetry stream; streams: {', '.join(DEFAULT_RATES_HZ)}"
+            ) from None
+        if rate_hz is not None and not (math.isfinite(rate_hz) and rate_hz >= 0):
+            raise ValueError(f"rate of {name} must be >= 0 Hz, got {rate_hz}")
+        stream.interval_s = _interval(rate_hz)
+        stream.next_due_s = None
+
+    @property
+    def rates_hz(self) -> dict[str, float]:
+        """Current telemetry rates by message name (0 when off)."""
+        return {
+            s.name: (0.0 if s.interval_s is None else 1.0 / s.interval_s)
+            for s in self._streams.values()
+        }
+
+    # ---------------------------------------------------------------------------------- input
+
+    def receive(self, data: bytes, t_s: float) -> None:
+        """Parse bytes from the link and act on every complete message. Never raises."""
+        try:
+            before = self.stream.parse_errors
+            msgs = self.stream.parse(data)
+            self.counters.parse_errors += self.stream.parse_errors - before
+        except Exception:  # noqa: BLE001 - MavlinkStream.parse does not raise; belt and braces
+            self.counters.parse_errors += 1
+            return
+        for msg in msgs:
+            self.counters.messages_received += 1
+            try:
+                self._dispatch(msg, float(t_s))
+            except Exception as exc:  # noqa: BLE001 - nothing a peer sends may crash the endpoint
+                self.counters.handler_errors += 1
+                log.warning(
+                    "vehicle %d: %s from %d/%d not handled: %s: %s",
+                    self.sysid,
+                    msg.get_type(),
+                    msg.get_srcSystem(),
+                    msg.get_srcComponent(),
+                    type(exc).__name__,
+                    exc,
+                )
+
+    def _addressed(self, target_system: int, target_component: int) -> bool:
+        ok = int(target_system) in (0, self.sysid) and int(target_component) in (0, self.compid)
+        if not ok:
+            self.counters.ignored_other_target += 1
+        return ok
+
+    def _dispatch(self, msg, t_s: float) -> None:
+        kind = msg.get_type()
+        if msg.get_srcSystem() == self.sysid and msg.get_srcComponent() == self.compid:
+            return  # our own traffic echoed back
+        if kind == "SET_ATTITUDE_TARGET":
+            if self._addressed(msg.target_system, msg.target_component):
+                self._on_setpoint(msg, t_s)
+        elif kind == "COMMAND_LONG":
+            if self._addressed(msg.target_system, msg.target_component):
+                p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6)
+                self._on_command(_command(msg, (*p, msg.param7)), t_s)
+        elif kind == "COMMAND_INT":
+            if self._addressed(msg.target_system, msg.target_component):
+                p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.x, msg.y, msg.z)
+                self._on_command(_command(msg, p), t_s)
+        elif kind == "SET_MODE":
+            if self._addressed(msg.target_system, 0):
+                self._on_set_mode(msg, t_s)
+        elif kind == "PARAM_REQUEST_LIST":
+            if self._addressed(msg.target_system, msg.target_component):
+                self._params = list(self.autopilot.params())
+                for i in range(len(self._params)):
+                    self._reply_param(i)
+        elif kind == "PARAM_REQUEST_READ":
+            if self._addressed(msg.target_system, msg.target_component):
+                self._on_param_read(msg)
+        elif kind == "PARAM_SET":
+            if self._addressed(msg.target_system, msg.target_component):
+                self._on_param_set(msg)
+
+    # ------------------------------------------------------------------------------ setpoints
+
+    def _on_setpoint(self, msg, t_s: float) -> None:
+        self.counters.setpoints_received += 1
+        if not codec.attitude_target_all_finite(msg):
+            self.counters.setpoints_nonfinite += 1
+            log.debug("vehicle %d: non-finite SET_ATTITUDE_TARGET rejected", self.sysid)
+            return
+        target = codec.attitude_target_from_message(msg)
+        rates = target.rate_frd_rps
+        if rates is not None:
+            lim = np.asarray(self.autopilot.max_rate_frd_rps(), dtype=float)
+            rates = np.clip(rates, -lim, lim)
+        thrust = None if target.thrust is None else min(max(target.thrust, 0.0), 1.0)
+        target = AttitudeTarget(rate_frd_rps=rates, quat_wxyz=target.quat_wxyz, thrust=thrust)
+        if self.autopilot.offer_setpoint(target, t_s):
+            self.counters.setpoints_accepted += 1
+        else:
+            self.counters.setpoints_refused += 1
+
+    # ------------------------------------------------------------------------------- commands
+
+    def _on_command(self, cmd: _Command, t_s: float) -> None:
+        self.counters.commands_received += 1
+        handler = {
+            mavlink.MAV_CMD_DO_SET_MODE: self._cmd_set_mode,
+            mavlink.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm,
+            mavlink.MAV_CMD_REQUEST_MESSAGE: self._cmd_request_message,
+            mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: self._cmd_set_interval,
+        }.get(cmd.command)
+        if handler is None:
+            self.counters.commands_unsupported += 1
+            result = UNSUPPORTED
+        else:
+            try:
+                result = handler(cmd, t_s)
+            except Exception as exc:  # noqa: BLE001 - the sender still gets its answer
+                self.counters.handler_errors += 1
+                log.warning("vehicle %d: command %d failed: %s", self.sysid, cmd.command, exc)
+                result = FAILED
+        self._ack(cmd.command, result, cmd.src_system, cmd.src_component)
+
+    def _ack(self, command: int, result: int, to_system: int, to_component: int) -> None:
+        self._replies.append(
+            (
+                "COMMAND_ACK",
+                dict(
+                    command=int(command),
+                    result=int(result),
+                    progress=0,
+                    result_param2=0,
+                    target_system=int(to_system),
+                    target_component=int(to_component),
+                ),
+            )
+        )
+
+    def _request_mode(self, mode: FlightMode | None, t_s: float) -> int:
+        if mode is None:
+            return DENIED
+        return (
+            ACCEPTED
+            if self.autopilot.request_mode(mode, t_s)
+            else self.dialect.mode_rejected_result
+        )
+
+    def _cmd_set_mode(self, cmd: _Command, t_s: float) -> int:
+        p1, p2, p3 = cmd.params[:3]
+        return self._request_mode(self.dialect.mode_from_do_set_mode(p1, p2, p3), t_s)
+
+    def _on_set_mode(self, msg, t_s: float) -> None:
+        mode = None
+        if int(msg.base_mode) & dialects.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            mode = self.dialect.mode_from_custom_mode(int(msg.custom_mode))
+        result = self._request_mode(mode, t_s)
+        self._ack(mavlink.MAV_CMD_DO_SET_MODE, result, msg.get_srcSystem(), msg.get_srcComponent())
+
+    def _cmd_arm(self, cmd: _Command, t_s: float) -> int:
+        p1 = float(cmd.params[0])
+        if p1 not in (0.0, 1.0):
+            return DENIED
+        ok = self.autopilot.request_arm(p1 == 1.0, t_s)
+        return ACCEPTED if ok else self.dialect.mode_rejected_result
+
+    def _cmd_request_message(self, cmd: _Command, t_s: float) -> int:
+        mid = _as_int(cmd.params[0])
+        if mid == _ID_AUTOPILOT_VERSION:
+            self._replies.append(("AUTOPILOT_VERSION", self._autopilot_version_fields()))
+            return ACCEPTED
+        if mid == _ID_HEARTBEAT or mid in self._streams:
+            if mid == _ID_HEARTBEAT:
+                self._hb_next_s = None
+            else:
+                self._once.append(mid)
+            return ACCEPTED
+        return DENIED
+
+    def _cmd_set_interval(self, cmd: _Command, t_s: float) -> int:
+        mid, interval_us = _as_int(cmd.params[0]), float(cmd.params[1])
+        stream = self._streams.get(mid) if mid is not None else None
+        if stream is None or not math.isfinite(interval_us):
+            return DENIED
+        if interval_us == -1.0:
+            stream.interval_s = None
+        elif interval_us == 0.0:
+            stream.interval_s = _interval(stream.default_hz)
+        elif interval_us > 0.0:
+            stream.interval_s = interval_us * 1e-6
+        else:
+            return DENIED
+        stream.next_due_s = None
+        return ACCEPTED
+
+    def _autopilot_version_fields(self) -> dict:
+        major, minor, patch = FIRMWARE_VERSION
+        return dict(
+            capabilities=CAPABILITIES,
+            flight_sw_version=(major << 24) | (minor << 16) | (patch << 8),  # type 0: development
+            middleware_sw_version=0,
+            os_sw_version=0,
+            board_version=0,
+            flight_custom_version=[0] * 8,
+            middleware_custom_version=[0] * 8,
+            os_custom_version=[0] * 8,
+            vendor_id=0,
+            product_id=0,
+            uid=UID_BASE | self.sysid,
+            uid2=[0] * 18,
+        )
+
+    # ----------------------------------------------------------------------------- parameters
+
+    def _reply_param(self, index: int) -> None:
+        p = self._params[index]
+        self._replies.append(
+            (
+                "PARAM_VALUE",
+                dict(
+                    param_id=p.name.encode("ascii"),
+                    param_value=float(p.value),
+                    param_type=mavlink.MAV_PARAM_TYPE_REAL32,
+                    param_count=len(self._params),
+                    param_index=index,
+                ),
+            )
+        )
+
+    def _param_index(self, name) -> int | None:
+        if isinstance(name, (bytes, bytearray)):
+            name = bytes(name).rstrip(b"\x00").decode("ascii", errors="replace")
+        name = str(name).rstrip("\x00")
+        for i, p in enumerate(self._params):
+            if p.name == name:
+                return i
+        self.counters.params_unknown += 1
+        log.debug("vehicle %d: no parameter %r", self.sysid, name)
+        return None
+
+    def _on_param_read(self, msg) -> None:
+        self._params = list(self.autopilot.params())
+        index = int(msg.param_index)
+        if index >= 0:
+            if index < len(self._params):
+                self._reply_param(index)
+            else:
+                self.counters.params_unknown += 1
+            return
+        i = self._param_index(msg.param_id)
+        if i is not None:
+            self._reply_param(i)
+
+    def _on_param_set(self, msg) -> None:
+        i = self._param_index(msg.param_id)
+        if i is None:
+            return
+        value = float(msg.param_value)
+        name = self._params[i].name
+        ok = math.isfinite(value) and self.autopilot.set_param(name, value)
+        if not ok:
+            log.info("vehicle %d: PARAM_SET %s = %g refused", self.sysid, name, value)
+        self._params = list(self.autopilot.params())
+        self._reply_param(i)
+
+    # --------------------------------------------------------------------------------- output
+
+    def poll(self, t_s: float) -> list[bytes]:
+        """The encoded messages due at t_s: replies first, then HEARTBEAT and telemetry."""
+        t = float(t_s)
+        out: list[tuple[str, dict]] = list(self._replies)
+        self._replies.clear()
+        status = self._safe(self.autopilot.status)
+        if status is None:
+            status = AutopilotStatus(crashed=True)
+        if self._due_heartbeat(t, status.mode):
+            out.append(("HEARTBEAT", self._heartbeat_fields(status)))
+        due = [mid for mid, s in self._streams.items() if self._due(s, t)]
+        due += [mid for mid in self._once if mid not in due]
+        self._once.clear()
+        if due:
+            state = self._safe(self.autopilot.state)
+            for mid in due:
+                fields = self._telemetry(mid, state, status, t)
+                if fields is not None:
+                    out.append((self._streams[mid].name, fields))
+        frames = []
+        for name, fields in out:
+            try:
+                frames.append(self.stream.encode(name, fields))
+            except Exception as exc:  # noqa: BLE001 - a bad value must not stop the others
+                self.counters.telemetry_skipped += 1
+                log.debug("vehicle %d: %s not encoded: %s", self.sysid, name, exc)
+        self.counters.messages_sent += len(frames)
+        return frames
+
+    def _safe(self, fn):
+        try:
+            return fn()
+        except Exception as exc:  # noqa: BLE001 - an autopilot fault must not stop the link
+            self.counters.handler_errors += 1
+            log.warning("vehicle %d: %s failed: %s", self.sysid, fn.__name__, exc)
+            return None
+
+    def _due_heartbeat(self, t: float, mode: FlightMode) -> bool:
+        if mode is not self._hb_mode:
+            self._hb_next_s = None  # announce a mode change at once
+        if self._hb_next_s is not None and t < self._hb_next_s - _EPS_S:
+            return False
+        self._hb_mode = mode
+        self._hb_next_s = _next_due(self._hb_next_s, t, 1.0 / HEARTBEAT_HZ)
+        return True
+
+    @staticmethod
+    def _due(s: _Stream, t: float) -> bool:
+        if s.interval_s is None:
+            return False
+        if s.next_due_s is not None and t < s.next_due_s - _EPS_S:
+            return False
+        s.next_due_s = _next_due(s.next_due_s, t, s.interval_s)
+        return True
+
+    def _heartbeat_fields(self, status: AutopilotStatus) -> dict:
+        failsafe = bool(status.extra.get("failsafe_active", False))
+        sys_status = dialects.system_status(status.armed, status.crashed, failsafe)
+        return self.dialect.heartbeat_fields(status.mode, status.armed, sys_status)
+
+    def _telemetry(
+        self, mid: int, state: VehicleState | None, status: AutopilotStatus, t: float
+    ) -> dict | None:
+        name = self._streams[mid].name
+        try:
+            ms = codec.time_boot_ms(t)
+            if name == "SYS_STATUS":
+                return codec.sys_status_fields(
+                    healthy=not status.crashed, errors_comm=self.counters.parse_errors
+                )
+            if name == "EXTENDED_SYS_STATE":
+                return codec.extended_sys_state_fields(in_air=not status.crashed)
+            if name == "HOME_POSITION":
+                h = self.home
+                return codec.home_position_fields(
+                    h.lat_deg, h.lon_deg, h.alt_m, self.home_pos_ned_m, codec.time_usec(t)
+                )
+            if state is None:
+                raise codec.CodecError("no state")
+            if name == "ATTITUDE_QUATERNION":
+                return codec.attitude_quaternion_fields(state, ms)
+            if name == "ATTITUDE":
+                return codec.attitude_fields(state, ms)
+            if name == "LOCAL_POSITION_NED":
+                return codec.local_position_ned_fields(state, ms)
+            if name == "GLOBAL_POSITION_INT":
+                return codec.global_position_int_fields(state, ms, self.home.alt_m)
+            if name == "VFR_HUD":
+                return codec.vfr_hud_fields(state)
+            if name == "GPS_RAW_INT":
+                return codec.gps_raw_int_fields(state, codec.time_usec(t))
+            if name == "NAMED_VALUE_FLOAT":
+                if self.field is None:
+                    return None
+                sigma = float(np.asarray(self.field(np.asarray(state.pos_ned_m))))
+                return codec.sigma_fields(sigma, ms)
+        except (codec.CodecError, ValueError, TypeError) as exc:
+            self.counters.telemetry_skipped += 1
+            log.debug("vehicle %d: %s skipped: %s", self.sysid, name, exc)
+        return None
+
+
+def _interval(rate_hz: float | None) -> float | None:
+    return None if not rate_hz else 1.0 / float(rate_hz)
+
+
+def _next_due(prev_due: float | None, t: float, interval: float) -> float:
+    """Keep the schedule's phase (prev + interval) unless it fell behind t."""
+    nxt = (t if prev_due is None else prev_due) + interval
+    return nxt if nxt > t + _EPS_S else t + interval
+
+
+def _as_int(value: float) -> int | None:
+    v = float(value)
+    return int(v) if math.isfinite(v) and v == round(v) and 0 <= v < 2**24 else None
+
+
+def _command(msg, params) -> _Command:
+    return _Command(
+        command=int(msg.command),
+        params=tuple(float(p) for p in params),
+        src_system=msg.get_srcSystem(),
+        src_component=msg.get_srcComponent(),
+    )
