@@ -1,0 +1,322 @@
+"""aircraft/flight_stack.py flying real JSBSim: HOLD, rate tracking, failsafe, personalities."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from aircraft.fdm import Aircraft, CrashError
+from aircraft.flight_stack import ControlRateError, FlightStack, control_decimation
+from controllers.geodesy import GeodeticOrigin
+from controllers.so3 import matrix_from_euler, quat_wxyz_from_matrix
+from controllers.types import AttitudeTarget, FlightMode, Personality
+
+ORIGIN = GeodeticOrigin(47.397742, 8.545594, 488.0)
+NAN = float("nan")
+
+
+def make(airspeed_mps: float = 30.0, alt_m: float = 300.0, **kw) -> FlightStack:
+    ac = Aircraft(origin=ORIGIN, pos_ned_m=(0.0, 0.0, -alt_m), airspeed_mps=airspeed_mps)
+    return FlightStack(ac, **kw)
+
+
+def rates(p: float = 0.0, q: float = 0.0, r: float = 0.0, thrust=None) -> AttitudeTarget:
+    return AttitudeTarget(rate_frd_rps=np.array([p, q, r]), thrust=thrust)
+
+
+def stream(fs: FlightStack, target: AttitudeTarget, until_s: float, period_s: float = 0.05):
+    """Offer `target` every period_s (20 Hz, as MAVSDK streams) until until_s; the last time."""
+    t_next = fs.t_s
+    last = None
+    while fs.t_s < until_s - 1e-9:
+        if fs.t_s >= t_next - 1e-9:
+            assert fs.offer_setpoint(target, fs.t_s)
+            last = fs.t_s
+            t_next += period_s
+        fs.step()
+    return last
+
+
+def offboard(fs: FlightStack, target: AttitudeTarget) -> None:
+    assert fs.offer_setpoint(target, fs.t_s)
+    assert fs.request_mode(FlightMode.EXTERNAL, fs.t_s)
+
+
+# ---------------------------------------------------------------------------------------- HOLD
+
+
+@pytest.mark.parametrize("airspeed_mps", [25.0, 30.0, 35.0])
+def test_hold_keeps_altitude_and_airspeed_for_30_s(airspeed_mps):
+    fs = make(airspeed_mps)
+    ac = fs.aircraft
+    assert fs.mode is FlightMode.HOLD
+    h0 = ac.read("alt_msl_m")
+    dh = dv = 0.0
+    heading0 = ac.read("yaw_rad")
+    turned = 0.0
+    last = heading0
+    while fs.t_s < 30.0:
+        for _ in range(6):
+            fs.step()
+        dh = max(dh, abs(ac.read("alt_msl_m") - h0))
+        dv = max(dv, abs(ac.read("airspeed_mps") - airspeed_mps))
+        psi = ac.read("yaw_rad")
+        turned += (psi - last + math.pi) % (2 * math.pi) - math.pi
+        last = psi
+    assert dh < 2.0, f"altitude wandered {dh:.2f} m"
+    assert dv < 0.5, f"airspeed wandered {dv:.2f} m/s"
+    # it orbits clockwise (heading increasing) around its centre at the loiter radius
+    assert turned > math.radians(120.0)
+    st = fs.state()
+    cn, ce = fs.status().extra["hold_center_ned_m"]
+    radius = fs.status().extra["hold_radius_m"]
+    assert math.hypot(st.pos_ned_m[0] - cn, st.pos_ned_m[1] - ce) == pytest.approx(radius, rel=0.1)
+    assert fs.status().failsafes == 0
+
+
+# ------------------------------------------------------------------------- rate tracking (PX4)
+
+
+@pytest.mark.parametrize(
+    ("axis", "amplitude"), [(0, 0.3), (0, -0.3), (1, 0.1), (1, -0.1), (2, 0.1), (2, -0.1)]
+)
+def test_body_rate_step_tracking(axis, amplitude):
+    fs = make(30.0)
+    ac = fs.aircraft
+    zero = rates(thrust=ac.trim_throttle)
+    offboard(fs, zero)
+    stream(fs, zero, 0.5)
+    sp = [0.0, 0.0, 0.0]
+    sp[axis] = amplitude
+    target = rates(*sp, thrust=ac.trim_throttle)
+    stream(fs, target, 1.5)
+    samples = []
+    while fs.t_s < 2.0:  # 1.0 to 1.5 s after the step
+        assert fs.offer_setpoint(target, fs.t_s)
+        for _ in range(6):
+            fs.step()
+            samples.append(ac.rates_frd_rps()[axis])
+    measured = float(np.mean(samples))
+    assert fs.mode is FlightMode.EXTERNAL
+    assert math.copysign(1.0, measured) == math.copysign(1.0, amplitude)
+    assert measured == pytest.approx(amplitude, rel=0.08), f"mean rate {measured} after 1 s"
+    # c172x's elevator hysteresis makes q ripple about its mean; bound the ripple too
+    assert np.max(np.abs(np.array(samples) / amplitude - 1.0)) < 0.2
+    # the surface that made it moved the measured way: +aileron +p, +elevator -q, +rudder -r
+    cmd = ac.controls()
+    surface = (cmd.aileron, -cmd.elevator, -cmd.rudder)[axis]
+    assert math.copysign(1.0, surface) == math.copysign(1.0, amplitude)
+
+
+def test_rate_setpoints_are_clamped_to_the_airframe_limits():
+    fs = make()
+    lim = fs.max_rate_frd_rps()
+    assert np.allclose(lim, fs.airframe.max_rate_frd_rps)
+    offboard(fs, rates(10.0, -10.0, 10.0, thrust=0.6))
+    fs.step()
+    assert np.allclose(fs.rate_setpoint_frd_rps, [lim[0], -lim[1], lim[2]])
+
+
+def test_thrust_is_raw_throttle():
+    fs = make()
+    offboard(fs, rates(thrust=0.3))
+    fs.step()
+    assert fs.aircraft.read("throttle_cmd") == pytest.approx(0.3)
+    assert fs.offer_setpoint(rates(thrust=1.7), fs.t_s)
+    fs.run_until(fs.t_s + 0.05)
+    assert fs.aircraft.read("throttle_cmd") == 1.0
+
+
+# ------------------------------------------------------------------------------ loss failsafe
+
+
+@pytest.mark.parametrize("timeout_s", [1.0, 0.5])
+def test_loss_failsafe_fires_between_timeout_and_timeout_plus_0_2_s(timeout_s):
+    fs = make()
+    if timeout_s != 1.0:
+        assert fs.set_param("COM_OF_LOSS_T", timeout_s)
+    target = rates(0.05, thrust=0.6)
+    offboard(fs, target)
+    t_last = stream(fs, target, 2.0)
+    assert fs.mode is FlightMode.EXTERNAL
+    while fs.mode is FlightMode.EXTERNAL and fs.t_s < t_last + 3.0:
+        fs.step()
+    t_fs = fs.status().extra["last_failsafe_t_s"]
+    assert fs.mode is FlightMode.HOLD
+    assert timeout_s <= t_fs - t_last <= timeout_s + 0.2
+    assert fs.status().failsafes == 1
+    # back in HOLD it holds the altitude it had when it fell back
+    assert fs.status().extra["hold_alt_msl_m"] == pytest.approx(
+        fs.aircraft.read("alt_msl_m"), abs=1.0
+    )
+
+
+def test_nan_setpoints_change_nothing():
+    fs = make()
+    good = rates(0.1, thrust=0.6)
+    offboard(fs, good)
+    t_good = fs.t_s
+    fs.run_until(0.2)
+    before = fs.status()
+    bad = [
+        rates(NAN, thrust=0.6),
+        rates(0.0, math.inf, 0.0, thrust=0.6),
+        rates(0.0, thrust=NAN),
+        AttitudeTarget(quat_wxyz=np.array([NAN, 0.0, 0.0, 0.0]), thrust=0.5),
+        AttitudeTarget(thrust=0.5),  # nothing usable
+        AttitudeTarget(quat_wxyz=np.zeros(4)),  # zero quaternion
+    ]
+    for target in bad:
+        assert not fs.offer_setpoint(target, fs.t_s)
+    assert not fs.offer_setpoint(good, NAN)
+    after = fs.status()
+    assert after.setpoints_rejected == before.setpoints_rejected + len(bad) + 1
+    assert after.setpoints_accepted == before.setpoints_accepted
+    assert after.extra["last_setpoint_t_s"] == t_good  # a bad setpoint is no proof of life
+    fs.run_until(0.3)
+    assert fs.rate_setpoint_frd_rps == pytest.approx((0.1, 0.0, 0.0))
+    assert fs.aircraft.read("throttle_cmd") == pytest.approx(0.6)
+    fs.run_until(t_good + 1.25)
+    assert fs.mode is FlightMode.HOLD and fs.status().failsafes == 1
+
+
+def test_px4_offboard_needs_a_setpoint_stream():
+    fs = make()
+    assert not fs.request_mode(FlightMode.EXTERNAL, fs.t_s)
+    assert fs.mode is FlightMode.HOLD
+    # setpoints in HOLD are taken (the stream that makes OFFBOARD possible) but not flown
+    assert fs.offer_setpoint(rates(0.3, thrust=0.6), fs.t_s)
+    fs.run_until(0.5)
+    assert fs.rate_setpoint_frd_rps != pytest.approx((0.3, 0.0, 0.0))
+    # a stale stream (older than COM_OF_LOSS_T) is not enough
+    fs.run_until(1.6)
+    assert not fs.request_mode(FlightMode.EXTERNAL, fs.t_s)
+    assert fs.offer_setpoint(rates(0.3, thrust=0.6), fs.t_s)
+    assert fs.request_mode(FlightMode.EXTERNAL, fs.t_s)
+    fs.step()
+    assert fs.rate_setpoint_frd_rps == pytest.approx((0.3, 0.0, 0.0))
+    assert fs.request_mode(FlightMode.HOLD, fs.t_s) and fs.mode is FlightMode.HOLD
+
+
+# -------------------------------------------------------------------------------- rates, time
+
+
+@pytest.mark.parametrize("control_hz", [50.0, 70.0, 0.0, -60.0, 240.0, NAN])
+def test_control_rate_must_divide_physics_rate(control_hz):
+    ac = Aircraft(origin=ORIGIN)
+    with pytest.raises(ControlRateError) as info:
+        FlightStack(ac, control_hz=control_hz)
+    assert f"{control_hz:g} Hz" in str(info.value) and "120 Hz" in str(info.value)
+
+
+def test_control_rates_that_divide():
+    assert control_decimation(120.0, 60.0) == 2
+    assert control_decimation(120.0, 120.0) == 1
+    assert control_decimation(120.0, 40.0) == 3
+    ac = Aircraft(origin=ORIGIN)
+    with pytest.raises(ControlRateError, match="100 Hz"):
+        FlightStack(ac, physics_hz=100.0)
+    fs = FlightStack(ac, physics_hz=120.0, control_hz=30.0)
+    fs.run_until(1.0)
+    assert fs.t_s == 1.0 and ac.steps == 120
+
+
+# ------------------------------------------------------------------------------- ArduPilot
+
+
+def quat(roll_rad: float, pitch_rad: float, yaw_rad: float = 0.0) -> np.ndarray:
+    return quat_wxyz_from_matrix(matrix_from_euler(roll_rad, pitch_rad, yaw_rad))
+
+
+def test_ardupilot_follows_the_quaternion_bank_and_ignores_rates():
+    fs = make(personality=Personality.ARDUPILOT)
+    ac = fs.aircraft
+    target = AttitudeTarget(
+        quat_wxyz=quat(math.radians(30.0), ac.trim_pitch_rad, 2.0),
+        rate_frd_rps=np.array([1.0, 0.0, 0.0]),  # ArduPlane ignores body rates
+        thrust=0.65,
+    )
+    assert not fs.offer_setpoint(target, fs.t_s)  # not in GUIDED yet
+    assert fs.request_mode(FlightMode.EXTERNAL, fs.t_s)  # GUIDED needs no stream
+    stream(fs, target, 4.0)
+    assert math.degrees(ac.read("roll_rad")) == pytest.approx(30.0, abs=2.0)
+    assert abs(ac.read("pitch_rad") - ac.trim_pitch_rad) < math.radians(3.0)
+    assert ac.read("throttle_cmd") == pytest.approx(0.65)
+    assert ac.read("r_rps") > 0.1  # a coordinated right turn yaws right
+    assert not fs.offer_setpoint(rates(0.3), fs.t_s)  # rates alone: nothing ArduPlane uses
+
+
+def test_ardupilot_parameter_names_and_failsafe():
+    fs = make(personality="ardupilot", loss_timeout_s=0.5)
+    names = {p.name for p in fs.params()}
+    assert {"GUID_TIMEOUT", "RLL_RATE_P", "PTCH_RATE_I", "YAW_RATE_FF", "AIRSPEED_CRUISE"} <= names
+    assert "COM_OF_LOSS_T" not in names
+    assert fs.get_param("GUID_TIMEOUT") == 0.5
+    assert fs.request_mode(FlightMode.EXTERNAL, fs.t_s)
+    fs.run_until(0.7)  # no setpoint at all: the loss timer runs from entering GUIDED
+    assert fs.mode is FlightMode.HOLD and fs.status().failsafes == 1
+
+
+def test_px4_attitude_setpoint_without_rates():
+    fs = make()
+    target = AttitudeTarget(quat_wxyz=quat(math.radians(-20.0), fs.aircraft.trim_pitch_rad))
+    offboard(fs, target)
+    stream(fs, target, 3.0)
+    assert math.degrees(fs.aircraft.read("roll_rad")) == pytest.approx(-20.0, abs=2.0)
+
+
+# ------------------------------------------------------------------------- params, arm, crash
+
+
+def test_px4_parameters():
+    fs = make()
+    by_name = {p.name: p for p in fs.params()}
+    for name in ("COM_OF_LOSS_T", "FW_RR_P", "FW_RR_I", "FW_PR_P", "FW_YR_P", "FW_AIRSPD_TRIM"):
+        assert name in by_name
+    assert by_name["COM_OF_LOSS_T"].value == 1.0
+    assert by_name["FW_AIRSPD_TRIM"].value == 30.0
+    assert by_name["FW_RR_P"].value == fs.airframe.roll_gains.kp
+    assert by_name["FW_AIRSPD_TRIM"].minimum == fs.airframe.min_cruise_airspeed_mps
+    assert fs.set_param("FW_RR_P", 5.0) and fs.get_param("FW_RR_P") == 5.0
+    assert not fs.set_param("FW_RR_P", -1.0)
+    assert not fs.set_param("FW_RR_P", NAN)
+    assert not fs.set_param("FW_AIRSPD_TRIM", 10.0)
+    assert not fs.set_param("NO_SUCH_PARAM", 1.0)
+    assert fs.get_param("FW_RR_P") == 5.0
+    with pytest.raises(KeyError, match="COM_OF_LOSS_T"):
+        fs.get_param("NO_SUCH_PARAM")
+
+
+def test_cruise_airspeed_parameter_moves_hold_airspeed():
+    fs = make(30.0)
+    assert fs.set_param("FW_AIRSPD_TRIM", 32.0)
+    fs.run_until(20.0)
+    assert fs.aircraft.read("airspeed_mps") == pytest.approx(32.0, abs=0.5)
+
+
+def test_arming():
+    fs = make()
+    assert fs.status().armed
+    assert fs.request_arm(True, 0.0)
+    assert not fs.request_arm(False, 0.0)  # no disarming in flight
+    assert fs.status().armed
+
+
+def test_nose_down_into_the_ground_is_a_crash():
+    fs = make(alt_m=60.0)
+    target = rates(0.0, -0.5, 0.0, thrust=1.0)
+    offboard(fs, target)
+    with pytest.raises(CrashError):
+        stream(fs, target, 30.0)
+    assert fs.status().crashed
+    assert "crashed" in fs.status().extra["crash"]
+    with pytest.raises(CrashError):
+        fs.step()
+
+
+def test_personality_checked():
+    ac = Aircraft(origin=ORIGIN)
+    with pytest.raises(ValueError, match="px4"):
+        FlightStack(ac, personality="inav")
