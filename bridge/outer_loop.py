@@ -1,0 +1,160 @@
+"""The outer loop over MAVLink: N vehicle links + the coordinator -> streamed attitude targets.
+
+`SwarmBridge.step(t_s)` is one tick of the bridge, the same code whether the links run over
+in-memory transports in a lockstep simulation or over UDP to real autopilots:
+
+1. read every link (telemetry, HEARTBEAT modes, COMMAND_ACKs);
+2. fix the shared local NED origin (given, or the first vehicle's HOME_POSITION);
+3. at the setpoint rate: report each vehicle's fresh state (and field reading) to the coordinator,
+   step it, and send each commanded vehicle its dialect's SET_ATTITUDE_TARGET (PX4: body rates +
+   thrust; ArduPilot: attitude quaternion + thrust), but only while that link is engaging or
+   engaged: a watching bridge computes and reports what it would command, and sends nothing;
+4. advance every link's engage / release sequence, and send the bridge's HEARTBEAT at 1 Hz.
+
+Time comes in as t_s; nothing here reads the wall clock.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from bridge.link import EngageState, VehicleLink, setpoint_for
+from controllers.coordinator import Coordinator, CoordinatorOutput
+from controllers.geodesy import GeodeticOrigin
+from controllers.types import VehicleState
+
+log = logging.getLogger(__name__)
+
+TELEMETRY_RATES_HZ = {
+    "ATTITUDE_QUATERNION": 25.0,
+    "GLOBAL_POSITION_INT": 25.0,
+    "VFR_HUD": 25.0,
+    "NAMED_VALUE_FLOAT": 25.0,
+}
+"""What the bridge asks each vehicle for (SET_MESSAGE_INTERVAL) once it is heard."""
+
+
+@dataclass(frozen=True, slots=True)
+class BridgeTiming:
+    setpoint_hz: float = 24.0
+    heartbeat_hz: float = 1.0
+    request_rates: bool = True
+
+
+@dataclass(slots=True)
+class Tick:
+    """What one setpoint tick computed and sent, for logs and the CLI."""
+
+    t_s: float
+    states: list  # VehicleState | None per link
+    output: CoordinatorOutput
+    sent: np.ndarray  # (N,) bool
+
+
+class SwarmBridge:
+    """The bridge's outer loop over a fixed list of links (one per vehicle, in a fixed order)."""
+
+    def __init__(
+        self,
+        links: list[VehicleLink],
+        coordinator: Coordinator,
+        *,
+        origin: GeodeticOrigin | None = None,
+        timing: BridgeTiming | None = None,
+    ) -> None:
+        if coordinator.n != len(links):
+            raise ValueError(f"coordinator has {coordinator.n} aircraft, bridge {len(links)} links")
+        self.links = links
+        self.coordinator = coordinator
+        self.origin = origin
+        self.timing = timing or BridgeTiming()
+        self._next_setpoint_t_s = -math.inf
+        self._next_heartbeat_t_s = -math.inf
+        self._rates_requested = [False] * len(links)
+        self.last_tick: Tick | None = None
+        self.ticks = 0
+
+    @property
+    def n(self) -> int:
+        return len(self.links)
+
+    def _fix_origin(self) -> None:
+        if self.origin is None and self.links[0].home is not None:
+            self.origin = self.links[0].home.origin()
+            log.info("origin: vehicle %s home %s", self.links[0].name, self.origin)
+
+    def step(self, t_s: float) -> Tick | None:
+        """One bridge tick at time t_s; returns the setpoint tick's result when one ran."""
+        for link in self.links:
+            link.poll(t_s)
+        self._fix_origin()
+        if t_s >= self._next_heartbeat_t_s:
+            self._next_heartbeat_t_s = t_s + 1.0 / self.timing.heartbeat_hz
+            for i, link in enumerate(self.links):
+                link.send_heartbeat(t_s)
+                if self.timing.request_rates and not self._rates_requested[i] and link.sysid:
+                    for name, hz in TELEMETRY_RATES_HZ.items():
+                        link.set_message_interval(name, hz)
+                    self._rates_requested[i] = True
+        tick = None
+        if t_s >= self._next_setpoint_t_s and self.origin is not None:
+            self._next_setpoint_t_s = max(
+                self._next_setpoint_t_s + 1.0 / self.timing.setpoint_hz,
+                t_s - 0.5 / self.timing.setpoint_hz,
+            )
+            tick = self._setpoint_tick(t_s)
+        for link in self.links:
+            link.update(t_s)
+        return tick
+
+    def _setpoint_tick(self, t_s: float) -> Tick:
+        states: list[VehicleState | None] = []
+        for i, link in enumerate(self.links):
+            st = link.state(t_s, self.origin)
+            states.append(st)
+            if st is not None:
+                sigma = link.fresh_sigma(t_s)
+                self.coordinator.report(
+                    t_s, i, st.pos_ned_m, st.vel_ned_mps, st.R_ned_frd, st.airspeed_mps,
+                    float("nan") if sigma is None else sigma,
+                )  # fmt: skip
+        out = self.coordinator.step(t_s)
+        sent = np.zeros(self.n, dtype=bool)
+        for i, link in enumerate(self.links):
+            if not (out.commanded[i] and link.wants_setpoints and link.dialect is not None):
+                continue
+            target = setpoint_for(
+                link.dialect, out.rate_frd_rps[i], out.quat_wxyz[i], float(out.thrust[i])
+            )
+            sent[i] = link.send_setpoint(target, t_s)
+        self.ticks += 1
+        self.last_tick = Tick(t_s, states, out, sent)
+        return self.last_tick
+
+    # --- engage / release for all -----------------------------------------------------------
+
+    def engage(self, t_s: float) -> None:
+        for link in self.links:
+            link.engage(t_s)
+
+    def release(self, t_s: float) -> None:
+        for link in self.links:
+            link.release(t_s)
+
+    def settled(self) -> bool:
+        """No link in the middle of a sequence (all idle, engaged, released or failed)."""
+        return all(
+            link.engage_state
+            in (EngageState.IDLE, EngageState.ENGAGED, EngageState.RELEASED, EngageState.FAILED)
+            for link in self.links
+        )
+
+    def releasing_done(self) -> bool:
+        return all(
+            link.engage_state in (EngageState.IDLE, EngageState.RELEASED, EngageState.FAILED)
+            for link in self.links
+        )
