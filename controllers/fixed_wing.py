@@ -174,6 +174,13 @@ def _norm(a: np.ndarray) -> np.ndarray:
     return s * np.linalg.norm(a / s_safe[..., None], axis=-1)
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b for (M, 3) arrays (np.cross without its axis bookkeeping)."""
+    a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
+    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
 def _unit(a: np.ndarray, n: np.ndarray) -> np.ndarray:
     return a / np.where(n > 0.0, n, 1.0)[..., None]
 
@@ -212,8 +219,8 @@ def _path_frame_core(v: np.ndarray, speed: np.ndarray, R: np.ndarray):
     yb = R[:, :, 1]
     yf = yb - _dot(yb, x)[:, None] * x
     yf = _unit(yf, np.linalg.norm(yf, axis=-1))
-    z = np.where(along[:, None], np.cross(x, yf), _unit(zp, nz))
-    y = np.cross(z, x)
+    z = np.where(along[:, None], _cross(x, yf), _unit(zp, nz))
+    y = _cross(z, x)
     code = np.where(low, PATH_LOW_SPEED, np.where(along, PATH_BODY_Z_ALONG_VELOCITY, PATH_OK))
     return np.where(low[:, None, None], R, _frame(x, y, z)), code.astype(np.int8)
 
@@ -258,7 +265,7 @@ def _wings_level_core(x: np.ndarray, R_ref: np.ndarray) -> np.ndarray:
         e_h = np.where(vertical[:, None], ref, _unit(e_h, nh))
     else:
         e_h = _unit(e_h, nh)
-    return _frame(x, e_h, np.cross(x, e_h))
+    return _frame(x, e_h, _cross(x, e_h))
 
 
 def wings_level_frame(x_ned: np.ndarray, R_ref: np.ndarray) -> np.ndarray:
@@ -482,7 +489,7 @@ def rate_setpoint(
         g_perp = g_ned - (g * xP[:, 2])[:, None] * xP
         a_turn = -(n_now * g)[:, None] * zP + g_perp
     V_div = np.where(low, 1.0, V)
-    turn_rate = np.where(low[:, None], 0.0, np.cross(xP, a_turn) / V_div[:, None])
+    turn_rate = np.where(low[:, None], 0.0, _cross(xP, a_turn) / V_div[:, None])
 
     # 4. Roll about x_P: bank tracking plus the roll of W (-chi_dot sin(gamma)).
     chi_dot = _dot(a_turn, e_h) / (V_div * np.maximum(cos_g, COS_GAMMA_FF_MIN))

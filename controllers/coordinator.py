@@ -1,0 +1,569 @@
+"""The swarm coordinator: states and field readings -> L_sigma, m_d, R_d -> per-aircraft setpoints.
+
+Per step, over the aircraft in the estimate (heard within `timeout_s`, with a finite reading):
+
+    p_c, x_i, P, lambda_min(P)                       (source_seeking; Prop. 3's definitions)
+    L_sigma = 1/(N D^2) sum_i sigma_i x_i            (eq: l_sigma)
+    m_d = L_sigma / |L_sigma|                        (eq: md)
+
+and per commanded aircraft, with its path frame R_ned_path as the paper's R (DESIGN.md section 6):
+
+    R_d = W(m_d) Rx(phi)                             (fixed_wing.desired_path_attitude)
+    omega = -k_w tau_e + R_e^T omega_d^k             (eq: omega_control_know)
+    omega -> bank, load factor, body rates           (fixed_wing.rate_setpoint)
+    thrust from the airspeed hold                    (fixed_wing.AirspeedHold)
+
+The desired attitude. x_Bd = m_d, and the paper's free roll of R_d about m_d is spent on the bank
+(DESIGN.md section 6): R_d is wings level along m_d (y_Bd horizontal) and then banked by the
+aircraft's own path bank (`desired_roll = "aircraft"`, default), so the bank is never an attitude
+error and the commanded path turn does not depend on it. `desired_roll = "level"` uses the
+wings-level R_d itself (its roll error then leaks into the turn axes; see desired_path_attitude).
+
+The known part omega_d^k of R_d's motion is zero by default: m_d's motion is what the paper calls
+unknown (bounded by omega_m_max), and R_d's roll follows the aircraft's bank, which the bank loop
+of fixed_wing already handles (the paper's omega_x is replaced there). A constant body roll
+omega_d^k = (omega_dk_x_rps, 0, 0), as in the paper's figures, can be configured.
+
+Gains: k_w = k1 = sqrt(2) omega_m_max / mu_star (Prop. 2) with omega_m_max = g tan(phi_max) / V,
+the airframe's turn rate at its bank limit (m_d cannot be followed faster than that anyway).
+Prop. 3's k2, D0 and lambda_min(P0) are computed at the first step with a usable deployment and
+reported, not used.
+
+Hold course. With fewer than `min_live` aircraft in the estimate, a degenerate deployment
+(lambda_min(P) <= max(min_lambda_m2, rel_lambda lambda_max(P))) or no ascent direction
+(|L_sigma| ~ 0), L_sigma means nothing: every aircraft is then given m_d = its own horizontal
+course, i.e. no turn, wings level, and the flight path brought level.
+
+Liveness. An aircraft is live while its last finite report is at most `timeout_s` old; it leaves
+the estimate after that and rejoins when heard again (the step reports who joined and who left).
+A setpoint goes only to a live aircraft whose latest report was finite and at most
+`command_timeout_s` old (the `commanded` mask); every other row of the setpoint arrays is a safe
+filler (zero rates, trim thrust) that must not be sent.
+
+Field readings: `field_mode = "measured"` uses the readings passed with each report (e.g.
+NAMED_VALUE_FLOAT "sigma"); "virtual" evaluates `field` (a controllers.fields callable) at the
+reported positions.
+
+No wall clock: time is passed in (t_s). State kept: last reports and their times, the airspeed
+integrators, the previous live mask and step time, and Prop. 3's numbers once computed.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from controllers import attitude, source_seeking
+from controllers import fixed_wing as fw
+from controllers.types import VehicleState
+
+log = logging.getLogger(__name__)
+
+FIELD_MODES = ("measured", "virtual")
+"""Where field readings come from."""
+
+
+class SwarmStatus(str, enum.Enum):
+    """Why the swarm does or does not follow L_sigma this step."""
+
+    OK = "ok"
+    TOO_FEW_LIVE = "too_few_live"
+    DEGENERATE_DEPLOYMENT = "degenerate_deployment"
+    NO_ASCENT_DIRECTION = "no_ascent_direction"
+
+
+@dataclass(frozen=True, slots=True)
+class CoordinatorConfig:
+    """Everything the coordinator needs besides the reports. Units in the names.
+
+    k_w None takes k1 of Prop. 2 from the limits' bank and the commanded airspeed. min_lambda_m2
+    (1 m^2) calls a deployment degenerate when its thinnest direction spreads less than about 1 m
+    (RMS); aircraft that fly in one altitude band to within a metre are effectively planar.
+    """
+
+    n_aircraft: int
+    airspeed_cmd_mps: float = 30.0
+    field_mode: str = "measured"
+    field: Callable[[np.ndarray], np.ndarray] | None = None
+    limits: fw.FixedWingLimits = fw.FixedWingLimits()
+    airspeed_gains: fw.AirspeedHoldGains = fw.AirspeedHoldGains()
+    mu_star_rad: float = 0.4
+    k_w: float | None = None
+    feedforward: str = "adjoint"
+    omega_dk_x_rps: float = 0.0
+    desired_roll: str = "aircraft"
+    turn: str = "coordinated"
+    timeout_s: float = 2.0
+    command_timeout_s: float = 1.0
+    min_live: int = 4
+    min_lambda_m2: float = 1.0
+    rel_lambda: float = source_seeking.DEFAULT_REL_LAMBDA
+
+    def __post_init__(self) -> None:
+        if int(self.n_aircraft) != self.n_aircraft or self.n_aircraft < 1:
+            raise ValueError(f"n_aircraft must be a positive integer, got {self.n_aircraft}")
+        if not (np.isfinite(self.airspeed_cmd_mps) and self.airspeed_cmd_mps > 0.0):
+            raise ValueError(
+                f"airspeed_cmd_mps must be finite and > 0, got {self.airspeed_cmd_mps}"
+            )
+        if self.field_mode not in FIELD_MODES:
+            raise ValueError(f"field_mode must be one of {FIELD_MODES}, got {self.field_mode!r}")
+        if self.field_mode == "virtual" and not callable(self.field):
+            raise ValueError("field_mode 'virtual' needs a field callable (controllers.fields)")
+        if self.feedforward not in attitude.FEEDFORWARDS:
+            raise ValueError(
+                f"feedforward must be one of {attitude.FEEDFORWARDS}, got {self.feedforward!r}"
+            )
+        if self.desired_roll not in ("aircraft", "level"):
+            raise ValueError(
+                f"desired_roll must be 'aircraft' or 'level', got {self.desired_roll!r}"
+            )
+        if self.turn not in fw.TURN_MODES:
+            raise ValueError(f"turn must be one of {fw.TURN_MODES}, got {self.turn!r}")
+        if not (np.isfinite(self.timeout_s) and self.timeout_s > 0.0):
+            raise ValueError(f"timeout_s must be finite and > 0, got {self.timeout_s}")
+        if not (np.isfinite(self.command_timeout_s) and 0.0 < self.command_timeout_s):
+            raise ValueError(
+                f"command_timeout_s must be finite and > 0, got {self.command_timeout_s}"
+            )
+        if self.command_timeout_s > self.timeout_s:
+            raise ValueError(
+                f"command_timeout_s ({self.command_timeout_s}) must not exceed timeout_s "
+                f"({self.timeout_s})"
+            )
+        if int(self.min_live) != self.min_live or self.min_live < 4:
+            raise ValueError(
+                f"min_live must be an integer >= 4 (a 3D deployment), got {self.min_live}"
+            )
+        if self.k_w is not None and not (np.isfinite(self.k_w) and self.k_w > 0.0):
+            raise ValueError(f"k_w must be finite and > 0 (or None for k1), got {self.k_w}")
+        if not np.isfinite(self.omega_dk_x_rps):
+            raise ValueError(f"omega_dk_x_rps must be finite, got {self.omega_dk_x_rps}")
+        if not (np.isfinite(self.min_lambda_m2) and self.min_lambda_m2 >= 0.0):
+            raise ValueError(f"min_lambda_m2 must be finite and >= 0, got {self.min_lambda_m2}")
+        # gain_k1 validates mu_star
+        attitude.gain_k1(1.0, self.mu_star_rad)
+
+    @property
+    def omega_m_max_rps(self) -> float:
+        """g tan(phi_max) / V: the airframe's turn rate at its bank limit and commanded airspeed."""
+        return self.limits.turn_rate_max_rps(self.airspeed_cmd_mps)
+
+    @property
+    def gain(self) -> float:
+        """k_w: the configured one, or k1 = sqrt(2) omega_m_max / mu_star (Prop. 2)."""
+        if self.k_w is not None:
+            return float(self.k_w)
+        return attitude.gain_k1(self.omega_m_max_rps, self.mu_star_rad)
+
+
+@dataclass(frozen=True, slots=True)
+class AircraftCommands:
+    """The per-aircraft half of a step (`fly_toward`), arrays with a leading batch shape (...)."""
+
+    R_ned_path: np.ndarray
+    R_d: np.ndarray
+    omega_rps: np.ndarray
+    mu_rad: np.ndarray
+    delta_rad: np.ndarray
+    command: fw.FixedWingCommand
+
+
+def hold_course_direction(R_ned_path: np.ndarray, R_ned_frd: np.ndarray) -> np.ndarray:
+    """The horizontal course of each aircraft as a unit vector, (..., 3, 3) x2 -> (..., 3).
+
+    From the path's x axis; when that is vertical, from the body x axis; north when both are.
+    """
+    x = np.asarray(R_ned_path, dtype=float)[..., :, 0] * np.array([1.0, 1.0, 0.0])
+    xb = np.asarray(R_ned_frd, dtype=float)[..., :, 0] * np.array([1.0, 1.0, 0.0])
+    nx, nb = np.linalg.norm(x, axis=-1), np.linalg.norm(xb, axis=-1)
+    north = np.broadcast_to(np.array([1.0, 0.0, 0.0]), x.shape)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        h = np.where(
+            (nx > fw.VERTICAL_TOL)[..., None],
+            x / np.where(nx > 0, nx, 1.0)[..., None],
+            np.where(
+                (nb > fw.VERTICAL_TOL)[..., None], xb / np.where(nb > 0, nb, 1.0)[..., None], north
+            ),
+        )
+    return h
+
+
+def fly_toward(
+    m_d_ned: np.ndarray,
+    vel_ned_mps: np.ndarray,
+    R_ned_frd: np.ndarray,
+    k_w: float,
+    limits: fw.FixedWingLimits | None = None,
+    *,
+    feedforward: str = "adjoint",
+    omega_dk_x_rps: float = 0.0,
+    desired_roll: str = "aircraft",
+    turn: str = "coordinated",
+) -> AircraftCommands:
+    """Per aircraft: R_path, R_d = desired_path_attitude(m_d), the paper's omega, the conversion.
+
+    (..., 3), (..., 3), (..., 3, 3) -> AircraftCommands of batch shape (...). Pure; row i depends
+    on row i only. Rows the conversion finds invalid get NaN mu, delta and omega.
+    """
+    lim = fw.FixedWingLimits() if limits is None else limits
+    m = np.asarray(m_d_ned, dtype=float)
+    v = np.asarray(vel_ned_mps, dtype=float)
+    R = np.asarray(R_ned_frd, dtype=float)
+    lead = v.shape[:-1]
+    ok = (
+        np.all(np.isfinite(v), axis=-1)
+        & np.all(np.isfinite(R), axis=(-2, -1))
+        & np.all(np.isfinite(m), axis=-1)
+        & (np.linalg.norm(np.where(np.isfinite(m), m, 0.0), axis=-1) > 0.0)
+    )
+    v_s = np.where(ok[..., None], v, 0.0)
+    R_s = np.where(ok[..., None, None], R, np.eye(3))
+    m_s = np.where(ok[..., None], m, np.array([1.0, 0.0, 0.0]))
+    R_path = fw.path_frame(v_s, R_s)
+    R_d = fw.desired_path_attitude(m_s, R_path, roll=desired_roll)
+    omega_dk = None
+    if omega_dk_x_rps != 0.0:
+        omega_dk = np.broadcast_to(np.array([omega_dk_x_rps, 0.0, 0.0]), lead + (3,))
+    omega = attitude.omega_control(R_path, R_d, k_w, omega_dk, feedforward)
+    mu, delta = attitude.alignment_errors(R_path, R_d)
+    w_in = np.where(ok[..., None], omega, np.nan)  # invalid rows stay invalid in the conversion
+    cmd = fw.rate_setpoint(w_in, np.where(ok[..., None], v, np.nan), R_s, lim, turn=turn)
+    good = cmd.valid
+    return AircraftCommands(
+        R_ned_path=R_path,
+        R_d=R_d,
+        omega_rps=np.where(good[..., None], omega, np.nan),
+        mu_rad=np.where(good, mu, np.nan),
+        delta_rad=np.where(good, delta, np.nan),
+        command=cmd,
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class CoordinatorOutput:
+    """One step's result: what to send and what a logger wants. N = n_aircraft.
+
+    Setpoint arrays (rate_frd_rps, thrust, quat_wxyz, roll/pitch commands) are finite in every row;
+    only rows where `commanded` is True may be sent. Diagnostic per-aircraft arrays (mu, delta,
+    omega, ...) are NaN where not commanded; swarm numbers are NaN when not computable (no aircraft
+    in the estimate).
+    """
+
+    t_s: float
+    status: SwarmStatus
+    hold_course: bool
+    live: np.ndarray  # (N,) bool: heard (finite) within timeout_s
+    in_estimate: np.ndarray  # (N,) bool: live with a finite reading
+    commanded: np.ndarray  # (N,) bool: gets a setpoint
+    joined: tuple[int, ...]
+    left: tuple[int, ...]
+    n_live: int
+    n_estimate: int
+    centroid_ned_m: np.ndarray  # (3,)
+    lambda_min_m2: float
+    l_sigma: np.ndarray  # (3,)
+    l_sigma_norm: float
+    m_d_ned: np.ndarray  # (3,) the swarm's m_d (NaN in hold)
+    m_d_each_ned: np.ndarray  # (N, 3) the direction each aircraft was given
+    sigma: np.ndarray  # (N,) readings used (NaN where none)
+    R_d: np.ndarray  # (N, 3, 3)
+    mu_rad: np.ndarray  # (N,)
+    delta_rad: np.ndarray  # (N,)
+    omega_rps: np.ndarray  # (N, 3) the paper's omega in path axes
+    rate_frd_rps: np.ndarray  # (N, 3)
+    thrust: np.ndarray  # (N,)
+    quat_wxyz: np.ndarray  # (N, 4)
+    roll_cmd_rad: np.ndarray  # (N,)
+    pitch_cmd_rad: np.ndarray  # (N,)
+    bank_cmd_rad: np.ndarray  # (N,)
+    load_factor: np.ndarray  # (N,)
+    gamma_rad: np.ndarray  # (N,)
+    gamma_limited: np.ndarray  # (N,) bool
+    bank_limited: np.ndarray
+    load_limited: np.ndarray
+    rate_limited: np.ndarray
+    k_w: float
+    k2: float
+    D0_m: float
+    lambda_min_P0_m2: float
+    fixed_wing: fw.FixedWingCommand
+
+    def __post_init__(self) -> None:
+        n = np.shape(self.live)[0]
+        shapes = {
+            "in_estimate": (n,),
+            "commanded": (n,),
+            "centroid_ned_m": (3,),
+            "l_sigma": (3,),
+            "m_d_ned": (3,),
+            "m_d_each_ned": (n, 3),
+            "sigma": (n,),
+            "R_d": (n, 3, 3),
+            "mu_rad": (n,),
+            "delta_rad": (n,),
+            "omega_rps": (n, 3),
+            "rate_frd_rps": (n, 3),
+            "thrust": (n,),
+            "quat_wxyz": (n, 4),
+            "roll_cmd_rad": (n,),
+            "pitch_cmd_rad": (n,),
+            "bank_cmd_rad": (n,),
+            "load_factor": (n,),
+            "gamma_rad": (n,),
+            "gamma_limited": (n,),
+            "bank_limited": (n,),
+            "load_limited": (n,),
+            "rate_limited": (n,),
+        }
+        for name, shape in shapes.items():
+            value = np.asarray(getattr(self, name))
+            if value.shape != shape:
+                raise ValueError(
+                    f"CoordinatorOutput.{name} must have shape {shape}, got {value.shape}"
+                )
+            value.setflags(write=False)
+            object.__setattr__(self, name, value)
+        np.asarray(self.live).setflags(write=False)
+
+
+class Coordinator:
+    """Stateful face of the swarm computation: `report` what was heard, `step` for setpoints."""
+
+    def __init__(self, config: CoordinatorConfig) -> None:
+        self.config = config
+        n = int(config.n_aircraft)
+        self._n = n
+        self._heard_t_s = np.full(n, -np.inf)
+        self._pos = np.full((n, 3), np.nan)
+        self._vel = np.full((n, 3), np.nan)
+        self._R = np.tile(np.eye(3), (n, 1, 1))
+        self._airspeed = np.full(n, np.nan)
+        self._sigma = np.full(n, np.nan)
+        self._latest_bad = np.zeros(n, dtype=bool)
+        self._was_live = np.zeros(n, dtype=bool)
+        self._last_step_t_s: float | None = None
+        self._hold = fw.AirspeedHold(n, config.airspeed_gains)
+        self._k2 = self._D0 = self._lam0 = float("nan")
+        self.rejected_reports = 0
+
+    @property
+    def n(self) -> int:
+        return self._n
+
+    @property
+    def last_heard_t_s(self) -> np.ndarray:
+        """(N,) time of each aircraft's last finite report (-inf: never)."""
+        return self._heard_t_s.copy()
+
+    def report(
+        self,
+        t_s: float,
+        index: int | np.ndarray,
+        pos_ned_m: np.ndarray,
+        vel_ned_mps: np.ndarray,
+        R_ned_frd: np.ndarray,
+        airspeed_mps: float | np.ndarray = float("nan"),
+        sigma: float | np.ndarray = float("nan"),
+    ) -> None:
+        """Record the latest state of aircraft `index` (an int, or (M,) ints with (M, ...) arrays).
+
+        A report with a non-finite position, velocity or attitude is not proof of life: it is
+        counted in `rejected_reports`, and the aircraft gets no setpoint until a finite one comes.
+        airspeed NaN means unknown (the airspeed hold then uses |vel_ned|). sigma NaN means no
+        reading (in "measured" mode the aircraft then stays out of the estimate).
+        """
+        if not np.isfinite(t_s):
+            raise ValueError(f"t_s must be finite, got {t_s}")
+        idx = np.atleast_1d(np.asarray(index))
+        if idx.dtype.kind not in "iu" or idx.ndim != 1:
+            raise ValueError(f"index must be an int or a 1-D array of ints, got {index!r}")
+        if np.any((idx < 0) | (idx >= self._n)):
+            raise ValueError(f"aircraft index {idx.tolist()} outside 0..{self._n - 1}")
+        m = len(idx)
+        try:
+            p = np.asarray(pos_ned_m, dtype=float).reshape(m, 3)
+            v = np.asarray(vel_ned_mps, dtype=float).reshape(m, 3)
+            R = np.asarray(R_ned_frd, dtype=float).reshape(m, 3, 3)
+            a = np.broadcast_to(np.asarray(airspeed_mps, dtype=float), (m,))
+            s = np.broadcast_to(np.asarray(sigma, dtype=float), (m,))
+        except ValueError as exc:
+            raise ValueError(f"report for aircraft {idx.tolist()}: {exc}") from None
+        good = (
+            np.all(np.isfinite(p), axis=-1)
+            & np.all(np.isfinite(v), axis=-1)
+            & np.all(np.isfinite(R), axis=(-2, -1))
+        )
+        bad_idx = idx[~good]
+        if len(bad_idx):
+            self.rejected_reports += len(bad_idx)
+            self._latest_bad[bad_idx] = True
+            log.debug("non-finite state from aircraft %s ignored", bad_idx.tolist())
+        gi = idx[good]
+        self._pos[gi], self._vel[gi], self._R[gi] = p[good], v[good], R[good]
+        self._airspeed[gi], self._sigma[gi] = a[good], s[good]
+        self._heard_t_s[gi] = np.maximum(self._heard_t_s[gi], t_s)
+        self._latest_bad[gi] = False
+
+    def report_state(self, index: int, state: VehicleState, sigma: float = float("nan")) -> None:
+        """`report` from a VehicleState (its own t_s)."""
+        self.report(
+            state.t_s,
+            index,
+            state.pos_ned_m,
+            state.vel_ned_mps,
+            state.R_ned_frd,
+            state.airspeed_mps,
+            sigma,
+        )
+
+    def step(self, t_s: float) -> CoordinatorOutput:
+        """Compute every aircraft's setpoint at time t_s from the latest reports."""
+        cfg = self.config
+        if not np.isfinite(t_s):
+            raise ValueError(f"t_s must be finite, got {t_s}")
+        dt_s = 0.0 if self._last_step_t_s is None else max(0.0, t_s - self._last_step_t_s)
+        self._last_step_t_s = t_s
+
+        age = t_s - self._heard_t_s
+        live = age <= cfg.timeout_s
+        commandable = live & ~self._latest_bad & (age <= cfg.command_timeout_s)
+        joined = np.flatnonzero(live & ~self._was_live)
+        left = np.flatnonzero(~live & self._was_live)
+        self._was_live = live.copy()
+        if len(joined):
+            self._hold.reset(np.isin(np.arange(self._n), joined))
+            log.info("aircraft %s joined the estimate at t = %.2f s", joined.tolist(), t_s)
+        if len(left):
+            log.info("aircraft %s left the estimate at t = %.2f s", left.tolist(), t_s)
+
+        # Field readings.
+        sigma = np.full(self._n, np.nan)
+        if cfg.field_mode == "virtual":
+            if np.any(live):
+                sigma[live] = np.asarray(cfg.field(self._pos[live]), dtype=float)
+        else:
+            sigma[live] = self._sigma[live]
+        in_est = live & np.isfinite(sigma)
+        n_est = int(np.sum(in_est))
+
+        # Swarm estimate.
+        nan3 = np.full(3, np.nan)
+        centroid, lam, L, L_norm, m_d = nan3, float("nan"), nan3, float("nan"), nan3
+        status = SwarmStatus.OK
+        if n_est >= 1:
+            p = np.where(in_est[:, None], self._pos, 0.0)
+            centroid = source_seeking.centroid(p, in_est)
+            P = source_seeking.covariance(source_seeking.deployment(p, in_est), in_est)
+            lam = float(source_seeking.lambda_min(P))
+            L = source_seeking.l_sigma(p, np.where(in_est, sigma, 0.0), in_est)
+            L_norm = float(np.linalg.norm(L))
+        if n_est < cfg.min_live:
+            status = SwarmStatus.TOO_FEW_LIVE
+        elif bool(source_seeking.is_degenerate(P, cfg.min_lambda_m2, cfg.rel_lambda)):
+            status = SwarmStatus.DEGENERATE_DEPLOYMENT
+        else:
+            try:
+                m_d = source_seeking.ascent_direction(p, np.where(in_est, sigma, 0.0), in_est)
+            except source_seeking.VanishingAscentError:
+                status = SwarmStatus.NO_ASCENT_DIRECTION
+            if status is SwarmStatus.OK and not np.isfinite(self._k2):
+                x0 = source_seeking.deployment(p, in_est)[in_est]
+                try:
+                    self._k2, self._D0, self._lam0 = attitude.gain_k2(cfg.airspeed_cmd_mps, x0)
+                except source_seeking.DegenerateDeploymentError:
+                    pass
+        hold = status is not SwarmStatus.OK
+
+        # Per-aircraft commands.
+        v = np.where(commandable[:, None], self._vel, np.nan)
+        R = np.where(commandable[:, None, None], self._R, np.eye(3))
+        if hold:
+            R_path = fw.path_frame(np.where(commandable[:, None], self._vel, 0.0), R)
+            m_each = hold_course_direction(R_path, R)
+        else:
+            m_each = np.broadcast_to(m_d, (self._n, 3)).copy()
+        k_w = cfg.gain
+        ac = fly_toward(
+            m_each,
+            v,
+            R,
+            k_w,
+            cfg.limits,
+            feedforward=cfg.feedforward,
+            omega_dk_x_rps=cfg.omega_dk_x_rps,
+            desired_roll=cfg.desired_roll,
+            turn=cfg.turn,
+        )
+        cmd = ac.command
+        commanded = commandable & cmd.valid
+
+        speed = np.where(
+            np.isfinite(self._airspeed), self._airspeed, np.linalg.norm(self._vel, axis=-1)
+        )
+        thrust = self._hold.update(
+            dt_s, speed, cfg.airspeed_cmd_mps, np.where(commanded, cmd.gamma_rad, 0.0), commanded
+        )
+        trim = cfg.airspeed_gains.trim_thrust
+        thrust = np.where(commanded, thrust, trim)
+
+        def per(x: np.ndarray, fill: float) -> np.ndarray:
+            mask = commanded.reshape((self._n,) + (1,) * (np.ndim(x) - 1))
+            return np.where(mask, x, fill)
+
+        return CoordinatorOutput(
+            t_s=float(t_s),
+            status=status,
+            hold_course=hold,
+            live=live,
+            in_estimate=in_est,
+            commanded=commanded,
+            joined=tuple(int(i) for i in joined),
+            left=tuple(int(i) for i in left),
+            n_live=int(np.sum(live)),
+            n_estimate=n_est,
+            centroid_ned_m=centroid,
+            lambda_min_m2=lam,
+            l_sigma=L,
+            l_sigma_norm=L_norm,
+            m_d_ned=m_d if not hold else nan3,
+            m_d_each_ned=per(m_each, np.nan),
+            sigma=sigma,
+            R_d=per(ac.R_d, np.nan),
+            mu_rad=per(ac.mu_rad, np.nan),
+            delta_rad=per(ac.delta_rad, np.nan),
+            omega_rps=per(ac.omega_rps, np.nan),
+            rate_frd_rps=per(cmd.rate_frd_rps, 0.0),
+            thrust=thrust,
+            quat_wxyz=np.where(commanded[:, None], cmd.quat_wxyz, np.array([1.0, 0.0, 0.0, 0.0])),
+            roll_cmd_rad=per(cmd.roll_cmd_rad, 0.0),
+            pitch_cmd_rad=per(cmd.pitch_cmd_rad, 0.0),
+            bank_cmd_rad=per(cmd.bank_cmd_rad, 0.0),
+            load_factor=per(cmd.load_factor, 1.0),
+            gamma_rad=per(cmd.gamma_rad, np.nan),
+            gamma_limited=per(cmd.gamma_limited, False),
+            bank_limited=per(cmd.bank_limited, False),
+            load_limited=per(cmd.load_limited, False),
+            rate_limited=per(cmd.rate_limited, False),
+            k_w=float(k_w),
+            k2=self._k2,
+            D0_m=self._D0,
+            lambda_min_P0_m2=self._lam0,
+            fixed_wing=cmd,
+        )
+
+
+__all__ = [
+    "FIELD_MODES",
+    "AircraftCommands",
+    "Coordinator",
+    "CoordinatorConfig",
+    "CoordinatorOutput",
+    "SwarmStatus",
+    "fly_toward",
+    "hold_course_direction",
+]
