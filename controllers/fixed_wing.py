@@ -59,7 +59,7 @@ PARALLEL_TOL = 1e-6
 """|z_B - (z_B . x_P) x_P| below this (body z along the velocity): z_P comes from body y instead."""
 
 VERTICAL_TOL = 1e-6
-"""cos(gamma) below this (vertical velocity): the wings-level lateral axis is a reference's."""
+"""cos(gamma) below this (vertical velocity): the wings-level lateral axis comes from R_ref."""
 
 ROTATION_TOL = 1e-6
 """R_ned_frd must be a rotation to within this (R^T R = I, det R = 1)."""
