@@ -224,11 +224,14 @@ class HoldGains:
     bank_max_rad: float
     k_orbit: float
     k_course: float
-    alt_kp: float
-    alt_ki: float
-    alt_kd: float
+    alt_gain_per_s: float
+    climb_max_mps: float
+    gamma_kp: float
+    gamma_ki: float
+    gamma_i_max_rad: float
     speed_kp: float
     speed_ki: float
+    speed_k_climb: float
     roll_tau_s: float
     pitch_tau_s: float
 
@@ -380,11 +383,14 @@ def load_airframe(name: str = "c172x", path: Path | str = AIRFRAMES_TOML) -> Air
                 bank_max_rad=rad(float(hd["bank_max_deg"])),
                 k_orbit=float(hd["k_orbit"]),
                 k_course=float(hd["k_course"]),
-                alt_kp=float(hd["alt_kp"]),
-                alt_ki=float(hd["alt_ki"]),
-                alt_kd=float(hd["alt_kd"]),
+                alt_gain_per_s=float(hd["alt_gain_per_s"]),
+                climb_max_mps=float(hd["climb_max_mps"]),
+                gamma_kp=float(hd["gamma_kp"]),
+                gamma_ki=float(hd["gamma_ki"]),
+                gamma_i_max_rad=rad(float(hd["gamma_i_max_deg"])),
                 speed_kp=float(hd["speed_kp"]),
                 speed_ki=float(hd["speed_ki"]),
+                speed_k_climb=float(hd["speed_k_climb"]),
                 roll_tau_s=float(hd["roll_tau_s"]),
                 pitch_tau_s=float(hd["pitch_tau_s"]),
             ),

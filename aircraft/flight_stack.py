@@ -255,6 +255,7 @@ class FlightStack:
         self._sp_thrust: float | None = None
         self._failsafes = 0
         self._last_failsafe_t_s = float("nan")
+        self._failsafe_active = False  # in HOLD after a setpoint loss, until a mode request
         self._accepted = 0
         self._rejected = 0
         self._rejected_why: dict[str, int] = {}
@@ -310,6 +311,7 @@ class FlightStack:
                 "t_s": self.t_s,
                 "last_setpoint_t_s": self._t_last_sp,
                 "last_failsafe_t_s": self._last_failsafe_t_s,
+                "failsafe_active": self._failsafe_active,
                 "rejected_by_reason": dict(self._rejected_why),
                 "rate_setpoint_frd_rps": self._rate_sp,
                 "cruise_airspeed_mps": self._values["cruise_airspeed_mps"],
@@ -321,11 +323,16 @@ class FlightStack:
         )
 
     def request_mode(self, mode: FlightMode, t_s: float) -> bool:
-        """Switch mode; False (and no change) when the switch is refused."""
+        """Switch mode; False (and no change) when the switch is refused.
+
+        An accepted request also clears `failsafe_active` (the operator has decided).
+        """
         if mode is self._mode:
+            self._failsafe_active = False
             return True
         if mode is FlightMode.HOLD:
             self._set_mode(FlightMode.HOLD, t_s)
+            self._failsafe_active = False
             return True
         if mode is not FlightMode.EXTERNAL:
             return False
@@ -342,6 +349,7 @@ class FlightStack:
             self._sp_thrust = None
             self._t_last_sp = t_s
         self._set_mode(FlightMode.EXTERNAL, t_s)
+        self._failsafe_active = False
         return True
 
     def request_arm(self, arm: bool, t_s: float) -> bool:
@@ -476,6 +484,7 @@ class FlightStack:
         self._c_e = self._pos_e + radius * math.cos(chi)
         self._h_ref = st.alt_msl_m
         self._alt_int = 0.0
+        self._climb_cmd = 0.0
         self._theta0 = ac.trim_alpha_rad
 
     def _hold_radius_m(self) -> float:
@@ -488,6 +497,7 @@ class FlightStack:
     def _failsafe(self, t: float) -> None:
         self._failsafes += 1
         self._last_failsafe_t_s = t
+        self._failsafe_active = True
         logger.warning(
             "setpoint loss at t = %.3f s (last at %.3f s): falling back to HOLD", t, self._t_last_sp
         )
@@ -590,13 +600,19 @@ class FlightStack:
         phi_c = _clip(
             phi_ff + hd.k_course * _wrap_pi(chi_d - chi), -hd.bank_max_rad, hd.bank_max_rad
         )
-        # altitude: PID to pitch about the trim angle of attack
+        # altitude -> bounded climb-rate command -> flight-path angle -> pitch about the trim
+        # angle of attack (PI on the flight-path error, integrator bounded)
+        v = max(ac.read("airspeed_mps"), 1.0)
         e_h = self._h_ref - ac.read("alt_msl_m")
-        af = self.airframe
+        climb_cmd = _clip(hd.alt_gain_per_s * e_h, -hd.climb_max_mps, hd.climb_max_mps)
+        self._climb_cmd = climb_cmd
+        gamma_cmd = math.asin(_clip(climb_cmd / v, -0.5, 0.5))
+        gamma = math.asin(_clip(-vd / v, -1.0, 1.0))
+        e_g = gamma_cmd - gamma
         self._alt_int = _clip(
-            self._alt_int + hd.alt_ki * e_h * dt, af.pitch_min_rad, af.pitch_max_rad
+            self._alt_int + hd.gamma_ki * e_g * dt, -hd.gamma_i_max_rad, hd.gamma_i_max_rad
         )
-        theta_c = self._theta0 + hd.alt_kp * e_h + self._alt_int + hd.alt_kd * vd
+        theta_c = self._theta0 + gamma_cmd + hd.gamma_kp * e_g + self._alt_int
         return phi_c, theta_c
 
     def _speed_loop(self) -> float:
@@ -605,6 +621,15 @@ class FlightStack:
         if not self._speed_loop_on:
             self._thr_int = self._throttle
             self._speed_loop_on = True
-        e_v = self._values["cruise_airspeed_mps"] - self.aircraft.read("airspeed_mps")
+        v = self.aircraft.read("airspeed_mps")
+        e_v = self._values["cruise_airspeed_mps"] - v
+        ff = 0.0
+        if self._mode is FlightMode.HOLD:
+            # Throttle answers the total-energy error in speed units (e_v + g e_h / V, e_h
+            # bounded), so a speed surplus from a dive below the held altitude is not met by
+            # cutting power while the pitch loop climbs back (the idea of TECS, kept small).
+            e_h = _clip(self._h_ref - self.aircraft.read("alt_msl_m"), -20.0, 20.0)
+            e_v += G_MPS2 * e_h / max(v, 1.0)
+            ff = hd.speed_k_climb * self._climb_cmd
         self._thr_int = _clip(self._thr_int + hd.speed_ki * e_v * self._dt_c, 0.0, 1.0)
-        return _clip(self._thr_int + hd.speed_kp * e_v, 0.0, 1.0)
+        return _clip(self._thr_int + hd.speed_kp * e_v + ff, 0.0, 1.0)

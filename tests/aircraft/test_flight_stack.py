@@ -153,6 +153,25 @@ def test_loss_failsafe_fires_between_timeout_and_timeout_plus_0_2_s(timeout_s):
     )
 
 
+def test_hold_recovers_from_a_banked_failsafe():
+    fs = make()
+    ac = fs.aircraft
+    target = rates(0.3, thrust=0.6)  # rolling right, nothing else: about 45 deg of bank
+    offboard(fs, target)
+    stream(fs, target, 2.5)
+    fs.run_until(4.0)
+    status = fs.status()
+    assert fs.mode is FlightMode.HOLD and status.extra["failsafe_active"]
+    assert math.degrees(ac.read("roll_rad")) > 40.0
+    h_ref = status.extra["hold_alt_msl_m"]
+    fs.run_until(40.0)
+    assert abs(ac.read("alt_msl_m") - h_ref) < 3.0
+    assert abs(ac.read("airspeed_mps") - 30.0) < 1.0
+    assert 5.0 < math.degrees(ac.read("roll_rad")) < 31.0  # back in the clockwise orbit
+    assert fs.request_mode(FlightMode.HOLD, fs.t_s)
+    assert not fs.status().extra["failsafe_active"]
+
+
 def test_nan_setpoints_change_nothing():
     fs = make()
     good = rates(0.1, thrust=0.6)
