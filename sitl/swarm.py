@@ -312,7 +312,7 @@ def simulate_unicycles(sc: SwarmScenario, limits: fw.FixedWingLimits, record=Non
     k_w = attitude.gain_k1(limits.turn_rate_max_rps(sc.airspeed_mps), sc.mu_star_rad)
     steps = int(round(sc.t_end_s / UNICYCLE_DT_S))
     every = max(1, int(round(1.0 / (UNICYCLE_DT_S * 8.0))))  # log at 8 Hz, as the jsbsim run
-    rec = record or SeriesRecorder(n)
+    rec = SeriesRecorder(n) if record is None else record
     src = sc.source
     live = np.ones(n, dtype=bool)
     for k in range(steps + 1):

@@ -1,0 +1,165 @@
+"""`python -m sitl.swarm`: lockstep end to end through real JSBSim and real MAVLink bytes,
+determinism, outputs read back, the unicycle baseline, and refused bad input."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sitl.scenario import ScenarioError, SwarmScenario
+from sitl.swarm import RunConfig, main, run
+
+SHORT = SwarmScenario(n=4, t_end_s=20.0, seed=3)
+
+SUMMARY_KEYS = {
+    "n", "aircraft", "model", "seed", "airspeed_mps", "k_w", "k1", "k2", "t_end_s",
+    "reach_radius_m", "t_reach_s", "dist_centroid_final_m", "dist_centroid_mean_last60_m",
+    "lambda_min_P_min_m2", "delta_within_fraction", "crashed", "lost", "failsafes",
+    "realtime_factor", "wall_s", "steps",
+}  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def short_run(tmp_path_factory) -> tuple[dict, Path]:
+    out = tmp_path_factory.mktemp("swarm")
+    summary = run(RunConfig(SHORT, out, quiet=True, plot=True, baseline=False))
+    return summary, out
+
+
+def test_short_lockstep_run_flies_toward_the_source(short_run):
+    s, out = short_run
+    assert SUMMARY_KEYS <= set(s)
+    assert s["n"] == 4 and s["aircraft"] == [1, 2, 3, 4]
+    assert s["crashed"] == [] and s["lost"] == [] and s["failsafes"] == 0
+    # 20 s at 30 m/s is 600 m; after the turn toward the source most of it must be gained.
+    gained = s["dist_centroid_start_m"] - s["dist_centroid_final_m"]
+    assert gained > 350.0, s
+    assert s["lambda_min_P_min_m2"] > 0.0
+    assert s["k_w"] == pytest.approx(s["k1"]) and s["k_w"] > 0
+    # Every aircraft got setpoints at the setpoint rate (24 Hz) after the 1.2 s PX4 lead-in.
+    for sysid, count in s["setpoints_sent"].items():
+        assert count >= 20 * (SHORT.t_end_s - 2.0), (sysid, count)
+    assert sorted(s["released"]) == [1, 2, 3, 4]
+
+
+def test_outputs_are_written_and_readable(short_run):
+    s, out = short_run
+    on_disk = json.loads((out / "summary.json").read_text())
+    assert on_disk["dist_centroid_final_m"] == pytest.approx(s["dist_centroid_final_m"])
+    series = np.load(out / "series.npz")
+    T = series["t_s"].shape[0]
+    assert T > 100
+    assert series["pos_ned_m"].shape == (T, 4, 3)
+    assert series["R_ned_frd"].shape == (T, 4, 3, 3)
+    assert series["delta_rad"].shape == (T, 4)
+    assert series["lambda_min_P_m2"].shape == (T,)
+    assert np.all(np.diff(series["t_s"]) > 0)
+    assert (out / "swarm.png").stat().st_size > 10_000
+
+
+def test_tlogs_read_back_with_pymavlink(short_run):
+    _, out = short_run
+    from pymavlink import mavutil
+
+    log = mavutil.mavlink_connection(str(out / "2.tlog"))
+    kinds: dict[str, int] = {}
+    first_t = None
+    while True:
+        m = log.recv_match()
+        if m is None:
+            break
+        kinds[m.get_type()] = kinds.get(m.get_type(), 0) + 1
+        if first_t is None:
+            first_t = m._timestamp
+        assert m.get_srcSystem() == 2
+    for k in ("HEARTBEAT", "ATTITUDE_QUATERNION", "GLOBAL_POSITION_INT", "VFR_HUD"):
+        assert kinds.get(k, 0) > 0, kinds
+    assert kinds["ATTITUDE_QUATERNION"] >= 20 * 15  # >= 20 Hz over the run
+    # mavlogdump, pymavlink's own tool, reads it too.
+    dump = subprocess.run(
+        [sys.executable, "-m", "pymavlink.tools.mavlogdump", "--types", "HEARTBEAT",
+         str(out / "2.tlog")],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert dump.returncode == 0, dump.stderr
+    assert dump.stdout.count("HEARTBEAT") >= 15
+
+
+def test_lockstep_runs_are_deterministic(tmp_path):
+    sc = dataclasses.replace(SHORT, t_end_s=6.0)
+    a = run(RunConfig(sc, tmp_path / "a", quiet=True, plot=False, baseline=False))
+    b = run(RunConfig(sc, tmp_path / "b", quiet=True, plot=False, baseline=False))
+    for k in ("wall_s", "realtime_factor"):
+        a.pop(k), b.pop(k)
+    assert a == b
+    sa, sb = np.load(tmp_path / "a" / "series.npz"), np.load(tmp_path / "b" / "series.npz")
+    for k in sa.files:
+        np.testing.assert_array_equal(sa[k], sb[k], err_msg=k)
+    c = run(
+        RunConfig(dataclasses.replace(sc, seed=4), tmp_path / "c", quiet=True, plot=False,
+                  baseline=False)
+    )  # fmt: skip
+    assert c["dist_centroid_final_m"] != a["dist_centroid_final_m"]
+
+
+def test_unicycle_baseline_reaches_the_source(tmp_path):
+    sc = dataclasses.replace(SwarmScenario(), model="unicycle", t_end_s=250.0)
+    s = run(RunConfig(sc, tmp_path, quiet=True, plot=False))
+    assert s["model"] == "unicycle"
+    assert s["t_reach_s"] is not None and s["t_reach_s"] < 200.0
+    assert s["lambda_min_P_min_m2"] > 0.0
+
+
+def test_fewer_than_four_aircraft_refused(capsys):
+    assert main(["--n", "3", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "'n'" in err and "4" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize(
+    "text, key",
+    [
+        ("nn = 10\n", "nn"),
+        ("airspeed_mps = 'fast'\n", "airspeed_mps"),
+        ("source_ned_m = [100.0, 0.0, 50.0]\n", "source_ned_m"),
+        ("airspeed_mps = 12.0\n", "airspeed_mps"),
+        ("n = 10\n[extra]\nx = 1\n", "extra"),
+        ("control_hz = 50\n", "control_hz"),
+    ],
+)
+def test_scenario_file_errors_name_the_key(tmp_path, capsys, text, key):
+    f = tmp_path / "bad.toml"
+    f.write_text(text)
+    assert main(["--scenario", str(f), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert key in err and "Traceback" not in err
+    assert not (tmp_path / "o" / "summary.json").exists()
+
+
+def test_scenario_file_values_are_used(tmp_path):
+    f = tmp_path / "ok.toml"
+    f.write_text("n = 5\nt_end_s = 30.0\nmodel = 'unicycle'\nseed = 9\n")
+    assert main(["--scenario", str(f), "--out", str(tmp_path / "o"), "--quiet", "--t-end-s",
+                 "10"]) == 0  # fmt: skip
+    s = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert (s["n"], s["seed"], s["t_end_s"], s["model"]) == (5, 9, 10.0, "unicycle")
+
+
+def test_unwritable_output_refused_before_simulating(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    assert main(["--n", "4", "--out", str(blocker / "sub"), "--quiet"]) == 2
+    assert "cannot be written" in capsys.readouterr().err
+
+
+def test_scenario_validation_is_strict():
+    with pytest.raises(ScenarioError, match="'speedup'"):
+        SwarmScenario(speedup=0.0)
+    with pytest.raises(ScenarioError, match="'origin'"):
+        SwarmScenario(origin=(95.0, 0.0, 0.0))
