@@ -35,6 +35,64 @@ from controllers.source_seeking import (
 FEEDFORWARDS = ("adjoint", "body")
 """The feed-forward variants of `omega_control`."""
 
+# Linear maps as matrices on flattened (..., 9) rotation matrices / (..., 3) vectors: one matmul
+# each instead of a stack of slices (these kernels run once per simulation step).
+_EPS = np.zeros((3, 3, 3))
+_EPS[0, 1, 2] = _EPS[1, 2, 0] = _EPS[2, 0, 1] = 1.0
+_EPS[0, 2, 1] = _EPS[2, 1, 0] = _EPS[1, 0, 2] = -1.0
+_HAT_3x9 = -_EPS.transpose(2, 0, 1).reshape(3, 9)
+"""w @ _HAT_3x9 = hat(w) flattened row-major: hat(w)_ij = -eps_ijk w_k."""
+_VEE_TR_9x4 = np.zeros((9, 4))
+_VEE_TR_9x4[:, :3] = 0.5 * _EPS.transpose(2, 1, 0).reshape(9, 3)  # vee(R)_i = eps_ijk R_kj / 2
+_VEE_TR_9x4[[0, 4, 8], 3] = 1.0  # trace
+_I9 = np.eye(3).reshape(9)
+_ONES3 = np.ones(3)
+
+
+def _sinc(t: np.ndarray) -> np.ndarray:
+    """sin(t) / t, 1 at t = 0 (sin and the quotient are accurate to an ulp for every t > 0)."""
+    return np.divide(np.sin(t), t, out=np.ones_like(t), where=t != 0.0)
+
+
+def _log_fused(R: np.ndarray) -> np.ndarray:
+    """so3.log(R) for rotations, with fewer array operations; near pi it calls so3.log itself.
+
+    Same closed form as so3.log's generic branch: w = vee(R) / sinc(theta),
+    theta = atan2(|vee(R)|, (tr R - 1) / 2). (..., 3, 3) -> (..., 3).
+    """
+    q = R.reshape(R.shape[:-2] + (9,)) @ _VEE_TR_9x4
+    v = q[..., :3]
+    s = np.sqrt(np.square(v) @ _ONES3)
+    theta = np.arctan2(s, 0.5 * (q[..., 3] - 1.0))
+    w = v / _sinc(theta)[..., None]
+    if theta.size and theta.max() > so3.NEAR_PI_RAD:
+        near = theta > so3.NEAR_PI_RAD
+        w[near] = so3.log(R[near])
+    return w
+
+
+def _exp_fused(w: np.ndarray) -> np.ndarray:
+    """so3.exp(w) with fewer array operations. (..., 3) -> (..., 3, 3).
+
+    Rodrigues in the form cos(t) I + (1 - cos t) / t^2 w w^T + sinc(t) hat(w), t = |w|, all from
+    the half angle h = t / 2 and u = sin(h) / h: sinc(t) = u cos(h), (1 - cos t) / t^2 = u^2 / 2,
+    cos(t) = 1 - 2 sin(h)^2 (no cancellation at small t).
+    """
+    h = 0.5 * np.sqrt(np.square(w) @ _ONES3)[..., None]
+    sh = np.sin(h)
+    u = np.divide(sh, h, out=np.ones_like(h), where=h != 0.0)
+    outer = (w[..., :, None] * w[..., None, :]).reshape(w.shape[:-1] + (9,))
+    R9 = (1.0 - 2.0 * sh * sh) * _I9 + (0.5 * u * u) * outer + (u * np.cos(h)) * (w @ _HAT_3x9)
+    return R9.reshape(w.shape[:-1] + (3, 3))
+
+
+def lie_euler_step(R: np.ndarray, omega_rps: np.ndarray, dt_s: float) -> np.ndarray:
+    """One explicit Lie-Euler step of R_dot = R hat(omega): R exp(dt hat(omega)).
+
+    R (..., 3, 3), omega (..., 3) body rate in rad/s -> (..., 3, 3).
+    """
+    return np.asarray(R, dtype=float) @ _exp_fused(dt_s * np.asarray(omega_rps, dtype=float))
+
 
 def _check_feedforward(feedforward: str) -> None:
     if feedforward not in FEEDFORWARDS:
@@ -64,19 +122,33 @@ def omega_control(
     frame), None for zero (eq: omega_control); feedforward: "adjoint" adds R_e^T omega_dk,
     "body" adds omega_dk.
     """
+    return omega_control_with_error(R, R_d, k_w, omega_dk, feedforward)[0]
+
+
+def omega_control_with_error(
+    R: np.ndarray,
+    R_d: np.ndarray,
+    k_w: float | np.ndarray,
+    omega_dk: np.ndarray | None = None,
+    feedforward: str = "adjoint",
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`omega_control` that also returns what it computed on the way: (omega, tau_e, R_e).
+
+    omega and tau_e = log(R_d^T R)^vee are (..., 3), R_e = R_d^T R is (..., 3, 3); mu = |tau_e|.
+    """
     _check_feedforward(feedforward)
     R_e = attitude_error(R, R_d)
-    tau_e = so3.log(R_e)
+    tau_e = _log_fused(R_e)
     k = np.asarray(k_w, dtype=float)[..., None]
     omega = -k * tau_e
     if omega_dk is None:
-        return omega
+        return omega, tau_e, R_e
     w = np.asarray(omega_dk, dtype=float)
     if w.shape[-1:] != (3,):
         raise ValueError(f"omega_dk must be (..., 3), got {w.shape}")
-    if feedforward == "adjoint":
-        return omega + np.einsum("...ji,...j->...i", R_e, w)
-    return omega + w
+    if feedforward == "adjoint":  # R_e^T w, as a row vector times R_e
+        return omega + (w[..., None, :] @ R_e)[..., 0, :], tau_e, R_e
+    return omega + w, tau_e, R_e
 
 
 def alignment_errors(R: np.ndarray, R_d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

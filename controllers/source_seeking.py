@@ -32,8 +32,12 @@ Rounding alone leaves lambda_min of a planar deployment near 1e-16 lambda_max, s
 scale an absolute floor alone would miss it.
 """
 
-ZERO_L_SIGMA = 1e-300
-"""|L_sigma| at or below this has no direction (`ascent_direction` raises)."""
+REL_ZERO_L_SIGMA = 1e-10
+"""|sum sigma_i x_i| at or below this times D sum |sigma_i| has no direction (cancellation).
+
+Equal readings cancel to about 1e-16 of the sum of magnitudes; a real gradient across the swarm
+stays many orders above this.
+"""
 
 BASIS_SWITCH_VZ = -0.99999999
 """Below this vz the authors' basis switches n to (0, -1, 0) (B(m) is singular at m = -e_z)."""
@@ -171,55 +175,76 @@ def check_deployment(
     return lam_min
 
 
+def _l_sigma_parts(
+    p: np.ndarray, sigma: np.ndarray, live: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(sum_i sigma_i x_i (..., 3), N D^2 (..., 1), D sum_i |sigma_i| (...)), live robots only."""
+    p = _positions(p)
+    sigma = np.asarray(sigma, dtype=float)
+    if sigma.shape != p.shape[:-1]:
+        raise ValueError(f"sigma must have shape {p.shape[:-1]} to match p, got {sigma.shape}")
+    if live is None:
+        n = p.shape[-2]
+        x = p - (p.sum(axis=-2) * (1.0 / n))[..., None, :]
+        D2 = (np.square(x) @ np.ones(3)).max(axis=-1)
+        total = (sigma[..., None, :] @ x)[..., 0, :]
+        denom = n * D2
+        mag = np.sqrt(D2) * np.abs(sigma).sum(axis=-1)
+    else:
+        x = deployment(p, live)
+        w = _live_weights(p, live)
+        s = np.where(w > 0, sigma, 0.0)
+        total = np.einsum("...n,...ni->...i", s, x)
+        D = radius(x, live)
+        denom = np.sum(w, axis=-1) * D**2
+        mag = D * np.abs(s).sum(axis=-1)
+    return total, np.asarray(denom)[..., None], np.asarray(mag)
+
+
+def _divide_or_zero(num: np.ndarray, den: np.ndarray) -> np.ndarray:
+    if (den > 0).all():
+        return num / den
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = num / den
+    return np.where(den > 0, out, 0.0)
+
+
 def l_sigma(p: np.ndarray, sigma: np.ndarray, live: np.ndarray | None = None) -> np.ndarray:
     """L_sigma = 1/(N D^2) sum_i sigma_i x_i (eq: l_sigma). (..., N, 3), (..., N) -> (..., 3).
 
     x_i is centroid-relative and D = max_i |x_i|; with `live` only the live robots count.
     A swarm with D = 0 (all robots at one point) gives L_sigma = 0.
     """
-    p = _positions(p)
-    sigma = np.asarray(sigma, dtype=float)
-    if sigma.shape != p.shape[:-1]:
-        raise ValueError(f"sigma must have shape {p.shape[:-1]} to match p, got {sigma.shape}")
-    x = deployment(p, live)
-    w = _live_weights(p, live)
-    if w is None:
-        n = float(p.shape[-2])
-        s = sigma
-    else:
-        n = np.sum(w, axis=-1)
-        s = np.where(w > 0, sigma, 0.0)
-    D = radius(x, live)
-    total = np.einsum("...n,...ni->...i", s, x)
-    denom = n * D**2
-    with np.errstate(divide="ignore", invalid="ignore"):
-        out = total / np.asarray(denom)[..., None]
-    return np.where(np.asarray(denom)[..., None] > 0, out, 0.0)
+    total, denom, _ = _l_sigma_parts(p, sigma, live)
+    return _divide_or_zero(total, denom)
 
 
 def ascent_direction(
     p: np.ndarray,
     sigma: np.ndarray,
     live: np.ndarray | None = None,
-    min_norm: float = ZERO_L_SIGMA,
+    rel_tol: float = REL_ZERO_L_SIGMA,
 ) -> np.ndarray:
     """m_d = L_sigma / |L_sigma| (eq: md), unit (..., 3).
 
-    Raises VanishingAscentError (with the smallest norm) when |L_sigma| <= min_norm or is not
-    finite in any swarm: there is then no direction to seek. Use `l_sigma` to handle that case
-    yourself.
+    Raises VanishingAscentError (naming the norm) when, in any swarm, L_sigma is not finite or
+    |sum_i sigma_i x_i| <= rel_tol * D sum_i |sigma_i| (its largest possible size): the sum is
+    then zero up to rounding (equal readings, all robots at one point, all readings zero) and
+    has no direction.
+    Use `l_sigma` to handle that case yourself.
     """
-    L = l_sigma(p, sigma, live)
-    norm = np.linalg.norm(L, axis=-1)
-    bad = ~(norm > min_norm) | ~np.isfinite(norm)
-    if np.any(bad):
-        worst = float(np.min(np.where(bad, norm, np.inf)))
+    total, denom, mag = _l_sigma_parts(p, sigma, live)
+    norm = np.sqrt(np.square(total) @ np.ones(3))
+    ok = (norm > rel_tol * mag) & (denom[..., 0] > 0) & np.isfinite(norm)
+    if not ok.all():
+        L_norm = _divide_or_zero(norm, denom[..., 0])
+        worst = float(np.min(np.where(ok, np.inf, L_norm)))
         raise VanishingAscentError(
-            f"|L_sigma| = {worst:.3e} in {int(np.sum(bad))} of {bad.size} swarms: no ascending "
-            "direction (equal readings, or all robots at one point)",
+            f"|L_sigma| = {worst:.3e} in {int(np.sum(~ok))} of {ok.size} swarms: no ascending "
+            "direction (equal readings, all readings zero, or all robots at one point)",
             norm=worst,
         )
-    return L / norm[..., None]
+    return total / norm[..., None]
 
 
 def basis_from_direction(m: np.ndarray) -> np.ndarray:
@@ -236,9 +261,15 @@ def basis_from_direction(m: np.ndarray) -> np.ndarray:
         raise ValueError(f"basis_from_direction expects (..., 3), got {m.shape}")
     vx, vy, vz = m[..., 0], m[..., 1], m[..., 2]
     switch = vz < BASIS_SWITCH_VZ
-    a = np.where(switch, 1.0, 1.0 + vz)
-    n = np.stack([1.0 - vx * vx / a, -vx * vy / a, -vx], axis=-1)
-    n = np.where(switch[..., None], np.array([0.0, -1.0, 0.0]), n)
-    z = -n
-    y = np.cross(z, m)
-    return np.stack([m, y, z], axis=-1)
+    if switch.any():
+        a = np.where(switch, 1.0, 1.0 + vz)
+        n = np.stack([1.0 - vx * vx / a, -vx * vy / a, -vx], axis=-1)
+        n = np.where(switch[..., None], np.array([0.0, -1.0, 0.0]), n)
+        z = -n
+        y = np.cross(z, m)
+        return np.stack([m, y, z], axis=-1)
+    # z = -n and y = z x m written out: y = (-vx vy / a, vz + vx^2 / a, -vy), a = 1 + vz.
+    q = vx / (1.0 + vz)
+    qx, qy = q * vx, q * vy
+    cols = (vx, -qy, qx - 1.0, vy, vz + qx, qy, vz, -vy, vx)
+    return np.stack(cols, axis=-1).reshape(m.shape[:-1] + (3, 3))
