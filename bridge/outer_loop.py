@@ -32,8 +32,8 @@ log = logging.getLogger(__name__)
 TELEMETRY_RATES_HZ = {
     "ATTITUDE_QUATERNION": 25.0,
     "GLOBAL_POSITION_INT": 25.0,
-    "VFR_HUD": 25.0,
-    "NAMED_VALUE_FLOAT": 25.0,
+    "VFR_HUD": 10.0,
+    "NAMED_VALUE_FLOAT": 10.0,
 }
 """What the bridge asks each vehicle for (SET_MESSAGE_INTERVAL) once it is heard."""
 

@@ -54,6 +54,9 @@ log = logging.getLogger(__name__)
 
 LOG_EVERY_TICKS = 3
 """The series keeps every third setpoint tick (8 Hz at the default 24 Hz)."""
+LOCKSTEP_RATES_HZ = {"ATTITUDE": 2.0, "LOCAL_POSITION_NED": 2.0, "GPS_RAW_INT": 1.0}
+"""Lockstep vehicles send the streams the bridge does not read (it takes ATTITUDE_QUATERNION and
+GLOBAL_POSITION_INT) at low rates: the same messages, less simulated radio traffic."""
 UNICYCLE_DT_S = 0.01
 """The paper's integration step for the ideal unicycles."""
 
@@ -169,7 +172,7 @@ def run_lockstep(cfg: RunConfig) -> dict:
             sc.airframe, origin, starts[i], heading, sc.airspeed_mps, physics_hz=sc.physics_hz
         )
         stack = FlightStack(ac, sc.autopilot, control_hz=sc.control_hz)
-        ep = VehicleEndpoint(stack, i + 1, field=field, home=origin)
+        ep = VehicleEndpoint(stack, i + 1, field=field, home=origin, rates_hz=LOCKSTEP_RATES_HZ)
         a, b = memory_pair()
         tl = TlogWriter(cfg.out_dir / f"{i + 1}.tlog")
         link = VehicleLink(
