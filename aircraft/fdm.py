@@ -255,6 +255,7 @@ class Airframe:
     load_factor_max: float
     flight_path_limit_rad: float
     surface_limits: tuple[float, float, float]
+    surface_hysteresis: tuple[float, float, float]
     gain_ref_qbar_pa: float
     gain_scale_min: float
     gain_scale_max: float
@@ -296,6 +297,13 @@ class Airframe:
             raise AirframeDataError(
                 f"airframe {self.name!r}: surface limits must be 3 values in (0, 1], "
                 f"got {self.surface_limits}"
+            )
+        if len(self.surface_hysteresis) != 3 or not all(
+            0.0 <= h < 0.5 for h in self.surface_hysteresis
+        ):
+            raise AirframeDataError(
+                f"airframe {self.name!r}: surface hysteresis must be 3 values in [0, 0.5), "
+                f"got {self.surface_hysteresis}"
             )
         if not (self.gain_ref_qbar_pa > 0.0 and 0.0 < self.gain_scale_min <= self.gain_scale_max):
             raise AirframeDataError(f"airframe {self.name!r}: bad gain schedule data")
@@ -372,6 +380,7 @@ def load_airframe(name: str = "c172x", path: Path | str = AIRFRAMES_TOML) -> Air
             load_factor_max=n_hi,
             flight_path_limit_rad=rad(float(t["flight_path_limit_deg"])),
             surface_limits=tuple(float(x) for x in t["surface_limits"]),
+            surface_hysteresis=tuple(float(x) for x in t.get("surface_hysteresis", (0, 0, 0))),
             gain_ref_qbar_pa=float(rl["gain_ref_qbar_pa"]),
             gain_scale_min=float(rl["gain_scale_min"]),
             gain_scale_max=float(rl["gain_scale_max"]),

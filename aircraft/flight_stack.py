@@ -6,7 +6,9 @@ imitates a PX4 fixed-wing (OFFBOARD) or, with `Personality.ARDUPILOT`, ArduPlane
 - Rate loop (every control step): per axis PI plus feed-forward from FRD body-rate setpoints to
   aileron, elevator and rudder, gains scheduled on dynamic pressure (scale qbar_ref / qbar, as PX4
   scales its rate gains with airspeed squared), integrator clamp and conditional integration
-  (anti-windup), surface limits. Signs (c172x): +aileron -> +p, +elevator -> -q, +rudder -> -r.
+  (anti-windup), surface limits, and a backlash inverse for surfaces whose actuator has
+  hysteresis (c172x's elevator: without it q limit-cycles by about 10 %). Signs (c172x):
+  +aileron -> +p, +elevator -> -q, +rudder -> -r.
 - EXTERNAL (PX4 OFFBOARD / ArduPlane GUIDED): PX4 takes body rates (clamped to the airframe's
   limits) and thrust as raw throttle in [0, 1]; a PX4 setpoint with the rates ignored but an
   attitude given is flown as an attitude setpoint. ArduPlane takes the quaternion's roll and
@@ -245,6 +247,8 @@ class FlightStack:
         self._int = [0.0, 0.0, 0.0]  # rate-loop integrators, in axis-positive command units
         self._rate_sp = (0.0, 0.0, 0.0)
         self._sp_filt = [0.0, 0.0, 0.0]  # rate setpoints after the first-order prefilter
+        self._bl_prev = [0.0, 0.0, 0.0]  # backlash inverse: last command and its direction
+        self._bl_dir = [0.0, 0.0, 0.0]
 
         self._mode = FlightMode.HOLD
         self._t_last_sp: float | None = None
@@ -539,6 +543,7 @@ class FlightStack:
         u_lo, u_hi = self._u_lo, self._u_hi
         spf = self._sp_filt
         a = self._sp_alpha
+        hyst, bl_prev, bl_dir = self.airframe.surface_hysteresis, self._bl_prev, self._bl_dir
         for i, (sp, meas) in enumerate(((rates[0], p), (rates[1], q), (rates[2], r))):
             kp, ki, kff, imax, _ = g[i]
             sp = spf[i] = spf[i] + a[i] * (sp - spf[i])
@@ -550,7 +555,19 @@ class FlightStack:
             if not ((u >= hi and di > 0.0) or (u <= lo and di < 0.0)):
                 it[i] = _clip(it[i] + di, -imax, imax)
                 u += di
-            out[i] = _clip(u, lo, hi)
+            u = _clip(u, lo, hi)
+            hw = hyst[i]
+            if hw > 0.0:
+                # backlash inverse: lead the actuator's hysteresis by half its width in the
+                # direction the command last moved, so that a reversal moves the surface at once
+                du = u - bl_prev[i]
+                if du > 1e-4:
+                    bl_dir[i] = 1.0
+                elif du < -1e-4:
+                    bl_dir[i] = -1.0
+                bl_prev[i] = u
+                u = _clip(u + 0.5 * hw * bl_dir[i], lo, hi)
+            out[i] = u
         # +aileron -> +p; +elevator -> -q; +rudder -> -r
         ac.set_controls(out[0], -out[1], -out[2], throttle)
 

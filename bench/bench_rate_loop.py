@@ -2,14 +2,17 @@
 
 For each airspeed (25, 30, 35 m/s) and axis (p 0.3, q 0.1, r 0.1 rad/s) the aircraft starts trimmed,
 enters EXTERNAL (PX4 rate offboard, thrust = trim throttle) with zero rates, and after 0.5 s gets a
-step on one axis (the others held at zero). Printed per case: 90 % rise time, overshoot and steady
-error (mean of the last 0.5 s of a 2 s window). Targets: rise <= 0.5 s on p and <= 0.7 s on q and r,
-overshoot < 15 %, steady error < 5 %.
+step on one axis (the others held at zero). Printed per case: 90 % rise time, overshoot, steady
+error (mean of the last 0.5 s of a 1.5 s window) and ripple (largest deviation in that 0.5 s).
+Targets: rise <= 0.5 s on p and <= 0.7 s on q and r, overshoot < 15 %, steady error < 5 %.
+The window is 1.5 s because the steps are not steady manoeuvres: a pitch rate at fixed throttle
+bleeds speed (at 25 m/s the elevator reaches its stop after about 1.5 s), a yaw rate with the
+wings held level builds sideslip until the rudder saturates.
 
 Then the cost: physics steps per second of bare JSBSim `run()` and of `FlightStack.step()` in
 EXTERNAL and in HOLD, measured in this run, printed as ratios.
 
-    python bench/bench_rate_loop.py
+    python bench/bench_rate_loop.py [--negative] [--no-cost] [--param FW_PR_P=8 ...]
 """
 
 from __future__ import annotations
@@ -39,6 +42,7 @@ class StepResult:
     rise_s: float
     overshoot: float
     steady_error: float
+    ripple: float
     rise_target_s: float
 
     @property
@@ -80,24 +84,42 @@ def rate_step(
     return np.array(ts), np.array(ys)
 
 
-def metrics(t: np.ndarray, y: np.ndarray, amplitude: float) -> tuple[float, float, float]:
-    """(90 % rise time, overshoot fraction, steady error fraction) of a step of `amplitude`."""
+def metrics(t: np.ndarray, y: np.ndarray, amplitude: float) -> tuple[float, float, float, float]:
+    """Of a step of `amplitude`: 90 % rise time, overshoot, steady error (mean of the last
+    STEADY_S) and ripple (largest deviation in the last STEADY_S), as fractions of the step."""
     yn = y / amplitude
     above = np.nonzero(yn >= 0.9)[0]
     rise = float(t[above[0]]) if above.size else float("inf")
     overshoot = max(0.0, float(yn.max()) - 1.0)
-    steady = abs(float(yn[t >= t[-1] - STEADY_S].mean()) - 1.0)
-    return rise, overshoot, steady
+    last = yn[t >= t[-1] - STEADY_S]
+    steady = abs(float(last.mean()) - 1.0)
+    ripple = float(np.abs(last - 1.0).max())
+    return rise, overshoot, steady, ripple
 
 
-def step_table(params: dict[str, float] | None = None) -> list[StepResult]:
+def step_table(params: dict[str, float] | None = None, sign: float = 1.0) -> list[StepResult]:
     out = []
     for v in AIRSPEEDS_MPS:
         for axis, index, amplitude, rise_target in STEPS:
-            t, y = rate_step(v, index, amplitude, params)
-            rise, over, steady = metrics(t, y, amplitude)
-            out.append(StepResult(v, axis, amplitude, rise, over, steady, rise_target))
+            t, y = rate_step(v, index, sign * amplitude, params)
+            rise, over, steady, ripple = metrics(t, y, sign * amplitude)
+            out.append(
+                StepResult(v, axis, sign * amplitude, rise, over, steady, ripple, rise_target)
+            )
     return out
+
+
+def print_table(results: list[StepResult]) -> None:
+    print(
+        f"{'V m/s':>6} {'axis':>4} {'step':>6} {'rise s':>7} {'target':>6} "
+        f"{'overshoot':>9} {'steady err':>10} {'ripple':>7}  ok"
+    )
+    for r in results:
+        print(
+            f"{r.airspeed_mps:6.1f} {r.axis:>4} {r.amplitude_rps:6.2f} {r.rise_s:7.3f} "
+            f"{r.rise_target_s:6.2f} {100 * r.overshoot:8.1f}% {100 * r.steady_error:9.1f}% "
+            f"{100 * r.ripple:6.1f}%  {'yes' if r.ok else 'NO'}"
+        )
 
 
 def cost_table(n_steps: int = 12000) -> list[tuple[str, float]]:
@@ -139,23 +161,19 @@ def main(argv: list[str] | None = None) -> int:
         "--param", action="append", default=[], metavar="NAME=VALUE", help="PX4 parameter"
     )
     parser.add_argument("--no-cost", action="store_true", help="skip the cost measurement")
+    parser.add_argument("--negative", action="store_true", help="also negative steps")
     args = parser.parse_args(argv)
     params = {}
     for item in args.param:
         name, _, value = item.partition("=")
         params[name] = float(value)
     results = step_table(params)
-    print(
-        f"{'V m/s':>6} {'axis':>4} {'step':>6} {'rise s':>7} {'target':>6} "
-        f"{'overshoot':>9} {'steady err':>10}  ok"
-    )
-    for r in results:
-        print(
-            f"{r.airspeed_mps:6.1f} {r.axis:>4} {r.amplitude_rps:6.2f} {r.rise_s:7.3f} "
-            f"{r.rise_target_s:6.2f} {100 * r.overshoot:8.1f}% {100 * r.steady_error:9.1f}%  "
-            f"{'yes' if r.ok else 'NO'}"
-        )
+    print("Steps of the issue (targets apply):")
+    print_table(results)
     print(f"all targets met: {all(r.ok for r in results)}")
+    if args.negative:
+        print("\nThe same steps negative (information; the trims make authority asymmetric):")
+        print_table(step_table(params, sign=-1.0))
     if not args.no_cost:
         rows = cost_table()
         base = rows[0][1]

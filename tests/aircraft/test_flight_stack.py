@@ -102,8 +102,9 @@ def test_body_rate_step_tracking(axis, amplitude):
     assert fs.mode is FlightMode.EXTERNAL
     assert math.copysign(1.0, measured) == math.copysign(1.0, amplitude)
     assert measured == pytest.approx(amplitude, rel=0.08), f"mean rate {measured} after 1 s"
-    # c172x's elevator hysteresis makes q ripple about its mean; bound the ripple too
-    assert np.max(np.abs(np.array(samples) / amplitude - 1.0)) < 0.2
+    # no limit cycle: without the backlash inverse, c172x's elevator hysteresis made q ripple by
+    # about 12 % around its mean
+    assert np.max(np.abs(np.array(samples) / amplitude - 1.0)) < 0.08
     # the surface that made it moved the measured way: +aileron +p, +elevator -q, +rudder -r
     cmd = ac.controls()
     surface = (cmd.aileron, -cmd.elevator, -cmd.rudder)[axis]
