@@ -260,6 +260,9 @@ class FlightStack:
         self._failsafes = 0
         self._last_failsafe_t_s = float("nan")
         self._failsafe_active = False  # in HOLD after a setpoint loss, until a mode request
+        self._param_version = 0
+        self._status_key: tuple | None = None
+        self._status = AutopilotStatus()
         self._accepted = 0
         self._rejected = 0
         self._rejected_why: dict[str, int] = {}
@@ -303,34 +306,59 @@ class FlightStack:
         return self.aircraft.state()
 
     def status(self) -> AutopilotStatus:
-        return AutopilotStatus(
+        """Mode, counters and the stack's own facts (in `extra`).
+
+        Rebuilt only when one of them changed (the endpoint asks every physics step), so the
+        object may be shared between calls: treat it as read-only. `extra` holds personality,
+        last_setpoint_t_s, last_failsafe_t_s, failsafe_active, rejected_by_reason,
+        cruise_airspeed_mps, hold_alt_msl_m, hold_center_ned_m, hold_radius_m and crash.
+        """
+        ac = self.aircraft
+        key = (
+            self._mode,
+            ac.crashed,
+            self._failsafes,
+            self._accepted,
+            self._rejected,
+            self._t_last_sp,
+            self._failsafe_active,
+            self._h_ref,
+            self._c_n,
+            self._param_version,
+        )
+        if key == self._status_key:
+            return self._status
+        self._status_key = key
+        self._status = AutopilotStatus(
             mode=self._mode,
             armed=True,
-            crashed=self.aircraft.crashed,
+            crashed=ac.crashed,
             failsafes=self._failsafes,
             setpoints_accepted=self._accepted,
             setpoints_rejected=self._rejected,
             extra={
                 "personality": self.personality.value,
-                "t_s": self.t_s,
                 "last_setpoint_t_s": self._t_last_sp,
                 "last_failsafe_t_s": self._last_failsafe_t_s,
                 "failsafe_active": self._failsafe_active,
                 "rejected_by_reason": dict(self._rejected_why),
-                "rate_setpoint_frd_rps": self._rate_sp,
                 "cruise_airspeed_mps": self._values["cruise_airspeed_mps"],
                 "hold_alt_msl_m": self._h_ref,
                 "hold_center_ned_m": (self._c_n, self._c_e),
                 "hold_radius_m": self._hold_radius_m(),
-                "crash": str(self.aircraft.crash) if self.aircraft.crash else "",
+                "crash": str(ac.crash) if ac.crash else "",
             },
         )
+        return self._status
 
     def request_mode(self, mode: FlightMode, t_s: float) -> bool:
         """Switch mode; False (and no change) when the switch is refused.
 
-        An accepted request also clears `failsafe_active` (the operator has decided).
+        An accepted request also clears `failsafe_active` (the operator has decided). A crashed
+        aircraft refuses every request.
         """
+        if self.aircraft.crashed:
+            return False
         if mode is self._mode:
             self._failsafe_active = False
             return True
@@ -364,10 +392,13 @@ class FlightStack:
         """Take one decoded SET_ATTITUDE_TARGET received at t_s (this stack's clock).
 
         Rejected (False, counted, nothing changes): non-finite values, nothing usable for this
-        personality, a zero quaternion, or (ArduPilot) any setpoint outside GUIDED.
+        personality, a zero quaternion, (ArduPilot) any setpoint outside GUIDED, or a crashed
+        aircraft.
         """
         if not isinstance(target, AttitudeTarget):
             return self._reject("not an AttitudeTarget")
+        if self.aircraft.crashed:
+            return self._reject("crashed")
         rates, quat, thrust = target.rate_frd_rps, target.quat_wxyz, target.thrust
         # One sum of every number present is finite iff each is (cheaper than numpy per part).
         total = t_s + (0.0 if thrust is None else thrust)
@@ -435,6 +466,7 @@ class FlightStack:
         if not (math.isfinite(v) and p.minimum <= v <= p.maximum):
             return False
         self._values[p.key] = v
+        self._param_version += 1
         self._load_gains()
         logger.info("parameter %s = %g", name, v)
         return True

@@ -243,6 +243,18 @@ def test_wind_and_turbulence_setters():
         ac.set_turbulence("extreme")
 
 
+def test_turbulence_repeats_for_a_seed():
+    def roll_rate_after_5_s(seed: int) -> float:
+        ac = Aircraft(origin=ORIGIN, seed=seed)
+        ac.set_turbulence("moderate")
+        for _ in range(600):
+            ac.step()
+        return ac.rates_frd_rps()[0]
+
+    assert roll_rate_after_5_s(1) == roll_rate_after_5_s(1)
+    assert roll_rate_after_5_s(1) != roll_rate_after_5_s(2)
+
+
 def test_jsbsim_is_silent_and_writes_no_files(capfd, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     ac = Aircraft(origin=ORIGIN)

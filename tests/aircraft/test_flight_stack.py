@@ -334,6 +334,9 @@ def test_nose_down_into_the_ground_is_a_crash():
     assert "crashed" in fs.status().extra["crash"]
     with pytest.raises(CrashError):
         fs.step()
+    # a crashed aircraft takes no setpoint and no mode
+    assert not fs.offer_setpoint(target, fs.t_s)
+    assert not fs.request_mode(FlightMode.HOLD, fs.t_s)
 
 
 def test_personality_checked():
