@@ -225,7 +225,6 @@ class FlightStack:
             for f in _GAIN_FIELDS:
                 self._values[f"{axis}.{f}"] = float(getattr(g, f))
         self._table = _param_table(af.min_cruise_airspeed_mps, af.max_trim_airspeed_mps)
-        self._by_key = {p.key: p for p in self._table}
         for p in self._table:
             v = self._values[p.key]
             if not (math.isfinite(v) and p.minimum <= v <= p.maximum):
@@ -252,7 +251,6 @@ class FlightStack:
 
         self._mode = FlightMode.HOLD
         self._t_last_sp: float | None = None
-        self._t_mode_s = 0.0
         self._sp_kind: str | None = None  # "rates" | "attitude" | None
         self._sp_rates = (0.0, 0.0, 0.0)
         self._sp_att = (0.0, 0.0)
@@ -504,7 +502,6 @@ class FlightStack:
     def _set_mode(self, mode: FlightMode, t_s: float) -> None:
         logger.info("mode %s -> %s at t = %.3f s", self._mode.value, mode.value, t_s)
         self._mode = mode
-        self._t_mode_s = t_s
         if mode is FlightMode.HOLD or self._sp_kind is None:
             self._enter_hold()
 
