@@ -1,0 +1,320 @@
+"""Simulated seconds per wall second of the lockstep swarm, against bare JSBSim, in one run.
+
+    python bench/bench_swarm.py [--t-sim-s S] [--repeats K] [--n 4 10 50] [--cpu C]
+    python bench/bench_swarm.py --profile [--profile-n 10] [--t-sim-s S] [--top 25]
+
+For each N it measures, on one core (this process pinned to one CPU, numpy single-threaded):
+
+(a) bare JSBSim: N default airframes (aircraft.fdm.Aircraft, trimmed at the scenario's start
+    positions, heading and airspeed) stepped at the physics rate with fixed (trim) controls;
+(b) the whole lockstep pipeline: sitl.swarm.run on the default scenario with that N (JSBSim,
+    flight stacks, MAVLink endpoints, in-memory transports carrying MAVLink bytes, the links, the
+    outer loop and the coordinator), quiet, no plot, no unicycle baseline, outputs in a temporary
+    directory. Its rate is the summary's `realtime_factor` (the simulation loop only, as (a) times
+    the stepping loop only; set-up, trim and writing the outputs are outside both).
+
+and prints (a), (b), (b)/(a) and what one aircraft costs per simulated second in each. The scenario
+refuses fewer than four aircraft, so the smallest N is 4 (not 1). (a) and (b) are measured in
+alternating order, repeat after repeat, so that a shared, noisy machine slows both alike; the
+table shows the median over the repeats (the ratio is the median of the per-repeat ratios).
+
+Targets: (b) >= 0.5 (a) at N = 10, (b) >= 15x real time at N = 10, and the
+per-aircraft cost of (b) flat in N.
+
+`--profile` runs (b) once under cProfile and prints where the time goes: own time per room
+(JSBSim's run() inside Aircraft.step, the rest of the aircraft wrapper, the flight stack,
+endpoint + codec, pymavlink, the links, the outer loop, the coordinator, fixed_wing, the SO(3)
+law, geodesy, ...), the time of numpy, builtins and the standard library charged to the project
+module that called them, then the top functions by own time and by cumulative time. cProfile
+slows many small Python calls more than one long C call, so the shares overstate Python and
+understate JSBSim somewhat.
+"""
+
+from __future__ import annotations
+
+import os
+
+# One core: no BLAS / OpenMP thread pools (before numpy is imported).
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import cProfile  # noqa: E402
+import math  # noqa: E402
+import pstats  # noqa: E402
+import statistics  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from collections import defaultdict  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from aircraft.fdm import Aircraft, CrashError  # noqa: E402
+from sitl.scenario import MIN_AIRCRAFT, SwarmScenario, scenario_from_mapping  # noqa: E402
+from sitl.swarm import RunConfig, run  # noqa: E402
+
+DEFAULT_NS = (MIN_AIRCRAFT, 10, 50)
+TARGET_RATIO_N10 = 0.5
+TARGET_RTF_N10 = 15.0
+
+
+# ------------------------------------------------------------------------------- measurements
+
+
+def scenario_for(n: int, t_sim_s: float) -> SwarmScenario:
+    return scenario_from_mapping({"n": n, "t_end_s": t_sim_s}, SwarmScenario())
+
+
+def bare_jsbsim(sc: SwarmScenario) -> tuple[float, int]:
+    """(simulated s per wall s, crashed count) of N trimmed aircraft with fixed controls."""
+    starts = sc.start_positions_ned_m()
+    heading = math.radians(sc.heading_deg)
+    aircraft = [
+        Aircraft(sc.airframe, sc.geodetic_origin, starts[i], heading, sc.airspeed_mps,
+                 physics_hz=sc.physics_hz)
+        for i in range(sc.n)
+    ]  # fmt: skip
+    n_steps = int(round(sc.t_end_s * sc.physics_hz))
+    alive = list(aircraft)
+    crashed = 0
+    t0 = time.perf_counter()
+    for _ in range(n_steps):
+        for ac in alive:
+            try:
+                ac.step()
+            except CrashError:
+                crashed += 1
+        if crashed:
+            alive = [ac for ac in alive if not ac.crashed]
+    wall = time.perf_counter() - t0
+    return sc.t_end_s / wall, crashed
+
+
+def pipeline(sc: SwarmScenario) -> tuple[float, dict]:
+    """(simulated s per wall s of the lockstep loop, summary)."""
+    with tempfile.TemporaryDirectory(prefix="bench_swarm_") as tmp:
+        cfg = RunConfig(scenario=sc, out_dir=Path(tmp), quiet=True, plot=False, baseline=False)
+        summary = run(cfg)
+    return float(summary["realtime_factor"]), summary
+
+
+def pin_one_core(cpu: int | None) -> str:
+    if not hasattr(os, "sched_setaffinity"):
+        return "not pinned (no sched_setaffinity)"
+    cpus = sorted(os.sched_getaffinity(0))
+    chosen = cpus[-1] if cpu is None else cpu
+    if chosen not in cpus:
+        raise SystemExit(f"bench_swarm: --cpu {cpu} not among the allowed CPUs {cpus}")
+    os.sched_setaffinity(0, {chosen})
+    return f"pinned to CPU {chosen} of {cpus}"
+
+
+def bench(ns: list[int], t_sim_s: float, repeats: int) -> None:
+    rows = []
+    for n in ns:
+        sc = scenario_for(n, t_sim_s)
+        a_rates, b_rates, ratios, notes = [], [], [], set()
+        for r in range(repeats):
+            order = ("a", "b") if r % 2 == 0 else ("b", "a")
+            got = {}
+            for which in order:
+                if which == "a":
+                    got["a"], crashed = bare_jsbsim(sc)
+                    if crashed:
+                        notes.add(f"bare: {crashed} crashed")
+                else:
+                    got["b"], s = pipeline(sc)
+                    if s["crashed"] or s["failsafes"]:
+                        notes.add(f"pipeline: crashed {s['crashed']}, failsafes {s['failsafes']}")
+            a_rates.append(got["a"])
+            b_rates.append(got["b"])
+            ratios.append(got["b"] / got["a"])
+            print(
+                f"  N = {n:3d} repeat {r + 1}/{repeats} ({' then '.join(order)}): "
+                f"(a) {got['a']:7.2f}x  (b) {got['b']:7.2f}x  (b)/(a) {got['b'] / got['a']:.3f}",
+                flush=True,
+            )
+        rows.append((n, statistics.median(a_rates), statistics.median(b_rates),
+                     statistics.median(ratios), sorted(notes)))  # fmt: skip
+    print()
+    print(f"simulated {t_sim_s:g} s per run, {repeats} repeat(s), medians; x = sim s per wall s")
+    print(
+        f"{'N':>4} {'(a) JSBSim':>11} {'(b) pipeline':>13} {'(b)/(a)':>8} "
+        f"{'(a) us/ac/sim-s':>16} {'(b) us/ac/sim-s':>16} {'(b)-(a) us/ac/sim-s':>20}"
+    )
+    for n, a, b, ratio, notes in rows:
+        ca, cb = 1e6 / (a * n), 1e6 / (b * n)
+        print(
+            f"{n:>4} {a:>10.2f}x {b:>12.2f}x {ratio:>8.3f} {ca:>16.0f} {cb:>16.0f} {cb - ca:>20.0f}"
+            + (f"  [{'; '.join(notes)}]" if notes else "")
+        )
+    if ns and ns[0] == MIN_AIRCRAFT:
+        print(f"(N = {MIN_AIRCRAFT} stands for N = 1: the scenario refuses fewer than 4 aircraft)")
+    for n, _a, b, ratio, _ in rows:
+        if n == 10:
+            print(
+                f"targets at N = 10: (b)/(a) {ratio:.3f} (target >= {TARGET_RATIO_N10}), "
+                f"(b) {b:.1f}x real time (target >= {TARGET_RTF_N10:g}x)"
+            )
+    if len(rows) >= 2:
+        (n0, _, b0, _, _), (n1, _, b1, _, _) = rows[0], rows[-1]
+        c0, c1 = 1e6 / (b0 * n0), 1e6 / (b1 * n1)
+        print(f"linearity: (b) per-aircraft cost at N = {n1} is {c1 / c0:.2f} x that at N = {n0}")
+
+
+# ------------------------------------------------------------------------------------ profile
+
+ROOMS = (
+    # (label, predicate on the file path relative to the repository or the function name)
+    # jsbsim's extension methods do not show up in cProfile: FGFDMExec.run() is timed inside
+    # Aircraft.step, which does nothing else but two property reads.
+    ("JSBSim: Aircraft.step (run())", lambda f, fn: f == "aircraft/fdm.py" and fn == "step"),
+    ("jsbsim (other calls)", lambda f, fn: "jsbsim" in fn or "jsbsim" in f),
+    ("aircraft/fdm.py (state, reads)", lambda f, fn: f == "aircraft/fdm.py"),
+    ("aircraft/flight_stack.py", lambda f, fn: f == "aircraft/flight_stack.py"),
+    ("bridge/endpoint.py + codec.py", lambda f, fn: f in ("bridge/endpoint.py", "bridge/codec.py")),
+    ("bridge/mavlink.py (MavlinkStream)", lambda f, fn: f == "bridge/mavlink.py"),
+    ("pymavlink encode/parse", lambda f, fn: "pymavlink" in f),
+    ("bridge/link.py", lambda f, fn: f == "bridge/link.py"),
+    ("bridge/outer_loop.py", lambda f, fn: f == "bridge/outer_loop.py"),
+    ("bridge/transport.py + dialects.py", lambda f, fn: f.startswith("bridge/")),
+    ("controllers/coordinator.py", lambda f, fn: f == "controllers/coordinator.py"),
+    ("controllers/fixed_wing.py", lambda f, fn: f == "controllers/fixed_wing.py"),
+    ("controllers/attitude.py + so3.py", lambda f, fn: f in ("controllers/attitude.py",
+                                                               "controllers/so3.py")),
+    ("controllers/source_seeking.py", lambda f, fn: f == "controllers/source_seeking.py"),
+    ("controllers/geodesy.py + pymap3d", lambda f, fn: f == "controllers/geodesy.py"
+     or "pymap3d" in f),
+    ("controllers/types.py", lambda f, fn: f == "controllers/types.py"),
+    ("controllers/fields.py", lambda f, fn: f == "controllers/fields.py"),
+    ("sitl/ (the lockstep loop, tlogs)", lambda f, fn: f.startswith("sitl/")),
+)  # fmt: skip
+"""Terminal rooms; time in anything else (numpy, builtins, stdlib) goes to its callers' rooms."""
+
+
+def _rel(filename: str) -> str:
+    try:
+        return Path(filename).resolve().relative_to(ROOT).as_posix()
+    except (ValueError, OSError):
+        return filename
+
+
+def _room(func: tuple) -> str | None:
+    filename, _, name = func
+    f = _rel(filename)
+    for label, pred in ROOMS:
+        if pred(f, name):
+            return label
+    return None
+
+
+def rooms_from_stats(stats: pstats.Stats) -> dict[str, float]:
+    """Own time per room, numpy / builtin / stdlib time charged to the calling rooms."""
+    raw = stats.stats  # func -> (cc, nc, tt, ct, callers{func: (cc, nc, tt, ct)})
+    memo: dict[tuple, dict[str, float]] = {}
+
+    def share(func: tuple, stack: frozenset) -> dict[str, float]:
+        """Fractions of `func`'s own time that belong to each room."""
+        if func in memo:
+            return memo[func]
+        room = _room(func)
+        if room is not None:
+            memo[func] = {room: 1.0}
+            return memo[func]
+        callers = raw.get(func, (0, 0, 0.0, 0.0, {}))[4]
+        weights = {c: v[2] for c, v in callers.items() if c not in stack}
+        total = sum(weights.values())
+        if not weights or total <= 0.0:
+            weights = {c: float(v[1]) for c, v in callers.items() if c not in stack}
+            total = sum(weights.values())
+        if total <= 0.0:
+            out = {"other (unattributed)": 1.0}
+        else:
+            out: dict[str, float] = defaultdict(float)
+            for c, w in weights.items():
+                for r, frac in share(c, stack | {func}).items():
+                    out[r] += frac * w / total
+            out = dict(out)
+        if not stack:
+            memo[func] = out
+        return out
+
+    rooms: dict[str, float] = defaultdict(float)
+    for func, (_, _, tt, _, _) in raw.items():
+        for r, frac in share(func, frozenset()).items():
+            rooms[r] += tt * frac
+    return dict(rooms)
+
+
+def _label(func: tuple) -> str:
+    filename, line, name = func
+    if filename == "~":
+        return name
+    rel = _rel(filename).split("site-packages/")[-1]
+    return f"{rel}:{line}({name})"
+
+
+def profile(n: int, t_sim_s: float, top: int) -> None:
+    sc = scenario_for(n, t_sim_s)
+    prof = cProfile.Profile()
+    with tempfile.TemporaryDirectory(prefix="bench_swarm_") as tmp:
+        cfg = RunConfig(scenario=sc, out_dir=Path(tmp), quiet=True, plot=False, baseline=False)
+        prof.enable()
+        summary = run(cfg)
+        prof.disable()
+    stats = pstats.Stats(prof)
+    total = sum(v[2] for v in stats.stats.values())
+    print(
+        f"profile of the lockstep pipeline: N = {n}, {t_sim_s:g} simulated s, loop "
+        f"{summary['wall_s']:.2f} s wall under cProfile ({summary['realtime_factor']:.2f}x real "
+        f"time), {total:.2f} s profiled in all (set-up and outputs included)"
+    )
+    print("\nown time by room (numpy, builtins and stdlib charged to the room that called them):")
+    rooms = rooms_from_stats(stats)
+    for label, tt in sorted(rooms.items(), key=lambda kv: -kv[1]):
+        print(f"  {label:<36} {tt:8.2f} s {100.0 * tt / total:5.1f} %")
+    items = list(stats.stats.items())
+    print(f"\ntop {top} functions by own time (tottime):")
+    print(f"  {'tottime s':>9} {'calls':>9} {'us/call':>8}  {'room':<30} function")
+    for func, (_, nc, tt, _, _) in sorted(items, key=lambda kv: -kv[1][2])[:top]:
+        room = _room(func) or "-"
+        print(f"  {tt:9.3f} {nc:9d} {1e6 * tt / max(nc, 1):8.1f}  {room:<30} {_label(func)}")
+    print(f"\ntop {top} project functions by cumulative time (cumtime):")
+    print(f"  {'cumtime s':>9} {'calls':>9} {'us/call':>8}  function")
+    project = [kv for kv in items if _rel(kv[0][0]) != kv[0][0] and "bench/" not in kv[0][0]]
+    for func, (_, nc, _, ct, _) in sorted(project, key=lambda kv: -kv[1][3])[:top]:
+        print(f"  {ct:9.3f} {nc:9d} {1e6 * ct / max(nc, 1):8.1f}  {_label(func)}")
+
+
+# ---------------------------------------------------------------------------------------- CLI
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--t-sim-s", type=float, default=20.0, help="simulated seconds per run")
+    ap.add_argument("--repeats", type=int, default=2, help="alternating (a)/(b) pairs per N")
+    ap.add_argument("--n", type=int, nargs="+", default=list(DEFAULT_NS), help="swarm sizes")
+    ap.add_argument("--cpu", type=int, default=None, help="CPU to pin to (default: the last)")
+    ap.add_argument("--profile", action="store_true", help="cProfile the pipeline instead")
+    ap.add_argument("--profile-n", type=int, default=10, help="N of the profiled run")
+    ap.add_argument("--top", type=int, default=25, help="functions listed by --profile")
+    args = ap.parse_args(argv)
+    if not (math.isfinite(args.t_sim_s) and args.t_sim_s >= 2.0):
+        print("bench_swarm: --t-sim-s must be at least 2 (engaging takes ~1.5 s)", file=sys.stderr)
+        return 2
+    if args.repeats < 1 or any(n < MIN_AIRCRAFT for n in args.n + [args.profile_n]):
+        print(f"bench_swarm: --repeats >= 1 and every N >= {MIN_AIRCRAFT}", file=sys.stderr)
+        return 2
+    print(f"bench_swarm: {pin_one_core(args.cpu)}; python {sys.version.split()[0]}", flush=True)
+    if args.profile:
+        profile(args.profile_n, args.t_sim_s, args.top)
+    else:
+        bench(sorted(args.n), args.t_sim_s, args.repeats)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
