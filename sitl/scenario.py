@@ -21,6 +21,7 @@ import numpy as np
 
 from controllers.fields import GaussianField
 from controllers.geodesy import GeodeticOrigin
+from sitl.faults import FaultPlan, FaultSpecError, parse_kill, parse_outage
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -62,6 +63,14 @@ class SwarmScenario:
     speedup: float = 1.0  # real time only: wall-clock pace multiplier
     realtime: bool = False
     base_port: int = 14540
+    # faults and weather (sitl/faults.py; JSBSim's own atmosphere)
+    drop_rate: float = 0.0  # probability that a datagram is lost, each direction
+    latency_ms: float = 0.0
+    jitter_ms: float = 0.0
+    link_outages: tuple[str, ...] = ()  # "SYSID@T0-T1"
+    kills: tuple[str, ...] = ()  # "SYSID@T": the aircraft is lost at T
+    wind_ned_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    turbulence: str = "none"  # none | light | moderate | severe
 
     def __post_init__(self) -> None:
         _validate(self)
@@ -103,6 +112,15 @@ class SwarmScenario:
                 pos.append(p)
         return np.array(pos)
 
+    def fault_plan(self) -> FaultPlan:
+        return FaultPlan(
+            drop_rate=self.drop_rate,
+            latency_ms=self.latency_ms,
+            jitter_ms=self.jitter_ms,
+            link_outages=tuple(parse_outage(o) for o in self.link_outages),
+            kills=tuple(parse_kill(k) for k in self.kills),
+        )
+
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
@@ -111,8 +129,17 @@ _CHOICES = {
     "model": ("jsbsim", "unicycle"),
     "autopilot": ("px4", "ardupilot"),
     "field": ("measured", "virtual"),
+    "turbulence": ("none", "light", "moderate", "severe"),
 }
-_VECTORS = {"origin": 3, "source_ned_m": 3, "field_scale_m": 3}
+_VECTORS = {"origin": 3, "source_ned_m": 3, "field_scale_m": 3, "wind_ned_mps": 3}
+_STRING_LISTS = ("link_outages", "kills")
+_FAULT_KEYS = (
+    ("drop rate", "drop_rate"),
+    ("latency", "latency_ms"),
+    ("jitter", "jitter_ms"),
+    ("link outage", "link_outages"),
+    ("kill", "kills"),
+)
 
 
 def _validate(s: SwarmScenario) -> None:
@@ -126,6 +153,9 @@ def _validate(s: SwarmScenario) -> None:
                 raise bad(f.name, f"needs {_VECTORS[f.name]} numbers, got {v!r}")
             if not all(isinstance(x, (int, float)) and math.isfinite(x) for x in v):
                 raise bad(f.name, f"needs finite numbers, got {v!r}")
+        elif f.name in _STRING_LISTS:
+            if not (isinstance(v, (tuple, list)) and all(isinstance(x, str) for x in v)):
+                raise bad(f.name, f"needs a list of strings, got {v!r}")
         elif f.type in ("int",):
             if isinstance(v, bool) or not isinstance(v, int):
                 raise bad(f.name, f"must be an integer, got {v!r}")
@@ -189,6 +219,17 @@ def _validate(s: SwarmScenario) -> None:
         GeodeticOrigin(*s.origin)
     except ValueError as exc:
         raise bad("origin", str(exc)) from None
+    try:
+        plan = s.fault_plan()
+    except FaultSpecError as exc:
+        text = str(exc)
+        key = next((k for word, k in _FAULT_KEYS if text.startswith(word)), "drop_rate")
+        raise bad(key, text) from None
+    for sysid, *_ in (*plan.link_outages, *plan.kills):
+        if not 1 <= sysid <= s.n:
+            raise bad("kills/link_outages", f"system id {sysid} is not one of 1..{s.n}")
+    if any(abs(w) > 40.0 for w in s.wind_ned_mps):
+        raise bad("wind_ned_mps", f"wind above 40 m/s is beyond the airframe, got {s.wind_ned_mps}")
 
 
 def field_names() -> list[str]:
@@ -198,6 +239,12 @@ def field_names() -> list[str]:
 def _coerce(key: str, value):
     """TOML gives ints for whole numbers and lists for vectors: bring them to the field types."""
     ftype = {f.name: f.type for f in dataclasses.fields(SwarmScenario)}[key]
+    if key in _STRING_LISTS:
+        if isinstance(value, str):
+            value = [value]
+        if not isinstance(value, (list, tuple)):
+            raise ScenarioError(f"scenario key {key!r}: needs a list of strings, got {value!r}")
+        return tuple(value)
     if key in _VECTORS:
         if not isinstance(value, (list, tuple)):
             raise ScenarioError(f"scenario key {key!r}: needs a list of numbers, got {value!r}")

@@ -41,6 +41,7 @@ from controllers import attitude, so3, source_seeking
 from controllers import fixed_wing as fw
 from controllers.coordinator import Coordinator, CoordinatorConfig
 from controllers.types import G_MPS2
+from sitl.faults import FaultPlan, FaultyTransport
 from sitl.outputs import (
     SeriesRecorder,
     TlogWriter,
@@ -57,6 +58,7 @@ LOG_EVERY_TICKS = 3
 LOCKSTEP_RATES_HZ = {"ATTITUDE": 2.0, "LOCAL_POSITION_NED": 2.0, "GPS_RAW_INT": 1.0}
 """Lockstep vehicles send the streams the bridge does not read (it takes ATTITUDE_QUATERNION and
 GLOBAL_POSITION_INT) at low rates: the same messages, less simulated radio traffic."""
+COORDINATOR_TIMEOUT_S = 1.5
 UNICYCLE_DT_S = 0.01
 """The paper's integration step for the ideal unicycles."""
 
@@ -146,6 +148,9 @@ def _coordinator(sc: SwarmScenario, limits: fw.FixedWingLimits) -> Coordinator:
             field=sc.gaussian_field(),
             limits=limits,
             mu_star_rad=sc.mu_star_rad,
+            # a state goes stale 0.5 s after its telemetry (bridge/link.py): a silent aircraft
+            # leaves the estimate 2 s after it was last heard
+            timeout_s=COORDINATOR_TIMEOUT_S,
         )
     )
 
@@ -162,6 +167,8 @@ def run_lockstep(cfg: RunConfig) -> dict:
     starts = sc.start_positions_ned_m()
     heading = math.radians(sc.heading_deg)
 
+    plan = sc.fault_plan()
+    clock = _SimClock()
     stacks: list[FlightStack] = []
     endpoints: list[VehicleEndpoint] = []
     vehicle_ends = []
@@ -171,9 +178,15 @@ def run_lockstep(cfg: RunConfig) -> dict:
         ac = Aircraft(
             sc.airframe, origin, starts[i], heading, sc.airspeed_mps, physics_hz=sc.physics_hz
         )
+        if any(sc.wind_ned_mps):
+            ac.set_wind_ned_mps(sc.wind_ned_mps)
+        if sc.turbulence != "none":
+            ac.set_turbulence(sc.turbulence)
         stack = FlightStack(ac, sc.autopilot, control_hz=sc.control_hz)
         ep = VehicleEndpoint(stack, i + 1, field=field, home=origin, rates_hz=LOCKSTEP_RATES_HZ)
         a, b = memory_pair()
+        if plan.any_link_fault:
+            b = FaultyTransport(b, plan, i + 1, np.random.default_rng([sc.seed, i + 1]), clock)
         tl = TlogWriter(cfg.out_dir / f"{i + 1}.tlog")
         link = VehicleLink(
             b, f"vehicle {i + 1}", expected_sysid=i + 1, on_message=tl.write,
@@ -196,14 +209,24 @@ def run_lockstep(cfg: RunConfig) -> dict:
     dt = 1.0 / sc.physics_hz
     alive = [True] * sc.n
     crashed: list[int] = []
+    killed: list[int] = []
+    kill_at = {i: plan.kill_time(i + 1) for i in range(sc.n)}
+    events: list[dict] = []
     bar = _progress(sc.t_end_s, cfg.quiet)
     bridge.engage(0.0)
     wall0 = time.perf_counter()
     last_bar_s = 0
     for k in range(1, n_steps + 1):
         t = k * dt
+        clock.t_s = t
         for i, stack in enumerate(stacks):
             if not alive[i]:
+                continue
+            if kill_at[i] is not None and t >= kill_at[i]:
+                alive[i] = False
+                killed.append(i + 1)
+                vehicle_ends[i].close()
+                events.append(dict(t_s=t, sysid=i + 1, event="killed"))
                 continue
             try:
                 stack.step()
@@ -223,8 +246,10 @@ def run_lockstep(cfg: RunConfig) -> dict:
                 if alive[i]:
                     for data in vehicle_ends[i].recv():
                         ep.receive(data, t)
-            if tick is not None and bridge.ticks % LOG_EVERY_TICKS == 0:
-                _log_tick(metrics, tick)
+            if tick is not None:
+                _note_events(events, tick)
+                if bridge.ticks % LOG_EVERY_TICKS == 0:
+                    _log_tick(metrics, tick)
         if bar is not None and int(t) > last_bar_s:
             last_bar_s = int(t)
             bar.update(1)
@@ -243,6 +268,7 @@ def run_lockstep(cfg: RunConfig) -> dict:
     while not bridge.releasing_done() and k < n_steps + 10 * sc.physics_hz:
         k += 1
         t = k * dt
+        clock.t_s = t
         for i, stack in enumerate(stacks):
             if alive[i]:
                 try:
@@ -270,8 +296,9 @@ def run_lockstep(cfg: RunConfig) -> dict:
     extra = dict(
         aircraft=[i + 1 for i in range(sc.n)],
         crashed=sorted(crashed),
-        lost=sorted(set(crashed)),
+        lost=sorted(set(crashed) | set(killed)),
         failsafes=sum(failsafes.values()),
+        faults=_faults_summary(plan, links, events, sc),
         failsafes_by_sysid=failsafes,
         released=released,
         steps=n_steps,
@@ -283,6 +310,46 @@ def run_lockstep(cfg: RunConfig) -> dict:
         },
     )
     return _finish(cfg, metrics, coord, limits, extra)
+
+
+class _SimClock:
+    """The simulated time, read by fault injection."""
+
+    def __init__(self) -> None:
+        self.t_s = 0.0
+
+    def __call__(self) -> float:
+        return self.t_s
+
+
+def _note_events(events: list[dict], tick) -> None:
+    out = tick.output
+    for i in out.left:
+        events.append(dict(t_s=tick.t_s, sysid=int(i) + 1, event="dropped"))
+    for i in out.joined:
+        events.append(dict(t_s=tick.t_s, sysid=int(i) + 1, event="joined"))
+    if out.hold_course and (not events or events[-1].get("event") != "hold_course"):
+        events.append(dict(t_s=tick.t_s, sysid=None, event="hold_course", why=out.status.value))
+
+
+def _faults_summary(plan: FaultPlan, links: list[VehicleLink], events: list[dict], sc) -> dict:
+    per = {}
+    for lk in links:
+        tr = lk.transport
+        c = getattr(tr, "counters", None)
+        per[str(lk.sysid)] = dict(
+            dropped_to_vehicle=getattr(c, "dropped_out", 0) + getattr(c, "outage_out", 0),
+            dropped_from_vehicle=getattr(c, "dropped_in", 0) + getattr(c, "outage_in", 0),
+            setpoints_lost=getattr(c, "setpoints_lost", 0),
+            mode_changes=[dict(t_s=t, mode=m) for t, m in lk.counters.mode_changes],
+            bridge_saw_failsafes=lk.counters.failsafes,
+        )
+    return dict(
+        injected=dict(plan.to_dict(), wind_ned_mps=list(sc.wind_ned_mps), turbulence=sc.turbulence),
+        events=events,
+        links=per,
+        setpoints_lost=sum(v["setpoints_lost"] for v in per.values()),
+    )
 
 
 def _log_tick(metrics: _Metrics, tick) -> None:
@@ -516,7 +583,7 @@ def _finish(cfg: RunConfig, metrics: _Metrics, coord, limits, extra: dict) -> di
         source_ned_m=list(sc.source_ned_m),
         reach_radius_m=reach,
         t_reach_s=t_reach,
-        dist_centroid_start_m=float(s["dist_centroid_m"][0]) if len(t) else None,
+        dist_centroid_start_m=_first_finite(s["dist_centroid_m"]),
         dist_centroid_final_m=float(s["dist_centroid_m"][-1]) if len(t) else None,
         dist_centroid_mean_last60_m=float(np.nanmean(s["dist_centroid_m"][last60]))
         if np.any(last60)
@@ -542,6 +609,11 @@ def _finish(cfg: RunConfig, metrics: _Metrics, coord, limits, extra: dict) -> di
         field = sc.gaussian_field()
         plot_run(s, sc.source, field, sc.mu_star_rad, reach, cfg.out_dir / "swarm.png", title)
     return summary
+
+
+def _first_finite(x: np.ndarray) -> float | None:
+    ok = np.flatnonzero(np.isfinite(x))
+    return float(x[ok[0]]) if ok.size else None
 
 
 def _jsonable(x):
@@ -603,6 +675,28 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--realtime", action="store_true", default=None, help="one process per vehicle")
     p.add_argument("--speedup", type=float, help="real time only: pace multiplier")
     p.add_argument("--scenario", type=Path, help="a TOML scenario file (flags override it)")
+    g = p.add_argument_group("faults and weather")
+    g.add_argument("--drop-rate", type=float, help="probability a datagram is lost (each way)")
+    g.add_argument("--latency-ms", type=float, help="link latency, ms")
+    g.add_argument("--jitter-ms", type=float, help="link jitter (uniform +-), ms")
+    g.add_argument(
+        "--link-outage",
+        action="append",
+        metavar="SYSID@T0-T1",
+        help="no traffic to or from SYSID between T0 and T1 s (repeatable)",
+    )
+    g.add_argument(
+        "--kill",
+        action="append",
+        metavar="SYSID@T",
+        help="aircraft SYSID is lost at T s (repeatable)",
+    )
+    g.add_argument("--wind-ned-mps", metavar="N,E,D", help="steady wind (air velocity), m/s")
+    g.add_argument(
+        "--turbulence",
+        choices=("none", "light", "moderate", "severe"),
+        help="JSBSim's milspec turbulence",
+    )
     p.add_argument("--out", type=Path, help="output directory (default runs/<timestamp>/)")
     p.add_argument("--no-plot", action="store_true", help="skip the PNG figure")
     p.add_argument("--quiet", action="store_true", help="no progress bar, no summary print")
@@ -612,7 +706,9 @@ def build_parser() -> argparse.ArgumentParser:
 _FLAG_KEYS = {
     "n": "n", "seed": "seed", "t_end_s": "t_end_s", "airspeed_mps": "airspeed_mps",
     "model": "model", "autopilot": "autopilot", "field": "field", "realtime": "realtime",
-    "speedup": "speedup",
+    "speedup": "speedup", "drop_rate": "drop_rate", "latency_ms": "latency_ms",
+    "jitter_ms": "jitter_ms", "link_outage": "link_outages", "kill": "kills",
+    "turbulence": "turbulence",
 }  # fmt: skip
 
 
@@ -623,6 +719,14 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
         for flag, key in _FLAG_KEYS.items()
         if getattr(args, flag) is not None
     }
+    if args.wind_ned_mps is not None:
+        try:
+            wind = [float(v) for v in args.wind_ned_mps.split(",")]
+        except ValueError:
+            wind = []
+        if len(wind) != 3:
+            raise ScenarioError(f"--wind-ned-mps {args.wind_ned_mps!r}: expected N,E,D in m/s")
+        overrides["wind_ned_mps"] = wind
     sc = scenario_from_mapping(overrides, sc)
     out = args.out or Path("runs") / time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
     return RunConfig(scenario=sc, out_dir=out, quiet=args.quiet, plot=not args.no_plot)
