@@ -231,7 +231,6 @@ class FlightStack:
                 raise ValueError(
                     f"{p.key} ({p.px4}) = {v:g} outside [{p.minimum:g}, {p.maximum:g}]"
                 )
-        self._load_gains()
 
         self._max_rate = tuple(af.max_rate_frd_rps)
         # Surface limits apply to trim + command (JSBSim sums them): command ranges per axis, in
@@ -248,6 +247,7 @@ class FlightStack:
         self._sp_filt = [0.0, 0.0, 0.0]  # rate setpoints after the first-order prefilter
         self._bl_prev = [0.0, 0.0, 0.0]  # backlash inverse: last command and its direction
         self._bl_dir = [0.0, 0.0, 0.0]
+        self._load_gains()
 
         self._mode = FlightMode.HOLD
         self._t_last_sp: float | None = None
@@ -490,14 +490,27 @@ class FlightStack:
         return False
 
     def _load_gains(self) -> None:
-        v = self._values
-        self._sp_alpha = [
-            1.0 if v[f"{axis}.tau"] <= 0.0 else self._dt_c / (v[f"{axis}.tau"] + self._dt_c)
-            for axis in _AXES
-        ]
-        self._gains = tuple(
-            tuple(v[f"{axis}.{f}"] for f in _GAIN_FIELDS) for axis in _AXES
-        )  # ((kp, ki, kff, i_max) per axis)
+        """Per axis, the constants of the rate loop: (kp, ki dt, kff, i_max, prefilter alpha,
+        command range lo and hi in the axis's positive sense, hysteresis width)."""
+        v, dt, af = self._values, self._dt_c, self.airframe
+        self._qbar_ref = af.gain_ref_qbar_pa
+        self._s_min, self._s_max = af.gain_scale_min, af.gain_scale_max
+        axis_consts = []
+        for i, axis in enumerate(_AXES):
+            tau = v[f"{axis}.tau"]
+            axis_consts.append(
+                (
+                    v[f"{axis}.kp"],
+                    v[f"{axis}.ki"] * dt,
+                    v[f"{axis}.kff"],
+                    v[f"{axis}.i_max"],
+                    1.0 if tau <= 0.0 else dt / (tau + dt),
+                    self._u_lo[i],
+                    self._u_hi[i],
+                    af.surface_hysteresis[i],
+                )
+            )
+        self._axis = tuple(axis_consts)
 
     def _set_mode(self, mode: FlightMode, t_s: float) -> None:
         logger.info("mode %s -> %s at t = %.3f s", self._mode.value, mode.value, t_s)
@@ -560,32 +573,25 @@ class FlightStack:
 
     def _rate_loop(self, rates, throttle: float) -> None:
         ac = self.aircraft
-        p, q, r = ac.rates_frd_rps()
+        meas = ac.rates_frd_rps()
         qbar = ac.qbar_pa()
-        af = self.airframe
-        s = af.gain_ref_qbar_pa / qbar if qbar > 1.0 else af.gain_scale_max
-        s = _clip(s, af.gain_scale_min, af.gain_scale_max)
-        dt = self._dt_c
-        g = self._gains
-        it = self._int
+        s_min, s_max = self._s_min, self._s_max
+        s = self._qbar_ref / qbar if qbar > 1.0 else s_max
+        s = s_min if s < s_min else s_max if s > s_max else s
+        it, spf, bl_prev, bl_dir = self._int, self._sp_filt, self._bl_prev, self._bl_dir
         out = [0.0, 0.0, 0.0]
-        u_lo, u_hi = self._u_lo, self._u_hi
-        spf = self._sp_filt
-        a = self._sp_alpha
-        hyst, bl_prev, bl_dir = self.airframe.surface_hysteresis, self._bl_prev, self._bl_dir
-        for i, (sp, meas) in enumerate(((rates[0], p), (rates[1], q), (rates[2], r))):
-            kp, ki, kff, imax, _ = g[i]
-            sp = spf[i] = spf[i] + a[i] * (sp - spf[i])
-            e = sp - meas
+        for i in (0, 1, 2):
+            kp, ki_dt, kff, imax, alpha, lo, hi, hw = self._axis[i]
+            sp = spf[i] = spf[i] + alpha * (rates[i] - spf[i])
+            e = sp - meas[i]
             u = s * (kff * sp + kp * e) + it[i]
-            lo, hi = u_lo[i], u_hi[i]
-            di = s * ki * e * dt
+            di = s * ki_dt * e
             # conditional integration: never integrate further into saturation
             if not ((u >= hi and di > 0.0) or (u <= lo and di < 0.0)):
-                it[i] = _clip(it[i] + di, -imax, imax)
+                v = it[i] + di
+                it[i] = -imax if v < -imax else imax if v > imax else v
                 u += di
-            u = _clip(u, lo, hi)
-            hw = hyst[i]
+            u = lo if u < lo else hi if u > hi else u
             if hw > 0.0:
                 # backlash inverse: lead the actuator's hysteresis by half its width in the
                 # direction the command last moved, so that a reversal moves the surface at once
@@ -595,7 +601,8 @@ class FlightStack:
                 elif du < -1e-4:
                     bl_dir[i] = -1.0
                 bl_prev[i] = u
-                u = _clip(u + 0.5 * hw * bl_dir[i], lo, hi)
+                u += 0.5 * hw * bl_dir[i]
+                u = lo if u < lo else hi if u > hi else u
             out[i] = u
         # +aileron -> +p; +elevator -> -q; +rudder -> -r
         ac.set_controls(out[0], -out[1], -out[2], throttle)

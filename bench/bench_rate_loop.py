@@ -122,37 +122,50 @@ def print_table(results: list[StepResult]) -> None:
         )
 
 
-def cost_table(n_steps: int = 12000) -> list[tuple[str, float]]:
-    """Physics steps per second: bare JSBSim run(), FlightStack.step() in EXTERNAL and HOLD."""
-    rows = []
+def cost_table(n_steps: int = 3000, rounds: int = 7) -> list[tuple[str, float]]:
+    """Physics steps per second: bare JSBSim run(), Aircraft.step(), FlightStack.step() in
+    EXTERNAL (a 20 Hz setpoint stream, as MAVSDK sends) and in HOLD. The cases take turns for
+    `rounds` rounds and each keeps its best round, so that load from other processes on the
+    machine disturbs the ratios as little as it can."""
+    subjects = {}
     ac = Aircraft(pos_ned_m=(0.0, 0.0, -1000.0))
     run = ac._fdm.run  # the bare JSBSim step, for the reference figure only
-    t0 = time.perf_counter()
-    for _ in range(n_steps):
-        run()
-    rows.append(("JSBSim run() alone", n_steps / (time.perf_counter() - t0)))
 
-    ac = Aircraft(pos_ned_m=(0.0, 0.0, -1000.0))
-    t0 = time.perf_counter()
-    for _ in range(n_steps):
-        ac.step()
-    rows.append(("Aircraft.step() (run + crash check)", n_steps / (time.perf_counter() - t0)))
+    def bare() -> None:
+        for _ in range(n_steps):
+            run()
 
+    subjects["JSBSim run() alone"] = bare
+    ac2 = Aircraft(pos_ned_m=(0.0, 0.0, -1000.0))
+
+    def aircraft_step() -> None:
+        for _ in range(n_steps):
+            ac2.step()
+
+    subjects["Aircraft.step() (run + crash check)"] = aircraft_step
     for mode in (FlightMode.EXTERNAL, FlightMode.HOLD):
-        ac = Aircraft(pos_ned_m=(0.0, 0.0, -1000.0))
-        fs = FlightStack(ac)
-        sp = AttitudeTarget(rate_frd_rps=np.zeros(3), thrust=ac.trim_throttle)
+        a = Aircraft(pos_ned_m=(0.0, 0.0, -1000.0))
+        fs = FlightStack(a)
+        sp = AttitudeTarget(rate_frd_rps=np.zeros(3), thrust=a.trim_throttle)
         fs.offer_setpoint(sp, 0.0)
         fs.request_mode(mode, 0.0)
-        t0 = time.perf_counter()
-        for i in range(n_steps):
-            if i % 6 == 0:  # a setpoint stream at 20 Hz, as MAVSDK sends it
-                fs.offer_setpoint(sp, fs.t_s)
-            fs.step()
-        rows.append((f"FlightStack.step() in {mode.value}", n_steps / (time.perf_counter() - t0)))
-        if fs.mode is not mode:
-            raise RuntimeError(f"left {mode.value} during the cost run")
-    return rows
+
+        def stack_step(fs=fs, sp=sp, mode=mode) -> None:
+            for i in range(n_steps):
+                if i % 6 == 0:
+                    fs.offer_setpoint(sp, fs.t_s)
+                fs.step()
+            if fs.mode is not mode:
+                raise RuntimeError(f"left {mode.value} during the cost run")
+
+        subjects[f"FlightStack.step() in {mode.value}"] = stack_step
+    best = dict.fromkeys(subjects, 0.0)
+    for _ in range(rounds):
+        for name, fn in subjects.items():
+            t0 = time.perf_counter()
+            fn()
+            best[name] = max(best[name], n_steps / (time.perf_counter() - t0))
+    return list(best.items())
 
 
 def main(argv: list[str] | None = None) -> int:
