@@ -419,19 +419,19 @@ def load_airframe(name: str = "c172x", path: Path | str = AIRFRAMES_TOML) -> Air
 class _QuietLogger(jsbsim.FGLogger):
     """A JSBSim logger that drops every message (JSBSim otherwise writes to stdout)."""
 
-    def set_level(self, level) -> None:  # noqa: D102
+    def set_level(self, level) -> None:
         pass
 
-    def file_location(self, filename, line) -> None:  # noqa: D102
+    def file_location(self, filename, line) -> None:
         pass
 
-    def message(self, message) -> None:  # noqa: D102
+    def message(self, message) -> None:
         pass
 
-    def format(self, format) -> None:  # noqa: D102
+    def format(self, format) -> None:
         pass
 
-    def flush(self) -> None:  # noqa: D102
+    def flush(self) -> None:
         pass
 
 
