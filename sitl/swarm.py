@@ -49,7 +49,13 @@ from sitl.outputs import (
     first_time_within,
     plot_run,
 )
-from sitl.scenario import ScenarioError, SwarmScenario, load_scenario, scenario_from_mapping
+from sitl.scenario import (
+    MIN_AIRCRAFT,
+    ScenarioError,
+    SwarmScenario,
+    load_scenario,
+    scenario_from_mapping,
+)
 
 log = logging.getLogger(__name__)
 
@@ -135,7 +141,9 @@ def _row_from_output(out) -> dict:
         commanded=out.commanded,
         centroid_ned_m=out.centroid_ned_m,
         m_d_ned=out.m_d_ned,
-        lambda_min_P_m2=out.lambda_min_m2,
+        # lambda_min(P) of the live estimate; NaN while fewer than four aircraft are in it (the
+        # first reports of a run), where a deployment cannot span 3D by definition
+        lambda_min_P_m2=out.lambda_min_m2 if out.n_estimate >= MIN_AIRCRAFT else float("nan"),
     )
 
 
