@@ -252,24 +252,31 @@ def basis_from_direction(m: np.ndarray) -> np.ndarray:
 
     With m = (vx, vy, vz): n = (1 - vx^2 / (1 + vz), -vx vy / (1 + vz), -vx), z_Bd = -n,
     y_Bd = z_Bd x m. For a unit m, n is a unit vector orthogonal to m, so B(m) is a rotation.
-    B is singular at m = -e_z: for vz < BASIS_SWITCH_VZ the authors' code uses n = (0, -1, 0),
-    which is reproduced here as is (B is then a rotation only to within |(vx, vy)| <= 1.5e-4).
+    1 + vz is evaluated as (vx^2 + vy^2) / (1 - vz) for vz < 0 (equal for a unit m, and accurate
+    near -e_z). B is singular at m = -e_z: for vz < BASIS_SWITCH_VZ the authors' code uses
+    n = (0, -1, 0), which is reproduced here as is (B is then a rotation only to within
+    |(vx, vy)| <= 1.5e-4).
     (..., 3) -> (..., 3, 3); columns are the body axes.
     """
     m = np.asarray(m, dtype=float)
     if m.shape[-1:] != (3,):
         raise ValueError(f"basis_from_direction expects (..., 3), got {m.shape}")
     vx, vy, vz = m[..., 0], m[..., 1], m[..., 2]
-    switch = vz < BASIS_SWITCH_VZ
-    if switch.any():
-        a = np.where(switch, 1.0, 1.0 + vz)
-        n = np.stack([1.0 - vx * vx / a, -vx * vy / a, -vx], axis=-1)
-        n = np.where(switch[..., None], np.array([0.0, -1.0, 0.0]), n)
-        z = -n
-        y = np.cross(z, m)
-        return np.stack([m, y, z], axis=-1)
     # z = -n and y = z x m written out: y = (-vx vy / a, vz + vx^2 / a, -vy), a = 1 + vz.
-    q = vx / (1.0 + vz)
+    # For vz < 0, a is taken as (vx^2 + vy^2) / (1 - vz), the same number for a unit m, without
+    # the cancellation of 1 + vz near m = -e_z (which would leave B off SO(3) by eps / (1 + vz)).
+    neg = vz < 0.0
+    a = np.where(neg, (vx * vx + vy * vy) / np.where(neg, 1.0 - vz, 1.0), 1.0 + vz)
+    switch = vz < BASIS_SWITCH_VZ
+    any_switch = bool(switch.any())
+    if any_switch:
+        a = np.where(switch, 1.0, a)
+    q = vx / a
     qx, qy = q * vx, q * vy
-    cols = (vx, -qy, qx - 1.0, vy, vz + qx, qy, vz, -vy, vx)
+    cols = [vx, -qy, qx - 1.0, vy, vz + qx, qy, vz, -vy, vx]
+    if any_switch:
+        # n = (0, -1, 0): z_Bd = (0, 1, 0), y_Bd = z_Bd x m = (vz, 0, -vx)
+        zero, one = np.zeros_like(vx), np.ones_like(vx)
+        for i, v in zip((1, 2, 4, 5, 7, 8), (vz, zero, zero, one, -vx, zero), strict=True):
+            cols[i] = np.where(switch, v, cols[i])
     return np.stack(cols, axis=-1).reshape(m.shape[:-1] + (3, 3))
