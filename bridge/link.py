@@ -5,11 +5,18 @@ bridge/codec.py), follows its HEARTBEAT mode, sends attitude targets and command
 engage / release sequence of its dialect:
 
 - PX4 (OFFBOARD): stream setpoints for at least `stream_before_engage_s` (PX4 enters OFFBOARD
-  only after setpoints above 2 Hz for more than 1 s), then COMMAND_LONG DO_SET_MODE OFFBOARD,
-  resent until an ACK arrives; engaged once ACCEPTED and the HEARTBEAT shows OFFBOARD.
+  only after setpoints above 2 Hz for more than 1 s), counted from the first setpoint actually
+  sent and restarted by any gap longer than `stream_gap_s`; then COMMAND_LONG DO_SET_MODE
+  OFFBOARD, resent every `command_retry_s`; engaged once the HEARTBEAT shows OFFBOARD. A refusal
+  (DENIED, FAILED, UNSUPPORTED) fails at once; TEMPORARILY_REJECTED is retried until
+  `engage_timeout_s`, and the failure then names it.
 - ArduPilot (GUIDED): DO_SET_MODE GUIDED, then attitude targets (the quaternion's roll and pitch).
+- A vehicle that leaves the external mode while engaged: back in its hold mode (the setpoint-loss
+  failsafe) it is engaged again; in any other mode (a pilot or the autopilot took over) the link
+  gives it up (FAILED, `overridden`) and never commands it again, not even on release.
 - Release: DO_SET_MODE back to the dialect's hold mode (PX4 AUTO.LOITER, ArduPlane LOITER), resent
-  until the HEARTBEAT confirms it.
+  until an ACCEPTED COMMAND_ACK and a HEARTBEAT after it in the hold mode confirm it. A link that
+  never asked for the external mode has nothing to undo and goes back to IDLE without a command.
 
 Time comes in as `t_s` (any monotonic clock the caller owns); nothing here reads the wall clock.
 Nothing a peer sends can raise out of `poll`: undecodable messages are counted and dropped.
@@ -53,6 +60,7 @@ MAV_RESULT_NAMES = {
     6: "CANCELLED",
 }
 MAV_CMD_DO_SET_MODE = 176
+MAV_CMD_REQUEST_MESSAGE = 512
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 NON_VEHICLE_TYPES = (MAV_TYPE_GCS, MAV_TYPE_ONBOARD_CONTROLLER, 26, 27)  # + gimbal, ADS-B
 
@@ -82,8 +90,11 @@ class LinkCounters:
     setpoints_sent: int = 0
     commands_sent: int = 0
     heartbeats_sent: int = 0
-    failsafes: int = 0
+    failsafes: int = 0  # times the vehicle left the external mode while engaged
     mode_changes: list = field(default_factory=list)  # (t_s, mode name)
+    first_setpoint_t_s: float | None = None
+    last_setpoint_t_s: float | None = None
+    max_setpoint_gap_s: float = 0.0  # longest time between two consecutive setpoints sent
 
 
 @dataclass(frozen=True, slots=True)
@@ -93,6 +104,7 @@ class LinkTiming:
     telemetry_timeout_s: float = 0.5  # a state older than this is stale
     heartbeat_timeout_s: float = 3.0  # MAVSDK and PX4 drop a system after about 3 s
     stream_before_engage_s: float = 1.2  # PX4: > 1 s of setpoints above 2 Hz before OFFBOARD
+    stream_gap_s: float = 0.5  # a longer gap between setpoints breaks the stream (PX4: > 2 Hz)
     command_retry_s: float = 0.5
     engage_timeout_s: float = 5.0
     release_timeout_s: float = 5.0
@@ -145,10 +157,13 @@ class VehicleLink:
 
         self.engage_state = EngageState.IDLE
         self.engage_reason = ""
+        self.overridden = False  # left the external mode for a mode other than hold: hands off
         self._phase_t_s = 0.0
         self._last_command_t_s = -math.inf
         self._want_engaged = False
         self._target_mode: FlightMode | None = None
+        self._sent_external = False  # an external-mode request went out since the last release
+        self._stream_t0_s: float | None = None  # start of the current setpoint stream
         self._has_quaternion = False
 
     # --- receiving --------------------------------------------------------------------------
@@ -290,7 +305,18 @@ class VehicleLink:
         except codec.CodecError:
             return False
         self._send("SET_ATTITUDE_TARGET", fields)
-        self.counters.setpoints_sent += 1
+        c = self.counters
+        c.setpoints_sent += 1
+        if c.last_setpoint_t_s is None:
+            c.first_setpoint_t_s = t_s
+        else:
+            gap = t_s - c.last_setpoint_t_s
+            c.max_setpoint_gap_s = max(c.max_setpoint_gap_s, gap)
+            if gap > self.timing.stream_gap_s:
+                self._stream_t0_s = None
+        if self._stream_t0_s is None:
+            self._stream_t0_s = t_s
+        c.last_setpoint_t_s = t_s
         return True
 
     def send_command(self, command: int, params: tuple[float, ...]) -> bool:
@@ -311,6 +337,12 @@ class VehicleLink:
         )  # fmt: skip
         self.counters.commands_sent += 1
         return True
+
+    def request_message(self, message_name: str) -> bool:
+        """MAV_CMD_REQUEST_MESSAGE for one message (e.g. HOME_POSITION, which ArduPilot sends
+        only when asked)."""
+        msg_id = getattr(mavlink, f"MAVLINK_MSG_ID_{message_name}")
+        return self.send_command(MAV_CMD_REQUEST_MESSAGE, (msg_id,))
 
     def set_message_interval(self, message_name: str, rate_hz: float) -> bool:
         """MAV_CMD_SET_MESSAGE_INTERVAL for one telemetry message (rate_hz <= 0: the default)."""
@@ -341,9 +373,15 @@ class VehicleLink:
         self._enter(EngageState.STREAMING, t_s)
 
     def release(self, t_s: float) -> None:
-        """Start handing the vehicle back to its hold mode; advance it with `update`."""
+        """Start handing the vehicle back to its hold mode; advance it with `update`.
+
+        A link that never asked for the external mode goes back to IDLE at once (nothing to
+        undo); an overridden one stays FAILED and sends nothing."""
         self._want_engaged = False
-        if self.engage_state in (EngageState.IDLE, EngageState.RELEASED):
+        if self.engage_state in (EngageState.IDLE, EngageState.RELEASED) or self.overridden:
+            return
+        if not self._sent_external:
+            self._enter(EngageState.IDLE, t_s)
             return
         self._enter(EngageState.RELEASING, t_s)
         self._last_command_t_s = -math.inf
@@ -352,6 +390,8 @@ class VehicleLink:
         if state is not self.engage_state:
             log.info("%s: %s -> %s %s", self.name, self.engage_state.value, state.value, reason)
         self.engage_state, self._phase_t_s = state, t_s
+        if state is EngageState.STREAMING:
+            self._stream_t0_s = None
         if reason:
             self.engage_reason = reason
 
@@ -363,6 +403,17 @@ class VehicleLink:
         self._target_mode = mode
         self.send_command(MAV_CMD_DO_SET_MODE, self.dialect.do_set_mode_params(mode, self.armed))
         self._last_command_t_s = t_s
+        if mode is FlightMode.EXTERNAL:
+            self._sent_external = True
+
+    def _ack_why(self) -> str:
+        """What the last DO_SET_MODE answer says, for a failure message."""
+        ack = self.acks.get(MAV_CMD_DO_SET_MODE)
+        if ack is None:
+            return "no COMMAND_ACK"
+        if ack[0] != MAV_RESULT_ACCEPTED:
+            return f"refused ({MAV_RESULT_NAMES.get(ack[0], str(ack[0]))})"
+        return f"accepted, but the HEARTBEAT still shows {self.mode_name}"
 
     def _refused(self) -> str | None:
         ack = self.acks.get(MAV_CMD_DO_SET_MODE)
@@ -373,7 +424,7 @@ class VehicleLink:
         return MAV_RESULT_NAMES.get(ack[0], str(ack[0]))
 
     def update(self, t_s: float) -> None:
-        """Advance the engage / release sequence; re-engage a vehicle that fell into failsafe."""
+        """Advance the engage / release sequence; re-engage a vehicle that fell back to hold."""
         s, tm = self.engage_state, self.timing
         since = t_s - self._phase_t_s
         if s is EngageState.STREAMING:
@@ -381,44 +432,85 @@ class VehicleLink:
                 if since > tm.engage_timeout_s:
                     self._enter(EngageState.FAILED, t_s, "no HEARTBEAT from an autopilot")
                 return
-            need = tm.stream_before_engage_s if self.dialect is dialects.PX4 else 0.0
-            if since >= need:
+            if self.dialect is dialects.PX4:
+                last = self.counters.last_setpoint_t_s
+                streaming = (
+                    self._stream_t0_s is not None
+                    and last is not None
+                    and t_s - last <= tm.stream_gap_s
+                )
+                ready = streaming and t_s - self._stream_t0_s >= tm.stream_before_engage_s
+            else:
+                ready = True
+            if ready:
                 self._enter(EngageState.REQUESTED, t_s)
                 self._last_command_t_s = -math.inf
+                self._target_mode = None
                 self.acks.pop(MAV_CMD_DO_SET_MODE, None)
                 self._request_mode(FlightMode.EXTERNAL, t_s)
+            elif since > tm.engage_timeout_s:
+                self._enter(
+                    EngageState.FAILED, t_s,
+                    f"no setpoint stream for {tm.stream_before_engage_s:g} s within "
+                    f"{tm.engage_timeout_s:g} s (no fresh telemetry to compute setpoints from), "
+                    f"so {self.dialect.external_name} was not requested",
+                )  # fmt: skip
         elif s is EngageState.REQUESTED:
             refused = self._refused()
             if refused is not None:
+                if self.mode is not FlightMode.EXTERNAL:
+                    self._sent_external = False  # refused and still out of it: nothing to undo
                 self._enter(
                     EngageState.FAILED, t_s,
-                    f"{self.dialect.external_name} refused ({refused})",
+                    f"DO_SET_MODE {self.dialect.external_name} refused ({refused})",
                 )  # fmt: skip
                 return
             if self.mode is FlightMode.EXTERNAL:
                 self._enter(EngageState.ENGAGED, t_s)
                 return
             if since > tm.engage_timeout_s:
-                ack = self.acks.get(MAV_CMD_DO_SET_MODE)
-                why = "no COMMAND_ACK" if ack is None else f"HEARTBEAT still shows {self.mode_name}"
                 self._enter(
-                    EngageState.FAILED, t_s, f"{self.dialect.external_name} not entered: {why}"
-                )
+                    EngageState.FAILED, t_s,
+                    f"{self.dialect.external_name} not entered within {tm.engage_timeout_s:g} s: "
+                    f"{self._ack_why()}",
+                )  # fmt: skip
                 return
             self._request_mode(FlightMode.EXTERNAL, t_s)
         elif s is EngageState.ENGAGED:
             if self.mode is not FlightMode.EXTERNAL and self._want_engaged:
-                # the vehicle fell back (setpoint loss failsafe, pilot): ask again
-                self._enter(EngageState.STREAMING, t_s, f"vehicle in {self.mode_name}")
+                if self.mode is FlightMode.HOLD:
+                    # the vehicle fell back (setpoint-loss failsafe): ask again
+                    self._enter(EngageState.STREAMING, t_s, f"vehicle in {self.mode_name}")
+                else:
+                    self.overridden = True
+                    self._enter(
+                        EngageState.FAILED, t_s,
+                        f"left {self.dialect.external_name} for {self.mode_name}, not its hold "
+                        f"mode: left to the pilot or autopilot, not commanded again",
+                    )  # fmt: skip
         elif s is EngageState.RELEASING:
-            if self.mode is FlightMode.HOLD:
+            ack = self.acks.get(MAV_CMD_DO_SET_MODE)
+            confirmed = (
+                self.mode is FlightMode.HOLD
+                and self._target_mode is FlightMode.HOLD
+                and ack is not None
+                and ack[0] == MAV_RESULT_ACCEPTED
+                and self.last_heartbeat_t_s >= ack[1]
+            )
+            if confirmed:
+                self._sent_external = False
                 self._enter(EngageState.RELEASED, t_s)
                 return
             if since > tm.release_timeout_s:
+                hold = self.dialect.hold_name if self.dialect else "hold"
+                why = (
+                    self._ack_why()
+                    if self._target_mode is FlightMode.HOLD
+                    else "no DO_SET_MODE sent (dialect unknown)"
+                )
                 self._enter(
                     EngageState.FAILED, t_s,
-                    f"release to {self.dialect.hold_name if self.dialect else 'hold'} "
-                    f"not confirmed (HEARTBEAT shows {self.mode_name})",
+                    f"release to {hold} not confirmed within {tm.release_timeout_s:g} s: {why}",
                 )  # fmt: skip
                 return
             self._request_mode(FlightMode.HOLD, t_s)

@@ -4,7 +4,8 @@
 in-memory transports in a lockstep simulation or over UDP to real autopilots:
 
 1. read every link (telemetry, HEARTBEAT modes, COMMAND_ACKs);
-2. fix the shared local NED origin (given, or the first vehicle's HOME_POSITION);
+2. fix the shared local NED origin (given, or the first vehicle's HOME_POSITION, asked for with
+   REQUEST_MESSAGE once a second until it comes: ArduPilot sends it only when asked);
 3. at the setpoint rate: report each vehicle's fresh state (and field reading) to the coordinator,
    step it, and send each commanded vehicle its dialect's SET_ATTITUDE_TARGET (PX4: body rates +
    thrust; ArduPilot: attitude quaternion + thrust), but only while that link is engaging or
@@ -82,6 +83,12 @@ class SwarmBridge:
     def n(self) -> int:
         return len(self.links)
 
+    @property
+    def next_setpoint_t_s(self) -> float:
+        """When the next setpoint tick is due (-inf before the first), for a caller that paces
+        `step` to a clock."""
+        return self._next_setpoint_t_s
+
     def _fix_origin(self) -> None:
         if self.origin is None and self.links[0].home is not None:
             self.origin = self.links[0].home.origin()
@@ -100,6 +107,9 @@ class SwarmBridge:
                     for name, hz in TELEMETRY_RATES_HZ.items():
                         link.set_message_interval(name, hz)
                     self._rates_requested[i] = True
+            first = self.links[0]
+            if self.origin is None and first.home is None and first.sysid is not None:
+                first.request_message("HOME_POSITION")
         tick = None
         if t_s >= self._next_setpoint_t_s and self.origin is not None:
             self._next_setpoint_t_s = max(
