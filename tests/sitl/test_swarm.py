@@ -163,3 +163,19 @@ def test_scenario_validation_is_strict():
         SwarmScenario(speedup=0.0)
     with pytest.raises(ScenarioError, match="'origin'"):
         SwarmScenario(origin=(95.0, 0.0, 0.0))
+
+
+def test_realtime_mode_flies_four_vehicle_processes(tmp_path):
+    """--realtime: one `python -m sitl.vehicle` process per aircraft over UDP on loopback, the
+    bridge in this process, paced to the wall clock."""
+    sc = SwarmScenario(n=4, seed=3, t_end_s=15.0, realtime=True, base_port=15340)
+    s = run(RunConfig(sc, tmp_path, quiet=True, plot=False, baseline=False))
+    assert s["mode"] == "realtime"
+    assert s["lost"] == [] and s["failsafes"] == 0
+    assert sorted(s["released"]) == [1, 2, 3, 4]
+    for sysid, count in s["setpoints_sent"].items():
+        assert count >= 20 * (sc.t_end_s - 4.0), (sysid, count)  # >= 20 Hz once engaged
+    assert s["dist_centroid_start_m"] - s["dist_centroid_final_m"] > 200.0
+    assert 0.5 < s["realtime_factor"] < 1.5
+    for i in range(1, 5):
+        assert (tmp_path / f"{i}.tlog").stat().st_size > 10_000
