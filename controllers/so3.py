@@ -7,9 +7,17 @@ R = [x_B y_B z_B] (the paper's convention), so R maps body vectors to the earth 
 Core: `hat`, `vee`, `exp` (Rodrigues), `log` (closed form, exact up to and at theta = pi through a
 named branch). Derived: `rotation_angle`, `geodesic_distance`, `project_to_so3` (nearest rotation,
 polar factor), Euler angles (ZYX, aerospace) and quaternions (`quat_wxyz`, MAVLink's order).
+
+Speed: the Euler and quaternion maps take a fast path for one rotation (scalars, a (3, 3) matrix
+or a (4,) quaternion), where numpy's per-call overhead would dominate: the same operations in
+the same order on Python floats (math.sin, math.cos and math.sqrt round as numpy's do; the inverse
+trigonometric functions still go through numpy, whose results differ from math's in the last
+bit), so both paths return the same bits.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -141,6 +149,13 @@ def is_rotation(R: np.ndarray, tol: float = 1e-9) -> np.ndarray:
 
 def matrix_from_euler(roll_rad, pitch_rad, yaw_rad) -> np.ndarray:
     """R_ned_frd = Rz(yaw) Ry(pitch) Rx(roll), the aerospace ZYX sequence. (...) -> (..., 3, 3)."""
+    if (
+        isinstance(roll_rad, float)
+        and isinstance(pitch_rad, float)
+        and isinstance(yaw_rad, float)
+        and math.isfinite(roll_rad + pitch_rad + yaw_rad)
+    ):
+        return _matrix_from_euler_one(roll_rad, pitch_rad, yaw_rad)
     phi, th, psi = np.broadcast_arrays(
         np.asarray(roll_rad, float), np.asarray(pitch_rad, float), np.asarray(yaw_rad, float)
     )
@@ -157,6 +172,19 @@ def matrix_from_euler(roll_rad, pitch_rad, yaw_rad) -> np.ndarray:
     )
 
 
+def _matrix_from_euler_one(phi: float, th: float, psi: float) -> np.ndarray:
+    cf, sf = math.cos(phi), math.sin(phi)
+    ct, st = math.cos(th), math.sin(th)
+    cp, sp = math.cos(psi), math.sin(psi)
+    return np.array(
+        [
+            [ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp],
+            [ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp],
+            [-st, sf * ct, cf * ct],
+        ]
+    )
+
+
 def euler_from_matrix(R: np.ndarray) -> np.ndarray:
     """(roll, pitch, yaw) in rad of R_ned_frd, ZYX; yaw in (-pi, pi]. (..., 3, 3) -> (..., 3).
 
@@ -164,6 +192,8 @@ def euler_from_matrix(R: np.ndarray) -> np.ndarray:
     """
     R = np.asarray(R, dtype=float)
     _check_mat(R, "euler_from_matrix")
+    if R.ndim == 2:
+        return _euler_from_matrix_one(R)
     pitch = -np.arcsin(np.clip(R[..., 2, 0], -1.0, 1.0))
     roll = np.arctan2(R[..., 2, 1], R[..., 2, 2])
     yaw = np.arctan2(R[..., 1, 0], R[..., 0, 0])
@@ -171,6 +201,15 @@ def euler_from_matrix(R: np.ndarray) -> np.ndarray:
     roll = np.where(lock, 0.0, roll)
     yaw = np.where(lock, np.arctan2(-R[..., 0, 1], R[..., 1, 1]), yaw)
     return np.stack([roll, pitch, yaw], -1)
+
+
+def _euler_from_matrix_one(R: np.ndarray) -> np.ndarray:
+    (r00, r01, _), (r10, r11, _), (r20, r21, r22) = R.tolist()
+    pitch = -float(np.arcsin(min(max(r20, -1.0), 1.0)))
+    if math.hypot(r21, r22) < 1e-12:  # gimbal lock
+        return np.array([0.0, pitch, float(np.arctan2(-r01, r11))])
+    roll, yaw = np.arctan2((r21, r10), (r22, r00)).tolist()
+    return np.array([roll, pitch, yaw])
 
 
 def quat_wxyz_from_matrix(R: np.ndarray) -> np.ndarray:
@@ -181,6 +220,10 @@ def quat_wxyz_from_matrix(R: np.ndarray) -> np.ndarray:
     """
     R = np.asarray(R, dtype=float)
     _check_mat(R, "quat_wxyz_from_matrix")
+    if R.ndim == 2:
+        q = _quat_wxyz_from_matrix_one(R)
+        if q is not None:
+            return q
     d0, d1, d2 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
     cand = np.stack([1 + d0 + d1 + d2, 1 + d0 - d1 - d2, 1 - d0 + d1 - d2, 1 - d0 - d1 + d2], -1)
     k = np.argmax(cand, axis=-1)
@@ -201,6 +244,35 @@ def quat_wxyz_from_matrix(R: np.ndarray) -> np.ndarray:
     return np.where(q[..., :1] < 0.0, -q, q)
 
 
+def _quat_wxyz_from_matrix_one(R: np.ndarray) -> np.ndarray | None:
+    """quat_wxyz_from_matrix of one finite matrix (None when it is not finite)."""
+    (d0, a01, a02), (a10, d1, a12), (a20, a21, d2) = R.tolist()
+    cand = (1 + d0 + d1 + d2, 1 + d0 - d1 - d2, 1 - d0 + d1 - d2, 1 - d0 - d1 + d2)
+    if not math.isfinite(cand[0] + cand[1] + cand[2] + cand[3]):
+        return None
+    k = 0
+    for i in (1, 2, 3):  # argmax, the first of equal maxima
+        if cand[i] > cand[k]:
+            k = i
+    s = math.sqrt(max(cand[k], 0.0))  # 2 |q_k|
+    ss = s * s
+    if k == 0:
+        q = (ss, a21 - a12, a02 - a20, a10 - a01)
+    elif k == 1:
+        q = (a21 - a12, ss, a01 + a10, a02 + a20)
+    elif k == 2:
+        q = (a02 - a20, a01 + a10, ss, a12 + a21)
+    else:
+        q = (a10 - a01, a02 + a20, a12 + a21, ss)
+    d = 2.0 * s
+    w, x, y, z = q[0] / d, q[1] / d, q[2] / d, q[3] / d
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / n, x / n, y / n, z / n
+    if w < 0.0:
+        w, x, y, z = -w, -x, -y, -z
+    return np.array([w, x, y, z])
+
+
 def matrix_from_quat_wxyz(q: np.ndarray) -> np.ndarray:
     """Rotation matrix of a quaternion (w, x, y, z), normalised first. (..., 4) -> (..., 3, 3).
 
@@ -209,6 +281,8 @@ def matrix_from_quat_wxyz(q: np.ndarray) -> np.ndarray:
     q = np.asarray(q, dtype=float)
     if q.shape[-1:] != (4,):
         raise ValueError(f"matrix_from_quat_wxyz expects (..., 4), got {q.shape}")
+    if q.ndim == 1:
+        return _matrix_from_quat_wxyz_one(q)
     n = np.linalg.norm(q, axis=-1, keepdims=True)
     if not np.all(np.isfinite(n)) or np.any(n < 1e-9):
         raise ValueError("quaternion must be finite and non-zero")
@@ -220,4 +294,19 @@ def matrix_from_quat_wxyz(q: np.ndarray) -> np.ndarray:
             np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
         ],
         -2,
+    )
+
+
+def _matrix_from_quat_wxyz_one(q: np.ndarray) -> np.ndarray:
+    w, x, y, z = q.tolist()
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not (math.isfinite(n) and n >= 1e-9):
+        raise ValueError("quaternion must be finite and non-zero")
+    w, x, y, z = w / n, x / n, y / n, z / n
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
     )
