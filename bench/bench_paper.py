@@ -26,8 +26,8 @@ from sitl.paper import SCENARIOS, simulate  # noqa: E402
 PAPER_ROBOT_STEPS_PER_S = 4500.0
 """The paper's own code at N = 5 to 10 robots."""
 
-RECORD_MAX_VALUES = 50_000_000
-"""Per-step recording is switched off when steps x robots exceeds this (memory)."""
+RECORD_MAX_VALUES = 5_000_000
+"""Per-step recording (as `sitl.paper` does) is off above this many robot-steps (memory)."""
 
 
 def initial_swarm(scenario: str, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -41,22 +41,27 @@ def initial_swarm(scenario: str, n: int, rng: np.random.Generator) -> tuple[np.n
     return pos, so3.exp(w)
 
 
-def time_one(scenario: str, n: int, steps: int, rng: np.random.Generator) -> tuple[float, bool]:
+def time_one(
+    scenario: str, n: int, steps: int, rng: np.random.Generator, repeats: int
+) -> tuple[float, bool]:
     scn = SCENARIOS[scenario]
     pos, R = initial_swarm(scenario, n, rng)
     k_w = gain_k1(scn.omega_m_max_rps, scn.mu_star_rad)
     record = steps * n <= RECORD_MAX_VALUES
     # one short warm-up run (imports, caches), then the timed run
     simulate(scn, pos, R, k_w=k_w, n_steps=3, record=record)
-    t0 = time.perf_counter()
-    simulate(scn, pos, R, k_w=k_w, n_steps=steps, record=record)
-    elapsed = time.perf_counter() - t0
+    elapsed = np.inf
+    for _ in range(repeats):  # the best of a few runs: the least disturbed by other load
+        t0 = time.perf_counter()
+        simulate(scn, pos, R, k_w=k_w, n_steps=steps, record=record)
+        elapsed = min(elapsed, time.perf_counter() - t0)
     return n * steps / elapsed, record
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--n", type=int, nargs="+", default=[10, 1_000, 100_000], help="swarm sizes")
     ap.add_argument(
         "--steps",
         type=int,
@@ -69,10 +74,10 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"{'scenario':>8} {'N':>8} {'steps':>6} {'record':>6} {'robot-steps/s':>15} {'x paper':>9}"
     )
-    for n in (10, 1_000, 100_000):
+    for n in args.n:
         steps = args.steps or (2001 if n <= 1_000 else 100)
         for scenario in ("thm", "ss"):
-            rate, record = time_one(scenario, n, steps, rng)
+            rate, record = time_one(scenario, n, steps, rng, 3 if n <= 1_000 else 1)
             print(
                 f"{scenario:>8} {n:>8,} {steps:>6} {'yes' if record else 'no':>6} "
                 f"{rate:>15,.0f} {rate / PAPER_ROBOT_STEPS_PER_S:>9.1f}"

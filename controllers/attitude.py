@@ -139,8 +139,10 @@ def omega_control_with_error(
     _check_feedforward(feedforward)
     R_e = attitude_error(R, R_d)
     tau_e = _log_fused(R_e)
-    k = np.asarray(k_w, dtype=float)[..., None]
-    omega = -k * tau_e
+    if isinstance(k_w, (int, float)):
+        omega = tau_e * -float(k_w)
+    else:
+        omega = tau_e * -np.asarray(k_w, dtype=float)[..., None]
     if omega_dk is None:
         return omega, tau_e, R_e
     w = np.asarray(omega_dk, dtype=float)

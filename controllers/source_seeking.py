@@ -235,7 +235,8 @@ def ascent_direction(
     """
     total, denom, mag = _l_sigma_parts(p, sigma, live)
     norm = np.sqrt(np.square(total) @ np.ones(3))
-    ok = (norm > rel_tol * mag) & (denom[..., 0] > 0) & np.isfinite(norm)
+    # D = 0 gives total = mag = 0, caught here too; NaN fails the comparison
+    ok = (norm > rel_tol * mag) & (norm < np.inf)
     if not ok.all():
         L_norm = _divide_or_zero(norm, denom[..., 0])
         worst = float(np.min(np.where(ok, np.inf, L_norm)))
@@ -245,6 +246,15 @@ def ascent_direction(
             norm=worst,
         )
     return total / norm[..., None]
+
+
+def _basis_rows(vx: float, vy: float, vz: float) -> list[list[float]]:
+    """B(m) of one direction, row by row (see basis_from_direction)."""
+    if vz < BASIS_SWITCH_VZ:  # n = (0, -1, 0): z_Bd = (0, 1, 0), y_Bd = z_Bd x m = (vz, 0, -vx)
+        return [[vx, vz, 0.0], [vy, 0.0, 1.0], [vz, -vx, 0.0]]
+    a = (vx * vx + vy * vy) / (1.0 - vz) if vz < 0.0 else 1.0 + vz
+    q = vx / a
+    return [[vx, -q * vy, q * vx - 1.0], [vy, vz + q * vx, q * vy], [vz, -vy, vx]]
 
 
 def basis_from_direction(m: np.ndarray) -> np.ndarray:
@@ -261,6 +271,8 @@ def basis_from_direction(m: np.ndarray) -> np.ndarray:
     m = np.asarray(m, dtype=float)
     if m.shape[-1:] != (3,):
         raise ValueError(f"basis_from_direction expects (..., 3), got {m.shape}")
+    if m.ndim == 1:  # one direction: the same arithmetic on Python floats
+        return np.array(_basis_rows(*m.tolist()))
     vx, vy, vz = m[..., 0], m[..., 1], m[..., 2]
     # z = -n and y = z x m written out: y = (-vx vy / a, vz + vx^2 / a, -vy), a = 1 + vz.
     # For vz < 0, a is taken as (vx^2 + vy^2) / (1 - vz), the same number for a unit m, without

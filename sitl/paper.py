@@ -548,9 +548,17 @@ def summary(result: PaperResult) -> str:
             f"t = {np.max(te):.2f} s on; final mu max {np.max(tr.mu_rad[-1]):.4g} rad"
         )
     else:
+        inside = np.all(tr.delta_rad <= result.delta_star_rad, axis=-1)
+        phase = ""
+        if inside.any():
+            k_in = int(np.argmax(inside))
+            k_out = k_in + int(np.argmax(~inside[k_in:])) if not inside[k_in:].all() else None
+            phase = f"; all inside from t = {tr.t_s[k_in]:.2f} s" + (
+                f" until t = {tr.t_s[k_out]:.2f} s" if k_out is not None else ""
+            )
         lines.append(
             f"alignment: {int(np.sum(~np.isfinite(te)))} of {result.n} robots end outside "
-            f"delta_star = {result.delta_star_rad:g} rad; final delta max "
+            f"delta_star = {result.delta_star_rad:g} rad{phase}; final delta max "
             f"{np.max(tr.delta_rad[-1]):.4g} rad"
         )
     lines.append(

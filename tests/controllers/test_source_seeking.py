@@ -188,6 +188,7 @@ def test_basis_batched_and_the_authors_switch_near_minus_ez():
     B = B.reshape(50, 3, 3)
     for i in range(50):  # the README's 1 + vz loses digits near -e_z; ours does not
         np.testing.assert_allclose(B[i], basis_readme(m[i]), atol=1e-7 if i == 2 else 1e-12)
+        np.testing.assert_array_equal(B[i], basis_from_direction(m[i]))  # batched = looped
     np.testing.assert_allclose(B[1], [[0, -1, 0], [0, 0, 1], [-1, 0, 0]], atol=0)
     np.testing.assert_allclose(B[0][:, 2], [0.0, 1.0, 0.0])  # z_Bd = -(0, -1, 0)
     assert so3.is_rotation(B[2], tol=1e-12)
