@@ -103,7 +103,7 @@ def _progress(total_s: float, quiet: bool):
         return None
     from tqdm import tqdm
 
-    return tqdm(total=round(total_s), unit="sim s", leave=True, dynamic_ncols=True)
+    return tqdm(total=round(total_s), unit="sim s", leave=True, mininterval=0.5)
 
 
 class _Metrics:
