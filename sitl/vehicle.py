@@ -1,0 +1,332 @@
+"""One simulated vehicle as a MAVLink system: `python -m sitl.vehicle --instance I ...`.
+
+A JSBSim aircraft flown by the stand-in flight stack (aircraft/), spoken for by the vehicle-side
+MAVLink endpoint (bridge/endpoint.py), over a pymavlink connection (bridge/transport.py), paced to
+the wall clock times `--speedup`. As PX4's multi-vehicle SITL: instance I is system id I + 1 and
+sends to UDP 14540 + I on the loopback interface, where a bridge or MAVSDK listens.
+
+    python -m sitl.vehicle --instance I [--connect URL] [--origin LAT,LON,ALT] [--north-m N]
+        [--east-m E] [--alt-m A] [--heading-deg H] [--airspeed-mps V] [--speedup X]
+        [--autopilot px4|ardupilot] [--field SPEC]
+
+It prints exactly one line on stdout when ready, runs until SIGINT or SIGTERM and exits 0 (1 if
+the aircraft crashed meanwhile). Bad input is refused with the reason and exit status 2 before
+anything starts. `build_vehicle(config)` builds the flight stack and endpoint pair without any
+I/O, for runners that step vehicles themselves (lockstep).
+
+This module is the only place of the vehicle side that reads the wall clock (the pacing loop).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+from aircraft.fdm import DEFAULT_ORIGIN, Aircraft, CrashError, FdmError, load_airframe
+from aircraft.flight_stack import FlightStack, control_decimation
+from bridge.endpoint import VehicleEndpoint
+from bridge.transport import Transport, TransportError, normalise_url, open_transport
+from controllers.fields import FieldSpecError, parse_field_spec
+from controllers.geodesy import GeodeticOrigin
+from controllers.types import Personality
+
+log = logging.getLogger(__name__)
+
+BASE_PORT = 14540
+MAX_INSTANCE = 254  # system ids 1..255
+DEFAULT_FIELD_SPEC = "gaussian:2000,1000,-300:1500"
+"""A source 2.2 km north-north-east of the origin, 300 m up, 1.5 km wide."""
+_MAX_SLEEP_S = 0.02  # the pacing loop wakes at least this often (signals, input)
+_BEHIND_RESET_S = 1.0  # if the simulation falls this far behind the wall clock, stop catching up
+
+
+class VehicleConfigError(ValueError):
+    """A vehicle configuration that cannot run; the message names the value and the reason."""
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleConfig:
+    """Everything `python -m sitl.vehicle` takes. Angles in degrees at this edge only.
+
+    `alt_m` is the height above the origin (local NED down = -alt_m); `connect` None means
+    `udpout:127.0.0.1:{14540 + instance}`.
+    """
+
+    instance: int = 0
+    connect: str | None = None
+    origin: GeodeticOrigin = DEFAULT_ORIGIN
+    north_m: float = 0.0
+    east_m: float = 0.0
+    alt_m: float = 300.0
+    heading_deg: float = 0.0
+    airspeed_mps: float = 30.0
+    speedup: float = 1.0
+    autopilot: str = "px4"
+    field: str = DEFAULT_FIELD_SPEC
+    airframe: str = "c172x"
+    physics_hz: float = 120.0
+    control_hz: float = 60.0
+    seed: int = 0
+
+    @property
+    def sysid(self) -> int:
+        return self.instance + 1
+
+    @property
+    def url(self) -> str:
+        return self.connect or f"udpout:127.0.0.1:{BASE_PORT + self.instance}"
+
+    def validate(self) -> None:
+        """VehicleConfigError naming the first bad value; no JSBSim, no sockets."""
+        if not (isinstance(self.instance, int) and 0 <= self.instance <= MAX_INSTANCE):
+            raise VehicleConfigError(
+                f"--instance must be an integer in [0, {MAX_INSTANCE}] (system id I + 1), "
+                f"got {self.instance!r}"
+            )
+        for name in ("north_m", "east_m", "alt_m", "heading_deg"):
+            if not math.isfinite(getattr(self, name)):
+                raise VehicleConfigError(f"--{name.replace('_', '-')} must be finite")
+        if not self.alt_m > 0.0:
+            raise VehicleConfigError(
+                f"--alt-m must be above the origin (the ground), got {self.alt_m:g} m"
+            )
+        if not (math.isfinite(self.airspeed_mps) and self.airspeed_mps > 0.0):
+            raise VehicleConfigError(f"--airspeed-mps must be positive, got {self.airspeed_mps:g}")
+        if not (math.isfinite(self.speedup) and 0.0 < self.speedup <= 1000.0):
+            raise VehicleConfigError(f"--speedup must be in (0, 1000], got {self.speedup:g}")
+        try:
+            Personality(self.autopilot)
+        except ValueError:
+            raise VehicleConfigError(
+                f"--autopilot must be px4 or ardupilot, got {self.autopilot!r}"
+            ) from None
+        try:
+            parse_field_spec(self.field)
+        except FieldSpecError as exc:
+            raise VehicleConfigError(f"--field: {exc}") from None
+        try:
+            airframe = load_airframe(self.airframe)
+            alt_msl = self.origin.alt_m + self.alt_m
+            airframe.check_trim_airspeed(self.airspeed_mps, alt_msl)
+            control_decimation(self.physics_hz, self.control_hz)
+        except (FdmError, ValueError) as exc:
+            raise VehicleConfigError(str(exc)) from None
+        try:
+            normalise_url(self.url)
+        except TransportError as exc:
+            raise VehicleConfigError(str(exc)) from None
+
+
+def build_vehicle(config: VehicleConfig) -> tuple[FlightStack, VehicleEndpoint]:
+    """The trimmed aircraft, its flight stack and the MAVLink endpoint speaking for it.
+
+    No I/O and no clock: the caller steps the flight stack (`step`, `run_until`), feeds received
+    bytes to `endpoint.receive(data, t_s)` and sends what `endpoint.poll(t_s)` returns. The
+    endpoint's home is the origin, so its local NED frame is the aircraft's.
+    Raises VehicleConfigError for a bad config, aircraft.fdm's TrimError if JSBSim cannot trim.
+    """
+    config.validate()
+    aircraft = Aircraft(
+        config.airframe,
+        origin=config.origin,
+        pos_ned_m=(config.north_m, config.east_m, -config.alt_m),
+        heading_rad=math.radians(config.heading_deg),
+        airspeed_mps=config.airspeed_mps,
+        physics_hz=config.physics_hz,
+        seed=config.seed,
+    )
+    stack = FlightStack(aircraft, personality=config.autopilot, control_hz=config.control_hz)
+    endpoint = VehicleEndpoint(
+        stack, config.sysid, field=parse_field_spec(config.field), home=config.origin
+    )
+    return stack, endpoint
+
+
+def ready_line(config: VehicleConfig, stack: FlightStack) -> str:
+    """The one line printed when the vehicle is up."""
+    s = stack.state()
+    return (
+        f"vehicle {config.instance} ready: {stack.personality.value} {config.airframe} "
+        f"sysid {config.sysid} at {s.lat_deg:.7f},{s.lon_deg:.7f},{s.alt_msl_m:.1f} m "
+        f"heading {config.heading_deg:g} deg {config.airspeed_mps:g} m/s "
+        f"x{config.speedup:g} sending to {config.url}"
+    )
+
+
+def serve(
+    stack: FlightStack,
+    endpoint: VehicleEndpoint,
+    transport: Transport,
+    stop: threading.Event,
+    *,
+    speedup: float = 1.0,
+    clock: Callable[[], float] = time.monotonic,
+    sleep: Callable[[float], None] = time.sleep,
+) -> bool:
+    """Run one vehicle paced to `clock` times `speedup` until `stop` is set: each physics step,
+    take what arrived, step, send what is due. Returns False if the aircraft crashed (it then
+    keeps answering, with a crashed status, on simulated time derived from the clock)."""
+    wall0, sim0 = clock(), stack.t_s
+    crashed = False
+    while not stop.is_set():
+        t_sim = stack.t_s
+        if crashed:
+            t_sim = sim0 + (clock() - wall0) * speedup
+        for chunk in transport.recv():
+            endpoint.receive(chunk, t_sim)
+        if not crashed:
+            try:
+                stack.step()
+            except CrashError as exc:
+                crashed = True
+                log.error("vehicle %d: %s", endpoint.sysid, exc)
+                wall0, sim0 = clock(), stack.t_s
+            t_sim = stack.t_s
+        for frame in endpoint.poll(t_sim):
+            transport.send(frame)
+        if crashed:
+            sleep(_MAX_SLEEP_S)
+            continue
+        ahead_s = wall0 + (stack.t_s - sim0) / speedup - clock()
+        if ahead_s > 0.0:
+            sleep(min(ahead_s, _MAX_SLEEP_S))
+        elif ahead_s < -_BEHIND_RESET_S:
+            log.warning(
+                "vehicle %d: %.1f s behind the wall clock; pacing from now",
+                endpoint.sysid,
+                -ahead_s,
+            )
+            wall0, sim0 = clock(), stack.t_s
+    return not crashed
+
+
+def run(
+    config: VehicleConfig,
+    *,
+    stop: threading.Event | None = None,
+    on_ready: Callable[[str], None] | None = None,
+) -> int:
+    """Open the link, build the vehicle, announce it, serve until `stop` is set.
+
+    Returns 0 after a clean stop, 1 if the aircraft crashed meanwhile. Raises VehicleConfigError,
+    TransportError (a connection that cannot be opened, naming it) or aircraft.fdm.TrimError.
+    """
+    config.validate()
+    stop = stop or threading.Event()
+    transport = open_transport(config.url)
+    try:
+        stack, endpoint = build_vehicle(config)
+        if on_ready is not None:
+            on_ready(ready_line(config, stack))
+        ok = serve(stack, endpoint, transport, stop, speedup=config.speedup)
+    finally:
+        transport.close()
+    return 0 if ok else 1
+
+
+def _parse_origin(text: str) -> GeodeticOrigin:
+    try:
+        return GeodeticOrigin.parse(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _parser() -> argparse.ArgumentParser:
+    d = VehicleConfig()
+    p = argparse.ArgumentParser(
+        prog="python -m sitl.vehicle",
+        description="One JSBSim fixed-wing with its stand-in flight stack, as a MAVLink vehicle "
+        "(PX4 fixed-wing OFFBOARD or ArduPlane GUIDED on the wire), paced to the wall clock.",
+    )
+    p.add_argument("--instance", type=int, required=True, help="instance I: system id I + 1")
+    p.add_argument(
+        "--connect",
+        metavar="URL",
+        help=f"pymavlink connection string (default udpout:127.0.0.1:{BASE_PORT}+I)",
+    )
+    p.add_argument(
+        "--origin",
+        type=_parse_origin,
+        default=d.origin,
+        metavar="LAT,LON,ALT",
+        help="geodetic origin of the local NED frame and home, on the ground "
+        f"(default {d.origin.lat_deg},{d.origin.lon_deg},{d.origin.alt_m})",
+    )
+    p.add_argument("--north-m", type=float, default=d.north_m, help="start north of the origin")
+    p.add_argument("--east-m", type=float, default=d.east_m, help="start east of the origin")
+    p.add_argument("--alt-m", type=float, default=d.alt_m, help="start height above the origin, m")
+    p.add_argument("--heading-deg", type=float, default=d.heading_deg, help="true heading")
+    p.add_argument("--airspeed-mps", type=float, default=d.airspeed_mps, help="trim airspeed")
+    p.add_argument("--speedup", type=float, default=d.speedup, help="simulated s per wall s")
+    p.add_argument("--autopilot", choices=[x.value for x in Personality], default=d.autopilot)
+    p.add_argument(
+        "--field",
+        default=d.field,
+        metavar="SPEC",
+        help=f"field model read as NAMED_VALUE_FLOAT 'sigma' (default {d.field})",
+    )
+    p.add_argument("--airframe", default=d.airframe, help="airframe of aircraft/airframes.toml")
+    p.add_argument("--physics-hz", type=float, default=d.physics_hz)
+    p.add_argument("--control-hz", type=float, default=d.control_hz)
+    return p
+
+
+def config_from_args(argv: list[str] | None = None) -> VehicleConfig:
+    """Parse the command line into a VehicleConfig (argparse exits 2 on malformed flags)."""
+    a = _parser().parse_args(argv)
+    return replace(
+        VehicleConfig(),
+        instance=a.instance,
+        connect=a.connect,
+        origin=a.origin,
+        north_m=a.north_m,
+        east_m=a.east_m,
+        alt_m=a.alt_m,
+        heading_deg=a.heading_deg,
+        airspeed_mps=a.airspeed_mps,
+        speedup=a.speedup,
+        autopilot=a.autopilot,
+        field=a.field,
+        airframe=a.airframe,
+        physics_hz=a.physics_hz,
+        control_hz=a.control_hz,
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    logging.basicConfig(
+        level=logging.WARNING, stream=sys.stderr, format="sitl.vehicle: %(name)s: %(message)s"
+    )
+    try:
+        config = config_from_args(argv)
+    except SystemExit as exc:  # argparse has printed the usage and the reason (or --help)
+        return exc.code if isinstance(exc.code, int) else 2
+    stop = threading.Event()
+
+    def on_signal(signum, _frame) -> None:
+        stop.set()
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def announce(line: str) -> None:
+        print(line, flush=True)
+
+    try:
+        return run(config, stop=stop, on_ready=announce)
+    except (VehicleConfigError, TransportError, FdmError, ValueError) as exc:
+        print(f"sitl.vehicle: error: {exc}", file=sys.stderr, flush=True)
+        return 2
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
