@@ -7,9 +7,10 @@ in-memory transports in a lockstep simulation or over UDP to real autopilots:
 2. fix the shared local NED origin (given, or the first vehicle's HOME_POSITION, asked for with
    REQUEST_MESSAGE once a second until it comes: ArduPilot sends it only when asked);
 3. at the setpoint rate: report each vehicle's fresh state (and field reading) to the coordinator,
-   step it, and send each commanded vehicle its dialect's SET_ATTITUDE_TARGET (PX4: body rates +
-   thrust; ArduPilot: attitude quaternion + thrust), but only while that link is engaging or
-   engaged: a watching bridge computes and reports what it would command, and sends nothing;
+   step it, and send each commanded vehicle whose telemetry is fresh at this tick its dialect's
+   SET_ATTITUDE_TARGET (PX4: body rates + thrust; ArduPilot: attitude quaternion + thrust), but
+   only while that link is engaging or engaged: a watching bridge computes and reports what it
+   would command, and sends nothing;
 4. advance every link's engage / release sequence, and send the bridge's HEARTBEAT at 1 Hz.
 
 Time comes in as t_s; nothing here reads the wall clock.
@@ -37,6 +38,7 @@ TELEMETRY_RATES_HZ = {
     "NAMED_VALUE_FLOAT": 10.0,
 }
 """What the bridge asks each vehicle for (SET_MESSAGE_INTERVAL) once it is heard."""
+_EPS_S = 1e-9  # a caller stepping exactly at the setpoint rate must not lose ticks to rounding
 
 
 @dataclass(frozen=True, slots=True)
@@ -111,10 +113,14 @@ class SwarmBridge:
             if self.origin is None and first.home is None and first.sysid is not None:
                 first.request_message("HOME_POSITION")
         tick = None
-        if t_s >= self._next_setpoint_t_s and self.origin is not None:
-            self._next_setpoint_t_s = max(
-                self._next_setpoint_t_s + 1.0 / self.timing.setpoint_hz,
-                t_s - 0.5 / self.timing.setpoint_hz,
+        if t_s >= self._next_setpoint_t_s - _EPS_S and self.origin is not None:
+            # Keep the phase of the schedule; after a stall, start again from now, never closer
+            # than half a period to this tick (no burst of catch-up setpoints).
+            period = 1.0 / self.timing.setpoint_hz
+            self._next_setpoint_t_s = (
+                t_s + period
+                if math.isinf(self._next_setpoint_t_s)
+                else max(self._next_setpoint_t_s + period, t_s + 0.5 * period)
             )
             tick = self._setpoint_tick(t_s)
         for link in self.links:
@@ -135,7 +141,11 @@ class SwarmBridge:
         out = self.coordinator.step(t_s)
         sent = np.zeros(self.n, dtype=bool)
         for i, link in enumerate(self.links):
-            if not (out.commanded[i] and link.wants_setpoints and link.dialect is not None):
+            # Only from telemetry fresh now: the coordinator may still command an aircraft whose
+            # last report is up to its command timeout old, but stale telemetry never makes a
+            # setpoint on the wire.
+            fresh = states[i] is not None
+            if not (fresh and out.commanded[i] and link.wants_setpoints and link.dialect):
                 continue
             target = setpoint_for(
                 link.dialect, out.rate_frd_rps[i], out.quat_wxyz[i], float(out.thrust[i])
