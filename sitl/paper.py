@@ -213,7 +213,7 @@ def parse_initial_csv(text: str, source: str = "<csv>") -> InitialConditions:
 def load_initial(scenario: Scenario, path: Path | str | None = None) -> InitialConditions:
     """The CSV at `path`, or the scenario's initial conditions shipped with the package."""
     if path is None:
-        ref = resources.files("sitl").joinpath("data", scenario.data_file)
+        ref = resources.files("sitl").joinpath("data").joinpath(scenario.data_file)
         return parse_initial_csv(ref.read_text(encoding="utf-8"), f"sitl/data/{scenario.data_file}")
     p = Path(path)
     try:

@@ -21,7 +21,7 @@ SS_KEYS = THM_KEYS | {"dist_centroid_m", "dist_robot_m"}
 
 
 def shipped(name: str) -> np.ndarray:
-    text = resources.files("sitl").joinpath("data", name).read_text()
+    text = resources.files("sitl").joinpath("data").joinpath(name).read_text()
     return np.loadtxt(text.splitlines(), delimiter=",", skiprows=1)
 
 
