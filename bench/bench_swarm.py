@@ -6,7 +6,8 @@
 For each N it measures, on one core (this process pinned to one CPU, numpy single-threaded):
 
 (a) bare JSBSim: N default airframes (aircraft.fdm.Aircraft, trimmed at the scenario's start
-    positions, heading and airspeed) stepped at the physics rate with fixed (trim) controls;
+    positions, heading and airspeed) stepped at the physics rate with fixed (trim) controls, for
+    3 x --t-sim-s simulated seconds by default (it is fast, and a short timing is noisy);
 (b) the whole lockstep pipeline: sitl.swarm.run on the default scenario with that N (JSBSim,
     flight stacks, MAVLink endpoints, in-memory transports carrying MAVLink bytes, the links, the
     outer loop and the coordinator), quiet, no plot, no unicycle baseline, outputs in a temporary
@@ -68,7 +69,7 @@ def scenario_for(n: int, t_sim_s: float) -> SwarmScenario:
     return scenario_from_mapping({"n": n, "t_end_s": t_sim_s}, SwarmScenario())
 
 
-def bare_jsbsim(sc: SwarmScenario) -> tuple[float, int]:
+def bare_jsbsim(sc: SwarmScenario, t_sim_s: float) -> tuple[float, int]:
     """(simulated s per wall s, crashed count) of N trimmed aircraft with fixed controls."""
     starts = sc.start_positions_ned_m()
     heading = math.radians(sc.heading_deg)
@@ -77,7 +78,7 @@ def bare_jsbsim(sc: SwarmScenario) -> tuple[float, int]:
                  physics_hz=sc.physics_hz)
         for i in range(sc.n)
     ]  # fmt: skip
-    n_steps = int(round(sc.t_end_s * sc.physics_hz))
+    n_steps = int(round(t_sim_s * sc.physics_hz))
     alive = list(aircraft)
     crashed = 0
     t0 = time.perf_counter()
@@ -90,7 +91,7 @@ def bare_jsbsim(sc: SwarmScenario) -> tuple[float, int]:
         if crashed:
             alive = [ac for ac in alive if not ac.crashed]
     wall = time.perf_counter() - t0
-    return sc.t_end_s / wall, crashed
+    return n_steps / sc.physics_hz / wall, crashed
 
 
 def pipeline(sc: SwarmScenario) -> tuple[float, dict]:
@@ -112,7 +113,7 @@ def pin_one_core(cpu: int | None) -> str:
     return f"pinned to CPU {chosen} of {cpus}"
 
 
-def bench(ns: list[int], t_sim_s: float, repeats: int) -> None:
+def bench(ns: list[int], t_sim_s: float, t_bare_s: float, repeats: int) -> None:
     rows = []
     for n in ns:
         sc = scenario_for(n, t_sim_s)
@@ -122,7 +123,7 @@ def bench(ns: list[int], t_sim_s: float, repeats: int) -> None:
             got = {}
             for which in order:
                 if which == "a":
-                    got["a"], crashed = bare_jsbsim(sc)
+                    got["a"], crashed = bare_jsbsim(sc, t_bare_s)
                     if crashed:
                         notes.add(f"bare: {crashed} crashed")
                 else:
@@ -140,7 +141,10 @@ def bench(ns: list[int], t_sim_s: float, repeats: int) -> None:
         rows.append((n, statistics.median(a_rates), statistics.median(b_rates),
                      statistics.median(ratios), sorted(notes)))  # fmt: skip
     print()
-    print(f"simulated {t_sim_s:g} s per run, {repeats} repeat(s), medians; x = sim s per wall s")
+    print(
+        f"simulated {t_sim_s:g} s per pipeline run, {t_bare_s:g} s per bare run, {repeats} "
+        "repeat(s), medians; x = sim s per wall s"
+    )
     print(
         f"{'N':>4} {'(a) JSBSim':>11} {'(b) pipeline':>13} {'(b)/(a)':>8} "
         f"{'(a) us/ac/sim-s':>16} {'(b) us/ac/sim-s':>16} {'(b)-(a) us/ac/sim-s':>20}"
@@ -294,7 +298,10 @@ def profile(n: int, t_sim_s: float, top: int) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--t-sim-s", type=float, default=20.0, help="simulated seconds per run")
+    ap.add_argument("--t-sim-s", type=float, default=20.0, help="simulated s per pipeline run")
+    ap.add_argument(
+        "--t-bare-s", type=float, default=None, help="simulated s per bare run (3 x --t-sim-s)"
+    )
     ap.add_argument("--repeats", type=int, default=2, help="alternating (a)/(b) pairs per N")
     ap.add_argument("--n", type=int, nargs="+", default=list(DEFAULT_NS), help="swarm sizes")
     ap.add_argument("--cpu", type=int, default=None, help="CPU to pin to (default: the last)")
@@ -312,7 +319,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.profile:
         profile(args.profile_n, args.t_sim_s, args.top)
     else:
-        bench(sorted(args.n), args.t_sim_s, args.repeats)
+        t_bare = 3.0 * args.t_sim_s if args.t_bare_s is None else args.t_bare_s
+        bench(sorted(args.n), args.t_sim_s, t_bare, args.repeats)
     return 0
 
 
