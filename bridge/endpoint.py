@@ -17,9 +17,12 @@ Contract (DESIGN.md section 7):
   autopilot's own parameters, answered with PARAM_VALUE (MAV_PARAM_TYPE_REAL32). A refused
   PARAM_SET is answered with the unchanged value, as the parameter protocol specifies.
 - SET_ATTITUDE_TARGET: taken when addressed to this system (or broadcast, system 0) and this
-  component (or 0), as PX4 does; one with any non-finite field, used or ignored, is rejected whole
-  and counted; body rates are clamped to the airframe's limits and thrust to [0, 1], then the
-  autopilot decides (it knows its mode and personality).
+  component (or 0), as PX4 does. Rejected whole and counted: any non-finite field, used or
+  ignored; a used part out of range (a body rate beyond RATE_REJECT_FACTOR times the airframe's
+  limit, thrust outside MAVLink's [-1, 1], a quaternion whose norm is not 1 within
+  QUAT_NORM_TOLERANCE), since such a value is garbage rather than an aggressive command. Otherwise
+  body rates are clamped to the airframe's limits and thrust to [0, 1] (no reverse thrust), and
+  the autopilot decides (it knows its mode and personality).
 - Messages and commands for another system or component are ignored (counted).
 
 `receive()` never raises, whatever the bytes; `poll()` never raises either. Time comes only from
@@ -74,6 +77,11 @@ DENIED = mavlink.MAV_RESULT_DENIED
 UNSUPPORTED = mavlink.MAV_RESULT_UNSUPPORTED
 FAILED = mavlink.MAV_RESULT_FAILED
 
+RATE_REJECT_FACTOR = 10.0
+"""A body-rate setpoint beyond this many times the airframe's limit is rejected, not clamped."""
+QUAT_NORM_TOLERANCE = 0.1
+"""A used attitude quaternion must have a norm within 1 +- this."""
+
 _ID_HEARTBEAT = message_id("HEARTBEAT")
 _ID_AUTOPILOT_VERSION = message_id("AUTOPILOT_VERSION")
 _EPS_S = 1e-9
@@ -91,6 +99,7 @@ class EndpointCounters:
     ignored_other_target: int = 0
     setpoints_received: int = 0
     setpoints_nonfinite: int = 0
+    setpoints_out_of_range: int = 0
     setpoints_accepted: int = 0
     setpoints_refused: int = 0
     commands_received: int = 0
@@ -275,9 +284,22 @@ class VehicleEndpoint:
             log.debug("vehicle %d: non-finite SET_ATTITUDE_TARGET rejected", self.sysid)
             return
         target = codec.attitude_target_from_message(msg)
-        rates = target.rate_frd_rps
+        rates, quat = target.rate_frd_rps, target.quat_wxyz
+        lim = np.asarray(self.autopilot.max_rate_frd_rps(), dtype=float)
+        why = None
+        if rates is not None and np.any(np.abs(rates) > RATE_REJECT_FACTOR * lim):
+            why = (
+                f"body rates {rates.tolist()} rad/s beyond {RATE_REJECT_FACTOR:g} x {lim.tolist()}"
+            )
+        elif target.thrust is not None and not -1.0 <= target.thrust <= 1.0:
+            why = f"thrust {target.thrust:g} outside [-1, 1]"
+        elif quat is not None and abs(float(np.linalg.norm(quat)) - 1.0) > QUAT_NORM_TOLERANCE:
+            why = f"quaternion {quat.tolist()} is not a unit quaternion"
+        if why is not None:
+            self.counters.setpoints_out_of_range += 1
+            log.debug("vehicle %d: SET_ATTITUDE_TARGET rejected: %s", self.sysid, why)
+            return
         if rates is not None:
-            lim = np.asarray(self.autopilot.max_rate_frd_rps(), dtype=float)
             rates = np.clip(rates, -lim, lim)
         thrust = None if target.thrust is None else min(max(target.thrust, 0.0), 1.0)
         target = AttitudeTarget(rate_frd_rps=rates, quat_wxyz=target.quat_wxyz, thrust=thrust)

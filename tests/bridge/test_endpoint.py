@@ -466,15 +466,35 @@ def test_commands_and_setpoints_for_others_are_ignored():
 
 def test_setpoint_rates_and_thrust_are_clamped_then_offered():
     ap, ep, gcs = make()
-    gcs.setpoint(t_s=1.25, rates=(3.0, -0.2, -9.0), thrust=1.7)
+    gcs.setpoint(t_s=1.25, rates=(3.0, -0.2, -4.9), thrust=1.0)
     ((target, t_s),) = ap.offered
     assert t_s == 1.25
     np.testing.assert_allclose(target.rate_frd_rps, [1.0, -0.2, -0.5], rtol=1e-7)  # limits
     assert target.thrust == 1.0 and target.quat_wxyz is None
-    gcs.setpoint(thrust=-0.5, type_mask=7, q=(0.9, 0.1, 0.0, 0.0))
+    gcs.setpoint(thrust=-0.5, type_mask=7, q=(0.995, 0.0998, 0.0, 0.0))
     target = ap.offered[-1][0]
-    assert target.thrust == 0.0 and target.rate_frd_rps is None
-    np.testing.assert_allclose(target.quat_wxyz, [0.9, 0.1, 0, 0], rtol=1e-7)
+    assert target.thrust == 0.0 and target.rate_frd_rps is None  # no reverse thrust
+    np.testing.assert_allclose(target.quat_wxyz, [0.995, 0.0998, 0, 0], rtol=1e-7)
+    gcs.setpoint(type_mask=128, q=(0.0, 0.0, 0.0, 0.0))  # an ignored zero quaternion is fine
+    assert len(ap.offered) == 3
+
+
+@pytest.mark.parametrize(
+    "kw",
+    [
+        dict(rates=(10.5, 0.0, 0.0)),  # more than 10 x the 1 rad/s roll limit
+        dict(rates=(0.0, 0.0, -1e30)),
+        dict(thrust=1.7),  # MAVLink's thrust is in [-1, 1]
+        dict(thrust=-3.4e38),
+        dict(type_mask=64 | 7, q=(0.0, 0.0, 0.0, 0.0)),  # a used attitude must be a rotation
+        dict(type_mask=64 | 7, q=(1e30, 0.0, 0.0, 0.0)),
+    ],
+)
+def test_out_of_range_setpoints_are_rejected_whole(kw):
+    ap, ep, gcs = make()
+    gcs.setpoint(**kw)
+    assert ap.offered == []
+    assert ep.counters.setpoints_out_of_range == 1 and ep.counters.setpoints_received == 1
 
 
 @pytest.mark.parametrize(
