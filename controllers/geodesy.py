@@ -2,10 +2,18 @@
 
 A thin, typed face on pymap3d (a well-kept, pure-Python geodesy library), so that the vehicle side
 and the bridge convert the same way. Vectorised: arrays of any matching shape.
+
+Speed: one point given as three Python floats (what an FDM or a decoded message holds) takes a
+fast path in `ned_from_geodetic`: pymap3d's own formulas (geodetic2ecef of the point and of the
+origin, their difference rotated into the origin's tangent plane) written out on floats, with the
+origin's part cached. It is the same arithmetic in the same order (numpy's hypot, where Python's
+would round differently), so it returns the same bits as pymap3d at a tenth of the cost.
 """
 
 from __future__ import annotations
 
+import functools
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,8 +48,53 @@ class GeodeticOrigin:
         return cls(lat, lon, alt)
 
 
+WGS84_A_M = 6378137.0
+"""WGS-84 semi-major axis (pymap3d's Ellipsoid 'wgs84')."""
+WGS84_B_M = 6356752.31424518
+"""WGS-84 semi-minor axis (pymap3d's Ellipsoid 'wgs84')."""
+
+
+def _ecef_wgs84(lat_rad: float, lon_rad: float, alt_m: float) -> tuple[float, float, float]:
+    """pymap3d.geodetic2ecef on floats (radians), WGS-84, the same operations in the same order."""
+    a, b = WGS84_A_M, WGS84_B_M
+    clat, slat = math.cos(lat_rad), math.sin(lat_rad)
+    N = a**2 / float(np.hypot(a * clat, b * slat))
+    x = (N + alt_m) * clat * math.cos(lon_rad)
+    y = (N + alt_m) * clat * math.sin(lon_rad)
+    z = (N * (b / a) ** 2 + alt_m) * slat
+    return x, y, z
+
+
+@functools.lru_cache(maxsize=64)
+def _origin_terms(lat0_deg: float, lon0_deg: float, alt0_m: float) -> tuple[float, ...]:
+    lat0, lon0 = math.radians(lat0_deg), math.radians(lon0_deg)
+    x0, y0, z0 = _ecef_wgs84(lat0, lon0, alt0_m)
+    return x0, y0, z0, math.sin(lat0), math.cos(lat0), math.sin(lon0), math.cos(lon0)
+
+
+def _ned_one(lat_deg: float, lon_deg: float, alt_m: float, origin: GeodeticOrigin) -> np.ndarray:
+    x0, y0, z0, slat0, clat0, slon0, clon0 = _origin_terms(
+        float(origin.lat_deg), float(origin.lon_deg), float(origin.alt_m)
+    )
+    x1, y1, z1 = _ecef_wgs84(math.radians(lat_deg), math.radians(lon_deg), alt_m)
+    u, v, w = x1 - x0, y1 - y0, z1 - z0
+    # pymap3d.uvw2enu, then NED = (north, east, -up)
+    t = clon0 * u + slon0 * v
+    east = -slon0 * u + clon0 * v
+    up = clat0 * t + slat0 * w
+    north = -slat0 * t + clat0 * w
+    return np.array([north, east, -up])
+
+
 def ned_from_geodetic(lat_deg, lon_deg, alt_m, origin: GeodeticOrigin) -> np.ndarray:
     """Local NED position in metres of geodetic points, (...) x3 -> (..., 3)."""
+    if (
+        isinstance(lat_deg, float)
+        and isinstance(lon_deg, float)
+        and isinstance(alt_m, float)
+        and math.isfinite(lat_deg + lon_deg + alt_m)
+    ):
+        return _ned_one(lat_deg, lon_deg, alt_m, origin)
     n, e, d = pymap3d.geodetic2ned(
         np.asarray(lat_deg, float),
         np.asarray(lon_deg, float),
