@@ -562,6 +562,14 @@ class Aircraft:
         self._n_ele = self._nodes["elevator_cmd"][0]
         self._n_rud = self._nodes["rudder_cmd"][0]
         self._n_thr = self._nodes["throttle_cmd"][0]
+        self._state_reads = [
+            (self._nodes[key][0].get_double_value, self._nodes[key][1])
+            for key in (
+                "lat_deg", "lon_deg", "alt_msl_m", "vn_mps", "ve_mps", "vd_mps",
+                "roll_rad", "pitch_rad", "yaw_rad", "p_rps", "q_rps", "r_rps", "airspeed_mps",
+                "alpha_rad", "beta_rad", "load_factor", "h_agl_m", "throttle_cmd",
+            )
+        ]  # fmt: skip
         self._steps = 0
         self._state: VehicleState | None = None
         self._state_step = -1
@@ -688,38 +696,39 @@ class Aircraft:
     def state(self) -> VehicleState:
         """The full state now (geodetic and NED position, NED velocity, attitude, air data).
 
-        Built on demand (about 50 us, most of it the geodetic -> NED conversion and the Euler ->
-        matrix map) and cached until the next step, so several readers per step pay once.
+        Built on demand (about 10 us: 18 node reads, the one-point geodetic -> NED and Euler ->
+        matrix fast paths, the dataclass) and cached until the next step, so several readers per
+        step pay once.
         Raises CrashError if the state is not finite.
         """
         if self._state_step == self._steps and self._state is not None:
             return self._state
-        r = self.read
-        lat, lon, alt = r("lat_deg"), r("lon_deg"), r("alt_msl_m")
-        vel = (r("vn_mps"), r("ve_mps"), r("vd_mps"))
-        euler = (r("roll_rad"), r("pitch_rad"), r("yaw_rad"))
-        rates = self.rates_frd_rps()
-        airspeed = r("airspeed_mps")
-        if not math.isfinite(lat + lon + alt + sum(vel) + sum(euler) + sum(rates) + airspeed):
+        (
+            lat, lon, alt, vn, ve, vd, roll, pitch, yaw, p, q, r, airspeed,
+            alpha, beta, nz, h_agl, throttle,
+        ) = [get() * k for get, k in self._state_reads]  # fmt: skip
+        if not math.isfinite(
+            lat + lon + alt + (vn + ve + vd) + (roll + pitch + yaw) + (p + q + r) + airspeed
+        ):
             if not self.crashed:
                 self.crashed = True
-                self.crash = CrashError(self.t_s, "non-finite state", r("h_agl_m"))
+                self.crash = CrashError(self.t_s, "non-finite state", self.read("h_agl_m"))
             raise self.crash
         st = VehicleState(
             t_s=self.t_s,
             pos_ned_m=ned_from_geodetic(lat, lon, alt, self.origin),
-            vel_ned_mps=vel,
-            R_ned_frd=matrix_from_euler(*euler),
-            rate_frd_rps=rates,
+            vel_ned_mps=(vn, ve, vd),
+            R_ned_frd=matrix_from_euler(roll, pitch, yaw),
+            rate_frd_rps=(p, q, r),
             airspeed_mps=airspeed,
             lat_deg=lat,
             lon_deg=lon,
             alt_msl_m=alt,
-            alpha_rad=r("alpha_rad"),
-            beta_rad=r("beta_rad"),
-            load_factor=r("load_factor"),
-            h_agl_m=r("h_agl_m"),
-            throttle=r("throttle_cmd"),
+            alpha_rad=alpha,
+            beta_rad=beta,
+            load_factor=nz,
+            h_agl_m=h_agl,
+            throttle=throttle,
         )
         self._state, self._state_step = st, self._steps
         return st

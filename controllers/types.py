@@ -9,6 +9,7 @@ order (`quat_wxyz`).
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -78,6 +79,17 @@ class VehicleState:
 
     def is_finite(self) -> bool:
         """True when position, velocity, attitude, rates and airspeed are all finite."""
+        # Fast path: a finite sum means every term is finite (inf and NaN propagate); only an
+        # overflowing sum of huge finite values needs the element-wise check below.
+        total = (
+            sum(self.pos_ned_m.tolist())
+            + sum(self.vel_ned_mps.tolist())
+            + sum(self.R_ned_frd.ravel().tolist())
+            + sum(self.rate_frd_rps.tolist())
+            + float(self.airspeed_mps)
+        )
+        if math.isfinite(total):
+            return True
         return bool(
             np.all(np.isfinite(self.pos_ned_m))
             and np.all(np.isfinite(self.vel_ned_mps))
