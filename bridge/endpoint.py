@@ -24,6 +24,9 @@ Contract (DESIGN.md section 7):
   body rates are clamped to the airframe's limits and thrust to [0, 1] (no reverse thrust), and
   the autopilot decides (it knows its mode and personality).
 - Messages and commands for another system or component are ignored (counted).
+- MAVLink 2 signing, when a 32-byte key is given: everything sent is signed, and unsigned or
+  wrongly signed input is dropped (counted as parse errors), as DESIGN.md section 7 asks of both
+  ends.
 
 `receive()` never raises, whatever the bytes; `poll()` never raises either. Time comes only from
 the `t_s` arguments (seconds since the vehicle booted).
@@ -141,6 +144,9 @@ class VehicleEndpoint:
             aircraft's first reported position, at its reported local position.
         rates_hz: telemetry rates by message name, overriding DEFAULT_RATES_HZ (0 or None: off).
         dialect: the wire dialect; by default the autopilot's personality's.
+        signing_key: a 32-byte MAVLink 2 signing key; None for no signing.
+        signing_timestamp: the first signing timestamp (10 us units since 2015-01-01), from the
+            caller's clock (0 in lockstep; peers then move it forward).
     """
 
     def __init__(
@@ -153,6 +159,8 @@ class VehicleEndpoint:
         home: GeodeticOrigin | None = None,
         rates_hz: Mapping[str, float | None] | None = None,
         dialect: Dialect | None = None,
+        signing_key: bytes | None = None,
+        signing_timestamp: int = 0,
     ) -> None:
         if not (isinstance(sysid, int) and 1 <= sysid <= 255):
             raise ValueError(f"system id must be an integer in [1, 255], got {sysid!r}")
@@ -162,6 +170,8 @@ class VehicleEndpoint:
         self.field = field
         self.dialect = dialect or dialects.dialect_for(autopilot.personality)
         self.stream = MavlinkStream(sysid, compid)
+        if signing_key is not None:
+            self.stream.enable_signing(signing_key, signing_timestamp)
         self.counters = EndpointCounters()
 
         if home is None:

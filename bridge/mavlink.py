@@ -120,9 +120,10 @@ class MavlinkStream:
         if kind == "BAD_DATA":
             self.parse_errors += 1
             self.last_error = str(getattr(m, "reason", "bad data"))
-            if self.last_error != "Bad prefix":
+            if self.last_error not in ("Bad prefix", "Invalid signature"):
                 # pymavlink drops the whole would-be frame; resynchronise one byte later instead
                 # (as the C library does), so a corrupt header does not swallow the frames after it.
+                # (A frame refused for its signature was well formed: it is dropped whole.)
                 frame = bytes(m.data)
                 if self.mav.buf_index >= len(frame):  # the frame is still in the buffer: rewind
                     self.mav.buf_index -= len(frame) - 1

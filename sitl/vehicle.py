@@ -7,7 +7,8 @@ sends to UDP 14540 + I on the loopback interface, where a bridge or MAVSDK liste
 
     python -m sitl.vehicle --instance I [--connect URL] [--origin LAT,LON,ALT] [--north-m N]
         [--east-m E] [--alt-m A] [--heading-deg H] [--airspeed-mps V] [--speedup X]
-        [--autopilot px4|ardupilot] [--field SPEC]
+        [--autopilot px4|ardupilot] [--field SPEC] [--airframe NAME] [--physics-hz F]
+        [--control-hz F] [--signing-key HEX]
 
 It prints exactly one line on stdout when ready, runs until SIGINT or SIGTERM and exits 0 (1 if
 the aircraft crashed meanwhile). Bad input is refused with the reason and exit status 2 before
@@ -44,6 +45,7 @@ MAX_INSTANCE = 254  # system ids 1..255
 DEFAULT_FIELD_SPEC = "gaussian:2000,1000,-300:1500"
 """A source 2.2 km north-north-east of the origin, 300 m up, 1.5 km wide."""
 _MAX_SLEEP_S = 0.02  # the pacing loop wakes at least this often (signals, input)
+_SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01T00:00:00Z
 _BEHIND_RESET_S = 1.0  # if the simulation falls this far behind the wall clock, stop catching up
 
 
@@ -74,10 +76,15 @@ class VehicleConfig:
     physics_hz: float = 120.0
     control_hz: float = 60.0
     seed: int = 0
+    signing_key_hex: str | None = None
 
     @property
     def sysid(self) -> int:
         return self.instance + 1
+
+    @property
+    def signing_key(self) -> bytes | None:
+        return None if self.signing_key_hex is None else bytes.fromhex(self.signing_key_hex)
 
     @property
     def url(self) -> str:
@@ -122,14 +129,24 @@ class VehicleConfig:
             normalise_url(self.url)
         except TransportError as exc:
             raise VehicleConfigError(str(exc)) from None
+        if self.signing_key_hex is not None:
+            try:
+                key = bytes.fromhex(self.signing_key_hex)
+            except ValueError:
+                key = b""
+            if len(key) != 32:
+                raise VehicleConfigError("--signing-key must be 64 hexadecimal digits (32 bytes)")
 
 
-def build_vehicle(config: VehicleConfig) -> tuple[FlightStack, VehicleEndpoint]:
+def build_vehicle(
+    config: VehicleConfig, signing_timestamp: int = 0
+) -> tuple[FlightStack, VehicleEndpoint]:
     """The trimmed aircraft, its flight stack and the MAVLink endpoint speaking for it.
 
     No I/O and no clock: the caller steps the flight stack (`step`, `run_until`), feeds received
     bytes to `endpoint.receive(data, t_s)` and sends what `endpoint.poll(t_s)` returns. The
-    endpoint's home is the origin, so its local NED frame is the aircraft's.
+    endpoint's home is the origin, so its local NED frame is the aircraft's. With a signing key,
+    `signing_timestamp` is the first signing timestamp (10 us units since 2015-01-01).
     Raises VehicleConfigError for a bad config, aircraft.fdm's TrimError if JSBSim cannot trim.
     """
     config.validate()
@@ -144,7 +161,12 @@ def build_vehicle(config: VehicleConfig) -> tuple[FlightStack, VehicleEndpoint]:
     )
     stack = FlightStack(aircraft, personality=config.autopilot, control_hz=config.control_hz)
     endpoint = VehicleEndpoint(
-        stack, config.sysid, field=parse_field_spec(config.field), home=config.origin
+        stack,
+        config.sysid,
+        field=parse_field_spec(config.field),
+        home=config.origin,
+        signing_key=config.signing_key,
+        signing_timestamp=signing_timestamp,
     )
     return stack, endpoint
 
@@ -222,13 +244,18 @@ def run(
     stop = stop or threading.Event()
     transport = open_transport(config.url)
     try:
-        stack, endpoint = build_vehicle(config)
+        stack, endpoint = build_vehicle(config, signing_timestamp_now())
         if on_ready is not None:
             on_ready(ready_line(config, stack))
         ok = serve(stack, endpoint, transport, stop, speedup=config.speedup)
     finally:
         transport.close()
     return 0 if ok else 1
+
+
+def signing_timestamp_now() -> int:
+    """MAVLink 2 signing timestamp of the wall clock: 10 us units since 2015-01-01 UTC."""
+    return int((time.time() - _SIGNING_EPOCH_UNIX_S) * 1e5)
 
 
 def _parse_origin(text: str) -> GeodeticOrigin:
@@ -275,6 +302,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--airframe", default=d.airframe, help="airframe of aircraft/airframes.toml")
     p.add_argument("--physics-hz", type=float, default=d.physics_hz)
     p.add_argument("--control-hz", type=float, default=d.control_hz)
+    p.add_argument(
+        "--signing-key",
+        metavar="HEX",
+        help="MAVLink 2 signing key, 64 hex digits: sign everything, accept only signed input",
+    )
     return p
 
 
@@ -297,6 +329,7 @@ def config_from_args(argv: list[str] | None = None) -> VehicleConfig:
         airframe=a.airframe,
         physics_hz=a.physics_hz,
         control_hz=a.control_hz,
+        signing_key_hex=a.signing_key,
     )
 
 

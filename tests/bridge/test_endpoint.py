@@ -661,3 +661,32 @@ def test_bad_construction_is_refused():
     ap.values["A_PARAMETER_NAME_TOO_LONG"] = 1.0
     with pytest.raises(ValueError, match="16 characters"):
         VehicleEndpoint(ap, 1)
+
+
+def test_signing_enforced_both_ways_when_a_key_is_set():
+    key = bytes(range(32))
+    ap = FakeAutopilot()
+    ep = VehicleEndpoint(ap, SYSID, home=HOME, signing_key=key, signing_timestamp=1000)
+    fields = dict(
+        time_boot_ms=0, target_system=SYSID, target_component=1, type_mask=128,
+        q=[1.0, 0.0, 0.0, 0.0], body_roll_rate=0.1, body_pitch_rate=0.0, body_yaw_rate=0.0,
+        thrust=0.5,
+    )  # fmt: skip
+    ep.receive(MavlinkStream(*GCS).encode("SET_ATTITUDE_TARGET", fields), 0.0)  # unsigned
+    wrong = MavlinkStream(*GCS)
+    wrong.enable_signing(bytes(32), 2000)
+    ep.receive(wrong.encode("SET_ATTITUDE_TARGET", fields), 0.0)  # wrong key
+    assert ap.offered == [] and ep.counters.parse_errors == 2
+    right = MavlinkStream(*GCS)
+    # pymavlink records a stream's timestamp before checking the signature, so the wrongly
+    # signed frame above has already claimed timestamp 2000 for this (link, system, component)
+    right.enable_signing(key, 3000)
+    ep.receive(right.encode("SET_ATTITUDE_TARGET", fields), 0.0)
+    assert len(ap.offered) == 1
+    frames = ep.poll(0.0)
+    assert frames and all(f[2] & 0x01 for f in frames)  # incompat flag: signed
+    rx = MavlinkStream(*GCS)
+    rx.enable_signing(key, 0)
+    assert len([m for f in frames for m in rx.parse(f)]) == len(frames)
+    plain = MavlinkStream(*GCS)  # a receiver without the key still reads signed frames
+    assert len([m for f in frames for m in plain.parse(f)]) == len(frames)

@@ -534,6 +534,7 @@ def test_cli_default_connection_is_udp_14540_plus_instance(processes):
         (["--connect", "bogus"], "unsupported connection string"),
         (["--airframe", "rascal"], "unknown airframe 'rascal'"),
         (["--origin", "91,8,400"], "latitude must be in"),
+        (["--signing-key", "abcd"], "--signing-key must be 64 hexadecimal digits"),
     ],
 )
 def test_cli_bad_input_exits_2_with_the_reason(capsys, args, reason):
@@ -566,3 +567,36 @@ def test_cli_process_refuses_bad_input_without_traceback():
     )
     assert r.returncode == 2 and r.stdout == ""
     assert "--airspeed-mps must be positive" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_cli_signing_key_signs_and_enforces(processes):
+    key = bytes(range(100, 132))
+    station = open_transport("udpin:127.0.0.1:0")
+    try:
+        port = station.local_address[1]
+        v = VehicleProcess(
+            "--instance", "67", "--connect", f"udpout:127.0.0.1:{port}", "--signing-key",
+            key.hex(), "--speedup", "2",
+        )  # fmt: skip
+        processes.append(v)
+        signed_rx = MavlinkStream(*GCS)
+        signed_rx.enable_signing(key, sv.signing_timestamp_now())
+        unsigned_tx, signed_tx = MavlinkStream(*GCS), MavlinkStream(*GCS)
+        signed_tx.enable_signing(key, sv.signing_timestamp_now())
+
+        def ask():
+            for tx, cmd in ((unsigned_tx, 31001), (signed_tx, 31002)):
+                station.send(tx.encode("COMMAND_LONG", dict(
+                    target_system=68, target_component=1, command=cmd, confirmation=0,
+                    param1=0.0, param2=0.0, param3=0.0, param4=0.0, param5=0.0, param6=0.0,
+                    param7=0.0)))  # fmt: skip
+
+        datagrams = [d for _, d in collect(station, 1.2, on_first=ask)]
+    finally:
+        station.close()
+    assert v.stop()[0] == 0
+    assert datagrams and all(d[2] & 0x01 for d in datagrams)  # every frame signed
+    msgs = [m for d in datagrams for m in signed_rx.parse(d)]
+    assert signed_rx.parse_errors == 0 and all(m.get_signed() for m in msgs)
+    acks = [m.command for m in msgs if m.get_type() == "COMMAND_ACK"]
+    assert acks == [31002]  # only the signed command was heard
