@@ -1,0 +1,411 @@
+"""`python -m bridge` end to end: four `python -m sitl.vehicle` processes (JSBSim aircraft, two PX4
+and two ArduPilot personalities) over real UDP on 127.0.0.1, real time, and the bridge as a
+process of its own (or `main()` in this process for the quick error cases).
+
+Between every vehicle and the bridge sits a relay of this test's (vehicle -> 1510x -> relay ->
+1511x -> bridge, and back) that decodes what crosses, so what the bridge sent and what the
+vehicles' HEARTBEATs said is checked independently of the bridge's own summary.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import selectors
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bridge import dialects
+from bridge.cli import main
+from bridge.mavlink import MavlinkStream
+from controllers.types import FlightMode
+
+REPO = Path(__file__).resolve().parents[2]
+VEHICLE_BASE_PORT = 15100  # vehicle i sends here (the relay)
+BRIDGE_BASE_PORT = 15110  # the relay forwards here (the bridge listens)
+SILENT_PORT = 15119  # nobody sends here
+BUSY_PORT = 15118
+# (north, east, height above the origin) m, personality: a deployment with a diagonal covariance
+FLEET = [
+    ((100.0, 100.0, 330.0), "px4"),
+    ((100.0, -100.0, 270.0), "px4"),
+    ((-100.0, 100.0, 270.0), "ardupilot"),
+    ((-100.0, -100.0, 330.0), "ardupilot"),
+]
+SOURCE = "800,1600,-330"
+FLIGHT_S = 20.0
+HOLD = {
+    "px4": dialects.PX4.custom_mode(FlightMode.HOLD),
+    "ardupilot": dialects.ARDUPILOT.custom_mode(FlightMode.HOLD),
+}
+EXTERNAL = {
+    "px4": dialects.PX4.custom_mode(FlightMode.EXTERNAL),
+    "ardupilot": dialects.ARDUPILOT.custom_mode(FlightMode.EXTERNAL),
+}
+SUMMARY_KEYS = {
+    "vehicles",
+    "engaged",
+    "duration_s",
+    "setpoints_sent",
+    "dist_centroid_start_m",
+    "dist_centroid_end_m",
+    "failsafes",
+    "released",
+}
+ENV = dict(os.environ, PYTHONUNBUFFERED="1", PYTHONPATH=str(REPO))
+
+
+def url(i: int) -> str:
+    return f"udpin:127.0.0.1:{BRIDGE_BASE_PORT + i}"
+
+
+def connects(*indices: int) -> list[str]:
+    return [a for i in indices for a in ("--connect", url(i))]
+
+
+class Relay:
+    """A UDP relay per vehicle that decodes both directions (a thread; loopback only)."""
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+        self.socks = []
+        for i in range(n):
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
+            s.bind(("127.0.0.1", VEHICLE_BASE_PORT + i))
+            s.setblocking(False)
+            self.socks.append(s)
+        self.bridge_addr = [("127.0.0.1", BRIDGE_BASE_PORT + i) for i in range(n)]
+        self.vehicle_addr: list[tuple[str, int] | None] = [None] * n
+        self.up = [MavlinkStream(251, 1) for _ in range(n)]  # bridge -> vehicle
+        self.down = [MavlinkStream(252, 1) for _ in range(n)]  # vehicle -> bridge
+        self.setpoints: list[list[tuple[float, int]]] = [[] for _ in range(n)]  # (t, target)
+        self.mode_commands: list[list[tuple[float, float, float]]] = [[] for _ in range(n)]
+        self.heartbeats: list[list[tuple[float, int]]] = [[] for _ in range(n)]  # (t, custom)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name="relay", daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5)
+        for s in self.socks:
+            s.close()
+
+    def _loop(self) -> None:
+        sel = selectors.DefaultSelector()
+        for i, s in enumerate(self.socks):
+            sel.register(s, selectors.EVENT_READ, i)
+        while not self._stop.is_set():
+            for key, _ in sel.select(0.05):
+                self._drain(key.data)
+
+    def _drain(self, i: int) -> None:
+        s = self.socks[i]
+        for _ in range(1000):
+            try:
+                data, addr = s.recvfrom(65536)
+            except BlockingIOError:
+                return
+            except OSError:  # an ICMP "port unreachable" from a bridge that has exited
+                continue
+            t = time.monotonic()
+            if addr == self.bridge_addr[i]:
+                for m in self.up[i].parse(data):
+                    kind = m.get_type()
+                    if kind == "SET_ATTITUDE_TARGET":
+                        self.setpoints[i].append((t, m.target_system))
+                    elif kind == "COMMAND_LONG" and m.command == 176:
+                        self.mode_commands[i].append((t, m.param1, m.param2))
+                target = self.vehicle_addr[i]
+            else:
+                self.vehicle_addr[i] = addr
+                for m in self.down[i].parse(data):
+                    if m.get_type() == "HEARTBEAT":
+                        self.heartbeats[i].append((t, int(m.custom_mode)))
+                target = self.bridge_addr[i]
+            if target is not None:
+                try:
+                    s.sendto(data, target)
+                except OSError:
+                    pass
+
+    def modes_since(self, i: int, t0: float) -> list[int]:
+        """The vehicle's HEARTBEAT modes since t0, consecutive repeats merged."""
+        out: list[int] = []
+        for t, c in list(self.heartbeats[i]):
+            if t >= t0 and (not out or out[-1] != c):
+                out.append(c)
+        return out
+
+    def last_mode(self, i: int) -> int:
+        return self.heartbeats[i][-1][1]
+
+    def setpoints_since(self, i: int, t0: float) -> list[tuple[float, int]]:
+        return [(t, tgt) for t, tgt in list(self.setpoints[i]) if t >= t0]
+
+
+def _readline(stream, deadline: float) -> str:
+    sel = selectors.DefaultSelector()
+    sel.register(stream, selectors.EVENT_READ)
+    try:
+        while time.monotonic() < deadline:
+            if sel.select(0.1):
+                return stream.readline()
+        return ""
+    finally:
+        sel.close()
+
+
+def _stop(procs: list[subprocess.Popen]) -> None:
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+    for p in procs:
+        try:
+            p.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait(timeout=5)
+        for pipe in (p.stdout, p.stderr):
+            if pipe:
+                pipe.close()
+
+
+@pytest.fixture(scope="module")
+def swarm(tmp_path_factory):
+    """The relay and four vehicle processes, up and heard by the relay; stopped at the end."""
+    relay = Relay(len(FLEET))
+    procs: list[subprocess.Popen] = []
+    logs = tmp_path_factory.mktemp("vehicles")
+    try:
+        for i, ((n, e, h), personality) in enumerate(FLEET):
+            cmd = [
+                sys.executable, "-m", "sitl.vehicle", "--instance", str(i),
+                "--connect", f"udpout:127.0.0.1:{VEHICLE_BASE_PORT + i}",
+                "--north-m", str(n), "--east-m", str(e), "--alt-m", str(h),
+                "--heading-deg", "0", "--airspeed-mps", "30", "--autopilot", personality,
+            ]  # fmt: skip
+            with open(logs / f"vehicle{i}.log", "w") as err:  # not a pipe that could fill
+                procs.append(
+                    subprocess.Popen(
+                        cmd, cwd=REPO, env=ENV, text=True, stdout=subprocess.PIPE, stderr=err
+                    )
+                )
+        deadline = time.monotonic() + 30.0
+        for i, p in enumerate(procs):
+            line = _readline(p.stdout, deadline)
+            assert f"vehicle {i} ready" in line, f"vehicle {i} did not start: {line!r}"
+        while time.monotonic() < deadline and not all(relay.heartbeats):
+            time.sleep(0.05)
+        assert all(relay.heartbeats), "not every vehicle is heard"
+        yield relay
+    finally:
+        _stop(procs)
+        relay.close()
+
+
+def _bridge(args: list[str], timeout_s: float) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "bridge", *args],
+        cwd=REPO, env=ENV, text=True, capture_output=True, timeout=timeout_s,
+    )  # fmt: skip
+
+
+# --- bad input, no vehicle needed ------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["--connect", "udpin:127.0.0.1:notaport"], ["udpin:127.0.0.1:notaport", "not a number"]),
+        (["--connect", "bogus"], ["'bogus'", "unsupported connection string"]),
+        (["--connect", url(0), "--connect", url(0)], ["given twice"]),
+        (["--connect", url(0), "--field", "gaussian"], ["--source-ned"]),
+        (["--connect", url(0), "--setpoint-hz", "5"], ["--setpoint-hz", "[20, 100]"]),
+    ],
+)
+def test_bad_input_is_refused_with_a_message_and_status_2(capsys, args, words):
+    if "--field" not in args and "--source-ned" not in args:
+        args = [*args, "--source-ned", SOURCE]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("bridge: error: ") and "Traceback" not in err
+    for w in words:
+        assert w in err
+
+
+def test_a_connection_that_cannot_be_opened_is_named(capsys):
+    holder = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    holder.bind(("127.0.0.1", BUSY_PORT))
+    try:
+        assert main(["--connect", f"udpin:127.0.0.1:{BUSY_PORT}", "--source-ned", SOURCE]) == 2
+    finally:
+        holder.close()
+    err = capsys.readouterr().err
+    assert f"'udpin:127.0.0.1:{BUSY_PORT}'" in err and "already in use" in err
+    assert "no vehicle was engaged" in err and "Traceback" not in err
+
+
+# --- with the vehicles ---------------------------------------------------------------------------
+
+
+def test_a_vehicle_that_never_answers_is_named_and_nothing_is_engaged(swarm, capsys, tmp_path):
+    t0 = time.monotonic()
+    out = tmp_path / "silent.json"
+    silent = f"udpin:127.0.0.1:{SILENT_PORT}"
+    args = [*connects(0), "--connect", silent, "--engage", "--wait-s", "1.5",
+            "--source-ned", SOURCE, "--summary", str(out)]  # fmt: skip
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert f"{silent}: no HEARTBEAT from an autopilot" in err and "within 1.5 s" in err
+    assert "no vehicle was engaged" in err and "Traceback" not in err
+    s = json.loads(out.read_text())
+    assert s["vehicles"] == [1, None] and s["engaged"] == [] and s["exit_code"] == 2
+    assert swarm.setpoints_since(0, t0) == []
+    assert [c for c in swarm.mode_commands[0] if c[0] >= t0] == []
+
+
+def test_watching_prints_what_it_would_command_and_sends_no_setpoint(swarm, tmp_path):
+    t0 = time.monotonic()
+    out = tmp_path / "watch.json"
+    args = [*connects(0, 1, 2, 3), "--field", "mavlink", "--source-ned", SOURCE,
+            "--duration-s", "3", "--summary", str(out)]  # fmt: skip
+    p = _bridge(args, timeout_s=30)
+    assert p.returncode == 0, p.stderr
+    assert "Traceback" not in p.stderr
+    lines = p.stdout.splitlines()
+    for sysid in (1, 2, 3, 4):
+        mine = [ln for ln in lines if f"system {sysid} " in ln and "would command" in ln]
+        assert len(mine) >= 2, p.stdout
+        assert "thrust" in mine[-1] and "bank" in mine[-1] and "deg/s" in mine[-1]
+    assert "watching only: no setpoint is sent" in p.stdout
+    for i, (_, personality) in enumerate(FLEET):
+        assert swarm.setpoints_since(i, t0) == []
+        assert [c for c in swarm.mode_commands[i] if c[0] >= t0] == []
+        assert swarm.modes_since(i, t0) == [HOLD[personality]]
+    s = json.loads(out.read_text())
+    assert SUMMARY_KEYS <= set(s)
+    assert s["vehicles"] == [1, 2, 3, 4] and s["engaged"] == [] and s["released"] == []
+    assert s["setpoints_sent"] == {"1": 0, "2": 0, "3": 0, "4": 0}
+    assert s["field"] == "mavlink" and s["swarm_status"].get("ok", 0) > 0
+    assert 3.0 <= s["duration_s"] < 3.5
+
+
+def test_engaged_bridge_flies_four_vehicles_toward_the_source_and_releases_them(swarm, tmp_path):
+    t0 = time.monotonic()
+    out = tmp_path / "fly.json"
+    args = [*connects(0, 1, 2, 3), "--engage", "--duration-s", str(FLIGHT_S),
+            "--source-ned", SOURCE, "--field-scale-m", "1000", "--summary", str(out)]  # fmt: skip
+    p = _bridge(args, timeout_s=FLIGHT_S + 40)
+    t1 = time.monotonic()
+    assert p.returncode == 0, p.stderr
+    assert "Traceback" not in p.stderr
+    s = json.loads(out.read_text())
+    assert SUMMARY_KEYS <= set(s)
+    keys = ["1", "2", "3", "4"]
+    assert s["vehicles"] == [1, 2, 3, 4]
+    assert s["engaged"] == [1, 2, 3, 4] and s["released"] == [1, 2, 3, 4]
+    assert s["failsafes"] == dict.fromkeys(keys, 0)
+    assert s["error"] is None and s["release_errors"] == [] and s["exit_code"] == 0
+    assert FLIGHT_S <= s["duration_s"] < FLIGHT_S + 0.5
+    assert s["dialects"] == {"1": "px4", "2": "px4", "3": "ardupilot", "4": "ardupilot"}
+    # toward the source: the centroid's distance falls by hundreds of metres in 20 s at 30 m/s
+    assert s["dist_centroid_end_m"] < s["dist_centroid_start_m"] - 250.0
+    for k in keys:
+        assert s["setpoint_rate_hz"][k] >= 20.0
+        assert s["max_setpoint_gap_s"][k] < 0.25
+        assert s["setpoints_sent"][k] >= 20.0 * (FLIGHT_S - 1.5)
+    print("bridge's own setpoint rates, Hz:", s["setpoint_rate_hz"])
+    print("centroid distance, m:", s["dist_centroid_start_m"], "->", s["dist_centroid_end_m"])
+
+    rates = {}
+    for i, (_, personality) in enumerate(FLEET):
+        # What crossed the wire, seen by the relay.
+        sps = swarm.setpoints_since(i, t0)
+        times = np.array([t for t, _ in sps])
+        assert {tgt for _, tgt in sps} == {i + 1}
+        rates[i + 1] = round(float((len(times) - 1) / (times[-1] - times[0])), 2)
+        assert rates[i + 1] >= 20.0 and np.max(np.diff(times)) < 0.5
+        assert abs(len(sps) - s["setpoints_sent"][str(i + 1)]) <= 2
+        cmds = [c for c in swarm.mode_commands[i] if c[0] >= t0]
+        ext = [c for c in cmds if c[2] == (6.0 if personality == "px4" else 15.0)]
+        hold = [c for c in cmds if c[2] == (4.0 if personality == "px4" else 12.0)]
+        assert ext and hold and max(c[0] for c in ext) < min(c[0] for c in hold)
+        if personality == "px4":  # more than a second of setpoints before OFFBOARD is asked
+            assert ext[0][0] - times[0] >= 1.0
+        assert max(times) < min(c[0] for c in hold) + 0.1  # no setpoint after the release
+        # The vehicle's own HEARTBEATs: hold, the external mode for the whole flight, hold.
+        assert swarm.modes_since(i, t0) == [HOLD[personality], EXTERNAL[personality],
+                                            HOLD[personality]]  # fmt: skip
+        assert swarm.last_mode(i) == HOLD[personality]
+        assert swarm.heartbeats[i][-1][0] > t1 - 1.5  # still alive, and still in hold
+    print("setpoint rates seen on the wire, Hz:", rates)
+    for sysid, mode in ((1, "OFFBOARD"), (2, "OFFBOARD"), (3, "GUIDED"), (4, "GUIDED")):
+        assert f"(system {sysid}) engaged ({mode})" in p.stdout
+    assert p.stdout.count("released: HEARTBEAT shows") == 4
+
+
+def test_a_refused_mode_change_is_named_and_the_engaged_vehicle_released(swarm, capsys, tmp_path):
+    """Forced to the PX4 dialect, the ArduPilot vehicle (system 3) refuses DO_SET_MODE OFFBOARD
+    (DENIED); the PX4 vehicle (system 1) asked at the same time is handed back to hold."""
+    t0 = time.monotonic()
+    out = tmp_path / "refused.json"
+    args = [*connects(0, 2), "--dialect", "px4", "--engage", "--duration-s", "20",
+            "--source-ned", SOURCE, "--summary", str(out)]  # fmt: skip
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert f"{url(2)} (system 3): DO_SET_MODE OFFBOARD refused (DENIED)" in err, err
+    assert "released system(s) 1" in err and "Traceback" not in err
+    assert err.count("bridge: error:") == 1
+    s = json.loads(out.read_text())
+    assert s["released"] == [1] and s["exit_code"] == 2 and "DENIED" in s["error"]
+    assert s["duration_s"] < 5.0
+    assert swarm.last_mode(0) == HOLD["px4"]
+    assert swarm.modes_since(2, t0) == [HOLD["ardupilot"]]  # never left LOITER
+    assert [c[2] for c in swarm.mode_commands[2] if c[0] >= t0] == [6.0]  # asked once, no more
+    # the PX4 vehicle was asked for OFFBOARD, then explicitly for hold
+    assert [c[2] for c in swarm.mode_commands[0] if c[0] >= t0][-1] == 4.0
+
+
+def test_sigterm_ends_the_run_and_releases_every_vehicle(swarm, tmp_path):
+    t0 = time.monotonic()
+    out = tmp_path / "term.json"
+    args = [*connects(1, 3), "--engage", "--source-ned", SOURCE, "--summary", str(out)]
+    p = subprocess.Popen(
+        [sys.executable, "-m", "bridge", *args],
+        cwd=REPO, env=ENV, text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    )  # fmt: skip
+    lines: queue.Queue[str] = queue.Queue()
+    reader = threading.Thread(target=lambda: [lines.put(ln) for ln in p.stdout], daemon=True)
+    reader.start()
+    try:
+        seen: list[str] = []
+        deadline = time.monotonic() + 25.0
+        while sum("engaged (" in ln for ln in seen) < 2 and time.monotonic() < deadline:
+            try:
+                seen.append(lines.get(timeout=0.5))
+            except queue.Empty:
+                assert p.poll() is None, p.stderr.read()
+        assert sum("engaged (" in ln for ln in seen) == 2, "".join(seen)
+        time.sleep(1.0)
+        p.send_signal(signal.SIGTERM)
+        assert p.wait(timeout=15) == 0
+    finally:
+        _stop([p])
+        reader.join(timeout=5)
+    s = json.loads(out.read_text())
+    assert s["engaged"] == [2, 4] and s["released"] == [2, 4]
+    assert s["failsafes"] == {"2": 0, "4": 0}
+    assert swarm.modes_since(1, t0)[-1] == HOLD["px4"]
+    assert swarm.modes_since(3, t0)[-1] == HOLD["ardupilot"]
+    assert EXTERNAL["px4"] in swarm.modes_since(1, t0)
