@@ -13,11 +13,13 @@ SIGTERM). The field is virtual (`gaussian`: centred at `--source-ned`, metres NE
 down negative above it) or measured (`mavlink`: each vehicle's NAMED_VALUE_FLOAT "sigma").
 
 Without `--engage` it only watches: about once a second it prints what it would command each
-vehicle (body rates, thrust, bank; roll and pitch for ArduPilot) and sends no setpoint, the safe
-default next to a real aircraft. With `--engage` it engages every vehicle (PX4: setpoints for more
-than 1 s, then DO_SET_MODE OFFBOARD, confirmed by the ACK and the HEARTBEAT; ArduPilot: GUIDED and
-attitude targets) and on every way out (end of the duration, SIGINT, SIGTERM, an error) releases
-every vehicle it engaged (PX4 to Hold, ArduPilot to LOITER) and confirms it from the HEARTBEAT.
+vehicle (body rates, thrust, bank; roll and pitch for ArduPilot) and sends no setpoint and no mode
+change, the safe default next to a real aircraft (it does send its own HEARTBEAT, asks for its
+telemetry rates with SET_MESSAGE_INTERVAL, and for HOME_POSITION when it needs the origin).
+With `--engage` it engages every vehicle (PX4: setpoints for more than 1 s, then DO_SET_MODE
+OFFBOARD, confirmed by the ACK and the HEARTBEAT; ArduPilot: GUIDED and attitude targets) and on
+every way out (end of the duration, SIGINT, SIGTERM, an error) releases every vehicle it engaged
+(PX4 to Hold, ArduPilot to LOITER) and confirms it from the COMMAND_ACK and the HEARTBEAT.
 Any vehicle whose link fails (a refused mode change, a vehicle that took control back, a setpoint
 stream that cannot start) ends the run: the whole swarm is released.
 
@@ -224,8 +226,13 @@ class _Run:
         return self._clock() - self._t0
 
     def say(self, text: str) -> None:
-        if self.out is not None:
+        if self.out is None:
+            return
+        try:
             print(text, file=self.out, flush=True)
+        except OSError as exc:  # a closed pipe must not end a flight: stop printing instead
+            log.warning("output closed (%s): printing stopped", exc)
+            self.out = None
 
     def _pause(self, until_t_s: float) -> None:
         self._sleep(min(max(until_t_s - self.now(), _MIN_SLEEP_S), _MAX_SLEEP_S))
@@ -634,7 +641,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--origin",
         type=_origin,
         metavar="LAT,LON,ALT",
-        help="local NED origin (default: the first vehicle's HOME_POSITION)",
+        help="local NED origin (default: the first vehicle's HOME_POSITION; a negative "
+        "latitude needs the = form: --origin=-33.8,151.2,20)",
     )
     p.add_argument(
         "--field",
@@ -647,7 +655,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--source-ned",
         type=_triple("--source-ned"),
         metavar="N,E,D",
-        help="source position, m from the origin, down negative above it",
+        help="source position, m from the origin, down negative above it (a negative first "
+        "value needs the = form: --source-ned=-800,0,-300)",
     )
     p.add_argument(
         "--field-scale-m",
