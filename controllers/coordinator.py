@@ -52,6 +52,7 @@ from __future__ import annotations
 
 import enum
 import logging
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -379,6 +380,10 @@ class Coordinator:
         """
         if not np.isfinite(t_s):
             raise ValueError(f"t_s must be finite, got {t_s}")
+        if isinstance(index, (int, np.integer)) and not isinstance(index, bool):
+            if self._report_one(t_s, int(index), pos_ned_m, vel_ned_mps, R_ned_frd,
+                                airspeed_mps, sigma):  # fmt: skip
+                return
         idx = np.atleast_1d(np.asarray(index))
         if idx.dtype.kind not in "iu" or idx.ndim != 1:
             raise ValueError(f"index must be an int or a 1-D array of ints, got {index!r}")
@@ -408,6 +413,32 @@ class Coordinator:
         self._airspeed[gi], self._sigma[gi] = a[good], s[good]
         self._heard_t_s[gi] = np.maximum(self._heard_t_s[gi], t_s)
         self._latest_bad[gi] = False
+
+    def _report_one(self, t_s, i: int, pos_ned_m, vel_ned_mps, R_ned_frd, airspeed_mps, sigma):
+        """`report` of one aircraft with a finite state, without the batch bookkeeping.
+
+        False (nothing recorded) when the batch path must decide: an index out of range, a shape
+        that is not (3,), (3,), (3, 3), an airspeed or reading that is not one number, or a
+        non-finite state.
+        """
+        if not 0 <= i < self._n:
+            return False
+        p = np.asarray(pos_ned_m, dtype=float)
+        v = np.asarray(vel_ned_mps, dtype=float)
+        R = np.asarray(R_ned_frd, dtype=float)
+        if p.shape != (3,) or v.shape != (3,) or R.shape != (3, 3):
+            return False
+        if not (isinstance(airspeed_mps, (float, int)) and isinstance(sigma, (float, int))):
+            return False
+        # a finite sum means every element is finite; an overflowing one goes the batch way
+        if not math.isfinite(sum(p.tolist()) + sum(v.tolist()) + sum(R.ravel().tolist())):
+            return False
+        self._pos[i], self._vel[i], self._R[i] = p, v, R
+        self._airspeed[i], self._sigma[i] = airspeed_mps, sigma
+        if t_s > self._heard_t_s[i]:
+            self._heard_t_s[i] = t_s
+        self._latest_bad[i] = False
+        return True
 
     def report_state(self, index: int, state: VehicleState, sigma: float = float("nan")) -> None:
         """`report` from a VehicleState (its own t_s)."""
