@@ -163,22 +163,54 @@ def _as_matrices(name: str, a: np.ndarray, lead: tuple[int, ...]) -> np.ndarray:
     return a
 
 
+# The helpers below call ufuncs and their reductions directly: np.sum, np.max, np.stack and
+# np.linalg.norm wrap the same operations in Python bookkeeping that costs more than the maths
+# for the few rows of a swarm. The results are the same bits.
+_add_reduce = np.add.reduce
+_max_reduce = np.maximum.reduce
+_and_reduce = np.logical_and.reduce
+_or_reduce = np.logical_or.reduce
+_G_NED = np.array([0.0, 0.0, G_MPS2])
+
+
+def _clip(a, lo, hi):
+    """np.clip(a, lo, hi) (max then min, NaN kept) without its Python dispatch."""
+    return np.minimum(np.maximum(a, lo), hi)
+
+
 def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.sum(a * b, axis=-1)
+    return _add_reduce(a * b, axis=-1)
+
+
+def _norm2(a: np.ndarray) -> np.ndarray:
+    """np.linalg.norm(a, axis=-1), the same sum of squares."""
+    return np.sqrt(_add_reduce(a * a, axis=-1))
 
 
 def _norm(a: np.ndarray) -> np.ndarray:
     """Euclidean norm over the last axis without overflow for huge finite entries."""
-    s = np.max(np.abs(a), axis=-1)
+    s = _max_reduce(np.abs(a), axis=-1)
     s_safe = np.where(s > 0.0, s, 1.0)
-    return s * np.linalg.norm(a / s_safe[..., None], axis=-1)
+    return s * _norm2(a / s_safe[..., None])
+
+
+def _finite_rows(a: np.ndarray, tail: int) -> np.ndarray:
+    """True per row where every entry of the last `tail` axes is finite."""
+    f = np.isfinite(a)
+    if tail == 2:
+        f = f.reshape(f.shape[:-2] + (-1,))
+    return _and_reduce(f, axis=-1)
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """a x b for (M, 3) arrays (np.cross without its axis bookkeeping)."""
     a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
     b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[:, 0] = a1 * b2 - a2 * b1
+    out[:, 1] = a2 * b0 - a0 * b2
+    out[:, 2] = a0 * b1 - a1 * b0
+    return out
 
 
 def _unit(a: np.ndarray, n: np.ndarray) -> np.ndarray:
@@ -191,38 +223,66 @@ def _wrap(a: np.ndarray) -> np.ndarray:
 
 
 def _frame(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
-    return np.stack([x, y, z], axis=-1)
+    """The matrix with columns x, y, z: (..., 3) x3 -> (..., 3, 3)."""
+    out = np.empty(np.broadcast_shapes(x.shape, y.shape, z.shape) + (3,))
+    out[..., 0] = x
+    out[..., 1] = y
+    out[..., 2] = z
+    return out
 
 
 def _rot_x(a: np.ndarray) -> np.ndarray:
-    c, s, o, i = np.cos(a), np.sin(a), np.zeros_like(a), np.ones_like(a)
-    return np.stack(
-        [np.stack([i, o, o], -1), np.stack([o, c, -s], -1), np.stack([o, s, c], -1)], -2
-    )
+    a = np.asarray(a, dtype=float)
+    c, s = np.cos(a), np.sin(a)
+    out = np.zeros(a.shape + (3, 3))
+    out[..., 0, 0] = 1.0
+    out[..., 1, 1] = c
+    out[..., 1, 2] = -s
+    out[..., 2, 1] = s
+    out[..., 2, 2] = c
+    return out
 
 
 def _rot_y(a: np.ndarray) -> np.ndarray:
-    c, s, o, i = np.cos(a), np.sin(a), np.zeros_like(a), np.ones_like(a)
-    return np.stack(
-        [np.stack([c, o, s], -1), np.stack([o, i, o], -1), np.stack([-s, o, c], -1)], -2
-    )
+    a = np.asarray(a, dtype=float)
+    c, s = np.cos(a), np.sin(a)
+    out = np.zeros(a.shape + (3, 3))
+    out[..., 0, 0] = c
+    out[..., 0, 2] = s
+    out[..., 1, 1] = 1.0
+    out[..., 2, 0] = -s
+    out[..., 2, 2] = c
+    return out
 
 
 def _path_frame_core(v: np.ndarray, speed: np.ndarray, R: np.ndarray):
     """(R_ned_path, fallback code) for (M, 3) velocities of the given speeds and (M, 3, 3) R."""
     low = speed < MIN_SPEED_MPS
-    x = np.where(low[:, None], R[:, :, 0], _unit(v, speed))
+    any_low = low.any()
+    x = _unit(v, speed)
+    if any_low:
+        x = np.where(low[:, None], R[:, :, 0], x)
     zb = R[:, :, 2]
     zp = zb - _dot(zb, x)[:, None] * x
-    nz = np.linalg.norm(zp, axis=-1)
-    along = (nz < PARALLEL_TOL) & ~low
-    yb = R[:, :, 1]
-    yf = yb - _dot(yb, x)[:, None] * x
-    yf = _unit(yf, np.linalg.norm(yf, axis=-1))
-    z = np.where(along[:, None], _cross(x, yf), _unit(zp, nz))
+    nz = _norm2(zp)
+    along = nz < PARALLEL_TOL
+    if any_low:
+        along &= ~low
+    code = np.zeros(len(speed), dtype=np.int8)
+    if along.any():
+        yb = R[:, :, 1]
+        yf = yb - _dot(yb, x)[:, None] * x
+        yf = _unit(yf, _norm2(yf))
+        z = np.where(along[:, None], _cross(x, yf), _unit(zp, nz))
+        code[along] = PATH_BODY_Z_ALONG_VELOCITY
+    else:
+        z = _unit(zp, nz)
     y = _cross(z, x)
-    code = np.where(low, PATH_LOW_SPEED, np.where(along, PATH_BODY_Z_ALONG_VELOCITY, PATH_OK))
-    return np.where(low[:, None, None], R, _frame(x, y, z)), code.astype(np.int8)
+    F = _frame(x, y, z)
+    if any_low:
+        code[low] = PATH_LOW_SPEED
+        F = np.where(low[:, None, None], R, F)
+    return F, code
 
 
 def path_frame(vel_ned_mps: np.ndarray, R_ned_frd: np.ndarray) -> np.ndarray:
@@ -253,14 +313,17 @@ def _wings_level_core(x: np.ndarray, R_ref: np.ndarray) -> np.ndarray:
     x unit (M, 3). When x is vertical (cos(gamma) < VERTICAL_TOL) e_h is R_ref's y made orthogonal
     to x, or R_ref's z when that y is itself along x.
     """
-    e_h = np.stack([-x[:, 1], x[:, 0], np.zeros_like(x[:, 0])], axis=-1)  # e_D x x
-    nh = np.linalg.norm(e_h, axis=-1)
+    e_h = np.empty(x.shape)  # e_D x x
+    e_h[:, 0] = -x[:, 1]
+    e_h[:, 1] = x[:, 0]
+    e_h[:, 2] = 0.0
+    nh = _norm2(e_h)
     vertical = nh < VERTICAL_TOL
-    if np.any(vertical):
+    if vertical.any():
         yr, zr = R_ref[:, :, 1], R_ref[:, :, 2]
         yo = yr - _dot(yr, x)[:, None] * x
         zo = zr - _dot(zr, x)[:, None] * x
-        ny, nz = np.linalg.norm(yo, axis=-1), np.linalg.norm(zo, axis=-1)
+        ny, nz = _norm2(yo), _norm2(zo)
         ref = np.where((ny >= nz)[:, None], _unit(yo, ny), _unit(zo, nz))
         e_h = np.where(vertical[:, None], ref, _unit(e_h, nh))
     else:
@@ -281,7 +344,7 @@ def wings_level_frame(x_ned: np.ndarray, R_ref: np.ndarray) -> np.ndarray:
     R_ref = _as_matrices("R_ref", R_ref, lead)
     xf = x.reshape(-1, 3)
     n = _norm(xf)
-    if not np.all(np.isfinite(n) & (n > 0.0)):
+    if not (np.isfinite(n) & (n > 0.0)).all():
         raise ValueError("wings_level_frame: x_ned must be finite and non-zero")
     return _wings_level_core(_unit(xf, n), R_ref.reshape(-1, 3, 3)).reshape(lead + (3, 3))
 
@@ -423,23 +486,27 @@ def rate_setpoint(
     g = G_MPS2
 
     # Validity and sanitising: invalid rows compute on benign values and are zeroed at the end.
+    # (Each np.where below is skipped when it would select every row: the same values.)
     with np.errstate(all="ignore"):
-        finite = (
-            np.all(np.isfinite(w), axis=-1)
-            & np.all(np.isfinite(v), axis=-1)
-            & np.all(np.isfinite(R), axis=(-2, -1))
-        )
-        Rs = np.where(finite[:, None, None], R, np.eye(3))
-        orth = np.max(np.abs(np.swapaxes(Rs, -1, -2) @ Rs - np.eye(3)), axis=(-2, -1))
+        finite = _finite_rows(w, 1) & _finite_rows(v, 1) & _finite_rows(R, 2)
+        all_finite = finite.all()
+        Rs = R if all_finite else np.where(finite[:, None, None], R, np.eye(3))
+        orth = _max_reduce(np.abs(np.swapaxes(Rs, -1, -2) @ Rs - np.eye(3)).reshape(-1, 9), axis=-1)
         is_rot = (orth <= ROTATION_TOL) & (np.abs(np.linalg.det(Rs) - 1.0) <= ROTATION_TOL)
-        speed = np.where(finite, _norm(np.where(finite[:, None], v, 0.0)), 0.0)
+        if all_finite:
+            speed = _norm(v)
+        else:
+            speed = np.where(finite, _norm(np.where(finite[:, None], v, 0.0)), 0.0)
     valid = finite & is_rot & (speed <= MAX_SPEED_MPS)
-    w = np.where(valid[:, None], w, 0.0)
-    v = np.where(valid[:, None], v, 0.0)
-    R = np.where(valid[:, None, None], R, np.eye(3))
-    speed = np.where(valid, speed, 0.0)
+    all_valid = bool(valid.all())
+    if not all_valid:
+        w = np.where(valid[:, None], w, 0.0)
+        v = np.where(valid[:, None], v, 0.0)
+        R = np.where(valid[:, None, None], R, np.eye(3))
+        speed = np.where(valid, speed, 0.0)
     wn = _norm(w)
-    w = w * np.minimum(1.0, OMEGA_SANE_RPS / np.where(wn > 0.0, wn, 1.0))[:, None]
+    if (wn > OMEGA_SANE_RPS).any():
+        w = w * np.minimum(1.0, OMEGA_SANE_RPS / np.where(wn > 0.0, wn, 1.0))[:, None]
 
     # 1. Path frame and its wings-level frame W = [x_P e_h -e_g].
     Rp, fallback = _path_frame_core(v, speed, R)
@@ -450,7 +517,8 @@ def rate_setpoint(
     cos_g = np.cos(gamma)
     bank = np.arctan2(-_dot(yP, e_g), _dot(yP, e_h))
     low = fallback == PATH_LOW_SPEED
-    V = np.where(low, 0.0, speed)
+    any_low = bool(low.any())
+    V = np.where(low, 0.0, speed) if any_low else speed
 
     # 2. Commanded path acceleration a_cmd = V Omega_perp x x_P, in W components.
     a = V[:, None] * (w[:, 2:3] * yP - w[:, 1:2] * zP)
@@ -460,17 +528,18 @@ def rate_setpoint(
     k_g, g_max = lim.k_gamma_per_s, lim.gamma_max_rad
     a_g_lo, a_g_hi = V * k_g * (-g_max - gamma), V * k_g * (g_max - gamma)
     gamma_limited = (a_g < a_g_lo) | (a_g > a_g_hi)
-    a_g = np.clip(a_g, a_g_lo, a_g_hi)
+    a_g = _clip(a_g, a_g_lo, a_g_hi)
 
     # 3. Lift, 5b bank, 5c load factor.
     L_h, L_g = a_h, a_g + g * cos_g
     phi_raw = np.arctan2(L_h, np.abs(L_g))
     bank_limited = np.abs(phi_raw) > lim.phi_max_rad
-    phi_c = np.clip(phi_raw, -lim.phi_max_rad, lim.phi_max_rad)
-    n_raw = np.maximum(L_g, 0.0) / (g * np.cos(phi_c))
+    phi_c = _clip(phi_raw, -lim.phi_max_rad, lim.phi_max_rad)
+    cos_phi_c = np.cos(phi_c)
+    n_raw = np.maximum(L_g, 0.0) / (g * cos_phi_c)
     load_limited = (n_raw < lim.n_min) | (n_raw > lim.n_max)
-    n_c = np.clip(n_raw, lim.n_min, lim.n_max)
-    L_h, L_g = n_c * g * np.sin(phi_c), n_c * g * np.cos(phi_c)
+    n_c = _clip(n_raw, lim.n_min, lim.n_max)
+    L_h, L_g = n_c * g * np.sin(phi_c), n_c * g * cos_phi_c
     a_h, a_g = L_h, L_g - g * cos_g
     a_cmd = a_h[:, None] * e_h + a_g[:, None] * e_g
 
@@ -482,14 +551,15 @@ def rate_setpoint(
         cb = np.cos(bank)
         n_now = np.where(
             cb > COS_BANK_MIN,
-            np.clip(L_g / (g * np.maximum(cb, COS_BANK_MIN)), lim.n_min, lim.n_max),
+            _clip(L_g / (g * np.maximum(cb, COS_BANK_MIN)), lim.n_min, lim.n_max),
             lim.n_min,
         )
-        g_ned = np.array([0.0, 0.0, g])
-        g_perp = g_ned - (g * xP[:, 2])[:, None] * xP
+        g_perp = _G_NED - (g * xP[:, 2])[:, None] * xP
         a_turn = -(n_now * g)[:, None] * zP + g_perp
-    V_div = np.where(low, 1.0, V)
-    turn_rate = np.where(low[:, None], 0.0, _cross(xP, a_turn) / V_div[:, None])
+    V_div = np.where(low, 1.0, V) if any_low else V
+    turn_rate = _cross(xP, a_turn) / V_div[:, None]
+    if any_low:
+        turn_rate = np.where(low[:, None], 0.0, turn_rate)
 
     # 4. Roll about x_P: bank tracking plus the roll of W (-chi_dot sin(gamma)).
     chi_dot = _dot(a_turn, e_h) / (V_div * np.maximum(cos_g, COS_GAMMA_FF_MIN))
@@ -500,20 +570,30 @@ def rate_setpoint(
     # 5d. Body rates.
     rate_raw = np.einsum("nji,nj->ni", R, Omega)
     r_max = np.asarray(lim.max_rate_frd_rps)
-    rate_limited = np.any(np.abs(rate_raw) > r_max, axis=-1)
-    rate = np.clip(rate_raw, -r_max, r_max)
+    rate_limited = _or_reduce(np.abs(rate_raw) > r_max, axis=-1)
+    rate = _clip(rate_raw, -r_max, r_max)
 
     # The ArduPilot form: the commanded bank and flight path, the present alpha and beta.
-    gamma_c = np.where(low, gamma, np.clip(gamma + a_g / (V_div * k_g), -g_max, g_max))
+    gamma_c = _clip(gamma + a_g / (V_div * k_g), -g_max, g_max)
+    if any_low:
+        gamma_c = np.where(low, gamma, gamma_c)
     R_cmd = W @ _rot_y(gamma_c - gamma) @ _rot_x(phi_c) @ (np.swapaxes(Rp, -1, -2) @ R)
     euler = so3.euler_from_matrix(R_cmd)
     quat = so3.quat_wxyz_from_matrix(R_cmd)
 
-    def out(x: np.ndarray, fill: float, tail: tuple[int, ...] = ()) -> np.ndarray:
-        m = valid.reshape(valid.shape + (1,) * len(tail))
-        return np.where(m, x, fill).reshape(lead + tail)
+    if all_valid:
 
-    quat = np.where(valid[:, None], quat, np.array([1.0, 0.0, 0.0, 0.0]))
+        def out(x: np.ndarray, fill: float, tail: tuple[int, ...] = ()) -> np.ndarray:
+            return x.reshape(lead + tail)
+
+    else:
+
+        def out(x: np.ndarray, fill: float, tail: tuple[int, ...] = ()) -> np.ndarray:
+            m = valid.reshape(valid.shape + (1,) * len(tail))
+            return np.where(m, x, fill).reshape(lead + tail)
+
+        quat = np.where(valid[:, None], quat, np.array([1.0, 0.0, 0.0, 0.0]))
+        Rp = np.where(valid[:, None, None], Rp, np.eye(3))
     return FixedWingCommand(
         valid=valid.reshape(lead),
         rate_frd_rps=out(rate, 0.0, (3,)),
@@ -531,7 +611,7 @@ def rate_setpoint(
         gamma_rad=out(gamma, 0.0),
         gamma_cmd_rad=out(gamma_c, 0.0),
         speed_mps=out(speed, 0.0),
-        R_ned_path=np.where(valid[:, None, None], Rp, np.eye(3)).reshape(lead + (3, 3)),
+        R_ned_path=Rp.reshape(lead + (3, 3)),
         gamma_limited=out(gamma_limited, False),
         bank_limited=out(bank_limited, False),
         load_limited=out(load_limited, False),
