@@ -51,8 +51,10 @@ from typing import TextIO
 import numpy as np
 
 from bridge import dialects
-from bridge.link import EngageState, LinkTiming, VehicleLink
+from bridge.link import BRIDGE_COMPID, BRIDGE_SYSID, EngageState, LinkTiming, VehicleLink
+from bridge.mavlink import MavlinkStream
 from bridge.outer_loop import BridgeTiming, SwarmBridge, Tick
+from bridge.signing import SigningKeyError, load_signing_key, signing_timestamp
 from bridge.transport import Transport, TransportError, normalise_url, open_transport
 from controllers import fixed_wing as fw
 from controllers.coordinator import Coordinator, CoordinatorConfig
@@ -105,6 +107,7 @@ class BridgeConfig:
     wait_s: float = 10.0
     summary: Path | None = None
     print_every_s: float = 1.0
+    signing_key: bytes | None = None  # 32 bytes: sign everything, accept only signed input
 
     def validate(self) -> None:
         """BridgeConfigError naming the first bad option; no sockets."""
@@ -246,8 +249,13 @@ class _Run:
                 transport = self._open(url)
             except TransportError as exc:
                 raise BridgeError(str(exc), url=url) from None
+            stream = MavlinkStream(BRIDGE_SYSID, BRIDGE_COMPID)
+            if cfg.signing_key is not None:
+                stream.enable_signing(cfg.signing_key, signing_timestamp(time.time()))
             self.links.append(
-                VehicleLink(transport, url, dialect=cfg.forced_dialect, timing=LinkTiming())
+                VehicleLink(
+                    transport, url, stream=stream, dialect=cfg.forced_dialect, timing=LinkTiming()
+                )
             )
         self.bridge = SwarmBridge(
             self.links,
@@ -679,6 +687,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--summary", type=Path, metavar="OUT.json", help="write the summary here")
     p.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    p.add_argument(
+        "--signing-key",
+        type=Path,
+        metavar="FILE",
+        help="MAVLink 2 signing key file (32 raw bytes or 64 hex digits): sign everything sent, "
+        "accept only correctly signed input",
+    )
     return p
 
 
@@ -697,7 +712,15 @@ def config_from_args(args: argparse.Namespace) -> BridgeConfig:
         duration_s=args.duration_s,
         wait_s=args.wait_s,
         summary=args.summary,
+        signing_key=None if args.signing_key is None else _load_key(args.signing_key),
     )
+
+
+def _load_key(path: Path) -> bytes:
+    try:
+        return load_signing_key(path)
+    except SigningKeyError as exc:
+        raise BridgeConfigError(f"--signing-key: {exc}") from None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -711,7 +734,8 @@ def main(argv: list[str] | None = None) -> int:
         for s in (signal.SIGINT, signal.SIGTERM):
             previous[s] = signal.signal(s, lambda _signum, _frame: stop.set())
     try:
-        summary = run(config_from_args(args), stop=stop, out=None if args.quiet else sys.stdout)
+        config = config_from_args(args)
+        summary = run(config, stop=stop, out=None if args.quiet else sys.stdout)
     except (BridgeConfigError, BridgeError) as exc:
         print(f"bridge: error: {exc}", file=sys.stderr, flush=True)
         return 2

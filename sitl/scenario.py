@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bridge.signing import SigningKeyError, load_signing_key
 from controllers.fields import GaussianField
 from controllers.geodesy import GeodeticOrigin
 from sitl.faults import FaultPlan, FaultSpecError, parse_kill, parse_outage
@@ -71,6 +72,7 @@ class SwarmScenario:
     kills: tuple[str, ...] = ()  # "SYSID@T": the aircraft is lost at T
     wind_ned_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
     turbulence: str = "none"  # none | light | moderate | severe
+    signing_key_file: str = ""  # MAVLink 2 signing key (32 raw bytes or 64 hex digits); "" none
 
     def __post_init__(self) -> None:
         _validate(self)
@@ -120,6 +122,15 @@ class SwarmScenario:
             link_outages=tuple(parse_outage(o) for o in self.link_outages),
             kills=tuple(parse_kill(k) for k in self.kills),
         )
+
+    def signing_key(self) -> bytes | None:
+        """The signing key, read from signing_key_file; None without one."""
+        if not self.signing_key_file:
+            return None
+        try:
+            return load_signing_key(self.signing_key_file)
+        except SigningKeyError as exc:
+            raise ScenarioError(f"scenario key 'signing_key_file': {exc}") from None
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

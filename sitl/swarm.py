@@ -34,8 +34,10 @@ import numpy as np
 from aircraft.fdm import Aircraft, CrashError, FdmError, load_airframe
 from aircraft.flight_stack import FlightStack
 from bridge.endpoint import VehicleEndpoint
-from bridge.link import LinkTiming, VehicleLink
+from bridge.link import BRIDGE_COMPID, BRIDGE_SYSID, LinkTiming, VehicleLink
+from bridge.mavlink import MavlinkStream
 from bridge.outer_loop import BridgeTiming, SwarmBridge
+from bridge.signing import LOCKSTEP_START_UNIX_S, signing_timestamp
 from bridge.transport import TransportError, memory_pair, open_transport
 from controllers import attitude, so3, source_seeking
 from controllers import fixed_wing as fw
@@ -177,6 +179,8 @@ def run_lockstep(cfg: RunConfig) -> dict:
 
     plan = sc.fault_plan()
     clock = _SimClock()
+    key = sc.signing_key()
+    sign_t0 = signing_timestamp(LOCKSTEP_START_UNIX_S)
     stacks: list[FlightStack] = []
     endpoints: list[VehicleEndpoint] = []
     vehicle_ends = []
@@ -191,14 +195,17 @@ def run_lockstep(cfg: RunConfig) -> dict:
         if sc.turbulence != "none":
             ac.set_turbulence(sc.turbulence)
         stack = FlightStack(ac, sc.autopilot, control_hz=sc.control_hz)
-        ep = VehicleEndpoint(stack, i + 1, field=field, home=origin, rates_hz=LOCKSTEP_RATES_HZ)
+        ep = VehicleEndpoint(
+            stack, i + 1, field=field, home=origin, rates_hz=LOCKSTEP_RATES_HZ,
+            signing_key=key, signing_timestamp=sign_t0,
+        )  # fmt: skip
         a, b = memory_pair()
         if plan.any_link_fault:
             b = FaultyTransport(b, plan, i + 1, np.random.default_rng([sc.seed, i + 1]), clock)
         tl = TlogWriter(cfg.out_dir / f"{i + 1}.tlog")
         link = VehicleLink(
-            b, f"vehicle {i + 1}", expected_sysid=i + 1, on_message=tl.write,
-            timing=LinkTiming(),
+            b, f"vehicle {i + 1}", stream=_bridge_stream(key, sign_t0), expected_sysid=i + 1,
+            on_message=tl.write, timing=LinkTiming(),
         )  # fmt: skip
         stacks.append(stack)
         endpoints.append(ep)
@@ -318,6 +325,13 @@ def run_lockstep(cfg: RunConfig) -> dict:
         },
     )
     return _finish(cfg, metrics, coord, limits, extra)
+
+
+def _bridge_stream(key: bytes | None, sign_t0: int) -> MavlinkStream:
+    stream = MavlinkStream(BRIDGE_SYSID, BRIDGE_COMPID)
+    if key is not None:
+        stream.enable_signing(key, sign_t0)
+    return stream
 
 
 class _SimClock:
@@ -705,6 +719,11 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("none", "light", "moderate", "severe"),
         help="JSBSim's milspec turbulence",
     )
+    p.add_argument(
+        "--signing-key",
+        metavar="FILE",
+        help="MAVLink 2 signing key file (32 raw bytes or 64 hex digits) for every link",
+    )
     p.add_argument("--out", type=Path, help="output directory (default runs/<timestamp>/)")
     p.add_argument("--no-plot", action="store_true", help="skip the PNG figure")
     p.add_argument("--quiet", action="store_true", help="no progress bar, no summary print")
@@ -716,7 +735,7 @@ _FLAG_KEYS = {
     "model": "model", "autopilot": "autopilot", "field": "field", "realtime": "realtime",
     "speedup": "speedup", "drop_rate": "drop_rate", "latency_ms": "latency_ms",
     "jitter_ms": "jitter_ms", "link_outage": "link_outages", "kill": "kills",
-    "turbulence": "turbulence",
+    "turbulence": "turbulence", "signing_key": "signing_key_file",
 }  # fmt: skip
 
 
