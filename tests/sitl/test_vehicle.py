@@ -304,18 +304,37 @@ def collect(transport, seconds: float, on_first=None) -> list[tuple[float, bytes
     return got
 
 
-def test_mavsdk_flies_the_vehicle_with_offboard_attitude_rate(processes):
-    mavsdk = pytest.importorskip("mavsdk")
-    from mavsdk.plugins.offboard import AttitudeRate, Offboard
-    from mavsdk.plugins.telemetry import FlightMode as MavsdkMode
-    from mavsdk.plugins.telemetry import Telemetry
+_MAVSDK_LOG_MUTED = []
 
-    mavsdk.log_subscribe(lambda *a: True)
+
+@pytest.fixture
+def mavsdk_station():
+    """An in-process MAVSDK ground station listening on a free UDP port: (module, Mavsdk, port).
+
+    Its log is muted once per process (replacing the native log callback while an instance
+    runs would free a callback its threads may be calling), and the instance is destroyed
+    explicitly at the end rather than whenever the garbage collector gets to it."""
+    mavsdk = pytest.importorskip("mavsdk")
+    if not _MAVSDK_LOG_MUTED:
+        _MAVSDK_LOG_MUTED.append(lambda *a: True)
+        mavsdk.log_subscribe(_MAVSDK_LOG_MUTED[0])
     port = free_udp_port()
     sdk = mavsdk.Mavsdk(
         mavsdk.Configuration.create_with_component_type(mavsdk.ComponentType.GROUND_STATION)
     )
     assert sdk.add_any_connection(f"udpin://127.0.0.1:{port}") == mavsdk.ConnectionResult.SUCCESS
+    try:
+        yield mavsdk, sdk, port
+    finally:
+        sdk.destroy()
+
+
+def test_mavsdk_flies_the_vehicle_with_offboard_attitude_rate(processes, mavsdk_station):
+    mavsdk, sdk, port = mavsdk_station
+    from mavsdk.plugins.offboard import AttitudeRate, Offboard
+    from mavsdk.plugins.telemetry import FlightMode as MavsdkMode
+    from mavsdk.plugins.telemetry import Telemetry
+
     v = VehicleProcess("--instance", "61", "--connect", f"udpout:127.0.0.1:{port}")
     processes.append(v)
     system = sdk.first_autopilot(10.0)
@@ -369,14 +388,8 @@ def test_mavsdk_flies_the_vehicle_with_offboard_attitude_rate(processes):
     assert rc == 0 and "Traceback" not in err
 
 
-def test_mavsdk_sees_the_ardupilot_personality_as_ardupilot(processes):
-    mavsdk = pytest.importorskip("mavsdk")
-    mavsdk.log_subscribe(lambda *a: True)
-    port = free_udp_port()
-    sdk = mavsdk.Mavsdk(
-        mavsdk.Configuration.create_with_component_type(mavsdk.ComponentType.GROUND_STATION)
-    )
-    sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+def test_mavsdk_sees_the_ardupilot_personality_as_ardupilot(processes, mavsdk_station):
+    mavsdk, sdk, port = mavsdk_station
     v = VehicleProcess(
         "--instance", "64", "--connect", f"udpout:127.0.0.1:{port}", "--autopilot", "ardupilot"
     )
