@@ -468,7 +468,10 @@ def _vehicle_command(sc: SwarmScenario, i: int, start_ned: np.ndarray) -> list[s
         "--speedup", f"{sc.speedup}",
         "--autopilot", sc.autopilot,
         "--field", sc.gaussian_field().spec(),
-    ]  # fmt: skip
+        "--seed", str(sc.seed * 1000 + i),
+        "--wind-ned-mps", ",".join(f"{w:g}" for w in sc.wind_ned_mps),
+        "--turbulence", sc.turbulence,
+    ] + (["--signing-key", sc.signing_key_file] if sc.signing_key_file else [])  # fmt: skip
 
 
 def run_realtime(cfg: RunConfig) -> dict:
@@ -481,11 +484,21 @@ def run_realtime(cfg: RunConfig) -> dict:
     tlogs: list[TlogWriter] = []
     procs: list[subprocess.Popen] = []
     epoch_us = int(time.time() * 1e6)
+    plan = sc.fault_plan()
+    key = sc.signing_key()
+    clock = _SimClock()
+    events: list[dict] = []
+    killed: list[int] = []
     try:
         for i in range(sc.n):
             tr = open_transport(f"udpin:127.0.0.1:{sc.base_port + i}")
+            if plan.any_link_fault:
+                tr = FaultyTransport(
+                    tr, plan, i + 1, np.random.default_rng([sc.seed, i + 1]), clock
+                )
             tl = TlogWriter(cfg.out_dir / f"{i + 1}.tlog", epoch_us=epoch_us)
-            links.append(VehicleLink(tr, f"udpin:127.0.0.1:{sc.base_port + i}",
+            stream = _bridge_stream(key, signing_timestamp(time.time()))
+            links.append(VehicleLink(tr, f"udpin:127.0.0.1:{sc.base_port + i}", stream=stream,
                                      expected_sysid=i + 1, on_message=tl.write))  # fmt: skip
             tlogs.append(tl)
         env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -520,11 +533,20 @@ def run_realtime(cfg: RunConfig) -> dict:
         last_bar = 0
         while True:
             t = now()
+            clock.t_s = t
             if t >= sc.t_end_s:
                 break
+            for i, p in enumerate(procs):
+                kt = plan.kill_time(i + 1)
+                if kt is not None and t >= kt and (i + 1) not in killed:
+                    p.send_signal(signal.SIGTERM)  # the aircraft is lost: its vehicle stops
+                    killed.append(i + 1)
+                    events.append(dict(t_s=t, sysid=i + 1, event="killed"))
             tick = bridge.step(t)
-            if tick is not None and bridge.ticks % LOG_EVERY_TICKS == 0:
-                _log_tick(metrics, tick)
+            if tick is not None:
+                _note_events(events, tick)
+                if bridge.ticks % LOG_EVERY_TICKS == 0:
+                    _log_tick(metrics, tick)
             if bar is not None and int(t) > last_bar:
                 bar.update(int(t) - last_bar)
                 last_bar = int(t)
@@ -544,9 +566,10 @@ def run_realtime(cfg: RunConfig) -> dict:
             time.sleep(0.01)
         released = [lk.sysid for lk in links if lk.engage_state.value == "released"]
         failsafes = {str(lk.sysid): lk.counters.failsafes for lk in links}
-        lost = [i + 1 for i, p in enumerate(procs) if p.poll() is not None]
+        lost = sorted(set(killed) | {i + 1 for i, p in enumerate(procs) if p.poll() is not None})
         extra = dict(
             aircraft=[i + 1 for i in range(sc.n)], crashed=[], lost=lost,
+            faults=_faults_summary(plan, links, events, sc),
             failsafes=sum(failsafes.values()), failsafes_by_sysid=failsafes, released=released,
             steps=bridge.ticks, realtime_factor=sc.t_end_s / loop_wall, wall_s=loop_wall,
             setpoints_sent={str(lk.sysid): lk.counters.setpoints_sent for lk in links},

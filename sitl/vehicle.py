@@ -8,7 +8,7 @@ sends to UDP 14540 + I on the loopback interface, where a bridge or MAVSDK liste
     python -m sitl.vehicle --instance I [--connect URL] [--origin LAT,LON,ALT] [--north-m N]
         [--east-m E] [--alt-m A] [--heading-deg H] [--airspeed-mps V] [--speedup X]
         [--autopilot px4|ardupilot] [--field SPEC] [--airframe NAME] [--physics-hz F]
-        [--control-hz F] [--signing-key HEX]
+        [--control-hz F] [--signing-key FILE]
 
 It prints exactly one line on stdout when ready, runs until SIGINT or SIGTERM and exits 0 (1 if
 the aircraft crashed meanwhile). Bad input is refused with the reason and exit status 2 before
@@ -33,6 +33,7 @@ from dataclasses import dataclass, replace
 from aircraft.fdm import DEFAULT_ORIGIN, Aircraft, CrashError, FdmError, load_airframe
 from aircraft.flight_stack import FlightStack, control_decimation
 from bridge.endpoint import VehicleEndpoint
+from bridge.signing import SigningKeyError, load_signing_key
 from bridge.transport import Transport, TransportError, normalise_url, open_transport
 from controllers.fields import FieldSpecError, parse_field_spec
 from controllers.geodesy import GeodeticOrigin
@@ -76,7 +77,9 @@ class VehicleConfig:
     physics_hz: float = 120.0
     control_hz: float = 60.0
     seed: int = 0
-    signing_key_hex: str | None = None
+    wind_ned_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    turbulence: str = "none"
+    signing_key_file: str | None = None  # 32 raw bytes or 64 hex digits
 
     @property
     def sysid(self) -> int:
@@ -84,7 +87,7 @@ class VehicleConfig:
 
     @property
     def signing_key(self) -> bytes | None:
-        return None if self.signing_key_hex is None else bytes.fromhex(self.signing_key_hex)
+        return None if self.signing_key_file is None else load_signing_key(self.signing_key_file)
 
     @property
     def url(self) -> str:
@@ -129,13 +132,11 @@ class VehicleConfig:
             normalise_url(self.url)
         except TransportError as exc:
             raise VehicleConfigError(str(exc)) from None
-        if self.signing_key_hex is not None:
+        if self.signing_key_file is not None:
             try:
-                key = bytes.fromhex(self.signing_key_hex)
-            except ValueError:
-                key = b""
-            if len(key) != 32:
-                raise VehicleConfigError("--signing-key must be 64 hexadecimal digits (32 bytes)")
+                load_signing_key(self.signing_key_file)
+            except SigningKeyError as exc:
+                raise VehicleConfigError(f"--signing-key: {exc}") from None
 
 
 def build_vehicle(
@@ -159,6 +160,10 @@ def build_vehicle(
         physics_hz=config.physics_hz,
         seed=config.seed,
     )
+    if any(config.wind_ned_mps):
+        aircraft.set_wind_ned_mps(config.wind_ned_mps)
+    if config.turbulence != "none":
+        aircraft.set_turbulence(config.turbulence)
     stack = FlightStack(aircraft, personality=config.autopilot, control_hz=config.control_hz)
     endpoint = VehicleEndpoint(
         stack,
@@ -265,6 +270,16 @@ def _parse_origin(text: str) -> GeodeticOrigin:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
+def _parse_wind(text: str) -> tuple[float, float, float]:
+    try:
+        n, e, dn = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected N,E,D in m/s, got {text!r}") from None
+    if not all(math.isfinite(v) and abs(v) <= 40.0 for v in (n, e, dn)):
+        raise argparse.ArgumentTypeError(f"wind components must be finite and <= 40 m/s: {text}")
+    return (n, e, dn)
+
+
 def _parser() -> argparse.ArgumentParser:
     d = VehicleConfig()
     p = argparse.ArgumentParser(
@@ -302,10 +317,25 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--airframe", default=d.airframe, help="airframe of aircraft/airframes.toml")
     p.add_argument("--physics-hz", type=float, default=d.physics_hz)
     p.add_argument("--control-hz", type=float, default=d.control_hz)
+    p.add_argument("--seed", type=int, default=d.seed, help="JSBSim's random seed (turbulence)")
+    p.add_argument(
+        "--wind-ned-mps",
+        type=_parse_wind,
+        default=d.wind_ned_mps,
+        metavar="N,E,D",
+        help="steady wind (the air's velocity), m/s",
+    )
+    p.add_argument(
+        "--turbulence",
+        choices=("none", "light", "moderate", "severe"),
+        default=d.turbulence,
+        help="JSBSim's milspec turbulence",
+    )
     p.add_argument(
         "--signing-key",
-        metavar="HEX",
-        help="MAVLink 2 signing key, 64 hex digits: sign everything, accept only signed input",
+        metavar="FILE",
+        help="MAVLink 2 signing key file (32 raw bytes or 64 hex digits): sign everything, "
+        "accept only correctly signed input",
     )
     return p
 
@@ -329,7 +359,10 @@ def config_from_args(argv: list[str] | None = None) -> VehicleConfig:
         airframe=a.airframe,
         physics_hz=a.physics_hz,
         control_hz=a.control_hz,
-        signing_key_hex=a.signing_key,
+        signing_key_file=a.signing_key,
+        seed=a.seed,
+        wind_ned_mps=a.wind_ned_mps,
+        turbulence=a.turbulence,
     )
 
 

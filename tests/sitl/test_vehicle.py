@@ -547,7 +547,7 @@ def test_cli_default_connection_is_udp_14540_plus_instance(processes):
         (["--connect", "bogus"], "unsupported connection string"),
         (["--airframe", "rascal"], "unknown airframe 'rascal'"),
         (["--origin", "91,8,400"], "latitude must be in"),
-        (["--signing-key", "abcd"], "--signing-key must be 64 hexadecimal digits"),
+        (["--signing-key", "/nonexistent/key"], "--signing-key: signing key"),
     ],
 )
 def test_cli_bad_input_exits_2_with_the_reason(capsys, args, reason):
@@ -582,14 +582,16 @@ def test_cli_process_refuses_bad_input_without_traceback():
     assert "--airspeed-mps must be positive" in r.stderr and "Traceback" not in r.stderr
 
 
-def test_cli_signing_key_signs_and_enforces(processes):
+def test_cli_signing_key_signs_and_enforces(processes, tmp_path):
     key = bytes(range(100, 132))
+    key_file = tmp_path / "key.hex"
+    key_file.write_text(key.hex() + "\n")
     station = open_transport("udpin:127.0.0.1:0")
     try:
         port = station.local_address[1]
         v = VehicleProcess(
             "--instance", "67", "--connect", f"udpout:127.0.0.1:{port}", "--signing-key",
-            key.hex(), "--speedup", "2",
+            str(key_file), "--speedup", "2",
         )  # fmt: skip
         processes.append(v)
         signed_rx = MavlinkStream(*GCS)
