@@ -3,6 +3,13 @@
 `ardupilotmega` is a superset of `common`: every message of the contract (DESIGN.md section 7) is
 in `common`, and a real ArduPilot's own messages still parse instead of arriving as unknown ids.
 
+Speed: `MavlinkStream` frames and parses plain MAVLink 2 (unsigned, in whole frames) itself, with
+the message classes' own struct layouts, CRC extras and constructors, and hands everything else
+(a signed link, a frame split across reads, bad bytes, an unknown id) to pymavlink's own parser
+and packer. The bytes and the message objects are pymavlink's, field for field (tests compare both
+ways for every message of the dialect); only pymavlink's per-byte parser state machine and its
+keyword-argument message building are skipped.
+
 Lockstep use must not read the wall clock (FACTS.md). pymavlink's `MAVLink` object reads it once,
 in its constructor (`startup_time`, never used by parsing or packing); `parse_buffer` and
 `msg.pack(mav)` do not read it. `mavutil` (connections, which read the clock in places) is exposed
@@ -11,8 +18,10 @@ for `bridge/transport.py` only.
 
 from __future__ import annotations
 
+import functools
 import logging
 import os
+import struct
 
 os.environ["MAVLINK20"] = "1"  # before any mavutil import, else MAVLink 1 silently (FACTS.md)
 
@@ -32,6 +41,54 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 SIGNING_KEY_BYTES = 32
+
+_V2 = mavlink.PROTOCOL_MARKER_V2
+_FRAME_MIN = mavlink.HEADER_LEN_V2 + 2  # header and CRC of an unsigned MAVLink 2 frame
+_HEADER = struct.Struct("<BBBBBBBHB")
+_CRC = struct.Struct("<H")
+
+
+def _crc16(buf: bytes) -> int:
+    """X.25 CRC (CRC-16/MCRF4XX) as pymavlink computes it (fastcrc when installed)."""
+    if mavlink.mcrf4xx is not None:
+        return mavlink.mcrf4xx(buf, 0xFFFF)
+    return mavlink.x25crc(buf).crc
+
+
+@functools.cache
+def _decoder(msg_id: int):
+    """(class, crc_extra, payload struct, picks) for a known id, None otherwise.
+
+    picks: per constructor argument, (index into the unpacked tuple, array length or 0), as
+    pymavlink's decode orders them (wire order back to declaration order).
+    """
+    cls = mavlink.mavlink_map.get(msg_id)
+    if cls is None:
+        return None
+    order_map, len_map = cls.orders, cls.lengths
+    if sum(len_map) == len(len_map):  # no arrays
+        picks = tuple((order_map[i], 0) for i in range(len(len_map)))
+    else:
+        picks = tuple(
+            (sum(len_map[: order_map[i]]), len_map[order_map[i]]) for i in range(len(order_map))
+        )
+    return cls, cls.crc_extra, cls.unpacker, picks
+
+
+@functools.cache
+def _encoder(name: str):
+    """(message id, crc_extra, payload struct, field names, argument plan) of a message name.
+
+    The plan lists, in wire order, (field, array length to expand or 0): the arguments the
+    class's own pack() passes to its struct (char arrays go whole, as bytes).
+    """
+    cls = mavlink.mavlink_map.get(message_id(name))
+    types = dict(zip(cls.fieldnames, cls.fieldtypes, strict=True))
+    plan = tuple(
+        (f, n if n and types[f] != "char" else 0)
+        for f, n in zip(cls.ordered_fieldnames, cls.array_lengths, strict=True)
+    )
+    return cls.id, cls.crc_extra, cls.unpacker, frozenset(cls.fieldnames), plan
 
 
 def new_mavlink(sysid: int, compid: int) -> mavlink.MAVLink:
@@ -78,6 +135,7 @@ class MavlinkStream:
     def __init__(self, sysid: int, compid: int) -> None:
         self.mav = new_mavlink(sysid, compid)
         self.parse_errors = 0
+        self.signature_errors = 0  # unsigned, wrongly signed or replayed, with signing on
         self.unknown_messages = 0
         self.messages_parsed = 0
         self.last_error = ""
@@ -98,15 +156,52 @@ class MavlinkStream:
         return buf
 
     def encode(self, name: str, fields: dict) -> bytes:
-        """pack(message(name, fields))."""
-        return self.pack(message(name, fields))
+        """pack(message(name, fields)), the same bytes; framed here unless the link signs."""
+        mav = self.mav
+        if mav.signing.sign_outgoing:
+            return self.pack(message(name, fields))
+        msg_id, crc_extra, payload_struct, names, plan = _encoder(name)
+        if len(fields) != len(names) or not names.issuperset(fields):
+            return self.pack(message(name, fields))  # pymavlink names what is missing or extra
+        args = []
+        for f, n in plan:
+            v = fields[f]
+            if n:
+                args.extend(v[k] for k in range(n))
+            else:
+                args.append(v)
+        payload = payload_struct.pack(*args)
+        plen = len(payload)
+        while plen > 1 and payload[plen - 1] == 0:  # MAVLink 2 drops trailing zero bytes
+            plen -= 1
+        buf = _HEADER.pack(
+            _V2, plen, 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, msg_id & 0xFFFF,
+            msg_id >> 16,
+        ) + payload[:plen]  # fmt: skip
+        buf += _CRC.pack(_crc16(buf[1:] + bytes((crc_extra,))))
+        mav.seq = (mav.seq + 1) % 256
+        mav.total_packets_sent += 1
+        mav.total_bytes_sent += len(buf)
+        return buf
 
     def parse(self, data: bytes) -> list[mavlink.MAVLink_message]:
         good: list[mavlink.MAVLink_message] = []
+        signing = self.mav.signing
+        guard = signing.secret_key is not None
         try:
+            if guard:
+                saved = dict(signing.stream_timestamps)
             m = self.mav.parse_char(bytes(data))
             while m is not None:
+                if guard and m.get_type() == "BAD_DATA":
+                    # pymavlink stores a stream's signing timestamp before it checks the
+                    # signature, so a forged frame with a far-future timestamp would make every
+                    # genuine frame of that stream look replayed: undo what a refused frame set.
+                    signing.stream_timestamps.clear()
+                    signing.stream_timestamps.update(saved)
                 self._sort(m, good)
+                if guard:
+                    saved = dict(signing.stream_timestamps)
                 m = self.mav.parse_char(b"")
         except Exception as exc:  # noqa: BLE001 - whatever the bytes, never raise
             self.parse_errors += 1
@@ -115,11 +210,66 @@ class MavlinkStream:
             self._reset_parser()
         return good
 
+    def _parse_frames(self, data: bytes, good: list) -> int:
+        """Decode the whole, unsigned, valid MAVLink 2 frames at the start of data into good, as
+        pymavlink's decode would; returns where the first other byte is (pymavlink's turn)."""
+        mav = self.mav
+        n = len(data)
+        i = 0
+        while n - i >= _FRAME_MIN and data[i] == _V2 and data[i + 2] == 0:
+            mlen = data[i + 1]
+            end = i + _FRAME_MIN + mlen
+            if end > n:
+                break
+            msg_id = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
+            spec = _decoder(msg_id)
+            if spec is None:
+                break
+            cls, crc_extra, payload_struct, picks = spec
+            crc = data[end - 2] | (data[end - 1] << 8)
+            if _crc16(data[i + 1 : end - 2] + bytes((crc_extra,))) != crc:
+                break
+            csize = payload_struct.size
+            payload = data[i + 10 : end - 2]
+            if len(payload) < csize:
+                payload += bytes(csize - len(payload))
+            try:
+                t = payload_struct.unpack(payload[:csize])
+                args = []
+                for tip, length in picks:
+                    v = t[tip]
+                    if length > 1 and not isinstance(v, bytes):
+                        v = list(t[tip : tip + length])
+                    elif isinstance(v, bytes):
+                        v = v.rstrip(b"\x00")
+                    args.append(v)
+                m = cls(*args)
+            except Exception:  # noqa: BLE001 - pymavlink's decode reports it as BAD_DATA
+                break
+            msgbuf = bytearray(data[i:end])
+            m._signed = False
+            m._msgbuf = msgbuf
+            m._payload = msgbuf[6:-2]  # (sic: pymavlink's decode cuts 6 bytes for v2 as well)
+            m._crc = crc
+            m._header = mavlink.MAVLink_header(
+                msg_id, 0, data[i + 3], mlen, data[i + 4], data[i + 5], data[i + 6]
+            )
+            mav.total_bytes_received += end - i
+            mav.total_packets_received += 1
+            mav.expected_length = _FRAME_MIN
+            mav.have_prefix_error = False
+            self.messages_parsed += 1
+            good.append(m)
+            i = end
+        return i
+
     def _sort(self, m: mavlink.MAVLink_message, good: list) -> None:
         kind = m.get_type()
         if kind == "BAD_DATA":
             self.parse_errors += 1
             self.last_error = str(getattr(m, "reason", "bad data"))
+            if self.last_error == "Invalid signature":
+                self.signature_errors += 1
             if self.last_error not in ("Bad prefix", "Invalid signature"):
                 # pymavlink drops the whole would-be frame; resynchronise one byte later instead
                 # (as the C library does), so a corrupt header does not swallow the frames after it.
