@@ -186,12 +186,24 @@ class MavlinkStream:
 
     def parse(self, data: bytes) -> list[mavlink.MAVLink_message]:
         good: list[mavlink.MAVLink_message] = []
+        data = bytes(data)
+        mav = self.mav
+        if (
+            mav.buf_index == len(mav.buf)
+            and mav.signing.secret_key is None
+            and mav.callback is None
+            and not mavlink.MAVLINK_IGNORE_CRC
+        ):
+            i = self._parse_frames(data, good)
+            if i == len(data):
+                return good
+            data = data[i:]
         signing = self.mav.signing
         guard = signing.secret_key is not None
         try:
             if guard:
                 saved = dict(signing.stream_timestamps)
-            m = self.mav.parse_char(bytes(data))
+            m = self.mav.parse_char(data)
             while m is not None:
                 if guard and m.get_type() == "BAD_DATA":
                     # pymavlink stores a stream's signing timestamp before it checks the

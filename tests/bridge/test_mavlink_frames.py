@@ -1,0 +1,164 @@
+"""bridge/mavlink.py frames and parses plain MAVLink 2 itself: the same bytes as pymavlink's packer
+and the same message objects as pymavlink's parser, for every message of the dialect, and the
+same counters; anything else (split frames, corruption, unknown ids, signing) still parses."""
+
+from __future__ import annotations
+
+import random
+
+import pytest
+
+from bridge.mavlink import MavlinkStream, mavlink, message, new_mavlink
+
+INT_RANGES = {
+    "int8_t": (-(2**7), 2**7 - 1),
+    "uint8_t": (0, 2**8 - 1),
+    "int16_t": (-(2**15), 2**15 - 1),
+    "uint16_t": (0, 2**16 - 1),
+    "int32_t": (-(2**31), 2**31 - 1),
+    "uint32_t": (0, 2**32 - 1),
+    "int64_t": (-(2**63), 2**63 - 1),
+    "uint64_t": (0, 2**64 - 1),
+}
+
+
+def _value(rng: random.Random, kind: str):
+    if kind in ("float", "double"):
+        return rng.choice([0.0, rng.uniform(-1e3, 1e3), rng.gauss(0.0, 1e-3)])
+    lo, hi = INT_RANGES[kind]
+    return rng.choice([0, lo, hi, rng.randint(lo, hi)])
+
+
+def random_fields(cls, rng: random.Random) -> dict:
+    lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths, strict=True))
+    fields = {}
+    for name, kind in zip(cls.fieldnames, cls.fieldtypes, strict=True):
+        n = lengths[name]
+        if kind == "char":
+            size = max(n, 1)
+            text = bytes(rng.randint(33, 126) for _ in range(rng.randint(0, size)))
+            fields[name] = text if n else (text[:1] or b"x")
+        elif n:
+            fields[name] = [_value(rng, kind) for _ in range(n)]
+        else:
+            fields[name] = _value(rng, kind)
+    return fields
+
+
+def _reference_parse(data: bytes) -> list:
+    mav = new_mavlink(200, 191)
+    out, m = [], mav.parse_char(data)
+    while m is not None:
+        out.append(m)
+        m = mav.parse_char(b"")
+    return out
+
+
+def _same_message(a, b) -> None:
+    assert type(a) is type(b)
+    da, db = dict(vars(a)), dict(vars(b))
+    assert vars(da.pop("_header")) == vars(db.pop("_header"))
+    assert da == db
+
+
+ALL = sorted(mavlink.mavlink_map.items())
+
+
+@pytest.mark.parametrize("msg_id,cls", ALL, ids=[c.msgname for _, c in ALL])
+def test_every_message_frames_and_parses_as_pymavlink(msg_id, cls):
+    rng = random.Random(msg_id)
+    fast, ref = MavlinkStream(7, 1), MavlinkStream(7, 1)
+    frames = []
+    for _ in range(3):
+        fields = random_fields(cls, rng)
+        got = fast.encode(cls.msgname, fields)
+        want = ref.pack(message(cls.msgname, fields))
+        assert got == want
+        frames.append(want)
+    assert (fast.mav.seq, fast.mav.total_packets_sent, fast.mav.total_bytes_sent) == (
+        ref.mav.seq, ref.mav.total_packets_sent, ref.mav.total_bytes_sent,
+    )  # fmt: skip
+    data = b"".join(frames)
+    parser = MavlinkStream(200, 191)
+    got = parser.parse(data)
+    want = _reference_parse(data)
+    assert len(got) == len(want) == 3
+    for a, b in zip(got, want, strict=True):
+        _same_message(a, b)
+    assert parser.messages_parsed == 3 and parser.parse_errors == 0
+    assert parser.mav.total_packets_received == 3
+    assert parser.mav.total_bytes_received == len(data)
+
+
+def _frames(n: int) -> list[bytes]:
+    s = MavlinkStream(3, 1)
+    return [
+        s.encode("NAMED_VALUE_FLOAT", dict(time_boot_ms=i, name=b"sigma", value=0.5 * i))
+        for i in range(n)
+    ]
+
+
+def _pymavlink_only() -> MavlinkStream:
+    s = MavlinkStream(200, 191)
+    s.mav.callback = object()  # any callback turns the own framing off (pymavlink calls none
+    return s  # without callback_args)
+
+
+def test_split_corrupt_and_unknown_frames_parse_as_with_pymavlink_alone():
+    f = _frames(6)
+    bad = bytearray(f[4])
+    bad[12] ^= 0xFF
+    unknown = bytearray(f[0])
+    unknown[7:10] = b"\xff\xff\xff"
+    reads = [
+        f[0] + f[1][:7],  # a frame split across two reads
+        f[1][7:] + f[2],
+        f[3] + bytes(bad) + f[5],  # a corrupted frame between good ones
+        bytes(unknown) + f[1],  # an unknown id
+        b"\x00\x01" + f[2],  # junk before a frame
+        f[3][:3],  # a header cut short, then the rest
+        f[3][3:],
+    ]
+    fast, ref = MavlinkStream(200, 191), _pymavlink_only()
+    for data in reads:
+        got, want = fast.parse(data), ref.parse(data)
+        assert len(got) == len(want)
+        for a, b in zip(got, want, strict=True):
+            _same_message(a, b)
+    counters = ("parse_errors", "unknown_messages", "messages_parsed", "last_error")
+    assert [getattr(fast, c) for c in counters] == [getattr(ref, c) for c in counters]
+    assert fast.parse_errors >= 2 and fast.unknown_messages == 1 and fast.messages_parsed == 8
+    for c in ("total_packets_received", "total_bytes_received", "total_receive_errors"):
+        assert getattr(fast.mav, c) == getattr(ref.mav, c), c
+
+
+def test_signed_links_use_pymavlink_both_ways():
+    key = bytes(range(32))
+    a, b = MavlinkStream(1, 1), MavlinkStream(200, 191)
+    a.enable_signing(key, 1_000)
+    b.enable_signing(key, 1_000)
+    data = a.encode("HEARTBEAT", dict(type=1, autopilot=12, base_mode=0, custom_mode=0,
+                                      system_status=4, mavlink_version=3))  # fmt: skip
+    assert data[2] & mavlink.MAVLINK_IFLAG_SIGNED
+    (m,) = b.parse(data)
+    assert m.get_type() == "HEARTBEAT" and m.get_signed()
+    unsigned = MavlinkStream(1, 1).encode(
+        "HEARTBEAT",
+        dict(type=1, autopilot=12, base_mode=0, custom_mode=0, system_status=4, mavlink_version=3),
+    )
+    assert b.parse(unsigned) == [] and b.parse_errors == 1
+
+
+def test_missing_or_extra_fields_are_refused_as_pymavlink_refuses_them():
+    s = MavlinkStream(1, 1)
+    with pytest.raises(TypeError):
+        s.encode("NAMED_VALUE_FLOAT", dict(time_boot_ms=0, name=b"x"))
+    with pytest.raises(TypeError):
+        s.encode("NAMED_VALUE_FLOAT", dict(time_boot_ms=0, name=b"x", value=1.0, extra=2))
+    # an omitted extension field takes its default, as in pymavlink
+    f = dict(time_boot_ms=1, q1=1.0, q2=0.0, q3=0.0, q4=0.0, rollspeed=0.0, pitchspeed=0.0,
+             yawspeed=0.0)  # fmt: skip
+    assert s.encode("ATTITUDE_QUATERNION", f) == MavlinkStream(1, 1).pack(
+        message("ATTITUDE_QUATERNION", f)
+    )
+    assert s.mav.seq == 1  # one frame packed, none for the refusals
