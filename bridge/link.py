@@ -95,6 +95,8 @@ class LinkCounters:
     first_setpoint_t_s: float | None = None
     last_setpoint_t_s: float | None = None
     max_setpoint_gap_s: float = 0.0  # longest time between two consecutive setpoints sent
+    heartbeats_received: int = 0
+    max_heartbeat_gap_s: float = 0.0  # longest time between two of the vehicle's HEARTBEATs
 
 
 @dataclass(frozen=True, slots=True)
@@ -230,6 +232,10 @@ class VehicleLink:
             found = dialects.dialect_from_heartbeat(int(msg.autopilot))
             if found is not None:
                 self.dialect = found
+        if self.counters.heartbeats_received:
+            gap = t_s - self.last_heartbeat_t_s
+            self.counters.max_heartbeat_gap_s = max(self.counters.max_heartbeat_gap_s, gap)
+        self.counters.heartbeats_received += 1
         self.last_heartbeat_t_s = t_s
         self.armed = bool(int(msg.base_mode) & dialects.MAV_MODE_FLAG_SAFETY_ARMED)
         custom = int(msg.custom_mode)

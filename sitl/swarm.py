@@ -474,6 +474,29 @@ def _vehicle_command(sc: SwarmScenario, i: int, start_ned: np.ndarray) -> list[s
     ] + (["--signing-key", sc.signing_key_file] if sc.signing_key_file else [])  # fmt: skip
 
 
+def _stop_vehicles(procs: list[subprocess.Popen]) -> dict[int, dict]:
+    """SIGTERM every vehicle still running, wait, and read the stats line each prints at a clean
+    stop (sitl.vehicle): {sysid: stats}."""
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+    stats: dict[int, dict] = {}
+    for p in procs:
+        try:
+            out, _ = p.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            out, _ = p.communicate()
+        for line in (out or "").splitlines():
+            if line.startswith("stats "):
+                try:
+                    d = json.loads(line[6:])
+                    stats[int(d["sysid"])] = d
+                except (ValueError, KeyError):
+                    pass
+    return stats
+
+
 def run_realtime(cfg: RunConfig) -> dict:
     """One sitl.vehicle process per aircraft over UDP, the bridge here, paced to the wall clock."""
     sc = cfg.scenario
@@ -483,6 +506,7 @@ def run_realtime(cfg: RunConfig) -> dict:
     links: list[VehicleLink] = []
     tlogs: list[TlogWriter] = []
     procs: list[subprocess.Popen] = []
+    errlogs: list = []
     epoch_us = int(time.time() * 1e6)
     plan = sc.fault_plan()
     key = sc.signing_key()
@@ -503,11 +527,15 @@ def run_realtime(cfg: RunConfig) -> dict:
             tlogs.append(tl)
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         for i in range(sc.n):
+            # each vehicle's warnings go to DIR/vehicle-<sysid>.log (a pipe nobody reads during
+            # the run could fill and stall it)
+            errlog = open(cfg.out_dir / f"vehicle-{i + 1}.log", "w")  # noqa: SIM115
+            errlogs.append(errlog)
             procs.append(
                 subprocess.Popen(
                     _vehicle_command(sc, i, starts[i]),
                     stdout=subprocess.PIPE,
-                    stderr=subprocess.PIPE,
+                    stderr=errlog,
                     text=True,
                     env=env,
                 )  # fmt: skip
@@ -515,8 +543,9 @@ def run_realtime(cfg: RunConfig) -> dict:
         for i, p in enumerate(procs):  # each prints one line when ready
             line = p.stdout.readline()
             if not line:
-                err = p.stderr.read()
-                raise RunError(f"vehicle {i + 1} did not start: {err.strip() or 'no output'}")
+                p.wait(timeout=10)
+                err = (cfg.out_dir / f"vehicle-{i + 1}.log").read_text().strip()
+                raise RunError(f"vehicle {i + 1} did not start: {err or 'no output'}")
         coord = _coordinator(sc, limits)
         bridge = SwarmBridge(links, coord, origin=origin,
                              timing=BridgeTiming(setpoint_hz=sc.setpoint_hz))  # fmt: skip
@@ -566,13 +595,34 @@ def run_realtime(cfg: RunConfig) -> dict:
             time.sleep(0.01)
         released = [lk.sysid for lk in links if lk.engage_state.value == "released"]
         failsafes = {str(lk.sysid): lk.counters.failsafes for lk in links}
+        # lost: killed on purpose, or a vehicle process that ended by itself before the end
         lost = sorted(set(killed) | {i + 1 for i, p in enumerate(procs) if p.poll() is not None})
+        vstats = _stop_vehicles(procs)
+        link_stats = {}
+        for i, lk in enumerate(links):
+            c = lk.counters
+            streamed = (
+                (c.last_setpoint_t_s - c.first_setpoint_t_s) / sc.speedup
+                if c.first_setpoint_t_s is not None and c.last_setpoint_t_s is not None
+                else 0.0
+            )
+            got = vstats.get(i + 1, {}).get("setpoints_received")
+            link_stats[str(i + 1)] = dict(
+                heartbeats_received=c.heartbeats_received,
+                max_heartbeat_gap_wall_s=c.max_heartbeat_gap_s / sc.speedup,
+                max_setpoint_gap_wall_s=c.max_setpoint_gap_s / sc.speedup,
+                setpoints_sent=c.setpoints_sent,
+                setpoints_received_by_vehicle=got,
+                received_rate_hz=None if got is None or streamed <= 0 else got / streamed,
+                vehicle=vstats.get(i + 1),
+            )
         extra = dict(
             aircraft=[i + 1 for i in range(sc.n)], crashed=[], lost=lost,
             faults=_faults_summary(plan, links, events, sc),
             failsafes=sum(failsafes.values()), failsafes_by_sysid=failsafes, released=released,
             steps=bridge.ticks, realtime_factor=sc.t_end_s / loop_wall, wall_s=loop_wall,
             setpoints_sent={str(lk.sysid): lk.counters.setpoints_sent for lk in links},
+            links=link_stats, setpoint_hz=sc.setpoint_hz,
         )  # fmt: skip
         return _finish(cfg, metrics, coord, limits, extra)
     finally:
@@ -585,9 +635,10 @@ def run_realtime(cfg: RunConfig) -> dict:
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
-            for pipe in (p.stdout, p.stderr):
-                if pipe:
-                    pipe.close()
+            if p.stdout:
+                p.stdout.close()
+        for f in errlogs:
+            f.close()
         for lk in links:
             lk.transport.close()
         for tl in tlogs:

@@ -21,6 +21,7 @@ This module is the only place of the vehicle side that reads the wall clock (the
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import math
 import signal
@@ -239,6 +240,7 @@ def run(
     *,
     stop: threading.Event | None = None,
     on_ready: Callable[[str], None] | None = None,
+    on_exit: Callable[[str], None] | None = None,
 ) -> int:
     """Open the link, build the vehicle, announce it, serve until `stop` is set.
 
@@ -253,9 +255,31 @@ def run(
         if on_ready is not None:
             on_ready(ready_line(config, stack))
         ok = serve(stack, endpoint, transport, stop, speedup=config.speedup)
+        if on_exit is not None:
+            on_exit(stats_line(stack, endpoint))
     finally:
         transport.close()
     return 0 if ok else 1
+
+
+def stats_line(stack: FlightStack, endpoint: VehicleEndpoint) -> str:
+    """The one line printed at a clean stop: 'stats ' and a JSON object of what the vehicle saw
+    (simulated time, setpoints received and accepted, failsafes, signature refusals)."""
+    st = stack.status()
+    c = endpoint.counters
+    return "stats " + json.dumps(
+        dict(
+            sysid=endpoint.sysid,
+            t_s=round(stack.t_s, 3),
+            setpoints_received=c.setpoints_received,
+            setpoints_accepted=c.setpoints_accepted,
+            failsafes=st.failsafes,
+            signature_errors=endpoint.stream.signature_errors,
+            parse_errors=c.parse_errors,
+            crashed=st.crashed,
+        ),
+        sort_keys=True,
+    )
 
 
 def signing_timestamp_now() -> int:
@@ -385,7 +409,7 @@ def main(argv: list[str] | None = None) -> int:
         print(line, flush=True)
 
     try:
-        return run(config, stop=stop, on_ready=announce)
+        return run(config, stop=stop, on_ready=announce, on_exit=announce)
     except (VehicleConfigError, TransportError, FdmError, ValueError) as exc:
         print(f"sitl.vehicle: error: {exc}", file=sys.stderr, flush=True)
         return 2

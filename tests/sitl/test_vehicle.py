@@ -501,7 +501,8 @@ def test_cli_starts_announces_answers_and_exits_cleanly(processes, sig):
         station.close()
     rc, out, err = v.stop(sig)
     assert rc == 0, err
-    assert out == ""  # the ready line was the only output
+    # the ready line, then exactly one stats line at a clean stop
+    assert out.count("\n") == 1 and out.startswith("stats {") and '"sysid": 64' in out
     assert "Traceback" not in err
     hb = next(m for m in msgs if m.get_type() == "HEARTBEAT")
     assert (hb.get_srcSystem(), hb.get_srcComponent(), hb.autopilot, hb.custom_mode) == (
