@@ -82,7 +82,11 @@ def _finite(name: str, value) -> float:
 
 
 def _int(name: str, value: float, lo: int, hi: int) -> int:
-    return int(min(max(round(_finite(name, value)), lo), hi))
+    v = float(value)
+    if not math.isfinite(v):
+        raise CodecError(f"{name} must be finite, got {v}")
+    r = round(v)
+    return lo if r < lo else (hi if r > hi else r)
 
 
 def time_boot_ms(t_s: float) -> int:
@@ -130,7 +134,13 @@ def _check_state(state: VehicleState) -> None:
 
 def yaw_rad(R_ned_frd: np.ndarray) -> float:
     """Heading (yaw of the ZYX sequence) in (-pi, pi] of an attitude."""
-    return float(so3.euler_from_matrix(np.asarray(R_ned_frd, float))[2])
+    R = np.asarray(R_ned_frd, float)
+    if R.shape == (3, 3):  # so3.euler_from_matrix's yaw without its roll and pitch
+        (r00, r01, _), (r10, r11, _), (_, r21, r22) = R.tolist()
+        if math.hypot(r21, r22) < 1e-12:  # gimbal lock: the whole heading in yaw
+            return float(np.arctan2(-r01, r11))
+        return float(np.arctan2(r10, r00))
+    return float(so3.euler_from_matrix(R)[2])
 
 
 # --- telemetry: encode -------------------------------------------------------------------------
@@ -139,8 +149,8 @@ def yaw_rad(R_ned_frd: np.ndarray) -> float:
 def attitude_fields(state: VehicleState, time_boot_ms: int) -> dict:
     """ATTITUDE: roll, pitch, yaw in rad (ZYX of R_ned_frd, yaw in (-pi, pi]); FRD rates, rad/s."""
     _check_state(state)
-    roll, pitch, yaw = (float(v) for v in so3.euler_from_matrix(state.R_ned_frd))
-    p, q, r = (float(v) for v in state.rate_frd_rps)
+    roll, pitch, yaw = so3.euler_from_matrix(state.R_ned_frd).tolist()
+    p, q, r = state.rate_frd_rps.tolist()
     return dict(
         time_boot_ms=int(time_boot_ms),
         roll=roll,
@@ -155,8 +165,8 @@ def attitude_fields(state: VehicleState, time_boot_ms: int) -> dict:
 def attitude_quaternion_fields(state: VehicleState, time_boot_ms: int) -> dict:
     """ATTITUDE_QUATERNION: q1..q4 = quat_wxyz of R_ned_frd (w >= 0); FRD rates in rad/s."""
     _check_state(state)
-    w, x, y, z = (float(v) for v in so3.quat_wxyz_from_matrix(state.R_ned_frd))
-    p, q, r = (float(v) for v in state.rate_frd_rps)
+    w, x, y, z = so3.quat_wxyz_from_matrix(state.R_ned_frd).tolist()
+    p, q, r = state.rate_frd_rps.tolist()
     return dict(
         time_boot_ms=int(time_boot_ms),
         q1=w,
@@ -173,8 +183,8 @@ def attitude_quaternion_fields(state: VehicleState, time_boot_ms: int) -> dict:
 def local_position_ned_fields(state: VehicleState, time_boot_ms: int) -> dict:
     """LOCAL_POSITION_NED: x, y, z in m and vx, vy, vz in m/s, local NED about home."""
     _check_state(state)
-    x, y, z = (float(v) for v in state.pos_ned_m)
-    vx, vy, vz = (float(v) for v in state.vel_ned_mps)
+    x, y, z = state.pos_ned_m.tolist()
+    vx, vy, vz = state.vel_ned_mps.tolist()
     return dict(time_boot_ms=int(time_boot_ms), x=x, y=y, z=z, vx=vx, vy=vy, vz=vz)
 
 
@@ -200,7 +210,7 @@ def vfr_hud_fields(state: VehicleState) -> dict:
     """VFR_HUD: airspeed and groundspeed m/s, heading whole degrees [0, 360), throttle percent
     (0 when unknown), alt m MSL, climb m/s (up positive)."""
     _check_state(state)
-    vn, ve, vd = (float(v) for v in state.vel_ned_mps)
+    vn, ve, vd = state.vel_ned_mps.tolist()
     throttle = state.throttle if math.isfinite(state.throttle) else 0.0
     return dict(
         airspeed=float(state.airspeed_mps),
@@ -243,7 +253,7 @@ def gps_raw_int_fields(state: VehicleState, time_usec: int, satellites_visible: 
     ellipsoid altitude), eph/epv 100 (dilution 1.0), vel cm/s ground speed, cog cdeg from the
     ground velocity (UINT16_MAX below 1 cm/s), accuracies 0 (simulated), yaw 0 (not available)."""
     _check_state(state)
-    vn, ve, _ = (float(v) for v in state.vel_ned_mps)
+    vn, ve, _ = state.vel_ned_mps.tolist()
     gs = math.hypot(vn, ve)
     return dict(
         time_usec=int(time_usec),

@@ -183,6 +183,7 @@ class VehicleEndpoint:
             self.home_pos_ned_m = np.zeros(3)
 
         self._streams: dict[int, _Stream] = {}
+        self._quiet_until_s = -math.inf  # before this time no stream is due (poll skips them)
         for name, hz in DEFAULT_RATES_HZ.items():
             self._streams[message_id(name)] = _Stream(name, hz, _interval(hz))
         for name, hz in (rates_hz or {}).items():
@@ -213,6 +214,7 @@ class VehicleEndpoint:
             raise ValueError(f"rate of {name} must be >= 0 Hz, got {rate_hz}")
         stream.interval_s = _interval(rate_hz)
         stream.next_due_s = None
+        self._quiet_until_s = -math.inf
 
     @property
     def rates_hz(self) -> dict[str, float]:
@@ -409,6 +411,7 @@ class VehicleEndpoint:
         else:
             return DENIED
         stream.next_due_s = None
+        self._quiet_until_s = -math.inf
         return ACCEPTED
 
     def _autopilot_version_fields(self) -> dict:
@@ -493,9 +496,17 @@ class VehicleEndpoint:
             status = AutopilotStatus(crashed=True)
         if self._due_heartbeat(t, status.mode):
             out.append(("HEARTBEAT", self._heartbeat_fields(status)))
-        due = [mid for mid, s in self._streams.items() if self._due(s, t)]
-        due += [mid for mid in self._once if mid not in due]
-        self._once.clear()
+        if t < self._quiet_until_s:  # no stream is due before then (see _due)
+            due = []
+        else:
+            due = [mid for mid, s in self._streams.items() if self._due(s, t)]
+            self._quiet_until_s = min(
+                (s.next_due_s - _EPS_S for s in self._streams.values() if s.interval_s),
+                default=math.inf,
+            )
+        if self._once:
+            due += [mid for mid in self._once if mid not in due]
+            self._once.clear()
         if due:
             state = self._safe(self.autopilot.state)
             for mid in due:
