@@ -224,24 +224,39 @@ def quat_wxyz_from_matrix(R: np.ndarray) -> np.ndarray:
         q = _quat_wxyz_from_matrix_one(R)
         if q is not None:
             return q
-    d0, d1, d2 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
-    cand = np.stack([1 + d0 + d1 + d2, 1 + d0 - d1 - d2, 1 - d0 + d1 - d2, 1 - d0 - d1 + d2], -1)
+    lead = R.shape[:-2]
+    r = R.reshape(-1, 9)
+    d0, d1, d2 = r[:, 0], r[:, 4], r[:, 8]
+    m = len(r)
+    cand = np.empty((m, 4))
+    cand[:, 0] = 1 + d0 + d1 + d2
+    cand[:, 1] = 1 + d0 - d1 - d2
+    cand[:, 2] = 1 - d0 + d1 - d2
+    cand[:, 3] = 1 - d0 - d1 + d2
+    rows = np.arange(m)
     k = np.argmax(cand, axis=-1)
-    s = np.sqrt(np.maximum(np.take_along_axis(cand, k[..., None], -1)[..., 0], 0.0))  # 2|q_k|
-    a21, a12 = R[..., 2, 1], R[..., 1, 2]
-    a02, a20 = R[..., 0, 2], R[..., 2, 0]
-    a10, a01 = R[..., 1, 0], R[..., 0, 1]
-    q = np.stack(
-        [
-            np.select([k == 0, k == 1, k == 2], [s * s, a21 - a12, a02 - a20], a10 - a01),
-            np.select([k == 0, k == 1, k == 2], [a21 - a12, s * s, a01 + a10], a02 + a20),
-            np.select([k == 0, k == 1, k == 2], [a02 - a20, a01 + a10, s * s], a12 + a21),
-            np.select([k == 0, k == 1, k == 2], [a10 - a01, a02 + a20, a12 + a21], s * s),
-        ],
-        -1,
-    ) / (2.0 * s[..., None])
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    return np.where(q[..., :1] < 0.0, -q, q)
+    s = np.sqrt(np.maximum(cand[rows, k], 0.0))  # 2|q_k|
+    # The quaternion (times 2 s) for each pivot k is row k of a symmetric table: 4 w^2 ... on the
+    # diagonal (s^2), sums and differences of the off-diagonal entries of R elsewhere.
+    table = np.empty((m, 4, 4))
+    table[:, _DIAG4, _DIAG4] = (s * s)[:, None]
+    for (i, j), (p, q, sign) in _QUAT_OFF.items():
+        table[:, i, j] = table[:, j, i] = r[:, p] + r[:, q] if sign > 0 else r[:, p] - r[:, q]
+    q = table[rows, k] / (2.0 * s[:, None])
+    q = q / np.sqrt(np.add.reduce(q * q, axis=-1))[:, None]
+    return np.where(q[:, :1] < 0.0, -q, q).reshape(lead + (4,))
+
+
+_DIAG4 = np.arange(4)
+_QUAT_OFF = {
+    # (pivot, component): (flat index p, flat index q, +1 for R_p + R_q, -1 for R_p - R_q)
+    (0, 1): (7, 5, -1),  # a21 - a12
+    (0, 2): (2, 6, -1),  # a02 - a20
+    (0, 3): (3, 1, -1),  # a10 - a01
+    (1, 2): (1, 3, +1),  # a01 + a10
+    (1, 3): (2, 6, +1),  # a02 + a20
+    (2, 3): (5, 7, +1),  # a12 + a21
+}
 
 
 def _quat_wxyz_from_matrix_one(R: np.ndarray) -> np.ndarray | None:
