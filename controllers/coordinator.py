@@ -51,6 +51,7 @@ integrators, the previous live mask and step time, and Prop. 3's numbers once co
 from __future__ import annotations
 
 import enum
+import functools
 import logging
 import math
 from collections.abc import Callable
@@ -58,7 +59,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controllers import attitude, source_seeking
+from controllers import attitude, so3, source_seeking
 from controllers import fixed_wing as fw
 from controllers.types import VehicleState
 
@@ -216,33 +217,50 @@ def fly_toward(
     v = np.asarray(vel_ned_mps, dtype=float)
     R = np.asarray(R_ned_frd, dtype=float)
     lead = v.shape[:-1]
+    finite_m = np.isfinite(m)
     ok = (
-        np.all(np.isfinite(v), axis=-1)
-        & np.all(np.isfinite(R), axis=(-2, -1))
-        & np.all(np.isfinite(m), axis=-1)
-        & (np.linalg.norm(np.where(np.isfinite(m), m, 0.0), axis=-1) > 0.0)
+        _all_last(np.isfinite(v))
+        & _all_last(np.isfinite(R).reshape(R.shape[:-2] + (9,)))
+        & _all_last(finite_m)
+        & (fw._norm2(m if finite_m.all() else np.where(finite_m, m, 0.0)) > 0.0)
     )
-    v_s = np.where(ok[..., None], v, 0.0)
-    R_s = np.where(ok[..., None, None], R, np.eye(3))
-    m_s = np.where(ok[..., None], m, np.array([1.0, 0.0, 0.0]))
-    R_path = fw.path_frame(v_s, R_s)
+    all_ok = bool(ok.all())  # (each np.where below is skipped when it would select every row)
+    if all_ok:
+        v_s, R_s, m_s = v, R, m
+    else:
+        v_s = np.where(ok[..., None], v, 0.0)
+        R_s = np.where(ok[..., None, None], R, np.eye(3))
+        m_s = np.where(ok[..., None], m, np.array([1.0, 0.0, 0.0]))
+    R_path, fallback = fw.path_frame_fallback(v_s, R_s)
     R_d = fw.desired_path_attitude(m_s, R_path, roll=desired_roll)
     omega_dk = None
     if omega_dk_x_rps != 0.0:
         omega_dk = np.broadcast_to(np.array([omega_dk_x_rps, 0.0, 0.0]), lead + (3,))
-    omega = attitude.omega_control(R_path, R_d, k_w, omega_dk, feedforward)
-    mu, delta = attitude.alignment_errors(R_path, R_d)
-    w_in = np.where(ok[..., None], omega, np.nan)  # invalid rows stay invalid in the conversion
-    cmd = fw.rate_setpoint(w_in, np.where(ok[..., None], v, np.nan), R_s, lim, turn=turn)
+    omega, _, R_e = attitude.omega_control_with_error(R_path, R_d, k_w, omega_dk, feedforward)
+    # attitude.alignment_errors(R_path, R_d), on the R_e the law already formed
+    mu = so3.rotation_angle(R_e)
+    delta = np.arccos(np.clip(np.sum(R_path[..., :, 0] * R_d[..., :, 0], axis=-1), -1.0, 1.0))
+    if all_ok:  # invalid rows stay invalid in the conversion
+        cmd = fw.rate_setpoint(omega, v, R_s, lim, turn=turn, path=(R_path, fallback))
+    else:
+        w_in = np.where(ok[..., None], omega, np.nan)
+        cmd = fw.rate_setpoint(w_in, np.where(ok[..., None], v, np.nan), R_s, lim, turn=turn)
     good = cmd.valid
+    if not good.all():
+        omega = np.where(good[..., None], omega, np.nan)
+        mu = np.where(good, mu, np.nan)
+        delta = np.where(good, delta, np.nan)
     return AircraftCommands(
         R_ned_path=R_path,
         R_d=R_d,
-        omega_rps=np.where(good[..., None], omega, np.nan),
-        mu_rad=np.where(good, mu, np.nan),
-        delta_rad=np.where(good, delta, np.nan),
+        omega_rps=omega,
+        mu_rad=mu,
+        delta_rad=delta,
         command=cmd,
     )
+
+
+_all_last = functools.partial(np.logical_and.reduce, axis=-1)
 
 
 @dataclass(frozen=True, slots=True)
@@ -488,22 +506,23 @@ class Coordinator:
         status = SwarmStatus.OK
         if n_est >= 1:
             p = np.where(in_est[:, None], self._pos, 0.0)
-            centroid = source_seeking.centroid(p, in_est)
-            P = source_seeking.covariance(source_seeking.deployment(p, in_est), in_est)
-            lam = float(source_seeking.lambda_min(P))
-            L = source_seeking.l_sigma(p, np.where(in_est, sigma, 0.0), in_est)
+            # centroid, deployment, covariance, eigvalsh, l_sigma, ascent_direction, at once
+            centroid, x_dep, _, ev, L, m_ascent = source_seeking.swarm_estimate(
+                p, np.where(in_est, sigma, 0.0), in_est
+            )
+            lam = float(ev[0])
             L_norm = float(np.linalg.norm(L))
         if n_est < cfg.min_live:
             status = SwarmStatus.TOO_FEW_LIVE
-        elif bool(source_seeking.is_degenerate(P, cfg.min_lambda_m2, cfg.rel_lambda)):
-            status = SwarmStatus.DEGENERATE_DEPLOYMENT
+        elif not bool(ev[0] > np.maximum(cfg.min_lambda_m2, cfg.rel_lambda * ev[-1])):
+            status = SwarmStatus.DEGENERATE_DEPLOYMENT  # source_seeking.is_degenerate(P)
         else:
-            try:
-                m_d = source_seeking.ascent_direction(p, np.where(in_est, sigma, 0.0), in_est)
-            except source_seeking.VanishingAscentError:
+            if m_ascent is None:  # ascent_direction would raise VanishingAscentError
                 status = SwarmStatus.NO_ASCENT_DIRECTION
+            else:
+                m_d = m_ascent
             if status is SwarmStatus.OK and not np.isfinite(self._k2):
-                x0 = source_seeking.deployment(p, in_est)[in_est]
+                x0 = x_dep[in_est]
                 try:
                     self._k2, self._D0, self._lam0 = attitude.gain_k2(cfg.airspeed_cmd_mps, x0)
                 except source_seeking.DegenerateDeploymentError:
@@ -540,9 +559,13 @@ class Coordinator:
             dt_s, speed, cfg.airspeed_cmd_mps, np.where(commanded, cmd.gamma_rad, 0.0), commanded
         )
         trim = cfg.airspeed_gains.trim_thrust
-        thrust = np.where(commanded, thrust, trim)
+        every = bool(commanded.all())  # then each np.where below would select x: skipped
+        if not every:
+            thrust = np.where(commanded, thrust, trim)
 
         def per(x: np.ndarray, fill: float) -> np.ndarray:
+            if every:
+                return x
             mask = commanded.reshape((self._n,) + (1,) * (np.ndim(x) - 1))
             return np.where(mask, x, fill)
 
@@ -570,7 +593,9 @@ class Coordinator:
             omega_rps=per(ac.omega_rps, np.nan),
             rate_frd_rps=per(cmd.rate_frd_rps, 0.0),
             thrust=thrust,
-            quat_wxyz=np.where(commanded[:, None], cmd.quat_wxyz, np.array([1.0, 0.0, 0.0, 0.0])),
+            quat_wxyz=cmd.quat_wxyz
+            if every
+            else np.where(commanded[:, None], cmd.quat_wxyz, np.array([1.0, 0.0, 0.0, 0.0])),
             roll_cmd_rad=per(cmd.roll_cmd_rad, 0.0),
             pitch_cmd_rad=per(cmd.pitch_cmd_rad, 0.0),
             bank_cmd_rad=per(cmd.bank_cmd_rad, 0.0),

@@ -202,15 +202,13 @@ def _finite_rows(a: np.ndarray, tail: int) -> np.ndarray:
     return _and_reduce(f, axis=-1)
 
 
+_I120, _I201 = np.array([1, 2, 0]), np.array([2, 0, 1])
+
+
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a x b for (M, 3) arrays (np.cross without its axis bookkeeping)."""
-    a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
-    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
-    out[:, 0] = a1 * b2 - a2 * b1
-    out[:, 1] = a2 * b0 - a0 * b2
-    out[:, 2] = a0 * b1 - a1 * b0
-    return out
+    """a x b for (M, 3) arrays: (a1 b2 - a2 b1, a2 b0 - a0 b2, a0 b1 - a1 b0), without np.cross's
+    axis bookkeeping."""
+    return a[:, _I120] * b[:, _I201] - a[:, _I201] * b[:, _I120]
 
 
 def _unit(a: np.ndarray, n: np.ndarray) -> np.ndarray:
@@ -467,11 +465,14 @@ def rate_setpoint(
     limits: FixedWingLimits | None = None,
     *,
     turn: str = "coordinated",
+    path: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> FixedWingCommand:
     """The conversion of DESIGN.md section 6, vectorised. (..., 3), (..., 3), (..., 3, 3).
 
     omega_path_rps is the paper's omega (eq: omega_control_know) computed with R = R_ned_path, in
     path axes; its x part is not used (the roll channel replaces it). See the module docstring.
+    `path`: `path_frame_fallback(vel_ned_mps, R_ned_frd)` when the caller has it already; it is
+    used (not recomputed) when every row is valid.
     """
     if turn not in TURN_MODES:
         raise ValueError(f"turn must be one of {TURN_MODES}, got {turn!r}")
@@ -509,7 +510,10 @@ def rate_setpoint(
         w = w * np.minimum(1.0, OMEGA_SANE_RPS / np.where(wn > 0.0, wn, 1.0))[:, None]
 
     # 1. Path frame and its wings-level frame W = [x_P e_h -e_g].
-    Rp, fallback = _path_frame_core(v, speed, R)
+    if path is not None and all_valid:
+        Rp, fallback = path[0].reshape(-1, 3, 3), path[1].reshape(-1)
+    else:
+        Rp, fallback = _path_frame_core(v, speed, R)
     xP, yP, zP = Rp[:, :, 0], Rp[:, :, 1], Rp[:, :, 2]
     W = _wings_level_core(xP, Rp)
     e_h, e_g = W[:, :, 1], -W[:, :, 2]
@@ -700,6 +704,8 @@ class AirspeedHold:
 
         def arr(name: str, x) -> np.ndarray:
             a = np.asarray(x, dtype=float)
+            if a.shape == shape:
+                return a
             try:
                 return np.broadcast_to(a, shape)
             except ValueError:

@@ -257,6 +257,49 @@ def _basis_rows(vx: float, vy: float, vz: float) -> list[list[float]]:
     return [[vx, -q * vy, q * vx - 1.0], [vy, vz + q * vx, q * vy], [vz, -vy, vx]]
 
 
+def swarm_estimate(
+    p: np.ndarray,
+    sigma: np.ndarray,
+    live: np.ndarray | None = None,
+    rel_tol: float = REL_ZERO_L_SIGMA,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+    """One step's swarm numbers, each computed once: (p_c, x, P, eigenvalues of P ascending,
+    L_sigma, m_d or None).
+
+    Bit for bit what centroid, deployment, covariance, np.linalg.eigvalsh, l_sigma and
+    ascent_direction return one by one for the same p, sigma and live (which recompute the
+    centroid, the live weights and the radius each); m_d is None where ascent_direction would
+    raise VanishingAscentError. A controller that needs all of them every step calls this.
+    """
+    p = _positions(p)
+    sigma = np.asarray(sigma, dtype=float)
+    if sigma.shape != p.shape[:-1]:
+        raise ValueError(f"sigma must have shape {p.shape[:-1]} to match p, got {sigma.shape}")
+    w = _live_weights(p, live)
+    if w is None:
+        c = np.mean(p, axis=-2)
+        x = p - c[..., None, :]
+        P = np.einsum("...ni,...nj->...ij", x, x) / x.shape[-2]
+        total, denom, mag = _l_sigma_parts(p, sigma, None)
+    else:
+        live_b = w > 0
+        pz = np.where(live_b[..., None], p, 0.0)
+        n_live = np.sum(w, axis=-1)
+        c = np.sum(pz, axis=-2) / n_live[..., None]
+        x = np.where(live_b[..., None], p - c[..., None, :], 0.0)
+        P = np.einsum("...ni,...nj->...ij", x, x) / n_live[..., None, None]
+        s = np.where(live_b, sigma, 0.0)
+        total = np.einsum("...n,...ni->...i", s, x)
+        D = np.max(np.where(live_b, np.linalg.norm(x, axis=-1), -np.inf), axis=-1)
+        denom = np.asarray(n_live * D**2)[..., None]
+        mag = np.asarray(D * np.abs(s).sum(axis=-1))
+    L = _divide_or_zero(total, denom)
+    norm = np.sqrt(np.square(total) @ np.ones(3))
+    ok = (norm > rel_tol * mag) & (norm < np.inf)
+    m_d = total / norm[..., None] if ok.all() else None
+    return c, x, P, np.linalg.eigvalsh(P), L, m_d
+
+
 def basis_from_direction(m: np.ndarray) -> np.ndarray:
     """B(m) = [m y_Bd z_Bd], the authors' completion of a unit m to a right-handed frame.
 
