@@ -454,7 +454,7 @@ def attitude_quaternion_from_message(msg) -> AttitudeReading:
         R = so3.matrix_from_quat_wxyz(q)
     except ValueError as exc:
         raise CodecError(f"ATTITUDE_QUATERNION q = {q.tolist()}: {exc}") from None
-    q = q / np.linalg.norm(q)
+    q = q / math.sqrt(q.dot(q))  # np.linalg.norm(q), without its dispatch
     q.setflags(write=False)
     R.setflags(write=False)
     return AttitudeReading(
@@ -599,17 +599,17 @@ def attitude_target_fields(
     CodecError for a non-finite part (a setpoint is never sent with NaN)."""
     if not target.is_finite():
         raise CodecError(f"attitude target is not finite: {target}")
-    rates = (0.0, 0.0, 0.0) if target.rate_frd_rps is None else target.rate_frd_rps
-    q = (1.0, 0.0, 0.0, 0.0) if target.quat_wxyz is None else target.quat_wxyz
+    rates = [0.0, 0.0, 0.0] if target.rate_frd_rps is None else target.rate_frd_rps.tolist()
+    q = [1.0, 0.0, 0.0, 0.0] if target.quat_wxyz is None else target.quat_wxyz.tolist()
     return dict(
         time_boot_ms=int(time_boot_ms),
         target_system=int(target_system),
         target_component=int(target_component),
         type_mask=attitude_target_type_mask(target),
-        q=[float(v) for v in q],
-        body_roll_rate=float(rates[0]),
-        body_pitch_rate=float(rates[1]),
-        body_yaw_rate=float(rates[2]),
+        q=q,
+        body_roll_rate=rates[0],
+        body_pitch_rate=rates[1],
+        body_yaw_rate=rates[2],
         thrust=0.0 if target.thrust is None else float(target.thrust),
     )
 

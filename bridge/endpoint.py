@@ -299,7 +299,11 @@ class VehicleEndpoint:
         rates, quat = target.rate_frd_rps, target.quat_wxyz
         lim = np.asarray(self.autopilot.max_rate_frd_rps(), dtype=float)
         why = None
-        if rates is not None and np.any(np.abs(rates) > RATE_REJECT_FACTOR * lim):
+        if rates is not None:  # (finite here: checked on Python floats, as numpy would)
+            r, lims = rates.tolist(), lim.tolist()
+        if rates is not None and any(
+            abs(v) > RATE_REJECT_FACTOR * m for v, m in zip(r, lims, strict=True)
+        ):
             why = (
                 f"body rates {rates.tolist()} rad/s beyond {RATE_REJECT_FACTOR:g} x {lim.tolist()}"
             )
@@ -311,8 +315,8 @@ class VehicleEndpoint:
             self.counters.setpoints_out_of_range += 1
             log.debug("vehicle %d: SET_ATTITUDE_TARGET rejected: %s", self.sysid, why)
             return
-        if rates is not None:
-            rates = np.clip(rates, -lim, lim)
+        if rates is not None:  # np.clip(rates, -lim, lim) on floats
+            rates = [min(max(v, -m), m) for v, m in zip(r, lims, strict=True)]
         thrust = None if target.thrust is None else min(max(target.thrust, 0.0), 1.0)
         target = AttitudeTarget(rate_frd_rps=rates, quat_wxyz=target.quat_wxyz, thrust=thrust)
         if self.autopilot.offer_setpoint(target, t_s):

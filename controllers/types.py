@@ -122,6 +122,14 @@ class AttitudeTarget:
 
     def is_finite(self) -> bool:
         """True when every part that is present is finite."""
+        # a finite sum means every part is finite; only an overflowing one is checked part by part
+        total = 0.0 if self.thrust is None else self.thrust
+        if self.rate_frd_rps is not None:
+            total += sum(self.rate_frd_rps.tolist())
+        if self.quat_wxyz is not None:
+            total += sum(self.quat_wxyz.tolist())
+        if math.isfinite(total):
+            return True
         parts = [p for p in (self.rate_frd_rps, self.quat_wxyz) if p is not None]
         if self.thrust is not None:
             parts.append(np.array([self.thrust]))

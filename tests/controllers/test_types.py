@@ -44,3 +44,14 @@ def test_any_non_finite_part_makes_the_state_non_finite(field, bad):
 
 def test_opposite_infinities_do_not_cancel():
     assert not _state(pos_ned_m=(np.inf, -np.inf, 0.0)).is_finite()
+
+
+def test_attitude_target_is_finite_fast_path_and_fallback():
+    from controllers.types import AttitudeTarget
+
+    assert AttitudeTarget(rate_frd_rps=(0.1, 0.0, -0.2), thrust=0.5).is_finite()
+    assert AttitudeTarget().is_finite()
+    assert AttitudeTarget(quat_wxyz=(1e308, 1e308, 0.0, 0.0), thrust=1e308).is_finite()
+    assert not AttitudeTarget(rate_frd_rps=(np.inf, -np.inf, 0.0)).is_finite()
+    assert not AttitudeTarget(quat_wxyz=(1.0, 0.0, np.nan, 0.0)).is_finite()
+    assert not AttitudeTarget(rate_frd_rps=(0.0, 0.0, 0.0), thrust=np.nan).is_finite()
