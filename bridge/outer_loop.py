@@ -46,6 +46,9 @@ class BridgeTiming:
     setpoint_hz: float = 24.0
     heartbeat_hz: float = 1.0
     request_rates: bool = True
+    # extra SET_MESSAGE_INTERVAL requests (message name -> Hz), e.g. to slow streams the bridge
+    # does not read on simulated vehicles; None asks only for TELEMETRY_RATES_HZ
+    extra_rates_hz: dict | None = None
 
 
 @dataclass(slots=True)
@@ -106,7 +109,10 @@ class SwarmBridge:
             for i, link in enumerate(self.links):
                 link.send_heartbeat(t_s)
                 if self.timing.request_rates and not self._rates_requested[i] and link.sysid:
-                    for name, hz in TELEMETRY_RATES_HZ.items():
+                    for name, hz in {
+                        **TELEMETRY_RATES_HZ,
+                        **(self.timing.extra_rates_hz or {}),
+                    }.items():
                         link.set_message_interval(name, hz)
                     self._rates_requested[i] = True
             first = self.links[0]

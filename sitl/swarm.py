@@ -67,6 +67,8 @@ LOCKSTEP_RATES_HZ = {"ATTITUDE": 2.0, "LOCAL_POSITION_NED": 2.0, "GPS_RAW_INT": 
 """Lockstep vehicles send the streams the bridge does not read (it takes ATTITUDE_QUATERNION and
 GLOBAL_POSITION_INT) at low rates: the same messages, less simulated radio traffic."""
 COORDINATOR_TIMEOUT_S = 1.5
+VEHICLE_NICENESS = 5
+"""Real time: vehicle processes run at this niceness, the bridge at the caller's."""
 UNICYCLE_DT_S = 0.01
 """The paper's integration step for the ideal unicycles."""
 
@@ -474,6 +476,10 @@ def _vehicle_command(sc: SwarmScenario, i: int, start_ned: np.ndarray) -> list[s
     ] + (["--signing-key", sc.signing_key_file] if sc.signing_key_file else [])  # fmt: skip
 
 
+def _lower_priority() -> None:
+    os.nice(VEHICLE_NICENESS)
+
+
 def _stop_vehicles(procs: list[subprocess.Popen]) -> dict[int, dict]:
     """SIGTERM every vehicle still running, wait, and read the stats line each prints at a clean
     stop (sitl.vehicle): {sysid: stats}."""
@@ -538,6 +544,9 @@ def run_realtime(cfg: RunConfig) -> dict:
                     stderr=errlog,
                     text=True,
                     env=env,
+                    # below the bridge's priority: on a machine shared by dozens of vehicles the
+                    # one bridge must not get only 1 / (N + 1) of the CPU
+                    preexec_fn=_lower_priority,
                 )  # fmt: skip
             )
         for i, p in enumerate(procs):  # each prints one line when ready
@@ -547,10 +556,13 @@ def run_realtime(cfg: RunConfig) -> dict:
                 err = (cfg.out_dir / f"vehicle-{i + 1}.log").read_text().strip()
                 raise RunError(f"vehicle {i + 1} did not start: {err or 'no output'}")
         coord = _coordinator(sc, limits)
-        bridge = SwarmBridge(links, coord, origin=origin,
-                             timing=BridgeTiming(setpoint_hz=sc.setpoint_hz))  # fmt: skip
+        # the vehicles are ours: slow the streams the bridge does not read, as in lockstep
+        timing = BridgeTiming(setpoint_hz=sc.setpoint_hz, extra_rates_hz=LOCKSTEP_RATES_HZ)
+        bridge = SwarmBridge(links, coord, origin=origin, timing=timing)
         metrics = _Metrics(sc, sc.n)
         period = 1.0 / sc.setpoint_hz
+        for lk in links:  # what queued while the others started is old: drop it, do not parse it
+            lk.transport.recv()
         wall0 = time.monotonic()
 
         def now() -> float:
@@ -582,7 +594,7 @@ def run_realtime(cfg: RunConfig) -> dict:
             t_next += period
             sleep = (t_next - now()) / sc.speedup
             if sleep > 0:
-                time.sleep(min(sleep, 0.005))
+                time.sleep(min(sleep, 0.05))  # to the next tick: polling 50 links costs
             else:
                 t_next = now()
         loop_wall = time.monotonic() - wall0

@@ -47,6 +47,7 @@ MAX_INSTANCE = 254  # system ids 1..255
 DEFAULT_FIELD_SPEC = "gaussian:2000,1000,-300:1500"
 """A source 2.2 km north-north-east of the origin, 300 m up, 1.5 km wide."""
 _MAX_SLEEP_S = 0.02  # the pacing loop wakes at least this often (signals, input)
+_WAKE_HZ = 50.0  # wall-clock wake-ups per second; the physics steps due run in a burst
 _SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01T00:00:00Z
 _BEHIND_RESET_S = 1.0  # if the simulation falls this far behind the wall clock, stop catching up
 
@@ -198,10 +199,17 @@ def serve(
     clock: Callable[[], float] = time.monotonic,
     sleep: Callable[[float], None] = time.sleep,
 ) -> bool:
-    """Run one vehicle paced to `clock` times `speedup` until `stop` is set: each physics step,
-    take what arrived, step, send what is due. Returns False if the aircraft crashed (it then
-    keeps answering, with a crashed status, on simulated time derived from the clock)."""
+    """Run one vehicle paced to `clock` times `speedup` until `stop` is set. Each wake-up (about
+    every 1 / _WAKE_HZ of wall time) takes what arrived, then runs the physics steps that are due,
+    sending what is due after each one, then sleeps. Returns False if the aircraft crashed (it
+    then keeps answering, with a crashed status, on simulated time derived from the clock).
+
+    Stepping in short bursts instead of sleeping between single physics steps costs a fraction of
+    the CPU (fewer wake-ups, warm caches), which is what lets dozens of vehicles share a machine;
+    it adds at most 1 / _WAKE_HZ of latency, well inside a 20 Hz setpoint period.
+    """
     wall0, sim0 = clock(), stack.t_s
+    dt = 1.0 / stack.physics_hz
     crashed = False
     while not stop.is_set():
         t_sim = stack.t_s
@@ -209,29 +217,32 @@ def serve(
             t_sim = sim0 + (clock() - wall0) * speedup
         for chunk in transport.recv():
             endpoint.receive(chunk, t_sim)
-        if not crashed:
+        if crashed:
+            for frame in endpoint.poll(t_sim):
+                transport.send(frame)
+            sleep(_MAX_SLEEP_S)
+            continue
+        target = sim0 + (clock() - wall0) * speedup  # simulated time due now
+        if target - stack.t_s > _BEHIND_RESET_S * speedup:
+            log.warning(
+                "vehicle %d: %.1f s behind the wall clock; pacing from now",
+                endpoint.sysid,
+                (target - stack.t_s) / speedup,
+            )
+            wall0, sim0 = clock(), stack.t_s
+            target = stack.t_s + dt
+        while stack.t_s + 0.5 * dt <= target:
             try:
                 stack.step()
             except CrashError as exc:
                 crashed = True
                 log.error("vehicle %d: %s", endpoint.sysid, exc)
                 wall0, sim0 = clock(), stack.t_s
-            t_sim = stack.t_s
-        for frame in endpoint.poll(t_sim):
-            transport.send(frame)
-        if crashed:
-            sleep(_MAX_SLEEP_S)
-            continue
-        ahead_s = wall0 + (stack.t_s - sim0) / speedup - clock()
-        if ahead_s > 0.0:
-            sleep(min(ahead_s, _MAX_SLEEP_S))
-        elif ahead_s < -_BEHIND_RESET_S:
-            log.warning(
-                "vehicle %d: %.1f s behind the wall clock; pacing from now",
-                endpoint.sysid,
-                -ahead_s,
-            )
-            wall0, sim0 = clock(), stack.t_s
+                break
+            for frame in endpoint.poll(stack.t_s):
+                transport.send(frame)
+        ahead_s = wall0 + (stack.t_s + dt - sim0) / speedup - clock()
+        sleep(min(max(ahead_s, 1.0 / _WAKE_HZ), _MAX_SLEEP_S))
     return not crashed
 
 
