@@ -340,13 +340,15 @@ class CoordinatorOutput:
             "rate_limited": (n,),
         }
         for name, shape in shapes.items():
-            value = np.asarray(getattr(self, name))
+            value = getattr(self, name)
+            if type(value) is not np.ndarray:
+                value = np.asarray(value)
+                object.__setattr__(self, name, value)
             if value.shape != shape:
                 raise ValueError(
                     f"CoordinatorOutput.{name} must have shape {shape}, got {value.shape}"
                 )
             value.setflags(write=False)
-            object.__setattr__(self, name, value)
         np.asarray(self.live).setflags(write=False)
 
 

@@ -391,6 +391,17 @@ def path_rotation_error(R_ned_path: np.ndarray, R_d: np.ndarray) -> np.ndarray:
     return np.swapaxes(R_d, -1, -2) @ R
 
 
+_COMMAND_TAILS = {
+    "rate_frd_rps": (3,),
+    "quat_wxyz": (4,),
+    "a_cmd_ned_mps2": (3,),
+    "a_turn_ned_mps2": (3,),
+    "turn_rate_ned_rps": (3,),
+    "R_ned_path": (3, 3),
+}
+"""FixedWingCommand fields with trailing axes after the batch shape."""
+
+
 @dataclass(frozen=True, slots=True)
 class FixedWingCommand:
     """One conversion's result; every array has the batch shape (...) of the inputs.
@@ -434,23 +445,17 @@ class FixedWingCommand:
 
     def __post_init__(self) -> None:
         lead = np.shape(self.valid)
-        tails = {
-            "rate_frd_rps": (3,),
-            "quat_wxyz": (4,),
-            "a_cmd_ned_mps2": (3,),
-            "a_turn_ned_mps2": (3,),
-            "turn_rate_ned_rps": (3,),
-            "R_ned_path": (3, 3),
-        }
         for name in self.__slots__:
-            value = np.asarray(getattr(self, name))
-            want = lead + tails.get(name, ())
+            value = getattr(self, name)
+            if type(value) is not np.ndarray:
+                value = np.asarray(value)
+                object.__setattr__(self, name, value)
+            want = lead + _COMMAND_TAILS.get(name, ())
             if value.shape != want:
                 raise ValueError(
                     f"FixedWingCommand.{name} must have shape {want}, got {value.shape}"
                 )
             value.setflags(write=False)
-            object.__setattr__(self, name, value)
 
     @property
     def any_limited(self) -> np.ndarray:
@@ -585,7 +590,12 @@ def rate_setpoint(
     euler = so3.euler_from_matrix(R_cmd)
     quat = so3.quat_wxyz_from_matrix(R_cmd)
 
-    if all_valid:
+    if all_valid and len(lead) == 1:
+
+        def out(x: np.ndarray, fill: float, tail: tuple[int, ...] = ()) -> np.ndarray:
+            return x
+
+    elif all_valid:
 
         def out(x: np.ndarray, fill: float, tail: tuple[int, ...] = ()) -> np.ndarray:
             return x.reshape(lead + tail)
