@@ -171,9 +171,8 @@ class MavlinkStream:
             else:
                 args.append(v)
         payload = payload_struct.pack(*args)
-        plen = len(payload)
-        while plen > 1 and payload[plen - 1] == 0:  # MAVLink 2 drops trailing zero bytes
-            plen -= 1
+        # MAVLink 2 drops trailing zero bytes (pymavlink keeps at least one)
+        plen = len(payload.rstrip(b"\x00")) or min(len(payload), 1)
         buf = _HEADER.pack(
             _V2, plen, 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, msg_id & 0xFFFF,
             msg_id >> 16,
