@@ -104,6 +104,7 @@ class CoordinatorConfig:
     min_live: int = 4
     min_lambda_m2: float = 1.0
     rel_lambda: float = source_seeking.DEFAULT_REL_LAMBDA
+    min_height_m: float | None = None
 
     def __post_init__(self) -> None:
         if int(self.n_aircraft) != self.n_aircraft or self.n_aircraft < 1:
@@ -147,6 +148,8 @@ class CoordinatorConfig:
             raise ValueError(f"omega_dk_x_rps must be finite, got {self.omega_dk_x_rps}")
         if not (np.isfinite(self.min_lambda_m2) and self.min_lambda_m2 >= 0.0):
             raise ValueError(f"min_lambda_m2 must be finite and >= 0, got {self.min_lambda_m2}")
+        if self.min_height_m is not None and not np.isfinite(self.min_height_m):
+            raise ValueError(f"min_height_m must be finite or None, got {self.min_height_m}")
         # gain_k1 validates mu_star
         attitude.gain_k1(1.0, self.mu_star_rad)
 
@@ -173,6 +176,27 @@ class AircraftCommands:
     mu_rad: np.ndarray
     delta_rad: np.ndarray
     command: fw.FixedWingCommand
+
+
+def height_floor(
+    m_ned: np.ndarray, pos_ned_m: np.ndarray, min_height_m: float, limits: fw.FixedWingLimits
+) -> tuple[np.ndarray, np.ndarray]:
+    """An aircraft below `min_height_m` above the origin (-pos_d < min_height_m) is given its
+    direction's horizontal part tilted up to the flight-path limit: it keeps seeking
+    horizontally and climbs back, whatever L_sigma says about the vertical (a deployment that is
+    thin vertically reads the vertical gradient weakly, and turbulence bleeds energy in the
+    bank-limited orbit around the source). (N, 3), (N, 3) -> (N, 3), (N,) bool."""
+    low = np.nan_to_num(-pos_ned_m[:, 2], nan=np.inf) < min_height_m
+    if not np.any(low):
+        return m_ned, low
+    m = np.array(m_ned, dtype=float)
+    h = m[low, :2]
+    hn = np.linalg.norm(h, axis=-1, keepdims=True)
+    h = np.where(hn > 1e-9, h / np.where(hn > 1e-9, hn, 1.0), np.array([1.0, 0.0]))
+    g = limits.gamma_max_rad
+    m[low, :2] = np.cos(g) * h
+    m[low, 2] = -np.sin(g)
+    return m, low
 
 
 def hold_course_direction(R_ned_path: np.ndarray, R_ned_frd: np.ndarray) -> np.ndarray:
@@ -306,6 +330,7 @@ class CoordinatorOutput:
     bank_limited: np.ndarray
     load_limited: np.ndarray
     rate_limited: np.ndarray
+    floor_active: np.ndarray  # (N,) bool: below min_height_m, climbing back
     k_w: float
     k2: float
     D0_m: float
@@ -338,6 +363,7 @@ class CoordinatorOutput:
             "bank_limited": (n,),
             "load_limited": (n,),
             "rate_limited": (n,),
+            "floor_active": (n,),
         }
         for name, shape in shapes.items():
             value = getattr(self, name)
@@ -539,6 +565,10 @@ class Coordinator:
             m_each = hold_course_direction(R_path, R)
         else:
             m_each = np.broadcast_to(m_d, (self._n, 3)).copy()
+        floor = np.zeros(self._n, dtype=bool)
+        if cfg.min_height_m is not None:
+            m_each, floor = height_floor(m_each, self._pos, cfg.min_height_m, cfg.limits)
+            floor &= commandable
         k_w = cfg.gain
         ac = fly_toward(
             m_each,
@@ -607,6 +637,7 @@ class Coordinator:
             bank_limited=per(cmd.bank_limited, False),
             load_limited=per(cmd.load_limited, False),
             rate_limited=per(cmd.rate_limited, False),
+            floor_active=floor & commanded,
             k_w=float(k_w),
             k2=self._k2,
             D0_m=self._D0,

@@ -58,6 +58,7 @@ class SwarmScenario:
     field_scale_m: tuple[float, float, float] = (1200.0, 1200.0, 600.0)
     field: str = "measured"  # measured (NAMED_VALUE_FLOAT from each vehicle) | virtual
     mu_star_rad: float = 0.4
+    min_height_m: float = 150.0  # below this height above the origin an aircraft climbs back
     physics_hz: int = 120
     control_hz: int = 60
     setpoint_hz: int = 24
@@ -206,6 +207,12 @@ def _validate(s: SwarmScenario) -> None:
         raise bad("field_scale_m", f"scales must be > 0, got {s.field_scale_m}")
     if s.spread_horizontal_m <= 0 or s.spread_vertical_m <= 0:
         raise bad("spread_horizontal_m", "spreads must be > 0 (a flat swarm cannot span 3D)")
+    if not 0 <= s.min_height_m < s.alt_m - s.spread_vertical_m:
+        raise bad(
+            "min_height_m",
+            f"must be >= 0 and below the lowest start height "
+            f"({s.alt_m - s.spread_vertical_m:g} m), got {s.min_height_m}",
+        )
     if not 0 < s.mu_star_rad < math.pi:
         raise bad("mu_star_rad", f"must be in (0, pi), got {s.mu_star_rad}")
     if s.physics_hz <= 0 or s.control_hz <= 0 or s.setpoint_hz <= 0:

@@ -163,6 +163,7 @@ def _coordinator(sc: SwarmScenario, limits: fw.FixedWingLimits) -> Coordinator:
             # a state goes stale 0.5 s after its telemetry (bridge/link.py): a silent aircraft
             # leaves the estimate 2 s after it was last heard
             timeout_s=COORDINATOR_TIMEOUT_S,
+            min_height_m=sc.min_height_m,
         )
     )
 
