@@ -277,6 +277,9 @@ def run_lockstep(cfg: RunConfig) -> dict:
                     rtf=f"{t / (time.perf_counter() - wall0):.1f}",
                 )
     loop_wall = time.perf_counter() - wall0
+    # failsafes of the flight itself: a setpoint stream ends with the release, and a vehicle whose
+    # mode command is still in flight may time out into HOLD, which is where it is being sent
+    failsafes = {str(i + 1): s.status().failsafes for i, s in enumerate(stacks)}
     if bar is not None:
         bar.close()
     # Hand every aircraft back (and confirm), as the bridge does at the end of a real flight.
@@ -307,7 +310,6 @@ def run_lockstep(cfg: RunConfig) -> dict:
                         ep.receive(data, t)
     for tl in tlogs:
         tl.close()
-    failsafes = {str(i + 1): s.status().failsafes for i, s in enumerate(stacks)}
     released = [
         lk.sysid for lk in links if lk.engage_state.value == "released" and lk.sysid is not None
     ]
