@@ -563,7 +563,6 @@ def run_realtime(cfg: RunConfig) -> dict:
         timing = BridgeTiming(setpoint_hz=sc.setpoint_hz, extra_rates_hz=LOCKSTEP_RATES_HZ)
         bridge = SwarmBridge(links, coord, origin=origin, timing=timing)
         metrics = _Metrics(sc, sc.n)
-        period = 1.0 / sc.setpoint_hz
         for lk in links:  # what queued while the others started is old: drop it, do not parse it
             lk.transport.recv()
         wall0 = time.monotonic()
@@ -573,7 +572,6 @@ def run_realtime(cfg: RunConfig) -> dict:
 
         bar = _progress(sc.t_end_s, cfg.quiet)
         bridge.engage(0.0)
-        t_next = 0.0
         last_bar = 0
         while True:
             t = now()
@@ -594,12 +592,11 @@ def run_realtime(cfg: RunConfig) -> dict:
             if bar is not None and int(t) > last_bar:
                 bar.update(int(t) - last_bar)
                 last_bar = int(t)
-            t_next += period
-            sleep = (t_next - now()) / sc.speedup
+            # sleep to the bridge's next setpoint tick (waking in between would only poll every
+            # link for nothing; waking on a clock of our own would drift against its schedule)
+            sleep = (bridge.next_setpoint_t_s - now()) / sc.speedup
             if sleep > 0:
-                time.sleep(min(sleep, 0.05))  # to the next tick: polling 50 links costs
-            else:
-                t_next = now()
+                time.sleep(min(sleep, 0.05))
         loop_wall = time.monotonic() - wall0
         if bar is not None:
             bar.close()
