@@ -67,7 +67,7 @@ LOCKSTEP_RATES_HZ = {"ATTITUDE": 2.0, "LOCAL_POSITION_NED": 2.0, "GPS_RAW_INT": 
 """Lockstep vehicles send the streams the bridge does not read (it takes ATTITUDE_QUATERNION and
 GLOBAL_POSITION_INT) at low rates: the same messages, less simulated radio traffic."""
 COORDINATOR_TIMEOUT_S = 1.5
-VEHICLE_NICENESS = 5
+VEHICLE_NICENESS = 15
 """Real time: vehicle processes run at this niceness, the bridge at the caller's."""
 UNICYCLE_DT_S = 0.01
 """The paper's integration step for the ideal unicycles."""
