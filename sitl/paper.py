@@ -69,7 +69,7 @@ class PaperInputError(ValueError):
 
 @dataclass(frozen=True, slots=True)
 class Scenario:
-    """One of the paper's simulations, as ../shared/paper/README.md defines it."""
+    """One of the paper's simulations, as docs/paper.md defines it."""
 
     name: str
     speed_mps: float

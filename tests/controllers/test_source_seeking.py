@@ -143,7 +143,7 @@ def test_degenerate_deployments_are_refused_with_the_value(x):
 
 
 def basis_readme(m: np.ndarray) -> np.ndarray:
-    """B(m) exactly as ../shared/paper/README.md writes it, one vector at a time."""
+    """B(m) exactly as docs/paper.md writes it, one vector at a time."""
     vx, vy, vz = m
     if vz < -0.99999999:
         n = np.array([0.0, -1.0, 0.0])
