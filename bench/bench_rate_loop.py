@@ -181,7 +181,7 @@ def main(argv: list[str] | None = None) -> int:
         name, _, value = item.partition("=")
         params[name] = float(value)
     results = step_table(params)
-    print("Steps of the issue (targets apply):")
+    print("Positive steps (the targets apply):")
     print_table(results)
     print(f"all targets met: {all(r.ok for r in results)}")
     if args.negative:
