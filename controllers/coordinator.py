@@ -230,11 +230,13 @@ def fly_toward(
     omega_dk_x_rps: float = 0.0,
     desired_roll: str = "aircraft",
     turn: str = "coordinated",
+    airspeed_mps: np.ndarray | None = None,
 ) -> AircraftCommands:
     """Per aircraft: R_path, R_d = desired_path_attitude(m_d), the paper's omega, the conversion.
 
     (..., 3), (..., 3), (..., 3, 3) -> AircraftCommands of batch shape (...). Pure; row i depends
-    on row i only. Rows the conversion finds invalid get NaN mu, delta and omega.
+    on row i only. Rows the conversion finds invalid get NaN mu, delta and omega. airspeed_mps
+    (...) goes to the conversion (the stall envelope of `FixedWingLimits.n_ref_airspeed_mps`).
     """
     lim = fw.FixedWingLimits() if limits is None else limits
     m = np.asarray(m_d_ned, dtype=float)
@@ -265,10 +267,14 @@ def fly_toward(
     mu = so3.rotation_angle(R_e)
     delta = np.arccos(np.clip(np.sum(R_path[..., :, 0] * R_d[..., :, 0], axis=-1), -1.0, 1.0))
     if all_ok:  # invalid rows stay invalid in the conversion
-        cmd = fw.rate_setpoint(omega, v, R_s, lim, turn=turn, path=(R_path, fallback))
+        cmd = fw.rate_setpoint(
+            omega, v, R_s, lim, turn=turn, path=(R_path, fallback), airspeed_mps=airspeed_mps
+        )
     else:
         w_in = np.where(ok[..., None], omega, np.nan)
-        cmd = fw.rate_setpoint(w_in, np.where(ok[..., None], v, np.nan), R_s, lim, turn=turn)
+        cmd = fw.rate_setpoint(
+            w_in, np.where(ok[..., None], v, np.nan), R_s, lim, turn=turn, airspeed_mps=airspeed_mps
+        )
     good = cmd.valid
     if not good.all():
         omega = np.where(good[..., None], omega, np.nan)
@@ -570,6 +576,9 @@ class Coordinator:
             m_each, floor = height_floor(m_each, self._pos, cfg.min_height_m, cfg.limits)
             floor &= commandable
         k_w = cfg.gain
+        speed = np.where(
+            np.isfinite(self._airspeed), self._airspeed, np.linalg.norm(self._vel, axis=-1)
+        )
         ac = fly_toward(
             m_each,
             v,
@@ -580,13 +589,11 @@ class Coordinator:
             omega_dk_x_rps=cfg.omega_dk_x_rps,
             desired_roll=cfg.desired_roll,
             turn=cfg.turn,
+            airspeed_mps=self._airspeed,
         )
         cmd = ac.command
         commanded = commandable & cmd.valid
 
-        speed = np.where(
-            np.isfinite(self._airspeed), self._airspeed, np.linalg.norm(self._vel, axis=-1)
-        )
         thrust = self._hold.update(
             dt_s, speed, cfg.airspeed_cmd_mps, np.where(commanded, cmd.gamma_rad, 0.0), commanded
         )

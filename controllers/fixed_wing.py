@@ -100,6 +100,12 @@ class FixedWingLimits:
       speed, and pitch and yaw rates well above what the turns need (0.27 rad/s).
     - k_gamma 1/s: the flight-path push-back (time constant 1 s).
     - k_bank 2/s: the bank tracking (time constant 0.5 s, as PX4's FW_R_TC 0.4 s order).
+    - n_ref_airspeed_mps (None: off): the stall envelope. When set and the caller gives the
+      airspeed V_a, the load factor is also limited to n_max (V_a / n_ref_airspeed)^2 (lift at a
+      fixed alpha goes with V_a^2), and when that limit binds the bank is reduced so that the
+      vertical part of the lift is kept: the turn gives way, not the height. Without it a slow
+      aircraft in a bank-limited turn is pulled past the stall (JSBSim's c172x stalls at alpha
+      0.36 rad and keeps its post-stall lift, CL about 0.85, until alpha is back below 0.09 rad).
     """
 
     gamma_max_rad: float = float(np.radians(5.0))
@@ -109,6 +115,7 @@ class FixedWingLimits:
     max_rate_frd_rps: tuple[float, float, float] = (0.8, 0.5, 0.5)
     k_gamma_per_s: float = 1.0
     k_bank_per_s: float = 2.0
+    n_ref_airspeed_mps: float | None = None
 
     def __post_init__(self) -> None:
         def positive(name: str, value: float) -> None:
@@ -123,6 +130,8 @@ class FixedWingLimits:
         object.__setattr__(self, "max_rate_frd_rps", rates)
         positive("k_gamma_per_s", self.k_gamma_per_s)
         positive("k_bank_per_s", self.k_bank_per_s)
+        if self.n_ref_airspeed_mps is not None:
+            positive("n_ref_airspeed_mps", self.n_ref_airspeed_mps)
         if not (np.isfinite(self.gamma_max_rad) and 0.0 < self.gamma_max_rad < np.pi / 2):
             raise ValueError(
                 f"FixedWingLimits.gamma_max_rad must be in (0, pi/2), got {self.gamma_max_rad}"
@@ -471,6 +480,7 @@ def rate_setpoint(
     *,
     turn: str = "coordinated",
     path: tuple[np.ndarray, np.ndarray] | None = None,
+    airspeed_mps: np.ndarray | None = None,
 ) -> FixedWingCommand:
     """The conversion of DESIGN.md section 6, vectorised. (..., 3), (..., 3), (..., 3, 3).
 
@@ -478,6 +488,8 @@ def rate_setpoint(
     path axes; its x part is not used (the roll channel replaces it). See the module docstring.
     `path`: `path_frame_fallback(vel_ned_mps, R_ned_frd)` when the caller has it already; it is
     used (not recomputed) when every row is valid.
+    `airspeed_mps` (...): the air-relative speed (NaN: unknown, the ground speed stands in). With
+    it the stall envelope of `FixedWingLimits.n_ref_airspeed_mps` applies.
     """
     if turn not in TURN_MODES:
         raise ValueError(f"turn must be one of {TURN_MODES}, got {turn!r}")
@@ -546,8 +558,22 @@ def rate_setpoint(
     phi_c = _clip(phi_raw, -lim.phi_max_rad, lim.phi_max_rad)
     cos_phi_c = np.cos(phi_c)
     n_raw = np.maximum(L_g, 0.0) / (g * cos_phi_c)
-    load_limited = (n_raw < lim.n_min) | (n_raw > lim.n_max)
-    n_c = _clip(n_raw, lim.n_min, lim.n_max)
+    n_hi = lim.n_max
+    if lim.n_ref_airspeed_mps is not None and airspeed_mps is not None:
+        va = np.broadcast_to(np.asarray(airspeed_mps, dtype=float), lead).reshape(-1)
+        va = np.where(np.isfinite(va) & (va > 0.0), va, V)
+        n_hi = np.minimum(lim.n_max, lim.n_max * (va / lim.n_ref_airspeed_mps) ** 2)
+        n_hi = np.maximum(n_hi, lim.n_min)
+        # the envelope binds: bank less so that n_hi still carries L_g (wings level if it cannot)
+        over = np.maximum(L_g, 0.0) > n_hi * g * cos_phi_c
+        cos_keep = np.minimum(1.0, np.maximum(L_g, 0.0) / (n_hi * g))
+        phi_keep = np.sign(phi_c) * np.arccos(cos_keep)
+        phi_c = np.where(over & (np.abs(phi_keep) < np.abs(phi_c)), phi_keep, phi_c)
+        bank_limited = bank_limited | over
+        cos_phi_c = np.cos(phi_c)
+        n_raw = np.maximum(L_g, 0.0) / (g * cos_phi_c)
+    load_limited = (n_raw < lim.n_min) | (n_raw > n_hi)
+    n_c = _clip(n_raw, lim.n_min, n_hi)
     L_h, L_g = n_c * g * np.sin(phi_c), n_c * g * cos_phi_c
     a_h, a_g = L_h, L_g - g * cos_g
     a_cmd = a_h[:, None] * e_h + a_g[:, None] * e_g
@@ -560,7 +586,7 @@ def rate_setpoint(
         cb = np.cos(bank)
         n_now = np.where(
             cb > COS_BANK_MIN,
-            _clip(L_g / (g * np.maximum(cb, COS_BANK_MIN)), lim.n_min, lim.n_max),
+            _clip(L_g / (g * np.maximum(cb, COS_BANK_MIN)), lim.n_min, n_hi),
             lim.n_min,
         )
         g_perp = _G_NED - (g * xP[:, 2])[:, None] * xP

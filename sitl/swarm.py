@@ -89,12 +89,17 @@ class RunConfig:
 # ------------------------------------------------------------------------------------ helpers
 
 
+STALL_ENVELOPE_REF_MPS = 33.0
+"""The airspeed at which the c172x may pull n_max = 1.8: 0.8 of its lift at CLmax (1.47, alpha
+0.28 rad; 1 g stall near 22 m/s), leaving alpha margin for gusts (FixedWingLimits)."""
+
+
 def limits_for(sc: SwarmScenario) -> fw.FixedWingLimits:
     """The conversion's limits, the bank limit no wider than the airframe's."""
     af = load_airframe(sc.airframe)
     base = fw.FixedWingLimits()
     phi = min(base.phi_max_rad, af.bank_limit_rad)
-    return dataclasses.replace(base, phi_max_rad=phi)
+    return dataclasses.replace(base, phi_max_rad=phi, n_ref_airspeed_mps=STALL_ENVELOPE_REF_MPS)
 
 
 def reach_radius_m(sc: SwarmScenario, limits: fw.FixedWingLimits) -> float:

@@ -326,6 +326,44 @@ def test_load_factor_limits_alone_are_hit_exactly(turn):
 
 
 @pytest.mark.parametrize("turn", TURNS)
+@pytest.mark.parametrize("direction", [+1.0, -1.0])
+def test_stall_envelope_limits_n_by_airspeed_squared_and_banks_less_to_keep_the_vertical(
+    turn, direction
+):
+    lim = fw.FixedWingLimits(n_ref_airspeed_mps=33.0)
+    V = 30.0
+    v, R, Rp = aircraft(V, direction * lim.phi_max_rad, 0.0, 0.5)
+    w = turn_omega(direction * 2.0 * lim.turn_rate_max_rps(V), Rp)  # wants the bank limit
+    fast = fw.rate_setpoint(w, v, R, lim, turn=turn, airspeed_mps=np.array(33.0))
+    plain = fw.rate_setpoint(w, v, R, lim, turn=turn)  # no airspeed: no envelope
+    for c in (fast, plain):  # n_max at the reference speed: the plain bank-limit turn
+        assert c.bank_cmd_rad == direction * lim.phi_max_rad
+        assert c.load_factor == pytest.approx(1.0 / np.cos(lim.phi_max_rad), abs=1e-12)
+    va = 24.0
+    n_hi = lim.n_max * (va / 33.0) ** 2  # 0.95: cannot hold level flight even wings level
+    slow = fw.rate_setpoint(w, v, R, lim, turn=turn, airspeed_mps=np.array(va))
+    assert slow.load_factor == pytest.approx(n_hi, abs=1e-12)
+    assert slow.bank_cmd_rad == pytest.approx(0.0, abs=1e-12)
+    assert bool(slow.bank_limited) and bool(slow.load_limited)
+    va = 27.0
+    n_hi = lim.n_max * (va / 33.0) ** 2  # 1.20: a level turn at acos(1 / n_hi), not at phi_max
+    mid = fw.rate_setpoint(w, v, R, lim, turn=turn, airspeed_mps=np.array(va))
+    assert mid.load_factor == pytest.approx(n_hi, abs=1e-12)
+    assert mid.bank_cmd_rad == pytest.approx(direction * np.arccos(1.0 / n_hi), abs=1e-12)
+    assert abs(mid.bank_cmd_rad) < lim.phi_max_rad
+    assert mid.a_cmd_ned_mps2[2] == pytest.approx(0.0, abs=1e-9)  # still level
+    # an unknown airspeed (NaN) falls back to the ground speed
+    v_slow = v * (va / V)
+    nan = fw.rate_setpoint(w, v_slow, R, lim, turn=turn, airspeed_mps=np.array(np.nan))
+    assert nan.load_factor == pytest.approx(n_hi, abs=1e-12)
+
+
+def test_stall_envelope_reference_speed_is_validated():
+    with pytest.raises(ValueError, match="n_ref_airspeed_mps"):
+        fw.FixedWingLimits(n_ref_airspeed_mps=0.0)
+
+
+@pytest.mark.parametrize("turn", TURNS)
 def test_body_rate_limit_alone_is_hit_exactly(turn):
     V = 30.0
     v, R, _ = aircraft(V, np.radians(35.0), 0.0, 0.0)
