@@ -402,6 +402,8 @@ class _Run:
             if lk.engage_state is EngageState.RELEASED:
                 self.released.append(lk.sysid)
                 self.say(f"{_who(lk)} released: HEARTBEAT shows {lk.mode_name}")
+            elif lk.engage_state is EngageState.IDLE:
+                self.say(f"{_who(lk)} never took the external mode: nothing to release")
             else:
                 why = (
                     lk.engage_reason

@@ -146,11 +146,17 @@ class VehicleLink:
         self.mode: FlightMode | None = None
         self.mode_name = "unknown"
         self.armed = False
-        self.attitude: codec.AttitudeReading | None = None
+        # The last ATTITUDE_QUATERNION, GLOBAL_POSITION_INT and VFR_HUD are kept as received
+        # and decoded when first read (`attitude`, `position`, `air`): the streams arrive faster
+        # than the bridge reads its state, and a message superseded unread needs no decoding.
+        self._attitude: codec.AttitudeReading | None = None
+        self._attitude_msg = None
         self.attitude_t_s = -math.inf
-        self.position: codec.GlobalPosition | None = None
+        self._position: codec.GlobalPosition | None = None
+        self._position_msg = None
         self.position_t_s = -math.inf
-        self.air: codec.AirData | None = None
+        self._air: codec.AirData | None = None
+        self._air_msg = None
         self.air_t_s = -math.inf
         self.home: codec.HomePosition | None = None
         self.sigma: float | None = None
@@ -165,6 +171,9 @@ class VehicleLink:
         self._want_engaged = False
         self._target_mode: FlightMode | None = None
         self._sent_external = False  # an external-mode request went out since the last release
+        self._seen_external = False  # the HEARTBEAT showed the external mode since then
+        self._last_external_request_t_s = -math.inf
+        self.peer_signs = False  # the vehicle's messages carry MAVLink 2 signatures
         self._stream_t0_s: float | None = None  # start of the current setpoint stream
         self._has_quaternion = False
 
@@ -175,6 +184,10 @@ class VehicleLink:
         taken = 0
         for chunk in self.transport.recv():
             for msg in self.stream.parse(chunk):
+                if not self.peer_signs:
+                    raw = msg.get_msgbuf()
+                    # MAVLink 2 frame (0xFD) with the incompat flag "signed" set
+                    self.peer_signs = len(raw) > 2 and raw[0] == 0xFD and bool(raw[2] & 0x01)
                 if self.on_message is not None:
                     self.on_message(t_s, bytes(msg.get_msgbuf()))
                 try:
@@ -203,17 +216,18 @@ class VehicleLink:
             return False
         self.counters.messages += 1
         if kind == "ATTITUDE_QUATERNION":
-            self.attitude = codec.attitude_quaternion_from_message(msg)
+            codec.check_attitude_quaternion(msg)  # a broken one is dropped here, not when read
+            self._attitude_msg = msg
             self.attitude_t_s = t_s
             self._has_quaternion = True
         elif kind == "ATTITUDE" and not self._has_quaternion:
             self.attitude = codec.attitude_from_message(msg)
             self.attitude_t_s = t_s
         elif kind == "GLOBAL_POSITION_INT":
-            self.position = codec.global_position_from_message(msg)
+            self._position_msg = msg
             self.position_t_s = t_s
         elif kind == "VFR_HUD":
-            self.air = codec.vfr_hud_from_message(msg)
+            self._air_msg = msg
             self.air_t_s = t_s
         elif kind == "HOME_POSITION":
             self.home = codec.home_position_from_message(msg)
@@ -250,8 +264,49 @@ class VehicleLink:
                 self.counters.failsafes += 1
                 log.warning("%s: left %s for %s", self.name, self.dialect.external_name, name)
         self.custom_mode, self.mode, self.mode_name = custom, mode, name
+        if mode is FlightMode.EXTERNAL:
+            self._seen_external = True
 
     # --- what the bridge knows ---------------------------------------------------------------
+
+    @property
+    def attitude(self) -> codec.AttitudeReading | None:
+        """The last attitude heard (ATTITUDE_QUATERNION, or ATTITUDE without it), or None."""
+        msg = self._attitude_msg
+        if msg is not None:
+            self._attitude_msg = None
+            self._attitude = codec.attitude_quaternion_from_message(msg)  # checked on arrival
+        return self._attitude
+
+    @attitude.setter
+    def attitude(self, value: codec.AttitudeReading | None) -> None:
+        self._attitude, self._attitude_msg = value, None
+
+    @property
+    def position(self) -> codec.GlobalPosition | None:
+        """The last GLOBAL_POSITION_INT heard, decoded, or None."""
+        msg = self._position_msg
+        if msg is not None:
+            self._position_msg = None
+            self._position = codec.global_position_from_message(msg)
+        return self._position
+
+    @position.setter
+    def position(self, value: codec.GlobalPosition | None) -> None:
+        self._position, self._position_msg = value, None
+
+    @property
+    def air(self) -> codec.AirData | None:
+        """The last VFR_HUD heard, decoded, or None."""
+        msg = self._air_msg
+        if msg is not None:
+            self._air_msg = None
+            self._air = codec.vfr_hud_from_message(msg)
+        return self._air
+
+    @air.setter
+    def air(self, value: codec.AirData | None) -> None:
+        self._air, self._air_msg = value, None
 
     def alive(self, t_s: float) -> bool:
         """A HEARTBEAT within the heartbeat timeout."""
@@ -261,14 +316,13 @@ class VehicleLink:
         """The vehicle's state in the local NED of `origin`, or None when any part is missing,
         older than the telemetry timeout, or not finite (stale telemetry never makes a setpoint)."""
         oldest = min(self.attitude_t_s, self.position_t_s, self.air_t_s)
-        if self.attitude is None or self.position is None or self.air is None:
-            return None
         if t_s - oldest > self.timing.telemetry_timeout_s:
+            return None  # also when any part was never heard (its time is -inf)
+        attitude, position, air = self.attitude, self.position, self.air
+        if attitude is None or position is None or air is None:
             return None
         try:
-            st = codec.vehicle_state_from_telemetry(
-                t_s, self.attitude, self.position, self.air, origin
-            )
+            st = codec.vehicle_state_from_telemetry(t_s, attitude, position, air, origin)
         except (ValueError, codec.CodecError):
             return None
         return st if st.is_finite() else None
@@ -411,11 +465,14 @@ class VehicleLink:
         self._last_command_t_s = t_s
         if mode is FlightMode.EXTERNAL:
             self._sent_external = True
+            self._last_external_request_t_s = t_s
 
     def _ack_why(self) -> str:
         """What the last DO_SET_MODE answer says, for a failure message."""
         ack = self.acks.get(MAV_CMD_DO_SET_MODE)
         if ack is None:
+            if self.peer_signs and self.stream.mav.signing.secret_key is None:
+                return "no COMMAND_ACK (the vehicle signs its messages: it needs the signing key)"
             return "no COMMAND_ACK"
         if ack[0] != MAV_RESULT_ACCEPTED:
             return f"refused ({MAV_RESULT_NAMES.get(ack[0], str(ack[0]))})"
@@ -503,9 +560,19 @@ class VehicleLink:
                 and ack[0] == MAV_RESULT_ACCEPTED
                 and self.last_heartbeat_t_s >= ack[1]
             )
-            if confirmed:
+            # A vehicle that never showed the external mode, is in hold, and has sent HEARTBEATs for
+            # a while after the last external-mode request (which it ignored, e.g. for want of a
+            # signature) has nothing to undo and will not answer either.
+            never_taken = (
+                self._target_mode is FlightMode.HOLD  # a hold request went out all the same
+                and not self._seen_external
+                and self.mode is FlightMode.HOLD
+                and self.last_heartbeat_t_s > self._last_external_request_t_s + 2.0
+            )
+            if confirmed or never_taken:
                 self._sent_external = False
-                self._enter(EngageState.RELEASED, t_s)
+                self._seen_external = False
+                self._enter(EngageState.RELEASED if confirmed else EngageState.IDLE, t_s)
                 return
             if since > tm.release_timeout_s:
                 hold = self.dialect.hold_name if self.dialect else "hold"

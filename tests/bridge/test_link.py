@@ -458,7 +458,10 @@ def test_a_refused_mode_change_fails_naming_the_mode_and_the_answer(personality,
     assert all(m.get_type() != "SET_ATTITUDE_TARGET" for _, m in rig.sent[n:])
 
 
-def test_a_vehicle_that_never_acks_fails_and_its_release_is_reported_unconfirmed():
+def test_a_vehicle_that_never_acks_fails_and_its_release_finds_nothing_to_undo():
+    """A vehicle that ignores every command (e.g. it wants signed ones) and stays in HOLD: the
+    engage fails naming the missing ACK; the release still asks for hold, then, once HEARTBEATs
+    have shown hold for 2 s after the last OFFBOARD request, ends IDLE (nothing was taken)."""
     v = Scripted()
     t = 0.0
     timing = v.link.timing
@@ -483,13 +486,13 @@ def test_a_vehicle_that_never_acks_fails_and_its_release_is_reported_unconfirmed
     while v.link.engage_state is EngageState.RELEASING and t < 20.0:
         t += 1 / SETPOINT_HZ
         tick(t)
-    assert v.link.engage_state is EngageState.FAILED
-    assert t - t_release == pytest.approx(timing.release_timeout_s, abs=0.05)
-    assert "release to AUTO.LOITER not confirmed" in v.link.engage_reason
-    assert "no COMMAND_ACK" in v.link.engage_reason
+    assert v.link.engage_state is EngageState.IDLE
+    assert t - t_release < timing.release_timeout_s
     sent = v.received()
     holds = [m for m in sent if m.get_type() == "COMMAND_LONG" and m.param2 == 4.0]
-    assert len(holds) >= 8 and all(m.target_system == 1 for m in holds)
+    offboard = [m for m in sent if m.get_type() == "COMMAND_LONG" and m.param2 == 6.0]
+    assert len(holds) >= 1 and all(m.target_system == 1 for m in holds)
+    assert offboard  # it was asked
 
 
 def test_a_vehicle_that_fell_back_to_hold_is_engaged_again():
@@ -630,3 +633,17 @@ def test_the_bridge_heartbeat_is_an_onboard_controller():
     assert v.link.send_command(1, ()) is False  # no vehicle known: nothing to address
     timing = LinkTiming()
     assert timing.stream_before_engage_s > 1.0 and timing.stream_gap_s <= 0.5
+
+
+def test_telemetry_superseded_before_it_is_read_gives_the_last_message():
+    v = Scripted()
+    v.heartbeat(PX4_HOLD)
+    v.telemetry(airspeed=25.0, q=(1.0, 0.0, 0.0, 0.0))
+    v.telemetry(airspeed=31.0, q=(0.0, 0.0, 0.0, 1.0))  # yaw 180 deg
+    v.link.poll(0.3)
+    st = v.link.state(0.3, ORIGIN)
+    assert st is not None and st.airspeed_mps == 31.0
+    np.testing.assert_allclose(st.R_ned_frd, np.diag([-1.0, -1.0, 1.0]), atol=1e-12)
+    v.telemetry(airspeed=20.0)
+    v.link.poll(0.4)
+    assert v.link.air.airspeed_mps == 20.0 and v.link.air_t_s == 0.4
