@@ -446,6 +446,17 @@ def attitude_from_message(msg) -> AttitudeReading:
     )
 
 
+def check_attitude_quaternion(msg) -> None:
+    """CodecError when an ATTITUDE_QUATERNION's quaternion is zero or non-finite (exactly the
+    messages `attitude_quaternion_from_message` refuses), without decoding the rest."""
+    w, x, y, z = float(msg.q1), float(msg.q2), float(msg.q3), float(msg.q4)
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not (math.isfinite(n) and n >= 1e-9):
+        raise CodecError(
+            f"ATTITUDE_QUATERNION q = {[w, x, y, z]}: quaternion must be finite and non-zero"
+        )
+
+
 def attitude_quaternion_from_message(msg) -> AttitudeReading:
     """ATTITUDE_QUATERNION -> attitude (quaternion normalised) and rates; CodecError when the
     quaternion is zero or non-finite."""
