@@ -155,3 +155,20 @@ def test_swarm_keeps_seeking_with_the_rest(faulty_run):
     assert s["dist_centroid_final_m"] < s["dist_centroid_start_m"] - 500.0
     assert s["lambda_min_P_min_m2"] > 0.0
     assert s["faults"]["injected"]["kills"] == [{"sysid": 2, "t_s": 10.0}]
+
+
+def test_five_second_setpoint_stop_holds_altitude_and_is_reengaged(tmp_path):
+    sc = dataclasses.replace(SwarmScenario(n=5, seed=4, t_end_s=24.0), link_outages=("3@8-13",))
+    s = run(RunConfig(sc, tmp_path, quiet=True, plot=False, baseline=False))
+    assert s["crashed"] == [] and s["lost"] == []
+    modes = s["faults"]["links"]["3"]["mode_changes"]
+    names = [(round(m["t_s"]), m["mode"]) for m in modes]
+    assert [m for _, m in names].count("OFFBOARD") == 2, names  # engaged, then re-engaged
+    assert s["failsafes_by_sysid"]["3"] == 1
+    assert all(v == 0 for k, v in s["failsafes_by_sysid"].items() if k != "3")
+    again = [m["t_s"] for m in modes if m["mode"] == "OFFBOARD"][1]
+    assert 13.0 < again < 17.0
+    series = np.load(tmp_path / "series.npz")
+    t, z = series["t_s"], series["pos_ned_m"][:, 2, 2]
+    before, after = z[(t > 7.0) & (t < 8.0)], z[(t > 13.5) & (t < 15.0) & np.isfinite(z)]
+    assert before.size and after.size and abs(np.mean(after) - np.mean(before)) < 30.0
