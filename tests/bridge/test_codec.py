@@ -141,6 +141,39 @@ def test_attitude_quaternion_zero_quaternion_is_a_codec_error():
         codec.attitude_quaternion_from_message(msg)
 
 
+@pytest.mark.parametrize(
+    "q",
+    [
+        (0.0, 0.0, 0.0, 0.0),
+        (5e-10, 0.0, 0.0, 0.0),
+        (1e-9, 0.0, 0.0, 0.0),
+        (math.nan, 1.0, 0.0, 0.0),
+        (math.inf, 0.0, 0.0, 0.0),
+        (1e200, 0.0, 0.0, 0.0),
+        (1.0, 0.0, 0.0, 0.0),
+        (0.5, -0.5, 0.5, 0.5),
+    ],
+)
+def test_check_attitude_quaternion_refuses_exactly_what_the_decoder_refuses(q):
+    msg = message(
+        "ATTITUDE_QUATERNION",
+        dict(
+            time_boot_ms=0, q1=q[0], q2=q[1], q3=q[2], q4=q[3], rollspeed=0.0, pitchspeed=0.0,
+            yawspeed=0.0, repr_offset_q=[0, 0, 0, 0],
+        ),
+    )  # fmt: skip
+    try:
+        codec.attitude_quaternion_from_message(msg)
+        decodes = True
+    except codec.CodecError:
+        decodes = False
+    if decodes:
+        codec.check_attitude_quaternion(msg)
+    else:
+        with pytest.raises(codec.CodecError, match="ATTITUDE_QUATERNION"):
+            codec.check_attitude_quaternion(msg)
+
+
 # --- LOCAL_POSITION_NED / GLOBAL_POSITION_INT --------------------------------------------------
 
 
