@@ -169,6 +169,8 @@ def _coordinator(sc: SwarmScenario, limits: fw.FixedWingLimits) -> Coordinator:
             # leaves the estimate 2 s after it was last heard
             timeout_s=COORDINATOR_TIMEOUT_S,
             min_height_m=sc.min_height_m,
+            # PX4 OFFBOARD takes the body rates only: no ArduPilot attitude form to compute
+            attitude_form=sc.autopilot != "px4",
         )
     )
 
@@ -235,11 +237,10 @@ def run_lockstep(cfg: RunConfig) -> dict:
     killed: list[int] = []
     kill_at = {i: plan.kill_time(i + 1) for i in range(sc.n)}
     events: list[dict] = []
-    bar = _progress(sc.t_end_s, cfg.quiet)
-    bridge.engage(0.0)
-    wall0 = time.perf_counter()
-    last_bar_s = 0
-    for k in range(1, n_steps + 1):
+
+    def step_all(k: int) -> object:
+        """Physics step k of every live vehicle; the endpoints at the control rate; the bridge
+        (and what it sent, delivered) at the setpoint rate. Returns the bridge's tick or None."""
         t = k * dt
         clock.t_s = t
         for i, stack in enumerate(stacks):
@@ -263,16 +264,26 @@ def run_lockstep(cfg: RunConfig) -> dict:
                 if alive[i]:
                     for data in ep.poll(t):
                         vehicle_ends[i].send(data)
-        if k % dec_sp == 0:
-            tick = bridge.step(t)
-            for i, ep in enumerate(endpoints):
-                if alive[i]:
-                    for data in vehicle_ends[i].recv():
-                        ep.receive(data, t)
-            if tick is not None:
-                _note_events(events, tick)
-                if bridge.ticks % LOG_EVERY_TICKS == 0:
-                    _log_tick(metrics, tick)
+        if k % dec_sp != 0:
+            return None
+        tick = bridge.step(t)
+        for i, ep in enumerate(endpoints):
+            if alive[i]:
+                for data in vehicle_ends[i].recv():
+                    ep.receive(data, t)
+        return tick
+
+    bar = _progress(sc.t_end_s, cfg.quiet)
+    bridge.engage(0.0)
+    wall0 = time.perf_counter()
+    last_bar_s = 0
+    for k in range(1, n_steps + 1):
+        tick = step_all(k)
+        if tick is not None:
+            _note_events(events, tick)
+            if bridge.ticks % LOG_EVERY_TICKS == 0:
+                _log_tick(metrics, tick)
+        t = k * dt
         if bar is not None and int(t) > last_bar_s:
             last_bar_s = int(t)
             bar.update(1)
@@ -288,31 +299,11 @@ def run_lockstep(cfg: RunConfig) -> dict:
     if bar is not None:
         bar.close()
     # Hand every aircraft back (and confirm), as the bridge does at the end of a real flight.
-    t = n_steps * dt
-    bridge.release(t)
+    bridge.release(n_steps * dt)
     k = n_steps
     while not bridge.releasing_done() and k < n_steps + 10 * sc.physics_hz:
         k += 1
-        t = k * dt
-        clock.t_s = t
-        for i, stack in enumerate(stacks):
-            if alive[i]:
-                try:
-                    stack.step()
-                except CrashError:
-                    alive[i] = False
-                    crashed.append(i + 1)
-        if k % dec_ctrl == 0:
-            for i, ep in enumerate(endpoints):
-                if alive[i]:
-                    for data in ep.poll(t):
-                        vehicle_ends[i].send(data)
-        if k % dec_sp == 0:
-            bridge.step(t)
-            for i, ep in enumerate(endpoints):
-                if alive[i]:
-                    for data in vehicle_ends[i].recv():
-                        ep.receive(data, t)
+        step_all(k)
     for tl in tlogs:
         tl.close()
     released = [
