@@ -85,6 +85,9 @@ class CoordinatorConfig:
     k_w None takes k1 of Prop. 2 from the limits' bank and the commanded airspeed. min_lambda_m2
     (1 m^2) calls a deployment degenerate when its thinnest direction spreads less than about 1 m
     (RMS); aircraft that fly in one altitude band to within a metre are effectively planar.
+    attitude_form False (for a swarm that takes body rates only, e.g. PX4 OFFBOARD) skips the
+    ArduPilot form of the setpoint: the output's quat_wxyz, roll_cmd_rad and pitch_cmd_rad are then
+    NaN in commanded rows (never sendable: a non-finite target is refused by the codec).
     """
 
     n_aircraft: int
@@ -105,6 +108,7 @@ class CoordinatorConfig:
     min_lambda_m2: float = 1.0
     rel_lambda: float = source_seeking.DEFAULT_REL_LAMBDA
     min_height_m: float | None = None
+    attitude_form: bool = True
 
     def __post_init__(self) -> None:
         if int(self.n_aircraft) != self.n_aircraft or self.n_aircraft < 1:
@@ -231,12 +235,14 @@ def fly_toward(
     desired_roll: str = "aircraft",
     turn: str = "coordinated",
     airspeed_mps: np.ndarray | None = None,
+    attitude_form: bool = True,
 ) -> AircraftCommands:
     """Per aircraft: R_path, R_d = desired_path_attitude(m_d), the paper's omega, the conversion.
 
     (..., 3), (..., 3), (..., 3, 3) -> AircraftCommands of batch shape (...). Pure; row i depends
     on row i only. Rows the conversion finds invalid get NaN mu, delta and omega. airspeed_mps
-    (...) goes to the conversion (the stall envelope of `FixedWingLimits.n_ref_airspeed_mps`).
+    (...) goes to the conversion (the stall envelope of `FixedWingLimits.n_ref_airspeed_mps`);
+    so does `attitude_form` (False: no ArduPilot form, see fixed_wing.rate_setpoint).
     """
     lim = fw.FixedWingLimits() if limits is None else limits
     m = np.asarray(m_d_ned, dtype=float)
@@ -268,13 +274,15 @@ def fly_toward(
     delta = np.arccos(np.clip(np.sum(R_path[..., :, 0] * R_d[..., :, 0], axis=-1), -1.0, 1.0))
     if all_ok:  # invalid rows stay invalid in the conversion
         cmd = fw.rate_setpoint(
-            omega, v, R_s, lim, turn=turn, path=(R_path, fallback), airspeed_mps=airspeed_mps
-        )
+            omega, v, R_s, lim, turn=turn, path=(R_path, fallback), airspeed_mps=airspeed_mps,
+            attitude_form=attitude_form,
+        )  # fmt: skip
     else:
         w_in = np.where(ok[..., None], omega, np.nan)
         cmd = fw.rate_setpoint(
-            w_in, np.where(ok[..., None], v, np.nan), R_s, lim, turn=turn, airspeed_mps=airspeed_mps
-        )
+            w_in, np.where(ok[..., None], v, np.nan), R_s, lim, turn=turn,
+            airspeed_mps=airspeed_mps, attitude_form=attitude_form,
+        )  # fmt: skip
     good = cmd.valid
     if not good.all():
         omega = np.where(good[..., None], omega, np.nan)
@@ -297,7 +305,8 @@ _all_last = functools.partial(np.logical_and.reduce, axis=-1)
 class CoordinatorOutput:
     """One step's result: what to send and what a logger wants. N = n_aircraft.
 
-    Setpoint arrays (rate_frd_rps, thrust, quat_wxyz, roll/pitch commands) are finite in every row;
+    Setpoint arrays (rate_frd_rps, thrust, quat_wxyz, roll/pitch commands) are finite in every row
+    (quat_wxyz and roll/pitch: unless `CoordinatorConfig.attitude_form` is False, see there);
     only rows where `commanded` is True may be sent. Diagnostic per-aircraft arrays (mu, delta,
     omega, ...) are NaN where not commanded; swarm numbers are NaN when not computable (no aircraft
     in the estimate).
@@ -590,6 +599,7 @@ class Coordinator:
             desired_roll=cfg.desired_roll,
             turn=cfg.turn,
             airspeed_mps=self._airspeed,
+            attitude_form=cfg.attitude_form,
         )
         cmd = ac.command
         commanded = commandable & cmd.valid

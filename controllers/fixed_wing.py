@@ -481,6 +481,7 @@ def rate_setpoint(
     turn: str = "coordinated",
     path: tuple[np.ndarray, np.ndarray] | None = None,
     airspeed_mps: np.ndarray | None = None,
+    attitude_form: bool = True,
 ) -> FixedWingCommand:
     """The conversion of DESIGN.md section 6, vectorised. (..., 3), (..., 3), (..., 3, 3).
 
@@ -490,6 +491,8 @@ def rate_setpoint(
     used (not recomputed) when every row is valid.
     `airspeed_mps` (...): the air-relative speed (NaN: unknown, the ground speed stands in). With
     it the stall envelope of `FixedWingLimits.n_ref_airspeed_mps` applies.
+    `attitude_form` False skips the ArduPilot form (a caller that sends body rates only): its
+    quat_wxyz, roll_cmd_rad and pitch_cmd_rad are then NaN in every row, and nothing else changes.
     """
     if turn not in TURN_MODES:
         raise ValueError(f"turn must be one of {TURN_MODES}, got {turn!r}")
@@ -612,9 +615,13 @@ def rate_setpoint(
     gamma_c = _clip(gamma + a_g / (V_div * k_g), -g_max, g_max)
     if any_low:
         gamma_c = np.where(low, gamma, gamma_c)
-    R_cmd = W @ _rot_y(gamma_c - gamma) @ _rot_x(phi_c) @ (np.swapaxes(Rp, -1, -2) @ R)
-    euler = so3.euler_from_matrix(R_cmd)
-    quat = so3.quat_wxyz_from_matrix(R_cmd)
+    if attitude_form:
+        R_cmd = W @ _rot_y(gamma_c - gamma) @ _rot_x(phi_c) @ (np.swapaxes(Rp, -1, -2) @ R)
+        euler = so3.euler_from_matrix(R_cmd)
+        quat = so3.quat_wxyz_from_matrix(R_cmd)
+    else:
+        euler = np.full((len(V), 3), np.nan)
+        quat = np.full((len(V), 4), np.nan)
 
     if all_valid and len(lead) == 1:
 

@@ -402,3 +402,41 @@ def test_closed_loop_point_masses_reach_a_source_within_the_limits(n_ac, source,
     assert n[:, 0].min() >= lim.n_min - 1e-9 and n[:, 1].max() <= lim.n_max + 1e-9
     assert max(rec["gamma"]) <= lim.gamma_max_rad + 1e-9
     assert max(rec["rate"]) <= 1.0
+
+
+@pytest.mark.parametrize("n_bad", [0, 1])
+def test_without_the_attitude_form_everything_else_is_the_same(n_bad):
+    p = cube()
+    field = GaussianField((500.0, 3000.0, -1300.0), (1500.0,) * 3)  # a turn and a climb
+    cs = [
+        co.Coordinator(
+            co.CoordinatorConfig(len(p), field_mode="virtual", field=field, attitude_form=form)
+        )
+        for form in (True, False)
+    ]
+    v, R = level_flight(len(p), chi=0.3)
+    v = v.copy()
+    v[:n_bad] = np.nan
+    outs = []
+    for c in cs:
+        report_all(c, 0.0, p, level_flight(len(p), chi=0.3)[0], R)
+        c.step(0.0)
+        report_all(c, 0.1, p, v, R)
+        outs.append(c.step(0.1))
+    full, rates_only = outs
+    assert np.all(np.isfinite(full.quat_wxyz))
+    for name in ("quat_wxyz", "roll_cmd_rad", "pitch_cmd_rad"):
+        got = getattr(rates_only, name)
+        assert np.all(np.isnan(got[rates_only.commanded])), name
+        assert np.all(np.isfinite(got[~rates_only.commanded])), name
+    assert rates_only.commanded.sum() == len(p) - n_bad
+    skip = {"quat_wxyz", "roll_cmd_rad", "pitch_cmd_rad", "fixed_wing"}
+    for name in co.CoordinatorOutput.__slots__:
+        if name in skip:
+            continue
+        a, b = getattr(full, name), getattr(rates_only, name)
+        if isinstance(a, np.ndarray):
+            np.testing.assert_array_equal(a, b, err_msg=name)
+        else:
+            assert a == b or (a != a and b != b), name
+    assert np.any(full.rate_frd_rps[full.commanded] != 0.0)
