@@ -264,7 +264,9 @@ def fly_toward(
         R_s = np.where(ok[..., None, None], R, np.eye(3))
         m_s = np.where(ok[..., None], m, np.array([1.0, 0.0, 0.0]))
     R_path, fallback = fw.path_frame_fallback(v_s, R_s)
-    R_d = fw.desired_path_attitude(m_s, R_path, roll=desired_roll)
+    # the path's wings-level frame, for the bank of R_d and for the conversion (computed once)
+    W_path = fw.path_wings_level(R_path.reshape(-1, 3, 3)) if all_ok else None
+    R_d = fw.desired_path_attitude(m_s, R_path, roll=desired_roll, W_path=W_path)
     omega_dk = None
     if omega_dk_x_rps != 0.0:
         omega_dk = np.broadcast_to(np.array([omega_dk_x_rps, 0.0, 0.0]), lead + (3,))
@@ -274,7 +276,8 @@ def fly_toward(
     delta = np.arccos(np.clip(np.sum(R_path[..., :, 0] * R_d[..., :, 0], axis=-1), -1.0, 1.0))
     if all_ok:  # invalid rows stay invalid in the conversion
         cmd = fw.rate_setpoint(
-            omega, v, R_s, lim, turn=turn, path=(R_path, fallback), airspeed_mps=airspeed_mps,
+            omega, v, R_s, lim, turn=turn, path=(R_path, fallback, W_path),
+            airspeed_mps=airspeed_mps,
             attitude_form=attitude_form,
         )  # fmt: skip
     else:

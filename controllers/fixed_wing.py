@@ -363,13 +363,26 @@ def path_bank(R_ned_path: np.ndarray) -> np.ndarray:
     """
     R = _as_matrices("R_ned_path", R_ned_path, np.shape(R_ned_path)[:-2])
     Rf = R.reshape(-1, 3, 3)
-    W = _wings_level_core(Rf[:, :, 0], Rf)
+    return _path_bank_core(Rf, path_wings_level(Rf)).reshape(R.shape[:-2])
+
+
+def path_wings_level(R_ned_path: np.ndarray) -> np.ndarray:
+    """The wings-level frame of each path frame's x axis, (M, 3, 3) -> (M, 3, 3): what `path_bank`
+    and `rate_setpoint` both need, for a caller that passes it to both (`path=`, `W_path=`)."""
+    return _wings_level_core(R_ned_path[:, :, 0], R_ned_path)
+
+
+def _path_bank_core(Rf: np.ndarray, W: np.ndarray) -> np.ndarray:
     y = Rf[:, :, 1]
-    return np.arctan2(_dot(y, W[:, :, 2]), _dot(y, W[:, :, 1])).reshape(R.shape[:-2])
+    return np.arctan2(_dot(y, W[:, :, 2]), _dot(y, W[:, :, 1]))
 
 
 def desired_path_attitude(
-    m_d_ned: np.ndarray, R_ned_path: np.ndarray, roll: str = "aircraft"
+    m_d_ned: np.ndarray,
+    R_ned_path: np.ndarray,
+    roll: str = "aircraft",
+    *,
+    W_path: np.ndarray | None = None,
 ) -> np.ndarray:
     """The fixed-wing R_d with x = m_d. (..., 3), (..., 3, 3) -> (..., 3, 3).
 
@@ -381,6 +394,7 @@ def desired_path_attitude(
     R_e, and the logarithm mixes it into the turn axes (about phi / 2 of rotation, by BCH), so part
     of a heading error becomes a pitch command.
     For a vertical m_d the lateral axis comes from the aircraft's path frame.
+    W_path: `path_wings_level(R_ned_path.reshape(-1, 3, 3))` when the caller has it already.
     """
     m = _as_vectors("m_d_ned", m_d_ned)
     lead = m.shape[:-1]
@@ -390,7 +404,10 @@ def desired_path_attitude(
         return Wd
     if roll != "aircraft":
         raise ValueError(f"roll must be 'aircraft' or 'level', got {roll!r}")
-    return Wd @ _rot_x(path_bank(Rp))
+    if W_path is None:
+        return Wd @ _rot_x(path_bank(Rp))
+    Rf = Rp.reshape(-1, 3, 3)
+    return Wd @ _rot_x(_path_bank_core(Rf, W_path).reshape(lead))
 
 
 def path_rotation_error(R_ned_path: np.ndarray, R_d: np.ndarray) -> np.ndarray:
@@ -487,8 +504,9 @@ def rate_setpoint(
 
     omega_path_rps is the paper's omega (eq: omega_control_know) computed with R = R_ned_path, in
     path axes; its x part is not used (the roll channel replaces it). See the module docstring.
-    `path`: `path_frame_fallback(vel_ned_mps, R_ned_frd)` when the caller has it already; it is
-    used (not recomputed) when every row is valid.
+    `path`: `path_frame_fallback(vel_ned_mps, R_ned_frd)` when the caller has it already,
+    optionally with a third element, its `path_wings_level`; it is used (not recomputed) when
+    every row is valid.
     `airspeed_mps` (...): the air-relative speed (NaN: unknown, the ground speed stands in). With
     it the stall envelope of `FixedWingLimits.n_ref_airspeed_mps` applies.
     `attitude_form` False skips the ArduPilot form (a caller that sends body rates only): its
@@ -530,12 +548,16 @@ def rate_setpoint(
         w = w * np.minimum(1.0, OMEGA_SANE_RPS / np.where(wn > 0.0, wn, 1.0))[:, None]
 
     # 1. Path frame and its wings-level frame W = [x_P e_h -e_g].
+    W = None
     if path is not None and all_valid:
         Rp, fallback = path[0].reshape(-1, 3, 3), path[1].reshape(-1)
+        if len(path) > 2:
+            W = path[2]
     else:
         Rp, fallback = _path_frame_core(v, speed, R)
     xP, yP, zP = Rp[:, :, 0], Rp[:, :, 1], Rp[:, :, 2]
-    W = _wings_level_core(xP, Rp)
+    if W is None:
+        W = _wings_level_core(xP, Rp)
     e_h, e_g = W[:, :, 1], -W[:, :, 2]
     gamma = np.arctan2(-xP[:, 2], np.hypot(xP[:, 0], xP[:, 1]))
     cos_g = np.cos(gamma)
