@@ -101,7 +101,9 @@ def test_bridge_with_the_key_flies_keyed_vehicles(tmp_path, key_file):
 def test_bridge_without_the_key_is_refused_by_keyed_vehicles(tmp_path, key_file):
     procs = _vehicles(key_file, BASE_PORT + 10)
     try:
-        r, s = _bridge(tmp_path, None, BASE_PORT + 10, 10.0)
+        r, s = _bridge(
+            tmp_path, None, BASE_PORT + 10, 15.0
+        )  # > 1.2 s streaming + 5 s engage timeout, with margin for a loaded machine
     finally:
         stats = _stop(procs)
     assert r.returncode == 2
