@@ -101,6 +101,8 @@ class BridgeConfig:
     field_scale_m: tuple[float, float, float] = (1000.0, 1000.0, 1000.0)
     airspeed_mps: float = 30.0
     bank_max_deg: float = 40.0
+    min_height_m: float | None = None  # below it (above the origin) an aircraft climbs back
+    stall_ref_airspeed_mps: float | None = None  # n <= n_max (V / this)^2; None: no envelope
     setpoint_hz: float = 24.0
     engage: bool = False
     duration_s: float | None = None  # None: until SIGINT / SIGTERM
@@ -139,6 +141,16 @@ class BridgeConfig:
             raise BridgeConfigError(f"--field-scale-m must be positive, got {self.field_scale_m}")
         if not (math.isfinite(self.airspeed_mps) and self.airspeed_mps > 0.0):
             raise BridgeConfigError(f"--airspeed-mps must be positive, got {self.airspeed_mps:g}")
+        if self.min_height_m is not None and not (
+            math.isfinite(self.min_height_m) and self.min_height_m >= 0.0
+        ):
+            raise BridgeConfigError(f"--min-height-m must be >= 0, got {self.min_height_m:g}")
+        if self.stall_ref_airspeed_mps is not None and not (
+            math.isfinite(self.stall_ref_airspeed_mps) and self.stall_ref_airspeed_mps > 0.0
+        ):
+            raise BridgeConfigError(
+                f"--stall-ref-airspeed-mps must be positive, got {self.stall_ref_airspeed_mps:g}"
+            )
         if not (math.isfinite(self.bank_max_deg) and 5.0 <= self.bank_max_deg <= 60.0):
             raise BridgeConfigError(
                 f"--bank-max-deg must be in [5, 60] deg, got {self.bank_max_deg:g}"
@@ -171,7 +183,11 @@ class BridgeConfig:
         return None if self.source_ned_m is None else np.asarray(self.source_ned_m, dtype=float)
 
     def coordinator_config(self) -> CoordinatorConfig:
-        limits = replace(fw.FixedWingLimits(), phi_max_rad=math.radians(self.bank_max_deg))
+        limits = replace(
+            fw.FixedWingLimits(),
+            phi_max_rad=math.radians(self.bank_max_deg),
+            n_ref_airspeed_mps=self.stall_ref_airspeed_mps,
+        )
         field = None
         if self.field == "gaussian":
             field = GaussianField(tuple(self.source_ned_m), tuple(self.field_scale_m))
@@ -181,6 +197,7 @@ class BridgeConfig:
             field_mode=FIELD_MODE[self.field],
             field=field,
             limits=limits,
+            min_height_m=self.min_height_m,
         )
 
 
@@ -680,6 +697,17 @@ def build_parser() -> argparse.ArgumentParser:
         "--bank-max-deg", type=float, default=d.bank_max_deg, help="bank limit (default 40)"
     )
     p.add_argument(
+        "--min-height-m",
+        type=float,
+        help="height above the origin below which an aircraft is made to climb back (default off)",
+    )
+    p.add_argument(
+        "--stall-ref-airspeed-mps",
+        type=float,
+        help="stall envelope: load factor <= n_max (airspeed / this)^2, the bank reduced to keep "
+        "the vertical lift when it binds (default off; 33 suits a c172x at 30 m/s)",
+    )
+    p.add_argument(
         "--setpoint-hz", type=float, default=d.setpoint_hz, help="setpoint rate (default 24)"
     )
     p.add_argument("--engage", action="store_true", help="take control (OFFBOARD / GUIDED) and fly")
@@ -709,6 +737,8 @@ def config_from_args(args: argparse.Namespace) -> BridgeConfig:
         field_scale_m=args.field_scale_m,
         airspeed_mps=args.airspeed_mps,
         bank_max_deg=args.bank_max_deg,
+        min_height_m=args.min_height_m,
+        stall_ref_airspeed_mps=args.stall_ref_airspeed_mps,
         setpoint_hz=args.setpoint_hz,
         engage=args.engage,
         duration_s=args.duration_s,

@@ -224,6 +224,19 @@ def _bridge(args: list[str], timeout_s: float) -> subprocess.CompletedProcess:
 # --- bad input, no vehicle needed ------------------------------------------------------------
 
 
+def test_safety_nets_reach_the_coordinator_and_are_off_by_default():
+    from bridge.cli import build_parser, config_from_args
+
+    on = config_from_args(build_parser().parse_args(
+        ["--connect", url(0), "--source-ned", SOURCE, "--min-height-m", "120",
+         "--stall-ref-airspeed-mps", "33"])).coordinator_config()  # fmt: skip
+    assert on.min_height_m == 120.0 and on.limits.n_ref_airspeed_mps == 33.0
+    off = config_from_args(
+        build_parser().parse_args(["--connect", url(0), "--source-ned", SOURCE])
+    ).coordinator_config()
+    assert off.min_height_m is None and off.limits.n_ref_airspeed_mps is None
+
+
 @pytest.mark.parametrize(
     "args, words",
     [
@@ -232,6 +245,8 @@ def _bridge(args: list[str], timeout_s: float) -> subprocess.CompletedProcess:
         (["--connect", url(0), "--connect", url(0)], ["given twice"]),
         (["--connect", url(0), "--field", "gaussian"], ["--source-ned"]),
         (["--connect", url(0), "--setpoint-hz", "5"], ["--setpoint-hz", "[20, 100]"]),
+        (["--connect", url(0), "--min-height-m", "-5"], ["--min-height-m", ">= 0"]),
+        (["--connect", url(0), "--stall-ref-airspeed-mps", "0"], ["--stall-ref-airspeed-mps"]),
     ],
 )
 def test_bad_input_is_refused_with_a_message_and_status_2(capsys, args, words):
