@@ -421,6 +421,14 @@ class Coordinator:
         return self._n
 
     @property
+    def k2_report(self) -> tuple[float, float, float] | None:
+        """Prop. 3's (k2, D0_m, lambda_min_P0_m2), once computed from the first good deployment;
+        None before."""
+        if np.isnan(self._k2):
+            return None
+        return (self._k2, self._D0, self._lam0)
+
+    @property
     def last_heard_t_s(self) -> np.ndarray:
         """(N,) time of each aircraft's last finite report (-inf: never)."""
         return self._heard_t_s.copy()

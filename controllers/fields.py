@@ -55,9 +55,15 @@ class GaussianField:
 
     def spec(self) -> str:
         """The specification string that `parse_field_spec` turns back into this field."""
-        c = ",".join(f"{v:g}" for v in self.center_m)
-        s = ",".join(f"{v:g}" for v in self.scale_m)
-        return f"gaussian:{c}:{s}:{self.amplitude:g}"
+        c = ",".join(_exact(v) for v in self.center_m)
+        s = ",".join(_exact(v) for v in self.scale_m)
+        return f"gaussian:{c}:{s}:{_exact(self.amplitude)}"
+
+
+def _exact(v: float) -> str:
+    """A number as short as it reads ('2500', '1.5') when that is exact, else its repr."""
+    short = f"{v:g}"
+    return short if float(short) == float(v) else repr(float(v))
 
 
 def parse_field_spec(spec: str) -> GaussianField:

@@ -22,6 +22,7 @@ import numpy as np
 from bridge.signing import SigningKeyError, load_signing_key
 from controllers.fields import GaussianField
 from controllers.geodesy import GeodeticOrigin
+from sitl.description import TURBULENCE, VehicleDescription
 from sitl.faults import FaultPlan, FaultSpecError, parse_kill, parse_outage
 
 if sys.version_info >= (3, 11):
@@ -31,6 +32,11 @@ else:  # pragma: no cover - Python 3.10
 
 MIN_AIRCRAFT = 4
 """Fewer than four aircraft cannot span 3D (lambda_min(P) = 0)."""
+UNREAD_STREAM_RATES_HZ = {"ATTITUDE": 2.0, "LOCAL_POSITION_NED": 2.0, "GPS_RAW_INT": 1.0}
+"""The scenario's vehicles send the streams the bridge does not read (it takes
+ATTITUDE_QUATERNION and GLOBAL_POSITION_INT) at low rates: the same messages, less radio traffic."""
+TURBULENCE_SEEDS = ("shared", "per-aircraft")
+_VEHICLE = VehicleDescription()  # the vehicle defaults, which the scenario's defaults are
 
 
 class ScenarioError(ValueError):
@@ -45,11 +51,15 @@ class SwarmScenario:
     seed: int = 1
     t_end_s: float = 360.0
     model: str = "jsbsim"  # jsbsim | unicycle
-    airframe: str = "c172x"
-    autopilot: str = "px4"  # px4 | ardupilot
-    airspeed_mps: float = 30.0
-    origin: tuple[float, float, float] = (47.397742, 8.545594, 488.0)  # lat deg, lon deg, alt m
-    alt_m: float = 300.0  # mean start height above the origin
+    airframe: str = _VEHICLE.airframe
+    autopilot: str = _VEHICLE.autopilot  # px4 | ardupilot
+    airspeed_mps: float = _VEHICLE.airspeed_mps
+    origin: tuple[float, float, float] = (  # lat deg, lon deg, alt m
+        _VEHICLE.origin.lat_deg,
+        _VEHICLE.origin.lon_deg,
+        _VEHICLE.origin.alt_m,
+    )
+    alt_m: float = _VEHICLE.alt_m  # mean start height above the origin
     heading_deg: float = 0.0  # common start heading
     spread_horizontal_m: float = 150.0  # start positions: uniform in +-spread north and east
     spread_vertical_m: float = 30.0  # and +-spread in height
@@ -59,8 +69,8 @@ class SwarmScenario:
     field: str = "measured"  # measured (NAMED_VALUE_FLOAT from each vehicle) | virtual
     mu_star_rad: float = 0.4
     min_height_m: float = 150.0  # below this height above the origin an aircraft climbs back
-    physics_hz: int = 120
-    control_hz: int = 60
+    physics_hz: int = int(_VEHICLE.physics_hz)
+    control_hz: int = int(_VEHICLE.control_hz)
     setpoint_hz: int = 24
     speedup: float = 1.0  # real time only: wall-clock pace multiplier
     realtime: bool = False
@@ -72,7 +82,10 @@ class SwarmScenario:
     link_outages: tuple[str, ...] = ()  # "SYSID@T0-T1"
     kills: tuple[str, ...] = ()  # "SYSID@T": the aircraft is lost at T
     wind_ned_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    turbulence: str = "none"  # none | light | moderate | severe
+    turbulence: str = _VEHICLE.turbulence  # none | light | moderate | severe
+    # JSBSim's random seed of each aircraft: "shared" gives every aircraft seed 0 (one gust
+    # history for the whole swarm), "per-aircraft" gives aircraft i the seed seed * 1000 + i
+    turbulence_seeds: str = "shared"
     signing_key_file: str = ""  # MAVLink 2 signing key (32 raw bytes or 64 hex digits); "" none
 
     def __post_init__(self) -> None:
@@ -115,6 +128,40 @@ class SwarmScenario:
                 pos.append(p)
         return np.array(pos)
 
+    def vehicle_seed(self, i: int) -> int:
+        """JSBSim's random seed (turbulence) of aircraft i (0-based), by `turbulence_seeds`."""
+        return self.seed * 1000 + i if self.turbulence_seeds == "per-aircraft" else 0
+
+    def vehicles(self) -> list[VehicleDescription]:
+        """The description of every aircraft of the scenario: instance i (system id i + 1) at its
+        start position, sending to UDP base_port + i when it runs as a process."""
+        starts = self.start_positions_ned_m()
+        field = self.gaussian_field().spec()
+        return [
+            VehicleDescription(
+                instance=i,
+                connect=f"udpout:127.0.0.1:{self.base_port + i}",
+                origin=self.geodetic_origin,
+                north_m=float(p[0]),
+                east_m=float(p[1]),
+                alt_m=float(-p[2]),
+                heading_deg=float(self.heading_deg),
+                airspeed_mps=float(self.airspeed_mps),
+                speedup=float(self.speedup),
+                autopilot=self.autopilot,
+                field=field,
+                airframe=self.airframe,
+                physics_hz=float(self.physics_hz),
+                control_hz=float(self.control_hz),
+                seed=self.vehicle_seed(i),
+                wind_ned_mps=tuple(float(w) for w in self.wind_ned_mps),
+                turbulence=self.turbulence,
+                signing_key_file=self.signing_key_file or None,
+                stream_rates_hz=tuple(UNREAD_STREAM_RATES_HZ.items()),
+            )
+            for i, p in enumerate(starts)
+        ]
+
     def fault_plan(self) -> FaultPlan:
         return FaultPlan(
             drop_rate=self.drop_rate,
@@ -141,7 +188,8 @@ _CHOICES = {
     "model": ("jsbsim", "unicycle"),
     "autopilot": ("px4", "ardupilot"),
     "field": ("measured", "virtual"),
-    "turbulence": ("none", "light", "moderate", "severe"),
+    "turbulence": TURBULENCE,
+    "turbulence_seeds": TURBULENCE_SEEDS,
 }
 _VECTORS = {"origin": 3, "source_ned_m": 3, "field_scale_m": 3, "wind_ned_mps": 3}
 _STRING_LISTS = ("link_outages", "kills")
@@ -183,6 +231,8 @@ def _validate(s: SwarmScenario) -> None:
     for key, choices in _CHOICES.items():
         if getattr(s, key) not in choices:
             raise bad(key, f"must be one of {', '.join(choices)}, got {getattr(s, key)!r}")
+    if s.seed < 0:
+        raise bad("seed", f"must be an integer >= 0, got {s.seed}")
     if s.n < MIN_AIRCRAFT:
         raise bad("n", f"must be at least {MIN_AIRCRAFT} (fewer cannot span 3D), got {s.n}")
     if s.n > 500:

@@ -1,0 +1,441 @@
+"""What one simulated vehicle is, how it is built, and its command line.
+
+- `VehicleDescription` holds everything a simulated vehicle is: airframe, autopilot personality,
+  start state, physics and control rates, telemetry rates, signing key file, weather, random seed
+  and the endpoint address. Every vehicle default of the project lives here.
+- A scenario produces the description of each of its aircraft (`SwarmScenario.vehicles()`).
+- `build_vehicle(description)` is the one builder: lockstep calls it in-process, and the vehicle
+  process (`python -m sitl.vehicle`) calls it on the description it parsed from its command line.
+- `description.to_argv()` is the exact inverse of the vehicle's command line (`from_argv`): a real
+  time runner starts `python -m sitl.vehicle *description.to_argv()` and the process rebuilds the
+  same description, float for float, so every setting is forwarded by construction.
+
+Angles are in degrees and heights are above the origin at this edge only (DESIGN.md section 2);
+`build_vehicle` turns them into the SI and local NED values the aircraft takes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+from dataclasses import dataclass
+
+from aircraft.fdm import DEFAULT_ORIGIN, Aircraft, FdmError, load_airframe
+from aircraft.flight_stack import FlightStack, control_decimation
+from bridge.endpoint import DEFAULT_RATES_HZ, VehicleEndpoint
+from bridge.signing import SigningKeyError, load_signing_key
+from bridge.transport import TransportError, normalise_url
+from controllers.fields import FieldSpecError, parse_field_spec
+from controllers.geodesy import GeodeticOrigin
+from controllers.types import DEFAULT_AIRSPEED_MPS, Personality
+
+BASE_PORT = 14540
+"""Instance I sends to UDP BASE_PORT + I, as PX4's multi-vehicle SITL."""
+MAX_INSTANCE = 254  # system ids 1..255
+DEFAULT_FIELD_SPEC = "gaussian:2000,1000,-300:1500"
+"""A source 2.2 km north-north-east of the origin, 300 m up, 1.5 km wide."""
+TURBULENCE = ("none", "light", "moderate", "severe")
+MAX_WIND_MPS = 40.0
+"""Steady wind above this (per component) is beyond any airframe of the catalogue."""
+MAX_SPEEDUP = 1000.0
+
+
+class VehicleDescriptionError(ValueError):
+    """A vehicle description that cannot run; the message names the value and the reason."""
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleDescription:
+    """One simulated vehicle. Angles in degrees, heights above the origin (this edge only).
+
+    `alt_m` is the height above the origin (local NED down = -alt_m); `connect` None means
+    `udpout:127.0.0.1:{BASE_PORT + instance}`. `stream_rates_hz` overrides the endpoint's
+    telemetry rates ((message name, Hz) pairs; 0 turns a stream off). `seed` is JSBSim's random
+    seed (turbulence). `speedup` paces a vehicle process (simulated s per wall s); lockstep runs
+    ignore it and the address.
+    """
+
+    instance: int = 0
+    connect: str | None = None
+    origin: GeodeticOrigin = DEFAULT_ORIGIN
+    north_m: float = 0.0
+    east_m: float = 0.0
+    alt_m: float = 300.0
+    heading_deg: float = 0.0
+    airspeed_mps: float = DEFAULT_AIRSPEED_MPS
+    speedup: float = 1.0
+    autopilot: str = Personality.PX4.value
+    field: str = DEFAULT_FIELD_SPEC
+    airframe: str = "c172x"
+    physics_hz: float = 120.0
+    control_hz: float = 60.0
+    seed: int = 0
+    wind_ned_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    turbulence: str = "none"
+    signing_key_file: str | None = None  # 32 raw bytes or 64 hex digits
+    stream_rates_hz: tuple[tuple[str, float], ...] = ()
+
+    @property
+    def sysid(self) -> int:
+        return self.instance + 1
+
+    @property
+    def url(self) -> str:
+        return self.connect or f"udpout:127.0.0.1:{BASE_PORT + self.instance}"
+
+    @property
+    def start_ned_m(self) -> tuple[float, float, float]:
+        return (self.north_m, self.east_m, -self.alt_m)
+
+    def load_signing_key(self) -> bytes | None:
+        """The signing key read from `signing_key_file` (None without one). Read it once and
+        hand it to `build_vehicle`; VehicleDescriptionError names the file otherwise."""
+        if self.signing_key_file is None:
+            return None
+        try:
+            return load_signing_key(self.signing_key_file)
+        except SigningKeyError as exc:
+            raise VehicleDescriptionError(f"--signing-key: {exc}") from None
+
+    def validate(self) -> None:
+        """VehicleDescriptionError naming the first bad value; no JSBSim, no sockets, no files
+        (the signing key is checked where it is read, `load_signing_key`)."""
+        if isinstance(self.instance, bool) or not (
+            isinstance(self.instance, int) and 0 <= self.instance <= MAX_INSTANCE
+        ):
+            raise VehicleDescriptionError(
+                f"--instance must be an integer in [0, {MAX_INSTANCE}] (system id I + 1), "
+                f"got {self.instance!r}"
+            )
+        for name in ("north_m", "east_m", "alt_m", "heading_deg"):
+            if not math.isfinite(getattr(self, name)):
+                raise VehicleDescriptionError(f"--{_flag(name)} must be finite")
+        if not self.alt_m > 0.0:
+            raise VehicleDescriptionError(
+                f"--alt-m must be above the origin (the ground), got {self.alt_m:g} m"
+            )
+        if not (math.isfinite(self.airspeed_mps) and self.airspeed_mps > 0.0):
+            raise VehicleDescriptionError(
+                f"--airspeed-mps must be positive, got {self.airspeed_mps:g}"
+            )
+        if not (math.isfinite(self.speedup) and 0.0 < self.speedup <= MAX_SPEEDUP):
+            raise VehicleDescriptionError(
+                f"--speedup must be in (0, {MAX_SPEEDUP:g}], got {self.speedup:g}"
+            )
+        try:
+            Personality(self.autopilot)
+        except ValueError:
+            raise VehicleDescriptionError(
+                f"--autopilot must be one of {', '.join(p.value for p in Personality)}, "
+                f"got {self.autopilot!r}"
+            ) from None
+        try:
+            parse_field_spec(self.field)
+        except FieldSpecError as exc:
+            raise VehicleDescriptionError(f"--field: {exc}") from None
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise VehicleDescriptionError(f"--seed must be an integer >= 0, got {self.seed!r}")
+        if len(self.wind_ned_mps) != 3 or not all(
+            math.isfinite(w) and abs(w) <= MAX_WIND_MPS for w in self.wind_ned_mps
+        ):
+            raise VehicleDescriptionError(
+                f"--wind-ned-mps must be 3 finite components of at most {MAX_WIND_MPS:g} m/s, "
+                f"got {self.wind_ned_mps!r}"
+            )
+        if self.turbulence not in TURBULENCE:
+            raise VehicleDescriptionError(
+                f"--turbulence must be one of {', '.join(TURBULENCE)}, got {self.turbulence!r}"
+            )
+        for name, hz in self.stream_rates_hz:
+            if name not in DEFAULT_RATES_HZ:
+                raise VehicleDescriptionError(
+                    f"--stream-rate {name!r} is not a telemetry stream; streams: "
+                    f"{', '.join(DEFAULT_RATES_HZ)}"
+                )
+            if not (math.isfinite(hz) and 0.0 <= hz <= 1000.0):
+                raise VehicleDescriptionError(
+                    f"--stream-rate {name}: rate must be in [0, 1000] Hz, got {hz:g}"
+                )
+        try:
+            airframe = load_airframe(self.airframe)
+            airframe.check_trim_airspeed(self.airspeed_mps, self.origin.alt_m + self.alt_m)
+            control_decimation(self.physics_hz, self.control_hz)
+        except (FdmError, ValueError) as exc:
+            raise VehicleDescriptionError(str(exc)) from None
+        try:
+            normalise_url(self.url)
+        except TransportError as exc:
+            raise VehicleDescriptionError(str(exc)) from None
+
+    # --- the command line ---------------------------------------------------------------------
+
+    def to_argv(self) -> list[str]:
+        """The `python -m sitl.vehicle` arguments that `from_argv` turns back into exactly this
+        description (floats written as their shortest exact decimal, repr)."""
+        argv: list[str] = []
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if value is None:
+                continue
+            flag = f"--{_flag(f.name)}"
+            if f.name == "stream_rates_hz":
+                for name, hz in value:
+                    argv += ["--stream-rate", f"{name}={hz!r}"]
+            elif f.name == "origin":
+                argv += [flag, _floats((value.lat_deg, value.lon_deg, value.alt_m))]
+            elif f.name == "wind_ned_mps":
+                argv += [flag, _floats(value)]
+            elif isinstance(value, float):
+                argv += [flag, repr(value)]
+            else:
+                argv += [flag, str(value)]
+        return argv
+
+
+def _flag(name: str) -> str:
+    return {"signing_key_file": "signing-key", "stream_rates_hz": "stream-rate"}.get(
+        name, name.replace("_", "-")
+    )
+
+
+def _floats(values) -> str:
+    return ",".join(repr(float(v)) for v in values)
+
+
+def _parse_origin(text: str) -> GeodeticOrigin:
+    try:
+        return GeodeticOrigin.parse(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _parse_wind(text: str) -> tuple[float, float, float]:
+    try:
+        n, e, d = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected N,E,D in m/s, got {text!r}") from None
+    if not all(math.isfinite(v) and abs(v) <= MAX_WIND_MPS for v in (n, e, d)):
+        raise argparse.ArgumentTypeError(
+            f"wind components must be finite and at most {MAX_WIND_MPS:g} m/s: {text}"
+        )
+    return (n, e, d)
+
+
+def _parse_stream_rate(text: str) -> tuple[str, float]:
+    name, sep, hz = text.partition("=")
+    try:
+        rate = float(hz)
+    except ValueError:
+        rate = math.nan
+    if not sep or not name or not math.isfinite(rate):
+        raise argparse.ArgumentTypeError(f"expected MESSAGE=HZ, got {text!r}")
+    return (name, rate)
+
+
+def argument_parser() -> argparse.ArgumentParser:
+    """The parser of `python -m sitl.vehicle`; its defaults are VehicleDescription's."""
+    d = VehicleDescription()
+    p = argparse.ArgumentParser(
+        prog="python -m sitl.vehicle",
+        description="One JSBSim fixed-wing with its stand-in flight stack, as a MAVLink vehicle "
+        "(PX4 fixed-wing OFFBOARD or ArduPlane GUIDED on the wire), paced to the wall clock.",
+    )
+    p.add_argument("--instance", type=int, required=True, help="instance I: system id I + 1")
+    p.add_argument(
+        "--connect",
+        metavar="URL",
+        help=f"pymavlink connection string (default udpout:127.0.0.1:{BASE_PORT}+I)",
+    )
+    p.add_argument(
+        "--origin",
+        type=_parse_origin,
+        default=d.origin,
+        metavar="LAT,LON,ALT",
+        help="geodetic origin of the local NED frame and home, on the ground, deg, deg, m "
+        f"(default {d.origin.lat_deg},{d.origin.lon_deg},{d.origin.alt_m})",
+    )
+    p.add_argument(
+        "--north-m", type=float, default=d.north_m, help="start north of the origin, m (default 0)"
+    )
+    p.add_argument(
+        "--east-m", type=float, default=d.east_m, help="start east of the origin, m (default 0)"
+    )
+    p.add_argument(
+        "--alt-m",
+        type=float,
+        default=d.alt_m,
+        help=f"start height above the origin, m (default {d.alt_m:g})",
+    )
+    p.add_argument(
+        "--heading-deg",
+        type=float,
+        default=d.heading_deg,
+        help="true heading at the start, deg (default 0: north)",
+    )
+    p.add_argument(
+        "--airspeed-mps",
+        type=float,
+        default=d.airspeed_mps,
+        help=f"trim airspeed, m/s (default {d.airspeed_mps:g})",
+    )
+    p.add_argument(
+        "--speedup",
+        type=float,
+        default=d.speedup,
+        help=f"simulated s per wall s (default {d.speedup:g})",
+    )
+    p.add_argument(
+        "--autopilot",
+        choices=[x.value for x in Personality],
+        default=d.autopilot,
+        help=f"autopilot personality on the wire (default {d.autopilot})",
+    )
+    p.add_argument(
+        "--field",
+        default=d.field,
+        metavar="SPEC",
+        help=f"field model read as NAMED_VALUE_FLOAT 'sigma' (default {d.field})",
+    )
+    p.add_argument(
+        "--airframe",
+        default=d.airframe,
+        help=f"airframe of aircraft/airframes.toml (default {d.airframe})",
+    )
+    p.add_argument(
+        "--physics-hz",
+        type=float,
+        default=d.physics_hz,
+        help=f"JSBSim physics rate, Hz (default {d.physics_hz:g})",
+    )
+    p.add_argument(
+        "--control-hz",
+        type=float,
+        default=d.control_hz,
+        help=f"flight-stack control rate, Hz; divides the physics rate (default {d.control_hz:g})",
+    )
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=d.seed,
+        help=f"JSBSim's random seed (turbulence) (default {d.seed})",
+    )
+    p.add_argument(
+        "--wind-ned-mps",
+        type=_parse_wind,
+        default=d.wind_ned_mps,
+        metavar="N,E,D",
+        help="steady wind (the air's velocity), m/s (default 0,0,0)",
+    )
+    p.add_argument(
+        "--turbulence",
+        choices=TURBULENCE,
+        default=d.turbulence,
+        help=f"JSBSim's milspec turbulence (default {d.turbulence})",
+    )
+    p.add_argument(
+        "--signing-key",
+        metavar="FILE",
+        help="MAVLink 2 signing key file (32 raw bytes or 64 hex digits): sign everything, "
+        "accept only correctly signed input (default: no signing)",
+    )
+    p.add_argument(
+        "--stream-rate",
+        action="append",
+        type=_parse_stream_rate,
+        metavar="MESSAGE=HZ",
+        help="telemetry rate of one stream, Hz, 0 for off (repeatable; default: "
+        + ", ".join(f"{k}={v:g}" for k, v in DEFAULT_RATES_HZ.items())
+        + ")",
+    )
+    return p
+
+
+def from_argv(argv: list[str] | None = None) -> VehicleDescription:
+    """Parse a vehicle command line (argparse exits 2 on malformed flags)."""
+    a = argument_parser().parse_args(argv)
+    return VehicleDescription(
+        instance=a.instance,
+        connect=a.connect,
+        origin=a.origin,
+        north_m=a.north_m,
+        east_m=a.east_m,
+        alt_m=a.alt_m,
+        heading_deg=a.heading_deg,
+        airspeed_mps=a.airspeed_mps,
+        speedup=a.speedup,
+        autopilot=a.autopilot,
+        field=a.field,
+        airframe=a.airframe,
+        physics_hz=a.physics_hz,
+        control_hz=a.control_hz,
+        seed=a.seed,
+        wind_ned_mps=a.wind_ned_mps,
+        turbulence=a.turbulence,
+        signing_key_file=a.signing_key,
+        stream_rates_hz=tuple(a.stream_rate or ()),
+    )
+
+
+# --- the builder ------------------------------------------------------------------------------
+
+
+def build_vehicle(
+    description: VehicleDescription,
+    *,
+    signing_key: bytes | None = None,
+    signing_timestamp: int = 0,
+) -> tuple[FlightStack, VehicleEndpoint]:
+    """The trimmed aircraft, its flight stack and the MAVLink endpoint speaking for it.
+
+    No I/O and no clock: the caller steps the flight stack (`step`, `run_until`), feeds received
+    bytes to `endpoint.receive(data, t_s)` and sends what `endpoint.poll(t_s)` returns. The
+    endpoint's home is the origin, so its local NED frame is the aircraft's. `signing_key` is the
+    key the description's file holds (`description.load_signing_key()`, read once by the caller);
+    `signing_timestamp` is the first signing timestamp (10 us units since 2015-01-01).
+    Raises VehicleDescriptionError for a bad description, aircraft.fdm's TrimError if JSBSim
+    cannot trim.
+    """
+    d = description
+    d.validate()
+    if (signing_key is None) != (d.signing_key_file is None):
+        raise VehicleDescriptionError(
+            "the signing key must be given exactly when the description names a key file"
+        )
+    aircraft = Aircraft(
+        d.airframe,
+        origin=d.origin,
+        pos_ned_m=d.start_ned_m,
+        heading_rad=math.radians(d.heading_deg),
+        airspeed_mps=d.airspeed_mps,
+        physics_hz=d.physics_hz,
+        seed=d.seed,
+    )
+    if any(d.wind_ned_mps):
+        aircraft.set_wind_ned_mps(d.wind_ned_mps)
+    if d.turbulence != "none":
+        aircraft.set_turbulence(d.turbulence)
+    stack = FlightStack(aircraft, personality=d.autopilot, control_hz=d.control_hz)
+    endpoint = VehicleEndpoint(
+        stack,
+        d.sysid,
+        field=parse_field_spec(d.field),
+        home=d.origin,
+        rates_hz=dict(d.stream_rates_hz) or None,
+        signing_key=signing_key,
+        signing_timestamp=signing_timestamp,
+    )
+    return stack, endpoint
+
+
+def vehicle_report(stack: FlightStack, endpoint: VehicleEndpoint) -> dict:
+    """What a built vehicle says it is, read from the vehicle itself (not from its description):
+    system id, airframe, autopilot personality, physics and control rates and JSBSim's seed."""
+    return dict(
+        sysid=endpoint.sysid,
+        airframe=stack.airframe.name,
+        autopilot=stack.personality.value,
+        physics_hz=stack.physics_hz,
+        control_hz=stack.control_hz,
+        seed=int(stack.aircraft.read("random_seed")),
+    )

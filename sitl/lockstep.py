@@ -1,0 +1,169 @@
+"""Lockstep: N JSBSim aircraft with their flight stacks and MAVLink endpoints, in-memory transports
+carrying real MAVLink bytes, the bridge and the coordinator, all in this process on one simulated
+clock. Deterministic for a scenario.
+
+Each vehicle is the scenario's `VehicleDescription` built by sitl.description.build_vehicle, the
+same builder the vehicle process (`python -m sitl.vehicle`) uses.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+
+from aircraft.fdm import CrashError
+from bridge.link import LinkTiming, VehicleLink
+from bridge.outer_loop import BridgeTiming, SwarmBridge
+from bridge.signing import LOCKSTEP_START_UNIX_S, signing_timestamp
+from bridge.transport import memory_pair
+from sitl.description import build_vehicle, vehicle_report
+from sitl.faults import FaultyTransport
+from sitl.outputs import TlogWriter
+from sitl.wiring import (
+    Flight,
+    RunConfig,
+    RunLog,
+    SimClock,
+    bridge_stream,
+    coordinator_for,
+    faults_summary,
+    limits_for,
+    progress,
+)
+
+log = logging.getLogger(__name__)
+
+
+def run_lockstep(cfg: RunConfig) -> Flight:
+    """Fly the scenario in one process on one simulated clock."""
+    sc = cfg.scenario
+    limits = limits_for(sc)
+    plan = sc.fault_plan()
+    clock = SimClock()
+    key = sc.signing_key()
+    sign_t0 = signing_timestamp(LOCKSTEP_START_UNIX_S)
+    stacks = []
+    endpoints = []
+    vehicle_ends = []
+    links: list[VehicleLink] = []
+    tlogs: list[TlogWriter] = []
+    for i, desc in enumerate(sc.vehicles()):
+        stack, ep = build_vehicle(desc, signing_key=key, signing_timestamp=sign_t0)
+        a, b = memory_pair()
+        if plan.any_link_fault:
+            b = FaultyTransport(b, plan, i + 1, np.random.default_rng([sc.seed, i + 1]), clock)
+        tl = TlogWriter(cfg.out_dir / f"{i + 1}.tlog")
+        link = VehicleLink(
+            b, f"vehicle {i + 1}", stream=bridge_stream(key, sign_t0), expected_sysid=i + 1,
+            on_message=tl.write, timing=LinkTiming(),
+        )  # fmt: skip
+        stacks.append(stack)
+        endpoints.append(ep)
+        vehicle_ends.append(a)
+        links.append(link)
+        tlogs.append(tl)
+
+    coord = coordinator_for(sc, limits)
+    bridge = SwarmBridge(
+        links, coord, origin=sc.geodetic_origin, timing=BridgeTiming(setpoint_hz=sc.setpoint_hz)
+    )
+    runlog = RunLog(sc)
+    dec_ctrl = sc.physics_hz // sc.control_hz
+    dec_sp = sc.physics_hz // sc.setpoint_hz
+    n_steps = int(round(sc.t_end_s * sc.physics_hz))
+    dt = 1.0 / sc.physics_hz
+    alive = [True] * sc.n
+    crashed: list[int] = []
+    killed: list[int] = []
+    kill_at = {i: plan.kill_time(i + 1) for i in range(sc.n)}
+    events = runlog.events
+
+    def step_all(k: int) -> object:
+        """Physics step k of every live vehicle; the endpoints at the control rate; the bridge
+        (and what it sent, delivered) at the setpoint rate. Returns the bridge's tick or None."""
+        t = k * dt
+        clock.t_s = t
+        for i, stack in enumerate(stacks):
+            if not alive[i]:
+                continue
+            if kill_at[i] is not None and t >= kill_at[i]:
+                alive[i] = False
+                killed.append(i + 1)
+                vehicle_ends[i].close()
+                events.append(dict(t_s=t, sysid=i + 1, event="killed"))
+                continue
+            try:
+                stack.step()
+            except CrashError as exc:
+                alive[i] = False
+                crashed.append(i + 1)
+                vehicle_ends[i].close()
+                log.warning("aircraft %d %s", i + 1, exc)
+        if k % dec_ctrl == 0:
+            for i, ep in enumerate(endpoints):
+                if alive[i]:
+                    for data in ep.poll(t):
+                        vehicle_ends[i].send(data)
+        if k % dec_sp != 0:
+            return None
+        tick = bridge.step(t)
+        for i, ep in enumerate(endpoints):
+            if alive[i]:
+                for data in vehicle_ends[i].recv():
+                    ep.receive(data, t)
+        return tick
+
+    bar = progress(sc.t_end_s, cfg.quiet)
+    bridge.engage(0.0)
+    wall0 = time.perf_counter()
+    last_bar_s = 0
+    for k in range(1, n_steps + 1):
+        tick = step_all(k)
+        if tick is not None:
+            runlog.tick(tick, bridge.ticks)
+        t = k * dt
+        if bar is not None and int(t) > last_bar_s:
+            last_bar_s = int(t)
+            bar.update(1)
+            d = runlog.last_centroid_distance_m()
+            if d is not None:
+                bar.set_postfix(
+                    centroid_m=f"{d:.0f}", rtf=f"{t / (time.perf_counter() - wall0):.1f}"
+                )
+    loop_wall = time.perf_counter() - wall0
+    # failsafes of the flight itself: a setpoint stream ends with the release, and a vehicle whose
+    # mode command is still in flight may time out into HOLD, which is where it is being sent
+    failsafes = {str(i + 1): s.status().failsafes for i, s in enumerate(stacks)}
+    if bar is not None:
+        bar.close()
+    # Hand every aircraft back (and confirm), as the bridge does at the end of a real flight.
+    bridge.release(n_steps * dt)
+    k = n_steps
+    while not bridge.releasing_done() and k < n_steps + 10 * sc.physics_hz:
+        k += 1
+        step_all(k)
+    for tl in tlogs:
+        tl.close()
+    released = [
+        lk.sysid for lk in links if lk.engage_state.value == "released" and lk.sysid is not None
+    ]
+    extra = dict(
+        aircraft=[i + 1 for i in range(sc.n)],
+        vehicles=[vehicle_report(s, ep) for s, ep in zip(stacks, endpoints, strict=True)],
+        crashed=sorted(crashed),
+        lost=sorted(set(crashed) | set(killed)),
+        failsafes=sum(failsafes.values()),
+        faults=faults_summary(plan, links, events, sc),
+        failsafes_by_sysid=failsafes,
+        released=released,
+        steps=n_steps,
+        realtime_factor=sc.t_end_s / loop_wall if loop_wall > 0 else None,
+        wall_s=loop_wall,
+        setpoints_sent={str(lk.sysid): lk.counters.setpoints_sent for lk in links},
+        setpoints_accepted={
+            str(i + 1): s.status().setpoints_accepted for i, s in enumerate(stacks)
+        },
+    )
+    return Flight(runlog.rec.arrays(), coord.k2_report, extra)

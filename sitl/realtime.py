@@ -1,0 +1,235 @@
+"""Real time: one `python -m sitl.vehicle` process per aircraft on UDP base_port + i, and the
+bridge in this process, paced to the wall clock (times the scenario's speedup).
+
+Each vehicle process is started with its `VehicleDescription`'s own command line
+(`description.to_argv()`), so every setting of the scenario reaches it by construction, and it
+builds itself with the same builder as lockstep. The summary's `vehicles` is what each process
+reported it is in its ready line.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+from bridge.link import VehicleLink
+from bridge.outer_loop import BridgeTiming, SwarmBridge
+from bridge.signing import signing_timestamp
+from bridge.transport import open_transport
+from sitl.description import VehicleDescription
+from sitl.faults import FaultyTransport
+from sitl.outputs import TlogWriter
+from sitl.scenario import UNREAD_STREAM_RATES_HZ
+from sitl.vehicle import parse_ready_line
+from sitl.wiring import (
+    Flight,
+    RunConfig,
+    RunError,
+    RunLog,
+    SimClock,
+    bridge_stream,
+    coordinator_for,
+    faults_summary,
+    limits_for,
+    progress,
+)
+
+VEHICLE_NICENESS = 15
+"""Vehicle processes run at this niceness, the bridge at the caller's."""
+
+
+def vehicle_command(description: VehicleDescription) -> list[str]:
+    """The command line that starts a vehicle process for a description."""
+    return [sys.executable, "-m", "sitl.vehicle", *description.to_argv()]
+
+
+def _lower_priority() -> None:
+    os.nice(VEHICLE_NICENESS)
+
+
+def _stop_vehicles(procs: list[subprocess.Popen]) -> dict[int, dict]:
+    """SIGTERM every vehicle still running, wait, and read the stats line each prints at a clean
+    stop (sitl.vehicle): {sysid: stats}."""
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+    stats: dict[int, dict] = {}
+    for p in procs:
+        try:
+            out, _ = p.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            out, _ = p.communicate()
+        for line in (out or "").splitlines():
+            if line.startswith("stats "):
+                try:
+                    d = json.loads(line[6:])
+                    stats[int(d["sysid"])] = d
+                except (ValueError, KeyError):
+                    pass
+    return stats
+
+
+def run_realtime(cfg: RunConfig) -> Flight:
+    """One sitl.vehicle process per aircraft over UDP, the bridge here, paced to the wall clock."""
+    sc = cfg.scenario
+    limits = limits_for(sc)
+    descriptions = sc.vehicles()
+    links: list[VehicleLink] = []
+    tlogs: list[TlogWriter] = []
+    procs: list[subprocess.Popen] = []
+    errlogs: list = []
+    epoch_us = int(time.time() * 1e6)
+    plan = sc.fault_plan()
+    key = sc.signing_key()
+    clock = SimClock()
+    runlog = RunLog(sc)
+    events = runlog.events
+    killed: list[int] = []
+    reports: list[dict | None] = []
+    try:
+        for i in range(sc.n):
+            url = f"udpin:127.0.0.1:{sc.base_port + i}"
+            tr = open_transport(url)
+            if plan.any_link_fault:
+                tr = FaultyTransport(
+                    tr, plan, i + 1, np.random.default_rng([sc.seed, i + 1]), clock
+                )
+            tl = TlogWriter(cfg.out_dir / f"{i + 1}.tlog", epoch_us=epoch_us)
+            stream = bridge_stream(key, signing_timestamp(time.time()))
+            links.append(
+                VehicleLink(tr, url, stream=stream, expected_sysid=i + 1, on_message=tl.write)
+            )
+            tlogs.append(tl)
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        for i, desc in enumerate(descriptions):
+            # each vehicle's warnings go to DIR/vehicle-<sysid>.log (a pipe nobody reads during
+            # the run could fill and stall it)
+            errlog = open(cfg.out_dir / f"vehicle-{i + 1}.log", "w")  # noqa: SIM115
+            errlogs.append(errlog)
+            procs.append(
+                subprocess.Popen(
+                    vehicle_command(desc),
+                    stdout=subprocess.PIPE,
+                    stderr=errlog,
+                    text=True,
+                    env=env,
+                    # below the bridge's priority: on a machine shared by dozens of vehicles the
+                    # one bridge must not get only 1 / (N + 1) of the CPU
+                    preexec_fn=_lower_priority,
+                )  # fmt: skip
+            )
+        for i, p in enumerate(procs):  # each prints one line when ready
+            line = p.stdout.readline()
+            if not line:
+                p.wait(timeout=10)
+                err = (cfg.out_dir / f"vehicle-{i + 1}.log").read_text().strip()
+                raise RunError(f"vehicle {i + 1} did not start: {err or 'no output'}")
+            reports.append(parse_ready_line(line.strip()))
+        coord = coordinator_for(sc, limits)
+        # the vehicles are ours and were started with these rates; a vehicle that is not ours
+        # (another autopilot on the port) is asked for them too
+        timing = BridgeTiming(setpoint_hz=sc.setpoint_hz, extra_rates_hz=UNREAD_STREAM_RATES_HZ)
+        bridge = SwarmBridge(links, coord, origin=sc.geodetic_origin, timing=timing)
+        for lk in links:  # what queued while the others started is old: drop it, do not parse it
+            lk.transport.recv()
+        wall0 = time.monotonic()
+
+        def now() -> float:
+            return (time.monotonic() - wall0) * sc.speedup
+
+        bar = progress(sc.t_end_s, cfg.quiet)
+        bridge.engage(0.0)
+        last_bar = 0
+        while True:
+            t = now()
+            clock.t_s = t
+            if t >= sc.t_end_s:
+                break
+            for i, p in enumerate(procs):
+                kt = plan.kill_time(i + 1)
+                if kt is not None and t >= kt and (i + 1) not in killed:
+                    p.send_signal(signal.SIGTERM)  # the aircraft is lost: its vehicle stops
+                    killed.append(i + 1)
+                    events.append(dict(t_s=t, sysid=i + 1, event="killed"))
+            tick = bridge.step(t)
+            if tick is not None:
+                runlog.tick(tick, bridge.ticks)
+            if bar is not None and int(t) > last_bar:
+                bar.update(int(t) - last_bar)
+                last_bar = int(t)
+            # sleep to the bridge's next setpoint tick (waking in between would only poll every
+            # link for nothing; waking on a clock of our own would drift against its schedule)
+            sleep = (bridge.next_setpoint_t_s - now()) / sc.speedup
+            if sleep > 0:
+                time.sleep(min(sleep, 0.05))
+        loop_wall = time.monotonic() - wall0
+        if bar is not None:
+            bar.close()
+        bridge.release(now())
+        t_stop = time.monotonic() + 8.0
+        while not bridge.releasing_done() and time.monotonic() < t_stop:
+            bridge.step(now())
+            time.sleep(0.01)
+        released = [lk.sysid for lk in links if lk.engage_state.value == "released"]
+        failsafes = {str(lk.sysid): lk.counters.failsafes for lk in links}
+        # lost: killed on purpose, or a vehicle process that ended by itself before the end
+        lost = sorted(set(killed) | {i + 1 for i, p in enumerate(procs) if p.poll() is not None})
+        vstats = _stop_vehicles(procs)
+        extra = dict(
+            aircraft=[i + 1 for i in range(sc.n)], vehicles=reports, crashed=[], lost=lost,
+            faults=faults_summary(plan, links, events, sc),
+            failsafes=sum(failsafes.values()), failsafes_by_sysid=failsafes, released=released,
+            steps=bridge.ticks, realtime_factor=sc.t_end_s / loop_wall, wall_s=loop_wall,
+            setpoints_sent={str(lk.sysid): lk.counters.setpoints_sent for lk in links},
+            links=_link_stats(links, vstats, sc.speedup), setpoint_hz=sc.setpoint_hz,
+        )  # fmt: skip
+        return Flight(runlog.rec.arrays(), coord.k2_report, extra)
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in procs:
+            try:
+                p.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+            if p.stdout:
+                p.stdout.close()
+        for f in errlogs:
+            f.close()
+        for lk in links:
+            lk.transport.close()
+        for tl in tlogs:
+            tl.close()
+
+
+def _link_stats(links: list[VehicleLink], vstats: dict[int, dict], speedup: float) -> dict:
+    """Per link: heartbeats and the largest gaps (wall s), setpoints sent and received by the
+    vehicle, the received rate, and the vehicle's own stats line."""
+    out = {}
+    for i, lk in enumerate(links):
+        c = lk.counters
+        streamed = (
+            (c.last_setpoint_t_s - c.first_setpoint_t_s) / speedup
+            if c.first_setpoint_t_s is not None and c.last_setpoint_t_s is not None
+            else 0.0
+        )
+        got = vstats.get(i + 1, {}).get("setpoints_received")
+        out[str(i + 1)] = dict(
+            heartbeats_received=c.heartbeats_received,
+            max_heartbeat_gap_wall_s=c.max_heartbeat_gap_s / speedup,
+            max_setpoint_gap_wall_s=c.max_setpoint_gap_s / speedup,
+            setpoints_sent=c.setpoints_sent,
+            setpoints_received_by_vehicle=got,
+            received_rate_hz=None if got is None or streamed <= 0 else got / streamed,
+            vehicle=vstats.get(i + 1),
+        )
+    return out

@@ -1,0 +1,126 @@
+"""A swarm run's summary: the figures computed from its series, written with the series and the
+figure to the run's directory, and the two lines printed at the end of `python -m sitl.swarm`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+
+from controllers import attitude
+from controllers import fixed_wing as fw
+from sitl.outputs import delta_within_fraction, first_time_within, plot_run
+from sitl.wiring import Flight, RunConfig, reach_radius_m
+
+
+def summarise(cfg: RunConfig, flight: Flight, limits: fw.FixedWingLimits) -> dict:
+    """The summary of a flown run."""
+    sc = cfg.scenario
+    s = flight.series
+    t = s["t_s"]
+    reach = reach_radius_m(sc, limits)
+    t_reach = first_time_within(t, s["dist_centroid_m"], reach)
+    last60 = t >= (t[-1] - 60.0) if len(t) else np.zeros(0, bool)
+    k_w = attitude.gain_k1(limits.turn_rate_max_rps(sc.airspeed_mps), sc.mu_star_rad)
+    k2, D0, lam0 = flight.k2_report or (None, None, None)
+    lam = s["lambda_min_P_m2"]
+    summary = dict(
+        n=sc.n,
+        model=sc.model,
+        mode="realtime" if sc.realtime else ("lockstep" if sc.model == "jsbsim" else "ideal"),
+        seed=sc.seed,
+        airframe=sc.airframe,
+        autopilot=sc.autopilot,
+        airspeed_mps=sc.airspeed_mps,
+        k_w=k_w,
+        k1=k_w,
+        k2=k2,
+        D0_m=D0,
+        lambda_min_P0_m2=lam0,
+        t_end_s=sc.t_end_s,
+        source_ned_m=list(sc.source_ned_m),
+        reach_radius_m=reach,
+        t_reach_s=t_reach,
+        dist_centroid_start_m=_first_finite(s["dist_centroid_m"]),
+        dist_centroid_final_m=float(s["dist_centroid_m"][-1]) if len(t) else None,
+        dist_centroid_mean_last60_m=float(np.nanmean(s["dist_centroid_m"][last60]))
+        if np.any(last60)
+        else None,
+        lambda_min_P_min_m2=float(np.nanmin(lam)) if np.any(np.isfinite(lam)) else None,
+        delta_star_rad=sc.mu_star_rad,
+        delta_within_fraction=delta_within_fraction(
+            t, s["delta_rad"], s["live"], sc.mu_star_rad, t_reach
+        ),
+    )
+    summary.update(flight.extra)
+    summary["scenario"] = sc.to_dict()
+    return summary
+
+
+def write_outputs(cfg: RunConfig, summary: dict, series: dict[str, np.ndarray], limits) -> None:
+    """series.npz, summary.json and (with cfg.plot) swarm.png in cfg.out_dir."""
+    sc = cfg.scenario
+    np.savez_compressed(cfg.out_dir / "series.npz", **series)
+    with open(cfg.out_dir / "summary.json", "w", encoding="utf-8") as f:
+        json.dump(jsonable(summary), f, indent=2, sort_keys=True)
+    if cfg.plot and len(series["t_s"]) > 1:
+        title = f"{sc.n} x {sc.airframe}, {sc.model}"
+        plot_run(
+            series,
+            sc.source,
+            sc.gaussian_field(),
+            sc.mu_star_rad,
+            reach_radius_m(sc, limits),
+            cfg.out_dir / "swarm.png",
+            title,
+        )
+
+
+def _first_finite(x: np.ndarray) -> float | None:
+    ok = np.flatnonzero(np.isfinite(x))
+    return float(x[ok[0]]) if ok.size else None
+
+
+def jsonable(x):
+    """x with numpy scalars as Python numbers and non-finite floats as None (JSON null)."""
+    if isinstance(x, dict):
+        return {str(k): jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [jsonable(v) for v in x]
+    if isinstance(x, (np.floating, float)):
+        v = float(x)
+        return v if math.isfinite(v) else None
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, np.bool_):
+        return bool(x)
+    return x
+
+
+def print_summary(s: dict, out) -> None:
+    """The two lines `python -m sitl.swarm` prints at the end, and where the outputs are."""
+
+    def f(v, unit="", fmt="{:.1f}"):
+        return "never" if v is None else fmt.format(v) + unit
+
+    print(
+        f"{s['n']} x {s['airframe']} ({s['model']}, {s['mode']}): centroid "
+        f"{f(s['dist_centroid_start_m'], ' m', '{:.0f}')} -> "
+        f"{f(s['dist_centroid_final_m'], ' m', '{:.0f}')} from the source; "
+        f"reached {f(s['reach_radius_m'], ' m', '{:.0f}')} at t = {f(s['t_reach_s'], ' s')}"
+        + (
+            f" (unicycles: {f(s.get('t_reach_unicycle_s'), ' s')})"
+            if "t_reach_unicycle_s" in s
+            else ""
+        )
+    )
+    print(
+        f"mean distance over the last 60 s {f(s['dist_centroid_mean_last60_m'], ' m', '{:.0f}')}; "
+        f"lambda_min(P) >= {f(s['lambda_min_P_min_m2'], ' m^2', '{:.0f}')}; delta within "
+        f"delta* {f(s['delta_within_fraction'], '', '{:.1%}')}; crashed {s['crashed']}, "
+        f"lost {s['lost']}, failsafes {s['failsafes']}; "
+        f"{f(s['realtime_factor'], 'x real time')} ({s['wall_s']:.1f} s wall)"
+    )
+    print(f"outputs in {out}/")

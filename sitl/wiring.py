@@ -1,0 +1,216 @@
+"""What every swarm runner builds the same way: the run's configuration, the conversion limits
+and the coordinator of a scenario, the bridge side of a link, and the series and events a run
+records. The runners (sitl/lockstep.py, sitl/realtime.py, sitl/baseline.py) fly; this module and
+sitl/summary.py are what they share.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from aircraft.fdm import load_airframe
+from bridge.link import BRIDGE_COMPID, BRIDGE_SYSID, VehicleLink
+from bridge.mavlink import MavlinkStream
+from controllers import fixed_wing as fw
+from controllers.coordinator import Coordinator, CoordinatorConfig
+from controllers.types import G_MPS2
+from sitl.faults import FaultPlan
+from sitl.outputs import SeriesRecorder
+from sitl.scenario import MIN_AIRCRAFT, SwarmScenario
+
+LOG_EVERY_TICKS = 3
+"""The series keeps every third setpoint tick (8 Hz at the default 24 Hz)."""
+COORDINATOR_TIMEOUT_S = 1.5
+STALL_ENVELOPE_REF_MPS = 33.0
+"""The airspeed at which the c172x may pull n_max = 1.8: 0.8 of its lift at CLmax (1.47, alpha
+0.28 rad; 1 g stall near 22 m/s), leaving alpha margin for gusts (FixedWingLimits)."""
+
+
+class RunError(RuntimeError):
+    """A run that cannot start (output not writable, a vehicle that will not come up)."""
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    scenario: SwarmScenario
+    out_dir: Path
+    quiet: bool = False
+    plot: bool = True
+    baseline: bool = True  # jsbsim runs also fly the unicycle baseline for t_reach comparison
+
+
+@dataclass
+class Flight:
+    """What a runner flew: the series (SeriesRecorder.arrays()), Prop. 3's (k2, D0_m,
+    lambda_min_P0_m2) when known, and the summary keys that only the runner knows."""
+
+    series: dict[str, np.ndarray]
+    k2_report: tuple[float, float, float] | None
+    extra: dict = field(default_factory=dict)
+
+
+def limits_for(sc: SwarmScenario) -> fw.FixedWingLimits:
+    """The conversion's limits, the bank limit no wider than the airframe's."""
+    af = load_airframe(sc.airframe)
+    base = fw.FixedWingLimits()
+    phi = min(base.phi_max_rad, af.bank_limit_rad)
+    return dataclasses.replace(base, phi_max_rad=phi, n_ref_airspeed_mps=STALL_ENVELOPE_REF_MPS)
+
+
+def reach_radius_m(sc: SwarmScenario, limits: fw.FixedWingLimits) -> float:
+    """Twice the minimum turn radius at the bank limit, V^2 / (g tan(phi_max))."""
+    return 2.0 * sc.airspeed_mps**2 / (G_MPS2 * math.tan(limits.phi_max_rad))
+
+
+def coordinator_for(sc: SwarmScenario, limits: fw.FixedWingLimits) -> Coordinator:
+    """The swarm coordinator of a scenario."""
+    return Coordinator(
+        CoordinatorConfig(
+            n_aircraft=sc.n,
+            airspeed_cmd_mps=sc.airspeed_mps,
+            field_mode=sc.field,
+            field=sc.gaussian_field(),
+            limits=limits,
+            mu_star_rad=sc.mu_star_rad,
+            # a state goes stale 0.5 s after its telemetry (bridge/link.py): a silent aircraft
+            # leaves the estimate 2 s after it was last heard
+            timeout_s=COORDINATOR_TIMEOUT_S,
+            min_height_m=sc.min_height_m,
+            # an autopilot that takes body rates only needs no attitude form of the setpoint
+            attitude_form=sc.autopilot != "px4",  # MERGE: dialect_for(...).uses_attitude_setpoint
+        )
+    )
+
+
+def bridge_stream(key: bytes | None, sign_t0: int) -> MavlinkStream:
+    """The bridge's MAVLink stream on one link, signing from `sign_t0` when there is a key."""
+    stream = MavlinkStream(BRIDGE_SYSID, BRIDGE_COMPID)
+    if key is not None:
+        stream.enable_signing(key, sign_t0)
+    return stream
+
+
+def progress(total_s: float, quiet: bool):
+    """A progress bar in simulated seconds on a terminal, None otherwise."""
+    if quiet or not sys.stderr.isatty():
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=round(total_s), unit="sim s", leave=True, mininterval=0.5)
+
+
+class SimClock:
+    """The simulated time, read by fault injection."""
+
+    def __init__(self) -> None:
+        self.t_s = 0.0
+
+    def __call__(self) -> float:
+        return self.t_s
+
+
+class RunLog:
+    """The series and events of a run, as the bridge saw it."""
+
+    def __init__(self, sc: SwarmScenario) -> None:
+        self.rec = SeriesRecorder(sc.n)
+        self.src = sc.source
+        self.events: list[dict] = []
+
+    def log(self, t_s, pos, vel, R, airspeed, row: dict) -> None:
+        d = np.linalg.norm(pos - self.src, axis=-1)
+        c = row["centroid_ned_m"]
+        self.rec.append(
+            t_s=t_s,
+            pos_ned_m=pos,
+            vel_ned_mps=vel,
+            R_ned_frd=R,
+            airspeed_mps=airspeed,
+            dist_source_m=d,
+            dist_centroid_m=float(np.linalg.norm(c - self.src)),
+            **row,
+        )
+
+    def last_centroid_distance_m(self) -> float | None:
+        rows = self.rec.rows["dist_centroid_m"]
+        return rows[-1] if rows else None
+
+    def tick(self, tick, ticks: int) -> None:
+        """Note a bridge tick's events, and log it every LOG_EVERY_TICKS-th tick."""
+        self.note_events(tick)
+        if ticks % LOG_EVERY_TICKS == 0:
+            self.log_tick(tick)
+
+    def note_events(self, tick) -> None:
+        events = self.events
+        out = tick.output
+        for i in out.left:
+            events.append(dict(t_s=tick.t_s, sysid=int(i) + 1, event="dropped"))
+        for i in out.joined:
+            events.append(dict(t_s=tick.t_s, sysid=int(i) + 1, event="joined"))
+        if out.hold_course and (not events or events[-1].get("event") != "hold_course"):
+            events.append(dict(t_s=tick.t_s, sysid=None, event="hold_course", why=out.status.value))
+
+    def log_tick(self, tick) -> None:
+        n = len(tick.states)
+        pos = np.full((n, 3), np.nan)
+        vel = np.full((n, 3), np.nan)
+        R = np.full((n, 3, 3), np.nan)
+        V = np.full(n, np.nan)
+        for i, st in enumerate(tick.states):
+            if st is not None:
+                pos[i], vel[i], R[i], V[i] = (
+                    st.pos_ned_m,
+                    st.vel_ned_mps,
+                    st.R_ned_frd,
+                    st.airspeed_mps,
+                )
+        self.log(tick.t_s, pos, vel, R, V, row_from_output(tick.output))
+
+
+def row_from_output(out) -> dict:
+    """The series columns of one coordinator output."""
+    return dict(
+        delta_rad=out.delta_rad,
+        mu_rad=out.mu_rad,
+        sigma=out.sigma,
+        rate_sp_frd_rps=out.rate_frd_rps,
+        thrust_sp=out.thrust,
+        bank_cmd_rad=out.bank_cmd_rad,
+        live=out.live,
+        commanded=out.commanded,
+        centroid_ned_m=out.centroid_ned_m,
+        m_d_ned=out.m_d_ned,
+        # lambda_min(P) of the live estimate; NaN while fewer than four aircraft are in it (the
+        # first reports of a run), where a deployment cannot span 3D by definition
+        lambda_min_P_m2=out.lambda_min_m2 if out.n_estimate >= MIN_AIRCRAFT else float("nan"),
+    )
+
+
+def faults_summary(
+    plan: FaultPlan, links: list[VehicleLink], events: list[dict], sc: SwarmScenario
+) -> dict:
+    """The summary's `faults` section: what was injected, the events, and per link what the
+    fault injection dropped and what the bridge saw."""
+    per = {}
+    for lk in links:
+        c = getattr(lk.transport, "counters", None)
+        per[str(lk.sysid)] = dict(
+            dropped_to_vehicle=getattr(c, "dropped_out", 0) + getattr(c, "outage_out", 0),
+            dropped_from_vehicle=getattr(c, "dropped_in", 0) + getattr(c, "outage_in", 0),
+            setpoints_lost=getattr(c, "setpoints_lost", 0),
+            mode_changes=[dict(t_s=t, mode=m) for t, m in lk.counters.mode_changes],
+            bridge_saw_failsafes=lk.counters.failsafes,
+        )
+    return dict(
+        injected=dict(plan.to_dict(), wind_ned_mps=list(sc.wind_ned_mps), turbulence=sc.turbulence),
+        events=events,
+        links=per,
+        setpoints_lost=sum(v["setpoints_lost"] for v in per.values()),
+    )
