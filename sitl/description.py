@@ -178,18 +178,18 @@ class VehicleDescription:
             value = getattr(self, f.name)
             if value is None:
                 continue
-            flag = f"--{_flag(f.name)}"
+            # FLAG=VALUE, so that a value starting with '-' is never taken for a flag
+            flag = f"--{_flag(f.name)}="
             if f.name == "stream_rates_hz":
-                for name, hz in value:
-                    argv += ["--stream-rate", f"{name}={hz!r}"]
+                argv += [f"{flag}{name}={hz!r}" for name, hz in value]
             elif f.name == "origin":
-                argv += [flag, _floats((value.lat_deg, value.lon_deg, value.alt_m))]
+                argv.append(flag + _floats((value.lat_deg, value.lon_deg, value.alt_m)))
             elif f.name == "wind_ned_mps":
-                argv += [flag, _floats(value)]
+                argv.append(flag + _floats(value))
             elif isinstance(value, float):
-                argv += [flag, repr(value)]
+                argv.append(flag + repr(value))
             else:
-                argv += [flag, str(value)]
+                argv.append(flag + str(value))
         return argv
 
 

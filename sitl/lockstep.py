@@ -18,7 +18,8 @@ from bridge.link import LinkTiming, VehicleLink
 from bridge.outer_loop import BridgeTiming, SwarmBridge
 from bridge.signing import LOCKSTEP_START_UNIX_S, signing_timestamp
 from bridge.transport import memory_pair
-from sitl.description import build_vehicle, vehicle_report
+from sitl import description
+from sitl.description import vehicle_report
 from sitl.faults import FaultyTransport
 from sitl.outputs import TlogWriter
 from sitl.wiring import (
@@ -50,7 +51,7 @@ def run_lockstep(cfg: RunConfig) -> Flight:
     links: list[VehicleLink] = []
     tlogs: list[TlogWriter] = []
     for i, desc in enumerate(sc.vehicles()):
-        stack, ep = build_vehicle(desc, signing_key=key, signing_timestamp=sign_t0)
+        stack, ep = description.build_vehicle(desc, signing_key=key, signing_timestamp=sign_t0)
         a, b = memory_pair()
         if plan.any_link_fault:
             b = FaultyTransport(b, plan, i + 1, np.random.default_rng([sc.seed, i + 1]), clock)

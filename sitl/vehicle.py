@@ -36,10 +36,10 @@ from aircraft.flight_stack import FlightStack
 from bridge.endpoint import VehicleEndpoint
 from bridge.signing import signing_timestamp
 from bridge.transport import Transport, TransportError, open_transport
+from sitl import description as vehicle_description
 from sitl.description import (
     VehicleDescription,
     VehicleDescriptionError,
-    build_vehicle,
     from_argv,
     vehicle_report,
 )
@@ -165,7 +165,7 @@ def run(
     stop = stop or threading.Event()
     transport = open_transport(description.url)
     try:
-        stack, endpoint = build_vehicle(
+        stack, endpoint = vehicle_description.build_vehicle(
             description, signing_key=key, signing_timestamp=signing_timestamp(time.time())
         )
         if on_ready is not None:

@@ -35,7 +35,9 @@ from bridge.mavlink import MavlinkStream, mavlink, message_id
 from bridge.transport import memory_pair, open_transport
 from controllers import so3
 from controllers.types import AttitudeTarget, FlightMode
+from bridge.signing import signing_timestamp
 from sitl import vehicle as sv
+from sitl.description import VehicleDescription, build_vehicle
 
 REPO = Path(__file__).resolve().parents[2]
 GCS = (255, 190)
@@ -48,8 +50,8 @@ class Lockstep:
     """One vehicle and a ground station joined by the in-memory transport, on simulated time."""
 
     def __init__(self, **config) -> None:
-        self.config = sv.VehicleConfig(**config)
-        self.stack, self.endpoint = sv.build_vehicle(self.config)
+        self.config = VehicleDescription(**config)
+        self.stack, self.endpoint = build_vehicle(self.config)
         self.vehicle_end, self.gcs_end = memory_pair()
         self.tx = MavlinkStream(*GCS)
         self.rx = MavlinkStream(*GCS)
@@ -469,7 +471,8 @@ def test_mavlogdump_reads_a_tlog_of_what_the_vehicle_sends(processes, tmp_path):
 
 
 READY = re.compile(
-    r"^vehicle (\d+) ready: (px4|ardupilot) c172x sysid (\d+) at -?[\d.]+,-?[\d.]+,[\d.]+ m "
+    r"^vehicle (\d+) ready: (px4|ardupilot) c172x sysid (\d+) physics 120.0 Hz control 60.0 Hz "
+    r"seed 0 at -?[\d.]+,-?[\d.]+,[\d.]+ m "
     r"heading \S+ deg \S+ m/s x\S+ sending to (\S+)$"
 )
 
@@ -596,9 +599,9 @@ def test_cli_signing_key_signs_and_enforces(processes, tmp_path):
         )  # fmt: skip
         processes.append(v)
         signed_rx = MavlinkStream(*GCS)
-        signed_rx.enable_signing(key, sv.signing_timestamp_now())
+        signed_rx.enable_signing(key, signing_timestamp(time.time()))
         unsigned_tx, signed_tx = MavlinkStream(*GCS), MavlinkStream(*GCS)
-        signed_tx.enable_signing(key, sv.signing_timestamp_now())
+        signed_tx.enable_signing(key, signing_timestamp(time.time()))
 
         def ask():
             for tx, cmd in ((unsigned_tx, 31001), (signed_tx, 31002)):

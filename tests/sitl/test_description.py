@@ -1,0 +1,195 @@
+"""The vehicle description: its command line is an exact inverse (every field, every float), the
+scenario produces it for each aircraft, and lockstep and the vehicle process build their vehicles
+with the one builder."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from bridge.transport import open_transport
+from controllers.fields import parse_field_spec
+from controllers.geodesy import GeodeticOrigin
+from sitl import description
+from sitl import vehicle as sv
+from sitl.description import VehicleDescription, VehicleDescriptionError, from_argv
+from sitl.scenario import SwarmScenario
+from sitl.swarm import RunConfig, run
+
+REPO = Path(__file__).resolve().parents[2]
+
+# every field away from its default
+ODD = VehicleDescription(
+    instance=17,
+    connect="udpout:127.0.0.1:15999",
+    origin=GeodeticOrigin(-33.123456789012, 151.98765432101, 12.345678),
+    north_m=-1234.567890123,
+    east_m=1e-05,
+    alt_m=321.0000001,
+    heading_deg=-87.25,
+    airspeed_mps=27.123456789,
+    speedup=2.5,
+    autopilot="ardupilot",
+    field="gaussian:2500.123456789,-1500,-450.1:1200,1200,600:0.3",
+    airframe="c172x",
+    physics_hz=240.0,
+    control_hz=80.0,
+    seed=4242,
+    wind_ned_mps=(-1.25, 7.5, 0.1),
+    turbulence="moderate",
+    signing_key_file="/tmp/some key file",
+    stream_rates_hz=(("ATTITUDE", 2.0), ("GPS_RAW_INT", 0.0), ("VFR_HUD", 3.3333333333333335)),
+)
+
+
+def test_every_field_differs_from_its_default_in_the_test_description():
+    default = VehicleDescription()
+    same = [
+        f.name for f in dataclasses.fields(ODD) if getattr(ODD, f.name) == getattr(default, f.name)
+    ]
+    assert same == ["airframe"]  # the catalogue holds one airframe so far
+
+
+def test_command_line_round_trip_is_exact():
+    assert from_argv(ODD.to_argv()) == ODD
+    assert from_argv(VehicleDescription().to_argv()) == VehicleDescription()
+
+
+@pytest.mark.parametrize("name", [f.name for f in dataclasses.fields(VehicleDescription)])
+def test_each_field_alone_survives_the_round_trip(name):
+    d = dataclasses.replace(VehicleDescription(), **{name: getattr(ODD, name)})
+    back = from_argv(d.to_argv())
+    assert getattr(back, name) == getattr(d, name)
+    assert back == d
+
+
+finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    north=finite,
+    east=finite,
+    alt=finite,
+    heading=finite,
+    airspeed=finite,
+    wind=st.tuples(*[st.floats(-40.0, 40.0)] * 3),
+    lat=st.floats(-89.9, 89.9),
+    lon=st.floats(-180.0, 180.0),
+    hz=st.floats(0.0, 1000.0),
+)
+def test_round_trip_holds_for_any_float(north, east, alt, heading, airspeed, wind, lat, lon, hz):
+    d = VehicleDescription(
+        north_m=north, east_m=east, alt_m=alt, heading_deg=heading, airspeed_mps=airspeed,
+        wind_ned_mps=wind, origin=GeodeticOrigin(lat, lon, 400.0),
+        stream_rates_hz=(("ATTITUDE", hz),),
+    )  # fmt: skip
+    assert from_argv(d.to_argv()) == d
+
+
+def test_bad_values_are_named():
+    for changes, word in (
+        (dict(alt_m=-5.0), "--alt-m"),
+        (dict(seed=-1), "--seed"),
+        (dict(turbulence="gale"), "--turbulence"),
+        (dict(stream_rates_hz=(("NOPE", 1.0),)), "--stream-rate"),
+        (dict(wind_ned_mps=(0.0, 99.0, 0.0)), "--wind-ned-mps"),
+        (dict(control_hz=50.0), "control rate"),
+        (dict(autopilot="inav"), "--autopilot"),
+    ):
+        with pytest.raises(VehicleDescriptionError, match=word):
+            dataclasses.replace(VehicleDescription(), **changes).validate()
+
+
+def test_scenario_describes_each_aircraft():
+    sc = SwarmScenario(
+        n=5, seed=3, physics_hz=240, control_hz=80, autopilot="ardupilot",
+        wind_ned_mps=(1.0, 2.0, 0.0), turbulence="light", turbulence_seeds="per-aircraft",
+        base_port=16000,
+    )  # fmt: skip
+    ds = sc.vehicles()
+    starts = sc.start_positions_ned_m()
+    assert [d.sysid for d in ds] == [1, 2, 3, 4, 5]
+    for i, d in enumerate(ds):
+        assert d.start_ned_m == tuple(starts[i])  # exactly, not rounded
+        assert (d.physics_hz, d.control_hz, d.autopilot, d.turbulence) == (
+            240.0, 80.0, "ardupilot", "light",
+        )  # fmt: skip
+        assert d.seed == 3000 + i and d.url == f"udpout:127.0.0.1:{16000 + i}"
+        assert parse_field_spec(d.field) == sc.gaussian_field()
+    shared = dataclasses.replace(sc, turbulence_seeds="shared").vehicles()
+    assert {d.seed for d in shared} == {0}
+
+
+class _Spy:
+    def __init__(self, real):
+        self.real, self.built = real, []
+
+    def __call__(self, desc, **kw):
+        self.built.append(desc)
+        return self.real(desc, **kw)
+
+
+def test_lockstep_and_the_vehicle_process_use_the_one_builder(monkeypatch, tmp_path):
+    spy = _Spy(description.build_vehicle)
+    monkeypatch.setattr(description, "build_vehicle", spy)
+    sc = SwarmScenario(n=4, seed=3, t_end_s=1.0, physics_hz=240, control_hz=80)
+    s = run(RunConfig(sc, tmp_path, quiet=True, plot=False, baseline=False))
+    assert spy.built == sc.vehicles()
+    assert [(v["physics_hz"], v["control_hz"]) for v in s["vehicles"]] == [(240.0, 80.0)] * 4
+
+    station = open_transport("udpin:127.0.0.1:0")
+    stop = threading.Event()
+    lines: list[str] = []
+
+    def on_ready(line: str) -> None:
+        lines.append(line)
+        stop.set()
+
+    try:
+        d = dataclasses.replace(ODD, connect=f"udpout:127.0.0.1:{station.local_address[1]}",
+                                signing_key_file=None, airspeed_mps=30.0, alt_m=300.0)  # fmt: skip
+        assert sv.run(d, stop=stop, on_ready=on_ready) == 0
+    finally:
+        station.close()
+    assert spy.built[-1] == d
+    report = sv.parse_ready_line(lines[0])
+    assert report == dict(sysid=18, airframe="c172x", autopilot="ardupilot", physics_hz=240.0,
+                          control_hz=80.0, seed=4242)  # fmt: skip
+
+
+def test_realtime_vehicles_report_the_scenario_settings(tmp_path):
+    """`python -m sitl.swarm --n 4 --realtime --scenario F.toml` with a scenario that sets the
+    rates and per-aircraft seeds: the summary's `vehicles` is what each process reported."""
+    f = tmp_path / "rates.toml"
+    f.write_text(
+        "physics_hz = 240\ncontrol_hz = 80\nturbulence_seeds = 'per-aircraft'\nseed = 5\n"
+        "base_port = 15420\n"
+    )
+    out = tmp_path / "out"
+    r = subprocess.run(
+        [sys.executable, "-m", "sitl.swarm", "--n", "4", "--realtime", "--scenario", str(f),
+         "--t-end-s", "5", "--out", str(out), "--quiet", "--no-plot"],
+        cwd=REPO, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["vehicles"] == [
+        dict(sysid=i + 1, airframe="c172x", autopilot="px4", physics_hz=240.0, control_hz=80.0,
+             seed=5000 + i)
+        for i in range(4)
+    ]  # fmt: skip
+    # and the stats line each vehicle printed at its stop says the same
+    for i in range(4):
+        stats = s["links"][str(i + 1)]["vehicle"]
+        assert (stats["physics_hz"], stats["control_hz"], stats["seed"]) == (240.0, 80.0, 5000 + i)
+        assert math.isclose(stats["t_s"], 5.0, abs_tol=3.0)
