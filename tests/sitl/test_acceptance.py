@@ -6,8 +6,18 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
+
 from sitl.scenario import SwarmScenario
 from sitl.swarm import RunConfig, run
+from tests.sitl import golden
+
+
+def _check_unchanged(name: str, s: dict, out, figures: tuple) -> None:
+    """The run is the one recorded before the runners were restructured (tests/sitl/golden.py)."""
+    with np.load(out / "series.npz") as z:
+        prints = golden.fingerprint({k: z[k] for k in z.files})
+    golden.check(name, prints, {k: s[k] for k in figures})
 
 
 def _check_seeking(s: dict) -> None:
@@ -24,6 +34,9 @@ def test_default_swarm_reaches_and_orbits_the_source(tmp_path):
     assert s["n"] == 10 and s["lost"] == [] and s["failsafes"] == 0
     assert s["delta_within_fraction"] >= 0.9
     assert s["t_reach_s"] <= 1.3 * s["t_reach_unicycle_s"]
+    _check_unchanged(
+        "default", s, tmp_path, ("t_reach_s", "dist_centroid_mean_last60_m", "t_reach_unicycle_s")
+    )
 
 
 def test_swarm_keeps_seeking_through_faults_and_weather(tmp_path):
@@ -40,3 +53,4 @@ def test_swarm_keeps_seeking_through_faults_and_weather(tmp_path):
     assert s["lost"] == [3, 7, 9]
     assert [e["sysid"] for e in s["faults"]["events"] if e["event"] == "dropped"] == [3, 7, 9]
     assert s["faults"]["setpoints_lost"] > 0
+    _check_unchanged("faults_weather", s, tmp_path, ("t_reach_s", "dist_centroid_mean_last60_m"))

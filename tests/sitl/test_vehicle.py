@@ -32,10 +32,10 @@ import pytest
 
 from bridge import codec, dialects
 from bridge.mavlink import MavlinkStream, mavlink, message_id
+from bridge.signing import signing_timestamp
 from bridge.transport import memory_pair, open_transport
 from controllers import so3
 from controllers.types import AttitudeTarget, FlightMode
-from bridge.signing import signing_timestamp
 from sitl import vehicle as sv
 from sitl.description import VehicleDescription, build_vehicle
 
