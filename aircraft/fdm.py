@@ -1,14 +1,11 @@
 """JSBSim behind one typed face: the only module of the project that imports jsbsim.
 
-- `PROPERTIES` is the one catalogue of the JSBSim property paths used, each with its JSBSim unit
-  and the factor that turns it into SI; feet, knots, psf and pounds are converted here and nowhere
-  else.
-- `Airframe` is an airframe's data (limits and gains), loaded from `aircraft/airframes.toml` by
-  `load_airframe(name)`; another airframe is another table in that file.
-- `Aircraft` is one JSBSim instance started airborne and trimmed (JSBSim's own full trim, engine
-  running) at a local NED position about a geodetic origin. It steps at a fixed physics rate,
-  reports `VehicleState` on demand, and treats ground contact or a non-finite state as a crash:
-  `step()` raises `CrashError` then and on every later call.
+`Aircraft` is one JSBSim instance started airborne and trimmed (JSBSim's own full trim, engine
+running) at a local NED position about a geodetic origin. It steps at a fixed physics rate,
+reports `VehicleState` on demand, and treats ground contact or a non-finite state as a crash:
+`step()` raises `CrashError` then and on every later call. Its properties are those of the
+catalogue aircraft.properties.PROPERTIES (SI in, SI out); its airframe comes from
+aircraft.airframes.
 
 Speed: every property is read through a cached property node (about 0.05 us a read). `step()` does
 one `run()` plus two node reads for the crash check; `VehicleState` (which converts geodetic to NED
@@ -26,157 +23,26 @@ from __future__ import annotations
 import logging
 import math
 import os
-from dataclasses import dataclass
-from pathlib import Path
 
 import jsbsim
 import numpy as np
-
-try:
-    import tomllib
-except ModuleNotFoundError:  # Python 3.10
-    import tomli as tomllib
 
 from controllers.geodesy import GeodeticOrigin, geodetic_from_ned, ned_from_geodetic
 from controllers.so3 import matrix_from_euler
 from controllers.types import ActuatorCommand, VehicleState
 
-logger = logging.getLogger(__name__)
+from .airframes import Airframe, load_airframe
+from .errors import FdmError, TrimError
+from .properties import PA_PER_PSF, PROPERTIES, TURBULENCE_LEVELS
 
-# Unit factors: SI value = JSBSim value * factor.
-M_PER_FT = 0.3048
-MPS_PER_KT = 1852.0 / 3600.0
-PA_PER_PSF = 47.88025898033584
-N_PER_LBF = 4.4482216152605
-KGM3_PER_SLUGFT3 = 515.3788183931961
+logger = logging.getLogger(__name__)
 
 DEFAULT_ORIGIN = GeodeticOrigin(47.397742, 8.545594, 488.0)
 """PX4 SITL's default home (Zurich), used when no origin is given."""
 
-AIRFRAMES_TOML = Path(__file__).with_name("airframes.toml")
-"""The airframe catalogue shipped with the package."""
-
-TURBULENCE_LEVELS: dict[str, tuple[int, float]] = {
-    "none": (0, 0.0),
-    "light": (3, 15.0 * MPS_PER_KT),
-    "moderate": (4, 30.0 * MPS_PER_KT),
-    "severe": (6, 45.0 * MPS_PER_KT),
-}
-"""Turbulence level -> (JSBSim milspec probability-of-exceedance index, wind at 20 ft in m/s).
-
-Indices as JSBSim documents them (3 light, 4 moderate, 6 severe); the 20 ft winds are
-MIL-F-8785C's low-altitude values (15, 30, 45 kt).
-"""
-
-
-@dataclass(frozen=True, slots=True)
-class Prop:
-    """One JSBSim property: its path, its unit in JSBSim, and the factor to SI."""
-
-    path: str
-    unit: str
-    to_si: float = 1.0
-    writable: bool = False
-
-
-PROPERTIES: dict[str, Prop] = {
-    # position
-    "lat_deg": Prop("position/lat-geod-deg", "deg"),
-    "lon_deg": Prop("position/long-gc-deg", "deg"),
-    # JSBSim's sea level is the WGS-84 ellipsoid (no geoid), so this is the ellipsoidal height.
-    "alt_msl_m": Prop("position/h-sl-ft", "ft", M_PER_FT),
-    "h_agl_m": Prop("position/h-agl-ft", "ft", M_PER_FT),
-    "terrain_alt_m": Prop("position/terrain-elevation-asl-ft", "ft", M_PER_FT, True),
-    # velocity over the earth, NED
-    "vn_mps": Prop("velocities/v-north-fps", "ft/s", M_PER_FT),
-    "ve_mps": Prop("velocities/v-east-fps", "ft/s", M_PER_FT),
-    "vd_mps": Prop("velocities/v-down-fps", "ft/s", M_PER_FT),
-    # attitude (ZYX Euler of R_ned_frd) and body rates (FRD)
-    "roll_rad": Prop("attitude/phi-rad", "rad"),
-    "pitch_rad": Prop("attitude/theta-rad", "rad"),
-    "yaw_rad": Prop("attitude/psi-rad", "rad"),
-    "p_rps": Prop("velocities/p-rad_sec", "rad/s"),
-    "q_rps": Prop("velocities/q-rad_sec", "rad/s"),
-    "r_rps": Prop("velocities/r-rad_sec", "rad/s"),
-    # air data
-    "airspeed_mps": Prop("velocities/vt-fps", "ft/s", M_PER_FT),  # true airspeed
-    "calibrated_airspeed_mps": Prop("velocities/vc-kts", "kt", MPS_PER_KT),
-    "alpha_rad": Prop("aero/alpha-rad", "rad"),
-    "beta_rad": Prop("aero/beta-rad", "rad"),
-    "qbar_pa": Prop("aero/qbar-psf", "psf", PA_PER_PSF),
-    "rho_kgm3": Prop("atmosphere/rho-slugs_ft3", "slug/ft^3", KGM3_PER_SLUGFT3),
-    "load_factor": Prop("accelerations/Nz", "g"),  # +1 in level flight
-    # ground reactions: any contact (gear or structure) makes this non-zero
-    "gear_force_z_n": Prop("forces/fbz-gear-lbs", "lbf", N_PER_LBF),
-    # controls, normalised
-    "aileron_cmd": Prop("fcs/aileron-cmd-norm", "norm", 1.0, True),
-    "elevator_cmd": Prop("fcs/elevator-cmd-norm", "norm", 1.0, True),
-    "rudder_cmd": Prop("fcs/rudder-cmd-norm", "norm", 1.0, True),
-    "throttle_cmd": Prop("fcs/throttle-cmd-norm", "norm", 1.0, True),
-    "roll_trim": Prop("fcs/roll-trim-cmd-norm", "norm", 1.0, True),
-    "pitch_trim": Prop("fcs/pitch-trim-cmd-norm", "norm", 1.0, True),
-    "yaw_trim": Prop("fcs/yaw-trim-cmd-norm", "norm", 1.0, True),
-    # atmosphere
-    "wind_n_mps": Prop("atmosphere/wind-north-fps", "ft/s", M_PER_FT, True),
-    "wind_e_mps": Prop("atmosphere/wind-east-fps", "ft/s", M_PER_FT, True),
-    "wind_d_mps": Prop("atmosphere/wind-down-fps", "ft/s", M_PER_FT, True),
-    "turb_type": Prop("atmosphere/turb-type", "enum", 1.0, True),
-    "turb_severity": Prop("atmosphere/turbulence/milspec/severity", "index", 1.0, True),
-    "turb_wind_20ft_mps": Prop(
-        "atmosphere/turbulence/milspec/windspeed_at_20ft_AGL-fps", "ft/s", M_PER_FT, True
-    ),
-    # initial conditions and simulation
-    "ic_lat_deg": Prop("ic/lat-geod-deg", "deg", 1.0, True),
-    "ic_lon_deg": Prop("ic/long-gc-deg", "deg", 1.0, True),
-    "ic_alt_msl_m": Prop("ic/h-sl-ft", "ft", M_PER_FT, True),
-    "ic_terrain_alt_m": Prop("ic/terrain-elevation-ft", "ft", M_PER_FT, True),
-    "ic_airspeed_mps": Prop("ic/vt-fps", "ft/s", M_PER_FT, True),
-    "ic_heading_rad": Prop("ic/psi-true-rad", "rad", 1.0, True),
-    "ic_gamma_rad": Prop("ic/gamma-rad", "rad", 1.0, True),
-    "ic_roll_rad": Prop("ic/phi-rad", "rad", 1.0, True),
-    "engine_set_running": Prop("propulsion/set-running", "flag", 1.0, True),
-    "trim_completed": Prop("simulation/trim-completed", "flag"),
-    "random_seed": Prop("simulation/randomseed", "int", 1.0, True),
-    "atmosphere_random_seed": Prop("atmosphere/randomseed", "int", 1.0, True),
-}
-"""Every JSBSim property this project touches, by SI name."""
-
 
 # --------------------------------------------------------------------------------------------
-# errors
-
-
-class FdmError(Exception):
-    """Base of the errors raised by aircraft.fdm."""
-
-
-class UnknownAirframeError(FdmError, KeyError):
-    """An airframe name that the catalogue does not hold."""
-
-    def __init__(self, name: str, known: list[str], path: Path) -> None:
-        self.name, self.known, self.path = name, known, path
-        super().__init__(name)
-
-    def __str__(self) -> str:
-        return f"unknown airframe {self.name!r} in {self.path}; known: {', '.join(self.known)}"
-
-
-class AirframeDataError(FdmError, ValueError):
-    """An airframe table that is missing a key or holds a bad value."""
-
-
-class TrimError(FdmError):
-    """The aircraft could not be started trimmed at the requested condition."""
-
-    def __init__(self, airspeed_mps: float, alt_msl_m: float, condition: str) -> None:
-        self.airspeed_mps, self.alt_msl_m, self.condition = airspeed_mps, alt_msl_m, condition
-        super().__init__(
-            f"cannot trim at airspeed {airspeed_mps:g} m/s, altitude {alt_msl_m:g} m: {condition}"
-        )
-
-
-class TrimAirspeedError(TrimError, ValueError):
-    """An airspeed outside the airframe's trim range, refused before JSBSim is asked."""
+# errors (the shared ones, FdmError and the trim errors, are in aircraft.errors)
 
 
 class CrashError(FdmError):
@@ -187,229 +53,6 @@ class CrashError(FdmError):
         super().__init__(
             f"crashed at t = {t_s:.3f} s: {reason} (height above ground {h_agl_m:g} m)"
         )
-
-
-# --------------------------------------------------------------------------------------------
-# airframes
-
-
-@dataclass(frozen=True, slots=True)
-class AxisGains:
-    """Rate-loop PI with feed-forward for one axis, at the reference dynamic pressure.
-
-    Command u = s (kff sp + kp e) + I with I integrating s ki e and |I| <= i_max, where s is the
-    dynamic-pressure gain scale, sp the setpoint after a first-order prefilter of time constant
-    tau (s; 0 = none) and e = sp - measured. Units: normalised surface command per rad/s (ki per
-    rad).
-    """
-
-    kp: float
-    ki: float
-    kff: float = 0.0
-    i_max: float = 0.5
-    tau: float = 0.0
-
-    def __post_init__(self) -> None:
-        for name in ("kp", "ki", "kff", "i_max", "tau"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0.0):
-                raise AirframeDataError(f"rate gain {name} must be finite and >= 0, got {v}")
-
-
-@dataclass(frozen=True, slots=True)
-class HoldGains:
-    """Gains of HOLD's own loops: orbit guidance, altitude, airspeed and attitude."""
-
-    loiter_radius_m: float
-    bank_max_rad: float
-    k_orbit: float
-    k_course: float
-    alt_gain_per_s: float
-    climb_max_mps: float
-    gamma_kp: float
-    gamma_ki: float
-    gamma_i_max_rad: float
-    speed_kp: float
-    speed_ki: float
-    speed_k_climb: float
-    roll_tau_s: float
-    pitch_tau_s: float
-
-
-@dataclass(frozen=True, slots=True)
-class Airframe:
-    """One airframe of the catalogue: the JSBSim model, its flight envelope, limits and gains."""
-
-    name: str
-    jsbsim_model: str
-    description: str
-    cruise_airspeed_mps: float
-    min_trim_airspeed_mps: float
-    max_trim_airspeed_mps: float
-    min_cruise_airspeed_mps: float
-    max_rate_frd_rps: tuple[float, float, float]
-    bank_limit_rad: float
-    pitch_min_rad: float
-    pitch_max_rad: float
-    load_factor_min: float
-    load_factor_max: float
-    flight_path_limit_rad: float
-    surface_limits: tuple[float, float, float]
-    surface_hysteresis: tuple[float, float, float]
-    gain_ref_qbar_pa: float
-    gain_scale_min: float
-    gain_scale_max: float
-    roll_gains: AxisGains
-    pitch_gains: AxisGains
-    yaw_gains: AxisGains
-    hold: HoldGains
-
-    def __post_init__(self) -> None:
-        if not 0.0 < self.min_trim_airspeed_mps < self.max_trim_airspeed_mps:
-            raise AirframeDataError(
-                f"airframe {self.name!r}: trim airspeed range "
-                f"[{self.min_trim_airspeed_mps}, {self.max_trim_airspeed_mps}] m/s is empty"
-            )
-        if (
-            not self.min_trim_airspeed_mps
-            <= self.min_cruise_airspeed_mps
-            <= self.max_trim_airspeed_mps
-        ):
-            raise AirframeDataError(
-                f"airframe {self.name!r}: minimum cruise airspeed {self.min_cruise_airspeed_mps} "
-                f"m/s outside its trim range"
-            )
-        if (
-            not self.min_cruise_airspeed_mps
-            <= self.cruise_airspeed_mps
-            <= self.max_trim_airspeed_mps
-        ):
-            raise AirframeDataError(
-                f"airframe {self.name!r}: cruise airspeed {self.cruise_airspeed_mps} m/s outside "
-                f"its trim range [{self.min_trim_airspeed_mps}, {self.max_trim_airspeed_mps}]"
-            )
-        if len(self.max_rate_frd_rps) != 3 or min(self.max_rate_frd_rps) <= 0.0:
-            raise AirframeDataError(
-                f"airframe {self.name!r}: max body rates must be 3 positive values, "
-                f"got {self.max_rate_frd_rps}"
-            )
-        if len(self.surface_limits) != 3 or not all(0.0 < s <= 1.0 for s in self.surface_limits):
-            raise AirframeDataError(
-                f"airframe {self.name!r}: surface limits must be 3 values in (0, 1], "
-                f"got {self.surface_limits}"
-            )
-        if len(self.surface_hysteresis) != 3 or not all(
-            0.0 <= h < 0.5 for h in self.surface_hysteresis
-        ):
-            raise AirframeDataError(
-                f"airframe {self.name!r}: surface hysteresis must be 3 values in [0, 0.5), "
-                f"got {self.surface_hysteresis}"
-            )
-        if not (self.gain_ref_qbar_pa > 0.0 and 0.0 < self.gain_scale_min <= self.gain_scale_max):
-            raise AirframeDataError(f"airframe {self.name!r}: bad gain schedule data")
-
-    def check_trim_airspeed(self, airspeed_mps: float, alt_msl_m: float = float("nan")) -> None:
-        """Raise TrimAirspeedError unless the airframe can be trimmed at this airspeed."""
-        lo, hi = self.min_trim_airspeed_mps, self.max_trim_airspeed_mps
-        if not (math.isfinite(airspeed_mps) and lo <= airspeed_mps <= hi):
-            raise TrimAirspeedError(
-                airspeed_mps,
-                alt_msl_m,
-                f"airframe {self.name!r} trims only from {lo:g} to {hi:g} m/s",
-            )
-
-
-def _read_catalogue(path: Path) -> dict:
-    try:
-        with open(path, "rb") as f:
-            return tomllib.load(f)
-    except OSError as e:
-        raise AirframeDataError(f"cannot read the airframe catalogue {path}: {e}") from None
-    except tomllib.TOMLDecodeError as e:
-        raise AirframeDataError(f"airframe catalogue {path} is not valid TOML: {e}") from None
-
-
-def airframe_names(path: Path | str = AIRFRAMES_TOML) -> list[str]:
-    """The names of the airframes in a catalogue file."""
-    return sorted(_read_catalogue(Path(path)))
-
-
-def load_airframe(name: str = "c172x", path: Path | str = AIRFRAMES_TOML) -> Airframe:
-    """The airframe `name` of the catalogue at `path` (the shipped one by default).
-
-    Raises UnknownAirframeError (listing the known names) or AirframeDataError.
-    """
-    path = Path(path)
-    catalogue = _read_catalogue(path)
-    if name not in catalogue:
-        raise UnknownAirframeError(name, sorted(catalogue), path)
-    t = catalogue[name]
-    try:
-        rl, hd = t["rate_loop"], t["hold"]
-
-        def axis(key: str) -> AxisGains:
-            v = [float(x) for x in rl[key]]
-            if len(v) != 5:
-                raise AirframeDataError(
-                    f"airframe {name!r}: rate_loop.{key} needs [kp, ki, kff, i_max, tau], got {v}"
-                )
-            return AxisGains(*v)
-
-        def pair(key: str) -> tuple[float, float]:
-            v = [float(x) for x in t[key]]
-            if len(v) != 2:
-                raise AirframeDataError(f"airframe {name!r}: {key} needs 2 values, got {v}")
-            return v[0], v[1]
-
-        rad = math.radians
-        pitch_lo, pitch_hi = pair("pitch_limit_deg")
-        n_lo, n_hi = pair("load_factor_limits")
-        return Airframe(
-            name=name,
-            jsbsim_model=str(t["jsbsim_model"]),
-            description=str(t.get("description", "")),
-            cruise_airspeed_mps=float(t["cruise_airspeed_mps"]),
-            min_trim_airspeed_mps=float(t["min_trim_airspeed_mps"]),
-            max_trim_airspeed_mps=float(t["max_trim_airspeed_mps"]),
-            min_cruise_airspeed_mps=float(t["min_cruise_airspeed_mps"]),
-            max_rate_frd_rps=tuple(rad(float(x)) for x in t["max_rate_frd_dps"]),
-            bank_limit_rad=rad(float(t["bank_limit_deg"])),
-            pitch_min_rad=rad(pitch_lo),
-            pitch_max_rad=rad(pitch_hi),
-            load_factor_min=n_lo,
-            load_factor_max=n_hi,
-            flight_path_limit_rad=rad(float(t["flight_path_limit_deg"])),
-            surface_limits=tuple(float(x) for x in t["surface_limits"]),
-            surface_hysteresis=tuple(float(x) for x in t.get("surface_hysteresis", (0, 0, 0))),
-            gain_ref_qbar_pa=float(rl["gain_ref_qbar_pa"]),
-            gain_scale_min=float(rl["gain_scale_min"]),
-            gain_scale_max=float(rl["gain_scale_max"]),
-            roll_gains=axis("roll"),
-            pitch_gains=axis("pitch"),
-            yaw_gains=axis("yaw"),
-            hold=HoldGains(
-                loiter_radius_m=float(hd["loiter_radius_m"]),
-                bank_max_rad=rad(float(hd["bank_max_deg"])),
-                k_orbit=float(hd["k_orbit"]),
-                k_course=float(hd["k_course"]),
-                alt_gain_per_s=float(hd["alt_gain_per_s"]),
-                climb_max_mps=float(hd["climb_max_mps"]),
-                gamma_kp=float(hd["gamma_kp"]),
-                gamma_ki=float(hd["gamma_ki"]),
-                gamma_i_max_rad=rad(float(hd["gamma_i_max_deg"])),
-                speed_kp=float(hd["speed_kp"]),
-                speed_ki=float(hd["speed_ki"]),
-                speed_k_climb=float(hd["speed_k_climb"]),
-                roll_tau_s=float(hd["roll_tau_s"]),
-                pitch_tau_s=float(hd["pitch_tau_s"]),
-            ),
-        )
-    except KeyError as e:
-        raise AirframeDataError(f"airframe {name!r} in {path} lacks the key {e}") from None
-    except (TypeError, ValueError) as e:
-        if isinstance(e, AirframeDataError):
-            raise
-        raise AirframeDataError(f"airframe {name!r} in {path}: {e}") from None
 
 
 # --------------------------------------------------------------------------------------------

@@ -31,7 +31,9 @@ from pathlib import Path
 
 import numpy as np
 
-from aircraft.fdm import Aircraft, CrashError, FdmError, load_airframe
+from aircraft.airframes import load_airframe
+from aircraft.errors import FdmError
+from aircraft.fdm import Aircraft, CrashError
 from aircraft.flight_stack import FlightStack
 from bridge.endpoint import VehicleEndpoint
 from bridge.link import BRIDGE_COMPID, BRIDGE_SYSID, LinkTiming, VehicleLink

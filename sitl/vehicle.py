@@ -31,7 +31,9 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
-from aircraft.fdm import DEFAULT_ORIGIN, Aircraft, CrashError, FdmError, load_airframe
+from aircraft.airframes import load_airframe
+from aircraft.errors import FdmError
+from aircraft.fdm import DEFAULT_ORIGIN, Aircraft, CrashError
 from aircraft.flight_stack import FlightStack, control_decimation
 from bridge.endpoint import VehicleEndpoint
 from bridge.signing import SigningKeyError, load_signing_key

@@ -8,47 +8,13 @@ import jsbsim
 import numpy as np
 import pytest
 
-from aircraft.fdm import (
-    AIRFRAMES_TOML,
-    KGM3_PER_SLUGFT3,
-    M_PER_FT,
-    MPS_PER_KT,
-    N_PER_LBF,
-    PA_PER_PSF,
-    PROPERTIES,
-    Aircraft,
-    AirframeDataError,
-    CrashError,
-    TrimAirspeedError,
-    TrimError,
-    UnknownAirframeError,
-    airframe_names,
-    load_airframe,
-)
+from aircraft.airframes import AIRFRAMES_TOML, airframe_names, load_airframe
+from aircraft.errors import TrimAirspeedError, TrimError
+from aircraft.fdm import Aircraft, CrashError
 from controllers.geodesy import GeodeticOrigin
 from controllers.types import ActuatorCommand
 
 ORIGIN = GeodeticOrigin(47.397742, 8.545594, 488.0)
-
-
-def test_unit_factors_closed_form():
-    # international foot and knot, and the derived units from them (pound-force from the pound)
-    assert M_PER_FT == 0.3048
-    assert MPS_PER_KT == pytest.approx(1852.0 / 3600.0, rel=1e-15)
-    lbm_kg, g = 0.45359237, 9.80665
-    assert N_PER_LBF == pytest.approx(lbm_kg * g, rel=1e-12)
-    assert PA_PER_PSF == pytest.approx(lbm_kg * g / M_PER_FT**2, rel=1e-12)
-    slug_kg = lbm_kg * g / M_PER_FT  # 1 lbf / (1 ft/s^2)
-    assert KGM3_PER_SLUGFT3 == pytest.approx(slug_kg / M_PER_FT**3, rel=1e-12)
-
-
-def test_catalogue_is_consistent():
-    paths = [p.path for p in PROPERTIES.values()]
-    assert len(paths) == len(set(paths)), "one SI name per JSBSim property"
-    for key, prop in PROPERTIES.items():
-        assert prop.to_si > 0.0, key
-        if prop.unit == "ft" or prop.unit == "ft/s":
-            assert prop.to_si == M_PER_FT, key
 
 
 def test_conversions_at_the_boundary_agree_with_physics():
@@ -146,21 +112,6 @@ def test_start_below_the_terrain_refused():
         Aircraft(origin=ORIGIN, pos_ned_m=(0.0, 0.0, 5.0))
 
 
-def test_airframe_catalogue_errors(tmp_path):
-    assert "c172x" in airframe_names()
-    with pytest.raises(UnknownAirframeError) as info:
-        load_airframe("rascal")
-    assert "rascal" in str(info.value) and "c172x" in str(info.value)
-    bad = tmp_path / "bad.toml"
-    bad.write_text(AIRFRAMES_TOML.read_text().replace("bank_limit_deg = 45.0\n", ""))
-    with pytest.raises(AirframeDataError, match="bank_limit_deg"):
-        load_airframe("c172x", bad)
-    broken = tmp_path / "broken.toml"
-    broken.write_text("[c172x\n")
-    with pytest.raises(AirframeDataError, match="TOML"):
-        load_airframe("c172x", broken)
-
-
 def test_another_airframe_is_data_only(tmp_path):
     text = AIRFRAMES_TOML.read_text()
     extra = text.split("[c172x]", 1)[1].replace("[c172x.", "[c172p.")
@@ -172,13 +123,6 @@ def test_another_airframe_is_data_only(tmp_path):
     ac = Aircraft(af, origin=ORIGIN, airspeed_mps=30.0)
     assert ac.airframe.jsbsim_model == "c172p"
     assert ac.read("airspeed_mps") == pytest.approx(30.0, abs=1e-3)
-
-
-def test_airframe_units_converted_on_load():
-    af = load_airframe()
-    assert af.bank_limit_rad == pytest.approx(math.radians(45.0))
-    assert af.max_rate_frd_rps == pytest.approx(tuple(math.radians(d) for d in (60, 30, 30)))
-    assert af.cruise_airspeed_mps == 30.0
 
 
 def test_full_nose_down_crashes_and_stays_crashed():

@@ -1,0 +1,297 @@
+"""The airframe catalogue: each airframe's flight envelope, limits and gains, as data.
+
+`Airframe` is an airframe's data (limits and gains), loaded from `aircraft/airframes.toml` by
+`load_airframe(name)`; another airframe is another table in that file. A catalogue file is parsed
+once per process (keyed by its resolved path) and each airframe is built once from it, so every
+`load_airframe(name, path)` of the same file and name returns the same frozen `Airframe`. A file
+edited after its first read is read again only under another path.
+
+Raises `UnknownAirframeError` (a name the catalogue does not hold) and `AirframeDataError` (a
+missing key or a bad value); an airframe refuses an airspeed outside its trim range with
+aircraft.errors' `TrimAirspeedError`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
+
+from .errors import FdmError, TrimAirspeedError
+
+AIRFRAMES_TOML = Path(__file__).with_name("airframes.toml")
+"""The airframe catalogue shipped with the package."""
+
+
+# --------------------------------------------------------------------------------------------
+# errors
+
+
+class UnknownAirframeError(FdmError, KeyError):
+    """An airframe name that the catalogue does not hold."""
+
+    def __init__(self, name: str, known: list[str], path: Path) -> None:
+        self.name, self.known, self.path = name, known, path
+        super().__init__(name)
+
+    def __str__(self) -> str:
+        return f"unknown airframe {self.name!r} in {self.path}; known: {', '.join(self.known)}"
+
+
+class AirframeDataError(FdmError, ValueError):
+    """An airframe table that is missing a key or holds a bad value."""
+
+
+# --------------------------------------------------------------------------------------------
+# airframes
+
+
+@dataclass(frozen=True, slots=True)
+class AxisGains:
+    """Rate-loop PI with feed-forward for one axis, at the reference dynamic pressure.
+
+    Command u = s (kff sp + kp e) + I with I integrating s ki e and |I| <= i_max, where s is the
+    dynamic-pressure gain scale, sp the setpoint after a first-order prefilter of time constant
+    tau (s; 0 = none) and e = sp - measured. Units: normalised surface command per rad/s (ki per
+    rad).
+    """
+
+    kp: float
+    ki: float
+    kff: float = 0.0
+    i_max: float = 0.5
+    tau: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("kp", "ki", "kff", "i_max", "tau"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0.0):
+                raise AirframeDataError(f"rate gain {name} must be finite and >= 0, got {v}")
+
+
+@dataclass(frozen=True, slots=True)
+class HoldGains:
+    """Gains of HOLD's own loops: orbit guidance, altitude, airspeed and attitude."""
+
+    loiter_radius_m: float
+    bank_max_rad: float
+    k_orbit: float
+    k_course: float
+    alt_gain_per_s: float
+    climb_max_mps: float
+    gamma_kp: float
+    gamma_ki: float
+    gamma_i_max_rad: float
+    speed_kp: float
+    speed_ki: float
+    speed_k_climb: float
+    roll_tau_s: float
+    pitch_tau_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class Airframe:
+    """One airframe of the catalogue: the JSBSim model, its flight envelope, limits and gains."""
+
+    name: str
+    jsbsim_model: str
+    description: str
+    cruise_airspeed_mps: float
+    min_trim_airspeed_mps: float
+    max_trim_airspeed_mps: float
+    min_cruise_airspeed_mps: float
+    max_rate_frd_rps: tuple[float, float, float]
+    bank_limit_rad: float
+    pitch_min_rad: float
+    pitch_max_rad: float
+    load_factor_min: float
+    load_factor_max: float
+    flight_path_limit_rad: float
+    surface_limits: tuple[float, float, float]
+    surface_hysteresis: tuple[float, float, float]
+    gain_ref_qbar_pa: float
+    gain_scale_min: float
+    gain_scale_max: float
+    roll_gains: AxisGains
+    pitch_gains: AxisGains
+    yaw_gains: AxisGains
+    hold: HoldGains
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.min_trim_airspeed_mps < self.max_trim_airspeed_mps:
+            raise AirframeDataError(
+                f"airframe {self.name!r}: trim airspeed range "
+                f"[{self.min_trim_airspeed_mps}, {self.max_trim_airspeed_mps}] m/s is empty"
+            )
+        if (
+            not self.min_trim_airspeed_mps
+            <= self.min_cruise_airspeed_mps
+            <= self.max_trim_airspeed_mps
+        ):
+            raise AirframeDataError(
+                f"airframe {self.name!r}: minimum cruise airspeed {self.min_cruise_airspeed_mps} "
+                f"m/s outside its trim range"
+            )
+        if (
+            not self.min_cruise_airspeed_mps
+            <= self.cruise_airspeed_mps
+            <= self.max_trim_airspeed_mps
+        ):
+            raise AirframeDataError(
+                f"airframe {self.name!r}: cruise airspeed {self.cruise_airspeed_mps} m/s outside "
+                f"its trim range [{self.min_trim_airspeed_mps}, {self.max_trim_airspeed_mps}]"
+            )
+        if len(self.max_rate_frd_rps) != 3 or min(self.max_rate_frd_rps) <= 0.0:
+            raise AirframeDataError(
+                f"airframe {self.name!r}: max body rates must be 3 positive values, "
+                f"got {self.max_rate_frd_rps}"
+            )
+        if len(self.surface_limits) != 3 or not all(0.0 < s <= 1.0 for s in self.surface_limits):
+            raise AirframeDataError(
+                f"airframe {self.name!r}: surface limits must be 3 values in (0, 1], "
+                f"got {self.surface_limits}"
+            )
+        if len(self.surface_hysteresis) != 3 or not all(
+            0.0 <= h < 0.5 for h in self.surface_hysteresis
+        ):
+            raise AirframeDataError(
+                f"airframe {self.name!r}: surface hysteresis must be 3 values in [0, 0.5), "
+                f"got {self.surface_hysteresis}"
+            )
+        if not (self.gain_ref_qbar_pa > 0.0 and 0.0 < self.gain_scale_min <= self.gain_scale_max):
+            raise AirframeDataError(f"airframe {self.name!r}: bad gain schedule data")
+
+    def check_trim_airspeed(self, airspeed_mps: float, alt_msl_m: float = float("nan")) -> None:
+        """Raise TrimAirspeedError unless the airframe can be trimmed at this airspeed."""
+        lo, hi = self.min_trim_airspeed_mps, self.max_trim_airspeed_mps
+        if not (math.isfinite(airspeed_mps) and lo <= airspeed_mps <= hi):
+            raise TrimAirspeedError(
+                airspeed_mps,
+                alt_msl_m,
+                f"airframe {self.name!r} trims only from {lo:g} to {hi:g} m/s",
+            )
+
+
+_CATALOGUES: dict[Path, dict] = {}
+"""Parsed catalogue files by resolved path: each file is parsed once per process."""
+
+_AIRFRAMES: dict[tuple[Path, str], Airframe] = {}
+"""Airframes built, by (resolved catalogue path, name): each is built once per process."""
+
+
+def _read_catalogue(path: Path) -> dict:
+    """The parsed catalogue at `path`, parsed on its first read only (never mutated)."""
+    key = path.resolve()
+    catalogue = _CATALOGUES.get(key)
+    if catalogue is None:
+        catalogue = _CATALOGUES[key] = _parse_catalogue(path)
+    return catalogue
+
+
+def _parse_catalogue(path: Path) -> dict:
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except OSError as e:
+        raise AirframeDataError(f"cannot read the airframe catalogue {path}: {e}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise AirframeDataError(f"airframe catalogue {path} is not valid TOML: {e}") from None
+
+
+def airframe_names(path: Path | str = AIRFRAMES_TOML) -> list[str]:
+    """The names of the airframes in a catalogue file."""
+    return sorted(_read_catalogue(Path(path)))
+
+
+def load_airframe(name: str = "c172x", path: Path | str = AIRFRAMES_TOML) -> Airframe:
+    """The airframe `name` of the catalogue at `path` (the shipped one by default).
+
+    Built once per process for each resolved path and name: later calls return the same frozen
+    Airframe without reading the file. Raises UnknownAirframeError (listing the known names) or
+    AirframeDataError, on every call that asks for it (errors are not remembered; a file that
+    could not be parsed is read again).
+    """
+    path = Path(path)
+    key = (path.resolve(), name)
+    airframe = _AIRFRAMES.get(key)
+    if airframe is None:
+        airframe = _AIRFRAMES[key] = _build_airframe(name, path)
+    return airframe
+
+
+def _build_airframe(name: str, path: Path) -> Airframe:
+    catalogue = _read_catalogue(path)
+    if name not in catalogue:
+        raise UnknownAirframeError(name, sorted(catalogue), path)
+    t = catalogue[name]
+    try:
+        rl, hd = t["rate_loop"], t["hold"]
+
+        def axis(key: str) -> AxisGains:
+            v = [float(x) for x in rl[key]]
+            if len(v) != 5:
+                raise AirframeDataError(
+                    f"airframe {name!r}: rate_loop.{key} needs [kp, ki, kff, i_max, tau], got {v}"
+                )
+            return AxisGains(*v)
+
+        def pair(key: str) -> tuple[float, float]:
+            v = [float(x) for x in t[key]]
+            if len(v) != 2:
+                raise AirframeDataError(f"airframe {name!r}: {key} needs 2 values, got {v}")
+            return v[0], v[1]
+
+        rad = math.radians
+        pitch_lo, pitch_hi = pair("pitch_limit_deg")
+        n_lo, n_hi = pair("load_factor_limits")
+        return Airframe(
+            name=name,
+            jsbsim_model=str(t["jsbsim_model"]),
+            description=str(t.get("description", "")),
+            cruise_airspeed_mps=float(t["cruise_airspeed_mps"]),
+            min_trim_airspeed_mps=float(t["min_trim_airspeed_mps"]),
+            max_trim_airspeed_mps=float(t["max_trim_airspeed_mps"]),
+            min_cruise_airspeed_mps=float(t["min_cruise_airspeed_mps"]),
+            max_rate_frd_rps=tuple(rad(float(x)) for x in t["max_rate_frd_dps"]),
+            bank_limit_rad=rad(float(t["bank_limit_deg"])),
+            pitch_min_rad=rad(pitch_lo),
+            pitch_max_rad=rad(pitch_hi),
+            load_factor_min=n_lo,
+            load_factor_max=n_hi,
+            flight_path_limit_rad=rad(float(t["flight_path_limit_deg"])),
+            surface_limits=tuple(float(x) for x in t["surface_limits"]),
+            surface_hysteresis=tuple(float(x) for x in t.get("surface_hysteresis", (0, 0, 0))),
+            gain_ref_qbar_pa=float(rl["gain_ref_qbar_pa"]),
+            gain_scale_min=float(rl["gain_scale_min"]),
+            gain_scale_max=float(rl["gain_scale_max"]),
+            roll_gains=axis("roll"),
+            pitch_gains=axis("pitch"),
+            yaw_gains=axis("yaw"),
+            hold=HoldGains(
+                loiter_radius_m=float(hd["loiter_radius_m"]),
+                bank_max_rad=rad(float(hd["bank_max_deg"])),
+                k_orbit=float(hd["k_orbit"]),
+                k_course=float(hd["k_course"]),
+                alt_gain_per_s=float(hd["alt_gain_per_s"]),
+                climb_max_mps=float(hd["climb_max_mps"]),
+                gamma_kp=float(hd["gamma_kp"]),
+                gamma_ki=float(hd["gamma_ki"]),
+                gamma_i_max_rad=rad(float(hd["gamma_i_max_deg"])),
+                speed_kp=float(hd["speed_kp"]),
+                speed_ki=float(hd["speed_ki"]),
+                speed_k_climb=float(hd["speed_k_climb"]),
+                roll_tau_s=float(hd["roll_tau_s"]),
+                pitch_tau_s=float(hd["pitch_tau_s"]),
+            ),
+        )
+    except KeyError as e:
+        raise AirframeDataError(f"airframe {name!r} in {path} lacks the key {e}") from None
+    except (TypeError, ValueError) as e:
+        if isinstance(e, AirframeDataError):
+            raise
+        raise AirframeDataError(f"airframe {name!r} in {path}: {e}") from None
