@@ -24,11 +24,11 @@ per-aircraft cost of (b) flat in N.
 
 `--profile` runs (b) once under cProfile and prints where the time goes: own time per room
 (JSBSim's run() inside Aircraft.step, the rest of the aircraft wrapper, the flight stack,
-endpoint + codec, pymavlink, the links, the outer loop, the coordinator, fixed_wing, the SO(3)
-law, geodesy, ...), the time of numpy, builtins and the standard library charged to the project
-module that called them, then the top functions by own time and by cumulative time. cProfile
-slows many small Python calls more than one long C call, so the shares overstate Python and
-understate JSBSim somewhat.
+endpoint + codec, pymavlink, the links, the outer loop, the coordinator, fixed_wing, path_frame,
+the SO(3) law, geodesy, ...), the time of numpy, builtins and the standard library charged to
+the project module that called them, then the top functions by own time and by cumulative time.
+cProfile slows many small Python calls more than one long C call, so the shares overstate Python
+and understate JSBSim somewhat.
 """
 
 from __future__ import annotations
@@ -187,6 +187,8 @@ ROOMS = (
     ("bridge/transport.py + dialects.py", lambda f, fn: f.startswith("bridge/")),
     ("controllers/coordinator.py", lambda f, fn: f == "controllers/coordinator.py"),
     ("controllers/fixed_wing.py", lambda f, fn: f == "controllers/fixed_wing.py"),
+    ("controllers/path_frame.py", lambda f, fn: f == "controllers/path_frame.py"),
+    ("controllers/airspeed_hold.py", lambda f, fn: f == "controllers/airspeed_hold.py"),
     ("controllers/attitude.py + so3.py", lambda f, fn: f in ("controllers/attitude.py",
                                                                "controllers/so3.py")),
     ("controllers/source_seeking.py", lambda f, fn: f == "controllers/source_seeking.py"),
@@ -196,7 +198,8 @@ ROOMS = (
     ("controllers/fields.py", lambda f, fn: f == "controllers/fields.py"),
     ("sitl/ (the lockstep loop, tlogs)", lambda f, fn: f.startswith("sitl/")),
 )  # fmt: skip
-"""Terminal rooms; time in anything else (numpy, builtins, stdlib) goes to its callers' rooms."""
+"""Terminal rooms; time in anything else (numpy, builtins, stdlib, controllers/vec.py) goes to its
+callers' rooms."""
 
 
 def _rel(filename: str) -> str:

@@ -8,10 +8,10 @@ Per step, over the aircraft in the estimate (heard within `timeout_s`, with a fi
 
 and per commanded aircraft, with its path frame R_ned_path as the paper's R (DESIGN.md section 6):
 
-    R_d = W(m_d) Rx(phi)                             (fixed_wing.desired_path_attitude)
+    R_d = W(m_d) Rx(phi)                             (path_frame.desired_path_attitude)
     omega = -k_w tau_e + R_e^T omega_d^k             (eq: omega_control_know)
     omega -> bank, load factor, body rates           (fixed_wing.rate_setpoint)
-    thrust from the airspeed hold                    (fixed_wing.AirspeedHold)
+    thrust from the airspeed hold                    (airspeed_hold.AirspeedHold)
 
 The desired attitude. x_Bd = m_d, and the paper's free roll of R_d about m_d is spent on the bank
 (DESIGN.md section 6): R_d is wings level along m_d (y_Bd horizontal) and then banked by the
@@ -59,8 +59,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controllers import attitude, so3, source_seeking
+from controllers import attitude, so3, source_seeking, vec
 from controllers import fixed_wing as fw
+from controllers import path_frame as pf
+from controllers.airspeed_hold import AirspeedHold, AirspeedHoldGains
 from controllers.types import VehicleState
 
 log = logging.getLogger(__name__)
@@ -95,7 +97,7 @@ class CoordinatorConfig:
     field_mode: str = "measured"
     field: Callable[[np.ndarray], np.ndarray] | None = None
     limits: fw.FixedWingLimits = fw.FixedWingLimits()
-    airspeed_gains: fw.AirspeedHoldGains = fw.AirspeedHoldGains()
+    airspeed_gains: AirspeedHoldGains = AirspeedHoldGains()
     mu_star_rad: float = 0.4
     k_w: float | None = None
     feedforward: str = "adjoint"
@@ -214,10 +216,10 @@ def hold_course_direction(R_ned_path: np.ndarray, R_ned_frd: np.ndarray) -> np.n
     north = np.broadcast_to(np.array([1.0, 0.0, 0.0]), x.shape)
     with np.errstate(invalid="ignore", divide="ignore"):
         h = np.where(
-            (nx > fw.VERTICAL_TOL)[..., None],
+            (nx > pf.VERTICAL_TOL)[..., None],
             x / np.where(nx > 0, nx, 1.0)[..., None],
             np.where(
-                (nb > fw.VERTICAL_TOL)[..., None], xb / np.where(nb > 0, nb, 1.0)[..., None], north
+                (nb > pf.VERTICAL_TOL)[..., None], xb / np.where(nb > 0, nb, 1.0)[..., None], north
             ),
         )
     return h
@@ -254,7 +256,7 @@ def fly_toward(
         _all_last(np.isfinite(v))
         & _all_last(np.isfinite(R).reshape(R.shape[:-2] + (9,)))
         & _all_last(finite_m)
-        & (fw._norm2(m if finite_m.all() else np.where(finite_m, m, 0.0)) > 0.0)
+        & (vec.norm2(m if finite_m.all() else np.where(finite_m, m, 0.0)) > 0.0)
     )
     all_ok = bool(ok.all())  # (each np.where below is skipped when it would select every row)
     if all_ok:
@@ -263,10 +265,10 @@ def fly_toward(
         v_s = np.where(ok[..., None], v, 0.0)
         R_s = np.where(ok[..., None, None], R, np.eye(3))
         m_s = np.where(ok[..., None], m, np.array([1.0, 0.0, 0.0]))
-    R_path, fallback = fw.path_frame_fallback(v_s, R_s)
+    R_path, fallback = pf.path_frame_fallback(v_s, R_s)
     # the path's wings-level frame, for the bank of R_d and for the conversion (computed once)
-    W_path = fw.path_wings_level(R_path.reshape(-1, 3, 3)) if all_ok else None
-    R_d = fw.desired_path_attitude(m_s, R_path, roll=desired_roll, W_path=W_path)
+    W_path = pf.path_wings_level(R_path.reshape(-1, 3, 3)) if all_ok else None
+    R_d = pf.desired_path_attitude(m_s, R_path, roll=desired_roll, W_path=W_path)
     omega_dk = None
     if omega_dk_x_rps != 0.0:
         omega_dk = np.broadcast_to(np.array([omega_dk_x_rps, 0.0, 0.0]), lead + (3,))
@@ -412,7 +414,7 @@ class Coordinator:
         self._latest_bad = np.zeros(n, dtype=bool)
         self._was_live = np.zeros(n, dtype=bool)
         self._last_step_t_s: float | None = None
-        self._hold = fw.AirspeedHold(n, config.airspeed_gains)
+        self._hold = AirspeedHold(n, config.airspeed_gains)
         self._k2 = self._D0 = self._lam0 = float("nan")
         self.rejected_reports = 0
 
@@ -579,7 +581,7 @@ class Coordinator:
         v = np.where(commandable[:, None], self._vel, np.nan)
         R = np.where(commandable[:, None, None], self._R, np.eye(3))
         if hold:
-            R_path = fw.path_frame(np.where(commandable[:, None], self._vel, 0.0), R)
+            R_path = pf.path_frame(np.where(commandable[:, None], self._vel, 0.0), R)
             m_each = hold_course_direction(R_path, R)
         else:
             m_each = np.broadcast_to(m_d, (self._n, 3)).copy()

@@ -1,7 +1,7 @@
 """The fixed-wing adaptation (DESIGN.md section 6): the paper's omega on the path frame -> rates.
 
 A fixed-wing aircraft moves along its velocity and turns its velocity only by banking its lift.
-So the paper's attitude R is the *path frame* R_ned_path = [x_P y_P z_P]:
+So the paper's attitude R is the *path frame* R_ned_path = [x_P y_P z_P] (controllers.path_frame):
 
     x_P = v_ned / |v_ned|,  z_P = body z made orthogonal to x_P,  y_P = z_P x x_P.
 
@@ -35,9 +35,10 @@ The ArduPilot form of the same computation is the attitude W Ry(gamma_c - gamma)
 (R_ned_path^T R_ned_frd): the commanded bank, the flight path gamma_c = gamma + a_g / (V k_gamma)
 (within +-gamma_max) and the aircraft's present alpha and beta.
 
-Every function takes any leading batch shape (..., 3) / (..., 3, 3) and has no loop over aircraft.
-Rows with non-finite input, a non-rotation attitude or an absurd speed are flagged `valid = False`
-and get zero rates; no output is ever NaN.
+`rate_setpoint` takes any leading batch shape (..., 3) / (..., 3, 3) and has no loop over
+aircraft. Rows with non-finite input, a non-rotation attitude or an absurd speed are flagged
+`valid = False` and get zero rates; no output is ever NaN. The thrust that holds the airspeed is
+controllers.airspeed_hold's.
 """
 
 from __future__ import annotations
@@ -47,19 +48,23 @@ from dataclasses import dataclass
 import numpy as np
 
 from controllers import so3
+from controllers.path_frame import PATH_LOW_SPEED, PATH_OK, path_frame_rows, path_wings_level
 from controllers.types import G_MPS2
-
-MIN_SPEED_MPS = 1.0
-"""Below this speed the velocity has no usable direction: the path frame is the body frame."""
+from controllers.vec import (
+    as_matrices,
+    as_vectors,
+    clip,
+    cross,
+    dot,
+    finite_rows,
+    norm,
+    rot_x,
+    rot_y,
+    wrap,
+)
 
 MAX_SPEED_MPS = 1.0e4
 """A speed above this is not an aircraft's: the row is invalid."""
-
-PARALLEL_TOL = 1e-6
-"""|z_B - (z_B . x_P) x_P| below this (body z along the velocity): z_P comes from body y instead."""
-
-VERTICAL_TOL = 1e-6
-"""cos(gamma) below this (vertical velocity): the wings-level lateral axis comes from R_ref."""
 
 ROTATION_TOL = 1e-6
 """R_ned_frd must be a rotation to within this (R^T R = I, det R = 1)."""
@@ -72,13 +77,6 @@ COS_BANK_MIN = float(np.cos(np.radians(85.0)))
 
 COS_GAMMA_FF_MIN = float(np.cos(np.radians(80.0)))
 """The bank-frame roll feed-forward -chi_dot sin(gamma) is dropped when cos(gamma) is below this."""
-
-PATH_OK = 0
-"""Path frame from velocity and body z."""
-PATH_LOW_SPEED = 1
-"""|v| < MIN_SPEED_MPS: the path frame is the body frame."""
-PATH_BODY_Z_ALONG_VELOCITY = 2
-"""Body z (anti)parallel to the velocity: y_P is body y made orthogonal to x_P, z_P = x_P x y_P."""
 
 TURN_MODES = ("coordinated", "commanded")
 """The values of `rate_setpoint(..., turn=...)`."""
@@ -158,264 +156,10 @@ class FixedWingLimits:
         return float(G_MPS2 * np.tan(self.phi_max_rad) / speed_mps)
 
 
-def _as_vectors(name: str, a: np.ndarray) -> np.ndarray:
-    a = np.asarray(a, dtype=float)
-    if a.shape[-1:] != (3,):
-        raise ValueError(f"{name} must have shape (..., 3), got {a.shape}")
-    return a
-
-
-def _as_matrices(name: str, a: np.ndarray, lead: tuple[int, ...]) -> np.ndarray:
-    a = np.asarray(a, dtype=float)
-    if a.shape != lead + (3, 3):
-        raise ValueError(f"{name} must have shape {lead + (3, 3)}, got {a.shape}")
-    return a
-
-
-# The helpers below call ufuncs and their reductions directly: np.sum, np.max, np.stack and
-# np.linalg.norm wrap the same operations in Python bookkeeping that costs more than the maths
-# for the few rows of a swarm. The results are the same bits.
-_add_reduce = np.add.reduce
+# rate_setpoint calls these reductions directly, as controllers.vec does (the same bits).
 _max_reduce = np.maximum.reduce
-_and_reduce = np.logical_and.reduce
 _or_reduce = np.logical_or.reduce
 _G_NED = np.array([0.0, 0.0, G_MPS2])
-
-
-def _clip(a, lo, hi):
-    """np.clip(a, lo, hi) (max then min, NaN kept) without its Python dispatch."""
-    return np.minimum(np.maximum(a, lo), hi)
-
-
-def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return _add_reduce(a * b, axis=-1)
-
-
-def _norm2(a: np.ndarray) -> np.ndarray:
-    """np.linalg.norm(a, axis=-1), the same sum of squares."""
-    return np.sqrt(_add_reduce(a * a, axis=-1))
-
-
-def _norm(a: np.ndarray) -> np.ndarray:
-    """Euclidean norm over the last axis without overflow for huge finite entries."""
-    s = _max_reduce(np.abs(a), axis=-1)
-    s_safe = np.where(s > 0.0, s, 1.0)
-    return s * _norm2(a / s_safe[..., None])
-
-
-def _finite_rows(a: np.ndarray, tail: int) -> np.ndarray:
-    """True per row where every entry of the last `tail` axes is finite."""
-    f = np.isfinite(a)
-    if tail == 2:
-        f = f.reshape(f.shape[:-2] + (-1,))
-    return _and_reduce(f, axis=-1)
-
-
-_I120, _I201 = np.array([1, 2, 0]), np.array([2, 0, 1])
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a x b for (M, 3) arrays: (a1 b2 - a2 b1, a2 b0 - a0 b2, a0 b1 - a1 b0), without np.cross's
-    axis bookkeeping."""
-    return a[:, _I120] * b[:, _I201] - a[:, _I201] * b[:, _I120]
-
-
-def _unit(a: np.ndarray, n: np.ndarray) -> np.ndarray:
-    return a / np.where(n > 0.0, n, 1.0)[..., None]
-
-
-def _wrap(a: np.ndarray) -> np.ndarray:
-    """Angle wrapped to (-pi, pi]."""
-    return np.pi - np.mod(np.pi - a, 2.0 * np.pi)
-
-
-def _frame(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """The matrix with columns x, y, z: (..., 3) x3 -> (..., 3, 3)."""
-    out = np.empty(np.broadcast_shapes(x.shape, y.shape, z.shape) + (3,))
-    out[..., 0] = x
-    out[..., 1] = y
-    out[..., 2] = z
-    return out
-
-
-def _rot_x(a: np.ndarray) -> np.ndarray:
-    a = np.asarray(a, dtype=float)
-    c, s = np.cos(a), np.sin(a)
-    out = np.zeros(a.shape + (3, 3))
-    out[..., 0, 0] = 1.0
-    out[..., 1, 1] = c
-    out[..., 1, 2] = -s
-    out[..., 2, 1] = s
-    out[..., 2, 2] = c
-    return out
-
-
-def _rot_y(a: np.ndarray) -> np.ndarray:
-    a = np.asarray(a, dtype=float)
-    c, s = np.cos(a), np.sin(a)
-    out = np.zeros(a.shape + (3, 3))
-    out[..., 0, 0] = c
-    out[..., 0, 2] = s
-    out[..., 1, 1] = 1.0
-    out[..., 2, 0] = -s
-    out[..., 2, 2] = c
-    return out
-
-
-def _path_frame_core(v: np.ndarray, speed: np.ndarray, R: np.ndarray):
-    """(R_ned_path, fallback code) for (M, 3) velocities of the given speeds and (M, 3, 3) R."""
-    low = speed < MIN_SPEED_MPS
-    any_low = low.any()
-    x = _unit(v, speed)
-    if any_low:
-        x = np.where(low[:, None], R[:, :, 0], x)
-    zb = R[:, :, 2]
-    zp = zb - _dot(zb, x)[:, None] * x
-    nz = _norm2(zp)
-    along = nz < PARALLEL_TOL
-    if any_low:
-        along &= ~low
-    code = np.zeros(len(speed), dtype=np.int8)
-    if along.any():
-        yb = R[:, :, 1]
-        yf = yb - _dot(yb, x)[:, None] * x
-        yf = _unit(yf, _norm2(yf))
-        z = np.where(along[:, None], _cross(x, yf), _unit(zp, nz))
-        code[along] = PATH_BODY_Z_ALONG_VELOCITY
-    else:
-        z = _unit(zp, nz)
-    y = _cross(z, x)
-    F = _frame(x, y, z)
-    if any_low:
-        code[low] = PATH_LOW_SPEED
-        F = np.where(low[:, None, None], R, F)
-    return F, code
-
-
-def path_frame(vel_ned_mps: np.ndarray, R_ned_frd: np.ndarray) -> np.ndarray:
-    """R_ned_path = [x_P y_P z_P] (DESIGN.md 6.1). (..., 3), (..., 3, 3) -> (..., 3, 3).
-
-    x_P = v / |v|, z_P = body z made orthogonal to x_P, y_P = z_P x x_P. Named fallbacks
-    (see `path_frame_fallback`): PATH_LOW_SPEED (|v| < MIN_SPEED_MPS: the body frame) and
-    PATH_BODY_Z_ALONG_VELOCITY (y_P = body y made orthogonal to x_P, z_P = x_P x y_P).
-    """
-    return path_frame_fallback(vel_ned_mps, R_ned_frd)[0]
-
-
-def path_frame_fallback(
-    vel_ned_mps: np.ndarray, R_ned_frd: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """(R_ned_path (..., 3, 3), fallback code (...) int8: PATH_OK, PATH_LOW_SPEED, ...)."""
-    v = _as_vectors("vel_ned_mps", vel_ned_mps)
-    lead = v.shape[:-1]
-    R = _as_matrices("R_ned_frd", R_ned_frd, lead)
-    vf, Rf = v.reshape(-1, 3), R.reshape(-1, 3, 3)
-    Rp, code = _path_frame_core(vf, _norm(vf), Rf)
-    return Rp.reshape(lead + (3, 3)), code.reshape(lead)
-
-
-def _wings_level_core(x: np.ndarray, R_ref: np.ndarray) -> np.ndarray:
-    """W = [x e_h x_cross_e_h] with e_h = e_D x x / |.| (horizontal, to the right of x).
-
-    x unit (M, 3). When x is vertical (cos(gamma) < VERTICAL_TOL) e_h is R_ref's y made orthogonal
-    to x, or R_ref's z when that y is itself along x.
-    """
-    e_h = np.empty(x.shape)  # e_D x x
-    e_h[:, 0] = -x[:, 1]
-    e_h[:, 1] = x[:, 0]
-    e_h[:, 2] = 0.0
-    nh = _norm2(e_h)
-    vertical = nh < VERTICAL_TOL
-    if vertical.any():
-        yr, zr = R_ref[:, :, 1], R_ref[:, :, 2]
-        yo = yr - _dot(yr, x)[:, None] * x
-        zo = zr - _dot(zr, x)[:, None] * x
-        ny, nz = _norm2(yo), _norm2(zo)
-        ref = np.where((ny >= nz)[:, None], _unit(yo, ny), _unit(zo, nz))
-        e_h = np.where(vertical[:, None], ref, _unit(e_h, nh))
-    else:
-        e_h = _unit(e_h, nh)
-    return _frame(x, e_h, _cross(x, e_h))
-
-
-def wings_level_frame(x_ned: np.ndarray, R_ref: np.ndarray) -> np.ndarray:
-    """The wings-level frame along the direction x: [x, e_h, x x e_h], e_h horizontal to the right.
-
-    (..., 3), (..., 3, 3) -> (..., 3, 3). x need not be unit (a zero x raises ValueError). It is
-    the frame of heading chi and flight-path angle gamma with zero bank, i.e.
-    matrix_from_euler(0, gamma, chi). For a vertical x the lateral axis is taken from R_ref (its y
-    axis, or its z axis when that y is along x), so the frame is defined everywhere.
-    """
-    x = _as_vectors("x_ned", x_ned)
-    lead = x.shape[:-1]
-    R_ref = _as_matrices("R_ref", R_ref, lead)
-    xf = x.reshape(-1, 3)
-    n = _norm(xf)
-    if not (np.isfinite(n) & (n > 0.0)).all():
-        raise ValueError("wings_level_frame: x_ned must be finite and non-zero")
-    return _wings_level_core(_unit(xf, n), R_ref.reshape(-1, 3, 3)).reshape(lead + (3, 3))
-
-
-def path_bank(R_ned_path: np.ndarray) -> np.ndarray:
-    """Bank about x_P of a path frame from its wings-level frame, (-pi, pi]. (..., 3, 3) -> (...).
-
-    Positive is right wing down (lift tilted to the right), as the Euler roll of R_ned_path.
-    """
-    R = _as_matrices("R_ned_path", R_ned_path, np.shape(R_ned_path)[:-2])
-    Rf = R.reshape(-1, 3, 3)
-    return _path_bank_core(Rf, path_wings_level(Rf)).reshape(R.shape[:-2])
-
-
-def path_wings_level(R_ned_path: np.ndarray) -> np.ndarray:
-    """The wings-level frame of each path frame's x axis, (M, 3, 3) -> (M, 3, 3): what `path_bank`
-    and `rate_setpoint` both need, for a caller that passes it to both (`path=`, `W_path=`)."""
-    return _wings_level_core(R_ned_path[:, :, 0], R_ned_path)
-
-
-def _path_bank_core(Rf: np.ndarray, W: np.ndarray) -> np.ndarray:
-    y = Rf[:, :, 1]
-    return np.arctan2(_dot(y, W[:, :, 2]), _dot(y, W[:, :, 1]))
-
-
-def desired_path_attitude(
-    m_d_ned: np.ndarray,
-    R_ned_path: np.ndarray,
-    roll: str = "aircraft",
-    *,
-    W_path: np.ndarray | None = None,
-) -> np.ndarray:
-    """The fixed-wing R_d with x = m_d. (..., 3), (..., 3, 3) -> (..., 3, 3).
-
-    roll = "aircraft" (default): R_d = W(m_d) Rx(phi), wings-level along m_d then banked by the
-    aircraft's own path bank phi. The paper's free roll of R_d is spent on the bank (DESIGN.md
-    section 6), so the bank is never an attitude error: log(R_d^T R_path) = Rx(-phi) log(W(m_d)^T
-    W(x_P)) and the commanded path turn R_path omega is the same whatever the aircraft's bank.
-    roll = "level": R_d = W(m_d), wings level. A banked aircraft then carries a roll error phi in
-    R_e, and the logarithm mixes it into the turn axes (about phi / 2 of rotation, by BCH), so part
-    of a heading error becomes a pitch command.
-    For a vertical m_d the lateral axis comes from the aircraft's path frame.
-    W_path: `path_wings_level(R_ned_path.reshape(-1, 3, 3))` when the caller has it already.
-    """
-    m = _as_vectors("m_d_ned", m_d_ned)
-    lead = m.shape[:-1]
-    Rp = _as_matrices("R_ned_path", R_ned_path, lead)
-    Wd = wings_level_frame(m, Rp)
-    if roll == "level":
-        return Wd
-    if roll != "aircraft":
-        raise ValueError(f"roll must be 'aircraft' or 'level', got {roll!r}")
-    if W_path is None:
-        return Wd @ _rot_x(path_bank(Rp))
-    Rf = Rp.reshape(-1, 3, 3)
-    return Wd @ _rot_x(_path_bank_core(Rf, W_path).reshape(lead))
-
-
-def path_rotation_error(R_ned_path: np.ndarray, R_d: np.ndarray) -> np.ndarray:
-    """R_e = R_d^T R_ned_path, the paper's attitude error with the path frame as R. (..., 3, 3)."""
-    R = np.asarray(R_ned_path, dtype=float)
-    R_d = _as_matrices("R_d", R_d, R.shape[:-2])
-    return np.swapaxes(R_d, -1, -2) @ R
-
 
 _COMMAND_TAILS = {
     "rate_frd_rps": (3,),
@@ -443,7 +187,7 @@ class FixedWingCommand:
     - turn_rate_ned_rps (..., 3): Omega_turn; roll_rate_rps: the roll rate about x_P.
     - gamma_rad / gamma_cmd_rad: present and commanded flight-path angle.
     - gamma_limited, bank_limited, load_limited, rate_limited: which limits acted on this row.
-    - path_fallback: PATH_OK, PATH_LOW_SPEED or PATH_BODY_Z_ALONG_VELOCITY.
+    - path_fallback: PATH_OK, PATH_LOW_SPEED or PATH_BODY_Z_ALONG_VELOCITY (controllers.path_frame).
     """
 
     valid: np.ndarray
@@ -504,7 +248,7 @@ def rate_setpoint(
 
     omega_path_rps is the paper's omega (eq: omega_control_know) computed with R = R_ned_path, in
     path axes; its x part is not used (the roll channel replaces it). See the module docstring.
-    `path`: `path_frame_fallback(vel_ned_mps, R_ned_frd)` when the caller has it already,
+    `path`: `path_frame.path_frame_fallback(vel_ned_mps, R_ned_frd)` when the caller has it already,
     optionally with a third element, its `path_wings_level`; it is used (not recomputed) when
     every row is valid.
     `airspeed_mps` (...): the air-relative speed (NaN: unknown, the ground speed stands in). With
@@ -515,27 +259,27 @@ def rate_setpoint(
     if turn not in TURN_MODES:
         raise ValueError(f"turn must be one of {TURN_MODES}, got {turn!r}")
     lim = FixedWingLimits() if limits is None else limits
-    w = _as_vectors("omega_path_rps", omega_path_rps)
+    w = as_vectors("omega_path_rps", omega_path_rps)
     lead = w.shape[:-1]
-    v = _as_vectors("vel_ned_mps", vel_ned_mps)
+    v = as_vectors("vel_ned_mps", vel_ned_mps)
     if v.shape != w.shape:
         raise ValueError(f"vel_ned_mps must have shape {w.shape}, got {v.shape}")
-    R = _as_matrices("R_ned_frd", R_ned_frd, lead)
+    R = as_matrices("R_ned_frd", R_ned_frd, lead)
     w, v, R = w.reshape(-1, 3), v.reshape(-1, 3), R.reshape(-1, 3, 3)
     g = G_MPS2
 
     # Validity and sanitising: invalid rows compute on benign values and are zeroed at the end.
     # (Each np.where below is skipped when it would select every row: the same values.)
     with np.errstate(all="ignore"):
-        finite = _finite_rows(w, 1) & _finite_rows(v, 1) & _finite_rows(R, 2)
+        finite = finite_rows(w, 1) & finite_rows(v, 1) & finite_rows(R, 2)
         all_finite = finite.all()
         Rs = R if all_finite else np.where(finite[:, None, None], R, np.eye(3))
         orth = _max_reduce(np.abs(np.swapaxes(Rs, -1, -2) @ Rs - np.eye(3)).reshape(-1, 9), axis=-1)
         is_rot = (orth <= ROTATION_TOL) & (np.abs(np.linalg.det(Rs) - 1.0) <= ROTATION_TOL)
         if all_finite:
-            speed = _norm(v)
+            speed = norm(v)
         else:
-            speed = np.where(finite, _norm(np.where(finite[:, None], v, 0.0)), 0.0)
+            speed = np.where(finite, norm(np.where(finite[:, None], v, 0.0)), 0.0)
     valid = finite & is_rot & (speed <= MAX_SPEED_MPS)
     all_valid = bool(valid.all())
     if not all_valid:
@@ -543,7 +287,7 @@ def rate_setpoint(
         v = np.where(valid[:, None], v, 0.0)
         R = np.where(valid[:, None, None], R, np.eye(3))
         speed = np.where(valid, speed, 0.0)
-    wn = _norm(w)
+    wn = norm(w)
     if (wn > OMEGA_SANE_RPS).any():
         w = w * np.minimum(1.0, OMEGA_SANE_RPS / np.where(wn > 0.0, wn, 1.0))[:, None]
 
@@ -554,33 +298,33 @@ def rate_setpoint(
         if len(path) > 2:
             W = path[2]
     else:
-        Rp, fallback = _path_frame_core(v, speed, R)
+        Rp, fallback = path_frame_rows(v, speed, R)
     xP, yP, zP = Rp[:, :, 0], Rp[:, :, 1], Rp[:, :, 2]
     if W is None:
-        W = _wings_level_core(xP, Rp)
+        W = path_wings_level(Rp)
     e_h, e_g = W[:, :, 1], -W[:, :, 2]
     gamma = np.arctan2(-xP[:, 2], np.hypot(xP[:, 0], xP[:, 1]))
     cos_g = np.cos(gamma)
-    bank = np.arctan2(-_dot(yP, e_g), _dot(yP, e_h))
+    bank = np.arctan2(-dot(yP, e_g), dot(yP, e_h))
     low = fallback == PATH_LOW_SPEED
     any_low = bool(low.any())
     V = np.where(low, 0.0, speed) if any_low else speed
 
     # 2. Commanded path acceleration a_cmd = V Omega_perp x x_P, in W components.
     a = V[:, None] * (w[:, 2:3] * yP - w[:, 1:2] * zP)
-    a_h, a_g = _dot(a, e_h), _dot(a, e_g)
+    a_h, a_g = dot(a, e_h), dot(a, e_g)
 
     # 5a. Flight-path angle, with push-back.
     k_g, g_max = lim.k_gamma_per_s, lim.gamma_max_rad
     a_g_lo, a_g_hi = V * k_g * (-g_max - gamma), V * k_g * (g_max - gamma)
     gamma_limited = (a_g < a_g_lo) | (a_g > a_g_hi)
-    a_g = _clip(a_g, a_g_lo, a_g_hi)
+    a_g = clip(a_g, a_g_lo, a_g_hi)
 
     # 3. Lift, 5b bank, 5c load factor.
     L_h, L_g = a_h, a_g + g * cos_g
     phi_raw = np.arctan2(L_h, np.abs(L_g))
     bank_limited = np.abs(phi_raw) > lim.phi_max_rad
-    phi_c = _clip(phi_raw, -lim.phi_max_rad, lim.phi_max_rad)
+    phi_c = clip(phi_raw, -lim.phi_max_rad, lim.phi_max_rad)
     cos_phi_c = np.cos(phi_c)
     n_raw = np.maximum(L_g, 0.0) / (g * cos_phi_c)
     n_hi = lim.n_max
@@ -598,7 +342,7 @@ def rate_setpoint(
         cos_phi_c = np.cos(phi_c)
         n_raw = np.maximum(L_g, 0.0) / (g * cos_phi_c)
     load_limited = (n_raw < lim.n_min) | (n_raw > n_hi)
-    n_c = _clip(n_raw, lim.n_min, n_hi)
+    n_c = clip(n_raw, lim.n_min, n_hi)
     L_h, L_g = n_c * g * np.sin(phi_c), n_c * g * cos_phi_c
     a_h, a_g = L_h, L_g - g * cos_g
     a_cmd = a_h[:, None] * e_h + a_g[:, None] * e_g
@@ -611,34 +355,34 @@ def rate_setpoint(
         cb = np.cos(bank)
         n_now = np.where(
             cb > COS_BANK_MIN,
-            _clip(L_g / (g * np.maximum(cb, COS_BANK_MIN)), lim.n_min, n_hi),
+            clip(L_g / (g * np.maximum(cb, COS_BANK_MIN)), lim.n_min, n_hi),
             lim.n_min,
         )
         g_perp = _G_NED - (g * xP[:, 2])[:, None] * xP
         a_turn = -(n_now * g)[:, None] * zP + g_perp
     V_div = np.where(low, 1.0, V) if any_low else V
-    turn_rate = _cross(xP, a_turn) / V_div[:, None]
+    turn_rate = cross(xP, a_turn) / V_div[:, None]
     if any_low:
         turn_rate = np.where(low[:, None], 0.0, turn_rate)
 
     # 4. Roll about x_P: bank tracking plus the roll of W (-chi_dot sin(gamma)).
-    chi_dot = _dot(a_turn, e_h) / (V_div * np.maximum(cos_g, COS_GAMMA_FF_MIN))
+    chi_dot = dot(a_turn, e_h) / (V_div * np.maximum(cos_g, COS_GAMMA_FF_MIN))
     roll_ff = np.where(low | (cos_g < COS_GAMMA_FF_MIN), 0.0, -chi_dot * np.sin(gamma))
-    roll_rate = roll_ff + lim.k_bank_per_s * _wrap(phi_c - bank)
+    roll_rate = roll_ff + lim.k_bank_per_s * wrap(phi_c - bank)
     Omega = turn_rate + roll_rate[:, None] * xP
 
     # 5d. Body rates.
     rate_raw = np.einsum("nji,nj->ni", R, Omega)
     r_max = np.asarray(lim.max_rate_frd_rps)
     rate_limited = _or_reduce(np.abs(rate_raw) > r_max, axis=-1)
-    rate = _clip(rate_raw, -r_max, r_max)
+    rate = clip(rate_raw, -r_max, r_max)
 
     # The ArduPilot form: the commanded bank and flight path, the present alpha and beta.
-    gamma_c = _clip(gamma + a_g / (V_div * k_g), -g_max, g_max)
+    gamma_c = clip(gamma + a_g / (V_div * k_g), -g_max, g_max)
     if any_low:
         gamma_c = np.where(low, gamma, gamma_c)
     if attitude_form:
-        R_cmd = W @ _rot_y(gamma_c - gamma) @ _rot_x(phi_c) @ (np.swapaxes(Rp, -1, -2) @ R)
+        R_cmd = W @ rot_y(gamma_c - gamma) @ rot_x(phi_c) @ (np.swapaxes(Rp, -1, -2) @ R)
         euler = so3.euler_from_matrix(R_cmd)
         quat = so3.quat_wxyz_from_matrix(R_cmd)
     else:
@@ -687,117 +431,3 @@ def rate_setpoint(
         rate_limited=out(rate_limited, False),
         path_fallback=out(fallback, PATH_OK).astype(np.int8),
     )
-
-
-@dataclass(frozen=True, slots=True)
-class AirspeedHoldGains:
-    """Gains of the airspeed hold; thrust is raw throttle (PX4 rate offboard bypasses TECS).
-
-    thrust = trim_thrust + k_climb sin(gamma) + kp e + ki integral(e), e = V_cmd - V, in
-    [thrust_min, thrust_max]. Defaults from JSBSim's c172x trim at 30 m/s, 3000 ft: throttle 0.588
-    level, 0.724 / 0.833 / 0.959 at gamma 2 / 4 / 6 deg, i.e. about 3.6 per unit sin(gamma).
-    """
-
-    kp_per_mps: float = 0.15
-    ki_per_mps_s: float = 0.04
-    k_climb: float = 3.6
-    trim_thrust: float = 0.588
-    thrust_min: float = 0.0
-    thrust_max: float = 1.0
-
-    def __post_init__(self) -> None:
-        for name in ("kp_per_mps", "ki_per_mps_s", "k_climb"):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value >= 0.0):
-                raise ValueError(f"AirspeedHoldGains.{name} must be finite and >= 0, got {value}")
-        if not (0.0 <= self.thrust_min < self.thrust_max <= 1.0):
-            raise ValueError(
-                f"thrust limits must satisfy 0 <= min < max <= 1, got "
-                f"{self.thrust_min}, {self.thrust_max}"
-            )
-        if not (self.thrust_min <= self.trim_thrust <= self.thrust_max):
-            raise ValueError(
-                f"trim_thrust {self.trim_thrust} outside [{self.thrust_min}, {self.thrust_max}]"
-            )
-
-
-class AirspeedHold:
-    """PI airspeed hold with a climb feed-forward, vectorised over n aircraft (DESIGN.md 6.6).
-
-    State: one integrator per aircraft (throttle units). Anti-windup: the integrator does not grow
-    while the output is saturated in the error's direction, and it is clamped to the thrust span.
-    A row whose airspeed or gamma is not finite (or that is not `active`) keeps its integrator and
-    gets trim plus whatever feed-forward is finite.
-    """
-
-    def __init__(self, n: int, gains: AirspeedHoldGains | None = None) -> None:
-        if int(n) != n or n < 1:
-            raise ValueError(f"AirspeedHold needs n >= 1 aircraft, got {n}")
-        self.gains = AirspeedHoldGains() if gains is None else gains
-        self._n = int(n)
-        self._i = np.zeros(self._n)
-
-    @property
-    def n(self) -> int:
-        return self._n
-
-    @property
-    def integrator(self) -> np.ndarray:
-        """A copy of the integrator, throttle units, (n,)."""
-        return self._i.copy()
-
-    def reset(self, mask: np.ndarray | None = None) -> None:
-        """Zero the integrator of every aircraft, or of those where mask is True."""
-        if mask is None:
-            self._i[:] = 0.0
-        else:
-            self._i[np.broadcast_to(np.asarray(mask, dtype=bool), (self._n,))] = 0.0
-
-    def update(
-        self,
-        dt_s: float,
-        airspeed_mps: np.ndarray,
-        airspeed_cmd_mps: np.ndarray | float,
-        gamma_rad: np.ndarray,
-        active: np.ndarray | None = None,
-    ) -> np.ndarray:
-        """Advance the integrator by dt_s and return thrust (n,) in [thrust_min, thrust_max]."""
-        if not (np.isfinite(dt_s) and dt_s >= 0.0):
-            raise ValueError(f"dt_s must be finite and >= 0, got {dt_s}")
-        gn = self.gains
-        shape = (self._n,)
-
-        def arr(name: str, x) -> np.ndarray:
-            a = np.asarray(x, dtype=float)
-            if a.shape == shape:
-                return a
-            try:
-                return np.broadcast_to(a, shape)
-            except ValueError:
-                raise ValueError(f"{name} must broadcast to {shape}, got {a.shape}") from None
-
-        V = arr("airspeed_mps", airspeed_mps)
-        V_cmd = arr("airspeed_cmd_mps", airspeed_cmd_mps)
-        gam = arr("gamma_rad", gamma_rad)
-        act = (
-            np.ones(shape, bool)
-            if active is None
-            else np.broadcast_to(np.asarray(active, bool), shape)
-        )
-        e = V_cmd - V
-        ok = np.isfinite(e) & act
-        e = np.where(ok, e, 0.0)
-        ff = np.where(
-            np.isfinite(gam), gn.k_climb * np.sin(np.where(np.isfinite(gam), gam, 0.0)), 0.0
-        )
-        base = gn.trim_thrust + ff
-        u_now = base + gn.kp_per_mps * e + self._i
-        sat_hi = (u_now >= gn.thrust_max) & (e > 0.0)
-        sat_lo = (u_now <= gn.thrust_min) & (e < 0.0)
-        grow = ok & ~sat_hi & ~sat_lo
-        span = gn.thrust_max - gn.thrust_min
-        self._i = np.clip(
-            np.where(grow, self._i + gn.ki_per_mps_s * e * dt_s, self._i), -span, span
-        )
-        u = base + gn.kp_per_mps * e + self._i
-        return np.clip(u, gn.thrust_min, gn.thrust_max)

@@ -43,6 +43,7 @@ from bridge.signing import LOCKSTEP_START_UNIX_S, signing_timestamp
 from bridge.transport import TransportError, memory_pair, open_transport
 from controllers import attitude, so3, source_seeking
 from controllers import fixed_wing as fw
+from controllers import path_frame as pf
 from controllers.coordinator import Coordinator, CoordinatorConfig
 from controllers.types import G_MPS2
 from sitl.faults import FaultPlan, FaultyTransport
@@ -414,7 +415,7 @@ def simulate_unicycles(sc: SwarmScenario, limits: fw.FixedWingLimits, record=Non
         t = k * UNICYCLE_DT_S
         sigma = field(p)
         m_d = source_seeking.ascent_direction(p, sigma)
-        R_d = fw.wings_level_frame(np.broadcast_to(m_d, (n, 3)), R)
+        R_d = pf.wings_level_frame(np.broadcast_to(m_d, (n, 3)), R)
         omega = attitude.omega_control(R, R_d, k_w)
         if k % every == 0:
             mu, delta = attitude.alignment_errors(R, R_d)

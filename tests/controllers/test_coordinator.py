@@ -12,6 +12,7 @@ import pytest
 from controllers import attitude, so3, source_seeking
 from controllers import coordinator as co
 from controllers import fixed_wing as fw
+from controllers import path_frame as pf
 from controllers.fields import GaussianField
 from controllers.types import G_MPS2, VehicleState
 
@@ -303,8 +304,8 @@ def test_options_reach_the_conversion(turn, desired_roll):
     R = Rp @ so3.matrix_from_euler(0.0, ALPHA, 0.0)
     report_all(c, 0.0, p, V * Rp[:, :, 0], R)
     out = c.step(0.0)
-    np.testing.assert_allclose(fw.path_frame(V * Rp[:, :, 0], R), Rp, atol=1e-12)
-    R_d = fw.desired_path_attitude(np.tile(out.m_d_ned, (8, 1)), Rp, roll=desired_roll)
+    np.testing.assert_allclose(pf.path_frame(V * Rp[:, :, 0], R), Rp, atol=1e-12)
+    R_d = pf.desired_path_attitude(np.tile(out.m_d_ned, (8, 1)), Rp, roll=desired_roll)
     np.testing.assert_allclose(out.R_d, R_d, atol=1e-12)
     omega = attitude.omega_control(Rp, R_d, cfg.gain)
     np.testing.assert_allclose(out.omega_rps, omega, atol=1e-12)

@@ -13,6 +13,8 @@ from hypothesis import strategies as st
 
 from controllers import attitude, so3
 from controllers import fixed_wing as fw
+from controllers import path_frame as pf
+from controllers.airspeed_hold import AirspeedHold
 from controllers.types import G_MPS2
 
 G = G_MPS2
@@ -60,7 +62,7 @@ def test_straight_and_level_with_R_d_equal_R_path_gives_zero_rates_and_trim_thru
     turn, V, alpha_deg, beta_deg
 ):
     v, R, Rp = aircraft(V, 0.0, 0.0, 0.7, np.radians(alpha_deg), np.radians(beta_deg))
-    R_path = fw.path_frame(v, R)
+    R_path = pf.path_frame(v, R)
     omega = attitude.omega_control(R_path, R_path, k_w=1.3)
     c = fw.rate_setpoint(omega, v, R, turn=turn)
     np.testing.assert_allclose(c.rate_frd_rps, 0.0, atol=1e-12)
@@ -68,7 +70,7 @@ def test_straight_and_level_with_R_d_equal_R_path_gives_zero_rates_and_trim_thru
     assert c.load_factor == pytest.approx(1.0, abs=1e-12)
     np.testing.assert_allclose(c.a_cmd_ned_mps2, 0.0, atol=1e-12)
     assert no_flags(c) and bool(c.valid)
-    hold = fw.AirspeedHold(1)
+    hold = AirspeedHold(1)
     thrust = hold.update(0.02, V, V, c.gamma_rad)
     assert thrust[0] == pytest.approx(hold.gains.trim_thrust, abs=1e-12)
 
@@ -147,8 +149,8 @@ def test_path_frame_with_alpha_and_beta(alpha_deg, beta_deg):
     R = so3.matrix_from_euler(0.2, 0.1, 2.5)
     v_frd = 27.0 * np.array([np.cos(al) * np.cos(be), np.sin(be), np.sin(al) * np.cos(be)])
     v = R @ v_frd
-    Rp, code = fw.path_frame_fallback(v, R)
-    assert code == fw.PATH_OK
+    Rp, code = pf.path_frame_fallback(v, R)
+    assert code == pf.PATH_OK
     assert bool(so3.is_rotation(Rp, 1e-12))
     np.testing.assert_allclose(Rp[:, 0], v / 27.0, atol=1e-15)
     # z_P in body axes: e_z minus its part along x_P, normalised (closed form)
@@ -161,7 +163,7 @@ def test_path_frame_with_alpha_and_beta(alpha_deg, beta_deg):
         np.testing.assert_allclose(Rp.T @ R, so3.matrix_from_euler(0.0, al, 0.0), atol=1e-15)
     # alpha and beta alone produce no command: a wings-level straight path with R_d = R_path
     v2, R2, Rp2 = aircraft(27.0, 0.0, 0.03, 2.5, al, be)
-    np.testing.assert_allclose(fw.path_frame(v2, R2), Rp2, atol=1e-15)
+    np.testing.assert_allclose(pf.path_frame(v2, R2), Rp2, atol=1e-15)
     c = fw.rate_setpoint(np.zeros(3), v2, R2)
     np.testing.assert_allclose(c.rate_frd_rps, 0.0, atol=1e-12)
     assert no_flags(c)
@@ -169,11 +171,11 @@ def test_path_frame_with_alpha_and_beta(alpha_deg, beta_deg):
 
 def test_path_frame_fallbacks_are_named_and_finite():
     R = so3.matrix_from_euler(0.3, -0.2, 1.0)
-    Rp, code = fw.path_frame_fallback(np.zeros(3), R)
-    assert code == fw.PATH_LOW_SPEED
+    Rp, code = pf.path_frame_fallback(np.zeros(3), R)
+    assert code == pf.PATH_LOW_SPEED
     np.testing.assert_array_equal(Rp, R)
-    Rp, code = fw.path_frame_fallback(25.0 * R[:, 2], R)  # falling flat: velocity along body z
-    assert code == fw.PATH_BODY_Z_ALONG_VELOCITY
+    Rp, code = pf.path_frame_fallback(25.0 * R[:, 2], R)  # falling flat: velocity along body z
+    assert code == pf.PATH_BODY_Z_ALONG_VELOCITY
     assert bool(so3.is_rotation(Rp, 1e-12))
     np.testing.assert_allclose(Rp[:, 0], R[:, 2], atol=1e-15)
     np.testing.assert_allclose(Rp[:, 1], R[:, 1], atol=1e-15)
@@ -187,16 +189,16 @@ def test_wings_level_frame_is_zero_bank_euler_and_path_bank_is_euler_roll():
         rng.uniform(-3.1, 3.1, 20),
     )
     Rp = so3.matrix_from_euler(phi, gam, chi)
-    W = fw.wings_level_frame(5.0 * Rp[..., 0], Rp)
+    W = pf.wings_level_frame(5.0 * Rp[..., 0], Rp)
     np.testing.assert_allclose(W, so3.matrix_from_euler(0.0 * phi, gam, chi), atol=1e-12)
-    np.testing.assert_allclose(fw.path_bank(Rp), phi, atol=1e-12)
+    np.testing.assert_allclose(pf.path_bank(Rp), phi, atol=1e-12)
     # vertical direction: the lateral axis is the reference's y
     up = np.array([0.0, 0.0, -1.0])
-    Wv = fw.wings_level_frame(up, so3.matrix_from_euler(0.0, np.pi / 2, 0.4))
+    Wv = pf.wings_level_frame(up, so3.matrix_from_euler(0.0, np.pi / 2, 0.4))
     assert bool(so3.is_rotation(Wv, 1e-12))
     np.testing.assert_allclose(Wv[:, 1], [-np.sin(0.4), np.cos(0.4), 0.0], atol=1e-12)
     with pytest.raises(ValueError, match="non-zero"):
-        fw.wings_level_frame(np.zeros(3), np.eye(3))
+        pf.wings_level_frame(np.zeros(3), np.eye(3))
 
 
 # --- signs ------------------------------------------------------------------------------------
@@ -208,7 +210,7 @@ def test_clockwise_turn_seen_from_above_banks_right_positive_roll(turn):
     # seen from above (NED: north up, east right on a map).
     v, R, Rp = aircraft(30.0, 0.0, 0.0, 0.0)
     m_d = np.array([1.0, 1.0, 0.0]) / np.sqrt(2.0)
-    R_d = fw.desired_path_attitude(m_d, Rp)
+    R_d = pf.desired_path_attitude(m_d, Rp)
     omega = attitude.omega_control(Rp, R_d, k_w=1.0)
     assert omega[2] > 0.0  # yaw right in path (FRD-like) axes
     c = fw.rate_setpoint(omega, v, R, turn=turn)
@@ -228,7 +230,7 @@ def test_desired_attitude_carrying_the_bank_makes_the_turn_independent_of_bank()
     turns = []
     for bank in np.radians([-40.0, -10.0, 0.0, 25.0, 40.0]):
         _, _, Rp = aircraft(V, bank, 0.02, 0.1)
-        R_d = fw.desired_path_attitude(m_d, Rp, roll="aircraft")
+        R_d = pf.desired_path_attitude(m_d, Rp, roll="aircraft")
         omega = attitude.omega_control(Rp, R_d, k_w=1.0)
         turns.append(Rp @ omega)
         mu, delta = attitude.alignment_errors(Rp, R_d)
@@ -236,10 +238,10 @@ def test_desired_attitude_carrying_the_bank_makes_the_turn_independent_of_bank()
     np.testing.assert_allclose(turns, np.broadcast_to(turns[0], (5, 3)), atol=1e-12)
     # a wings-level R_d gives bank-dependent turns in the same geometry (why it is not the default)
     _, _, Rp = aircraft(V, np.radians(40.0), 0.02, 0.1)
-    R_d = fw.desired_path_attitude(m_d, Rp, roll="level")
+    R_d = pf.desired_path_attitude(m_d, Rp, roll="level")
     assert np.linalg.norm(Rp @ attitude.omega_control(Rp, R_d, k_w=1.0) - turns[0]) > 1e-2
     with pytest.raises(ValueError, match="roll"):
-        fw.desired_path_attitude(m_d, Rp, roll="sideways")
+        pf.desired_path_attitude(m_d, Rp, roll="sideways")
 
 
 # --- limits, each on its own ------------------------------------------------------------------
@@ -252,7 +254,7 @@ def test_flight_path_limit_alone_is_hit_exactly(turn, sign):
     v, R, _ = aircraft(V, 0.0, gamma, 0.3)
     c = fw.rate_setpoint(np.array([0.0, sign * 0.3, 0.0]), v, R, turn=turn)
     bound = V * LIM.k_gamma_per_s * (sign * LIM.gamma_max_rad - gamma)
-    a_g = -c.a_cmd_ned_mps2 @ fw.wings_level_frame(v, R)[:, 2]
+    a_g = -c.a_cmd_ned_mps2 @ pf.wings_level_frame(v, R)[:, 2]
     assert a_g == pytest.approx(bound, abs=1e-12)
     assert bool(c.gamma_limited)
     assert not (c.bank_limited or c.load_limited or c.rate_limited)
@@ -268,7 +270,7 @@ def test_flight_path_limit_pushes_back_not_only_cuts(turn, gamma_deg):
     out = np.sign(gamma_deg) * 0.2  # pitch further out
     for q in (0.0, out):
         c = fw.rate_setpoint(np.array([0.0, q, 0.0]), v, R, turn=turn)
-        a_g = -c.a_cmd_ned_mps2 @ fw.wings_level_frame(v, Rp)[:, 2]
+        a_g = -c.a_cmd_ned_mps2 @ pf.wings_level_frame(v, Rp)[:, 2]
         want = V * LIM.k_gamma_per_s * (np.sign(gamma_deg) * LIM.gamma_max_rad - gamma)
         if not c.load_limited:
             assert a_g == pytest.approx(want, abs=1e-9)
@@ -284,7 +286,7 @@ def test_sustained_bank_limited_turn_in_a_dive_pulls_up(turn):
     v, R, Rp = aircraft(V, LIM.phi_max_rad, gamma, 0.0)
     c = fw.rate_setpoint(np.array([0.0, 0.0, 3.0]), v, R, turn=turn)
     assert bool(c.bank_limited) and bool(c.gamma_limited)
-    e_g = -fw.wings_level_frame(v, Rp)[:, 2]
+    e_g = -pf.wings_level_frame(v, Rp)[:, 2]
     assert c.a_cmd_ned_mps2 @ e_g > 0.5  # pulling the flight path back up
     assert c.a_turn_ned_mps2 @ e_g > 0.5
 
@@ -413,7 +415,7 @@ def test_never_nan_and_never_beyond_a_limit(q, dir_, speed, w, turn):
     assert abs(c.bank_cmd_rad) <= LIM.phi_max_rad
     assert LIM.n_min <= c.load_factor <= LIM.n_max
     assert LIM.n_min <= c.load_factor_now <= LIM.n_max
-    assert abs(c.gamma_cmd_rad) <= LIM.gamma_max_rad or c.path_fallback == fw.PATH_LOW_SPEED
+    assert abs(c.gamma_cmd_rad) <= LIM.gamma_max_rad or c.path_fallback == pf.PATH_LOW_SPEED
     assert np.linalg.norm(c.quat_wxyz) == pytest.approx(1.0, abs=1e-12)
     assert bool(so3.is_rotation(c.R_ned_path, 1e-9))
 
@@ -472,14 +474,14 @@ def test_attitude_error_near_pi_stays_finite(turn, angle):
     # full-authority, limited turn.
     v, R, Rp = aircraft(30.0, 0.0, 0.0, 0.2)
     R_d = Rp @ so3.exp(np.array([0.0, 0.0, angle]))  # R_e = exp(-angle e_z)
-    assert so3.rotation_angle(fw.path_rotation_error(Rp, R_d)) == pytest.approx(angle, abs=1e-12)
+    assert so3.rotation_angle(pf.path_rotation_error(Rp, R_d)) == pytest.approx(angle, abs=1e-12)
     omega = attitude.omega_control(Rp, R_d, k_w=1.0)
     assert np.all(np.isfinite(omega)) and np.linalg.norm(omega) == pytest.approx(angle, abs=1e-9)
     c = fw.rate_setpoint(omega, v, R, turn=turn)
     assert np.all(np.isfinite(c.rate_frd_rps))
     assert bool(c.bank_limited) and abs(c.bank_cmd_rad) == LIM.phi_max_rad
     behind = -Rp[:, 0]
-    R_d2 = fw.desired_path_attitude(behind, Rp)
+    R_d2 = pf.desired_path_attitude(behind, Rp)
     c2 = fw.rate_setpoint(attitude.omega_control(Rp, R_d2, 1.0), v, R, turn=turn)
     assert np.all(np.isfinite(c2.rate_frd_rps)) and bool(c2.bank_limited)
 
@@ -528,63 +530,3 @@ def test_limits_validation_names_the_value():
     with pytest.raises(ValueError, match="n_min"):
         fw.FixedWingLimits(n_min=1.0)
     assert LIM.turn_rate_max_rps(30.0) == pytest.approx(G * np.tan(np.radians(40.0)) / 30.0)
-
-
-# --- airspeed hold ----------------------------------------------------------------------------
-
-
-def test_airspeed_hold_trim_feed_forward_and_proportional():
-    hold = fw.AirspeedHold(3)
-    gn = hold.gains
-    gam = np.radians([0.0, 4.0, -2.0])
-    u = hold.update(0.0, [30.0, 30.0, 29.0], 30.0, gam)
-    np.testing.assert_allclose(
-        u, gn.trim_thrust + gn.k_climb * np.sin(gam) + gn.kp_per_mps * np.array([0, 0, 1.0])
-    )
-
-
-def test_airspeed_hold_integrates_and_does_not_wind_up():
-    hold = fw.AirspeedHold(2)
-    gn = hold.gains
-    # 1 m/s slow for 2 s at 50 Hz: the integrator is ki * 1 * 2
-    for _ in range(100):
-        u = hold.update(0.02, [29.0, 10.0], 30.0, 0.0)
-    assert hold.integrator[0] == pytest.approx(gn.ki_per_mps_s * 2.0, rel=1e-9)
-    # aircraft 1 is 20 m/s slow: saturated at full thrust, so its integrator stopped growing
-    assert u[1] == gn.thrust_max
-    stuck = hold.integrator[1]
-    assert gn.trim_thrust + gn.kp_per_mps * 20.0 + stuck >= gn.thrust_max
-    assert stuck < gn.ki_per_mps_s * 20.0 * 2.0 / 10.0
-    # as soon as it is fast the output leaves the limit (no wound-up integrator to unwind)
-    u = hold.update(0.02, [30.0, 31.0], 30.0, 0.0)
-    assert u[1] < gn.thrust_max - 0.1
-    hold.reset(np.array([True, False]))
-    assert hold.integrator[0] == 0.0 and hold.integrator[1] != 0.0
-
-
-def test_airspeed_hold_closes_on_a_point_mass_speed():
-    # dV/dt = b (thrust - trim - k_climb sin gamma) with b = 1.8 m/s^2 per unit throttle
-    # (c172x-like): the PI brings V from 26 to 30 m/s and holds it in a 4 deg climb.
-    hold = fw.AirspeedHold(1)
-    gn = hold.gains
-    V, gam, b, dt = 26.0, np.radians(4.0), 1.8, 0.05
-    for _ in range(int(60.0 / dt)):
-        u = hold.update(dt, V, 30.0, gam)[0]
-        V += dt * b * (u - gn.trim_thrust - 1.1 * gn.k_climb * np.sin(gam))  # 10% model error
-    assert V == pytest.approx(30.0, abs=0.05)
-
-
-def test_airspeed_hold_bad_input():
-    hold = fw.AirspeedHold(2)
-    u = hold.update(0.02, [np.nan, 30.0], 30.0, [0.0, np.nan])
-    assert np.all(np.isfinite(u))
-    assert u[0] == pytest.approx(hold.gains.trim_thrust) and u[1] == pytest.approx(
-        hold.gains.trim_thrust
-    )
-    assert np.all(hold.integrator == 0.0)
-    with pytest.raises(ValueError, match="dt_s"):
-        hold.update(-0.1, 30.0, 30.0, 0.0)
-    with pytest.raises(ValueError, match="airspeed_mps"):
-        hold.update(0.1, np.zeros(3), 30.0, 0.0)
-    with pytest.raises(ValueError, match="n >= 1"):
-        fw.AirspeedHold(0)

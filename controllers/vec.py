@@ -1,0 +1,121 @@
+"""Batched 3-vector helpers for the fixed-wing conversion: rows of (..., 3) vectors and (..., 3, 3)
+matrices, no loop over rows.
+
+They call ufuncs and their reductions directly: np.sum, np.max, np.stack and np.linalg.norm wrap
+the same operations in Python bookkeeping that costs more than the maths for the few rows of a
+swarm. The results are the same bits. `cross` takes 2-D (M, 3) arrays; every other helper takes
+any leading batch shape.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+_add_reduce = np.add.reduce
+_max_reduce = np.maximum.reduce
+_and_reduce = np.logical_and.reduce
+
+
+def as_vectors(name: str, a: np.ndarray) -> np.ndarray:
+    """`a` as a float array of shape (..., 3); ValueError naming `name` otherwise."""
+    a = np.asarray(a, dtype=float)
+    if a.shape[-1:] != (3,):
+        raise ValueError(f"{name} must have shape (..., 3), got {a.shape}")
+    return a
+
+
+def as_matrices(name: str, a: np.ndarray, lead: tuple[int, ...]) -> np.ndarray:
+    """`a` as a float array of shape lead + (3, 3); ValueError naming `name` otherwise."""
+    a = np.asarray(a, dtype=float)
+    if a.shape != lead + (3, 3):
+        raise ValueError(f"{name} must have shape {lead + (3, 3)}, got {a.shape}")
+    return a
+
+
+def clip(a, lo, hi):
+    """np.clip(a, lo, hi) (max then min, NaN kept) without its Python dispatch."""
+    return np.minimum(np.maximum(a, lo), hi)
+
+
+def dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise dot product over the last axis: (..., 3), (..., 3) -> (...)."""
+    return _add_reduce(a * b, axis=-1)
+
+
+def norm2(a: np.ndarray) -> np.ndarray:
+    """Euclidean norm over the last axis: np.linalg.norm(a, axis=-1), the same sum of squares.
+
+    It overflows to inf for entries beyond about 1e154; `norm` does not."""
+    return np.sqrt(_add_reduce(a * a, axis=-1))
+
+
+def norm(a: np.ndarray) -> np.ndarray:
+    """Euclidean norm over the last axis without overflow for huge finite entries (the rows are
+    scaled by their largest magnitude first)."""
+    s = _max_reduce(np.abs(a), axis=-1)
+    s_safe = np.where(s > 0.0, s, 1.0)
+    return s * norm2(a / s_safe[..., None])
+
+
+def finite_rows(a: np.ndarray, tail: int) -> np.ndarray:
+    """True per row where every entry of the last `tail` axes (1: vectors, 2: matrices) is
+    finite."""
+    f = np.isfinite(a)
+    if tail == 2:
+        f = f.reshape(f.shape[:-2] + (-1,))
+    return _and_reduce(f, axis=-1)
+
+
+_I120, _I201 = np.array([1, 2, 0]), np.array([2, 0, 1])
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b for (M, 3) arrays: (a1 b2 - a2 b1, a2 b0 - a0 b2, a0 b1 - a1 b0), without np.cross's
+    axis bookkeeping."""
+    return a[:, _I120] * b[:, _I201] - a[:, _I201] * b[:, _I120]
+
+
+def unit(a: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """a / n row-wise for the rows' norms n (..., 3), (...) -> (..., 3); a row with n <= 0 is
+    returned as it is (divided by 1)."""
+    return a / np.where(n > 0.0, n, 1.0)[..., None]
+
+
+def wrap(a: np.ndarray) -> np.ndarray:
+    """Angle wrapped to (-pi, pi]."""
+    return np.pi - np.mod(np.pi - a, 2.0 * np.pi)
+
+
+def frame(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """The matrix with columns x, y, z: (..., 3) x3 -> (..., 3, 3)."""
+    out = np.empty(np.broadcast_shapes(x.shape, y.shape, z.shape) + (3,))
+    out[..., 0] = x
+    out[..., 1] = y
+    out[..., 2] = z
+    return out
+
+
+def rot_x(a: np.ndarray) -> np.ndarray:
+    """The rotation by angle a (rad) about the x axis, (...) -> (..., 3, 3)."""
+    a = np.asarray(a, dtype=float)
+    c, s = np.cos(a), np.sin(a)
+    out = np.zeros(a.shape + (3, 3))
+    out[..., 0, 0] = 1.0
+    out[..., 1, 1] = c
+    out[..., 1, 2] = -s
+    out[..., 2, 1] = s
+    out[..., 2, 2] = c
+    return out
+
+
+def rot_y(a: np.ndarray) -> np.ndarray:
+    """The rotation by angle a (rad) about the y axis, (...) -> (..., 3, 3)."""
+    a = np.asarray(a, dtype=float)
+    c, s = np.cos(a), np.sin(a)
+    out = np.zeros(a.shape + (3, 3))
+    out[..., 0, 0] = c
+    out[..., 0, 2] = s
+    out[..., 1, 1] = 1.0
+    out[..., 2, 0] = -s
+    out[..., 2, 2] = c
+    return out
