@@ -427,6 +427,14 @@ class Coordinator:
         """(N,) time of each aircraft's last finite report (-inf: never)."""
         return self._heard_t_s.copy()
 
+    @property
+    def k2_report(self) -> tuple[float, float, float] | None:
+        """Prop. 3's (k2, D0_m, lambda_min_P0_m2), reported and not used: None until a step with a
+        usable deployment has computed them, then the same numbers on every later read."""
+        if math.isnan(self._k2):
+            return None
+        return (self._k2, self._D0, self._lam0)
+
     def report(
         self,
         t_s: float,

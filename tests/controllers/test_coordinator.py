@@ -250,6 +250,25 @@ def test_gains_from_prop_2_and_3():
     assert co.CoordinatorConfig(8, k_w=2.5).gain == 2.5
 
 
+def test_k2_report_is_none_until_prop_3_is_computed_then_fixed():
+    p = cube()
+    field = GaussianField((3000.0, 500.0, -1100.0), (1500.0,) * 3)
+    c = co.Coordinator(co.CoordinatorConfig(8, field_mode="virtual", field=field))
+    assert c.k2_report is None
+    v, R = level_flight(8)
+    c.report(0.0, np.arange(3), p[:3], v[:3], R[:3], V)
+    c.step(0.0)
+    assert c.k2_report is None  # too few aircraft: no usable deployment yet
+    report_all(c, 0.1, p, v, R)
+    out = c.step(0.1)
+    assert c.k2_report == (out.k2, out.D0_m, out.lambda_min_P0_m2)
+    assert c.k2_report == pytest.approx(attitude.gain_k2(V, p - p.mean(axis=0)))
+    assert all(type(x) is float for x in c.k2_report)
+    report_all(c, 0.2, p + 50.0, v, R)
+    c.step(0.2)
+    assert c.k2_report == (out.k2, out.D0_m, out.lambda_min_P0_m2)  # taken once, at t0
+
+
 def test_config_errors_name_the_value():
     with pytest.raises(ValueError, match="virtual"):
         co.CoordinatorConfig(4, field_mode="virtual")
