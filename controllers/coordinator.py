@@ -63,7 +63,7 @@ from controllers import attitude, so3, source_seeking, vec
 from controllers import fixed_wing as fw
 from controllers import path_frame as pf
 from controllers.airspeed_hold import AirspeedHold, AirspeedHoldGains
-from controllers.types import VehicleState
+from controllers.types import DEFAULT_AIRSPEED_MPS, VehicleState
 
 log = logging.getLogger(__name__)
 
@@ -93,7 +93,7 @@ class CoordinatorConfig:
     """
 
     n_aircraft: int
-    airspeed_cmd_mps: float = 30.0
+    airspeed_cmd_mps: float = DEFAULT_AIRSPEED_MPS
     field_mode: str = "measured"
     field: Callable[[np.ndarray], np.ndarray] | None = None
     limits: fw.FixedWingLimits = fw.FixedWingLimits()

@@ -14,7 +14,7 @@ from controllers import coordinator as co
 from controllers import fixed_wing as fw
 from controllers import path_frame as pf
 from controllers.fields import GaussianField
-from controllers.types import G_MPS2, VehicleState
+from controllers.types import DEFAULT_AIRSPEED_MPS, G_MPS2, VehicleState
 
 G = G_MPS2
 V = 30.0
@@ -267,6 +267,10 @@ def test_k2_report_is_none_until_prop_3_is_computed_then_fixed():
     report_all(c, 0.2, p + 50.0, v, R)
     c.step(0.2)
     assert c.k2_report == (out.k2, out.D0_m, out.lambda_min_P0_m2)  # taken once, at t0
+
+
+def test_default_commanded_airspeed_is_the_project_default():
+    assert co.CoordinatorConfig(4).airspeed_cmd_mps == DEFAULT_AIRSPEED_MPS == 30.0
 
 
 def test_config_errors_name_the_value():
