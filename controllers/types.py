@@ -22,7 +22,7 @@ G_NED_MPS2 = np.array([0.0, 0.0, G_MPS2])
 """Gravity in NED (down positive)."""
 
 DEFAULT_AIRSPEED_MPS = 30.0
-"""The airspeed the project flies by default (the c172x's trim airspeed): one place for it."""
+"""The c172x's trim airspeed the project flies by default, m/s: the one place for the default."""
 
 
 def _vec(name: str, value, shape: tuple[int, ...]) -> np.ndarray:

@@ -12,6 +12,8 @@ import numpy as np
 
 from controllers import attitude, so3, source_seeking
 from controllers import fixed_wing as fw
+from controllers.path_frame import wings_level_frame
+from controllers.unicycle import lie_euler_step
 from sitl.outputs import SeriesRecorder
 from sitl.scenario import SwarmScenario
 from sitl.wiring import Flight, RunConfig, limits_for
@@ -42,7 +44,7 @@ def simulate_unicycles(sc: SwarmScenario, limits: fw.FixedWingLimits, record=Non
         t = k * UNICYCLE_DT_S
         sigma = field(p)
         m_d = source_seeking.ascent_direction(p, sigma)
-        R_d = fw.wings_level_frame(np.broadcast_to(m_d, (n, 3)), R)
+        R_d = wings_level_frame(np.broadcast_to(m_d, (n, 3)), R)
         omega = attitude.omega_control(R, R_d, k_w)
         if k % every == 0:
             mu, delta = attitude.alignment_errors(R, R_d)
@@ -59,8 +61,7 @@ def simulate_unicycles(sc: SwarmScenario, limits: fw.FixedWingLimits, record=Non
             )  # fmt: skip
         if k == steps:
             break
-        R = R @ so3.exp(UNICYCLE_DT_S * omega)
-        p = p + UNICYCLE_DT_S * sc.airspeed_mps * R[:, :, 0]
+        p, R = lie_euler_step(p, R, omega, sc.airspeed_mps, UNICYCLE_DT_S, exp=so3.exp)
     return rec.arrays()
 
 

@@ -21,7 +21,9 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
-from aircraft.fdm import DEFAULT_ORIGIN, Aircraft, FdmError, load_airframe
+from aircraft.airframes import load_airframe
+from aircraft.errors import FdmError
+from aircraft.fdm import DEFAULT_ORIGIN, Aircraft
 from aircraft.flight_stack import FlightStack, control_decimation
 from bridge.endpoint import DEFAULT_RATES_HZ, VehicleEndpoint
 from bridge.signing import SigningKeyError, load_signing_key

@@ -35,7 +35,6 @@ from controllers.attitude import (
     FEEDFORWARDS,
     gain_k1,
     gain_k2,
-    lie_euler_step,
     omega_control_with_error,
 )
 from controllers.fields import GaussianField
@@ -48,6 +47,7 @@ from controllers.source_seeking import (
     deployment,
     lambda_min,
 )
+from controllers.unicycle import lie_euler_step
 
 log = logging.getLogger(__name__)
 
@@ -314,7 +314,6 @@ def simulate(
         cos_delta_h = np.empty_like(mu_h)
         md_h = np.empty((n_steps,) + batch + (3,))
     field_fn = scenario.source_field
-    step_m = dt_s * speed
 
     for k in range(n_steps):
         if is_thm:
@@ -331,8 +330,7 @@ def simulate(
             md_h[k] = m_d
         if k in snap_of:
             R_snap[snap_of[k]] = R
-        R = lie_euler_step(R, omega, dt_s)
-        p = p + step_m * R[..., :, 0]
+        p, R = lie_euler_step(p, R, omega, speed, dt_s)
 
     if record:
         delta_h = np.arccos(np.clip(cos_delta_h, -1.0, 1.0))

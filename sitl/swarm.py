@@ -23,7 +23,8 @@ import sys
 import time
 from pathlib import Path
 
-from aircraft.fdm import FdmError, load_airframe
+from aircraft.airframes import load_airframe
+from aircraft.errors import FdmError
 from bridge.transport import TransportError
 from sitl.baseline import run_unicycle, simulate_unicycles
 from sitl.lockstep import run_lockstep

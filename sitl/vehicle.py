@@ -31,7 +31,8 @@ import threading
 import time
 from collections.abc import Callable
 
-from aircraft.fdm import CrashError, FdmError
+from aircraft.errors import FdmError
+from aircraft.fdm import CrashError
 from aircraft.flight_stack import FlightStack
 from bridge.endpoint import VehicleEndpoint
 from bridge.signing import signing_timestamp

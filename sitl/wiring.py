@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from aircraft.fdm import load_airframe
+from aircraft.airframes import load_airframe
 from bridge.link import BRIDGE_COMPID, BRIDGE_SYSID, VehicleLink
 from bridge.mavlink import MavlinkStream
 from controllers import fixed_wing as fw

@@ -12,8 +12,9 @@ import pytest
 from controllers import attitude, so3, source_seeking
 from controllers import coordinator as co
 from controllers import fixed_wing as fw
+from controllers import path_frame as pf
 from controllers.fields import GaussianField
-from controllers.types import G_MPS2, VehicleState
+from controllers.types import DEFAULT_AIRSPEED_MPS, G_MPS2, VehicleState
 
 G = G_MPS2
 V = 30.0
@@ -249,6 +250,29 @@ def test_gains_from_prop_2_and_3():
     assert co.CoordinatorConfig(8, k_w=2.5).gain == 2.5
 
 
+def test_k2_report_is_none_until_prop_3_is_computed_then_fixed():
+    p = cube()
+    field = GaussianField((3000.0, 500.0, -1100.0), (1500.0,) * 3)
+    c = co.Coordinator(co.CoordinatorConfig(8, field_mode="virtual", field=field))
+    assert c.k2_report is None
+    v, R = level_flight(8)
+    c.report(0.0, np.arange(3), p[:3], v[:3], R[:3], V)
+    c.step(0.0)
+    assert c.k2_report is None  # too few aircraft: no usable deployment yet
+    report_all(c, 0.1, p, v, R)
+    out = c.step(0.1)
+    assert c.k2_report == (out.k2, out.D0_m, out.lambda_min_P0_m2)
+    assert c.k2_report == pytest.approx(attitude.gain_k2(V, p - p.mean(axis=0)))
+    assert all(type(x) is float for x in c.k2_report)
+    report_all(c, 0.2, p + 50.0, v, R)
+    c.step(0.2)
+    assert c.k2_report == (out.k2, out.D0_m, out.lambda_min_P0_m2)  # taken once, at t0
+
+
+def test_default_commanded_airspeed_is_the_project_default():
+    assert co.CoordinatorConfig(4).airspeed_cmd_mps == DEFAULT_AIRSPEED_MPS == 30.0
+
+
 def test_config_errors_name_the_value():
     with pytest.raises(ValueError, match="virtual"):
         co.CoordinatorConfig(4, field_mode="virtual")
@@ -303,8 +327,8 @@ def test_options_reach_the_conversion(turn, desired_roll):
     R = Rp @ so3.matrix_from_euler(0.0, ALPHA, 0.0)
     report_all(c, 0.0, p, V * Rp[:, :, 0], R)
     out = c.step(0.0)
-    np.testing.assert_allclose(fw.path_frame(V * Rp[:, :, 0], R), Rp, atol=1e-12)
-    R_d = fw.desired_path_attitude(np.tile(out.m_d_ned, (8, 1)), Rp, roll=desired_roll)
+    np.testing.assert_allclose(pf.path_frame(V * Rp[:, :, 0], R), Rp, atol=1e-12)
+    R_d = pf.desired_path_attitude(np.tile(out.m_d_ned, (8, 1)), Rp, roll=desired_roll)
     np.testing.assert_allclose(out.R_d, R_d, atol=1e-12)
     omega = attitude.omega_control(Rp, R_d, cfg.gain)
     np.testing.assert_allclose(out.omega_rps, omega, atol=1e-12)
