@@ -78,4 +78,4 @@ def run_unicycle(cfg: RunConfig) -> Flight:
         steps=int(round(sc.t_end_s / UNICYCLE_DT_S)), realtime_factor=sc.t_end_s / wall,
         wall_s=wall,
     )  # fmt: skip
-    return Flight(series, attitude.gain_k2(sc.airspeed_mps, x0), extra)
+    return Flight(series, attitude.gain_k2(sc.airspeed_mps, x0), extra, t_flown_s=sc.t_end_s)

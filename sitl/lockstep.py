@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import time
+import traceback
 
 import numpy as np
 
@@ -24,6 +25,7 @@ from sitl.faults import FaultyTransport
 from sitl.outputs import TlogWriter
 from sitl.wiring import (
     Flight,
+    Interrupted,
     RunConfig,
     RunLog,
     SimClock,
@@ -32,6 +34,7 @@ from sitl.wiring import (
     faults_summary,
     limits_for,
     progress,
+    stop_reason,
 )
 
 log = logging.getLogger(__name__)
@@ -120,31 +123,39 @@ def run_lockstep(cfg: RunConfig) -> Flight:
     bridge.engage(0.0)
     wall0 = time.perf_counter()
     last_bar_s = 0
-    for k in range(1, n_steps + 1):
-        tick = step_all(k)
-        if tick is not None:
-            runlog.tick(tick, bridge.ticks)
-        t = k * dt
-        if bar is not None and int(t) > last_bar_s:
-            last_bar_s = int(t)
-            bar.update(1)
-            d = runlog.last_centroid_distance_m()
-            if d is not None:
-                bar.set_postfix(
-                    centroid_m=f"{d:.0f}", rtf=f"{t / (time.perf_counter() - wall0):.1f}"
-                )
+    k = 0
+    stopped = reason = trace = None
+    try:
+        for k in range(1, n_steps + 1):
+            tick = step_all(k)
+            if tick is not None:
+                runlog.tick(tick, bridge.ticks)
+            t = k * dt
+            if bar is not None and int(t) > last_bar_s:
+                last_bar_s = int(t)
+                bar.update(1)
+                d = runlog.last_centroid_distance_m()
+                if d is not None:
+                    bar.set_postfix(
+                        centroid_m=f"{d:.0f}", rtf=f"{t / (time.perf_counter() - wall0):.1f}"
+                    )
+    except (KeyboardInterrupt, Interrupted, Exception) as exc:
+        stopped, reason = stop_reason(exc, k * dt)
+        if stopped == "error":
+            trace = traceback.format_exc()
+    t_flown = k * dt
     loop_wall = time.perf_counter() - wall0
     # failsafes of the flight itself: a setpoint stream ends with the release, and a vehicle whose
     # mode command is still in flight may time out into HOLD, which is where it is being sent
     failsafes = {str(i + 1): s.status().failsafes for i, s in enumerate(stacks)}
     if bar is not None:
         bar.close()
-    # Hand every aircraft back (and confirm), as the bridge does at the end of a real flight.
-    bridge.release(n_steps * dt)
-    k = n_steps
-    while not bridge.releasing_done() and k < n_steps + 10 * sc.physics_hz:
-        k += 1
-        step_all(k)
+    if stopped is None:
+        # Hand every aircraft back (and confirm), as the bridge does at the end of a real flight.
+        bridge.release(n_steps * dt)
+        while not bridge.releasing_done() and k < n_steps + 10 * sc.physics_hz:
+            k += 1
+            step_all(k)
     for tl in tlogs:
         tl.close()
     released = [
@@ -160,11 +171,17 @@ def run_lockstep(cfg: RunConfig) -> Flight:
         failsafes_by_sysid=failsafes,
         released=released,
         steps=n_steps,
-        realtime_factor=sc.t_end_s / loop_wall if loop_wall > 0 else None,
+        realtime_factor=t_flown / loop_wall if loop_wall > 0 else None,
         wall_s=loop_wall,
         setpoints_sent={str(lk.sysid): lk.counters.setpoints_sent for lk in links},
+        setpoints_received={
+            str(i + 1): ep.counters.setpoints_received for i, ep in enumerate(endpoints)
+        },  # fmt: skip
         setpoints_accepted={
             str(i + 1): s.status().setpoints_accepted for i, s in enumerate(stacks)
         },
     )
-    return Flight(runlog.rec.arrays(), coord.k2_report, extra)
+    return Flight(
+        runlog.rec.arrays(), coord.k2_report, extra, t_flown_s=t_flown, stopped_by=stopped,
+        reason=reason, traceback=trace, write_errors=[tl.error for tl in tlogs if tl.error],
+    )  # fmt: skip

@@ -5,14 +5,19 @@
   numpy) loads: `np.load("series.npz")`.
 - `TlogWriter`: a MAVLink telemetry log (the format of mavlogdump and of ground stations):
   each record is an 8-byte big-endian timestamp in microseconds since the epoch, then one message.
-- `summarise`: the run's figures of merit from the series.
+- `atomic_write`: every output file is written to a temporary file beside it, then renamed, so a
+  file of a run is either complete or not there; a write error (disk full, permissions) is an
+  `OutputError` naming the file.
 - `plot_run`: 3D trajectories with the source and a slice of the field, delta_i(t) with delta_star,
   distance to the source, lambda_min(P)(t), as PNG.
 """
 
 from __future__ import annotations
 
+import contextlib
+import os
 import struct
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -21,24 +26,69 @@ LOCKSTEP_EPOCH_US = 1_767_225_600_000_000
 """Timestamps of lockstep logs count from 2026-01-01T00:00:00Z, so that logs are reproducible."""
 
 
+class OutputError(OSError):
+    """An output file that could not be written; the message names the file and the reason."""
+
+
+def atomic_write(path: Path, write: Callable[[object], None]) -> Path:
+    """Write a file through `write(binary file)` into a temporary file beside `path`, then rename
+    it over `path`: readers see the old file or the whole new one, never a part. OutputError
+    (naming the file) on any OS error, with the temporary file removed and `path` untouched."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except OSError as exc:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise OutputError(f"cannot write {str(path)!r}: {exc.strerror or exc}") from None
+    except BaseException:  # interrupted while writing: leave no temporary file behind
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+    return path
+
+
 class TlogWriter:
-    """Appends (timestamp, message bytes) records to a .tlog file."""
+    """Appends (timestamp, message bytes) records to a .tlog file.
+
+    A write error (disk full) does not stop the run: the log keeps what was written before, stops
+    taking records and keeps the error in `error` (a message naming the file) for the run to
+    report.
+    """
 
     def __init__(self, path: Path, epoch_us: int = LOCKSTEP_EPOCH_US) -> None:
         self.path = Path(path)
         self._f = open(self.path, "wb")  # noqa: SIM115 - closed in close()
         self.epoch_us = int(epoch_us)
         self.records = 0
+        self.error: str | None = None
 
     def write(self, t_s: float, data: bytes) -> None:
         if self._f.closed:
             return
-        self._f.write(struct.pack(">Q", self.epoch_us + int(round(t_s * 1e6))) + data)
+        try:
+            self._f.write(struct.pack(">Q", self.epoch_us + int(round(t_s * 1e6))) + data)
+        except OSError as exc:
+            self._fail(exc)
+            return
         self.records += 1
+
+    def _fail(self, exc: OSError) -> None:
+        self.error = f"cannot write {str(self.path)!r}: {exc.strerror or exc}"
+        with contextlib.suppress(OSError):
+            self._f.close()
 
     def close(self) -> None:
         if not self._f.closed:
-            self._f.close()
+            try:
+                self._f.close()
+            except OSError as exc:
+                self._fail(exc)
 
 
 SERIES_KEYS = {
@@ -94,8 +144,8 @@ class SeriesRecorder:
         return out
 
     def save(self, path: Path) -> Path:
-        np.savez_compressed(path, **self.arrays())
-        return Path(path)
+        arrays = self.arrays()
+        return atomic_write(path, lambda f: np.savez_compressed(f, **arrays))
 
 
 def first_time_within(t_s: np.ndarray, dist_m: np.ndarray, radius_m: float) -> float | None:
@@ -181,6 +231,7 @@ def plot_run(
     if title:
         fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return Path(path)
+    try:
+        return atomic_write(path, lambda f: fig.savefig(f, dpi=110, format="png"))
+    finally:
+        plt.close(fig)

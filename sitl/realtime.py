@@ -9,12 +9,16 @@ reported it is in its ready line.
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import json
 import os
 import signal
 import subprocess
 import sys
 import time
+import traceback
+from collections.abc import Callable
 
 import numpy as np
 
@@ -29,6 +33,7 @@ from sitl.scenario import UNREAD_STREAM_RATES_HZ
 from sitl.vehicle import parse_ready_line
 from sitl.wiring import (
     Flight,
+    Interrupted,
     RunConfig,
     RunError,
     RunLog,
@@ -38,6 +43,7 @@ from sitl.wiring import (
     faults_summary,
     limits_for,
     progress,
+    stop_reason,
 )
 
 VEHICLE_NICENESS = 15
@@ -49,8 +55,31 @@ def vehicle_command(description: VehicleDescription) -> list[str]:
     return [sys.executable, "-m", "sitl.vehicle", *description.to_argv()]
 
 
-def _lower_priority() -> None:
-    os.nice(VEHICLE_NICENESS)
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+_LIBC = ctypes.CDLL(None, use_errno=True) if sys.platform.startswith("linux") else None
+
+
+def _vehicle_preexec(parent_pid: int) -> Callable[[], None]:
+    """What a vehicle process does between fork and exec: its own process group (a terminal's
+    Ctrl-C reaches the runner, which stops the vehicles after writing what was flown), SIGTERM
+    when the runner dies however it dies (Linux's parent-death signal, checked against a runner
+    that died before it was set), and a priority below the runner's."""
+
+    def preexec() -> None:
+        os.setpgid(0, 0)
+        if _LIBC is not None:
+            _LIBC.prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+            if os.getppid() != parent_pid:
+                os._exit(1)
+        os.nice(VEHICLE_NICENESS)
+
+    return preexec
+
+
+def _end_group(p: subprocess.Popen, sig: int = signal.SIGTERM) -> None:
+    """Signal a vehicle's whole process group (it is its group's leader)."""
+    with contextlib.suppress(ProcessLookupError, PermissionError):
+        os.killpg(p.pid, sig)
 
 
 def _stop_vehicles(procs: list[subprocess.Popen]) -> dict[int, dict]:
@@ -58,13 +87,13 @@ def _stop_vehicles(procs: list[subprocess.Popen]) -> dict[int, dict]:
     stop (sitl.vehicle): {sysid: stats}."""
     for p in procs:
         if p.poll() is None:
-            p.send_signal(signal.SIGTERM)
+            _end_group(p)
     stats: dict[int, dict] = {}
     for p in procs:
         try:
             out, _ = p.communicate(timeout=10)
         except subprocess.TimeoutExpired:
-            p.kill()
+            _end_group(p, signal.SIGKILL)
             out, _ = p.communicate()
         for line in (out or "").splitlines():
             if line.startswith("stats "):
@@ -121,8 +150,8 @@ def run_realtime(cfg: RunConfig) -> Flight:
                     text=True,
                     env=env,
                     # below the bridge's priority: on a machine shared by dozens of vehicles the
-                    # one bridge must not get only 1 / (N + 1) of the CPU
-                    preexec_fn=_lower_priority,
+                    # one bridge must not get only 1 / (N + 1) of the CPU; dies with the runner
+                    preexec_fn=_vehicle_preexec(os.getpid()),
                 )  # fmt: skip
             )
         for i, p in enumerate(procs):  # each prints one line when ready
@@ -147,59 +176,78 @@ def run_realtime(cfg: RunConfig) -> Flight:
         bar = progress(sc.t_end_s, cfg.quiet)
         bridge.engage(0.0)
         last_bar = 0
-        while True:
-            t = now()
-            clock.t_s = t
-            if t >= sc.t_end_s:
-                break
-            for i, p in enumerate(procs):
-                kt = plan.kill_time(i + 1)
-                if kt is not None and t >= kt and (i + 1) not in killed:
-                    p.send_signal(signal.SIGTERM)  # the aircraft is lost: its vehicle stops
-                    killed.append(i + 1)
-                    events.append(dict(t_s=t, sysid=i + 1, event="killed"))
-            tick = bridge.step(t)
-            if tick is not None:
-                runlog.tick(tick, bridge.ticks)
-            if bar is not None and int(t) > last_bar:
-                bar.update(int(t) - last_bar)
-                last_bar = int(t)
-            # sleep to the bridge's next setpoint tick (waking in between would only poll every
-            # link for nothing; waking on a clock of our own would drift against its schedule)
-            sleep = (bridge.next_setpoint_t_s - now()) / sc.speedup
-            if sleep > 0:
-                time.sleep(min(sleep, 0.05))
+        t = 0.0
+        stopped = reason = trace = None
+        try:
+            while True:
+                t = now()
+                clock.t_s = t
+                if t >= sc.t_end_s:
+                    break
+                for i, p in enumerate(procs):
+                    kt = plan.kill_time(i + 1)
+                    if kt is not None and t >= kt and (i + 1) not in killed:
+                        p.send_signal(signal.SIGTERM)  # the aircraft is lost: its vehicle stops
+                        killed.append(i + 1)
+                        events.append(dict(t_s=t, sysid=i + 1, event="killed"))
+                tick = bridge.step(t)
+                if tick is not None:
+                    runlog.tick(tick, bridge.ticks)
+                if bar is not None and int(t) > last_bar:
+                    bar.update(int(t) - last_bar)
+                    last_bar = int(t)
+                # sleep to the bridge's next setpoint tick (waking in between would only poll
+                # every link for nothing; waking on a clock of our own would drift against its
+                # schedule)
+                sleep = (bridge.next_setpoint_t_s - now()) / sc.speedup
+                if sleep > 0:
+                    time.sleep(min(sleep, 0.05))
+        except (KeyboardInterrupt, Interrupted, Exception) as exc:
+            stopped, reason = stop_reason(exc, t)
+            if stopped == "error":
+                trace = traceback.format_exc()
         loop_wall = time.monotonic() - wall0
         if bar is not None:
             bar.close()
-        bridge.release(now())
-        t_stop = time.monotonic() + 8.0
-        while not bridge.releasing_done() and time.monotonic() < t_stop:
-            bridge.step(now())
-            time.sleep(0.01)
+        if stopped is None:
+            bridge.release(now())
+            t_stop = time.monotonic() + 8.0
+            while not bridge.releasing_done() and time.monotonic() < t_stop:
+                bridge.step(now())
+                time.sleep(0.01)
         released = [lk.sysid for lk in links if lk.engage_state.value == "released"]
         failsafes = {str(lk.sysid): lk.counters.failsafes for lk in links}
         # lost: killed on purpose, or a vehicle process that ended by itself before the end
         lost = sorted(set(killed) | {i + 1 for i, p in enumerate(procs) if p.poll() is not None})
         vstats = _stop_vehicles(procs)
+        links_out = _link_stats(links, vstats, sc.speedup)
         extra = dict(
             aircraft=[i + 1 for i in range(sc.n)], vehicles=reports, crashed=[], lost=lost,
             faults=faults_summary(plan, links, events, sc),
             failsafes=sum(failsafes.values()), failsafes_by_sysid=failsafes, released=released,
-            steps=bridge.ticks, realtime_factor=sc.t_end_s / loop_wall, wall_s=loop_wall,
+            steps=bridge.ticks, realtime_factor=t / loop_wall if loop_wall > 0 else None,
+            wall_s=loop_wall,
             setpoints_sent={str(lk.sysid): lk.counters.setpoints_sent for lk in links},
-            links=_link_stats(links, vstats, sc.speedup), setpoint_hz=sc.setpoint_hz,
+            setpoints_received={k: v["setpoints_received_by_vehicle"] for k, v in
+                                links_out.items()},
+            links=links_out, setpoint_hz=sc.setpoint_hz,
         )  # fmt: skip
-        return Flight(runlog.rec.arrays(), coord.k2_report, extra)
-    finally:
+        for tl in tlogs:
+            tl.close()
+        return Flight(
+            runlog.rec.arrays(), coord.k2_report, extra, t_flown_s=min(t, sc.t_end_s),
+            stopped_by=stopped, reason=reason, traceback=trace,
+            write_errors=[tl.error for tl in tlogs if tl.error],
+        )  # fmt: skip
+    finally:  # every exit path ends every vehicle's process group
         for p in procs:
             if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
+                _end_group(p)
         for p in procs:
             try:
                 p.wait(timeout=5)
             except subprocess.TimeoutExpired:
-                p.kill()
+                _end_group(p, signal.SIGKILL)
                 p.wait()
             if p.stdout:
                 p.stdout.close()

@@ -22,7 +22,7 @@ import numpy as np
 from bridge.signing import SigningKeyError, load_signing_key
 from controllers.fields import GaussianField
 from controllers.geodesy import GeodeticOrigin
-from sitl.description import TURBULENCE, VehicleDescription
+from sitl.description import MAX_SPEEDUP, TURBULENCE, VehicleDescription
 from sitl.faults import FaultPlan, FaultSpecError, parse_kill, parse_outage
 
 if sys.version_info >= (3, 11):
@@ -36,6 +36,10 @@ UNREAD_STREAM_RATES_HZ = {"ATTITUDE": 2.0, "LOCAL_POSITION_NED": 2.0, "GPS_RAW_I
 """The scenario's vehicles send the streams the bridge does not read (it takes
 ATTITUDE_QUATERNION and GLOBAL_POSITION_INT) at low rates: the same messages, less radio traffic."""
 TURBULENCE_SEEDS = ("shared", "per-aircraft")
+MIN_T_END_S = 1.0
+MAX_T_END_S = 86_400.0
+MAX_LATENCY_MS = 10_000.0
+"""A link later than 10 s delivers nothing a 1.5 s estimate timeout can use."""
 _VEHICLE = VehicleDescription()  # the vehicle defaults, which the scenario's defaults are
 
 
@@ -237,8 +241,15 @@ def _validate(s: SwarmScenario) -> None:
         raise bad("n", f"must be at least {MIN_AIRCRAFT} (fewer cannot span 3D), got {s.n}")
     if s.n > 500:
         raise bad("n", f"at most 500 aircraft, got {s.n}")
-    if s.t_end_s <= 0:
-        raise bad("t_end_s", f"must be > 0, got {s.t_end_s}")
+    if not MIN_T_END_S <= s.t_end_s <= MAX_T_END_S:
+        raise bad(
+            "t_end_s",
+            f"must be in [{MIN_T_END_S:g}, {MAX_T_END_S:g}] s (the series logs at 8 Hz), "
+            f"got {s.t_end_s}",
+        )
+    for key in ("latency_ms", "jitter_ms"):
+        if not 0.0 <= getattr(s, key) <= MAX_LATENCY_MS:
+            raise bad(key, f"must be in [0, {MAX_LATENCY_MS:g}] ms, got {getattr(s, key)}")
     if s.airspeed_mps <= 0:
         raise bad("airspeed_mps", f"must be > 0, got {s.airspeed_mps}")
     if s.alt_m <= 50:
@@ -279,8 +290,8 @@ def _validate(s: SwarmScenario) -> None:
         )
     if s.setpoint_hz < 20:
         raise bad("setpoint_hz", f"must be at least 20 Hz, got {s.setpoint_hz}")
-    if s.speedup <= 0:
-        raise bad("speedup", f"must be > 0, got {s.speedup}")
+    if not 0 < s.speedup <= MAX_SPEEDUP:
+        raise bad("speedup", f"must be in (0, {MAX_SPEEDUP:g}], got {s.speedup}")
     if not 1024 <= s.base_port <= 65535 - s.n:
         raise bad("base_port", f"must leave room for {s.n} ports below 65536, got {s.base_port}")
     try:
@@ -344,6 +355,10 @@ def load_scenario(path: str | Path, base: SwarmScenario | None = None) -> SwarmS
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise ScenarioError(f"cannot read scenario file {str(p)!r}: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(
+            f"scenario file {str(p)!r} is not UTF-8 text (byte {exc.start}): a TOML file is"
+        ) from None
     try:
         values = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -11,7 +11,7 @@ import numpy as np
 
 from controllers import attitude
 from controllers import fixed_wing as fw
-from sitl.outputs import delta_within_fraction, first_time_within, plot_run
+from sitl.outputs import atomic_write, delta_within_fraction, first_time_within, plot_run
 from sitl.wiring import Flight, RunConfig, reach_radius_m
 
 
@@ -23,6 +23,11 @@ def summarise(cfg: RunConfig, flight: Flight, limits: fw.FixedWingLimits) -> dic
     reach = reach_radius_m(sc, limits)
     t_reach = first_time_within(t, s["dist_centroid_m"], reach)
     last60 = t >= (t[-1] - 60.0) if len(t) else np.zeros(0, bool)
+    delta_within = (
+        delta_within_fraction(t, s["delta_rad"], s["live"], sc.mu_star_rad, t_reach)
+        if len(t)
+        else None
+    )
     k_w = attitude.gain_k1(limits.turn_rate_max_rps(sc.airspeed_mps), sc.mu_star_rad)
     k2, D0, lam0 = flight.k2_report or (None, None, None)
     lam = s["lambda_min_P_m2"]
@@ -50,21 +55,62 @@ def summarise(cfg: RunConfig, flight: Flight, limits: fw.FixedWingLimits) -> dic
         else None,
         lambda_min_P_min_m2=float(np.nanmin(lam)) if np.any(np.isfinite(lam)) else None,
         delta_star_rad=sc.mu_star_rad,
-        delta_within_fraction=delta_within_fraction(
-            t, s["delta_rad"], s["live"], sc.mu_star_rad, t_reach
-        ),
+        delta_within_fraction=delta_within,
     )
     summary.update(flight.extra)
+    summary.update(
+        complete=flight.stopped_by is None,
+        stopped_by=flight.stopped_by,
+        incomplete_reason=flight.reason,
+        t_flown_s=flight.t_flown_s,
+        write_errors=list(flight.write_errors),
+        degenerate=degenerate(sc, summary),
+    )
     summary["scenario"] = sc.to_dict()
     return summary
 
 
+MIN_SETPOINT_FRACTION = 0.5
+"""A live vehicle that received fewer setpoints than this fraction of the nominal rate over the
+flight (after the engage lead-in) makes a run degenerate."""
+ENGAGE_LEAD_IN_S = 2.0
+"""Setpoints begin within this of the start (PX4's 1.2 s stream before OFFBOARD, and the mode
+change's round trip)."""
+
+
+def degenerate(sc, summary: dict) -> list[str]:
+    """Why a flown run is not worth reading, one line each: a vehicle that stayed alive but got
+    fewer than MIN_SETPOINT_FRACTION of its setpoints (a speedup the machine cannot keep, a link
+    that delivers nothing). Empty for a healthy run, and for the ideal unicycles."""
+    received = summary.get("setpoints_received")
+    span = summary["t_flown_s"] - ENGAGE_LEAD_IN_S
+    if not received or span * sc.setpoint_hz < 10:
+        return []
+    nominal = sc.setpoint_hz * span
+    lost = set(summary.get("lost", ()))
+    out = []
+    for sysid, got in sorted(received.items(), key=lambda kv: int(kv[0])):
+        if int(sysid) in lost:
+            continue
+        if got is None:
+            out.append(f"vehicle {sysid} did not say how many setpoints it received")
+        elif got < MIN_SETPOINT_FRACTION * nominal:
+            out.append(
+                f"vehicle {sysid} received {got} setpoints, {got / nominal:.0%} of the nominal "
+                f"{sc.setpoint_hz} Hz over {span:.1f} s (the line is "
+                f"{MIN_SETPOINT_FRACTION:.0%})"
+            )
+    return out
+
+
 def write_outputs(cfg: RunConfig, summary: dict, series: dict[str, np.ndarray], limits) -> None:
-    """series.npz, summary.json and (with cfg.plot) swarm.png in cfg.out_dir."""
+    """summary.json, series.npz and (with cfg.plot) swarm.png in cfg.out_dir, in that order, each
+    written atomically; the first that cannot be written raises OutputError naming it, and what
+    was written before it stays as it is."""
     sc = cfg.scenario
-    np.savez_compressed(cfg.out_dir / "series.npz", **series)
-    with open(cfg.out_dir / "summary.json", "w", encoding="utf-8") as f:
-        json.dump(jsonable(summary), f, indent=2, sort_keys=True)
+    text = json.dumps(jsonable(summary), indent=2, sort_keys=True).encode("utf-8")
+    atomic_write(cfg.out_dir / "summary.json", lambda f: f.write(text))
+    atomic_write(cfg.out_dir / "series.npz", lambda f: np.savez_compressed(f, **series))
     if cfg.plot and len(series["t_s"]) > 1:
         title = f"{sc.n} x {sc.airframe}, {sc.model}"
         plot_run(

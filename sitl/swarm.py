@@ -18,8 +18,13 @@ telemetry log per aircraft (<sysid>.tlog, what the bridge received), swarm.png.
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import fnmatch
 import logging
+import secrets
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -28,7 +33,7 @@ from aircraft.errors import FdmError
 from bridge.transport import TransportError
 from sitl.baseline import run_unicycle, simulate_unicycles
 from sitl.lockstep import run_lockstep
-from sitl.outputs import first_time_within
+from sitl.outputs import OutputError, atomic_write, first_time_within
 from sitl.realtime import run_realtime
 from sitl.scenario import (
     ScenarioError,
@@ -37,20 +42,36 @@ from sitl.scenario import (
     scenario_from_mapping,
 )
 from sitl.summary import print_summary, summarise, write_outputs
-from sitl.wiring import RunConfig, RunError, limits_for, reach_radius_m
+from sitl.wiring import (
+    Interrupted,
+    RunConfig,
+    RunError,
+    check_memory,
+    limits_for,
+    reach_radius_m,
+)
 
 __all__ = ["RunConfig", "RunError", "run", "main"]
 
 
 def run(cfg: RunConfig) -> dict:
-    """Fly the run the config describes; returns the summary (also in out_dir/summary.json)."""
+    """Fly the run the config describes and write its outputs; returns the summary (also in
+    out_dir/summary.json).
+
+    A flight stopped early (SIGINT, SIGTERM, an error) still writes what it flew, with the
+    summary's `complete` false and `incomplete_reason` saying why; the summary's `degenerate`
+    lists what makes a finished run not worth reading (a vehicle that got too few setpoints).
+    Raises ScenarioError or RunError before anything flies, OutputError if an output cannot be
+    written.
+    """
     sc = cfg.scenario
     try:
         af = load_airframe(sc.airframe)
-        af.check_trim_airspeed(sc.airspeed_mps)
+        af.check_trim_airspeed(sc.airspeed_mps, sc.origin[2] + sc.alt_m + sc.spread_vertical_m)
     except (FdmError, ValueError) as exc:
-        raise ScenarioError(f"scenario key 'airspeed_mps' or 'airframe': {exc}") from None
-    _prepare_out(cfg.out_dir)
+        raise ScenarioError(f"scenario key 'airspeed_mps', 'alt_m' or 'airframe': {exc}") from None
+    check_memory(sc)
+    prepare_out(cfg.out_dir, cfg.overwrite)
     if sc.model == "unicycle":
         flight = run_unicycle(cfg)
     elif sc.realtime:
@@ -59,23 +80,75 @@ def run(cfg: RunConfig) -> dict:
         flight = run_lockstep(cfg)
     limits = limits_for(sc)
     summary = summarise(cfg, flight, limits)
-    if sc.model == "jsbsim" and cfg.baseline:
+    if sc.model == "jsbsim" and cfg.baseline and flight.stopped_by is None:
         base = simulate_unicycles(sc, limits)
         summary["t_reach_unicycle_s"] = first_time_within(
             base["t_s"], base["dist_centroid_m"], reach_radius_m(sc, limits)
         )
+    if flight.traceback:
+        atomic_write(cfg.out_dir / "error.log", lambda f: f.write(flight.traceback.encode()))
     write_outputs(cfg, summary, flight.series, limits)
     return summary
 
 
-def _prepare_out(out: Path) -> None:
+RUN_OUTPUTS = ("summary.json", "series.npz", "swarm.png", "error.log", "*.tlog", "vehicle-*.log")
+"""What a run writes in its directory; --overwrite removes these and nothing else."""
+
+
+def prepare_out(out: Path, overwrite: bool = False) -> None:
+    """Make the run directory. An existing non-empty one is refused (two runs never mix their
+    files) unless `overwrite`, which empties it first, and only of files a run writes."""
+    out = Path(out)
     try:
+        entries = sorted(out.iterdir()) if out.is_dir() else []
+    except OSError as exc:
+        raise RunError(f"output directory {str(out)!r} cannot be read: {exc.strerror}") from None
+    if entries and not overwrite:
+        raise RunError(
+            f"output directory {str(out)!r} is not empty ({len(entries)} entries): give "
+            "--overwrite to replace the run in it, or another --out"
+        )
+    foreign = [e.name for e in entries if not _is_run_output(e)]
+    if foreign:
+        raise RunError(
+            f"output directory {str(out)!r} holds files that no run writes "
+            f"({', '.join(foreign[:5])}): --overwrite empties only run directories"
+        )
+    try:
+        for e in entries:
+            e.unlink()
         out.mkdir(parents=True, exist_ok=True)
         probe = out / ".write-test"
         probe.write_text("ok")
         probe.unlink()
     except OSError as exc:
         raise RunError(f"output directory {str(out)!r} cannot be written: {exc.strerror}") from None
+
+
+def _is_run_output(path: Path) -> bool:
+    if not path.is_file() or path.is_symlink():
+        return False
+    name = path.name
+    return any(fnmatch.fnmatch(name, pat) for pat in RUN_OUTPUTS) or (
+        name.startswith(".") and name.endswith(".tmp")
+    )
+
+
+def default_out_dir(root: Path = Path("runs")) -> Path:
+    """A new directory under `root` named by the UTC time and a random suffix, so that two runs
+    started in the same second never share one."""
+    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+    for _ in range(100):
+        out = root / f"{stamp}-{secrets.token_hex(3)}"
+        try:
+            out.mkdir(parents=True, exist_ok=False)
+        except FileExistsError:
+            continue
+        except OSError as exc:
+            why = exc.strerror
+            raise RunError(f"cannot make a run directory in {str(root)!r}: {why}") from None
+        return out
+    raise RunError(f"cannot make a new run directory in {str(root)!r}")
 
 
 # ---------------------------------------------------------------------------------------- CLI
@@ -123,7 +196,16 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="FILE",
         help="MAVLink 2 signing key file (32 raw bytes or 64 hex digits) for every link",
     )
-    p.add_argument("--out", type=Path, help="output directory (default runs/<timestamp>/)")
+    p.add_argument(
+        "--out",
+        type=Path,
+        help="output directory, new or empty (default: a new runs/<UTC time>-<random>/)",
+    )
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="empty an existing --out of a previous run's files first",
+    )
     p.add_argument("--no-plot", action="store_true", help="skip the PNG figure")
     p.add_argument("--quiet", action="store_true", help="no progress bar, no summary print")
     return p
@@ -139,6 +221,8 @@ _FLAG_KEYS = {
 
 
 def config_from_args(args: argparse.Namespace) -> RunConfig:
+    """The run a command line asks for; ScenarioError naming the flag or key otherwise. The
+    default output directory is not made here (run() or main() makes it)."""
     sc = load_scenario(args.scenario) if args.scenario else SwarmScenario()
     overrides = {
         key: getattr(args, flag)
@@ -154,25 +238,70 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
             raise ScenarioError(f"--wind-ned-mps {args.wind_ned_mps!r}: expected N,E,D in m/s")
         overrides["wind_ned_mps"] = wind
     sc = scenario_from_mapping(overrides, sc)
-    out = args.out or Path("runs") / time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
-    return RunConfig(scenario=sc, out_dir=out, quiet=args.quiet, plot=not args.no_plot)
+    return RunConfig(
+        scenario=sc,
+        out_dir=args.out,
+        quiet=args.quiet,
+        plot=not args.no_plot,
+        overwrite=args.overwrite,
+    )
+
+
+EXIT_SIGNAL = {"SIGINT": 130, "SIGTERM": 143, "error": 1}
+EXIT_DEGENERATE = 3
+
+
+def _on_sigterm(signum, _frame) -> None:
+    raise Interrupted("SIGTERM")
 
 
 def main(argv: list[str] | None = None) -> int:
+    """`python -m sitl.swarm`: 0 for a complete run; 2 for input refused before anything ran; 1
+    for an output that could not be written or an error during the flight; 130 / 143 for a run
+    stopped by SIGINT / SIGTERM (its outputs written); 3 for a finished but degenerate run."""
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         cfg = config_from_args(args)
+        if cfg.out_dir is None:
+            cfg = dataclasses.replace(cfg, out_dir=default_out_dir())
         summary = run(cfg)
     except (ScenarioError, RunError, TransportError) as exc:
         print(f"sitl.swarm: {exc}", file=sys.stderr)
         return 2
+    except OutputError as exc:
+        print(f"sitl.swarm: {exc}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
-        print("sitl.swarm: interrupted", file=sys.stderr)
-        return 130
+        print("sitl.swarm: interrupted before the flight", file=sys.stderr)
+        return EXIT_SIGNAL["SIGINT"]
+    except Interrupted as exc:
+        print(f"sitl.swarm: {exc.signame} before the flight", file=sys.stderr)
+        return EXIT_SIGNAL[exc.signame]
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
     if not args.quiet:
         print_summary(summary, cfg.out_dir)
-    return 0
+    code = 0
+    if not summary["complete"]:
+        print(
+            f"sitl.swarm: {summary['incomplete_reason']}; what was flown is in {cfg.out_dir}/"
+            + (f" (traceback in {cfg.out_dir / 'error.log'})" if summary["stopped_by"] == "error"
+               else ""),
+            file=sys.stderr,
+        )  # fmt: skip
+        code = EXIT_SIGNAL[summary["stopped_by"]]
+    for err in summary["write_errors"]:
+        print(f"sitl.swarm: {err}", file=sys.stderr)
+        code = code or 1
+    for why in summary["degenerate"]:
+        print(f"sitl.swarm: warning: degenerate run: {why}", file=sys.stderr)
+        code = code or EXIT_DEGENERATE
+    return code
 
 
 if __name__ == "__main__":

@@ -36,6 +36,25 @@ class RunError(RuntimeError):
     """A run that cannot start (output not writable, a vehicle that will not come up)."""
 
 
+class Interrupted(BaseException):
+    """A signal that ends a run early (SIGTERM; SIGINT arrives as KeyboardInterrupt): the runner
+    stops flying, and the outputs of what was flown are still written."""
+
+    def __init__(self, signame: str) -> None:
+        super().__init__(signame)
+        self.signame = signame
+
+
+def stop_reason(exc: BaseException, t_s: float) -> tuple[str, str]:
+    """(what stopped the run, the summary's incomplete_reason) for an exception that ended a
+    flight: 'SIGINT', 'SIGTERM' or 'error'."""
+    if isinstance(exc, KeyboardInterrupt):
+        return "SIGINT", f"interrupted by SIGINT at t = {t_s:.2f} s"
+    if isinstance(exc, Interrupted):
+        return exc.signame, f"interrupted by {exc.signame} at t = {t_s:.2f} s"
+    return "error", f"error at t = {t_s:.2f} s: {type(exc).__name__}: {exc}"
+
+
 @dataclass(frozen=True)
 class RunConfig:
     scenario: SwarmScenario
@@ -43,16 +62,67 @@ class RunConfig:
     quiet: bool = False
     plot: bool = True
     baseline: bool = True  # jsbsim runs also fly the unicycle baseline for t_reach comparison
+    overwrite: bool = False  # an existing non-empty out_dir is refused unless this is set
 
 
 @dataclass
 class Flight:
     """What a runner flew: the series (SeriesRecorder.arrays()), Prop. 3's (k2, D0_m,
-    lambda_min_P0_m2) when known, and the summary keys that only the runner knows."""
+    lambda_min_P0_m2) when known, and the summary keys that only the runner knows.
+
+    `stopped_by` is None for a flight flown to t_end_s, else 'SIGINT', 'SIGTERM' or 'error' with
+    `reason` saying when and why (and `traceback` for an error); `t_flown_s` is how far it got.
+    `write_errors` names the telemetry logs that could not be written.
+    """
 
     series: dict[str, np.ndarray]
     k2_report: tuple[float, float, float] | None
     extra: dict = field(default_factory=dict)
+    t_flown_s: float = 0.0
+    stopped_by: str | None = None
+    reason: str | None = None
+    traceback: str | None = None
+    write_errors: list[str] = field(default_factory=list)
+
+
+VEHICLE_PROCESS_BYTES = 70e6
+"""Resident memory of one `python -m sitl.vehicle` process (measured: 63 MB for the c172x)."""
+LOCKSTEP_AIRCRAFT_BYTES = 2e6
+"""Memory of one lockstep aircraft (JSBSim instance, flight stack, endpoint; measured 0.7 MB)."""
+SERIES_ROW_BYTES_PER_AIRCRAFT = 400
+"""The series' memory per aircraft per logged row (216 bytes of values, with array overheads)."""
+SERIES_HZ = 8.0
+
+
+def memory_estimate_bytes(sc: SwarmScenario) -> float:
+    """What a run of the scenario needs in memory, roughly: its aircraft and its series."""
+    per = VEHICLE_PROCESS_BYTES if sc.realtime else LOCKSTEP_AIRCRAFT_BYTES
+    aircraft = 0.0 if sc.model == "unicycle" else sc.n * per
+    return aircraft + sc.t_end_s * SERIES_HZ * sc.n * SERIES_ROW_BYTES_PER_AIRCRAFT
+
+
+def available_memory_bytes() -> float | None:
+    """MemAvailable of /proc/meminfo, None where there is none."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return float(line.split()[1]) * 1024.0
+    except OSError:
+        return None
+    return None
+
+
+def check_memory(sc: SwarmScenario, available: float | None = None) -> None:
+    """RunError before anything starts when the run cannot fit in 80 % of the free memory."""
+    free = available_memory_bytes() if available is None else available
+    need = memory_estimate_bytes(sc)
+    if free is not None and need > 0.8 * free:
+        what = f"{sc.n} vehicle processes" if sc.realtime else f"{sc.n} aircraft"
+        raise RunError(
+            f"{what} for {sc.t_end_s:g} s need about {need / 1e9:.1f} GB of memory, and "
+            f"{free / 1e9:.1f} GB are free: fewer aircraft (--n) or a shorter run (--t-end-s)"
+        )
 
 
 def limits_for(sc: SwarmScenario) -> fw.FixedWingLimits:
