@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from bridge.mavlink import mavlink
 from controllers import so3
 from controllers.geodesy import GeodeticOrigin, ned_from_geodetic
 from controllers.types import AttitudeTarget, VehicleState
@@ -34,34 +35,34 @@ INT32_MIN, INT32_MAX = -(2**31), 2**31 - 1
 UINT32_MOD = 2**32
 
 # SET_ATTITUDE_TARGET type_mask bits (ATTITUDE_TARGET_TYPEMASK, FACTS.md)
-IGNORE_ROLL_RATE = 1
-IGNORE_PITCH_RATE = 2
-IGNORE_YAW_RATE = 4
-IGNORE_THROTTLE = 64
-IGNORE_ATTITUDE = 128
+IGNORE_ROLL_RATE = mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+IGNORE_PITCH_RATE = mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+IGNORE_YAW_RATE = mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
+IGNORE_THROTTLE = mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE
+IGNORE_ATTITUDE = mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
 IGNORE_RATES = IGNORE_ROLL_RATE | IGNORE_PITCH_RATE | IGNORE_YAW_RATE
 
 # MAV_SYS_STATUS_SENSOR bits the stand-in reports present, enabled and (when healthy) healthy.
 SENSORS_PRESENT = (
-    1  # 3D gyro
-    | 2  # 3D accelerometer
-    | 4  # 3D magnetometer
-    | 8  # absolute pressure
-    | 16  # differential pressure (airspeed)
-    | 32  # GPS
-    | 1024  # angular rate control
-    | 2048  # attitude stabilisation
-    | 4096  # yaw position
-    | 8192  # z/altitude control
-    | 16384  # x/y position control
-    | 32768  # motor outputs
-    | 2097152  # AHRS
+    mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
+    | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+    | mavlink.MAV_SYS_STATUS_SENSOR_DIFFERENTIAL_PRESSURE  # airspeed
+    | mavlink.MAV_SYS_STATUS_SENSOR_GPS
+    | mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+    | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+    | mavlink.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+    | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+    | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+    | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    | mavlink.MAV_SYS_STATUS_AHRS
 )
 
-MAV_LANDED_STATE_ON_GROUND = 1
-MAV_LANDED_STATE_IN_AIR = 2
-MAV_VTOL_STATE_UNDEFINED = 0
-GPS_FIX_TYPE_3D = 3
+MAV_LANDED_STATE_ON_GROUND = mavlink.MAV_LANDED_STATE_ON_GROUND
+MAV_LANDED_STATE_IN_AIR = mavlink.MAV_LANDED_STATE_IN_AIR
+MAV_VTOL_STATE_UNDEFINED = mavlink.MAV_VTOL_STATE_UNDEFINED
+GPS_FIX_TYPE_3D = mavlink.GPS_FIX_TYPE_3D_FIX
 
 SIGMA_NAME = "sigma"
 NAMED_VALUE_NAME_LEN = 10

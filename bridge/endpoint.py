@@ -376,7 +376,7 @@ class VehicleEndpoint:
 
     def _on_set_mode(self, msg, t_s: float) -> None:
         mode = None
-        if int(msg.base_mode) & dialects.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+        if int(msg.base_mode) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             mode = self.dialect.mode_from_custom_mode(int(msg.custom_mode))
         result = self._request_mode(mode, t_s)
         self._ack(mavlink.MAV_CMD_DO_SET_MODE, result, msg.get_srcSystem(), msg.get_srcComponent())

@@ -34,7 +34,7 @@ import numpy as np
 
 from bridge import codec, dialects
 from bridge.dialects import Dialect
-from bridge.mavlink import MavlinkStream, mavlink
+from bridge.mavlink import MAVLINK_VERSION, MavlinkStream, is_signed_frame, mavlink, result_name
 from bridge.transport import Transport
 from controllers.geodesy import GeodeticOrigin
 from controllers.types import AttitudeTarget, FlightMode, VehicleState
@@ -43,26 +43,15 @@ log = logging.getLogger(__name__)
 
 BRIDGE_SYSID = 200
 """The bridge's own system id (an onboard controller; not 245/255, which ground stations use)."""
-BRIDGE_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
-AUTOPILOT_COMPID = 1
-MAV_TYPE_GCS = 6
-MAV_TYPE_ONBOARD_CONTROLLER = 18
-MAV_AUTOPILOT_INVALID = 8
-MAV_STATE_ACTIVE = 4
-MAV_RESULT_ACCEPTED = 0
-MAV_RESULT_NAMES = {
-    0: "ACCEPTED",
-    1: "TEMPORARILY_REJECTED",
-    2: "DENIED",
-    3: "UNSUPPORTED",
-    4: "FAILED",
-    5: "IN_PROGRESS",
-    6: "CANCELLED",
-}
-MAV_CMD_DO_SET_MODE = 176
-MAV_CMD_REQUEST_MESSAGE = 512
-MAV_CMD_SET_MESSAGE_INTERVAL = 511
-NON_VEHICLE_TYPES = (MAV_TYPE_GCS, MAV_TYPE_ONBOARD_CONTROLLER, 26, 27)  # + gimbal, ADS-B
+BRIDGE_COMPID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
+AUTOPILOT_COMPID = mavlink.MAV_COMP_ID_AUTOPILOT1
+NON_VEHICLE_TYPES = (
+    mavlink.MAV_TYPE_GCS,
+    mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+    mavlink.MAV_TYPE_GIMBAL,
+    mavlink.MAV_TYPE_ADSB,
+)
+"""HEARTBEAT types of systems that are not vehicles: a HEARTBEAT of one names no vehicle."""
 
 
 class EngageState(enum.Enum):
@@ -185,9 +174,7 @@ class VehicleLink:
         for chunk in self.transport.recv():
             for msg in self.stream.parse(chunk):
                 if not self.peer_signs:
-                    raw = msg.get_msgbuf()
-                    # MAVLink 2 frame (0xFD) with the incompat flag "signed" set
-                    self.peer_signs = len(raw) > 2 and raw[0] == 0xFD and bool(raw[2] & 0x01)
+                    self.peer_signs = is_signed_frame(msg.get_msgbuf())
                 if self.on_message is not None:
                     self.on_message(t_s, bytes(msg.get_msgbuf()))
                 try:
@@ -251,7 +238,7 @@ class VehicleLink:
             self.counters.max_heartbeat_gap_s = max(self.counters.max_heartbeat_gap_s, gap)
         self.counters.heartbeats_received += 1
         self.last_heartbeat_t_s = t_s
-        self.armed = bool(int(msg.base_mode) & dialects.MAV_MODE_FLAG_SAFETY_ARMED)
+        self.armed = bool(int(msg.base_mode) & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
         custom = int(msg.custom_mode)
         if self.dialect is None:
             self.mode, self.mode_name = None, f"autopilot {int(msg.autopilot)}"
@@ -343,12 +330,12 @@ class VehicleLink:
         self._send(
             "HEARTBEAT",
             dict(
-                type=MAV_TYPE_ONBOARD_CONTROLLER,
-                autopilot=MAV_AUTOPILOT_INVALID,
+                type=mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+                autopilot=mavlink.MAV_AUTOPILOT_INVALID,
                 base_mode=0,
                 custom_mode=0,
-                system_status=MAV_STATE_ACTIVE,
-                mavlink_version=dialects.MAVLINK_VERSION,
+                system_status=mavlink.MAV_STATE_ACTIVE,
+                mavlink_version=MAVLINK_VERSION,
             ),
         )
         self.counters.heartbeats_sent += 1
@@ -402,13 +389,13 @@ class VehicleLink:
         """MAV_CMD_REQUEST_MESSAGE for one message (e.g. HOME_POSITION, which ArduPilot sends
         only when asked)."""
         msg_id = getattr(mavlink, f"MAVLINK_MSG_ID_{message_name}")
-        return self.send_command(MAV_CMD_REQUEST_MESSAGE, (msg_id,))
+        return self.send_command(mavlink.MAV_CMD_REQUEST_MESSAGE, (msg_id,))
 
     def set_message_interval(self, message_name: str, rate_hz: float) -> bool:
         """MAV_CMD_SET_MESSAGE_INTERVAL for one telemetry message (rate_hz <= 0: the default)."""
         msg_id = getattr(mavlink, f"MAVLINK_MSG_ID_{message_name}")
         interval_us = 0.0 if rate_hz <= 0 else 1e6 / rate_hz
-        return self.send_command(MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, interval_us))
+        return self.send_command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, interval_us))
 
     # --- engage / release ---------------------------------------------------------------------
 
@@ -459,9 +446,11 @@ class VehicleLink:
         if t_s - self._last_command_t_s < self.timing.command_retry_s or self.dialect is None:
             return
         if self._target_mode is not mode:
-            self.acks.pop(MAV_CMD_DO_SET_MODE, None)
+            self.acks.pop(mavlink.MAV_CMD_DO_SET_MODE, None)
         self._target_mode = mode
-        self.send_command(MAV_CMD_DO_SET_MODE, self.dialect.do_set_mode_params(mode, self.armed))
+        self.send_command(
+            mavlink.MAV_CMD_DO_SET_MODE, self.dialect.do_set_mode_params(mode, self.armed)
+        )
         self._last_command_t_s = t_s
         if mode is FlightMode.EXTERNAL:
             self._sent_external = True
@@ -469,22 +458,22 @@ class VehicleLink:
 
     def _ack_why(self) -> str:
         """What the last DO_SET_MODE answer says, for a failure message."""
-        ack = self.acks.get(MAV_CMD_DO_SET_MODE)
+        ack = self.acks.get(mavlink.MAV_CMD_DO_SET_MODE)
         if ack is None:
             if self.peer_signs and self.stream.mav.signing.secret_key is None:
                 return "no COMMAND_ACK (the vehicle signs its messages: it needs the signing key)"
             return "no COMMAND_ACK"
-        if ack[0] != MAV_RESULT_ACCEPTED:
-            return f"refused ({MAV_RESULT_NAMES.get(ack[0], str(ack[0]))})"
+        if ack[0] != mavlink.MAV_RESULT_ACCEPTED:
+            return f"refused ({result_name(ack[0])})"
         return f"accepted, but the HEARTBEAT still shows {self.mode_name}"
 
     def _refused(self) -> str | None:
-        ack = self.acks.get(MAV_CMD_DO_SET_MODE)
-        if ack is None or ack[0] in (MAV_RESULT_ACCEPTED, 5):  # 5: IN_PROGRESS
+        ack = self.acks.get(mavlink.MAV_CMD_DO_SET_MODE)
+        if ack is None or ack[0] in (mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_IN_PROGRESS):
             return None
-        if ack[0] == 1:  # TEMPORARILY_REJECTED: retry until the timeout
+        if ack[0] == mavlink.MAV_RESULT_TEMPORARILY_REJECTED:  # retry until the timeout
             return None
-        return MAV_RESULT_NAMES.get(ack[0], str(ack[0]))
+        return result_name(ack[0])
 
     def update(self, t_s: float) -> None:
         """Advance the engage / release sequence; re-engage a vehicle that fell back to hold."""
@@ -509,7 +498,7 @@ class VehicleLink:
                 self._enter(EngageState.REQUESTED, t_s)
                 self._last_command_t_s = -math.inf
                 self._target_mode = None
-                self.acks.pop(MAV_CMD_DO_SET_MODE, None)
+                self.acks.pop(mavlink.MAV_CMD_DO_SET_MODE, None)
                 self._request_mode(FlightMode.EXTERNAL, t_s)
             elif since > tm.engage_timeout_s:
                 self._enter(
@@ -552,12 +541,12 @@ class VehicleLink:
                         f"mode: left to the pilot or autopilot, not commanded again",
                     )  # fmt: skip
         elif s is EngageState.RELEASING:
-            ack = self.acks.get(MAV_CMD_DO_SET_MODE)
+            ack = self.acks.get(mavlink.MAV_CMD_DO_SET_MODE)
             confirmed = (
                 self.mode is FlightMode.HOLD
                 and self._target_mode is FlightMode.HOLD
                 and ack is not None
-                and ack[0] == MAV_RESULT_ACCEPTED
+                and ack[0] == mavlink.MAV_RESULT_ACCEPTED
                 and self.last_heartbeat_t_s >= ack[1]
             )
             # A vehicle that never showed the external mode, is in hold, and has sent HEARTBEATs for

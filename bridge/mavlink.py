@@ -31,8 +31,15 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 __all__ = [
     "mavlink",
     "mavutil",
+    "MAVLINK_VERSION",
+    "MAV_RESULT_CANCELLED",
+    "MAV_RESULT_NAMES",
     "MavlinkStream",
+    "frame_message_id",
+    "is_set_attitude_target",
+    "is_signed_frame",
     "new_mavlink",
+    "result_name",
     "message",
     "message_id",
     "message_name",
@@ -41,6 +48,24 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 SIGNING_KEY_BYTES = 32
+
+MAVLINK_VERSION = 3
+"""HEARTBEAT mavlink_version: the version of the message set (common.xml), the value pymavlink's
+heartbeat_encode fills in by default."""
+
+MAV_RESULT_CANCELLED = getattr(mavlink, "MAV_RESULT_CANCELLED", 6)
+"""COMMAND_ACK result CANCELLED (common.xml), newer than some pymavlink releases' message set."""
+
+MAV_RESULT_NAMES = {
+    mavlink.MAV_RESULT_ACCEPTED: "ACCEPTED",
+    mavlink.MAV_RESULT_TEMPORARILY_REJECTED: "TEMPORARILY_REJECTED",
+    mavlink.MAV_RESULT_DENIED: "DENIED",
+    mavlink.MAV_RESULT_UNSUPPORTED: "UNSUPPORTED",
+    mavlink.MAV_RESULT_FAILED: "FAILED",
+    mavlink.MAV_RESULT_IN_PROGRESS: "IN_PROGRESS",
+    MAV_RESULT_CANCELLED: "CANCELLED",
+}
+"""Short names of the COMMAND_ACK results a failure message names."""
 
 _V2 = mavlink.PROTOCOL_MARKER_V2
 _FRAME_MIN = mavlink.HEADER_LEN_V2 + 2  # header and CRC of an unsigned MAVLink 2 frame
@@ -89,6 +114,29 @@ def _encoder(name: str):
         for f, n in zip(cls.ordered_fieldnames, cls.array_lengths, strict=True)
     )
     return cls.id, cls.crc_extra, cls.unpacker, frozenset(cls.fieldnames), plan
+
+
+def frame_message_id(frame: bytes) -> int | None:
+    """The message id in the header of a MAVLink 2 frame, None for anything else (a MAVLink 1
+    frame, a datagram shorter than a header). Reads the header only: no CRC or length check."""
+    if len(frame) >= mavlink.HEADER_LEN_V2 and frame[0] == _V2:
+        return frame[7] | (frame[8] << 8) | (frame[9] << 16)
+    return None
+
+
+def is_set_attitude_target(frame: bytes) -> bool:
+    """True when `frame` is a MAVLink 2 frame of a SET_ATTITUDE_TARGET (by its header)."""
+    return frame_message_id(frame) == mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET
+
+
+def is_signed_frame(frame: bytes) -> bool:
+    """True when `frame` is a MAVLink 2 frame whose incompatibility flags say it is signed."""
+    return len(frame) > 2 and frame[0] == _V2 and bool(frame[2] & mavlink.MAVLINK_IFLAG_SIGNED)
+
+
+def result_name(result: int) -> str:
+    """Short name of a COMMAND_ACK result ('DENIED'), its number for any other value."""
+    return MAV_RESULT_NAMES.get(result, str(result))
 
 
 def new_mavlink(sysid: int, compid: int) -> mavlink.MAVLink:

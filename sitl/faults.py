@@ -21,10 +21,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from bridge.mavlink import is_set_attitude_target
 from bridge.transport import Transport
-
-SET_ATTITUDE_TARGET_ID = 82
-MAVLINK2_MAGIC = 0xFD
 
 
 class FaultSpecError(ValueError):
@@ -95,12 +93,6 @@ def parse_kill(text: str) -> tuple[int, float]:
     return int(m[1]), float(m[2])
 
 
-def _msgid(data: bytes) -> int | None:
-    if len(data) >= 10 and data[0] == MAVLINK2_MAGIC:
-        return data[7] | (data[8] << 8) | (data[9] << 16)
-    return None
-
-
 @dataclass
 class FaultCounters:
     dropped_out: int = 0
@@ -156,7 +148,7 @@ class FaultyTransport:
             lost = True
         else:
             return False
-        if outgoing and _msgid(data) == SET_ATTITUDE_TARGET_ID:
+        if outgoing and is_set_attitude_target(data):
             c.setpoints_lost += 1
         return lost
 

@@ -15,15 +15,8 @@ from aircraft.fdm import Aircraft
 from aircraft.flight_stack import FlightStack
 from bridge import codec, dialects
 from bridge.endpoint import VehicleEndpoint
-from bridge.link import (
-    BRIDGE_SYSID,
-    MAV_CMD_DO_SET_MODE,
-    EngageState,
-    LinkTiming,
-    VehicleLink,
-    setpoint_for,
-)
-from bridge.mavlink import MavlinkStream
+from bridge.link import BRIDGE_SYSID, EngageState, LinkTiming, VehicleLink, setpoint_for
+from bridge.mavlink import MavlinkStream, mavlink
 from bridge.transport import memory_pair
 from controllers import so3
 from controllers.geodesy import GeodeticOrigin, geodetic_from_ned
@@ -40,6 +33,7 @@ ORIGIN = GeodeticOrigin(47.397742, 8.545594, 488.0)
 SETPOINT_HZ = 24.0
 LEVEL = AttitudeTarget(rate_frd_rps=[0.0, 0.0, 0.0], thrust=0.6)
 LEVEL_Q = AttitudeTarget(quat_wxyz=[1.0, 0.0, 0.0, 0.0], thrust=0.6)
+MAV_CMD_DO_SET_MODE = mavlink.MAV_CMD_DO_SET_MODE
 
 
 # --- vehicles ------------------------------------------------------------------------------------
@@ -171,7 +165,7 @@ class Scripted:
     def send(self, msg_name: str, stream: MavlinkStream | None = None, **fields) -> None:
         self.vehicle_end.send((stream or self.tx).encode(msg_name, fields))
 
-    def heartbeat(self, custom_mode: int, autopilot=dialects.MAV_AUTOPILOT_PX4, mav_type=1, **kw):
+    def heartbeat(self, custom_mode: int, autopilot=mavlink.MAV_AUTOPILOT_PX4, mav_type=1, **kw):
         self.send(
             "HEARTBEAT", kw.pop("stream", None), type=mav_type, autopilot=autopilot,
             base_mode=129, custom_mode=custom_mode, system_status=4, mavlink_version=3,
@@ -249,7 +243,7 @@ def test_heartbeats_of_ground_stations_other_components_and_other_systems_are_ig
 
 def test_a_forced_dialect_wins_over_the_heartbeat():
     v = Scripted(dialect=dialects.ARDUPILOT)
-    v.heartbeat(PX4_HOLD, autopilot=dialects.MAV_AUTOPILOT_PX4)
+    v.heartbeat(PX4_HOLD, autopilot=mavlink.MAV_AUTOPILOT_PX4)
     v.link.poll(0.0)
     assert v.link.dialect is dialects.ARDUPILOT
     assert v.link.mode is None and v.link.mode_name.startswith("MODE(")

@@ -4,11 +4,25 @@ same counters; anything else (split frames, corruption, unknown ids, signing) st
 
 from __future__ import annotations
 
+import ast
 import random
+import re
+from pathlib import Path
 
 import pytest
 
-from bridge.mavlink import MavlinkStream, mavlink, message, new_mavlink
+from bridge.mavlink import (
+    MavlinkStream,
+    frame_message_id,
+    is_set_attitude_target,
+    is_signed_frame,
+    mavlink,
+    message,
+    new_mavlink,
+    result_name,
+)
+
+ROOT = Path(__file__).resolve().parents[2]
 
 INT_RANGES = {
     "int8_t": (-(2**7), 2**7 - 1),
@@ -162,3 +176,59 @@ def test_missing_or_extra_fields_are_refused_as_pymavlink_refuses_them():
         message("ATTITUDE_QUATERNION", f)
     )
     assert s.mav.seq == 1  # one frame packed, none for the refusals
+
+
+def test_frame_helpers_read_the_header():
+    hb = dict(type=1, autopilot=12, base_mode=0, custom_mode=0, system_status=4, mavlink_version=3)
+    sp = dict(time_boot_ms=0, target_system=1, target_component=1, type_mask=128,
+              q=[1.0, 0.0, 0.0, 0.0], body_roll_rate=0.0, body_pitch_rate=0.0,
+              body_yaw_rate=0.0, thrust=0.5)  # fmt: skip
+    plain = MavlinkStream(200, 191)
+    signed = MavlinkStream(200, 191)
+    signed.enable_signing(bytes(range(32)), 1_000)
+    setpoint = plain.encode("SET_ATTITUDE_TARGET", sp)
+    assert setpoint[0] == mavlink.PROTOCOL_MARKER_V2
+    assert frame_message_id(setpoint) == mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET == 82
+    assert is_set_attitude_target(setpoint) and not is_signed_frame(setpoint)
+    signed_setpoint = signed.encode("SET_ATTITUDE_TARGET", sp)
+    assert is_set_attitude_target(signed_setpoint) and is_signed_frame(signed_setpoint)
+    heartbeat = plain.encode("HEARTBEAT", hb)
+    assert frame_message_id(heartbeat) == 0 and not is_set_attitude_target(heartbeat)
+    v1 = bytes([mavlink.PROTOCOL_MARKER_V1]) + setpoint[1:]
+    assert frame_message_id(v1) is None and not is_signed_frame(v1)
+    for short in (b"", setpoint[:2], setpoint[:9]):
+        assert frame_message_id(short) is None and not is_set_attitude_target(short)
+    assert not is_signed_frame(signed_setpoint[:2])
+    assert result_name(mavlink.MAV_RESULT_DENIED) == "DENIED" and result_name(42) == "42"
+
+
+# Header bytes, the signed flag and MAV_* numbers come from pymavlink (through this module and
+# bridge/codec.py): the modules below name them, they do not type them again.
+_NAMING_MODULES = ("bridge/link.py", "sitl/faults.py")
+_WIRE_NUMBERS = {
+    mavlink.PROTOCOL_MARKER_V1,
+    mavlink.PROTOCOL_MARKER_V2,
+    mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET,
+}
+
+
+@pytest.mark.parametrize("path", _NAMING_MODULES)
+def test_no_hard_coded_wire_numbers(path):
+    source = (ROOT / path).read_text()
+    assert not re.search(r"\b0x[fF][dDeE]\b", source), f"{path}: a MAVLink header byte"
+    tree = ast.parse(source)
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Constant) and type(node.value) is int:
+            assert node.value not in _WIRE_NUMBERS, f"{path}:{node.lineno}: {node.value}"
+        if isinstance(node, ast.Assign):
+            names = [t.id for t in node.targets if isinstance(t, ast.Name)]
+            for name in names:
+                if re.match(r"MAV(LINK)?_|PROTOCOL_MARKER", name):
+                    assert not isinstance(node.value, ast.Constant), (
+                        f"{path}:{node.lineno}: {name} typed as a number, not pymavlink's"
+                    )
+        if isinstance(node, ast.BinOp) and isinstance(node.op, ast.BitAnd):
+            for side in (node.left, node.right):
+                assert not (isinstance(side, ast.Constant) and side.value == 0x01), (
+                    f"{path}:{node.lineno}: a flag bit typed as a number"
+                )
