@@ -1,6 +1,11 @@
 """The two autopilot dialects, PX4 and ArduPlane: HEARTBEAT identity, custom_mode numbers, the
 DO_SET_MODE parameters each one takes, and their mapping to controllers.types.FlightMode.
 
+`Dialect` is the strategy: the abstract base holds what every dialect shares, `Px4Dialect` and
+`ArduPilotDialect` what each autopilot does its own way; the module's `PX4` and `ARDUPILOT` are
+their instances (`dialect_for`, `dialect_from_heartbeat` pick one). The autopilots' mode numbers
+live here; MAVLink's own numbers (MAV_*) are pymavlink's, through bridge/mavlink.py.
+
 PX4 (read in PX4-Autopilot, FACTS.md): custom_mode holds the main mode in bits 16-23 and the sub
 mode in bits 24-31; OFFBOARD is main mode 6, Hold is AUTO (4) / LOITER (3). DO_SET_MODE carries
 param1 = base mode with MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, param2 = main mode, param3 = sub mode
@@ -18,25 +23,12 @@ PX4 on the wire should say so. `dialect_from_heartbeat` accepts both 0 and 12 as
 
 from __future__ import annotations
 
+import abc
 import math
-from dataclasses import dataclass
+from typing import ClassVar
 
+from bridge.mavlink import MAVLINK_VERSION, mavlink
 from controllers.types import FlightMode, Personality
-
-# MAVLink enum values used here (common.xml)
-MAV_TYPE_FIXED_WING = 1
-MAV_AUTOPILOT_GENERIC = 0
-MAV_AUTOPILOT_ARDUPILOTMEGA = 3
-MAV_AUTOPILOT_PX4 = 12
-MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
-MAV_MODE_FLAG_SAFETY_ARMED = 128
-MAV_STATE_STANDBY = 3
-MAV_STATE_ACTIVE = 4
-MAV_STATE_CRITICAL = 5
-MAV_STATE_EMERGENCY = 6
-MAV_RESULT_TEMPORARILY_REJECTED = 1
-MAV_RESULT_FAILED = 4
-MAVLINK_VERSION = 3
 
 # PX4 main modes (px4_custom_mode.h) and AUTO sub modes
 PX4_MAIN_MODES = {
@@ -118,64 +110,69 @@ def _param_int(value: float, lo: int, hi: int) -> int | None:
     return int(v)
 
 
-@dataclass(frozen=True, slots=True)
-class Dialect:
-    """One autopilot's MAVLink conventions. Use the module's `PX4` and `ARDUPILOT`."""
+class Dialect(abc.ABC):
+    """One autopilot's MAVLink conventions: a strategy with one subclass per autopilot.
 
-    personality: Personality
-    autopilot: int  # HEARTBEAT autopilot
-    vehicle_type: int  # HEARTBEAT type
-    external_name: str  # the wire name of FlightMode.EXTERNAL
-    hold_name: str  # the wire name of FlightMode.HOLD
-    mode_rejected_result: int  # COMMAND_ACK result when a known mode is refused
+    Use the module's instances `PX4` and `ARDUPILOT` (or `dialect_for`, `dialect_from_heartbeat`).
+    Each subclass holds its autopilot's HEARTBEAT identity, custom_mode layout, mode names,
+    DO_SET_MODE form and the COMMAND_ACK result of a refused mode change; this base class holds
+    what every dialect shares (base_mode, the HEARTBEAT fields, the check of DO_SET_MODE's
+    param1) and what the autopilot's external mode takes (from `controllers.types.Personality`,
+    which the vehicle-side flight stack reads too).
+    """
 
-    # --- custom_mode --------------------------------------------------------------------------
+    __slots__ = ()
 
+    personality: ClassVar[Personality]
+    autopilot: ClassVar[int]  # HEARTBEAT autopilot
+    vehicle_type: ClassVar[int] = mavlink.MAV_TYPE_FIXED_WING  # HEARTBEAT type
+    heartbeat_autopilots: ClassVar[tuple[int, ...]]  # HEARTBEAT autopilots read as this dialect
+    external_name: ClassVar[str]  # the wire name of FlightMode.EXTERNAL
+    hold_name: ClassVar[str]  # the wire name of FlightMode.HOLD
+    mode_rejected_result: ClassVar[int]  # COMMAND_ACK result when a known mode is refused
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}()"
+
+    # --- the external mode ----------------------------------------------------------------------
+
+    @property
+    def uses_attitude_setpoint(self) -> bool:
+        """True when the external mode takes the attitude quaternion + thrust and ignores body
+        rates (ArduPlane GUIDED); False when it takes body rates + thrust (PX4 OFFBOARD)."""
+        return self.personality.uses_attitude_setpoint
+
+    @property
+    def needs_stream_before_external(self) -> bool:
+        """True when the autopilot enters the external mode only once setpoints are streaming
+        (PX4 OFFBOARD); False when it enters at once (ArduPlane GUIDED)."""
+        return self.personality.needs_stream_before_external
+
+    # --- custom_mode ----------------------------------------------------------------------------
+
+    @abc.abstractmethod
     def custom_mode(self, mode: FlightMode) -> int:
         """HEARTBEAT custom_mode of a flight mode."""
-        if self.personality is Personality.PX4:
-            if mode is FlightMode.EXTERNAL:
-                return px4_custom_mode(PX4_MAIN_OFFBOARD)
-            return px4_custom_mode(PX4_MAIN_AUTO, PX4_SUB_AUTO_LOITER)
-        return ARDUPLANE_GUIDED if mode is FlightMode.EXTERNAL else ARDUPLANE_LOITER
 
+    @abc.abstractmethod
     def mode_from_custom_mode(self, custom_mode: int) -> FlightMode | None:
         """The flight mode a HEARTBEAT custom_mode means, None for any other autopilot mode."""
-        if self.personality is Personality.PX4:
-            main, sub = px4_main_sub(custom_mode)
-            if main == PX4_MAIN_OFFBOARD:
-                return FlightMode.EXTERNAL
-            if main == PX4_MAIN_AUTO and sub == PX4_SUB_AUTO_LOITER:
-                return FlightMode.HOLD
-            return None
-        c = int(custom_mode)
-        if c == ARDUPLANE_GUIDED:
-            return FlightMode.EXTERNAL
-        if c == ARDUPLANE_LOITER:
-            return FlightMode.HOLD
-        return None
 
+    @abc.abstractmethod
     def mode_name(self, custom_mode: int) -> str:
         """Human name of a custom_mode ('OFFBOARD', 'AUTO.LOITER', 'GUIDED', 'MODE(0x...)')."""
-        if self.personality is Personality.PX4:
-            main, sub = px4_main_sub(custom_mode)
-            name = PX4_MAIN_MODES.get(main)
-            if name is None:
-                return f"MODE(0x{int(custom_mode):08x})"
-            if main == PX4_MAIN_AUTO:
-                return f"AUTO.{PX4_AUTO_SUB_MODES.get(sub, str(sub))}"
-            return name
-        return ARDUPLANE_MODES.get(int(custom_mode), f"MODE({int(custom_mode)})")
 
     def flight_mode_name(self, mode: FlightMode) -> str:
         """The wire name of a flight mode in this dialect ('OFFBOARD', 'GUIDED', ...)."""
         return self.external_name if mode is FlightMode.EXTERNAL else self.hold_name
 
-    # --- HEARTBEAT ----------------------------------------------------------------------------
+    # --- HEARTBEAT ------------------------------------------------------------------------------
 
     def base_mode(self, armed: bool) -> int:
         """base_mode: CUSTOM_MODE_ENABLED, plus SAFETY_ARMED when armed (DESIGN.md section 7)."""
-        return MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
+        return mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
+            mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
+        )
 
     def heartbeat_fields(self, mode: FlightMode, armed: bool, system_status: int) -> dict:
         """HEARTBEAT fields of the vehicle in `mode`."""
@@ -188,8 +185,9 @@ class Dialect:
             mavlink_version=MAVLINK_VERSION,
         )
 
-    # --- DO_SET_MODE --------------------------------------------------------------------------
+    # --- DO_SET_MODE ----------------------------------------------------------------------------
 
+    @abc.abstractmethod
     def do_set_mode_params(
         self, mode: FlightMode, armed: bool = True
     ) -> tuple[float, float, float]:
@@ -197,10 +195,11 @@ class Dialect:
 
         PX4 OFFBOARD armed: (129, 6, 0); PX4 Hold: (129, 4, 3); ArduPlane GUIDED: (1, 15, 0).
         """
-        if self.personality is Personality.PX4:
-            main, sub = px4_main_sub(self.custom_mode(mode))
-            return float(self.base_mode(armed)), float(main), float(sub)
-        return float(MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(self.custom_mode(mode)), 0.0
+
+    @abc.abstractmethod
+    def custom_mode_from_mode_params(self, param2: float, param3: float) -> int | None:
+        """The custom_mode DO_SET_MODE's param2 and param3 name, None when they are not valid
+        mode numbers of this autopilot."""
 
     def custom_mode_from_do_set_mode(
         self, param1: float, param2: float, param3: float
@@ -208,16 +207,9 @@ class Dialect:
         """The custom_mode a DO_SET_MODE asks for, None when it does not ask for a custom mode
         (CUSTOM_MODE_ENABLED clear in param1) or the numbers are not valid mode numbers."""
         base = _param_int(param1, 0, 255)
-        if base is None or not base & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+        if base is None or not base & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return None
-        if self.personality is Personality.PX4:
-            main = _param_int(param2, 0, 255)
-            # some senders leave the sub mode NaN for main modes without one
-            sub = 0 if math.isnan(float(param3)) else _param_int(param3, 0, 255)
-            if main is None or sub is None:
-                return None
-            return px4_custom_mode(main, sub)
-        return _param_int(param2, 0, 2**32 - 1)
+        return self.custom_mode_from_mode_params(param2, param3)
 
     def mode_from_do_set_mode(
         self, param1: float, param2: float, param3: float
@@ -227,23 +219,104 @@ class Dialect:
         return None if custom is None else self.mode_from_custom_mode(custom)
 
 
-PX4 = Dialect(
-    personality=Personality.PX4,
-    autopilot=MAV_AUTOPILOT_PX4,
-    vehicle_type=MAV_TYPE_FIXED_WING,
-    external_name="OFFBOARD",
-    hold_name="AUTO.LOITER",
-    mode_rejected_result=MAV_RESULT_TEMPORARILY_REJECTED,  # PX4 commander: transition denied
-)
+class Px4Dialect(Dialect):
+    """PX4: custom_mode holds the main mode in bits 16-23 and the sub mode in bits 24-31;
+    EXTERNAL is OFFBOARD (main mode 6), HOLD is AUTO.LOITER (4, 3); DO_SET_MODE carries
+    (base mode, main mode, sub mode)."""
 
-ARDUPILOT = Dialect(
-    personality=Personality.ARDUPILOT,
-    autopilot=MAV_AUTOPILOT_ARDUPILOTMEGA,
-    vehicle_type=MAV_TYPE_FIXED_WING,
-    external_name="GUIDED",
-    hold_name="LOITER",
-    mode_rejected_result=MAV_RESULT_FAILED,  # ArduPilot GCS_Common: set_mode() refused
-)
+    __slots__ = ()
+
+    personality = Personality.PX4
+    autopilot = mavlink.MAV_AUTOPILOT_PX4
+    heartbeat_autopilots = (mavlink.MAV_AUTOPILOT_PX4, mavlink.MAV_AUTOPILOT_GENERIC)
+    external_name = "OFFBOARD"
+    hold_name = "AUTO.LOITER"
+    mode_rejected_result = mavlink.MAV_RESULT_TEMPORARILY_REJECTED  # commander: transition denied
+
+    def custom_mode(self, mode: FlightMode) -> int:
+        if mode is FlightMode.EXTERNAL:
+            return px4_custom_mode(PX4_MAIN_OFFBOARD)
+        return px4_custom_mode(PX4_MAIN_AUTO, PX4_SUB_AUTO_LOITER)
+
+    def mode_from_custom_mode(self, custom_mode: int) -> FlightMode | None:
+        main, sub = px4_main_sub(custom_mode)
+        if main == PX4_MAIN_OFFBOARD:
+            return FlightMode.EXTERNAL
+        if main == PX4_MAIN_AUTO and sub == PX4_SUB_AUTO_LOITER:
+            return FlightMode.HOLD
+        return None
+
+    def mode_name(self, custom_mode: int) -> str:
+        main, sub = px4_main_sub(custom_mode)
+        name = PX4_MAIN_MODES.get(main)
+        if name is None:
+            return f"MODE(0x{int(custom_mode):08x})"
+        if main == PX4_MAIN_AUTO:
+            return f"AUTO.{PX4_AUTO_SUB_MODES.get(sub, str(sub))}"
+        return name
+
+    def do_set_mode_params(
+        self, mode: FlightMode, armed: bool = True
+    ) -> tuple[float, float, float]:
+        main, sub = px4_main_sub(self.custom_mode(mode))
+        return float(self.base_mode(armed)), float(main), float(sub)
+
+    def custom_mode_from_mode_params(self, param2: float, param3: float) -> int | None:
+        main = _param_int(param2, 0, 255)
+        # some senders leave the sub mode NaN for main modes without one
+        sub = 0 if math.isnan(float(param3)) else _param_int(param3, 0, 255)
+        if main is None or sub is None:
+            return None
+        return px4_custom_mode(main, sub)
+
+
+class ArduPilotDialect(Dialect):
+    """ArduPlane: custom_mode is the mode number; EXTERNAL is GUIDED (15), HOLD is LOITER (12);
+    DO_SET_MODE carries (CUSTOM_MODE_ENABLED, mode number)."""
+
+    __slots__ = ()
+
+    personality = Personality.ARDUPILOT
+    autopilot = mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+    heartbeat_autopilots = (mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,)
+    external_name = "GUIDED"
+    hold_name = "LOITER"
+    mode_rejected_result = mavlink.MAV_RESULT_FAILED  # GCS_Common: set_mode() refused
+
+    def custom_mode(self, mode: FlightMode) -> int:
+        return ARDUPLANE_GUIDED if mode is FlightMode.EXTERNAL else ARDUPLANE_LOITER
+
+    def mode_from_custom_mode(self, custom_mode: int) -> FlightMode | None:
+        c = int(custom_mode)
+        if c == ARDUPLANE_GUIDED:
+            return FlightMode.EXTERNAL
+        if c == ARDUPLANE_LOITER:
+            return FlightMode.HOLD
+        return None
+
+    def mode_name(self, custom_mode: int) -> str:
+        return ARDUPLANE_MODES.get(int(custom_mode), f"MODE({int(custom_mode)})")
+
+    def do_set_mode_params(
+        self, mode: FlightMode, armed: bool = True
+    ) -> tuple[float, float, float]:
+        return (
+            float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
+            float(self.custom_mode(mode)),
+            0.0,
+        )
+
+    def custom_mode_from_mode_params(self, param2: float, param3: float) -> int | None:
+        return _param_int(param2, 0, 2**32 - 1)
+
+
+PX4 = Px4Dialect()
+ARDUPILOT = ArduPilotDialect()
+DIALECTS: tuple[Dialect, ...] = (PX4, ARDUPILOT)
+"""Every dialect, one per `Personality`."""
+
+_BY_PERSONALITY = {d.personality: d for d in DIALECTS}
+_BY_HEARTBEAT = {a: d for d in DIALECTS for a in d.heartbeat_autopilots}
 
 
 def dialect_for(personality: Personality | str) -> Dialect:
@@ -255,25 +328,20 @@ def dialect_for(personality: Personality | str) -> Dialect:
             f"unknown autopilot {personality!r}: expected one of "
             f"{', '.join(x.value for x in Personality)}"
         ) from None
-    return PX4 if p is Personality.PX4 else ARDUPILOT
+    return _BY_PERSONALITY[p]
 
 
 def dialect_from_heartbeat(autopilot: int) -> Dialect | None:
     """The dialect a HEARTBEAT's autopilot field announces (PX4 or GENERIC -> PX4; ARDUPILOTMEGA
     -> ArduPilot), None for any other autopilot."""
-    a = int(autopilot)
-    if a in (MAV_AUTOPILOT_PX4, MAV_AUTOPILOT_GENERIC):
-        return PX4
-    if a == MAV_AUTOPILOT_ARDUPILOTMEGA:
-        return ARDUPILOT
-    return None
+    return _BY_HEARTBEAT.get(int(autopilot))
 
 
 def system_status(armed: bool, crashed: bool, failsafe: bool = False) -> int:
     """HEARTBEAT system_status: EMERGENCY when crashed, CRITICAL in a failsafe, ACTIVE when armed,
     STANDBY otherwise."""
     if crashed:
-        return MAV_STATE_EMERGENCY
+        return mavlink.MAV_STATE_EMERGENCY
     if failsafe:
-        return MAV_STATE_CRITICAL
-    return MAV_STATE_ACTIVE if armed else MAV_STATE_STANDBY
+        return mavlink.MAV_STATE_CRITICAL
+    return mavlink.MAV_STATE_ACTIVE if armed else mavlink.MAV_STATE_STANDBY

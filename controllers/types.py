@@ -42,10 +42,29 @@ class FlightMode(enum.Enum):
 
 
 class Personality(enum.Enum):
-    """Which autopilot the vehicle side imitates and the bridge speaks to."""
+    """Which autopilot the vehicle side imitates and the bridge speaks to.
+
+    Its properties say how the autopilot's external mode (`FlightMode.EXTERNAL`) takes setpoints
+    (DESIGN.md section 6, "Dialects"): the vehicle-side flight stack and the bridge's dialects
+    (bridge/dialects.py) both read them here, so the two sides cannot disagree.
+    """
 
     PX4 = "px4"
     ARDUPILOT = "ardupilot"
+
+    @property
+    def uses_attitude_setpoint(self) -> bool:
+        """True when the external mode flies the attitude quaternion (roll and pitch) + thrust and
+        ignores body rates (ArduPlane GUIDED); False when it takes body rates + thrust (PX4
+        OFFBOARD)."""
+        return self is Personality.ARDUPILOT
+
+    @property
+    def needs_stream_before_external(self) -> bool:
+        """True when the autopilot enters the external mode only once setpoints are streaming,
+        and so takes setpoints outside it (PX4 OFFBOARD); False when it enters at once and
+        refuses setpoints outside it (ArduPlane GUIDED)."""
+        return self is Personality.PX4
 
 
 @dataclass(frozen=True, slots=True)

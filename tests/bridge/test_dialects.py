@@ -133,3 +133,24 @@ def test_system_status():
 def test_rejection_results_follow_each_autopilot():
     assert PX4.mode_rejected_result == 1  # MAV_RESULT_TEMPORARILY_REJECTED
     assert ARDUPILOT.mode_rejected_result == 4  # MAV_RESULT_FAILED
+
+
+def test_one_strategy_class_per_autopilot():
+    assert isinstance(PX4, dialects.Px4Dialect) and isinstance(ARDUPILOT, dialects.ArduPilotDialect)
+    assert dialects.DIALECTS == (PX4, ARDUPILOT)
+    assert [d.personality for d in dialects.DIALECTS] == list(Personality)
+    with pytest.raises(TypeError):
+        dialects.Dialect()  # abstract: the autopilot's own conventions are missing
+    with pytest.raises(AttributeError):
+        PX4.hold_name = "POSCTL"  # the instances are shared: not writable
+
+
+def test_what_the_external_mode_takes():
+    # PX4 OFFBOARD: body rates + thrust, after a setpoint stream; ArduPlane GUIDED: attitude +
+    # thrust, entered at once
+    assert not PX4.uses_attitude_setpoint and PX4.needs_stream_before_external
+    assert ARDUPILOT.uses_attitude_setpoint and not ARDUPILOT.needs_stream_before_external
+    for p in Personality:
+        d = dialect_for(p)
+        assert d.uses_attitude_setpoint is p.uses_attitude_setpoint
+        assert d.needs_stream_before_external is p.needs_stream_before_external

@@ -204,7 +204,7 @@ def test_frame_helpers_read_the_header():
 
 # Header bytes, the signed flag and MAV_* numbers come from pymavlink (through this module and
 # bridge/codec.py): the modules below name them, they do not type them again.
-_NAMING_MODULES = ("bridge/link.py", "sitl/faults.py")
+_NAMING_MODULES = ("bridge/link.py", "bridge/dialects.py", "sitl/faults.py")
 _WIRE_NUMBERS = {
     mavlink.PROTOCOL_MARKER_V1,
     mavlink.PROTOCOL_MARKER_V2,
