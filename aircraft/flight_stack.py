@@ -96,6 +96,10 @@ class _Param:
     maximum: float
     description: str
 
+    def name_for(self, personality: Personality) -> str:
+        """The parameter's name under a personality (PX4's or ArduPilot's)."""
+        return {Personality.PX4: self.px4, Personality.ARDUPILOT: self.ardupilot}[personality]
+
 
 _AXES = ("roll", "pitch", "yaw")
 _GAIN_FIELDS = ("kp", "ki", "kff", "i_max", "tau")
@@ -366,7 +370,7 @@ class FlightStack:
             return True
         if mode is not FlightMode.EXTERNAL:
             return False
-        if self.personality is Personality.PX4:
+        if self.personality.needs_stream_before_external:
             fresh = (
                 self._t_last_sp is not None
                 and t_s - self._t_last_sp < self._values["loss_timeout_s"]
@@ -407,9 +411,10 @@ class FlightStack:
             total += float(quat.sum())
         if not math.isfinite(total):
             return self._reject("non-finite")
-        if self.personality is Personality.ARDUPILOT:
-            if self._mode is not FlightMode.EXTERNAL:
-                return self._reject("not in GUIDED")
+        personality = self.personality
+        if not personality.needs_stream_before_external and self._mode is not FlightMode.EXTERNAL:
+            return self._reject("not in GUIDED")
+        if personality.uses_attitude_setpoint:
             if quat is None:
                 return self._reject("no attitude")
             rates = None
@@ -482,7 +487,7 @@ class FlightStack:
     # ------------------------------------------------------------------------------ internals
 
     def _name(self, p: _Param) -> str:
-        return p.px4 if self.personality is Personality.PX4 else p.ardupilot
+        return p.name_for(self.personality)
 
     def _reject(self, why: str) -> bool:
         self._rejected += 1

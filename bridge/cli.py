@@ -60,9 +60,12 @@ from controllers import fixed_wing as fw
 from controllers.coordinator import Coordinator, CoordinatorConfig
 from controllers.fields import GaussianField
 from controllers.geodesy import GeodeticOrigin
+from controllers.types import Personality
 
 log = logging.getLogger(__name__)
 
+DIALECTS = tuple(p.value for p in Personality)
+"""The names --dialect takes ('px4', 'ardupilot')."""
 FIELDS = ("gaussian", "mavlink")
 FIELD_MODE = {"gaussian": "virtual", "mavlink": "measured"}
 MIN_SETPOINT_HZ = 20.0
@@ -126,8 +129,10 @@ class BridgeConfig:
                     f"--connect {url!r} given twice (as {seen[norm]!r}): one link per vehicle"
                 )
             seen[norm] = url
-        if self.dialect is not None and self.dialect not in ("px4", "ardupilot"):
-            raise BridgeConfigError(f"--dialect must be px4 or ardupilot, got {self.dialect!r}")
+        if self.dialect is not None and self.dialect not in DIALECTS:
+            raise BridgeConfigError(
+                f"--dialect must be {' or '.join(DIALECTS)}, got {self.dialect!r}"
+            )
         if self.field not in FIELDS:
             raise BridgeConfigError(f"--field must be gaussian or mavlink, got {self.field!r}")
         if self.field == "gaussian" and self.source_ned_m is None:
@@ -475,7 +480,7 @@ class _Run:
                 f"{head} {verb} p {p:+5.1f} q {q:+5.1f} r {r:+5.1f} deg/s  "
                 f"thrust {out.thrust[i]:.2f}  bank {math.degrees(out.bank_cmd_rad[i]):+5.1f} deg"
             )
-            if link.dialect is dialects.ARDUPILOT:
+            if link.dialect is not None and link.dialect.uses_attitude_setpoint:
                 line += (
                     f"  (roll {math.degrees(out.roll_cmd_rad[i]):+5.1f} "
                     f"pitch {math.degrees(out.pitch_cmd_rad[i]):+5.1f} deg)"
@@ -661,7 +666,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--dialect",
-        choices=("px4", "ardupilot"),
+        choices=DIALECTS,
         help="force the dialect of every vehicle (default: from each HEARTBEAT)",
     )
     p.add_argument(

@@ -484,7 +484,7 @@ class VehicleLink:
                 if since > tm.engage_timeout_s:
                     self._enter(EngageState.FAILED, t_s, "no HEARTBEAT from an autopilot")
                 return
-            if self.dialect is dialects.PX4:
+            if self.dialect.needs_stream_before_external:
                 last = self.counters.last_setpoint_t_s
                 streaming = (
                     self._stream_t0_s is not None
@@ -586,7 +586,8 @@ class VehicleLink:
 
 def setpoint_for(dialect: Dialect, rate_frd_rps: np.ndarray, quat_wxyz: np.ndarray, thrust: float):
     """The dialect's form of one command: PX4 takes body rates + thrust (attitude ignored);
-    ArduPlane GUIDED takes the attitude quaternion (roll, pitch) + thrust (rates ignored)."""
-    if dialect is dialects.ARDUPILOT:
+    ArduPlane GUIDED takes the attitude quaternion (roll, pitch) + thrust (rates ignored)
+    (`Dialect.uses_attitude_setpoint`)."""
+    if dialect.uses_attitude_setpoint:
         return AttitudeTarget(quat_wxyz=quat_wxyz, thrust=thrust)
     return AttitudeTarget(rate_frd_rps=rate_frd_rps, thrust=thrust)

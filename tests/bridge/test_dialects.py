@@ -6,6 +6,9 @@ independently of this code from the same autopilot sources.
 
 from __future__ import annotations
 
+import ast
+from pathlib import Path
+
 import pytest
 
 from bridge import dialects
@@ -154,3 +157,33 @@ def test_what_the_external_mode_takes():
         d = dialect_for(p)
         assert d.uses_attitude_setpoint is p.uses_attitude_setpoint
         assert d.needs_stream_before_external is p.needs_stream_before_external
+
+
+ROOT = Path(__file__).resolve().parents[2]
+SOURCE_DIRS = ("aircraft", "bridge", "controllers", "sitl")
+MAY_BRANCH = {"bridge/dialects.py", "controllers/types.py"}
+
+
+def _names_a_personality(node: ast.AST) -> bool:
+    """Personality.PX4 / .ARDUPILOT, or a dialect instance (PX4, dialects.ARDUPILOT, ...)."""
+    if isinstance(node, ast.Attribute) and node.attr in ("PX4", "ARDUPILOT"):
+        return True
+    return isinstance(node, ast.Name) and node.id in ("PX4", "ARDUPILOT")
+
+
+def test_only_the_dialects_branch_on_the_personality():
+    """Outside bridge/dialects.py (and the Personality enum itself) nothing compares against a
+    personality or a dialect instance: what differs is asked of the dialect or the personality
+    (uses_attitude_setpoint, needs_stream_before_external, ...)."""
+    found = []
+    for d in SOURCE_DIRS:
+        for path in sorted((ROOT / d).rglob("*.py")):
+            rel = path.relative_to(ROOT).as_posix()
+            if rel in MAY_BRANCH:
+                continue
+            for node in ast.walk(ast.parse(path.read_text(), rel)):
+                if isinstance(node, ast.Compare) and any(
+                    _names_a_personality(x) for x in (node.left, *node.comparators)
+                ):
+                    found.append(f"{rel}:{node.lineno}")
+    assert found == []
