@@ -60,7 +60,7 @@ from controllers import fixed_wing as fw
 from controllers.coordinator import Coordinator, CoordinatorConfig
 from controllers.fields import GaussianField
 from controllers.geodesy import GeodeticOrigin
-from controllers.types import Personality
+from controllers.types import DEFAULT_AIRSPEED_MPS, Personality
 
 log = logging.getLogger(__name__)
 
@@ -102,7 +102,7 @@ class BridgeConfig:
     field: str = "gaussian"
     source_ned_m: tuple[float, float, float] | None = None
     field_scale_m: tuple[float, float, float] = (1000.0, 1000.0, 1000.0)
-    airspeed_mps: float = 30.0
+    airspeed_mps: float = DEFAULT_AIRSPEED_MPS
     bank_max_deg: float = 40.0
     min_height_m: float | None = None  # below it (above the origin) an aircraft climbs back
     stall_ref_airspeed_mps: float | None = None  # n <= n_max (V / this)^2; None: no envelope

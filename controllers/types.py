@@ -21,6 +21,9 @@ G_MPS2 = 9.80665
 G_NED_MPS2 = np.array([0.0, 0.0, G_MPS2])
 """Gravity in NED (down positive)."""
 
+DEFAULT_AIRSPEED_MPS = 30.0
+"""The c172x's cruise (trim) airspeed, m/s: the airspeed the project flies by default."""
+
 
 def _vec(name: str, value, shape: tuple[int, ...]) -> np.ndarray:
     arr = np.array(value, dtype=float)
