@@ -1,0 +1,422 @@
+"""One run of the bridge, paced to the caller's clock: `BridgeSession`.
+
+`python -m bridge` (bridge/cli.py) parses its command line into a `BridgeConfig` and runs one
+session through its phases:
+
+1. `open`: one transport and `VehicleLink` per connection string (signed when a key is given), and
+   the outer loop (`SwarmBridge`) over them;
+2. `wait_for_vehicles`: until every vehicle is heard with fresh telemetry (and the origin is
+   known), at most `wait_s`; a `BridgeError` names the first vehicle still missing something;
+3. `fly`: the outer loop for `duration_s` or until stopped, engaging every vehicle with `engage`,
+   printing about once a second what each vehicle is (or would be) commanded;
+4. `release_all` (on every way out): every vehicle asked to engage is handed back to its hold mode,
+   confirmed from the COMMAND_ACK and the HEARTBEAT; then `close`;
+5. `summary`: what happened, as a JSON-ready dict.
+
+The session reads no clock of its own: the monotonic clock, the sleep and the Unix time (for the
+first signing timestamp) come from the caller (bridge/cli.py owns the wall clock).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+from collections import Counter
+from collections.abc import Callable
+from typing import TYPE_CHECKING, TextIO
+
+import numpy as np
+
+from bridge.link import BRIDGE_COMPID, BRIDGE_SYSID, EngageState, LinkTiming, VehicleLink
+from bridge.mavlink import MavlinkStream
+from bridge.outer_loop import BridgeTiming, SwarmBridge, Tick
+from bridge.signing import signing_timestamp
+from bridge.transport import Transport, TransportError
+from controllers.coordinator import Coordinator
+
+if TYPE_CHECKING:
+    from bridge.cli import BridgeConfig
+
+log = logging.getLogger("bridge.cli")  # everything python -m bridge logs goes under one name
+
+MIN_SWARM = 4
+"""Fewer aircraft cannot span 3D: the coordinator then only holds their course."""
+RELEASE_MARGIN_S = 1.0
+"""How much longer than the links' release timeout the session waits for the releases."""
+_MAX_SLEEP_S = 0.01
+_MIN_SLEEP_S = 0.001
+
+
+class BridgeError(RuntimeError):
+    """A vehicle that cannot be opened, does not answer, or refuses; names it (connection string
+    and system id) and what went wrong. `summary` holds the run's summary once it is known."""
+
+    def __init__(self, message: str, url: str | None = None, sysid: int | None = None) -> None:
+        super().__init__(message)
+        self.url = url
+        self.sysid = sysid
+        self.summary: dict | None = None
+
+
+def _who(link: VehicleLink) -> str:
+    return link.name if link.sysid is None else f"{link.name} (system {link.sysid})"
+
+
+def _key(link: VehicleLink) -> str:
+    """A summary key: the system id, or the connection string of a vehicle never heard."""
+    return link.name if link.sysid is None else str(link.sysid)
+
+
+class BridgeSession:
+    """One run of the bridge: its links, the outer loop, the clock, what is printed and summarised.
+
+    Args:
+        config: what to run (bridge.cli.BridgeConfig, validated).
+        out: where progress lines go (None: nowhere; a closed pipe stops the printing, not the
+            flight).
+        clock: monotonic seconds; the session's time t_s counts from its first reading.
+        sleep: sleeps for that many seconds (the pacing between steps).
+        open_fn: opens a connection string as a transport (TransportError when it cannot).
+        unix_time: seconds since 1970, read once per link for the first signing timestamp.
+
+    Phases, in order: `open`, `wait_for_vehicles`, `fly`; then, on every way out, `release_all`
+    and `close`. `summary` reports the run; a `BridgeError` names the vehicle that failed it.
+    """
+
+    def __init__(
+        self,
+        config: BridgeConfig,
+        out: TextIO | None,
+        clock: Callable[[], float],
+        sleep: Callable[[float], None],
+        open_fn: Callable[[str], Transport],
+        unix_time: Callable[[], float],
+    ) -> None:
+        self.config = config
+        self.out = out
+        self._clock, self._sleep, self._open = clock, sleep, open_fn
+        self._unix_time = unix_time
+        self._t0 = clock()
+        self.links: list[VehicleLink] = []
+        self.bridge: SwarmBridge | None = None
+        self.t_start_s: float | None = None
+        self.flight_s = 0.0
+        self.engaged_at: dict[str, float] = {}
+        self.released: list[int] = []
+        self.release_errors: list[str] = []
+        self.centroid_start: np.ndarray | None = None
+        self.centroid_end: np.ndarray | None = None
+        self.status_counts: Counter = Counter()
+        self._ever_engaged: set[int] = set()
+
+    # --- helpers --------------------------------------------------------------------------------
+
+    def now(self) -> float:
+        """Seconds since the session was made, on its clock."""
+        return self._clock() - self._t0
+
+    def say(self, text: str) -> None:
+        """Print one line to `out`, if any."""
+        if self.out is None:
+            return
+        try:
+            print(text, file=self.out, flush=True)
+        except OSError as exc:  # a closed pipe must not end a flight: stop printing instead
+            log.warning("output closed (%s): printing stopped", exc)
+            self.out = None
+
+    def _pause(self, until_t_s: float) -> None:
+        self._sleep(min(max(until_t_s - self.now(), _MIN_SLEEP_S), _MAX_SLEEP_S))
+
+    # --- phases ---------------------------------------------------------------------------------
+
+    def open(self) -> None:
+        """Open every connection (BridgeError naming the one that fails) and the outer loop."""
+        cfg = self.config
+        for url in cfg.connect:
+            try:
+                transport = self._open(url)
+            except TransportError as exc:
+                raise BridgeError(str(exc), url=url) from None
+            stream = MavlinkStream(BRIDGE_SYSID, BRIDGE_COMPID)
+            if cfg.signing_key is not None:
+                stream.enable_signing(cfg.signing_key, signing_timestamp(self._unix_time()))
+            self.links.append(
+                VehicleLink(
+                    transport, url, stream=stream, dialect=cfg.forced_dialect, timing=LinkTiming()
+                )
+            )
+        self.bridge = SwarmBridge(
+            self.links,
+            Coordinator(cfg.coordinator_config()),
+            origin=cfg.origin,
+            timing=BridgeTiming(setpoint_hz=cfg.setpoint_hz),
+        )
+
+    def _missing(self, link: VehicleLink, t_s: float) -> str | None:
+        """What a vehicle has not sent yet (fresh), None when it is ready."""
+        if link.sysid is None:
+            return "no HEARTBEAT from an autopilot (component 1)"
+        if link.dialect is None:
+            return (
+                f"HEARTBEAT announces {link.mode_name}, neither PX4 nor ArduPilot; "
+                "force one with --dialect"
+            )
+        fresh = link.timing.telemetry_timeout_s
+        want = []
+        if link.attitude is None or t_s - link.attitude_t_s > fresh:
+            want.append("ATTITUDE_QUATERNION (or ATTITUDE)")
+        if link.position is None or t_s - link.position_t_s > fresh:
+            want.append("GLOBAL_POSITION_INT")
+        if link.air is None or t_s - link.air_t_s > fresh:
+            want.append("VFR_HUD")
+        if self.config.field == "mavlink" and link.fresh_sigma(t_s) is None:
+            want.append('NAMED_VALUE_FLOAT "sigma" (--field mavlink)')
+        if link is self.links[0] and self.bridge.origin is None and link.home is None:
+            want.append("HOME_POSITION (or give --origin)")
+        return None if not want else f"HEARTBEAT heard, but no {', '.join(want)}"
+
+    def wait_for_vehicles(self, stop: threading.Event) -> bool:
+        """Until every vehicle is heard with fresh telemetry; False if stopped meanwhile."""
+        cfg = self.config
+        self.say(f"waiting up to {cfg.wait_s:g} s for {len(self.links)} vehicle(s)")
+        while not stop.is_set():
+            t = self.now()
+            self.bridge.step(t)
+            missing = [(lk, m) for lk in self.links if (m := self._missing(lk, t)) is not None]
+            if not missing:
+                break
+            if t > cfg.wait_s:
+                link, what = missing[0]
+                raise BridgeError(
+                    f"{_who(link)}: {what} within {cfg.wait_s:g} s", link.name, link.sysid
+                )
+            self._pause(t + _MAX_SLEEP_S)
+        else:
+            return False
+        by_sysid: dict[int, VehicleLink] = {}
+        for link in self.links:
+            other = by_sysid.setdefault(link.sysid, link)
+            if other is not link:
+                raise BridgeError(
+                    f"{other.name} and {link.name} both hear system {link.sysid}: give each "
+                    "vehicle its own connection",
+                    link.name,
+                    link.sysid,
+                )
+        o = self.bridge.origin
+        self.say(
+            f"origin {o.lat_deg:.7f},{o.lon_deg:.7f},{o.alt_m:.1f} m"
+            + ("" if cfg.origin is not None else f" (home of {_who(self.links[0])})")
+        )
+        for link in self.links:
+            self.say(
+                f"  {_who(link)}: {link.dialect.personality.value}, {link.mode_name}"
+                + ("" if link.armed else ", DISARMED")
+            )
+        if len(self.links) < MIN_SWARM:
+            self.say(
+                f"note: {len(self.links)} vehicle(s) cannot span 3D (the swarm needs "
+                f"{MIN_SWARM}); they are only held on their course"
+            )
+        return True
+
+    def fly(self, stop: threading.Event) -> None:
+        """The outer loop until duration_s or `stop`, engaging every vehicle when config.engage;
+        BridgeError naming a vehicle whose link failed."""
+        cfg, bridge = self.config, self.bridge
+        t_start = self.t_start_s = self.now()
+        if cfg.engage:
+            self.say("engaging every vehicle")
+            bridge.engage(t_start)
+        else:
+            self.say("watching only: no setpoint is sent (give --engage to fly)")
+        next_print = t_start
+        last: Tick | None = None
+        try:
+            while not stop.is_set():
+                t = self.now()
+                if cfg.duration_s is not None and t - t_start >= cfg.duration_s:
+                    break
+                tick = bridge.step(t)
+                if tick is not None:
+                    self._record(tick)
+                    last = tick
+                for link in self.links:
+                    if link.engaged and link.sysid not in self._ever_engaged:
+                        self._ever_engaged.add(link.sysid)
+                        self.engaged_at.setdefault(str(link.sysid), t - t_start)
+                        self.say(
+                            f"{_who(link)} engaged ({link.dialect.external_name}) after "
+                            f"{t - t_start:.1f} s"
+                        )
+                    elif not link.engaged and link.sysid in self._ever_engaged:
+                        if link.engage_state is EngageState.STREAMING:
+                            self._ever_engaged.discard(link.sysid)
+                            self.say(f"{_who(link)} fell back to {link.mode_name}: re-engaging")
+                    if link.engage_state is EngageState.FAILED:
+                        raise BridgeError(f"{_who(link)}: {link.engage_reason}", link.name,
+                                          link.sysid)  # fmt: skip
+                if t >= next_print and last is not None:
+                    next_print = max(next_print + cfg.print_every_s, t)
+                    self._print_tick(last, t - t_start)
+                self._pause(bridge.next_setpoint_t_s)
+        finally:
+            self.flight_s = self.now() - t_start
+
+    def release_all(self) -> None:
+        """Hand back every vehicle that was asked to engage; confirm from the HEARTBEAT."""
+        if self.bridge is None:
+            return
+        busy = [
+            lk
+            for lk in self.links
+            if lk.engage_state not in (EngageState.IDLE, EngageState.RELEASED)
+        ]
+        if not busy:
+            return
+        t = self.now()
+        self.bridge.release(t)
+        pending = [lk for lk in busy if lk.engage_state is EngageState.RELEASING]
+        if pending:
+            names = ", ".join(
+                f"system {lk.sysid} to {lk.dialect.hold_name if lk.dialect else 'hold'}"
+                for lk in pending
+            )
+            self.say(f"releasing {names}")
+        limit = t + max(lk.timing.release_timeout_s for lk in self.links) + RELEASE_MARGIN_S
+        while not self.bridge.releasing_done() and self.now() < limit:
+            t = self.now()
+            self.bridge.step(t)
+            self._pause(t + _MAX_SLEEP_S)
+        for lk in pending:
+            if lk.engage_state is EngageState.RELEASED:
+                self.released.append(lk.sysid)
+                self.say(f"{_who(lk)} released: HEARTBEAT shows {lk.mode_name}")
+            elif lk.engage_state is EngageState.IDLE:
+                self.say(f"{_who(lk)} never took the external mode: nothing to release")
+            else:
+                why = (
+                    lk.engage_reason
+                    if lk.engage_state is EngageState.FAILED
+                    else f"release still unconfirmed (HEARTBEAT shows {lk.mode_name})"
+                )
+                self.release_errors.append(f"{_who(lk)}: {why}")
+        for lk in busy:
+            if lk.overridden:
+                self.release_errors.append(f"{_who(lk)}: {lk.engage_reason}")
+
+    def close(self) -> None:
+        """Close every transport."""
+        for link in self.links:
+            link.transport.close()
+
+    # --- records --------------------------------------------------------------------------------
+
+    def _record(self, tick: Tick) -> None:
+        self.status_counts[tick.output.status.value] += 1
+        if any(st is None for st in tick.states):
+            return
+        c = np.mean([st.pos_ned_m for st in tick.states], axis=0)
+        if self.centroid_start is None:
+            self.centroid_start = c
+        self.centroid_end = c
+
+    def _dist(self, c: np.ndarray | None) -> float | None:
+        src = self.config.source
+        return None if c is None or src is None else float(np.linalg.norm(c - src))
+
+    def _print_tick(self, tick: Tick, t_rel_s: float) -> None:
+        out = tick.output
+        where = ""
+        if self.centroid_end is not None and self.config.source is not None:
+            where = f", centroid {self._dist(self.centroid_end):.0f} m from the source"
+        mode = "flying" if self.config.engage else "watching: nothing is sent"
+        self.say(
+            f"t {t_rel_s:6.1f} s  swarm {out.status.value}, {out.n_estimate} in the estimate"
+            f"{where}  [{mode}]"
+        )
+        verb = "commands" if self.config.engage else "would command"
+        for i, link in enumerate(self.links):
+            ap = link.dialect.personality.value if link.dialect else "?"
+            head = (
+                f"  system {link.sysid} {ap:9s} {link.mode_name:11s} {link.engage_state.value:9s}"
+            )
+            if not out.commanded[i]:
+                self.say(f"{head} no command (no fresh telemetry)")
+                continue
+            p, q, r = np.degrees(out.rate_frd_rps[i])
+            line = (
+                f"{head} {verb} p {p:+5.1f} q {q:+5.1f} r {r:+5.1f} deg/s  "
+                f"thrust {out.thrust[i]:.2f}  bank {math.degrees(out.bank_cmd_rad[i]):+5.1f} deg"
+            )
+            if link.dialect is not None and link.dialect.uses_attitude_setpoint:
+                line += (
+                    f"  (roll {math.degrees(out.roll_cmd_rad[i]):+5.1f} "
+                    f"pitch {math.degrees(out.pitch_cmd_rad[i]):+5.1f} deg)"
+                )
+            self.say(line)
+
+    def summary(self, error: BridgeError | None) -> dict:
+        """What the run did (vehicles, engagements, setpoints, centroid, modes, errors), as a
+        JSON-ready dict; `exit_code` 2 with an error, 1 after an unconfirmed release, else 0."""
+        cfg = self.config
+        t0 = self.t_start_s if self.t_start_s is not None else 0.0
+
+        def rate(lk: VehicleLink) -> float | None:
+            c = lk.counters
+            if c.setpoints_sent < 2 or c.last_setpoint_t_s <= c.first_setpoint_t_s:
+                return None
+            return (c.setpoints_sent - 1) / (c.last_setpoint_t_s - c.first_setpoint_t_s)
+
+        o = self.bridge.origin if self.bridge is not None else cfg.origin
+        exit_code = 2 if error is not None else (1 if self.release_errors else 0)
+        return {
+            "vehicles": [lk.sysid for lk in self.links],
+            "connections": {_key(lk): lk.name for lk in self.links},
+            "dialects": {
+                _key(lk): (lk.dialect.personality.value if lk.dialect else None)
+                for lk in self.links
+            },
+            "engage": cfg.engage,
+            "engaged": sorted(int(k) for k in self.engaged_at),
+            "engage_time_s": dict(self.engaged_at),
+            "duration_s": self.flight_s,
+            "setpoints_sent": {_key(lk): lk.counters.setpoints_sent for lk in self.links},
+            "setpoint_rate_hz": {_key(lk): rate(lk) for lk in self.links},
+            "max_setpoint_gap_s": {_key(lk): lk.counters.max_setpoint_gap_s for lk in self.links},
+            "dist_centroid_start_m": self._dist(self.centroid_start),
+            "dist_centroid_end_m": self._dist(self.centroid_end),
+            "centroid_start_ned_m": _listed(self.centroid_start),
+            "centroid_end_ned_m": _listed(self.centroid_end),
+            "failsafes": {_key(lk): lk.counters.failsafes for lk in self.links},
+            "released": sorted(self.released),
+            "final_modes": {_key(lk): lk.mode_name for lk in self.links},
+            "mode_changes": {
+                _key(lk): [[round(t - t0, 3), name] for t, name in lk.counters.mode_changes]
+                for lk in self.links
+            },
+            "origin": None if o is None else [o.lat_deg, o.lon_deg, o.alt_m],
+            "field": cfg.field,
+            "source_ned_m": None if cfg.source_ned_m is None else list(cfg.source_ned_m),
+            "airspeed_mps": cfg.airspeed_mps,
+            "setpoint_hz": cfg.setpoint_hz,
+            "ticks": 0 if self.bridge is None else self.bridge.ticks,
+            "swarm_status": dict(self.status_counts),
+            "error": None if error is None else str(error),
+            "release_errors": list(self.release_errors),
+            "exit_code": exit_code,
+        }
+
+    def released_note(self) -> str:
+        """What the release did, for the message of an error: released ids and release errors."""
+        parts = []
+        if self.released:
+            parts.append("released system(s) " + ", ".join(map(str, self.released)))
+        parts += self.release_errors
+        return "; ".join(parts) if parts else "no vehicle was engaged"
+
+
+def _listed(v: np.ndarray | None) -> list[float] | None:
+    return None if v is None else [float(x) for x in v]
