@@ -22,6 +22,7 @@ import numpy as np
 from bridge.signing import SigningKeyError, load_signing_key
 from controllers.fields import GaussianField
 from controllers.geodesy import GeodeticOrigin
+from controllers.types import Personality
 from sitl.description import MAX_SPEEDUP, TURBULENCE, VehicleDescription
 from sitl.faults import FaultPlan, FaultSpecError, parse_kill, parse_outage
 
@@ -190,7 +191,7 @@ class SwarmScenario:
 
 _CHOICES = {
     "model": ("jsbsim", "unicycle"),
-    "autopilot": ("px4", "ardupilot"),
+    "autopilot": tuple(p.value for p in Personality),
     "field": ("measured", "virtual"),
     "turbulence": TURBULENCE,
     "turbulence_seeds": TURBULENCE_SEEDS,

@@ -29,9 +29,11 @@ import time
 from pathlib import Path
 
 from aircraft.airframes import load_airframe
-from aircraft.errors import FdmError
+from aircraft.errors import FdmError, TrimError
 from bridge.transport import TransportError
+from controllers.types import Personality
 from sitl.baseline import run_unicycle, simulate_unicycles
+from sitl.description import TURBULENCE
 from sitl.lockstep import run_lockstep
 from sitl.outputs import OutputError, atomic_write, first_time_within
 from sitl.realtime import run_realtime
@@ -72,12 +74,15 @@ def run(cfg: RunConfig) -> dict:
         raise ScenarioError(f"scenario key 'airspeed_mps', 'alt_m' or 'airframe': {exc}") from None
     check_memory(sc)
     prepare_out(cfg.out_dir, cfg.overwrite)
-    if sc.model == "unicycle":
-        flight = run_unicycle(cfg)
-    elif sc.realtime:
-        flight = run_realtime(cfg)
-    else:
-        flight = run_lockstep(cfg)
+    try:
+        if sc.model == "unicycle":
+            flight = run_unicycle(cfg)
+        elif sc.realtime:
+            flight = run_realtime(cfg)
+        else:
+            flight = run_lockstep(cfg)
+    except TrimError as exc:  # before the flight: JSBSim cannot start an aircraft there
+        raise ScenarioError(f"scenario keys 'alt_m' and 'airspeed_mps': {exc}") from None
     limits = limits_for(sc)
     summary = summarise(cfg, flight, limits)
     if sc.model == "jsbsim" and cfg.baseline and flight.stopped_by is None:
@@ -154,47 +159,92 @@ def default_out_dir(root: Path = Path("runs")) -> Path:
 # ---------------------------------------------------------------------------------------- CLI
 
 
+_D = SwarmScenario()  # the embedded scenario, whose values are the flags' defaults
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m sitl.swarm",
-        description="A JSBSim fixed-wing swarm seeks a 3D source through MAVLink.",
+        description="A JSBSim fixed-wing swarm seeks a 3D source through MAVLink. Lockstep "
+        "(deterministic) by default; --realtime runs one vehicle process per aircraft.",
     )
-    p.add_argument("--n", type=int, help="number of aircraft (>= 4; default 10)")
-    p.add_argument("--seed", type=int, help="start positions are drawn from this seed")
-    p.add_argument("--t-end-s", type=float, help="simulated duration, s")
-    p.add_argument("--airspeed-mps", type=float, help="commanded (and trim) airspeed, m/s")
-    p.add_argument("--model", choices=("jsbsim", "unicycle"), help="aircraft model")
-    p.add_argument("--autopilot", choices=("px4", "ardupilot"), help="vehicle personality")
-    p.add_argument("--field", choices=("measured", "virtual"), help="where sigma comes from")
-    p.add_argument("--realtime", action="store_true", default=None, help="one process per vehicle")
-    p.add_argument("--speedup", type=float, help="real time only: pace multiplier")
+    p.add_argument("--n", type=int, help=f"number of aircraft, >= 4 (default {_D.n})")
+    p.add_argument(
+        "--seed", type=int, help=f"start positions are drawn from this seed (default {_D.seed})"
+    )
+    p.add_argument("--t-end-s", type=float, help=f"simulated duration, s (default {_D.t_end_s:g})")
+    p.add_argument(
+        "--airspeed-mps",
+        type=float,
+        help=f"commanded (and trim) airspeed, m/s (default {_D.airspeed_mps:g})",
+    )
+    p.add_argument(
+        "--model",
+        choices=("jsbsim", "unicycle"),
+        help=f"aircraft model (default {_D.model})",
+    )
+    p.add_argument(
+        "--autopilot",
+        choices=[x.value for x in Personality],
+        help=f"vehicle personality (default {_D.autopilot})",
+    )
+    p.add_argument(
+        "--field",
+        choices=("measured", "virtual"),
+        help=f"where sigma comes from (default {_D.field})",
+    )
+    p.add_argument(
+        "--realtime",
+        action="store_true",
+        default=None,
+        help="one vehicle process per aircraft, paced to the wall clock: a run lasts t_end_s / "
+        "speedup of wall time",
+    )
+    p.add_argument(
+        "--speedup",
+        type=float,
+        help=f"real time only: simulated s per wall s, at most 1000 (default {_D.speedup:g})",
+    )
     p.add_argument("--scenario", type=Path, help="a TOML scenario file (flags override it)")
     g = p.add_argument_group("faults and weather")
-    g.add_argument("--drop-rate", type=float, help="probability a datagram is lost (each way)")
-    g.add_argument("--latency-ms", type=float, help="link latency, ms")
-    g.add_argument("--jitter-ms", type=float, help="link jitter (uniform +-), ms")
+    g.add_argument(
+        "--drop-rate",
+        type=float,
+        help=f"probability a datagram is lost, each way (default {_D.drop_rate:g})",
+    )
+    g.add_argument("--latency-ms", type=float, help=f"link latency, ms (default {_D.latency_ms:g})")
+    g.add_argument(
+        "--jitter-ms",
+        type=float,
+        help=f"link jitter (uniform +-), ms (default {_D.jitter_ms:g})",
+    )
     g.add_argument(
         "--link-outage",
         action="append",
         metavar="SYSID@T0-T1",
-        help="no traffic to or from SYSID between T0 and T1 s (repeatable)",
+        help="no traffic to or from SYSID between T0 and T1 s (repeatable; default none)",
     )
     g.add_argument(
         "--kill",
         action="append",
         metavar="SYSID@T",
-        help="aircraft SYSID is lost at T s (repeatable)",
+        help="aircraft SYSID is lost at T s (repeatable; default none)",
     )
-    g.add_argument("--wind-ned-mps", metavar="N,E,D", help="steady wind (air velocity), m/s")
+    g.add_argument(
+        "--wind-ned-mps",
+        metavar="N,E,D",
+        help="steady wind (air velocity), m/s (default 0,0,0)",
+    )
     g.add_argument(
         "--turbulence",
-        choices=("none", "light", "moderate", "severe"),
-        help="JSBSim's milspec turbulence",
+        choices=TURBULENCE,
+        help=f"JSBSim's milspec turbulence (default {_D.turbulence})",
     )
     p.add_argument(
         "--signing-key",
         metavar="FILE",
-        help="MAVLink 2 signing key file (32 raw bytes or 64 hex digits) for every link",
+        help="MAVLink 2 signing key file (32 raw bytes or 64 hex digits) for every link "
+        "(default: no signing)",
     )
     p.add_argument(
         "--out",

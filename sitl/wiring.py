@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from aircraft.airframes import load_airframe
+from bridge.dialects import dialect_for
 from bridge.link import BRIDGE_COMPID, BRIDGE_SYSID, VehicleLink
 from bridge.mavlink import MavlinkStream
 from controllers import fixed_wing as fw
@@ -153,7 +154,7 @@ def coordinator_for(sc: SwarmScenario, limits: fw.FixedWingLimits) -> Coordinato
             timeout_s=COORDINATOR_TIMEOUT_S,
             min_height_m=sc.min_height_m,
             # an autopilot that takes body rates only needs no attitude form of the setpoint
-            attitude_form=sc.autopilot != "px4",  # MERGE: dialect_for(...).uses_attitude_setpoint
+            attitude_form=dialect_for(sc.autopilot).uses_attitude_setpoint,
         )
     )
 
