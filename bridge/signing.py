@@ -12,9 +12,11 @@ no wall clock and stay reproducible.
 from __future__ import annotations
 
 import binascii
+import stat
 from pathlib import Path
 
 KEY_BYTES = 32
+MAX_KEY_FILE_BYTES = 1024  # 64 hex characters with any white space around them
 SIGNING_EPOCH_UNIX_S = 1_420_070_400  # 2015-01-01T00:00:00Z
 LOCKSTEP_START_UNIX_S = 1_767_225_600  # 2026-01-01T00:00:00Z, the lockstep logs' epoch
 
@@ -27,7 +29,18 @@ def load_signing_key(path: str | Path) -> bytes:
     """The 32-byte key in `path` (raw or hex)."""
     p = Path(path)
     try:
-        data = p.read_bytes()
+        # a key is a small regular file: a FIFO would block the open and a device such as
+        # /dev/zero would read for ever, so neither is opened
+        st = p.stat()
+        if not stat.S_ISREG(st.st_mode):
+            raise SigningKeyError(f"signing key {str(p)!r}: not a regular file")
+        if st.st_size > MAX_KEY_FILE_BYTES:
+            raise SigningKeyError(
+                f"signing key {str(p)!r}: {st.st_size} bytes, a key file holds 32 raw bytes or "
+                "64 hex characters"
+            )
+        with open(p, "rb") as f:
+            data = f.read(MAX_KEY_FILE_BYTES + 1)
     except OSError as exc:
         raise SigningKeyError(f"signing key {str(p)!r}: {exc.strerror}") from None
     if len(data) == KEY_BYTES:

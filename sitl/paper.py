@@ -48,6 +48,7 @@ from controllers.source_seeking import (
     lambda_min,
 )
 from controllers.unicycle import lie_euler_step
+from sitl import memory
 
 log = logging.getLogger(__name__)
 
@@ -61,6 +62,9 @@ CSV_COLUMNS = ("p_x", "p_y", "p_z", "R11", "R12", "R13", "R21", "R22", "R23", "R
 """Required columns of an initial-conditions CSV (R row-major); `robot` may be present too."""
 
 OPTIONAL_COLUMNS = ("robot",)
+RECORD_BYTES_PER_ROBOT_STEP = 600
+"""What one robot's step costs in memory through the run: about ten recorded floats (80 bytes),
+and the same as Python floats (320 bytes) and JSON text (200 bytes) when written out."""
 
 
 class PaperInputError(ValueError):
@@ -379,6 +383,16 @@ class PaperConfig:
             raise PaperInputError(f"--dt must be a positive number of seconds, got {self.dt_s}")
         if self.tf_s is not None and not (math.isfinite(self.tf_s) and self.tf_s >= 0.0):
             raise PaperInputError(f"--tf must be a non-negative number of seconds, got {self.tf_s}")
+        if self.plot_path is not None:
+            from matplotlib.backend_bases import FigureCanvasBase
+
+            kinds = FigureCanvasBase.get_supported_filetypes()
+            ext = Path(self.plot_path).suffix.lower().lstrip(".")
+            if ext not in kinds:
+                raise PaperInputError(
+                    f"--plot {str(self.plot_path)!r}: the file name must end in one of "
+                    f"{', '.join('.' + k for k in sorted(kinds))}"
+                )
 
 
 @dataclass(frozen=True)
@@ -458,6 +472,12 @@ def run(config: PaperConfig) -> PaperResult:
     k1 = gain_k1(scn.omega_m_max_rps, scn.mu_star_rad)
     k_w = k1
     n_steps = n_steps_for(tf, config.dt_s)
+    why = memory.too_large(n_steps * len(ic.pos_m) * RECORD_BYTES_PER_ROBOT_STEP)
+    if why is not None:
+        raise PaperInputError(
+            f"--tf {tf:g} s at --dt {config.dt_s:g} s is {n_steps} steps of {len(ic.pos_m)} "
+            f"robots, which need {why}: a shorter --tf or a longer --dt"
+        )
     if k_w * config.dt_s >= 1.0:
         log.warning(
             "k_w dt = %.3g >= 1: explicit Lie-Euler overshoots (theta_k = theta_0 (1 - k_w dt)^k)",

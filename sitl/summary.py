@@ -64,8 +64,8 @@ def summarise(cfg: RunConfig, flight: Flight, limits: fw.FixedWingLimits) -> dic
         incomplete_reason=flight.reason,
         t_flown_s=flight.t_flown_s,
         write_errors=list(flight.write_errors),
-        degenerate=degenerate(sc, summary),
     )
+    summary["degenerate"] = degenerate(sc, summary)
     summary["scenario"] = sc.to_dict()
     return summary
 

@@ -21,6 +21,7 @@ from bridge.mavlink import MavlinkStream
 from controllers import fixed_wing as fw
 from controllers.coordinator import Coordinator, CoordinatorConfig
 from controllers.types import G_MPS2
+from sitl import memory
 from sitl.faults import FaultPlan
 from sitl.outputs import SeriesRecorder
 from sitl.scenario import MIN_AIRCRAFT, SwarmScenario
@@ -102,27 +103,14 @@ def memory_estimate_bytes(sc: SwarmScenario) -> float:
     return aircraft + sc.t_end_s * SERIES_HZ * sc.n * SERIES_ROW_BYTES_PER_AIRCRAFT
 
 
-def available_memory_bytes() -> float | None:
-    """MemAvailable of /proc/meminfo, None where there is none."""
-    try:
-        with open("/proc/meminfo", encoding="ascii") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return float(line.split()[1]) * 1024.0
-    except OSError:
-        return None
-    return None
-
-
 def check_memory(sc: SwarmScenario, available: float | None = None) -> None:
-    """RunError before anything starts when the run cannot fit in 80 % of the free memory."""
-    free = available_memory_bytes() if available is None else available
-    need = memory_estimate_bytes(sc)
-    if free is not None and need > 0.8 * free:
+    """RunError before anything starts when the run cannot fit in the free memory."""
+    why = memory.too_large(memory_estimate_bytes(sc), available)
+    if why is not None:
         what = f"{sc.n} vehicle processes" if sc.realtime else f"{sc.n} aircraft"
         raise RunError(
-            f"{what} for {sc.t_end_s:g} s need about {need / 1e9:.1f} GB of memory, and "
-            f"{free / 1e9:.1f} GB are free: fewer aircraft (--n) or a shorter run (--t-end-s)"
+            f"{what} for {sc.t_end_s:g} s need {why}: fewer aircraft (--n) or a shorter run "
+            "(--t-end-s)"
         )
 
 
