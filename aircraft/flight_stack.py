@@ -27,6 +27,9 @@ imitates a PX4 fixed-wing (OFFBOARD) or, with `Personality.ARDUPILOT`, ArduPlane
   but does not fly them; ArduPlane rejects setpoints outside GUIDED. Entering GUIDED is always
   allowed; until the first setpoint arrives it keeps orbiting, and the loss timer runs from entry.
 
+Parameters (`params`, `set_param`: PX4's or ArduPlane's names) are bounded so that no accepted
+value makes the aircraft unflyable (see _param_table); a value outside its bounds is refused.
+
 `cruise_airspeed_mps` defaults to the airspeed the aircraft was trimmed at (raised to the
 airframe's minimum cruise airspeed, which keeps elevator authority for a level turn), so an
 aircraft started at 25 m/s holds 25 m/s. Time is the aircraft's simulated time (`t_s`); nothing
@@ -102,37 +105,80 @@ _GAIN_FIELDS = ("kp", "ki", "kff", "i_max", "tau")
 _PX4_AXIS = {"roll": "FW_RR", "pitch": "FW_PR", "yaw": "FW_YR"}
 _APM_AXIS = {"roll": "RLL_RATE", "pitch": "PTCH_RATE", "yaw": "YAW_RATE"}
 _SUFFIX = {"kp": "P", "ki": "I", "kff": "FF", "i_max": "IMAX", "tau": "TAU"}
-_GAIN_MAX = {"kp": 500.0, "ki": 500.0, "kff": 500.0, "i_max": 1.0, "tau": 2.0}
+
+# Bounds of the rate-loop gains, as factors of the airframe's own value (the gains are in the
+# airframe's units, normalised surface per rad/s at its reference dynamic pressure, so PX4's or
+# ArduPlane's numbers cannot be copied). ArduPlane documents ranges up to about 4 x its default
+# gains (RLL_RATE_P 0.08..0.35, default 0.08; RLL_RATE_I 0.01..0.6, default 0.15; RLL_RATE_FF
+# 0..3, default 0.345); PX4's (FW_RR_P 0..10 and the like) start at 0, and zero gains are what
+# makes a vehicle unflyable, so here every gain keeps at least 0.25 x its value. The pitch axis
+# stops lower: above 1.5 x kp or 2 x ki c172x's elevator (clipped at 0.7, with hysteresis)
+# limit-cycles in HOLD (FACTS.md: pitch gains of 20 and more limit-cycle).
+# tests/aircraft/test_flight_stack.py flies every bound.
+_GAIN_FACTORS = {
+    "kp": {"roll": (0.25, 4.0), "pitch": (0.25, 1.5), "yaw": (0.25, 4.0)},
+    "ki": {"roll": (0.25, 4.0), "pitch": (0.25, 2.0), "yaw": (0.25, 4.0)},
+    "kff": {"roll": (0.25, 4.0), "pitch": (0.25, 4.0), "yaw": (0.25, 4.0)},
+}
+_I_MAX_MIN_FACTOR = 0.25  # integrator limit: 0.25 x the airframe's, up to the surface limit
+_TAU_MAX_FACTOR, _TAU_MAX_FLOOR_S = 4.0, 0.1  # prefilter: 0 (none) to max(4 x, 0.1 s)
+_LOSS_TIMEOUT_RANGE_S = (0.5, 5.0)
+_LOITER_RADIUS_RANGE_M = (25.0, 1000.0)  # PX4's NAV_LOITER_RAD: min 25, max 1000
+_BOUND_REL_TOL = 1e-6  # a PARAM_SET value is a float32: accept the bounds' float32 roundings
 
 
-def _param_table(min_airspeed_mps: float, max_airspeed_mps: float) -> list[_Param]:
+def _gain_bounds(
+    axis: str, field: str, default: float, surface_limit: float
+) -> tuple[float, float]:
+    """[min, max] of one rate-loop gain of an airframe whose value is `default`."""
+    if field == "i_max":
+        return min(_I_MAX_MIN_FACTOR * default, surface_limit), surface_limit
+    if field == "tau":
+        return 0.0, max(_TAU_MAX_FACTOR * default, _TAU_MAX_FLOOR_S)
+    lo, hi = _GAIN_FACTORS[field][axis]
+    return lo * default, hi * default
+
+
+def _param_table(airframe) -> list[_Param]:
+    """Every parameter with its bounds, so that no accepted value makes the aircraft unflyable.
+
+    - COM_OF_LOSS_T / GUID_TIMEOUT in [0.5, 5] s: PX4 allows 0..60 s (default 1), ArduPilot
+      0.1..5 s (default 3). A stream may have 0.5 s gaps (PX4 wants more than 2 Hz), so a shorter
+      timeout would drop a valid stream; beyond ArduPilot's 5 s a lost link would keep flying
+      its last setpoint (a roll rate, say) long after either default has given up on it.
+    - FW_AIRSPD_TRIM / AIRSPEED_CRUISE between the airframe's slowest HOLD airspeed and its
+      fastest trim airspeed (PX4 keeps it between FW_AIRSPD_MIN and FW_AIRSPD_MAX).
+    - NAV_LOITER_RAD / WP_LOITER_RAD in [25, 1000] m, PX4's range (a radius tighter than the
+      turn the bank limit allows is raised when flown, see FlightStack._hold_radius_m).
+    - The rate-loop gains: see _GAIN_FACTORS.
+    """
+    af = airframe
     table = [
         _Param(
             "loss_timeout_s",
             "COM_OF_LOSS_T",
             "GUID_TIMEOUT",
-            0.1,
-            60.0,
+            *_LOSS_TIMEOUT_RANGE_S,
             "Setpoint loss timeout, s: after it without a setpoint, fall back to HOLD",
         ),
         _Param(
             "cruise_airspeed_mps",
             "FW_AIRSPD_TRIM",
             "AIRSPEED_CRUISE",
-            min_airspeed_mps,
-            max_airspeed_mps,
+            af.min_cruise_airspeed_mps,
+            af.max_trim_airspeed_mps,
             "Cruise (true) airspeed held in HOLD and when no thrust is commanded, m/s",
         ),
         _Param(
             "loiter_radius_m",
             "NAV_LOITER_RAD",
             "WP_LOITER_RAD",
-            25.0,
-            10000.0,
+            *_LOITER_RADIUS_RANGE_M,
             "HOLD orbit radius, m",
         ),
     ]
-    for axis in _AXES:
+    gains = (af.roll_gains, af.pitch_gains, af.yaw_gains)
+    for axis, g, limit in zip(_AXES, gains, af.surface_limits, strict=True):
         for f in _GAIN_FIELDS:
             what = {
                 "kp": "proportional gain",
@@ -146,13 +192,23 @@ def _param_table(min_airspeed_mps: float, max_airspeed_mps: float) -> list[_Para
                     f"{axis}.{f}",
                     f"{_PX4_AXIS[axis]}_{_SUFFIX[f]}",
                     f"{_APM_AXIS[axis]}_{_SUFFIX[f]}",
-                    0.0,
-                    _GAIN_MAX[f],
+                    *_gain_bounds(axis, f, float(getattr(g, f)), float(limit)),
                     f"{axis.capitalize()} rate {what} at the reference dynamic pressure "
                     "(normalised surface per rad/s)",
                 )
             )
     return table
+
+
+def _within(v: float, p: _Param) -> float | None:
+    """v clipped to p's bounds if it lies within them (up to float32 rounding), else None."""
+    if not math.isfinite(v):
+        return None
+    tol_lo = _BOUND_REL_TOL * max(1.0, abs(p.minimum))
+    tol_hi = _BOUND_REL_TOL * max(1.0, abs(p.maximum))
+    if not p.minimum - tol_lo <= v <= p.maximum + tol_hi:
+        return None
+    return _clip(v, p.minimum, p.maximum)
 
 
 def _wrap_pi(a: float) -> float:
@@ -224,10 +280,10 @@ class FlightStack:
         for axis, g in zip(_AXES, (af.roll_gains, af.pitch_gains, af.yaw_gains), strict=True):
             for f in _GAIN_FIELDS:
                 self._values[f"{axis}.{f}"] = float(getattr(g, f))
-        self._table = _param_table(af.min_cruise_airspeed_mps, af.max_trim_airspeed_mps)
+        self._table = _param_table(af)
         for p in self._table:
             v = self._values[p.key]
-            if not (math.isfinite(v) and p.minimum <= v <= p.maximum):
+            if _within(v, p) is None:
                 raise ValueError(
                     f"{p.key} ({p.px4}) = {v:g} outside [{p.minimum:g}, {p.maximum:g}]"
                 )
@@ -451,17 +507,24 @@ class FlightStack:
         ]
 
     def set_param(self, name: str, value: float) -> bool:
-        """Set a parameter by name; False (unchanged) if unknown, non-finite or out of bounds."""
+        """Set a parameter by name; False (unchanged) if unknown, non-finite or out of bounds.
+
+        A value beyond a bound by no more than float32 rounding (a PARAM_SET carries a float32)
+        is taken as the bound.
+        """
         for p in self._table:
             if self._name(p) == name:
                 break
         else:
             return False
         try:
-            v = float(value)
+            v = _within(float(value), p)
         except (TypeError, ValueError):
             return False
-        if not (math.isfinite(v) and p.minimum <= v <= p.maximum):
+        if v is None:
+            logger.info(
+                "parameter %s = %r refused: outside [%g, %g]", name, value, p.minimum, p.maximum
+            )
             return False
         self._values[p.key] = v
         self._param_version += 1

@@ -14,8 +14,10 @@ Contract (DESIGN.md section 7):
   SET_MESSAGE_INTERVAL (param2 interval in us; 0 restores the default, -1 stops the stream).
   Everything else: MAV_RESULT_UNSUPPORTED.
 - Parameters: PARAM_REQUEST_LIST, PARAM_REQUEST_READ (by name or index) and PARAM_SET on the
-  autopilot's own parameters, answered with PARAM_VALUE (MAV_PARAM_TYPE_REAL32). A refused
-  PARAM_SET is answered with the unchanged value, as the parameter protocol specifies.
+  autopilot's own parameters, answered with PARAM_VALUE (MAV_PARAM_TYPE_REAL32). A PARAM_SET
+  outside the bounds the autopilot publishes for the parameter (ParamSpec minimum and maximum),
+  or refused by the autopilot, is answered with the unchanged value, as the parameter protocol
+  specifies and PX4 and ArduPilot do, and counted (`params_refused`).
 - SET_ATTITUDE_TARGET: taken when addressed to this system (or broadcast, system 0) and this
   component (or 0), as PX4 does. Rejected whole and counted: any non-finite field, used or
   ignored; a used part out of range (a body rate beyond RATE_REJECT_FACTOR times the airframe's
@@ -108,6 +110,7 @@ class EndpointCounters:
     commands_received: int = 0
     commands_unsupported: int = 0
     params_unknown: int = 0
+    params_refused: int = 0  # PARAM_SET outside the published bounds, or refused by the autopilot
     telemetry_skipped: int = 0
     messages_sent: int = 0
 
@@ -481,10 +484,17 @@ class VehicleEndpoint:
         if i is None:
             return
         value = float(msg.param_value)
-        name = self._params[i].name
-        ok = math.isfinite(value) and self.autopilot.set_param(name, value)
+        spec = self._params[i]
+        ok = _within_bounds(value, spec.minimum, spec.maximum) and self.autopilot.set_param(
+            spec.name, value
+        )
         if not ok:
-            log.info("vehicle %d: PARAM_SET %s = %g refused", self.sysid, name, value)
+            self.counters.params_refused += 1
+            log.info(
+                "vehicle %d: PARAM_SET %s = %g from %d/%d refused (bounds [%g, %g])",
+                self.sysid, spec.name, value, msg.get_srcSystem(), msg.get_srcComponent(),
+                spec.minimum, spec.maximum,
+            )  # fmt: skip
         self._params = list(self.autopilot.params())
         self._reply_param(i)
 
@@ -608,6 +618,15 @@ def _next_due(prev_due: float | None, t: float, interval: float) -> float:
     """Keep the schedule's phase (prev + interval) unless it fell behind t."""
     nxt = (t if prev_due is None else prev_due) + interval
     return nxt if nxt > t + _EPS_S else t + interval
+
+
+def _within_bounds(value: float, minimum: float, maximum: float) -> bool:
+    """value is finite and within [minimum, maximum], up to the float32 rounding of a bound (a
+    PARAM_SET carries a float32, so the maximum a PARAM_VALUE showed may round above it)."""
+    if not math.isfinite(value):
+        return False
+    tol = 1e-6
+    return minimum - tol * max(1.0, abs(minimum)) <= value <= maximum + tol * max(1.0, abs(maximum))
 
 
 def _as_int(value: float) -> int | None:

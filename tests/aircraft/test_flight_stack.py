@@ -343,3 +343,129 @@ def test_personality_checked():
     ac = Aircraft(origin=ORIGIN)
     with pytest.raises(ValueError, match="px4"):
         FlightStack(ac, personality="inav")
+
+
+# ------------------------------------------------------------- item 5: hostile parameters
+
+HOLD_FLIGHT_S = 60.0
+SAMPLE_EVERY = 6  # physics steps (20 Hz at 120 Hz)
+
+
+def _hold_flight(name: str, value: float) -> dict:
+    """Fly HOLD for HOLD_FLIGHT_S with one parameter set; what a pilot would look at."""
+    fs = make()
+    assert fs.set_param(name, value), f"{name} = {value:g} refused"
+    ac = fs.aircraft
+    h0 = ac.read("alt_msl_m")
+    rows = []
+    while fs.t_s < HOLD_FLIGHT_S:
+        for _ in range(SAMPLE_EVERY):
+            fs.step()
+        st = fs.state()
+        ex = fs.status().extra
+        cn, ce = ex["hold_center_ned_m"]
+        off = math.hypot(st.pos_ned_m[0] - cn, st.pos_ned_m[1] - ce) - ex["hold_radius_m"]
+        rows.append((fs.t_s, st.alt_msl_m - h0, ac.read("airspeed_mps"), *st.rate_frd_rps, off))
+    r = np.array(rows)
+    t = r[:, 0]
+    late = t > HOLD_FLIGHT_S - 15.0
+    before = (t > HOLD_FLIGHT_S - 30.0) & ~late
+    # oscillation: body rates about their 2 s running mean (the orbit's steady rates removed)
+    k = int(round(2.0 / (SAMPLE_EVERY / fs.physics_hz)))
+    kernel = np.ones(k) / k
+    wobble = np.stack(
+        [r[:, i] - np.convolve(r[:, i], kernel, mode="same") for i in (3, 4, 5)], axis=1
+    )
+    inner = slice(k, len(r) - k)  # away from the running mean's edges
+    wl, wb = late.copy(), before.copy()
+    wl[: inner.start] = wl[inner.stop :] = False
+    wb[: inner.start] = wb[inner.stop :] = False
+    return dict(
+        max_dh_m=float(np.abs(r[:, 1]).max()),
+        airspeed_late_mps=(float(r[late, 2].min()), float(r[late, 2].max())),
+        cruise_mps=fs.get_param("FW_AIRSPD_TRIM"),
+        wobble_late_rps=wobble[wl].std(axis=0),
+        wobble_before_rps=wobble[wb].std(axis=0),
+        orbit_off_late_m=float(np.abs(r[late, 6]).max()),
+        radius_m=fs.status().extra["hold_radius_m"],
+        mode=fs.mode,
+        failsafes=fs.status().failsafes,
+    )
+
+
+def test_item5_every_parameter_at_both_ends_of_its_range_stays_flyable():
+    """Each published parameter at its minimum and at its maximum, one at a time, flown for
+    60 s of HOLD on real JSBSim: altitude held, airspeed at the cruise value, the orbit flown,
+    and no oscillation of the body rates (neither a limit cycle nor a growing one)."""
+    specs = make().params()
+    bad = []
+    worst = dict(dh=0.0, wobble=0.0, orbit=0.0)
+    for p in specs:
+        for value in (p.minimum, p.maximum):
+            m = _hold_flight(p.name, value)
+            v_lo, v_hi = m["airspeed_late_mps"]
+            wl, wb = m["wobble_late_rps"], m["wobble_before_rps"]
+            why = []
+            if m["max_dh_m"] > 15.0:
+                why.append(f"altitude off by {m['max_dh_m']:.1f} m")
+            if v_lo < m["cruise_mps"] - 2.0 or v_hi > m["cruise_mps"] + 2.0:
+                why.append(f"airspeed {v_lo:.1f}..{v_hi:.1f} m/s, cruise {m['cruise_mps']:g}")
+            if m["orbit_off_late_m"] > 0.1 * m["radius_m"] + 10.0:
+                why.append(f"{m['orbit_off_late_m']:.0f} m off a {m['radius_m']:.0f} m orbit")
+            if np.any(wl > 0.01):
+                why.append(f"body rates oscillate by {np.round(wl, 4).tolist()} rad/s")
+            if np.any(wl > 1.5 * wb + 0.002):
+                growth = f"{np.round(wb, 4).tolist()} -> {np.round(wl, 4).tolist()} rad/s"
+                why.append(f"oscillation grows: {growth}")
+            if m["mode"] is not FlightMode.HOLD or m["failsafes"]:
+                why.append(f"mode {m['mode'].value}, failsafes {m['failsafes']}")
+            if why:
+                bad.append(f"{p.name} = {value:g}: " + "; ".join(why))
+            worst["dh"] = max(worst["dh"], m["max_dh_m"])
+            worst["wobble"] = max(worst["wobble"], float(wl.max()))
+            worst["orbit"] = max(worst["orbit"], m["orbit_off_late_m"] / m["radius_m"])
+    print(f"worst over {2 * len(specs)} flights: {worst}")
+    assert not bad, "\n".join(bad)
+
+
+def test_item5_zero_rate_gains_are_refused_over_mavlink_and_counted():
+    """PARAM_SET of 0 for every rate-loop gain, as real MAVLink 2 bytes from an unsigned peer to
+    the vehicle's endpoint over the real flight stack: each is answered with PARAM_VALUE holding
+    the unchanged value, counted, and the aircraft keeps its gains; an in-range value still
+    goes through."""
+    from bridge.endpoint import VehicleEndpoint
+    from bridge.mavlink import MavlinkStream
+
+    fs = make()
+    ep = VehicleEndpoint(fs, 1, home=ORIGIN)
+    peer = MavlinkStream(77, 1)
+    ep.poll(0.0)
+    before = {p.name: p.value for p in fs.params()}
+    gains = [n for n in before if n.startswith("FW_") and n[-2:] in ("_P", "_I", "FF")]
+    assert len(gains) == 9
+
+    def param_set(name: str, value: float) -> list[tuple[str, float]]:
+        ep.receive(
+            peer.encode(
+                "PARAM_SET",
+                dict(
+                    target_system=1,
+                    target_component=1,
+                    param_id=name.encode(),
+                    param_value=value,
+                    param_type=9,
+                ),
+            ),
+            fs.t_s,
+        )
+        replies = [m for data in ep.poll(fs.t_s) for m in peer.parse(data)]
+        return [(m.param_id, m.param_value) for m in replies if m.get_type() == "PARAM_VALUE"]
+
+    for name in gains:
+        assert param_set(name, 0.0) == [(name, pytest.approx(before[name]))]
+    assert ep.counters.params_refused == len(gains)
+    assert {p.name: p.value for p in fs.params()} == before
+    # the loop constants the aircraft flies with did not change either
+    assert all(c[0] > 0.0 and c[1] > 0.0 and c[2] > 0.0 for c in fs._axis)
+    assert param_set("FW_RR_P", 5.0) == [("FW_RR_P", 5.0)]
+    assert ep.counters.params_refused == len(gains)
