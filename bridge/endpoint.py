@@ -28,7 +28,8 @@ Contract (DESIGN.md section 7):
 - Messages and commands for another system or component are ignored (counted).
 - MAVLink 2 signing, when a 32-byte key is given: everything sent is signed, and unsigned or
   wrongly signed input is dropped (counted as parse errors), as DESIGN.md section 7 asks of both
-  ends.
+  ends. `persist_signing(path)` keeps the signing state (bridge/signing.py) in a file across
+  restarts, so that frames signed before a restart are refused after it.
 
 `receive()` never raises, whatever the bytes; `poll()` never raises either. Time comes only from
 the `t_s` arguments (seconds since the vehicle booted).
@@ -46,6 +47,12 @@ import numpy as np
 from bridge import codec, dialects
 from bridge.dialects import Dialect
 from bridge.mavlink import MavlinkStream, mavlink, message_id
+from bridge.signing import (
+    SigningState,
+    SigningStateError,
+    load_signing_state,
+    save_signing_state,
+)
 from controllers.geodesy import GeodeticOrigin
 from controllers.types import AttitudeTarget, Autopilot, AutopilotStatus, FlightMode, VehicleState
 
@@ -196,10 +203,52 @@ class VehicleEndpoint:
         self._replies: list[tuple[str, dict]] = []
         self._once: list[int] = []  # streamed messages asked for by REQUEST_MESSAGE
 
+        self._state_path = None  # persist_signing: the signing state file, its period, next save
+        self._state_every_s = 1.0
+        self._state_due_s = -math.inf
+        self._state_error = ""
+
         self._params = list(autopilot.params())
         for p in self._params:
             if len(p.name.encode("ascii")) > 16:
                 raise ValueError(f"parameter name {p.name!r} longer than MAVLink's 16 characters")
+
+    # ------------------------------------------------------------------------- signing state
+
+    def persist_signing(self, path, *, every_s: float = 1.0) -> SigningState | None:
+        """Keep the signing state in `path` across restarts: take up what is saved there now
+        (the own timestamps go on above it, a frame signed before is refused as a replay; a
+        damaged file gives bridge.signing's safe fallback), then save it every `every_s` of the
+        `t_s` clock from `poll` and at `save_signing_state`. Returns what was taken up (None:
+        nothing saved yet). ValueError without a signing key; SigningStateError if the file
+        exists but cannot even be looked at."""
+        if self.stream.signing_state() is None:
+            raise ValueError("persist_signing needs a signing key")
+        if not (math.isfinite(every_s) and every_s > 0.0):
+            raise ValueError(f"every_s must be positive, got {every_s!r}")
+        state = load_signing_state(path)
+        if state is not None:
+            self.stream.restore_signing_state(state)
+        self._state_path = path
+        self._state_every_s = float(every_s)
+        self._state_due_s = -math.inf
+        return state
+
+    def save_signing_state(self, *, durable: bool = True) -> bool:
+        """Write the signing state to the file of `persist_signing` now; False (logged once) if
+        it cannot be written, or if there is no such file."""
+        state = self.stream.signing_state()
+        if self._state_path is None or state is None:
+            return False
+        try:
+            save_signing_state(self._state_path, state, durable=durable)
+        except SigningStateError as exc:
+            if str(exc) != self._state_error:
+                log.warning("vehicle %d: %s", self.sysid, exc)
+            self._state_error = str(exc)
+            return False
+        self._state_error = ""
+        return True
 
     # ---------------------------------------------------------------------------------- rates
 
@@ -503,6 +552,9 @@ class VehicleEndpoint:
     def poll(self, t_s: float) -> list[bytes]:
         """The encoded messages due at t_s: replies first, then HEARTBEAT and telemetry."""
         t = float(t_s)
+        if self._state_path is not None and t >= self._state_due_s:
+            self._state_due_s = t + self._state_every_s
+            self.save_signing_state(durable=False)
         out: list[tuple[str, dict]] = list(self._replies)
         self._replies.clear()
         status = self._safe(self.autopilot.status)

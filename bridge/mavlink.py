@@ -28,6 +28,8 @@ os.environ["MAVLINK20"] = "1"  # before any mavutil import, else MAVLink 1 silen
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
+from bridge.signing import SigningState  # noqa: E402
+
 __all__ = [
     "mavlink",
     "mavutil",
@@ -326,3 +328,23 @@ class MavlinkStream:
         s.link_id = int(link_id)
         s.sign_outgoing = bool(sign_outgoing)
         s.allow_unsigned_callback = (lambda _mav, _msg_id: True) if accept_unsigned else None
+
+    def signing_state(self) -> SigningState | None:
+        """What a restart must not forget (bridge/signing.py): the next own signing timestamp and
+        the last timestamp accepted on each incoming (link id, system id, component id) stream;
+        None without signing."""
+        s = self.mav.signing
+        if s.secret_key is None:
+            return None
+        return SigningState(int(s.timestamp), dict(s.stream_timestamps))
+
+    def restore_signing_state(self, state: SigningState) -> None:
+        """Take up a saved signing state (call after `enable_signing`): own timestamps go on from
+        the larger of the current and the saved one, and each saved stream's last timestamp is
+        known again, so a frame signed before the restart is refused as a replay."""
+        s = self.mav.signing
+        if s.secret_key is None:
+            raise ValueError("restore_signing_state needs signing enabled first")
+        s.timestamp = max(int(s.timestamp), int(state.timestamp))
+        for key, ts in state.streams.items():
+            s.stream_timestamps[key] = max(int(ts), s.stream_timestamps.get(key, 0))

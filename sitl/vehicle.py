@@ -34,7 +34,7 @@ from dataclasses import dataclass, replace
 from aircraft.fdm import DEFAULT_ORIGIN, Aircraft, CrashError, FdmError, load_airframe
 from aircraft.flight_stack import FlightStack, control_decimation
 from bridge.endpoint import VehicleEndpoint
-from bridge.signing import SigningKeyError, load_signing_key
+from bridge.signing import SigningKeyError, load_signing_key, signing_state_path
 from bridge.transport import Transport, TransportError, normalise_url, open_transport
 from controllers.fields import FieldSpecError, parse_field_spec
 from controllers.geodesy import GeodeticOrigin
@@ -263,9 +263,13 @@ def run(
     transport = open_transport(config.url)
     try:
         stack, endpoint = build_vehicle(config, signing_timestamp_now())
+        if config.signing_key_file is not None:  # replay protection across restarts
+            state_file = signing_state_path(config.signing_key_file, config.sysid)
+            endpoint.persist_signing(state_file, every_s=config.speedup)  # 1 s of wall time
         if on_ready is not None:
             on_ready(ready_line(config, stack))
         ok = serve(stack, endpoint, transport, stop, speedup=config.speedup)
+        endpoint.save_signing_state()
         if on_exit is not None:
             on_exit(stats_line(stack, endpoint))
     finally:

@@ -1,10 +1,20 @@
 """MAVLink 2 signing: key files, a keyed vehicle refusing unsigned, wrongly signed and replayed
-commands (counted), the forged-timestamp regression, and a keyed swarm that still flies."""
+commands (counted), the forged-timestamp regression, a keyed swarm that still flies, and the
+signing state kept across a vehicle's restart (replays of frames from before it refused)."""
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import json
 import os
+import select
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import pytest
 
@@ -16,7 +26,12 @@ from bridge.mavlink import MavlinkStream
 from bridge.signing import (
     LOCKSTEP_START_UNIX_S,
     SigningKeyError,
+    SigningState,
+    SigningStateError,
     load_signing_key,
+    load_signing_state,
+    save_signing_state,
+    signing_state_path,
     signing_timestamp,
 )
 from bridge.transport import memory_pair
@@ -29,6 +44,7 @@ KEY = bytes(range(1, 33))
 ORIGIN = GeodeticOrigin(47.397742, 8.545594, 488.0)
 T0 = signing_timestamp(LOCKSTEP_START_UNIX_S)
 BRIDGE = (200, 191)
+REPO = Path(__file__).resolve().parents[2]
 
 
 def _setpoint_fields() -> dict:
@@ -151,3 +167,181 @@ def test_keyed_swarm_flies_with_the_right_key(tmp_path):
         i += 8 + length
     assert len(msgs) > 500 and rx.signature_errors == 0
     assert all(m.get_signed() for m in msgs)
+
+
+# --- item 6: the signing state survives a restart ---------------------------------------------
+
+
+def _sig_timestamp(frame: bytes) -> int:
+    """The 48-bit timestamp of a signed MAVLink 2 frame (link id, 6 bytes, then the signature)."""
+    return int.from_bytes(frame[-12:-6], "little")
+
+
+def test_item6_signing_state_file_round_trip_is_atomic(tmp_path):
+    path = signing_state_path(tmp_path / "k.key", 7)
+    assert path == tmp_path / "k.key.7.state"
+    assert load_signing_state(path) is None  # first start: nothing saved
+    state = SigningState(T0 + 5, {(0, 200, 191): T0 + 3, (1, 255, 190): T0 + 4})
+    save_signing_state(path, state)
+    assert load_signing_state(path) == state
+    save_signing_state(path, SigningState(T0 + 9, {}), durable=False)
+    assert load_signing_state(path) == SigningState(T0 + 9, {})
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["k.key.7.state"]  # no temporary left
+    with pytest.raises(SigningStateError, match="no-such-dir"):
+        save_signing_state(tmp_path / "no-such-dir" / "x.state", state)
+
+
+def test_item6_restored_endpoint_refuses_pre_restart_frames_and_signs_above_its_old_timestamps(
+    tmp_path, keyed_vehicle
+):
+    stack, ep = keyed_vehicle
+    path = tmp_path / "v.state"
+    assert ep.persist_signing(path) is None
+    sender = _signed(KEY, T0 + 1000)
+    frame = sender.encode("SET_ATTITUDE_TARGET", _setpoint_fields())
+    ep.receive(frame, 0.0)
+    assert stack.status().setpoints_accepted == 1
+    for _ in range(200):  # the vehicle signs on, far above the start it was given
+        ep.stream.encode("HEARTBEAT", dict(type=1, autopilot=12, base_mode=0, custom_mode=0,
+                                           system_status=4, mavlink_version=3))  # fmt: skip
+    own_before = ep.stream.mav.signing.timestamp
+    ep.poll(0.0)  # the first poll saves
+    ep.save_signing_state()
+    # the restart: a new endpoint, started from an earlier clock than the old one reached
+    stack2 = FlightStack(Aircraft("c172x", ORIGIN, (0.0, 0.0, -300.0), 0.0, 30.0))
+    ep2 = VehicleEndpoint(stack2, 1, home=ORIGIN, signing_key=KEY, signing_timestamp=T0)
+    state = ep2.persist_signing(path)
+    assert state is not None and state.streams[(0, *BRIDGE)] == T0 + 1000
+    ep2.receive(frame, 1.0)  # the replay
+    assert stack2.status().setpoints_accepted == 0 and ep2.stream.signature_errors == 1
+    ep2.receive(sender.encode("SET_ATTITUDE_TARGET", _setpoint_fields()), 1.1)  # the next one
+    assert stack2.status().setpoints_accepted == 1
+    first = ep2.poll(1.2)[0]
+    assert _sig_timestamp(first) >= own_before > T0 + 1000
+
+
+def test_item6_damaged_state_file_warns_and_refuses_what_was_signed_before_it(
+    tmp_path, keyed_vehicle, caplog
+):
+    stack, ep = keyed_vehicle
+    path = tmp_path / "v.state"
+    path.write_bytes(b'{"version": 1, "timestamp": 12')  # cut short, as by a crash mid-write
+    file_unix_s = LOCKSTEP_START_UNIX_S + 3600.0
+    os.utime(path, (file_unix_s, file_unix_s))
+    floor = signing_timestamp(file_unix_s)
+    with caplog.at_level("WARNING", logger="bridge.signing"):
+        state = ep.persist_signing(path)
+    assert state.recovered and state.streams == {}
+    assert any("damaged" in r.getMessage() and str(path) in r.getMessage() for r in caplog.records)
+    ep.receive(_signed(KEY, floor - 100).encode("SET_ATTITUDE_TARGET", _setpoint_fields()), 0.0)
+    assert stack.status().setpoints_accepted == 0  # signed before the file was last written
+    ep.receive(_signed(KEY, floor + 100).encode("SET_ATTITUDE_TARGET", _setpoint_fields()), 0.1)
+    assert stack.status().setpoints_accepted == 1  # signed after it: a live peer
+    assert _sig_timestamp(ep.poll(0.2)[0]) > floor
+    ep.save_signing_state()
+    assert not load_signing_state(path).recovered  # written whole again
+
+
+class _Vehicle:
+    """`python -m sitl.vehicle` sending to `port`, read until its ready line."""
+
+    def __init__(self, port: int, key_file, instance: int) -> None:
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "sitl.vehicle", "--instance", str(instance), "--connect",
+             f"udpout:127.0.0.1:{port}", "--signing-key", str(key_file)],
+            cwd=REPO, env=dict(os.environ, PYTHONUNBUFFERED="1"),
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        r, _, _ = select.select([self.proc.stdout], [], [], 30.0)
+        self.ready = self.proc.stdout.readline() if r else ""
+
+    def stop(self) -> tuple[dict, str]:
+        """SIGTERM; the stats line's JSON and stderr."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+        try:
+            out, err = self.proc.communicate(timeout=15)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            out, err = self.proc.communicate(timeout=5)
+        stats = [line[6:] for line in out.splitlines() if line.startswith("stats ")]
+        assert self.proc.returncode == 0 and stats, (self.proc.returncode, out, err)
+        return json.loads(stats[0]), err
+
+
+def _vehicle_address(sock: socket.socket, timeout_s: float = 10.0) -> tuple[str, int]:
+    """The address of the first datagram that arrives (the vehicle's ephemeral port)."""
+    sock.settimeout(timeout_s)
+    _, addr = sock.recvfrom(65536)
+    return addr
+
+
+def test_item6_signed_frame_captured_before_a_restart_is_refused_after_it(tmp_path):
+    """A keyed `python -m sitl.vehicle` over real UDP: a signed setpoint captured on the wire
+    before a SIGTERM and replayed within seconds of the restart is refused (counted as a
+    signature error), while a fresh, correctly signed one is accepted; the same with the state
+    file damaged (a clear warning, and nothing signed before the file was written is taken)."""
+    key_file = tmp_path / "swarm.key"
+    key_file.write_text(KEY.hex())
+    instance = 70
+    target = dict(_setpoint_fields(), target_system=instance + 1)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    port = sock.getsockname()[1]
+    procs: list[_Vehicle] = []
+
+    def start() -> tuple[_Vehicle, tuple[str, int]]:
+        sock.setblocking(False)
+        with contextlib.suppress(BlockingIOError):
+            while True:  # what the previous run left in the socket
+                sock.recvfrom(65536)
+        v = _Vehicle(port, key_file, instance)
+        procs.append(v)
+        assert v.ready.startswith(f"vehicle {instance} ready"), v.proc.stderr.read()
+        return v, _vehicle_address(sock)
+
+    def fresh() -> bytes:
+        s = MavlinkStream(*BRIDGE)
+        s.enable_signing(KEY, signing_timestamp(time.time()))
+        return s.encode("SET_ATTITUDE_TARGET", target)
+
+    try:
+        v, addr = start()
+        captured = fresh()
+        sock.sendto(captured, addr)
+        time.sleep(0.5)
+        stats1, _ = v.stop()
+        assert (stats1["setpoints_accepted"], stats1["signature_errors"]) == (1, 0)
+        state_file = signing_state_path(key_file, instance + 1)
+        saved = load_signing_state(state_file)
+        assert saved.streams[(0, *BRIDGE)] == _sig_timestamp(captured)
+
+        v, addr = start()  # the restart, seconds later: well inside pymavlink's minute
+        sock.sendto(captured, addr)  # the replay
+        time.sleep(0.2)
+        sock.sendto(fresh(), addr)
+        time.sleep(0.5)
+        stats2, _ = v.stop()
+        print("after restart:", stats2)
+        assert stats2["signature_errors"] == 1  # the replay
+        assert stats2["setpoints_received"] == stats2["setpoints_accepted"] == 1  # the fresh one
+
+        state_file.write_bytes(b"\x00garbage")
+        time.sleep(0.05)
+        v, addr = start()
+        sock.sendto(captured, addr)
+        time.sleep(0.2)
+        sock.sendto(fresh(), addr)
+        time.sleep(0.5)
+        stats3, err3 = v.stop()
+        print("after a damaged state file:", stats3)
+        assert "damaged" in err3 and str(state_file) in err3 and "Traceback" not in err3
+        assert stats3["signature_errors"] == 1
+        assert stats3["setpoints_received"] == stats3["setpoints_accepted"] == 1
+        assert not load_signing_state(state_file).recovered  # written whole at the clean stop
+    finally:
+        sock.close()
+        for p in procs:
+            if p.proc.poll() is None:
+                p.proc.kill()
+                p.proc.communicate(timeout=5)
