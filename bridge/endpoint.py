@@ -157,6 +157,9 @@ class VehicleEndpoint:
         signing_key: a 32-byte MAVLink 2 signing key; None for no signing.
         signing_timestamp: the first signing timestamp (10 us units since 2015-01-01), from the
             caller's clock (0 in lockstep; peers then move it forward).
+        datagrams: each `receive` call carries one whole datagram (UDP): a frame cut short at
+            its end is discarded rather than joined to the next (bridge/transport.py's
+            `carries_datagrams` tells); False for a byte stream (serial, TCP).
     """
 
     def __init__(
@@ -171,6 +174,7 @@ class VehicleEndpoint:
         dialect: Dialect | None = None,
         signing_key: bytes | None = None,
         signing_timestamp: int = 0,
+        datagrams: bool = False,
     ) -> None:
         if not (isinstance(sysid, int) and 1 <= sysid <= 255):
             raise ValueError(f"system id must be an integer in [1, 255], got {sysid!r}")
@@ -180,6 +184,7 @@ class VehicleEndpoint:
         self.field = field
         self.dialect = dialect or dialects.dialect_for(autopilot.personality)
         self.stream = MavlinkStream(sysid, compid)
+        self.datagrams = bool(datagrams)
         if signing_key is not None:
             self.stream.enable_signing(signing_key, signing_timestamp)
         self.counters = EndpointCounters()
@@ -279,10 +284,11 @@ class VehicleEndpoint:
     # ---------------------------------------------------------------------------------- input
 
     def receive(self, data: bytes, t_s: float) -> None:
-        """Parse bytes from the link and act on every complete message. Never raises."""
+        """Parse bytes from the link (one datagram when `datagrams`) and act on every complete
+        message. Never raises."""
         try:
             before = self.stream.parse_errors
-            msgs = self.stream.parse(data)
+            msgs = self.stream.parse(data, datagram=self.datagrams)
             self.counters.parse_errors += self.stream.parse_errors - before
         except Exception:  # noqa: BLE001 - MavlinkStream.parse does not raise; belt and braces
             self.counters.parse_errors += 1

@@ -35,7 +35,7 @@ import numpy as np
 from bridge import codec, dialects
 from bridge.dialects import Dialect
 from bridge.mavlink import MavlinkStream, mavlink
-from bridge.transport import Transport
+from bridge.transport import Transport, carries_datagrams, wrapped_attr
 from controllers.geodesy import GeodeticOrigin
 from controllers.types import AttitudeTarget, FlightMode, VehicleState
 
@@ -97,6 +97,7 @@ class LinkCounters:
     max_setpoint_gap_s: float = 0.0  # longest time between two consecutive setpoints sent
     heartbeats_received: int = 0
     max_heartbeat_gap_s: float = 0.0  # longest time between two of the vehicle's HEARTBEATs
+    foreign_datagrams: int = 0  # UDP datagrams from an address other than the vehicle's, dropped
 
 
 @dataclass(frozen=True, slots=True)
@@ -132,6 +133,15 @@ class VehicleLink:
         on_message: Callable[[float, bytes], None] | None = None,
     ) -> None:
         self.transport = transport
+        # Datagrams are parsed one by one; a UDP connection that tells where each came from is
+        # bound here, to the address of the first message taken from the vehicle (its HEARTBEAT,
+        # with a valid signature when signing is on), rather than to whoever sent first.
+        self._datagrams = carries_datagrams(transport)
+        self._recv_from = getattr(transport, "recv_from", None)
+        if self._recv_from is not None and hasattr(transport, "bind_peer"):
+            transport.auto_bind = False
+        else:
+            self._recv_from = None
         self.on_message = on_message  # (t_s, raw bytes) of every valid message, e.g. a tlog
         self.name = name
         self.stream = stream or MavlinkStream(BRIDGE_SYSID, BRIDGE_COMPID)
@@ -182,8 +192,16 @@ class VehicleLink:
     def poll(self, t_s: float) -> int:
         """Read and decode whatever has arrived; returns the number of messages taken."""
         taken = 0
-        for chunk in self.transport.recv():
-            for msg in self.stream.parse(chunk):
+        if self._recv_from is not None:
+            items = self._recv_from()
+        else:
+            items = [(chunk, None) for chunk in self.transport.recv()]
+        for chunk, source in items:
+            peer = getattr(self.transport, "peer", None)
+            if source is not None and peer is not None and source != peer:
+                self.transport.foreign_datagrams += 1  # read before this poll bound the peer
+                continue
+            for msg in self.stream.parse(chunk, datagram=self._datagrams):
                 if not self.peer_signs:
                     raw = msg.get_msgbuf()
                     # MAVLink 2 frame (0xFD) with the incompat flag "signed" set
@@ -193,9 +211,12 @@ class VehicleLink:
                 try:
                     if self._handle(msg, t_s):
                         taken += 1
+                        if source is not None and self.transport.peer is None:
+                            self.transport.bind_peer(source)
                 except (codec.CodecError, ValueError, TypeError, AttributeError) as exc:
                     self.counters.decode_errors += 1
                     log.debug("%s: dropped %s: %s", self.name, msg.get_type(), exc)
+        self.counters.foreign_datagrams = wrapped_attr(self.transport, "foreign_datagrams", 0)
         return taken
 
     def _handle(self, msg, t_s: float) -> bool:

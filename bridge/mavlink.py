@@ -37,6 +37,7 @@ __all__ = [
     "new_mavlink",
     "message",
     "message_id",
+    "starts_with_frame",
     "message_name",
 ]
 
@@ -120,6 +121,29 @@ def message_name(msg_id: int) -> str | None:
     return None if cls is None else cls.msgname
 
 
+def starts_with_frame(data: bytes) -> bool:
+    """True if `data` begins with a whole MAVLink 2 (or 1) frame of a known message whose CRC is
+    right (a signature is not checked: that needs the key)."""
+    n = len(data)
+    if n >= _FRAME_MIN and data[0] == _V2:
+        if data[2] & ~0x01:
+            return False
+        end = _FRAME_MIN + data[1]
+        msg_id = data[7] | (data[8] << 8) | (data[9] << 16)
+        start = 1
+    elif n >= 8 and data[0] == mavlink.PROTOCOL_MARKER_V1:
+        end = 8 + data[1]
+        msg_id = data[5]
+        start = 1
+    else:
+        return False
+    cls = mavlink.mavlink_map.get(msg_id)
+    if cls is None or end > n:
+        return False
+    crc = data[end - 2] | (data[end - 1] << 8)
+    return _crc16(bytes(data[start : end - 2]) + bytes((cls.crc_extra,))) == crc
+
+
 def message(name: str, fields: dict) -> mavlink.MAVLink_message:
     """A message object of type `name` built from a fields dict (as bridge/codec.py returns)."""
     cls = mavlink.mavlink_map[message_id(name)]
@@ -185,10 +209,20 @@ class MavlinkStream:
         mav.total_bytes_sent += len(buf)
         return buf
 
-    def parse(self, data: bytes) -> list[mavlink.MAVLink_message]:
+    def parse(self, data: bytes, *, datagram: bool = False) -> list[mavlink.MAVLink_message]:
+        """The complete, valid messages in `data`; never raises.
+
+        On a byte stream (serial, TCP: `datagram` False) a frame may span calls, so a partial
+        frame at the end is kept for the next call. A datagram (UDP) is whole: with `datagram`
+        True the bytes are parsed on their own, and whatever is left at the end (a frame cut
+        short) is searched for frames one byte on and then discarded, counted as a parse error,
+        so that it cannot hold back or swallow the frames of the next datagram.
+        """
         good: list[mavlink.MAVLink_message] = []
         data = bytes(data)
         mav = self.mav
+        if datagram and mav.buf_index != len(mav.buf):
+            self._reset_parser()  # (a byte-stream call left bytes: not part of this datagram)
         if (
             mav.buf_index == len(mav.buf)
             and mav.signing.secret_key is None
@@ -199,6 +233,21 @@ class MavlinkStream:
             if i == len(data):
                 return good
             data = data[i:]
+        self._parse_pymavlink(data, good)
+        if datagram:
+            while self.mav.buf_index < len(self.mav.buf):  # a frame cut short: it never ends
+                self.parse_errors += 1
+                self.last_error = "frame cut short at the end of a datagram"
+                # resynchronise one byte on, as for a corrupt frame: a frame may start inside
+                self.mav.buf_index += 1
+                self.mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+                self.mav.have_prefix_error = False
+                self._parse_pymavlink(b"", good)
+            self._reset_parser()
+        return good
+
+    def _parse_pymavlink(self, data: bytes, good: list) -> None:
+        """Feed data to pymavlink's parser and sort out every message it then has."""
         signing = self.mav.signing
         guard = signing.secret_key is not None
         try:
@@ -221,7 +270,6 @@ class MavlinkStream:
             self.last_error = f"{type(exc).__name__}: {exc}"
             log.debug("parser reset after %s", self.last_error)
             self._reset_parser()
-        return good
 
     def _parse_frames(self, data: bytes, good: list) -> int:
         """Decode the whole, unsigned, valid MAVLink 2 frames at the start of data into good, as

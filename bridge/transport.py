@@ -2,7 +2,14 @@
 (UDP, TCP, serial) for real time and real autopilots.
 
 A transport moves raw bytes only; framing and parsing are bridge/mavlink.py's. `recv()` never
-blocks: it returns what has arrived (one item per datagram or read, possibly none).
+blocks: it returns what has arrived (one item per datagram or read, possibly none). A transport
+whose items are whole datagrams (UDP, in memory) says so with `datagrams = True`: its items are
+then parsed one by one (a frame cut short in one datagram does not run into the next).
+
+A UDP connection talks to one peer: `udpout` to its destination, `udpin` to the first address
+a whole MAVLink frame came from (or the one `bind_peer` names). Datagrams from any other address
+are counted (`foreign_datagrams`) and dropped, and nothing is sent to anyone else, so a local
+program that sends a byte to the port is neither heard nor sent the setpoints.
 
 Connection strings are pymavlink's (`udpin:HOST:PORT`, `udpout:HOST:PORT`, `udp:HOST:PORT`
 (= udpin), `tcp:HOST:PORT`, `tcpin:HOST:PORT`, a serial device `/dev/ttyUSB0[,BAUD]`); an empty
@@ -20,13 +27,14 @@ import socket
 from collections import deque
 from typing import Protocol
 
-from bridge.mavlink import mavutil
+from bridge.mavlink import mavutil, starts_with_frame
 
 log = logging.getLogger(__name__)
 
 DEFAULT_RCVBUF_BYTES = 4 * 1024 * 1024
 LOOPBACK = "127.0.0.1"
 _MAX_READS_PER_RECV = 4096
+_UDP_MAX_BYTES = 65535
 _STREAM_READ_BYTES = 65536
 _UDP_SCHEMES = ("udpin", "udpout", "udp", "udpbcast")
 _TCP_SCHEMES = ("tcp", "tcpin")
@@ -46,7 +54,8 @@ class TransportError(RuntimeError):
 
 
 class Transport(Protocol):
-    """Raw MAVLink bytes in and out, never blocking."""
+    """Raw MAVLink bytes in and out, never blocking. (Optional: `datagrams`, True when each item
+    of `recv()` is a whole datagram; see `carries_datagrams`.)"""
 
     def send(self, data: bytes) -> None: ...
 
@@ -63,6 +72,8 @@ class MemoryTransport:
 
     Deterministic and clock-free (lockstep runs). Sending after either end closed drops the bytes.
     """
+
+    datagrams = True  # each send arrives as one item, whole
 
     def __init__(self) -> None:
         self._inbox: deque[bytes] = deque()
@@ -87,6 +98,25 @@ class MemoryTransport:
     def close(self) -> None:
         self.closed = True
         self._inbox.clear()
+
+
+def wrapped_attr(transport, name: str, default=None):
+    """`transport.name`, or that of the transport it wraps (`inner`, as sitl/faults.py's
+    FaultyTransport does), and so on; `default` if none has it."""
+    seen = 0
+    while transport is not None and seen < 16:
+        value = getattr(transport, name, None)
+        if value is not None:
+            return value
+        transport = getattr(transport, "inner", None)
+        seen += 1
+    return default
+
+
+def carries_datagrams(transport) -> bool:
+    """True if each item `transport.recv()` returns is one whole datagram (UDP, in memory), so
+    that a parser should take each on its own; False for byte streams (serial, TCP)."""
+    return bool(wrapped_attr(transport, "datagrams", False))
 
 
 def memory_pair() -> tuple[MemoryTransport, MemoryTransport]:
@@ -164,8 +194,12 @@ def _enlarge_rcvbuf(sock: socket.socket, rcvbuf_bytes: int) -> int:
 class ConnectionTransport:
     """A pymavlink connection used as a byte pipe. Open with `open_transport(url)`.
 
-    UDP `udpin` answers whoever sent to it (pymavlink keeps the peers); `udpout` sends to the given
-    address and receives the replies on its own (ephemeral) port.
+    UDP `udpout` sends to the given address and takes only its replies (on its own ephemeral
+    port). UDP `udpin` is bound to one peer: the source of the first datagram that begins with a
+    whole MAVLink frame (`auto_bind`), or the address given to `bind_peer` (a caller that checks
+    more, such as bridge/link.py, which binds to the vehicle it engaged, turns `auto_bind` off).
+    Until then it takes datagrams from anyone and sends nothing; from then on it takes only the
+    peer's and sends only to it. `udpbcast` keeps pymavlink's broadcast behaviour.
     """
 
     def __init__(self, url: str, kind: str, conn, rcvbuf_bytes: int) -> None:
@@ -176,6 +210,28 @@ class ConnectionTransport:
         self.closed = False
         self.bytes_sent = 0
         self.bytes_received = 0
+        self.datagrams = kind == "udp"
+        self.peer: tuple[str, int] | None = None
+        self.auto_bind = True
+        self.foreign_datagrams = 0  # datagrams from an address other than the peer, dropped
+        self.unsent_no_peer = 0  # sends dropped because udpin has no peer yet
+        scheme = url.split(":", 1)[0]
+        self._one_peer = kind == "udp" and scheme != "udpbcast"
+        if self._one_peer and not getattr(conn, "udp_server", True):  # udpout
+            host, port = conn.destination_addr
+            try:
+                self.peer = (socket.gethostbyname(host), int(port))
+            except OSError as exc:
+                raise TransportError(url, f"cannot resolve {host!r}: {exc}") from None
+
+    def bind_peer(self, address: tuple[str, int]) -> None:
+        """Talk to `address` only, from now on (a `udpin` connection; see the class)."""
+        if not self._one_peer:
+            raise TransportError(self.url, "only a UDP connection has a peer to bind")
+        address = (str(address[0]), int(address[1]))
+        if address != self.peer:
+            log.info("%s: bound to %s:%d", self.url, *address)
+        self.peer = address
 
     @property
     def local_address(self) -> tuple[str, int] | None:
@@ -199,19 +255,59 @@ class ConnectionTransport:
             except OSError as exc:  # a peer that went away: drop, as UDP would
                 log.debug("tcp send to %s failed: %s", self.url, exc)
             return
+        if self._one_peer:
+            if self.peer is None:
+                self.unsent_no_peer += 1
+                return
+            try:
+                self._conn.port.sendto(chunk, self.peer)
+            except OSError as exc:  # e.g. ECONNREFUSED from an earlier datagram: dropped
+                log.debug("udp send on %s failed: %s", self.url, exc)
+            return
         self._conn.write(chunk)
 
     def recv(self) -> list[bytes]:
+        return [data for data, _ in self.recv_from()]
+
+    def recv_from(self) -> list[tuple[bytes, tuple[str, int] | None]]:
+        """What `recv()` returns, each item with the address it came from (None on TCP and
+        serial)."""
         if self.closed:
             return []
-        out: list[bytes] = []
+        out: list[tuple[bytes, tuple[str, int] | None]] = []
         for _ in range(_MAX_READS_PER_RECV):
-            chunk = self._read_once()
-            if not chunk:
-                break
-            out.append(bytes(chunk))
-        self.bytes_received += sum(len(c) for c in out)
+            if self._one_peer:
+                chunk, addr = self._read_datagram()
+                if chunk is None:
+                    break
+                if self.peer is None and self.auto_bind and starts_with_frame(chunk):
+                    self.bind_peer(addr)
+                if self.peer is not None and addr != self.peer:
+                    self.foreign_datagrams += 1
+                    if self.foreign_datagrams == 1:
+                        log.warning(
+                            "%s: datagrams from %s:%d ignored (peer %s:%d)",
+                            self.url, *addr, *self.peer,
+                        )  # fmt: skip
+                    continue
+            else:
+                chunk, addr = self._read_once(), None
+                if not chunk:
+                    break
+            out.append((bytes(chunk), addr))
+        self.bytes_received += sum(len(c) for c, _ in out)
         return out
+
+    def _read_datagram(self) -> tuple[bytes | None, tuple[str, int] | None]:
+        """One datagram and its source; (None, None) when none is waiting."""
+        try:
+            data, addr = self._conn.port.recvfrom(_UDP_MAX_BYTES)
+        except (BlockingIOError, InterruptedError):
+            return None, None
+        except OSError as exc:  # e.g. ECONNREFUSED after sending to a closed port
+            log.debug("udp receive on %s: %s", self.url, exc)
+            return None, None
+        return data, (addr[0], int(addr[1]))
 
     def _read_once(self) -> bytes:
         if self.kind == "udp":

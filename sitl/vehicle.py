@@ -35,7 +35,13 @@ from aircraft.fdm import DEFAULT_ORIGIN, Aircraft, CrashError, FdmError, load_ai
 from aircraft.flight_stack import FlightStack, control_decimation
 from bridge.endpoint import VehicleEndpoint
 from bridge.signing import SigningKeyError, load_signing_key, signing_state_path
-from bridge.transport import Transport, TransportError, normalise_url, open_transport
+from bridge.transport import (
+    Transport,
+    TransportError,
+    carries_datagrams,
+    normalise_url,
+    open_transport,
+)
 from controllers.fields import FieldSpecError, parse_field_spec
 from controllers.geodesy import GeodeticOrigin
 from controllers.types import Personality
@@ -263,6 +269,7 @@ def run(
     transport = open_transport(config.url)
     try:
         stack, endpoint = build_vehicle(config, signing_timestamp_now())
+        endpoint.datagrams = carries_datagrams(transport)  # UDP: each datagram parsed alone
         if config.signing_key_file is not None:  # replay protection across restarts
             state_file = signing_state_path(config.signing_key_file, config.sysid)
             endpoint.persist_signing(state_file, every_s=config.speedup)  # 1 s of wall time
