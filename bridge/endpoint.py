@@ -14,8 +14,10 @@ Contract (DESIGN.md section 7):
   SET_MESSAGE_INTERVAL (param2 interval in us; 0 restores the default, -1 stops the stream).
   Everything else: MAV_RESULT_UNSUPPORTED.
 - Parameters: PARAM_REQUEST_LIST, PARAM_REQUEST_READ (by name or index) and PARAM_SET on the
-  autopilot's own parameters, answered with PARAM_VALUE (MAV_PARAM_TYPE_REAL32). A refused
-  PARAM_SET is answered with the unchanged value, as the parameter protocol specifies.
+  autopilot's own parameters, answered with PARAM_VALUE (MAV_PARAM_TYPE_REAL32). A PARAM_SET
+  outside the bounds the autopilot publishes for the parameter (ParamSpec minimum and maximum),
+  or refused by the autopilot, is answered with the unchanged value, as the parameter protocol
+  specifies and PX4 and ArduPilot do, and counted (`params_refused`).
 - SET_ATTITUDE_TARGET: taken when addressed to this system (or broadcast, system 0) and this
   component (or 0), as PX4 does. Rejected whole and counted: any non-finite field, used or
   ignored; a used part out of range (a body rate beyond RATE_REJECT_FACTOR times the airframe's
@@ -26,7 +28,8 @@ Contract (DESIGN.md section 7):
 - Messages and commands for another system or component are ignored (counted).
 - MAVLink 2 signing, when a 32-byte key is given: everything sent is signed, and unsigned or
   wrongly signed input is dropped (counted as parse errors), as DESIGN.md section 7 asks of both
-  ends.
+  ends. `persist_signing(path)` keeps the signing state (bridge/signing.py) in a file across
+  restarts, so that frames signed before a restart are refused after it.
 
 `receive()` never raises, whatever the bytes; `poll()` never raises either. Time comes only from
 the `t_s` arguments (seconds since the vehicle booted).
@@ -44,6 +47,12 @@ import numpy as np
 from bridge import codec, dialects
 from bridge.dialects import Dialect
 from bridge.mavlink import MavlinkStream, mavlink, message_id
+from bridge.signing import (
+    SigningState,
+    SigningStateError,
+    load_signing_state,
+    save_signing_state,
+)
 from controllers.geodesy import GeodeticOrigin
 from controllers.types import AttitudeTarget, Autopilot, AutopilotStatus, FlightMode, VehicleState
 
@@ -108,6 +117,7 @@ class EndpointCounters:
     commands_received: int = 0
     commands_unsupported: int = 0
     params_unknown: int = 0
+    params_refused: int = 0  # PARAM_SET outside the published bounds, or refused by the autopilot
     telemetry_skipped: int = 0
     messages_sent: int = 0
 
@@ -147,6 +157,9 @@ class VehicleEndpoint:
         signing_key: a 32-byte MAVLink 2 signing key; None for no signing.
         signing_timestamp: the first signing timestamp (10 us units since 2015-01-01), from the
             caller's clock (0 in lockstep; peers then move it forward).
+        datagrams: each `receive` call carries one whole datagram (UDP): a frame cut short at
+            its end is discarded rather than joined to the next (bridge/transport.py's
+            `carries_datagrams` tells); False for a byte stream (serial, TCP).
     """
 
     def __init__(
@@ -161,6 +174,7 @@ class VehicleEndpoint:
         dialect: Dialect | None = None,
         signing_key: bytes | None = None,
         signing_timestamp: int = 0,
+        datagrams: bool = False,
     ) -> None:
         if not (isinstance(sysid, int) and 1 <= sysid <= 255):
             raise ValueError(f"system id must be an integer in [1, 255], got {sysid!r}")
@@ -170,6 +184,7 @@ class VehicleEndpoint:
         self.field = field
         self.dialect = dialect or dialects.dialect_for(autopilot.personality)
         self.stream = MavlinkStream(sysid, compid)
+        self.datagrams = bool(datagrams)
         if signing_key is not None:
             self.stream.enable_signing(signing_key, signing_timestamp)
         self.counters = EndpointCounters()
@@ -193,10 +208,52 @@ class VehicleEndpoint:
         self._replies: list[tuple[str, dict]] = []
         self._once: list[int] = []  # streamed messages asked for by REQUEST_MESSAGE
 
+        self._state_path = None  # persist_signing: the signing state file, its period, next save
+        self._state_every_s = 1.0
+        self._state_due_s = -math.inf
+        self._state_error = ""
+
         self._params = list(autopilot.params())
         for p in self._params:
             if len(p.name.encode("ascii")) > 16:
                 raise ValueError(f"parameter name {p.name!r} longer than MAVLink's 16 characters")
+
+    # ------------------------------------------------------------------------- signing state
+
+    def persist_signing(self, path, *, every_s: float = 1.0) -> SigningState | None:
+        """Keep the signing state in `path` across restarts: take up what is saved there now
+        (the own timestamps go on above it, a frame signed before is refused as a replay; a
+        damaged file gives bridge.signing's safe fallback), then save it every `every_s` of the
+        `t_s` clock from `poll` and at `save_signing_state`. Returns what was taken up (None:
+        nothing saved yet). ValueError without a signing key; SigningStateError if the file
+        exists but cannot even be looked at."""
+        if self.stream.signing_state() is None:
+            raise ValueError("persist_signing needs a signing key")
+        if not (math.isfinite(every_s) and every_s > 0.0):
+            raise ValueError(f"every_s must be positive, got {every_s!r}")
+        state = load_signing_state(path)
+        if state is not None:
+            self.stream.restore_signing_state(state)
+        self._state_path = path
+        self._state_every_s = float(every_s)
+        self._state_due_s = -math.inf
+        return state
+
+    def save_signing_state(self, *, durable: bool = True) -> bool:
+        """Write the signing state to the file of `persist_signing` now; False (logged once) if
+        it cannot be written, or if there is no such file."""
+        state = self.stream.signing_state()
+        if self._state_path is None or state is None:
+            return False
+        try:
+            save_signing_state(self._state_path, state, durable=durable)
+        except SigningStateError as exc:
+            if str(exc) != self._state_error:
+                log.warning("vehicle %d: %s", self.sysid, exc)
+            self._state_error = str(exc)
+            return False
+        self._state_error = ""
+        return True
 
     # ---------------------------------------------------------------------------------- rates
 
@@ -227,10 +284,11 @@ class VehicleEndpoint:
     # ---------------------------------------------------------------------------------- input
 
     def receive(self, data: bytes, t_s: float) -> None:
-        """Parse bytes from the link and act on every complete message. Never raises."""
+        """Parse bytes from the link (one datagram when `datagrams`) and act on every complete
+        message. Never raises."""
         try:
             before = self.stream.parse_errors
-            msgs = self.stream.parse(data)
+            msgs = self.stream.parse(data, datagram=self.datagrams)
             self.counters.parse_errors += self.stream.parse_errors - before
         except Exception:  # noqa: BLE001 - MavlinkStream.parse does not raise; belt and braces
             self.counters.parse_errors += 1
@@ -481,10 +539,17 @@ class VehicleEndpoint:
         if i is None:
             return
         value = float(msg.param_value)
-        name = self._params[i].name
-        ok = math.isfinite(value) and self.autopilot.set_param(name, value)
+        spec = self._params[i]
+        ok = _within_bounds(value, spec.minimum, spec.maximum) and self.autopilot.set_param(
+            spec.name, value
+        )
         if not ok:
-            log.info("vehicle %d: PARAM_SET %s = %g refused", self.sysid, name, value)
+            self.counters.params_refused += 1
+            log.info(
+                "vehicle %d: PARAM_SET %s = %g from %d/%d refused (bounds [%g, %g])",
+                self.sysid, spec.name, value, msg.get_srcSystem(), msg.get_srcComponent(),
+                spec.minimum, spec.maximum,
+            )  # fmt: skip
         self._params = list(self.autopilot.params())
         self._reply_param(i)
 
@@ -493,6 +558,9 @@ class VehicleEndpoint:
     def poll(self, t_s: float) -> list[bytes]:
         """The encoded messages due at t_s: replies first, then HEARTBEAT and telemetry."""
         t = float(t_s)
+        if self._state_path is not None and t >= self._state_due_s:
+            self._state_due_s = t + self._state_every_s
+            self.save_signing_state(durable=False)
         out: list[tuple[str, dict]] = list(self._replies)
         self._replies.clear()
         status = self._safe(self.autopilot.status)
@@ -608,6 +676,15 @@ def _next_due(prev_due: float | None, t: float, interval: float) -> float:
     """Keep the schedule's phase (prev + interval) unless it fell behind t."""
     nxt = (t if prev_due is None else prev_due) + interval
     return nxt if nxt > t + _EPS_S else t + interval
+
+
+def _within_bounds(value: float, minimum: float, maximum: float) -> bool:
+    """value is finite and within [minimum, maximum], up to the float32 rounding of a bound (a
+    PARAM_SET carries a float32, so the maximum a PARAM_VALUE showed may round above it)."""
+    if not math.isfinite(value):
+        return False
+    tol = 1e-6
+    return minimum - tol * max(1.0, abs(minimum)) <= value <= maximum + tol * max(1.0, abs(maximum))
 
 
 def _as_int(value: float) -> int | None:

@@ -35,8 +35,8 @@ from aircraft.errors import FdmError
 from aircraft.fdm import CrashError
 from aircraft.flight_stack import FlightStack
 from bridge.endpoint import VehicleEndpoint
-from bridge.signing import signing_timestamp
-from bridge.transport import Transport, TransportError, open_transport
+from bridge.signing import signing_state_path, signing_timestamp
+from bridge.transport import Transport, TransportError, carries_datagrams, open_transport
 from sitl import description as vehicle_description
 from sitl.description import (
     VehicleDescription,
@@ -169,9 +169,14 @@ def run(
         stack, endpoint = vehicle_description.build_vehicle(
             description, signing_key=key, signing_timestamp=signing_timestamp(time.time())
         )
+        endpoint.datagrams = carries_datagrams(transport)  # UDP: each datagram parsed alone
+        if description.signing_key_file is not None:  # replay protection across restarts
+            state_file = signing_state_path(description.signing_key_file, description.sysid)
+            endpoint.persist_signing(state_file, every_s=description.speedup)  # 1 s of wall time
         if on_ready is not None:
             on_ready(ready_line(description, stack, endpoint))
         ok = serve(stack, endpoint, transport, stop, speedup=description.speedup)
+        endpoint.save_signing_state()
         if on_exit is not None:
             on_exit(stats_line(stack, endpoint))
     finally:
