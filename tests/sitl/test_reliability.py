@@ -76,7 +76,7 @@ def test_item1_no_vehicle_outlives_a_killed_realtime_swarm(tmp_path, sig):
     out = tmp_path / "out"
     p = _swarm("--realtime", "--n", "4", "--t-end-s", "60", "--scenario", str(f), "--out",
                str(out), "--quiet", "--no-plot")  # fmt: skip
-    tag = f"udpout:127.0.0.1:{port}"
+    tag = f"udpout:127.0.0.1:{port // 10}"  # the four ports port .. port + 3
     try:
         _wait_for(lambda: len(_vehicle_pids(tag)) == 4, 30, "four vehicle processes")
         # flying: the bridge has written telemetry to every log
