@@ -66,6 +66,8 @@ DIALECTS = tuple(p.value for p in Personality)
 """The names --dialect takes ('px4', 'ardupilot')."""
 FIELDS = ("gaussian", "mavlink")
 FIELD_MODE = {"gaussian": "virtual", "mavlink": "measured"}
+MIN_AIRSPEED_MPS = 5.0
+MAX_AIRSPEED_MPS = 100.0
 MIN_SETPOINT_HZ = 20.0
 MAX_SETPOINT_HZ = 100.0
 
@@ -126,8 +128,14 @@ class BridgeConfig:
             raise BridgeConfigError(f"--source-ned must be finite, got {self.source_ned_m}")
         if not all(math.isfinite(s) and s > 0.0 for s in self.field_scale_m):
             raise BridgeConfigError(f"--field-scale-m must be positive, got {self.field_scale_m}")
-        if not (math.isfinite(self.airspeed_mps) and self.airspeed_mps > 0.0):
-            raise BridgeConfigError(f"--airspeed-mps must be positive, got {self.airspeed_mps:g}")
+        if not (
+            math.isfinite(self.airspeed_mps)
+            and MIN_AIRSPEED_MPS <= self.airspeed_mps <= MAX_AIRSPEED_MPS
+        ):
+            raise BridgeConfigError(
+                f"--airspeed-mps must be in [{MIN_AIRSPEED_MPS:g}, {MAX_AIRSPEED_MPS:g}] m/s "
+                f"(a fixed-wing's airspeed), got {self.airspeed_mps:g}"
+            )
         if self.min_height_m is not None and not (
             math.isfinite(self.min_height_m) and self.min_height_m >= 0.0
         ):
@@ -205,6 +213,7 @@ def run(
     vehicle was released, with the summary in its `summary`. `stop` ends the run (SIGINT).
     """
     config.validate()
+    _check_summary_writable(config.summary)
     stop = stop or threading.Event()
     r = BridgeSession(config, out, clock, sleep, open_fn, time.time)
     error: BridgeError | None = None
@@ -238,6 +247,24 @@ def run(
         f"failsafes {sum(s['failsafes'].values())}{where}"
     )
     return summary
+
+
+def _check_summary_writable(path: Path | None) -> None:
+    """BridgeConfigError before anything is opened when --summary cannot be written, so that it
+    is not found out after the flight."""
+    if path is None:
+        return
+    if path.is_dir():
+        raise BridgeConfigError(f"--summary {str(path)!r} is a directory")
+    probe = path.with_name(f".{path.name}.probe")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise BridgeConfigError(
+            f"--summary {str(path)!r} cannot be written: {exc.strerror or exc}"
+        ) from None
 
 
 def _write_summary(path: Path | None, summary: dict) -> None:
@@ -336,7 +363,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="S[,S,S]",
         help="width of the virtual Gaussian field per axis, m (default 1000)",
     )
-    p.add_argument("--airspeed-mps", type=float, default=d.airspeed_mps, help="held airspeed")
+    p.add_argument(
+        "--airspeed-mps",
+        type=float,
+        default=d.airspeed_mps,
+        help=f"held airspeed, m/s (default {d.airspeed_mps:g})",
+    )
     p.add_argument(
         "--bank-max-deg", type=float, default=d.bank_max_deg, help="bank limit (default 40)"
     )

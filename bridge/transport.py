@@ -133,6 +133,8 @@ def normalise_url(url: str) -> tuple[str, str]:
     """(kind, url) of a connection string, kind in {'udp', 'tcp', 'serial'}, with an empty host
     replaced by 127.0.0.1. TransportError naming the string if it is not one of the known forms."""
     text = url.strip()
+    if not text:
+        raise TransportError(url, f"empty connection string; {_URL_HELP}")
     scheme, sep, rest = text.partition(":")
     if sep and scheme in _UDP_SCHEMES + _TCP_SCHEMES:
         host, sep2, port_text = rest.rpartition(":")
@@ -153,6 +155,15 @@ def normalise_url(url: str) -> tuple[str, str]:
     if text.startswith("/dev/") or text.upper().startswith("COM"):
         return "serial", text
     raise TransportError(url, f"unsupported connection string; {_URL_HELP}")
+
+
+def _check_resolves(url: str, host: str, port: int) -> None:
+    """Refuse a destination whose host name does not resolve: pymavlink would otherwise look it
+    up again on every send, failing each time, and the link would never carry anything."""
+    try:
+        socket.getaddrinfo(host, port, socket.AF_INET)
+    except (OSError, UnicodeError) as exc:
+        raise TransportError(url, f"host {host!r} does not resolve: {exc}") from None
 
 
 def _check_bindable(url: str, scheme: str, host: str, port: int) -> None:
@@ -357,6 +368,9 @@ def open_transport(
     if scheme in ("udpin", "udp", "tcpin"):
         _, host, port = norm.split(":")
         _check_bindable(url, scheme, host, int(port))
+    elif kind in ("udp", "tcp"):
+        _, host, port = norm.split(":")
+        _check_resolves(url, host, int(port))
     if kind == "serial":
         try:
             import serial  # noqa: F401  # pyserial, which pymavlink needs for serial ports

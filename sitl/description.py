@@ -166,7 +166,7 @@ class VehicleDescription:
         except (FdmError, ValueError) as exc:
             raise VehicleDescriptionError(str(exc)) from None
         try:
-            normalise_url(self.url)
+            normalise_url(self.url if self.connect is None else self.connect)
         except TransportError as exc:
             raise VehicleDescriptionError(str(exc)) from None
 

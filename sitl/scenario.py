@@ -23,7 +23,7 @@ from bridge.signing import SigningKeyError, load_signing_key
 from controllers.fields import GaussianField
 from controllers.geodesy import GeodeticOrigin
 from controllers.types import Personality
-from sitl.description import MAX_SPEEDUP, TURBULENCE, VehicleDescription
+from sitl.description import BASE_PORT, MAX_SPEEDUP, TURBULENCE, VehicleDescription
 from sitl.faults import FaultPlan, FaultSpecError, parse_kill, parse_outage
 
 if sys.version_info >= (3, 11):
@@ -79,7 +79,7 @@ class SwarmScenario:
     setpoint_hz: int = 24
     speedup: float = 1.0  # real time only: wall-clock pace multiplier
     realtime: bool = False
-    base_port: int = 14540
+    base_port: int = BASE_PORT
     # faults and weather (sitl/faults.py; JSBSim's own atmosphere)
     drop_rate: float = 0.0  # probability that a datagram is lost, each direction
     latency_ms: float = 0.0

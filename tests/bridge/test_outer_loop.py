@@ -38,7 +38,7 @@ SOURCE_NED_M = (800.0, 1600.0, -330.0)
 
 
 class Fleet:
-    """Four vehicles and the bridge on one clock, as sitl/swarm.py's lockstep runner wires them;
+    """Four vehicles and the bridge on one clock, as sitl/lockstep.py wires them;
     every byte crosses as MAVLink. `cut[i]` drops vehicle i's downlink (telemetry lost)."""
 
     def __init__(self, origin: GeodeticOrigin | None = ORIGIN, home_stream: bool = True) -> None:

@@ -319,3 +319,29 @@ def test_item8_sizes_that_cannot_fit_are_refused_before_starting(capsys):
     if memory.available_bytes() is not None and memory.available_bytes() < 30e9:
         assert main(["--realtime", "--n", "500", "--quiet"]) == 2
         assert "GB of memory" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["--connect", "udpout:nonexistent.invalid:14550"], "does not resolve"),
+        (["--connect", ""], "empty connection string"),
+        (["--connect", "udpin:127.0.0.1:0", "--airspeed-mps", "1e30"], "--airspeed-mps"),
+        (["--connect", "udpin:127.0.0.1:0", "--summary", "/proc/none/s.json"], "--summary"),
+    ],
+)
+def test_item8_bridge_inputs_that_cannot_work_are_refused_before_anything_runs(args, words):
+    t0 = time.monotonic()
+    r = subprocess.run(
+        [sys.executable, "-m", "bridge", *args, "--source-ned", "1500,800,-330", "--wait-s", "30"],
+        cwd=REPO, capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    assert words in r.stderr and "Traceback" not in r.stderr and "ready" not in r.stdout
+    assert time.monotonic() - t0 < 20  # refused at once, not after waiting for vehicles
+
+
+def test_item8_a_vehicle_refuses_an_empty_connection_string():
+    r = subprocess.run([sys.executable, "-m", "sitl.vehicle", "--instance", "91", "--connect", ""],
+                       cwd=REPO, capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert r.returncode == 2 and "empty connection string" in r.stderr, r.stderr
