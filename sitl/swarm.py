@@ -11,8 +11,9 @@ Three ways to fly the same scenario (sitl/scenario.py), each a runner of its own
   JSBSim, no MAVLink), the baseline the fixed-wing swarm is measured against.
 
 `run(RunConfig(scenario, out_dir))` flies one run and writes its outputs (sitl/summary.py): in
-`--out DIR` (default runs/<UTC timestamp>/) summary.json, series.npz (numpy/pandas), one MAVLink
-telemetry log per aircraft (<sysid>.tlog, what the bridge received), swarm.png.
+`--out DIR` (new or empty; default a new runs/<UTC time>-<random>/) summary.json, series.npz
+(numpy/pandas), one MAVLink telemetry log per aircraft (<sysid>.tlog, what the bridge received),
+swarm.png; error.log with the traceback of a flight that failed.
 """
 
 from __future__ import annotations
