@@ -24,8 +24,18 @@ except ModuleNotFoundError:  # Python 3.10
 
 from .errors import FdmError, TrimAirspeedError
 
-AIRFRAMES_TOML = Path(__file__).with_name("airframes.toml")
+PACKAGE_DIR = Path(__file__).parent
+AIRFRAMES_TOML = PACKAGE_DIR / "airframes.toml"
 """The airframe catalogue shipped with the package."""
+TRIM_MODES = ("full", "longitudinal")
+
+
+def _trim_mode(name: str, mode: str) -> str:
+    if mode not in TRIM_MODES:
+        raise AirframeDataError(
+            f"airframe {name!r}: trim_mode must be one of {', '.join(TRIM_MODES)}, got {mode!r}"
+        )
+    return mode
 
 
 # --------------------------------------------------------------------------------------------
@@ -101,6 +111,13 @@ class Airframe:
     name: str
     jsbsim_model: str
     description: str
+    # where the JSBSim model lives: None for JSBSim's own aircraft, else a folder (catalogue key
+    # jsbsim_dir, relative to the aircraft package) holding <model>/<model>.xml and engine/ (the
+    # engine and thruster files it names)
+    jsbsim_dir: Path | None
+    # "full": JSBSim's full trim; "longitudinal": JSBSim's longitudinal trim, then aileron and
+    # rudder solved for zero roll and yaw acceleration (aircraft.fdm)
+    trim_mode: str
     cruise_airspeed_mps: float
     min_trim_airspeed_mps: float
     max_trim_airspeed_mps: float
@@ -253,6 +270,8 @@ def _build_airframe(name: str, path: Path) -> Airframe:
             name=name,
             jsbsim_model=str(t["jsbsim_model"]),
             description=str(t.get("description", "")),
+            jsbsim_dir=(PACKAGE_DIR / str(t["jsbsim_dir"])) if "jsbsim_dir" in t else None,
+            trim_mode=_trim_mode(name, str(t.get("trim_mode", "full"))),
             cruise_airspeed_mps=float(t["cruise_airspeed_mps"]),
             min_trim_airspeed_mps=float(t["min_trim_airspeed_mps"]),
             max_trim_airspeed_mps=float(t["max_trim_airspeed_mps"]),

@@ -37,6 +37,8 @@ from .properties import PA_PER_PSF, PROPERTIES, TURBULENCE_LEVELS
 
 logger = logging.getLogger(__name__)
 
+LATERAL_TRIM_STEPS = 5
+LATERAL_TRIM_TOL_RPS2 = 1e-6
 DEFAULT_ORIGIN = GeodeticOrigin(47.397742, 8.545594, 488.0)
 """PX4 SITL's default home (Zurich), used when no origin is given."""
 
@@ -145,6 +147,9 @@ class Aircraft:
         _silence_jsbsim()
         fdm = jsbsim.FGFDMExec(None)
         fdm.set_debug_level(0)
+        if self.airframe.jsbsim_dir is not None:  # a model of our own (aircraft/models/)
+            fdm.set_aircraft_path(str(self.airframe.jsbsim_dir))
+            fdm.set_engine_path(str(self.airframe.jsbsim_dir / "engine"))
         if not fdm.load_model(self.airframe.jsbsim_model):
             raise TrimError(airspeed, alt, f"JSBSim cannot load {self.airframe.jsbsim_model!r}")
         # A model's own <output> (c172x has one) would write a CSV file into the working
@@ -176,12 +181,16 @@ class Aircraft:
         if not fdm.run_ic():
             raise TrimError(airspeed, alt, "JSBSim refused the initial conditions")
         self.write("engine_set_running", -1.0)
+        full = self.airframe.trim_mode == "full"
         try:
-            fdm.do_trim(1)
+            fdm.do_trim(1 if full else 0)
         except (jsbsim.TrimFailureError, RuntimeError) as e:
-            raise TrimError(airspeed, alt, f"JSBSim's full trim failed ({e})") from None
+            which = "full" if full else "longitudinal"
+            raise TrimError(airspeed, alt, f"JSBSim's {which} trim failed ({e})") from None
         if self.read("trim_completed") != 1.0:
             raise TrimError(airspeed, alt, "JSBSim's trim did not complete")
+        if not full:
+            self._trim_lateral(airspeed, alt)
         # Move the aileron and rudder trims to the trim inputs: the commands start at zero.
         self.write("roll_trim", self.read("roll_trim") + self.read("aileron_cmd"))
         self.write("yaw_trim", self.read("yaw_trim") + self.read("rudder_cmd"))
@@ -244,6 +253,42 @@ class Aircraft:
         node.set_double_value(float(value) / k)
 
     # ---- time
+
+    def _trim_lateral(self, airspeed: float, alt: float) -> None:
+        """Aileron and rudder commands for zero roll and yaw acceleration, after JSBSim's
+        longitudinal trim: Newton steps on JSBSim's own accelerations, evaluated with the
+        integration suspended (nothing moves). JSBSim's full trim adjusts one control per axis in
+        turn, which diverges when the cross terms dominate (the Aerosonde's rudder rolls more than
+        its ailerons do, Cl_dr / Cl_da = 1.3); this solves both together. The side force that is
+        left (the rudder's, about 0.02 m/s^2 for the Aerosonde) is not trimmed away."""
+        fdm = self._fdm
+        pdot = fdm.get_property_manager().get_node("accelerations/pdot-rad_sec2")
+        rdot = fdm.get_property_manager().get_node("accelerations/rdot-rad_sec2")
+
+        def accel(a: float, r: float) -> np.ndarray:
+            self.write("aileron_cmd", a)
+            self.write("rudder_cmd", r)
+            fdm.suspend_integration()
+            try:
+                fdm.run()
+            finally:
+                fdm.resume_integration()
+            return np.array([pdot.get_double_value(), rdot.get_double_value()])
+
+        x = np.zeros(2)
+        h = 0.01
+        for _ in range(LATERAL_TRIM_STEPS):
+            f = accel(*x)
+            if np.all(np.abs(f) < LATERAL_TRIM_TOL_RPS2):
+                return
+            J = np.column_stack([(accel(x[0] + h, x[1]) - f) / h, (accel(x[0], x[1] + h) - f) / h])
+            try:
+                x = np.clip(x - np.linalg.solve(J, f), -1.0, 1.0)
+            except np.linalg.LinAlgError:
+                break
+        f = accel(*x)
+        if not np.all(np.abs(f) < LATERAL_TRIM_TOL_RPS2):
+            raise TrimError(airspeed, alt, f"the lateral trim left p_dot, r_dot = {f} rad/s^2")
 
     @property
     def t_s(self) -> float:

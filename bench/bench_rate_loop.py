@@ -1,6 +1,7 @@
 """Rate-loop step responses of the stand-in flight stack, and what the stack costs per physics step.
 
-For each airspeed (25, 30, 35 m/s) and axis (p 0.3, q 0.1, r 0.1 rad/s) the aircraft starts trimmed,
+For each airspeed (25, 30, 35 m/s for the c172x; another airframe's own minimum cruise, cruise
+and 1.2 x cruise airspeeds) and axis (p 0.3, q 0.1, r 0.1 rad/s) the aircraft starts trimmed,
 enters EXTERNAL (PX4 rate offboard, thrust = trim throttle) with zero rates, and after 0.5 s gets a
 step on one axis (the others held at zero). Printed per case: 90 % rise time, overshoot, steady
 error (mean of the last 0.5 s of a 1.5 s window) and ripple (largest deviation in that 0.5 s).
@@ -12,7 +13,8 @@ wings held level builds sideslip until the rudder saturates.
 Then the cost: physics steps per second of bare JSBSim `run()` and of `FlightStack.step()` in
 EXTERNAL and in HOLD, measured in this run, printed as ratios.
 
-    python bench/bench_rate_loop.py [--negative] [--no-cost] [--param FW_PR_P=8 ...]
+    python bench/bench_rate_loop.py [--airframe NAME] [--airspeeds 18,22,25] [--negative]
+        [--no-cost] [--param FW_PR_P=8 ...]
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from aircraft.airframes import load_airframe
 from aircraft.fdm import Aircraft
 from aircraft.flight_stack import FlightStack
 from controllers.types import AttitudeTarget, FlightMode
@@ -55,10 +58,14 @@ class StepResult:
 
 
 def rate_step(
-    airspeed_mps: float, index: int, amplitude_rps: float, params: dict[str, float] | None = None
+    airspeed_mps: float,
+    index: int,
+    amplitude_rps: float,
+    params: dict[str, float] | None = None,
+    airframe: str = "c172x",
 ) -> tuple[np.ndarray, np.ndarray]:
     """Time (from the step) and measured body rate on axis `index` for one rate step."""
-    ac = Aircraft(airspeed_mps=airspeed_mps, pos_ned_m=(0.0, 0.0, -300.0))
+    ac = Aircraft(airframe, airspeed_mps=airspeed_mps, pos_ned_m=(0.0, 0.0, -300.0))
     fs = FlightStack(ac)
     for name, value in (params or {}).items():
         if not fs.set_param(name, value):
@@ -97,11 +104,16 @@ def metrics(t: np.ndarray, y: np.ndarray, amplitude: float) -> tuple[float, floa
     return rise, overshoot, steady, ripple
 
 
-def step_table(params: dict[str, float] | None = None, sign: float = 1.0) -> list[StepResult]:
+def step_table(
+    params: dict[str, float] | None = None,
+    sign: float = 1.0,
+    airframe: str = "c172x",
+    airspeeds: tuple[float, ...] = AIRSPEEDS_MPS,
+) -> list[StepResult]:
     out = []
-    for v in AIRSPEEDS_MPS:
+    for v in airspeeds:
         for axis, index, amplitude, rise_target in STEPS:
-            t, y = rate_step(v, index, sign * amplitude, params)
+            t, y = rate_step(v, index, sign * amplitude, params, airframe)
             rise, over, steady, ripple = metrics(t, y, sign * amplitude)
             out.append(
                 StepResult(v, axis, sign * amplitude, rise, over, steady, ripple, rise_target)
@@ -173,6 +185,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--param", action="append", default=[], metavar="NAME=VALUE", help="PX4 parameter"
     )
+    parser.add_argument(
+        "--airframe", default="c172x", help="airframe of aircraft/airframes.toml (default c172x)"
+    )
+    parser.add_argument(
+        "--airspeeds",
+        metavar="V,V,...",
+        help="airspeeds to step at, m/s (default 25,30,35 for the c172x; the airframe's minimum "
+        "cruise, cruise and 1.2 x cruise airspeeds for another)",
+    )
     parser.add_argument("--no-cost", action="store_true", help="skip the cost measurement")
     parser.add_argument("--negative", action="store_true", help="also negative steps")
     args = parser.parse_args(argv)
@@ -180,13 +201,20 @@ def main(argv: list[str] | None = None) -> int:
     for item in args.param:
         name, _, value = item.partition("=")
         params[name] = float(value)
-    results = step_table(params)
+    if args.airspeeds:
+        speeds = tuple(float(v) for v in args.airspeeds.split(","))
+    elif args.airframe == "c172x":
+        speeds = AIRSPEEDS_MPS
+    else:
+        af = load_airframe(args.airframe)
+        speeds = (af.min_cruise_airspeed_mps, af.cruise_airspeed_mps, 1.2 * af.cruise_airspeed_mps)
+    results = step_table(params, airframe=args.airframe, airspeeds=speeds)
     print("Positive steps (the targets apply):")
     print_table(results)
     print(f"all targets met: {all(r.ok for r in results)}")
     if args.negative:
         print("\nThe same steps negative (information; the trims make authority asymmetric):")
-        print_table(step_table(params, sign=-1.0))
+        print_table(step_table(params, sign=-1.0, airframe=args.airframe, airspeeds=speeds))
     if not args.no_cost:
         rows = cost_table()
         base = rows[0][1]

@@ -1,0 +1,81 @@
+"""The Aerosonde JSBSim model of aircraft/models/aerosonde/: built from Beard and McLain's
+coefficients (its tables are what make_tables.py prints), it trims over 17-40 m/s with the
+longitudinal trim and the joint aileron-rudder solve, and flies level when left alone. Its limits
+and gains are first guesses kept in tests/aircraft/data/ until its rate loops are tuned."""
+
+from __future__ import annotations
+
+import math
+import re
+import sys
+from pathlib import Path
+
+import pytest
+
+from aircraft.airframes import PACKAGE_DIR, load_airframe
+from aircraft.errors import TrimAirspeedError
+from aircraft.fdm import Aircraft
+
+CATALOGUE = Path(__file__).with_name("data") / "aerosonde_untuned.toml"
+MODEL = PACKAGE_DIR / "models" / "aerosonde"
+
+
+@pytest.fixture(scope="module")
+def airframe():
+    return load_airframe("aerosonde", CATALOGUE)
+
+
+def _table(xml: str, name: str) -> list[tuple[float, float]]:
+    block = re.search(rf'name="aero/coefficient/{name}".*?<tableData>(.*?)</tableData>', xml, re.S)
+    return [tuple(map(float, ln.split())) for ln in block.group(1).strip().splitlines()]
+
+
+def test_the_model_tables_are_the_books_formulas():
+    sys.path.insert(0, str(MODEL))
+    try:
+        import make_tables as m
+    finally:
+        sys.path.remove(str(MODEL))
+    xml = (MODEL / "aerosonde.xml").read_text()
+    for name, f in (("CL_alpha", m.cl), ("CD_alpha", m.cd)):
+        rows = _table(xml, name)
+        assert len(rows) == len(m.ALPHAS_DEG)
+        for a, c in rows:
+            assert c == pytest.approx(f(a), abs=2e-4), (name, a)  # alpha printed to 5 decimals
+    # the book's numbers: CL0 0.28 at zero alpha, the stall near alpha0 = 0.4712 rad (27 deg)
+    cl = dict(_table(xml, "CL_alpha"))
+    assert cl[0.0] == pytest.approx(0.28, abs=1e-5)
+    peak = max(cl, key=cl.get)
+    assert 0.40 < peak < 0.45 and cl[peak] > 1.5
+    at30 = min(cl, key=lambda a: abs(a - math.radians(30)))
+    assert cl[at30] < 0.6  # past the stall: flat-plate lift
+
+
+@pytest.mark.parametrize("v", [17.0, 18.0, 22.0, 25.0, 30.0, 40.0])
+def test_trims_over_its_range_and_flies_level(airframe, v):
+    ac = Aircraft(airframe, airspeed_mps=v, pos_ned_m=(0.0, 0.0, -300.0))
+    # level flight needs more lift (alpha) the slower it flies, and more thrust the faster
+    cl_needed = 2 * 13.5 * 9.80665 / (ac.read("rho_kgm3") * 0.55 * v * v)
+    elevator_rad = 0.349 * ac.read("pitch_trim")  # the model's +-20 deg of travel
+    cl = 0.28 + 3.45 * ac.trim_alpha_rad - 0.36 * elevator_rad  # the book's CL0, CL_alpha, CL_de
+    assert cl == pytest.approx(cl_needed, rel=0.05)
+    assert 0.0 < ac.trim_throttle < 1.0
+    s0 = ac.state()
+    for _ in range(int(10 * ac.physics_hz)):  # 10 s with the controls at their trims
+        ac.step()
+    s = ac.state()
+    assert s.airspeed_mps == pytest.approx(v, abs=0.5)
+    assert abs(s.pos_ned_m[2] - s0.pos_ned_m[2]) < 5.0
+    assert max(abs(x) for x in s.rate_frd_rps) < 0.01
+
+
+def test_trim_range_is_refused_outside(airframe):
+    with pytest.raises(TrimAirspeedError, match="aerosonde"):
+        Aircraft(airframe, airspeed_mps=12.0)
+    with pytest.raises(TrimAirspeedError, match="aerosonde"):
+        Aircraft(airframe, airspeed_mps=45.0)
+
+
+def test_throttle_rises_with_airspeed_above_the_minimum_drag_speed(airframe):
+    thr = [Aircraft(airframe, airspeed_mps=v).trim_throttle for v in (22.0, 30.0, 40.0)]
+    assert thr[0] < thr[1] < thr[2]
