@@ -13,8 +13,8 @@ wings held level builds sideslip until the rudder saturates.
 Then the cost: physics steps per second of bare JSBSim `run()` and of `FlightStack.step()` in
 EXTERNAL and in HOLD, measured in this run, printed as ratios.
 
-    python bench/bench_rate_loop.py [--airframe NAME] [--airspeeds 18,22,25] [--negative]
-        [--no-cost] [--param FW_PR_P=8 ...]
+    python bench/bench_rate_loop.py [--airframe NAME [--catalogue FILE.toml]] [--airspeeds 18,22,25]
+        [--steps-rps P,Q,R] [--negative] [--no-cost] [--param FW_PR_P=8 ...]
 """
 
 from __future__ import annotations
@@ -62,7 +62,7 @@ def rate_step(
     index: int,
     amplitude_rps: float,
     params: dict[str, float] | None = None,
-    airframe: str = "c172x",
+    airframe="c172x",
 ) -> tuple[np.ndarray, np.ndarray]:
     """Time (from the step) and measured body rate on axis `index` for one rate step."""
     ac = Aircraft(airframe, airspeed_mps=airspeed_mps, pos_ned_m=(0.0, 0.0, -300.0))
@@ -107,12 +107,15 @@ def metrics(t: np.ndarray, y: np.ndarray, amplitude: float) -> tuple[float, floa
 def step_table(
     params: dict[str, float] | None = None,
     sign: float = 1.0,
-    airframe: str = "c172x",
+    airframe="c172x",
     airspeeds: tuple[float, ...] = AIRSPEEDS_MPS,
+    steps_rps: tuple[float, float, float] | None = None,
 ) -> list[StepResult]:
     out = []
     for v in airspeeds:
         for axis, index, amplitude, rise_target in STEPS:
+            if steps_rps is not None:
+                amplitude = steps_rps[index]
             t, y = rate_step(v, index, sign * amplitude, params, airframe)
             rise, over, steady, ripple = metrics(t, y, sign * amplitude)
             out.append(
@@ -189,6 +192,16 @@ def main(argv: list[str] | None = None) -> int:
         "--airframe", default="c172x", help="airframe of aircraft/airframes.toml (default c172x)"
     )
     parser.add_argument(
+        "--catalogue",
+        metavar="FILE.toml",
+        help="an airframe catalogue to take --airframe from (default aircraft/airframes.toml)",
+    )
+    parser.add_argument(
+        "--steps-rps",
+        metavar="P,Q,R",
+        help="step sizes, rad/s (default 0.3,0.1,0.1)",
+    )
+    parser.add_argument(
         "--airspeeds",
         metavar="V,V,...",
         help="airspeeds to step at, m/s (default 25,30,35 for the c172x; the airframe's minimum "
@@ -201,20 +214,25 @@ def main(argv: list[str] | None = None) -> int:
     for item in args.param:
         name, _, value = item.partition("=")
         params[name] = float(value)
+    af = (
+        load_airframe(args.airframe, args.catalogue)
+        if args.catalogue
+        else load_airframe(args.airframe)
+    )
     if args.airspeeds:
         speeds = tuple(float(v) for v in args.airspeeds.split(","))
     elif args.airframe == "c172x":
         speeds = AIRSPEEDS_MPS
     else:
-        af = load_airframe(args.airframe)
         speeds = (af.min_cruise_airspeed_mps, af.cruise_airspeed_mps, 1.2 * af.cruise_airspeed_mps)
-    results = step_table(params, airframe=args.airframe, airspeeds=speeds)
+    steps = tuple(float(v) for v in args.steps_rps.split(",")) if args.steps_rps else None
+    results = step_table(params, airframe=af, airspeeds=speeds, steps_rps=steps)
     print("Positive steps (the targets apply):")
     print_table(results)
     print(f"all targets met: {all(r.ok for r in results)}")
     if args.negative:
         print("\nThe same steps negative (information; the trims make authority asymmetric):")
-        print_table(step_table(params, sign=-1.0, airframe=args.airframe, airspeeds=speeds))
+        print_table(step_table(params, -1.0, af, speeds, steps))
     if not args.no_cost:
         rows = cost_table()
         base = rows[0][1]

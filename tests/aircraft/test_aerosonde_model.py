@@ -16,7 +16,7 @@ from aircraft.airframes import PACKAGE_DIR, load_airframe
 from aircraft.errors import TrimAirspeedError
 from aircraft.fdm import Aircraft
 
-CATALOGUE = Path(__file__).with_name("data") / "aerosonde_untuned.toml"
+CATALOGUE = Path(__file__).with_name("data") / "aerosonde.toml"
 MODEL = PACKAGE_DIR / "models" / "aerosonde"
 
 
