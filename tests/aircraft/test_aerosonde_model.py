@@ -1,7 +1,7 @@
 """The Aerosonde JSBSim model of aircraft/models/aerosonde/: built from Beard and McLain's
 coefficients (its tables are what make_tables.py prints), it trims over 17-40 m/s with the
-longitudinal trim and the joint aileron-rudder solve, and flies level when left alone. Its limits
-and gains are first guesses kept in tests/aircraft/data/ until its rate loops are tuned."""
+longitudinal trim and the joint aileron-rudder solve, flies level when left alone, holds height
+and airspeed in HOLD, and its roll and pitch rate loops meet the c172x's step targets."""
 
 from __future__ import annotations
 
@@ -10,13 +10,19 @@ import re
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from aircraft.airframes import PACKAGE_DIR, load_airframe
 from aircraft.errors import TrimAirspeedError
 from aircraft.fdm import Aircraft
+from aircraft.flight_stack import FlightStack
+from controllers.types import AttitudeTarget, FlightMode
 
 CATALOGUE = Path(__file__).with_name("data") / "aerosonde.toml"
+"""The Aerosonde's limits and gains, kept out of the shipped catalogue until every limit the
+swarm uses comes from the airframe (its yaw-rate step cannot meet the c172x's target: the rudder
+is weak against Cn_beta, bench/bench_rate_loop.py --catalogue this file --airframe aerosonde)."""
 MODEL = PACKAGE_DIR / "models" / "aerosonde"
 
 
@@ -79,3 +85,49 @@ def test_trim_range_is_refused_outside(airframe):
 def test_throttle_rises_with_airspeed_above_the_minimum_drag_speed(airframe):
     thr = [Aircraft(airframe, airspeed_mps=v).trim_throttle for v in (22.0, 30.0, 40.0)]
     assert thr[0] < thr[1] < thr[2]
+
+
+@pytest.mark.parametrize("v", [18.0, 25.0])
+def test_hold_keeps_height_and_airspeed(airframe, v):
+    ac = Aircraft(airframe, airspeed_mps=v, pos_ned_m=(0.0, 0.0, -300.0))
+    fs = FlightStack(ac)
+    assert fs.request_mode(FlightMode.HOLD, 0.0)
+    heights, speeds, banks = [], [], []
+    while fs.t_s < 60.0:
+        fs.step()
+        if fs.t_s > 20.0:
+            s = ac.state()
+            heights.append(-s.pos_ned_m[2])
+            speeds.append(s.airspeed_mps)
+            banks.append(abs(ac.read("roll_rad")))
+    assert max(abs(h - 300.0) for h in heights) < 2.0
+    assert max(abs(s - v) for s in speeds) < 0.5
+    assert max(banks) > math.radians(10)  # it orbits
+
+
+@pytest.mark.parametrize("axis, amplitude", [(0, 0.3), (1, 0.1)])
+def test_roll_and_pitch_rate_steps_meet_the_rate_loop_targets(airframe, axis, amplitude):
+    """p and q steps in EXTERNAL at 25 m/s: 90 % rise within 0.5 s (p) / 0.7 s (q), overshoot
+    below 15 %, within 5 % over the last 0.5 s of a 1.5 s window (bench_rate_loop's targets)."""
+    ac = Aircraft(airframe, airspeed_mps=25.0, pos_ned_m=(0.0, 0.0, -300.0))
+    fs = FlightStack(ac)
+    zero = AttitudeTarget(rate_frd_rps=np.zeros(3), thrust=ac.trim_throttle)
+    sp = np.zeros(3)
+    sp[axis] = amplitude
+    step = AttitudeTarget(rate_frd_rps=sp, thrust=ac.trim_throttle)
+    fs.offer_setpoint(zero, 0.0)
+    assert fs.request_mode(FlightMode.EXTERNAL, 0.0)
+    t_next, ts, ys = 0.0, [], []
+    while fs.t_s < 2.0:
+        if fs.t_s >= t_next - 1e-9:
+            fs.offer_setpoint(zero if fs.t_s < 0.5 else step, fs.t_s)
+            t_next += 0.05
+        fs.step()
+        if fs.t_s >= 0.5:
+            ts.append(fs.t_s - 0.5)
+            ys.append(ac.state().rate_frd_rps[axis] / amplitude)
+    ts, ys = np.array(ts), np.array(ys)
+    rise = ts[np.argmax(ys >= 0.9)]
+    assert rise <= (0.5 if axis == 0 else 0.7)
+    assert ys.max() < 1.15
+    assert abs(ys[ts >= 1.0].mean() - 1.0) < 0.05
