@@ -354,29 +354,14 @@ def argument_parser() -> argparse.ArgumentParser:
 
 
 def from_argv(argv: list[str] | None = None) -> VehicleDescription:
-    """Parse a vehicle command line (argparse exits 2 on malformed flags)."""
-    a = argument_parser().parse_args(argv)
-    return VehicleDescription(
-        instance=a.instance,
-        connect=a.connect,
-        origin=a.origin,
-        north_m=a.north_m,
-        east_m=a.east_m,
-        alt_m=a.alt_m,
-        heading_deg=a.heading_deg,
-        airspeed_mps=a.airspeed_mps,
-        speedup=a.speedup,
-        autopilot=a.autopilot,
-        field=a.field,
-        airframe=a.airframe,
-        physics_hz=a.physics_hz,
-        control_hz=a.control_hz,
-        seed=a.seed,
-        wind_ned_mps=a.wind_ned_mps,
-        turbulence=a.turbulence,
-        signing_key_file=a.signing_key,
-        stream_rates_hz=tuple(a.stream_rate or ()),
-    )
+    """Parse a vehicle command line (argparse exits 2 on malformed flags). Each field is read from
+    its own flag (`_flag`), so the parser and the description cannot drift apart."""
+    a = vars(argument_parser().parse_args(argv))
+    values = {}
+    for f in dataclasses.fields(VehicleDescription):
+        v = a[_flag(f.name).replace("-", "_")]
+        values[f.name] = tuple(v or ()) if f.name == "stream_rates_hz" else v
+    return VehicleDescription(**values)
 
 
 # --- the builder ------------------------------------------------------------------------------
