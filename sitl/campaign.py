@@ -1,0 +1,824 @@
+"""`python -m sitl.campaign CAMPAIGN.toml`: many seeded lockstep swarm runs on Dask.
+
+A campaign file holds
+
+- `[base]`: scenario keys (as in a scenario file, sitl/scenario.py) shared by every run;
+- `[sweep]`: scenario keys, each with a list of values; the campaign is their product;
+- `repeat = K` (default 1): each point of the product is flown K times, repeat r of a point whose
+  seed is s with seed s * K + r (so K = 1 flies the point's own seed, and no two points share a
+  seed when seed is swept);
+- `baseline = true|false` (default true): also fly the ideal unicycles of each run, for
+  t_reach_unicycle_s.
+
+Every run is built as a `SwarmScenario` before anything runs, so an unknown key, an empty list or
+a wrong value is refused with the key named. Each run is one `sitl.swarm.run` (lockstep) in a Dask
+task: by default on a LocalCluster of `--workers` processes of one thread each, or with
+`--scheduler tcp://HOST:PORT` on an existing cluster (`dask scheduler`, `dask worker`). A task that
+raises is retried once (Dask's `retries`); one whose worker dies is rescheduled by the scheduler
+(`distributed.scheduler.allowed-failures`, set to 1 for the LocalCluster); then it is recorded as
+failed with its error. The campaign always finishes and says how many failed.
+
+Outputs in `--out DIR`: runs.csv (one row per run, rewritten whole through a temporary file after
+every finished run, so it is always valid), runs.parquet when pyarrow is importable,
+campaign.json (the campaign, its hash, counts, wall time) and campaign.png; each run's own folder
+(runs/<run_id>/) only with --keep-runs. A run is identified by the hash of its full scenario and
+of whether the baseline is flown (`run_id`); --resume skips the runs already in runs.csv.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import csv
+import dataclasses
+import hashlib
+import io
+import itertools
+import json
+import logging
+import math
+import os
+import shutil
+import signal
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from sitl.outputs import OutputError, atomic_write
+from sitl.scenario import ScenarioError, SwarmScenario, field_names, scenario_from_mapping
+from sitl.wiring import Interrupted, RunError
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+__all__ = ["Campaign", "CampaignError", "RunSpec", "load_campaign", "plan", "run_campaign", "main"]
+
+TOP_KEYS = ("base", "sweep", "repeat", "baseline")
+MAX_RUNS = 100_000
+MAX_REPEAT = 10_000
+LEAVE_OUT = ("wall_s", "realtime_factor")
+"""The summary values that depend on the machine, not on the scenario."""
+COUNTED = ("crashed", "lost", "degenerate", "write_errors")
+"""Summary lists that go into runs.csv as their length (`<key>_count`)."""
+FIRST_COLUMNS = ("run_id", "index", "repeat", "status", "error")
+SWEEP_PREFIX = "sweep_"
+
+
+class CampaignError(ValueError):
+    """A campaign file that cannot be run; the message names the file and the key."""
+
+
+class RunFailedError(RuntimeError):
+    """A run that did not fly to its end (the summary's incomplete_reason)."""
+
+
+class RunInterruptedError(RuntimeError):
+    """A run stopped by a signal on its worker: not a result, it is run again on --resume."""
+
+
+# ------------------------------------------------------------------------------ campaign file
+
+
+@dataclass(frozen=True)
+class Campaign:
+    base: dict
+    sweep: dict  # key -> list of values, in the file's order
+    repeat: int = 1
+    baseline: bool = True
+
+    def to_dict(self) -> dict:
+        return dict(base=self.base, sweep=self.sweep, repeat=self.repeat, baseline=self.baseline)
+
+    def hash(self) -> str:
+        return _digest(self.to_dict())
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of a campaign: its place, the swept values of its point, and its scenario."""
+
+    index: int
+    repeat: int
+    point: dict
+    scenario: SwarmScenario
+    run_id: str
+
+
+def _digest(value) -> str:
+    text = json.dumps(value, sort_keys=True, separators=(",", ":"), default=list)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+def run_id(sc: SwarmScenario, baseline: bool) -> str:
+    """A run's identity: the hash of its full scenario and of whether its baseline is flown."""
+    return _digest(dict(scenario=sc.to_dict(), baseline=bool(baseline)))[:16]
+
+
+def load_campaign(path: str | Path) -> Campaign:
+    """A campaign from a TOML file, checked; CampaignError naming the file and key otherwise."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise CampaignError(f"cannot read campaign file {str(p)!r}: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise CampaignError(
+            f"campaign file {str(p)!r} is not UTF-8 text (byte {exc.start}): a TOML file is"
+        ) from None
+    try:
+        values = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise CampaignError(f"campaign file {str(p)!r} is not valid TOML: {exc}") from None
+    try:
+        camp = campaign_from_mapping(values)
+        plan(camp)
+    except CampaignError as exc:
+        raise CampaignError(f"campaign file {str(p)!r}: {exc}") from None
+    return camp
+
+
+def campaign_from_mapping(values: dict) -> Campaign:
+    """A campaign from the file's tables; CampaignError naming the key. The runs are checked by
+    `plan`."""
+    unknown = sorted(set(values) - set(TOP_KEYS))
+    if unknown:
+        keys = ", ".join(map(repr, unknown))
+        hint = (
+            " (scenario keys go in [base] or [sweep])"
+            if any(k in field_names() for k in unknown)
+            else ""
+        )
+        raise CampaignError(
+            f"unknown key(s) {keys}{hint}; a campaign file has {', '.join(TOP_KEYS)}"
+        )
+    base = values.get("base", {})
+    sweep = values.get("sweep", {})
+    for name, table in (("base", base), ("sweep", sweep)):
+        if not isinstance(table, dict):
+            raise CampaignError(f"key {name!r} must be a table ([{name}]), got {table!r}")
+    repeat = values.get("repeat", 1)
+    if isinstance(repeat, bool) or not isinstance(repeat, int) or not 1 <= repeat <= MAX_REPEAT:
+        raise CampaignError(f"key 'repeat' must be an integer in [1, {MAX_REPEAT}], got {repeat!r}")
+    baseline = values.get("baseline", True)
+    if not isinstance(baseline, bool):
+        raise CampaignError(f"key 'baseline' must be true or false, got {baseline!r}")
+    known = set(field_names())
+    for name, table in (("base", base), ("sweep", sweep)):
+        bad = sorted(set(table) - known)
+        if bad:
+            raise CampaignError(
+                f"[{name}]: unknown scenario key(s) {', '.join(map(repr, bad))}; known keys: "
+                f"{', '.join(sorted(known))}"
+            )
+    for key, vals in sweep.items():
+        if not isinstance(vals, list):
+            raise CampaignError(f"[sweep] key {key!r} needs a list of values, got {vals!r}")
+        if not vals:
+            raise CampaignError(f"[sweep] key {key!r} has an empty list: give at least one value")
+        seen = []
+        for v in vals:
+            if v in seen:
+                raise CampaignError(f"[sweep] key {key!r} lists the value {v!r} twice")
+            seen.append(v)
+    both = sorted(set(base) & set(sweep))
+    if both:
+        raise CampaignError(
+            f"key(s) {', '.join(map(repr, both))} in both [base] and [sweep]: give each once"
+        )
+    for name, table in (("base", base), ("sweep", sweep)):
+        if "realtime" in table and table["realtime"] is not False:
+            raise CampaignError(
+                f"[{name}] key 'realtime': a campaign flies lockstep runs (deterministic), not "
+                "real-time ones"
+            )
+    return Campaign(base=dict(base), sweep=dict(sweep), repeat=repeat, baseline=baseline)
+
+
+def plan(camp: Campaign) -> list[RunSpec]:
+    """Every run of the campaign, each built (and so checked) as a SwarmScenario; CampaignError
+    naming the key of the first that cannot be built."""
+    try:
+        base = scenario_from_mapping(camp.base)
+    except ScenarioError as exc:
+        raise CampaignError(f"[base]: {exc}") from None
+    keys = list(camp.sweep)
+    for key in keys:  # each value alone, so that the message names the key and the value
+        for i, v in enumerate(camp.sweep[key]):
+            try:
+                scenario_from_mapping({key: v}, base)
+            except ScenarioError as exc:
+                raise CampaignError(f"[sweep] key {key!r}, value {i + 1} ({v!r}): {exc}") from None
+    total = math.prod(len(camp.sweep[k]) for k in keys) * camp.repeat
+    if total > MAX_RUNS:
+        raise CampaignError(
+            f"[sweep] and 'repeat' make {total} runs; at most {MAX_RUNS} in one campaign"
+        )
+    runs: list[RunSpec] = []
+    seen: dict[str, int] = {}
+    for combo in itertools.product(*(camp.sweep[k] for k in keys)):
+        point = dict(zip(keys, combo, strict=True))
+        try:
+            sc = scenario_from_mapping(point, base)
+        except ScenarioError as exc:
+            where = ", ".join(f"{k} = {v!r}" for k, v in point.items())
+            raise CampaignError(f"[sweep] point ({where}): {exc}") from None
+        for r in range(camp.repeat):
+            s = sc if camp.repeat == 1 else dataclasses.replace(sc, seed=sc.seed * camp.repeat + r)
+            rid = run_id(s, camp.baseline)
+            if rid in seen:
+                raise CampaignError(
+                    f"runs {seen[rid] + 1} and {len(runs) + 1} are the same scenario: "
+                    "check [sweep] for values that mean the same"
+                )
+            seen[rid] = len(runs)
+            runs.append(RunSpec(len(runs), r, point, s, rid))
+    return runs
+
+
+# ------------------------------------------------------------------------------------ one run
+
+
+def fly(sc: SwarmScenario, baseline: bool, keep_dir: str | None) -> dict:
+    """The Dask task: one lockstep run, its summary returned. Its outputs go to `keep_dir`
+    (with the figure) or to a temporary directory that is removed. Raises RunFailedError for a
+    flight that did not reach its end, RunInterruptedError for one stopped by a signal."""
+    from sitl.swarm import RunConfig, run
+
+    if keep_dir is not None:
+        out = Path(keep_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        cfg = RunConfig(sc, out, quiet=True, plot=True, baseline=baseline, overwrite=True)
+        summary = run(cfg)
+    else:
+        tmp = tempfile.mkdtemp(prefix="sitl-campaign-")
+        try:
+            cfg = RunConfig(sc, Path(tmp) / "run", quiet=True, plot=False, baseline=baseline)
+            summary = run(cfg)
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+    if summary["stopped_by"] in ("SIGINT", "SIGTERM"):
+        raise RunInterruptedError(summary["incomplete_reason"])
+    if not summary["complete"]:
+        raise RunFailedError(summary["incomplete_reason"])
+    return summary
+
+
+def scalars(summary: dict) -> dict:
+    """The summary's values that fit one cell: its scalars (less the machine-dependent ones),
+    `<key>_count` for its lists of events, and the setpoints the faults lost."""
+    out = {}
+    for k, v in summary.items():
+        if k in LEAVE_OUT:
+            continue
+        if v is None or isinstance(v, (bool, int, float, str)):
+            out[k] = v
+    for k in COUNTED:
+        if isinstance(summary.get(k), list):
+            out[f"{k}_count"] = len(summary[k])
+    faults = summary.get("faults")
+    if isinstance(faults, dict) and "setpoints_lost" in faults:
+        out["setpoints_lost"] = faults["setpoints_lost"]
+    return out
+
+
+def cell(v) -> str:
+    """A value as runs.csv holds it: empty for None (and NaN), true/false, repr of a float
+    (exact), JSON for a list."""
+    if v is None:
+        return ""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return repr(v) if math.isfinite(v) else ""
+    if isinstance(v, (list, tuple, dict)):
+        return json.dumps(v, default=list)
+    return str(v)
+
+
+def row_for(spec: RunSpec, summary: dict | None, status: str, error: str = "") -> dict:
+    row = dict(run_id=spec.run_id, index=spec.index, repeat=spec.repeat, status=status, error=error)
+    row.update({SWEEP_PREFIX + k: v for k, v in spec.point.items()})
+    if summary is not None:
+        row.update(scalars(summary))
+    return {k: cell(v) for k, v in row.items()}
+
+
+def status_of(summary: dict) -> str:
+    return "degenerate" if summary.get("degenerate") else "ok"
+
+
+# -------------------------------------------------------------------------------- runs table
+
+
+class RunsTable:
+    """runs.csv: the rows in memory, the file rewritten whole (temporary file and rename) after
+    every added row, so that what is on disk is always a valid table; runs.parquet beside it."""
+
+    def __init__(self, path: Path, rows: list[dict] | None = None) -> None:
+        self.path = Path(path)
+        self.rows: list[dict] = list(rows or [])
+
+    @classmethod
+    def read(cls, path: Path) -> RunsTable:
+        path = Path(path)
+        if not path.exists():
+            return cls(path)
+        try:
+            with open(path, newline="", encoding="utf-8") as f:
+                rows = list(csv.DictReader(f))
+        except (OSError, UnicodeDecodeError, csv.Error) as exc:
+            raise RunError(f"cannot read {str(path)!r} to resume: {exc}") from None
+        if rows and "run_id" not in rows[0]:
+            raise RunError(f"{str(path)!r} has no run_id column: it is not a campaign's runs.csv")
+        return cls(path, rows)
+
+    def ids(self) -> set[str]:
+        return {r["run_id"] for r in self.rows}
+
+    def columns(self) -> list[str]:
+        cols = list(FIRST_COLUMNS)
+        for r in self.rows:
+            cols += [k for k in r if k not in cols]
+        return cols
+
+    def add(self, row: dict) -> None:
+        self.rows.append(row)
+        self.write()
+
+    def write(self) -> None:
+        buf = io.StringIO()
+        w = csv.DictWriter(buf, fieldnames=self.columns(), restval="", lineterminator="\n")
+        w.writeheader()
+        w.writerows(self.rows)
+        data = buf.getvalue().encode("utf-8")
+        atomic_write(self.path, lambda f: f.write(data))
+
+    def write_parquet(self, path: Path) -> bool:
+        """runs.parquet with typed columns when pyarrow is importable; False without it."""
+        try:
+            import pyarrow as pa
+            import pyarrow.parquet as pq
+        except ImportError:
+            return False
+        cols = self.columns()
+        table = pa.table({c: typed([r.get(c, "") for r in self.rows]) for c in cols})
+        atomic_write(path, lambda f: pq.write_table(table, f))
+        return True
+
+
+def typed(cells: list[str]) -> list:
+    """A column of runs.csv cells as Python values: all integers, all numbers, all booleans, or
+    else strings; an empty cell is None."""
+    filled = [c for c in cells if c != ""]
+    for conv in (int, float, _boolean):
+        try:
+            vals = [conv(c) for c in filled]
+        except ValueError:
+            continue
+        it = iter(vals)
+        return [None if c == "" else next(it) for c in cells]
+    return [None if c == "" else c for c in cells]
+
+
+def _boolean(c: str) -> bool:
+    if c not in ("true", "false"):
+        raise ValueError(c)
+    return c == "true"
+
+
+# ------------------------------------------------------------------------------------ figure
+
+
+def plot_campaign(rows: list[dict], sweep_keys: list[str], path: Path) -> Path | None:
+    """campaign.png: for each swept key (one row of panels), against its values: the share of
+    flown runs whose centroid reached the source (and how many failed), t_reach and the mean
+    distance over the last 60 s (box plots with every run as a dot). None when no run flew."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    if not rows:
+        return None
+    keys = sweep_keys or [None]
+    fig, axes = plt.subplots(len(keys), 3, figsize=(14, 3.6 * len(keys)), squeeze=False)
+    jitter = np.random.default_rng(0)
+    for ax_row, key in zip(axes, keys, strict=True):
+        col = SWEEP_PREFIX + key if key else None
+        labels = list(dict.fromkeys(r.get(col, "") for r in rows)) if col else ["all runs"]
+        groups = [[r for r in rows if (r.get(col, "") if col else "all runs") == lab]
+                  for lab in labels]  # fmt: skip
+        x = np.arange(len(labels))
+        flown = [[r for r in g if r["status"] != "failed"] for g in groups]
+        reached = [sum(r.get("t_reach_s", "") != "" for r in g) for g in flown]
+        share = [a / len(g) if g else 0.0 for a, g in zip(reached, flown, strict=True)]
+        failed = [len(g) - len(f) for g, f in zip(groups, flown, strict=True)]
+        ax = ax_row[0]
+        ax.bar(x, share, color="tab:green")
+        for xi, (s, nf, g) in enumerate(zip(share, failed, groups, strict=True)):
+            ax.text(xi, s + 0.02, f"{len(g) - nf} flown" + (f", {nf} failed" if nf else ""),
+                    ha="center", fontsize=8)  # fmt: skip
+        ax.set_ylim(0, 1.15)
+        ax.set_ylabel("reached the source (share)")
+        for ax, name, ylabel in (
+            (ax_row[1], "t_reach_s", "t_reach [s]"),
+            (ax_row[2], "dist_centroid_mean_last60_m", "last-60 s distance [m]"),
+        ):
+            data = [[float(r[name]) for r in g if r.get(name, "") != ""] for g in flown]
+            if any(data):
+                ax.boxplot([d if d else [np.nan] for d in data], positions=x, widths=0.5)
+            for xi, d in enumerate(data):
+                ax.scatter(xi + jitter.uniform(-0.12, 0.12, len(d)), d, s=10, alpha=0.6)
+            if not any(data):
+                ax.text(0.5, 0.5, "no run has a value", transform=ax.transAxes, ha="center")
+            ax.set_ylabel(ylabel)
+        for ax in ax_row:
+            ax.set_xticks(x, labels, fontsize=8)
+            ax.set_xlim(-0.6, len(labels) - 0.4)
+            ax.set_xlabel(key or "")
+    fig.tight_layout()
+    try:
+        return atomic_write(path, lambda f: fig.savefig(f, dpi=100, format="png"))
+    finally:
+        plt.close(fig)
+
+
+# ------------------------------------------------------------------------------- the campaign
+
+
+@dataclass
+class Counts:
+    runs: int = 0
+    skipped: int = 0  # already in runs.csv (--resume)
+    ok: int = 0
+    degenerate: int = 0
+    failed: int = 0
+    interrupted: bool = False
+
+    @property
+    def done(self) -> int:
+        return self.ok + self.degenerate + self.failed
+
+    @property
+    def left(self) -> int:
+        return self.runs - self.skipped - self.done
+
+    def to_dict(self) -> dict:
+        return dict(dataclasses.asdict(self), done=self.done, left=self.left)
+
+
+@dataclass
+class CampaignResult:
+    out_dir: Path
+    counts: Counts
+    wall_s: float
+    dashboard: str | None
+    files: list[str] = field(default_factory=list)
+
+
+def prepare_campaign_dir(out: Path, resume: bool) -> None:
+    """A new or empty DIR for a new campaign; with --resume, any DIR (its runs.csv goes on)."""
+    try:
+        entries = sorted(p.name for p in out.iterdir()) if out.is_dir() else []
+    except OSError as exc:
+        raise RunError(f"output directory {str(out)!r} cannot be read: {exc.strerror}") from None
+    if entries and not resume:
+        what = "a campaign" if "runs.csv" in entries else f"{len(entries)} entries"
+        raise RunError(
+            f"output directory {str(out)!r} is not empty (it holds {what}): give --resume to go "
+            "on with the campaign in it, or another --out"
+        )
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".write-test"
+        probe.write_text("ok")
+        probe.unlink()
+    except OSError as exc:
+        raise RunError(f"output directory {str(out)!r} cannot be written: {exc.strerror}") from None
+
+
+def _open_client(scheduler: str | None, workers: int):
+    """(client, cluster or None, where): an existing cluster, or a LocalCluster of `workers`
+    one-thread processes."""
+    import dask
+    from dask.distributed import Client, LocalCluster
+
+    # this process's own Dask logs (connections opened and closed) are not the user's business;
+    # what a run did is in its row
+    logging.getLogger("distributed").setLevel(logging.ERROR)
+    if scheduler:
+        try:
+            client = Client(scheduler, timeout=15)
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise RunError(f"--scheduler {scheduler!r}: cannot connect: {exc}") from None
+        n = len(client.scheduler_info().get("workers", {}))
+        return client, None, f"the cluster at {scheduler} ({n} workers now)"
+    with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
+        cluster = LocalCluster(
+            n_workers=workers,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=":0",
+            silence_logs=logging.ERROR,
+        )
+        client = Client(cluster)
+    return client, cluster, f"a LocalCluster of {workers} worker processes"
+
+
+def _dashboard(client) -> str | None:
+    try:
+        if "dashboard" not in client.scheduler_info().get("services", {}):
+            return None
+        return client.dashboard_link
+    except Exception:  # noqa: BLE001 - no dashboard is not an error
+        return None
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
+class _Progress:
+    """One bar (tqdm on a terminal) with done / failed / left and an ETA; one line per finished
+    run otherwise."""
+
+    def __init__(self, counts: Counts, quiet: bool) -> None:
+        self.counts = counts
+        self.quiet = quiet
+        self.bar = None
+        todo = counts.runs - counts.skipped
+        if not quiet and sys.stderr.isatty() and todo:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=todo, unit="run", dynamic_ncols=True, mininterval=0.5)
+            self._postfix()
+
+    def _postfix(self) -> None:
+        c = self.counts
+        self.bar.set_postfix_str(f"done {c.done}, failed {c.failed}, left {c.left}", refresh=False)
+
+    def step(self, row: dict) -> None:
+        if self.bar is not None:
+            self._postfix()
+            self.bar.update(1)
+        elif not self.quiet:
+            c = self.counts
+            err = f" ({row['error'][:120]})" if row["error"] else ""
+            print(
+                f"run {row['run_id']} {row['status']}{err}: done {c.done}, failed {c.failed}, "
+                f"left {c.left}",
+                file=sys.stderr,
+                flush=True,
+            )
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def run_campaign(
+    camp: Campaign,
+    out: Path,
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    resume: bool = False,
+    keep_runs: bool = False,
+    quiet: bool = False,
+    source: str = "",
+) -> CampaignResult:
+    """Fly every run of the campaign not yet in out/runs.csv; the table, campaign.json and the
+    figure written as it goes. KeyboardInterrupt / Interrupted propagate after the outputs are
+    written (rows of finished runs only: interrupted runs are run again on --resume)."""
+    specs = plan(camp)
+    out = Path(out)
+    prepare_campaign_dir(out, resume)
+    table = RunsTable.read(out / "runs.csv") if resume else RunsTable(out / "runs.csv")
+    have = table.ids()
+    todo = [s for s in specs if s.run_id not in have]
+    counts = Counts(runs=len(specs), skipped=len(specs) - len(todo))
+    workers = workers or os.cpu_count() or 1
+    t0 = time.monotonic()
+    started = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+    info: dict = dict(where=None, dashboard=None)
+
+    def write_meta(final: bool) -> None:
+        meta = dict(
+            campaign=camp.to_dict(),
+            hash=camp.hash(),
+            file=source,
+            counts=counts.to_dict(),
+            complete=final and counts.left == 0,
+            wall_s=time.monotonic() - t0,
+            started_utc=started,
+            where=info["where"],
+            dashboard=info["dashboard"],
+            keep_runs=keep_runs,
+            other_rows=len(table.ids() - {s.run_id for s in specs}),
+        )
+        text = json.dumps(meta, indent=2, sort_keys=True).encode("utf-8")
+        atomic_write(out / "campaign.json", lambda f: f.write(text))
+
+    def finish() -> list[str]:
+        files = []
+        if table.rows:
+            table.write()
+            files.append("runs.csv")
+            if table.write_parquet(out / "runs.parquet"):
+                files.append("runs.parquet")
+            if plot_campaign(table.rows, list(camp.sweep), out / "campaign.png"):
+                files.append("campaign.png")
+        write_meta(final=True)
+        return files + ["campaign.json"]
+
+    say = (lambda *a: None) if quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
+    write_meta(final=False)
+    if not todo:
+        say(f"sitl.campaign: all {len(specs)} runs are in {out / 'runs.csv'}; nothing to run")
+        files = finish()
+        return CampaignResult(out, counts, time.monotonic() - t0, None, files)
+
+    client = cluster = None
+    progress = None
+    futures = []
+    try:
+        client, cluster, where = _open_client(scheduler, workers)
+        info["where"] = where
+        info["dashboard"] = _dashboard(client)
+        dash = info["dashboard"] or "none (the Dask dashboard needs bokeh)"
+        say(
+            f"sitl.campaign: {len(todo)} runs to fly"
+            + (f" ({counts.skipped} of {len(specs)} already in runs.csv)" if counts.skipped else "")
+            + f" on {where}; Dask dashboard: {dash}"
+        )
+        write_meta(final=False)
+        from dask.distributed import as_completed
+
+        tag = os.urandom(4).hex()
+        by_key = {}
+        for s in todo:
+            keep = str((out / "runs" / s.run_id).resolve()) if keep_runs else None
+            f = client.submit(
+                fly, s.scenario, camp.baseline, keep, key=f"run-{s.run_id}-{tag}", retries=1
+            )
+            by_key[f.key] = s
+            futures.append(f)
+        progress = _Progress(counts, quiet)
+        for f in as_completed(futures):
+            s = by_key[f.key]
+            if f.status == "finished":
+                summary = f.result()
+                row = row_for(s, summary, status_of(summary))
+                if row["status"] == "ok":
+                    counts.ok += 1
+                else:
+                    counts.degenerate += 1
+            else:
+                exc = f.exception()
+                if isinstance(exc, RunInterruptedError):
+                    continue  # stopped on its worker: not a result; --resume runs it again
+                row = row_for(s, None, "failed", _one_line(exc))
+                counts.failed += 1
+            f.release()
+            table.add(row)
+            progress.step(row)
+    except (KeyboardInterrupt, Interrupted):
+        counts.interrupted = True
+        raise
+    finally:
+        if progress is not None:
+            progress.close()
+        with contextlib.suppress(Exception):
+            if client is not None and counts.interrupted:
+                client.cancel(futures)
+        with contextlib.suppress(Exception):
+            if client is not None:
+                client.close(timeout=10)
+        with contextlib.suppress(Exception):
+            if cluster is not None:
+                cluster.close(timeout=10)
+        files = finish()
+    return CampaignResult(out, counts, time.monotonic() - t0, info["dashboard"], files)
+
+
+# ---------------------------------------------------------------------------------------- CLI
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m sitl.campaign",
+        description="Many seeded lockstep swarm runs on Dask: a LocalCluster on this machine by "
+        "default, an existing cluster with --scheduler.",
+    )
+    p.add_argument("campaign", type=Path, help="the campaign file (TOML: [base], [sweep], repeat)")
+    p.add_argument(
+        "--out",
+        type=Path,
+        help="output directory, new or empty; with --resume the campaign's own "
+        "(default: a new campaigns/<UTC time>-<random>/)",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        help=f"LocalCluster worker processes, one thread each (default: the machine's cores, "
+        f"{os.cpu_count()})",
+    )
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="an existing Dask cluster's scheduler, tcp://HOST:PORT (started with "
+        "`dask scheduler`, workers with `dask worker ADDRESS`)",
+    )
+    p.add_argument("--resume", action="store_true", help="skip the runs already in DIR/runs.csv")
+    p.add_argument(
+        "--keep-runs",
+        action="store_true",
+        help="keep each run's own folder (DIR/runs/<run_id>/: summary.json, series.npz, tlogs, "
+        "swarm.png); on a cluster DIR must be on a filesystem the workers share",
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress, no closing lines")
+    return p
+
+
+EXIT_FAILED_RUNS = 3
+EXIT_SIGNAL = {"SIGINT": 130, "SIGTERM": 143}
+
+
+def _on_sigterm(signum, _frame) -> None:
+    raise Interrupted("SIGTERM")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """0: every run flew (ok or degenerate); 3: the campaign finished with failed runs (their
+    rows say why); 2: input refused before anything ran; 1: an output that could not be written;
+    130 / 143: stopped by SIGINT / SIGTERM (the rows written stay valid; --resume goes on)."""
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    if args.workers is not None and not 1 <= args.workers <= 1024:
+        print(f"sitl.campaign: --workers must be in [1, 1024], got {args.workers}", file=sys.stderr)
+        return 2
+    if args.scheduler is not None and args.workers is not None:
+        print("sitl.campaign: --workers is for the LocalCluster; a --scheduler's cluster has "
+              "its own workers", file=sys.stderr)  # fmt: skip
+        return 2
+    if args.scheduler is not None and "://" not in args.scheduler:
+        print(f"sitl.campaign: --scheduler {args.scheduler!r}: expected tcp://HOST:PORT",
+              file=sys.stderr)  # fmt: skip
+        return 2
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    try:
+        camp = load_campaign(args.campaign)
+        if args.out is None:
+            from sitl.swarm import default_out_dir
+
+            if args.resume:
+                raise RunError("--resume needs the campaign's --out DIR")
+            args.out = default_out_dir(Path("campaigns"))
+        res = run_campaign(
+            camp,
+            args.out,
+            workers=args.workers,
+            scheduler=args.scheduler,
+            resume=args.resume,
+            keep_runs=args.keep_runs,
+            quiet=args.quiet,
+            source=str(args.campaign),
+        )
+    except (CampaignError, RunError) as exc:
+        print(f"sitl.campaign: {exc}", file=sys.stderr)
+        return 2
+    except OutputError as exc:
+        print(f"sitl.campaign: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"sitl.campaign: interrupted by SIGINT; the finished runs are in {args.out}/runs.csv "
+              "(--resume goes on)", file=sys.stderr)  # fmt: skip
+        return EXIT_SIGNAL["SIGINT"]
+    except Interrupted as exc:
+        print(f"sitl.campaign: interrupted by {exc.signame}; the finished runs are in "
+              f"{args.out}/runs.csv (--resume goes on)", file=sys.stderr)  # fmt: skip
+        return EXIT_SIGNAL[exc.signame]
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+    c = res.counts
+    if not args.quiet:
+        print(
+            f"{c.runs} runs: {c.ok} ok, {c.degenerate} degenerate, {c.failed} failed"
+            + (f", {c.skipped} already done" if c.skipped else "")
+            + f"; {res.wall_s:.1f} s wall; outputs in {res.out_dir}/ ({', '.join(res.files)})"
+        )
+    return EXIT_FAILED_RUNS if c.failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
