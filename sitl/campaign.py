@@ -14,9 +14,10 @@ Every run is built as a `SwarmScenario` before anything runs, so an unknown key,
 a wrong value is refused with the key named. Each run is one `sitl.swarm.run` (lockstep) in a Dask
 task: by default on a LocalCluster of `--workers` processes of one thread each, or with
 `--scheduler tcp://HOST:PORT` on an existing cluster (`dask scheduler`, `dask worker`). A task that
-raises is retried once (Dask's `retries`); one whose worker dies is rescheduled by the scheduler
-(`distributed.scheduler.allowed-failures`, set to 1 for the LocalCluster); then it is recorded as
-failed with its error. The campaign always finishes and says how many failed.
+raises, or whose worker dies, is submitted once more (a worker's death fails its task at once on
+the LocalCluster, whose `distributed.scheduler.allowed-failures` is 0; an existing cluster's
+scheduler first reschedules it as its own setting says, 3 by default); a second failure is
+recorded as failed with its error. The campaign always finishes and says how many failed.
 
 Outputs in `--out DIR`: runs.csv (one row per run, rewritten whole through a temporary file after
 every finished run, so it is always valid), runs.parquet when pyarrow is importable,
@@ -65,7 +66,9 @@ LEAVE_OUT = ("wall_s", "realtime_factor")
 """The summary values that depend on the machine, not on the scenario."""
 COUNTED = ("crashed", "lost", "degenerate", "write_errors")
 """Summary lists that go into runs.csv as their length (`<key>_count`)."""
-FIRST_COLUMNS = ("run_id", "index", "repeat", "status", "error")
+FIRST_COLUMNS = ("run_id", "index", "repeat", "status", "error", "attempts")
+ATTEMPTS = 2
+"""A run that fails (raises, or its worker dies) is tried once more, then recorded as failed."""
 SWEEP_PREFIX = "sweep_"
 
 
@@ -237,7 +240,40 @@ def plan(camp: Campaign) -> list[RunSpec]:
                 )
             seen[rid] = len(runs)
             runs.append(RunSpec(len(runs), r, point, s, rid))
+    _check_before_flight(runs)
     return runs
+
+
+def _check_before_flight(runs: list[RunSpec]) -> None:
+    """What sitl.swarm.run would refuse before flying that can be known here: an airframe that
+    is not in the catalogue or cannot trim at the airspeed, a signing key that cannot be read.
+    (Whether a run fits in memory is its worker's to say.)"""
+    from aircraft.airframes import load_airframe
+    from aircraft.errors import FdmError
+
+    checked = set()
+    for spec in runs:
+        sc = spec.scenario
+        what = (sc.model, sc.airframe, sc.airspeed_mps, sc.signing_key_file)
+        if what in checked:
+            continue
+        checked.add(what)
+        try:
+            if sc.model == "jsbsim":
+                try:
+                    load_airframe(sc.airframe).check_trim_airspeed(sc.airspeed_mps)
+                except (FdmError, ValueError) as exc:
+                    raise ScenarioError(
+                        f"scenario key 'airspeed_mps' or 'airframe': {exc}"
+                    ) from None
+            sc.signing_key()
+        except ScenarioError as exc:
+            raise CampaignError(f"run {spec.index + 1} ({_where(spec)}): {exc}") from None
+
+
+def _where(spec: RunSpec) -> str:
+    parts = [f"{k} = {v!r}" for k, v in spec.point.items()]
+    return ", ".join(parts + [f"seed = {spec.scenario.seed}"])
 
 
 # ------------------------------------------------------------------------------------ one run
@@ -300,8 +336,17 @@ def cell(v) -> str:
     return str(v)
 
 
-def row_for(spec: RunSpec, summary: dict | None, status: str, error: str = "") -> dict:
-    row = dict(run_id=spec.run_id, index=spec.index, repeat=spec.repeat, status=status, error=error)
+def row_for(
+    spec: RunSpec, summary: dict | None, status: str, attempts: int, error: str = ""
+) -> dict:
+    row = dict(
+        run_id=spec.run_id,
+        index=spec.index,
+        repeat=spec.repeat,
+        status=status,
+        error=error,
+        attempts=attempts,
+    )
     row.update({SWEEP_PREFIX + k: v for k, v in spec.point.items()})
     if summary is not None:
         row.update(scalars(summary))
@@ -519,7 +564,8 @@ def _open_client(scheduler: str | None, workers: int):
             raise RunError(f"--scheduler {scheduler!r}: cannot connect: {exc}") from None
         n = len(client.scheduler_info().get("workers", {}))
         return client, None, f"the cluster at {scheduler} ({n} workers now)"
-    with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
+    # a worker that dies fails its task at once; the campaign tries it once more (ATTEMPTS)
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
         cluster = LocalCluster(
             n_workers=workers,
             threads_per_worker=1,
@@ -662,20 +708,29 @@ def run_campaign(
         from dask.distributed import as_completed
 
         tag = os.urandom(4).hex()
-        by_key = {}
-        for s in todo:
-            keep = str((out / "runs" / s.run_id).resolve()) if keep_runs else None
+        by_key: dict[str, tuple[RunSpec, int]] = {}
+
+        def submit(spec: RunSpec, attempt: int):
+            keep = str((out / "runs" / spec.run_id).resolve()) if keep_runs else None
             f = client.submit(
-                fly, s.scenario, camp.baseline, keep, key=f"run-{s.run_id}-{tag}", retries=1
+                fly,
+                spec.scenario,
+                camp.baseline,
+                keep,
+                key=f"run-{spec.run_id}-{tag}-{attempt}",
+                pure=False,
             )
-            by_key[f.key] = s
+            by_key[f.key] = (spec, attempt)
             futures.append(f)
+            return f
+
+        ac = as_completed([submit(s, 1) for s in todo])
         progress = _Progress(counts, quiet)
-        for f in as_completed(futures):
-            s = by_key[f.key]
+        for f in ac:
+            spec, attempt = by_key.pop(f.key)
             if f.status == "finished":
                 summary = f.result()
-                row = row_for(s, summary, status_of(summary))
+                row = row_for(spec, summary, status_of(summary), attempt)
                 if row["status"] == "ok":
                     counts.ok += 1
                 else:
@@ -684,7 +739,11 @@ def run_campaign(
                 exc = f.exception()
                 if isinstance(exc, RunInterruptedError):
                     continue  # stopped on its worker: not a result; --resume runs it again
-                row = row_for(s, None, "failed", _one_line(exc))
+                if attempt < ATTEMPTS:
+                    f.release()
+                    ac.add(submit(spec, attempt + 1))
+                    continue
+                row = row_for(spec, None, "failed", attempt, _one_line(exc))
                 counts.failed += 1
             f.release()
             table.add(row)
