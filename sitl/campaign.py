@@ -62,8 +62,6 @@ __all__ = ["Campaign", "CampaignError", "RunSpec", "load_campaign", "plan", "run
 TOP_KEYS = ("base", "sweep", "repeat", "baseline")
 MAX_RUNS = 100_000
 MAX_REPEAT = 10_000
-LEAVE_OUT = ("wall_s", "realtime_factor")
-"""The summary values that depend on the machine, not on the scenario."""
 COUNTED = ("crashed", "lost", "degenerate", "write_errors")
 """Summary lists that go into runs.csv as their length (`<key>_count`)."""
 FIRST_COLUMNS = ("run_id", "index", "repeat", "status", "error", "attempts")
@@ -305,12 +303,10 @@ def fly(sc: SwarmScenario, baseline: bool, keep_dir: str | None) -> dict:
 
 
 def scalars(summary: dict) -> dict:
-    """The summary's values that fit one cell: its scalars (less the machine-dependent ones),
-    `<key>_count` for its lists of events, and the setpoints the faults lost."""
+    """The summary's values that fit one cell: its scalars, `<key>_count` for its lists of
+    events, and the setpoints the faults lost."""
     out = {}
     for k, v in summary.items():
-        if k in LEAVE_OUT:
-            continue
         if v is None or isinstance(v, (bool, int, float, str)):
             out[k] = v
     for k in COUNTED:
@@ -558,6 +554,7 @@ def _open_client(scheduler: str | None, workers: int):
     # what a run did is in its row
     logging.getLogger("distributed").setLevel(logging.ERROR)
     if scheduler:
+        _probe(scheduler)
         try:
             client = Client(scheduler, timeout=15)
         except (OSError, TimeoutError, ValueError) as exc:
@@ -575,6 +572,28 @@ def _open_client(scheduler: str | None, workers: int):
         )
         client = Client(cluster)
     return client, cluster, f"a LocalCluster of {workers} worker processes"
+
+
+def _probe(address: str) -> None:
+    """RunError at once when nothing listens at a tcp:// address (Dask would retry for its whole
+    connect timeout)."""
+    import socket
+    from urllib.parse import urlsplit
+
+    u = urlsplit(address)
+    if u.scheme != "tcp":
+        return
+    try:
+        port = u.port
+    except ValueError:
+        port = None
+    if not u.hostname or port is None:
+        raise RunError(f"--scheduler {address!r}: expected tcp://HOST:PORT")
+    try:
+        socket.create_connection((u.hostname, port), timeout=10).close()
+    except OSError as exc:
+        why = exc.strerror or type(exc).__name__
+        raise RunError(f"--scheduler {address!r}: cannot connect: {why}") from None
 
 
 def _dashboard(client) -> str | None:

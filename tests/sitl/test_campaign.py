@@ -1,0 +1,387 @@
+"""`python -m sitl.campaign`: seeded lockstep runs on a real Dask cluster (a `dask scheduler` and
+two `dask worker` processes on 127.0.0.1, started here), checked row by row against the same
+runs flown alone; a worker killed mid-campaign; --resume; SIGINT; a run that fails on its
+worker; the LocalCluster; bad campaign files refused naming the key."""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from sitl.campaign import main
+from sitl.scenario import SwarmScenario
+from sitl.swarm import RunConfig, run
+
+REPO = Path(__file__).resolve().parents[2]
+DASK = Path(sys.executable).with_name("dask")
+if not DASK.exists():
+    DASK = Path(shutil.which("dask") or "dask")
+
+FOUR_RUNS = """
+repeat = 2
+baseline = false
+[base]
+n = 4
+t_end_s = 4.0
+[sweep]
+drop_rate = [0.0, 0.1]
+"""
+MACHINE = ("wall_s", "realtime_factor")
+
+
+def _env() -> dict:
+    # the workers import the project from this tree, whatever is installed
+    env = dict(os.environ, PYTHONPATH=str(REPO), OMP_NUM_THREADS="1")
+    # a worker's death fails its task at once: the campaign's own retry is what is tested
+    env["DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES"] = "0"
+    return env
+
+
+def _wait_for(cond, timeout_s: float, what: str):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s:
+        v = cond()
+        if v:
+            return v
+        time.sleep(0.05)
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+
+
+def _end(p: subprocess.Popen) -> None:
+    if p.poll() is None:
+        p.send_signal(signal.SIGTERM)
+        try:
+            p.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait(timeout=5)
+
+
+class Cluster:
+    """A `dask scheduler` and `dask worker` processes on 127.0.0.1, ended by pid."""
+
+    def __init__(self, root: Path) -> None:
+        self.root = root
+        self.file = root / "scheduler.json"
+        self.procs: list[subprocess.Popen] = []
+        self.workers: list[subprocess.Popen] = []
+        self.address = ""
+
+    def _start(self, *args: str) -> subprocess.Popen:
+        log = open(self.root / f"dask-{len(self.procs)}.log", "wb")  # noqa: SIM115
+        p = subprocess.Popen([str(DASK), *args], cwd=self.root, env=_env(), stdout=log, stderr=log)
+        log.close()
+        self.procs.append(p)
+        return p
+
+    def start(self, n_workers: int) -> Cluster:
+        self._start(
+            "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
+            "--scheduler-file", str(self.file),
+        )  # fmt: skip
+        _wait_for(self.file.exists, 30, "the scheduler's address")
+        self.address = _wait_for(lambda: self._read_address(), 10, "the address")
+        for _ in range(n_workers):
+            self.add_worker()
+        self.wait_workers(n_workers)
+        return self
+
+    def _read_address(self) -> str | None:
+        with contextlib.suppress(ValueError, OSError):
+            return json.loads(self.file.read_text())["address"]
+        return None
+
+    def add_worker(self) -> subprocess.Popen:
+        w = self._start(
+            "worker", self.address, "--host", "127.0.0.1", "--nthreads", "1", "--no-nanny",
+            "--no-dashboard", "--death-timeout", "30",
+        )  # fmt: skip
+        self.workers.append(w)
+        return w
+
+    def n_workers(self) -> int:
+        from dask.distributed import Client
+
+        with Client(self.address, timeout=10) as c:
+            return len(c.scheduler_info()["workers"])
+
+    def wait_workers(self, n: int) -> None:
+        _wait_for(lambda: self.n_workers() == n, 30, f"{n} workers")
+
+    def close(self) -> None:
+        for p in reversed(self.procs):
+            _end(p)
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory):
+    c = Cluster(tmp_path_factory.mktemp("dask"))
+    try:
+        yield c.start(2)
+    finally:
+        c.close()
+
+
+def _campaign(*args: str, cwd: Path = REPO, **kw) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "sitl.campaign", *args],
+        cwd=cwd,
+        env=_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        **kw,
+    )
+
+
+def _rows(out: Path) -> list[dict]:
+    with open(out / "runs.csv", newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _same(cell: str, value) -> bool:
+    if value is None:
+        return cell == ""
+    if isinstance(value, bool):
+        return cell == ("true" if value else "false")
+    if isinstance(value, float):
+        return float(cell) == value  # exact: the table holds repr()
+    return cell == str(value)
+
+
+@pytest.fixture(scope="module")
+def four_runs(cluster, tmp_path_factory):
+    root = tmp_path_factory.mktemp("campaign")
+    (root / "c.toml").write_text(FOUR_RUNS)
+    p = _campaign(str(root / "c.toml"), "--out", str(root / "out"), "--scheduler", cluster.address)
+    stdout, stderr = p.communicate(timeout=120)
+    return root, p.returncode, stdout, stderr
+
+
+def test_a_campaign_on_a_dask_cluster_gives_each_run_as_it_is_flown_alone(four_runs, tmp_path):
+    root, code, stdout, stderr = four_runs
+    assert code == 0, stderr
+    out = root / "out"
+    assert stderr.count("Dask dashboard") == 1
+    rows = _rows(out)
+    assert len(rows) == 4 and {r["status"] for r in rows} <= {"ok", "degenerate"}
+    # the product of the sweep, each point twice with the derived seeds 1 * 2 + r
+    got = sorted((float(r["sweep_drop_rate"]), int(r["seed"])) for r in rows)
+    assert got == [(0.0, 2), (0.0, 3), (0.1, 2), (0.1, 3)]
+    for r in rows:
+        sc = SwarmScenario(n=4, t_end_s=4.0, drop_rate=float(r["sweep_drop_rate"]),
+                           seed=int(r["seed"]))  # fmt: skip
+        alone = run(RunConfig(sc, tmp_path / r["run_id"], quiet=True, plot=False, baseline=False))
+        scalars = {
+            k: v for k, v in alone.items() if v is None or isinstance(v, (bool, int, float, str))
+        }
+        assert len(scalars) > 25
+        for k, v in scalars.items():
+            if k in MACHINE:
+                assert float(r[k]) > 0
+                continue
+            assert _same(r[k], v), (r["run_id"], k, r[k], v)
+        assert int(r["crashed_count"]) == len(alone["crashed"])
+        assert int(r["setpoints_lost"]) == alone["faults"]["setpoints_lost"]
+    lossy = [r for r in rows if r["sweep_drop_rate"] == "0.1"]
+    assert all(int(r["setpoints_lost"]) > 0 for r in lossy)
+    meta = json.loads((out / "campaign.json").read_text())
+    assert meta["counts"]["runs"] == 4 and meta["counts"]["left"] == 0 and meta["complete"]
+    assert meta["campaign"]["sweep"] == {"drop_rate": [0.0, 0.1]} and len(meta["hash"]) == 64
+    assert (out / "campaign.png").stat().st_size > 10_000
+    assert not (out / "runs").exists()  # no --keep-runs
+
+
+def test_one_run_from_the_campaign_is_the_same_with_python_m_sitl_swarm(four_runs, tmp_path):
+    root, code, _, _ = four_runs
+    r = next(r for r in _rows(root / "out") if r["sweep_drop_rate"] == "0.1")
+    p = subprocess.run(
+        [sys.executable, "-m", "sitl.swarm", "--n", "4", "--t-end-s", "4", "--drop-rate", "0.1",
+         "--seed", r["seed"], "--out", str(tmp_path / "alone"), "--no-plot", "--quiet"],
+        cwd=REPO, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    alone = json.loads((tmp_path / "alone" / "summary.json").read_text())
+    # the CLI flies the baseline: the campaign did not, so t_reach_unicycle_s is the difference
+    assert p.returncode in (0, 3), p.stderr
+    scalars = {k: v for k, v in alone.items() if not isinstance(v, (list, dict))}
+    assert set(scalars) - set(r) <= {"t_reach_unicycle_s"}
+    for k, v in scalars.items():
+        if k in r and k not in MACHINE:
+            assert _same(r[k], v), (k, r[k], v)
+
+
+def test_resume_reruns_nothing_that_is_in_runs_csv(four_runs, cluster):
+    root, code, _, _ = four_runs
+    assert code == 0
+    out = root / "out"
+    before = (out / "runs.csv").read_bytes()
+    p = _campaign(str(root / "c.toml"), "--out", str(out), "--scheduler", cluster.address,
+                  "--resume")  # fmt: skip
+    _, stderr = p.communicate(timeout=60)
+    assert p.returncode == 0, stderr
+    assert "nothing to run" in stderr
+    assert (out / "runs.csv").read_bytes() == before
+    meta = json.loads((out / "campaign.json").read_text())
+    assert meta["counts"]["skipped"] == 4 and meta["counts"]["done"] == 0
+    # without --resume the directory is refused, naming the way on
+    p = _campaign(str(root / "c.toml"), "--out", str(out), "--scheduler", cluster.address)
+    _, stderr = p.communicate(timeout=60)
+    assert p.returncode == 2 and "--resume" in stderr and "Traceback" not in stderr
+
+
+def test_sigint_keeps_the_finished_rows_and_resume_flies_only_the_rest(cluster, tmp_path):
+    (tmp_path / "c.toml").write_text(
+        "baseline = false\n[base]\nn = 4\nt_end_s = 5.0\n[sweep]\nseed = [11, 12, 13, 14, 15, 16]\n"
+    )
+    out = tmp_path / "out"
+    p = _campaign(str(tmp_path / "c.toml"), "--out", str(out), "--scheduler", cluster.address)
+    try:
+        _wait_for(lambda: (out / "runs.csv").exists(), 90, "the first row")
+        p.send_signal(signal.SIGINT)
+        _, stderr = p.communicate(timeout=60)
+    finally:
+        _end(p)
+    assert p.returncode == 130, stderr
+    assert "Traceback" not in stderr
+    first = _rows(out)
+    assert 1 <= len(first) < 6
+    assert all(r["status"] == "ok" and float(r["t_flown_s"]) == 5.0 for r in first)
+    meta = json.loads((out / "campaign.json").read_text())
+    assert meta["counts"]["interrupted"] and not meta["complete"]
+    p = _campaign(str(tmp_path / "c.toml"), "--out", str(out), "--scheduler", cluster.address,
+                  "--resume")  # fmt: skip
+    _, stderr = p.communicate(timeout=120)
+    assert p.returncode == 0, stderr
+    rows = _rows(out)
+    assert rows[: len(first)] == first  # what was there stays as it was
+    assert sorted(int(r["seed"]) for r in rows) == [11, 12, 13, 14, 15, 16]
+    assert len({r["run_id"] for r in rows}) == 6
+
+
+def test_a_run_that_fails_on_its_worker_is_tried_twice_and_recorded(cluster, tmp_path):
+    # a run too big for the worker's memory is refused there (only the worker knows its memory)
+    (tmp_path / "c.toml").write_text("[base]\nn = 500\nt_end_s = 86400.0\n[sweep]\nseed = [1]\n")
+    out = tmp_path / "out"
+    p = _campaign(str(tmp_path / "c.toml"), "--out", str(out), "--scheduler", cluster.address)
+    stdout, stderr = p.communicate(timeout=60)
+    assert p.returncode == 3, stderr
+    assert "1 failed" in stdout
+    (row,) = _rows(out)
+    assert row["status"] == "failed" and row["attempts"] == "2"
+    assert row["error"].startswith("RunError: 500 aircraft for 86400 s need about")
+    meta = json.loads((out / "campaign.json").read_text())
+    assert meta["counts"]["failed"] == 1 and meta["complete"]
+
+
+def test_a_worker_killed_mid_campaign_loses_no_row(cluster, tmp_path):
+    (tmp_path / "c.toml").write_text(
+        "baseline = false\n[base]\nn = 4\nt_end_s = 6.0\n[sweep]\nseed = [21, 22, 23, 24, 25]\n"
+    )
+    out = tmp_path / "out"
+    victim = cluster.workers[0]
+    p = _campaign(str(tmp_path / "c.toml"), "--out", str(out), "--scheduler", cluster.address)
+    try:
+        _wait_for(lambda: (out / "runs.csv").exists(), 90, "the first row")
+        os.kill(victim.pid, signal.SIGKILL)
+        done_at_kill = len(_rows(out))
+        stdout, stderr = p.communicate(timeout=120)
+    finally:
+        _end(p)
+    assert victim.wait(timeout=5) == -signal.SIGKILL
+    assert done_at_kill < 5
+    assert p.returncode == 0, stderr
+    rows = _rows(out)
+    assert sorted(int(r["seed"]) for r in rows) == [21, 22, 23, 24, 25]
+    assert all(r["status"] == "ok" for r in rows)
+    # the run the dead worker was flying was flown again, on the other worker
+    assert any(r["attempts"] == "2" for r in rows), rows
+
+
+def test_a_local_cluster_by_default_and_keep_runs(tmp_path):
+    (tmp_path / "c.toml").write_text(
+        "baseline = false\n[base]\nn = 4\nt_end_s = 3.0\n"
+        "[sweep]\nautopilot = ['px4', 'ardupilot']\n"
+    )
+    out = tmp_path / "out"
+    p = _campaign(str(tmp_path / "c.toml"), "--out", str(out), "--workers", "1", "--keep-runs")
+    stdout, stderr = p.communicate(timeout=120)
+    assert p.returncode == 0, stderr
+    assert "LocalCluster of 1 worker" in stderr
+    rows = _rows(out)
+    assert sorted(r["autopilot"] for r in rows) == ["ardupilot", "px4"]
+    for r in rows:
+        kept = json.loads((out / "runs" / r["run_id"] / "summary.json").read_text())
+        assert _same(r["dist_centroid_final_m"], kept["dist_centroid_final_m"])
+        assert (out / "runs" / r["run_id"] / "swarm.png").exists()
+
+
+@pytest.mark.parametrize(
+    "text, words",
+    [
+        ("[base]\nn = 4\n[sweep]\nnn = [4, 5]\n", ["[sweep]", "'nn'"]),
+        ("[base]\nnn = 4\n", ["[base]", "'nn'"]),
+        ("n = 4\n", ["'n'", "[base] or [sweep]"]),
+        ("[sweep]\ndrop_rate = []\n", ["'drop_rate'", "empty"]),
+        ("[sweep]\ndrop_rate = 0.1\n", ["'drop_rate'", "list"]),
+        ("[sweep]\ndrop_rate = [0.0, 1.5]\n", ["'drop_rate'", "value 2"]),
+        ("[sweep]\nn = [4, 'ten']\n", ["'n'", "integer"]),
+        ("[sweep]\nwind_ned_mps = [[0, 0, 0], [5, 0]]\n", ["'wind_ned_mps'", "3 numbers"]),
+        ("[sweep]\nkills = [['19@5']]\n", ["'kills", "system id 19"]),
+        ("[sweep]\nairspeed_mps = [30.0, 80.0]\n", ["'airspeed_mps'", "trims only"]),
+        ("[sweep]\nseed = [1, 1]\n", ["'seed'", "twice"]),
+        ("repeat = 0\n", ["'repeat'"]),
+        ("repeat = 2.5\n", ["'repeat'"]),
+        ("baseline = 'no'\n", ["'baseline'"]),
+        ("[base]\nrealtime = true\n", ["'realtime'", "lockstep"]),
+        ("[base]\nn = 4\n[sweep]\nn = [4, 5]\n", ["'n'", "both"]),
+        ("[base\n", ["not valid TOML"]),
+    ],
+)
+def test_bad_campaign_files_are_refused_naming_the_key_before_anything_runs(
+    tmp_path, capsys, text, words
+):
+    f = tmp_path / "c.toml"
+    f.write_text(text)
+    out = tmp_path / "out"
+    assert main([str(f), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("sitl.campaign: campaign file") and "Traceback" not in err
+    for w in words:
+        assert w in err, (w, err)
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["--workers", "0"], ["--workers"]),
+        (["--scheduler", "localhost:1"], ["--scheduler", "tcp://"]),
+        (["--scheduler", "tcp://127.0.0.1:1", "--workers", "2"], ["--workers", "--scheduler"]),
+        (["--resume"], ["--resume", "--out"]),
+    ],
+)
+def test_bad_flags_are_refused(tmp_path, capsys, args, words):
+    f = tmp_path / "c.toml"
+    f.write_text("[base]\nn = 4\n")
+    assert main([str(f), *args]) == 2
+    err = capsys.readouterr().err
+    for w in words:
+        assert w in err, (w, err)
+
+
+def test_a_scheduler_that_is_not_there_is_one_clear_line(tmp_path):
+    f = tmp_path / "c.toml"
+    f.write_text("[base]\nn = 4\nt_end_s = 2.0\n")
+    p = _campaign(str(f), "--out", str(tmp_path / "out"), "--scheduler", "tcp://127.0.0.1:9")
+    _, stderr = p.communicate(timeout=60)
+    assert p.returncode == 2 and "cannot connect" in stderr and "Traceback" not in stderr
