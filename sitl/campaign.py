@@ -562,16 +562,30 @@ def _open_client(scheduler: str | None, workers: int):
         n = len(client.scheduler_info().get("workers", {}))
         return client, None, f"the cluster at {scheduler} ({n} workers now)"
     # a worker that dies fails its task at once; the campaign tries it once more (ATTEMPTS)
-    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}), _sigint_ignored():
+        # the worker processes start with SIGINT ignored (kept across exec): a Ctrl-C reaches
+        # the whole process group of the terminal, and it is this process that ends them
         cluster = LocalCluster(
             n_workers=workers,
             threads_per_worker=1,
             processes=True,
             dashboard_address=":0",
-            silence_logs=logging.ERROR,
+            silence_logs=logging.CRITICAL,  # what a run did is in its row
         )
         client = Client(cluster)
     return client, cluster, f"a LocalCluster of {workers} worker processes"
+
+
+@contextlib.contextmanager
+def _sigint_ignored():
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _probe(address: str) -> None:
@@ -605,6 +619,12 @@ def _dashboard(client) -> str | None:
         return None
 
 
+def _importable(name: str) -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec(name) is not None
+
+
 def _one_line(exc: BaseException) -> str:
     text = " ".join(str(exc).split())
     return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
@@ -622,7 +642,8 @@ class _Progress:
         if not quiet and sys.stderr.isatty() and todo:
             from tqdm import tqdm
 
-            self.bar = tqdm(total=todo, unit="run", dynamic_ncols=True, mininterval=0.5)
+            cols = shutil.get_terminal_size((100, 24)).columns  # a pty may say 0: then 100
+            self.bar = tqdm(total=todo, unit="run", ncols=cols, mininterval=0.5)
             self._postfix()
 
     def _postfix(self) -> None:
@@ -717,7 +738,9 @@ def run_campaign(
         client, cluster, where = _open_client(scheduler, workers)
         info["where"] = where
         info["dashboard"] = _dashboard(client)
-        dash = info["dashboard"] or "none (the Dask dashboard needs bokeh)"
+        dash = info["dashboard"] or "none"
+        if info["dashboard"] and cluster is not None and not _importable("bokeh"):
+            dash += " (its pages need bokeh: pip install 'bokeh>=3.1')"
         say(
             f"sitl.campaign: {len(todo)} runs to fly"
             + (f" ({counts.skipped} of {len(specs)} already in runs.csv)" if counts.skipped else "")
