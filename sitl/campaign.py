@@ -68,6 +68,8 @@ FIRST_COLUMNS = ("run_id", "index", "repeat", "status", "error", "attempts")
 ATTEMPTS = 2
 """A run that fails (raises, or its worker dies) is tried once more, then recorded as failed."""
 SWEEP_PREFIX = "sweep_"
+TEXT_COLUMNS = ("error", "stopped_by", "incomplete_reason")
+"""Summary values that are text or empty; every other empty column is a number yet unknown."""
 
 
 class CampaignError(ValueError):
@@ -406,8 +408,15 @@ class RunsTable:
             import pyarrow.parquet as pq
         except ImportError:
             return False
-        cols = self.columns()
-        table = pa.table({c: typed([r.get(c, "") for r in self.rows]) for c in cols})
+
+        def column(name: str):
+            values = typed([r.get(name, "") for r in self.rows])
+            if any(v is not None for v in values):
+                return pa.array(values)
+            # a column with no value yet (t_reach_s when no run reached) keeps its kind
+            return pa.array(values, pa.string() if name in TEXT_COLUMNS else pa.float64())
+
+        table = pa.table({c: column(c) for c in self.columns()})
         atomic_write(path, lambda f: pq.write_table(table, f))
         return True
 

@@ -325,6 +325,41 @@ def test_a_local_cluster_by_default_and_keep_runs(tmp_path):
         assert (out / "runs" / r["run_id"] / "swarm.png").exists()
 
 
+def test_runs_table_cells_read_back_as_typed_columns(tmp_path):
+    from sitl.campaign import RunsTable, cell, typed
+
+    assert typed(["1", "", "3"]) == [1, None, 3]
+    assert typed(["1", "2.5"]) == [1.0, 2.5]
+    assert typed(["true", "", "false"]) == [True, None, False]
+    assert typed(["px4", "1"]) == ["px4", "1"]
+    x = 0.1 + 0.2
+    assert float(cell(x)) == x and cell(None) == "" and cell(float("nan")) == ""
+    assert cell([0.0, 5.0, 0.0]) == "[0.0, 5.0, 0.0]" and cell(True) == "true"
+    t = RunsTable(tmp_path / "runs.csv")
+    t.add(dict(run_id="a", status="ok", t_reach_s=""))
+    t.add(dict(run_id="b", status="failed", error='RunError: x, "quoted"\nline'))
+    back = RunsTable.read(tmp_path / "runs.csv")
+    assert [r["run_id"] for r in back.rows] == ["a", "b"]
+    assert back.rows[1]["error"] == 'RunError: x, "quoted"\nline'
+    assert list(tmp_path.iterdir()) == [tmp_path / "runs.csv"]  # no temporary file left
+
+
+def test_runs_parquet_when_pyarrow_is_importable(tmp_path):
+    pq = pytest.importorskip("pyarrow.parquet")
+    from sitl.campaign import RunsTable
+
+    t = RunsTable(tmp_path / "runs.csv")
+    t.add(dict(run_id="a", status="ok", seed="2", k2="875.25", t_reach_s="", complete="true"))
+    t.add(dict(run_id="b", status="failed", error="RunError: x"))
+    assert t.write_parquet(tmp_path / "runs.parquet")
+    table = pq.read_table(tmp_path / "runs.parquet")
+    assert table.column("seed").to_pylist() == [2, None]
+    assert table.column("k2").to_pylist() == [875.25, None]
+    assert str(table.schema.field("t_reach_s").type) == "double"
+    assert table.column("complete").to_pylist() == [True, None]
+    assert table.column("error").to_pylist() == [None, "RunError: x"]
+
+
 @pytest.mark.parametrize(
     "text, words",
     [
