@@ -717,6 +717,11 @@ def run_campaign(
             dashboard=info["dashboard"],
             keep_runs=keep_runs,
             other_rows=len(table.ids() - {s.run_id for s in specs}),
+            # runs.csv as a whole (with the rows of earlier sessions on --resume), by status
+            rows_by_status={
+                st: sum(r.get("status") == st for r in table.rows)
+                for st in ("ok", "degenerate", "failed")
+            },
         )
         text = json.dumps(meta, indent=2, sort_keys=True).encode("utf-8")
         atomic_write(out / "campaign.json", lambda f: f.write(text))

@@ -233,6 +233,7 @@ def test_resume_reruns_nothing_that_is_in_runs_csv(four_runs, cluster):
     assert (out / "runs.csv").read_bytes() == before
     meta = json.loads((out / "campaign.json").read_text())
     assert meta["counts"]["skipped"] == 4 and meta["counts"]["done"] == 0
+    assert sum(meta["rows_by_status"].values()) == 4
     # without --resume the directory is refused, naming the way on
     p = _campaign(str(root / "c.toml"), "--out", str(out), "--scheduler", cluster.address)
     _, stderr = p.communicate(timeout=60)
