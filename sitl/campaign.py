@@ -50,6 +50,7 @@ from pathlib import Path
 
 from sitl.outputs import OutputError, atomic_write
 from sitl.scenario import ScenarioError, SwarmScenario, field_names, scenario_from_mapping
+from sitl.summary import jsonable
 from sitl.wiring import Interrupted, RunError
 
 if sys.version_info >= (3, 11):
@@ -307,6 +308,7 @@ def fly(sc: SwarmScenario, baseline: bool, keep_dir: str | None) -> dict:
 def scalars(summary: dict) -> dict:
     """The summary's values that fit one cell: its scalars, `<key>_count` for its lists of
     events, and the setpoints the faults lost."""
+    summary = jsonable(summary)  # numpy scalars as Python numbers, NaN as None (summary.json's)
     out = {}
     for k, v in summary.items():
         if v is None or isinstance(v, (bool, int, float, str)):
@@ -733,7 +735,9 @@ def run_campaign(
             files.append("runs.csv")
             if table.write_parquet(out / "runs.parquet"):
                 files.append("runs.parquet")
-            if plot_campaign(table.rows, list(camp.sweep), out / "campaign.png"):
+            ours = {s.run_id for s in specs}  # not the rows of another campaign file's runs
+            mine = [r for r in table.rows if r["run_id"] in ours]
+            if plot_campaign(mine, list(camp.sweep), out / "campaign.png"):
                 files.append("campaign.png")
         write_meta(final=True)
         return files + ["campaign.json"]
