@@ -144,6 +144,14 @@ def _campaign(*args: str, cwd: Path = REPO, **kw) -> subprocess.Popen:
     )
 
 
+def _output(p: subprocess.Popen, timeout_s: float) -> tuple[str, str]:
+    """(stdout, stderr) of a campaign process, which is ended by pid however this ends."""
+    try:
+        return p.communicate(timeout=timeout_s)
+    finally:
+        _end(p)
+
+
 def _rows(out: Path) -> list[dict]:
     with open(out / "runs.csv", newline="") as f:
         return list(csv.DictReader(f))
@@ -164,7 +172,7 @@ def four_runs(cluster, tmp_path_factory):
     root = tmp_path_factory.mktemp("campaign")
     (root / "c.toml").write_text(FOUR_RUNS)
     p = _campaign(str(root / "c.toml"), "--out", str(root / "out"), "--scheduler", cluster.address)
-    stdout, stderr = p.communicate(timeout=120)
+    stdout, stderr = _output(p, 120)
     return root, p.returncode, stdout, stderr
 
 
@@ -227,7 +235,7 @@ def test_resume_reruns_nothing_that_is_in_runs_csv(four_runs, cluster):
     before = (out / "runs.csv").read_bytes()
     p = _campaign(str(root / "c.toml"), "--out", str(out), "--scheduler", cluster.address,
                   "--resume")  # fmt: skip
-    _, stderr = p.communicate(timeout=60)
+    _, stderr = _output(p, 60)
     assert p.returncode == 0, stderr
     assert "nothing to run" in stderr
     assert (out / "runs.csv").read_bytes() == before
@@ -236,7 +244,7 @@ def test_resume_reruns_nothing_that_is_in_runs_csv(four_runs, cluster):
     assert sum(meta["rows_by_status"].values()) == 4
     # without --resume the directory is refused, naming the way on
     p = _campaign(str(root / "c.toml"), "--out", str(out), "--scheduler", cluster.address)
-    _, stderr = p.communicate(timeout=60)
+    _, stderr = _output(p, 60)
     assert p.returncode == 2 and "--resume" in stderr and "Traceback" not in stderr
 
 
@@ -249,7 +257,7 @@ def test_sigint_keeps_the_finished_rows_and_resume_flies_only_the_rest(cluster, 
     try:
         _wait_for(lambda: (out / "runs.csv").exists(), 90, "the first row")
         p.send_signal(signal.SIGINT)
-        _, stderr = p.communicate(timeout=60)
+        _, stderr = _output(p, 60)
     finally:
         _end(p)
     assert p.returncode == 130, stderr
@@ -261,7 +269,7 @@ def test_sigint_keeps_the_finished_rows_and_resume_flies_only_the_rest(cluster, 
     assert meta["counts"]["interrupted"] and not meta["complete"]
     p = _campaign(str(tmp_path / "c.toml"), "--out", str(out), "--scheduler", cluster.address,
                   "--resume")  # fmt: skip
-    _, stderr = p.communicate(timeout=120)
+    _, stderr = _output(p, 120)
     assert p.returncode == 0, stderr
     rows = _rows(out)
     assert rows[: len(first)] == first  # what was there stays as it was
@@ -274,7 +282,7 @@ def test_a_run_that_fails_on_its_worker_is_tried_twice_and_recorded(cluster, tmp
     (tmp_path / "c.toml").write_text("[base]\nn = 500\nt_end_s = 86400.0\n[sweep]\nseed = [1]\n")
     out = tmp_path / "out"
     p = _campaign(str(tmp_path / "c.toml"), "--out", str(out), "--scheduler", cluster.address)
-    stdout, stderr = p.communicate(timeout=60)
+    stdout, stderr = _output(p, 60)
     assert p.returncode == 3, stderr
     assert "1 failed" in stdout
     (row,) = _rows(out)
@@ -295,7 +303,7 @@ def test_a_worker_killed_mid_campaign_loses_no_row(cluster, tmp_path):
         _wait_for(lambda: (out / "runs.csv").exists(), 90, "the first row")
         os.kill(victim.pid, signal.SIGKILL)
         done_at_kill = len(_rows(out))
-        stdout, stderr = p.communicate(timeout=120)
+        stdout, stderr = _output(p, 120)
     finally:
         _end(p)
     assert victim.wait(timeout=5) == -signal.SIGKILL
@@ -315,7 +323,7 @@ def test_a_local_cluster_by_default_and_keep_runs(tmp_path):
     )
     out = tmp_path / "out"
     p = _campaign(str(tmp_path / "c.toml"), "--out", str(out), "--workers", "1", "--keep-runs")
-    stdout, stderr = p.communicate(timeout=120)
+    stdout, stderr = _output(p, 120)
     assert p.returncode == 0, stderr
     assert "LocalCluster of 1 worker" in stderr
     rows = _rows(out)
@@ -419,5 +427,5 @@ def test_a_scheduler_that_is_not_there_is_one_clear_line(tmp_path):
     f = tmp_path / "c.toml"
     f.write_text("[base]\nn = 4\nt_end_s = 2.0\n")
     p = _campaign(str(f), "--out", str(tmp_path / "out"), "--scheduler", "tcp://127.0.0.1:9")
-    _, stderr = p.communicate(timeout=60)
+    _, stderr = _output(p, 60)
     assert p.returncode == 2 and "cannot connect" in stderr and "Traceback" not in stderr
