@@ -570,8 +570,16 @@ def _open_client(scheduler: str | None, workers: int):
             client = Client(scheduler, timeout=15)
         except (OSError, TimeoutError, ValueError) as exc:
             raise RunError(f"--scheduler {scheduler!r}: cannot connect: {exc}") from None
-        n = len(client.scheduler_info().get("workers", {}))
-        return client, None, f"the cluster at {scheduler} ({n} workers now)"
+        threads = client.nthreads()
+        many = sorted(a for a, t in threads.items() if t > 1)
+        if many:
+            print(
+                f"sitl.campaign: warning: {len(many)} of the cluster's workers run more than one "
+                f"thread (e.g. {many[0]}, {threads[many[0]]}): a lockstep run holds Python's lock "
+                "for its whole flight, so start workers with --nthreads 1 (and --nworkers N)",
+                file=sys.stderr,
+            )
+        return client, None, f"the cluster at {scheduler} ({len(threads)} workers now)"
     # a worker that dies fails its task at once; the campaign tries it once more (ATTEMPTS)
     with dask.config.set({"distributed.scheduler.allowed-failures": 0}), _sigint_ignored():
         # the worker processes start with SIGINT ignored (kept across exec): a Ctrl-C reaches
@@ -584,7 +592,8 @@ def _open_client(scheduler: str | None, workers: int):
             silence_logs=logging.CRITICAL,  # what a run did is in its row
         )
         client = Client(cluster)
-    return client, cluster, f"a LocalCluster of {workers} worker processes"
+    procs = "process" if workers == 1 else "processes"
+    return client, cluster, f"a LocalCluster of {workers} worker {procs}"
 
 
 @contextlib.contextmanager
@@ -630,10 +639,25 @@ def _dashboard(client) -> str | None:
         return None
 
 
-def _importable(name: str) -> bool:
-    import importlib.util
+def _dashboard_line(link: str | None) -> str:
+    """The dashboard's address, and what its page says when it is not the dashboard: a
+    scheduler started with --no-dashboard still serves its HTTP routes, and without bokeh the
+    page only says that bokeh is needed."""
+    import urllib.error
+    import urllib.request
 
-    return importlib.util.find_spec(name) is not None
+    if not link:
+        return "none"
+    try:
+        with urllib.request.urlopen(link, timeout=3) as r:
+            page = r.read(2000).decode("utf-8", "replace")
+    except urllib.error.HTTPError as exc:
+        return f"none (the scheduler's {link} answers {exc.code})"
+    except (OSError, ValueError):
+        return f"{link} (not answering from here)"
+    if "needs bokeh" in page:
+        return f"{link} (its pages need bokeh on the scheduler's host: pip install 'bokeh>=3.1')"
+    return link
 
 
 def _one_line(exc: BaseException) -> str:
@@ -756,9 +780,7 @@ def run_campaign(
         client, cluster, where = _open_client(scheduler, workers)
         info["where"] = where
         info["dashboard"] = _dashboard(client)
-        dash = info["dashboard"] or "none"
-        if info["dashboard"] and cluster is not None and not _importable("bokeh"):
-            dash += " (its pages need bokeh: pip install 'bokeh>=3.1')"
+        dash = _dashboard_line(info["dashboard"])
         say(
             f"sitl.campaign: {len(todo)} runs to fly"
             + (f" ({counts.skipped} of {len(specs)} already in runs.csv)" if counts.skipped else "")

@@ -181,6 +181,7 @@ def test_a_campaign_on_a_dask_cluster_gives_each_run_as_it_is_flown_alone(four_r
     assert code == 0, stderr
     out = root / "out"
     assert stderr.count("Dask dashboard") == 1
+    assert "Dask dashboard: none" in stderr  # the scheduler was started with --no-dashboard
     rows = _rows(out)
     assert len(rows) == 4 and {r["status"] for r in rows} <= {"ok", "degenerate"}
     # the product of the sweep, each point twice with the derived seeds 1 * 2 + r
