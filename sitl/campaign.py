@@ -81,6 +81,10 @@ class RunFailedError(RuntimeError):
     """A run that did not fly to its end (the summary's incomplete_reason)."""
 
 
+class SchedulerLostError(RuntimeError):
+    """The Dask scheduler went away mid-campaign: the rows written stay, --resume goes on."""
+
+
 class RunInterruptedError(RuntimeError):
     """A run stopped by a signal on its worker: not a result, it is run again on --resume."""
 
@@ -563,7 +567,9 @@ def _open_client(scheduler: str | None, workers: int):
 
     # this process's own Dask logs (connections opened and closed) are not the user's business;
     # what a run did is in its row
-    logging.getLogger("distributed").setLevel(logging.ERROR)
+    for name in ["distributed", *logging.root.manager.loggerDict]:
+        if name.split(".")[0] == "distributed":  # Dask sets levels on some of its own
+            logging.getLogger(name).setLevel(logging.CRITICAL)
     if scheduler:
         _probe(scheduler)
         try:
@@ -810,15 +816,31 @@ def run_campaign(
         progress = _Progress(counts, quiet)
         for f in ac:
             spec, attempt = by_key.pop(f.key)
-            if f.status == "finished":
-                summary = f.result()
+            summary = exc = lost = None
+            try:
+                if f.status == "finished":
+                    summary = f.result()
+                elif f.status == "cancelled":
+                    lost = "its runs were cancelled"
+                else:
+                    exc = f.exception()
+            except Exception as e:  # noqa: BLE001 - a finished run whose result cannot be had
+                lost = _one_line(e)
+            if lost:
+                # nothing here cancels a run: the scheduler was lost (its futures are cancelled
+                # once the client gives up reconnecting); the runs not written are not failures
+                raise SchedulerLostError(
+                    f"lost the Dask scheduler at {client.scheduler.address} ({lost}); the "
+                    f"{counts.done} runs finished are in {out / 'runs.csv'}, and --resume "
+                    f"flies the {counts.left} left"
+                )
+            if summary is not None:
                 row = row_for(spec, summary, status_of(summary), attempt)
                 if row["status"] == "ok":
                     counts.ok += 1
                 else:
                     counts.degenerate += 1
             else:
-                exc = f.exception()
                 if isinstance(exc, RunInterruptedError):
                     continue  # stopped on its worker: not a result; --resume runs it again
                 if attempt < ATTEMPTS:
@@ -898,7 +920,8 @@ def _on_sigterm(signum, _frame) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """0: every run flew (ok or degenerate); 3: the campaign finished with failed runs (their
-    rows say why); 2: input refused before anything ran; 1: an output that could not be written;
+    rows say why); 2: input refused before anything ran; 1: an output that could not be written,
+    or the scheduler lost mid-campaign;
     130 / 143: stopped by SIGINT / SIGTERM (the rows written stay valid; --resume goes on)."""
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
@@ -937,7 +960,7 @@ def main(argv: list[str] | None = None) -> int:
     except (CampaignError, RunError) as exc:
         print(f"sitl.campaign: {exc}", file=sys.stderr)
         return 2
-    except OutputError as exc:
+    except (OutputError, SchedulerLostError) as exc:
         print(f"sitl.campaign: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
