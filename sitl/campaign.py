@@ -19,8 +19,9 @@ the LocalCluster, whose `distributed.scheduler.allowed-failures` is 0; an existi
 scheduler first reschedules it as its own setting says, 3 by default); a second failure is
 recorded as failed with its error. The campaign always finishes and says how many failed.
 
-Outputs in `--out DIR`: runs.csv (one row per run, rewritten whole through a temporary file after
-every finished run, so it is always valid), runs.parquet when pyarrow is importable,
+Outputs in `--out DIR`: runs.csv (one row per run, appended as a whole line as each run finishes,
+or rewritten whole through a temporary file when a row brings a new column, so it is always a
+valid table), runs.parquet when pyarrow is importable,
 campaign.json (the campaign, its hash, counts, wall time) and campaign.png; each run's own folder
 (runs/<run_id>/) only with --keep-runs. A run is identified by the hash of its full scenario and
 of whether the baseline is flown (`run_id`); --resume skips the runs already in runs.csv.
@@ -32,6 +33,7 @@ import argparse
 import contextlib
 import csv
 import dataclasses
+import errno
 import hashlib
 import io
 import itertools
@@ -365,12 +367,16 @@ def status_of(summary: dict) -> str:
 
 
 class RunsTable:
-    """runs.csv: the rows in memory, the file rewritten whole (temporary file and rename) after
-    every added row, so that what is on disk is always a valid table; runs.parquet beside it."""
+    """runs.csv: the rows in memory, and on disk a valid table at every moment. A row whose
+    columns the file has is appended as one whole line (one write, then fsync); a row with a new
+    column rewrites the file whole (temporary file and rename) with the wider header. A last
+    line cut short (a crash in the middle of its write) is dropped when the file is read back.
+    runs.parquet is written beside it from the rows."""
 
-    def __init__(self, path: Path, rows: list[dict] | None = None) -> None:
+    def __init__(self, path: Path, rows: list[dict] | None = None, header=None) -> None:
         self.path = Path(path)
         self.rows: list[dict] = list(rows or [])
+        self.header: list[str] | None = list(header) if header else None  # the file's columns
 
     @classmethod
     def read(cls, path: Path) -> RunsTable:
@@ -378,34 +384,72 @@ class RunsTable:
         if not path.exists():
             return cls(path)
         try:
-            with open(path, newline="", encoding="utf-8") as f:
-                rows = list(csv.DictReader(f))
-        except (OSError, UnicodeDecodeError, csv.Error) as exc:
+            raw = path.read_bytes()
+            text = raw.decode("utf-8")
+        except OSError as exc:
+            raise RunError(f"cannot read {str(path)!r} to resume: {exc.strerror}") from None
+        except UnicodeDecodeError as exc:
+            raise RunError(f"{str(path)!r} is not UTF-8 text (byte {exc.start})") from None
+        torn = bool(raw) and not raw.endswith(b"\n")
+        if torn:
+            text = text[: text.rfind("\n") + 1]
+        try:
+            reader = csv.DictReader(io.StringIO(text, newline=""))
+            rows = list(reader)
+        except csv.Error as exc:
             raise RunError(f"cannot read {str(path)!r} to resume: {exc}") from None
-        if rows and "run_id" not in rows[0]:
+        header = reader.fieldnames or []
+        if header and "run_id" not in header:
             raise RunError(f"{str(path)!r} has no run_id column: it is not a campaign's runs.csv")
-        return cls(path, rows)
+        if any(None in r or None in r.values() for r in rows):
+            raise RunError(f"{str(path)!r} has rows that do not match its header")
+        table = cls(path, rows, header)
+        if torn:
+            table.write()  # whole rows only, before anything is appended
+        return table
 
     def ids(self) -> set[str]:
         return {r["run_id"] for r in self.rows}
 
     def columns(self) -> list[str]:
-        cols = list(FIRST_COLUMNS)
+        cols = list(self.header or FIRST_COLUMNS)
+        cols += [c for c in FIRST_COLUMNS if c not in cols]
         for r in self.rows:
             cols += [k for k in r if k not in cols]
         return cols
 
     def add(self, row: dict) -> None:
         self.rows.append(row)
-        self.write()
+        if self.header is None or any(k not in self.header for k in row):
+            self.write()
+        else:
+            self._append(row)
 
     def write(self) -> None:
+        cols = self.columns()
         buf = io.StringIO()
-        w = csv.DictWriter(buf, fieldnames=self.columns(), restval="", lineterminator="\n")
+        w = csv.DictWriter(buf, fieldnames=cols, restval="", lineterminator="\n")
         w.writeheader()
         w.writerows(self.rows)
         data = buf.getvalue().encode("utf-8")
         atomic_write(self.path, lambda f: f.write(data))
+        self.header = cols
+
+    def _append(self, row: dict) -> None:
+        buf = io.StringIO()
+        w = csv.DictWriter(buf, fieldnames=self.header, restval="", lineterminator="\n")
+        w.writerow(row)
+        data = buf.getvalue().encode("utf-8")
+        try:
+            fd = os.open(self.path, os.O_WRONLY | os.O_APPEND)
+            try:
+                if os.write(fd, data) != len(data):  # a whole line, or the error
+                    raise OSError(errno.ENOSPC, "no space left on device")
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+        except OSError as exc:
+            raise OutputError(f"cannot write {str(self.path)!r}: {exc.strerror or exc}") from None
 
     def write_parquet(self, path: Path) -> bool:
         """runs.parquet with typed columns when pyarrow is importable; False without it."""
@@ -761,7 +805,8 @@ def run_campaign(
     def finish() -> list[str]:
         files = []
         if table.rows:
-            table.write()
+            if table.header is None:
+                table.write()
             files.append("runs.csv")
             if table.write_parquet(out / "runs.parquet"):
                 files.append("runs.parquet")

@@ -352,6 +352,20 @@ def test_runs_table_cells_read_back_as_typed_columns(tmp_path):
     assert [r["run_id"] for r in back.rows] == ["a", "b"]
     assert back.rows[1]["error"] == 'RunError: x, "quoted"\nline'
     assert list(tmp_path.iterdir()) == [tmp_path / "runs.csv"]  # no temporary file left
+    # a row with the file's columns is one appended line; a new column rewrites the header
+    before = (tmp_path / "runs.csv").read_bytes()
+    back.add(dict(run_id="c", status="ok"))
+    after = (tmp_path / "runs.csv").read_bytes()
+    assert after.startswith(before) and after[len(before) :].count(b"\n") == 1
+    back.add(dict(run_id="d", status="ok", seed="4"))
+    header = (tmp_path / "runs.csv").read_text().splitlines()[0]
+    assert header.endswith(",seed")
+    # a last line cut short by a crash is dropped on reading, the whole rows kept
+    with open(tmp_path / "runs.csv", "ab") as f:
+        f.write(b"e,ok,,1")
+    again = RunsTable.read(tmp_path / "runs.csv")
+    assert [r["run_id"] for r in again.rows] == ["a", "b", "c", "d"]
+    assert (tmp_path / "runs.csv").read_bytes().endswith(b"\n")
 
 
 def test_runs_parquet_when_pyarrow_is_importable(tmp_path):
