@@ -1,0 +1,1033 @@
+"""`python -m sitl.campaign CAMPAIGN.toml`: many seeded lockstep swarm runs on Dask.
+
+A campaign file holds
+
+- `[base]`: scenario keys (as in a scenario file, sitl/scenario.py) shared by every run;
+- `[sweep]`: scenario keys, each with a list of values; the campaign is their product;
+- `repeat = K` (default 1): each point of the product is flown K times, repeat r of a point whose
+  seed is s with seed s * K + r (so K = 1 flies the point's own seed, and no two points share a
+  seed when seed is swept);
+- `baseline = true|false` (default true): also fly the ideal unicycles of each run, for
+  t_reach_unicycle_s.
+
+Every run is built as a `SwarmScenario` before anything runs, so an unknown key, an empty list or
+a wrong value is refused with the key named. Each run is one `sitl.swarm.run` (lockstep) in a Dask
+task: by default on a LocalCluster of `--workers` processes of one thread each, or with
+`--scheduler tcp://HOST:PORT` on an existing cluster (`dask scheduler`, `dask worker`). A task that
+raises, or whose worker dies, is submitted once more (a worker's death fails its task at once on
+the LocalCluster, whose `distributed.scheduler.allowed-failures` is 0; an existing cluster's
+scheduler first reschedules it as its own setting says, 3 by default); a second failure is
+recorded as failed with its error. The campaign always finishes and says how many failed.
+
+Outputs in `--out DIR`: runs.csv (one row per run, appended as a whole line as each run finishes,
+or rewritten whole through a temporary file when a row brings a new column, so it is always a
+valid table), runs.parquet when pyarrow is importable,
+campaign.json (the campaign, its hash, counts, wall time) and campaign.png; each run's own folder
+(runs/<run_id>/) only with --keep-runs. A run is identified by the hash of its full scenario and
+of whether the baseline is flown (`run_id`); --resume skips the runs already in runs.csv.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import csv
+import dataclasses
+import errno
+import hashlib
+import io
+import itertools
+import json
+import logging
+import math
+import os
+import shutil
+import signal
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from sitl.outputs import OutputError, atomic_write
+from sitl.scenario import ScenarioError, SwarmScenario, field_names, scenario_from_mapping
+from sitl.summary import jsonable
+from sitl.wiring import Interrupted, RunError
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+__all__ = ["Campaign", "CampaignError", "RunSpec", "load_campaign", "plan", "run_campaign", "main"]
+
+TOP_KEYS = ("base", "sweep", "repeat", "baseline")
+MAX_RUNS = 100_000
+MAX_REPEAT = 10_000
+COUNTED = ("crashed", "lost", "degenerate", "write_errors")
+"""Summary lists that go into runs.csv as their length (`<key>_count`)."""
+FIRST_COLUMNS = ("run_id", "index", "repeat", "status", "error", "attempts")
+ATTEMPTS = 2
+"""A run that fails (raises, or its worker dies) is tried once more, then recorded as failed."""
+SWEEP_PREFIX = "sweep_"
+TEXT_COLUMNS = ("error", "stopped_by", "incomplete_reason")
+"""Summary values that are text or empty; every other empty column is a number yet unknown."""
+
+
+class CampaignError(ValueError):
+    """A campaign file that cannot be run; the message names the file and the key."""
+
+
+class RunFailedError(RuntimeError):
+    """A run that did not fly to its end (the summary's incomplete_reason)."""
+
+
+class SchedulerLostError(RuntimeError):
+    """The Dask scheduler went away mid-campaign: the rows written stay, --resume goes on."""
+
+
+class RunInterruptedError(RuntimeError):
+    """A run stopped by a signal on its worker: not a result, it is run again on --resume."""
+
+
+# ------------------------------------------------------------------------------ campaign file
+
+
+@dataclass(frozen=True)
+class Campaign:
+    base: dict
+    sweep: dict  # key -> list of values, in the file's order
+    repeat: int = 1
+    baseline: bool = True
+
+    def to_dict(self) -> dict:
+        return dict(base=self.base, sweep=self.sweep, repeat=self.repeat, baseline=self.baseline)
+
+    def hash(self) -> str:
+        return _digest(self.to_dict())
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of a campaign: its place, the swept values of its point, and its scenario."""
+
+    index: int
+    repeat: int
+    point: dict
+    scenario: SwarmScenario
+    run_id: str
+
+
+def _digest(value) -> str:
+    text = json.dumps(value, sort_keys=True, separators=(",", ":"), default=list)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+def run_id(sc: SwarmScenario, baseline: bool) -> str:
+    """A run's identity: the hash of its full scenario and of whether its baseline is flown."""
+    return _digest(dict(scenario=sc.to_dict(), baseline=bool(baseline)))[:16]
+
+
+def load_campaign(path: str | Path) -> Campaign:
+    """A campaign from a TOML file, checked; CampaignError naming the file and key otherwise."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise CampaignError(f"cannot read campaign file {str(p)!r}: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise CampaignError(
+            f"campaign file {str(p)!r} is not UTF-8 text (byte {exc.start}): a TOML file is"
+        ) from None
+    try:
+        values = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise CampaignError(f"campaign file {str(p)!r} is not valid TOML: {exc}") from None
+    try:
+        camp = campaign_from_mapping(values)
+        plan(camp)
+    except CampaignError as exc:
+        raise CampaignError(f"campaign file {str(p)!r}: {exc}") from None
+    return camp
+
+
+def campaign_from_mapping(values: dict) -> Campaign:
+    """A campaign from the file's tables; CampaignError naming the key. The runs are checked by
+    `plan`."""
+    unknown = sorted(set(values) - set(TOP_KEYS))
+    if unknown:
+        keys = ", ".join(map(repr, unknown))
+        hint = (
+            " (scenario keys go in [base] or [sweep])"
+            if any(k in field_names() for k in unknown)
+            else ""
+        )
+        raise CampaignError(
+            f"unknown key(s) {keys}{hint}; a campaign file has {', '.join(TOP_KEYS)}"
+        )
+    base = values.get("base", {})
+    sweep = values.get("sweep", {})
+    for name, table in (("base", base), ("sweep", sweep)):
+        if not isinstance(table, dict):
+            raise CampaignError(f"key {name!r} must be a table ([{name}]), got {table!r}")
+    repeat = values.get("repeat", 1)
+    if isinstance(repeat, bool) or not isinstance(repeat, int) or not 1 <= repeat <= MAX_REPEAT:
+        raise CampaignError(f"key 'repeat' must be an integer in [1, {MAX_REPEAT}], got {repeat!r}")
+    baseline = values.get("baseline", True)
+    if not isinstance(baseline, bool):
+        raise CampaignError(f"key 'baseline' must be true or false, got {baseline!r}")
+    known = set(field_names())
+    for name, table in (("base", base), ("sweep", sweep)):
+        bad = sorted(set(table) - known)
+        if bad:
+            raise CampaignError(
+                f"[{name}]: unknown scenario key(s) {', '.join(map(repr, bad))}; known keys: "
+                f"{', '.join(sorted(known))}"
+            )
+    for key, vals in sweep.items():
+        if not isinstance(vals, list):
+            raise CampaignError(f"[sweep] key {key!r} needs a list of values, got {vals!r}")
+        if not vals:
+            raise CampaignError(f"[sweep] key {key!r} has an empty list: give at least one value")
+        seen = []
+        for v in vals:
+            if v in seen:
+                raise CampaignError(f"[sweep] key {key!r} lists the value {v!r} twice")
+            seen.append(v)
+    both = sorted(set(base) & set(sweep))
+    if both:
+        raise CampaignError(
+            f"key(s) {', '.join(map(repr, both))} in both [base] and [sweep]: give each once"
+        )
+    for name, table in (("base", base), ("sweep", sweep)):
+        if "realtime" in table and table["realtime"] is not False:
+            raise CampaignError(
+                f"[{name}] key 'realtime': a campaign flies lockstep runs (deterministic), not "
+                "real-time ones"
+            )
+    return Campaign(base=dict(base), sweep=dict(sweep), repeat=repeat, baseline=baseline)
+
+
+def plan(camp: Campaign) -> list[RunSpec]:
+    """Every run of the campaign, each built (and so checked) as a SwarmScenario; CampaignError
+    naming the key of the first that cannot be built."""
+    try:
+        base = scenario_from_mapping(camp.base)
+    except ScenarioError as exc:
+        raise CampaignError(f"[base]: {exc}") from None
+    keys = list(camp.sweep)
+    for key in keys:  # each value alone, so that the message names the key and the value
+        for i, v in enumerate(camp.sweep[key]):
+            try:
+                scenario_from_mapping({key: v}, base)
+            except ScenarioError as exc:
+                raise CampaignError(f"[sweep] key {key!r}, value {i + 1} ({v!r}): {exc}") from None
+    total = math.prod(len(camp.sweep[k]) for k in keys) * camp.repeat
+    if total > MAX_RUNS:
+        raise CampaignError(
+            f"[sweep] and 'repeat' make {total} runs; at most {MAX_RUNS} in one campaign"
+        )
+    runs: list[RunSpec] = []
+    seen: dict[str, int] = {}
+    for combo in itertools.product(*(camp.sweep[k] for k in keys)):
+        point = dict(zip(keys, combo, strict=True))
+        try:
+            sc = scenario_from_mapping(point, base)
+        except ScenarioError as exc:
+            where = ", ".join(f"{k} = {v!r}" for k, v in point.items())
+            raise CampaignError(f"[sweep] point ({where}): {exc}") from None
+        for r in range(camp.repeat):
+            s = sc if camp.repeat == 1 else dataclasses.replace(sc, seed=sc.seed * camp.repeat + r)
+            rid = run_id(s, camp.baseline)
+            if rid in seen:
+                raise CampaignError(
+                    f"runs {seen[rid] + 1} and {len(runs) + 1} are the same scenario: "
+                    "check [sweep] for values that mean the same"
+                )
+            seen[rid] = len(runs)
+            runs.append(RunSpec(len(runs), r, point, s, rid))
+    _check_before_flight(runs)
+    return runs
+
+
+def _check_before_flight(runs: list[RunSpec]) -> None:
+    """What sitl.swarm.run would refuse before flying that can be known here: an airframe that
+    is not in the catalogue or cannot trim at the airspeed, a signing key that cannot be read.
+    (Whether a run fits in memory is its worker's to say.)"""
+    from aircraft.airframes import load_airframe
+    from aircraft.errors import FdmError
+
+    checked = set()
+    for spec in runs:
+        sc = spec.scenario
+        what = (sc.model, sc.airframe, sc.airspeed_mps, sc.signing_key_file)
+        if what in checked:
+            continue
+        checked.add(what)
+        try:
+            if sc.model == "jsbsim":
+                try:
+                    load_airframe(sc.airframe).check_trim_airspeed(sc.airspeed_mps)
+                except (FdmError, ValueError) as exc:
+                    raise ScenarioError(
+                        f"scenario key 'airspeed_mps' or 'airframe': {exc}"
+                    ) from None
+            sc.signing_key()
+        except ScenarioError as exc:
+            raise CampaignError(f"run {spec.index + 1} ({_where(spec)}): {exc}") from None
+
+
+def _where(spec: RunSpec) -> str:
+    parts = [f"{k} = {v!r}" for k, v in spec.point.items()]
+    return ", ".join(parts + [f"seed = {spec.scenario.seed}"])
+
+
+# ------------------------------------------------------------------------------------ one run
+
+
+def fly(sc: SwarmScenario, baseline: bool, keep_dir: str | None) -> dict:
+    """The Dask task: one lockstep run, its summary returned. Its outputs go to `keep_dir`
+    (with the figure) or to a temporary directory that is removed. Raises RunFailedError for a
+    flight that did not reach its end, RunInterruptedError for one stopped by a signal."""
+    from sitl.swarm import RunConfig, run
+
+    if keep_dir is not None:
+        out = Path(keep_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        cfg = RunConfig(sc, out, quiet=True, plot=True, baseline=baseline, overwrite=True)
+        summary = run(cfg)
+    else:
+        tmp = tempfile.mkdtemp(prefix="sitl-campaign-")
+        try:
+            cfg = RunConfig(sc, Path(tmp) / "run", quiet=True, plot=False, baseline=baseline)
+            summary = run(cfg)
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+    if summary["stopped_by"] in ("SIGINT", "SIGTERM"):
+        raise RunInterruptedError(summary["incomplete_reason"])
+    if not summary["complete"]:
+        raise RunFailedError(summary["incomplete_reason"])
+    return summary
+
+
+def scalars(summary: dict) -> dict:
+    """The summary's values that fit one cell: its scalars, `<key>_count` for its lists of
+    events, and the setpoints the faults lost."""
+    summary = jsonable(summary)  # numpy scalars as Python numbers, NaN as None (summary.json's)
+    out = {}
+    for k, v in summary.items():
+        if v is None or isinstance(v, (bool, int, float, str)):
+            out[k] = v
+    for k in COUNTED:
+        if isinstance(summary.get(k), list):
+            out[f"{k}_count"] = len(summary[k])
+    faults = summary.get("faults")
+    if isinstance(faults, dict) and "setpoints_lost" in faults:
+        out["setpoints_lost"] = faults["setpoints_lost"]
+    return out
+
+
+def cell(v) -> str:
+    """A value as runs.csv holds it: empty for None (and NaN), true/false, repr of a float
+    (exact), JSON for a list."""
+    if v is None:
+        return ""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return repr(v) if math.isfinite(v) else ""
+    if isinstance(v, (list, tuple, dict)):
+        return json.dumps(v, default=list)
+    return str(v)
+
+
+def row_for(
+    spec: RunSpec, summary: dict | None, status: str, attempts: int, error: str = ""
+) -> dict:
+    row = dict(
+        run_id=spec.run_id,
+        index=spec.index,
+        repeat=spec.repeat,
+        status=status,
+        error=error,
+        attempts=attempts,
+    )
+    row.update({SWEEP_PREFIX + k: v for k, v in spec.point.items()})
+    if summary is not None:
+        row.update(scalars(summary))
+    return {k: cell(v) for k, v in row.items()}
+
+
+def status_of(summary: dict) -> str:
+    return "degenerate" if summary.get("degenerate") else "ok"
+
+
+# -------------------------------------------------------------------------------- runs table
+
+
+class RunsTable:
+    """runs.csv: the rows in memory, and on disk a valid table at every moment. A row whose
+    columns the file has is appended as one whole line (one write, then fsync); a row with a new
+    column rewrites the file whole (temporary file and rename) with the wider header. A last
+    line cut short (a crash in the middle of its write) is dropped when the file is read back.
+    runs.parquet is written beside it from the rows."""
+
+    def __init__(self, path: Path, rows: list[dict] | None = None, header=None) -> None:
+        self.path = Path(path)
+        self.rows: list[dict] = list(rows or [])
+        self.header: list[str] | None = list(header) if header else None  # the file's columns
+
+    @classmethod
+    def read(cls, path: Path) -> RunsTable:
+        path = Path(path)
+        if not path.exists():
+            return cls(path)
+        try:
+            raw = path.read_bytes()
+            text = raw.decode("utf-8")
+        except OSError as exc:
+            raise RunError(f"cannot read {str(path)!r} to resume: {exc.strerror}") from None
+        except UnicodeDecodeError as exc:
+            raise RunError(f"{str(path)!r} is not UTF-8 text (byte {exc.start})") from None
+        torn = bool(raw) and not raw.endswith(b"\n")
+        if torn:
+            text = text[: text.rfind("\n") + 1]
+        try:
+            reader = csv.DictReader(io.StringIO(text, newline=""))
+            rows = list(reader)
+        except csv.Error as exc:
+            raise RunError(f"cannot read {str(path)!r} to resume: {exc}") from None
+        header = reader.fieldnames or []
+        if header and "run_id" not in header:
+            raise RunError(f"{str(path)!r} has no run_id column: it is not a campaign's runs.csv")
+        if any(None in r or None in r.values() for r in rows):
+            raise RunError(f"{str(path)!r} has rows that do not match its header")
+        table = cls(path, rows, header)
+        if torn:
+            table.write()  # whole rows only, before anything is appended
+        return table
+
+    def ids(self) -> set[str]:
+        return {r["run_id"] for r in self.rows}
+
+    def columns(self) -> list[str]:
+        cols = list(self.header or FIRST_COLUMNS)
+        cols += [c for c in FIRST_COLUMNS if c not in cols]
+        for r in self.rows:
+            cols += [k for k in r if k not in cols]
+        return cols
+
+    def add(self, row: dict) -> None:
+        self.rows.append(row)
+        if self.header is None or any(k not in self.header for k in row):
+            self.write()
+        else:
+            self._append(row)
+
+    def write(self) -> None:
+        cols = self.columns()
+        buf = io.StringIO()
+        w = csv.DictWriter(buf, fieldnames=cols, restval="", lineterminator="\n")
+        w.writeheader()
+        w.writerows(self.rows)
+        data = buf.getvalue().encode("utf-8")
+        atomic_write(self.path, lambda f: f.write(data))
+        self.header = cols
+
+    def _append(self, row: dict) -> None:
+        buf = io.StringIO()
+        w = csv.DictWriter(buf, fieldnames=self.header, restval="", lineterminator="\n")
+        w.writerow(row)
+        data = buf.getvalue().encode("utf-8")
+        try:
+            fd = os.open(self.path, os.O_WRONLY | os.O_APPEND)
+            try:
+                if os.write(fd, data) != len(data):  # a whole line, or the error
+                    raise OSError(errno.ENOSPC, "no space left on device")
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+        except OSError as exc:
+            raise OutputError(f"cannot write {str(self.path)!r}: {exc.strerror or exc}") from None
+
+    def write_parquet(self, path: Path) -> bool:
+        """runs.parquet with typed columns when pyarrow is importable; False without it."""
+        try:
+            import pyarrow as pa
+            import pyarrow.parquet as pq
+        except ImportError:
+            return False
+
+        def column(name: str):
+            values = typed([r.get(name, "") for r in self.rows])
+            if any(v is not None for v in values):
+                return pa.array(values)
+            # a column with no value yet (t_reach_s when no run reached) keeps its kind
+            return pa.array(values, pa.string() if name in TEXT_COLUMNS else pa.float64())
+
+        table = pa.table({c: column(c) for c in self.columns()})
+        atomic_write(path, lambda f: pq.write_table(table, f))
+        return True
+
+
+def typed(cells: list[str]) -> list:
+    """A column of runs.csv cells as Python values: all integers, all numbers, all booleans, or
+    else strings; an empty cell is None."""
+    filled = [c for c in cells if c != ""]
+    for conv in (int, float, _boolean):
+        try:
+            vals = [conv(c) for c in filled]
+        except ValueError:
+            continue
+        it = iter(vals)
+        return [None if c == "" else next(it) for c in cells]
+    return [None if c == "" else c for c in cells]
+
+
+def _boolean(c: str) -> bool:
+    if c not in ("true", "false"):
+        raise ValueError(c)
+    return c == "true"
+
+
+# ------------------------------------------------------------------------------------ figure
+
+
+def plot_campaign(rows: list[dict], sweep_keys: list[str], path: Path) -> Path | None:
+    """campaign.png: for each swept key (one row of panels), against its values: the share of
+    flown runs whose centroid reached the source (and how many failed), t_reach and the mean
+    distance over the last 60 s (box plots with every run as a dot). None when no run flew."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    if not rows:
+        return None
+    keys = sweep_keys or [None]
+    fig, axes = plt.subplots(len(keys), 3, figsize=(14, 3.6 * len(keys)), squeeze=False)
+    jitter = np.random.default_rng(0)
+    for ax_row, key in zip(axes, keys, strict=True):
+        col = SWEEP_PREFIX + key if key else None
+        labels = list(dict.fromkeys(r.get(col, "") for r in rows)) if col else ["all runs"]
+        groups = [[r for r in rows if (r.get(col, "") if col else "all runs") == lab]
+                  for lab in labels]  # fmt: skip
+        x = np.arange(len(labels))
+        flown = [[r for r in g if r["status"] != "failed"] for g in groups]
+        reached = [sum(r.get("t_reach_s", "") != "" for r in g) for g in flown]
+        share = [a / len(g) if g else 0.0 for a, g in zip(reached, flown, strict=True)]
+        failed = [len(g) - len(f) for g, f in zip(groups, flown, strict=True)]
+        ax = ax_row[0]
+        ax.bar(x, share, color="tab:green")
+        for xi, (s, nf, g) in enumerate(zip(share, failed, groups, strict=True)):
+            ax.text(xi, s + 0.02, f"{len(g) - nf} flown" + (f", {nf} failed" if nf else ""),
+                    ha="center", fontsize=8)  # fmt: skip
+        ax.set_ylim(0, 1.15)
+        ax.set_ylabel("reached the source (share)")
+        for ax, name, ylabel in (
+            (ax_row[1], "t_reach_s", "t_reach [s]"),
+            (ax_row[2], "dist_centroid_mean_last60_m", "last-60 s distance [m]"),
+        ):
+            data = [[float(r[name]) for r in g if r.get(name, "") != ""] for g in flown]
+            if any(data):
+                ax.boxplot([d if d else [np.nan] for d in data], positions=x, widths=0.5)
+            for xi, d in enumerate(data):
+                ax.scatter(xi + jitter.uniform(-0.12, 0.12, len(d)), d, s=10, alpha=0.6)
+            if not any(data):
+                ax.text(0.5, 0.5, "no run has a value", transform=ax.transAxes, ha="center")
+            ax.set_ylabel(ylabel)
+        for ax in ax_row:
+            ax.set_xticks(x, labels, fontsize=8)
+            ax.set_xlim(-0.6, len(labels) - 0.4)
+            ax.set_xlabel(key or "")
+    fig.tight_layout()
+    try:
+        return atomic_write(path, lambda f: fig.savefig(f, dpi=100, format="png"))
+    finally:
+        plt.close(fig)
+
+
+# ------------------------------------------------------------------------------- the campaign
+
+
+@dataclass
+class Counts:
+    runs: int = 0
+    skipped: int = 0  # already in runs.csv (--resume)
+    ok: int = 0
+    degenerate: int = 0
+    failed: int = 0
+    interrupted: bool = False
+
+    @property
+    def done(self) -> int:
+        return self.ok + self.degenerate + self.failed
+
+    @property
+    def left(self) -> int:
+        return self.runs - self.skipped - self.done
+
+    def to_dict(self) -> dict:
+        return dict(dataclasses.asdict(self), done=self.done, left=self.left)
+
+
+@dataclass
+class CampaignResult:
+    out_dir: Path
+    counts: Counts
+    wall_s: float
+    dashboard: str | None
+    files: list[str] = field(default_factory=list)
+
+
+def prepare_campaign_dir(out: Path, resume: bool) -> None:
+    """A new or empty DIR for a new campaign; with --resume, any DIR (its runs.csv goes on)."""
+    try:
+        entries = sorted(p.name for p in out.iterdir()) if out.is_dir() else []
+    except OSError as exc:
+        raise RunError(f"output directory {str(out)!r} cannot be read: {exc.strerror}") from None
+    if entries and not resume:
+        what = "a campaign" if "runs.csv" in entries else f"{len(entries)} entries"
+        raise RunError(
+            f"output directory {str(out)!r} is not empty (it holds {what}): give --resume to go "
+            "on with the campaign in it, or another --out"
+        )
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".write-test"
+        probe.write_text("ok")
+        probe.unlink()
+    except OSError as exc:
+        raise RunError(f"output directory {str(out)!r} cannot be written: {exc.strerror}") from None
+
+
+def _open_client(scheduler: str | None, workers: int):
+    """(client, cluster or None, where): an existing cluster, or a LocalCluster of `workers`
+    one-thread processes."""
+    import dask
+    from dask.distributed import Client, LocalCluster
+
+    # this process's own Dask logs (connections opened and closed) are not the user's business;
+    # what a run did is in its row
+    for name in ["distributed", *logging.root.manager.loggerDict]:
+        if name.split(".")[0] == "distributed":  # Dask sets levels on some of its own
+            logging.getLogger(name).setLevel(logging.CRITICAL)
+    if scheduler:
+        _probe(scheduler)
+        try:
+            client = Client(scheduler, timeout=15)
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise RunError(f"--scheduler {scheduler!r}: cannot connect: {exc}") from None
+        threads = client.nthreads()
+        many = sorted(a for a, t in threads.items() if t > 1)
+        if many:
+            print(
+                f"sitl.campaign: warning: {len(many)} of the cluster's workers run more than one "
+                f"thread (e.g. {many[0]}, {threads[many[0]]}): a lockstep run holds Python's lock "
+                "for its whole flight, so start workers with --nthreads 1 (and --nworkers N)",
+                file=sys.stderr,
+            )
+        return client, None, f"the cluster at {scheduler} ({len(threads)} workers now)"
+    # a worker that dies fails its task at once; the campaign tries it once more (ATTEMPTS)
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}), _sigint_ignored():
+        # the worker processes start with SIGINT ignored (kept across exec): a Ctrl-C reaches
+        # the whole process group of the terminal, and it is this process that ends them
+        cluster = LocalCluster(
+            n_workers=workers,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=":0",
+            silence_logs=logging.CRITICAL,  # what a run did is in its row
+        )
+        client = Client(cluster)
+    procs = "process" if workers == 1 else "processes"
+    return client, cluster, f"a LocalCluster of {workers} worker {procs}"
+
+
+@contextlib.contextmanager
+def _sigint_ignored():
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _probe(address: str) -> None:
+    """RunError at once when nothing listens at a tcp:// address (Dask would retry for its whole
+    connect timeout)."""
+    import socket
+    from urllib.parse import urlsplit
+
+    u = urlsplit(address)
+    if u.scheme != "tcp":
+        return
+    try:
+        port = u.port
+    except ValueError:
+        port = None
+    if not u.hostname or port is None:
+        raise RunError(f"--scheduler {address!r}: expected tcp://HOST:PORT")
+    try:
+        socket.create_connection((u.hostname, port), timeout=10).close()
+    except OSError as exc:
+        why = exc.strerror or type(exc).__name__
+        raise RunError(f"--scheduler {address!r}: cannot connect: {why}") from None
+
+
+def _dashboard(client) -> str | None:
+    try:
+        if "dashboard" not in client.scheduler_info().get("services", {}):
+            return None
+        return client.dashboard_link
+    except Exception:  # noqa: BLE001 - no dashboard is not an error
+        return None
+
+
+def _dashboard_line(link: str | None) -> str:
+    """The dashboard's address, and what its page says when it is not the dashboard: a
+    scheduler started with --no-dashboard still serves its HTTP routes, and without bokeh the
+    page only says that bokeh is needed."""
+    import urllib.error
+    import urllib.request
+
+    if not link:
+        return "none"
+    try:
+        with urllib.request.urlopen(link, timeout=3) as r:
+            page = r.read(2000).decode("utf-8", "replace")
+    except urllib.error.HTTPError as exc:
+        return f"none (the scheduler's {link} answers {exc.code})"
+    except (OSError, ValueError):
+        return f"{link} (not answering from here)"
+    if "needs bokeh" in page:
+        return f"{link} (its pages need bokeh on the scheduler's host: pip install 'bokeh>=3.1')"
+    return link
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
+class _Progress:
+    """One bar (tqdm on a terminal) with done / failed / left and an ETA; one line per finished
+    run otherwise."""
+
+    def __init__(self, counts: Counts, quiet: bool) -> None:
+        self.counts = counts
+        self.quiet = quiet
+        self.bar = None
+        todo = counts.runs - counts.skipped
+        if not quiet and sys.stderr.isatty() and todo:
+            from tqdm import tqdm
+
+            cols = shutil.get_terminal_size((100, 24)).columns  # a pty may say 0: then 100
+            self.bar = tqdm(total=todo, unit="run", ncols=cols, mininterval=0.5)
+            self._postfix()
+
+    def _postfix(self) -> None:
+        c = self.counts
+        self.bar.set_postfix_str(f"done {c.done}, failed {c.failed}, left {c.left}", refresh=False)
+
+    def step(self, row: dict) -> None:
+        if self.bar is not None:
+            self._postfix()
+            self.bar.update(1)
+        elif not self.quiet:
+            c = self.counts
+            err = f" ({row['error'][:120]})" if row["error"] else ""
+            print(
+                f"run {row['run_id']} {row['status']}{err}: done {c.done}, failed {c.failed}, "
+                f"left {c.left}",
+                file=sys.stderr,
+                flush=True,
+            )
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def run_campaign(
+    camp: Campaign,
+    out: Path,
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    resume: bool = False,
+    keep_runs: bool = False,
+    quiet: bool = False,
+    source: str = "",
+) -> CampaignResult:
+    """Fly every run of the campaign not yet in out/runs.csv; the table, campaign.json and the
+    figure written as it goes. KeyboardInterrupt / Interrupted propagate after the outputs are
+    written (rows of finished runs only: interrupted runs are run again on --resume)."""
+    specs = plan(camp)
+    out = Path(out)
+    prepare_campaign_dir(out, resume)
+    table = RunsTable.read(out / "runs.csv") if resume else RunsTable(out / "runs.csv")
+    have = table.ids()
+    todo = [s for s in specs if s.run_id not in have]
+    counts = Counts(runs=len(specs), skipped=len(specs) - len(todo))
+    workers = workers or os.cpu_count() or 1
+    t0 = time.monotonic()
+    started = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+    info: dict = dict(where=None, dashboard=None)
+
+    def write_meta(final: bool) -> None:
+        meta = dict(
+            campaign=camp.to_dict(),
+            hash=camp.hash(),
+            file=source,
+            counts=counts.to_dict(),
+            complete=final and counts.left == 0,
+            wall_s=time.monotonic() - t0,
+            started_utc=started,
+            where=info["where"],
+            dashboard=info["dashboard"],
+            keep_runs=keep_runs,
+            other_rows=len(table.ids() - {s.run_id for s in specs}),
+            # runs.csv as a whole (with the rows of earlier sessions on --resume), by status
+            rows_by_status={
+                st: sum(r.get("status") == st for r in table.rows)
+                for st in ("ok", "degenerate", "failed")
+            },
+        )
+        text = json.dumps(meta, indent=2, sort_keys=True).encode("utf-8")
+        atomic_write(out / "campaign.json", lambda f: f.write(text))
+
+    def finish() -> list[str]:
+        files = []
+        if table.rows:
+            if table.header is None:
+                table.write()
+            files.append("runs.csv")
+            if table.write_parquet(out / "runs.parquet"):
+                files.append("runs.parquet")
+            ours = {s.run_id for s in specs}  # not the rows of another campaign file's runs
+            mine = [r for r in table.rows if r["run_id"] in ours]
+            if plot_campaign(mine, list(camp.sweep), out / "campaign.png"):
+                files.append("campaign.png")
+        write_meta(final=True)
+        return files + ["campaign.json"]
+
+    say = (lambda *a: None) if quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
+    write_meta(final=False)
+    if not todo:
+        say(f"sitl.campaign: all {len(specs)} runs are in {out / 'runs.csv'}; nothing to run")
+        files = finish()
+        return CampaignResult(out, counts, time.monotonic() - t0, None, files)
+
+    client = cluster = None
+    progress = None
+    futures = []
+    try:
+        client, cluster, where = _open_client(scheduler, workers)
+        info["where"] = where
+        info["dashboard"] = _dashboard(client)
+        dash = _dashboard_line(info["dashboard"])
+        say(
+            f"sitl.campaign: {len(todo)} runs to fly"
+            + (f" ({counts.skipped} of {len(specs)} already in runs.csv)" if counts.skipped else "")
+            + f" on {where}; Dask dashboard: {dash}"
+        )
+        write_meta(final=False)
+        from dask.distributed import as_completed
+
+        tag = os.urandom(4).hex()
+        by_key: dict[str, tuple[RunSpec, int]] = {}
+
+        def submit(spec: RunSpec, attempt: int):
+            keep = str((out / "runs" / spec.run_id).resolve()) if keep_runs else None
+            f = client.submit(
+                fly,
+                spec.scenario,
+                camp.baseline,
+                keep,
+                key=f"run-{spec.run_id}-{tag}-{attempt}",
+                pure=False,
+            )
+            by_key[f.key] = (spec, attempt)
+            futures.append(f)
+            return f
+
+        ac = as_completed([submit(s, 1) for s in todo])
+        progress = _Progress(counts, quiet)
+        for f in ac:
+            spec, attempt = by_key.pop(f.key)
+            summary = exc = lost = None
+            try:
+                if f.status == "finished":
+                    summary = f.result()
+                elif f.status == "cancelled":
+                    lost = "its runs were cancelled"
+                else:
+                    exc = f.exception()
+            except Exception as e:  # noqa: BLE001 - a finished run whose result cannot be had
+                lost = _one_line(e)
+            if lost:
+                # nothing here cancels a run: the scheduler was lost (its futures are cancelled
+                # once the client gives up reconnecting); the runs not written are not failures
+                raise SchedulerLostError(
+                    f"lost the Dask scheduler at {client.scheduler.address} ({lost}); the "
+                    f"{counts.done} runs finished are in {out / 'runs.csv'}, and --resume "
+                    f"flies the {counts.left} left"
+                )
+            if summary is not None:
+                row = row_for(spec, summary, status_of(summary), attempt)
+                if row["status"] == "ok":
+                    counts.ok += 1
+                else:
+                    counts.degenerate += 1
+            else:
+                if isinstance(exc, RunInterruptedError):
+                    continue  # stopped on its worker: not a result; --resume runs it again
+                if attempt < ATTEMPTS:
+                    f.release()
+                    ac.add(submit(spec, attempt + 1))
+                    continue
+                row = row_for(spec, None, "failed", attempt, _one_line(exc))
+                counts.failed += 1
+            f.release()
+            table.add(row)
+            progress.step(row)
+    except (KeyboardInterrupt, Interrupted):
+        counts.interrupted = True
+        raise
+    finally:
+        if progress is not None:
+            progress.close()
+        with contextlib.suppress(Exception):
+            if client is not None and counts.interrupted:
+                client.cancel(futures)
+        with contextlib.suppress(Exception):
+            if client is not None:
+                client.close(timeout=10)
+        with contextlib.suppress(Exception):
+            if cluster is not None:
+                cluster.close(timeout=10)
+        files = finish()
+    return CampaignResult(out, counts, time.monotonic() - t0, info["dashboard"], files)
+
+
+# ---------------------------------------------------------------------------------------- CLI
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m sitl.campaign",
+        description="Many seeded lockstep swarm runs on Dask: a LocalCluster on this machine by "
+        "default, an existing cluster with --scheduler.",
+    )
+    p.add_argument("campaign", type=Path, help="the campaign file (TOML: [base], [sweep], repeat)")
+    p.add_argument(
+        "--out",
+        type=Path,
+        help="output directory, new or empty; with --resume the campaign's own "
+        "(default: a new campaigns/<UTC time>-<random>/)",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        help=f"LocalCluster worker processes, one thread each (default: the machine's cores, "
+        f"{os.cpu_count()})",
+    )
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="an existing Dask cluster's scheduler, tcp://HOST:PORT (started with "
+        "`dask scheduler`, workers with `dask worker ADDRESS`)",
+    )
+    p.add_argument("--resume", action="store_true", help="skip the runs already in DIR/runs.csv")
+    p.add_argument(
+        "--keep-runs",
+        action="store_true",
+        help="keep each run's own folder (DIR/runs/<run_id>/: summary.json, series.npz, tlogs, "
+        "swarm.png); on a cluster DIR must be on a filesystem the workers share",
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress, no closing lines")
+    return p
+
+
+EXIT_FAILED_RUNS = 3
+EXIT_SIGNAL = {"SIGINT": 130, "SIGTERM": 143}
+
+
+def _on_sigterm(signum, _frame) -> None:
+    raise Interrupted("SIGTERM")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """0: every run flew (ok or degenerate); 3: the campaign finished with failed runs (their
+    rows say why); 2: input refused before anything ran; 1: an output that could not be written,
+    or the scheduler lost mid-campaign;
+    130 / 143: stopped by SIGINT / SIGTERM (the rows written stay valid; --resume goes on)."""
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    if args.workers is not None and not 1 <= args.workers <= 1024:
+        print(f"sitl.campaign: --workers must be in [1, 1024], got {args.workers}", file=sys.stderr)
+        return 2
+    if args.scheduler is not None and args.workers is not None:
+        print("sitl.campaign: --workers is for the LocalCluster; a --scheduler's cluster has "
+              "its own workers", file=sys.stderr)  # fmt: skip
+        return 2
+    if args.scheduler is not None and "://" not in args.scheduler:
+        print(f"sitl.campaign: --scheduler {args.scheduler!r}: expected tcp://HOST:PORT",
+              file=sys.stderr)  # fmt: skip
+        return 2
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    try:
+        camp = load_campaign(args.campaign)
+        if args.out is None:
+            from sitl.swarm import default_out_dir
+
+            if args.resume:
+                raise RunError("--resume needs the campaign's --out DIR")
+            args.out = default_out_dir(Path("campaigns"))
+        res = run_campaign(
+            camp,
+            args.out,
+            workers=args.workers,
+            scheduler=args.scheduler,
+            resume=args.resume,
+            keep_runs=args.keep_runs,
+            quiet=args.quiet,
+            source=str(args.campaign),
+        )
+    except (CampaignError, RunError) as exc:
+        print(f"sitl.campaign: {exc}", file=sys.stderr)
+        return 2
+    except (OutputError, SchedulerLostError) as exc:
+        print(f"sitl.campaign: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"sitl.campaign: interrupted by SIGINT; the finished runs are in {args.out}/runs.csv "
+              "(--resume goes on)", file=sys.stderr)  # fmt: skip
+        return EXIT_SIGNAL["SIGINT"]
+    except Interrupted as exc:
+        print(f"sitl.campaign: interrupted by {exc.signame}; the finished runs are in "
+              f"{args.out}/runs.csv (--resume goes on)", file=sys.stderr)  # fmt: skip
+        return EXIT_SIGNAL[exc.signame]
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+    c = res.counts
+    if not args.quiet:
+        print(
+            f"{c.runs} runs: {c.ok} ok, {c.degenerate} degenerate, {c.failed} failed"
+            + (f", {c.skipped} already done" if c.skipped else "")
+            + f"; {res.wall_s:.1f} s wall; outputs in {res.out_dir}/ ({', '.join(res.files)})"
+        )
+    return EXIT_FAILED_RUNS if c.failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
