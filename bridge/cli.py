@@ -20,8 +20,11 @@ With `--engage` it engages every vehicle (PX4: setpoints for more than 1 s, then
 OFFBOARD, confirmed by the ACK and the HEARTBEAT; ArduPilot: GUIDED and attitude targets) and on
 every way out (end of the duration, SIGINT, SIGTERM, an error) releases every vehicle it engaged
 (PX4 to Hold, ArduPilot to LOITER) and confirms it from the COMMAND_ACK and the HEARTBEAT.
-Any vehicle whose link fails (a refused mode change, a vehicle that took control back, a setpoint
-stream that cannot start) ends the run: the whole swarm is released.
+A vehicle a pilot takes over (a ground station or the sticks switch it out of OFFBOARD / GUIDED,
+other than the autopilot's own setpoint-loss failsafe) is never commanded again and leaves the
+swarm's estimate; the others fly on (`--on-takeover release-all`: the whole swarm is released
+instead). Any other link failure (a refused mode change, a setpoint stream that cannot start)
+ends the run: the whole swarm is released.
 
 Exit status: 0 after a clean run; 1 when a release could not be confirmed; 2 for bad input, a
 connection that cannot be opened, a vehicle that does not answer or a refused mode change (one
@@ -51,6 +54,7 @@ from typing import TextIO
 import numpy as np
 
 from bridge import dialects
+from bridge.outer_loop import ON_TAKEOVER
 from bridge.session import BridgeError, BridgeSession
 from bridge.signing import SigningKeyError, load_signing_key
 from bridge.transport import Transport, TransportError, normalise_url, open_transport
@@ -97,6 +101,7 @@ class BridgeConfig:
     summary: Path | None = None
     print_every_s: float = 1.0
     signing_key: bytes | None = None  # 32 bytes: sign everything, accept only signed input
+    on_takeover: str = "drop"  # a vehicle a pilot takes: "drop" it, or "release-all"
 
     def validate(self) -> None:
         """BridgeConfigError naming the first bad option; no sockets."""
@@ -113,6 +118,10 @@ class BridgeConfig:
                     f"--connect {url!r} given twice (as {seen[norm]!r}): one link per vehicle"
                 )
             seen[norm] = url
+        if self.on_takeover not in ON_TAKEOVER:
+            raise BridgeConfigError(
+                f"--on-takeover must be {' or '.join(ON_TAKEOVER)}, got {self.on_takeover!r}"
+            )
         if self.dialect is not None and self.dialect not in DIALECTS:
             raise BridgeConfigError(
                 f"--dialect must be {' or '.join(DIALECTS)}, got {self.dialect!r}"
@@ -392,6 +401,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--wait-s", type=float, default=d.wait_s, help="wait for the vehicles, s (default 10)"
     )
     p.add_argument("--summary", type=Path, metavar="OUT.json", help="write the summary here")
+    p.add_argument(
+        "--on-takeover",
+        choices=ON_TAKEOVER,
+        default=d.on_takeover,
+        help="when a pilot takes one vehicle: drop it from the swarm and fly the others on, or "
+        f"release every vehicle (default {d.on_takeover})",
+    )
     p.add_argument("--quiet", action="store_true", help="print nothing but errors")
     p.add_argument(
         "--signing-key",
@@ -421,6 +437,7 @@ def config_from_args(args: argparse.Namespace) -> BridgeConfig:
         wait_s=args.wait_s,
         summary=args.summary,
         signing_key=None if args.signing_key is None else _load_key(args.signing_key),
+        on_takeover=args.on_takeover,
     )
 
 

@@ -317,6 +317,12 @@ def named_value_float_fields(name: str, value: float, time_boot_ms: int) -> dict
     return dict(time_boot_ms=int(time_boot_ms), name=encoded, value=_finite(name, value))
 
 
+def statustext_fields(severity: int, text: str) -> dict:
+    """STATUSTEXT: one line of at most 50 ASCII characters (longer text is cut)."""
+    return dict(severity=int(severity), text=text.encode("ascii", "replace")[:50], id=0,
+                chunk_seq=0)  # fmt: skip
+
+
 def sigma_fields(sigma: float, time_boot_ms: int) -> dict:
     """The field reading at the aircraft as NAMED_VALUE_FLOAT "sigma"."""
     return named_value_float_fields(SIGMA_NAME, sigma, time_boot_ms)

@@ -166,6 +166,11 @@ class Dialect(abc.ABC):
         """The wire name of a flight mode in this dialect ('OFFBOARD', 'GUIDED', ...)."""
         return self.external_name if mode is FlightMode.EXTERNAL else self.hold_name
 
+    def failsafe_text(self, mode: FlightMode) -> str:
+        """The STATUSTEXT a vehicle sends when its setpoints stopped and it switched to `mode`
+        by itself (at most 50 characters, STATUSTEXT's text)."""
+        return f"{self.external_name} setpoints lost: failsafe to {self.flight_mode_name(mode)}"
+
     # --- HEARTBEAT ------------------------------------------------------------------------------
 
     def base_mode(self, armed: bool) -> int:

@@ -205,7 +205,10 @@ class VehicleEndpoint:
             self.set_rate_hz(name, hz)
         self._hb_next_s: float | None = None
         self._hb_mode: FlightMode | None = None
-        self._replies: list[tuple[str, dict]] = []
+        self._replies: list[tuple[str, dict, int]] = []  # (message, fields, link)
+        self._link = 0  # the link the message being handled came in on (`receive`'s link)
+        self._side: list[tuple[int, bytes]] = []  # encoded replies for links other than 0
+        self._failsafes_seen = 0  # failsafes already announced by STATUSTEXT
         self._once: list[int] = []  # streamed messages asked for by REQUEST_MESSAGE
 
         self._state_path = None  # persist_signing: the signing state file, its period, next save
@@ -283,9 +286,12 @@ class VehicleEndpoint:
 
     # ---------------------------------------------------------------------------------- input
 
-    def receive(self, data: bytes, t_s: float) -> None:
-        """Parse bytes from the link (one datagram when `datagrams`) and act on every complete
-        message. Never raises."""
+    def receive(self, data: bytes, t_s: float, *, link: int = 0) -> None:
+        """Parse bytes from a link (one datagram when `datagrams`) and act on every complete
+        message; what answers them (COMMAND_ACK, PARAM_VALUE, AUTOPILOT_VERSION) goes back on
+        the same `link`: 0 is the one `poll` returns, any other comes out of
+        `take_link_frames` (a ground-station link). Never raises."""
+        self._link = int(link)
         try:
             before = self.stream.parse_errors
             msgs = self.stream.parse(data, datagram=self.datagrams)
@@ -416,6 +422,7 @@ class VehicleEndpoint:
                     target_system=int(to_system),
                     target_component=int(to_component),
                 ),
+                self._link,
             )
         )
 
@@ -449,7 +456,9 @@ class VehicleEndpoint:
     def _cmd_request_message(self, cmd: _Command, t_s: float) -> int:
         mid = _as_int(cmd.params[0])
         if mid == _ID_AUTOPILOT_VERSION:
-            self._replies.append(("AUTOPILOT_VERSION", self._autopilot_version_fields()))
+            self._replies.append(
+                ("AUTOPILOT_VERSION", self._autopilot_version_fields(), self._link)
+            )
             return ACCEPTED
         if mid == _ID_HEARTBEAT or mid in self._streams:
             if mid == _ID_HEARTBEAT:
@@ -507,6 +516,7 @@ class VehicleEndpoint:
                     param_count=len(self._params),
                     param_index=index,
                 ),
+                self._link,
             )
         )
 
@@ -561,11 +571,21 @@ class VehicleEndpoint:
         if self._state_path is not None and t >= self._state_due_s:
             self._state_due_s = t + self._state_every_s
             self.save_signing_state(durable=False)
-        out: list[tuple[str, dict]] = list(self._replies)
+        out: list[tuple[str, dict]] = []
+        for name, fields, link in self._replies:
+            if link == 0:
+                out.append((name, fields))
+            else:
+                try:
+                    self._side.append((link, self.stream.encode(name, fields)))
+                except Exception as exc:  # noqa: BLE001 - a bad value must not stop the others
+                    self.counters.telemetry_skipped += 1
+                    log.debug("vehicle %d: %s not encoded: %s", self.sysid, name, exc)
         self._replies.clear()
         status = self._safe(self.autopilot.status)
         if status is None:
             status = AutopilotStatus(crashed=True)
+        note = self._mode_note(status)
         if self._due_heartbeat(t, status.mode):
             out.append(("HEARTBEAT", self._heartbeat_fields(status)))
         if t < self._quiet_until_s:  # no stream is due before then (see _due)
@@ -588,12 +608,34 @@ class VehicleEndpoint:
         frames = []
         for name, fields in out:
             try:
-                frames.append(self.stream.encode(name, fields))
+                frame = self.stream.encode(name, fields)
+                if note is not None and name == "HEARTBEAT":
+                    # the STATUSTEXT rides in the HEARTBEAT's datagram, which announces the
+                    # new mode: the link carries no datagram more than before
+                    frame += self.stream.encode("STATUSTEXT", codec.statustext_fields(*note))
+                    self.counters.messages_sent += 1
+                    self._failsafes_seen = status.failsafes
+                    note = None
+                frames.append(frame)
             except Exception as exc:  # noqa: BLE001 - a bad value must not stop the others
                 self.counters.telemetry_skipped += 1
                 log.debug("vehicle %d: %s not encoded: %s", self.sysid, name, exc)
         self.counters.messages_sent += len(frames)
         return frames
+
+    def take_link_frames(self) -> list[tuple[int, bytes]]:
+        """The encoded replies for links other than 0, (link, frame), since the last call (they
+        are encoded by `poll`); the caller sends each on its link."""
+        out, self._side = self._side, []
+        return out
+
+    def _mode_note(self, status: AutopilotStatus) -> tuple[int, str] | None:
+        """(severity, text) of a STATUSTEXT for a mode change the vehicle made by itself (the
+        setpoint-loss failsafe), as PX4 and ArduPlane announce theirs; None otherwise. It goes
+        out with the next HEARTBEAT (at once: the mode changed)."""
+        if status.failsafes <= self._failsafes_seen:
+            return None
+        return (mavlink.MAV_SEVERITY_WARNING, self.dialect.failsafe_text(status.mode))
 
     def _safe(self, fn):
         try:

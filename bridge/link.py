@@ -11,9 +11,11 @@ engage / release sequence of its dialect:
   (DENIED, FAILED, UNSUPPORTED) fails at once; TEMPORARILY_REJECTED is retried until
   `engage_timeout_s`, and the failure then names it.
 - ArduPilot (GUIDED): DO_SET_MODE GUIDED, then attitude targets (the quaternion's roll and pitch).
-- A vehicle that leaves the external mode while engaged: back in its hold mode (the setpoint-loss
-  failsafe) it is engaged again; in any other mode (a pilot or the autopilot took over) the link
-  gives it up (FAILED, `overridden`) and never commands it again, not even on release.
+- A vehicle that leaves the external mode while engaged: back in its hold mode in a failsafe (the
+  setpoint-loss failsafe: its HEARTBEAT's system_status CRITICAL, as PX4 and ArduPilot send) it
+  is engaged again; in any other mode, or in its hold mode without a failsafe (a pilot or a
+  ground station switched it), the link gives it up (FAILED, `overridden`, at `overridden_t_s`)
+  and never commands it again, not even on release.
 - Release: DO_SET_MODE back to the dialect's hold mode (PX4 AUTO.LOITER, ArduPlane LOITER), resent
   until an ACCEPTED COMMAND_ACK and a HEARTBEAT after it in the hold mode confirm it. A link that
   never asked for the external mode has nothing to undo and goes back to IDLE without a command.
@@ -79,7 +81,7 @@ class LinkCounters:
     setpoints_sent: int = 0
     commands_sent: int = 0
     heartbeats_sent: int = 0
-    failsafes: int = 0  # times the vehicle left the external mode while engaged
+    failsafes: int = 0  # times the vehicle left the external mode by itself while engaged
     mode_changes: list = field(default_factory=list)  # (t_s, mode name)
     first_setpoint_t_s: float | None = None
     last_setpoint_t_s: float | None = None
@@ -164,7 +166,11 @@ class VehicleLink:
 
         self.engage_state = EngageState.IDLE
         self.engage_reason = ""
-        self.overridden = False  # left the external mode for a mode other than hold: hands off
+        self.overridden = False  # taken from the bridge by a pilot or the autopilot: hands off
+        self.overridden_t_s: float | None = None
+        self._taken_t_s: float | None = None  # a HEARTBEAT showed the vehicle taken from us
+        self.in_failsafe = False  # the last HEARTBEAT's system_status was CRITICAL
+        self.statustexts: list[tuple[float, str]] = []  # (t_s, text) of the vehicle's STATUSTEXT
         self._phase_t_s = 0.0
         self._last_command_t_s = -math.inf
         self._want_engaged = False
@@ -243,6 +249,14 @@ class VehicleLink:
             value = codec.sigma_from_message(msg)
             if value is not None and math.isfinite(value):
                 self.sigma, self.sigma_t_s = value, t_s
+        elif kind == "STATUSTEXT":
+            text = msg.text
+            if isinstance(text, (bytes, bytearray)):
+                text = bytes(text).decode("ascii", "replace")
+            line = "".join(c if c.isprintable() else "?" for c in str(text).split("\x00", 1)[0])
+            if len(self.statustexts) < 1000:
+                self.statustexts.append((t_s, line))
+            log.info("%s: %s", self.name, line)
         elif kind == "COMMAND_ACK":
             tgt = getattr(msg, "target_system", 0)
             if tgt in (0, self.stream.sysid):
@@ -260,6 +274,7 @@ class VehicleLink:
         self.counters.heartbeats_received += 1
         self.last_heartbeat_t_s = t_s
         self.armed = bool(int(msg.base_mode) & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        self.in_failsafe = int(msg.system_status) == mavlink.MAV_STATE_CRITICAL
         custom = int(msg.custom_mode)
         if self.dialect is None:
             self.mode, self.mode_name = None, f"autopilot {int(msg.autopilot)}"
@@ -268,7 +283,15 @@ class VehicleLink:
         name = self.dialect.mode_name(custom)
         if custom != self.custom_mode:
             self.counters.mode_changes.append((t_s, name))
-            if self.engage_state is EngageState.ENGAGED and mode is not FlightMode.EXTERNAL:
+            if (
+                self.mode is FlightMode.EXTERNAL
+                and mode is not FlightMode.EXTERNAL
+                and not (mode is FlightMode.HOLD and self.in_failsafe)
+                and self.engage_state in (EngageState.REQUESTED, EngageState.ENGAGED)
+            ):
+                self._taken_t_s = t_s  # out of the external mode, and not by its failsafe
+                log.warning("%s: taken over by a pilot (%s)", self.name, name)
+            elif self.engage_state is EngageState.ENGAGED and mode is not FlightMode.EXTERNAL:
                 self.counters.failsafes += 1
                 log.warning("%s: left %s for %s", self.name, self.dialect.external_name, name)
         self.custom_mode, self.mode, self.mode_name = custom, mode, name
@@ -528,6 +551,15 @@ class VehicleLink:
                     f"{tm.engage_timeout_s:g} s (no fresh telemetry to compute setpoints from), "
                     f"so {self.dialect.external_name} was not requested",
                 )  # fmt: skip
+        elif s in (EngageState.REQUESTED, EngageState.ENGAGED) and self._taken_t_s is not None:
+            self.overridden = True
+            self.overridden_t_s = self._taken_t_s
+            why = "not in a failsafe" if self.mode is FlightMode.HOLD else "not its hold mode"
+            self._enter(
+                EngageState.FAILED, t_s,
+                f"left {self.dialect.external_name} for {self.mode_name}, {why}: taken over by "
+                "a pilot or the autopilot, not commanded again",
+            )  # fmt: skip
         elif s is EngageState.REQUESTED:
             refused = self._refused()
             if refused is not None:
@@ -551,16 +583,8 @@ class VehicleLink:
             self._request_mode(FlightMode.EXTERNAL, t_s)
         elif s is EngageState.ENGAGED:
             if self.mode is not FlightMode.EXTERNAL and self._want_engaged:
-                if self.mode is FlightMode.HOLD:
-                    # the vehicle fell back (setpoint-loss failsafe): ask again
-                    self._enter(EngageState.STREAMING, t_s, f"vehicle in {self.mode_name}")
-                else:
-                    self.overridden = True
-                    self._enter(
-                        EngageState.FAILED, t_s,
-                        f"left {self.dialect.external_name} for {self.mode_name}, not its hold "
-                        f"mode: left to the pilot or autopilot, not commanded again",
-                    )  # fmt: skip
+                # out of it by its own failsafe (a pilot's switch is handled above): ask again
+                self._enter(EngageState.STREAMING, t_s, f"vehicle in {self.mode_name}")
         elif s is EngageState.RELEASING:
             ack = self.acks.get(mavlink.MAV_CMD_DO_SET_MODE)
             confirmed = (

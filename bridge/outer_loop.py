@@ -13,6 +13,12 @@ in-memory transports in a lockstep simulation or over UDP to real autopilots:
    would command, and sends nothing;
 4. advance every link's engage / release sequence, and send the bridge's HEARTBEAT at 1 Hz.
 
+A vehicle taken over by a pilot (a link `overridden`: a ground station or the sticks switched it
+out of the external mode) is never commanded again. With `on_takeover="drop"` (the default) it
+also leaves the swarm's estimate, and the others fly on (the coordinator only holds their course
+while fewer than four remain to span 3D); with `"release-all"` the first takeover releases every
+vehicle.
+
 Time comes in as t_s; nothing here reads the wall clock.
 """
 
@@ -38,6 +44,8 @@ TELEMETRY_RATES_HZ = {
     "NAMED_VALUE_FLOAT": 10.0,
 }
 """What the bridge asks each vehicle for (SET_MESSAGE_INTERVAL) once it is heard."""
+ON_TAKEOVER = ("drop", "release-all")
+"""What a pilot taking one vehicle does to the others (SwarmBridge's `on_takeover`)."""
 _EPS_S = 1e-9  # a caller stepping exactly at the setpoint rate must not lose ticks to rounding
 
 
@@ -71,7 +79,10 @@ class SwarmBridge:
         *,
         origin: GeodeticOrigin | None = None,
         timing: BridgeTiming | None = None,
+        on_takeover: str = "drop",
     ) -> None:
+        if on_takeover not in ON_TAKEOVER:
+            raise ValueError(f"on_takeover must be one of {', '.join(ON_TAKEOVER)}")
         if coordinator.n != len(links):
             raise ValueError(f"coordinator has {coordinator.n} aircraft, bridge {len(links)} links")
         self.links = links
@@ -83,6 +94,8 @@ class SwarmBridge:
         self._rates_requested = [False] * len(links)
         self.last_tick: Tick | None = None
         self.ticks = 0
+        self.on_takeover = on_takeover
+        self.released_all_for: int | None = None  # the sysid whose takeover released everyone
 
     @property
     def n(self) -> int:
@@ -131,14 +144,24 @@ class SwarmBridge:
             tick = self._setpoint_tick(t_s)
         for link in self.links:
             link.update(t_s)
+        if self.on_takeover == "release-all" and self.released_all_for is None:
+            taken = self.taken_over()
+            if taken:
+                self.released_all_for = taken[0]
+                log.warning("system %s taken over by a pilot: releasing every vehicle", taken[0])
+                self.release(t_s)
         return tick
+
+    def taken_over(self) -> list[int]:
+        """System ids of the vehicles a pilot (or the autopilot) took from the bridge."""
+        return [lk.sysid for lk in self.links if lk.overridden]
 
     def _setpoint_tick(self, t_s: float) -> Tick:
         states: list[VehicleState | None] = []
         for i, link in enumerate(self.links):
             st = link.state(t_s, self.origin)
             states.append(st)
-            if st is not None:
+            if st is not None and not link.overridden:  # a pilot's aircraft is not the swarm's
                 sigma = link.fresh_sigma(t_s)
                 self.coordinator.report(
                     t_s, i, st.pos_ned_m, st.vel_ned_mps, st.R_ned_frd, st.airspeed_mps,

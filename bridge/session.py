@@ -109,6 +109,7 @@ class BridgeSession:
         self.centroid_end: np.ndarray | None = None
         self.status_counts: Counter = Counter()
         self._ever_engaged: set[int] = set()
+        self.taken_over: dict[int, float] = {}  # sysid -> s after the start
 
     # --- helpers --------------------------------------------------------------------------------
 
@@ -152,6 +153,7 @@ class BridgeSession:
             Coordinator(cfg.coordinator_config()),
             origin=cfg.origin,
             timing=BridgeTiming(setpoint_hz=cfg.setpoint_hz),
+            on_takeover=cfg.on_takeover,
         )
 
     def _missing(self, link: VehicleLink, t_s: float) -> str | None:
@@ -255,7 +257,17 @@ class BridgeSession:
                         if link.engage_state is EngageState.STREAMING:
                             self._ever_engaged.discard(link.sysid)
                             self.say(f"{_who(link)} fell back to {link.mode_name}: re-engaging")
-                    if link.engage_state is EngageState.FAILED:
+                    if link.overridden and link.sysid not in self.taken_over:
+                        self.taken_over[link.sysid] = t - t_start
+                        if cfg.on_takeover == "drop":
+                            self.say(
+                                f"{_who(link)} taken over by a pilot ({link.mode_name}): never "
+                                "commanded again, out of the swarm's estimate; the others fly on"
+                            )
+                            continue
+                    if link.engage_state is EngageState.FAILED and not (
+                        link.overridden and cfg.on_takeover == "drop"
+                    ):
                         raise BridgeError(f"{_who(link)}: {link.engage_reason}", link.name,
                                           link.sysid)  # fmt: skip
                 if t >= next_print and last is not None:
@@ -304,7 +316,7 @@ class BridgeSession:
                 )
                 self.release_errors.append(f"{_who(lk)}: {why}")
         for lk in busy:
-            if lk.overridden:
+            if lk.overridden and self.config.on_takeover == "release-all":
                 self.release_errors.append(f"{_who(lk)}: {lk.engage_reason}")
 
     def close(self) -> None:
@@ -392,6 +404,7 @@ class BridgeSession:
             "centroid_end_ned_m": _listed(self.centroid_end),
             "failsafes": {_key(lk): lk.counters.failsafes for lk in self.links},
             "released": sorted(self.released),
+            "taken_over_by_pilot": {str(k): round(v, 3) for k, v in self.taken_over.items()},
             "final_modes": {_key(lk): lk.mode_name for lk in self.links},
             "mode_changes": {
                 _key(lk): [[round(t - t0, 3), name] for t, name in lk.counters.mode_changes]

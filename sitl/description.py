@@ -35,6 +35,11 @@ from controllers.types import DEFAULT_AIRSPEED_MPS, Personality
 BASE_PORT = 14540
 """Instance I sends to UDP BASE_PORT + I, as PX4's multi-vehicle SITL."""
 MAX_INSTANCE = 254  # system ids 1..255
+GCS_PORT = 14550
+"""Every vehicle also sends to UDP GCS_PORT, where QGroundControl and MAVProxy listen (PX4 SITL's
+ground-station link)."""
+GCS_CONNECT = f"udpout:127.0.0.1:{GCS_PORT}"
+NO_GCS = "none"
 DEFAULT_FIELD_SPEC = "gaussian:2000,1000,-300:1500"
 """A source 2.2 km north-north-east of the origin, 300 m up, 1.5 km wide."""
 TURBULENCE = ("none", "light", "moderate", "severe")
@@ -77,6 +82,7 @@ class VehicleDescription:
     turbulence: str = "none"
     signing_key_file: str | None = None  # 32 raw bytes or 64 hex digits
     stream_rates_hz: tuple[tuple[str, float], ...] = ()
+    gcs_connect: str = GCS_CONNECT
 
     @property
     def sysid(self) -> int:
@@ -169,6 +175,11 @@ class VehicleDescription:
             normalise_url(self.url if self.connect is None else self.connect)
         except TransportError as exc:
             raise VehicleDescriptionError(str(exc)) from None
+        if self.gcs_connect != NO_GCS:
+            try:
+                normalise_url(self.gcs_connect)
+            except TransportError as exc:
+                raise VehicleDescriptionError(f"--gcs-connect: {exc}") from None
 
     # --- the command line ---------------------------------------------------------------------
 
@@ -241,13 +252,25 @@ def argument_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m sitl.vehicle",
         description="One JSBSim fixed-wing with its stand-in flight stack, as a MAVLink vehicle "
-        "(PX4 fixed-wing OFFBOARD or ArduPlane GUIDED on the wire), paced to the wall clock.",
+        "(PX4 fixed-wing OFFBOARD or ArduPlane GUIDED on the wire), paced to the wall clock. "
+        "It runs until SIGINT or SIGTERM.",
+        epilog="Supported modes: --autopilot px4: OFFBOARD (body rates + thrust from "
+        "SET_ATTITUDE_TARGET) and HOLD (AUTO.LOITER, a level orbit: the start mode, and the "
+        "failsafe after COM_OF_LOSS_T without setpoints); --autopilot ardupilot: GUIDED "
+        "(attitude + thrust) and LOITER (start mode, and the failsafe after GUID_TIMEOUT). Any "
+        "other mode is refused (COMMAND_ACK DENIED). Each failsafe is announced by STATUSTEXT.",
     )
-    p.add_argument("--instance", type=int, required=True, help="instance I: system id I + 1")
+    p.add_argument(
+        "--instance",
+        type=int,
+        required=True,
+        help=f"instance I in [0, {MAX_INSTANCE}]: system id I + 1 (required)",
+    )
     p.add_argument(
         "--connect",
         metavar="URL",
-        help=f"pymavlink connection string (default udpout:127.0.0.1:{BASE_PORT}+I)",
+        help="offboard link, a pymavlink connection string, where the bridge listens "
+        f"(default udpout:127.0.0.1:{BASE_PORT}+I)",
     )
     p.add_argument(
         "--origin",
@@ -302,7 +325,7 @@ def argument_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--airframe",
         default=d.airframe,
-        help=f"airframe of aircraft/airframes.toml (default {d.airframe})",
+        help=f"airframe, a table of aircraft/airframes.toml (default {d.airframe})",
     )
     p.add_argument(
         "--physics-hz",
@@ -350,6 +373,14 @@ def argument_parser() -> argparse.ArgumentParser:
         + ", ".join(f"{k}={v:g}" for k, v in DEFAULT_RATES_HZ.items())
         + ")",
     )
+    p.add_argument(
+        "--gcs-connect",
+        default=d.gcs_connect,
+        metavar="URL",
+        help="ground-station link: the same telemetry, parameters and commands on a second "
+        f"connection, where QGroundControl or MAVProxy listens (default {d.gcs_connect}; "
+        f"{NO_GCS!r}: no ground-station link)",
+    )
     return p
 
 
@@ -376,6 +407,7 @@ def from_argv(argv: list[str] | None = None) -> VehicleDescription:
         turbulence=a.turbulence,
         signing_key_file=a.signing_key,
         stream_rates_hz=tuple(a.stream_rate or ()),
+        gcs_connect=a.gcs_connect,
     )
 
 

@@ -165,7 +165,9 @@ def run_realtime(cfg: RunConfig) -> Flight:
         # the vehicles are ours and were started with these rates; a vehicle that is not ours
         # (another autopilot on the port) is asked for them too
         timing = BridgeTiming(setpoint_hz=sc.setpoint_hz, extra_rates_hz=UNREAD_STREAM_RATES_HZ)
-        bridge = SwarmBridge(links, coord, origin=sc.geodetic_origin, timing=timing)
+        bridge = SwarmBridge(
+            links, coord, origin=sc.geodetic_origin, timing=timing, on_takeover=sc.on_takeover
+        )
         for lk in links:  # what queued while the others started is old: drop it, do not parse it
             lk.transport.recv()
         wall0 = time.monotonic()
@@ -216,6 +218,7 @@ def run_realtime(cfg: RunConfig) -> Flight:
                 bridge.step(now())
                 time.sleep(0.01)
         released = [lk.sysid for lk in links if lk.engage_state.value == "released"]
+        taken = {str(lk.sysid): lk.overridden_t_s for lk in links if lk.overridden}
         failsafes = {str(lk.sysid): lk.counters.failsafes for lk in links}
         # lost: killed on purpose, or a vehicle process that ended by itself before the end
         lost = sorted(set(killed) | {i + 1 for i, p in enumerate(procs) if p.poll() is not None})
@@ -225,7 +228,8 @@ def run_realtime(cfg: RunConfig) -> Flight:
             aircraft=[i + 1 for i in range(sc.n)], vehicles=reports, crashed=[], lost=lost,
             faults=faults_summary(plan, links, events, sc),
             failsafes=sum(failsafes.values()), failsafes_by_sysid=failsafes, released=released,
-            steps=bridge.ticks, realtime_factor=t / loop_wall if loop_wall > 0 else None,
+            taken_over_by_pilot=taken, steps=bridge.ticks,
+            realtime_factor=t / loop_wall if loop_wall > 0 else None,
             wall_s=loop_wall,
             setpoints_sent={str(lk.sysid): lk.counters.setpoints_sent for lk in links},
             setpoints_received={k: v["setpoints_received_by_vehicle"] for k, v in

@@ -23,7 +23,14 @@ from bridge.signing import SigningKeyError, load_signing_key
 from controllers.fields import GaussianField
 from controllers.geodesy import GeodeticOrigin
 from controllers.types import Personality
-from sitl.description import BASE_PORT, MAX_SPEEDUP, TURBULENCE, VehicleDescription
+from sitl.description import (
+    BASE_PORT,
+    GCS_PORT,
+    MAX_SPEEDUP,
+    NO_GCS,
+    TURBULENCE,
+    VehicleDescription,
+)
 from sitl.faults import FaultPlan, FaultSpecError, parse_kill, parse_outage
 
 if sys.version_info >= (3, 11):
@@ -92,6 +99,10 @@ class SwarmScenario:
     # history for the whole swarm), "per-aircraft" gives aircraft i the seed seed * 1000 + i
     turbulence_seeds: str = "shared"
     signing_key_file: str = ""  # MAVLink 2 signing key (32 raw bytes or 64 hex digits); "" none
+    # real time only: every vehicle's ground-station link sends to UDP gcs_port (0: none), and
+    # what the bridge does when a pilot takes one aircraft there ("drop" it, or "release-all")
+    gcs_port: int = GCS_PORT
+    on_takeover: str = "drop"
 
     def __post_init__(self) -> None:
         _validate(self)
@@ -163,6 +174,7 @@ class SwarmScenario:
                 turbulence=self.turbulence,
                 signing_key_file=self.signing_key_file or None,
                 stream_rates_hz=tuple(UNREAD_STREAM_RATES_HZ.items()),
+                gcs_connect=f"udpout:127.0.0.1:{self.gcs_port}" if self.gcs_port else NO_GCS,
             )
             for i, p in enumerate(starts)
         ]
@@ -295,6 +307,10 @@ def _validate(s: SwarmScenario) -> None:
         raise bad("speedup", f"must be in (0, {MAX_SPEEDUP:g}], got {s.speedup}")
     if not 1024 <= s.base_port <= 65535 - s.n:
         raise bad("base_port", f"must leave room for {s.n} ports below 65536, got {s.base_port}")
+    if s.gcs_port != 0 and not 1024 <= s.gcs_port <= 65535:
+        raise bad("gcs_port", f"must be 0 (none) or in [1024, 65535], got {s.gcs_port}")
+    if s.on_takeover not in ("drop", "release-all"):
+        raise bad("on_takeover", f"must be drop or release-all, got {s.on_takeover!r}")
     try:
         GeodeticOrigin(*s.origin)
     except ValueError as exc:

@@ -205,6 +205,18 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         help=f"real time only: simulated s per wall s, at most 1000 (default {_D.speedup:g})",
     )
+    p.add_argument(
+        "--gcs-port",
+        type=int,
+        help="real time only: every vehicle's ground-station link sends to this UDP port, where "
+        f"QGroundControl or MAVProxy listens; 0 for none (default {_D.gcs_port})",
+    )
+    p.add_argument(
+        "--on-takeover",
+        choices=("drop", "release-all"),
+        help="when a pilot takes one aircraft: drop it from the swarm and fly the others on, or "
+        f"release every aircraft (default {_D.on_takeover})",
+    )
     p.add_argument("--scenario", type=Path, help="a TOML scenario file (flags override it)")
     g = p.add_argument_group("faults and weather")
     g.add_argument(
@@ -266,7 +278,8 @@ _FLAG_KEYS = {
     "model": "model", "autopilot": "autopilot", "field": "field", "realtime": "realtime",
     "speedup": "speedup", "drop_rate": "drop_rate", "latency_ms": "latency_ms",
     "jitter_ms": "jitter_ms", "link_outage": "link_outages", "kill": "kills",
-    "turbulence": "turbulence", "signing_key": "signing_key_file",
+    "turbulence": "turbulence", "signing_key": "signing_key_file", "gcs_port": "gcs_port",
+    "on_takeover": "on_takeover",
 }  # fmt: skip
 
 

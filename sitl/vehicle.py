@@ -3,13 +3,16 @@
 A JSBSim aircraft flown by the stand-in flight stack (aircraft/), spoken for by the vehicle-side
 MAVLink endpoint (bridge/endpoint.py), over a pymavlink connection (bridge/transport.py), paced to
 the wall clock times `--speedup`. As PX4's multi-vehicle SITL: instance I is system id I + 1 and
-sends to UDP 14540 + I on the loopback interface, where a bridge or MAVSDK listens.
+sends to UDP 14540 + I on the loopback interface, where a bridge or MAVSDK listens, and every
+vehicle also sends to UDP 14550 (`--gcs-connect`), the ground-station link where QGroundControl
+and MAVProxy listen: the same telemetry, STATUSTEXT, parameters and commands, each answer going
+back on the link its request came in on.
 
     python -m sitl.vehicle --instance I [--connect URL] [--origin LAT,LON,ALT] [--north-m N]
         [--east-m E] [--alt-m A] [--heading-deg H] [--airspeed-mps V] [--speedup X]
         [--autopilot px4|ardupilot] [--field SPEC] [--airframe NAME] [--physics-hz F]
         [--control-hz F] [--seed S] [--wind-ned-mps N,E,D] [--turbulence LEVEL]
-        [--signing-key FILE] [--stream-rate MESSAGE=HZ ...]
+        [--signing-key FILE] [--stream-rate MESSAGE=HZ ...] [--gcs-connect URL|none]
 
 The command line is a `VehicleDescription` (sitl/description.py, which parses it) and the vehicle
 is built by the same `build_vehicle` that lockstep runs use. It prints exactly one line on stdout
@@ -64,7 +67,8 @@ def ready_line(
         f"sysid {r['sysid']} physics {r['physics_hz']!r} Hz control {r['control_hz']!r} Hz "
         f"seed {r['seed']} at {s.lat_deg:.7f},{s.lon_deg:.7f},{s.alt_msl_m:.1f} m "
         f"heading {description.heading_deg:g} deg {description.airspeed_mps:g} m/s "
-        f"x{description.speedup:g} sending to {description.url}"
+        f"x{description.speedup:g} sending to {description.url}, ground station "
+        f"{description.gcs_connect}"
     )
 
 
@@ -99,6 +103,7 @@ def serve(
     speedup: float = 1.0,
     clock: Callable[[], float] = time.monotonic,
     sleep: Callable[[float], None] = time.sleep,
+    gcs: Transport | None = None,
 ) -> bool:
     """Run one vehicle paced to `clock` times `speedup` until `stop` is set. Each wake-up (about
     every 1 / _WAKE_HZ of wall time) takes what arrived, then runs the physics steps that are due,
@@ -108,7 +113,20 @@ def serve(
     Stepping in short bursts instead of sleeping between single physics steps costs a fraction of
     the CPU (fewer wake-ups, warm caches), which is what lets dozens of vehicles share a machine;
     it adds at most 1 / _WAKE_HZ of latency, well inside a 20 Hz setpoint period.
+
+    `gcs` is the ground-station link: what it receives is handled as link 1, everything the
+    vehicle sends by itself goes on both links, and each answer on the link its request came in.
     """
+    links = [transport] if gcs is None else [transport, gcs]
+
+    def send(frames: list[bytes]) -> None:
+        for frame in frames:
+            for tr in links:
+                tr.send(frame)
+        if gcs is not None:
+            for _, frame in endpoint.take_link_frames():
+                gcs.send(frame)
+
     wall0, sim0 = clock(), stack.t_s
     dt = 1.0 / stack.physics_hz
     crashed = False
@@ -116,11 +134,11 @@ def serve(
         t_sim = stack.t_s
         if crashed:
             t_sim = sim0 + (clock() - wall0) * speedup
-        for chunk in transport.recv():
-            endpoint.receive(chunk, t_sim)
+        for link, tr in enumerate(links):
+            for chunk in tr.recv():
+                endpoint.receive(chunk, t_sim, link=link)
         if crashed:
-            for frame in endpoint.poll(t_sim):
-                transport.send(frame)
+            send(endpoint.poll(t_sim))
             sleep(_MAX_SLEEP_S)
             continue
         target = sim0 + (clock() - wall0) * speedup  # simulated time due now
@@ -140,8 +158,7 @@ def serve(
                 log.error("vehicle %d: %s", endpoint.sysid, exc)
                 wall0, sim0 = clock(), stack.t_s
                 break
-            for frame in endpoint.poll(stack.t_s):
-                transport.send(frame)
+            send(endpoint.poll(stack.t_s))
         ahead_s = wall0 + (stack.t_s + dt - sim0) / speedup - clock()
         sleep(min(max(ahead_s, 1.0 / _WAKE_HZ), _MAX_SLEEP_S))
     return not crashed
@@ -165,7 +182,10 @@ def run(
     key = description.load_signing_key()
     stop = stop or threading.Event()
     transport = open_transport(description.url)
+    gcs = None
     try:
+        if description.gcs_connect != vehicle_description.NO_GCS:
+            gcs = open_transport(description.gcs_connect)
         stack, endpoint = vehicle_description.build_vehicle(
             description, signing_key=key, signing_timestamp=signing_timestamp(time.time())
         )
@@ -175,12 +195,14 @@ def run(
             endpoint.persist_signing(state_file, every_s=description.speedup)  # 1 s of wall time
         if on_ready is not None:
             on_ready(ready_line(description, stack, endpoint))
-        ok = serve(stack, endpoint, transport, stop, speedup=description.speedup)
+        ok = serve(stack, endpoint, transport, stop, speedup=description.speedup, gcs=gcs)
         endpoint.save_signing_state()
         if on_exit is not None:
             on_exit(stats_line(stack, endpoint))
     finally:
         transport.close()
+        if gcs is not None:
+            gcs.close()
     return 0 if ok else 1
 
 

@@ -6,6 +6,7 @@ tests in tests/sitl/test_vehicle.py fly the real JSBSim flight stack.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import socket
 import time
@@ -690,3 +691,48 @@ def test_signing_enforced_both_ways_when_a_key_is_set():
     assert len([m for f in frames for m in rx.parse(f)]) == len(frames)
     plain = MavlinkStream(*GCS)  # a receiver without the key still reads signed frames
     assert len([m for f in frames for m in plain.parse(f)]) == len(frames)
+
+
+def test_answers_go_back_on_the_link_the_request_came_in_on():
+    """A ground-station link (1) beside the offboard link (0): its PARAM_VALUE and COMMAND_ACK
+    come out of take_link_frames only; what the vehicle sends by itself goes on poll's frames."""
+    ap, ep, _ = make()
+    tx, rx = MavlinkStream(*GCS), MavlinkStream(*GCS)
+    ep.receive(tx.encode("PARAM_REQUEST_READ", dict(
+        target_system=SYSID, target_component=1, param_id=b"COM_OF_LOSS_T", param_index=-1,
+    )), 0.0, link=1)  # fmt: skip
+    ep.receive(tx.encode("COMMAND_LONG", dict(
+        target_system=SYSID, target_component=1, command=mavlink.MAV_CMD_DO_SET_MODE,
+        confirmation=0, param1=129.0, param2=4.0, param3=3.0, param4=0.0, param5=0.0,
+        param6=0.0, param7=0.0,
+    )), 0.0, link=1)  # fmt: skip
+    main = [m.get_type() for f in ep.poll(0.0) for m in rx.parse(f)]
+    side = ep.take_link_frames()
+    assert {link for link, _ in side} == {1}
+    side_msgs = [m for _, f in side for m in MavlinkStream(*GCS).parse(f)]
+    assert [m.get_type() for m in side_msgs] == ["PARAM_VALUE", "COMMAND_ACK"]
+    assert side_msgs[1].result == mavlink.MAV_RESULT_ACCEPTED
+    assert "HEARTBEAT" in main and "PARAM_VALUE" not in main and "COMMAND_ACK" not in main
+    assert ep.take_link_frames() == []
+
+
+def test_a_failsafe_is_announced_by_statustext_in_the_heartbeat_datagram():
+    ap, ep, gcs = make()
+    ap.mode = FlightMode.EXTERNAL
+    ep.poll(0.0)
+    ap.mode = FlightMode.HOLD  # by itself: its setpoints stopped
+    status = ap.status
+
+    def failed_safe():
+        return dataclasses.replace(status(), failsafes=1)
+
+    ap.status = failed_safe
+    frames = ep.poll(0.5)
+    rx = MavlinkStream(*GCS)
+    first = [m.get_type() for m in rx.parse(frames[0])]
+    assert first == ["HEARTBEAT", "STATUSTEXT"]
+    text = [m for f in frames for m in MavlinkStream(*GCS).parse(f) if m.get_type() == "STATUSTEXT"]
+    assert text[0].text == "OFFBOARD setpoints lost: failsafe to AUTO.LOITER"
+    assert text[0].severity == mavlink.MAV_SEVERITY_WARNING
+    later = [m.get_type() for t in (1.0, 2.0, 3.0) for f in ep.poll(t) for m in rx.parse(f)]
+    assert "STATUSTEXT" not in later  # once per failsafe

@@ -527,12 +527,36 @@ def test_a_vehicle_taken_over_in_another_mode_is_left_alone():
     rig.link.update(rig.t + 0.01)
     assert rig.link.engage_state is EngageState.FAILED and rig.link.overridden
     assert "POSCTL" in rig.link.engage_reason and "not commanded again" in rig.link.engage_reason
-    assert rig.link.counters.failsafes == 1 and not rig.link.wants_setpoints
+    assert rig.link.counters.failsafes == 0 and not rig.link.wants_setpoints  # a pilot's switch
     n_commands = len(rig.mode_commands())
     rig.link.release(rig.t)
     assert rig.link.engage_state is EngageState.FAILED  # hands off, even on release
     rig.run(1.0)
     assert len(rig.mode_commands()) == n_commands
+
+
+def test_a_vehicle_a_pilot_puts_in_hold_is_left_alone_and_its_failsafe_is_announced():
+    """Hold without a failsafe (a ground station's switch, system_status not CRITICAL) is the
+    pilot's; Hold by the setpoint-loss failsafe came with a STATUSTEXT and CRITICAL."""
+    stack = real_stack("px4")
+    rig = Rig(stack)
+    rig.run(0.3)
+    rig.link.engage(rig.t)
+    rig.run(3.0, until=lambda: rig.link.engaged)
+    rig.send_setpoints = False
+    rig.run(2.0, until=lambda: rig.link.engage_state is EngageState.STREAMING)
+    assert rig.link.statustexts and "failsafe to AUTO.LOITER" in rig.link.statustexts[-1][1]
+    rig.send_setpoints = True
+    rig.run(4.0, until=lambda: rig.link.engaged)
+    assert rig.link.engaged and not rig.link.in_failsafe
+    assert stack.request_mode(FlightMode.HOLD, rig.t)  # the ground station's DO_SET_MODE
+    rig.run(1.5, until=lambda: rig.link.overridden)
+    assert rig.link.overridden and rig.link.engage_state is EngageState.FAILED
+    assert "not in a failsafe" in rig.link.engage_reason
+    n_commands = len(rig.mode_commands())
+    rig.run(3.0)
+    assert stack.mode is FlightMode.HOLD and len(rig.mode_commands()) == n_commands
+    assert len(rig.link.statustexts) == 1  # the pilot's switch is not the vehicle's own
 
 
 # --- what a peer may send ------------------------------------------------------------------------

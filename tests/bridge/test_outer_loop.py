@@ -41,7 +41,12 @@ class Fleet:
     """Four vehicles and the bridge on one clock, as sitl/lockstep.py wires them;
     every byte crosses as MAVLink. `cut[i]` drops vehicle i's downlink (telemetry lost)."""
 
-    def __init__(self, origin: GeodeticOrigin | None = ORIGIN, home_stream: bool = True) -> None:
+    def __init__(
+        self,
+        origin: GeodeticOrigin | None = ORIGIN,
+        home_stream: bool = True,
+        on_takeover: str = "drop",
+    ) -> None:
         self.stacks, self.endpoints, self.ends, self.links = [], [], [], []
         for i, ((n, e, h), personality) in enumerate(FLEET):
             ac = Aircraft("c172x", ORIGIN, (n, e, -h), 0.0, 30.0, physics_hz=PHYSICS_HZ)
@@ -58,7 +63,11 @@ class Fleet:
             CoordinatorConfig(n_aircraft=4, field_mode="virtual", field=field)
         )
         self.bridge = SwarmBridge(
-            self.links, self.coordinator, origin=origin, timing=BridgeTiming(setpoint_hz=24.0)
+            self.links,
+            self.coordinator,
+            origin=origin,
+            timing=BridgeTiming(setpoint_hz=24.0),
+            on_takeover=on_takeover,
         )
         self.spies = [MavlinkStream(250, 1) for _ in FLEET]
         self.uplink: list[list[tuple[float, object]]] = [[] for _ in FLEET]
@@ -125,6 +134,32 @@ def test_watching_computes_every_command_and_sends_no_setpoint():
     rates = fleet.endpoints[0].rates_hz
     assert all(rates[n] == pytest.approx(hz) for n, hz in TELEMETRY_RATES_HZ.items())
     assert len(fleet.ticks) == pytest.approx(4.0 * SETPOINT_HZ, abs=2)
+
+
+@pytest.mark.parametrize("on_takeover", ["drop", "release-all"])
+def test_a_pilot_taking_one_vehicle_drops_it_or_releases_all(on_takeover):
+    fleet = Fleet(on_takeover=on_takeover)
+    fleet.run(1.0)
+    fleet.bridge.engage(fleet.t)
+    fleet.run(4.0, until=lambda: states(fleet, EngageState.ENGAGED))
+    assert states(fleet, EngageState.ENGAGED)
+    assert fleet.stacks[1].request_mode(FlightMode.HOLD, fleet.t)  # a ground station's switch
+    t_taken = fleet.t
+    fleet.run(3.0)
+    assert fleet.bridge.taken_over() == [2] and fleet.links[1].overridden
+    assert fleet.uplink_of(1, "SET_ATTITUDE_TARGET", since=t_taken + 0.1) == []
+    assert fleet.stacks[1].mode is FlightMode.HOLD
+    out = fleet.ticks[-1].output
+    if on_takeover == "drop":
+        assert not out.live[1] and out.live[[0, 2, 3]].all()  # out of the estimate
+        for i in (0, 2, 3):  # the others fly on
+            assert fleet.links[i].engaged and fleet.stacks[i].mode is FlightMode.EXTERNAL
+            assert fleet.uplink_of(i, "SET_ATTITUDE_TARGET", since=fleet.t - 0.5)
+    else:
+        assert fleet.bridge.released_all_for == 2
+        for i in (0, 2, 3):
+            assert fleet.links[i].engage_state is EngageState.RELEASED
+            assert fleet.stacks[i].mode is FlightMode.HOLD
 
 
 def test_engage_streams_every_vehicle_its_dialect_then_release_hands_all_back():

@@ -48,6 +48,7 @@ ODD = VehicleDescription(
     turbulence="moderate",
     signing_key_file="/tmp/some key file",
     stream_rates_hz=(("ATTITUDE", 2.0), ("GPS_RAW_INT", 0.0), ("VFR_HUD", 3.3333333333333335)),
+    gcs_connect="udpout:127.0.0.1:16290",
 )
 
 
@@ -105,6 +106,7 @@ def test_bad_values_are_named():
         (dict(wind_ned_mps=(0.0, 99.0, 0.0)), "--wind-ned-mps"),
         (dict(control_hz=50.0), "control rate"),
         (dict(autopilot="inav"), "--autopilot"),
+        (dict(gcs_connect="udpout:127.0.0.1"), "--gcs-connect"),
     ):
         with pytest.raises(VehicleDescriptionError, match=word):
             dataclasses.replace(VehicleDescription(), **changes).validate()

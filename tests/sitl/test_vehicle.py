@@ -473,7 +473,7 @@ def test_mavlogdump_reads_a_tlog_of_what_the_vehicle_sends(processes, tmp_path):
 READY = re.compile(
     r"^vehicle (\d+) ready: (px4|ardupilot) c172x sysid (\d+) physics 120.0 Hz control 60.0 Hz "
     r"seed 0 at -?[\d.]+,-?[\d.]+,[\d.]+ m "
-    r"heading \S+ deg \S+ m/s x\S+ sending to (\S+)$"
+    r"heading \S+ deg \S+ m/s x\S+ sending to (\S+), ground station (\S+)$"
 )
 
 
@@ -490,7 +490,9 @@ def test_cli_starts_announces_answers_and_exits_cleanly(processes, sig):
         processes.append(v)
         m = READY.match(v.ready)
         assert m, v.ready
-        assert m.groups() == ("63", "ardupilot", "64", f"udpout:127.0.0.1:{port}")
+        assert m.groups() == (
+            "63", "ardupilot", "64", f"udpout:127.0.0.1:{port}", "udpout:127.0.0.1:14550",
+        )  # fmt: skip
         rx, tx = MavlinkStream(*GCS), MavlinkStream(*GCS)
 
         def ask():
@@ -529,7 +531,9 @@ def test_cli_default_connection_is_udp_14540_plus_instance(processes):
     try:
         v = VehicleProcess("--instance", str(instance), "--speedup", "2")
         processes.append(v)
-        assert v.ready.endswith(f"sending to udpout:127.0.0.1:{14540 + instance}")
+        assert v.ready.endswith(
+            f"sending to udpout:127.0.0.1:{14540 + instance}, ground station udpout:127.0.0.1:14550"
+        )
         rx = MavlinkStream(*GCS)
         msgs = [m for _, d in collect(station, 1.0) for m in rx.parse(d)]
     finally:
