@@ -28,6 +28,13 @@ def summarise(cfg: RunConfig, flight: Flight, limits: fw.FixedWingLimits) -> dic
         if len(t)
         else None
     )
+    # the same over the whole run: after the reach the swarm orbits the source, m_d turns fast
+    # and delta grows (it is no longer an approach), which this fraction shows
+    delta_within_run = (
+        delta_within_fraction(t, s["delta_rad"], s["live"], sc.mu_star_rad, None)
+        if len(t)
+        else None
+    )
     k_w = attitude.gain_k1(limits.turn_rate_max_rps(sc.airspeed_mps), sc.mu_star_rad)
     k2, D0, lam0 = flight.k2_report or (None, None, None)
     lam = s["lambda_min_P_m2"]
@@ -55,7 +62,9 @@ def summarise(cfg: RunConfig, flight: Flight, limits: fw.FixedWingLimits) -> dic
         else None,
         lambda_min_P_min_m2=float(np.nanmin(lam)) if np.any(np.isfinite(lam)) else None,
         delta_star_rad=sc.mu_star_rad,
-        delta_within_fraction=delta_within,
+        delta_within_fraction=delta_within,  # the approach's, as delta_within_fraction_approach
+        delta_within_fraction_approach=delta_within,
+        delta_within_fraction_run=delta_within_run,
     )
     summary.update(flight.extra)
     summary.update(
@@ -146,27 +155,47 @@ def jsonable(x):
 
 
 def print_summary(s: dict, out) -> None:
-    """The two lines `python -m sitl.swarm` prints at the end, and where the outputs are."""
+    """What `python -m sitl.swarm` prints at the end: one line per figure, each saying in words
+    what its number means, and where the outputs are."""
 
     def f(v, unit="", fmt="{:.1f}"):
         return "never" if v is None else fmt.format(v) + unit
 
+    rt = s.get("realtime_factor")
     print(
-        f"{s['n']} x {s['airframe']} ({s['model']}, {s['mode']}): centroid "
-        f"{f(s['dist_centroid_start_m'], ' m', '{:.0f}')} -> "
-        f"{f(s['dist_centroid_final_m'], ' m', '{:.0f}')} from the source; "
-        f"reached {f(s['reach_radius_m'], ' m', '{:.0f}')} at t = {f(s['t_reach_s'], ' s')}"
+        f"{s['n']} x {s['airframe']} ({s['model']}, {s['mode']}): {f(s['t_flown_s'], ' s', '{:g}')}"
+        f" simulated in {s['wall_s']:.1f} s of wall time"
+        + ("" if rt is None else f" ({rt:.1f} x real time)")
+    )
+    print(
+        "  distance from the swarm's centroid to the source: "
+        f"{f(s['dist_centroid_start_m'], ' m', '{:.0f}')} at the start, "
+        f"{f(s['dist_centroid_final_m'], ' m', '{:.0f}')} at the end, "
+        f"{f(s['dist_centroid_mean_last60_m'], ' m', '{:.0f}')} on average over the last 60 s"
+    )
+    print(
+        f"  reached the source (centroid within {f(s['reach_radius_m'], ' m', '{:.0f}')}, twice "
+        f"the aircraft's minimum turn radius) at t = {f(s['t_reach_s'], ' s')}"
         + (
-            f" (unicycles: {f(s.get('t_reach_unicycle_s'), ' s')})"
+            f"; the paper's ideal unicycles at t = {f(s.get('t_reach_unicycle_s'), ' s')}"
             if "t_reach_unicycle_s" in s
             else ""
         )
     )
     print(
-        f"mean distance over the last 60 s {f(s['dist_centroid_mean_last60_m'], ' m', '{:.0f}')}; "
-        f"lambda_min(P) >= {f(s['lambda_min_P_min_m2'], ' m^2', '{:.0f}')}; delta within "
-        f"delta* {f(s['delta_within_fraction'], '', '{:.1%}')}; crashed {s['crashed']}, "
-        f"lost {s['lost']}, failsafes {s['failsafes']}; "
-        f"{f(s['realtime_factor'], 'x real time')} ({s['wall_s']:.1f} s wall)"
+        "  smallest spread of the deployment, lambda_min(P): "
+        f"{f(s['lambda_min_P_min_m2'], ' m^2', '{:.0f}')} (it must stay > 0: a swarm flat in "
+        "some direction cannot estimate the field's gradient in 3D)"
+    )
+    print(
+        "  alignment error delta (angle between an aircraft's path and the ascent direction m_d)"
+        f" within delta* = {s['delta_star_rad']:g} rad: "
+        f"{f(s.get('delta_within_fraction_approach'), '', '{:.1%}')} of the approach, "
+        f"{f(s.get('delta_within_fraction_run'), '', '{:.1%}')} of the whole run"
+    )
+    taken = sorted(int(k) for k in s.get("taken_over_by_pilot") or {})
+    print(
+        f"  crashed {s['crashed']}, lost {s['lost']}, failsafes {s['failsafes']}"
+        + (f", taken over by a pilot {taken}" if taken else "")
     )
     print(f"outputs in {out}/")

@@ -32,6 +32,27 @@ def short_run(tmp_path_factory) -> tuple[dict, Path]:
     return summary, out
 
 
+def test_printed_summary_says_what_each_number_means(short_run, capsys):
+    from sitl.summary import print_summary
+
+    s, out = short_run
+    print_summary(s, out)
+    text = capsys.readouterr().out
+    for words in (
+        "distance from the swarm's centroid to the source",
+        "twice the aircraft's minimum turn radius",
+        "smallest spread of the deployment, lambda_min(P)",
+        "it must stay > 0",
+        "alignment error delta",
+        "of the approach",
+        "of the whole run",
+    ):
+        assert words in text, words
+    assert s["delta_within_fraction_approach"] == s["delta_within_fraction"]
+    assert 0.0 <= s["delta_within_fraction_run"] <= 1.0
+    assert f"{s['delta_within_fraction_run']:.1%} of the whole run" in text
+
+
 def test_short_lockstep_run_flies_toward_the_source(short_run):
     s, out = short_run
     assert SUMMARY_KEYS <= set(s)
