@@ -121,6 +121,7 @@ class Airframe:
     pitch_gains: AxisGains
     yaw_gains: AxisGains
     hold: HoldGains
+    stall_airspeed_mps: float = float("nan")  # 1 g stall; NaN: not in the catalogue
 
     def __post_init__(self) -> None:
         if not 0.0 < self.min_trim_airspeed_mps < self.max_trim_airspeed_mps:
@@ -257,6 +258,7 @@ def _build_airframe(name: str, path: Path) -> Airframe:
             min_trim_airspeed_mps=float(t["min_trim_airspeed_mps"]),
             max_trim_airspeed_mps=float(t["max_trim_airspeed_mps"]),
             min_cruise_airspeed_mps=float(t["min_cruise_airspeed_mps"]),
+            stall_airspeed_mps=float(t.get("stall_airspeed_mps", float("nan"))),
             max_rate_frd_rps=tuple(rad(float(x)) for x in t["max_rate_frd_dps"]),
             bank_limit_rad=rad(float(t["bank_limit_deg"])),
             pitch_min_rad=rad(pitch_lo),

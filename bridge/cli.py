@@ -3,7 +3,8 @@
     python -m bridge --connect URL [--connect URL ...] [--dialect px4|ardupilot]
         [--origin LAT,LON,ALT] [--field gaussian|mavlink] [--source-ned N,E,D]
         [--field-scale-m S[,S,S]] [--airspeed-mps V] [--bank-max-deg B] [--setpoint-hz F]
-        [--engage] [--duration-s S] [--wait-s W] [--summary OUT.json] [--quiet]
+        [--engage (--min-height-m H | --no-height-floor)] [--on-takeover drop|release-all]
+        [--duration-s S] [--wait-s W] [--summary OUT.json] [--quiet]
 
 One link per connection string (pymavlink's: `udpin:127.0.0.1:14540` is where PX4 SITL instance 0
 sends). It waits (at most `--wait-s`) for every vehicle's HEARTBEAT and telemetry, takes the local
@@ -93,7 +94,8 @@ class BridgeConfig:
     airspeed_mps: float = DEFAULT_AIRSPEED_MPS
     bank_max_deg: float = 40.0
     min_height_m: float | None = None  # below it (above the origin) an aircraft climbs back
-    stall_ref_airspeed_mps: float | None = None  # n <= n_max (V / this)^2; None: no envelope
+    stall_ref_airspeed_mps: float | None = None  # n <= n_max (V / this)^2; None: the vehicles'
+    no_stall_envelope: bool = False  # no stall envelope, said explicitly
     setpoint_hz: float = 24.0
     engage: bool = False
     duration_s: float | None = None  # None: until SIGINT / SIGTERM
@@ -102,6 +104,7 @@ class BridgeConfig:
     print_every_s: float = 1.0
     signing_key: bytes | None = None  # 32 bytes: sign everything, accept only signed input
     on_takeover: str = "drop"  # a vehicle a pilot takes: "drop" it, or "release-all"
+    no_height_floor: bool = False  # --engage without --min-height-m, said explicitly
 
     def validate(self) -> None:
         """BridgeConfigError naming the first bad option; no sockets."""
@@ -149,6 +152,18 @@ class BridgeConfig:
             math.isfinite(self.min_height_m) and self.min_height_m >= 0.0
         ):
             raise BridgeConfigError(f"--min-height-m must be >= 0, got {self.min_height_m:g}")
+        if self.min_height_m is not None and self.no_height_floor:
+            raise BridgeConfigError("--min-height-m and --no-height-floor contradict each other")
+        if self.engage and self.min_height_m is None and not self.no_height_floor:
+            raise BridgeConfigError(
+                "--engage needs --min-height-m H (the height above the origin, m, below which an "
+                "aircraft is made to climb back) next to a real aircraft, or an explicit "
+                "--no-height-floor"
+            )
+        if self.stall_ref_airspeed_mps is not None and self.no_stall_envelope:
+            raise BridgeConfigError(
+                "--stall-ref-airspeed-mps and --no-stall-envelope contradict each other"
+            )
         if self.stall_ref_airspeed_mps is not None and not (
             math.isfinite(self.stall_ref_airspeed_mps) and self.stall_ref_airspeed_mps > 0.0
         ):
@@ -384,13 +399,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--min-height-m",
         type=float,
-        help="height above the origin below which an aircraft is made to climb back (default off)",
+        help="height above the origin, m, below which an aircraft is made to climb back "
+        "(default none; --engage needs it, or --no-height-floor)",
+    )
+    p.add_argument(
+        "--no-height-floor",
+        action="store_true",
+        help="engage without a height floor, said explicitly (default: --engage refuses to start "
+        "without --min-height-m)",
     )
     p.add_argument(
         "--stall-ref-airspeed-mps",
         type=float,
-        help="stall envelope: load factor <= n_max (airspeed / this)^2, the bank reduced to keep "
-        "the vertical lift when it binds (default off; 33 suits a c172x at 30 m/s)",
+        help="stall envelope, m/s: load factor <= n_max (airspeed / this)^2, the bank reduced to "
+        "keep the vertical lift when it binds (default: from each vehicle's stall airspeed "
+        "parameter, PX4 FW_AIRSPD_STALL or ArduPlane AIRSPEED_STALL, times sqrt(n_max / 0.8); "
+        "--engage refuses to start when a vehicle publishes none; 33 suits a c172x)",
+    )
+    p.add_argument(
+        "--no-stall-envelope",
+        action="store_true",
+        help="fly without a stall envelope, said explicitly (default: the envelope is on)",
     )
     p.add_argument(
         "--setpoint-hz", type=float, default=d.setpoint_hz, help="setpoint rate (default 24)"
@@ -438,6 +467,8 @@ def config_from_args(args: argparse.Namespace) -> BridgeConfig:
         summary=args.summary,
         signing_key=None if args.signing_key is None else _load_key(args.signing_key),
         on_takeover=args.on_takeover,
+        no_height_floor=args.no_height_floor,
+        no_stall_envelope=args.no_stall_envelope,
     )
 
 

@@ -130,6 +130,7 @@ class Dialect(abc.ABC):
     external_name: ClassVar[str]  # the wire name of FlightMode.EXTERNAL
     hold_name: ClassVar[str]  # the wire name of FlightMode.HOLD
     mode_rejected_result: ClassVar[int]  # COMMAND_ACK result when a known mode is refused
+    stall_param: ClassVar[str]  # the parameter holding the 1 g stall airspeed, m/s
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}()"
@@ -236,6 +237,7 @@ class Px4Dialect(Dialect):
     heartbeat_autopilots = (mavlink.MAV_AUTOPILOT_PX4, mavlink.MAV_AUTOPILOT_GENERIC)
     external_name = "OFFBOARD"
     hold_name = "AUTO.LOITER"
+    stall_param = "FW_AIRSPD_STALL"
     mode_rejected_result = mavlink.MAV_RESULT_TEMPORARILY_REJECTED  # commander: transition denied
 
     def custom_mode(self, mode: FlightMode) -> int:
@@ -286,6 +288,7 @@ class ArduPilotDialect(Dialect):
     heartbeat_autopilots = (mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,)
     external_name = "GUIDED"
     hold_name = "LOITER"
+    stall_param = "AIRSPEED_STALL"
     mode_rejected_result = mavlink.MAV_RESULT_FAILED  # GCS_Common: set_mode() refused
 
     def custom_mode(self, mode: FlightMode) -> int:

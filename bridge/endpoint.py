@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -54,7 +54,14 @@ from bridge.signing import (
     save_signing_state,
 )
 from controllers.geodesy import GeodeticOrigin
-from controllers.types import AttitudeTarget, Autopilot, AutopilotStatus, FlightMode, VehicleState
+from controllers.types import (
+    AttitudeTarget,
+    Autopilot,
+    AutopilotStatus,
+    FlightMode,
+    ParamSpec,
+    VehicleState,
+)
 
 log = logging.getLogger(__name__)
 
@@ -157,6 +164,8 @@ class VehicleEndpoint:
         signing_key: a 32-byte MAVLink 2 signing key; None for no signing.
         signing_timestamp: the first signing timestamp (10 us units since 2015-01-01), from the
             caller's clock (0 in lockstep; peers then move it forward).
+        extra_params: read-only parameters published after the autopilot's own (what the
+            vehicle is, e.g. its stall airspeed); a PARAM_SET of one is refused.
         datagrams: each `receive` call carries one whole datagram (UDP): a frame cut short at
             its end is discarded rather than joined to the next (bridge/transport.py's
             `carries_datagrams` tells); False for a byte stream (serial, TCP).
@@ -175,6 +184,7 @@ class VehicleEndpoint:
         signing_key: bytes | None = None,
         signing_timestamp: int = 0,
         datagrams: bool = False,
+        extra_params: Sequence[ParamSpec] = (),
     ) -> None:
         if not (isinstance(sysid, int) and 1 <= sysid <= 255):
             raise ValueError(f"system id must be an integer in [1, 255], got {sysid!r}")
@@ -216,7 +226,8 @@ class VehicleEndpoint:
         self._state_due_s = -math.inf
         self._state_error = ""
 
-        self._params = list(autopilot.params())
+        self._extra_params = tuple(extra_params)  # read only: a PARAM_SET of one is refused
+        self._params = self._all_params()
         for p in self._params:
             if len(p.name.encode("ascii")) > 16:
                 raise ValueError(f"parameter name {p.name!r} longer than MAVLink's 16 characters")
@@ -341,7 +352,7 @@ class VehicleEndpoint:
                 self._on_set_mode(msg, t_s)
         elif kind == "PARAM_REQUEST_LIST":
             if self._addressed(msg.target_system, msg.target_component):
-                self._params = list(self.autopilot.params())
+                self._params = self._all_params()
                 for i in range(len(self._params)):
                     self._reply_param(i)
         elif kind == "PARAM_REQUEST_READ":
@@ -520,6 +531,9 @@ class VehicleEndpoint:
             )
         )
 
+    def _all_params(self) -> list[ParamSpec]:
+        return [*self.autopilot.params(), *self._extra_params]
+
     def _param_index(self, name) -> int | None:
         if isinstance(name, (bytes, bytearray)):
             name = bytes(name).rstrip(b"\x00").decode("ascii", errors="replace")
@@ -532,7 +546,7 @@ class VehicleEndpoint:
         return None
 
     def _on_param_read(self, msg) -> None:
-        self._params = list(self.autopilot.params())
+        self._params = self._all_params()
         index = int(msg.param_index)
         if index >= 0:
             if index < len(self._params):
@@ -550,8 +564,10 @@ class VehicleEndpoint:
             return
         value = float(msg.param_value)
         spec = self._params[i]
-        ok = _within_bounds(value, spec.minimum, spec.maximum) and self.autopilot.set_param(
-            spec.name, value
+        ok = (
+            spec not in self._extra_params
+            and _within_bounds(value, spec.minimum, spec.maximum)
+            and self.autopilot.set_param(spec.name, value)
         )
         if not ok:
             self.counters.params_refused += 1
@@ -560,7 +576,7 @@ class VehicleEndpoint:
                 self.sysid, spec.name, value, msg.get_srcSystem(), msg.get_srcComponent(),
                 spec.minimum, spec.maximum,
             )  # fmt: skip
-        self._params = list(self.autopilot.params())
+        self._params = self._all_params()
         self._reply_param(i)
 
     # --------------------------------------------------------------------------------- output

@@ -20,6 +20,12 @@ engage / release sequence of its dialect:
   until an ACCEPTED COMMAND_ACK and a HEARTBEAT after it in the hold mode confirm it. A link that
   never asked for the external mode has nothing to undo and goes back to IDLE without a command.
 
+A link that cannot be trusted says so (`conflict`, a sentence naming the system and why) and is
+never commanded: two autopilots with one system id on it (one UDP port hearing that system's
+HEARTBEAT from a second address, or the sequence numbers of its frames running as two
+interleaved counters). `silence_note` says when its traffic stopped, and why when it can tell
+(another program bound to the same UDP port, which takes the datagrams: `udp_port_sockets`).
+
 Time comes in as `t_s` (any monotonic clock the caller owns); nothing here reads the wall clock.
 Nothing a peer sends can raise out of `poll`: undecodable messages are counted and dropped.
 """
@@ -54,6 +60,16 @@ NON_VEHICLE_TYPES = (
     mavlink.MAV_TYPE_ADSB,
 )
 """HEARTBEAT types of systems that are not vehicles: a HEARTBEAT of one names no vehicle."""
+SEQ_WINDOW = 100
+"""Frames over which the sequence numbers of the vehicle's autopilot are checked."""
+SEQ_BACK_MIN = 24
+"""A sequence number this many or more behind the last (and less than 128, which is ahead) is
+not one sender's counter reordered by a link (jitter reorders by a few frames)."""
+SEQ_BACK_MAX = 10
+"""More frames than this of SEQ_WINDOW whose sequence number went back by SEQ_BACK_MIN or more
+(two interleaved counters: two autopilots with one system id) make the link a conflict."""
+SILENCE_S = 1.0
+"""A link that heard its vehicle and then nothing for this long says so (`silence_note`)."""
 
 
 class EngageState(enum.Enum):
@@ -171,6 +187,7 @@ class VehicleLink:
         self._taken_t_s: float | None = None  # a HEARTBEAT showed the vehicle taken from us
         self.in_failsafe = False  # the last HEARTBEAT's system_status was CRITICAL
         self.statustexts: list[tuple[float, str]] = []  # (t_s, text) of the vehicle's STATUSTEXT
+        self.params: dict[str, float] = {}  # PARAM_VALUEs heard (request_param)
         self._phase_t_s = 0.0
         self._last_command_t_s = -math.inf
         self._want_engaged = False
@@ -181,6 +198,11 @@ class VehicleLink:
         self.peer_signs = False  # the vehicle's messages carry MAVLink 2 signatures
         self._stream_t0_s: float | None = None  # start of the current setpoint stream
         self._has_quaternion = False
+        self.conflict: str | None = None  # why this link cannot be trusted (two vehicles on it)
+        self._last_seq: int | None = None
+        self._seq_recent: list[bool] = []  # of the last SEQ_WINDOW frames: did the seq go back?
+        self.last_message_t_s = -math.inf
+        self._silence_said = False
 
     # --- receiving --------------------------------------------------------------------------
 
@@ -210,6 +232,18 @@ class VehicleLink:
                     self.counters.decode_errors += 1
                     log.debug("%s: dropped %s: %s", self.name, msg.get_type(), exc)
         self.counters.foreign_datagrams = wrapped_attr(self.transport, "foreign_datagrams", 0)
+        if self.conflict is None and self.sysid is not None:
+            heard = wrapped_attr(self.transport, "foreign_heartbeats", None) or {}
+            for addr, src in heard.items():
+                if src == (self.sysid, AUTOPILOT_COMPID):
+                    peer = getattr(self.transport, "peer", None)
+                    where = f" (this link's vehicle is at {peer[0]}:{peer[1]})" if peer else ""
+                    self._set_conflict(
+                        f"a second vehicle with system id {self.sysid} sends to {self.name} "
+                        f"from {addr[0]}:{addr[1]}{where}: give each vehicle its own system id "
+                        "(PX4 MAV_SYS_ID, ArduPilot SYSID_THISMAV)"
+                    )
+                    break
         return taken
 
     def _handle(self, msg, t_s: float) -> bool:
@@ -223,11 +257,13 @@ class VehicleLink:
                 log.info("%s: vehicle is system %d", self.name, src_sys)
             if src_sys != self.sysid:
                 return False
+            self._check_seq(msg.get_seq(), t_s)
             self._on_heartbeat(msg, t_s)
             self.counters.messages += 1
             return True
         if self.sysid is None or src_sys != self.sysid or src_comp != AUTOPILOT_COMPID:
             return False
+        self._check_seq(msg.get_seq(), t_s)
         self.counters.messages += 1
         if kind == "ATTITUDE_QUATERNION":
             codec.check_attitude_quaternion(msg)  # a broken one is dropped here, not when read
@@ -249,6 +285,14 @@ class VehicleLink:
             value = codec.sigma_from_message(msg)
             if value is not None and math.isfinite(value):
                 self.sigma, self.sigma_t_s = value, t_s
+        elif kind == "PARAM_VALUE":
+            name = msg.param_id
+            if isinstance(name, (bytes, bytearray)):
+                name = bytes(name).decode("ascii", "replace")
+            name = str(name).split("\x00", 1)[0]
+            value = float(msg.param_value)
+            if name and math.isfinite(value) and (name in self.params or len(self.params) < 2000):
+                self.params[name] = value
         elif kind == "STATUSTEXT":
             text = msg.text
             if isinstance(text, (bytes, bytearray)):
@@ -262,6 +306,49 @@ class VehicleLink:
             if tgt in (0, self.stream.sysid):
                 self.acks[int(msg.command)] = (int(msg.result), t_s)
         return True
+
+    def _check_seq(self, seq: int, t_s: float) -> None:
+        """One sender's sequence numbers count up (a loss skips some); two senders with one
+        system id interleave two counters, so about every other frame goes back."""
+        self.last_message_t_s = t_s
+        self._silence_said = False
+        last, self._last_seq = self._last_seq, int(seq)
+        if last is None or self.conflict is not None:
+            return
+        back = SEQ_BACK_MIN <= (last - int(seq)) % 256 < 128
+        recent = self._seq_recent
+        recent.append(back)
+        if len(recent) > SEQ_WINDOW:
+            del recent[0]
+        if sum(recent) > SEQ_BACK_MAX:
+            self._set_conflict(
+                f"two autopilots with system id {self.sysid} on {self.name} (their MAVLink "
+                f"sequence numbers interleave: {sum(recent)} of the last {len(recent)} frames "
+                "jumped back): give each vehicle its own system id and its own connection"
+            )
+
+    def _set_conflict(self, why: str) -> None:
+        if self.conflict is None:
+            self.conflict = why
+            log.error("%s: %s", self.name, why)
+
+    def silence_note(self, t_s: float) -> str | None:
+        """Once per silence: a sentence when the vehicle was heard and then nothing for
+        SILENCE_S, saying why when it can tell (another program on the same UDP port)."""
+        quiet = t_s - self.last_message_t_s
+        if self._silence_said or not math.isfinite(quiet) or quiet < SILENCE_S:
+            return None
+        self._silence_said = True
+        who = self.name if self.sysid is None else f"{self.name} (system {self.sysid})"
+        note = f"{who}: no traffic for {quiet:.1f} s"
+        local = getattr(self.transport, "local_address", None)
+        port = local[1] if local else None
+        if port and udp_port_sockets(port) > 1:
+            note += (
+                f"; another program is bound to UDP port {port} too and takes its datagrams "
+                "(a ground station belongs on its own link, UDP 14550): close it"
+            )
+        return note
 
     def _on_heartbeat(self, msg, t_s: float) -> None:
         if not self._forced_dialect:
@@ -429,6 +516,21 @@ class VehicleLink:
         self.counters.commands_sent += 1
         return True
 
+    def request_param(self, name: str) -> bool:
+        """PARAM_REQUEST_READ of one parameter by name; its PARAM_VALUE lands in `params`."""
+        if self.sysid is None:
+            return False
+        self._send(
+            "PARAM_REQUEST_READ",
+            dict(
+                target_system=self.sysid,
+                target_component=AUTOPILOT_COMPID,
+                param_id=name.encode("ascii"),
+                param_index=-1,
+            ),
+        )
+        return True
+
     def request_message(self, message_name: str) -> bool:
         """MAV_CMD_REQUEST_MESSAGE for one message (e.g. HOME_POSITION, which ArduPilot sends
         only when asked)."""
@@ -523,6 +625,10 @@ class VehicleLink:
         """Advance the engage / release sequence; re-engage a vehicle that fell back to hold."""
         s, tm = self.engage_state, self.timing
         since = t_s - self._phase_t_s
+        if self.conflict is not None:
+            if s is not EngageState.FAILED:
+                self._enter(EngageState.FAILED, t_s, self.conflict)
+            return
         if s is EngageState.STREAMING:
             if self.dialect is None or self.sysid is None:
                 if since > tm.engage_timeout_s:
@@ -636,3 +742,20 @@ def setpoint_for(dialect: Dialect, rate_frd_rps: np.ndarray, quat_wxyz: np.ndarr
     if dialect.uses_attitude_setpoint:
         return AttitudeTarget(quat_wxyz=quat_wxyz, thrust=thrust)
     return AttitudeTarget(rate_frd_rps=rate_frd_rps, thrust=thrust)
+
+
+def udp_port_sockets(port: int, proc_net_udp: str = "/proc/net/udp") -> int:
+    """How many sockets are bound to local UDP `port` (Linux's /proc/net/udp; 0 elsewhere). More
+    than one: another program shares the port (SO_REUSEADDR), and unicast datagrams go to one
+    of them only, the last bound."""
+    try:
+        with open(proc_net_udp) as f:
+            lines = f.readlines()[1:]
+    except OSError:
+        return 0
+    n = 0
+    for line in lines:
+        parts = line.split()
+        if len(parts) > 1 and parts[1].rpartition(":")[2].upper() == f"{port:04X}":
+            n += 1
+    return n

@@ -19,6 +19,7 @@ first signing timestamp) come from the caller (bridge/cli.py owns the wall clock
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import threading
@@ -42,6 +43,11 @@ log = logging.getLogger("bridge.cli")  # everything python -m bridge logs goes u
 
 MIN_SWARM = 4
 """Fewer aircraft cannot span 3D: the coordinator then only holds their course."""
+STALL_LIFT_FRACTION = 0.8
+"""The stall envelope lets n_max be pulled at the airspeed where it takes this fraction of the
+lift at CLmax: V_ref = V_stall sqrt(n_max / STALL_LIFT_FRACTION) (33 m/s for the c172x's 22)."""
+PARAM_WAIT_S = 3.0
+"""How long the session waits for every vehicle's stall airspeed parameter."""
 RELEASE_MARGIN_S = 1.0
 """How much longer than the links' release timeout the session waits for the releases."""
 _MAX_SLEEP_S = 0.01
@@ -110,6 +116,7 @@ class BridgeSession:
         self.status_counts: Counter = Counter()
         self._ever_engaged: set[int] = set()
         self.taken_over: dict[int, float] = {}  # sysid -> s after the start
+        self.stall_ref_airspeed_mps: float | None = config.stall_ref_airspeed_mps
 
     # --- helpers --------------------------------------------------------------------------------
 
@@ -186,6 +193,9 @@ class BridgeSession:
         while not stop.is_set():
             t = self.now()
             self.bridge.step(t)
+            for lk in self.links:
+                if lk.conflict is not None:
+                    raise BridgeError(lk.conflict, lk.name, lk.sysid)
             missing = [(lk, m) for lk in self.links if (m := self._missing(lk, t)) is not None]
             if not missing:
                 break
@@ -207,6 +217,8 @@ class BridgeSession:
                     link.name,
                     link.sysid,
                 )
+        if not self._stall_envelope(stop):
+            return False
         o = self.bridge.origin
         self.say(
             f"origin {o.lat_deg:.7f},{o.lon_deg:.7f},{o.alt_m:.1f} m"
@@ -222,6 +234,62 @@ class BridgeSession:
                 f"note: {len(self.links)} vehicle(s) cannot span 3D (the swarm needs "
                 f"{MIN_SWARM}); they are only held on their course"
             )
+        return True
+
+    def _stall_envelope(self, stop: threading.Event) -> bool:
+        """Take the stall envelope from the vehicles' stall airspeed parameters (the largest:
+        the most cautious) unless the command line gives it or turns it off; BridgeError naming
+        a vehicle that publishes none when engaging. False if stopped meanwhile."""
+        cfg = self.config
+        if cfg.no_stall_envelope:
+            self.say("no stall envelope (--no-stall-envelope)")
+            return True
+        if cfg.stall_ref_airspeed_mps is not None:
+            return True
+        names = {id(lk): lk.dialect.stall_param for lk in self.links}
+        t_end = self.now() + PARAM_WAIT_S
+        next_ask = -math.inf
+        while True:
+            if stop.is_set():
+                return False
+            t = self.now()
+            self.bridge.step(t)
+            missing = [lk for lk in self.links if names[id(lk)] not in lk.params]
+            if not missing:
+                break
+            if t >= t_end:
+                lk = missing[0]
+                why = (
+                    f"{_who(lk)} publishes no {names[id(lk)]} (its stall airspeed) within "
+                    f"{PARAM_WAIT_S:g} s: give --stall-ref-airspeed-mps V, or --no-stall-envelope"
+                )
+                if lk.peer_signs and lk.stream.mav.signing.secret_key is None:
+                    why += " (the vehicle signs its messages: it needs the signing key)"
+                if cfg.engage:
+                    raise BridgeError(why, lk.name, lk.sysid)
+                self.say(f"note: {why}; watching without a stall envelope")
+                return True
+            if t >= next_ask:
+                next_ask = t + 0.5
+                for lk in missing:
+                    lk.request_param(names[id(lk)])
+            self._pause(t + _MAX_SLEEP_S)
+        stall = {lk.sysid: lk.params[names[id(lk)]] for lk in self.links}
+        v_s = max(stall.values())
+        if not (math.isfinite(v_s) and v_s > 0.0):
+            raise BridgeError(f"stall airspeed {v_s:g} m/s published: not a stall airspeed")
+        n_max = cfg.coordinator_config().limits.n_max
+        ref = v_s * math.sqrt(n_max / STALL_LIFT_FRACTION)
+        self.stall_ref_airspeed_mps = ref
+        self.bridge.coordinator = Coordinator(
+            dataclasses.replace(cfg, stall_ref_airspeed_mps=ref).coordinator_config()
+        )
+        self.say(
+            f"stall envelope: load factor <= {n_max:g} (airspeed / {ref:.1f} m/s)^2, from the "
+            f"largest stall airspeed published, {v_s:g} m/s (system(s) "
+            + ", ".join(str(k) for k, v in stall.items() if v == v_s)
+            + ")"
+        )
         return True
 
     def fly(self, stop: threading.Event) -> None:
@@ -246,6 +314,10 @@ class BridgeSession:
                     self._record(tick)
                     last = tick
                 for link in self.links:
+                    if (note := link.silence_note(t)) is not None:
+                        self.say(note)
+                    if link.conflict is not None:
+                        raise BridgeError(link.conflict, link.name, link.sysid)
                     if link.engaged and link.sysid not in self._ever_engaged:
                         self._ever_engaged.add(link.sysid)
                         self.engaged_at.setdefault(str(link.sysid), t - t_start)
@@ -414,6 +486,8 @@ class BridgeSession:
             "field": cfg.field,
             "source_ned_m": None if cfg.source_ned_m is None else list(cfg.source_ned_m),
             "airspeed_mps": cfg.airspeed_mps,
+            "stall_ref_airspeed_mps": self.stall_ref_airspeed_mps,
+            "min_height_m": cfg.min_height_m,
             "setpoint_hz": cfg.setpoint_hz,
             "ticks": 0 if self.bridge is None else self.bridge.ticks,
             "swarm_status": dict(self.status_counts),

@@ -27,7 +27,7 @@ import socket
 from collections import deque
 from typing import Protocol
 
-from bridge.mavlink import mavutil, starts_with_frame
+from bridge.mavlink import heartbeat_source, mavutil, starts_with_frame
 
 log = logging.getLogger(__name__)
 
@@ -225,6 +225,9 @@ class ConnectionTransport:
         self.peer: tuple[str, int] | None = None
         self.auto_bind = True
         self.foreign_datagrams = 0  # datagrams from an address other than the peer, dropped
+        # who sent the last foreign HEARTBEAT from each (at most 16) address, (sysid, compid):
+        # bridge/link.py names a second vehicle with its vehicle's system id by it
+        self.foreign_heartbeats: dict[tuple[str, int], tuple[int, int]] = {}
         self.unsent_no_peer = 0  # sends dropped because udpin has no peer yet
         scheme = url.split(":", 1)[0]
         self._one_peer = kind == "udp" and scheme != "udpbcast"
@@ -295,6 +298,10 @@ class ConnectionTransport:
                     self.bind_peer(addr)
                 if self.peer is not None and addr != self.peer:
                     self.foreign_datagrams += 1
+                    src = heartbeat_source(chunk)
+                    fh = self.foreign_heartbeats
+                    if src is not None and (addr in fh or len(fh) < 16):
+                        fh[addr] = src
                     if self.foreign_datagrams == 1:
                         log.warning(
                             "%s: datagrams from %s:%d ignored (peer %s:%d)",

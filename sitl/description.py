@@ -25,12 +25,13 @@ from aircraft.airframes import load_airframe
 from aircraft.errors import FdmError
 from aircraft.fdm import DEFAULT_ORIGIN, Aircraft
 from aircraft.flight_stack import FlightStack, control_decimation
+from bridge.dialects import dialect_for
 from bridge.endpoint import DEFAULT_RATES_HZ, VehicleEndpoint
 from bridge.signing import SigningKeyError, load_signing_key
 from bridge.transport import TransportError, normalise_url
 from controllers.fields import FieldSpecError, parse_field_spec
 from controllers.geodesy import GeodeticOrigin
-from controllers.types import DEFAULT_AIRSPEED_MPS, Personality
+from controllers.types import DEFAULT_AIRSPEED_MPS, ParamSpec, Personality
 
 BASE_PORT = 14540
 """Instance I sends to UDP BASE_PORT + I, as PX4's multi-vehicle SITL."""
@@ -458,8 +459,20 @@ def build_vehicle(
         rates_hz=dict(d.stream_rates_hz) or None,
         signing_key=signing_key,
         signing_timestamp=signing_timestamp,
+        extra_params=airframe_params(d.airframe, d.autopilot),
     )
     return stack, endpoint
+
+
+def airframe_params(airframe: str, autopilot: str) -> tuple[ParamSpec, ...]:
+    """The read-only parameters a vehicle publishes from the airframe catalogue: its 1 g stall
+    airspeed under the autopilot's own name (PX4 FW_AIRSPD_STALL, ArduPlane AIRSPEED_STALL),
+    from which `python -m bridge` takes its stall envelope."""
+    v = load_airframe(airframe).stall_airspeed_mps
+    if not math.isfinite(v):
+        return ()
+    name = dialect_for(autopilot).stall_param
+    return (ParamSpec(name, v, v, v, "1 g stall airspeed, m/s (airframe catalogue; read only)"),)
 
 
 def vehicle_report(stack: FlightStack, endpoint: VehicleEndpoint) -> dict:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import json
+import logging
 import os
 import signal
 import subprocess
@@ -45,6 +46,8 @@ from sitl.wiring import (
     progress,
     stop_reason,
 )
+
+log = logging.getLogger(__name__)
 
 VEHICLE_NICENESS = 15
 """Vehicle processes run at this niceness, the bridge at the caller's."""
@@ -195,6 +198,9 @@ def run_realtime(cfg: RunConfig) -> Flight:
                 tick = bridge.step(t)
                 if tick is not None:
                     runlog.tick(tick, bridge.ticks)
+                for lk in links:  # a link gone quiet says so (and why, when it can tell)
+                    if (note := lk.silence_note(t)) is not None:
+                        log.warning("%s", note)
                 if bar is not None and int(t) > last_bar:
                     bar.update(int(t) - last_bar)
                     last_bar = int(t)

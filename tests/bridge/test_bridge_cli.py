@@ -246,6 +246,8 @@ def test_safety_nets_reach_the_coordinator_and_are_off_by_default():
         (["--connect", url(0), "--field", "gaussian"], ["--source-ned"]),
         (["--connect", url(0), "--setpoint-hz", "5"], ["--setpoint-hz", "[20, 100]"]),
         (["--connect", url(0), "--min-height-m", "-5"], ["--min-height-m", ">= 0"]),
+        (["--connect", url(0), "--engage"], ["--engage needs --min-height-m", "--no-height-floor"]),
+        (["--connect", url(0), "--min-height-m", "50", "--no-height-floor"], ["contradict"]),
         (["--connect", url(0), "--stall-ref-airspeed-mps", "0"], ["--stall-ref-airspeed-mps"]),
     ],
 )
@@ -278,7 +280,7 @@ def test_a_vehicle_that_never_answers_is_named_and_nothing_is_engaged(swarm, cap
     t0 = time.monotonic()
     out = tmp_path / "silent.json"
     silent = f"udpin:127.0.0.1:{SILENT_PORT}"
-    args = [*connects(0), "--connect", silent, "--engage", "--wait-s", "1.5",
+    args = [*connects(0), "--connect", silent, "--engage", "--no-height-floor", "--wait-s", "1.5",
             "--source-ned", SOURCE, "--summary", str(out)]  # fmt: skip
     assert main(args) == 2
     err = capsys.readouterr().err
@@ -319,8 +321,9 @@ def test_watching_prints_what_it_would_command_and_sends_no_setpoint(swarm, tmp_
 def test_engaged_bridge_flies_four_vehicles_toward_the_source_and_releases_them(swarm, tmp_path):
     t0 = time.monotonic()
     out = tmp_path / "fly.json"
-    args = [*connects(0, 1, 2, 3), "--engage", "--duration-s", str(FLIGHT_S),
-            "--source-ned", SOURCE, "--field-scale-m", "1000", "--summary", str(out)]  # fmt: skip
+    args = [*connects(0, 1, 2, 3), "--engage", "--min-height-m", "100",
+            "--duration-s", str(FLIGHT_S), "--source-ned", SOURCE, "--field-scale-m", "1000",
+            "--summary", str(out)]  # fmt: skip
     p = _bridge(args, timeout_s=FLIGHT_S + 40)
     t1 = time.monotonic()
     assert p.returncode == 0, p.stderr
@@ -375,8 +378,8 @@ def test_a_refused_mode_change_is_named_and_the_engaged_vehicle_released(swarm, 
     (DENIED); the PX4 vehicle (system 1) asked at the same time is handed back to hold."""
     t0 = time.monotonic()
     out = tmp_path / "refused.json"
-    args = [*connects(0, 2), "--dialect", "px4", "--engage", "--duration-s", "20",
-            "--source-ned", SOURCE, "--summary", str(out)]  # fmt: skip
+    args = [*connects(0, 2), "--dialect", "px4", "--engage", "--no-height-floor",
+            "--duration-s", "20", "--source-ned", SOURCE, "--summary", str(out)]  # fmt: skip
     assert main(args) == 2
     err = capsys.readouterr().err
     assert f"{url(2)} (system 3): DO_SET_MODE OFFBOARD refused (DENIED)" in err, err
@@ -395,7 +398,8 @@ def test_a_refused_mode_change_is_named_and_the_engaged_vehicle_released(swarm, 
 def test_sigterm_ends_the_run_and_releases_every_vehicle(swarm, tmp_path):
     t0 = time.monotonic()
     out = tmp_path / "term.json"
-    args = [*connects(1, 3), "--engage", "--source-ned", SOURCE, "--summary", str(out)]
+    args = [*connects(1, 3), "--engage", "--no-height-floor", "--source-ned", SOURCE,
+            "--summary", str(out)]  # fmt: skip
     p = subprocess.Popen(
         [sys.executable, "-m", "bridge", *args],
         cwd=REPO, env=ENV, text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE,

@@ -64,8 +64,9 @@ def _stop(procs: list[subprocess.Popen]) -> list[dict]:
 
 def _bridge(tmp_path: Path, key: Path | None, base: int, duration: float) -> tuple:
     summary_file = tmp_path / "s.json"
-    args = [sys.executable, "-m", "bridge", "--engage", "--duration-s", str(duration),
-            "--source-ned=1500,800,-330", "--summary", str(summary_file), "--quiet"]  # fmt: skip
+    args = [sys.executable, "-m", "bridge", "--engage", "--no-height-floor",
+            "--duration-s", str(duration), "--source-ned=1500,800,-330", "--summary",
+            str(summary_file), "--quiet"]  # fmt: skip
     for i in range(len(POSITIONS)):
         args += ["--connect", f"udpin:127.0.0.1:{base + i}"]
     if key is not None:
