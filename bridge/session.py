@@ -29,6 +29,7 @@ from typing import TYPE_CHECKING, TextIO
 
 import numpy as np
 
+from bridge import dialects
 from bridge.link import BRIDGE_COMPID, BRIDGE_SYSID, EngageState, LinkTiming, VehicleLink
 from bridge.mavlink import MavlinkStream
 from bridge.outer_loop import BridgeTiming, SwarmBridge, Tick
@@ -246,7 +247,13 @@ class BridgeSession:
             return True
         if cfg.stall_ref_airspeed_mps is not None:
             return True
+        # the dialect's own name first; a vehicle whose dialect is forced may use the other's
         names = {id(lk): lk.dialect.stall_param for lk in self.links}
+        alias = {d.stall_param for d in (dialects.PX4, dialects.ARDUPILOT)}
+
+        def found(lk: VehicleLink) -> str | None:
+            return next((n for n in (names[id(lk)], *sorted(alias)) if n in lk.params), None)
+
         t_end = self.now() + PARAM_WAIT_S
         next_ask = -math.inf
         while True:
@@ -254,7 +261,7 @@ class BridgeSession:
                 return False
             t = self.now()
             self.bridge.step(t)
-            missing = [lk for lk in self.links if names[id(lk)] not in lk.params]
+            missing = [lk for lk in self.links if found(lk) is None]
             if not missing:
                 break
             if t >= t_end:
@@ -272,9 +279,10 @@ class BridgeSession:
             if t >= next_ask:
                 next_ask = t + 0.5
                 for lk in missing:
-                    lk.request_param(names[id(lk)])
+                    for name in {names[id(lk)], *alias}:
+                        lk.request_param(name)
             self._pause(t + _MAX_SLEEP_S)
-        stall = {lk.sysid: lk.params[names[id(lk)]] for lk in self.links}
+        stall = {lk.sysid: lk.params[found(lk)] for lk in self.links}
         v_s = max(stall.values())
         if not (math.isfinite(v_s) and v_s > 0.0):
             raise BridgeError(f"stall airspeed {v_s:g} m/s published: not a stall airspeed")

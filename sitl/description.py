@@ -41,8 +41,9 @@ GCS_PORT = 14550
 ground-station link)."""
 GCS_CONNECT = f"udpout:127.0.0.1:{GCS_PORT}"
 NO_GCS = "none"
-DEFAULT_FIELD_SPEC = "gaussian:2000,1000,-300:1500"
-"""A source 2.2 km north-north-east of the origin, 300 m up, 1.5 km wide."""
+DEFAULT_FIELD_SPEC = "gaussian:2500,1500,-450:1200,1200,600"
+"""The scenario's default source (sitl.scenario, and python -m bridge's README command): 2.9 km
+north-east of the origin, 450 m up, 1.2 km wide and 600 m high."""
 TURBULENCE = ("none", "light", "moderate", "severe")
 MAX_WIND_MPS = 40.0
 """Steady wind above this (per component) is beyond any airframe of the catalogue."""

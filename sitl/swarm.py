@@ -206,6 +206,12 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"real time only: simulated s per wall s, at most 1000 (default {_D.speedup:g})",
     )
     p.add_argument(
+        "--base-port",
+        type=int,
+        help="real time only: vehicle i sends to UDP base-port + i, where the bridge listens "
+        f"(default {_D.base_port})",
+    )
+    p.add_argument(
         "--gcs-port",
         type=int,
         help="real time only: every vehicle's ground-station link sends to this UDP port, where "
@@ -279,6 +285,7 @@ _FLAG_KEYS = {
     "speedup": "speedup", "drop_rate": "drop_rate", "latency_ms": "latency_ms",
     "jitter_ms": "jitter_ms", "link_outage": "link_outages", "kill": "kills",
     "turbulence": "turbulence", "signing_key": "signing_key_file", "gcs_port": "gcs_port",
+    "base_port": "base_port",
     "on_takeover": "on_takeover",
 }  # fmt: skip
 
