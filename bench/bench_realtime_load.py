@@ -24,12 +24,29 @@ from sitl.scenario import SwarmScenario  # noqa: E402
 from sitl.swarm import RunConfig, run  # noqa: E402
 
 
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="python bench/bench_realtime_load.py",
+        description="N sitl.vehicle processes and the bridge on this machine, paced to the wall "
+        "clock: prints the longest HEARTBEAT gap and the setpoint rate each vehicle received, "
+        "and PASS or FAIL against the bars (gap < 3 s, rate >= 95 %% of nominal).",
+    )
+    ap.add_argument(
+        "--n", type=int, default=50, metavar="N", help="number of vehicles (default 50)"
+    )
+    ap.add_argument(
+        "--wall-s", type=float, default=60.0, metavar="S",
+        help="flight time, s of wall clock (default 60; start and stop add some)",
+    )  # fmt: skip
+    ap.add_argument(
+        "--base-port", type=int, default=14540, metavar="PORT",
+        help="vehicle i sends to UDP PORT + i (default 14540)",
+    )  # fmt: skip
+    return ap
+
+
 def main() -> int:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--n", type=int, default=50)
-    ap.add_argument("--wall-s", type=float, default=60.0)
-    ap.add_argument("--base-port", type=int, default=14540)
-    args = ap.parse_args()
+    args = build_parser().parse_args()
     sc = dataclasses.replace(
         SwarmScenario(n=args.n, t_end_s=args.wall_s),
         realtime=True,

@@ -13,8 +13,11 @@ NED origin from `--origin` or the first vehicle's HOME_POSITION, and runs the ou
 SIGTERM). The field is virtual (`gaussian`: centred at `--source-ned`, metres NED from the origin,
 down negative above it) or measured (`mavlink`: each vehicle's NAMED_VALUE_FLOAT "sigma").
 
-Without `--engage` it only watches: about once a second it prints what it would command each
-vehicle (body rates, thrust, bank; roll and pitch for ArduPilot) and sends no setpoint and no mode
+About once a second it prints one line for the swarm: the time, the coordinator's status, how many
+aircraft are in its estimate, the centroid's distance to the source (`--field gaussian`) or the
+field readings (`--field mavlink`), and how many vehicles are in each mode; `--verbose` adds one
+line per vehicle with what it is (or would be) commanded (body rates, thrust, bank; roll and
+pitch for ArduPilot). Without `--engage` it only watches and sends no setpoint and no mode
 change, the safe default next to a real aircraft (it does send its own HEARTBEAT, asks for its
 telemetry rates with SET_MESSAGE_INTERVAL, and for HOME_POSITION when it needs the origin).
 With `--engage` it engages every vehicle (PX4: setpoints for more than 1 s, then DO_SET_MODE
@@ -96,6 +99,7 @@ class BridgeConfig:
     min_height_m: float | None = None  # below it (above the origin) an aircraft climbs back
     stall_ref_airspeed_mps: float | None = None  # n <= n_max (V / this)^2; None: the vehicles'
     no_stall_envelope: bool = False  # no stall envelope, said explicitly
+    verbose: bool = False  # per-vehicle console lines too
     setpoint_hz: float = 24.0
     engage: bool = False
     duration_s: float | None = None  # None: until SIGINT / SIGTERM
@@ -351,7 +355,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         required=True,
         metavar="URL",
-        help="pymavlink connection string of one vehicle (repeat per vehicle), e.g. "
+        help="pymavlink connection string of one vehicle (required; repeat per vehicle), e.g. "
         "udpin:127.0.0.1:14540 (where PX4 SITL instance 0 sends)",
     )
     p.add_argument(
@@ -377,8 +381,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--source-ned",
         type=_triple("--source-ned"),
         metavar="N,E,D",
-        help="source position, m from the origin, down negative above it (a negative first "
-        "value needs the = form: --source-ned=-800,0,-300)",
+        help="source position, m from the origin, down negative above it (required with --field "
+        "gaussian, the default; a negative first value needs the = form: "
+        "--source-ned=-800,0,-300)",
     )
     p.add_argument(
         "--field-scale-m",
@@ -391,14 +396,20 @@ def build_parser() -> argparse.ArgumentParser:
         "--airspeed-mps",
         type=float,
         default=d.airspeed_mps,
+        metavar="V",
         help=f"held airspeed, m/s (default {d.airspeed_mps:g})",
     )
     p.add_argument(
-        "--bank-max-deg", type=float, default=d.bank_max_deg, help="bank limit (default 40)"
+        "--bank-max-deg",
+        type=float,
+        default=d.bank_max_deg,
+        metavar="DEG",
+        help=f"bank limit, deg, in [5, 60] (default {d.bank_max_deg:g})",
     )
     p.add_argument(
         "--min-height-m",
         type=float,
+        metavar="H",
         help="height above the origin, m, below which an aircraft is made to climb back "
         "(default none; --engage needs it, or --no-height-floor)",
     )
@@ -411,6 +422,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--stall-ref-airspeed-mps",
         type=float,
+        metavar="V",
         help="stall envelope, m/s: load factor <= n_max (airspeed / this)^2, the bank reduced to "
         "keep the vertical lift when it binds (default: from each vehicle's stall airspeed "
         "parameter, PX4 FW_AIRSPD_STALL or ArduPlane AIRSPEED_STALL, times sqrt(n_max / 0.8); "
@@ -422,14 +434,36 @@ def build_parser() -> argparse.ArgumentParser:
         help="fly without a stall envelope, said explicitly (default: the envelope is on)",
     )
     p.add_argument(
-        "--setpoint-hz", type=float, default=d.setpoint_hz, help="setpoint rate (default 24)"
+        "--setpoint-hz",
+        type=float,
+        default=d.setpoint_hz,
+        metavar="HZ",
+        help=f"setpoint rate, Hz, in [20, 100] (default {d.setpoint_hz:g})",
     )
-    p.add_argument("--engage", action="store_true", help="take control (OFFBOARD / GUIDED) and fly")
-    p.add_argument("--duration-s", type=float, help="run time, s (default: until SIGINT/SIGTERM)")
     p.add_argument(
-        "--wait-s", type=float, default=d.wait_s, help="wait for the vehicles, s (default 10)"
+        "--engage",
+        action="store_true",
+        help="take control (OFFBOARD / GUIDED) and fly (default: watch only, send nothing)",
     )
-    p.add_argument("--summary", type=Path, metavar="OUT.json", help="write the summary here")
+    p.add_argument(
+        "--duration-s",
+        type=float,
+        metavar="S",
+        help="run time, s (default: until SIGINT/SIGTERM)",
+    )
+    p.add_argument(
+        "--wait-s",
+        type=float,
+        default=d.wait_s,
+        metavar="S",
+        help=f"wait for the vehicles, s (default {d.wait_s:g})",
+    )
+    p.add_argument(
+        "--summary",
+        type=Path,
+        metavar="OUT.json",
+        help="write the summary here (default: not written)",
+    )
     p.add_argument(
         "--on-takeover",
         choices=ON_TAKEOVER,
@@ -437,13 +471,20 @@ def build_parser() -> argparse.ArgumentParser:
         help="when a pilot takes one vehicle: drop it from the swarm and fly the others on, or "
         f"release every vehicle (default {d.on_takeover})",
     )
-    p.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    p.add_argument(
+        "--verbose",
+        action="store_true",
+        help="also one line per vehicle each second (default: one line for the swarm)",
+    )
+    p.add_argument(
+        "--quiet", action="store_true", help="print nothing but errors (default: progress lines)"
+    )
     p.add_argument(
         "--signing-key",
         type=Path,
         metavar="FILE",
         help="MAVLink 2 signing key file (32 raw bytes or 64 hex digits): sign everything sent, "
-        "accept only correctly signed input",
+        "accept only correctly signed input (default: no signing)",
     )
     return p
 
@@ -469,6 +510,7 @@ def config_from_args(args: argparse.Namespace) -> BridgeConfig:
         on_takeover=args.on_takeover,
         no_height_floor=args.no_height_floor,
         no_stall_envelope=args.no_stall_envelope,
+        verbose=args.verbose,
     )
 
 

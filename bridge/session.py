@@ -420,15 +420,22 @@ class BridgeSession:
         return None if c is None or src is None else float(np.linalg.norm(c - src))
 
     def _print_tick(self, tick: Tick, t_rel_s: float) -> None:
+        """One line for the swarm; with `verbose`, one more per vehicle."""
         out = tick.output
-        where = ""
-        if self.centroid_end is not None and self.config.source is not None:
-            where = f", centroid {self._dist(self.centroid_end):.0f} m from the source"
-        mode = "flying" if self.config.engage else "watching: nothing is sent"
+        if self.config.field == "gaussian" and self.centroid_end is not None:
+            where = f"centroid {self._dist(self.centroid_end):.0f} m from the source"
+        else:
+            sig = [s for lk in self.links if (s := lk.fresh_sigma(tick.t_s)) is not None]
+            where = f"sigma mean {np.mean(sig):.3g}, max {np.max(sig):.3g}" if sig else "no sigma"
+        modes = Counter(lk.mode_name for lk in self.links)
+        mode_text = ", ".join(f"{n} {name}" for name, n in sorted(modes.items()))
+        doing = "flying" if self.config.engage else "watching: nothing is sent"
         self.say(
-            f"t {t_rel_s:6.1f} s  swarm {out.status.value}, {out.n_estimate} in the estimate"
-            f"{where}  [{mode}]"
+            f"t {t_rel_s:6.1f} s  {out.status.value}, {out.n_estimate}/{len(self.links)} in the "
+            f"estimate, {where}; {mode_text}  [{doing}]"
         )
+        if not self.config.verbose:
+            return
         verb = "commands" if self.config.engage else "would command"
         for i, link in enumerate(self.links):
             ap = link.dialect.personality.value if link.dialect else "?"

@@ -702,12 +702,26 @@ def _parser() -> argparse.ArgumentParser:
         default="adjoint",
         help="adjoint: the paper's equation (default); body: as its figures were made",
     )
-    ap.add_argument("--dt", type=float, default=0.01, metavar="S", help="time step, s (0.01)")
     ap.add_argument(
-        "--tf", type=float, default=None, metavar="S", help="final time, s (thm 20, ss 15)"
+        "--dt", type=float, default=0.01, metavar="S", help="time step, s (default 0.01)"
     )
-    ap.add_argument("--json", type=Path, default=None, metavar="OUT", help="write the run as JSON")
-    ap.add_argument("--plot", type=Path, default=None, metavar="OUT.png", help="draw the figure")
+    ap.add_argument(
+        "--tf", type=float, default=None, metavar="S", help="final time, s (default: thm 20, ss 15)"
+    )
+    ap.add_argument(
+        "--json",
+        type=Path,
+        default=None,
+        metavar="OUT",
+        help="write the run as JSON (default: not written)",
+    )
+    ap.add_argument(
+        "--plot",
+        type=Path,
+        default=None,
+        metavar="OUT.png",
+        help="draw the figure (default: not drawn)",
+    )
     return ap  # fmt: skip
 
 

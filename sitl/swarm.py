@@ -168,11 +168,20 @@ def build_parser() -> argparse.ArgumentParser:
         description="A JSBSim fixed-wing swarm seeks a 3D source through MAVLink. Lockstep "
         "(deterministic) by default; --realtime runs one vehicle process per aircraft.",
     )
-    p.add_argument("--n", type=int, help=f"number of aircraft, >= 4 (default {_D.n})")
+    p.add_argument("--n", type=int, metavar="N", help=f"number of aircraft, >= 4 (default {_D.n})")
     p.add_argument(
-        "--seed", type=int, help=f"start positions are drawn from this seed (default {_D.seed})"
+        "--seed",
+        type=int,
+        metavar="S",
+        help=f"start positions are drawn from this seed (default {_D.seed})",
     )
-    p.add_argument("--t-end-s", type=float, help=f"simulated duration, s (default {_D.t_end_s:g})")
+    p.add_argument(
+        "--t-end-s",
+        type=float,
+        metavar="T",
+        help=f"simulated duration, s (default {_D.t_end_s:g}; with --realtime that much wall "
+        "time divided by --speedup)",
+    )
     p.add_argument(
         "--airspeed-mps",
         type=float,
@@ -198,7 +207,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         default=None,
         help="one vehicle process per aircraft, paced to the wall clock: a run lasts t_end_s / "
-        "speedup of wall time",
+        f"speedup of wall time ({_D.t_end_s:g} s by default; default: lockstep)",
     )
     p.add_argument(
         "--speedup",
@@ -223,7 +232,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="when a pilot takes one aircraft: drop it from the swarm and fly the others on, or "
         f"release every aircraft (default {_D.on_takeover})",
     )
-    p.add_argument("--scenario", type=Path, help="a TOML scenario file (flags override it)")
+    p.add_argument(
+        "--scenario",
+        type=Path,
+        metavar="FILE.toml",
+        help="a TOML scenario file, keys of sitl.scenario.SwarmScenario (flags override it; "
+        "default: the embedded scenario)",
+    )
     g = p.add_argument_group("faults and weather")
     g.add_argument(
         "--drop-rate",
@@ -272,10 +287,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--overwrite",
         action="store_true",
-        help="empty an existing --out of a previous run's files first",
+        help="empty an existing --out of a previous run's files first (default: a non-empty "
+        "--out is refused)",
     )
-    p.add_argument("--no-plot", action="store_true", help="skip the PNG figure")
-    p.add_argument("--quiet", action="store_true", help="no progress bar, no summary print")
+    p.add_argument("--no-plot", action="store_true", help="skip the figures (default: drawn)")
+    p.add_argument(
+        "--quiet", action="store_true", help="no progress bar, no summary print (default: both)"
+    )
     return p
 
 

@@ -296,11 +296,15 @@ def test_watching_prints_what_it_would_command_and_sends_no_setpoint(swarm, tmp_
     t0 = time.monotonic()
     out = tmp_path / "watch.json"
     args = [*connects(0, 1, 2, 3), "--field", "mavlink", "--source-ned", SOURCE,
-            "--duration-s", "3", "--summary", str(out)]  # fmt: skip
+            "--duration-s", "3", "--summary", str(out), "--verbose"]  # fmt: skip
     p = _bridge(args, timeout_s=30)
     assert p.returncode == 0, p.stderr
     assert "Traceback" not in p.stderr
     lines = p.stdout.splitlines()
+    swarm_lines = [ln for ln in lines if ln.startswith("t ") and "in the estimate" in ln]
+    assert len(swarm_lines) >= 2
+    assert "4/4 in the estimate, sigma mean" in swarm_lines[-1]  # --field mavlink: the readings
+    assert "2 AUTO.LOITER, 2 LOITER" in swarm_lines[-1]
     for sysid in (1, 2, 3, 4):
         mine = [ln for ln in lines if f"system {sysid} " in ln and "would command" in ln]
         assert len(mine) >= 2, p.stdout

@@ -93,6 +93,9 @@ def test_every_readme_command_runs_as_written(tmp_path):
                 v.terminate()
                 v.communicate(timeout=20)
             assert r.returncode == 0, r.stderr
-            assert "watching only" in r.stdout and "would command" in r.stdout
+            assert "watching only" in r.stdout and "would command" not in r.stdout  # --verbose
+            swarm = [ln for ln in r.stdout.splitlines() if "in the estimate" in ln]
+            assert swarm and "1/1 in the estimate, centroid" in swarm[-1], r.stdout
+            assert "m from the source; 1 AUTO.LOITER" in swarm[-1]
         ran.append(prog)
     assert len(ran) == len(readme_commands()) >= 5
