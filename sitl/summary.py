@@ -112,10 +112,13 @@ def degenerate(sc, summary: dict) -> list[str]:
     return out
 
 
-def write_outputs(cfg: RunConfig, summary: dict, series: dict[str, np.ndarray], limits) -> None:
-    """summary.json, series.npz and (with cfg.plot) swarm.png in cfg.out_dir, in that order, each
-    written atomically; the first that cannot be written raises OutputError naming it, and what
-    was written before it stays as it is."""
+def write_outputs(
+    cfg: RunConfig, summary: dict, series: dict[str, np.ndarray], limits, baseline=None
+) -> None:
+    """summary.json, series.npz and (with cfg.plot) the figure set swarm.<cfg.plot_format> in
+    cfg.out_dir, in that order, each written atomically; the first that cannot be written raises
+    OutputError naming it, and what was written before it stays as it is. `baseline` is the ideal
+    unicycles' series, drawn beside the distance when given."""
     sc = cfg.scenario
     text = json.dumps(jsonable(summary), indent=2, sort_keys=True).encode("utf-8")
     atomic_write(cfg.out_dir / "summary.json", lambda f: f.write(text))
@@ -128,8 +131,9 @@ def write_outputs(cfg: RunConfig, summary: dict, series: dict[str, np.ndarray], 
             sc.gaussian_field(),
             sc.mu_star_rad,
             reach_radius_m(sc, limits),
-            cfg.out_dir / "swarm.png",
+            cfg.out_dir / f"swarm.{cfg.plot_format}",
             title,
+            baseline=baseline,
         )
 
 
@@ -199,3 +203,14 @@ def print_summary(s: dict, out) -> None:
         + (f", taken over by a pilot {taken}" if taken else "")
     )
     print(f"outputs in {out}/")
+    print(FIGURE_NOTE)
+
+
+FIGURE_NOTE = (
+    "the figure set swarm.*: (a) the trajectories in 3D to scale, one colour per aircraft; "
+    "(b) the top view over the field's contours at the source's height, with the reach circle; "
+    "(c) each aircraft's height and the source's; (d) the distances to the source, the centroid "
+    "bold, the ideal unicycles dotted; (e) delta_i's median and min-max band against delta*; "
+    "(f) lambda_min(P)"
+)
+"""What the panels of the figure set show, printed after the summary."""

@@ -12,7 +12,8 @@ Three ways to fly the same scenario (sitl/scenario.py), each a runner of its own
 
 `run(RunConfig(scenario, out_dir))` flies one run and writes its outputs (sitl/summary.py): in
 `--out DIR` (default runs/<UTC timestamp>/) summary.json, series.npz (numpy/pandas), one MAVLink
-telemetry log per aircraft (<sysid>.tlog, what the bridge received), swarm.png.
+telemetry log per aircraft (<sysid>.tlog, what the bridge received), and the figure set swarm.png
+(`--plot-format pdf|svg` for the others).
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ from controllers.types import Personality
 from sitl.baseline import run_unicycle, simulate_unicycles
 from sitl.description import TURBULENCE
 from sitl.lockstep import run_lockstep
-from sitl.outputs import OutputError, atomic_write, first_time_within
+from sitl.outputs import PLOT_FORMATS, OutputError, atomic_write, first_time_within
 from sitl.realtime import run_realtime
 from sitl.scenario import (
     ScenarioError,
@@ -85,6 +86,7 @@ def run(cfg: RunConfig) -> dict:
         raise ScenarioError(f"scenario keys 'alt_m' and 'airspeed_mps': {exc}") from None
     limits = limits_for(sc)
     summary = summarise(cfg, flight, limits)
+    base = None
     if sc.model == "jsbsim" and cfg.baseline and flight.stopped_by is None:
         base = simulate_unicycles(sc, limits)
         summary["t_reach_unicycle_s"] = first_time_within(
@@ -92,11 +94,14 @@ def run(cfg: RunConfig) -> dict:
         )
     if flight.traceback:
         atomic_write(cfg.out_dir / "error.log", lambda f: f.write(flight.traceback.encode()))
-    write_outputs(cfg, summary, flight.series, limits)
+    write_outputs(cfg, summary, flight.series, limits, baseline=base)
     return summary
 
 
-RUN_OUTPUTS = ("summary.json", "series.npz", "swarm.png", "error.log", "*.tlog", "vehicle-*.log")
+RUN_OUTPUTS = (
+    "summary.json", "series.npz", "swarm.png", "swarm.pdf", "swarm.svg", "error.log", "*.tlog",
+    "vehicle-*.log",
+)  # fmt: skip
 """What a run writes in its directory; --overwrite removes these and nothing else."""
 
 
@@ -292,6 +297,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--no-plot", action="store_true", help="skip the figures (default: drawn)")
     p.add_argument(
+        "--plot-format",
+        choices=PLOT_FORMATS,
+        default="png",
+        help="the figure set's file format: swarm.png, swarm.pdf or swarm.svg (default png)",
+    )
+    p.add_argument(
         "--quiet", action="store_true", help="no progress bar, no summary print (default: both)"
     )
     return p
@@ -331,6 +342,7 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
         out_dir=args.out,
         quiet=args.quiet,
         plot=not args.no_plot,
+        plot_format=args.plot_format,
         overwrite=args.overwrite,
     )
 

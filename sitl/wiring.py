@@ -65,6 +65,7 @@ class RunConfig:
     plot: bool = True
     baseline: bool = True  # jsbsim runs also fly the unicycle baseline for t_reach comparison
     overwrite: bool = False  # an existing non-empty out_dir is refused unless this is set
+    plot_format: str = "png"  # the figure set as swarm.png, swarm.pdf or swarm.svg
 
 
 @dataclass
