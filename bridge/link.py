@@ -138,6 +138,7 @@ class VehicleLink:
         dialect: Dialect | None = None,
         timing: LinkTiming | None = None,
         on_message: Callable[[float, bytes], None] | None = None,
+        on_sent: Callable[[float, bytes], None] | None = None,
     ) -> None:
         self.transport = transport
         # Datagrams are parsed one by one; a UDP connection that tells where each came from is
@@ -150,6 +151,8 @@ class VehicleLink:
         else:
             self._recv_from = None
         self.on_message = on_message  # (t_s, raw bytes) of every valid message, e.g. a tlog
+        self.on_sent = on_sent  # (t_s, raw bytes) of every frame sent (setpoints, commands)
+        self._now_s = 0.0  # the latest t_s the link was given (poll, send_setpoint)
         self.name = name
         self.stream = stream or MavlinkStream(BRIDGE_SYSID, BRIDGE_COMPID)
         self.sysid: int | None = expected_sysid
@@ -208,6 +211,7 @@ class VehicleLink:
 
     def poll(self, t_s: float) -> int:
         """Read and decode whatever has arrived; returns the number of messages taken."""
+        self._now_s = t_s
         taken = 0
         if self._recv_from is not None:
             items = self._recv_from()
@@ -454,7 +458,10 @@ class VehicleLink:
     # --- sending ----------------------------------------------------------------------------
 
     def _send(self, name: str, fields: dict) -> None:
-        self.transport.send(self.stream.encode(name, fields))
+        frame = self.stream.encode(name, fields)
+        self.transport.send(frame)
+        if self.on_sent is not None:
+            self.on_sent(self._now_s, frame)
 
     def send_heartbeat(self, t_s: float) -> None:
         """The bridge's own HEARTBEAT, as an onboard controller."""
@@ -476,6 +483,7 @@ class VehicleLink:
         or for a non-finite target."""
         if self.sysid is None:
             return False
+        self._now_s = t_s
         try:
             fields = codec.attitude_target_fields(
                 target, self.sysid, AUTOPILOT_COMPID, codec.time_boot_ms(t_s)

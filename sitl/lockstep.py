@@ -22,7 +22,7 @@ from bridge.transport import memory_pair
 from sitl import description
 from sitl.description import vehicle_report
 from sitl.faults import FaultyTransport
-from sitl.outputs import TlogWriter
+from sitl.outputs import TlogWriter, utc_text
 from sitl.wiring import (
     Flight,
     Interrupted,
@@ -61,7 +61,7 @@ def run_lockstep(cfg: RunConfig) -> Flight:
         tl = TlogWriter(cfg.out_dir / f"{i + 1}.tlog")
         link = VehicleLink(
             b, f"vehicle {i + 1}", stream=bridge_stream(key, sign_t0), expected_sysid=i + 1,
-            on_message=tl.write, timing=LinkTiming(),
+            on_message=tl.write, on_sent=tl.write, timing=LinkTiming(),
         )  # fmt: skip
         stacks.append(stack)
         endpoints.append(ep)
@@ -162,6 +162,7 @@ def run_lockstep(cfg: RunConfig) -> Flight:
         lk.sysid for lk in links if lk.engage_state.value == "released" and lk.sysid is not None
     ]
     extra = dict(
+        tlog_epoch_utc=utc_text(tlogs[0].epoch_us) if tlogs else None,
         aircraft=[i + 1 for i in range(sc.n)],
         vehicles=[vehicle_report(s, ep) for s, ep in zip(stacks, endpoints, strict=True)],
         crashed=sorted(crashed),

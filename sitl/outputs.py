@@ -23,7 +23,16 @@ from pathlib import Path
 import numpy as np
 
 LOCKSTEP_EPOCH_US = 1_767_225_600_000_000
-"""Timestamps of lockstep logs count from 2026-01-01T00:00:00Z, so that logs are reproducible."""
+"""Timestamps of lockstep logs count from 2026-01-01T00:00:00Z, so that logs are reproducible;
+real-time logs count from the run's real start (the summary's `tlog_epoch_utc` says which)."""
+
+
+def utc_text(epoch_us: int) -> str:
+    """An epoch in microseconds since 1970 as ISO 8601 UTC, to the microsecond."""
+    import datetime
+
+    t = datetime.datetime.fromtimestamp(epoch_us / 1e6, tz=datetime.UTC)
+    return t.isoformat().replace("+00:00", "Z")
 
 
 class OutputError(OSError):
@@ -54,7 +63,10 @@ def atomic_write(path: Path, write: Callable[[object], None]) -> Path:
 
 
 class TlogWriter:
-    """Appends (timestamp, message bytes) records to a .tlog file.
+    """Appends (timestamp, message bytes) records to a .tlog file: 8 bytes big-endian
+    microseconds since 1970 (`epoch_us` plus the run's time), then one MAVLink frame, as MAVProxy
+    writes them. The runners log both directions of each link in one tlog per aircraft: what the
+    vehicle sent and what the bridge sent it (SET_ATTITUDE_TARGET, COMMAND_LONG, HEARTBEAT).
 
     A write error (disk full) does not stop the run: the log keeps what was written before, stops
     taking records and keeps the error in `error` (a message naming the file) for the run to

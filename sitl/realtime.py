@@ -29,7 +29,7 @@ from bridge.signing import signing_timestamp
 from bridge.transport import open_transport
 from sitl.description import VehicleDescription
 from sitl.faults import FaultyTransport
-from sitl.outputs import TlogWriter
+from sitl.outputs import TlogWriter, utc_text
 from sitl.scenario import UNREAD_STREAM_RATES_HZ
 from sitl.vehicle import parse_ready_line
 from sitl.wiring import (
@@ -117,7 +117,7 @@ def run_realtime(cfg: RunConfig) -> Flight:
     tlogs: list[TlogWriter] = []
     procs: list[subprocess.Popen] = []
     errlogs: list = []
-    epoch_us = int(time.time() * 1e6)
+    epoch_us = int(time.time() * 1e6)  # the tlogs count from the run's real start
     plan = sc.fault_plan()
     key = sc.signing_key()
     clock = SimClock()
@@ -136,7 +136,14 @@ def run_realtime(cfg: RunConfig) -> Flight:
             tl = TlogWriter(cfg.out_dir / f"{i + 1}.tlog", epoch_us=epoch_us)
             stream = bridge_stream(key, signing_timestamp(time.time()))
             links.append(
-                VehicleLink(tr, url, stream=stream, expected_sysid=i + 1, on_message=tl.write)
+                VehicleLink(
+                    tr,
+                    url,
+                    stream=stream,
+                    expected_sysid=i + 1,
+                    on_message=tl.write,
+                    on_sent=tl.write,
+                )  # fmt: skip
             )
             tlogs.append(tl)
         env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -231,6 +238,7 @@ def run_realtime(cfg: RunConfig) -> Flight:
         vstats = _stop_vehicles(procs)
         links_out = _link_stats(links, vstats, sc.speedup)
         extra = dict(
+            tlog_epoch_utc=utc_text(epoch_us),
             aircraft=[i + 1 for i in range(sc.n)], vehicles=reports, crashed=[], lost=lost,
             faults=faults_summary(plan, links, events, sc),
             failsafes=sum(failsafes.values()), failsafes_by_sysid=failsafes, released=released,

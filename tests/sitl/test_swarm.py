@@ -125,17 +125,26 @@ def test_tlogs_read_back_with_pymavlink(short_run):
     _, out = short_run
     from pymavlink import mavutil
 
+    s, _ = short_run
     log = mavutil.mavlink_connection(str(out / "2.tlog"))
     kinds: dict[str, int] = {}
-    first_t = None
+    sent: dict[str, int] = {}  # what the bridge (system 200) sent the vehicle
+    stamps = []
     while True:
         m = log.recv_match()
         if m is None:
             break
+        stamps.append(m._timestamp)
+        if m.get_srcSystem() == 200:
+            sent[m.get_type()] = sent.get(m.get_type(), 0) + 1
+            continue
         kinds[m.get_type()] = kinds.get(m.get_type(), 0) + 1
-        if first_t is None:
-            first_t = m._timestamp
         assert m.get_srcSystem() == 2
+    # both directions, so that a replay has the setpoints; stamped from the stated epoch
+    assert sent["SET_ATTITUDE_TARGET"] >= 20 * 15 and sent.get("COMMAND_LONG", 0) >= 1
+    assert s["tlog_epoch_utc"] == "2026-01-01T00:00:00Z"
+    assert stamps[0] >= 1_767_225_600.0 and stamps[-1] <= 1_767_225_600.0 + SHORT.t_end_s + 1
+    assert all(b >= a for a, b in zip(stamps, stamps[1:], strict=False))
     for k in ("HEARTBEAT", "ATTITUDE_QUATERNION", "GLOBAL_POSITION_INT", "VFR_HUD"):
         assert kinds.get(k, 0) > 0, kinds
     assert kinds["ATTITUDE_QUATERNION"] >= 20 * 15  # >= 20 Hz over the run
