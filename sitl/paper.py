@@ -597,10 +597,20 @@ def summary(result: PaperResult) -> str:
 
 
 def plot(result: PaperResult, path: Path | str) -> None:
+    """Write `figure(result)` to `path`."""
+    fig = figure(result)
+    try:
+        fig.savefig(str(path), dpi=110)
+    except OSError as exc:
+        raise PaperInputError(f"cannot write --plot {str(path)!r}: {exc}") from None
+
+
+def figure(result: PaperResult):
     """The paper's figure layout: errors on the left, 3D trajectories with body axes on the right.
 
     Left, top to bottom: delta_i(t) with delta_star, mu_i(t), lambda_min(P(t)) - lambda_min(P(0)),
-    and for ss the distance of the centroid and of each robot to the source.
+    and for ss the distance of the centroid and of each robot to the source. Every legend is
+    inside its axes; the 3D view names the source beside its marker.
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -653,7 +663,7 @@ def plot(result: PaperResult, path: Path | str) -> None:
     extent = float(np.max(np.ptp(pos.reshape(-1, 3), axis=0))) or 1.0
     if result.source_m is not None:
         ax3.scatter(*result.source_m, color="r", marker="*", s=150, label="source")
-        ax3.legend(loc="upper left")
+        ax3.text(*result.source_m, "  source", color="r")  # a 3D legend falls outside the box
     L = 0.06 * extent
     axis_colors = ("r", "g", "b")
     for s, k in enumerate(tr.snapshot_steps):
@@ -672,10 +682,7 @@ def plot(result: PaperResult, path: Path | str) -> None:
         f"$k_w$ = {result.k_w:.3g} 1/s (body axes x r, y g, z b)"
     )
     fig.tight_layout()
-    try:
-        fig.savefig(str(path), dpi=110)
-    except OSError as exc:
-        raise PaperInputError(f"cannot write --plot {str(path)!r}: {exc}") from None
+    return fig
 
 
 # ---------------------------------------------------------------------------- CLI

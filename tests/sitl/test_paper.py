@@ -183,3 +183,23 @@ def test_cli_process_reports_a_user_error_without_traceback(tmp_path):
     )
     assert proc.returncode == 2
     assert proc.stderr.startswith("sitl.paper: error: ") and proc.stderr.count("\n") == 1
+
+
+def test_every_legend_of_the_paper_figure_is_inside_its_axes():
+    from sitl.paper import PaperConfig, figure, run
+
+    fig = figure(run(PaperConfig("ss", tf_s=2.0)))
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    legends = 0
+    for ax in fig.axes:
+        leg = ax.get_legend()
+        if leg is None:
+            continue
+        legends += 1
+        box, inside = leg.get_window_extent(renderer), ax.get_window_extent(renderer)
+        assert inside.x0 <= box.x0 and box.x1 <= inside.x1, ax.get_ylabel()
+        assert inside.y0 <= box.y0 and box.y1 <= inside.y1, ax.get_ylabel()
+    assert legends == 3  # delta*, mu*, centroid
+    ax3 = fig.axes[-1]
+    assert ax3.get_legend() is None and any("source" in t.get_text() for t in ax3.texts)
