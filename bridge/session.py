@@ -6,9 +6,12 @@ session through its phases:
 1. `open`: one transport and `VehicleLink` per connection string (signed when a key is given), and
    the outer loop (`SwarmBridge`) over them;
 2. `wait_for_vehicles`: until every vehicle is heard with fresh telemetry (and the origin is
-   known), at most `wait_s`; a `BridgeError` names the first vehicle still missing something;
+   known), at most `wait_s`; a `BridgeError` names the first vehicle still missing something,
+   or two vehicles with one system id; then the stall envelope from the stall airspeed each
+   vehicle publishes (unless the command line gives it or turns it off);
 3. `fly`: the outer loop for `duration_s` or until stopped, engaging every vehicle with `engage`,
-   printing about once a second what each vehicle is (or would be) commanded;
+   printing about once a second one line for the swarm (and, with `verbose`, what each vehicle
+   is or would be commanded), a vehicle taken over by a pilot, a link gone quiet;
 4. `release_all` (on every way out): every vehicle asked to engage is handed back to its hold mode,
    confirmed from the COMMAND_ACK and the HEARTBEAT; then `close`;
 5. `summary`: what happened, as a JSON-ready dict.

@@ -368,6 +368,16 @@ def main(argv: list[str] | None = None) -> int:
         cfg = config_from_args(args)
         if cfg.out_dir is None:
             cfg = dataclasses.replace(cfg, out_dir=default_out_dir())
+        sc = cfg.scenario
+        if sc.realtime and not cfg.quiet:
+            wall = sc.t_end_s / sc.speedup
+            print(
+                f"sitl.swarm: real time: {sc.n} vehicle processes for {sc.t_end_s:g} s of flight "
+                f"at x{sc.speedup:g}, about {wall / 60.0:.1f} min of wall time (--t-end-s, "
+                "--speedup); a ground station can watch on UDP "
+                + (str(sc.gcs_port) if sc.gcs_port else "(none: --gcs-port 0)"),
+                file=sys.stderr,
+            )
         summary = run(cfg)
     except (ScenarioError, RunError, TransportError) as exc:
         print(f"sitl.swarm: {exc}", file=sys.stderr)
