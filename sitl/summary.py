@@ -175,13 +175,18 @@ def print_summary(s: dict, out) -> None:
         "  distance from the swarm's centroid to the source: "
         f"{f(s['dist_centroid_start_m'], ' m', '{:.0f}')} at the start, "
         f"{f(s['dist_centroid_final_m'], ' m', '{:.0f}')} at the end, "
-        f"{f(s['dist_centroid_mean_last60_m'], ' m', '{:.0f}')} on average over the last 60 s"
+        f"{f(s['dist_centroid_mean_last60_m'], ' m', '{:.0f}')} on average over the last 60 s "
+        "(or the whole run, if shorter)"
     )
+
+    def when(v) -> str:
+        return "did not reach it" if v is None else f"at t = {v:.1f} s"
+
     print(
-        f"  reached the source (centroid within {f(s['reach_radius_m'], ' m', '{:.0f}')}, twice "
-        f"the aircraft's minimum turn radius) at t = {f(s['t_reach_s'], ' s')}"
+        f"  reached the source (the centroid within {f(s['reach_radius_m'], ' m', '{:.0f}')}, "
+        f"twice the aircraft's minimum turn radius): {when(s['t_reach_s'])}"
         + (
-            f"; the paper's ideal unicycles at t = {f(s.get('t_reach_unicycle_s'), ' s')}"
+            f"; the paper's ideal unicycles: {when(s.get('t_reach_unicycle_s'))}"
             if "t_reach_unicycle_s" in s
             else ""
         )

@@ -40,7 +40,7 @@ def test_printed_summary_says_what_each_number_means(short_run, capsys):
     text = capsys.readouterr().out
     for words in (
         "distance from the swarm's centroid to the source",
-        "twice the aircraft's minimum turn radius",
+        "twice the aircraft's minimum turn radius): did not reach it",  # 20 s is too short
         "smallest spread of the deployment, lambda_min(P)",
         "it must stay > 0",
         "alignment error delta",
