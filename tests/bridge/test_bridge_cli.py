@@ -191,7 +191,7 @@ def swarm(tmp_path_factory):
         for i, ((n, e, h), personality) in enumerate(FLEET):
             cmd = [
                 sys.executable, "-m", "sitl.vehicle", "--instance", str(i),
-                "--connect", f"udpout:127.0.0.1:{VEHICLE_BASE_PORT + i}",
+                "--connect", f"udpout:127.0.0.1:{VEHICLE_BASE_PORT + i}", "--gcs-connect", "none",
                 "--north-m", str(n), "--east-m", str(e), "--alt-m", str(h),
                 "--heading-deg", "0", "--airspeed-mps", "30", "--autopilot", personality,
             ]  # fmt: skip

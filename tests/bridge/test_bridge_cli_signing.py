@@ -32,6 +32,8 @@ def _vehicles(key_file: Path, base: int) -> list[subprocess.Popen]:
                     str(i),
                     "--connect",
                     f"udpout:127.0.0.1:{base + i}",
+                    "--gcs-connect",
+                    "none",
                     "--north-m",
                     str(n),
                     "--east-m",

@@ -248,7 +248,7 @@ class _Vehicle:
     def __init__(self, port: int, key_file, instance: int) -> None:
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "sitl.vehicle", "--instance", str(instance), "--connect",
-             f"udpout:127.0.0.1:{port}", "--signing-key", str(key_file)],
+             f"udpout:127.0.0.1:{port}", "--signing-key", str(key_file), "--gcs-connect", "none"],
             cwd=REPO, env=dict(os.environ, PYTHONUNBUFFERED="1"),
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip

@@ -180,7 +180,7 @@ def test_realtime_vehicles_report_the_scenario_settings(tmp_path):
     out = tmp_path / "out"
     r = subprocess.run(
         [sys.executable, "-m", "sitl.swarm", "--n", "4", "--realtime", "--scenario", str(f),
-         "--t-end-s", "5", "--out", str(out), "--quiet", "--no-plot"],
+         "--t-end-s", "5", "--out", str(out), "--quiet", "--no-plot", "--gcs-port", "0"],
         cwd=REPO, capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert r.returncode == 0, r.stderr

@@ -75,7 +75,7 @@ def test_item1_no_vehicle_outlives_a_killed_realtime_swarm(tmp_path, sig):
     f = _scenario_file(tmp_path, f"base_port = {port}\n")
     out = tmp_path / "out"
     p = _swarm("--realtime", "--n", "4", "--t-end-s", "60", "--scenario", str(f), "--out",
-               str(out), "--quiet", "--no-plot")  # fmt: skip
+               str(out), "--quiet", "--no-plot", "--gcs-port", "0")  # fmt: skip
     tag = f"udpout:127.0.0.1:{port // 10}"  # the four ports port .. port + 3
     try:
         _wait_for(lambda: len(_vehicle_pids(tag)) == 4, 30, "four vehicle processes")
@@ -276,7 +276,8 @@ def test_item7_a_signing_key_that_is_a_device_or_a_fifo_is_refused_at_once(tmp_p
     for key in ("/dev/zero", str(fifo)):
         t0 = time.monotonic()
         r = subprocess.run(
-            [sys.executable, "-m", "sitl.vehicle", "--instance", "90", "--signing-key", key],
+            [sys.executable, "-m", "sitl.vehicle", "--instance", "90", "--signing-key", key,
+             "--gcs-connect", "none"],
             cwd=REPO, capture_output=True, text=True, timeout=60,
         )  # fmt: skip
         assert r.returncode == 2 and "not a regular file" in r.stderr, r.stderr
@@ -291,7 +292,8 @@ def test_item8_a_realtime_swarm_that_cannot_be_fed_is_flagged(tmp_path):
     out = tmp_path / "out"
     r = subprocess.run(
         [sys.executable, "-m", "sitl.swarm", "--realtime", "--speedup", "50", "--n", "4",
-         "--t-end-s", "100", "--scenario", str(f), "--out", str(out), "--quiet", "--no-plot"],
+         "--t-end-s", "100", "--scenario", str(f), "--out", str(out), "--quiet", "--no-plot",
+         "--gcs-port", "0"],
         cwd=REPO, capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert r.returncode == 3, r.stderr
