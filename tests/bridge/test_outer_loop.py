@@ -136,28 +136,32 @@ def test_watching_computes_every_command_and_sends_no_setpoint():
     assert len(fleet.ticks) == pytest.approx(4.0 * SETPOINT_HZ, abs=2)
 
 
-@pytest.mark.parametrize("on_takeover", ["drop", "release-all"])
-def test_a_pilot_taking_one_vehicle_drops_it_or_releases_all(on_takeover):
+@pytest.mark.parametrize(
+    "on_takeover, taken", [("drop", 1), ("drop", 2), ("release-all", 1)]
+)  # vehicle 1 is a PX4, 2 an ArduPilot
+def test_a_pilot_taking_one_vehicle_drops_it_or_releases_all(on_takeover, taken):
     fleet = Fleet(on_takeover=on_takeover)
     fleet.run(1.0)
     fleet.bridge.engage(fleet.t)
     fleet.run(4.0, until=lambda: states(fleet, EngageState.ENGAGED))
     assert states(fleet, EngageState.ENGAGED)
-    assert fleet.stacks[1].request_mode(FlightMode.HOLD, fleet.t)  # a ground station's switch
+    assert fleet.stacks[taken].request_mode(FlightMode.HOLD, fleet.t)  # a ground station's
     t_taken = fleet.t
     fleet.run(3.0)
-    assert fleet.bridge.taken_over() == [2] and fleet.links[1].overridden
-    assert fleet.uplink_of(1, "SET_ATTITUDE_TARGET", since=t_taken + 0.1) == []
-    assert fleet.stacks[1].mode is FlightMode.HOLD
+    others = [i for i in range(4) if i != taken]
+    assert fleet.bridge.taken_over() == [taken + 1] and fleet.links[taken].overridden
+    assert fleet.uplink_of(taken, "SET_ATTITUDE_TARGET", since=t_taken + 0.1) == []
+    assert fleet.stacks[taken].mode is FlightMode.HOLD
+    assert sum(lk.counters.failsafes for lk in fleet.links) == 0
     out = fleet.ticks[-1].output
     if on_takeover == "drop":
-        assert not out.live[1] and out.live[[0, 2, 3]].all()  # out of the estimate
-        for i in (0, 2, 3):  # the others fly on
+        assert not out.live[taken] and out.live[others].all()  # out of the estimate
+        for i in others:  # the others fly on
             assert fleet.links[i].engaged and fleet.stacks[i].mode is FlightMode.EXTERNAL
             assert fleet.uplink_of(i, "SET_ATTITUDE_TARGET", since=fleet.t - 0.5)
     else:
-        assert fleet.bridge.released_all_for == 2
-        for i in (0, 2, 3):
+        assert fleet.bridge.released_all_for == taken + 1
+        for i in others:
             assert fleet.links[i].engage_state is EngageState.RELEASED
             assert fleet.stacks[i].mode is FlightMode.HOLD
 
