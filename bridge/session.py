@@ -33,7 +33,14 @@ from typing import TYPE_CHECKING, TextIO
 import numpy as np
 
 from bridge import dialects
-from bridge.link import BRIDGE_COMPID, BRIDGE_SYSID, EngageState, LinkTiming, VehicleLink
+from bridge.link import (
+    BRIDGE_COMPID,
+    BRIDGE_SYSID,
+    EngageState,
+    LinkTiming,
+    VehicleLink,
+    udp_port_sockets,
+)
 from bridge.mavlink import MavlinkStream
 from bridge.outer_loop import BridgeTiming, SwarmBridge, Tick
 from bridge.signing import signing_timestamp
@@ -170,6 +177,13 @@ class BridgeSession:
     def _missing(self, link: VehicleLink, t_s: float) -> str | None:
         """What a vehicle has not sent yet (fresh), None when it is ready."""
         if link.sysid is None:
+            local = getattr(link.transport, "local_address", None)
+            if local and udp_port_sockets(local[1]) > 1:
+                return (
+                    "no HEARTBEAT from an autopilot (component 1): another program is bound to "
+                    f"UDP port {local[1]} too and takes its datagrams (close it; a ground "
+                    "station belongs on UDP 14550)"
+                )
             return "no HEARTBEAT from an autopilot (component 1)"
         if link.dialect is None:
             return (

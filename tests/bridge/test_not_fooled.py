@@ -189,3 +189,24 @@ def test_engaging_a_vehicle_that_publishes_no_stall_airspeed_is_refused_by_name(
         _session_against((), engage=True, min_height_m=100.0)
     s = _session_against((), engage=True, min_height_m=100.0, no_stall_envelope=True)
     assert s["stall_ref_airspeed_mps"] is None and s["engaged"] == [1]
+
+
+def test_a_port_taken_before_the_bridge_hears_anything_is_named():
+    from bridge.session import BridgeError
+    from bridge.transport import open_transport
+
+    thief = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    thief.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+
+    def open_then_steal(url: str):
+        tr = open_transport(url)
+        thief.bind(("127.0.0.1", STOLEN_PORT + 2))  # bound after the bridge: it takes the port
+        return tr
+
+    cfg = BridgeConfig(connect=(f"udpin:127.0.0.1:{STOLEN_PORT + 2}",),
+                       source_ned_m=(1500.0, 800.0, -330.0), wait_s=1.0)  # fmt: skip
+    try:
+        with pytest.raises(BridgeError, match="another program is bound to UDP port 16223"):
+            run(cfg, out=None, open_fn=open_then_steal)
+    finally:
+        thief.close()
