@@ -3,7 +3,8 @@
     python -m bridge --connect URL [--connect URL ...] [--dialect px4|ardupilot]
         [--origin LAT,LON,ALT] [--field gaussian|mavlink] [--source-ned N,E,D]
         [--field-scale-m S[,S,S]] [--airspeed-mps V] [--bank-max-deg B] [--setpoint-hz F]
-        [--engage] [--duration-s S] [--wait-s W] [--summary OUT.json] [--quiet]
+        [--engage (--min-height-m H | --no-height-floor)] [--on-takeover drop|release-all]
+        [--duration-s S] [--wait-s W] [--summary OUT.json] [--quiet]
 
 One link per connection string (pymavlink's: `udpin:127.0.0.1:14540` is where PX4 SITL instance 0
 sends). It waits (at most `--wait-s`) for every vehicle's HEARTBEAT and telemetry, takes the local
@@ -12,16 +13,22 @@ NED origin from `--origin` or the first vehicle's HOME_POSITION, and runs the ou
 SIGTERM). The field is virtual (`gaussian`: centred at `--source-ned`, metres NED from the origin,
 down negative above it) or measured (`mavlink`: each vehicle's NAMED_VALUE_FLOAT "sigma").
 
-Without `--engage` it only watches: about once a second it prints what it would command each
-vehicle (body rates, thrust, bank; roll and pitch for ArduPilot) and sends no setpoint and no mode
+About once a second it prints one line for the swarm: the time, the coordinator's status, how many
+aircraft are in its estimate, the centroid's distance to the source (`--field gaussian`) or the
+field readings (`--field mavlink`), and how many vehicles are in each mode; `--verbose` adds one
+line per vehicle with what it is (or would be) commanded (body rates, thrust, bank; roll and
+pitch for ArduPilot). Without `--engage` it only watches and sends no setpoint and no mode
 change, the safe default next to a real aircraft (it does send its own HEARTBEAT, asks for its
 telemetry rates with SET_MESSAGE_INTERVAL, and for HOME_POSITION when it needs the origin).
 With `--engage` it engages every vehicle (PX4: setpoints for more than 1 s, then DO_SET_MODE
 OFFBOARD, confirmed by the ACK and the HEARTBEAT; ArduPilot: GUIDED and attitude targets) and on
 every way out (end of the duration, SIGINT, SIGTERM, an error) releases every vehicle it engaged
 (PX4 to Hold, ArduPilot to LOITER) and confirms it from the COMMAND_ACK and the HEARTBEAT.
-Any vehicle whose link fails (a refused mode change, a vehicle that took control back, a setpoint
-stream that cannot start) ends the run: the whole swarm is released.
+A vehicle a pilot takes over (a ground station or the sticks switch it out of OFFBOARD / GUIDED,
+other than the autopilot's own setpoint-loss failsafe) is never commanded again and leaves the
+swarm's estimate; the others fly on (`--on-takeover release-all`: the whole swarm is released
+instead). Any other link failure (a refused mode change, a setpoint stream that cannot start)
+ends the run: the whole swarm is released.
 
 Exit status: 0 after a clean run; 1 when a release could not be confirmed; 2 for bad input, a
 connection that cannot be opened, a vehicle that does not answer or a refused mode change (one
@@ -51,6 +58,7 @@ from typing import TextIO
 import numpy as np
 
 from bridge import dialects
+from bridge.outer_loop import ON_TAKEOVER
 from bridge.session import BridgeError, BridgeSession
 from bridge.signing import SigningKeyError, load_signing_key
 from bridge.transport import Transport, TransportError, normalise_url, open_transport
@@ -89,7 +97,9 @@ class BridgeConfig:
     airspeed_mps: float = DEFAULT_AIRSPEED_MPS
     bank_max_deg: float = 40.0
     min_height_m: float | None = None  # below it (above the origin) an aircraft climbs back
-    stall_ref_airspeed_mps: float | None = None  # n <= n_max (V / this)^2; None: no envelope
+    stall_ref_airspeed_mps: float | None = None  # n <= n_max (V / this)^2; None: the vehicles'
+    no_stall_envelope: bool = False  # no stall envelope, said explicitly
+    verbose: bool = False  # per-vehicle console lines too
     setpoint_hz: float = 24.0
     engage: bool = False
     duration_s: float | None = None  # None: until SIGINT / SIGTERM
@@ -97,6 +107,8 @@ class BridgeConfig:
     summary: Path | None = None
     print_every_s: float = 1.0
     signing_key: bytes | None = None  # 32 bytes: sign everything, accept only signed input
+    on_takeover: str = "drop"  # a vehicle a pilot takes: "drop" it, or "release-all"
+    no_height_floor: bool = False  # --engage without --min-height-m, said explicitly
 
     def validate(self) -> None:
         """BridgeConfigError naming the first bad option; no sockets."""
@@ -113,6 +125,10 @@ class BridgeConfig:
                     f"--connect {url!r} given twice (as {seen[norm]!r}): one link per vehicle"
                 )
             seen[norm] = url
+        if self.on_takeover not in ON_TAKEOVER:
+            raise BridgeConfigError(
+                f"--on-takeover must be {' or '.join(ON_TAKEOVER)}, got {self.on_takeover!r}"
+            )
         if self.dialect is not None and self.dialect not in DIALECTS:
             raise BridgeConfigError(
                 f"--dialect must be {' or '.join(DIALECTS)}, got {self.dialect!r}"
@@ -140,6 +156,18 @@ class BridgeConfig:
             math.isfinite(self.min_height_m) and self.min_height_m >= 0.0
         ):
             raise BridgeConfigError(f"--min-height-m must be >= 0, got {self.min_height_m:g}")
+        if self.min_height_m is not None and self.no_height_floor:
+            raise BridgeConfigError("--min-height-m and --no-height-floor contradict each other")
+        if self.engage and self.min_height_m is None and not self.no_height_floor:
+            raise BridgeConfigError(
+                "--engage needs --min-height-m H (the height above the origin, m, below which an "
+                "aircraft is made to climb back) next to a real aircraft, or an explicit "
+                "--no-height-floor"
+            )
+        if self.stall_ref_airspeed_mps is not None and self.no_stall_envelope:
+            raise BridgeConfigError(
+                "--stall-ref-airspeed-mps and --no-stall-envelope contradict each other"
+            )
         if self.stall_ref_airspeed_mps is not None and not (
             math.isfinite(self.stall_ref_airspeed_mps) and self.stall_ref_airspeed_mps > 0.0
         ):
@@ -327,7 +355,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         required=True,
         metavar="URL",
-        help="pymavlink connection string of one vehicle (repeat per vehicle), e.g. "
+        help="pymavlink connection string of one vehicle (required; repeat per vehicle), e.g. "
         "udpin:127.0.0.1:14540 (where PX4 SITL instance 0 sends)",
     )
     p.add_argument(
@@ -353,8 +381,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--source-ned",
         type=_triple("--source-ned"),
         metavar="N,E,D",
-        help="source position, m from the origin, down negative above it (a negative first "
-        "value needs the = form: --source-ned=-800,0,-300)",
+        help="source position, m from the origin, down negative above it (required with --field "
+        "gaussian, the default; a negative first value needs the = form: "
+        "--source-ned=-800,0,-300)",
     )
     p.add_argument(
         "--field-scale-m",
@@ -367,38 +396,95 @@ def build_parser() -> argparse.ArgumentParser:
         "--airspeed-mps",
         type=float,
         default=d.airspeed_mps,
+        metavar="V",
         help=f"held airspeed, m/s (default {d.airspeed_mps:g})",
     )
     p.add_argument(
-        "--bank-max-deg", type=float, default=d.bank_max_deg, help="bank limit (default 40)"
+        "--bank-max-deg",
+        type=float,
+        default=d.bank_max_deg,
+        metavar="DEG",
+        help=f"bank limit, deg, in [5, 60] (default {d.bank_max_deg:g})",
     )
     p.add_argument(
         "--min-height-m",
         type=float,
-        help="height above the origin below which an aircraft is made to climb back (default off)",
+        metavar="H",
+        help="height above the origin, m, below which an aircraft is made to climb back "
+        "(default none; --engage needs it, or --no-height-floor)",
+    )
+    p.add_argument(
+        "--no-height-floor",
+        action="store_true",
+        help="engage without a height floor, said explicitly (default: --engage refuses to start "
+        "without --min-height-m)",
     )
     p.add_argument(
         "--stall-ref-airspeed-mps",
         type=float,
-        help="stall envelope: load factor <= n_max (airspeed / this)^2, the bank reduced to keep "
-        "the vertical lift when it binds (default off; 33 suits a c172x at 30 m/s)",
+        metavar="V",
+        help="stall envelope, m/s: load factor <= n_max (airspeed / this)^2, the bank reduced to "
+        "keep the vertical lift when it binds (default: from each vehicle's stall airspeed "
+        "parameter, PX4 FW_AIRSPD_STALL or ArduPlane AIRSPEED_STALL, times sqrt(n_max / 0.8); "
+        "--engage refuses to start when a vehicle publishes none; 33 suits a c172x)",
     )
     p.add_argument(
-        "--setpoint-hz", type=float, default=d.setpoint_hz, help="setpoint rate (default 24)"
+        "--no-stall-envelope",
+        action="store_true",
+        help="fly without a stall envelope, said explicitly (default: the envelope is on)",
     )
-    p.add_argument("--engage", action="store_true", help="take control (OFFBOARD / GUIDED) and fly")
-    p.add_argument("--duration-s", type=float, help="run time, s (default: until SIGINT/SIGTERM)")
     p.add_argument(
-        "--wait-s", type=float, default=d.wait_s, help="wait for the vehicles, s (default 10)"
+        "--setpoint-hz",
+        type=float,
+        default=d.setpoint_hz,
+        metavar="HZ",
+        help=f"setpoint rate, Hz, in [20, 100] (default {d.setpoint_hz:g})",
     )
-    p.add_argument("--summary", type=Path, metavar="OUT.json", help="write the summary here")
-    p.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    p.add_argument(
+        "--engage",
+        action="store_true",
+        help="take control (OFFBOARD / GUIDED) and fly (default: watch only, send nothing)",
+    )
+    p.add_argument(
+        "--duration-s",
+        type=float,
+        metavar="S",
+        help="run time, s (default: until SIGINT/SIGTERM)",
+    )
+    p.add_argument(
+        "--wait-s",
+        type=float,
+        default=d.wait_s,
+        metavar="S",
+        help=f"wait for the vehicles, s (default {d.wait_s:g})",
+    )
+    p.add_argument(
+        "--summary",
+        type=Path,
+        metavar="OUT.json",
+        help="write the summary here (default: not written)",
+    )
+    p.add_argument(
+        "--on-takeover",
+        choices=ON_TAKEOVER,
+        default=d.on_takeover,
+        help="when a pilot takes one vehicle: drop it from the swarm and fly the others on, or "
+        f"release every vehicle (default {d.on_takeover})",
+    )
+    p.add_argument(
+        "--verbose",
+        action="store_true",
+        help="also one line per vehicle each second (default: one line for the swarm)",
+    )
+    p.add_argument(
+        "--quiet", action="store_true", help="print nothing but errors (default: progress lines)"
+    )
     p.add_argument(
         "--signing-key",
         type=Path,
         metavar="FILE",
         help="MAVLink 2 signing key file (32 raw bytes or 64 hex digits): sign everything sent, "
-        "accept only correctly signed input",
+        "accept only correctly signed input (default: no signing)",
     )
     return p
 
@@ -421,6 +507,10 @@ def config_from_args(args: argparse.Namespace) -> BridgeConfig:
         wait_s=args.wait_s,
         summary=args.summary,
         signing_key=None if args.signing_key is None else _load_key(args.signing_key),
+        on_takeover=args.on_takeover,
+        no_height_floor=args.no_height_floor,
+        no_stall_envelope=args.no_stall_envelope,
+        verbose=args.verbose,
     )
 
 

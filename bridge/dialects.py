@@ -130,6 +130,7 @@ class Dialect(abc.ABC):
     external_name: ClassVar[str]  # the wire name of FlightMode.EXTERNAL
     hold_name: ClassVar[str]  # the wire name of FlightMode.HOLD
     mode_rejected_result: ClassVar[int]  # COMMAND_ACK result when a known mode is refused
+    stall_param: ClassVar[str]  # the parameter holding the 1 g stall airspeed, m/s
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}()"
@@ -165,6 +166,11 @@ class Dialect(abc.ABC):
     def flight_mode_name(self, mode: FlightMode) -> str:
         """The wire name of a flight mode in this dialect ('OFFBOARD', 'GUIDED', ...)."""
         return self.external_name if mode is FlightMode.EXTERNAL else self.hold_name
+
+    def failsafe_text(self, mode: FlightMode) -> str:
+        """The STATUSTEXT a vehicle sends when its setpoints stopped and it switched to `mode`
+        by itself (at most 50 characters, STATUSTEXT's text)."""
+        return f"{self.external_name} setpoints lost: failsafe to {self.flight_mode_name(mode)}"
 
     # --- HEARTBEAT ------------------------------------------------------------------------------
 
@@ -231,6 +237,7 @@ class Px4Dialect(Dialect):
     heartbeat_autopilots = (mavlink.MAV_AUTOPILOT_PX4, mavlink.MAV_AUTOPILOT_GENERIC)
     external_name = "OFFBOARD"
     hold_name = "AUTO.LOITER"
+    stall_param = "FW_AIRSPD_STALL"
     mode_rejected_result = mavlink.MAV_RESULT_TEMPORARILY_REJECTED  # commander: transition denied
 
     def custom_mode(self, mode: FlightMode) -> int:
@@ -281,6 +288,7 @@ class ArduPilotDialect(Dialect):
     heartbeat_autopilots = (mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,)
     external_name = "GUIDED"
     hold_name = "LOITER"
+    stall_param = "AIRSPEED_STALL"
     mode_rejected_result = mavlink.MAV_RESULT_FAILED  # GCS_Common: set_mode() refused
 
     def custom_mode(self, mode: FlightMode) -> int:

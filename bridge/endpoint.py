@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -54,7 +54,14 @@ from bridge.signing import (
     save_signing_state,
 )
 from controllers.geodesy import GeodeticOrigin
-from controllers.types import AttitudeTarget, Autopilot, AutopilotStatus, FlightMode, VehicleState
+from controllers.types import (
+    AttitudeTarget,
+    Autopilot,
+    AutopilotStatus,
+    FlightMode,
+    ParamSpec,
+    VehicleState,
+)
 
 log = logging.getLogger(__name__)
 
@@ -157,6 +164,8 @@ class VehicleEndpoint:
         signing_key: a 32-byte MAVLink 2 signing key; None for no signing.
         signing_timestamp: the first signing timestamp (10 us units since 2015-01-01), from the
             caller's clock (0 in lockstep; peers then move it forward).
+        extra_params: read-only parameters published after the autopilot's own (what the
+            vehicle is, e.g. its stall airspeed); a PARAM_SET of one is refused.
         datagrams: each `receive` call carries one whole datagram (UDP): a frame cut short at
             its end is discarded rather than joined to the next (bridge/transport.py's
             `carries_datagrams` tells); False for a byte stream (serial, TCP).
@@ -175,6 +184,7 @@ class VehicleEndpoint:
         signing_key: bytes | None = None,
         signing_timestamp: int = 0,
         datagrams: bool = False,
+        extra_params: Sequence[ParamSpec] = (),
     ) -> None:
         if not (isinstance(sysid, int) and 1 <= sysid <= 255):
             raise ValueError(f"system id must be an integer in [1, 255], got {sysid!r}")
@@ -205,7 +215,10 @@ class VehicleEndpoint:
             self.set_rate_hz(name, hz)
         self._hb_next_s: float | None = None
         self._hb_mode: FlightMode | None = None
-        self._replies: list[tuple[str, dict]] = []
+        self._replies: list[tuple[str, dict, int]] = []  # (message, fields, link)
+        self._link = 0  # the link the message being handled came in on (`receive`'s link)
+        self._side: list[tuple[int, bytes]] = []  # encoded replies for links other than 0
+        self._failsafes_seen = 0  # failsafes already announced by STATUSTEXT
         self._once: list[int] = []  # streamed messages asked for by REQUEST_MESSAGE
 
         self._state_path = None  # persist_signing: the signing state file, its period, next save
@@ -213,7 +226,8 @@ class VehicleEndpoint:
         self._state_due_s = -math.inf
         self._state_error = ""
 
-        self._params = list(autopilot.params())
+        self._extra_params = tuple(extra_params)  # read only: a PARAM_SET of one is refused
+        self._params = self._all_params()
         for p in self._params:
             if len(p.name.encode("ascii")) > 16:
                 raise ValueError(f"parameter name {p.name!r} longer than MAVLink's 16 characters")
@@ -283,9 +297,12 @@ class VehicleEndpoint:
 
     # ---------------------------------------------------------------------------------- input
 
-    def receive(self, data: bytes, t_s: float) -> None:
-        """Parse bytes from the link (one datagram when `datagrams`) and act on every complete
-        message. Never raises."""
+    def receive(self, data: bytes, t_s: float, *, link: int = 0) -> None:
+        """Parse bytes from a link (one datagram when `datagrams`) and act on every complete
+        message; what answers them (COMMAND_ACK, PARAM_VALUE, AUTOPILOT_VERSION) goes back on
+        the same `link`: 0 is the one `poll` returns, any other comes out of
+        `take_link_frames` (a ground-station link). Never raises."""
+        self._link = int(link)
         try:
             before = self.stream.parse_errors
             msgs = self.stream.parse(data, datagram=self.datagrams)
@@ -335,7 +352,7 @@ class VehicleEndpoint:
                 self._on_set_mode(msg, t_s)
         elif kind == "PARAM_REQUEST_LIST":
             if self._addressed(msg.target_system, msg.target_component):
-                self._params = list(self.autopilot.params())
+                self._params = self._all_params()
                 for i in range(len(self._params)):
                     self._reply_param(i)
         elif kind == "PARAM_REQUEST_READ":
@@ -416,6 +433,7 @@ class VehicleEndpoint:
                     target_system=int(to_system),
                     target_component=int(to_component),
                 ),
+                self._link,
             )
         )
 
@@ -449,7 +467,9 @@ class VehicleEndpoint:
     def _cmd_request_message(self, cmd: _Command, t_s: float) -> int:
         mid = _as_int(cmd.params[0])
         if mid == _ID_AUTOPILOT_VERSION:
-            self._replies.append(("AUTOPILOT_VERSION", self._autopilot_version_fields()))
+            self._replies.append(
+                ("AUTOPILOT_VERSION", self._autopilot_version_fields(), self._link)
+            )
             return ACCEPTED
         if mid == _ID_HEARTBEAT or mid in self._streams:
             if mid == _ID_HEARTBEAT:
@@ -507,8 +527,12 @@ class VehicleEndpoint:
                     param_count=len(self._params),
                     param_index=index,
                 ),
+                self._link,
             )
         )
+
+    def _all_params(self) -> list[ParamSpec]:
+        return [*self.autopilot.params(), *self._extra_params]
 
     def _param_index(self, name) -> int | None:
         if isinstance(name, (bytes, bytearray)):
@@ -522,7 +546,7 @@ class VehicleEndpoint:
         return None
 
     def _on_param_read(self, msg) -> None:
-        self._params = list(self.autopilot.params())
+        self._params = self._all_params()
         index = int(msg.param_index)
         if index >= 0:
             if index < len(self._params):
@@ -540,8 +564,10 @@ class VehicleEndpoint:
             return
         value = float(msg.param_value)
         spec = self._params[i]
-        ok = _within_bounds(value, spec.minimum, spec.maximum) and self.autopilot.set_param(
-            spec.name, value
+        ok = (
+            spec not in self._extra_params
+            and _within_bounds(value, spec.minimum, spec.maximum)
+            and self.autopilot.set_param(spec.name, value)
         )
         if not ok:
             self.counters.params_refused += 1
@@ -550,7 +576,7 @@ class VehicleEndpoint:
                 self.sysid, spec.name, value, msg.get_srcSystem(), msg.get_srcComponent(),
                 spec.minimum, spec.maximum,
             )  # fmt: skip
-        self._params = list(self.autopilot.params())
+        self._params = self._all_params()
         self._reply_param(i)
 
     # --------------------------------------------------------------------------------- output
@@ -561,11 +587,21 @@ class VehicleEndpoint:
         if self._state_path is not None and t >= self._state_due_s:
             self._state_due_s = t + self._state_every_s
             self.save_signing_state(durable=False)
-        out: list[tuple[str, dict]] = list(self._replies)
+        out: list[tuple[str, dict]] = []
+        for name, fields, link in self._replies:
+            if link == 0:
+                out.append((name, fields))
+            else:
+                try:
+                    self._side.append((link, self.stream.encode(name, fields)))
+                except Exception as exc:  # noqa: BLE001 - a bad value must not stop the others
+                    self.counters.telemetry_skipped += 1
+                    log.debug("vehicle %d: %s not encoded: %s", self.sysid, name, exc)
         self._replies.clear()
         status = self._safe(self.autopilot.status)
         if status is None:
             status = AutopilotStatus(crashed=True)
+        note = self._mode_note(status)
         if self._due_heartbeat(t, status.mode):
             out.append(("HEARTBEAT", self._heartbeat_fields(status)))
         if t < self._quiet_until_s:  # no stream is due before then (see _due)
@@ -588,12 +624,34 @@ class VehicleEndpoint:
         frames = []
         for name, fields in out:
             try:
-                frames.append(self.stream.encode(name, fields))
+                frame = self.stream.encode(name, fields)
+                if note is not None and name == "HEARTBEAT":
+                    # the STATUSTEXT rides in the HEARTBEAT's datagram, which announces the
+                    # new mode: the link carries no datagram more than before
+                    frame += self.stream.encode("STATUSTEXT", codec.statustext_fields(*note))
+                    self.counters.messages_sent += 1
+                    self._failsafes_seen = status.failsafes
+                    note = None
+                frames.append(frame)
             except Exception as exc:  # noqa: BLE001 - a bad value must not stop the others
                 self.counters.telemetry_skipped += 1
                 log.debug("vehicle %d: %s not encoded: %s", self.sysid, name, exc)
         self.counters.messages_sent += len(frames)
         return frames
+
+    def take_link_frames(self) -> list[tuple[int, bytes]]:
+        """The encoded replies for links other than 0, (link, frame), since the last call (they
+        are encoded by `poll`); the caller sends each on its link."""
+        out, self._side = self._side, []
+        return out
+
+    def _mode_note(self, status: AutopilotStatus) -> tuple[int, str] | None:
+        """(severity, text) of a STATUSTEXT for a mode change the vehicle made by itself (the
+        setpoint-loss failsafe), as PX4 and ArduPlane announce theirs; None otherwise. It goes
+        out with the next HEARTBEAT (at once: the mode changed)."""
+        if status.failsafes <= self._failsafes_seen:
+            return None
+        return (mavlink.MAV_SEVERITY_WARNING, self.dialect.failsafe_text(status.mode))
 
     def _safe(self, fn):
         try:

@@ -11,12 +11,20 @@ engage / release sequence of its dialect:
   (DENIED, FAILED, UNSUPPORTED) fails at once; TEMPORARILY_REJECTED is retried until
   `engage_timeout_s`, and the failure then names it.
 - ArduPilot (GUIDED): DO_SET_MODE GUIDED, then attitude targets (the quaternion's roll and pitch).
-- A vehicle that leaves the external mode while engaged: back in its hold mode (the setpoint-loss
-  failsafe) it is engaged again; in any other mode (a pilot or the autopilot took over) the link
-  gives it up (FAILED, `overridden`) and never commands it again, not even on release.
+- A vehicle that leaves the external mode while engaged: back in its hold mode in a failsafe (the
+  setpoint-loss failsafe: its HEARTBEAT's system_status CRITICAL, as PX4 and ArduPilot send) it
+  is engaged again; in any other mode, or in its hold mode without a failsafe (a pilot or a
+  ground station switched it), the link gives it up (FAILED, `overridden`, at `overridden_t_s`)
+  and never commands it again, not even on release.
 - Release: DO_SET_MODE back to the dialect's hold mode (PX4 AUTO.LOITER, ArduPlane LOITER), resent
   until an ACCEPTED COMMAND_ACK and a HEARTBEAT after it in the hold mode confirm it. A link that
   never asked for the external mode has nothing to undo and goes back to IDLE without a command.
+
+A link that cannot be trusted says so (`conflict`, a sentence naming the system and why) and is
+never commanded: two autopilots with one system id on it (one UDP port hearing that system's
+HEARTBEAT from a second address, or the sequence numbers of its frames running as two
+interleaved counters). `silence_note` says when its traffic stopped, and why when it can tell
+(another program bound to the same UDP port, which takes the datagrams: `udp_port_sockets`).
 
 Time comes in as `t_s` (any monotonic clock the caller owns); nothing here reads the wall clock.
 Nothing a peer sends can raise out of `poll`: undecodable messages are counted and dropped.
@@ -52,6 +60,16 @@ NON_VEHICLE_TYPES = (
     mavlink.MAV_TYPE_ADSB,
 )
 """HEARTBEAT types of systems that are not vehicles: a HEARTBEAT of one names no vehicle."""
+SEQ_WINDOW = 100
+"""Frames over which the sequence numbers of the vehicle's autopilot are checked."""
+SEQ_BACK_MIN = 24
+"""A sequence number this many or more behind the last (and less than 128, which is ahead) is
+not one sender's counter reordered by a link (jitter reorders by a few frames)."""
+SEQ_BACK_MAX = 10
+"""More frames than this of SEQ_WINDOW whose sequence number went back by SEQ_BACK_MIN or more
+(two interleaved counters: two autopilots with one system id) make the link a conflict."""
+SILENCE_S = 1.0
+"""A link that heard its vehicle and then nothing for this long says so (`silence_note`)."""
 
 
 class EngageState(enum.Enum):
@@ -79,7 +97,7 @@ class LinkCounters:
     setpoints_sent: int = 0
     commands_sent: int = 0
     heartbeats_sent: int = 0
-    failsafes: int = 0  # times the vehicle left the external mode while engaged
+    failsafes: int = 0  # times the vehicle left the external mode by itself while engaged
     mode_changes: list = field(default_factory=list)  # (t_s, mode name)
     first_setpoint_t_s: float | None = None
     last_setpoint_t_s: float | None = None
@@ -120,6 +138,7 @@ class VehicleLink:
         dialect: Dialect | None = None,
         timing: LinkTiming | None = None,
         on_message: Callable[[float, bytes], None] | None = None,
+        on_sent: Callable[[float, bytes], None] | None = None,
     ) -> None:
         self.transport = transport
         # Datagrams are parsed one by one; a UDP connection that tells where each came from is
@@ -132,6 +151,8 @@ class VehicleLink:
         else:
             self._recv_from = None
         self.on_message = on_message  # (t_s, raw bytes) of every valid message, e.g. a tlog
+        self.on_sent = on_sent  # (t_s, raw bytes) of every frame sent (setpoints, commands)
+        self._now_s = 0.0  # the latest t_s the link was given (poll, send_setpoint)
         self.name = name
         self.stream = stream or MavlinkStream(BRIDGE_SYSID, BRIDGE_COMPID)
         self.sysid: int | None = expected_sysid
@@ -164,7 +185,12 @@ class VehicleLink:
 
         self.engage_state = EngageState.IDLE
         self.engage_reason = ""
-        self.overridden = False  # left the external mode for a mode other than hold: hands off
+        self.overridden = False  # taken from the bridge by a pilot or the autopilot: hands off
+        self.overridden_t_s: float | None = None
+        self._taken_t_s: float | None = None  # a HEARTBEAT showed the vehicle taken from us
+        self.in_failsafe = False  # the last HEARTBEAT's system_status was CRITICAL
+        self.statustexts: list[tuple[float, str]] = []  # (t_s, text) of the vehicle's STATUSTEXT
+        self.params: dict[str, float] = {}  # PARAM_VALUEs heard (request_param)
         self._phase_t_s = 0.0
         self._last_command_t_s = -math.inf
         self._want_engaged = False
@@ -175,11 +201,17 @@ class VehicleLink:
         self.peer_signs = False  # the vehicle's messages carry MAVLink 2 signatures
         self._stream_t0_s: float | None = None  # start of the current setpoint stream
         self._has_quaternion = False
+        self.conflict: str | None = None  # why this link cannot be trusted (two vehicles on it)
+        self._last_seq: int | None = None
+        self._seq_recent: list[bool] = []  # of the last SEQ_WINDOW frames: did the seq go back?
+        self.last_message_t_s = -math.inf
+        self._silence_said = False
 
     # --- receiving --------------------------------------------------------------------------
 
     def poll(self, t_s: float) -> int:
         """Read and decode whatever has arrived; returns the number of messages taken."""
+        self._now_s = t_s
         taken = 0
         if self._recv_from is not None:
             items = self._recv_from()
@@ -204,6 +236,18 @@ class VehicleLink:
                     self.counters.decode_errors += 1
                     log.debug("%s: dropped %s: %s", self.name, msg.get_type(), exc)
         self.counters.foreign_datagrams = wrapped_attr(self.transport, "foreign_datagrams", 0)
+        if self.conflict is None and self.sysid is not None:
+            heard = wrapped_attr(self.transport, "foreign_heartbeats", None) or {}
+            for addr, src in heard.items():
+                if src == (self.sysid, AUTOPILOT_COMPID):
+                    peer = getattr(self.transport, "peer", None)
+                    where = f" (this link's vehicle is at {peer[0]}:{peer[1]})" if peer else ""
+                    self._set_conflict(
+                        f"a second vehicle with system id {self.sysid} sends to {self.name} "
+                        f"from {addr[0]}:{addr[1]}{where}: give each vehicle its own system id "
+                        "(PX4 MAV_SYS_ID, ArduPilot SYSID_THISMAV)"
+                    )
+                    break
         return taken
 
     def _handle(self, msg, t_s: float) -> bool:
@@ -217,11 +261,13 @@ class VehicleLink:
                 log.info("%s: vehicle is system %d", self.name, src_sys)
             if src_sys != self.sysid:
                 return False
+            self._check_seq(msg.get_seq(), t_s)
             self._on_heartbeat(msg, t_s)
             self.counters.messages += 1
             return True
         if self.sysid is None or src_sys != self.sysid or src_comp != AUTOPILOT_COMPID:
             return False
+        self._check_seq(msg.get_seq(), t_s)
         self.counters.messages += 1
         if kind == "ATTITUDE_QUATERNION":
             codec.check_attitude_quaternion(msg)  # a broken one is dropped here, not when read
@@ -243,11 +289,70 @@ class VehicleLink:
             value = codec.sigma_from_message(msg)
             if value is not None and math.isfinite(value):
                 self.sigma, self.sigma_t_s = value, t_s
+        elif kind == "PARAM_VALUE":
+            name = msg.param_id
+            if isinstance(name, (bytes, bytearray)):
+                name = bytes(name).decode("ascii", "replace")
+            name = str(name).split("\x00", 1)[0]
+            value = float(msg.param_value)
+            if name and math.isfinite(value) and (name in self.params or len(self.params) < 2000):
+                self.params[name] = value
+        elif kind == "STATUSTEXT":
+            text = msg.text
+            if isinstance(text, (bytes, bytearray)):
+                text = bytes(text).decode("ascii", "replace")
+            line = "".join(c if c.isprintable() else "?" for c in str(text).split("\x00", 1)[0])
+            if len(self.statustexts) < 1000:
+                self.statustexts.append((t_s, line))
+            log.info("%s: %s", self.name, line)
         elif kind == "COMMAND_ACK":
             tgt = getattr(msg, "target_system", 0)
             if tgt in (0, self.stream.sysid):
                 self.acks[int(msg.command)] = (int(msg.result), t_s)
         return True
+
+    def _check_seq(self, seq: int, t_s: float) -> None:
+        """One sender's sequence numbers count up (a loss skips some); two senders with one
+        system id interleave two counters, so about every other frame goes back."""
+        self.last_message_t_s = t_s
+        self._silence_said = False
+        last, self._last_seq = self._last_seq, int(seq)
+        if last is None or self.conflict is not None:
+            return
+        back = SEQ_BACK_MIN <= (last - int(seq)) % 256 < 128
+        recent = self._seq_recent
+        recent.append(back)
+        if len(recent) > SEQ_WINDOW:
+            del recent[0]
+        if sum(recent) > SEQ_BACK_MAX:
+            self._set_conflict(
+                f"two autopilots with system id {self.sysid} on {self.name} (their MAVLink "
+                f"sequence numbers interleave: {sum(recent)} of the last {len(recent)} frames "
+                "jumped back): give each vehicle its own system id and its own connection"
+            )
+
+    def _set_conflict(self, why: str) -> None:
+        if self.conflict is None:
+            self.conflict = why
+            log.error("%s: %s", self.name, why)
+
+    def silence_note(self, t_s: float) -> str | None:
+        """Once per silence: a sentence when the vehicle was heard and then nothing for
+        SILENCE_S, saying why when it can tell (another program on the same UDP port)."""
+        quiet = t_s - self.last_message_t_s
+        if self._silence_said or not math.isfinite(quiet) or quiet < SILENCE_S:
+            return None
+        self._silence_said = True
+        who = self.name if self.sysid is None else f"{self.name} (system {self.sysid})"
+        note = f"{who}: no traffic for {quiet:.1f} s"
+        local = getattr(self.transport, "local_address", None)
+        port = local[1] if local else None
+        if port and udp_port_sockets(port) > 1:
+            note += (
+                f"; another program is bound to UDP port {port} too and takes its datagrams "
+                "(a ground station belongs on its own link, UDP 14550): close it"
+            )
+        return note
 
     def _on_heartbeat(self, msg, t_s: float) -> None:
         if not self._forced_dialect:
@@ -260,6 +365,7 @@ class VehicleLink:
         self.counters.heartbeats_received += 1
         self.last_heartbeat_t_s = t_s
         self.armed = bool(int(msg.base_mode) & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        self.in_failsafe = int(msg.system_status) == mavlink.MAV_STATE_CRITICAL
         custom = int(msg.custom_mode)
         if self.dialect is None:
             self.mode, self.mode_name = None, f"autopilot {int(msg.autopilot)}"
@@ -268,7 +374,15 @@ class VehicleLink:
         name = self.dialect.mode_name(custom)
         if custom != self.custom_mode:
             self.counters.mode_changes.append((t_s, name))
-            if self.engage_state is EngageState.ENGAGED and mode is not FlightMode.EXTERNAL:
+            if (
+                self.mode is FlightMode.EXTERNAL
+                and mode is not FlightMode.EXTERNAL
+                and not (mode is FlightMode.HOLD and self.in_failsafe)
+                and self.engage_state in (EngageState.REQUESTED, EngageState.ENGAGED)
+            ):
+                self._taken_t_s = t_s  # out of the external mode, and not by its failsafe
+                log.warning("%s: taken over by a pilot (%s)", self.name, name)
+            elif self.engage_state is EngageState.ENGAGED and mode is not FlightMode.EXTERNAL:
                 self.counters.failsafes += 1
                 log.warning("%s: left %s for %s", self.name, self.dialect.external_name, name)
         self.custom_mode, self.mode, self.mode_name = custom, mode, name
@@ -344,7 +458,10 @@ class VehicleLink:
     # --- sending ----------------------------------------------------------------------------
 
     def _send(self, name: str, fields: dict) -> None:
-        self.transport.send(self.stream.encode(name, fields))
+        frame = self.stream.encode(name, fields)
+        self.transport.send(frame)
+        if self.on_sent is not None:
+            self.on_sent(self._now_s, frame)
 
     def send_heartbeat(self, t_s: float) -> None:
         """The bridge's own HEARTBEAT, as an onboard controller."""
@@ -366,6 +483,7 @@ class VehicleLink:
         or for a non-finite target."""
         if self.sysid is None:
             return False
+        self._now_s = t_s
         try:
             fields = codec.attitude_target_fields(
                 target, self.sysid, AUTOPILOT_COMPID, codec.time_boot_ms(t_s)
@@ -404,6 +522,21 @@ class VehicleLink:
             ),
         )  # fmt: skip
         self.counters.commands_sent += 1
+        return True
+
+    def request_param(self, name: str) -> bool:
+        """PARAM_REQUEST_READ of one parameter by name; its PARAM_VALUE lands in `params`."""
+        if self.sysid is None:
+            return False
+        self._send(
+            "PARAM_REQUEST_READ",
+            dict(
+                target_system=self.sysid,
+                target_component=AUTOPILOT_COMPID,
+                param_id=name.encode("ascii"),
+                param_index=-1,
+            ),
+        )
         return True
 
     def request_message(self, message_name: str) -> bool:
@@ -500,6 +633,10 @@ class VehicleLink:
         """Advance the engage / release sequence; re-engage a vehicle that fell back to hold."""
         s, tm = self.engage_state, self.timing
         since = t_s - self._phase_t_s
+        if self.conflict is not None:
+            if s is not EngageState.FAILED:
+                self._enter(EngageState.FAILED, t_s, self.conflict)
+            return
         if s is EngageState.STREAMING:
             if self.dialect is None or self.sysid is None:
                 if since > tm.engage_timeout_s:
@@ -528,6 +665,15 @@ class VehicleLink:
                     f"{tm.engage_timeout_s:g} s (no fresh telemetry to compute setpoints from), "
                     f"so {self.dialect.external_name} was not requested",
                 )  # fmt: skip
+        elif s in (EngageState.REQUESTED, EngageState.ENGAGED) and self._taken_t_s is not None:
+            self.overridden = True
+            self.overridden_t_s = self._taken_t_s
+            why = "not in a failsafe" if self.mode is FlightMode.HOLD else "not its hold mode"
+            self._enter(
+                EngageState.FAILED, t_s,
+                f"left {self.dialect.external_name} for {self.mode_name}, {why}: taken over by "
+                "a pilot or the autopilot, not commanded again",
+            )  # fmt: skip
         elif s is EngageState.REQUESTED:
             refused = self._refused()
             if refused is not None:
@@ -551,16 +697,8 @@ class VehicleLink:
             self._request_mode(FlightMode.EXTERNAL, t_s)
         elif s is EngageState.ENGAGED:
             if self.mode is not FlightMode.EXTERNAL and self._want_engaged:
-                if self.mode is FlightMode.HOLD:
-                    # the vehicle fell back (setpoint-loss failsafe): ask again
-                    self._enter(EngageState.STREAMING, t_s, f"vehicle in {self.mode_name}")
-                else:
-                    self.overridden = True
-                    self._enter(
-                        EngageState.FAILED, t_s,
-                        f"left {self.dialect.external_name} for {self.mode_name}, not its hold "
-                        f"mode: left to the pilot or autopilot, not commanded again",
-                    )  # fmt: skip
+                # out of it by its own failsafe (a pilot's switch is handled above): ask again
+                self._enter(EngageState.STREAMING, t_s, f"vehicle in {self.mode_name}")
         elif s is EngageState.RELEASING:
             ack = self.acks.get(mavlink.MAV_CMD_DO_SET_MODE)
             confirmed = (
@@ -612,3 +750,20 @@ def setpoint_for(dialect: Dialect, rate_frd_rps: np.ndarray, quat_wxyz: np.ndarr
     if dialect.uses_attitude_setpoint:
         return AttitudeTarget(quat_wxyz=quat_wxyz, thrust=thrust)
     return AttitudeTarget(rate_frd_rps=rate_frd_rps, thrust=thrust)
+
+
+def udp_port_sockets(port: int, proc_net_udp: str = "/proc/net/udp") -> int:
+    """How many sockets are bound to local UDP `port` (Linux's /proc/net/udp; 0 elsewhere). More
+    than one: another program shares the port (SO_REUSEADDR), and unicast datagrams go to one
+    of them only, the last bound."""
+    try:
+        with open(proc_net_udp) as f:
+            lines = f.readlines()[1:]
+    except OSError:
+        return 0
+    n = 0
+    for line in lines:
+        parts = line.split()
+        if len(parts) > 1 and parts[1].rpartition(":")[2].upper() == f"{port:04X}":
+            n += 1
+    return n

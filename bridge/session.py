@@ -6,9 +6,12 @@ session through its phases:
 1. `open`: one transport and `VehicleLink` per connection string (signed when a key is given), and
    the outer loop (`SwarmBridge`) over them;
 2. `wait_for_vehicles`: until every vehicle is heard with fresh telemetry (and the origin is
-   known), at most `wait_s`; a `BridgeError` names the first vehicle still missing something;
+   known), at most `wait_s`; a `BridgeError` names the first vehicle still missing something,
+   or two vehicles with one system id; then the stall envelope from the stall airspeed each
+   vehicle publishes (unless the command line gives it or turns it off);
 3. `fly`: the outer loop for `duration_s` or until stopped, engaging every vehicle with `engage`,
-   printing about once a second what each vehicle is (or would be) commanded;
+   printing about once a second one line for the swarm (and, with `verbose`, what each vehicle
+   is or would be commanded), a vehicle taken over by a pilot, a link gone quiet;
 4. `release_all` (on every way out): every vehicle asked to engage is handed back to its hold mode,
    confirmed from the COMMAND_ACK and the HEARTBEAT; then `close`;
 5. `summary`: what happened, as a JSON-ready dict.
@@ -19,6 +22,7 @@ first signing timestamp) come from the caller (bridge/cli.py owns the wall clock
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import threading
@@ -28,7 +32,15 @@ from typing import TYPE_CHECKING, TextIO
 
 import numpy as np
 
-from bridge.link import BRIDGE_COMPID, BRIDGE_SYSID, EngageState, LinkTiming, VehicleLink
+from bridge import dialects
+from bridge.link import (
+    BRIDGE_COMPID,
+    BRIDGE_SYSID,
+    EngageState,
+    LinkTiming,
+    VehicleLink,
+    udp_port_sockets,
+)
 from bridge.mavlink import MavlinkStream
 from bridge.outer_loop import BridgeTiming, SwarmBridge, Tick
 from bridge.signing import signing_timestamp
@@ -42,6 +54,11 @@ log = logging.getLogger("bridge.cli")  # everything python -m bridge logs goes u
 
 MIN_SWARM = 4
 """Fewer aircraft cannot span 3D: the coordinator then only holds their course."""
+STALL_LIFT_FRACTION = 0.8
+"""The stall envelope lets n_max be pulled at the airspeed where it takes this fraction of the
+lift at CLmax: V_ref = V_stall sqrt(n_max / STALL_LIFT_FRACTION) (33 m/s for the c172x's 22)."""
+PARAM_WAIT_S = 3.0
+"""How long the session waits for every vehicle's stall airspeed parameter."""
 RELEASE_MARGIN_S = 1.0
 """How much longer than the links' release timeout the session waits for the releases."""
 _MAX_SLEEP_S = 0.01
@@ -109,6 +126,8 @@ class BridgeSession:
         self.centroid_end: np.ndarray | None = None
         self.status_counts: Counter = Counter()
         self._ever_engaged: set[int] = set()
+        self.taken_over: dict[int, float] = {}  # sysid -> s after the start
+        self.stall_ref_airspeed_mps: float | None = config.stall_ref_airspeed_mps
 
     # --- helpers --------------------------------------------------------------------------------
 
@@ -152,11 +171,19 @@ class BridgeSession:
             Coordinator(cfg.coordinator_config()),
             origin=cfg.origin,
             timing=BridgeTiming(setpoint_hz=cfg.setpoint_hz),
+            on_takeover=cfg.on_takeover,
         )
 
     def _missing(self, link: VehicleLink, t_s: float) -> str | None:
         """What a vehicle has not sent yet (fresh), None when it is ready."""
         if link.sysid is None:
+            local = getattr(link.transport, "local_address", None)
+            if local and udp_port_sockets(local[1]) > 1:
+                return (
+                    "no HEARTBEAT from an autopilot (component 1): another program is bound to "
+                    f"UDP port {local[1]} too and takes its datagrams (close it; a ground "
+                    "station belongs on UDP 14550)"
+                )
             return "no HEARTBEAT from an autopilot (component 1)"
         if link.dialect is None:
             return (
@@ -184,6 +211,9 @@ class BridgeSession:
         while not stop.is_set():
             t = self.now()
             self.bridge.step(t)
+            for lk in self.links:
+                if lk.conflict is not None:
+                    raise BridgeError(lk.conflict, lk.name, lk.sysid)
             missing = [(lk, m) for lk in self.links if (m := self._missing(lk, t)) is not None]
             if not missing:
                 break
@@ -205,6 +235,8 @@ class BridgeSession:
                     link.name,
                     link.sysid,
                 )
+        if not self._stall_envelope(stop):
+            return False
         o = self.bridge.origin
         self.say(
             f"origin {o.lat_deg:.7f},{o.lon_deg:.7f},{o.alt_m:.1f} m"
@@ -220,6 +252,69 @@ class BridgeSession:
                 f"note: {len(self.links)} vehicle(s) cannot span 3D (the swarm needs "
                 f"{MIN_SWARM}); they are only held on their course"
             )
+        return True
+
+    def _stall_envelope(self, stop: threading.Event) -> bool:
+        """Take the stall envelope from the vehicles' stall airspeed parameters (the largest:
+        the most cautious) unless the command line gives it or turns it off; BridgeError naming
+        a vehicle that publishes none when engaging. False if stopped meanwhile."""
+        cfg = self.config
+        if cfg.no_stall_envelope:
+            self.say("no stall envelope (--no-stall-envelope)")
+            return True
+        if cfg.stall_ref_airspeed_mps is not None:
+            return True
+        # the dialect's own name first; a vehicle whose dialect is forced may use the other's
+        names = {id(lk): lk.dialect.stall_param for lk in self.links}
+        alias = {d.stall_param for d in (dialects.PX4, dialects.ARDUPILOT)}
+
+        def found(lk: VehicleLink) -> str | None:
+            return next((n for n in (names[id(lk)], *sorted(alias)) if n in lk.params), None)
+
+        t_end = self.now() + PARAM_WAIT_S
+        next_ask = -math.inf
+        while True:
+            if stop.is_set():
+                return False
+            t = self.now()
+            self.bridge.step(t)
+            missing = [lk for lk in self.links if found(lk) is None]
+            if not missing:
+                break
+            if t >= t_end:
+                lk = missing[0]
+                why = (
+                    f"{_who(lk)} publishes no {names[id(lk)]} (its stall airspeed) within "
+                    f"{PARAM_WAIT_S:g} s: give --stall-ref-airspeed-mps V, or --no-stall-envelope"
+                )
+                if lk.peer_signs and lk.stream.mav.signing.secret_key is None:
+                    why += " (the vehicle signs its messages: it needs the signing key)"
+                if cfg.engage:
+                    raise BridgeError(why, lk.name, lk.sysid)
+                self.say(f"note: {why}; watching without a stall envelope")
+                return True
+            if t >= next_ask:
+                next_ask = t + 0.5
+                for lk in missing:
+                    for name in {names[id(lk)], *alias}:
+                        lk.request_param(name)
+            self._pause(t + _MAX_SLEEP_S)
+        stall = {lk.sysid: lk.params[found(lk)] for lk in self.links}
+        v_s = max(stall.values())
+        if not (math.isfinite(v_s) and v_s > 0.0):
+            raise BridgeError(f"stall airspeed {v_s:g} m/s published: not a stall airspeed")
+        n_max = cfg.coordinator_config().limits.n_max
+        ref = v_s * math.sqrt(n_max / STALL_LIFT_FRACTION)
+        self.stall_ref_airspeed_mps = ref
+        self.bridge.coordinator = Coordinator(
+            dataclasses.replace(cfg, stall_ref_airspeed_mps=ref).coordinator_config()
+        )
+        self.say(
+            f"stall envelope: load factor <= {n_max:g} (airspeed / {ref:.1f} m/s)^2, from the "
+            f"largest stall airspeed published, {v_s:g} m/s (system(s) "
+            + ", ".join(str(k) for k, v in stall.items() if v == v_s)
+            + ")"
+        )
         return True
 
     def fly(self, stop: threading.Event) -> None:
@@ -244,6 +339,10 @@ class BridgeSession:
                     self._record(tick)
                     last = tick
                 for link in self.links:
+                    if (note := link.silence_note(t)) is not None:
+                        self.say(note)
+                    if link.conflict is not None:
+                        raise BridgeError(link.conflict, link.name, link.sysid)
                     if link.engaged and link.sysid not in self._ever_engaged:
                         self._ever_engaged.add(link.sysid)
                         self.engaged_at.setdefault(str(link.sysid), t - t_start)
@@ -255,7 +354,17 @@ class BridgeSession:
                         if link.engage_state is EngageState.STREAMING:
                             self._ever_engaged.discard(link.sysid)
                             self.say(f"{_who(link)} fell back to {link.mode_name}: re-engaging")
-                    if link.engage_state is EngageState.FAILED:
+                    if link.overridden and link.sysid not in self.taken_over:
+                        self.taken_over[link.sysid] = t - t_start
+                        if cfg.on_takeover == "drop":
+                            self.say(
+                                f"{_who(link)} taken over by a pilot ({link.mode_name}): never "
+                                "commanded again, out of the swarm's estimate; the others fly on"
+                            )
+                            continue
+                    if link.engage_state is EngageState.FAILED and not (
+                        link.overridden and cfg.on_takeover == "drop"
+                    ):
                         raise BridgeError(f"{_who(link)}: {link.engage_reason}", link.name,
                                           link.sysid)  # fmt: skip
                 if t >= next_print and last is not None:
@@ -304,7 +413,7 @@ class BridgeSession:
                 )
                 self.release_errors.append(f"{_who(lk)}: {why}")
         for lk in busy:
-            if lk.overridden:
+            if lk.overridden and self.config.on_takeover == "release-all":
                 self.release_errors.append(f"{_who(lk)}: {lk.engage_reason}")
 
     def close(self) -> None:
@@ -328,15 +437,22 @@ class BridgeSession:
         return None if c is None or src is None else float(np.linalg.norm(c - src))
 
     def _print_tick(self, tick: Tick, t_rel_s: float) -> None:
+        """One line for the swarm; with `verbose`, one more per vehicle."""
         out = tick.output
-        where = ""
-        if self.centroid_end is not None and self.config.source is not None:
-            where = f", centroid {self._dist(self.centroid_end):.0f} m from the source"
-        mode = "flying" if self.config.engage else "watching: nothing is sent"
+        if self.config.field == "gaussian" and self.centroid_end is not None:
+            where = f"centroid {self._dist(self.centroid_end):.0f} m from the source"
+        else:
+            sig = [s for lk in self.links if (s := lk.fresh_sigma(tick.t_s)) is not None]
+            where = f"sigma mean {np.mean(sig):.3g}, max {np.max(sig):.3g}" if sig else "no sigma"
+        modes = Counter(lk.mode_name for lk in self.links)
+        mode_text = ", ".join(f"{n} {name}" for name, n in sorted(modes.items()))
+        doing = "flying" if self.config.engage else "watching: nothing is sent"
         self.say(
-            f"t {t_rel_s:6.1f} s  swarm {out.status.value}, {out.n_estimate} in the estimate"
-            f"{where}  [{mode}]"
+            f"t {t_rel_s:6.1f} s  {out.status.value}, {out.n_estimate}/{len(self.links)} in the "
+            f"estimate, {where}; {mode_text}  [{doing}]"
         )
+        if not self.config.verbose:
+            return
         verb = "commands" if self.config.engage else "would command"
         for i, link in enumerate(self.links):
             ap = link.dialect.personality.value if link.dialect else "?"
@@ -392,6 +508,7 @@ class BridgeSession:
             "centroid_end_ned_m": _listed(self.centroid_end),
             "failsafes": {_key(lk): lk.counters.failsafes for lk in self.links},
             "released": sorted(self.released),
+            "taken_over_by_pilot": {str(k): round(v, 3) for k, v in self.taken_over.items()},
             "final_modes": {_key(lk): lk.mode_name for lk in self.links},
             "mode_changes": {
                 _key(lk): [[round(t - t0, 3), name] for t, name in lk.counters.mode_changes]
@@ -401,6 +518,8 @@ class BridgeSession:
             "field": cfg.field,
             "source_ned_m": None if cfg.source_ned_m is None else list(cfg.source_ned_m),
             "airspeed_mps": cfg.airspeed_mps,
+            "stall_ref_airspeed_mps": self.stall_ref_airspeed_mps,
+            "min_height_m": cfg.min_height_m,
             "setpoint_hz": cfg.setpoint_hz,
             "ticks": 0 if self.bridge is None else self.bridge.ticks,
             "swarm_status": dict(self.status_counts),

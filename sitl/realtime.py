@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import json
+import logging
 import os
 import signal
 import subprocess
@@ -28,7 +29,7 @@ from bridge.signing import signing_timestamp
 from bridge.transport import open_transport
 from sitl.description import VehicleDescription
 from sitl.faults import FaultyTransport
-from sitl.outputs import TlogWriter
+from sitl.outputs import TlogWriter, utc_text
 from sitl.scenario import UNREAD_STREAM_RATES_HZ
 from sitl.vehicle import parse_ready_line
 from sitl.wiring import (
@@ -45,6 +46,8 @@ from sitl.wiring import (
     progress,
     stop_reason,
 )
+
+log = logging.getLogger(__name__)
 
 VEHICLE_NICENESS = 15
 """Vehicle processes run at this niceness, the bridge at the caller's."""
@@ -114,7 +117,7 @@ def run_realtime(cfg: RunConfig) -> Flight:
     tlogs: list[TlogWriter] = []
     procs: list[subprocess.Popen] = []
     errlogs: list = []
-    epoch_us = int(time.time() * 1e6)
+    epoch_us = int(time.time() * 1e6)  # the tlogs count from the run's real start
     plan = sc.fault_plan()
     key = sc.signing_key()
     clock = SimClock()
@@ -133,7 +136,14 @@ def run_realtime(cfg: RunConfig) -> Flight:
             tl = TlogWriter(cfg.out_dir / f"{i + 1}.tlog", epoch_us=epoch_us)
             stream = bridge_stream(key, signing_timestamp(time.time()))
             links.append(
-                VehicleLink(tr, url, stream=stream, expected_sysid=i + 1, on_message=tl.write)
+                VehicleLink(
+                    tr,
+                    url,
+                    stream=stream,
+                    expected_sysid=i + 1,
+                    on_message=tl.write,
+                    on_sent=tl.write,
+                )  # fmt: skip
             )
             tlogs.append(tl)
         env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -165,7 +175,9 @@ def run_realtime(cfg: RunConfig) -> Flight:
         # the vehicles are ours and were started with these rates; a vehicle that is not ours
         # (another autopilot on the port) is asked for them too
         timing = BridgeTiming(setpoint_hz=sc.setpoint_hz, extra_rates_hz=UNREAD_STREAM_RATES_HZ)
-        bridge = SwarmBridge(links, coord, origin=sc.geodetic_origin, timing=timing)
+        bridge = SwarmBridge(
+            links, coord, origin=sc.geodetic_origin, timing=timing, on_takeover=sc.on_takeover
+        )
         for lk in links:  # what queued while the others started is old: drop it, do not parse it
             lk.transport.recv()
         wall0 = time.monotonic()
@@ -193,6 +205,9 @@ def run_realtime(cfg: RunConfig) -> Flight:
                 tick = bridge.step(t)
                 if tick is not None:
                     runlog.tick(tick, bridge.ticks)
+                for lk in links:  # a link gone quiet says so (and why, when it can tell)
+                    if (note := lk.silence_note(t)) is not None:
+                        log.warning("%s", note)
                 if bar is not None and int(t) > last_bar:
                     bar.update(int(t) - last_bar)
                     last_bar = int(t)
@@ -216,16 +231,19 @@ def run_realtime(cfg: RunConfig) -> Flight:
                 bridge.step(now())
                 time.sleep(0.01)
         released = [lk.sysid for lk in links if lk.engage_state.value == "released"]
+        taken = {str(lk.sysid): lk.overridden_t_s for lk in links if lk.overridden}
         failsafes = {str(lk.sysid): lk.counters.failsafes for lk in links}
         # lost: killed on purpose, or a vehicle process that ended by itself before the end
         lost = sorted(set(killed) | {i + 1 for i, p in enumerate(procs) if p.poll() is not None})
         vstats = _stop_vehicles(procs)
         links_out = _link_stats(links, vstats, sc.speedup)
         extra = dict(
+            tlog_epoch_utc=utc_text(epoch_us),
             aircraft=[i + 1 for i in range(sc.n)], vehicles=reports, crashed=[], lost=lost,
             faults=faults_summary(plan, links, events, sc),
             failsafes=sum(failsafes.values()), failsafes_by_sysid=failsafes, released=released,
-            steps=bridge.ticks, realtime_factor=t / loop_wall if loop_wall > 0 else None,
+            taken_over_by_pilot=taken, steps=bridge.ticks,
+            realtime_factor=t / loop_wall if loop_wall > 0 else None,
             wall_s=loop_wall,
             setpoints_sent={str(lk.sysid): lk.counters.setpoints_sent for lk in links},
             setpoints_received={k: v["setpoints_received_by_vehicle"] for k, v in

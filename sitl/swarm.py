@@ -12,8 +12,9 @@ Three ways to fly the same scenario (sitl/scenario.py), each a runner of its own
 
 `run(RunConfig(scenario, out_dir))` flies one run and writes its outputs (sitl/summary.py): in
 `--out DIR` (new or empty; default a new runs/<UTC time>-<random>/) summary.json, series.npz
-(numpy/pandas), one MAVLink telemetry log per aircraft (<sysid>.tlog, what the bridge received),
-swarm.png; error.log with the traceback of a flight that failed.
+(numpy/pandas), one MAVLink telemetry log per aircraft (<sysid>.tlog, both directions), the figure
+set swarm.png (`--plot-format pdf|svg` for the others), and error.log with the traceback of a
+flight that failed.
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ from controllers.types import Personality
 from sitl.baseline import run_unicycle, simulate_unicycles
 from sitl.description import TURBULENCE
 from sitl.lockstep import run_lockstep
-from sitl.outputs import OutputError, atomic_write, first_time_within
+from sitl.outputs import PLOT_FORMATS, OutputError, atomic_write, first_time_within
 from sitl.realtime import run_realtime
 from sitl.scenario import (
     ScenarioError,
@@ -86,6 +87,7 @@ def run(cfg: RunConfig) -> dict:
         raise ScenarioError(f"scenario keys 'alt_m' and 'airspeed_mps': {exc}") from None
     limits = limits_for(sc)
     summary = summarise(cfg, flight, limits)
+    base = None
     if sc.model == "jsbsim" and cfg.baseline and flight.stopped_by is None:
         base = simulate_unicycles(sc, limits)
         summary["t_reach_unicycle_s"] = first_time_within(
@@ -93,11 +95,14 @@ def run(cfg: RunConfig) -> dict:
         )
     if flight.traceback:
         atomic_write(cfg.out_dir / "error.log", lambda f: f.write(flight.traceback.encode()))
-    write_outputs(cfg, summary, flight.series, limits)
+    write_outputs(cfg, summary, flight.series, limits, baseline=base)
     return summary
 
 
-RUN_OUTPUTS = ("summary.json", "series.npz", "swarm.png", "error.log", "*.tlog", "vehicle-*.log")
+RUN_OUTPUTS = (
+    "summary.json", "series.npz", "swarm.png", "swarm.pdf", "swarm.svg", "error.log", "*.tlog",
+    "vehicle-*.log",
+)  # fmt: skip
 """What a run writes in its directory; --overwrite removes these and nothing else."""
 
 
@@ -169,11 +174,20 @@ def build_parser() -> argparse.ArgumentParser:
         description="A JSBSim fixed-wing swarm seeks a 3D source through MAVLink. Lockstep "
         "(deterministic) by default; --realtime runs one vehicle process per aircraft.",
     )
-    p.add_argument("--n", type=int, help=f"number of aircraft, >= 4 (default {_D.n})")
+    p.add_argument("--n", type=int, metavar="N", help=f"number of aircraft, >= 4 (default {_D.n})")
     p.add_argument(
-        "--seed", type=int, help=f"start positions are drawn from this seed (default {_D.seed})"
+        "--seed",
+        type=int,
+        metavar="S",
+        help=f"start positions are drawn from this seed (default {_D.seed})",
     )
-    p.add_argument("--t-end-s", type=float, help=f"simulated duration, s (default {_D.t_end_s:g})")
+    p.add_argument(
+        "--t-end-s",
+        type=float,
+        metavar="T",
+        help=f"simulated duration, s (default {_D.t_end_s:g}; with --realtime that much wall "
+        "time divided by --speedup)",
+    )
     p.add_argument(
         "--airspeed-mps",
         type=float,
@@ -199,14 +213,38 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         default=None,
         help="one vehicle process per aircraft, paced to the wall clock: a run lasts t_end_s / "
-        "speedup of wall time",
+        f"speedup of wall time ({_D.t_end_s:g} s by default; default: lockstep)",
     )
     p.add_argument(
         "--speedup",
         type=float,
         help=f"real time only: simulated s per wall s, at most 1000 (default {_D.speedup:g})",
     )
-    p.add_argument("--scenario", type=Path, help="a TOML scenario file (flags override it)")
+    p.add_argument(
+        "--base-port",
+        type=int,
+        help="real time only: vehicle i sends to UDP base-port + i, where the bridge listens "
+        f"(default {_D.base_port})",
+    )
+    p.add_argument(
+        "--gcs-port",
+        type=int,
+        help="real time only: every vehicle's ground-station link sends to this UDP port, where "
+        f"QGroundControl or MAVProxy listens; 0 for none (default {_D.gcs_port})",
+    )
+    p.add_argument(
+        "--on-takeover",
+        choices=("drop", "release-all"),
+        help="when a pilot takes one aircraft: drop it from the swarm and fly the others on, or "
+        f"release every aircraft (default {_D.on_takeover})",
+    )
+    p.add_argument(
+        "--scenario",
+        type=Path,
+        metavar="FILE.toml",
+        help="a TOML scenario file, keys of sitl.scenario.SwarmScenario (flags override it; "
+        "default: the embedded scenario)",
+    )
     g = p.add_argument_group("faults and weather")
     g.add_argument(
         "--drop-rate",
@@ -255,10 +293,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--overwrite",
         action="store_true",
-        help="empty an existing --out of a previous run's files first",
+        help="empty an existing --out of a previous run's files first (default: a non-empty "
+        "--out is refused)",
     )
-    p.add_argument("--no-plot", action="store_true", help="skip the PNG figure")
-    p.add_argument("--quiet", action="store_true", help="no progress bar, no summary print")
+    p.add_argument("--no-plot", action="store_true", help="skip the figures (default: drawn)")
+    p.add_argument(
+        "--plot-format",
+        choices=PLOT_FORMATS,
+        default="png",
+        help="the figure set's file format: swarm.png, swarm.pdf or swarm.svg (default png)",
+    )
+    p.add_argument(
+        "--quiet", action="store_true", help="no progress bar, no summary print (default: both)"
+    )
     return p
 
 
@@ -267,7 +314,9 @@ _FLAG_KEYS = {
     "model": "model", "autopilot": "autopilot", "field": "field", "realtime": "realtime",
     "speedup": "speedup", "drop_rate": "drop_rate", "latency_ms": "latency_ms",
     "jitter_ms": "jitter_ms", "link_outage": "link_outages", "kill": "kills",
-    "turbulence": "turbulence", "signing_key": "signing_key_file",
+    "turbulence": "turbulence", "signing_key": "signing_key_file", "gcs_port": "gcs_port",
+    "base_port": "base_port",
+    "on_takeover": "on_takeover",
 }  # fmt: skip
 
 
@@ -294,6 +343,7 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
         out_dir=args.out,
         quiet=args.quiet,
         plot=not args.no_plot,
+        plot_format=args.plot_format,
         overwrite=args.overwrite,
     )
 
@@ -319,6 +369,16 @@ def main(argv: list[str] | None = None) -> int:
         cfg = config_from_args(args)
         if cfg.out_dir is None:
             cfg = dataclasses.replace(cfg, out_dir=default_out_dir())
+        sc = cfg.scenario
+        if sc.realtime and not cfg.quiet:
+            wall = sc.t_end_s / sc.speedup
+            print(
+                f"sitl.swarm: real time: {sc.n} vehicle processes for {sc.t_end_s:g} s of flight "
+                f"at x{sc.speedup:g}, about {wall / 60.0:.1f} min of wall time (--t-end-s, "
+                "--speedup); a ground station can watch on UDP "
+                + (str(sc.gcs_port) if sc.gcs_port else "(none: --gcs-port 0)"),
+                file=sys.stderr,
+            )
         summary = run(cfg)
     except (ScenarioError, RunError, TransportError) as exc:
         print(f"sitl.swarm: {exc}", file=sys.stderr)

@@ -32,6 +32,8 @@ def _vehicles(key_file: Path, base: int) -> list[subprocess.Popen]:
                     str(i),
                     "--connect",
                     f"udpout:127.0.0.1:{base + i}",
+                    "--gcs-connect",
+                    "none",
                     "--north-m",
                     str(n),
                     "--east-m",
@@ -64,8 +66,9 @@ def _stop(procs: list[subprocess.Popen]) -> list[dict]:
 
 def _bridge(tmp_path: Path, key: Path | None, base: int, duration: float) -> tuple:
     summary_file = tmp_path / "s.json"
-    args = [sys.executable, "-m", "bridge", "--engage", "--duration-s", str(duration),
-            "--source-ned=1500,800,-330", "--summary", str(summary_file), "--quiet"]  # fmt: skip
+    args = [sys.executable, "-m", "bridge", "--engage", "--no-height-floor",
+            "--duration-s", str(duration), "--source-ned=1500,800,-330", "--summary",
+            str(summary_file), "--quiet"]  # fmt: skip
     for i in range(len(POSITIONS)):
         args += ["--connect", f"udpin:127.0.0.1:{base + i}"]
     if key is not None:

@@ -41,7 +41,12 @@ class Fleet:
     """Four vehicles and the bridge on one clock, as sitl/lockstep.py wires them;
     every byte crosses as MAVLink. `cut[i]` drops vehicle i's downlink (telemetry lost)."""
 
-    def __init__(self, origin: GeodeticOrigin | None = ORIGIN, home_stream: bool = True) -> None:
+    def __init__(
+        self,
+        origin: GeodeticOrigin | None = ORIGIN,
+        home_stream: bool = True,
+        on_takeover: str = "drop",
+    ) -> None:
         self.stacks, self.endpoints, self.ends, self.links = [], [], [], []
         for i, ((n, e, h), personality) in enumerate(FLEET):
             ac = Aircraft("c172x", ORIGIN, (n, e, -h), 0.0, 30.0, physics_hz=PHYSICS_HZ)
@@ -58,7 +63,11 @@ class Fleet:
             CoordinatorConfig(n_aircraft=4, field_mode="virtual", field=field)
         )
         self.bridge = SwarmBridge(
-            self.links, self.coordinator, origin=origin, timing=BridgeTiming(setpoint_hz=24.0)
+            self.links,
+            self.coordinator,
+            origin=origin,
+            timing=BridgeTiming(setpoint_hz=24.0),
+            on_takeover=on_takeover,
         )
         self.spies = [MavlinkStream(250, 1) for _ in FLEET]
         self.uplink: list[list[tuple[float, object]]] = [[] for _ in FLEET]
@@ -125,6 +134,36 @@ def test_watching_computes_every_command_and_sends_no_setpoint():
     rates = fleet.endpoints[0].rates_hz
     assert all(rates[n] == pytest.approx(hz) for n, hz in TELEMETRY_RATES_HZ.items())
     assert len(fleet.ticks) == pytest.approx(4.0 * SETPOINT_HZ, abs=2)
+
+
+@pytest.mark.parametrize(
+    "on_takeover, taken", [("drop", 1), ("drop", 2), ("release-all", 1)]
+)  # vehicle 1 is a PX4, 2 an ArduPilot
+def test_a_pilot_taking_one_vehicle_drops_it_or_releases_all(on_takeover, taken):
+    fleet = Fleet(on_takeover=on_takeover)
+    fleet.run(1.0)
+    fleet.bridge.engage(fleet.t)
+    fleet.run(4.0, until=lambda: states(fleet, EngageState.ENGAGED))
+    assert states(fleet, EngageState.ENGAGED)
+    assert fleet.stacks[taken].request_mode(FlightMode.HOLD, fleet.t)  # a ground station's
+    t_taken = fleet.t
+    fleet.run(3.0)
+    others = [i for i in range(4) if i != taken]
+    assert fleet.bridge.taken_over() == [taken + 1] and fleet.links[taken].overridden
+    assert fleet.uplink_of(taken, "SET_ATTITUDE_TARGET", since=t_taken + 0.1) == []
+    assert fleet.stacks[taken].mode is FlightMode.HOLD
+    assert sum(lk.counters.failsafes for lk in fleet.links) == 0
+    out = fleet.ticks[-1].output
+    if on_takeover == "drop":
+        assert not out.live[taken] and out.live[others].all()  # out of the estimate
+        for i in others:  # the others fly on
+            assert fleet.links[i].engaged and fleet.stacks[i].mode is FlightMode.EXTERNAL
+            assert fleet.uplink_of(i, "SET_ATTITUDE_TARGET", since=fleet.t - 0.5)
+    else:
+        assert fleet.bridge.released_all_for == taken + 1
+        for i in others:
+            assert fleet.links[i].engage_state is EngageState.RELEASED
+            assert fleet.stacks[i].mode is FlightMode.HOLD
 
 
 def test_engage_streams_every_vehicle_its_dialect_then_release_hands_all_back():

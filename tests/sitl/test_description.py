@@ -48,6 +48,7 @@ ODD = VehicleDescription(
     turbulence="moderate",
     signing_key_file="/tmp/some key file",
     stream_rates_hz=(("ATTITUDE", 2.0), ("GPS_RAW_INT", 0.0), ("VFR_HUD", 3.3333333333333335)),
+    gcs_connect="udpout:127.0.0.1:16290",
 )
 
 
@@ -105,6 +106,7 @@ def test_bad_values_are_named():
         (dict(wind_ned_mps=(0.0, 99.0, 0.0)), "--wind-ned-mps"),
         (dict(control_hz=50.0), "control rate"),
         (dict(autopilot="inav"), "--autopilot"),
+        (dict(gcs_connect="udpout:127.0.0.1"), "--gcs-connect"),
     ):
         with pytest.raises(VehicleDescriptionError, match=word):
             dataclasses.replace(VehicleDescription(), **changes).validate()
@@ -178,7 +180,7 @@ def test_realtime_vehicles_report_the_scenario_settings(tmp_path):
     out = tmp_path / "out"
     r = subprocess.run(
         [sys.executable, "-m", "sitl.swarm", "--n", "4", "--realtime", "--scenario", str(f),
-         "--t-end-s", "5", "--out", str(out), "--quiet", "--no-plot"],
+         "--t-end-s", "5", "--out", str(out), "--quiet", "--no-plot", "--gcs-port", "0"],
         cwd=REPO, capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert r.returncode == 0, r.stderr

@@ -32,6 +32,27 @@ def short_run(tmp_path_factory) -> tuple[dict, Path]:
     return summary, out
 
 
+def test_printed_summary_says_what_each_number_means(short_run, capsys):
+    from sitl.summary import print_summary
+
+    s, out = short_run
+    print_summary(s, out)
+    text = capsys.readouterr().out
+    for words in (
+        "distance from the swarm's centroid to the source",
+        "twice the aircraft's minimum turn radius): did not reach it",  # 20 s is too short
+        "smallest spread of the deployment, lambda_min(P)",
+        "it must stay > 0",
+        "alignment error delta",
+        "of the approach",
+        "of the whole run",
+    ):
+        assert words in text, words
+    assert s["delta_within_fraction_approach"] == s["delta_within_fraction"]
+    assert 0.0 <= s["delta_within_fraction_run"] <= 1.0
+    assert f"{s['delta_within_fraction_run']:.1%} of the whole run" in text
+
+
 def test_short_lockstep_run_flies_toward_the_source(short_run):
     s, out = short_run
     assert SUMMARY_KEYS <= set(s)
@@ -63,21 +84,67 @@ def test_outputs_are_written_and_readable(short_run):
     assert (out / "swarm.png").stat().st_size > 10_000
 
 
+def test_the_figure_set_has_every_panel_by_name_and_writes_each_format(short_run, tmp_path):
+    from sitl.outputs import PANELS, PLOT_FORMATS, figure_set, plot_run
+
+    s, out = short_run
+    with np.load(out / "series.npz") as z:
+        series = {k: z[k] for k in z.files}
+    base = {"t_s": series["t_s"], "dist_centroid_m": series["dist_centroid_m"] * 0.9}
+    field = SHORT.gaussian_field()
+    fig, panels = figure_set(series, SHORT.source, field, SHORT.mu_star_rad,
+                             s["reach_radius_m"], "short", baseline=base)  # fmt: skip
+    assert tuple(panels) == PANELS
+    assert [ax.get_label() for ax in fig.axes if ax.get_label() in PANELS] == list(PANELS)
+    n = SHORT.n
+    ax3 = panels["3d"]
+    assert len(ax3.lines) == n and len(ax3.get_legend().get_texts()) == n + 1  # and the source
+    box = ax3.get_box_aspect()
+    ext = np.ptp(np.concatenate([series["pos_ned_m"].reshape(-1, 3), SHORT.source[None]]), axis=0)
+    assert box[2] / box[1] == pytest.approx((ext[2] + 400) / (ext[0] + 400), rel=1e-6)
+    top = panels["top"]
+    assert top.collections and any("reach radius" in t.get_text()
+                                   for t in top.get_legend().get_texts())  # fmt: skip
+    assert len(fig.axes) == len(PANELS) + 2  # the colour bar of the field and the note's place
+    assert any("source" in t.get_text() for t in panels["altitude"].get_legend().get_texts())
+    labels = [t.get_text() for t in panels["distance"].get_legend().get_texts()]
+    assert "centroid, ideal unicycles" in labels and "reach radius" in labels
+    delta = panels["delta"]
+    legend = {t.get_text() for t in delta.get_legend().get_texts()}
+    assert legend == {"median", "delta*", "min-max"}
+    assert len(delta.lines) == 2  # one median, not one curve per aircraft
+    assert len(panels["lambda"].lines) == 1
+    for fmt in PLOT_FORMATS:
+        p = plot_run(series, SHORT.source, field, SHORT.mu_star_rad, s["reach_radius_m"],
+                     tmp_path / f"swarm.{fmt}", baseline=base)  # fmt: skip
+        head = p.read_bytes()[:5]
+        assert head == {"png": b"\x89PNG\r", "pdf": b"%PDF-", "svg": b"<?xml"}[fmt]
+
+
 def test_tlogs_read_back_with_pymavlink(short_run):
     _, out = short_run
     from pymavlink import mavutil
 
+    s, _ = short_run
     log = mavutil.mavlink_connection(str(out / "2.tlog"))
     kinds: dict[str, int] = {}
-    first_t = None
+    sent: dict[str, int] = {}  # what the bridge (system 200) sent the vehicle
+    stamps = []
     while True:
         m = log.recv_match()
         if m is None:
             break
+        stamps.append(m._timestamp)
+        if m.get_srcSystem() == 200:
+            sent[m.get_type()] = sent.get(m.get_type(), 0) + 1
+            continue
         kinds[m.get_type()] = kinds.get(m.get_type(), 0) + 1
-        if first_t is None:
-            first_t = m._timestamp
         assert m.get_srcSystem() == 2
+    # both directions, so that a replay has the setpoints; stamped from the stated epoch
+    assert sent["SET_ATTITUDE_TARGET"] >= 20 * 15 and sent.get("COMMAND_LONG", 0) >= 1
+    assert s["tlog_epoch_utc"] == "2026-01-01T00:00:00Z"
+    assert stamps[0] >= 1_767_225_600.0 and stamps[-1] <= 1_767_225_600.0 + SHORT.t_end_s + 1
+    assert all(b >= a for a, b in zip(stamps, stamps[1:], strict=False))
     for k in ("HEARTBEAT", "ATTITUDE_QUATERNION", "GLOBAL_POSITION_INT", "VFR_HUD"):
         assert kinds.get(k, 0) > 0, kinds
     assert kinds["ATTITUDE_QUATERNION"] >= 20 * 15  # >= 20 Hz over the run
@@ -168,7 +235,7 @@ def test_scenario_validation_is_strict():
 def test_realtime_mode_flies_four_vehicle_processes(tmp_path):
     """--realtime: one `python -m sitl.vehicle` process per aircraft over UDP on loopback, the
     bridge in this process, paced to the wall clock."""
-    sc = SwarmScenario(n=4, seed=3, t_end_s=15.0, realtime=True, base_port=15340)
+    sc = SwarmScenario(n=4, seed=3, t_end_s=15.0, realtime=True, base_port=15340, gcs_port=0)
     s = run(RunConfig(sc, tmp_path, quiet=True, plot=False, baseline=False))
     assert s["mode"] == "realtime"
     assert s["lost"] == [] and s["failsafes"] == 0
