@@ -121,6 +121,8 @@ class Airframe:
     pitch_gains: AxisGains
     yaw_gains: AxisGains
     hold: HoldGains
+    alpha_stall_rad: float = math.radians(16.0)
+    alpha_limit_rad: float = math.radians(12.0)
 
     def __post_init__(self) -> None:
         if not 0.0 < self.min_trim_airspeed_mps < self.max_trim_airspeed_mps:
@@ -145,6 +147,11 @@ class Airframe:
             raise AirframeDataError(
                 f"airframe {self.name!r}: cruise airspeed {self.cruise_airspeed_mps} m/s outside "
                 f"its trim range [{self.min_trim_airspeed_mps}, {self.max_trim_airspeed_mps}]"
+            )
+        if not 0.0 < self.alpha_limit_rad < self.alpha_stall_rad < math.pi / 2:
+            raise AirframeDataError(
+                f"airframe {self.name!r}: need 0 < alpha_limit < alpha_stall < 90 deg, got "
+                f"{math.degrees(self.alpha_limit_rad):g} and {math.degrees(self.alpha_stall_rad):g}"
             )
         if len(self.max_rate_frd_rps) != 3 or min(self.max_rate_frd_rps) <= 0.0:
             raise AirframeDataError(
@@ -288,6 +295,8 @@ def _build_airframe(name: str, path: Path) -> Airframe:
                 roll_tau_s=float(hd["roll_tau_s"]),
                 pitch_tau_s=float(hd["pitch_tau_s"]),
             ),
+            alpha_stall_rad=rad(float(t.get("alpha_stall_deg", 16.0))),
+            alpha_limit_rad=rad(float(t.get("alpha_limit_deg", 12.0))),
         )
     except KeyError as e:
         raise AirframeDataError(f"airframe {name!r} in {path} lacks the key {e}") from None

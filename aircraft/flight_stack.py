@@ -128,6 +128,7 @@ _I_MAX_MIN_FACTOR = 0.25  # integrator limit: 0.25 x the airframe's, up to the s
 _TAU_MAX_FACTOR, _TAU_MAX_FLOOR_S = 4.0, 0.1  # prefilter: 0 (none) to max(4 x, 0.1 s)
 _LOSS_TIMEOUT_RANGE_S = (0.5, 5.0)
 _LOITER_RADIUS_RANGE_M = (25.0, 1000.0)  # PX4's NAV_LOITER_RAD: min 25, max 1000
+_UNDERSPEED_BAND_MPS = 4.0  # HOLD's underspeed protection blends over this much airspeed
 _BOUND_REL_TOL = 1e-6  # a PARAM_SET value is a float32: accept the bounds' float32 roundings
 
 
@@ -327,6 +328,11 @@ class FlightStack:
         self._speed_loop_on = False
         self._thr_int = aircraft.trim_throttle
         self._throttle = aircraft.trim_throttle
+        # the angle of attack flown (JSBSim's, for reports): its maximum and the control steps
+        # spent above the airframe's alpha limit
+        self._alpha_max = -math.inf
+        self._alpha_steps = 0
+        self._alpha_above_steps = 0
         self._enter_hold()
 
     # ---------------------------------------------------------------------------------- time
@@ -339,6 +345,14 @@ class FlightStack:
     @property
     def mode(self) -> FlightMode:
         return self._mode
+
+    @property
+    def alpha_report(self) -> tuple[float, float]:
+        """(the largest angle of attack flown, rad; the share of control steps with alpha above
+        the airframe's alpha limit), from the aircraft's own alpha; (nan, nan) before any step."""
+        if not self._alpha_steps:
+            return float("nan"), float("nan")
+        return self._alpha_max, self._alpha_above_steps / self._alpha_steps
 
     @property
     def rate_setpoint_frd_rps(self) -> tuple[float, float, float]:
@@ -544,6 +558,14 @@ class FlightStack:
                 return self._values[p.key]
         raise KeyError(f"no parameter {name!r}; known: {', '.join(map(self._name, self._table))}")
 
+    def wind_estimate_ned_mps(self) -> np.ndarray | None:
+        """The wind estimate the autopilot publishes (WIND_COV / WIND): the steady wind of the
+        air mass, which is what a real autopilot's estimator converges to; the gusts of the
+        turbulence are not in it. None once crashed."""
+        if self.aircraft.crashed:
+            return None
+        return self.aircraft.wind_ned_mps()
+
     def max_rate_frd_rps(self) -> np.ndarray:
         return np.array(self._max_rate)
 
@@ -619,6 +641,12 @@ class FlightStack:
 
     def _control(self) -> None:
         t = self.t_s
+        alpha = self.aircraft.read("alpha_rad")
+        self._alpha_steps += 1
+        if alpha > self._alpha_max:
+            self._alpha_max = alpha
+        if alpha > self.airframe.alpha_limit_rad:
+            self._alpha_above_steps += 1
         ext = self._mode is FlightMode.EXTERNAL
         if ext and t - self._t_last_sp >= self._values["loss_timeout_s"]:
             self._failsafe(t)
@@ -689,6 +717,14 @@ class FlightStack:
         v = max(ac.read("airspeed_mps"), 1.0)
         phi_c = _clip(roll_cmd_rad, -af.bank_limit_rad, af.bank_limit_rad)
         theta_c = _clip(pitch_cmd_rad, af.pitch_min_rad, af.pitch_max_rad)
+        # Angle-of-attack protection (every mode that flies attitudes: HOLD, ArduPlane GUIDED):
+        # the pitch is kept within the alpha limit of the air-relative flight path, theta <=
+        # gamma_air + alpha_limit cos(phi) (alpha ~ (theta - gamma) / cos(phi) in a bank).
+        vd_air = ac.read("vd_mps") - ac.read("wind_d_mps")
+        gamma_air = math.asin(_clip(-vd_air / v, -1.0, 1.0))
+        theta_cap = gamma_air + af.alpha_limit_rad * math.cos(phi)
+        if theta_c > theta_cap:
+            theta_c = max(theta_cap, af.pitch_min_rad)
         phi_dot = (phi_c - phi) / hd.roll_tau_s
         theta_dot = (theta_c - theta) / hd.pitch_tau_s
         psi_dot = G_MPS2 * math.tan(_clip(phi, -1.4, 1.4)) / v
@@ -726,6 +762,14 @@ class FlightStack:
         v = max(ac.read("airspeed_mps"), 1.0)
         e_h = self._h_ref - ac.read("alt_msl_m")
         climb_cmd = _clip(hd.alt_gain_per_s * e_h, -hd.climb_max_mps, hd.climb_max_mps)
+        # Underspeed protection: from v_min + band down to v_min the climb limit falls to a
+        # gentle sink (speed before height, as both TECS do below their minimum airspeed).
+        v_min = min(
+            self.airframe.min_cruise_airspeed_mps,
+            self._values["cruise_airspeed_mps"] - _UNDERSPEED_BAND_MPS,
+        )
+        s_us = _clip((v - v_min) / _UNDERSPEED_BAND_MPS, 0.0, 1.0)
+        climb_cmd = min(climb_cmd, hd.climb_max_mps * (1.5 * s_us - 0.5))
         self._climb_cmd = climb_cmd
         gamma_cmd = math.asin(_clip(climb_cmd / v, -0.5, 0.5))
         gamma = math.asin(_clip(-vd / v, -1.0, 1.0))

@@ -492,6 +492,64 @@ def global_position_from_message(msg) -> GlobalPosition:
     )
 
 
+# --- wind ------------------------------------------------------------------------------------
+
+WIND_MAX_MPS = 100.0
+"""A wind estimate faster than this (or not finite) is not one: CodecError."""
+
+
+def _wind_checked(wind_ned_mps) -> np.ndarray:
+    w = np.asarray(wind_ned_mps, dtype=float)
+    if w.shape != (3,) or not np.all(np.isfinite(w)) or float(np.linalg.norm(w)) > WIND_MAX_MPS:
+        raise CodecError(f"wind must be 3 finite NED values within {WIND_MAX_MPS} m/s, got {w}")
+    return w
+
+
+def wind_cov_fields(wind_ned_mps, time_usec: int, alt_msl_m: float) -> dict:
+    """WIND_COV (PX4's wind estimate): wind_x, wind_y, wind_z the wind's velocity north, east,
+    down in m/s (the velocity of the air), variances and accuracies not given (NaN, 0)."""
+    w = _wind_checked(wind_ned_mps)
+    return dict(
+        time_usec=time_usec,
+        wind_x=float(w[0]),
+        wind_y=float(w[1]),
+        wind_z=float(w[2]),
+        var_horiz=float("nan"),
+        var_vert=float("nan"),
+        wind_alt=float(alt_msl_m) if math.isfinite(alt_msl_m) else float("nan"),
+        horiz_accuracy=0.0,
+        vert_accuracy=0.0,
+    )
+
+
+def wind_from_wind_cov(msg) -> np.ndarray:
+    """The NED wind (m/s) of a WIND_COV; CodecError if not finite or absurd."""
+    return _wind_checked((float(msg.wind_x), float(msg.wind_y), float(msg.wind_z)))
+
+
+def ardupilot_wind_fields(wind_ned_mps) -> dict:
+    """WIND (ardupilotmega) as ArduPlane sends it (GCS_MAVLINK_Plane::send_wind): direction the
+    wind comes *from* in degrees, atan2(-wind_e, -wind_n); speed |wind| (all three axes);
+    speed_z the down component."""
+    w = _wind_checked(wind_ned_mps)
+    return dict(
+        direction=float(math.degrees(math.atan2(-w[1], -w[0]))),
+        speed=float(np.linalg.norm(w)),
+        speed_z=float(w[2]),
+    )
+
+
+def wind_from_ardupilot_wind(msg) -> np.ndarray:
+    """The NED wind (m/s) of a WIND: horizontal speed sqrt(speed^2 - speed_z^2) blowing away from
+    `direction`; CodecError if not finite or absurd."""
+    d, sp, sz = float(msg.direction), float(msg.speed), float(msg.speed_z)
+    if not (math.isfinite(d) and math.isfinite(sp) and math.isfinite(sz)):
+        raise CodecError(f"WIND not finite: {d}, {sp}, {sz}")
+    h = math.sqrt(max(sp * sp - sz * sz, 0.0))
+    rad = math.radians(d)
+    return _wind_checked((-h * math.cos(rad), -h * math.sin(rad), sz))
+
+
 def vfr_hud_from_message(msg) -> AirData:
     return AirData(
         airspeed_mps=float(msg.airspeed),

@@ -27,6 +27,9 @@ import abc
 import math
 from typing import ClassVar
 
+import numpy as np
+
+from bridge import codec
 from bridge.mavlink import MAVLINK_VERSION, mavlink
 from controllers.types import FlightMode, Personality
 
@@ -130,6 +133,20 @@ class Dialect(abc.ABC):
     external_name: ClassVar[str]  # the wire name of FlightMode.EXTERNAL
     hold_name: ClassVar[str]  # the wire name of FlightMode.HOLD
     mode_rejected_result: ClassVar[int]  # COMMAND_ACK result when a known mode is refused
+    wind_message: ClassVar[str]  # the message carrying the autopilot's wind estimate
+
+    def wind_fields(self, wind_ned_mps, time_usec: int, alt_msl_m: float) -> dict:
+        """The fields of this autopilot's wind message for a NED wind estimate."""
+        return codec.wind_cov_fields(wind_ned_mps, time_usec, alt_msl_m)
+
+    def wind_from_message(self, msg) -> np.ndarray | None:
+        """The NED wind of a WIND_COV or WIND (either is read, whoever sends it), else None."""
+        kind = msg.get_type()
+        if kind == "WIND_COV":
+            return codec.wind_from_wind_cov(msg)
+        if kind == "WIND":
+            return codec.wind_from_ardupilot_wind(msg)
+        return None
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}()"
@@ -232,6 +249,7 @@ class Px4Dialect(Dialect):
     external_name = "OFFBOARD"
     hold_name = "AUTO.LOITER"
     mode_rejected_result = mavlink.MAV_RESULT_TEMPORARILY_REJECTED  # commander: transition denied
+    wind_message = "WIND_COV"  # PX4 streams its wind estimate as WIND_COV
 
     def custom_mode(self, mode: FlightMode) -> int:
         if mode is FlightMode.EXTERNAL:
@@ -282,6 +300,10 @@ class ArduPilotDialect(Dialect):
     external_name = "GUIDED"
     hold_name = "LOITER"
     mode_rejected_result = mavlink.MAV_RESULT_FAILED  # GCS_Common: set_mode() refused
+    wind_message = "WIND"  # ardupilotmega's WIND (direction from, speed, speed_z)
+
+    def wind_fields(self, wind_ned_mps, time_usec: int, alt_msl_m: float) -> dict:
+        return codec.ardupilot_wind_fields(wind_ned_mps)
 
     def custom_mode(self, mode: FlightMode) -> int:
         return ARDUPLANE_GUIDED if mode is FlightMode.EXTERNAL else ARDUPLANE_LOITER

@@ -73,6 +73,8 @@ DEFAULT_RATES_HZ: dict[str, float] = {
     "EXTENDED_SYS_STATE": 1.0,
     "HOME_POSITION": 0.5,
 }
+WIND_RATE_HZ = 2.0
+"""The wind estimate's stream (WIND_COV for PX4, WIND for ArduPilot: the dialect's), Hz."""
 """Default telemetry rates in Hz, by message name; 0 or None means off."""
 
 FIRMWARE_VERSION = (0, 1, 0)
@@ -201,6 +203,12 @@ class VehicleEndpoint:
         self._quiet_until_s = -math.inf  # before this time no stream is due (poll skips them)
         for name, hz in DEFAULT_RATES_HZ.items():
             self._streams[message_id(name)] = _Stream(name, hz, _interval(hz))
+        # the autopilot's wind estimate, in its dialect's message, when it has one
+        self._wind_name = self.dialect.wind_message
+        if callable(getattr(autopilot, "wind_estimate_ned_mps", None)):
+            self._streams[message_id(self._wind_name)] = _Stream(
+                self._wind_name, WIND_RATE_HZ, _interval(WIND_RATE_HZ)
+            )
         for name, hz in (rates_hz or {}).items():
             self.set_rate_hz(name, hz)
         self._hb_next_s: float | None = None
@@ -657,6 +665,11 @@ class VehicleEndpoint:
                 return codec.vfr_hud_fields(state)
             if name == "GPS_RAW_INT":
                 return codec.gps_raw_int_fields(state, codec.time_usec(t))
+            if name == self._wind_name:
+                wind = self.autopilot.wind_estimate_ned_mps()
+                if wind is None:
+                    return None
+                return self.dialect.wind_fields(wind, codec.time_usec(t), state.alt_msl_m)
             if name == "NAMED_VALUE_FLOAT":
                 if self.field is None:
                     return None

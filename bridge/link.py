@@ -38,9 +38,12 @@ from bridge.mavlink import MAVLINK_VERSION, MavlinkStream, is_signed_frame, mavl
 from bridge.transport import Transport, carries_datagrams, wrapped_attr
 from controllers.geodesy import GeodeticOrigin
 from controllers.types import AttitudeTarget, FlightMode, VehicleState
+from controllers.wind import WindTriangleFilter
 
 log = logging.getLogger(__name__)
 
+WIND_TIMEOUT_S = 3.0
+"""The autopilot's wind estimate is used this long after its last WIND_COV / WIND (2 Hz)."""
 BRIDGE_SYSID = 200
 """The bridge's own system id (an onboard controller; not 245/255, which ground stations use)."""
 BRIDGE_COMPID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
@@ -160,6 +163,10 @@ class VehicleLink:
         self.home: codec.HomePosition | None = None
         self.sigma: float | None = None
         self.sigma_t_s = -math.inf
+        self.wind_ned_mps: np.ndarray | None = None  # the autopilot's (WIND_COV or WIND)
+        self.wind_t_s = -math.inf
+        self._wind_triangle = WindTriangleFilter()
+        self.wind_source = "none"  # "autopilot", "wind_triangle" or "none": the last estimate's
         self.acks: dict[int, tuple[int, float]] = {}  # command -> (result, t_s)
 
         self.engage_state = EngageState.IDLE
@@ -239,6 +246,9 @@ class VehicleLink:
             self.air_t_s = t_s
         elif kind == "HOME_POSITION":
             self.home = codec.home_position_from_message(msg)
+        elif kind in ("WIND_COV", "WIND"):
+            self.wind_ned_mps = (self.dialect or dialects.PX4).wind_from_message(msg)
+            self.wind_t_s = t_s
         elif kind == "NAMED_VALUE_FLOAT":
             value = codec.sigma_from_message(msg)
             if value is not None and math.isfinite(value):
@@ -334,6 +344,22 @@ class VehicleLink:
         except (ValueError, codec.CodecError):
             return None
         return st if st.is_finite() else None
+
+    def wind_estimate(self, t_s: float, state: VehicleState | None) -> np.ndarray | None:
+        """The wind to fly with: the autopilot's (WIND_COV / WIND) while fresh (within
+        WIND_TIMEOUT_S), else the bridge's own low-passed wind triangle from `state` (ground
+        velocity, heading, airspeed), else None. `wind_source` says which."""
+        if state is not None:
+            tri = self._wind_triangle.update(
+                t_s, state.vel_ned_mps, state.R_ned_frd, state.airspeed_mps
+            )
+        else:
+            tri = self._wind_triangle.estimate
+        if self.wind_ned_mps is not None and t_s - self.wind_t_s <= WIND_TIMEOUT_S:
+            self.wind_source = "autopilot"
+            return self.wind_ned_mps
+        self.wind_source = "none" if tri is None else "wind_triangle"
+        return tri
 
     def fresh_sigma(self, t_s: float) -> float | None:
         """The last field reading if it is within the telemetry timeout."""

@@ -38,6 +38,7 @@ TELEMETRY_RATES_HZ = {
     "NAMED_VALUE_FLOAT": 10.0,
 }
 """What the bridge asks each vehicle for (SET_MESSAGE_INTERVAL) once it is heard."""
+_NAN3 = np.full(3, np.nan)
 _EPS_S = 1e-9  # a caller stepping exactly at the setpoint rate must not lose ticks to rounding
 
 
@@ -140,9 +141,11 @@ class SwarmBridge:
             states.append(st)
             if st is not None:
                 sigma = link.fresh_sigma(t_s)
+                wind = link.wind_estimate(t_s, st)
                 self.coordinator.report(
                     t_s, i, st.pos_ned_m, st.vel_ned_mps, st.R_ned_frd, st.airspeed_mps,
                     float("nan") if sigma is None else sigma,
+                    wind_ned_mps=_NAN3 if wind is None else wind,
                 )  # fmt: skip
         out = self.coordinator.step(t_s)
         sent = np.zeros(self.n, dtype=bool)

@@ -1,7 +1,12 @@
 """The airspeed hold (DESIGN.md section 6.6): the constant airspeed the paper assumes, by thrust.
 
-In PX4 rate-offboard, thrust is raw throttle in [0, 1] (TECS does not run), so the hold is a PI
-on the airspeed error plus a sin(gamma) feed-forward, vectorised over the aircraft of a swarm.
+In PX4 rate-offboard, thrust is raw throttle in [0, 1] (TECS does not run), so the outer loop
+does the throttle half of total-energy control (TECS, Lambregts 1983) itself: throttle answers the
+total specific energy rate demand, V (g sin(gamma_c) + V_dot_c) with V_dot_c from the speed error,
+as feed-forwards (the commanded flight path, the induced drag of n > 1) and a PI on the airspeed
+error, vectorised over the aircraft of a swarm. The pitch half (the energy balance, speed priority
+below the minimum airspeed) is the flight-path bound that controllers.coordinator gives the
+conversion (`energy_gamma_bounds`).
 """
 
 from __future__ import annotations
@@ -15,20 +20,24 @@ import numpy as np
 class AirspeedHoldGains:
     """Gains of the airspeed hold; thrust is raw throttle (PX4 rate offboard bypasses TECS).
 
-    thrust = trim_thrust + k_climb sin(gamma) + kp e + ki integral(e), e = V_cmd - V, in
-    [thrust_min, thrust_max]. Defaults from JSBSim's c172x trim at 30 m/s, 3000 ft: throttle 0.588
-    level, 0.724 / 0.833 / 0.959 at gamma 2 / 4 / 6 deg, i.e. about 3.6 per unit sin(gamma).
+    thrust = trim_thrust + k_climb sin(gamma) + k_induced (n^2 - 1) + kp e + ki integral(e),
+    e = V_cmd - V, in [thrust_min, thrust_max]. Defaults from JSBSim's c172x trim at 30 m/s,
+    3000 ft: throttle 0.588 level, 0.724 / 0.833 / 0.959 at gamma 2 / 4 / 6 deg, i.e. about 3.6
+    per unit sin(gamma). k_induced: the induced drag goes with n^2 at a given airspeed; at the
+    c172x's trim alpha it is roughly a third of the drag, so (n^2 - 1) costs about 0.2 of throttle
+    per unit (an estimate from the drag split, not a trim measurement).
     """
 
     kp_per_mps: float = 0.15
     ki_per_mps_s: float = 0.04
     k_climb: float = 3.6
+    k_induced: float = 0.2
     trim_thrust: float = 0.588
     thrust_min: float = 0.0
     thrust_max: float = 1.0
 
     def __post_init__(self) -> None:
-        for name in ("kp_per_mps", "ki_per_mps_s", "k_climb"):
+        for name in ("kp_per_mps", "ki_per_mps_s", "k_climb", "k_induced"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0.0):
                 raise ValueError(f"AirspeedHoldGains.{name} must be finite and >= 0, got {value}")
@@ -75,6 +84,27 @@ class AirspeedHold:
         else:
             self._i[np.broadcast_to(np.asarray(mask, dtype=bool), (self._n,))] = 0.0
 
+    def feed_forward(self, gamma_rad: np.ndarray, load_factor: np.ndarray | None = None):
+        """trim + k_climb sin(gamma) + k_induced (n^2 - 1), each term only where finite."""
+        gn = self.gains
+        gam = np.asarray(gamma_rad, dtype=float)
+        ok = np.isfinite(gam)
+        ff = gn.trim_thrust + np.where(ok, gn.k_climb * np.sin(np.where(ok, gam, 0.0)), 0.0)
+        if load_factor is not None:
+            n = np.asarray(load_factor, dtype=float)
+            okn = np.isfinite(n)
+            ff = ff + np.where(okn, gn.k_induced * (np.where(okn, n, 1.0) ** 2 - 1.0), 0.0)
+        return ff
+
+    def climb_available_rad(self, load_factor: np.ndarray) -> np.ndarray:
+        """The flight-path angle the thrust left after the level-flight and turn feed-forwards
+        can hold at the commanded airspeed: asin((thrust_max - ff(0, n)) / k_climb)."""
+        gn = self.gains
+        if gn.k_climb <= 0.0:
+            return np.full(np.shape(load_factor), np.pi / 2)
+        margin = gn.thrust_max - self.feed_forward(np.zeros(np.shape(load_factor)), load_factor)
+        return np.arcsin(np.clip(margin / gn.k_climb, -1.0, 1.0))
+
     def update(
         self,
         dt_s: float,
@@ -82,8 +112,12 @@ class AirspeedHold:
         airspeed_cmd_mps: np.ndarray | float,
         gamma_rad: np.ndarray,
         active: np.ndarray | None = None,
+        load_factor: np.ndarray | None = None,
     ) -> np.ndarray:
-        """Advance the integrator by dt_s and return thrust (n,) in [thrust_min, thrust_max]."""
+        """Advance the integrator by dt_s and return thrust (n,) in [thrust_min, thrust_max].
+
+        gamma_rad: the flight path to feed forward (the commanded one); load_factor: the
+        commanded n for the induced-drag feed-forward (None: level, n = 1)."""
         if not (np.isfinite(dt_s) and dt_s >= 0.0):
             raise ValueError(f"dt_s must be finite and >= 0, got {dt_s}")
         gn = self.gains
@@ -109,10 +143,9 @@ class AirspeedHold:
         e = V_cmd - V
         ok = np.isfinite(e) & act
         e = np.where(ok, e, 0.0)
-        ff = np.where(
-            np.isfinite(gam), gn.k_climb * np.sin(np.where(np.isfinite(gam), gam, 0.0)), 0.0
+        base = self.feed_forward(
+            gam, None if load_factor is None else arr("load_factor", load_factor)
         )
-        base = gn.trim_thrust + ff
         u_now = base + gn.kp_per_mps * e + self._i
         sat_hi = (u_now >= gn.thrust_max) & (e > 0.0)
         sat_lo = (u_now <= gn.thrust_min) & (e < 0.0)

@@ -111,6 +111,8 @@ class CoordinatorConfig:
     rel_lambda: float = source_seeking.DEFAULT_REL_LAMBDA
     min_height_m: float | None = None
     attitude_form: bool = True
+    v_min_mps: float | None = None
+    underspeed_band_mps: float = 4.0
 
     def __post_init__(self) -> None:
         if int(self.n_aircraft) != self.n_aircraft or self.n_aircraft < 1:
@@ -154,6 +156,16 @@ class CoordinatorConfig:
             raise ValueError(f"omega_dk_x_rps must be finite, got {self.omega_dk_x_rps}")
         if not (np.isfinite(self.min_lambda_m2) and self.min_lambda_m2 >= 0.0):
             raise ValueError(f"min_lambda_m2 must be finite and >= 0, got {self.min_lambda_m2}")
+        if self.v_min_mps is not None and not (
+            np.isfinite(self.v_min_mps) and 0.0 < self.v_min_mps < self.airspeed_cmd_mps
+        ):
+            raise ValueError(
+                f"v_min_mps must be finite, > 0 and below airspeed_cmd_mps, got {self.v_min_mps}"
+            )
+        if not (np.isfinite(self.underspeed_band_mps) and self.underspeed_band_mps > 0.0):
+            raise ValueError(
+                f"underspeed_band_mps must be finite and > 0, got {self.underspeed_band_mps}"
+            )
         if self.min_height_m is not None and not np.isfinite(self.min_height_m):
             raise ValueError(f"min_height_m must be finite or None, got {self.min_height_m}")
         # gain_k1 validates mu_star
@@ -205,6 +217,41 @@ def height_floor(
     return m, low
 
 
+UNDERSPEED_GAMMA_FRACTION = 0.5
+"""At or below v_min the flight-path bound is -this x gamma_max: a gentle descent buys speed."""
+
+
+def energy_gamma_bounds(
+    airspeed_mps: np.ndarray,
+    load_factor: np.ndarray,
+    limits: fw.FixedWingLimits,
+    hold: AirspeedHold,
+    v_min_mps: float | None,
+    band_mps: float = 4.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The pitch half of total-energy control: the flight-path bounds (lo, hi) of this step.
+
+    - Thrust margin: hi <= the climb the thrust left after level flight and the induced drag of
+      the present load factor can hold (AirspeedHold.climb_available_rad), so a turn does not
+      also ask for a climb the engine cannot give.
+    - Underspeed protection (v_min_mps set): from v_min + band down to v_min, hi falls linearly
+      from gamma_max to -UNDERSPEED_GAMMA_FRACTION gamma_max: speed takes priority over height,
+      and the climb demand and the height floor yield (both arrive as m_d, bounded here).
+    Unknown airspeed or load factor (NaN): that bound does not act. (N,) each.
+    """
+    g_max = limits.gamma_max_rad
+    V = np.asarray(airspeed_mps, dtype=float)
+    n = np.nan_to_num(np.asarray(load_factor, dtype=float), nan=1.0)
+    hi = np.minimum(g_max, hold.climb_available_rad(n))
+    if v_min_mps is not None:
+        s = np.clip((np.nan_to_num(V, nan=np.inf) - v_min_mps) / band_mps, 0.0, 1.0)
+        hi = np.minimum(
+            hi, -UNDERSPEED_GAMMA_FRACTION * g_max + s * (1.0 + UNDERSPEED_GAMMA_FRACTION) * g_max
+        )
+    lo = np.full(np.shape(hi), -g_max)
+    return lo, np.maximum(hi, lo)
+
+
 def hold_course_direction(R_ned_path: np.ndarray, R_ned_frd: np.ndarray) -> np.ndarray:
     """The horizontal course of each aircraft as a unit vector, (..., 3, 3) x2 -> (..., 3).
 
@@ -238,13 +285,19 @@ def fly_toward(
     turn: str = "coordinated",
     airspeed_mps: np.ndarray | None = None,
     attitude_form: bool = True,
+    wind_ned_mps: np.ndarray | None = None,
+    gamma_bounds_rad: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> AircraftCommands:
     """Per aircraft: R_path, R_d = desired_path_attitude(m_d), the paper's omega, the conversion.
 
     (..., 3), (..., 3), (..., 3, 3) -> AircraftCommands of batch shape (...). Pure; row i depends
     on row i only. Rows the conversion finds invalid get NaN mu, delta and omega. airspeed_mps
     (...) goes to the conversion (the stall envelope of `FixedWingLimits.n_ref_airspeed_mps`);
-    so does `attitude_form` (False: no ArduPilot form, see fixed_wing.rate_setpoint).
+    so does `attitude_form` (False: no ArduPilot form, see fixed_wing.rate_setpoint), and so do
+    `wind_ned_mps` (the air-relative conversion) and `gamma_bounds_rad` (energy control).
+    The law's R is the track frame of the ground velocity (the source is fixed to the earth); a
+    row whose ground speed is below path_frame.MIN_SPEED_MPS (a head wind equal to the airspeed)
+    takes its air-relative velocity as the track instead, when that is usable.
     """
     lim = fw.FixedWingLimits() if limits is None else limits
     m = np.asarray(m_d_ned, dtype=float)
@@ -265,6 +318,15 @@ def fly_toward(
         v_s = np.where(ok[..., None], v, 0.0)
         R_s = np.where(ok[..., None, None], R, np.eye(3))
         m_s = np.where(ok[..., None], m, np.array([1.0, 0.0, 0.0]))
+    if wind_ned_mps is not None:
+        wd = np.asarray(wind_ned_mps, dtype=float)
+        v_air = v_s - np.where(np.isfinite(wd), wd, 0.0)
+        slow = (vec.norm2(v_s) < pf.MIN_SPEED_MPS) & (vec.norm2(v_air) >= pf.MIN_SPEED_MPS)
+        if slow.any():
+            v_s = np.where(slow[..., None], v_air, v_s)
+            v = np.where(slow[..., None], v_air, v)
+            wind_ned_mps = np.where(slow[..., None], 0.0, wd)
+            all_ok = False
     R_path, fallback = pf.path_frame_fallback(v_s, R_s)
     # the path's wings-level frame, for the bank of R_d and for the conversion (computed once)
     W_path = pf.path_wings_level(R_path.reshape(-1, 3, 3)) if all_ok else None
@@ -280,13 +342,15 @@ def fly_toward(
         cmd = fw.rate_setpoint(
             omega, v, R_s, lim, turn=turn, path=(R_path, fallback, W_path),
             airspeed_mps=airspeed_mps,
-            attitude_form=attitude_form,
+            attitude_form=attitude_form, wind_ned_mps=wind_ned_mps,
+            gamma_bounds_rad=gamma_bounds_rad,
         )  # fmt: skip
     else:
         w_in = np.where(ok[..., None], omega, np.nan)
         cmd = fw.rate_setpoint(
             w_in, np.where(ok[..., None], v, np.nan), R_s, lim, turn=turn,
             airspeed_mps=airspeed_mps, attitude_form=attitude_form,
+            wind_ned_mps=wind_ned_mps, gamma_bounds_rad=gamma_bounds_rad,
         )  # fmt: skip
     good = cmd.valid
     if not good.all():
@@ -410,6 +474,8 @@ class Coordinator:
         self._vel = np.full((n, 3), np.nan)
         self._R = np.tile(np.eye(3), (n, 1, 1))
         self._airspeed = np.full(n, np.nan)
+        self._wind = np.full((n, 3), np.nan)
+        self._n_prev = np.ones(n)
         self._sigma = np.full(n, np.nan)
         self._latest_bad = np.zeros(n, dtype=bool)
         self._was_live = np.zeros(n, dtype=bool)
@@ -444,8 +510,12 @@ class Coordinator:
         R_ned_frd: np.ndarray,
         airspeed_mps: float | np.ndarray = float("nan"),
         sigma: float | np.ndarray = float("nan"),
+        wind_ned_mps: np.ndarray | None = None,
     ) -> None:
         """Record the latest state of aircraft `index` (an int, or (M,) ints with (M, ...) arrays).
+
+        wind_ned_mps (3,) or (M, 3): the wind estimate (None or NaN: unknown; the conversion is
+        then ground-relative for that aircraft).
 
         A report with a non-finite position, velocity or attitude is not proof of life: it is
         counted in `rejected_reports`, and the aircraft gets no setpoint until a finite one comes.
@@ -454,6 +524,16 @@ class Coordinator:
         """
         if not np.isfinite(t_s):
             raise ValueError(f"t_s must be finite, got {t_s}")
+        if wind_ned_mps is not None:
+            wi = np.atleast_1d(np.asarray(index))
+            try:
+                wv = np.broadcast_to(np.asarray(wind_ned_mps, dtype=float), (len(wi), 3))
+            except ValueError:
+                raise ValueError(
+                    f"wind_ned_mps must be (3,) or (M, 3), got {np.shape(wind_ned_mps)}"
+                ) from None
+            if wi.dtype.kind in "iu" and wi.ndim == 1 and np.all((wi >= 0) & (wi < self._n)):
+                self._wind[wi] = wv
         if isinstance(index, (int, np.integer)) and not isinstance(index, bool):
             if self._report_one(t_s, int(index), pos_ned_m, vel_ned_mps, R_ned_frd,
                                 airspeed_mps, sigma):  # fmt: skip
@@ -598,8 +678,13 @@ class Coordinator:
             m_each, floor = height_floor(m_each, self._pos, cfg.min_height_m, cfg.limits)
             floor &= commandable
         k_w = cfg.gain
+        wind = np.where(np.isfinite(self._wind), self._wind, 0.0)
+        v_air = self._vel - wind
         speed = np.where(
-            np.isfinite(self._airspeed), self._airspeed, np.linalg.norm(self._vel, axis=-1)
+            np.isfinite(self._airspeed), self._airspeed, np.linalg.norm(v_air, axis=-1)
+        )
+        bounds = energy_gamma_bounds(
+            speed, self._n_prev, cfg.limits, self._hold, cfg.v_min_mps, cfg.underspeed_band_mps
         )
         ac = fly_toward(
             m_each,
@@ -613,13 +698,22 @@ class Coordinator:
             turn=cfg.turn,
             airspeed_mps=self._airspeed,
             attitude_form=cfg.attitude_form,
+            wind_ned_mps=np.where(np.isfinite(self._wind), self._wind, np.nan),
+            gamma_bounds_rad=bounds,
         )
         cmd = ac.command
         commanded = commandable & cmd.valid
 
+        # Throttle: the total energy rate (commanded flight path, induced drag, speed error).
         thrust = self._hold.update(
-            dt_s, speed, cfg.airspeed_cmd_mps, np.where(commanded, cmd.gamma_rad, 0.0), commanded
+            dt_s,
+            speed,
+            cfg.airspeed_cmd_mps,
+            np.where(commanded, cmd.gamma_cmd_rad, 0.0),
+            commanded,
+            load_factor=np.where(commanded, cmd.load_factor, 1.0),
         )
+        self._n_prev = np.where(commanded, cmd.load_factor, 1.0)
         trim = cfg.airspeed_gains.trim_thrust
         every = bool(commanded.all())  # then each np.where below would select x: skipped
         if not every:

@@ -48,7 +48,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from controllers import so3
-from controllers.path_frame import PATH_LOW_SPEED, PATH_OK, path_frame_rows, path_wings_level
+from controllers.path_frame import (
+    MIN_SPEED_MPS,
+    PATH_LOW_SPEED,
+    PATH_OK,
+    path_frame_rows,
+    path_wings_level,
+)
 from controllers.types import G_MPS2
 from controllers.vec import (
     as_matrices,
@@ -104,6 +110,12 @@ class FixedWingLimits:
       vertical part of the lift is kept: the turn gives way, not the height. Without it a slow
       aircraft in a bank-limited turn is pulled past the stall (JSBSim's c172x stalls at alpha
       0.36 rad and keeps its post-stall lift, CL about 0.85, until alpha is back below 0.09 rad).
+    - alpha_max_rad (None: off): the angle-of-attack limit. The estimate is the angle of the
+      air-relative velocity in the body x-z plane, atan2(w, u) with (u, v, w) = R^T (v_ned -
+      wind); above the limit the pitch rate is lowered by k_alpha (alpha - alpha_max), so a body
+      rate that the lift cannot follow (a slow aircraft asked to turn or climb) does not pitch
+      the wing past the stall.
+    - k_alpha_per_s 2/s: the pitch-down rate per rad of alpha beyond the limit.
     """
 
     gamma_max_rad: float = float(np.radians(5.0))
@@ -114,6 +126,8 @@ class FixedWingLimits:
     k_gamma_per_s: float = 1.0
     k_bank_per_s: float = 2.0
     n_ref_airspeed_mps: float | None = None
+    alpha_max_rad: float | None = None
+    k_alpha_per_s: float = 2.0
 
     def __post_init__(self) -> None:
         def positive(name: str, value: float) -> None:
@@ -128,6 +142,14 @@ class FixedWingLimits:
         object.__setattr__(self, "max_rate_frd_rps", rates)
         positive("k_gamma_per_s", self.k_gamma_per_s)
         positive("k_bank_per_s", self.k_bank_per_s)
+        positive("k_alpha_per_s", self.k_alpha_per_s)
+        if self.alpha_max_rad is not None and not (
+            np.isfinite(self.alpha_max_rad) and 0.0 < self.alpha_max_rad < np.pi / 2
+        ):
+            raise ValueError(
+                f"FixedWingLimits.alpha_max_rad must be in (0, pi/2) or None, got "
+                f"{self.alpha_max_rad}"
+            )
         if self.n_ref_airspeed_mps is not None:
             positive("n_ref_airspeed_mps", self.n_ref_airspeed_mps)
         if not (np.isfinite(self.gamma_max_rad) and 0.0 < self.gamma_max_rad < np.pi / 2):
@@ -187,7 +209,14 @@ class FixedWingCommand:
     - turn_rate_ned_rps (..., 3): Omega_turn; roll_rate_rps: the roll rate about x_P.
     - gamma_rad / gamma_cmd_rad: present and commanded flight-path angle.
     - gamma_limited, bank_limited, load_limited, rate_limited: which limits acted on this row.
-    - path_fallback: PATH_OK, PATH_LOW_SPEED or PATH_BODY_Z_ALONG_VELOCITY (controllers.path_frame).
+    - path_fallback: PATH_OK, PATH_LOW_SPEED or PATH_BODY_Z_ALONG_VELOCITY (controllers.path_frame),
+      of the track frame (the ground velocity's).
+    - alpha_rad: the angle-of-attack estimate atan2(w, u) of the air-relative velocity in body
+      axes; alpha_limited: the alpha limit lowered the pitch rate.
+    - airspeed_est_mps: |v_ned - wind|, the speed the kinematics used (the ground speed without a
+      wind estimate); air_fallback: a wind estimate was given but unusable (not finite, or the
+      air-relative speed below path_frame.MIN_SPEED_MPS: wind equal to the ground velocity), so
+      the track frame stood in for the air-relative one.
     """
 
     valid: np.ndarray
@@ -212,6 +241,10 @@ class FixedWingCommand:
     load_limited: np.ndarray
     rate_limited: np.ndarray
     path_fallback: np.ndarray
+    alpha_rad: np.ndarray
+    alpha_limited: np.ndarray
+    airspeed_est_mps: np.ndarray
+    air_fallback: np.ndarray
 
     def __post_init__(self) -> None:
         lead = np.shape(self.valid)
@@ -230,7 +263,13 @@ class FixedWingCommand:
     @property
     def any_limited(self) -> np.ndarray:
         """True where any limit acted."""
-        return self.gamma_limited | self.bank_limited | self.load_limited | self.rate_limited
+        return (
+            self.gamma_limited
+            | self.bank_limited
+            | self.load_limited
+            | self.rate_limited
+            | self.alpha_limited
+        )
 
 
 def rate_setpoint(
@@ -243,6 +282,8 @@ def rate_setpoint(
     path: tuple[np.ndarray, np.ndarray] | None = None,
     airspeed_mps: np.ndarray | None = None,
     attitude_form: bool = True,
+    wind_ned_mps: np.ndarray | None = None,
+    gamma_bounds_rad: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> FixedWingCommand:
     """The conversion of DESIGN.md section 6, vectorised. (..., 3), (..., 3), (..., 3, 3).
 
@@ -255,6 +296,16 @@ def rate_setpoint(
     it the stall envelope of `FixedWingLimits.n_ref_airspeed_mps` applies.
     `attitude_form` False skips the ArduPilot form (a caller that sends body rates only): its
     quat_wxyz, roll_cmd_rad and pitch_cmd_rad are then NaN in every row, and nothing else changes.
+    `wind_ned_mps` (..., 3): the wind estimate (the velocity of the air). With it the conversion
+    is air-relative: the law's turn of the ground track (omega on the track frame of
+    vel_ned_mps) is the acceleration a = V_g Omega_perp x x_G; its part orthogonal to the
+    air-relative velocity v_a = v - wind is what the lift can give, and the path frame, the
+    flight-path angle, the bank, the load factor and the turn rate are those of v_a (a turn rate
+    |a| / V_a, so the crab angle enters the rates). A non-finite wind row, or one that leaves
+    |v_a| below path_frame.MIN_SPEED_MPS, falls back to the track frame (`air_fallback`).
+    `gamma_bounds_rad` (lo, hi), each (...) or scalar: the flight-path bounds of this step in
+    place of +-gamma_max (the energy controller's, e.g. underspeed protection), each within
+    [-gamma_max, gamma_max].
     """
     if turn not in TURN_MODES:
         raise ValueError(f"turn must be one of {TURN_MODES}, got {turn!r}")
@@ -291,7 +342,7 @@ def rate_setpoint(
     if (wn > OMEGA_SANE_RPS).any():
         w = w * np.minimum(1.0, OMEGA_SANE_RPS / np.where(wn > 0.0, wn, 1.0))[:, None]
 
-    # 1. Path frame and its wings-level frame W = [x_P e_h -e_g].
+    # 1. Track frame (the law's R: ground velocity and body z) and its wings-level frame.
     W = None
     if path is not None and all_valid:
         Rp, fallback = path[0].reshape(-1, 3, 3), path[1].reshape(-1)
@@ -299,6 +350,32 @@ def rate_setpoint(
             W = path[2]
     else:
         Rp, fallback = path_frame_rows(v, speed, R)
+    low = fallback == PATH_LOW_SPEED
+    V = np.where(low, 0.0, speed) if low.any() else speed
+    # 2. Commanded acceleration a_cmd = V Omega_perp x x_P of the law's turn of the track.
+    a = V[:, None] * (w[:, 2:3] * Rp[:, :, 1] - w[:, 1:2] * Rp[:, :, 2])
+    air_fallback = np.zeros(len(V), dtype=bool)
+    v_air = v
+    if wind_ned_mps is not None:
+        # The air-relative path frame: what the lift, the bank and the turn rate act on.
+        wd = np.broadcast_to(np.asarray(wind_ned_mps, dtype=float), lead + (3,)).reshape(-1, 3)
+        with np.errstate(all="ignore"):
+            wok = finite_rows(wd, 1) & (
+                norm(np.where(finite_rows(wd, 1)[:, None], wd, 0.0)) < MAX_SPEED_MPS
+            )
+            v_air = v - np.where(wok[:, None], wd, 0.0)
+            sa = norm(v_air)
+        air_fallback = valid & ~(wok & (sa >= MIN_SPEED_MPS))
+        if air_fallback.any():
+            v_air = np.where(air_fallback[:, None], v, v_air)
+            sa = np.where(air_fallback, speed, sa)
+        Rp, fb_air = path_frame_rows(v_air, sa, R)
+        W = None
+        low = fb_air == PATH_LOW_SPEED
+        V = np.where(low, 0.0, sa)
+        xa = Rp[:, :, 0]
+        a = a - dot(a, xa)[:, None] * xa
+    any_low = bool(low.any())
     xP, yP, zP = Rp[:, :, 0], Rp[:, :, 1], Rp[:, :, 2]
     if W is None:
         W = path_wings_level(Rp)
@@ -306,17 +383,18 @@ def rate_setpoint(
     gamma = np.arctan2(-xP[:, 2], np.hypot(xP[:, 0], xP[:, 1]))
     cos_g = np.cos(gamma)
     bank = np.arctan2(-dot(yP, e_g), dot(yP, e_h))
-    low = fallback == PATH_LOW_SPEED
-    any_low = bool(low.any())
-    V = np.where(low, 0.0, speed) if any_low else speed
-
-    # 2. Commanded path acceleration a_cmd = V Omega_perp x x_P, in W components.
-    a = V[:, None] * (w[:, 2:3] * yP - w[:, 1:2] * zP)
     a_h, a_g = dot(a, e_h), dot(a, e_g)
 
     # 5a. Flight-path angle, with push-back.
     k_g, g_max = lim.k_gamma_per_s, lim.gamma_max_rad
-    a_g_lo, a_g_hi = V * k_g * (-g_max - gamma), V * k_g * (g_max - gamma)
+    if gamma_bounds_rad is None:
+        g_lo, g_hi = -g_max, g_max
+    else:
+        g_lo = np.broadcast_to(np.asarray(gamma_bounds_rad[0], dtype=float), lead).reshape(-1)
+        g_hi = np.broadcast_to(np.asarray(gamma_bounds_rad[1], dtype=float), lead).reshape(-1)
+        g_lo = np.clip(np.nan_to_num(g_lo, nan=-g_max), -g_max, g_max)
+        g_hi = np.clip(np.nan_to_num(g_hi, nan=g_max), g_lo, g_max)
+    a_g_lo, a_g_hi = V * k_g * (g_lo - gamma), V * k_g * (g_hi - gamma)
     gamma_limited = (a_g < a_g_lo) | (a_g > a_g_hi)
     a_g = clip(a_g, a_g_lo, a_g_hi)
 
@@ -371,14 +449,22 @@ def rate_setpoint(
     roll_rate = roll_ff + lim.k_bank_per_s * wrap(phi_c - bank)
     Omega = turn_rate + roll_rate[:, None] * xP
 
-    # 5d. Body rates.
+    # 5d. Body rates, with the angle-of-attack limit on the pitch rate.
     rate_raw = np.einsum("nji,nj->ni", R, Omega)
+    v_body = np.einsum("nji,nj->ni", R, v_air)
+    alpha = np.where(low, 0.0, np.arctan2(v_body[:, 2], v_body[:, 0]))
+    if lim.alpha_max_rad is not None:
+        excess = np.maximum(alpha - lim.alpha_max_rad, 0.0)
+        alpha_limited = excess > 0.0
+        rate_raw[:, 1] -= lim.k_alpha_per_s * excess
+    else:
+        alpha_limited = np.zeros(len(V), dtype=bool)
     r_max = np.asarray(lim.max_rate_frd_rps)
     rate_limited = _or_reduce(np.abs(rate_raw) > r_max, axis=-1)
     rate = clip(rate_raw, -r_max, r_max)
 
     # The ArduPilot form: the commanded bank and flight path, the present alpha and beta.
-    gamma_c = clip(gamma + a_g / (V_div * k_g), -g_max, g_max)
+    gamma_c = clip(gamma + a_g / (V_div * k_g), g_lo, g_hi)
     if any_low:
         gamma_c = np.where(low, gamma, gamma_c)
     if attitude_form:
@@ -430,4 +516,8 @@ def rate_setpoint(
         load_limited=out(load_limited, False),
         rate_limited=out(rate_limited, False),
         path_fallback=out(fallback, PATH_OK).astype(np.int8),
+        alpha_rad=out(alpha, 0.0),
+        alpha_limited=out(alpha_limited, False),
+        airspeed_est_mps=out(V, 0.0),
+        air_fallback=out(air_fallback, False),
     )

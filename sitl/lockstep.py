@@ -29,6 +29,7 @@ from sitl.wiring import (
     RunConfig,
     RunLog,
     SimClock,
+    alpha_summary,
     bridge_stream,
     coordinator_for,
     faults_summary,
@@ -180,6 +181,7 @@ def run_lockstep(cfg: RunConfig) -> Flight:
         setpoints_accepted={
             str(i + 1): s.status().setpoints_accepted for i, s in enumerate(stacks)
         },
+        **alpha_summary([s.alpha_report for s in stacks]),
     )
     return Flight(
         runlog.rec.arrays(), coord.k2_report, extra, t_flown_s=t_flown, stopped_by=stopped,

@@ -56,6 +56,7 @@ def summarise(cfg: RunConfig, flight: Flight, limits: fw.FixedWingLimits) -> dic
         lambda_min_P_min_m2=float(np.nanmin(lam)) if np.any(np.isfinite(lam)) else None,
         delta_star_rad=sc.mu_star_rad,
         delta_within_fraction=delta_within,
+        **energy_figures(s, sc.source, last60),
     )
     summary.update(flight.extra)
     summary.update(
@@ -68,6 +69,32 @@ def summarise(cfg: RunConfig, flight: Flight, limits: fw.FixedWingLimits) -> dic
     summary["degenerate"] = degenerate(sc, summary)
     summary["scenario"] = sc.to_dict()
     return summary
+
+
+def energy_figures(s: dict, source: np.ndarray, last60: np.ndarray) -> dict:
+    """The height and thrust figures of a run: the centroid's height above the source over the
+    last 60 s (signed, + above), the share of commanded setpoints whose thrust is at 0 or 1, and
+    the lowest height above the origin that a live aircraft reached (as the series holds them,
+    every LOG_EVERY_TICKS-th tick)."""
+    out = dict(
+        centroid_height_above_source_mean_last60_m=None,
+        thrust_saturated_fraction=None,
+        height_min_m=None,
+    )
+    if not len(s["t_s"]):
+        return out
+    c_d = s["centroid_ned_m"][:, 2]
+    h60 = -(c_d[last60] - source[2])
+    if np.any(np.isfinite(h60)):
+        out["centroid_height_above_source_mean_last60_m"] = float(np.nanmean(h60))
+    cmd = np.asarray(s["commanded"], bool)
+    thr = s["thrust_sp"][cmd]
+    if thr.size:
+        out["thrust_saturated_fraction"] = float(np.mean((thr <= 0.0) | (thr >= 1.0)))
+    h = np.where(np.asarray(s["live"], bool), -s["pos_ned_m"][..., 2], np.nan)
+    if np.any(np.isfinite(h)):
+        out["height_min_m"] = float(np.nanmin(h))
+    return out
 
 
 MIN_SETPOINT_FRACTION = 0.5

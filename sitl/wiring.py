@@ -33,6 +33,10 @@ STALL_ENVELOPE_REF_MPS = 33.0
 """The airspeed at which the c172x may pull n_max = 1.8: 0.8 of its lift at CLmax (1.47, alpha
 0.28 rad; 1 g stall near 22 m/s), leaving alpha margin for gusts (FixedWingLimits)."""
 
+UNDERSPEED_BAND_MPS = 4.0
+"""Underspeed protection blends from v_min + this (full climb allowed) down to v_min (speed
+priority: a gentle descent)."""
+
 
 class RunError(RuntimeError):
     """A run that cannot start (output not writable, a vehicle that will not come up)."""
@@ -114,12 +118,28 @@ def check_memory(sc: SwarmScenario, available: float | None = None) -> None:
         )
 
 
+def alpha_summary(reports: list[tuple[float, float]]) -> dict:
+    """The summary's angle-of-attack keys from each vehicle's FlightStack.alpha_report: the
+    largest alpha any aircraft flew (deg) and the mean share of time above the alpha limit."""
+    peaks = [a for a, _ in reports if math.isfinite(a)]
+    shares = [f for _, f in reports if math.isfinite(f)]
+    return dict(
+        alpha_max_deg=math.degrees(max(peaks)) if peaks else None,
+        alpha_above_limit_fraction=float(np.mean(shares)) if shares else None,
+    )
+
+
 def limits_for(sc: SwarmScenario) -> fw.FixedWingLimits:
     """The conversion's limits, the bank limit no wider than the airframe's."""
     af = load_airframe(sc.airframe)
     base = fw.FixedWingLimits()
     phi = min(base.phi_max_rad, af.bank_limit_rad)
-    return dataclasses.replace(base, phi_max_rad=phi, n_ref_airspeed_mps=STALL_ENVELOPE_REF_MPS)
+    return dataclasses.replace(
+        base,
+        phi_max_rad=phi,
+        n_ref_airspeed_mps=STALL_ENVELOPE_REF_MPS,
+        alpha_max_rad=af.alpha_limit_rad,
+    )
 
 
 def reach_radius_m(sc: SwarmScenario, limits: fw.FixedWingLimits) -> float:
@@ -143,6 +163,13 @@ def coordinator_for(sc: SwarmScenario, limits: fw.FixedWingLimits) -> Coordinato
             min_height_m=sc.min_height_m,
             # an autopilot that takes body rates only needs no attitude form of the setpoint
             attitude_form=dialect_for(sc.autopilot).uses_attitude_setpoint,
+            # underspeed protection from the airframe's slowest cruise airspeed (below the
+            # commanded one by at least the blend band)
+            v_min_mps=min(
+                load_airframe(sc.airframe).min_cruise_airspeed_mps,
+                sc.airspeed_mps - UNDERSPEED_BAND_MPS,
+            ),
+            underspeed_band_mps=UNDERSPEED_BAND_MPS,
         )
     )
 
