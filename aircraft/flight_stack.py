@@ -718,11 +718,11 @@ class FlightStack:
         phi_c = _clip(roll_cmd_rad, -af.bank_limit_rad, af.bank_limit_rad)
         theta_c = _clip(pitch_cmd_rad, af.pitch_min_rad, af.pitch_max_rad)
         # Angle-of-attack protection (every mode that flies attitudes: HOLD, ArduPlane GUIDED):
-        # the pitch is kept within the alpha limit of the air-relative flight path, theta <=
-        # gamma_air + alpha_limit cos(phi) (alpha ~ (theta - gamma) / cos(phi) in a bank).
-        vd_air = ac.read("vd_mps") - ac.read("wind_d_mps")
-        gamma_air = math.asin(_clip(-vd_air / v, -1.0, 1.0))
-        theta_cap = gamma_air + af.alpha_limit_rad * math.cos(phi)
+        # the pitch command is capped so that alpha would come down to the airframe's limit,
+        # theta_c <= theta + (alpha_limit - alpha) cos(phi) (alpha ~ (theta - gamma) / cos(phi)
+        # in a bank), with the aircraft's own angle of attack (an AoA vane's reading; estimated
+        # from ground velocity and the mean wind it would read a downdraft as alpha).
+        theta_cap = theta + (af.alpha_limit_rad - ac.read("alpha_rad")) * math.cos(phi)
         if theta_c > theta_cap:
             theta_c = max(theta_cap, af.pitch_min_rad)
         phi_dot = (phi_c - phi) / hd.roll_tau_s

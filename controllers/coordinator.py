@@ -69,6 +69,16 @@ log = logging.getLogger(__name__)
 
 FIELD_MODES = ("measured", "virtual")
 """Where field readings come from."""
+DESIRED_ROLLS = ("transported", "aircraft", "level")
+"""How R_d is built from m_d (fly_toward's `desired_roll`)."""
+TURN_RELEASE_RAD = float(np.radians(90.0))
+"""The swarm's turn side, chosen when an aircraft's delta passes path_frame.TURN_BLEND_RAD[0],
+is kept until every commanded aircraft is within this of m_d again (hysteresis)."""
+
+
+def turn_side_votes(x_path_ned: np.ndarray, m_ned: np.ndarray) -> np.ndarray:
+    """(x_P x m) . e_D per aircraft: > 0 where the smallest turn toward m is to the right."""
+    return np.cross(x_path_ned, m_ned)[..., 2]
 
 
 class SwarmStatus(str, enum.Enum):
@@ -102,7 +112,7 @@ class CoordinatorConfig:
     k_w: float | None = None
     feedforward: str = "adjoint"
     omega_dk_x_rps: float = 0.0
-    desired_roll: str = "aircraft"
+    desired_roll: str = "transported"
     turn: str = "coordinated"
     timeout_s: float = 2.0
     command_timeout_s: float = 1.0
@@ -113,6 +123,7 @@ class CoordinatorConfig:
     attitude_form: bool = True
     v_min_mps: float | None = None
     underspeed_band_mps: float = 4.0
+    alpha_limit_rad: float | None = None
 
     def __post_init__(self) -> None:
         if int(self.n_aircraft) != self.n_aircraft or self.n_aircraft < 1:
@@ -129,9 +140,9 @@ class CoordinatorConfig:
             raise ValueError(
                 f"feedforward must be one of {attitude.FEEDFORWARDS}, got {self.feedforward!r}"
             )
-        if self.desired_roll not in ("aircraft", "level"):
+        if self.desired_roll not in DESIRED_ROLLS:
             raise ValueError(
-                f"desired_roll must be 'aircraft' or 'level', got {self.desired_roll!r}"
+                f"desired_roll must be one of {DESIRED_ROLLS}, got {self.desired_roll!r}"
             )
         if self.turn not in fw.TURN_MODES:
             raise ValueError(f"turn must be one of {fw.TURN_MODES}, got {self.turn!r}")
@@ -217,6 +228,8 @@ def height_floor(
     return m, low
 
 
+UNDERSPEED_DIVE_RAD = float(np.radians(25.0))
+"""At or below v_min the lower flight-path bound is lowered by this (no pull-up while slow)."""
 UNDERSPEED_GAMMA_FRACTION = 0.5
 """At or below v_min the flight-path bound is -this x gamma_max: a gentle descent buys speed."""
 
@@ -235,8 +248,9 @@ def energy_gamma_bounds(
       the present load factor can hold (AirspeedHold.climb_available_rad), so a turn does not
       also ask for a climb the engine cannot give.
     - Underspeed protection (v_min_mps set): from v_min + band down to v_min, hi falls linearly
-      from gamma_max to -UNDERSPEED_GAMMA_FRACTION gamma_max: speed takes priority over height,
-      and the climb demand and the height floor yield (both arrive as m_d, bounded here).
+      from gamma_max to -UNDERSPEED_GAMMA_FRACTION gamma_max and lo from -gamma_max by up to
+      UNDERSPEED_DIVE_RAD: speed takes priority over height, and the climb demand, the height
+      floor and the flight-path push-back yield (the first two arrive as m_d, bounded here).
     Unknown airspeed or load factor (NaN): that bound does not act. (N,) each.
     """
     g_max = limits.gamma_max_rad
@@ -248,7 +262,11 @@ def energy_gamma_bounds(
         hi = np.minimum(
             hi, -UNDERSPEED_GAMMA_FRACTION * g_max + s * (1.0 + UNDERSPEED_GAMMA_FRACTION) * g_max
         )
-    lo = np.full(np.shape(hi), -g_max)
+        # speed priority also below: an aircraft pushed under the flight-path limit (a
+        # downdraft) is not pulled back up while it is slow
+        lo = -g_max - (1.0 - s) * UNDERSPEED_DIVE_RAD
+    else:
+        lo = np.full(np.shape(hi), -g_max)
     return lo, np.maximum(hi, lo)
 
 
@@ -281,12 +299,14 @@ def fly_toward(
     *,
     feedforward: str = "adjoint",
     omega_dk_x_rps: float = 0.0,
-    desired_roll: str = "aircraft",
+    desired_roll: str = "transported",
     turn: str = "coordinated",
     airspeed_mps: np.ndarray | None = None,
     attitude_form: bool = True,
     wind_ned_mps: np.ndarray | None = None,
     gamma_bounds_rad: tuple[np.ndarray, np.ndarray] | None = None,
+    turn_side: np.ndarray | float | None = None,
+    pitch_max_rad: np.ndarray | float | None = None,
 ) -> AircraftCommands:
     """Per aircraft: R_path, R_d = desired_path_attitude(m_d), the paper's omega, the conversion.
 
@@ -330,20 +350,29 @@ def fly_toward(
     R_path, fallback = pf.path_frame_fallback(v_s, R_s)
     # the path's wings-level frame, for the bank of R_d and for the conversion (computed once)
     W_path = pf.path_wings_level(R_path.reshape(-1, 3, 3)) if all_ok else None
-    R_d = pf.desired_path_attitude(m_s, R_path, roll=desired_roll, W_path=W_path)
+    if desired_roll == "transported":
+        # R_d: the path frame turned onto the target (m_d, or near delta = pi the turn-round
+        # target on the swarm's side; each aircraft's own smallest-turn side without one)
+        side = turn_side
+        if side is None:
+            side = np.where(turn_side_votes(R_path[..., :, 0], m_s) < 0.0, -1.0, 1.0)
+        R_d = pf.transported_attitude(pf.turn_target(m_s, R_path, side), R_path)
+    else:
+        R_d = pf.desired_path_attitude(m_s, R_path, roll=desired_roll, W_path=W_path)
     omega_dk = None
     if omega_dk_x_rps != 0.0:
         omega_dk = np.broadcast_to(np.array([omega_dk_x_rps, 0.0, 0.0]), lead + (3,))
     omega, _, R_e = attitude.omega_control_with_error(R_path, R_d, k_w, omega_dk, feedforward)
     # attitude.alignment_errors(R_path, R_d), on the R_e the law already formed
     mu = so3.rotation_angle(R_e)
-    delta = np.arccos(np.clip(np.sum(R_path[..., :, 0] * R_d[..., :, 0], axis=-1), -1.0, 1.0))
+    m_unit = m_s / np.linalg.norm(m_s, axis=-1, keepdims=True)
+    delta = np.arccos(np.clip(np.sum(R_path[..., :, 0] * m_unit, axis=-1), -1.0, 1.0))
     if all_ok:  # invalid rows stay invalid in the conversion
         cmd = fw.rate_setpoint(
             omega, v, R_s, lim, turn=turn, path=(R_path, fallback, W_path),
             airspeed_mps=airspeed_mps,
             attitude_form=attitude_form, wind_ned_mps=wind_ned_mps,
-            gamma_bounds_rad=gamma_bounds_rad,
+            gamma_bounds_rad=gamma_bounds_rad, pitch_max_rad=pitch_max_rad,
         )  # fmt: skip
     else:
         w_in = np.where(ok[..., None], omega, np.nan)
@@ -351,6 +380,7 @@ def fly_toward(
             w_in, np.where(ok[..., None], v, np.nan), R_s, lim, turn=turn,
             airspeed_mps=airspeed_mps, attitude_form=attitude_form,
             wind_ned_mps=wind_ned_mps, gamma_bounds_rad=gamma_bounds_rad,
+            pitch_max_rad=pitch_max_rad,
         )  # fmt: skip
     good = cmd.valid
     if not good.all():
@@ -476,6 +506,7 @@ class Coordinator:
         self._airspeed = np.full(n, np.nan)
         self._wind = np.full((n, 3), np.nan)
         self._n_prev = np.ones(n)
+        self._turn_side = 0.0  # the swarm's turn-round side: +1 right, -1 left, 0 none chosen
         self._sigma = np.full(n, np.nan)
         self._latest_bad = np.zeros(n, dtype=bool)
         self._was_live = np.zeros(n, dtype=bool)
@@ -606,6 +637,32 @@ class Coordinator:
             sigma,
         )
 
+    @property
+    def turn_side(self) -> float:
+        """The swarm's turn-round side: +1 right, -1 left, 0 while none is chosen."""
+        return self._turn_side
+
+    def _swarm_turn_side(self, m_each: np.ndarray, mask: np.ndarray, hold: bool):
+        """One turn-round side for the whole swarm (None: each aircraft its own smallest turn).
+
+        Chosen when a commanded aircraft's delta first passes path_frame.TURN_BLEND_RAD[0], as
+        the side most of those aircraft would turn to (the sum of their votes; right on a tie),
+        and kept until every commanded aircraft is within TURN_RELEASE_RAD of its m_d."""
+        if hold or not np.any(mask):
+            return None
+        v = self._vel[mask]
+        sp = np.linalg.norm(v, axis=-1, keepdims=True)
+        x = v / np.where(sp > 0.0, sp, 1.0)
+        m = m_each[mask]
+        delta = np.arccos(np.clip(np.sum(x * m, axis=-1), -1.0, 1.0))
+        far = delta > pf.TURN_BLEND_RAD[0]
+        if self._turn_side == 0.0 and np.any(far):
+            self._turn_side = -1.0 if float(np.sum(turn_side_votes(x[far], m[far]))) < 0.0 else 1.0
+            log.info("swarm turns round to the %s", "right" if self._turn_side > 0 else "left")
+        elif self._turn_side != 0.0 and np.all(delta < TURN_RELEASE_RAD):
+            self._turn_side = 0.0
+        return None if self._turn_side == 0.0 else self._turn_side
+
     def step(self, t_s: float) -> CoordinatorOutput:
         """Compute every aircraft's setpoint at time t_s from the latest reports."""
         cfg = self.config
@@ -683,6 +740,7 @@ class Coordinator:
         speed = np.where(
             np.isfinite(self._airspeed), self._airspeed, np.linalg.norm(v_air, axis=-1)
         )
+        side = self._swarm_turn_side(m_each, commandable & ~floor, hold)
         bounds = energy_gamma_bounds(
             speed, self._n_prev, cfg.limits, self._hold, cfg.v_min_mps, cfg.underspeed_band_mps
         )
@@ -698,8 +756,12 @@ class Coordinator:
             turn=cfg.turn,
             airspeed_mps=self._airspeed,
             attitude_form=cfg.attitude_form,
-            wind_ned_mps=np.where(np.isfinite(self._wind), self._wind, np.nan),
+            wind_ned_mps=self._wind,
             gamma_bounds_rad=bounds,
+            turn_side=side,
+            pitch_max_rad=None
+            if cfg.alpha_limit_rad is None
+            else np.maximum(bounds[1], 0.0) + cfg.alpha_limit_rad,
         )
         cmd = ac.command
         commanded = commandable & cmd.valid

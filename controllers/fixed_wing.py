@@ -284,6 +284,7 @@ def rate_setpoint(
     attitude_form: bool = True,
     wind_ned_mps: np.ndarray | None = None,
     gamma_bounds_rad: tuple[np.ndarray, np.ndarray] | None = None,
+    pitch_max_rad: np.ndarray | float | None = None,
 ) -> FixedWingCommand:
     """The conversion of DESIGN.md section 6, vectorised. (..., 3), (..., 3), (..., 3, 3).
 
@@ -305,7 +306,13 @@ def rate_setpoint(
     |v_a| below path_frame.MIN_SPEED_MPS, falls back to the track frame (`air_fallback`).
     `gamma_bounds_rad` (lo, hi), each (...) or scalar: the flight-path bounds of this step in
     place of +-gamma_max (the energy controller's, e.g. underspeed protection), each within
-    [-gamma_max, gamma_max].
+    [-gamma_max, gamma_max] (the lower one may go further down, to let an aircraft that
+    must gain speed sink with a downdraft instead of pulling up against it).
+    `pitch_max_rad` (...) or scalar: a pitch-attitude cap. Above it the Euler pitch is brought
+    down at k_alpha (pitch - pitch_max) by q -= k e cos(phi), r += k e sin(phi), which lowers
+    theta_dot = q cos(phi) - r sin(phi) by k e and leaves psi_dot unchanged. It needs only the
+    attitude, so it holds in gusts that no angle-of-attack estimate from the ground velocity
+    sees; the caller sets it to the flight-path bound plus the airframe's alpha limit.
     """
     if turn not in TURN_MODES:
         raise ValueError(f"turn must be one of {TURN_MODES}, got {turn!r}")
@@ -392,7 +399,7 @@ def rate_setpoint(
     else:
         g_lo = np.broadcast_to(np.asarray(gamma_bounds_rad[0], dtype=float), lead).reshape(-1)
         g_hi = np.broadcast_to(np.asarray(gamma_bounds_rad[1], dtype=float), lead).reshape(-1)
-        g_lo = np.clip(np.nan_to_num(g_lo, nan=-g_max), -g_max, g_max)
+        g_lo = np.clip(np.nan_to_num(g_lo, nan=-g_max), -0.5 * np.pi, g_max)
         g_hi = np.clip(np.nan_to_num(g_hi, nan=g_max), g_lo, g_max)
     a_g_lo, a_g_hi = V * k_g * (g_lo - gamma), V * k_g * (g_hi - gamma)
     gamma_limited = (a_g < a_g_lo) | (a_g > a_g_hi)
@@ -459,6 +466,14 @@ def rate_setpoint(
         rate_raw[:, 1] -= lim.k_alpha_per_s * excess
     else:
         alpha_limited = np.zeros(len(V), dtype=bool)
+    if pitch_max_rad is not None:
+        th_max = np.broadcast_to(np.asarray(pitch_max_rad, dtype=float), lead).reshape(-1)
+        theta = -np.arcsin(np.clip(R[:, 2, 0], -1.0, 1.0))
+        phi_b = np.arctan2(R[:, 2, 1], R[:, 2, 2])
+        e_th = np.maximum(np.nan_to_num(theta - th_max, nan=0.0), 0.0)
+        rate_raw[:, 1] -= lim.k_alpha_per_s * e_th * np.cos(phi_b)
+        rate_raw[:, 2] += lim.k_alpha_per_s * e_th * np.sin(phi_b)
+        alpha_limited = alpha_limited | (e_th > 0.0)
     r_max = np.asarray(lim.max_rate_frd_rps)
     rate_limited = _or_reduce(np.abs(rate_raw) > r_max, axis=-1)
     rate = clip(rate_raw, -r_max, r_max)

@@ -196,3 +196,71 @@ def path_rotation_error(R_ned_path: np.ndarray, R_d: np.ndarray) -> np.ndarray:
     R = np.asarray(R_ned_path, dtype=float)
     R_d = as_matrices("R_d", R_d, R.shape[:-2])
     return np.swapaxes(R_d, -1, -2) @ R
+
+
+TURN_BLEND_RAD = (float(np.radians(120.0)), float(np.radians(150.0)))
+"""delta between these: the target direction blends from m_d to the turn-round target."""
+
+
+def turn_target(
+    m_d_ned: np.ndarray, R_ned_path: np.ndarray, side: np.ndarray | float
+) -> np.ndarray:
+    """The direction an aircraft is turned toward: m_d, or near delta = pi a turn-round target.
+
+    (..., 3), (..., 3, 3), side (...) or scalar in {+1 (right), -1 (left)} -> (..., 3) unit.
+    For delta = angle(x_P, m_d) up to TURN_BLEND_RAD[0] the target is m_d itself. From
+    TURN_BLEND_RAD[1] on it is 90 deg to the `side` of the course, horizontal, tilted by m_d's
+    own flight-path angle (so the climb or descent m_d asks for is flown while turning round),
+    and between the two a normalised blend (the blend never cancels: the two directions are
+    less than 150 deg apart there). The side comes from the caller (one for the whole swarm:
+    controllers.coordinator), which is what makes the turn round unambiguous at delta = pi.
+    """
+    m = np.asarray(m_d_ned, dtype=float)
+    Rp = np.asarray(R_ned_path, dtype=float)
+    x = Rp[..., :, 0]
+    s = np.asarray(side, dtype=float)
+    cos_d = np.clip(np.sum(x * m, axis=-1), -1.0, 1.0)
+    delta = np.arccos(cos_d)
+    # the side's horizontal normal of the course (the path's own y when the course is vertical)
+    e_h = np.stack([-x[..., 1], x[..., 0], np.zeros_like(x[..., 0])], axis=-1)
+    nh = np.linalg.norm(e_h, axis=-1, keepdims=True)
+    e_h = np.where(nh > VERTICAL_TOL, e_h / np.where(nh > VERTICAL_TOL, nh, 1.0), Rp[..., :, 1])
+    m_h = np.linalg.norm(m[..., :2], axis=-1, keepdims=True)
+    round_t = s[..., None] * e_h * m_h + np.stack(
+        [np.zeros_like(m[..., 2]), np.zeros_like(m[..., 2]), m[..., 2]], axis=-1
+    )
+    lo, hi = TURN_BLEND_RAD
+    w = np.clip((delta - lo) / (hi - lo), 0.0, 1.0)[..., None]
+    w = w * w * (3.0 - 2.0 * w)  # smoothstep: the target's rate stays bounded
+    t = (1.0 - w) * m + w * round_t
+    nt = np.linalg.norm(t, axis=-1, keepdims=True)
+    return np.where(nt > 1e-9, t / np.where(nt > 1e-9, nt, 1.0), round_t)
+
+
+def transported_attitude(m_ned: np.ndarray, R_ned_path: np.ndarray) -> np.ndarray:
+    """R_d = Rot(x_P -> m) R_path: the path frame turned by the smallest rotation that takes its
+    x axis onto m (unit). (..., 3), (..., 3, 3) -> (..., 3, 3).
+
+    Continuous in m everywhere except m = -x_P (which `turn_target` never gives), the vertical
+    included (no wings-level reference is needed), and R_e = R_d^T R_path is a rotation about an
+    axis orthogonal to x_P: the paper's omega then has no roll part, whatever the bank (the
+    bank is never an attitude error), and its pitch and yaw parts are the climb and the turn
+    toward m in the proportion the geometry asks for. Rodrigues' form with c = x_P x m:
+    Rot = I + [c]x + [c]x^2 / (1 + x_P . m).
+    """
+    m = np.asarray(m_ned, dtype=float)
+    Rp = np.asarray(R_ned_path, dtype=float)
+    x = Rp[..., :, 0]
+    c = np.cross(x, m)
+    k = 1.0 / np.maximum(1.0 + np.sum(x * m, axis=-1), 1e-9)
+    zero = np.zeros_like(c[..., 0])
+    C = np.stack(
+        [
+            np.stack([zero, -c[..., 2], c[..., 1]], axis=-1),
+            np.stack([c[..., 2], zero, -c[..., 0]], axis=-1),
+            np.stack([-c[..., 1], c[..., 0], zero], axis=-1),
+        ],
+        axis=-2,
+    )
+    Rot = np.eye(3) + C + (C @ C) * k[..., None, None]
+    return Rot @ Rp

@@ -138,7 +138,13 @@ def limits_for(sc: SwarmScenario) -> fw.FixedWingLimits:
         base,
         phi_max_rad=phi,
         n_ref_airspeed_mps=STALL_ENVELOPE_REF_MPS,
-        alpha_max_rad=af.alpha_limit_rad,
+        # The conversion's own alpha limit stays off: the bridge has no angle-of-attack
+        # measurement, and its estimate from ground velocity and the mean wind reads a downdraft
+        # as alpha (measured in 8 m/s of wind and moderate turbulence: 20 deg estimated where
+        # JSBSim flew 15 deg at most), so its pitch-down drove the aircraft into dives. The stall
+        # envelope on the measured airspeed (n <= n_max (V_a / n_ref)^2) and the underspeed
+        # protection keep alpha down instead.
+        alpha_max_rad=None,
     )
 
 
@@ -170,6 +176,8 @@ def coordinator_for(sc: SwarmScenario, limits: fw.FixedWingLimits) -> Coordinato
                 sc.airspeed_mps - UNDERSPEED_BAND_MPS,
             ),
             underspeed_band_mps=UNDERSPEED_BAND_MPS,
+            # the pitch cap: the flight-path bound plus the airframe's alpha limit
+            alpha_limit_rad=load_airframe(sc.airframe).alpha_limit_rad,
         )
     )
 

@@ -460,3 +460,36 @@ def test_attitude_target_all_finite_looks_at_ignored_fields_too():
     assert codec.attitude_target_all_finite(_sat(128))
     assert not codec.attitude_target_all_finite(_sat(128, q=(float("nan"), 0, 0, 0)))
     assert not codec.attitude_target_all_finite(_sat(0, rates=(0.1, float("inf"), 0)))
+
+
+# --- wind (issue 11): WIND_COV (PX4) and WIND (ArduPilot) --------------------------------------
+
+
+@pytest.mark.parametrize("wind", [(0.0, 8.0, 0.0), (-3.0, 4.0, 0.5), (10.0, 0.0, 0.0)])
+def test_wind_cov_roundtrips_ned(wind):
+    msg = roundtrip("WIND_COV", codec.wind_cov_fields(wind, 123, 600.0))
+    np.testing.assert_allclose(codec.wind_from_wind_cov(msg), wind, atol=1e-6)
+
+
+def test_ardupilot_wind_golden_and_roundtrip():
+    """ArduPlane's convention: direction the wind comes from, atan2(-wind_e, -wind_n). A wind
+    blowing east (from the west) reads -90 deg; speed is |wind| over all three axes."""
+    f = codec.ardupilot_wind_fields((0.0, 8.0, 0.0))
+    assert f["direction"] == pytest.approx(-90.0) and f["speed"] == pytest.approx(8.0)
+    f = codec.ardupilot_wind_fields((-5.0, 0.0, 0.0))  # blowing south: from the north
+    assert f["direction"] == pytest.approx(0.0)
+    for wind in [(0.0, 8.0, 0.0), (-3.0, 4.0, 0.5), (6.0, -2.0, -1.0)]:
+        msg = roundtrip("WIND", codec.ardupilot_wind_fields(wind))
+        np.testing.assert_allclose(codec.wind_from_ardupilot_wind(msg), wind, atol=1e-5)
+
+
+@pytest.mark.parametrize("bad", [(np.nan, 0.0, 0.0), (1e3, 0.0, 0.0), (np.inf, 0.0, 0.0)])
+def test_wind_out_of_range_is_a_codec_error(bad):
+    with pytest.raises(codec.CodecError):
+        codec.wind_cov_fields(bad, 0, 0.0)
+    msg = roundtrip("WIND_COV", dict(codec.wind_cov_fields((1.0, 2.0, 0.0), 0, 0.0), wind_x=bad[0]))
+    with pytest.raises(codec.CodecError):
+        codec.wind_from_wind_cov(msg)
+    msg = roundtrip("WIND", dict(direction=0.0, speed=bad[0], speed_z=0.0))
+    with pytest.raises(codec.CodecError):
+        codec.wind_from_ardupilot_wind(msg)

@@ -641,3 +641,40 @@ def test_telemetry_superseded_before_it_is_read_gives_the_last_message():
     v.telemetry(airspeed=20.0)
     v.link.poll(0.4)
     assert v.link.air.airspeed_mps == 20.0 and v.link.air_t_s == 0.4
+
+
+# --- wind (issue 11) --------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("kind", ["WIND_COV", "WIND"])
+def test_wind_from_the_autopilot_then_the_wind_triangle_fallback(kind):
+    """The autopilot's wind (PX4's WIND_COV or ArduPilot's WIND) while fresh; after it goes
+    stale, the bridge's own wind triangle from the state (north at 30 m/s ground speed, heading
+    north, airspeed 26 m/s: 4 m/s of tail wind)."""
+    s = Scripted()
+    s.heartbeat(PX4_HOLD)
+    s.telemetry(airspeed=26.0)
+    wind = (0.0, 8.0, 0.0)
+    if kind == "WIND_COV":
+        s.send(kind, **codec.wind_cov_fields(wind, 0, 788.0))
+    else:
+        s.send(kind, **codec.ardupilot_wind_fields(wind))
+    s.link.poll(0.0)
+    st = s.link.state(0.0, ORIGIN)
+    np.testing.assert_allclose(s.link.wind_estimate(0.0, st), wind, atol=1e-5)
+    assert s.link.wind_source == "autopilot"
+    t = 10.0
+    s.telemetry(airspeed=26.0)
+    s.link.poll(t)
+    st = s.link.state(t, ORIGIN)
+    np.testing.assert_allclose(s.link.wind_estimate(t, st), [4.0, 0.0, 0.0], atol=1e-3)
+    assert s.link.wind_source == "wind_triangle"
+
+
+def test_garbage_wind_is_dropped_and_counted():
+    s = Scripted()
+    s.heartbeat(PX4_HOLD)
+    s.send("WIND_COV", **dict(codec.wind_cov_fields((1.0, 0.0, 0.0), 0, 0.0), wind_x=float("nan")))
+    s.link.poll(0.0)
+    assert s.link.wind_ned_mps is None
+    assert s.link.counters.decode_errors == 1

@@ -1,0 +1,374 @@
+"""Guidance that holds in real air: the air-relative conversion (closed forms in steady wind), the
+energy bounds, the continuous R_d and the swarm's one turn direction, and the cases that catch
+the mutations named in issue 11 (each limit also at 20 and 40 m/s)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from controllers import coordinator as co
+from controllers import fixed_wing as fw
+from controllers import path_frame as pf
+from controllers import so3
+from controllers.airspeed_hold import AirspeedHold, AirspeedHoldGains
+from controllers.types import G_MPS2
+from controllers.wind import WindTriangleFilter, wind_triangle
+
+G = G_MPS2
+LIM = fw.FixedWingLimits()
+SPEEDS = (20.0, 30.0, 40.0)
+
+
+def frame(bank, gamma, chi):
+    return so3.matrix_from_euler(bank, gamma, chi)
+
+
+# --- air-relative conversion ----------------------------------------------------------------
+
+
+@pytest.mark.parametrize("V_a", SPEEDS)
+@pytest.mark.parametrize("tail", [-10.0, 0.0, 10.0])
+def test_head_and_tail_wind_turn_rate_is_the_air_relative_one(V_a, tail):
+    """A steady coordinated level turn at bank phi: the yaw rate is g tan(phi) / V_a whatever the
+    wind along the track (ground speed V_a + tail). Without the wind the conversion would divide
+    by the ground speed (issue 11: 0.122 or 0.245 rad/s for a true 0.163 rad/s at 30 m/s)."""
+    phi = np.radians(25.0)
+    V_g = V_a + tail
+    Rp = frame(phi, 0.0, 0.0)  # heading north, banked right
+    v = np.array([V_g, 0.0, 0.0])
+    wind = np.array([tail, 0.0, 0.0])
+    # the law asks for the turn of the track this bank flies: chi_dot = g tan(phi) / V_a
+    chi_dot = G * np.tan(phi) / V_a
+    omega = Rp.T @ np.array([0.0, 0.0, chi_dot * V_a / V_g])  # the ground track turns slower/faster
+    c = fw.rate_setpoint(omega, v, Rp, LIM, wind_ned_mps=wind)
+    assert not c.air_fallback
+    np.testing.assert_allclose(c.airspeed_est_mps, V_a, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(c.turn_rate_ned_rps[2], chi_dot, rtol=1e-9)
+    np.testing.assert_allclose(c.bank_cmd_rad, phi, atol=1e-9)
+    # body yaw rate of the level turn: r = chi_dot cos(phi)
+    np.testing.assert_allclose(c.rate_frd_rps[2], chi_dot * np.cos(phi), rtol=1e-9)
+
+
+@pytest.mark.parametrize("V_a", SPEEDS)
+def test_steady_crosswind_crab_and_turn(V_a):
+    """Ground track north at V_g in a wind from the west (blowing east at w): the nose crabs left
+    into the wind, x_a = (V_g, -w, 0) / V_a. The law's turn of the track at rate c needs
+    a = V_g c e_east; the lift gives its part orthogonal to x_a, |a_perp| = V_g c V_g / V_a, so
+    tan(phi_c) = |a_perp| / g and the air-relative turn rate is |a_perp| / V_a."""
+    w = 8.0
+    V_g = np.sqrt(V_a**2 - w**2)
+    crab = np.arctan2(-w, V_g)
+    v = np.array([V_g, 0.0, 0.0])
+    wind = np.array([0.0, w, 0.0])
+    c_rate = 0.05
+    R = frame(0.0, 0.0, crab)  # body along the air velocity, wings level
+    omega = np.array([0.0, 0.0, c_rate])  # the track frame of a level track is [N, E, D]
+    c = fw.rate_setpoint(omega, v, R, LIM, wind_ned_mps=wind)
+    a_perp = V_g * c_rate * V_g / V_a
+    np.testing.assert_allclose(c.R_ned_path[:, 0], [V_g / V_a, -w / V_a, 0.0], atol=1e-12)
+    np.testing.assert_allclose(np.tan(c.bank_cmd_rad), a_perp / G, rtol=1e-9)
+    np.testing.assert_allclose(np.linalg.norm(c.a_cmd_ned_mps2), a_perp, rtol=1e-9)
+    # wings still level: the coordinated turn is the one of the present bank (none yet)
+    np.testing.assert_allclose(c.turn_rate_ned_rps[2], 0.0, atol=1e-12)
+    # once banked to phi_c, the turn rate is |a_perp| / V_a
+    R2 = frame(float(c.bank_cmd_rad), 0.0, crab)
+    omega2 = pf.path_frame(v, R2).T @ np.array([0.0, 0.0, c_rate])  # the same turn of the track
+    c2 = fw.rate_setpoint(omega2, v, R2, LIM, wind_ned_mps=wind)
+    np.testing.assert_allclose(c2.turn_rate_ned_rps[2], a_perp / V_a, rtol=1e-9)
+
+
+def test_wind_equal_to_the_ground_velocity_is_a_named_fallback_never_nan():
+    """A wind estimate equal to the ground velocity leaves no air-relative velocity: the track
+    frame stands in (air_fallback), the result is the wind-free one, and nothing is NaN."""
+    v = np.array([30.0, 0.0, 0.0])
+    R = np.eye(3)
+    omega = np.array([0.0, 0.02, 0.05])
+    c = fw.rate_setpoint(omega, v, R, LIM, wind_ned_mps=v)
+    ref = fw.rate_setpoint(omega, v, R, LIM)
+    assert bool(c.air_fallback)
+    for name in ("rate_frd_rps", "bank_cmd_rad", "load_factor", "turn_rate_ned_rps"):
+        np.testing.assert_allclose(getattr(c, name), getattr(ref, name), atol=1e-12)
+    bad = fw.rate_setpoint(omega, v, R, LIM, wind_ned_mps=[np.nan, 0.0, 0.0])
+    assert bool(bad.air_fallback) and np.all(np.isfinite(bad.rate_frd_rps))
+
+
+def test_head_wind_equal_to_the_airspeed_flies_the_air_velocity():
+    """Hovering over the ground in a head wind equal to the airspeed: fly_toward takes the air
+    velocity as the track (no ground direction exists); the commands are finite."""
+    V_a = 25.0
+    v = np.array([0.0, 0.0, 0.0])
+    wind = np.array([-V_a, 0.0, 0.0])
+    ac = co.fly_toward(
+        np.array([0.0, 1.0, 0.0]), v, np.eye(3), 0.5, LIM, wind_ned_mps=wind,
+        airspeed_mps=np.array(V_a),
+    )  # fmt: skip
+    assert bool(ac.command.valid)
+    assert np.all(np.isfinite(ac.command.rate_frd_rps))
+    assert ac.command.roll_rate_rps > 0.0  # rolls right, toward east
+    np.testing.assert_allclose(ac.R_ned_path[:, 0], [1.0, 0.0, 0.0], atol=1e-12)
+
+
+def test_wind_triangle_closed_form_and_filter():
+    R = frame(0.0, 0.0, np.radians(-15.0))
+    V_a = 30.0
+    wind = np.array([2.0, 7.0, 0.0])
+    v = V_a * R[:, 0] + wind
+    np.testing.assert_allclose(wind_triangle(v, R, V_a), wind, atol=1e-12)
+    assert np.all(np.isnan(wind_triangle(v, R, np.nan)))
+    f = WindTriangleFilter(tau_s=10.0)
+    assert f.update(0.0, v, R, V_a) is not None
+    np.testing.assert_allclose(f.update(1.0, v, R, V_a), wind, atol=1e-12)
+    assert f.update(2.0, v, R, float("nan")) is not None  # a bad sample keeps the estimate
+
+
+# --- continuous R_d, one turn direction -----------------------------------------------------
+
+
+def test_transported_R_d_is_continuous_through_the_vertical():
+    """m_d 1 deg ahead of and 1 deg behind the vertical give nearly the same R_d and omega (the
+    wings-level R_d jumped: a pure climb on one side, a 40 deg turn on the other)."""
+    Rp = np.eye(3)
+    out = []
+    for tilt in (np.radians(1.0), -np.radians(1.0)):
+        m = np.array([np.sin(tilt), 0.0, -np.cos(tilt)])
+        R_d = pf.transported_attitude(pf.turn_target(m, Rp, 1.0), Rp)
+        out.append(R_d)
+        np.testing.assert_allclose(R_d.T @ R_d, np.eye(3), atol=1e-12)
+        np.testing.assert_allclose(R_d[:, 0], pf.turn_target(m, Rp, 1.0), atol=1e-12)
+    assert np.linalg.norm(out[0] - out[1]) < 0.05
+
+
+def test_transported_R_d_has_no_roll_error_at_any_bank():
+    """R_e = R_d^T R_path is a rotation about an axis orthogonal to x_P: the law's omega has no
+    roll part, and its turn in NED does not depend on the aircraft's bank."""
+    m = np.array([0.6, 0.6, -0.3])
+    m /= np.linalg.norm(m)
+    turns = []
+    for bank in (0.0, 0.5, -0.7):
+        Rp = frame(bank, 0.1, 0.2)
+        R_d = pf.transported_attitude(m, Rp)
+        tau = so3.log(R_d.T @ Rp)
+        assert abs(tau[0]) < 1e-12
+        turns.append(Rp @ tau)
+    np.testing.assert_allclose(turns[0], turns[1], atol=1e-12)
+    np.testing.assert_allclose(turns[0], turns[2], atol=1e-12)
+
+
+@pytest.mark.parametrize("climb", [0.3, -0.3])
+def test_turning_round_keeps_the_climb_command(climb):
+    """m_d straight behind and above (or below): the target is 90 deg to the side with m_d's own
+    flight-path angle, so the climb (descent) is commanded while the aircraft turns round."""
+    Rp = np.eye(3)
+    m = np.array([-np.cos(climb), 0.0, -np.sin(climb)])
+    t = pf.turn_target(m, Rp, 1.0)
+    np.testing.assert_allclose(t, [0.0, np.cos(climb), -np.sin(climb)], atol=1e-12)
+    ac = co.fly_toward(m, 30.0 * Rp[:, 0], Rp, 0.5, LIM, turn_side=1.0)
+    assert ac.omega_rps[2] > 0.0  # turns right
+    assert np.sign(ac.omega_rps[1]) == np.sign(climb)  # pitches toward the climb (+q up)
+    # delta is m_d's, not the target's
+    np.testing.assert_allclose(ac.delta_rad, np.pi - abs(climb), atol=1e-9)
+
+
+def test_turn_target_is_continuous_in_delta():
+    Rp = np.eye(3)
+    d = np.linspace(0.0, np.pi - 1e-6, 2001)
+    m = np.stack([np.cos(d), -np.sin(d), np.zeros_like(d)], axis=-1)  # behind on the left
+    t = pf.turn_target(m, np.broadcast_to(Rp, (len(d), 3, 3)), np.ones(len(d)))
+    step = d[1] - d[0]
+    assert np.max(np.linalg.norm(np.diff(t, axis=0), axis=-1)) < 16.0 * step
+    np.testing.assert_allclose(np.linalg.norm(t, axis=-1), 1.0, atol=1e-12)
+
+
+def _swarm_coordinator(n=6):
+    cfg = co.CoordinatorConfig(n_aircraft=n, field_mode="virtual", field=lambda p: np.ones(len(p)))
+    return co.Coordinator(cfg)
+
+
+def test_the_swarm_turns_round_one_way_with_hysteresis():
+    """Aircraft flying north with m_d south, a little to either side: one turn side for all (the
+    majority's), kept until every aircraft is within 90 deg of m_d again."""
+    c = _swarm_coordinator()
+    m = np.array([-1.0, 0.0, 0.0])
+    # 4 would turn right by the smallest turn, 2 left
+    x = np.array([[1.0, 0.05, 0], [1.0, 0.04, 0], [1.0, 0.03, 0], [1.0, 0.02, 0],
+                  [1.0, -0.03, 0], [1.0, -0.04, 0]])  # fmt: skip
+    x /= np.linalg.norm(x, axis=-1, keepdims=True)
+    c._vel = 30.0 * x
+    mask = np.ones(6, bool)
+    assert c._swarm_turn_side(np.broadcast_to(m, (6, 3)), mask, False) == 1.0
+    # the votes flip, the side does not
+    c._vel = 30.0 * x * np.array([1.0, -1.0, 1.0])
+    assert c._swarm_turn_side(np.broadcast_to(m, (6, 3)), mask, False) == 1.0
+    # all within 90 deg: released
+    assert c._swarm_turn_side(np.broadcast_to(-m, (6, 3)), mask, False) is None
+    assert c.turn_side == 0.0
+
+
+# --- energy bounds --------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("V", SPEEDS)
+def test_underspeed_gives_speed_priority(V):
+    hold = AirspeedHold(3)
+    v_min = V - 6.0
+    lo, hi = co.energy_gamma_bounds(
+        np.array([V - 8.0, V - 4.0, V]), np.ones(3), LIM, hold, v_min, 4.0
+    )
+    g = LIM.gamma_max_rad
+    np.testing.assert_allclose(hi[0], -co.UNDERSPEED_GAMMA_FRACTION * g, atol=1e-12)
+    np.testing.assert_allclose(lo[0], -g - co.UNDERSPEED_DIVE_RAD, atol=1e-12)
+    np.testing.assert_allclose(hi[1], (-co.UNDERSPEED_GAMMA_FRACTION + 0.5 * 1.5) * g, atol=1e-12)
+    np.testing.assert_allclose(hi[2], g, atol=1e-12)  # thrust margin at n = 1 is 6.6 deg
+    np.testing.assert_allclose(lo[2], -g, atol=1e-12)
+
+
+def test_thrust_margin_bounds_the_climb_in_a_turn():
+    gains = AirspeedHoldGains()
+    hold = AirspeedHold(1, gains)
+    n = 1.5
+    lo, hi = co.energy_gamma_bounds(np.array([30.0]), np.array([n]), LIM, hold, None)
+    want = np.arcsin((1.0 - gains.trim_thrust - gains.k_induced * (n * n - 1.0)) / gains.k_climb)
+    np.testing.assert_allclose(hi, min(want, LIM.gamma_max_rad), atol=1e-12)
+    assert want < LIM.gamma_max_rad
+
+
+def test_thrust_feed_forwards_by_value():
+    """Catches the climb feed-forward zeroed and the induced-drag one dropped."""
+    gains = AirspeedHoldGains()
+    hold = AirspeedHold(2, gains)
+    gam = np.radians(4.0)
+    u = hold.update(0.0, np.array([30.0, 30.0]), 30.0, np.array([gam, 0.0]), load_factor=[1.0, 1.3])
+    np.testing.assert_allclose(u[0], gains.trim_thrust + gains.k_climb * np.sin(gam), atol=1e-12)
+    np.testing.assert_allclose(u[1], gains.trim_thrust + gains.k_induced * (1.3**2 - 1), atol=1e-12)
+
+
+# --- issue 11's mutations: each caught by value, each limit at 20, 30 and 40 m/s ---------------
+
+
+@pytest.mark.parametrize("V", SPEEDS)
+def test_bank_uses_the_absolute_vertical_lift(V):
+    """Steep climb pushed over hard with a little lateral: L_g < 0, and the bank is
+    atan2(L_h, |L_g|) (small, not past 90 deg and clipped to phi_max)."""
+    gamma = np.radians(60.0)
+    Rp = frame(0.0, gamma, 0.0)
+    omega = np.array([0.0, -2.0, 0.02])
+    c = fw.rate_setpoint(omega, V * Rp[:, 0], Rp, LIM, turn="commanded")
+    a_h = V * 0.02
+    a_g = max(-V * 2.0, V * LIM.k_gamma_per_s * (-LIM.gamma_max_rad - gamma))
+    L_g = a_g + G * np.cos(gamma)
+    assert L_g < 0.0
+    np.testing.assert_allclose(c.bank_cmd_rad, np.arctan2(a_h, abs(L_g)), atol=1e-9)
+    assert abs(float(c.bank_cmd_rad)) < LIM.phi_max_rad
+
+
+@pytest.mark.parametrize("V", SPEEDS)
+def test_bank_beyond_85_deg_holds_n_min(V):
+    Rp = frame(np.radians(88.0), 0.0, 0.0)
+    c = fw.rate_setpoint(np.zeros(3), V * Rp[:, 0], Rp, LIM)
+    np.testing.assert_allclose(c.load_factor_now, LIM.n_min, atol=1e-12)
+    Rp = frame(np.radians(80.0), 0.0, 0.0)
+    c = fw.rate_setpoint(np.zeros(3), V * Rp[:, 0], Rp, LIM)
+    assert c.load_factor_now > LIM.n_min
+
+
+@pytest.mark.parametrize("V", SPEEDS)
+def test_bank_error_is_wrapped(V):
+    """Inverted at bank -175 deg, commanded a right turn at the bank limit: the roll is
+    k wrap(phi_max + 175 deg), i.e. the short way (negative), not k (phi_max + 175 deg)."""
+    bank = np.radians(-175.0)
+    Rp = frame(bank, 0.0, 0.0)
+    omega = Rp.T @ np.array([0.0, 0.0, 0.5])
+    c = fw.rate_setpoint(omega, V * Rp[:, 0], Rp, LIM)
+    np.testing.assert_allclose(c.bank_cmd_rad, LIM.phi_max_rad, atol=1e-9)
+    phi_c = float(c.bank_cmd_rad)
+    want = LIM.k_bank_per_s * ((phi_c - bank + np.pi) % (2 * np.pi) - np.pi)
+    np.testing.assert_allclose(c.roll_rate_rps, want, atol=1e-9)
+    assert c.roll_rate_rps < 0.0
+
+
+@pytest.mark.parametrize("V", SPEEDS)
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_flight_path_bound_uses_the_speed(V, sign):
+    """Beyond the limit the push-back is V k (gamma_max - gamma): gamma_c is the limit exactly
+    and the vertical acceleration scales with V (a fixed 30 m/s would miss at 20 and 40)."""
+    gamma = sign * np.radians(8.0)
+    Rp = frame(0.0, gamma, 0.0)
+    omega = np.array([0.0, sign * 0.3, 0.0])  # asks for more of the same
+    c = fw.rate_setpoint(omega, V * Rp[:, 0], Rp, LIM, turn="commanded")
+    assert bool(c.gamma_limited)
+    np.testing.assert_allclose(c.gamma_cmd_rad, sign * LIM.gamma_max_rad, atol=1e-12)
+    a_g = float(c.a_cmd_ned_mps2 @ (-Rp[:, 2]))
+    np.testing.assert_allclose(
+        a_g, V * LIM.k_gamma_per_s * (sign * LIM.gamma_max_rad - gamma), rtol=1e-9
+    )
+
+
+@pytest.mark.parametrize("V", SPEEDS)
+def test_stall_envelope_applies_to_the_load_factor_the_rates_fly(V):
+    """Banked at the bank limit and slow: n_now (what the rates carry) is within
+    n_max (V_a / n_ref)^2 too, and the turn rate is the one of that n."""
+    lim = fw.FixedWingLimits(n_ref_airspeed_mps=1.5 * V)
+    Rp = frame(lim.phi_max_rad, 0.0, 0.0)
+    omega = Rp.T @ np.array([0.0, 0.0, 0.5])
+    c = fw.rate_setpoint(omega, V * Rp[:, 0], Rp, lim, airspeed_mps=np.array(V))
+    n_hi = max(lim.n_max / 1.5**2, lim.n_min)
+    assert float(c.load_factor_now) <= n_hi + 1e-12
+    assert float(c.load_factor) <= n_hi + 1e-12
+    up = -Rp[:, 2]
+    np.testing.assert_allclose(
+        float(c.turn_rate_ned_rps[2]),
+        float(c.load_factor_now) * G * np.sin(lim.phi_max_rad) / V,
+        rtol=1e-9,
+    )
+    assert up[2] < 0
+
+
+@pytest.mark.parametrize("V", SPEEDS)
+def test_roll_in_turn_rate_by_value(V):
+    """Still rolling in (bank 10 deg, commanded 30 deg): the coordinated turn is that of the
+    present bank with the vertical lift kept, chi_dot = g tan(10 deg) / V."""
+    bank = np.radians(10.0)
+    Rp = frame(bank, 0.0, 0.0)
+    chi_dot = G * np.tan(np.radians(30.0)) / V
+    omega = Rp.T @ np.array([0.0, 0.0, chi_dot])
+    c = fw.rate_setpoint(omega, V * Rp[:, 0], Rp, LIM)
+    np.testing.assert_allclose(c.bank_cmd_rad, np.radians(30.0), atol=1e-9)
+    np.testing.assert_allclose(c.turn_rate_ned_rps[2], G * np.tan(bank) / V, rtol=1e-9)
+    np.testing.assert_allclose(c.load_factor_now, 1.0 / np.cos(bank), rtol=1e-9)
+
+
+def _one(cfg_kw=None, airspeed=30.0, vel=(30.0, 0.0, 0.0), wind=None):
+    cfg = co.CoordinatorConfig(
+        n_aircraft=4, field_mode="virtual",
+        field=lambda p: -np.linalg.norm(p - [3000, 0, 0], axis=-1),
+        limits=fw.FixedWingLimits(n_ref_airspeed_mps=33.0), **(cfg_kw or {}),
+    )  # fmt: skip
+    c = co.Coordinator(cfg)
+    pos = np.array([[0, 0, -300], [0, 200, -330], [200, 0, -300], [100, 100, -360.0]])
+    R = frame(np.radians(40.0), 0.0, np.pi / 2)  # banked hard, heading east, source north
+    c.report(0.0, np.arange(4), pos, np.tile(np.asarray(vel, float), (4, 1)), np.tile(R, (4, 1, 1)),
+             np.full(4, airspeed), wind_ned_mps=wind)  # fmt: skip
+    return c.step(0.0)
+
+
+@pytest.mark.parametrize("V", (20.0, 24.0))
+def test_coordinator_passes_the_airspeed_to_the_stall_envelope(V):
+    out = _one(airspeed=V, vel=(0.0, 30.0, 0.0))
+    n_hi = max(1.8 * (V / 33.0) ** 2, 0.5)
+    assert np.all(out.load_factor <= n_hi + 1e-12)
+    assert np.all(out.fixed_wing.load_factor_now <= n_hi + 1e-12)
+
+
+def test_airspeed_hold_is_fed_the_airspeed_not_the_ground_speed():
+    """Tail wind: ground speed 40, airspeed 30 = the commanded one: thrust as with no wind."""
+    a = _one(airspeed=30.0, vel=(0.0, 40.0, 0.0), wind=np.array([0.0, 10.0, 0.0]))
+    g = AirspeedHoldGains()
+    fw_cmd = a.fixed_wing
+    ff = (
+        g.trim_thrust
+        + g.k_climb * np.sin(fw_cmd.gamma_cmd_rad)
+        + g.k_induced * (fw_cmd.load_factor**2 - 1.0)
+    )
+    # no speed error: the airspeed is the commanded one (the ground speed would cut 1.5)
+    np.testing.assert_allclose(a.thrust, np.clip(ff, 0.0, 1.0), atol=1e-12)
