@@ -122,7 +122,7 @@ class Airframe:
     yaw_gains: AxisGains
     hold: HoldGains
     alpha_stall_rad: float = math.radians(16.0)
-    alpha_limit_rad: float = math.radians(12.0)
+    alpha_limit_rad: float = math.radians(14.0)
 
     def __post_init__(self) -> None:
         if not 0.0 < self.min_trim_airspeed_mps < self.max_trim_airspeed_mps:
@@ -296,7 +296,7 @@ def _build_airframe(name: str, path: Path) -> Airframe:
                 pitch_tau_s=float(hd["pitch_tau_s"]),
             ),
             alpha_stall_rad=rad(float(t.get("alpha_stall_deg", 16.0))),
-            alpha_limit_rad=rad(float(t.get("alpha_limit_deg", 12.0))),
+            alpha_limit_rad=rad(float(t.get("alpha_limit_deg", 14.0))),
         )
     except KeyError as e:
         raise AirframeDataError(f"airframe {name!r} in {path} lacks the key {e}") from None

@@ -124,6 +124,7 @@ class CoordinatorConfig:
     v_min_mps: float | None = None
     underspeed_band_mps: float = 4.0
     alpha_limit_rad: float | None = None
+    airspeed_tau_s: float = 1.5
 
     def __post_init__(self) -> None:
         if int(self.n_aircraft) != self.n_aircraft or self.n_aircraft < 1:
@@ -177,6 +178,8 @@ class CoordinatorConfig:
             raise ValueError(
                 f"underspeed_band_mps must be finite and > 0, got {self.underspeed_band_mps}"
             )
+        if not (np.isfinite(self.airspeed_tau_s) and self.airspeed_tau_s >= 0.0):
+            raise ValueError(f"airspeed_tau_s must be finite and >= 0, got {self.airspeed_tau_s}")
         if self.min_height_m is not None and not np.isfinite(self.min_height_m):
             raise ValueError(f"min_height_m must be finite or None, got {self.min_height_m}")
         # gain_k1 validates mu_star
@@ -450,6 +453,7 @@ class CoordinatorOutput:
     D0_m: float
     lambda_min_P0_m2: float
     fixed_wing: fw.FixedWingCommand
+    turn_side: float = 0.0  # the swarm's turn-round side this step: +1 right, -1 left, 0 none
 
     def __post_init__(self) -> None:
         n = np.shape(self.live)[0]
@@ -507,6 +511,7 @@ class Coordinator:
         self._wind = np.full((n, 3), np.nan)
         self._n_prev = np.ones(n)
         self._turn_side = 0.0  # the swarm's turn-round side: +1 right, -1 left, 0 none chosen
+        self._v_filt = np.full(n, np.nan)  # the airspeed the energy control flies, low-passed
         self._sigma = np.full(n, np.nan)
         self._latest_bad = np.zeros(n, dtype=bool)
         self._was_live = np.zeros(n, dtype=bool)
@@ -737,9 +742,17 @@ class Coordinator:
         k_w = cfg.gain
         wind = np.where(np.isfinite(self._wind), self._wind, 0.0)
         v_air = self._vel - wind
-        speed = np.where(
+        speed_now = np.where(
             np.isfinite(self._airspeed), self._airspeed, np.linalg.norm(v_air, axis=-1)
         )
+        # Energy control flies a low-passed airspeed (time constant airspeed_tau_s): a gust
+        # moves the measured airspeed by metres per second for a second or two, and a throttle
+        # that answers each gust at full gain sits at its stops (as TECS filters its airspeed).
+        a_f = 1.0 if cfg.airspeed_tau_s <= 0.0 else min(1.0, dt_s / cfg.airspeed_tau_s)
+        fresh = ~np.isfinite(self._v_filt) | (np.isin(np.arange(self._n), joined))
+        self._v_filt = np.where(fresh, speed_now, self._v_filt + a_f * (speed_now - self._v_filt))
+        self._v_filt = np.where(np.isfinite(self._v_filt), self._v_filt, speed_now)
+        speed = self._v_filt
         side = self._swarm_turn_side(m_each, commandable & ~floor, hold)
         bounds = energy_gamma_bounds(
             speed, self._n_prev, cfg.limits, self._hold, cfg.v_min_mps, cfg.underspeed_band_mps
@@ -767,11 +780,19 @@ class Coordinator:
         commanded = commandable & cmd.valid
 
         # Throttle: the total energy rate (commanded flight path, induced drag, speed error).
+        # The flight path fed forward stays within +-gamma_max, and is never a descent while
+        # the aircraft is slow (underspeed lowers the flight-path bounds to buy speed; the
+        # throttle must not follow them down).
+        g_max = cfg.limits.gamma_max_rad
+        gamma_ff = np.clip(cmd.gamma_cmd_rad, -g_max, g_max)
+        if cfg.v_min_mps is not None:
+            slow = speed < cfg.v_min_mps + cfg.underspeed_band_mps
+            gamma_ff = np.where(slow, np.maximum(gamma_ff, 0.0), gamma_ff)
         thrust = self._hold.update(
             dt_s,
             speed,
             cfg.airspeed_cmd_mps,
-            np.where(commanded, cmd.gamma_cmd_rad, 0.0),
+            np.where(commanded, gamma_ff, 0.0),
             commanded,
             load_factor=np.where(commanded, cmd.load_factor, 1.0),
         )
@@ -829,6 +850,7 @@ class Coordinator:
             D0_m=self._D0,
             lambda_min_P0_m2=self._lam0,
             fixed_wing=cmd,
+            turn_side=self._turn_side,
         )
 
 

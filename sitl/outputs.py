@@ -111,6 +111,7 @@ SERIES_KEYS = {
     "m_d_ned": (3,),
     "lambda_min_P_m2": (),
     "dist_centroid_m": (),
+    "turn_side": (),  # the swarm's turn-round side (+1 right, -1 left, 0 none)
 }
 
 

@@ -94,7 +94,32 @@ def energy_figures(s: dict, source: np.ndarray, last60: np.ndarray) -> dict:
     h = np.where(np.asarray(s["live"], bool), -s["pos_ned_m"][..., 2], np.nan)
     if np.any(np.isfinite(h)):
         out["height_min_m"] = float(np.nanmin(h))
+    out["turn_split_fraction"] = turn_split_fraction(s)
     return out
+
+
+SPLIT_DELTA_RAD = float(np.radians(120.0))
+SPLIT_BANK_RAD = float(np.radians(5.0))
+
+
+def turn_split_fraction(s: dict) -> float | None:
+    """The share of the logged ticks with at least two commanded aircraft turning round (delta
+    above 120 deg, banked more than 5 deg) in which they bank to opposite sides: a swarm that
+    splits. None when no tick had two aircraft turning round."""
+    if "delta_rad" not in s or not len(s["t_s"]):
+        return None
+    with np.errstate(invalid="ignore"):
+        turning = (
+            np.asarray(s["commanded"], bool)
+            & (np.nan_to_num(s["delta_rad"]) > SPLIT_DELTA_RAD)
+            & (np.abs(np.nan_to_num(s["bank_cmd_rad"])) > SPLIT_BANK_RAD)
+        )
+    bank = np.where(turning, np.sign(s["bank_cmd_rad"]), 0.0)
+    both = turning.sum(axis=1) >= 2
+    if not np.any(both):
+        return None
+    split = (np.max(bank, axis=1) > 0) & (np.min(bank, axis=1) < 0)
+    return float(np.mean(split[both]))
 
 
 MIN_SETPOINT_FRACTION = 0.5

@@ -284,6 +284,7 @@ def row_from_output(out) -> dict:
         # lambda_min(P) of the live estimate; NaN while fewer than four aircraft are in it (the
         # first reports of a run), where a deployment cannot span 3D by definition
         lambda_min_P_m2=out.lambda_min_m2 if out.n_estimate >= MIN_AIRCRAFT else float("nan"),
+        turn_side=out.turn_side,
     )
 
 

@@ -469,3 +469,24 @@ def test_item5_zero_rate_gains_are_refused_over_mavlink_and_counted():
     assert all(c[0] > 0.0 and c[1] > 0.0 and c[2] > 0.0 for c in fs._axis)
     assert param_set("FW_RR_P", 5.0) == [("FW_RR_P", 5.0)]
     assert ep.counters.params_refused == len(gains)
+
+
+# --- issue 11: HOLD's alpha cap and underspeed protection, the published wind -----------------
+
+
+def test_hold_never_pitches_past_the_alpha_limit_when_asked_to_climb_slowly():
+    """HOLD entered 150 m below its held altitude... at the slowest cruise airspeed: the climb
+    demand yields to speed (underspeed protection) and alpha stays near the airframe's limit."""
+    fs = make(airspeed_mps=24.0)
+    fs._h_ref += 150.0  # the altitude loop now asks for its full climb
+    fs.run_until(40.0)
+    alpha_max, above = fs.alpha_report
+    assert alpha_max < fs.airframe.alpha_stall_rad
+    assert above < 0.05
+    assert fs.aircraft.read("airspeed_mps") > fs.airframe.min_trim_airspeed_mps
+
+
+def test_the_stand_in_publishes_its_steady_wind():
+    fs = make()
+    fs.aircraft.set_wind_ned_mps([1.0, 8.0, 0.0])
+    np.testing.assert_allclose(fs.wind_estimate_ned_mps(), [1.0, 8.0, 0.0], atol=1e-9)

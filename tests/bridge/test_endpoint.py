@@ -690,3 +690,20 @@ def test_signing_enforced_both_ways_when_a_key_is_set():
     assert len([m for f in frames for m in rx.parse(f)]) == len(frames)
     plain = MavlinkStream(*GCS)  # a receiver without the key still reads signed frames
     assert len([m for f in frames for m in plain.parse(f)]) == len(frames)
+
+
+def test_the_wind_goes_out_in_the_personality_s_message():
+    """PX4 sends its wind estimate as WIND_COV, ArduPilot as WIND (issue 11), at 2 Hz."""
+    from bridge import endpoint as ep_mod
+
+    for personality, name in ((Personality.PX4, "WIND_COV"), (Personality.ARDUPILOT, "WIND")):
+        ap = FakeAutopilot(personality)
+        ap.wind_estimate_ned_mps = lambda: np.array([0.0, 8.0, 0.0])
+        ep = VehicleEndpoint(ap, 1)
+        assert ep.rates_hz[name] == ep_mod.WIND_RATE_HZ
+        rx = MavlinkStream(250, 1)
+        got = [m for t in np.arange(0.0, 1.01, 0.05) for d in ep.poll(t) for m in rx.parse(d)]
+        wind = [m for m in got if m.get_type() == name]
+        assert len(wind) >= 2
+        dialect = ep.dialect
+        np.testing.assert_allclose(dialect.wind_from_message(wind[0]), [0.0, 8.0, 0.0], atol=1e-5)

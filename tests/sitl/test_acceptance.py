@@ -1,31 +1,53 @@
-"""The two full lockstep runs the project promises (360 simulated s each, about 40 s of wall time
-each): the default swarm, and the same swarm through lossy, late links, three lost aircraft,
-8 m/s of cross wind and moderate turbulence. Deterministic, so the bars are exact."""
+"""The lockstep runs the project promises (issue 11's acceptance figures). Deterministic, so the
+bars are exact: the default swarm (calm air); 10 m/s of cross wind; 8 m/s of wind with moderate
+turbulence over 600 s, with and without the fault run's faults (20 % loss, 100 ms, three
+aircraft lost at 60 s); a source 400 m straight above the start and one 500 m below
+(tests/sitl/data/source_*.toml). Each takes 30 to 110 s of one core."""
 
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
+import pytest
 
-from sitl.scenario import SwarmScenario
+from sitl.scenario import SwarmScenario, load_scenario
 from sitl.swarm import RunConfig, run
 from tests.sitl import golden
 
+DATA = Path(__file__).with_name("data")
+CALM_T_REACH_S = 92.25
+"""The default run's t_reach before issue 11 (golden 'default' as first recorded)."""
+FAULTS = dict(drop_rate=0.2, latency_ms=100.0, kills=("3@60", "7@60", "9@60"))
+WEATHER = dict(wind_ned_mps=(0.0, 8.0, 0.0), turbulence="moderate", t_end_s=600.0)
+
 
 def _check_unchanged(name: str, s: dict, out, figures: tuple) -> None:
-    """The run is the one recorded before the runners were restructured (tests/sitl/golden.py)."""
+    """The run is the one recorded (tests/sitl/golden.py)."""
     with np.load(out / "series.npz") as z:
         prints = golden.fingerprint({k: z[k] for k in z.files})
     golden.check(name, prints, {k: s[k] for k in figures})
 
 
-def _check_seeking(s: dict) -> None:
+def _check_seeking(s: dict, dist_factor: float = 3.0) -> None:
     reach = s["reach_radius_m"]
     assert s["t_reach_s"] is not None and s["t_reach_s"] <= 0.8 * s["t_end_s"], s["t_reach_s"]
-    assert s["dist_centroid_mean_last60_m"] <= 3.0 * reach, s["dist_centroid_mean_last60_m"]
+    assert s["dist_centroid_mean_last60_m"] <= dist_factor * reach, s["dist_centroid_mean_last60_m"]
     assert s["lambda_min_P_min_m2"] > 0.0
     assert s["crashed"] == []
+
+
+def _check_holds_in_weather(s: dict) -> None:
+    """Issue 11: no crash, no live aircraft more than 30 m below the height floor, the centroid
+    within 60 m of the source's height over the last 60 s, thrust saturated <= 20 %."""
+    _check_seeking(s)
+    floor = s["scenario"]["min_height_m"]
+    assert s["height_min_m"] >= floor - 30.0, s["height_min_m"]
+    assert abs(s["centroid_height_above_source_mean_last60_m"]) <= 60.0, s[
+        "centroid_height_above_source_mean_last60_m"
+    ]
+    assert s["thrust_saturated_fraction"] <= 0.2, s["thrust_saturated_fraction"]
 
 
 def test_default_swarm_reaches_and_orbits_the_source(tmp_path):
@@ -34,23 +56,42 @@ def test_default_swarm_reaches_and_orbits_the_source(tmp_path):
     assert s["n"] == 10 and s["lost"] == [] and s["failsafes"] == 0
     assert s["delta_within_fraction"] >= 0.9
     assert s["t_reach_s"] <= 1.3 * s["t_reach_unicycle_s"]
+    assert abs(s["t_reach_s"] - CALM_T_REACH_S) <= 0.05 * CALM_T_REACH_S, s["t_reach_s"]
+    assert s["thrust_saturated_fraction"] <= 0.1, s["thrust_saturated_fraction"]
     _check_unchanged(
         "default", s, tmp_path, ("t_reach_s", "dist_centroid_mean_last60_m", "t_reach_unicycle_s")
     )
 
 
-def test_swarm_keeps_seeking_through_faults_and_weather(tmp_path):
-    sc = dataclasses.replace(
-        SwarmScenario(),
-        drop_rate=0.2,
-        latency_ms=100.0,
-        kills=("3@60", "7@60", "9@60"),
-        wind_ned_mps=(0.0, 8.0, 0.0),
-        turbulence="moderate",
-    )
+def test_swarm_in_a_10_mps_cross_wind(tmp_path):
+    sc = dataclasses.replace(SwarmScenario(), wind_ned_mps=(0.0, 10.0, 0.0))
     s = run(RunConfig(sc, tmp_path, quiet=True, plot=False, baseline=False))
-    _check_seeking(s)
+    _check_seeking(s, dist_factor=2.0)
+    assert s["t_reach_s"] <= 1.15 * CALM_T_REACH_S, s["t_reach_s"]
+    assert abs(s["centroid_height_above_source_mean_last60_m"]) <= 40.0
+
+
+def test_swarm_holds_in_wind_and_moderate_turbulence_for_600_s(tmp_path):
+    sc = dataclasses.replace(SwarmScenario(), **WEATHER)
+    s = run(RunConfig(sc, tmp_path, quiet=True, plot=False, baseline=False))
+    _check_holds_in_weather(s)
+    assert s["lost"] == []
+
+
+def test_swarm_keeps_seeking_through_faults_and_weather(tmp_path):
+    sc = dataclasses.replace(SwarmScenario(), **FAULTS, **WEATHER)
+    s = run(RunConfig(sc, tmp_path, quiet=True, plot=False, baseline=False))
+    _check_holds_in_weather(s)
     assert s["lost"] == [3, 7, 9]
     assert [e["sysid"] for e in s["faults"]["events"] if e["event"] == "dropped"] == [3, 7, 9]
     assert s["faults"]["setpoints_lost"] > 0
     _check_unchanged("faults_weather", s, tmp_path, ("t_reach_s", "dist_centroid_mean_last60_m"))
+
+
+@pytest.mark.parametrize("name", ["source_above", "source_below"])
+def test_source_straight_above_or_below(tmp_path, name):
+    """No crash, reached within 80 % of the run, and the swarm turns round one way."""
+    sc = load_scenario(DATA / f"{name}.toml")
+    s = run(RunConfig(sc, tmp_path, quiet=True, plot=False, baseline=False))
+    _check_seeking(s)
+    assert s["turn_split_fraction"] in (None, 0.0), s["turn_split_fraction"]
