@@ -57,7 +57,7 @@ def simulate_unicycles(sc: SwarmScenario, limits: fw.FixedWingLimits, record=Non
                 rate_sp_frd_rps=omega, thrust_sp=np.full(n, np.nan), bank_cmd_rad=np.zeros(n),
                 live=live, commanded=live, centroid_ned_m=c, m_d_ned=m_d,
                 lambda_min_P_m2=float(source_seeking.lambda_min(source_seeking.covariance(x))),
-                dist_centroid_m=float(np.linalg.norm(c - src)),
+                dist_centroid_m=float(np.linalg.norm(c - src)), turn_side=0.0,
             )  # fmt: skip
         if k == steps:
             break
