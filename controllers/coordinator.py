@@ -69,7 +69,7 @@ log = logging.getLogger(__name__)
 
 FIELD_MODES = ("measured", "virtual")
 """Where field readings come from."""
-DESIRED_ROLLS = ("transported", "aircraft", "level")
+DESIRED_ROLLS = ("transported", "aircraft_turn", "aircraft", "level")
 """How R_d is built from m_d (fly_toward's `desired_roll`)."""
 TURN_RELEASE_RAD = float(np.radians(90.0))
 """The swarm's turn side, chosen when an aircraft's delta passes path_frame.TURN_BLEND_RAD[0],
@@ -100,6 +100,14 @@ class CoordinatorConfig:
     attitude_form False (for a swarm that takes body rates only, e.g. PX4 OFFBOARD) skips the
     ArduPilot form of the setpoint: the output's quat_wxyz, roll_cmd_rad and pitch_cmd_rad are then
     NaN in commanded rows (never sendable: a non-finite target is refused by the codec).
+    Energy control (`energy_gamma_bounds`, the thrust feed-forwards): v_min_mps (None: no
+    underspeed protection) and underspeed_band_mps; alpha_limit_rad (None: no pitch cap) caps
+    the pitch at the upper flight-path bound plus it; airspeed_tau_s low-passes the airspeed
+    that the energy control flies (0, the default: measured in calm air, 1.5 s put the
+    throttle at a stop 22 % of the time where none had it there 4 %); k_energy_balance (rad
+    per unit of (V - V_cmd) / V_cmd, 0: off) offsets the flight path by the speed error, TECS's energy balance. It is off by
+    default: with 1.0 the c172x's speed swung 26.5-33 m/s in calm air and the throttle sat at a
+    stop 23 % of the time (4 % without).
     """
 
     n_aircraft: int
@@ -112,7 +120,7 @@ class CoordinatorConfig:
     k_w: float | None = None
     feedforward: str = "adjoint"
     omega_dk_x_rps: float = 0.0
-    desired_roll: str = "transported"
+    desired_roll: str = "aircraft_turn"
     turn: str = "coordinated"
     timeout_s: float = 2.0
     command_timeout_s: float = 1.0
@@ -124,7 +132,8 @@ class CoordinatorConfig:
     v_min_mps: float | None = None
     underspeed_band_mps: float = 4.0
     alpha_limit_rad: float | None = None
-    airspeed_tau_s: float = 1.5
+    airspeed_tau_s: float = 0.0
+    k_energy_balance: float = 0.0
 
     def __post_init__(self) -> None:
         if int(self.n_aircraft) != self.n_aircraft or self.n_aircraft < 1:
@@ -302,7 +311,7 @@ def fly_toward(
     *,
     feedforward: str = "adjoint",
     omega_dk_x_rps: float = 0.0,
-    desired_roll: str = "transported",
+    desired_roll: str = "aircraft_turn",
     turn: str = "coordinated",
     airspeed_mps: np.ndarray | None = None,
     attitude_form: bool = True,
@@ -310,6 +319,7 @@ def fly_toward(
     gamma_bounds_rad: tuple[np.ndarray, np.ndarray] | None = None,
     turn_side: np.ndarray | float | None = None,
     pitch_max_rad: np.ndarray | float | None = None,
+    gamma_offset_rad: np.ndarray | float | None = None,
 ) -> AircraftCommands:
     """Per aircraft: R_path, R_d = desired_path_attitude(m_d), the paper's omega, the conversion.
 
@@ -360,6 +370,14 @@ def fly_toward(
         if side is None:
             side = np.where(turn_side_votes(R_path[..., :, 0], m_s) < 0.0, -1.0, 1.0)
         R_d = pf.transported_attitude(pf.turn_target(m_s, R_path, side), R_path)
+    elif desired_roll == "aircraft_turn":
+        # W(target) Rx(phi): the wings-level R_d, with the swarm's turn-round target near pi
+        side = turn_side
+        if side is None:
+            side = np.where(turn_side_votes(R_path[..., :, 0], m_s) < 0.0, -1.0, 1.0)
+        R_d = pf.desired_path_attitude(
+            pf.turn_target(m_s, R_path, side), R_path, roll="aircraft", W_path=W_path
+        )
     else:
         R_d = pf.desired_path_attitude(m_s, R_path, roll=desired_roll, W_path=W_path)
     omega_dk = None
@@ -376,6 +394,7 @@ def fly_toward(
             airspeed_mps=airspeed_mps,
             attitude_form=attitude_form, wind_ned_mps=wind_ned_mps,
             gamma_bounds_rad=gamma_bounds_rad, pitch_max_rad=pitch_max_rad,
+            gamma_offset_rad=gamma_offset_rad,
         )  # fmt: skip
     else:
         w_in = np.where(ok[..., None], omega, np.nan)
@@ -383,7 +402,7 @@ def fly_toward(
             w_in, np.where(ok[..., None], v, np.nan), R_s, lim, turn=turn,
             airspeed_mps=airspeed_mps, attitude_form=attitude_form,
             wind_ned_mps=wind_ned_mps, gamma_bounds_rad=gamma_bounds_rad,
-            pitch_max_rad=pitch_max_rad,
+            pitch_max_rad=pitch_max_rad, gamma_offset_rad=gamma_offset_rad,
         )  # fmt: skip
     good = cmd.valid
     if not good.all():
@@ -772,6 +791,14 @@ class Coordinator:
             wind_ned_mps=self._wind,
             gamma_bounds_rad=bounds,
             turn_side=side,
+            # the energy balance: a speed surplus is flown up, a deficit down (within the bounds)
+            gamma_offset_rad=np.clip(
+                cfg.k_energy_balance
+                * (np.nan_to_num(speed, nan=cfg.airspeed_cmd_mps) - cfg.airspeed_cmd_mps)
+                / cfg.airspeed_cmd_mps,
+                -cfg.limits.gamma_max_rad,
+                cfg.limits.gamma_max_rad,
+            ),
             pitch_max_rad=None
             if cfg.alpha_limit_rad is None
             else np.maximum(bounds[1], 0.0) + cfg.alpha_limit_rad,

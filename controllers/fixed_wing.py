@@ -285,6 +285,7 @@ def rate_setpoint(
     wind_ned_mps: np.ndarray | None = None,
     gamma_bounds_rad: tuple[np.ndarray, np.ndarray] | None = None,
     pitch_max_rad: np.ndarray | float | None = None,
+    gamma_offset_rad: np.ndarray | float | None = None,
 ) -> FixedWingCommand:
     """The conversion of DESIGN.md section 6, vectorised. (..., 3), (..., 3), (..., 3, 3).
 
@@ -308,6 +309,9 @@ def rate_setpoint(
     place of +-gamma_max (the energy controller's, e.g. underspeed protection), each within
     [-gamma_max, gamma_max] (the lower one may go further down, to let an aircraft that
     must gain speed sink with a downdraft instead of pulling up against it).
+    `gamma_offset_rad` (...) or scalar: the energy balance's flight-path offset (a speed surplus
+    climbs, a deficit descends), added to the law's vertical command as V k_gamma offset before
+    the flight-path bounds.
     `pitch_max_rad` (...) or scalar: a pitch-attitude cap. Above it the Euler pitch is brought
     down at k_alpha (pitch - pitch_max) by q -= k e cos(phi), r += k e sin(phi), which lowers
     theta_dot = q cos(phi) - r sin(phi) by k e and leaves psi_dot unchanged. It needs only the
@@ -403,6 +407,9 @@ def rate_setpoint(
         g_hi = np.clip(np.nan_to_num(g_hi, nan=g_max), g_lo, g_max)
     a_g_lo, a_g_hi = V * k_g * (g_lo - gamma), V * k_g * (g_hi - gamma)
     gamma_limited = (a_g < a_g_lo) | (a_g > a_g_hi)
+    if gamma_offset_rad is not None:
+        off = np.broadcast_to(np.asarray(gamma_offset_rad, dtype=float), lead).reshape(-1)
+        a_g = a_g + V * k_g * np.nan_to_num(off, nan=0.0)
     a_g = clip(a_g, a_g_lo, a_g_hi)
 
     # 3. Lift, 5b bank, 5c load factor.

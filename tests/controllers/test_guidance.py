@@ -340,7 +340,7 @@ def test_roll_in_turn_rate_by_value(V):
 
 def _one(cfg_kw=None, airspeed=30.0, vel=(30.0, 0.0, 0.0), wind=None):
     cfg = co.CoordinatorConfig(
-        n_aircraft=4, field_mode="virtual",
+        n_aircraft=4, field_mode="virtual", k_energy_balance=0.0,
         field=lambda p: -np.linalg.norm(p - [3000, 0, 0], axis=-1),
         limits=fw.FixedWingLimits(n_ref_airspeed_mps=33.0), **(cfg_kw or {}),
     )  # fmt: skip
