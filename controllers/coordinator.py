@@ -105,9 +105,9 @@ class CoordinatorConfig:
     the pitch at the upper flight-path bound plus it; airspeed_tau_s low-passes the airspeed
     that the energy control flies (0, the default: measured in calm air, 1.5 s put the
     throttle at a stop 22 % of the time where none had it there 4 %); k_energy_balance (rad
-    per unit of (V - V_cmd) / V_cmd, 0: off) offsets the flight path by the speed error, TECS's energy balance. It is off by
-    default: with 1.0 the c172x's speed swung 26.5-33 m/s in calm air and the throttle sat at a
-    stop 23 % of the time (4 % without).
+    per unit of (V - V_cmd) / V_cmd, 0: off) offsets the flight path by the speed error,
+    TECS's energy balance. It is off by default: with 1.0 the c172x's speed swung 26.5-33 m/s
+    in calm air and the throttle sat at a stop 23 % of the time (4 % without).
     """
 
     n_aircraft: int
