@@ -114,7 +114,8 @@ def test_swarm_keeps_seeking_through_faults_and_weather(tmp_path):
     sc = dataclasses.replace(SwarmScenario(), **FAULTS, **WEATHER)
     s = run(RunConfig(sc, tmp_path, quiet=True, plot=False, baseline=False))
     assert s["lost"] == [3, 7, 9]
-    assert [e["sysid"] for e in s["faults"]["events"] if e["event"] == "dropped"] == [3, 7, 9]
+    # the three killed aircraft leave the estimate (in the order their last report ages out)
+    assert sorted(e["sysid"] for e in s["faults"]["events"] if e["event"] == "dropped") == [3, 7, 9]
     assert s["faults"]["setpoints_lost"] > 0
     _check_unchanged("faults_weather", s, tmp_path, ("t_reach_s", "dist_centroid_mean_last60_m"))
     _check_holds_in_weather(s)
