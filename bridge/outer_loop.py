@@ -46,6 +46,7 @@ TELEMETRY_RATES_HZ = {
 """What the bridge asks each vehicle for (SET_MESSAGE_INTERVAL) once it is heard."""
 ON_TAKEOVER = ("drop", "release-all")
 """What a pilot taking one vehicle does to the others (SwarmBridge's `on_takeover`)."""
+_NAN3 = np.full(3, np.nan)
 _EPS_S = 1e-9  # a caller stepping exactly at the setpoint rate must not lose ticks to rounding
 
 
@@ -163,9 +164,11 @@ class SwarmBridge:
             states.append(st)
             if st is not None and not link.overridden:  # a pilot's aircraft is not the swarm's
                 sigma = link.fresh_sigma(t_s)
+                wind = link.wind_estimate(t_s, st)
                 self.coordinator.report(
                     t_s, i, st.pos_ned_m, st.vel_ned_mps, st.R_ned_frd, st.airspeed_mps,
                     float("nan") if sigma is None else sigma,
+                    wind_ned_mps=_NAN3 if wind is None else wind,
                 )  # fmt: skip
         out = self.coordinator.step(t_s)
         sent = np.zeros(self.n, dtype=bool)

@@ -69,6 +69,16 @@ log = logging.getLogger(__name__)
 
 FIELD_MODES = ("measured", "virtual")
 """Where field readings come from."""
+DESIRED_ROLLS = ("transported", "aircraft_turn", "aircraft", "level")
+"""How R_d is built from m_d (fly_toward's `desired_roll`)."""
+TURN_RELEASE_RAD = float(np.radians(90.0))
+"""The swarm's turn side, chosen when an aircraft's delta passes path_frame.TURN_BLEND_RAD[0],
+is kept until every commanded aircraft is within this of m_d again (hysteresis)."""
+
+
+def turn_side_votes(x_path_ned: np.ndarray, m_ned: np.ndarray) -> np.ndarray:
+    """(x_P x m) . e_D per aircraft: > 0 where the smallest turn toward m is to the right."""
+    return np.cross(x_path_ned, m_ned)[..., 2]
 
 
 class SwarmStatus(str, enum.Enum):
@@ -90,6 +100,14 @@ class CoordinatorConfig:
     attitude_form False (for a swarm that takes body rates only, e.g. PX4 OFFBOARD) skips the
     ArduPilot form of the setpoint: the output's quat_wxyz, roll_cmd_rad and pitch_cmd_rad are then
     NaN in commanded rows (never sendable: a non-finite target is refused by the codec).
+    Energy control (`energy_gamma_bounds`, the thrust feed-forwards): v_min_mps (None: no
+    underspeed protection) and underspeed_band_mps; alpha_limit_rad (None: no pitch cap) caps
+    the pitch at the upper flight-path bound plus it; airspeed_tau_s low-passes the airspeed
+    that the energy control flies (0, the default: measured in calm air, 1.5 s put the
+    throttle at a stop 22 % of the time where none had it there 4 %); k_energy_balance (rad
+    per unit of (V - V_cmd) / V_cmd, 0: off) offsets the flight path by the speed error,
+    TECS's energy balance. It is off by default: with 1.0 the c172x's speed swung 26.5-33 m/s
+    in calm air and the throttle sat at a stop 23 % of the time (4 % without).
     """
 
     n_aircraft: int
@@ -102,7 +120,7 @@ class CoordinatorConfig:
     k_w: float | None = None
     feedforward: str = "adjoint"
     omega_dk_x_rps: float = 0.0
-    desired_roll: str = "aircraft"
+    desired_roll: str = "aircraft_turn"
     turn: str = "coordinated"
     timeout_s: float = 2.0
     command_timeout_s: float = 1.0
@@ -111,6 +129,11 @@ class CoordinatorConfig:
     rel_lambda: float = source_seeking.DEFAULT_REL_LAMBDA
     min_height_m: float | None = None
     attitude_form: bool = True
+    v_min_mps: float | None = None
+    underspeed_band_mps: float = 4.0
+    alpha_limit_rad: float | None = None
+    airspeed_tau_s: float = 0.0
+    k_energy_balance: float = 0.0
 
     def __post_init__(self) -> None:
         if int(self.n_aircraft) != self.n_aircraft or self.n_aircraft < 1:
@@ -127,9 +150,9 @@ class CoordinatorConfig:
             raise ValueError(
                 f"feedforward must be one of {attitude.FEEDFORWARDS}, got {self.feedforward!r}"
             )
-        if self.desired_roll not in ("aircraft", "level"):
+        if self.desired_roll not in DESIRED_ROLLS:
             raise ValueError(
-                f"desired_roll must be 'aircraft' or 'level', got {self.desired_roll!r}"
+                f"desired_roll must be one of {DESIRED_ROLLS}, got {self.desired_roll!r}"
             )
         if self.turn not in fw.TURN_MODES:
             raise ValueError(f"turn must be one of {fw.TURN_MODES}, got {self.turn!r}")
@@ -154,6 +177,18 @@ class CoordinatorConfig:
             raise ValueError(f"omega_dk_x_rps must be finite, got {self.omega_dk_x_rps}")
         if not (np.isfinite(self.min_lambda_m2) and self.min_lambda_m2 >= 0.0):
             raise ValueError(f"min_lambda_m2 must be finite and >= 0, got {self.min_lambda_m2}")
+        if self.v_min_mps is not None and not (
+            np.isfinite(self.v_min_mps) and 0.0 < self.v_min_mps < self.airspeed_cmd_mps
+        ):
+            raise ValueError(
+                f"v_min_mps must be finite, > 0 and below airspeed_cmd_mps, got {self.v_min_mps}"
+            )
+        if not (np.isfinite(self.underspeed_band_mps) and self.underspeed_band_mps > 0.0):
+            raise ValueError(
+                f"underspeed_band_mps must be finite and > 0, got {self.underspeed_band_mps}"
+            )
+        if not (np.isfinite(self.airspeed_tau_s) and self.airspeed_tau_s >= 0.0):
+            raise ValueError(f"airspeed_tau_s must be finite and >= 0, got {self.airspeed_tau_s}")
         if self.min_height_m is not None and not np.isfinite(self.min_height_m):
             raise ValueError(f"min_height_m must be finite or None, got {self.min_height_m}")
         # gain_k1 validates mu_star
@@ -205,6 +240,48 @@ def height_floor(
     return m, low
 
 
+UNDERSPEED_DIVE_RAD = float(np.radians(25.0))
+"""At or below v_min the lower flight-path bound is lowered by this (no pull-up while slow)."""
+UNDERSPEED_GAMMA_FRACTION = 0.5
+"""At or below v_min the flight-path bound is -this x gamma_max: a gentle descent buys speed."""
+
+
+def energy_gamma_bounds(
+    airspeed_mps: np.ndarray,
+    load_factor: np.ndarray,
+    limits: fw.FixedWingLimits,
+    hold: AirspeedHold,
+    v_min_mps: float | None,
+    band_mps: float = 4.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The pitch half of total-energy control: the flight-path bounds (lo, hi) of this step.
+
+    - Thrust margin: hi <= the climb the thrust left after level flight and the induced drag of
+      the present load factor can hold (AirspeedHold.climb_available_rad), so a turn does not
+      also ask for a climb the engine cannot give.
+    - Underspeed protection (v_min_mps set): from v_min + band down to v_min, hi falls linearly
+      from gamma_max to -UNDERSPEED_GAMMA_FRACTION gamma_max and lo from -gamma_max by up to
+      UNDERSPEED_DIVE_RAD: speed takes priority over height, and the climb demand, the height
+      floor and the flight-path push-back yield (the first two arrive as m_d, bounded here).
+    Unknown airspeed or load factor (NaN): that bound does not act. (N,) each.
+    """
+    g_max = limits.gamma_max_rad
+    V = np.asarray(airspeed_mps, dtype=float)
+    n = np.nan_to_num(np.asarray(load_factor, dtype=float), nan=1.0)
+    hi = np.minimum(g_max, hold.climb_available_rad(n))
+    if v_min_mps is not None:
+        s = np.clip((np.nan_to_num(V, nan=np.inf) - v_min_mps) / band_mps, 0.0, 1.0)
+        hi = np.minimum(
+            hi, -UNDERSPEED_GAMMA_FRACTION * g_max + s * (1.0 + UNDERSPEED_GAMMA_FRACTION) * g_max
+        )
+        # speed priority also below: an aircraft pushed under the flight-path limit (a
+        # downdraft) is not pulled back up while it is slow
+        lo = -g_max - (1.0 - s) * UNDERSPEED_DIVE_RAD
+    else:
+        lo = np.full(np.shape(hi), -g_max)
+    return lo, np.maximum(hi, lo)
+
+
 def hold_course_direction(R_ned_path: np.ndarray, R_ned_frd: np.ndarray) -> np.ndarray:
     """The horizontal course of each aircraft as a unit vector, (..., 3, 3) x2 -> (..., 3).
 
@@ -234,17 +311,26 @@ def fly_toward(
     *,
     feedforward: str = "adjoint",
     omega_dk_x_rps: float = 0.0,
-    desired_roll: str = "aircraft",
+    desired_roll: str = "aircraft_turn",
     turn: str = "coordinated",
     airspeed_mps: np.ndarray | None = None,
     attitude_form: bool = True,
+    wind_ned_mps: np.ndarray | None = None,
+    gamma_bounds_rad: tuple[np.ndarray, np.ndarray] | None = None,
+    turn_side: np.ndarray | float | None = None,
+    pitch_max_rad: np.ndarray | float | None = None,
+    gamma_offset_rad: np.ndarray | float | None = None,
 ) -> AircraftCommands:
     """Per aircraft: R_path, R_d = desired_path_attitude(m_d), the paper's omega, the conversion.
 
     (..., 3), (..., 3), (..., 3, 3) -> AircraftCommands of batch shape (...). Pure; row i depends
     on row i only. Rows the conversion finds invalid get NaN mu, delta and omega. airspeed_mps
     (...) goes to the conversion (the stall envelope of `FixedWingLimits.n_ref_airspeed_mps`);
-    so does `attitude_form` (False: no ArduPilot form, see fixed_wing.rate_setpoint).
+    so does `attitude_form` (False: no ArduPilot form, see fixed_wing.rate_setpoint), and so do
+    `wind_ned_mps` (the air-relative conversion) and `gamma_bounds_rad` (energy control).
+    The law's R is the track frame of the ground velocity (the source is fixed to the earth); a
+    row whose ground speed is below path_frame.MIN_SPEED_MPS (a head wind equal to the airspeed)
+    takes its air-relative velocity as the track instead, when that is usable.
     """
     lim = fw.FixedWingLimits() if limits is None else limits
     m = np.asarray(m_d_ned, dtype=float)
@@ -265,28 +351,58 @@ def fly_toward(
         v_s = np.where(ok[..., None], v, 0.0)
         R_s = np.where(ok[..., None, None], R, np.eye(3))
         m_s = np.where(ok[..., None], m, np.array([1.0, 0.0, 0.0]))
+    if wind_ned_mps is not None:
+        wd = np.asarray(wind_ned_mps, dtype=float)
+        v_air = v_s - np.where(np.isfinite(wd), wd, 0.0)
+        slow = (vec.norm2(v_s) < pf.MIN_SPEED_MPS) & (vec.norm2(v_air) >= pf.MIN_SPEED_MPS)
+        if slow.any():
+            v_s = np.where(slow[..., None], v_air, v_s)
+            v = np.where(slow[..., None], v_air, v)
+            wind_ned_mps = np.where(slow[..., None], 0.0, wd)
+            all_ok = False
     R_path, fallback = pf.path_frame_fallback(v_s, R_s)
     # the path's wings-level frame, for the bank of R_d and for the conversion (computed once)
     W_path = pf.path_wings_level(R_path.reshape(-1, 3, 3)) if all_ok else None
-    R_d = pf.desired_path_attitude(m_s, R_path, roll=desired_roll, W_path=W_path)
+    if desired_roll == "transported":
+        # R_d: the path frame turned onto the target (m_d, or near delta = pi the turn-round
+        # target on the swarm's side; each aircraft's own smallest-turn side without one)
+        side = turn_side
+        if side is None:
+            side = np.where(turn_side_votes(R_path[..., :, 0], m_s) < 0.0, -1.0, 1.0)
+        R_d = pf.transported_attitude(pf.turn_target(m_s, R_path, side), R_path)
+    elif desired_roll == "aircraft_turn":
+        # W(target) Rx(phi): the wings-level R_d, with the swarm's turn-round target near pi
+        side = turn_side
+        if side is None:
+            side = np.where(turn_side_votes(R_path[..., :, 0], m_s) < 0.0, -1.0, 1.0)
+        R_d = pf.desired_path_attitude(
+            pf.turn_target(m_s, R_path, side), R_path, roll="aircraft", W_path=W_path
+        )
+    else:
+        R_d = pf.desired_path_attitude(m_s, R_path, roll=desired_roll, W_path=W_path)
     omega_dk = None
     if omega_dk_x_rps != 0.0:
         omega_dk = np.broadcast_to(np.array([omega_dk_x_rps, 0.0, 0.0]), lead + (3,))
     omega, _, R_e = attitude.omega_control_with_error(R_path, R_d, k_w, omega_dk, feedforward)
     # attitude.alignment_errors(R_path, R_d), on the R_e the law already formed
     mu = so3.rotation_angle(R_e)
-    delta = np.arccos(np.clip(np.sum(R_path[..., :, 0] * R_d[..., :, 0], axis=-1), -1.0, 1.0))
+    m_unit = m_s / np.linalg.norm(m_s, axis=-1, keepdims=True)
+    delta = np.arccos(np.clip(np.sum(R_path[..., :, 0] * m_unit, axis=-1), -1.0, 1.0))
     if all_ok:  # invalid rows stay invalid in the conversion
         cmd = fw.rate_setpoint(
             omega, v, R_s, lim, turn=turn, path=(R_path, fallback, W_path),
             airspeed_mps=airspeed_mps,
-            attitude_form=attitude_form,
+            attitude_form=attitude_form, wind_ned_mps=wind_ned_mps,
+            gamma_bounds_rad=gamma_bounds_rad, pitch_max_rad=pitch_max_rad,
+            gamma_offset_rad=gamma_offset_rad,
         )  # fmt: skip
     else:
         w_in = np.where(ok[..., None], omega, np.nan)
         cmd = fw.rate_setpoint(
             w_in, np.where(ok[..., None], v, np.nan), R_s, lim, turn=turn,
             airspeed_mps=airspeed_mps, attitude_form=attitude_form,
+            wind_ned_mps=wind_ned_mps, gamma_bounds_rad=gamma_bounds_rad,
+            pitch_max_rad=pitch_max_rad, gamma_offset_rad=gamma_offset_rad,
         )  # fmt: skip
     good = cmd.valid
     if not good.all():
@@ -356,6 +472,7 @@ class CoordinatorOutput:
     D0_m: float
     lambda_min_P0_m2: float
     fixed_wing: fw.FixedWingCommand
+    turn_side: float = 0.0  # the swarm's turn-round side this step: +1 right, -1 left, 0 none
 
     def __post_init__(self) -> None:
         n = np.shape(self.live)[0]
@@ -410,6 +527,10 @@ class Coordinator:
         self._vel = np.full((n, 3), np.nan)
         self._R = np.tile(np.eye(3), (n, 1, 1))
         self._airspeed = np.full(n, np.nan)
+        self._wind = np.full((n, 3), np.nan)
+        self._n_prev = np.ones(n)
+        self._turn_side = 0.0  # the swarm's turn-round side: +1 right, -1 left, 0 none chosen
+        self._v_filt = np.full(n, np.nan)  # the airspeed the energy control flies, low-passed
         self._sigma = np.full(n, np.nan)
         self._latest_bad = np.zeros(n, dtype=bool)
         self._was_live = np.zeros(n, dtype=bool)
@@ -444,8 +565,12 @@ class Coordinator:
         R_ned_frd: np.ndarray,
         airspeed_mps: float | np.ndarray = float("nan"),
         sigma: float | np.ndarray = float("nan"),
+        wind_ned_mps: np.ndarray | None = None,
     ) -> None:
         """Record the latest state of aircraft `index` (an int, or (M,) ints with (M, ...) arrays).
+
+        wind_ned_mps (3,) or (M, 3): the wind estimate (None or NaN: unknown; the conversion is
+        then ground-relative for that aircraft).
 
         A report with a non-finite position, velocity or attitude is not proof of life: it is
         counted in `rejected_reports`, and the aircraft gets no setpoint until a finite one comes.
@@ -454,6 +579,16 @@ class Coordinator:
         """
         if not np.isfinite(t_s):
             raise ValueError(f"t_s must be finite, got {t_s}")
+        if wind_ned_mps is not None:
+            wi = np.atleast_1d(np.asarray(index))
+            try:
+                wv = np.broadcast_to(np.asarray(wind_ned_mps, dtype=float), (len(wi), 3))
+            except ValueError:
+                raise ValueError(
+                    f"wind_ned_mps must be (3,) or (M, 3), got {np.shape(wind_ned_mps)}"
+                ) from None
+            if wi.dtype.kind in "iu" and wi.ndim == 1 and np.all((wi >= 0) & (wi < self._n)):
+                self._wind[wi] = wv
         if isinstance(index, (int, np.integer)) and not isinstance(index, bool):
             if self._report_one(t_s, int(index), pos_ned_m, vel_ned_mps, R_ned_frd,
                                 airspeed_mps, sigma):  # fmt: skip
@@ -525,6 +660,32 @@ class Coordinator:
             state.airspeed_mps,
             sigma,
         )
+
+    @property
+    def turn_side(self) -> float:
+        """The swarm's turn-round side: +1 right, -1 left, 0 while none is chosen."""
+        return self._turn_side
+
+    def _swarm_turn_side(self, m_each: np.ndarray, mask: np.ndarray, hold: bool):
+        """One turn-round side for the whole swarm (None: each aircraft its own smallest turn).
+
+        Chosen when a commanded aircraft's delta first passes path_frame.TURN_BLEND_RAD[0], as
+        the side most of those aircraft would turn to (the sum of their votes; right on a tie),
+        and kept until every commanded aircraft is within TURN_RELEASE_RAD of its m_d."""
+        if hold or not np.any(mask):
+            return None
+        v = self._vel[mask]
+        sp = np.linalg.norm(v, axis=-1, keepdims=True)
+        x = v / np.where(sp > 0.0, sp, 1.0)
+        m = m_each[mask]
+        delta = np.arccos(np.clip(np.sum(x * m, axis=-1), -1.0, 1.0))
+        far = delta > pf.TURN_BLEND_RAD[0]
+        if self._turn_side == 0.0 and np.any(far):
+            self._turn_side = -1.0 if float(np.sum(turn_side_votes(x[far], m[far]))) < 0.0 else 1.0
+            log.info("swarm turns round to the %s", "right" if self._turn_side > 0 else "left")
+        elif self._turn_side != 0.0 and np.all(delta < TURN_RELEASE_RAD):
+            self._turn_side = 0.0
+        return None if self._turn_side == 0.0 else self._turn_side
 
     def step(self, t_s: float) -> CoordinatorOutput:
         """Compute every aircraft's setpoint at time t_s from the latest reports."""
@@ -598,8 +759,22 @@ class Coordinator:
             m_each, floor = height_floor(m_each, self._pos, cfg.min_height_m, cfg.limits)
             floor &= commandable
         k_w = cfg.gain
-        speed = np.where(
-            np.isfinite(self._airspeed), self._airspeed, np.linalg.norm(self._vel, axis=-1)
+        wind = np.where(np.isfinite(self._wind), self._wind, 0.0)
+        v_air = self._vel - wind
+        speed_now = np.where(
+            np.isfinite(self._airspeed), self._airspeed, np.linalg.norm(v_air, axis=-1)
+        )
+        # Energy control flies a low-passed airspeed (time constant airspeed_tau_s): a gust
+        # moves the measured airspeed by metres per second for a second or two, and a throttle
+        # that answers each gust at full gain sits at its stops (as TECS filters its airspeed).
+        a_f = 1.0 if cfg.airspeed_tau_s <= 0.0 else min(1.0, dt_s / cfg.airspeed_tau_s)
+        fresh = ~np.isfinite(self._v_filt) | (np.isin(np.arange(self._n), joined))
+        self._v_filt = np.where(fresh, speed_now, self._v_filt + a_f * (speed_now - self._v_filt))
+        self._v_filt = np.where(np.isfinite(self._v_filt), self._v_filt, speed_now)
+        speed = self._v_filt
+        side = self._swarm_turn_side(m_each, commandable & ~floor, hold)
+        bounds = energy_gamma_bounds(
+            speed, self._n_prev, cfg.limits, self._hold, cfg.v_min_mps, cfg.underspeed_band_mps
         )
         ac = fly_toward(
             m_each,
@@ -613,13 +788,42 @@ class Coordinator:
             turn=cfg.turn,
             airspeed_mps=self._airspeed,
             attitude_form=cfg.attitude_form,
+            wind_ned_mps=self._wind,
+            gamma_bounds_rad=bounds,
+            turn_side=side,
+            # the energy balance: a speed surplus is flown up, a deficit down (within the bounds)
+            gamma_offset_rad=np.clip(
+                cfg.k_energy_balance
+                * (np.nan_to_num(speed, nan=cfg.airspeed_cmd_mps) - cfg.airspeed_cmd_mps)
+                / cfg.airspeed_cmd_mps,
+                -cfg.limits.gamma_max_rad,
+                cfg.limits.gamma_max_rad,
+            ),
+            pitch_max_rad=None
+            if cfg.alpha_limit_rad is None
+            else np.maximum(bounds[1], 0.0) + cfg.alpha_limit_rad,
         )
         cmd = ac.command
         commanded = commandable & cmd.valid
 
+        # Throttle: the total energy rate (commanded flight path, induced drag, speed error).
+        # The flight path fed forward stays within +-gamma_max, and is never a descent while
+        # the aircraft is slow (underspeed lowers the flight-path bounds to buy speed; the
+        # throttle must not follow them down).
+        g_max = cfg.limits.gamma_max_rad
+        gamma_ff = np.clip(cmd.gamma_cmd_rad, -g_max, g_max)
+        if cfg.v_min_mps is not None:
+            slow = speed < cfg.v_min_mps + cfg.underspeed_band_mps
+            gamma_ff = np.where(slow, np.maximum(gamma_ff, 0.0), gamma_ff)
         thrust = self._hold.update(
-            dt_s, speed, cfg.airspeed_cmd_mps, np.where(commanded, cmd.gamma_rad, 0.0), commanded
+            dt_s,
+            speed,
+            cfg.airspeed_cmd_mps,
+            np.where(commanded, gamma_ff, 0.0),
+            commanded,
+            load_factor=np.where(commanded, cmd.load_factor, 1.0),
         )
+        self._n_prev = np.where(commanded, cmd.load_factor, 1.0)
         trim = cfg.airspeed_gains.trim_thrust
         every = bool(commanded.all())  # then each np.where below would select x: skipped
         if not every:
@@ -673,6 +877,7 @@ class Coordinator:
             D0_m=self._D0,
             lambda_min_P0_m2=self._lam0,
             fixed_wing=cmd,
+            turn_side=self._turn_side,
         )
 
 

@@ -65,6 +65,7 @@ def summarise(cfg: RunConfig, flight: Flight, limits: fw.FixedWingLimits) -> dic
         delta_within_fraction=delta_within,  # the approach's, as delta_within_fraction_approach
         delta_within_fraction_approach=delta_within,
         delta_within_fraction_run=delta_within_run,
+        **energy_figures(s, sc.source, last60),
     )
     summary.update(flight.extra)
     summary.update(
@@ -77,6 +78,57 @@ def summarise(cfg: RunConfig, flight: Flight, limits: fw.FixedWingLimits) -> dic
     summary["degenerate"] = degenerate(sc, summary)
     summary["scenario"] = sc.to_dict()
     return summary
+
+
+def energy_figures(s: dict, source: np.ndarray, last60: np.ndarray) -> dict:
+    """The height and thrust figures of a run: the centroid's height above the source over the
+    last 60 s (signed, + above), the share of commanded setpoints whose thrust is at 0 or 1, and
+    the lowest height above the origin that a live aircraft reached (as the series holds them,
+    every LOG_EVERY_TICKS-th tick)."""
+    out = dict(
+        centroid_height_above_source_mean_last60_m=None,
+        thrust_saturated_fraction=None,
+        height_min_m=None,
+    )
+    if not len(s["t_s"]):
+        return out
+    c_d = s["centroid_ned_m"][:, 2]
+    h60 = -(c_d[last60] - source[2])
+    if np.any(np.isfinite(h60)):
+        out["centroid_height_above_source_mean_last60_m"] = float(np.nanmean(h60))
+    cmd = np.asarray(s["commanded"], bool)
+    thr = s["thrust_sp"][cmd]
+    if thr.size:
+        out["thrust_saturated_fraction"] = float(np.mean((thr <= 0.0) | (thr >= 1.0)))
+    h = np.where(np.asarray(s["live"], bool), -s["pos_ned_m"][..., 2], np.nan)
+    if np.any(np.isfinite(h)):
+        out["height_min_m"] = float(np.nanmin(h))
+    out["turn_split_fraction"] = turn_split_fraction(s)
+    return out
+
+
+SPLIT_DELTA_RAD = float(np.radians(120.0))
+SPLIT_BANK_RAD = float(np.radians(5.0))
+
+
+def turn_split_fraction(s: dict) -> float | None:
+    """The share of the logged ticks with at least two commanded aircraft turning round (delta
+    above 120 deg, banked more than 5 deg) in which they bank to opposite sides: a swarm that
+    splits. None when no tick had two aircraft turning round."""
+    if "delta_rad" not in s or not len(s["t_s"]):
+        return None
+    with np.errstate(invalid="ignore"):
+        turning = (
+            np.asarray(s["commanded"], bool)
+            & (np.nan_to_num(s["delta_rad"]) > SPLIT_DELTA_RAD)
+            & (np.abs(np.nan_to_num(s["bank_cmd_rad"])) > SPLIT_BANK_RAD)
+        )
+    bank = np.where(turning, np.sign(s["bank_cmd_rad"]), 0.0)
+    both = turning.sum(axis=1) >= 2
+    if not np.any(both):
+        return None
+    split = (np.max(bank, axis=1) > 0) & (np.min(bank, axis=1) < 0)
+    return float(np.mean(split[both]))
 
 
 MIN_SETPOINT_FRACTION = 0.5

@@ -33,6 +33,10 @@ STALL_ENVELOPE_REF_MPS = 33.0
 """The airspeed at which the c172x may pull n_max = 1.8: 0.8 of its lift at CLmax (1.47, alpha
 0.28 rad; 1 g stall near 22 m/s), leaving alpha margin for gusts (FixedWingLimits)."""
 
+UNDERSPEED_BAND_MPS = 4.0
+"""Underspeed protection blends from v_min + this (full climb allowed) down to v_min (speed
+priority: a gentle descent)."""
+
 
 class RunError(RuntimeError):
     """A run that cannot start (output not writable, a vehicle that will not come up)."""
@@ -115,12 +119,34 @@ def check_memory(sc: SwarmScenario, available: float | None = None) -> None:
         )
 
 
+def alpha_summary(reports: list[tuple[float, float]]) -> dict:
+    """The summary's angle-of-attack keys from each vehicle's FlightStack.alpha_report: the
+    largest alpha any aircraft flew (deg) and the mean share of time above the alpha limit."""
+    peaks = [a for a, _ in reports if math.isfinite(a)]
+    shares = [f for _, f in reports if math.isfinite(f)]
+    return dict(
+        alpha_max_deg=math.degrees(max(peaks)) if peaks else None,
+        alpha_above_limit_fraction=float(np.mean(shares)) if shares else None,
+    )
+
+
 def limits_for(sc: SwarmScenario) -> fw.FixedWingLimits:
     """The conversion's limits, the bank limit no wider than the airframe's."""
     af = load_airframe(sc.airframe)
     base = fw.FixedWingLimits()
     phi = min(base.phi_max_rad, af.bank_limit_rad)
-    return dataclasses.replace(base, phi_max_rad=phi, n_ref_airspeed_mps=STALL_ENVELOPE_REF_MPS)
+    return dataclasses.replace(
+        base,
+        phi_max_rad=phi,
+        n_ref_airspeed_mps=STALL_ENVELOPE_REF_MPS,
+        # The conversion's own alpha limit stays off: the bridge has no angle-of-attack
+        # measurement, and its estimate from ground velocity and the mean wind reads a downdraft
+        # as alpha (measured in 8 m/s of wind and moderate turbulence: 20 deg estimated where
+        # JSBSim flew 15 deg at most), so its pitch-down drove the aircraft into dives. The stall
+        # envelope on the measured airspeed (n <= n_max (V_a / n_ref)^2) and the underspeed
+        # protection keep alpha down instead.
+        alpha_max_rad=None,
+    )
 
 
 def reach_radius_m(sc: SwarmScenario, limits: fw.FixedWingLimits) -> float:
@@ -144,6 +170,15 @@ def coordinator_for(sc: SwarmScenario, limits: fw.FixedWingLimits) -> Coordinato
             min_height_m=sc.min_height_m,
             # an autopilot that takes body rates only needs no attitude form of the setpoint
             attitude_form=dialect_for(sc.autopilot).uses_attitude_setpoint,
+            # underspeed protection from the airframe's slowest cruise airspeed (below the
+            # commanded one by at least the blend band)
+            v_min_mps=min(
+                load_airframe(sc.airframe).min_cruise_airspeed_mps,
+                sc.airspeed_mps - UNDERSPEED_BAND_MPS,
+            ),
+            underspeed_band_mps=UNDERSPEED_BAND_MPS,
+            # the pitch cap: the flight-path bound plus the airframe's alpha limit
+            alpha_limit_rad=load_airframe(sc.airframe).alpha_limit_rad,
         )
     )
 
@@ -250,6 +285,7 @@ def row_from_output(out) -> dict:
         # lambda_min(P) of the live estimate; NaN while fewer than four aircraft are in it (the
         # first reports of a run), where a deployment cannot span 3D by definition
         lambda_min_P_m2=out.lambda_min_m2 if out.n_estimate >= MIN_AIRCRAFT else float("nan"),
+        turn_side=out.turn_side,
     )
 
 
