@@ -51,14 +51,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from sitl.outputs import OutputError, atomic_write
-from sitl.scenario import ScenarioError, SwarmScenario, field_names, scenario_from_mapping
+from sitl.scenario import (
+    ScenarioError,
+    SwarmScenario,
+    field_names,
+    read_toml,
+    scenario_from_mapping,
+)
 from sitl.summary import jsonable
 from sitl.wiring import Interrupted, RunError
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
 
 __all__ = ["Campaign", "CampaignError", "RunSpec", "load_campaign", "plan", "run_campaign", "main"]
 
@@ -132,18 +133,7 @@ def run_id(sc: SwarmScenario, baseline: bool) -> str:
 def load_campaign(path: str | Path) -> Campaign:
     """A campaign from a TOML file, checked; CampaignError naming the file and key otherwise."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise CampaignError(f"cannot read campaign file {str(p)!r}: {exc.strerror}") from None
-    except UnicodeDecodeError as exc:
-        raise CampaignError(
-            f"campaign file {str(p)!r} is not UTF-8 text (byte {exc.start}): a TOML file is"
-        ) from None
-    try:
-        values = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise CampaignError(f"campaign file {str(p)!r} is not valid TOML: {exc}") from None
+    values = read_toml(p, "campaign file", CampaignError)
     try:
         camp = campaign_from_mapping(values)
         plan(camp)

@@ -369,21 +369,27 @@ def scenario_from_mapping(values: dict, base: SwarmScenario | None = None) -> Sw
     return dataclasses.replace(base or SwarmScenario(), **changes)
 
 
+def read_toml(path: Path, what: str, error: type[Exception]) -> dict:
+    """The tables of a TOML file; `error` naming the file (as `what`) when it cannot be read, is
+    not UTF-8 or is not TOML."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise error(f"cannot read {what} {str(path)!r}: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise error(
+            f"{what} {str(path)!r} is not UTF-8 text (byte {exc.start}): a TOML file is"
+        ) from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise error(f"{what} {str(path)!r} is not valid TOML: {exc}") from None
+
+
 def load_scenario(path: str | Path, base: SwarmScenario | None = None) -> SwarmScenario:
     """A scenario from a TOML file; ScenarioError naming the file and the key otherwise."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ScenarioError(f"cannot read scenario file {str(p)!r}: {exc.strerror}") from None
-    except UnicodeDecodeError as exc:
-        raise ScenarioError(
-            f"scenario file {str(p)!r} is not UTF-8 text (byte {exc.start}): a TOML file is"
-        ) from None
-    try:
-        values = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"scenario file {str(p)!r} is not valid TOML: {exc}") from None
+    values = read_toml(p, "scenario file", ScenarioError)
     for k, v in values.items():
         if isinstance(v, dict):
             raise ScenarioError(f"scenario file {str(p)!r}: key {k!r} is a table; keys are flat")

@@ -13,7 +13,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -21,6 +20,7 @@ import pytest
 from sitl.campaign import main
 from sitl.scenario import SwarmScenario
 from sitl.swarm import RunConfig, run
+from tests.sitl.waiting import wait_for
 
 REPO = Path(__file__).resolve().parents[2]
 DASK = Path(sys.executable).with_name("dask")
@@ -48,13 +48,7 @@ def _env() -> dict:
 
 
 def _wait_for(cond, timeout_s: float, what: str):
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout_s:
-        v = cond()
-        if v:
-            return v
-        time.sleep(0.05)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+    return wait_for(cond, timeout_s, what, poll_s=0.05)
 
 
 def _end(p: subprocess.Popen) -> None:

@@ -21,6 +21,7 @@ from sitl import memory
 from sitl.scenario import SwarmScenario
 from sitl.swarm import default_out_dir, main
 from sitl.wiring import RunError, check_memory
+from tests.sitl.waiting import wait_for
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -50,16 +51,6 @@ def _vehicle_pids(port_tag: str) -> list[int]:
     return pids
 
 
-def _wait_for(cond, timeout_s: float, what: str):
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout_s:
-        v = cond()
-        if v:
-            return v
-        time.sleep(0.1)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-
-
 def _scenario_file(tmp_path: Path, text: str) -> Path:
     f = tmp_path / "scenario.toml"
     f.write_text(text)
@@ -78,16 +69,16 @@ def test_item1_no_vehicle_outlives_a_killed_realtime_swarm(tmp_path, sig):
                str(out), "--quiet", "--no-plot", "--gcs-port", "0")  # fmt: skip
     tag = f"udpout:127.0.0.1:{port // 10}"  # the four ports port .. port + 3
     try:
-        _wait_for(lambda: len(_vehicle_pids(tag)) == 4, 30, "four vehicle processes")
+        wait_for(lambda: len(_vehicle_pids(tag)) == 4, 30, "four vehicle processes")
         # flying: the bridge has written telemetry to every log
-        _wait_for(
+        wait_for(
             lambda: all((out / f"{i}.tlog").exists() and (out / f"{i}.tlog").stat().st_size > 0
                         for i in range(1, 5)),
             30, "telemetry in the logs",
         )  # fmt: skip
         p.send_signal(sig)
         rc = p.wait(timeout=30)
-        left = _wait_for(lambda: not _vehicle_pids(tag) or None, 15, "the vehicles to end")
+        left = wait_for(lambda: not _vehicle_pids(tag) or None, 15, "the vehicles to end")
         assert left is True
     finally:
         for pid in _vehicle_pids(tag):  # only ever our own vehicles, by their unique port
@@ -154,7 +145,7 @@ def test_item2_runs_started_in_the_same_second_get_their_own_directories(tmp_pat
 def test_item3_an_interrupted_lockstep_run_writes_what_it_flew(tmp_path, sig, code):
     out = tmp_path / "out"
     p = _swarm("--n", "4", "--t-end-s", "360", "--out", str(out), "--quiet", "--no-plot")
-    _wait_for(lambda: (out / "1.tlog").exists() and (out / "1.tlog").stat().st_size > 50_000,
+    wait_for(lambda: (out / "1.tlog").exists() and (out / "1.tlog").stat().st_size > 50_000,
               60, "the flight to be under way")  # fmt: skip
     p.send_signal(sig)
     _, err = p.communicate(timeout=60)
