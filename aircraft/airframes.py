@@ -22,6 +22,8 @@ try:
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
+from controllers.types import G_MPS2
+
 from .errors import FdmError, TrimAirspeedError
 
 PACKAGE_DIR = Path(__file__).parent
@@ -105,6 +107,48 @@ class HoldGains:
 
 
 @dataclass(frozen=True, slots=True)
+class GuidanceData:
+    """What the outer loop (the coordinator, in the bridge and in every runner) flies the airframe
+    with: its limits (controllers.fixed_wing.FixedWingLimits) and its throttle model
+    (controllers.airspeed_hold.AirspeedHoldGains). aircraft.guidance turns these into both.
+
+    The bank, load factor and body rates are tighter than the flight stack's own limits (the
+    airframe's `bank_limit_rad`, `load_factor_*`, `max_rate_frd_rps`): the stack's are what it
+    accepts, these what the guidance asks. The stall envelope's reference airspeed is
+    V_stall sqrt(n_max / stall_lift_fraction): n_max is pulled only where it takes that fraction
+    of the lift at CLmax. `trim_throttle` is a table of (airspeed m/s, level-flight throttle)
+    measured with JSBSim's trim at the scenario's start height, interpolated linearly (flat
+    beyond its ends).
+    """
+
+    bank_max_rad: float
+    load_factor_min: float
+    load_factor_max: float
+    max_rate_frd_rps: tuple[float, float, float]
+    flight_path_max_rad: float
+    stall_lift_fraction: float
+    underspeed_band_mps: float
+    speed_kp: float
+    speed_ki: float
+    throttle_per_sin_gamma: float
+    throttle_per_n2: float
+    trim_throttle: tuple[tuple[float, float], ...]
+
+    def trim_throttle_at(self, airspeed_mps: float) -> float:
+        """Level-flight throttle at this airspeed, from the table (flat beyond its ends)."""
+        vs = [v for v, _ in self.trim_throttle]
+        ts = [t for _, t in self.trim_throttle]
+        if airspeed_mps <= vs[0]:
+            return ts[0]
+        for (v0, t0), (v1, t1) in zip(self.trim_throttle, self.trim_throttle[1:], strict=False):
+            if airspeed_mps == v1:
+                return t1
+            if airspeed_mps < v1:
+                return t0 + (t1 - t0) * (airspeed_mps - v0) / (v1 - v0)
+        return ts[-1]
+
+
+@dataclass(frozen=True, slots=True)
 class Airframe:
     """One airframe of the catalogue: the JSBSim model, its flight envelope, limits and gains."""
 
@@ -138,9 +182,10 @@ class Airframe:
     pitch_gains: AxisGains
     yaw_gains: AxisGains
     hold: HoldGains
-    stall_airspeed_mps: float = float("nan")  # 1 g stall; NaN: not in the catalogue
-    alpha_stall_rad: float = math.radians(16.0)
-    alpha_limit_rad: float = math.radians(14.0)
+    guidance: GuidanceData
+    stall_airspeed_mps: float  # 1 g stall at the start height
+    alpha_stall_rad: float
+    alpha_limit_rad: float
 
     def __post_init__(self) -> None:
         if not 0.0 < self.min_trim_airspeed_mps < self.max_trim_airspeed_mps:
@@ -190,6 +235,19 @@ class Airframe:
             )
         if not (self.gain_ref_qbar_pa > 0.0 and 0.0 < self.gain_scale_min <= self.gain_scale_max):
             raise AirframeDataError(f"airframe {self.name!r}: bad gain schedule data")
+        if not (
+            math.isfinite(self.stall_airspeed_mps)
+            and 0.0 < self.stall_airspeed_mps <= self.min_trim_airspeed_mps
+        ):
+            raise AirframeDataError(
+                f"airframe {self.name!r}: stall airspeed must be > 0 and at most the slowest trim "
+                f"airspeed {self.min_trim_airspeed_mps:g} m/s, got {self.stall_airspeed_mps:g}"
+            )
+        _check_guidance(self.name, self.guidance, self)
+
+    def loiter_radius_min_m(self, airspeed_mps: float) -> float:
+        """The tightest level turn the guidance flies at this airspeed: V^2 / (g tan(bank_max))."""
+        return airspeed_mps**2 / (G_MPS2 * math.tan(self.guidance.bank_max_rad))
 
     def check_trim_airspeed(self, airspeed_mps: float, alt_msl_m: float = float("nan")) -> None:
         """Raise TrimAirspeedError unless the airframe can be trimmed at this airspeed."""
@@ -200,6 +258,59 @@ class Airframe:
                 alt_msl_m,
                 f"airframe {self.name!r} trims only from {lo:g} to {hi:g} m/s",
             )
+
+
+def _check_guidance(name: str, g: GuidanceData, af: Airframe) -> None:
+    def bad(what: str) -> AirframeDataError:
+        return AirframeDataError(f"airframe {name!r}: guidance.{what}")
+
+    if not 0.0 < g.bank_max_rad <= af.bank_limit_rad:
+        raise bad(
+            f"bank_max_deg must be in (0, bank_limit_deg = {math.degrees(af.bank_limit_rad):g}], "
+            f"got {math.degrees(g.bank_max_rad):g}"
+        )
+    if not (
+        max(0.0, af.load_factor_min) <= g.load_factor_min < 1.0
+        and g.load_factor_max <= af.load_factor_max
+        and g.load_factor_max * math.cos(g.bank_max_rad) > 1.0
+    ):
+        raise bad(
+            f"load_factor [{g.load_factor_min:g}, {g.load_factor_max:g}] must lie within the "
+            f"airframe's [{af.load_factor_min:g}, {af.load_factor_max:g}], below 1 at its low end, "
+            f"and hold a level turn at bank_max_deg (n_max > {1 / math.cos(g.bank_max_rad):.3f})"
+        )
+    if len(g.max_rate_frd_rps) != 3 or not all(
+        0.0 < r <= m for r, m in zip(g.max_rate_frd_rps, af.max_rate_frd_rps, strict=True)
+    ):
+        raise bad(
+            "max_rate_frd_dps must be 3 positive rates within the airframe's max_rate_frd_dps, "
+            f"got {[round(math.degrees(r), 3) for r in g.max_rate_frd_rps]}"
+        )
+    if not 0.0 < g.flight_path_max_rad <= af.flight_path_limit_rad:
+        raise bad(
+            "flight_path_max_deg must be in (0, flight_path_limit_deg = "
+            f"{math.degrees(af.flight_path_limit_rad):g}], got "
+            f"{math.degrees(g.flight_path_max_rad):g}"
+        )
+    if not 0.0 < g.stall_lift_fraction <= 1.0:
+        raise bad(f"stall_lift_fraction must be in (0, 1], got {g.stall_lift_fraction:g}")
+    if not (math.isfinite(g.underspeed_band_mps) and g.underspeed_band_mps > 0.0):
+        raise bad(f"underspeed_band_mps must be > 0, got {g.underspeed_band_mps:g}")
+    for key in ("speed_kp", "speed_ki", "throttle_per_sin_gamma", "throttle_per_n2"):
+        v = getattr(g, key)
+        if not (math.isfinite(v) and v >= 0.0):
+            raise bad(f"{key} must be finite and >= 0, got {v:g}")
+    table = g.trim_throttle
+    if not table or any(len(row) != 2 for row in table):
+        raise bad("trim_throttle needs rows [airspeed m/s, throttle]")
+    vs = [v for v, _ in table]
+    if any(b <= a for a, b in zip(vs, vs[1:], strict=False)) or not all(
+        0.0 <= t <= 1.0 for _, t in table
+    ):
+        raise bad(
+            "trim_throttle needs airspeeds in increasing order and throttles in [0, 1], got "
+            f"{[list(r) for r in table]}"
+        )
 
 
 _CATALOGUES: dict[Path, dict] = {}
@@ -255,7 +366,7 @@ def _build_airframe(name: str, path: Path) -> Airframe:
         raise UnknownAirframeError(name, sorted(catalogue), path)
     t = catalogue[name]
     try:
-        rl, hd = t["rate_loop"], t["hold"]
+        rl, hd, gd = t["rate_loop"], t["hold"], t["guidance"]
 
         def axis(key: str) -> AxisGains:
             v = [float(x) for x in rl[key]]
@@ -273,6 +384,10 @@ def _build_airframe(name: str, path: Path) -> Airframe:
 
         rad = math.radians
         pitch_lo, pitch_hi = pair("pitch_limit_deg")
+        if len(gd["load_factor"]) != 2:
+            raise AirframeDataError(
+                f"airframe {name!r}: guidance.load_factor needs [min, max], got {gd['load_factor']}"
+            )
         n_lo, n_hi = pair("load_factor_limits")
         return Airframe(
             name=name,
@@ -284,7 +399,6 @@ def _build_airframe(name: str, path: Path) -> Airframe:
             min_trim_airspeed_mps=float(t["min_trim_airspeed_mps"]),
             max_trim_airspeed_mps=float(t["max_trim_airspeed_mps"]),
             min_cruise_airspeed_mps=float(t["min_cruise_airspeed_mps"]),
-            stall_airspeed_mps=float(t.get("stall_airspeed_mps", float("nan"))),
             max_rate_frd_rps=tuple(rad(float(x)) for x in t["max_rate_frd_dps"]),
             bank_limit_rad=rad(float(t["bank_limit_deg"])),
             pitch_min_rad=rad(pitch_lo),
@@ -316,8 +430,23 @@ def _build_airframe(name: str, path: Path) -> Airframe:
                 roll_tau_s=float(hd["roll_tau_s"]),
                 pitch_tau_s=float(hd["pitch_tau_s"]),
             ),
-            alpha_stall_rad=rad(float(t.get("alpha_stall_deg", 16.0))),
-            alpha_limit_rad=rad(float(t.get("alpha_limit_deg", 14.0))),
+            guidance=GuidanceData(
+                bank_max_rad=rad(float(gd["bank_max_deg"])),
+                load_factor_min=float(gd["load_factor"][0]),
+                load_factor_max=float(gd["load_factor"][1]),
+                max_rate_frd_rps=tuple(rad(float(x)) for x in gd["max_rate_frd_dps"]),
+                flight_path_max_rad=rad(float(gd["flight_path_max_deg"])),
+                stall_lift_fraction=float(gd["stall_lift_fraction"]),
+                underspeed_band_mps=float(gd["underspeed_band_mps"]),
+                speed_kp=float(gd["speed_kp"]),
+                speed_ki=float(gd["speed_ki"]),
+                throttle_per_sin_gamma=float(gd["throttle_per_sin_gamma"]),
+                throttle_per_n2=float(gd["throttle_per_n2"]),
+                trim_throttle=tuple(tuple(float(x) for x in row) for row in gd["trim_throttle"]),
+            ),
+            stall_airspeed_mps=float(t["stall_airspeed_mps"]),
+            alpha_stall_rad=rad(float(t["alpha_stall_deg"])),
+            alpha_limit_rad=rad(float(t["alpha_limit_deg"])),
         )
     except KeyError as e:
         raise AirframeDataError(f"airframe {name!r} in {path} lacks the key {e}") from None

@@ -6,7 +6,6 @@ sitl/summary.py are what they share.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import sys
 from dataclasses import dataclass, field
@@ -14,12 +13,13 @@ from pathlib import Path
 
 import numpy as np
 
+from aircraft import guidance
 from aircraft.airframes import load_airframe
 from bridge.dialects import dialect_for
 from bridge.link import BRIDGE_COMPID, BRIDGE_SYSID, VehicleLink
 from bridge.mavlink import MavlinkStream
 from controllers import fixed_wing as fw
-from controllers.coordinator import Coordinator, CoordinatorConfig
+from controllers.coordinator import Coordinator
 from controllers.types import G_MPS2
 from sitl import memory
 from sitl.faults import FaultPlan
@@ -29,13 +29,6 @@ from sitl.scenario import MIN_AIRCRAFT, SwarmScenario
 LOG_EVERY_TICKS = 3
 """The series keeps every third setpoint tick (8 Hz at the default 24 Hz)."""
 COORDINATOR_TIMEOUT_S = 1.5
-STALL_ENVELOPE_REF_MPS = 33.0
-"""The airspeed at which the c172x may pull n_max = 1.8: 0.8 of its lift at CLmax (1.47, alpha
-0.28 rad; 1 g stall near 22 m/s), leaving alpha margin for gusts (FixedWingLimits)."""
-
-UNDERSPEED_BAND_MPS = 4.0
-"""Underspeed protection blends from v_min + this (full climb allowed) down to v_min (speed
-priority: a gentle descent)."""
 
 
 class RunError(RuntimeError):
@@ -131,22 +124,15 @@ def alpha_summary(reports: list[tuple[float, float]]) -> dict:
 
 
 def limits_for(sc: SwarmScenario) -> fw.FixedWingLimits:
-    """The conversion's limits, the bank limit no wider than the airframe's."""
-    af = load_airframe(sc.airframe)
-    base = fw.FixedWingLimits()
-    phi = min(base.phi_max_rad, af.bank_limit_rad)
-    return dataclasses.replace(
-        base,
-        phi_max_rad=phi,
-        n_ref_airspeed_mps=STALL_ENVELOPE_REF_MPS,
-        # The conversion's own alpha limit stays off: the bridge has no angle-of-attack
-        # measurement, and its estimate from ground velocity and the mean wind reads a downdraft
-        # as alpha (measured in 8 m/s of wind and moderate turbulence: 20 deg estimated where
-        # JSBSim flew 15 deg at most), so its pitch-down drove the aircraft into dives. The stall
-        # envelope on the measured airspeed (n <= n_max (V_a / n_ref)^2) and the underspeed
-        # protection keep alpha down instead.
-        alpha_max_rad=None,
-    )
+    """The conversion's limits: the airframe's (aircraft.guidance), with its stall envelope.
+
+    The conversion's own alpha limit stays off: the bridge has no angle-of-attack measurement,
+    and its estimate from ground velocity and the mean wind reads a downdraft as alpha (measured
+    in 8 m/s of wind and moderate turbulence: 20 deg estimated where JSBSim flew 15 deg at most),
+    so its pitch-down drove the aircraft into dives. The stall envelope on the measured airspeed
+    (n <= n_max (V_a / n_ref)^2) and the underspeed protection keep alpha down instead.
+    """
+    return guidance.conversion_limits(load_airframe(sc.airframe))
 
 
 def reach_radius_m(sc: SwarmScenario, limits: fw.FixedWingLimits) -> float:
@@ -155,14 +141,16 @@ def reach_radius_m(sc: SwarmScenario, limits: fw.FixedWingLimits) -> float:
 
 
 def coordinator_for(sc: SwarmScenario, limits: fw.FixedWingLimits) -> Coordinator:
-    """The swarm coordinator of a scenario."""
+    """The swarm coordinator of a scenario: the airframe's limits, throttle model and energy
+    settings (aircraft.guidance), the scenario's field and height floor."""
     return Coordinator(
-        CoordinatorConfig(
-            n_aircraft=sc.n,
+        guidance.coordinator_config(
+            load_airframe(sc.airframe),
             airspeed_cmd_mps=sc.airspeed_mps,
+            limits=limits,
+            n_aircraft=sc.n,
             field_mode=sc.field,
             field=sc.gaussian_field(),
-            limits=limits,
             mu_star_rad=sc.mu_star_rad,
             # a state goes stale 0.5 s after its telemetry (bridge/link.py): a silent aircraft
             # leaves the estimate 2 s after it was last heard
@@ -170,15 +158,6 @@ def coordinator_for(sc: SwarmScenario, limits: fw.FixedWingLimits) -> Coordinato
             min_height_m=sc.min_height_m,
             # an autopilot that takes body rates only needs no attitude form of the setpoint
             attitude_form=dialect_for(sc.autopilot).uses_attitude_setpoint,
-            # underspeed protection from the airframe's slowest cruise airspeed (below the
-            # commanded one by at least the blend band)
-            v_min_mps=min(
-                load_airframe(sc.airframe).min_cruise_airspeed_mps,
-                sc.airspeed_mps - UNDERSPEED_BAND_MPS,
-            ),
-            underspeed_band_mps=UNDERSPEED_BAND_MPS,
-            # the pitch cap: the flight-path bound plus the airframe's alpha limit
-            alpha_limit_rad=load_airframe(sc.airframe).alpha_limit_rad,
         )
     )
 

@@ -13,16 +13,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from aircraft.airframes import PACKAGE_DIR, load_airframe
+from aircraft.airframes import AIRFRAMES_TOML, PACKAGE_DIR, load_airframe
 from aircraft.errors import TrimAirspeedError
 from aircraft.fdm import Aircraft
 from aircraft.flight_stack import FlightStack
 from controllers.types import AttitudeTarget, FlightMode
 
-CATALOGUE = Path(__file__).with_name("data") / "aerosonde.toml"
-"""The Aerosonde's limits and gains, kept out of the shipped catalogue until every limit the
-swarm uses comes from the airframe (its yaw-rate step cannot meet the c172x's target: the rudder
-is weak against Cn_beta, bench/bench_rate_loop.py --catalogue this file --airframe aerosonde)."""
+CATALOGUE = AIRFRAMES_TOML
+"""The shipped catalogue, whose `aerosonde` table holds the model's limits and gains (its yaw-rate
+step cannot meet the c172x's target: the rudder is weak against Cn_beta, see
+bench/bench_rate_loop.py --airframe aerosonde)."""
 MODEL = PACKAGE_DIR / "models" / "aerosonde"
 
 

@@ -1,0 +1,135 @@
+"""The outer loop's configuration from the airframe catalogue: one place for every limit.
+
+The coordinator that turns the paper's omega into body-rate setpoints flies with limits (bank,
+load factor, flight path, body rates, the stall envelope, the angle of attack), a throttle model
+(trim throttle, climb and induced-drag feed-forwards, the airspeed PI) and underspeed protection.
+Each comes from the airframe's catalogue table (`[NAME.guidance]`, aircraft/airframes.toml), here,
+for every user of the coordinator alike: the swarm runners (sitl.wiring) and `python -m bridge`
+(bridge.cli), which may narrow the bank or take the stall airspeed a vehicle publishes.
+
+- `conversion_limits(airframe)`: controllers.fixed_wing.FixedWingLimits.
+- `stall_ref_airspeed_mps(airframe, stall)`: the stall envelope's reference airspeed,
+  V_stall sqrt(n_max / stall_lift_fraction).
+- `airspeed_gains(airframe, airspeed)`: controllers.airspeed_hold.AirspeedHoldGains at the
+  commanded airspeed (the trim throttle interpolated from the airframe's trim table).
+- `energy_settings(airframe, airspeed)`: the coordinator's underspeed protection and pitch cap.
+- `coordinator_config(airframe, ...)`: a CoordinatorConfig with all of the above.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+from controllers import fixed_wing as fw
+from controllers.airspeed_hold import AirspeedHoldGains
+from controllers.coordinator import CoordinatorConfig
+
+from .airframes import Airframe
+
+AIRFRAME_STALL = object()
+"""`stall_airspeed_mps=AIRFRAME_STALL`: the stall envelope from the catalogue's stall airspeed."""
+
+
+def stall_ref_airspeed_mps(airframe: Airframe, stall_airspeed_mps: float | None = None) -> float:
+    """The airspeed at which the guidance may pull its n_max: V_stall sqrt(n_max / fraction),
+    with V_stall the catalogue's (or the one given, e.g. what a vehicle publishes)."""
+    g = airframe.guidance
+    v_s = airframe.stall_airspeed_mps if stall_airspeed_mps is None else float(stall_airspeed_mps)
+    if not (math.isfinite(v_s) and v_s > 0.0):
+        raise ValueError(f"a stall airspeed must be finite and > 0 m/s, got {v_s:g}")
+    return v_s * math.sqrt(g.load_factor_max / g.stall_lift_fraction)
+
+
+def conversion_limits(
+    airframe: Airframe,
+    *,
+    bank_max_rad: float | None = None,
+    stall_airspeed_mps: float | None | object = AIRFRAME_STALL,
+) -> fw.FixedWingLimits:
+    """The conversion's limits for the airframe.
+
+    bank_max_rad narrows the catalogue's bank (never widens it past the airframe's bank limit);
+    stall_airspeed_mps is the stall envelope's stall airspeed: AIRFRAME_STALL (the default) the
+    catalogue's, a number another one (a vehicle's published value), None no envelope. The
+    conversion's own alpha limit stays off (see sitl.wiring.limits_for: the bridge has no
+    angle-of-attack measurement); the pitch cap of the coordinator uses the airframe's alpha
+    limit instead (energy_settings).
+    """
+    g = airframe.guidance
+    phi = g.bank_max_rad if bank_max_rad is None else float(bank_max_rad)
+    if not 0.0 < phi <= airframe.bank_limit_rad:
+        raise ValueError(
+            f"bank limit {math.degrees(phi):g} deg outside (0, "
+            f"{math.degrees(airframe.bank_limit_rad):g}] deg, the {airframe.name} airframe's"
+        )
+    if stall_airspeed_mps is AIRFRAME_STALL:
+        n_ref = stall_ref_airspeed_mps(airframe)
+    elif stall_airspeed_mps is None:
+        n_ref = None
+    else:
+        n_ref = stall_ref_airspeed_mps(airframe, float(stall_airspeed_mps))  # type: ignore[arg-type]
+    return fw.FixedWingLimits(
+        gamma_max_rad=g.flight_path_max_rad,
+        phi_max_rad=phi,
+        n_min=g.load_factor_min,
+        n_max=g.load_factor_max,
+        max_rate_frd_rps=g.max_rate_frd_rps,
+        n_ref_airspeed_mps=n_ref,
+        alpha_max_rad=None,
+    )
+
+
+def airspeed_gains(airframe: Airframe, airspeed_mps: float) -> AirspeedHoldGains:
+    """The airspeed hold's gains at the commanded airspeed, from the catalogue."""
+    g = airframe.guidance
+    return AirspeedHoldGains(
+        kp_per_mps=g.speed_kp,
+        ki_per_mps_s=g.speed_ki,
+        k_climb=g.throttle_per_sin_gamma,
+        k_induced=g.throttle_per_n2,
+        trim_thrust=g.trim_throttle_at(airspeed_mps),
+    )
+
+
+def energy_settings(airframe: Airframe, airspeed_mps: float) -> dict:
+    """The coordinator's underspeed protection (v_min_mps: the airframe's slowest cruise
+    airspeed, below the commanded one by at least the blend band) and its pitch cap (the
+    airframe's alpha limit above the flight-path bound)."""
+    band = airframe.guidance.underspeed_band_mps
+    return dict(
+        v_min_mps=min(airframe.min_cruise_airspeed_mps, airspeed_mps - band),
+        underspeed_band_mps=band,
+        alpha_limit_rad=airframe.alpha_limit_rad,
+    )
+
+
+def coordinator_config(
+    airframe: Airframe,
+    *,
+    airspeed_cmd_mps: float,
+    limits: fw.FixedWingLimits | None = None,
+    **config,
+) -> CoordinatorConfig:
+    """A CoordinatorConfig flying this airframe at airspeed_cmd_mps: its limits (or the ones
+    given, e.g. conversion_limits with a narrower bank), throttle model and energy settings; the
+    other CoordinatorConfig fields (n_aircraft, field, min_height_m, ...) as keywords."""
+    return CoordinatorConfig(
+        airspeed_cmd_mps=airspeed_cmd_mps,
+        limits=conversion_limits(airframe) if limits is None else limits,
+        airspeed_gains=airspeed_gains(airframe, airspeed_cmd_mps),
+        **energy_settings(airframe, airspeed_cmd_mps),
+        **config,
+    )
+
+
+def with_stall_airspeed(
+    config: CoordinatorConfig, airframe: Airframe, stall_airspeed_mps: float | None
+) -> CoordinatorConfig:
+    """The same config with the stall envelope from another stall airspeed (None: none)."""
+    n_ref = (
+        None if stall_airspeed_mps is None else stall_ref_airspeed_mps(airframe, stall_airspeed_mps)
+    )
+    return dataclasses.replace(
+        config, limits=dataclasses.replace(config.limits, n_ref_airspeed_mps=n_ref)
+    )
