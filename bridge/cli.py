@@ -57,16 +57,23 @@ from typing import TextIO
 
 import numpy as np
 
+from aircraft import guidance
+from aircraft.airframes import (
+    Airframe,
+    AirframeDataError,
+    UnknownAirframeError,
+    airframe_names,
+    load_airframe,
+)
 from bridge import dialects
 from bridge.outer_loop import ON_TAKEOVER
 from bridge.session import BridgeError, BridgeSession
 from bridge.signing import SigningKeyError, load_signing_key
 from bridge.transport import Transport, TransportError, normalise_url, open_transport
-from controllers import fixed_wing as fw
 from controllers.coordinator import CoordinatorConfig
 from controllers.fields import GaussianField
 from controllers.geodesy import GeodeticOrigin
-from controllers.types import DEFAULT_AIRSPEED_MPS, Personality
+from controllers.types import Personality
 
 log = logging.getLogger(__name__)
 
@@ -76,6 +83,8 @@ FIELDS = ("gaussian", "mavlink")
 FIELD_MODE = {"gaussian": "virtual", "mavlink": "measured"}
 MIN_AIRSPEED_MPS = 5.0
 MAX_AIRSPEED_MPS = 100.0
+REFERENCE_AIRFRAME = "c172x"
+"""Without --airframe the bridge flies with this catalogue table's limits."""
 MIN_SETPOINT_HZ = 20.0
 MAX_SETPOINT_HZ = 100.0
 
@@ -94,8 +103,11 @@ class BridgeConfig:
     field: str = "gaussian"
     source_ned_m: tuple[float, float, float] | None = None
     field_scale_m: tuple[float, float, float] = (1000.0, 1000.0, 1000.0)
-    airspeed_mps: float = DEFAULT_AIRSPEED_MPS
-    bank_max_deg: float = 40.0
+    # the airframe catalogue's table the limits and the throttle model come from (None: the
+    # reference airframe's, with the stall airspeed only from the vehicles)
+    airframe: str | None = None
+    airspeed_mps: float | None = None  # None: the airframe's cruise airspeed
+    bank_max_deg: float | None = None  # None: the airframe's guidance bank
     min_height_m: float | None = None  # below it (above the origin) an aircraft climbs back
     stall_ref_airspeed_mps: float | None = None  # n <= n_max (V / this)^2; None: the vehicles'
     no_stall_envelope: bool = False  # no stall envelope, said explicitly
@@ -110,8 +122,31 @@ class BridgeConfig:
     on_takeover: str = "drop"  # a vehicle a pilot takes: "drop" it, or "release-all"
     no_height_floor: bool = False  # --engage without --min-height-m, said explicitly
 
+    @property
+    def airframe_name(self) -> str:
+        return REFERENCE_AIRFRAME if self.airframe is None else self.airframe
+
+    def flown_airframe(self) -> Airframe:
+        """The catalogue's airframe the limits come from; BridgeConfigError naming the known
+        ones for an unknown name."""
+        try:
+            return load_airframe(self.airframe_name)
+        except UnknownAirframeError as exc:
+            raise BridgeConfigError(
+                f"--airframe: unknown airframe {exc.name!r}; known: {', '.join(exc.known)}"
+            ) from None
+        except AirframeDataError as exc:
+            raise BridgeConfigError(f"--airframe: {exc}") from None
+
+    @property
+    def commanded_airspeed_mps(self) -> float:
+        if self.airspeed_mps is not None:
+            return self.airspeed_mps
+        return self.flown_airframe().cruise_airspeed_mps
+
     def validate(self) -> None:
         """BridgeConfigError naming the first bad option; no sockets."""
+        af = self.flown_airframe()
         if not self.connect:
             raise BridgeConfigError("give at least one --connect URL")
         seen: dict[str, str] = {}
@@ -144,13 +179,16 @@ class BridgeConfig:
             raise BridgeConfigError(f"--source-ned must be finite, got {self.source_ned_m}")
         if not all(math.isfinite(s) and s > 0.0 for s in self.field_scale_m):
             raise BridgeConfigError(f"--field-scale-m must be positive, got {self.field_scale_m}")
-        if not (
-            math.isfinite(self.airspeed_mps)
-            and MIN_AIRSPEED_MPS <= self.airspeed_mps <= MAX_AIRSPEED_MPS
-        ):
+        v = self.commanded_airspeed_mps
+        if not (math.isfinite(v) and MIN_AIRSPEED_MPS <= v <= MAX_AIRSPEED_MPS):
             raise BridgeConfigError(
                 f"--airspeed-mps must be in [{MIN_AIRSPEED_MPS:g}, {MAX_AIRSPEED_MPS:g}] m/s "
-                f"(a fixed-wing's airspeed), got {self.airspeed_mps:g}"
+                f"(a fixed-wing's airspeed), got {v:g}"
+            )
+        if not af.min_cruise_airspeed_mps <= v <= af.max_trim_airspeed_mps:
+            raise BridgeConfigError(
+                f"--airspeed-mps {v:g} m/s is outside what the {af.name} airframe cruises at, "
+                f"[{af.min_cruise_airspeed_mps:g}, {af.max_trim_airspeed_mps:g}] m/s (--airframe)"
             )
         if self.min_height_m is not None and not (
             math.isfinite(self.min_height_m) and self.min_height_m >= 0.0
@@ -174,10 +212,13 @@ class BridgeConfig:
             raise BridgeConfigError(
                 f"--stall-ref-airspeed-mps must be positive, got {self.stall_ref_airspeed_mps:g}"
             )
-        if not (math.isfinite(self.bank_max_deg) and 5.0 <= self.bank_max_deg <= 60.0):
-            raise BridgeConfigError(
-                f"--bank-max-deg must be in [5, 60] deg, got {self.bank_max_deg:g}"
-            )
+        if self.bank_max_deg is not None:
+            top = math.degrees(af.bank_limit_rad)
+            if not (math.isfinite(self.bank_max_deg) and 5.0 <= self.bank_max_deg <= top):
+                raise BridgeConfigError(
+                    f"--bank-max-deg must be in [5, {top:g}] deg (the {af.name} airframe's bank "
+                    f"limit), got {self.bank_max_deg:g}"
+                )
         if not (
             math.isfinite(self.setpoint_hz)
             and MIN_SETPOINT_HZ <= self.setpoint_hz <= MAX_SETPOINT_HZ
@@ -206,20 +247,25 @@ class BridgeConfig:
         return None if self.source_ned_m is None else np.asarray(self.source_ned_m, dtype=float)
 
     def coordinator_config(self) -> CoordinatorConfig:
+        """The coordinator: the airframe's limits, throttle model and energy settings
+        (aircraft.guidance), the bank narrowed by --bank-max-deg, the stall envelope at
+        stall_ref_airspeed_mps (None: none yet; the session sets it from the vehicles)."""
+        af = self.flown_airframe()
+        bank = None if self.bank_max_deg is None else math.radians(self.bank_max_deg)
         limits = replace(
-            fw.FixedWingLimits(),
-            phi_max_rad=math.radians(self.bank_max_deg),
+            guidance.conversion_limits(af, bank_max_rad=bank, stall_airspeed_mps=None),
             n_ref_airspeed_mps=self.stall_ref_airspeed_mps,
         )
         field = None
         if self.field == "gaussian":
             field = GaussianField(tuple(self.source_ned_m), tuple(self.field_scale_m))
-        return CoordinatorConfig(
+        return guidance.coordinator_config(
+            af,
+            airspeed_cmd_mps=self.commanded_airspeed_mps,
+            limits=limits,
             n_aircraft=len(self.connect),
-            airspeed_cmd_mps=self.airspeed_mps,
             field_mode=FIELD_MODE[self.field],
             field=field,
-            limits=limits,
             min_height_m=self.min_height_m,
         )
 
@@ -393,18 +439,25 @@ def build_parser() -> argparse.ArgumentParser:
         help="width of the virtual Gaussian field per axis, m (default 1000)",
     )
     p.add_argument(
+        "--airframe",
+        metavar="NAME",
+        help="the airframe catalogue's table the limits, the throttle model and the underspeed "
+        f"protection come from ({', '.join(airframe_names())}; default: {REFERENCE_AIRFRAME}'s, "
+        "with the stall airspeed only from the vehicles); with it, a vehicle that publishes no "
+        "stall airspeed flies the catalogue's",
+    )
+    p.add_argument(
         "--airspeed-mps",
         type=float,
-        default=d.airspeed_mps,
         metavar="V",
-        help=f"held airspeed, m/s (default {d.airspeed_mps:g})",
+        help="held airspeed, m/s (default: the airframe's cruise airspeed)",
     )
     p.add_argument(
         "--bank-max-deg",
         type=float,
-        default=d.bank_max_deg,
         metavar="DEG",
-        help=f"bank limit, deg, in [5, 60] (default {d.bank_max_deg:g})",
+        help="bank limit, deg, from 5 to the airframe's bank limit (default: the airframe's "
+        "guidance bank, narrowed to the smallest bank limit the vehicles publish)",
     )
     p.add_argument(
         "--min-height-m",
@@ -425,8 +478,9 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="V",
         help="stall envelope, m/s: load factor <= n_max (airspeed / this)^2, the bank reduced to "
         "keep the vertical lift when it binds (default: from each vehicle's stall airspeed "
-        "parameter, PX4 FW_AIRSPD_STALL or ArduPlane AIRSPEED_STALL, times sqrt(n_max / 0.8); "
-        "--engage refuses to start when a vehicle publishes none; 33 suits a c172x)",
+        "parameter, PX4 FW_AIRSPD_STALL or ArduPlane AIRSPEED_STALL, times sqrt(n_max / f) with "
+        "the airframe's n_max and lift fraction f; --engage refuses to start when a vehicle "
+        "publishes none, unless --airframe gives the catalogue's; 33 suits a c172x)",
     )
     p.add_argument(
         "--no-stall-envelope",
@@ -497,6 +551,7 @@ def config_from_args(args: argparse.Namespace) -> BridgeConfig:
         field=args.field,
         source_ned_m=args.source_ned,
         field_scale_m=args.field_scale_m,
+        airframe=args.airframe,
         airspeed_mps=args.airspeed_mps,
         bank_max_deg=args.bank_max_deg,
         min_height_m=args.min_height_m,

@@ -134,6 +134,8 @@ class Dialect(abc.ABC):
     hold_name: ClassVar[str]  # the wire name of FlightMode.HOLD
     mode_rejected_result: ClassVar[int]  # COMMAND_ACK result when a known mode is refused
     stall_param: ClassVar[str]  # the parameter holding the 1 g stall airspeed, m/s
+    roll_limit_param: ClassVar[str]  # the bank limit, deg
+    min_airspeed_param: ClassVar[str]  # the slowest airspeed the autopilot flies, m/s
 
     wind_message: ClassVar[str]  # the message carrying the autopilot's wind estimate
 
@@ -256,6 +258,8 @@ class Px4Dialect(Dialect):
     external_name = "OFFBOARD"
     hold_name = "AUTO.LOITER"
     stall_param = "FW_AIRSPD_STALL"
+    roll_limit_param = "FW_R_LIM"
+    min_airspeed_param = "FW_AIRSPD_MIN"
     mode_rejected_result = mavlink.MAV_RESULT_TEMPORARILY_REJECTED  # commander: transition denied
     wind_message = "WIND_COV"  # PX4 streams its wind estimate as WIND_COV
 
@@ -308,6 +312,8 @@ class ArduPilotDialect(Dialect):
     external_name = "GUIDED"
     hold_name = "LOITER"
     stall_param = "AIRSPEED_STALL"
+    roll_limit_param = "ROLL_LIMIT_DEG"  # ArduPlane 4.5 and later (LIM_ROLL_CD before)
+    min_airspeed_param = "AIRSPEED_MIN"  # ArduPlane 4.5 and later (ARSPD_FBW_MIN before)
     mode_rejected_result = mavlink.MAV_RESULT_FAILED  # GCS_Common: set_mode() refused
     wind_message = "WIND"  # ardupilotmega's WIND (direction from, speed, speed_z)
 

@@ -32,6 +32,7 @@ from typing import TYPE_CHECKING, TextIO
 
 import numpy as np
 
+from aircraft import guidance
 from bridge import dialects
 from bridge.link import (
     BRIDGE_COMPID,
@@ -54,11 +55,11 @@ log = logging.getLogger("bridge.cli")  # everything python -m bridge logs goes u
 
 MIN_SWARM = 4
 """Fewer aircraft cannot span 3D: the coordinator then only holds their course."""
-STALL_LIFT_FRACTION = 0.8
-"""The stall envelope lets n_max be pulled at the airspeed where it takes this fraction of the
-lift at CLmax: V_ref = V_stall sqrt(n_max / STALL_LIFT_FRACTION) (33 m/s for the c172x's 22)."""
 PARAM_WAIT_S = 3.0
 """How long the session waits for every vehicle's stall airspeed parameter."""
+OPTIONAL_PARAM_WAIT_S = 1.0
+"""How much longer it waits for the bank limits and minimum airspeeds once every stall airspeed
+is in (a vehicle may publish none of them)."""
 RELEASE_MARGIN_S = 1.0
 """How much longer than the links' release timeout the session waits for the releases."""
 _MAX_SLEEP_S = 0.01
@@ -235,7 +236,7 @@ class BridgeSession:
                     link.name,
                     link.sysid,
                 )
-        if not self._stall_envelope(stop):
+        if not self._vehicle_limits(stop):
             return False
         o = self.bridge.origin
         self.say(
@@ -254,68 +255,132 @@ class BridgeSession:
             )
         return True
 
-    def _stall_envelope(self, stop: threading.Event) -> bool:
-        """Take the stall envelope from the vehicles' stall airspeed parameters (the largest:
-        the most cautious) unless the command line gives it or turns it off; BridgeError naming
-        a vehicle that publishes none when engaging. False if stopped meanwhile."""
+    def _vehicle_limits(self, stop: threading.Event) -> bool:
+        """The limits the vehicles publish, over the airframe catalogue's: the stall envelope
+        from their stall airspeed parameters (the largest: the most cautious) unless the command
+        line gives it or turns it off; the bank narrowed to the smallest bank limit published
+        (PX4 FW_R_LIM, ArduPlane ROLL_LIMIT_DEG) unless --bank-max-deg gives it; the underspeed
+        protection raised to the largest minimum airspeed published (FW_AIRSPD_MIN,
+        AIRSPEED_MIN). A vehicle that publishes no stall airspeed flies the catalogue's when
+        --airframe names one; otherwise BridgeError naming it when engaging. False if stopped
+        meanwhile."""
         cfg = self.config
-        if cfg.no_stall_envelope:
-            self.say("no stall envelope (--no-stall-envelope)")
-            return True
-        if cfg.stall_ref_airspeed_mps is not None:
-            return True
-        # the dialect's own name first; a vehicle whose dialect is forced may use the other's
-        names = {id(lk): lk.dialect.stall_param for lk in self.links}
-        alias = {d.stall_param for d in (dialects.PX4, dialects.ARDUPILOT)}
+        need_stall = not cfg.no_stall_envelope and cfg.stall_ref_airspeed_mps is None
+        kinds = ("stall_param", "roll_limit_param", "min_airspeed_param")
+        every = {k: {getattr(d, k) for d in (dialects.PX4, dialects.ARDUPILOT)} for k in kinds}
 
-        def found(lk: VehicleLink) -> str | None:
-            return next((n for n in (names[id(lk)], *sorted(alias)) if n in lk.params), None)
+        def found(lk: VehicleLink, kind: str) -> str | None:
+            # the dialect's own name first; a vehicle whose dialect is forced may use the other's
+            own = getattr(lk.dialect, kind)
+            return next((n for n in (own, *sorted(every[kind])) if n in lk.params), None)
 
         t_end = self.now() + PARAM_WAIT_S
+        t_optional = math.inf  # the bank and minimum airspeed get 1 s more than the stall
         next_ask = -math.inf
         while True:
             if stop.is_set():
                 return False
             t = self.now()
             self.bridge.step(t)
-            missing = [lk for lk in self.links if found(lk) is None]
-            if not missing:
+            missing = [lk for lk in self.links if found(lk, "stall_param") is None]
+            if not missing and t_optional == math.inf:
+                t_optional = t + OPTIONAL_PARAM_WAIT_S
+            rest = [lk for lk in self.links for k in kinds[1:] if found(lk, k) is None]
+            if not missing and (not rest or t >= t_optional):
                 break
-            if t >= t_end:
+            if t >= t_end and (missing or not need_stall):
+                break
+            if t >= next_ask:
+                next_ask = t + 0.5
+                for lk in self.links:
+                    for kind in kinds:
+                        if found(lk, kind) is None:
+                            for name in every[kind]:
+                                lk.request_param(name)
+            self._pause(t + _MAX_SLEEP_S)
+        af = cfg.flown_airframe()
+        coordinator = cfg.coordinator_config()
+        if need_stall:
+            stall = {
+                lk.sysid: lk.params[found(lk, "stall_param")]
+                for lk in self.links
+                if found(lk, "stall_param") is not None
+            }
+            if missing and cfg.airframe is None:
                 lk = missing[0]
                 why = (
-                    f"{_who(lk)} publishes no {names[id(lk)]} (its stall airspeed) within "
-                    f"{PARAM_WAIT_S:g} s: give --stall-ref-airspeed-mps V, or --no-stall-envelope"
+                    f"{_who(lk)} publishes no {lk.dialect.stall_param} (its stall airspeed) "
+                    f"within {PARAM_WAIT_S:g} s: give --airframe NAME (the catalogue's stall "
+                    "airspeed), --stall-ref-airspeed-mps V, or --no-stall-envelope"
                 )
                 if lk.peer_signs and lk.stream.mav.signing.secret_key is None:
                     why += " (the vehicle signs its messages: it needs the signing key)"
                 if cfg.engage:
                     raise BridgeError(why, lk.name, lk.sysid)
                 self.say(f"note: {why}; watching without a stall envelope")
-                return True
-            if t >= next_ask:
-                next_ask = t + 0.5
+            else:
                 for lk in missing:
-                    for name in {names[id(lk)], *alias}:
-                        lk.request_param(name)
-            self._pause(t + _MAX_SLEEP_S)
-        stall = {lk.sysid: lk.params[found(lk)] for lk in self.links}
-        v_s = max(stall.values())
-        if not (math.isfinite(v_s) and v_s > 0.0):
-            raise BridgeError(f"stall airspeed {v_s:g} m/s published: not a stall airspeed")
-        n_max = cfg.coordinator_config().limits.n_max
-        ref = v_s * math.sqrt(n_max / STALL_LIFT_FRACTION)
-        self.stall_ref_airspeed_mps = ref
-        self.bridge.coordinator = Coordinator(
-            dataclasses.replace(cfg, stall_ref_airspeed_mps=ref).coordinator_config()
-        )
-        self.say(
-            f"stall envelope: load factor <= {n_max:g} (airspeed / {ref:.1f} m/s)^2, from the "
-            f"largest stall airspeed published, {v_s:g} m/s (system(s) "
-            + ", ".join(str(k) for k, v in stall.items() if v == v_s)
-            + ")"
-        )
+                    stall[lk.sysid] = af.stall_airspeed_mps
+                v_s = max(stall.values())
+                if not (math.isfinite(v_s) and v_s > 0.0):
+                    raise BridgeError(f"stall airspeed {v_s:g} m/s published: not a stall airspeed")
+                ref = guidance.stall_ref_airspeed_mps(af, v_s)
+                self.stall_ref_airspeed_mps = ref
+                coordinator = guidance.with_stall_airspeed(coordinator, af, v_s)
+                self.say(
+                    f"stall envelope: load factor <= {coordinator.limits.n_max:g} (airspeed / "
+                    f"{ref:.1f} m/s)^2, from the largest stall airspeed, {v_s:g} m/s (system(s) "
+                    + ", ".join(str(k) for k, v in stall.items() if v == v_s)
+                    + (f"; {len(missing)} from the {af.name} catalogue" if missing else "")
+                    + ")"
+                )
+        elif cfg.no_stall_envelope:
+            self.say("no stall envelope (--no-stall-envelope)")
+        coordinator = self._published_bank_and_speed(coordinator, found)
+        self.bridge.coordinator = Coordinator(coordinator)
         return True
+
+    def _published_bank_and_speed(self, coordinator, found):
+        """The coordinator config with the bank no wider than any vehicle's published limit
+        (unless --bank-max-deg) and v_min no lower than any published minimum airspeed."""
+        cfg = self.config
+        banks = {
+            lk.sysid: lk.params[n]
+            for lk in self.links
+            if (n := found(lk, "roll_limit_param")) is not None
+            and math.isfinite(lk.params[n])
+            and 5.0 <= lk.params[n] < 90.0
+        }
+        lim = coordinator.limits
+        if banks and cfg.bank_max_deg is None:
+            top = min(banks.values())
+            if math.radians(top) < lim.phi_max_rad:
+                phi = math.radians(top)
+                try:
+                    lim = dataclasses.replace(lim, phi_max_rad=phi)
+                    coordinator = dataclasses.replace(coordinator, limits=lim)
+                except ValueError as exc:
+                    raise BridgeError(f"published bank limit {top:g} deg: {exc}") from None
+                self.say(
+                    f"bank limit {top:g} deg, the smallest published (system(s) "
+                    + ", ".join(str(k) for k, v in banks.items() if v == top)
+                    + ")"
+                )
+        speeds = [
+            lk.params[n]
+            for lk in self.links
+            if (n := found(lk, "min_airspeed_param")) is not None and math.isfinite(lk.params[n])
+        ]
+        v_cmd = coordinator.airspeed_cmd_mps
+        band = coordinator.underspeed_band_mps
+        if speeds and coordinator.v_min_mps is not None:
+            v_min = min(max(max(speeds), coordinator.v_min_mps), v_cmd - band)
+            if v_min > coordinator.v_min_mps:
+                coordinator = dataclasses.replace(coordinator, v_min_mps=v_min)
+                self.say(
+                    f"underspeed protection below {v_min:g} m/s (the minimum airspeed published)"
+                )
+        return coordinator
 
     def fly(self, stop: threading.Event) -> None:
         """The outer loop until duration_s or `stop`, engaging every vehicle when config.engage;
@@ -487,6 +552,7 @@ class BridgeSession:
             return (c.setpoints_sent - 1) / (c.last_setpoint_t_s - c.first_setpoint_t_s)
 
         o = self.bridge.origin if self.bridge is not None else cfg.origin
+        flown = None if self.bridge is None else self.bridge.coordinator.config
         exit_code = 2 if error is not None else (1 if self.release_errors else 0)
         return {
             "vehicles": [lk.sysid for lk in self.links],
@@ -517,7 +583,10 @@ class BridgeSession:
             "origin": None if o is None else [o.lat_deg, o.lon_deg, o.alt_m],
             "field": cfg.field,
             "source_ned_m": None if cfg.source_ned_m is None else list(cfg.source_ned_m),
-            "airspeed_mps": cfg.airspeed_mps,
+            "airframe": cfg.airframe_name,
+            "airspeed_mps": cfg.commanded_airspeed_mps,
+            "bank_max_deg": None if flown is None else math.degrees(flown.limits.phi_max_rad),
+            "v_min_mps": None if flown is None else flown.v_min_mps,
             "stall_ref_airspeed_mps": self.stall_ref_airspeed_mps,
             "min_height_m": cfg.min_height_m,
             "setpoint_hz": cfg.setpoint_hz,

@@ -450,14 +450,22 @@ def build_vehicle(
 
 
 def airframe_params(airframe: str, autopilot: str) -> tuple[ParamSpec, ...]:
-    """The read-only parameters a vehicle publishes from the airframe catalogue: its 1 g stall
-    airspeed under the autopilot's own name (PX4 FW_AIRSPD_STALL, ArduPlane AIRSPEED_STALL),
-    from which `python -m bridge` takes its stall envelope."""
-    v = load_airframe(airframe).stall_airspeed_mps
-    if not math.isfinite(v):
-        return ()
-    name = dialect_for(autopilot).stall_param
-    return (ParamSpec(name, v, v, v, "1 g stall airspeed, m/s (airframe catalogue; read only)"),)
+    """The read-only parameters a vehicle publishes from the airframe catalogue, under the
+    autopilot's own names: its 1 g stall airspeed (PX4 FW_AIRSPD_STALL, ArduPlane
+    AIRSPEED_STALL), its bank limit (FW_R_LIM, ROLL_LIMIT_DEG) and its slowest cruise airspeed
+    (FW_AIRSPD_MIN, AIRSPEED_MIN), from which `python -m bridge` takes its stall envelope, narrows
+    its bank and raises its underspeed protection."""
+    af = load_airframe(airframe)
+    d = dialect_for(autopilot)
+    ro = "(airframe catalogue; read only)"
+    return tuple(
+        ParamSpec(name, v, v, v, f"{what} {ro}")
+        for name, v, what in (
+            (d.stall_param, af.stall_airspeed_mps, "1 g stall airspeed, m/s"),
+            (d.roll_limit_param, math.degrees(af.bank_limit_rad), "bank limit, deg"),
+            (d.min_airspeed_param, af.min_cruise_airspeed_mps, "slowest cruise airspeed, m/s"),
+        )
+    )
 
 
 def vehicle_report(stack: FlightStack, endpoint: VehicleEndpoint) -> dict:

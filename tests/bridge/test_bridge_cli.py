@@ -10,6 +10,7 @@ vehicles' HEARTBEATs said is checked independently of the bridge's own summary.
 from __future__ import annotations
 
 import json
+import math
 import os
 import queue
 import selectors
@@ -237,6 +238,29 @@ def test_safety_nets_reach_the_coordinator_and_are_off_by_default():
     assert off.min_height_m is None and off.limits.n_ref_airspeed_mps is None
 
 
+def test_the_airframe_gives_every_limit_of_the_bridge():
+    from aircraft import guidance
+    from aircraft.airframes import load_airframe
+    from bridge.cli import build_parser, config_from_args
+
+    def config(*extra):
+        args = ["--connect", url(0), "--source-ned", SOURCE, *extra]
+        return config_from_args(build_parser().parse_args(args)).coordinator_config()
+
+    for name in ("c172x", "aerosonde"):
+        af = load_airframe(name)
+        c = config("--airframe", name)
+        expected = guidance.conversion_limits(af, stall_airspeed_mps=None)
+        assert c.limits == expected and c.airspeed_cmd_mps == af.cruise_airspeed_mps
+        assert c.airspeed_gains == guidance.airspeed_gains(af, af.cruise_airspeed_mps)
+        assert c.v_min_mps == guidance.energy_settings(af, af.cruise_airspeed_mps)["v_min_mps"]
+        assert c.alpha_limit_rad == af.alpha_limit_rad
+    assert config() == config("--airframe", "c172x")  # the reference airframe by default
+    narrow = config("--airframe", "aerosonde", "--bank-max-deg", "30", "--airspeed-mps", "20")
+    assert narrow.limits.phi_max_rad == pytest.approx(math.radians(30.0))
+    assert narrow.airspeed_gains.trim_thrust == pytest.approx(0.108)  # the table at 20 m/s
+
+
 @pytest.mark.parametrize(
     "args, words",
     [
@@ -249,6 +273,12 @@ def test_safety_nets_reach_the_coordinator_and_are_off_by_default():
         (["--connect", url(0), "--engage"], ["--engage needs --min-height-m", "--no-height-floor"]),
         (["--connect", url(0), "--min-height-m", "50", "--no-height-floor"], ["contradict"]),
         (["--connect", url(0), "--stall-ref-airspeed-mps", "0"], ["--stall-ref-airspeed-mps"]),
+        (["--connect", url(0), "--airframe", "rascal"], ["unknown airframe 'rascal'", "c172x"]),
+        (["--connect", url(0), "--bank-max-deg", "50"], ["--bank-max-deg", "[5, 45]", "c172x"]),
+        (
+            ["--connect", url(0), "--airframe", "aerosonde", "--airspeed-mps", "45"],
+            ["--airspeed-mps 45", "aerosonde", "[18, 40]"],
+        ),
     ],
 )
 def test_bad_input_is_refused_with_a_message_and_status_2(capsys, args, words):

@@ -210,3 +210,35 @@ def test_a_port_taken_before_the_bridge_hears_anything_is_named():
             run(cfg, out=None, open_fn=open_then_steal)
     finally:
         thief.close()
+
+
+def test_the_airframe_sets_the_bridges_limits_and_a_vehicle_without_a_stall_flies_its():
+    # --airframe aerosonde: its table's limits; the vehicle publishes no stall airspeed, so the
+    # envelope comes from the catalogue's (16 m/s) instead of a refusal
+    s = _session_against((), engage=True, min_height_m=100.0, airframe="aerosonde")
+    assert s["airframe"] == "aerosonde" and s["airspeed_mps"] == 25.0
+    assert s["stall_ref_airspeed_mps"] == pytest.approx(16.0 * (2.0 / 0.8) ** 0.5)
+    assert s["bank_max_deg"] == pytest.approx(45.0) and s["engaged"] == [1]
+
+
+def test_published_bank_limit_and_minimum_airspeed_narrow_the_bridges():
+    from controllers.types import ParamSpec
+
+    published = (
+        ParamSpec("FW_AIRSPD_STALL", 22.0, 22.0, 22.0, "stall"),
+        ParamSpec("FW_R_LIM", 30.0, 30.0, 30.0, "bank limit"),
+        ParamSpec("FW_AIRSPD_MIN", 25.0, 25.0, 25.0, "minimum airspeed"),
+    )
+    s = _session_against(published, engage=True, min_height_m=100.0)
+    assert s["airframe"] == "c172x"
+    assert s["bank_max_deg"] == pytest.approx(30.0)  # below the catalogue's 40
+    # raised from the catalogue's 24 m/s, within the band below the commanded 30 m/s
+    assert s["v_min_mps"] == pytest.approx(25.0)
+    # --bank-max-deg is the user's word: a published limit does not override it
+    s = _session_against(published, engage=True, min_height_m=100.0, bank_max_deg=35.0)
+    assert s["bank_max_deg"] == pytest.approx(35.0)
+    # what the stand-in vehicle publishes: its own bank limit 45 deg, wider than the bridge's 40
+    from sitl.description import airframe_params
+
+    s = _session_against(airframe_params("c172x", "px4"), engage=True, min_height_m=100.0)
+    assert s["bank_max_deg"] == pytest.approx(40.0) and s["v_min_mps"] == pytest.approx(24.0)
