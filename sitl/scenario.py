@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from aircraft.airframes import airframe_names, load_airframe
 from bridge.signing import SigningKeyError, load_signing_key
 from controllers.fields import GaussianField
 from controllers.geodesy import GeodeticOrigin
@@ -65,6 +66,8 @@ class SwarmScenario:
     model: str = "jsbsim"  # jsbsim | unicycle
     airframe: str = _VEHICLE.airframe
     autopilot: str = _VEHICLE.autopilot  # px4 | ardupilot
+    # the airframe's cruise airspeed by default: another airframe given without an airspeed
+    # (scenario_from_mapping, the command line) flies at its own
     airspeed_mps: float = _VEHICLE.airspeed_mps
     origin: tuple[float, float, float] = (  # lat deg, lon deg, alt m
         _VEHICLE.origin.lat_deg,
@@ -269,6 +272,11 @@ def _validate(s: SwarmScenario) -> None:
             raise bad(key, f"must be in [0, {MAX_LATENCY_MS:g}] ms, got {getattr(s, key)}")
     if s.airspeed_mps <= 0:
         raise bad("airspeed_mps", f"must be > 0, got {s.airspeed_mps}")
+    if s.airframe not in airframe_names():
+        raise bad(
+            "airframe",
+            f"unknown airframe {s.airframe!r}; known: {', '.join(airframe_names())}",
+        )
     if s.alt_m <= 50:
         raise bad("alt_m", f"must be more than 50 m above the origin, got {s.alt_m}")
     if s.spread_vertical_m >= s.alt_m - 50:
@@ -366,7 +374,17 @@ def scenario_from_mapping(values: dict, base: SwarmScenario | None = None) -> Sw
             f"{', '.join(sorted(known))}"
         )
     changes = {k: _coerce(k, v) for k, v in values.items()}
-    return dataclasses.replace(base or SwarmScenario(), **changes)
+    base = base or SwarmScenario()
+    if (
+        "airframe" in changes
+        and "airspeed_mps" not in changes
+        and changes["airframe"] != base.airframe
+        and changes["airframe"] in airframe_names()
+        and base.airspeed_mps == load_airframe(base.airframe).cruise_airspeed_mps
+    ):
+        # another airframe flies at its own cruise airspeed unless one is given
+        changes["airspeed_mps"] = load_airframe(changes["airframe"]).cruise_airspeed_mps
+    return dataclasses.replace(base, **changes)
 
 
 def read_toml(path: Path, what: str, error: type[Exception]) -> dict:

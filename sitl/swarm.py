@@ -30,7 +30,7 @@ import threading
 import time
 from pathlib import Path
 
-from aircraft.airframes import load_airframe
+from aircraft.airframes import airframe_names, load_airframe
 from aircraft.errors import FdmError, TrimError
 from bridge.transport import TransportError
 from controllers.types import Personality
@@ -189,9 +189,16 @@ def build_parser() -> argparse.ArgumentParser:
         "time divided by --speedup)",
     )
     p.add_argument(
+        "--airframe",
+        metavar="NAME",
+        help=f"the airframe catalogue's aircraft ({', '.join(airframe_names())}; default "
+        f"{_D.airframe})",
+    )
+    p.add_argument(
         "--airspeed-mps",
         type=float,
-        help=f"commanded (and trim) airspeed, m/s (default {_D.airspeed_mps:g})",
+        help=f"commanded (and trim) airspeed, m/s (default: the airframe's cruise airspeed, "
+        f"{_D.airspeed_mps:g} for the {_D.airframe})",
     )
     p.add_argument(
         "--model",
@@ -311,6 +318,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 _FLAG_KEYS = {
     "n": "n", "seed": "seed", "t_end_s": "t_end_s", "airspeed_mps": "airspeed_mps",
+    "airframe": "airframe",
     "model": "model", "autopilot": "autopilot", "field": "field", "realtime": "realtime",
     "speedup": "speedup", "drop_rate": "drop_rate", "latency_ms": "latency_ms",
     "jitter_ms": "jitter_ms", "link_outage": "link_outages", "kill": "kills",

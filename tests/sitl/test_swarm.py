@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sitl.scenario import ScenarioError, SwarmScenario
-from sitl.swarm import RunConfig, main, run
+from sitl.scenario import ScenarioError, SwarmScenario, scenario_from_mapping
+from sitl.swarm import RunConfig, build_parser, config_from_args, main, run
 
 SHORT = SwarmScenario(n=4, t_end_s=20.0, seed=3)
 
@@ -225,6 +225,28 @@ def test_unwritable_output_refused_before_simulating(tmp_path, capsys):
     assert "cannot be written" in capsys.readouterr().err
 
 
+def test_an_unknown_airframe_is_refused_naming_the_known_ones(tmp_path, capsys):
+    assert main(["--airframe", "rascal", "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown airframe 'rascal'" in err and "aerosonde, c172x" in err
+    assert "Traceback" not in err and not (tmp_path / "o").exists()
+
+
+def test_another_airframe_flies_at_its_cruise_airspeed_unless_one_is_given(tmp_path):
+    parse = build_parser().parse_args
+    sc = config_from_args(parse(["--airframe", "aerosonde"])).scenario
+    assert (sc.airframe, sc.airspeed_mps) == ("aerosonde", 25.0)
+    sc = config_from_args(parse(["--airframe", "aerosonde", "--airspeed-mps", "20"])).scenario
+    assert sc.airspeed_mps == 20.0
+    f = tmp_path / "small.toml"
+    f.write_text("airframe = 'aerosonde'\nairspeed_mps = 22.0\n")
+    assert config_from_args(parse(["--scenario", str(f)])).scenario.airspeed_mps == 22.0
+    back = config_from_args(parse(["--airframe", "c172x", "--scenario", str(f)])).scenario
+    assert (back.airframe, back.airspeed_mps) == ("c172x", 22.0)  # given, so kept
+    sc = config_from_args(parse(["--airframe", "c172x"])).scenario
+    assert (sc.airframe, sc.airspeed_mps) == ("c172x", 30.0)
+
+
 def test_scenario_validation_is_strict():
     with pytest.raises(ScenarioError, match="'speedup'"):
         SwarmScenario(speedup=0.0)
@@ -246,3 +268,19 @@ def test_realtime_mode_flies_four_vehicle_processes(tmp_path):
     assert 0.5 < s["realtime_factor"] < 1.5
     for i in range(1, 5):
         assert (tmp_path / f"{i}.tlog").stat().st_size > 10_000
+
+
+def test_realtime_mode_flies_four_aerosondes(tmp_path):
+    """The small UAV in real time: four `python -m sitl.vehicle --airframe aerosonde` processes
+    come up, say what they are, take setpoints and close on the source."""
+    sc = scenario_from_mapping(
+        dict(airframe="aerosonde", n=4, seed=3, t_end_s=24.0, realtime=True, speedup=2.0,
+             base_port=15350, gcs_port=0)
+    )  # fmt: skip
+    s = run(RunConfig(sc, tmp_path, quiet=True, plot=False, baseline=False))
+    assert s["mode"] == "realtime" and s["airframe"] == "aerosonde"
+    assert [v["airframe"] for v in s["vehicles"]] == ["aerosonde"] * 4
+    assert s["lost"] == [] and s["failsafes"] == 0 and s["crashed"] == []
+    assert sorted(s["released"]) == [1, 2, 3, 4]
+    # 25 m/s for about 20 s once engaged: most of the 500 m flown closes on the source
+    assert s["dist_centroid_start_m"] - s["dist_centroid_final_m"] > 300.0
