@@ -523,6 +523,31 @@ def test_cli_starts_announces_answers_and_exits_cleanly(processes, sig):
     assert acks == [(mavlink.MAV_CMD_NAV_TAKEOFF, mavlink.MAV_RESULT_UNSUPPORTED)]
 
 
+@pytest.mark.parametrize("airspeed", [18.0, 22.0, 25.0, 30.0])
+def test_cli_aerosonde_trims_and_flies_at_its_airspeeds(processes, airspeed):
+    """`python -m sitl.vehicle --airframe aerosonde --airspeed-mps A` comes up trimmed and flies
+    level at A (HOLD, 5 simulated s at x5)."""
+    station = open_transport("udpin:127.0.0.1:0")
+    try:
+        port = station.local_address[1]
+        v = VehicleProcess(
+            "--instance", "61", "--connect", f"udpout:127.0.0.1:{port}", "--airframe",
+            "aerosonde", "--airspeed-mps", repr(airspeed), "--speedup", "5", "--gcs-connect",
+            "none",
+        )  # fmt: skip
+        processes.append(v)
+        assert " aerosonde sysid 62 " in v.ready, v.ready
+        rx = MavlinkStream(*GCS)
+        msgs = [m for _, d in collect(station, 1.0) for m in rx.parse(d)]
+    finally:
+        station.close()
+    assert v.stop()[0] == 0
+    vfr = [m for m in msgs if m.get_type() == "VFR_HUD"]
+    assert len(vfr) >= 5
+    assert all(m.airspeed == pytest.approx(airspeed, abs=1.0) for m in vfr[len(vfr) // 2 :])
+    assert abs(vfr[-1].alt - vfr[0].alt) < 5.0  # level: HOLD keeps its height
+
+
 def test_cli_default_connection_is_udp_14540_plus_instance(processes):
     instance = 233  # far from the low instances other tests and runs use
     try:
