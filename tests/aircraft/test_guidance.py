@@ -16,6 +16,7 @@ from aircraft import guidance
 from aircraft.airframes import AIRFRAMES_TOML, load_airframe
 from controllers import fixed_wing as fw
 from controllers import so3
+from controllers.airspeed_hold import AirspeedHoldGains
 from controllers.coordinator import Coordinator
 from controllers.fields import GaussianField
 from controllers.types import G_MPS2
@@ -28,6 +29,7 @@ def test_c172x_limits_are_the_conversions_documented_defaults():
         assert getattr(lim, name) == getattr(base, name), name  # to the bit
     assert lim.n_ref_airspeed_mps == 33.0  # 22 sqrt(1.8 / 0.8)
     assert lim.alpha_max_rad is None
+    assert guidance.airspeed_gains(load_airframe("c172x"), 30.0) == AirspeedHoldGains()
 
 
 def test_aerosonde_limits_from_its_table():
