@@ -1,7 +1,7 @@
 """The swarm scenario: every value of a run, from defaults, a TOML file, and the command line.
 
 `SwarmScenario()` is the embedded default that `python -m sitl.swarm --n 10` flies: N aircraft of
-the default airframe at 30 m/s on a common heading, spread non-degenerately in 3D (order of 100 m
+the default airframe (the Aerosonde) at its cruise airspeed (25 m/s) on a common heading, spread non-degenerately in 3D (order of 100 m
 apart horizontally, tens of metres vertically, drawn from `seed`), and a Gaussian field whose source
 lies a few kilometres away and higher up, so both the horizontal and the vertical seeking matter.
 
@@ -50,6 +50,8 @@ MAX_T_END_S = 86_400.0
 MAX_LATENCY_MS = 10_000.0
 """A link later than 10 s delivers nothing a 1.5 s estimate timeout can use."""
 _VEHICLE = VehicleDescription()  # the vehicle defaults, which the scenario's defaults are
+DEFAULT_AIRFRAME = "aerosonde"
+"""What `python -m sitl.swarm` flies: the small UAV (issue 12's comparison, in the README)."""
 
 
 class ScenarioError(ValueError):
@@ -64,11 +66,11 @@ class SwarmScenario:
     seed: int = 1
     t_end_s: float = 360.0
     model: str = "jsbsim"  # jsbsim | unicycle
-    airframe: str = _VEHICLE.airframe
+    airframe: str = DEFAULT_AIRFRAME
     autopilot: str = _VEHICLE.autopilot  # px4 | ardupilot
-    # the airframe's cruise airspeed by default: another airframe given without an airspeed
-    # (scenario_from_mapping, the command line) flies at its own
-    airspeed_mps: float = _VEHICLE.airspeed_mps
+    # NaN (the default): the airframe's cruise airspeed; another airframe given without an
+    # airspeed (scenario_from_mapping, the command line) flies at its own
+    airspeed_mps: float = math.nan
     origin: tuple[float, float, float] = (  # lat deg, lon deg, alt m
         _VEHICLE.origin.lat_deg,
         _VEHICLE.origin.lon_deg,
@@ -112,6 +114,10 @@ class SwarmScenario:
     on_takeover: str = "drop"
 
     def __post_init__(self) -> None:
+        if isinstance(self.airspeed_mps, float) and math.isnan(self.airspeed_mps):
+            if self.airframe in airframe_names():
+                cruise = load_airframe(self.airframe).cruise_airspeed_mps
+                object.__setattr__(self, "airspeed_mps", cruise)
         _validate(self)
 
     # --- derived ------------------------------------------------------------------------------
@@ -230,6 +236,11 @@ def _validate(s: SwarmScenario) -> None:
     def bad(key: str, why: str) -> ScenarioError:
         return ScenarioError(f"scenario key {key!r}: {why}")
 
+    if not isinstance(s.airframe, str) or s.airframe not in airframe_names():
+        raise bad(
+            "airframe",
+            f"unknown airframe {s.airframe!r}; known: {', '.join(airframe_names())}",
+        )
     for f in dataclasses.fields(s):
         v = getattr(s, f.name)
         if f.name in _VECTORS:
@@ -272,11 +283,7 @@ def _validate(s: SwarmScenario) -> None:
             raise bad(key, f"must be in [0, {MAX_LATENCY_MS:g}] ms, got {getattr(s, key)}")
     if s.airspeed_mps <= 0:
         raise bad("airspeed_mps", f"must be > 0, got {s.airspeed_mps}")
-    if s.airframe not in airframe_names():
-        raise bad(
-            "airframe",
-            f"unknown airframe {s.airframe!r}; known: {', '.join(airframe_names())}",
-        )
+
     if s.alt_m <= 50:
         raise bad("alt_m", f"must be more than 50 m above the origin, got {s.alt_m}")
     if s.spread_vertical_m >= s.alt_m - 50:
@@ -383,7 +390,7 @@ def scenario_from_mapping(values: dict, base: SwarmScenario | None = None) -> Sw
         and base.airspeed_mps == load_airframe(base.airframe).cruise_airspeed_mps
     ):
         # another airframe flies at its own cruise airspeed unless one is given
-        changes["airspeed_mps"] = load_airframe(changes["airframe"]).cruise_airspeed_mps
+        changes["airspeed_mps"] = math.nan
     return dataclasses.replace(base, **changes)
 
 

@@ -54,8 +54,31 @@ def _check_holds_in_weather(s: dict, lowest_m: float, dist_factor: float) -> Non
     assert s["thrust_saturated_fraction"] <= 0.6, s["thrust_saturated_fraction"]
 
 
+C172X = SwarmScenario(airframe="c172x")
+"""Issue 11's runs fly the c172x at 30 m/s (the default before the Aerosonde)."""
+
+
+def test_default_swarm_is_the_small_uav_and_seeks(tmp_path):
+    """`python -m sitl.swarm --n 10` flies ten Aerosondes at 25 m/s: every figure the c172x's
+    default run meets (issue 12's criterion for the default airframe)."""
+    sc = SwarmScenario()
+    assert (sc.airframe, sc.airspeed_mps) == ("aerosonde", 25.0)
+    s = run(RunConfig(sc, tmp_path, quiet=True, plot=False))
+    _check_seeking(s)
+    assert s["airframe"] == "aerosonde" and s["n"] == 10
+    assert s["lost"] == [] and s["failsafes"] == 0
+    assert s["delta_within_fraction"] >= 0.9
+    assert s["t_reach_s"] <= 1.3 * s["t_reach_unicycle_s"]
+    assert s["thrust_saturated_fraction"] <= 0.1, s["thrust_saturated_fraction"]
+    assert s["alpha_above_limit_fraction"] == 0.0
+    _check_unchanged(
+        "default_aerosonde", s, tmp_path,
+        ("t_reach_s", "dist_centroid_mean_last60_m", "t_reach_unicycle_s"),
+    )  # fmt: skip
+
+
 def test_default_swarm_reaches_and_orbits_the_source(tmp_path):
-    s = run(RunConfig(SwarmScenario(), tmp_path, quiet=True, plot=False))
+    s = run(RunConfig(C172X, tmp_path, quiet=True, plot=False))
     _check_seeking(s)
     assert s["n"] == 10 and s["lost"] == [] and s["failsafes"] == 0
     assert s["delta_within_fraction"] >= 0.9
@@ -68,7 +91,7 @@ def test_default_swarm_reaches_and_orbits_the_source(tmp_path):
 
 
 def test_swarm_in_a_10_mps_cross_wind(tmp_path):
-    sc = dataclasses.replace(SwarmScenario(), wind_ned_mps=(0.0, 10.0, 0.0))
+    sc = dataclasses.replace(C172X, wind_ned_mps=(0.0, 10.0, 0.0))
     s = run(RunConfig(sc, tmp_path, quiet=True, plot=False, baseline=False))
     assert s["crashed"] == [] and s["t_reach_s"] is not None
     assert s["t_reach_s"] <= 1.15 * CALM_T_REACH_S, s["t_reach_s"]
@@ -79,14 +102,14 @@ def test_swarm_in_a_10_mps_cross_wind(tmp_path):
 
 
 def test_swarm_holds_in_wind_and_moderate_turbulence_for_600_s(tmp_path):
-    sc = dataclasses.replace(SwarmScenario(), **WEATHER)
+    sc = dataclasses.replace(C172X, **WEATHER)
     s = run(RunConfig(sc, tmp_path, quiet=True, plot=False, baseline=False))
     _check_holds_in_weather(s, lowest_m=75.0, dist_factor=3.5)  # measured 91 m, 3.1 x
     assert s["lost"] == []
 
 
 def test_swarm_keeps_seeking_through_faults_and_weather(tmp_path):
-    sc = dataclasses.replace(SwarmScenario(), **FAULTS, **WEATHER)
+    sc = dataclasses.replace(C172X, **FAULTS, **WEATHER)
     s = run(RunConfig(sc, tmp_path, quiet=True, plot=False, baseline=False))
     assert s["lost"] == [3, 7, 9]
     # the three killed aircraft leave the estimate (in the order their last report ages out)

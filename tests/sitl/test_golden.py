@@ -1,7 +1,8 @@
 """Deterministic runs stay what they were: lockstep swarms (PX4 and ArduPilot, with faults and
 weather), the unicycle baseline and the paper's two simulations, against fingerprints recorded
 before the runners were restructured (tests/sitl/golden.py; the two 360 s acceptance runs are
-checked the same way in test_acceptance.py)."""
+checked the same way in test_acceptance.py). They fly the c172x, the airframe they were recorded
+with."""
 
 from __future__ import annotations
 
@@ -28,7 +29,7 @@ def _check_run(name: str, sc: SwarmScenario, tmp_path, baseline: bool, figures: 
 
 def test_short_px4_lockstep_run_is_unchanged(tmp_path):
     _check_run(
-        "short", SwarmScenario(n=4, t_end_s=20.0, seed=3), tmp_path, True,
+        "short", SwarmScenario(n=4, t_end_s=20.0, seed=3, airframe="c172x"), tmp_path, True,
         ("dist_centroid_start_m", "dist_centroid_final_m", "lambda_min_P_min_m2"),
     )  # fmt: skip
 
@@ -36,6 +37,7 @@ def test_short_px4_lockstep_run_is_unchanged(tmp_path):
 def test_ardupilot_lockstep_run_with_faults_and_weather_is_unchanged(tmp_path):
     sc = SwarmScenario(
         n=5, t_end_s=30.0, seed=4, autopilot="ardupilot", drop_rate=0.1, latency_ms=50.0,
+        airframe="c172x",
         turbulence="light", wind_ned_mps=(2.0, 3.0, 0.0),
     )  # fmt: skip
     _check_run(
@@ -45,7 +47,7 @@ def test_ardupilot_lockstep_run_with_faults_and_weather_is_unchanged(tmp_path):
 
 def test_unicycle_baseline_is_unchanged(tmp_path):
     _check_run(
-        "unicycle", SwarmScenario(n=10, model="unicycle"), tmp_path, True,
+        "unicycle", SwarmScenario(n=10, model="unicycle", airframe="c172x"), tmp_path, True,
         ("t_reach_s", "dist_centroid_mean_last60_m"),
     )  # fmt: skip
 
