@@ -59,7 +59,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controllers import attitude, so3, source_seeking, vec
+from controllers import attitude, consensus, so3, source_seeking, vec
 from controllers import fixed_wing as fw
 from controllers import path_frame as pf
 from controllers.airspeed_hold import AirspeedHold, AirspeedHoldGains
@@ -69,6 +69,8 @@ log = logging.getLogger(__name__)
 
 FIELD_MODES = ("measured", "virtual")
 """Where field readings come from."""
+ESTIMATORS = ("central", "consensus")
+"""Where L_sigma comes from: one estimate of the whole swarm, or each aircraft's own by consensus."""
 DESIRED_ROLLS = ("transported", "aircraft_turn", "aircraft", "level")
 """How R_d is built from m_d (fly_toward's `desired_roll`)."""
 TURN_RELEASE_RAD = float(np.radians(90.0))
@@ -108,6 +110,10 @@ class CoordinatorConfig:
     per unit of (V - V_cmd) / V_cmd, 0: off) offsets the flight path by the speed error,
     TECS's energy balance. It is off by default: with 1.0 the c172x's speed swung 26.5-33 m/s
     in calm air and the throttle sat at a stop 23 % of the time (4 % without).
+    estimator "central" (default) flies every aircraft on the one m_d of the whole swarm's
+    estimate; "consensus" gives each aircraft its own m_d_i from `consensus_rounds` rounds of
+    average consensus with its neighbours on the Coordinator's `mesh` (controllers/consensus.py,
+    DESIGN.md section 9).
     """
 
     n_aircraft: int
@@ -134,6 +140,8 @@ class CoordinatorConfig:
     alpha_limit_rad: float | None = None
     airspeed_tau_s: float = 0.0
     k_energy_balance: float = 0.0
+    estimator: str = "central"
+    consensus_rounds: int = 10
 
     def __post_init__(self) -> None:
         if int(self.n_aircraft) != self.n_aircraft or self.n_aircraft < 1:
@@ -153,6 +161,12 @@ class CoordinatorConfig:
         if self.desired_roll not in DESIRED_ROLLS:
             raise ValueError(
                 f"desired_roll must be one of {DESIRED_ROLLS}, got {self.desired_roll!r}"
+            )
+        if self.estimator not in ESTIMATORS:
+            raise ValueError(f"estimator must be one of {ESTIMATORS}, got {self.estimator!r}")
+        if int(self.consensus_rounds) != self.consensus_rounds or self.consensus_rounds < 1:
+            raise ValueError(
+                f"consensus_rounds must be an integer >= 1, got {self.consensus_rounds}"
             )
         if self.turn not in fw.TURN_MODES:
             raise ValueError(f"turn must be one of {fw.TURN_MODES}, got {self.turn!r}")
@@ -435,7 +449,7 @@ class CoordinatorOutput:
 
     t_s: float
     status: SwarmStatus
-    hold_course: bool
+    hold_course: bool  # the central estimate's (estimator "consensus": see hold_each)
     live: np.ndarray  # (N,) bool: heard (finite) within timeout_s
     in_estimate: np.ndarray  # (N,) bool: live with a finite reading
     commanded: np.ndarray  # (N,) bool: gets a setpoint
@@ -473,6 +487,12 @@ class CoordinatorOutput:
     lambda_min_P0_m2: float
     fixed_wing: fw.FixedWingCommand
     turn_side: float = 0.0  # the swarm's turn-round side this step: +1 right, -1 left, 0 none
+    # estimator "consensus" only (None / NaN with the central one): each aircraft's own estimate
+    m_d_estimate_ned: np.ndarray | None = None  # (N, 3) each aircraft's m_d_i (NaN: none usable)
+    hold_each: np.ndarray | None = None  # (N,) bool: this aircraft holds its course
+    m_d_spread_rad: float = float("nan")  # the largest angle between two aircraft's m_d_i
+    graph_connected: bool | None = None  # the estimate's aircraft formed one component
+    n_components: int = 0  # components of the communication graph among them
 
     def __post_init__(self) -> None:
         n = np.shape(self.live)[0]
@@ -518,8 +538,15 @@ class CoordinatorOutput:
 class Coordinator:
     """Stateful face of the swarm computation: `report` what was heard, `step` for setpoints."""
 
-    def __init__(self, config: CoordinatorConfig) -> None:
+    def __init__(self, config: CoordinatorConfig, mesh: consensus.Mesh | None = None) -> None:
+        """`mesh` (controllers.consensus.Mesh) is the communication graph that estimator
+        "consensus" averages over; it is required then, and unused by "central"."""
+        if config.estimator == "consensus" and mesh is None:
+            raise ValueError("estimator 'consensus' needs a mesh (controllers.consensus.Mesh)")
         self.config = config
+        self.mesh = mesh
+        self._was_connected: bool | None = None
+        self._warned_split = False
         n = int(config.n_aircraft)
         self._n = n
         self._heard_t_s = np.full(n, -np.inf)
@@ -749,7 +776,11 @@ class Coordinator:
         # Per-aircraft commands.
         v = np.where(commandable[:, None], self._vel, np.nan)
         R = np.where(commandable[:, None, None], self._R, np.eye(3))
-        if hold:
+        dist = None
+        if cfg.estimator == "consensus":
+            dist = self._consensus_estimate(t_s, in_est, sigma, commandable, R)
+            m_each = dist["m_each"]
+        elif hold:
             R_path = pf.path_frame(np.where(commandable[:, None], self._vel, 0.0), R)
             m_each = hold_course_direction(R_path, R)
         else:
@@ -772,7 +803,10 @@ class Coordinator:
         self._v_filt = np.where(fresh, speed_now, self._v_filt + a_f * (speed_now - self._v_filt))
         self._v_filt = np.where(np.isfinite(self._v_filt), self._v_filt, speed_now)
         speed = self._v_filt
-        side = self._swarm_turn_side(m_each, commandable & ~floor, hold)
+        if dist is None:
+            side = self._swarm_turn_side(m_each, commandable & ~floor, hold)
+        else:  # the aircraft that follow their own m_d_i vote
+            side = self._swarm_turn_side(m_each, commandable & ~floor & ~dist["hold_each"], False)
         bounds = energy_gamma_bounds(
             speed, self._n_prev, cfg.limits, self._hold, cfg.v_min_mps, cfg.underspeed_band_mps
         )
@@ -878,10 +912,63 @@ class Coordinator:
             lambda_min_P0_m2=self._lam0,
             fixed_wing=cmd,
             turn_side=self._turn_side,
+            **({} if dist is None else {k: v for k, v in dist.items() if k != "m_each"}),
+        )
+
+    def _consensus_estimate(
+        self,
+        t_s: float,
+        in_est: np.ndarray,
+        sigma: np.ndarray,
+        commandable: np.ndarray,
+        R: np.ndarray,
+    ) -> dict:
+        """Estimator "consensus": each aircraft's m_d_i from K rounds of Metropolis consensus on
+        the mesh's graph among the aircraft in the estimate (controllers/consensus.py).
+
+        Aircraft i follows its m_d_i when its estimate is usable (a non-degenerate weighted
+        deployment with an ascent direction) and at least min_live aircraft reach it within
+        the K rounds; otherwise it holds its course, as the whole swarm does under the central
+        estimator (and an aircraft outside the estimate always holds)."""
+        cfg = self.config
+        K = int(cfg.consensus_rounds)
+        adj = np.asarray(self.mesh.graph(t_s, self._pos, in_est), dtype=bool)
+        adj = adj & in_est[:, None] & in_est[None, :]
+        W = consensus.metropolis_weights(adj)
+        z0 = consensus.local_moments(
+            np.where(in_est[:, None], self._pos, 0.0), np.where(in_est, sigma, 0.0)
+        )
+        z = consensus.consensus_rounds(z0, W, K)
+        _, _, _, _, m_est, usable = consensus.estimates(z, cfg.min_lambda_m2, cfg.rel_lambda)
+        ok = in_est & usable & (consensus.reach_counts(W, K) >= cfg.min_live)
+        m_est = np.where(ok[:, None], m_est, np.nan)
+        R_path = pf.path_frame(np.where(commandable[:, None], self._vel, 0.0), R)
+        m_each = np.where(ok[:, None], m_est, hold_course_direction(R_path, R))
+        labels = consensus.components(adj)
+        n_comp = len(np.unique(labels[in_est]))
+        connected = n_comp <= 1
+        if not connected and not self._warned_split and np.sum(in_est) > 1:
+            # once per run: a graph that splits and joins again is counted, not logged each time
+            log.warning(
+                "the communication graph is not connected at t = %.2f s (%d components): the "
+                "comm range is too short for the swarm, or links were lost", t_s, n_comp,
+            )  # fmt: skip
+            self._warned_split = True
+        elif connected and self._was_connected is False:
+            log.info("the communication graph is connected again at t = %.2f s", t_s)
+        self._was_connected = connected
+        return dict(
+            m_each=m_each,
+            m_d_estimate_ned=m_est,
+            hold_each=~ok,
+            m_d_spread_rad=consensus.max_pairwise_angle(m_est, ok & commandable),
+            graph_connected=connected,
+            n_components=int(n_comp),
         )
 
 
 __all__ = [
+    "ESTIMATORS",
     "FIELD_MODES",
     "AircraftCommands",
     "Coordinator",

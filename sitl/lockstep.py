@@ -172,6 +172,7 @@ def run_lockstep(cfg: RunConfig) -> Flight:
         faults=faults_summary(plan, links, events, sc),
         failsafes_by_sysid=failsafes,
         released=released,
+        graph_connected_fraction=runlog.graph_connected_fraction(),
         steps=n_steps,
         realtime_factor=t_flown / loop_wall if loop_wall > 0 else None,
         wall_s=loop_wall,

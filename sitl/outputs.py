@@ -125,30 +125,39 @@ SERIES_KEYS = {
     "dist_centroid_m": (),
     "turn_side": (),  # the swarm's turn-round side (+1 right, -1 left, 0 none)
 }
+CONSENSUS_SERIES_KEYS = {
+    # estimator "consensus" only (a central run's series keeps exactly SERIES_KEYS)
+    "m_d_estimate_ned": ("N", 3),  # each aircraft's own m_d_i (NaN where it holds its course)
+    "hold_each": ("N",),  # the aircraft holds its course (no usable estimate of its own)
+    "m_d_spread_rad": (),  # the largest angle between two aircraft's m_d_i
+    "graph_connected": (),  # the communication graph among the estimate's aircraft is connected
+    "n_components": (),  # its components
+}
+BOOL_SERIES = ("live", "commanded", "hold_each", "graph_connected")
 
 
 class SeriesRecorder:
     """Collects one row per logged instant; `arrays()` stacks them, `save(path)` writes .npz."""
 
-    def __init__(self, n: int) -> None:
+    def __init__(self, n: int, extra: dict | None = None) -> None:
+        """`extra`: more keys (name: shape, as SERIES_KEYS) every row carries."""
         self.n = n
-        self.rows: dict[str, list] = {k: [] for k in SERIES_KEYS}
+        self.keys = {**SERIES_KEYS, **(extra or {})}
+        self.rows: dict[str, list] = {k: [] for k in self.keys}
 
     def append(self, **row) -> None:
-        missing = set(SERIES_KEYS) - set(row)
+        missing = set(self.keys) - set(row)
         if missing:
             raise KeyError(f"series row lacks {sorted(missing)}")
-        for k in SERIES_KEYS:
-            self.rows[k].append(
-                np.array(row[k], dtype=float if k not in ("live", "commanded") else bool)
-            )
+        for k in self.keys:
+            self.rows[k].append(np.array(row[k], dtype=bool if k in BOOL_SERIES else float))
 
     def __len__(self) -> int:
         return len(self.rows["t_s"])
 
     def arrays(self) -> dict[str, np.ndarray]:
         out = {}
-        for k, shape in SERIES_KEYS.items():
+        for k, shape in self.keys.items():
             tail = tuple(self.n if d == "N" else d for d in shape)
             if self.rows[k]:
                 out[k] = np.stack(self.rows[k])

@@ -46,6 +46,8 @@ ATTITUDE_QUATERNION and GLOBAL_POSITION_INT) at low rates: the same messages, le
 TURBULENCE_SEEDS = ("shared", "per-aircraft")
 MIN_T_END_S = 1.0
 MAX_T_END_S = 86_400.0
+MAX_CONSENSUS_ROUNDS = 1000
+"""More rounds per control tick than this is no mesh a radio could carry."""
 MAX_LATENCY_MS = 10_000.0
 """A link later than 10 s delivers nothing a 1.5 s estimate timeout can use."""
 _VEHICLE = VehicleDescription()  # the vehicle defaults, which the scenario's defaults are
@@ -107,6 +109,14 @@ class SwarmScenario:
     # what the bridge does when a pilot takes one aircraft there ("drop" it, or "release-all")
     gcs_port: int = GCS_PORT
     on_takeover: str = "drop"
+    # where L_sigma comes from (controllers/consensus.py, DESIGN.md section 9): "central", one
+    # estimate of the whole swarm; "consensus", each aircraft's own from consensus_rounds rounds
+    # of average consensus per tick with the aircraft within comm_range_m, over mesh links each
+    # lost per tick with probability mesh_drop_rate (both directions together; seeded from seed)
+    estimator: str = "central"
+    comm_range_m: float = 5000.0
+    mesh_drop_rate: float = 0.0
+    consensus_rounds: int = 10
 
     def __post_init__(self) -> None:
         _validate(self)
@@ -211,6 +221,7 @@ _CHOICES = {
     "field": ("measured", "virtual"),
     "turbulence": TURBULENCE,
     "turbulence_seeds": TURBULENCE_SEEDS,
+    "estimator": ("central", "consensus"),
 }
 _VECTORS = {"origin": 3, "source_ned_m": 3, "field_scale_m": 3, "wind_ned_mps": 3}
 _STRING_LISTS = ("link_outages", "kills")
@@ -313,6 +324,21 @@ def _validate(s: SwarmScenario) -> None:
         raise bad("base_port", f"must leave room for {s.n} ports below 65536, got {s.base_port}")
     if s.gcs_port != 0 and not 1024 <= s.gcs_port <= 65535:
         raise bad("gcs_port", f"must be 0 (none) or in [1024, 65535], got {s.gcs_port}")
+    if not s.comm_range_m > 0.0:
+        raise bad("comm_range_m", f"must be > 0 m, got {s.comm_range_m}")
+    if not 0.0 <= s.mesh_drop_rate < 1.0:
+        raise bad("mesh_drop_rate", f"must be in [0, 1), got {s.mesh_drop_rate}")
+    if not 1 <= s.consensus_rounds <= MAX_CONSENSUS_ROUNDS:
+        raise bad(
+            "consensus_rounds",
+            f"must be in [1, {MAX_CONSENSUS_ROUNDS}], got {s.consensus_rounds}",
+        )
+    if s.estimator == "consensus" and (s.realtime or s.model != "jsbsim"):
+        raise bad(
+            "estimator",
+            "consensus is lockstep-only for now (the jsbsim model without --realtime); "
+            "use estimator central there",
+        )
     if s.on_takeover not in ("drop", "release-all"):
         raise bad("on_takeover", f"must be drop or release-all, got {s.on_takeover!r}")
     try:

@@ -66,6 +66,7 @@ def summarise(cfg: RunConfig, flight: Flight, limits: fw.FixedWingLimits) -> dic
         delta_within_fraction_approach=delta_within,
         delta_within_fraction_run=delta_within_run,
         **energy_figures(s, sc.source, last60),
+        **estimator_figures(sc, s, t_reach),
     )
     summary.update(flight.extra)
     summary.update(
@@ -78,6 +79,33 @@ def summarise(cfg: RunConfig, flight: Flight, limits: fw.FixedWingLimits) -> dic
     summary["degenerate"] = degenerate(sc, summary)
     summary["scenario"] = sc.to_dict()
     return summary
+
+
+def estimator_figures(sc, s: dict, t_reach_s: float | None) -> dict:
+    """The estimator's figures: which one, the comm range, the largest angle between two
+    aircraft's m_d during the approach (up to t_reach, or the whole run; 0 for the central
+    estimator, whose one m_d every aircraft shares), and with "consensus" the share of logged
+    aircraft-samples (commanded) that held their course for want of a usable estimate of their
+    own. graph_connected_fraction comes from the runner (every setpoint tick)."""
+    out = dict(
+        estimator=sc.estimator,
+        comm_range_m=sc.comm_range_m if sc.estimator == "consensus" else None,
+        m_d_spread_max_rad=0.0,
+        consensus_hold_fraction=None,
+        graph_connected_fraction=None,
+    )
+    if "m_d_spread_rad" not in s or not len(s["t_s"]):
+        return out
+    t = s["t_s"]
+    approach = t <= (t[-1] if t_reach_s is None else t_reach_s)
+    spread = s["m_d_spread_rad"][approach]
+    out["m_d_spread_max_rad"] = float(np.nanmax(spread)) if np.any(np.isfinite(spread)) else None
+    cmd = np.asarray(s["commanded"], bool)
+    if np.any(cmd):
+        out["consensus_hold_fraction"] = float(np.mean(np.asarray(s["hold_each"], bool)[cmd]))
+    connected = np.asarray(s["graph_connected"], bool)
+    out["graph_connected_fraction"] = float(np.mean(connected))  # the runner's, if it counts
+    return out
 
 
 def energy_figures(s: dict, source: np.ndarray, last60: np.ndarray) -> dict:
@@ -254,6 +282,14 @@ def print_summary(s: dict, out) -> None:
         f"{f(s.get('delta_within_fraction_approach'), '', '{:.1%}')} of the approach, "
         f"{f(s.get('delta_within_fraction_run'), '', '{:.1%}')} of the whole run"
     )
+    if s.get("estimator") == "consensus":
+        print(
+            f"  estimator consensus over a {f(s['comm_range_m'], ' m', '{:g}')} mesh: the "
+            f"communication graph connected {f(s.get('graph_connected_fraction'), '', '{:.1%}')}"
+            f" of the ticks; the largest angle between two aircraft's m_d on the approach "
+            f"{f(s.get('m_d_spread_max_rad'), ' rad', '{:.3g}')}; aircraft holding their course "
+            f"for want of an estimate {f(s.get('consensus_hold_fraction'), '', '{:.1%}')}"
+        )
     taken = sorted(int(k) for k in s.get("taken_over_by_pilot") or {})
     print(
         f"  crashed {s['crashed']}, lost {s['lost']}, failsafes {s['failsafes']}"

@@ -279,6 +279,34 @@ def build_parser() -> argparse.ArgumentParser:
         choices=TURBULENCE,
         help=f"JSBSim's milspec turbulence (default {_D.turbulence})",
     )
+    e = p.add_argument_group("estimator (where L_sigma comes from)")
+    e.add_argument(
+        "--estimator",
+        choices=("central", "consensus"),
+        help="central: one estimate of the whole swarm, one m_d for every aircraft; consensus: "
+        "each aircraft its own m_d from average consensus with its neighbours (lockstep only; "
+        f"default {_D.estimator})",
+    )
+    e.add_argument(
+        "--comm-range-m",
+        type=float,
+        metavar="R",
+        help="consensus: aircraft within R m of each other hear each other "
+        f"(default {_D.comm_range_m:g} m)",
+    )
+    e.add_argument(
+        "--mesh-drop-rate",
+        type=float,
+        metavar="P",
+        help="consensus: probability that a mesh link is lost for a control tick, in [0, 1) "
+        f"(default {_D.mesh_drop_rate:g})",
+    )
+    e.add_argument(
+        "--consensus-rounds",
+        type=int,
+        metavar="K",
+        help=f"consensus: rounds of averaging per control tick (default {_D.consensus_rounds})",
+    )
     p.add_argument(
         "--signing-key",
         metavar="FILE",
@@ -316,7 +344,8 @@ _FLAG_KEYS = {
     "jitter_ms": "jitter_ms", "link_outage": "link_outages", "kill": "kills",
     "turbulence": "turbulence", "signing_key": "signing_key_file", "gcs_port": "gcs_port",
     "base_port": "base_port",
-    "on_takeover": "on_takeover",
+    "on_takeover": "on_takeover", "estimator": "estimator", "comm_range_m": "comm_range_m",
+    "mesh_drop_rate": "mesh_drop_rate", "consensus_rounds": "consensus_rounds",
 }  # fmt: skip
 
 
@@ -409,6 +438,14 @@ def main(argv: list[str] | None = None) -> int:
     for err in summary["write_errors"]:
         print(f"sitl.swarm: {err}", file=sys.stderr)
         code = code or 1
+    frac = summary.get("graph_connected_fraction")
+    if frac is not None and frac < 1.0:
+        print(
+            f"sitl.swarm: warning: the communication graph was connected in {frac:.1%} of the "
+            f"control ticks (--comm-range-m {summary['comm_range_m']:g}): aircraft out of reach "
+            "of the others fly on estimates of their own neighbourhood, or hold their course",
+            file=sys.stderr,
+        )
     for why in summary["degenerate"]:
         print(f"sitl.swarm: warning: degenerate run: {why}", file=sys.stderr)
         code = code or EXIT_DEGENERATE

@@ -18,12 +18,13 @@ from aircraft.airframes import load_airframe
 from bridge.dialects import dialect_for
 from bridge.link import BRIDGE_COMPID, BRIDGE_SYSID, VehicleLink
 from bridge.mavlink import MavlinkStream
+from controllers import consensus
 from controllers import fixed_wing as fw
 from controllers.coordinator import Coordinator, CoordinatorConfig
 from controllers.types import G_MPS2
 from sitl import memory
 from sitl.faults import FaultPlan
-from sitl.outputs import SeriesRecorder
+from sitl.outputs import CONSENSUS_SERIES_KEYS, SeriesRecorder
 from sitl.scenario import MIN_AIRCRAFT, SwarmScenario
 
 LOG_EVERY_TICKS = 3
@@ -154,8 +155,38 @@ def reach_radius_m(sc: SwarmScenario, limits: fw.FixedWingLimits) -> float:
     return 2.0 * sc.airspeed_mps**2 / (G_MPS2 * math.tan(limits.phi_max_rad))
 
 
+class DiskMesh:
+    """The in-process mesh of estimator "consensus" (controllers.consensus.Mesh): aircraft within
+    range_m of each other hear each other, and each link {i, j} is lost for a tick with
+    probability drop_rate, drawn from `rng` (one draw per pair and tick, so a run is
+    deterministic for its seed). The states then cross in this process; a mesh of companion
+    computers would carry them as MAVLink between per-aircraft bridges (DESIGN.md section 9)."""
+
+    def __init__(self, range_m: float, drop_rate: float, rng: np.random.Generator) -> None:
+        self.range_m = float(range_m)
+        self.drop_rate = float(drop_rate)
+        self.rng = rng
+
+    def graph(self, t_s: float, pos_ned_m: np.ndarray, nodes: np.ndarray) -> np.ndarray:
+        n = len(nodes)
+        drop = consensus.drop_mask(self.rng, n, self.drop_rate) if self.drop_rate > 0 else None
+        return consensus.comm_graph(pos_ned_m, nodes, self.range_m, drop)
+
+
+MESH_SEED_STREAM = 7_000_001
+"""The mesh's random stream is numpy's default_rng([seed, this]): apart from the link faults'."""
+
+
+def mesh_for(sc: SwarmScenario) -> DiskMesh | None:
+    """The scenario's mesh for estimator "consensus" (None for "central")."""
+    if sc.estimator != "consensus":
+        return None
+    rng = np.random.default_rng([sc.seed, MESH_SEED_STREAM])
+    return DiskMesh(sc.comm_range_m, sc.mesh_drop_rate, rng)
+
+
 def coordinator_for(sc: SwarmScenario, limits: fw.FixedWingLimits) -> Coordinator:
-    """The swarm coordinator of a scenario."""
+    """The swarm coordinator of a scenario (and, with estimator "consensus", its mesh)."""
     return Coordinator(
         CoordinatorConfig(
             n_aircraft=sc.n,
@@ -179,7 +210,10 @@ def coordinator_for(sc: SwarmScenario, limits: fw.FixedWingLimits) -> Coordinato
             underspeed_band_mps=UNDERSPEED_BAND_MPS,
             # the pitch cap: the flight-path bound plus the airframe's alpha limit
             alpha_limit_rad=load_airframe(sc.airframe).alpha_limit_rad,
-        )
+            estimator=sc.estimator,
+            consensus_rounds=sc.consensus_rounds,
+        ),
+        mesh=mesh_for(sc),
     )
 
 
@@ -214,9 +248,19 @@ class RunLog:
     """The series and events of a run, as the bridge saw it."""
 
     def __init__(self, sc: SwarmScenario) -> None:
-        self.rec = SeriesRecorder(sc.n)
+        self.rec = SeriesRecorder(
+            sc.n, CONSENSUS_SERIES_KEYS if sc.estimator == "consensus" else None
+        )
         self.src = sc.source
         self.events: list[dict] = []
+        # estimator "consensus": setpoint ticks with a communication graph, and connected ones
+        self.graph_ticks = 0
+        self.graph_connected_ticks = 0
+
+    def graph_connected_fraction(self) -> float | None:
+        """The share of setpoint ticks (with aircraft in the estimate) whose communication graph
+        was connected; None without a consensus estimator or before any such tick."""
+        return self.graph_connected_ticks / self.graph_ticks if self.graph_ticks else None
 
     def log(self, t_s, pos, vel, R, airspeed, row: dict) -> None:
         d = np.linalg.norm(pos - self.src, axis=-1)
@@ -245,6 +289,9 @@ class RunLog:
     def note_events(self, tick) -> None:
         events = self.events
         out = tick.output
+        if out.graph_connected is not None and out.n_estimate > 0:
+            self.graph_ticks += 1
+            self.graph_connected_ticks += bool(out.graph_connected)
         for i in out.left:
             events.append(dict(t_s=tick.t_s, sysid=int(i) + 1, event="dropped"))
         for i in out.joined:
@@ -286,6 +333,17 @@ def row_from_output(out) -> dict:
         # first reports of a run), where a deployment cannot span 3D by definition
         lambda_min_P_m2=out.lambda_min_m2 if out.n_estimate >= MIN_AIRCRAFT else float("nan"),
         turn_side=out.turn_side,
+        **(
+            {}
+            if out.hold_each is None
+            else dict(
+                m_d_estimate_ned=out.m_d_estimate_ned,
+                hold_each=out.hold_each,
+                m_d_spread_rad=out.m_d_spread_rad,
+                graph_connected=bool(out.graph_connected),
+                n_components=out.n_components,
+            )
+        ),
     )
 
 
