@@ -202,6 +202,8 @@ def delta_within_fraction(
 PLOT_FORMATS = ("png", "pdf", "svg")
 PANELS = ("3d", "top", "altitude", "distance", "delta", "lambda")
 """The panels of a run's figure set, by name (each axes carries its name as its label)."""
+CONSENSUS_PANELS = ("spread", "graph")
+"""The panels a run with estimator "consensus" adds."""
 
 
 def figure_set(
@@ -224,7 +226,10 @@ def figure_set(
       paper's ideal unicycles (`baseline`, when given) and the reach radius;
     - delta: the alignment error delta_i as the median over live aircraft with the min-max band,
       and delta*;
-    - lambda: lambda_min(P), the deployment's smallest spread, versus time.
+    - lambda: lambda_min(P), the deployment's smallest spread, versus time;
+    - spread and graph (CONSENSUS_PANELS, when the series is a consensus run's): the largest
+      angle between two aircraft's m_d_i, and the communication graph's components with the
+      number of aircraft holding their course.
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -319,12 +324,35 @@ def figure_set(
     ax.set_ylabel("lambda_min(P) [m^2]")
     ax.set_xlabel("t [s]")
 
-    ax = fig.add_subplot(gs[2, 2])
-    ax.axis("off")
+    if "m_d_spread_rad" in series:
+        consensus_panels(fig, gs[2, 2], t, series, panel)
+    else:
+        ax = fig.add_subplot(gs[2, 2])
+        ax.axis("off")
     if title:
         fig.suptitle(title)
     fig.tight_layout()
     return fig, panels
+
+
+def consensus_panels(fig, spec, t, series, panel) -> None:
+    """The consensus estimator's two panels in one cell of the grid: `spread`, the largest angle
+    between two aircraft's m_d_i (log scale), and `graph`, the components of the communication
+    graph (1: connected) with the aircraft holding their course."""
+    cell = spec.subgridspec(2, 1, hspace=0.6)
+    ax = panel("spread", cell[0], "(g) m_d spread between aircraft (consensus)")
+    spread = np.asarray(series["m_d_spread_rad"], dtype=float)
+    ax.plot(t, np.maximum(spread, 1e-9), color="C3", lw=1.0)
+    ax.set_yscale("log")
+    ax.set_ylabel("max angle [rad]")
+    ax = panel("graph", cell[1], "(h) communication graph")
+    ax.step(t, series["n_components"], where="post", color="k", lw=1.0, label="components")
+    held = np.sum(np.asarray(series["hold_each"], bool) & np.asarray(series["commanded"], bool),
+                  axis=1)  # fmt: skip
+    ax.step(t, held, where="post", color="C1", lw=1.0, label="aircraft holding course")
+    ax.set_ylim(bottom=0)
+    ax.set_xlabel("t [s]")
+    ax.legend(loc="upper right", fontsize=7)
 
 
 def plot_run(

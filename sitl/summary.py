@@ -304,6 +304,7 @@ FIGURE_NOTE = (
     "(b) the top view over the field's contours at the source's height, with the reach circle; "
     "(c) each aircraft's height and the source's; (d) the distances to the source, the centroid "
     "bold, the ideal unicycles dotted; (e) delta_i's median and min-max band against delta*; "
-    "(f) lambda_min(P)"
+    "(f) lambda_min(P); with --estimator consensus (g) the largest angle between two aircraft's "
+    "m_d and (h) the communication graph's components"
 )
 """What the panels of the figure set show, printed after the summary."""
