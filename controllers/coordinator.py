@@ -141,7 +141,7 @@ class CoordinatorConfig:
     airspeed_tau_s: float = 0.0
     k_energy_balance: float = 0.0
     estimator: str = "central"
-    consensus_rounds: int = 10
+    consensus_rounds: int = 50
 
     def __post_init__(self) -> None:
         if int(self.n_aircraft) != self.n_aircraft or self.n_aircraft < 1:

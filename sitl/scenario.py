@@ -116,7 +116,7 @@ class SwarmScenario:
     estimator: str = "central"
     comm_range_m: float = 5000.0
     mesh_drop_rate: float = 0.0
-    consensus_rounds: int = 10
+    consensus_rounds: int = 50
 
     def __post_init__(self) -> None:
         _validate(self)
