@@ -4,8 +4,8 @@ The central estimate (source_seeking.swarm_estimate) needs every aircraft's posi
 one place. Here each aircraft i keeps its own estimate of the swarm's averages and refreshes it
 every control tick from its neighbours only (DESIGN.md section 9):
 
-    r_i   = (p_i, sigma_i p_i, sigma_i, |sigma_i|, p_i p_i^T)   local moments   (`local_moments`)
-    z(0)  = r;  z(k+1) = W(t) z(k),  k < K                     K rounds          (`consensus_rounds`)
+    r_i   = (p_i, sigma_i p_i, sigma_i, |sigma_i|, p_i p_i^T)   moments   (`local_moments`)
+    z(0)  = r;  z(k+1) = W(t) z(k),  k < K                     K rounds  (`consensus_rounds`)
     c_i   = avg(p)_i
     P_i   = avg(p p^T)_i - c_i c_i^T                            covariance
     L_i   = avg(sigma p)_i - avg(sigma)_i c_i                  = avg(sigma_j (p_j - c))_i
@@ -115,7 +115,7 @@ def _check_adjacency(adj: np.ndarray) -> np.ndarray:
 def metropolis_weights(adj: np.ndarray) -> np.ndarray:
     """Metropolis-Hastings weights of an undirected graph (Xiao, Boyd and Lall 2005):
     W_ij = 1 / (1 + max(d_i, d_j)) on each edge, W_ii = 1 - sum_j W_ij, 0 elsewhere.
-    (N, N) bool -> (N, N) float, symmetric and doubly stochastic; an isolated node keeps W_ii = 1."""
+    (N, N) bool -> (N, N) float, symmetric and doubly stochastic; an isolated node has W_ii = 1."""
     adj = _check_adjacency(adj)
     deg = adj.sum(axis=1)
     W = np.where(adj, 1.0 / (1.0 + np.maximum(deg[:, None], deg[None, :])), 0.0)

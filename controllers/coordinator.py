@@ -70,7 +70,7 @@ log = logging.getLogger(__name__)
 FIELD_MODES = ("measured", "virtual")
 """Where field readings come from."""
 ESTIMATORS = ("central", "consensus")
-"""Where L_sigma comes from: one estimate of the whole swarm, or each aircraft's own by consensus."""
+"""Where L_sigma comes from: one estimate of the whole swarm, or each aircraft's own (consensus)."""
 DESIRED_ROLLS = ("transported", "aircraft_turn", "aircraft", "level")
 """How R_d is built from m_d (fly_toward's `desired_roll`)."""
 TURN_RELEASE_RAD = float(np.radians(90.0))

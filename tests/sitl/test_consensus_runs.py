@@ -81,8 +81,8 @@ def test_a_mesh_wider_than_the_swarm_reproduces_the_central_run(central, wide):
     assert s["m_d_spread_max_rad"] < 0.01
     assert s["consensus_hold_fraction"] == 0.0
     # every aircraft's own m_d is the swarm's (the central estimate, still logged as m_d_ned)
-    ok = np.all(np.isfinite(z["m_d_estimate_ned"]), axis=-1) & np.all(np.isfinite(z["m_d_ned"]),
-                                                                       axis=-1)[:, None]  # fmt: skip
+    swarm_ok = np.all(np.isfinite(z["m_d_ned"]), axis=-1)[:, None]
+    ok = np.all(np.isfinite(z["m_d_estimate_ned"]), axis=-1) & swarm_ok
     dots = np.sum(z["m_d_estimate_ned"] * z["m_d_ned"][:, None, :], axis=-1)[ok]
     assert dots.size and np.min(dots) > np.cos(0.01)
     assert s["crashed"] == [] and sc["crashed"] == []
