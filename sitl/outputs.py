@@ -125,30 +125,39 @@ SERIES_KEYS = {
     "dist_centroid_m": (),
     "turn_side": (),  # the swarm's turn-round side (+1 right, -1 left, 0 none)
 }
+CONSENSUS_SERIES_KEYS = {
+    # estimator "consensus" only (a central run's series keeps exactly SERIES_KEYS)
+    "m_d_estimate_ned": ("N", 3),  # each aircraft's own m_d_i (NaN where it holds its course)
+    "hold_each": ("N",),  # the aircraft holds its course (no usable estimate of its own)
+    "m_d_spread_rad": (),  # the largest angle between two aircraft's m_d_i
+    "graph_connected": (),  # the communication graph among the estimate's aircraft is connected
+    "n_components": (),  # its components
+}
+BOOL_SERIES = ("live", "commanded", "hold_each", "graph_connected")
 
 
 class SeriesRecorder:
     """Collects one row per logged instant; `arrays()` stacks them, `save(path)` writes .npz."""
 
-    def __init__(self, n: int) -> None:
+    def __init__(self, n: int, extra: dict | None = None) -> None:
+        """`extra`: more keys (name: shape, as SERIES_KEYS) every row carries."""
         self.n = n
-        self.rows: dict[str, list] = {k: [] for k in SERIES_KEYS}
+        self.keys = {**SERIES_KEYS, **(extra or {})}
+        self.rows: dict[str, list] = {k: [] for k in self.keys}
 
     def append(self, **row) -> None:
-        missing = set(SERIES_KEYS) - set(row)
+        missing = set(self.keys) - set(row)
         if missing:
             raise KeyError(f"series row lacks {sorted(missing)}")
-        for k in SERIES_KEYS:
-            self.rows[k].append(
-                np.array(row[k], dtype=float if k not in ("live", "commanded") else bool)
-            )
+        for k in self.keys:
+            self.rows[k].append(np.array(row[k], dtype=bool if k in BOOL_SERIES else float))
 
     def __len__(self) -> int:
         return len(self.rows["t_s"])
 
     def arrays(self) -> dict[str, np.ndarray]:
         out = {}
-        for k, shape in SERIES_KEYS.items():
+        for k, shape in self.keys.items():
             tail = tuple(self.n if d == "N" else d for d in shape)
             if self.rows[k]:
                 out[k] = np.stack(self.rows[k])
@@ -193,6 +202,8 @@ def delta_within_fraction(
 PLOT_FORMATS = ("png", "pdf", "svg")
 PANELS = ("3d", "top", "altitude", "distance", "delta", "lambda")
 """The panels of a run's figure set, by name (each axes carries its name as its label)."""
+CONSENSUS_PANELS = ("spread", "graph")
+"""The panels a run with estimator "consensus" adds."""
 
 
 def figure_set(
@@ -215,7 +226,10 @@ def figure_set(
       paper's ideal unicycles (`baseline`, when given) and the reach radius;
     - delta: the alignment error delta_i as the median over live aircraft with the min-max band,
       and delta*;
-    - lambda: lambda_min(P), the deployment's smallest spread, versus time.
+    - lambda: lambda_min(P), the deployment's smallest spread, versus time;
+    - spread and graph (CONSENSUS_PANELS, when the series is a consensus run's): the largest
+      angle between two aircraft's m_d_i, and the communication graph's components with the
+      number of aircraft holding their course.
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -310,12 +324,35 @@ def figure_set(
     ax.set_ylabel("lambda_min(P) [m^2]")
     ax.set_xlabel("t [s]")
 
-    ax = fig.add_subplot(gs[2, 2])
-    ax.axis("off")
+    if "m_d_spread_rad" in series:
+        consensus_panels(fig, gs[2, 2], t, series, panel)
+    else:
+        ax = fig.add_subplot(gs[2, 2])
+        ax.axis("off")
     if title:
         fig.suptitle(title)
     fig.tight_layout()
     return fig, panels
+
+
+def consensus_panels(fig, spec, t, series, panel) -> None:
+    """The consensus estimator's two panels in one cell of the grid: `spread`, the largest angle
+    between two aircraft's m_d_i (log scale), and `graph`, the components of the communication
+    graph (1: connected) with the aircraft holding their course."""
+    cell = spec.subgridspec(2, 1, hspace=0.6)
+    ax = panel("spread", cell[0], "(g) m_d spread between aircraft (consensus)")
+    spread = np.asarray(series["m_d_spread_rad"], dtype=float)
+    ax.plot(t, np.maximum(spread, 1e-9), color="C3", lw=1.0)
+    ax.set_yscale("log")
+    ax.set_ylabel("max angle [rad]")
+    ax = panel("graph", cell[1], "(h) communication graph")
+    ax.step(t, series["n_components"], where="post", color="k", lw=1.0, label="components")
+    held = np.sum(np.asarray(series["hold_each"], bool) & np.asarray(series["commanded"], bool),
+                  axis=1)  # fmt: skip
+    ax.step(t, held, where="post", color="C1", lw=1.0, label="aircraft holding course")
+    ax.set_ylim(bottom=0)
+    ax.set_xlabel("t [s]")
+    ax.legend(loc="upper right", fontsize=7)
 
 
 def plot_run(
