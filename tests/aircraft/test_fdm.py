@@ -96,6 +96,7 @@ def test_jsbsim_trim_failure_becomes_trim_error(tmp_path):
         AIRFRAMES_TOML.read_text()
         .replace("min_trim_airspeed_mps = 22.0", "min_trim_airspeed_mps = 10.0")
         .replace("min_cruise_airspeed_mps = 24.0", "min_cruise_airspeed_mps = 10.0")
+        .replace("stall_airspeed_mps = 22.0", "stall_airspeed_mps = 9.0")
     )
     path = tmp_path / "airframes.toml"
     path.write_text(text)
@@ -114,11 +115,11 @@ def test_start_below_the_terrain_refused():
 
 def test_another_airframe_is_data_only(tmp_path):
     text = AIRFRAMES_TOML.read_text()
-    extra = text.split("[c172x]", 1)[1].replace("[c172x.", "[c172p.")
+    extra = text.split("[c172x]", 1)[1].split("\n[aerosonde]", 1)[0].replace("[c172x.", "[c172p.")
     extra = extra.replace('jsbsim_model = "c172x"', 'jsbsim_model = "c172p"')
     path = tmp_path / "airframes.toml"
     path.write_text(text + "\n[c172p]" + extra)
-    assert airframe_names(path) == ["c172p", "c172x"]
+    assert airframe_names(path) == ["aerosonde", "c172p", "c172x"]
     af = load_airframe("c172p", path)
     ac = Aircraft(af, origin=ORIGIN, airspeed_mps=30.0)
     assert ac.airframe.jsbsim_model == "c172p"
