@@ -186,7 +186,7 @@ def test_realtime_vehicles_report_the_scenario_settings(tmp_path):
     assert r.returncode == 0, r.stderr
     s = json.loads((out / "summary.json").read_text())
     assert s["vehicles"] == [
-        dict(sysid=i + 1, airframe="c172x", autopilot="px4", physics_hz=240.0, control_hz=80.0,
+        dict(sysid=i + 1, airframe="aerosonde", autopilot="px4", physics_hz=240.0, control_hz=80.0,
              seed=5000 + i)
         for i in range(4)
     ]  # fmt: skip

@@ -58,9 +58,10 @@ def test_short_lockstep_run_flies_toward_the_source(short_run):
     assert SUMMARY_KEYS <= set(s)
     assert s["n"] == 4 and s["aircraft"] == [1, 2, 3, 4]
     assert s["crashed"] == [] and s["lost"] == [] and s["failsafes"] == 0
-    # 20 s at 30 m/s is 600 m; after the turn toward the source most of it must be gained.
+    # 20 s at 25 m/s (the default Aerosonde) is 500 m; after the turn toward the source most of
+    # it must be gained
     gained = s["dist_centroid_start_m"] - s["dist_centroid_final_m"]
-    assert gained > 350.0, s
+    assert s["airspeed_mps"] == 25.0 and gained > 0.55 * 25.0 * SHORT.t_end_s, s
     assert s["lambda_min_P_min_m2"] > 0.0
     assert s["k_w"] == pytest.approx(s["k1"]) and s["k_w"] > 0
     # Every aircraft got setpoints at the setpoint rate (24 Hz) after the 1.2 s PX4 lead-in.

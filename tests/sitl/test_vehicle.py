@@ -176,9 +176,11 @@ def test_lockstep_parameters_are_the_flight_stacks():
            param_value=2.0, param_type=9)  # fmt: skip
     v.run_until(0.1)
     values = [(m.param_id, m.param_value, m.param_count) for _, m in v.heard_type("PARAM_VALUE")]
-    n = len(v.stack.params()) + 1  # and the airframe's stall airspeed, read only
+    # and, read only, the airframe's stall airspeed, bank limit and slowest cruise airspeed
+    n = len(v.stack.params()) + 3
     assert ("COM_OF_LOSS_T", 1.0, n) in values and ("FW_AIRSPD_TRIM", 30.0, n) in values
-    assert ("FW_AIRSPD_STALL", 22.0, n) in values
+    assert ("FW_AIRSPD_STALL", 22.0, n) in values and ("FW_R_LIM", 45.0, n) in values
+    assert ("FW_AIRSPD_MIN", 24.0, n) in values
     assert values[-1] == ("COM_OF_LOSS_T", 2.0, n)
     assert v.stack.get_param("COM_OF_LOSS_T") == 2.0
 
