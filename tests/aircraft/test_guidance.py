@@ -37,7 +37,7 @@ def test_aerosonde_limits_from_its_table():
     lim = guidance.conversion_limits(af)
     assert lim.phi_max_rad == pytest.approx(math.radians(45.0))
     assert (lim.n_min, lim.n_max) == (0.5, 2.0)
-    assert lim.gamma_max_rad == pytest.approx(math.radians(8.0))
+    assert lim.gamma_max_rad == pytest.approx(math.radians(5.0))
     assert lim.max_rate_frd_rps == pytest.approx(tuple(math.radians(d) for d in (60, 40, 40)))
     assert lim.n_ref_airspeed_mps == pytest.approx(16.0 * math.sqrt(2.0 / 0.8))
 
