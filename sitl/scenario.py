@@ -57,6 +57,20 @@ DEFAULT_AIRFRAME = "aerosonde"
 """What `python -m sitl.swarm` flies: the small UAV (issue 12's comparison, in the README)."""
 
 
+DEFAULT_SPREAD_M = 150.0
+"""The default start spread (+- north and east) of up to ten aircraft."""
+
+
+def default_spread_m(n: int) -> float:
+    """The default start spread for n aircraft: 150 m up to ten, then growing as sqrt(n) so the
+    swarm's density (and its aircraft's spacing, 40 m apart at least) is that of ten."""
+    return DEFAULT_SPREAD_M if n <= 10 else DEFAULT_SPREAD_M * math.sqrt(n / 10.0)
+
+
+def _is_nan(v) -> bool:
+    return isinstance(v, float) and math.isnan(v)
+
+
 class ScenarioError(ValueError):
     """A scenario value that is unknown, of the wrong type or impossible; names the key."""
 
@@ -81,7 +95,9 @@ class SwarmScenario:
     )
     alt_m: float = _VEHICLE.alt_m  # mean start height above the origin
     heading_deg: float = 0.0  # common start heading
-    spread_horizontal_m: float = 150.0  # start positions: uniform in +-spread north and east
+    # start positions: uniform in +-spread north and east; NaN (the default) is 150 m up to ten
+    # aircraft and 150 sqrt(n / 10) m beyond, one density for every n (default_spread_m)
+    spread_horizontal_m: float = math.nan
     spread_vertical_m: float = 30.0  # and +-spread in height
     min_separation_m: float = 40.0  # no two aircraft start closer than this
     source_ned_m: tuple[float, float, float] = (2500.0, 1500.0, -450.0)
@@ -125,6 +141,8 @@ class SwarmScenario:
     consensus_rounds: int = 50
 
     def __post_init__(self) -> None:
+        if _is_nan(self.spread_horizontal_m) and isinstance(self.n, int):
+            object.__setattr__(self, "spread_horizontal_m", default_spread_m(self.n))
         if isinstance(self.airspeed_mps, float) and math.isnan(self.airspeed_mps):
             if self.airframe in airframe_names():
                 cruise = load_airframe(self.airframe).cruise_airspeed_mps
@@ -418,6 +436,14 @@ def scenario_from_mapping(values: dict, base: SwarmScenario | None = None) -> Sw
     ):
         # another airframe flies at its own cruise airspeed unless one is given
         changes["airspeed_mps"] = math.nan
+    if (
+        "n" in changes
+        and "spread_horizontal_m" not in changes
+        and isinstance(changes["n"], int)
+        and base.spread_horizontal_m == default_spread_m(base.n)
+    ):
+        # another swarm size keeps the default density unless a spread is given
+        changes["spread_horizontal_m"] = math.nan
     return dataclasses.replace(base, **changes)
 
 

@@ -2,11 +2,14 @@
 bars are exact: the default swarm (calm air); 10 m/s of cross wind; 8 m/s of wind with moderate
 turbulence over 600 s, with and without the fault run's faults (20 % loss, 100 ms, three
 aircraft lost at 60 s); a source 400 m straight above the start and one 500 m below
-(tests/sitl/data/source_*.toml). Each takes 30 to 110 s of one core."""
+(tests/sitl/data/source_*.toml). Each takes 30 to 110 s of one core; the module flies the runs
+its selected tests need two at a time, each in a process of its own (`flights`)."""
 
 from __future__ import annotations
 
 import dataclasses
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +24,55 @@ CALM_T_REACH_S = 92.25
 """The default run's t_reach before issue 11 (golden 'default' as first recorded)."""
 FAULTS = dict(drop_rate=0.2, latency_ms=100.0, kills=("3@60", "7@60", "9@60"))
 WEATHER = dict(wind_ned_mps=(0.0, 8.0, 0.0), turbulence="moderate", t_end_s=600.0)
+
+
+def _scenarios() -> dict[str, tuple[SwarmScenario, bool]]:
+    """Every run of this module: name -> (scenario, with the unicycle baseline), longest first."""
+    return {
+        "weather": (dataclasses.replace(C172X, **WEATHER), False),
+        "faults_weather": (dataclasses.replace(C172X, **FAULTS, **WEATHER), False),
+        "c172x": (C172X, True),
+        "aerosonde": (SwarmScenario(), True),
+        "wind": (dataclasses.replace(C172X, wind_ned_mps=(0.0, 10.0, 0.0)), False),
+        "source_above": (load_scenario(DATA / "source_above.toml"), False),
+        "source_below": (load_scenario(DATA / "source_below.toml"), False),
+    }
+
+
+def _runs_of(item) -> list[str]:
+    """The runs a collected test of this module needs."""
+    if "[" in item.name:
+        return [item.name.split("[", 1)[1].rstrip("]")]
+    return list(getattr(item.function, "runs", ()))
+
+
+def uses(*names: str):
+    def mark(f):
+        f.runs = names
+        return f
+
+    return mark
+
+
+@pytest.fixture(scope="module")
+def flights(request, tmp_path_factory):
+    """The runs the selected tests need, flown two at a time in their own processes (each one is
+    deterministic and on its own: the figures are those of a run flown alone); name -> a function
+    giving (summary, output directory)."""
+    wanted = []
+    for item in request.session.items:
+        if item.module is not None and item.module.__name__ == __name__:
+            wanted += [n for n in _runs_of(item) if n not in wanted]
+    scenarios = _scenarios()
+    pool = ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("spawn"))
+    futures = {}
+    for name in sorted(wanted, key=list(scenarios).index):
+        sc, baseline = scenarios[name]
+        out = tmp_path_factory.mktemp(name)
+        cfg = RunConfig(sc, out, quiet=True, plot=False, baseline=baseline)
+        futures[name] = (pool.submit(run, cfg), out)
+    yield {name: (lambda f=f, out=out: (f.result(), out)) for name, (f, out) in futures.items()}
+    pool.shutdown(cancel_futures=True)
 
 
 def _check_unchanged(name: str, s: dict, out, figures: tuple) -> None:
@@ -58,12 +110,13 @@ C172X = SwarmScenario(airframe="c172x")
 """Issue 11's runs fly the c172x at 30 m/s (the default before the Aerosonde)."""
 
 
-def test_default_swarm_is_the_small_uav_and_seeks(tmp_path):
+@uses("aerosonde")
+def test_default_swarm_is_the_small_uav_and_seeks(flights):
     """`python -m sitl.swarm --n 10` flies ten Aerosondes at 25 m/s: every figure the c172x's
     default run meets (issue 12's criterion for the default airframe)."""
     sc = SwarmScenario()
     assert (sc.airframe, sc.airspeed_mps) == ("aerosonde", 25.0)
-    s = run(RunConfig(sc, tmp_path, quiet=True, plot=False))
+    s, tmp_path = flights["aerosonde"]()
     _check_seeking(s)
     assert s["airframe"] == "aerosonde" and s["n"] == 10
     assert s["lost"] == [] and s["failsafes"] == 0
@@ -77,8 +130,9 @@ def test_default_swarm_is_the_small_uav_and_seeks(tmp_path):
     )  # fmt: skip
 
 
-def test_default_swarm_reaches_and_orbits_the_source(tmp_path):
-    s = run(RunConfig(C172X, tmp_path, quiet=True, plot=False))
+@uses("c172x")
+def test_default_swarm_reaches_and_orbits_the_source(flights):
+    s, tmp_path = flights["c172x"]()
     _check_seeking(s)
     assert s["n"] == 10 and s["lost"] == [] and s["failsafes"] == 0
     assert s["delta_within_fraction"] >= 0.9
@@ -90,9 +144,9 @@ def test_default_swarm_reaches_and_orbits_the_source(tmp_path):
     )
 
 
-def test_swarm_in_a_10_mps_cross_wind(tmp_path):
-    sc = dataclasses.replace(C172X, wind_ned_mps=(0.0, 10.0, 0.0))
-    s = run(RunConfig(sc, tmp_path, quiet=True, plot=False, baseline=False))
+@uses("wind")
+def test_swarm_in_a_10_mps_cross_wind(flights):
+    s, _ = flights["wind"]()
     assert s["crashed"] == [] and s["t_reach_s"] is not None
     assert s["t_reach_s"] <= 1.15 * CALM_T_REACH_S, s["t_reach_s"]
     d = s["dist_centroid_mean_last60_m"]
@@ -101,16 +155,16 @@ def test_swarm_in_a_10_mps_cross_wind(tmp_path):
     assert abs(h) <= 40.0, h
 
 
-def test_swarm_holds_in_wind_and_moderate_turbulence_for_600_s(tmp_path):
-    sc = dataclasses.replace(C172X, **WEATHER)
-    s = run(RunConfig(sc, tmp_path, quiet=True, plot=False, baseline=False))
+@uses("weather")
+def test_swarm_holds_in_wind_and_moderate_turbulence_for_600_s(flights):
+    s, _ = flights["weather"]()
     _check_holds_in_weather(s, lowest_m=75.0, dist_factor=3.5)  # measured 91 m, 3.1 x
     assert s["lost"] == []
 
 
-def test_swarm_keeps_seeking_through_faults_and_weather(tmp_path):
-    sc = dataclasses.replace(C172X, **FAULTS, **WEATHER)
-    s = run(RunConfig(sc, tmp_path, quiet=True, plot=False, baseline=False))
+@uses("faults_weather")
+def test_swarm_keeps_seeking_through_faults_and_weather(flights):
+    s, tmp_path = flights["faults_weather"]()
     assert s["lost"] == [3, 7, 9]
     # the three killed aircraft leave the estimate (in the order their last report ages out)
     assert sorted(e["sysid"] for e in s["faults"]["events"] if e["event"] == "dropped") == [3, 7, 9]
@@ -120,10 +174,9 @@ def test_swarm_keeps_seeking_through_faults_and_weather(tmp_path):
 
 
 @pytest.mark.parametrize("name", ["source_above", "source_below"])
-def test_source_straight_above_or_below(tmp_path, name):
+def test_source_straight_above_or_below(flights, name):
     """No crash, reached within 80 % of the run, and the swarm turns round one way."""
-    sc = load_scenario(DATA / f"{name}.toml")
-    s = run(RunConfig(sc, tmp_path, quiet=True, plot=False, baseline=False))
+    s, _ = flights[name]()
     assert s["crashed"] == []
     assert s["turn_split_fraction"] in (None, 0.0), s["turn_split_fraction"]
     t = s["t_reach_s"]

@@ -248,6 +248,22 @@ def test_another_airframe_flies_at_its_cruise_airspeed_unless_one_is_given(tmp_p
     assert (sc.airframe, sc.airspeed_mps) == ("c172x", 30.0)
 
 
+def test_the_default_deployment_keeps_its_density_for_every_swarm_size():
+    parse = build_parser().parse_args
+    assert SwarmScenario().spread_horizontal_m == 150.0  # ten aircraft: as they always were
+    assert SwarmScenario(n=4).spread_horizontal_m == 150.0
+    for n in (50, 100, 200):
+        sc = config_from_args(parse(["--n", str(n)])).scenario
+        assert sc.spread_horizontal_m == pytest.approx(150.0 * (n / 10) ** 0.5)
+        p = sc.start_positions_ned_m()  # at least 40 m apart: the old fixed spread refused 100
+        gaps = np.linalg.norm(p[:, None] - p[None], axis=-1) + np.eye(n) * 1e9
+        assert p.shape == (n, 3) and gaps.min() >= sc.min_separation_m
+    given = scenario_from_mapping({"n": 100, "spread_horizontal_m": 600.0})
+    assert given.spread_horizontal_m == 600.0
+    with pytest.raises(ScenarioError, match="too small for 100 aircraft"):
+        SwarmScenario(n=100, spread_horizontal_m=150.0).start_positions_ned_m()
+
+
 def test_scenario_validation_is_strict():
     with pytest.raises(ScenarioError, match="'speedup'"):
         SwarmScenario(speedup=0.0)
