@@ -29,6 +29,11 @@ WEATHER = dict(wind_ned_mps=(0.0, 8.0, 0.0), turbulence="moderate", t_end_s=600.
 def _scenarios() -> dict[str, tuple[SwarmScenario, bool]]:
     """Every run of this module: name -> (scenario, with the unicycle baseline), longest first."""
     return {
+        "aerosonde_weather": (dataclasses.replace(SwarmScenario(), **WEATHER), False),
+        "aerosonde_faults_weather": (
+            dataclasses.replace(SwarmScenario(), **FAULTS, **WEATHER),
+            False,
+        ),
         "weather": (dataclasses.replace(C172X, **WEATHER), False),
         "faults_weather": (dataclasses.replace(C172X, **FAULTS, **WEATHER), False),
         "c172x": (C172X, True),
@@ -128,6 +133,27 @@ def test_default_swarm_is_the_small_uav_and_seeks(flights):
         "default_aerosonde", s, tmp_path,
         ("t_reach_s", "dist_centroid_mean_last60_m", "t_reach_unicycle_s"),
     )  # fmt: skip
+
+
+@uses("aerosonde_weather", "aerosonde_faults_weather")
+def test_the_default_small_uav_meets_issue_11s_weather_bars(flights):
+    """`python -m sitl.swarm --n 10 --wind-ned-mps 0,8,0 --turbulence moderate --t-end-s 600`,
+    with and without the fault run's faults, on the default Aerosonde: no crash, no live aircraft
+    more than 30 m below the 150 m height floor, |height above source| over the last 60 s <= 60
+    m, the last-60 s mean distance <= 3 x the reach radius, the throttle at a stop <= 20 % of
+    the time (the c172x's figures, which miss these bars, are asserted below as regressions)."""
+    for name in ("aerosonde_weather", "aerosonde_faults_weather"):
+        s, _ = flights[name]()
+        assert s["airframe"] == "aerosonde" and s["crashed"] == [], name
+        assert s["t_reach_s"] is not None and s["t_reach_s"] <= 0.8 * s["t_end_s"], name
+        assert s["height_min_m"] >= SwarmScenario().min_height_m - 30.0, (name, s["height_min_m"])
+        h = s["centroid_height_above_source_mean_last60_m"]
+        assert abs(h) <= 60.0, (name, h)
+        d = s["dist_centroid_mean_last60_m"]
+        assert d <= 3.0 * s["reach_radius_m"], (name, d)
+        assert s["thrust_saturated_fraction"] <= 0.2, (name, s["thrust_saturated_fraction"])
+        assert s["lambda_min_P_min_m2"] > 0.0
+    assert flights["aerosonde_faults_weather"]()[0]["lost"] == [3, 7, 9]
 
 
 @uses("c172x")
