@@ -69,6 +69,9 @@ log = logging.getLogger(__name__)
 
 FIELD_MODES = ("measured", "virtual")
 """Where field readings come from."""
+REJOIN_MIN_M = 1.0
+"""Estimator "consensus": an aircraft without neighbours enough flies back toward its last
+centroid estimate from farther than this (closer, it holds its course)."""
 ESTIMATORS = ("central", "consensus")
 """Where L_sigma comes from: one estimate of the whole swarm, or each aircraft's own (consensus)."""
 DESIRED_ROLLS = ("transported", "aircraft_turn", "aircraft", "level")
@@ -547,6 +550,9 @@ class Coordinator:
         self.mesh = mesh
         self._was_connected: bool | None = None
         self._warned_split = False
+        # estimator "consensus": each aircraft's last usable estimate of the swarm's centroid,
+        # where it flies back to when its neighbours are lost (its rally point)
+        self._c_last = np.full((int(config.n_aircraft), 3), np.nan)
         n = int(config.n_aircraft)
         self._n = n
         self._heard_t_s = np.full(n, -np.inf)
@@ -928,8 +934,10 @@ class Coordinator:
 
         Aircraft i follows its m_d_i when its estimate is usable (a non-degenerate weighted
         deployment with an ascent direction) and at least min_live aircraft reach it within
-        the K rounds; otherwise it holds its course, as the whole swarm does under the central
-        estimator (and an aircraft outside the estimate always holds)."""
+        the K rounds. Otherwise it flies back toward the last centroid it estimated (where the
+        swarm was when it last heard enough of it: it circles there until it rejoins), or, with
+        no estimate yet, holds its course, as the whole swarm does under the central estimator
+        (and an aircraft outside the estimate always holds)."""
         cfg = self.config
         K = int(cfg.consensus_rounds)
         adj = np.asarray(self.mesh.graph(t_s, self._pos, in_est), dtype=bool)
@@ -939,11 +947,22 @@ class Coordinator:
             np.where(in_est[:, None], self._pos, 0.0), np.where(in_est, sigma, 0.0)
         )
         z = consensus.consensus_rounds(z0, W, K)
-        _, _, _, _, m_est, usable = consensus.estimates(z, cfg.min_lambda_m2, cfg.rel_lambda)
+        c_est, _, _, _, m_est, usable = consensus.estimates(z, cfg.min_lambda_m2, cfg.rel_lambda)
         ok = in_est & usable & (consensus.reach_counts(W, K) >= cfg.min_live)
         m_est = np.where(ok[:, None], m_est, np.nan)
+        self._c_last = np.where(ok[:, None], c_est, self._c_last)
         R_path = pf.path_frame(np.where(commandable[:, None], self._vel, 0.0), R)
-        m_each = np.where(ok[:, None], m_est, hold_course_direction(R_path, R))
+        # an aircraft that lost its neighbours flies back toward its last estimate of the
+        # centroid (it circles there until it hears enough of the swarm again); one that never
+        # had an estimate holds its course
+        back = self._c_last - self._pos
+        back_n = np.linalg.norm(back, axis=-1)
+        rally = ~ok & np.isfinite(back_n) & (back_n > REJOIN_MIN_M)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            toward = back / back_n[:, None]
+        m_each = np.where(
+            ok[:, None], m_est, np.where(rally[:, None], toward, hold_course_direction(R_path, R))
+        )
         labels = consensus.components(adj)
         n_comp = len(np.unique(labels[in_est]))
         connected = n_comp <= 1

@@ -451,7 +451,8 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f"sitl.swarm: warning: the communication graph was connected in {frac:.1%} of the "
             f"control ticks (--comm-range-m {summary['comm_range_m']:g}): aircraft out of reach "
-            "of the others fly on estimates of their own neighbourhood, or hold their course",
+            "of the others fly on estimates of their own neighbourhood, or back toward the last "
+            "centroid they estimated (holding their course if they never had one)",
             file=sys.stderr,
         )
     for why in summary["degenerate"]:

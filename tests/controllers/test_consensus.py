@@ -287,6 +287,48 @@ def test_a_split_mesh_holds_the_course_of_the_aircraft_in_too_small_a_component(
     assert out.m_d_spread_rad < 1e-6
 
 
+class SwitchedMesh:
+    """A complete mesh until t_cut, then one with the last aircraft cut off."""
+
+    def __init__(self, n, t_cut):
+        self.n, self.t_cut = n, t_cut
+
+    def graph(self, t_s, pos_ned_m, nodes):
+        adj = ~np.eye(self.n, dtype=bool)
+        if t_s >= self.t_cut:
+            adj[-1, :] = adj[:, -1] = False
+        return adj & nodes[:, None] & nodes[None, :]
+
+
+def test_an_aircraft_that_loses_its_neighbours_flies_back_to_its_last_centroid():
+    n = 10
+    p, _ = deployment(n, 2)
+    field = GaussianField((4500.0, 700.0, -450.0), (1200.0, 1200.0, 600.0))
+    cfg = co.CoordinatorConfig(n, field_mode="virtual", field=field, estimator="consensus",
+                               consensus_rounds=10)  # fmt: skip
+    c = co.Coordinator(cfg, mesh=SwitchedMesh(n, 1.0))
+    R = np.tile(so3.matrix_from_euler(0.0, 0.05, 0.0), (n, 1, 1))
+    v = np.tile([30.0, 0.0, 0.0], (n, 1))
+    c.report(0.0, np.arange(n), p, v, R, 30.0)
+    before = c.step(0.0)
+    assert not before.hold_each.any()
+    centroid = p.mean(axis=0)  # the complete mesh's exact average
+    # the last aircraft flew 2 km away before it lost the others
+    q = p.copy()
+    q[-1] += [2000.0, 0.0, 0.0]
+    c.report(1.0, np.arange(n), q, v, R, 30.0)
+    after = c.step(1.0)
+    assert after.hold_each[-1] and not after.hold_each[:-1].any()
+    back = centroid - q[-1]
+    np.testing.assert_allclose(after.m_d_each_ned[-1], back / np.linalg.norm(back), atol=1e-9)
+    # one that never had an estimate holds its course (the too-short-range case)
+    alone = co.Coordinator(cfg, mesh=FixedMesh(np.zeros((n, n), dtype=bool)))
+    alone.report(0.0, np.arange(n), p, v, R, 30.0)
+    out = alone.step(0.0)
+    assert out.hold_each.all()
+    np.testing.assert_allclose(out.m_d_each_ned[:, 2], 0.0, atol=1e-12)
+
+
 def test_a_path_mesh_gives_each_aircraft_its_own_m_d():
     out = _fly(FixedMesh(path_graph(10)), rounds=3)
     ok = ~out.hold_each

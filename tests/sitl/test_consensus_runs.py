@@ -1,11 +1,13 @@
 """Issue 15's lockstep runs: each aircraft its own m_d by consensus (controllers/consensus.py),
 against the central estimate, in real JSBSim swarms. n = 10, seed 1; the central run reaches at
-92.25 s (CALM_T_REACH_S of test_acceptance.py), so the runs stop soon after. Each run is flown
-once per module (about 60 s of one core for all).
+92.25 s (CALM_T_REACH_S of test_acceptance.py), so the runs stop soon after (the lossy mesh flies
+240 s, to see the swarm stay together after the reach). Each run is flown once per module (about
+70 s of one core for all).
 
 - a mesh larger than the swarm, no loss: the central run, to rounding;
 - a range of 1.5 x the largest initial nearest-neighbour spacing (92 m for seed 1: 140 m; a
-  connected, incomplete graph at the start) with 10 % of the links lost per tick;
+  connected, incomplete graph at the start) with 10 % of the links lost per tick: it reaches, and
+  the aircraft that lose their neighbours fly back to where they last saw the swarm;
 - a range shorter than every spacing (60 m): no graph, every aircraft holds its course.
 """
 
@@ -23,7 +25,7 @@ from sitl.swarm import RunConfig, main, run
 CENTRAL = dict(n=10, seed=1, t_end_s=100.0, airframe="c172x")  # the airframe measured
 WIDE = dict(CENTRAL, estimator="consensus", comm_range_m=5000.0)
 MESH = dict(CENTRAL, estimator="consensus", comm_range_m=140.0, mesh_drop_rate=0.1,
-            t_end_s=130.0)  # fmt: skip
+            t_end_s=240.0)  # fmt: skip
 APART = dict(CENTRAL, estimator="consensus", comm_range_m=60.0, t_end_s=40.0)
 
 
@@ -102,6 +104,10 @@ def test_a_lossy_incomplete_mesh_still_reaches(central, mesh):
     assert 0.0 < s["graph_connected_fraction"] < 1.0
     assert s["m_d_spread_max_rad"] > 0.01
     assert s["height_min_m"] >= SwarmScenario(**MESH).min_height_m - 30.0
+    # the swarm stays together after the reach: an aircraft that loses its neighbours flies back
+    # to where it last saw the swarm (without that rule two aircraft flew off at 165 s and the
+    # last-60 s distance of a 360 s run was 826 m)
+    assert s["dist_centroid_mean_last60_m"] <= 3.0 * s["reach_radius_m"], s
 
 
 def test_the_figure_set_shows_the_spread_and_the_graph(mesh):
