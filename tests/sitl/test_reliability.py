@@ -24,12 +24,15 @@ from sitl.wiring import RunError, check_memory
 from tests.sitl.waiting import wait_for
 
 REPO = Path(__file__).resolve().parents[2]
+ENV = dict(os.environ, PYTHONPATH=str(REPO))
+"""Processes started in another directory still import this checkout."""
 
 
 def _swarm(*args: str, cwd: Path = REPO) -> subprocess.Popen:
     return subprocess.Popen(
         [sys.executable, "-m", "sitl.swarm", *args],
         cwd=cwd,
+        env=ENV,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -256,7 +259,7 @@ def test_item7_bad_scenario_files_are_refused(tmp_path, capsys, content, words):
     ],
 )
 def test_item7_paper_inputs_that_cannot_work_are_refused(tmp_path, args, words):
-    r = subprocess.run([sys.executable, "-m", "sitl.paper", *args], cwd=tmp_path,
+    r = subprocess.run([sys.executable, "-m", "sitl.paper", *args], cwd=tmp_path, env=ENV,
                        capture_output=True, text=True, timeout=60)  # fmt: skip
     assert r.returncode == 2 and words in r.stderr and "Traceback" not in r.stderr
 
