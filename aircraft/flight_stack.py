@@ -128,7 +128,6 @@ _I_MAX_MIN_FACTOR = 0.25  # integrator limit: 0.25 x the airframe's, up to the s
 _TAU_MAX_FACTOR, _TAU_MAX_FLOOR_S = 4.0, 0.1  # prefilter: 0 (none) to max(4 x, 0.1 s)
 _LOSS_TIMEOUT_RANGE_S = (0.5, 5.0)
 _LOITER_RADIUS_RANGE_M = (25.0, 1000.0)  # PX4's NAV_LOITER_RAD: min 25, max 1000
-_UNDERSPEED_BAND_MPS = 4.0  # HOLD's underspeed protection blends over this much airspeed
 _BOUND_REL_TOL = 1e-6  # a PARAM_SET value is a float32: accept the bounds' float32 roundings
 
 
@@ -763,12 +762,14 @@ class FlightStack:
         e_h = self._h_ref - ac.read("alt_msl_m")
         climb_cmd = _clip(hd.alt_gain_per_s * e_h, -hd.climb_max_mps, hd.climb_max_mps)
         # Underspeed protection: from v_min + band down to v_min the climb limit falls to a
-        # gentle sink (speed before height, as both TECS do below their minimum airspeed).
+        # gentle sink (speed before height, as both TECS do below their minimum airspeed); the band
+        # is the airframe's, as the outer loop's (aircraft.guidance.energy_settings)
+        band = self.airframe.guidance.underspeed_band_mps
         v_min = min(
             self.airframe.min_cruise_airspeed_mps,
-            self._values["cruise_airspeed_mps"] - _UNDERSPEED_BAND_MPS,
+            self._values["cruise_airspeed_mps"] - band,
         )
-        s_us = _clip((v - v_min) / _UNDERSPEED_BAND_MPS, 0.0, 1.0)
+        s_us = _clip((v - v_min) / band, 0.0, 1.0)
         climb_cmd = min(climb_cmd, hd.climb_max_mps * (1.5 * s_us - 0.5))
         self._climb_cmd = climb_cmd
         gamma_cmd = math.asin(_clip(climb_cmd / v, -0.5, 0.5))
