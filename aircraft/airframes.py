@@ -22,6 +22,8 @@ try:
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
+import numpy as np
+
 from controllers.types import G_MPS2
 
 from .errors import FdmError, TrimAirspeedError
@@ -136,16 +138,8 @@ class GuidanceData:
 
     def trim_throttle_at(self, airspeed_mps: float) -> float:
         """Level-flight throttle at this airspeed, from the table (flat beyond its ends)."""
-        vs = [v for v, _ in self.trim_throttle]
-        ts = [t for _, t in self.trim_throttle]
-        if airspeed_mps <= vs[0]:
-            return ts[0]
-        for (v0, t0), (v1, t1) in zip(self.trim_throttle, self.trim_throttle[1:], strict=False):
-            if airspeed_mps == v1:
-                return t1
-            if airspeed_mps < v1:
-                return t0 + (t1 - t0) * (airspeed_mps - v0) / (v1 - v0)
-        return ts[-1]
+        vs, ts = zip(*self.trim_throttle, strict=True)
+        return float(np.interp(airspeed_mps, vs, ts))
 
 
 @dataclass(frozen=True, slots=True)

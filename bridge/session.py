@@ -282,13 +282,14 @@ class BridgeSession:
                 return False
             t = self.now()
             self.bridge.step(t)
-            missing = [lk for lk in self.links if found(lk, "stall_param") is None]
+            # the stall airspeed is waited for only when the envelope is to come from it
+            missing = [lk for lk in self.links if need_stall and found(lk, "stall_param") is None]
             if not missing and t_optional == math.inf:
                 t_optional = t + OPTIONAL_PARAM_WAIT_S
             rest = [lk for lk in self.links for k in kinds[1:] if found(lk, k) is None]
             if not missing and (not rest or t >= t_optional):
                 break
-            if t >= t_end and (missing or not need_stall):
+            if missing and t >= t_end:
                 break
             if t >= next_ask:
                 next_ask = t + 0.5

@@ -143,7 +143,7 @@ class SwarmScenario:
     def __post_init__(self) -> None:
         if _is_nan(self.spread_horizontal_m) and isinstance(self.n, int):
             object.__setattr__(self, "spread_horizontal_m", default_spread_m(self.n))
-        if isinstance(self.airspeed_mps, float) and math.isnan(self.airspeed_mps):
+        if _is_nan(self.airspeed_mps):
             if self.airframe in airframe_names():
                 cruise = load_airframe(self.airframe).cruise_airspeed_mps
                 object.__setattr__(self, "airspeed_mps", cruise)
