@@ -8,7 +8,9 @@ the message classes' own struct layouts, CRC extras and constructors, and hands 
 (a signed link, a frame split across reads, bad bytes, an unknown id) to pymavlink's own parser
 and packer. The bytes and the message objects are pymavlink's, field for field (tests compare both
 ways for every message of the dialect); only pymavlink's per-byte parser state machine and its
-keyword-argument message building are skipped.
+keyword-argument message building are skipped. Each message type's plan is worked out once: its
+fields' getter and arrays for packing, and for decoding how the unpacked tuple becomes the
+constructor's arguments (for most types the tuple itself, or a reordering of it).
 
 Lockstep use must not read the wall clock (FACTS.md). pymavlink's `MAVLink` object reads it once,
 in its constructor (`startup_time`, never used by parsing or packing); `parse_buffer` and
@@ -20,6 +22,7 @@ from __future__ import annotations
 
 import functools
 import logging
+import operator
 import os
 import struct
 
@@ -76,47 +79,94 @@ _HEADER = struct.Struct("<BBBBBBBHB")
 _CRC = struct.Struct("<H")
 
 
+_mcrf4xx = mavlink.mcrf4xx  # fastcrc's, when installed
+
+
 def _crc16(buf: bytes) -> int:
     """X.25 CRC (CRC-16/MCRF4XX) as pymavlink computes it (fastcrc when installed)."""
-    if mavlink.mcrf4xx is not None:
-        return mavlink.mcrf4xx(buf, 0xFFFF)
+    if _mcrf4xx is not None:
+        return _mcrf4xx(buf, 0xFFFF)
     return mavlink.x25crc(buf).crc
+
+
+def _argument_picker(cls, unpacked_zero: tuple):
+    """A function from the unpacked payload tuple (wire order) to the constructor's arguments
+    (declaration order), as pymavlink's decode builds them: arrays as lists, char fields (bytes)
+    with their trailing NULs cut.
+
+    Most messages need less than the general rule: with neither arrays nor char fields the
+    arguments are the tuple itself (wire order = declaration order) or a reordering of it
+    (operator.itemgetter). `unpacked_zero` (the struct unpacked from zeros) tells which
+    elements are bytes; the struct format fixes that, whatever the bytes.
+    """
+    order_map, len_map = cls.orders, cls.lengths
+    n = len(order_map)
+    if sum(len_map) == len(len_map):  # no arrays
+        picks = [(order_map[i], 0) for i in range(n)]
+    else:
+        picks = [(sum(len_map[: order_map[i]]), len_map[order_map[i]]) for i in range(n)]
+    plan = tuple(
+        (tip, length if length > 1 and not isinstance(unpacked_zero[tip], bytes) else 0,
+         isinstance(unpacked_zero[tip], bytes))
+        for tip, length in picks
+    )  # fmt: skip
+    if any(length or is_bytes for _, length, is_bytes in plan):
+
+        def general(t: tuple) -> list:
+            return [
+                list(t[tip : tip + length]) if length
+                else (t[tip].rstrip(b"\x00") if is_bytes else t[tip])
+                for tip, length, is_bytes in plan
+            ]  # fmt: skip
+
+        return general
+    tips = [tip for tip, _, _ in plan]
+    if tips == list(range(len(unpacked_zero))):
+        return tuple  # (the tuple itself: tuple(t) is t)
+    if n == 1:
+        return lambda t: (t[tips[0]],)
+    return operator.itemgetter(*tips)
 
 
 @functools.cache
 def _decoder(msg_id: int):
-    """(class, crc_extra, payload struct, picks) for a known id, None otherwise.
-
-    picks: per constructor argument, (index into the unpacked tuple, array length or 0), as
-    pymavlink's decode orders them (wire order back to declaration order).
-    """
+    """(class, CRC extra as one byte, payload struct, argument picker) for a known id, None
+    otherwise (see _argument_picker)."""
     cls = mavlink.mavlink_map.get(msg_id)
     if cls is None:
         return None
-    order_map, len_map = cls.orders, cls.lengths
-    if sum(len_map) == len(len_map):  # no arrays
-        picks = tuple((order_map[i], 0) for i in range(len(len_map)))
-    else:
-        picks = tuple(
-            (sum(len_map[: order_map[i]]), len_map[order_map[i]]) for i in range(len(order_map))
-        )
-    return cls, cls.crc_extra, cls.unpacker, picks
+    unpacker = cls.unpacker
+    picker = _argument_picker(cls, unpacker.unpack(bytes(unpacker.size)))
+    return cls, bytes((cls.crc_extra,)), unpacker, picker
 
 
 @functools.cache
 def _encoder(name: str):
-    """(message id, crc_extra, payload struct, field names, argument plan) of a message name.
+    """(message id low 16 bits, high 8 bits, CRC extra as one byte, payload struct's pack,
+    number of fields, getter, arrays) of a message name.
 
-    The plan lists, in wire order, (field, array length to expand or 0): the arguments the
-    class's own pack() passes to its struct (char arrays go whole, as bytes).
+    getter takes the fields dict to the values in wire order (KeyError if one is missing).
+    arrays lists, last first, (index in those values, length) of each array whose elements the
+    class's own pack() passes to its struct one by one; None when there is none (char arrays go
+    whole, as bytes).
     """
     cls = mavlink.mavlink_map.get(message_id(name))
     types = dict(zip(cls.fieldnames, cls.fieldtypes, strict=True))
-    plan = tuple(
-        (f, n if n and types[f] != "char" else 0)
-        for f, n in zip(cls.ordered_fieldnames, cls.array_lengths, strict=True)
+    wire = cls.ordered_fieldnames
+    arrays = tuple(
+        (at, n)
+        for at, (f, n) in enumerate(zip(wire, cls.array_lengths, strict=True))
+        if n and types[f] != "char"
     )
-    return cls.id, cls.crc_extra, cls.unpacker, frozenset(cls.fieldnames), plan
+    if len(wire) == 1:
+        (only,) = wire
+        getter = lambda fields: (fields[only],)  # noqa: E731
+    else:
+        getter = operator.itemgetter(*wire)
+    return (
+        cls.id & 0xFFFF, cls.id >> 16, bytes((cls.crc_extra,)), cls.unpacker.pack,
+        len(cls.fieldnames), getter, arrays[::-1] or None,
+    )  # fmt: skip
 
 
 def frame_message_id(frame: bytes) -> int | None:
@@ -244,25 +294,30 @@ class MavlinkStream:
         mav = self.mav
         if mav.signing.sign_outgoing:
             return self.pack(message(name, fields))
-        msg_id, crc_extra, payload_struct, names, plan = _encoder(name)
-        if len(fields) != len(names) or not names.issuperset(fields):
+        id_low, id_high, crc_extra, pack, n_fields, getter, arrays = _encoder(name)
+        try:
+            # every field there and no other: as many keys as fields, and each field found
+            values = getter(fields) if len(fields) == n_fields else None
+        except KeyError:
+            values = None
+        if values is None:
             return self.pack(message(name, fields))  # pymavlink names what is missing or extra
-        args = []
-        for f, n in plan:
-            v = fields[f]
-            if n:
-                args.extend(v[k] for k in range(n))
-            else:
-                args.append(v)
-        payload = payload_struct.pack(*args)
+        if arrays is None:
+            payload = pack(*values)
+        else:
+            args = list(values)
+            for at, n in arrays:  # (from the last array back, so that `at` stays right)
+                v = args[at]
+                args[at : at + 1] = [v[k] for k in range(n)]
+            payload = pack(*args)
         # MAVLink 2 drops trailing zero bytes (pymavlink keeps at least one)
-        plen = len(payload.rstrip(b"\x00")) or min(len(payload), 1)
+        payload = payload.rstrip(b"\x00") or payload[:1]
+        seq = mav.seq
         buf = _HEADER.pack(
-            _V2, plen, 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, msg_id & 0xFFFF,
-            msg_id >> 16,
-        ) + payload[:plen]  # fmt: skip
-        buf += _CRC.pack(_crc16(buf[1:] + bytes((crc_extra,))))
-        mav.seq = (mav.seq + 1) % 256
+            _V2, len(payload), 0, 0, seq, mav.srcSystem, mav.srcComponent, id_low, id_high
+        ) + payload  # fmt: skip
+        buf += _CRC.pack(_crc16(buf[1:] + crc_extra))
+        mav.seq = (seq + 1) % 256
         mav.total_packets_sent += 1
         mav.total_bytes_sent += len(buf)
         return buf
@@ -333,8 +388,9 @@ class MavlinkStream:
         """Decode the whole, unsigned, valid MAVLink 2 frames at the start of data into good, as
         pymavlink's decode would; returns where the first other byte is (pymavlink's turn)."""
         mav = self.mav
+        header = mavlink.MAVLink_header
         n = len(data)
-        i = 0
+        i = count = 0
         while n - i >= _FRAME_MIN and data[i] == _V2 and data[i + 2] == 0:
             mlen = data[i + 1]
             end = i + _FRAME_MIN + mlen
@@ -344,25 +400,17 @@ class MavlinkStream:
             spec = _decoder(msg_id)
             if spec is None:
                 break
-            cls, crc_extra, payload_struct, picks = spec
+            cls, crc_extra, payload_struct, picker = spec
             crc = data[end - 2] | (data[end - 1] << 8)
-            if _crc16(data[i + 1 : end - 2] + bytes((crc_extra,))) != crc:
+            if _crc16(data[i + 1 : end - 2] + crc_extra) != crc:
                 break
             csize = payload_struct.size
-            payload = data[i + 10 : end - 2]
-            if len(payload) < csize:
-                payload += bytes(csize - len(payload))
+            if mlen >= csize:
+                payload = data[i + 10 : i + 10 + csize]
+            else:  # (trailing zeros cut by the sender)
+                payload = data[i + 10 : end - 2] + bytes(csize - mlen)
             try:
-                t = payload_struct.unpack(payload[:csize])
-                args = []
-                for tip, length in picks:
-                    v = t[tip]
-                    if length > 1 and not isinstance(v, bytes):
-                        v = list(t[tip : tip + length])
-                    elif isinstance(v, bytes):
-                        v = v.rstrip(b"\x00")
-                    args.append(v)
-                m = cls(*args)
+                m = cls(*picker(payload_struct.unpack(payload)))
             except Exception:  # noqa: BLE001 - pymavlink's decode reports it as BAD_DATA
                 break
             msgbuf = bytearray(data[i:end])
@@ -370,16 +418,16 @@ class MavlinkStream:
             m._msgbuf = msgbuf
             m._payload = msgbuf[6:-2]  # (sic: pymavlink's decode cuts 6 bytes for v2 as well)
             m._crc = crc
-            m._header = mavlink.MAVLink_header(
-                msg_id, 0, data[i + 3], mlen, data[i + 4], data[i + 5], data[i + 6]
-            )
-            mav.total_bytes_received += end - i
-            mav.total_packets_received += 1
+            m._header = header(msg_id, 0, data[i + 3], mlen, data[i + 4], data[i + 5], data[i + 6])
+            good.append(m)
+            count += 1
+            i = end
+        if count:  # pymavlink's counters and parser state after these frames
+            mav.total_bytes_received += i
+            mav.total_packets_received += count
             mav.expected_length = _FRAME_MIN
             mav.have_prefix_error = False
-            self.messages_parsed += 1
-            good.append(m)
-            i = end
+            self.messages_parsed += count
         return i
 
     def _sort(self, m: mavlink.MAVLink_message, good: list) -> None:

@@ -232,3 +232,31 @@ def test_no_hard_coded_wire_numbers(path):
                 assert not (isinstance(side, ast.Constant) and side.value == 0x01), (
                     f"{path}:{node.lineno}: a flag bit typed as a number"
                 )
+
+
+def test_each_kind_of_argument_picker_is_exercised():
+    """The decode's shortcuts (the unpacked tuple itself; a reordering of it) and its general
+    rule (arrays, char fields) all serve messages of the dialect, so the comparison with
+    pymavlink above covers each; and every shortcut gives what the general rule gives."""
+    import operator
+
+    from bridge.mavlink import _argument_picker, _decoder, message_id
+
+    kinds = {}
+    for name in ("GLOBAL_POSITION_INT", "HEARTBEAT", "ATTITUDE_QUATERNION", "STATUSTEXT"):
+        picker = _decoder(message_id(name))[3]
+        kinds[name] = picker if picker is tuple else type(picker)
+    assert kinds["GLOBAL_POSITION_INT"] is tuple
+    assert kinds["HEARTBEAT"] is operator.itemgetter
+    assert kinds["ATTITUDE_QUATERNION"] is kinds["STATUSTEXT"] is type(lambda: 0)
+    for _, cls in ALL:
+        zero = cls.unpacker.unpack(bytes(cls.unpacker.size))
+        t = tuple(v if isinstance(v, bytes) else i for i, v in enumerate(zero))
+        order, lens = cls.orders, cls.lengths
+        want = []
+        for i in range(len(order)):  # pymavlink's decode, spelled out
+            tip, n = sum(lens[: order[i]]), lens[order[i]]
+            v = t[tip]
+            want.append(v.rstrip(b"\x00") if isinstance(v, bytes) else
+                        (v if n == 1 else list(t[tip : tip + n])))  # fmt: skip
+        assert list(_argument_picker(cls, zero)(t)) == want, cls.msgname
