@@ -128,9 +128,18 @@ def _rad_from_cdeg(cdeg: int) -> float | None:
     return None if int(cdeg) == UINT16_MAX else math.radians(int(cdeg) / 100.0)
 
 
+_finite_state: list = [None]
+"""The last state `_check_state` found finite. A VehicleState is frozen and holds read-only
+arrays, so it stays finite: the telemetry of one poll (several messages from the same state)
+checks it once."""
+
+
 def _check_state(state: VehicleState) -> None:
+    if state is _finite_state[0]:
+        return
     if not state.is_finite():
         raise CodecError(f"vehicle state at t = {state.t_s} s is not finite")
+    _finite_state[0] = state
 
 
 def yaw_rad(R_ned_frd: np.ndarray) -> float:
@@ -193,16 +202,21 @@ def global_position_int_fields(state: VehicleState, time_boot_ms: int, home_alt_
     """GLOBAL_POSITION_INT: lat/lon degE7, alt mm (MSL), relative_alt mm above home, velocity NED
     in cm/s, hdg in cdeg (yaw of the attitude)."""
     _check_state(state)
-    vn, ve, vd = state.vel_ned_mps
+    vn, ve, vd = state.vel_ned_mps.tolist()
+    alt = state.alt_msl_m
+    # (deg_e7, mm and cm_s_int16 spelled out: this message goes at 25 Hz)
     return dict(
         time_boot_ms=int(time_boot_ms),
-        lat=deg_e7("lat_deg", state.lat_deg),
-        lon=deg_e7("lon_deg", state.lon_deg),
-        alt=mm("alt_msl_m", state.alt_msl_m),
-        relative_alt=mm("relative_alt_m", state.alt_msl_m - _finite("home_alt_m", home_alt_m)),
-        vx=cm_s_int16("vel_n_mps", vn),
-        vy=cm_s_int16("vel_e_mps", ve),
-        vz=cm_s_int16("vel_d_mps", vd),
+        lat=_int("lat_deg", float(state.lat_deg) * 1e7, INT32_MIN, INT32_MAX),
+        lon=_int("lon_deg", float(state.lon_deg) * 1e7, INT32_MIN, INT32_MAX),
+        alt=_int("alt_msl_m", float(alt) * 1000.0, INT32_MIN, INT32_MAX),
+        relative_alt=_int(
+            "relative_alt_m",
+            float(alt - _finite("home_alt_m", home_alt_m)) * 1000.0, INT32_MIN, INT32_MAX,
+        ),  # fmt: skip
+        vx=_int("vel_n_mps", vn * 100.0, INT16_MIN, INT16_MAX),
+        vy=_int("vel_e_mps", ve * 100.0, INT16_MIN, INT16_MAX),
+        vz=_int("vel_d_mps", vd * 100.0, INT16_MIN, INT16_MAX),
         hdg=cdeg_from_rad("yaw_rad", yaw_rad(state.R_ned_frd)),
     )
 

@@ -612,31 +612,28 @@ class VehicleEndpoint:
         note = self._mode_note(status)
         if self._due_heartbeat(t, status.mode):
             out.append(("HEARTBEAT", self._heartbeat_fields(status)))
-        if t < self._quiet_until_s:  # no stream is due before then (see _due)
-            due = []
-        else:
-            due = [mid for mid, s in self._streams.items() if self._due(s, t)]
-            self._quiet_until_s = min(
-                (s.next_due_s - _EPS_S for s in self._streams.values() if s.interval_s),
-                default=math.inf,
-            )
+        due = [] if t < self._quiet_until_s else self._due_streams(t)
         if self._once:
             due += [mid for mid in self._once if mid not in due]
             self._once.clear()
         if due:
             state = self._safe(self.autopilot.state)
+            ms = _boot_ms(t)
+            streams = self._streams
             for mid in due:
-                fields = self._telemetry(mid, state, status, t)
+                name = streams[mid].name
+                fields = self._telemetry(name, state, status, t, ms)
                 if fields is not None:
-                    out.append((self._streams[mid].name, fields))
+                    out.append((name, fields))
         frames = []
+        encode = self.stream.encode
         for name, fields in out:
             try:
-                frame = self.stream.encode(name, fields)
+                frame = encode(name, fields)
                 if note is not None and name == "HEARTBEAT":
                     # the STATUSTEXT rides in the HEARTBEAT's datagram, which announces the
                     # new mode: the link carries no datagram more than before
-                    frame += self.stream.encode("STATUSTEXT", codec.statustext_fields(*note))
+                    frame += encode("STATUSTEXT", codec.statustext_fields(*note))
                     self.counters.messages_sent += 1
                     self._failsafes_seen = status.failsafes
                     note = None
@@ -678,14 +675,26 @@ class VehicleEndpoint:
         self._hb_next_s = _next_due(self._hb_next_s, t, 1.0 / HEARTBEAT_HZ)
         return True
 
-    @staticmethod
-    def _due(s: _Stream, t: float) -> bool:
-        if s.interval_s is None:
-            return False
-        if s.next_due_s is not None and t < s.next_due_s - _EPS_S:
-            return False
-        s.next_due_s = _next_due(s.next_due_s, t, s.interval_s)
-        return True
+    def _due_streams(self, t: float) -> list[int]:
+        """The ids of the streams due at t, in stream order, each moved on to its next due
+        time; sets `_quiet_until_s` to just before the earliest next due time of a running
+        stream (+inf when none runs), before which no poll needs to look."""
+        due = []
+        quiet = None  # (as min() over the running streams: the first, then any smaller one)
+        for mid, s in self._streams.items():
+            interval = s.interval_s
+            if interval is None:
+                continue
+            nxt = s.next_due_s
+            if nxt is None or not t < nxt - _EPS_S:
+                nxt = s.next_due_s = _next_due(nxt, t, interval)
+                due.append(mid)
+            if interval:
+                nxt -= _EPS_S
+                if quiet is None or nxt < quiet:
+                    quiet = nxt
+        self._quiet_until_s = math.inf if quiet is None else quiet
+        return due
 
     def _heartbeat_fields(self, status: AutopilotStatus) -> dict:
         failsafe = bool(status.extra.get("failsafe_active", False))
@@ -693,11 +702,18 @@ class VehicleEndpoint:
         return self.dialect.heartbeat_fields(status.mode, status.armed, sys_status)
 
     def _telemetry(
-        self, mid: int, state: VehicleState | None, status: AutopilotStatus, t: float
+        self,
+        name: str,
+        state: VehicleState | None,
+        status: AutopilotStatus,
+        t: float,
+        ms: int | None = None,
     ) -> dict | None:
-        name = self._streams[mid].name
+        """The fields of stream `name` at t (`ms`: t as time_boot_ms, None to work it out);
+        None when skipped (counted), or when there is nothing to send."""
         try:
-            ms = codec.time_boot_ms(t)
+            if ms is None:
+                ms = codec.time_boot_ms(t)  # (raises CodecError for a t that has none)
             if name == "SYS_STATUS":
                 return codec.sys_status_fields(
                     healthy=not status.crashed, errors_comm=self.counters.parse_errors
@@ -736,6 +752,14 @@ class VehicleEndpoint:
         except (codec.CodecError, ValueError, TypeError) as exc:
             self.counters.telemetry_skipped += 1
             log.debug("vehicle %d: %s skipped: %s", self.sysid, name, exc)
+        return None
+
+
+def _boot_ms(t: float) -> int | None:
+    """codec.time_boot_ms(t), None where it raises (each message's _telemetry then does)."""
+    try:
+        return codec.time_boot_ms(t)
+    except codec.CodecError:
         return None
 
 

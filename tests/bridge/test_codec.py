@@ -493,3 +493,41 @@ def test_wind_out_of_range_is_a_codec_error(bad):
     msg = roundtrip("WIND", dict(direction=0.0, speed=bad[0], speed_z=0.0))
     with pytest.raises(codec.CodecError):
         codec.wind_from_ardupilot_wind(msg)
+
+
+def test_a_state_is_checked_once_and_a_non_finite_one_always_refused(monkeypatch):
+    """_check_state remembers the last finite state (frozen, read-only arrays: it stays finite),
+    so a poll's several messages of one state check it once; any other state is checked."""
+    ok = level_east_state()
+    calls = []
+    real = VehicleState.is_finite
+    monkeypatch.setattr(VehicleState, "is_finite", lambda s: calls.append(s) or real(s))
+    for _ in range(3):
+        codec.global_position_int_fields(ok, 1, 500.0)
+        codec.attitude_quaternion_fields(ok, 1)
+    assert calls == [ok]
+    bad = level_east_state(airspeed_mps=float("nan"))
+    for _ in range(2):
+        with pytest.raises(codec.CodecError, match="not finite"):
+            codec.attitude_fields(bad, 1)
+    assert calls == [ok, bad, bad]
+    other = banked_state()
+    codec.vfr_hud_fields(other)
+    codec.vfr_hud_fields(ok)  # found finite before another was: checked again
+    assert calls == [ok, bad, bad, other, ok]
+
+
+def test_global_position_int_fields_as_the_unit_helpers_give_them():
+    """The 25 Hz GLOBAL_POSITION_INT spells deg_e7, mm and cm_s_int16 out: the same integers."""
+    for s in (level_east_state(), banked_state(), level_east_state(vel_ned_mps=[400.0, -1e3, 0.0])):
+        vn, ve, vd = s.vel_ned_mps
+        f = codec.global_position_int_fields(s, 7, 12.5)
+        assert f == dict(
+            time_boot_ms=7,
+            lat=codec.deg_e7("lat_deg", s.lat_deg), lon=codec.deg_e7("lon_deg", s.lon_deg),
+            alt=codec.mm("alt_msl_m", s.alt_msl_m),
+            relative_alt=codec.mm("relative_alt_m", s.alt_msl_m - 12.5),
+            vx=codec.cm_s_int16("vel_n_mps", vn), vy=codec.cm_s_int16("vel_e_mps", ve),
+            vz=codec.cm_s_int16("vel_d_mps", vd),
+            hdg=codec.cdeg_from_rad("yaw_rad", codec.yaw_rad(s.R_ned_frd)),
+        )  # fmt: skip

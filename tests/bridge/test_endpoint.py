@@ -753,3 +753,21 @@ def test_the_wind_goes_out_in_the_personality_s_message():
         assert len(wind) >= 2
         dialect = ep.dialect
         np.testing.assert_allclose(dialect.wind_from_message(wind[0]), [0.0, 8.0, 0.0], atol=1e-5)
+
+
+def test_due_streams_moves_each_due_stream_on_and_sets_the_quiet_time():
+    """_due_streams, by hand: at t = 0 every running stream is due and moves on by its interval;
+    the endpoint is quiet until just before the earliest next due time; a stopped stream is
+    neither due nor counted."""
+    from bridge.endpoint import _EPS_S
+
+    _, ep, _ = make(rates_hz={"ATTITUDE": 0, "VFR_HUD": 50.0})
+    running = {mid: s for mid, s in ep._streams.items() if s.interval_s}
+    assert ep._due_streams(0.0) == list(running)
+    assert all(s.next_due_s == s.interval_s for s in running.values())
+    assert ep._quiet_until_s == 0.02 - _EPS_S  # VFR_HUD at 50 Hz comes first
+    assert ep._due_streams(0.02) == [message_id("VFR_HUD")]
+    assert ep._quiet_until_s == min(s.next_due_s for s in running.values()) - _EPS_S
+    for s in ep._streams.values():
+        s.interval_s = None
+    assert ep._due_streams(1.0) == [] and ep._quiet_until_s == math.inf
