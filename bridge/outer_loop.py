@@ -159,17 +159,29 @@ class SwarmBridge:
 
     def _setpoint_tick(self, t_s: float) -> Tick:
         states: list[VehicleState | None] = []
+        # One batched report of every fresh aircraft (rows in link order) instead of one report
+        # per aircraft: the coordinator records the same numbers either way, and its per-call
+        # bookkeeping is paid once a tick.
+        idx, pos, vel, R, airspeed, sigmas, winds = [], [], [], [], [], [], []
         for i, link in enumerate(self.links):
             st = link.state(t_s, self.origin)
             states.append(st)
             if st is not None and not link.overridden:  # a pilot's aircraft is not the swarm's
                 sigma = link.fresh_sigma(t_s)
                 wind = link.wind_estimate(t_s, st)
-                self.coordinator.report(
-                    t_s, i, st.pos_ned_m, st.vel_ned_mps, st.R_ned_frd, st.airspeed_mps,
-                    float("nan") if sigma is None else sigma,
-                    wind_ned_mps=_NAN3 if wind is None else wind,
-                )  # fmt: skip
+                idx.append(i)
+                pos.append(st.pos_ned_m)
+                vel.append(st.vel_ned_mps)
+                R.append(st.R_ned_frd)
+                airspeed.append(st.airspeed_mps)
+                sigmas.append(float("nan") if sigma is None else sigma)
+                winds.append(_NAN3 if wind is None else wind)
+        if idx:
+            self.coordinator.report(
+                t_s, np.array(idx), np.array(pos), np.array(vel), np.array(R),
+                np.array(airspeed, dtype=float), np.array(sigmas, dtype=float),
+                wind_ned_mps=np.array(winds, dtype=float),
+            )  # fmt: skip
         out = self.coordinator.step(t_s)
         sent = np.zeros(self.n, dtype=bool)
         for i, link in enumerate(self.links):

@@ -612,21 +612,22 @@ class Coordinator:
         """
         if not np.isfinite(t_s):
             raise ValueError(f"t_s must be finite, got {t_s}")
+        idx = np.atleast_1d(np.asarray(index))
         if wind_ned_mps is not None:
-            wi = np.atleast_1d(np.asarray(index))
-            try:
-                wv = np.broadcast_to(np.asarray(wind_ned_mps, dtype=float), (len(wi), 3))
-            except ValueError:
-                raise ValueError(
-                    f"wind_ned_mps must be (3,) or (M, 3), got {np.shape(wind_ned_mps)}"
-                ) from None
-            if wi.dtype.kind in "iu" and wi.ndim == 1 and np.all((wi >= 0) & (wi < self._n)):
-                self._wind[wi] = wv
+            wv = np.asarray(wind_ned_mps, dtype=float)
+            if wv.shape != (len(idx), 3):  # (3,) for every row, or a shape error
+                try:
+                    wv = np.broadcast_to(wv, (len(idx), 3))
+                except ValueError:
+                    raise ValueError(
+                        f"wind_ned_mps must be (3,) or (M, 3), got {np.shape(wind_ned_mps)}"
+                    ) from None
+            if idx.dtype.kind in "iu" and idx.ndim == 1 and np.all((idx >= 0) & (idx < self._n)):
+                self._wind[idx] = wv
         if isinstance(index, (int, np.integer)) and not isinstance(index, bool):
             if self._report_one(t_s, int(index), pos_ned_m, vel_ned_mps, R_ned_frd,
                                 airspeed_mps, sigma):  # fmt: skip
                 return
-        idx = np.atleast_1d(np.asarray(index))
         if idx.dtype.kind not in "iu" or idx.ndim != 1:
             raise ValueError(f"index must be an int or a 1-D array of ints, got {index!r}")
         if np.any((idx < 0) | (idx >= self._n)):
@@ -636,10 +637,22 @@ class Coordinator:
             p = np.asarray(pos_ned_m, dtype=float).reshape(m, 3)
             v = np.asarray(vel_ned_mps, dtype=float).reshape(m, 3)
             R = np.asarray(R_ned_frd, dtype=float).reshape(m, 3, 3)
-            a = np.broadcast_to(np.asarray(airspeed_mps, dtype=float), (m,))
-            s = np.broadcast_to(np.asarray(sigma, dtype=float), (m,))
+            a = np.asarray(airspeed_mps, dtype=float)
+            if a.shape != (m,):  # one airspeed for every row, or a shape error
+                a = np.broadcast_to(a, (m,))
+            s = np.asarray(sigma, dtype=float)
+            if s.shape != (m,):
+                s = np.broadcast_to(s, (m,))
         except ValueError as exc:
             raise ValueError(f"report for aircraft {idx.tolist()}: {exc}") from None
+        # a finite sum means every element is finite; an overflowing one goes the masked way
+        total = sum(p.ravel().tolist()) + sum(v.ravel().tolist()) + sum(R.ravel().tolist())
+        if math.isfinite(total):
+            self._pos[idx], self._vel[idx], self._R[idx] = p, v, R
+            self._airspeed[idx], self._sigma[idx] = a, s
+            self._heard_t_s[idx] = np.maximum(self._heard_t_s[idx], t_s)
+            self._latest_bad[idx] = False
+            return
         good = (
             np.all(np.isfinite(p), axis=-1)
             & np.all(np.isfinite(v), axis=-1)

@@ -51,3 +51,26 @@ def test_single_report_edge_cases_take_the_batch_rules():
     assert c.rejected_reports == 1 and c.last_heard_t_s[4] == 1.0
     c.report(1.0, 0, p[0].tolist(), tuple(v[0]), R[0].tolist(), 30, 1)  # sequences and ints
     assert c.last_heard_t_s[0] == 1.0
+
+
+def test_all_finite_batch_records_what_the_row_by_row_rules_record():
+    """A batch whose rows are all finite is recorded at once; one with a non-finite row (or an
+    overflowing sum) row by row: both record the same numbers and times for every good row."""
+    n = 6
+    p, v, R, V, s = _swarm(n)
+    w = np.tile([2.0, -1.0, 0.0], (n, 1))
+    fast, masked = co.Coordinator(co.CoordinatorConfig(n)), co.Coordinator(co.CoordinatorConfig(n))
+    idx = np.array([4, 0, 2, 5, 1, 3])  # any order
+    fast.report(1.0, idx, p[idx], v[idx], R[idx], V[idx], s[idx], wind_ned_mps=w)
+    bad_p = p[idx].copy()
+    bad_p[2, 0] = np.inf  # row 2 (aircraft 2) is refused; the others take the masked way
+    masked.report(1.0, idx, bad_p, v[idx], R[idx], V[idx], s[idx], wind_ned_mps=w)
+    masked.report(1.0, np.array([2]), p[[2]], v[[2]], R[[2]], V[[2]], s[[2]], wind_ned_mps=w[:1])
+    assert masked.rejected_reports == 1 and fast.rejected_reports == 0
+    for name in ("_pos", "_vel", "_R", "_airspeed", "_sigma", "_wind", "_heard_t_s"):
+        assert np.array_equal(getattr(fast, name), getattr(masked, name)), name
+    assert not fast._latest_bad.any() and not masked._latest_bad.any()
+    _outputs_equal(fast.step(1.0), masked.step(1.0))
+    huge = np.full((n, 3), 1e308)  # finite, with an overflowing sum: the masked way, recorded
+    fast.report(2.0, np.arange(n), huge, huge, R)
+    assert fast.rejected_reports == 0 and np.all(fast.last_heard_t_s == 2.0)
