@@ -9,9 +9,16 @@ so the wind is what the ground velocity has beyond it (the velocity of the air, 
 attack and the sideslip put about V_a sin(alpha) of bias into one sample, turning with the
 heading, so that an orbit averages it out). A row without a usable airspeed or attitude is NaN:
 the conversion is then ground-relative for it (controllers.fixed_wing's `air_fallback`).
+
+Speed: the filter takes one aircraft's sample per outer-loop tick, so a sample given as float64
+arrays (3,), (3, 3) and a float airspeed is computed on Python floats (`wind_triangle_one`), and
+the low-pass too: the same operations in the same order as the array code (numpy's float64
+arithmetic is IEEE, as Python's is), so the same bits, without a dozen numpy calls per tick.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -29,8 +36,30 @@ def wind_triangle(vel_ned_mps, R_ned_frd, airspeed_mps) -> np.ndarray:
     with np.errstate(invalid="ignore"):
         w = v - Va[..., None] * R[..., :, 0]
         ok = np.isfinite(w).all(axis=-1) & (Va > 0.0)
-    w = w * np.array([1.0, 1.0, 0.0])
+        w = w * np.array([1.0, 1.0, 0.0])
     return np.where(ok[..., None], w, np.nan)
+
+
+_NAN3 = (math.nan, math.nan, math.nan)
+
+
+def wind_triangle_one(vel_ned_mps, R_ned_frd, airspeed_mps: float) -> tuple[float, float, float]:
+    """`wind_triangle` of one aircraft on floats: vel (3,) and R_ned_frd (3, 3) float64 arrays
+    (or nested sequences of floats), a float airspeed -> (north, east, 0.0) or three NaN.
+
+    The same operations as the array form, element by element: v - V_a x_B, then the down part
+    times 0.0 (which keeps the array form's signed zero)."""
+    vn, ve, vd = vel_ned_mps.tolist() if isinstance(vel_ned_mps, np.ndarray) else vel_ned_mps
+    r = R_ned_frd.tolist() if isinstance(R_ned_frd, np.ndarray) else R_ned_frd
+    va = airspeed_mps
+    wn, we, wd = vn - va * r[0][0], ve - va * r[1][0], vd - va * r[2][0]
+    if math.isfinite(wn) and math.isfinite(we) and math.isfinite(wd) and va > 0.0:
+        return wn, we, wd * 0.0
+    return _NAN3
+
+
+def _is_f64(x, shape: tuple[int, ...]) -> bool:
+    return type(x) is np.ndarray and x.shape == shape and x.dtype == np.float64
 
 
 class WindTriangleFilter:
@@ -40,18 +69,27 @@ class WindTriangleFilter:
         if not (np.isfinite(tau_s) and tau_s > 0.0):
             raise ValueError(f"tau_s must be finite and > 0, got {tau_s}")
         self.tau_s = float(tau_s)
-        self._w: np.ndarray | None = None
+        self._w: tuple[float, float, float] | None = None  # the estimate (north, east, down)
         self._t_s = -np.inf
 
     @property
     def estimate(self) -> np.ndarray | None:
         """The filtered wind (3,), or None before the first usable sample."""
-        return None if self._w is None else self._w.copy()
+        return None if self._w is None else np.array(self._w)
 
     def update(self, t_s: float, vel_ned_mps, R_ned_frd, airspeed_mps: float) -> np.ndarray | None:
         """Take one sample at t_s; returns the estimate (None while there is none)."""
-        w = wind_triangle(vel_ned_mps, R_ned_frd, airspeed_mps)
-        if not np.all(np.isfinite(w)) or not np.isfinite(t_s):
+        if (
+            isinstance(airspeed_mps, float)
+            and _is_f64(vel_ned_mps, (3,))
+            and _is_f64(R_ned_frd, (3, 3))
+        ):
+            w = wind_triangle_one(vel_ned_mps, R_ned_frd, airspeed_mps)
+        else:
+            w = tuple(np.reshape(wind_triangle(vel_ned_mps, R_ned_frd, airspeed_mps), 3).tolist())
+        if not (
+            math.isfinite(w[0]) and math.isfinite(w[1]) and math.isfinite(w[2])
+        ) or not math.isfinite(t_s):
             return self.estimate
         if self._w is None or t_s <= self._t_s:
             if self._w is None:
@@ -59,6 +97,7 @@ class WindTriangleFilter:
             self._t_s = max(self._t_s, t_s)
             return self.estimate
         a = min(1.0, (t_s - self._t_s) / self.tau_s)
-        self._w = self._w + a * (w - self._w)
+        (en, ee, ed), (wn, we, wd) = self._w, w
+        self._w = (en + a * (wn - en), ee + a * (we - ee), ed + a * (wd - ed))
         self._t_s = t_s
         return self.estimate
