@@ -35,6 +35,7 @@ from __future__ import annotations
 import enum
 import logging
 import math
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -210,7 +211,9 @@ class VehicleLink:
         self._has_quaternion = False
         self.conflict: str | None = None  # why this link cannot be trusted (two vehicles on it)
         self._last_seq: int | None = None
-        self._seq_recent: list[bool] = []  # of the last SEQ_WINDOW frames: did the seq go back?
+        # of the last SEQ_WINDOW frames: did the seq go back? (and how many did, kept as it goes)
+        self._seq_recent: deque[bool] = deque(maxlen=SEQ_WINDOW)
+        self._seq_backs = 0
         self.last_message_t_s = -math.inf
         self._silence_said = False
 
@@ -326,19 +329,21 @@ class VehicleLink:
         system id interleave two counters, so about every other frame goes back."""
         self.last_message_t_s = t_s
         self._silence_said = False
-        last, self._last_seq = self._last_seq, int(seq)
+        seq = int(seq)
+        last, self._last_seq = self._last_seq, seq
         if last is None or self.conflict is not None:
             return
-        back = SEQ_BACK_MIN <= (last - int(seq)) % 256 < 128
+        back = SEQ_BACK_MIN <= (last - seq) % 256 < 128
         recent = self._seq_recent
+        if len(recent) == SEQ_WINDOW:
+            self._seq_backs -= recent[0]  # the oldest leaves the window with this append
         recent.append(back)
-        if len(recent) > SEQ_WINDOW:
-            del recent[0]
-        if sum(recent) > SEQ_BACK_MAX:
+        self._seq_backs += back
+        if self._seq_backs > SEQ_BACK_MAX:
             self._set_conflict(
                 f"two autopilots with system id {self.sysid} on {self.name} (their MAVLink "
-                f"sequence numbers interleave: {sum(recent)} of the last {len(recent)} frames "
-                "jumped back): give each vehicle its own system id and its own connection"
+                f"sequence numbers interleave: {self._seq_backs} of the last {len(recent)} "
+                "frames jumped back): give each vehicle its own system id and its own connection"
             )
 
     def _set_conflict(self, why: str) -> None:
