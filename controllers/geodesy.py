@@ -54,14 +54,18 @@ WGS84_B_M = 6356752.31424518
 """WGS-84 semi-minor axis (pymap3d's Ellipsoid 'wgs84')."""
 
 
+_A2 = WGS84_A_M**2
+_B2_OVER_A2 = (WGS84_B_M / WGS84_A_M) ** 2
+"""a**2 and (b / a)**2 of pymap3d's geodetic2ecef, evaluated once (the same expressions)."""
+
+
 def _ecef_wgs84(lat_rad: float, lon_rad: float, alt_m: float) -> tuple[float, float, float]:
     """pymap3d.geodetic2ecef on floats (radians), WGS-84, the same operations in the same order."""
-    a, b = WGS84_A_M, WGS84_B_M
     clat, slat = math.cos(lat_rad), math.sin(lat_rad)
-    N = a**2 / float(np.hypot(a * clat, b * slat))
+    N = _A2 / float(np.hypot(WGS84_A_M * clat, WGS84_B_M * slat))
     x = (N + alt_m) * clat * math.cos(lon_rad)
     y = (N + alt_m) * clat * math.sin(lon_rad)
-    z = (N * (b / a) ** 2 + alt_m) * slat
+    z = (N * _B2_OVER_A2 + alt_m) * slat
     return x, y, z
 
 
@@ -72,10 +76,18 @@ def _origin_terms(lat0_deg: float, lon0_deg: float, alt0_m: float) -> tuple[floa
     return x0, y0, z0, math.sin(lat0), math.cos(lat0), math.sin(lon0), math.cos(lon0)
 
 
+_last_origin: list = [None, None]
+"""The last origin `_ned_one` was given and its terms: a frozen GeodeticOrigin is the same
+origin while it is the same object (one per run), which saves the cache's key on every point."""
+
+
 def _ned_one(lat_deg: float, lon_deg: float, alt_m: float, origin: GeodeticOrigin) -> np.ndarray:
-    x0, y0, z0, slat0, clat0, slon0, clon0 = _origin_terms(
-        float(origin.lat_deg), float(origin.lon_deg), float(origin.alt_m)
-    )
+    if origin is _last_origin[0]:
+        terms = _last_origin[1]
+    else:
+        terms = _origin_terms(float(origin.lat_deg), float(origin.lon_deg), float(origin.alt_m))
+        _last_origin[:] = origin, terms
+    x0, y0, z0, slat0, clat0, slon0, clon0 = terms
     x1, y1, z1 = _ecef_wgs84(math.radians(lat_deg), math.radians(lon_deg), alt_m)
     u, v, w = x1 - x0, y1 - y0, z1 - z0
     # pymap3d.uvw2enu, then NED = (north, east, -up)

@@ -47,3 +47,16 @@ def test_round_trip_and_known_offsets():
 def test_non_finite_one_point_goes_the_batch_way():
     out = ned_from_geodetic(float("nan"), 8.5, 400.0, ORIGINS[0])
     assert out.shape == (3,) and np.all(np.isnan(out))
+
+
+def test_alternating_origins_each_get_their_own_terms():
+    """The one-point path remembers the last origin object: switching between origins (and to an
+    equal one that is another object) never lends one origin's terms to another."""
+    lat, lon, alt = 47.4, 8.55, 900.0
+    arrays = (np.array(lat), np.array(lon), np.array(alt))  # the pymap3d way
+    want = [ned_from_geodetic(*arrays, o) for o in ORIGINS]
+    copies = [GeodeticOrigin(o.lat_deg, o.lon_deg, o.alt_m) for o in ORIGINS]
+    for _ in range(2):
+        for k in range(len(ORIGINS)):
+            assert np.array_equal(ned_from_geodetic(lat, lon, alt, ORIGINS[k]), want[k])
+            assert np.array_equal(ned_from_geodetic(lat, lon, alt, copies[k]), want[k])
