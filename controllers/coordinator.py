@@ -81,6 +81,15 @@ TURN_RELEASE_RAD = float(np.radians(90.0))
 is kept until every commanded aircraft is within this of m_d again (hysteresis)."""
 
 
+def nan_to_num(x: np.ndarray, nan: float) -> np.ndarray:
+    """np.nan_to_num(x, nan=nan) of a float array, without its copy and its four passes when
+    every element is finite (a finite sum says so): x itself then, which the callers only read.
+    """
+    if math.isfinite(sum(x.ravel().tolist())):
+        return x
+    return np.nan_to_num(x, nan=nan)
+
+
 def turn_side_votes(x_path_ned: np.ndarray, m_ned: np.ndarray) -> np.ndarray:
     """(x_P x m) . e_D per aircraft: > 0 where the smallest turn toward m is to the right."""
     return np.cross(x_path_ned, m_ned)[..., 2]
@@ -244,7 +253,7 @@ def height_floor(
     horizontally and climbs back, whatever L_sigma says about the vertical (a deployment that is
     thin vertically reads the vertical gradient weakly, and turbulence bleeds energy in the
     bank-limited orbit around the source). (N, 3), (N, 3) -> (N, 3), (N,) bool."""
-    low = np.nan_to_num(-pos_ned_m[:, 2], nan=np.inf) < min_height_m
+    low = -pos_ned_m[:, 2] < min_height_m  # False for NaN (as NaN -> inf would be)
     if not np.any(low):
         return m_ned, low
     m = np.array(m_ned, dtype=float)
@@ -284,10 +293,10 @@ def energy_gamma_bounds(
     """
     g_max = limits.gamma_max_rad
     V = np.asarray(airspeed_mps, dtype=float)
-    n = np.nan_to_num(np.asarray(load_factor, dtype=float), nan=1.0)
+    n = nan_to_num(np.asarray(load_factor, dtype=float), nan=1.0)
     hi = np.minimum(g_max, hold.climb_available_rad(n))
     if v_min_mps is not None:
-        s = np.clip((np.nan_to_num(V, nan=np.inf) - v_min_mps) / band_mps, 0.0, 1.0)
+        s = np.clip((nan_to_num(V, nan=np.inf) - v_min_mps) / band_mps, 0.0, 1.0)
         hi = np.minimum(
             hi, -UNDERSPEED_GAMMA_FRACTION * g_max + s * (1.0 + UNDERSPEED_GAMMA_FRACTION) * g_max
         )
@@ -744,11 +753,12 @@ class Coordinator:
         age = t_s - self._heard_t_s
         live = age <= cfg.timeout_s
         commandable = live & ~self._latest_bad & (age <= cfg.command_timeout_s)
-        joined = np.flatnonzero(live & ~self._was_live)
+        joined_mask = live & ~self._was_live
+        joined = np.flatnonzero(joined_mask)
         left = np.flatnonzero(~live & self._was_live)
         self._was_live = live.copy()
         if len(joined):
-            self._hold.reset(np.isin(np.arange(self._n), joined))
+            self._hold.reset(joined_mask)
             log.info("aircraft %s joined the estimate at t = %.2f s", joined.tolist(), t_s)
         if len(left):
             log.info("aircraft %s left the estimate at t = %.2f s", left.tolist(), t_s)
@@ -818,7 +828,7 @@ class Coordinator:
         # moves the measured airspeed by metres per second for a second or two, and a throttle
         # that answers each gust at full gain sits at its stops (as TECS filters its airspeed).
         a_f = 1.0 if cfg.airspeed_tau_s <= 0.0 else min(1.0, dt_s / cfg.airspeed_tau_s)
-        fresh = ~np.isfinite(self._v_filt) | (np.isin(np.arange(self._n), joined))
+        fresh = ~np.isfinite(self._v_filt) | joined_mask
         self._v_filt = np.where(fresh, speed_now, self._v_filt + a_f * (speed_now - self._v_filt))
         self._v_filt = np.where(np.isfinite(self._v_filt), self._v_filt, speed_now)
         speed = self._v_filt
@@ -847,7 +857,7 @@ class Coordinator:
             # the energy balance: a speed surplus is flown up, a deficit down (within the bounds)
             gamma_offset_rad=np.clip(
                 cfg.k_energy_balance
-                * (np.nan_to_num(speed, nan=cfg.airspeed_cmd_mps) - cfg.airspeed_cmd_mps)
+                * (nan_to_num(speed, nan=cfg.airspeed_cmd_mps) - cfg.airspeed_cmd_mps)
                 / cfg.airspeed_cmd_mps,
                 -cfg.limits.gamma_max_rad,
                 cfg.limits.gamma_max_rad,

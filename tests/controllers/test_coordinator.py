@@ -464,3 +464,18 @@ def test_without_the_attitude_form_everything_else_is_the_same(n_bad):
         else:
             assert a == b or (a != a and b != b), name
     assert np.any(full.rate_frd_rps[full.commanded] != 0.0)
+
+
+def test_nan_to_num_equals_numpys():
+    """The coordinator's nan_to_num gives numpy's values: the array itself when all is finite,
+    numpy's replacements (NaN -> the fill, +-inf -> the largest floats) otherwise."""
+    rng = np.random.default_rng(3)
+    finite = rng.normal(size=7)
+    assert co.nan_to_num(finite, nan=1.0) is finite
+    for special in (np.nan, np.inf, -np.inf):
+        x = finite.copy()
+        x[2] = special
+        for fill in (1.0, np.inf, 30.0):
+            assert np.array_equal(co.nan_to_num(x, nan=fill), np.nan_to_num(x, nan=fill))
+    huge = np.full(4, 1e308)  # finite, with an overflowing sum
+    assert np.array_equal(co.nan_to_num(huge, nan=1.0), huge)
