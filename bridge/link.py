@@ -223,25 +223,27 @@ class VehicleLink:
         """Read and decode whatever has arrived; returns the number of messages taken."""
         self._now_s = t_s
         taken = 0
+        transport, parse, handle = self.transport, self.stream.parse, self._handle
         if self._recv_from is not None:
             items = self._recv_from()
         else:
-            items = [(chunk, None) for chunk in self.transport.recv()]
+            items = [(chunk, None) for chunk in transport.recv()]
         for chunk, source in items:
-            peer = getattr(self.transport, "peer", None)
-            if source is not None and peer is not None and source != peer:
-                self.transport.foreign_datagrams += 1  # read before this poll bound the peer
-                continue
-            for msg in self.stream.parse(chunk, datagram=self._datagrams):
+            if source is not None:
+                peer = getattr(transport, "peer", None)
+                if peer is not None and source != peer:
+                    transport.foreign_datagrams += 1  # read before this poll bound the peer
+                    continue
+            for msg in parse(chunk, datagram=self._datagrams):
                 if not self.peer_signs:
                     self.peer_signs = is_signed_frame(msg.get_msgbuf())
                 if self.on_message is not None:
                     self.on_message(t_s, bytes(msg.get_msgbuf()))
                 try:
-                    if self._handle(msg, t_s):
+                    if handle(msg, t_s):
                         taken += 1
-                        if source is not None and self.transport.peer is None:
-                            self.transport.bind_peer(source)
+                        if source is not None and transport.peer is None:
+                            transport.bind_peer(source)
                 except (codec.CodecError, ValueError, TypeError, AttributeError) as exc:
                     self.counters.decode_errors += 1
                     log.debug("%s: dropped %s: %s", self.name, msg.get_type(), exc)

@@ -184,16 +184,15 @@ class SwarmBridge:
             )  # fmt: skip
         out = self.coordinator.step(t_s)
         sent = np.zeros(self.n, dtype=bool)
+        commanded, thrust = out.commanded.tolist(), out.thrust.tolist()
         for i, link in enumerate(self.links):
             # Only from telemetry fresh now: the coordinator may still command an aircraft whose
             # last report is up to its command timeout old, but stale telemetry never makes a
             # setpoint on the wire.
             fresh = states[i] is not None
-            if not (fresh and out.commanded[i] and link.wants_setpoints and link.dialect):
+            if not (fresh and commanded[i] and link.wants_setpoints and link.dialect):
                 continue
-            target = setpoint_for(
-                link.dialect, out.rate_frd_rps[i], out.quat_wxyz[i], float(out.thrust[i])
-            )
+            target = setpoint_for(link.dialect, out.rate_frd_rps[i], out.quat_wxyz[i], thrust[i])
             sent[i] = link.send_setpoint(target, t_s)
         self.ticks += 1
         self.last_tick = Tick(t_s, states, out, sent)
