@@ -35,6 +35,7 @@ from __future__ import annotations
 import enum
 import logging
 import math
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -210,7 +211,9 @@ class VehicleLink:
         self._has_quaternion = False
         self.conflict: str | None = None  # why this link cannot be trusted (two vehicles on it)
         self._last_seq: int | None = None
-        self._seq_recent: list[bool] = []  # of the last SEQ_WINDOW frames: did the seq go back?
+        # of the last SEQ_WINDOW frames: did the seq go back? (and how many did, kept as it goes)
+        self._seq_recent: deque[bool] = deque(maxlen=SEQ_WINDOW)
+        self._seq_backs = 0
         self.last_message_t_s = -math.inf
         self._silence_said = False
 
@@ -220,25 +223,27 @@ class VehicleLink:
         """Read and decode whatever has arrived; returns the number of messages taken."""
         self._now_s = t_s
         taken = 0
+        transport, parse, handle = self.transport, self.stream.parse, self._handle
         if self._recv_from is not None:
             items = self._recv_from()
         else:
-            items = [(chunk, None) for chunk in self.transport.recv()]
+            items = [(chunk, None) for chunk in transport.recv()]
         for chunk, source in items:
-            peer = getattr(self.transport, "peer", None)
-            if source is not None and peer is not None and source != peer:
-                self.transport.foreign_datagrams += 1  # read before this poll bound the peer
-                continue
-            for msg in self.stream.parse(chunk, datagram=self._datagrams):
+            if source is not None:
+                peer = getattr(transport, "peer", None)
+                if peer is not None and source != peer:
+                    transport.foreign_datagrams += 1  # read before this poll bound the peer
+                    continue
+            for msg in parse(chunk, datagram=self._datagrams):
                 if not self.peer_signs:
                     self.peer_signs = is_signed_frame(msg.get_msgbuf())
                 if self.on_message is not None:
                     self.on_message(t_s, bytes(msg.get_msgbuf()))
                 try:
-                    if self._handle(msg, t_s):
+                    if handle(msg, t_s):
                         taken += 1
-                        if source is not None and self.transport.peer is None:
-                            self.transport.bind_peer(source)
+                        if source is not None and transport.peer is None:
+                            transport.bind_peer(source)
                 except (codec.CodecError, ValueError, TypeError, AttributeError) as exc:
                     self.counters.decode_errors += 1
                     log.debug("%s: dropped %s: %s", self.name, msg.get_type(), exc)
@@ -326,19 +331,21 @@ class VehicleLink:
         system id interleave two counters, so about every other frame goes back."""
         self.last_message_t_s = t_s
         self._silence_said = False
-        last, self._last_seq = self._last_seq, int(seq)
+        seq = int(seq)
+        last, self._last_seq = self._last_seq, seq
         if last is None or self.conflict is not None:
             return
-        back = SEQ_BACK_MIN <= (last - int(seq)) % 256 < 128
+        back = SEQ_BACK_MIN <= (last - seq) % 256 < 128
         recent = self._seq_recent
+        if len(recent) == SEQ_WINDOW:
+            self._seq_backs -= recent[0]  # the oldest leaves the window with this append
         recent.append(back)
-        if len(recent) > SEQ_WINDOW:
-            del recent[0]
-        if sum(recent) > SEQ_BACK_MAX:
+        self._seq_backs += back
+        if self._seq_backs > SEQ_BACK_MAX:
             self._set_conflict(
                 f"two autopilots with system id {self.sysid} on {self.name} (their MAVLink "
-                f"sequence numbers interleave: {sum(recent)} of the last {len(recent)} frames "
-                "jumped back): give each vehicle its own system id and its own connection"
+                f"sequence numbers interleave: {self._seq_backs} of the last {len(recent)} "
+                "frames jumped back): give each vehicle its own system id and its own connection"
             )
 
     def _set_conflict(self, why: str) -> None:

@@ -159,29 +159,40 @@ class SwarmBridge:
 
     def _setpoint_tick(self, t_s: float) -> Tick:
         states: list[VehicleState | None] = []
+        # One batched report of every fresh aircraft (rows in link order) instead of one report
+        # per aircraft: the coordinator records the same numbers either way, and its per-call
+        # bookkeeping is paid once a tick.
+        idx, pos, vel, R, airspeed, sigmas, winds = [], [], [], [], [], [], []
         for i, link in enumerate(self.links):
             st = link.state(t_s, self.origin)
             states.append(st)
             if st is not None and not link.overridden:  # a pilot's aircraft is not the swarm's
                 sigma = link.fresh_sigma(t_s)
                 wind = link.wind_estimate(t_s, st)
-                self.coordinator.report(
-                    t_s, i, st.pos_ned_m, st.vel_ned_mps, st.R_ned_frd, st.airspeed_mps,
-                    float("nan") if sigma is None else sigma,
-                    wind_ned_mps=_NAN3 if wind is None else wind,
-                )  # fmt: skip
+                idx.append(i)
+                pos.append(st.pos_ned_m)
+                vel.append(st.vel_ned_mps)
+                R.append(st.R_ned_frd)
+                airspeed.append(st.airspeed_mps)
+                sigmas.append(float("nan") if sigma is None else sigma)
+                winds.append(_NAN3 if wind is None else wind)
+        if idx:
+            self.coordinator.report(
+                t_s, np.array(idx), np.array(pos), np.array(vel), np.array(R),
+                np.array(airspeed, dtype=float), np.array(sigmas, dtype=float),
+                wind_ned_mps=np.array(winds, dtype=float),
+            )  # fmt: skip
         out = self.coordinator.step(t_s)
         sent = np.zeros(self.n, dtype=bool)
+        commanded, thrust = out.commanded.tolist(), out.thrust.tolist()
         for i, link in enumerate(self.links):
             # Only from telemetry fresh now: the coordinator may still command an aircraft whose
             # last report is up to its command timeout old, but stale telemetry never makes a
             # setpoint on the wire.
             fresh = states[i] is not None
-            if not (fresh and out.commanded[i] and link.wants_setpoints and link.dialect):
+            if not (fresh and commanded[i] and link.wants_setpoints and link.dialect):
                 continue
-            target = setpoint_for(
-                link.dialect, out.rate_frd_rps[i], out.quat_wxyz[i], float(out.thrust[i])
-            )
+            target = setpoint_for(link.dialect, out.rate_frd_rps[i], out.quat_wxyz[i], thrust[i])
             sent[i] = link.send_setpoint(target, t_s)
         self.ticks += 1
         self.last_tick = Tick(t_s, states, out, sent)
