@@ -135,6 +135,10 @@ class GuidanceData:
     throttle_per_sin_gamma: float
     throttle_per_n2: float
     trim_throttle: tuple[tuple[float, float], ...]
+    # TECS's pitch half: the energy balance (flight-path offset per unit of fractional speed
+    # error, rad) and the height loop toward the commanded climb's reference (1/s); 0 turns off
+    energy_balance_rad: float = 0.0
+    height_gain_per_s: float = 0.0
 
     def trim_throttle_at(self, airspeed_mps: float) -> float:
         """Level-flight throttle at this airspeed, from the table (flat beyond its ends)."""
@@ -290,7 +294,14 @@ def _check_guidance(name: str, g: GuidanceData, af: Airframe) -> None:
         raise bad(f"stall_lift_fraction must be in (0, 1], got {g.stall_lift_fraction:g}")
     if not (math.isfinite(g.underspeed_band_mps) and g.underspeed_band_mps > 0.0):
         raise bad(f"underspeed_band_mps must be > 0, got {g.underspeed_band_mps:g}")
-    for key in ("speed_kp", "speed_ki", "throttle_per_sin_gamma", "throttle_per_n2"):
+    for key in (
+        "speed_kp",
+        "speed_ki",
+        "throttle_per_sin_gamma",
+        "throttle_per_n2",
+        "energy_balance_rad",
+        "height_gain_per_s",
+    ):
         v = getattr(g, key)
         if not (math.isfinite(v) and v >= 0.0):
             raise bad(f"{key} must be finite and >= 0, got {v:g}")
@@ -437,6 +448,8 @@ def _build_airframe(name: str, path: Path) -> Airframe:
                 throttle_per_sin_gamma=float(gd["throttle_per_sin_gamma"]),
                 throttle_per_n2=float(gd["throttle_per_n2"]),
                 trim_throttle=tuple(tuple(float(x) for x in row) for row in gd["trim_throttle"]),
+                energy_balance_rad=float(gd["energy_balance_rad"]),
+                height_gain_per_s=float(gd["height_gain_per_s"]),
             ),
             stall_airspeed_mps=float(t["stall_airspeed_mps"]),
             alpha_stall_rad=rad(float(t["alpha_stall_deg"])),

@@ -94,13 +94,17 @@ def airspeed_gains(airframe: Airframe, airspeed_mps: float) -> AirspeedHoldGains
 
 def energy_settings(airframe: Airframe, airspeed_mps: float) -> dict:
     """The coordinator's underspeed protection (v_min_mps: the airframe's slowest cruise
-    airspeed, below the commanded one by at least the blend band) and its pitch cap (the
-    airframe's alpha limit above the flight-path bound)."""
-    band = airframe.guidance.underspeed_band_mps
+    airspeed, below the commanded one by at least the blend band), its pitch cap (the
+    airframe's alpha limit above the flight-path bound), and the pitch half of its energy
+    control (the energy balance and the height loop)."""
+    g = airframe.guidance
+    band = g.underspeed_band_mps
     return dict(
         v_min_mps=min(airframe.min_cruise_airspeed_mps, airspeed_mps - band),
         underspeed_band_mps=band,
         alpha_limit_rad=airframe.alpha_limit_rad,
+        k_energy_balance=g.energy_balance_rad,
+        k_height_per_s=g.height_gain_per_s,
     )
 
 

@@ -19,8 +19,11 @@ refuses fewer than four aircraft, so the smallest N is 4 (not 1). (a) and (b) ar
 alternating order, repeat after repeat, so that a shared, noisy machine slows both alike; the
 table shows the median over the repeats (the ratio is the median of the per-repeat ratios).
 
-Targets: (b) >= 0.5 (a) at N = 10, (b) >= 15x real time at N = 10, and the
-per-aircraft cost of (b) flat in N.
+Targets: (b) >= 0.4 (a) and (b) >= 20x real time at N = 10, (b) >= 2.5x real time at N = 100,
+and the per-aircraft cost of (b) at N = 100 no more than at N = 10. After the table the bench
+profiles one pipeline run at N = 10 and prints its rooms' top shares (`--no-shares` skips it).
+`--airframe NAME` benches another airframe of the catalogue (default: the scenario's, the
+Aerosonde, whose JSBSim model costs about a third of the c172x's).
 
 `--profile` runs (b) once under cProfile and prints where the time goes: own time per room
 (JSBSim's run() inside Aircraft.step, the rest of the aircraft wrapper, the flight stack,
@@ -54,19 +57,33 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from aircraft.fdm import Aircraft, CrashError  # noqa: E402
-from sitl.scenario import MIN_AIRCRAFT, SwarmScenario, scenario_from_mapping  # noqa: E402
+from sitl.scenario import (  # noqa: E402
+    MIN_AIRCRAFT,
+    ScenarioError,
+    SwarmScenario,
+    scenario_from_mapping,
+)
 from sitl.swarm import RunConfig, run  # noqa: E402
 
 DEFAULT_NS = (MIN_AIRCRAFT, 10, 50)
-TARGET_RATIO_N10 = 0.5
-TARGET_RTF_N10 = 15.0
+TARGET_RATIO_N10 = 0.4
+TARGET_RTF_N10 = 20.0
+TARGET_RTF_N100 = 2.5
+SHARES_SHOWN = 10
 
 
 # ------------------------------------------------------------------------------- measurements
 
 
+AIRFRAME: str | None = None
+"""--airframe: the airframe benched (None: the scenario's default)."""
+
+
 def scenario_for(n: int, t_sim_s: float) -> SwarmScenario:
-    return scenario_from_mapping({"n": n, "t_end_s": t_sim_s}, SwarmScenario())
+    keys = {"n": n, "t_end_s": t_sim_s}
+    if AIRFRAME is not None:
+        keys["airframe"] = AIRFRAME
+    return scenario_from_mapping(keys, SwarmScenario())
 
 
 def bare_jsbsim(sc: SwarmScenario, t_sim_s: float) -> tuple[float, int]:
@@ -157,12 +174,20 @@ def bench(ns: list[int], t_sim_s: float, t_bare_s: float, repeats: int) -> None:
         )
     if ns and ns[0] == MIN_AIRCRAFT:
         print(f"(N = {MIN_AIRCRAFT} stands for N = 1: the scenario refuses fewer than 4 aircraft)")
+    cost = {n: 1e6 / (b * n) for n, _a, b, _r, _ in rows}
     for n, _a, b, ratio, _ in rows:
         if n == 10:
             print(
                 f"targets at N = 10: (b)/(a) {ratio:.3f} (target >= {TARGET_RATIO_N10}), "
                 f"(b) {b:.1f}x real time (target >= {TARGET_RTF_N10:g}x)"
             )
+        if n == 100:
+            print(f"target at N = 100: (b) {b:.2f}x real time (target >= {TARGET_RTF_N100:g}x)")
+    if 10 in cost and 100 in cost:
+        print(
+            f"target: (b) per-aircraft cost at N = 100 is {cost[100] / cost[10]:.2f} x that at "
+            "N = 10 (target <= 1)"
+        )
     if len(rows) >= 2:
         (n0, _, b0, _, _), (n1, _, b1, _, _) = rows[0], rows[-1]
         c0, c1 = 1e6 / (b0 * n0), 1e6 / (b1 * n1)
@@ -264,7 +289,8 @@ def _label(func: tuple) -> str:
     return f"{rel}:{line}({name})"
 
 
-def profile(n: int, t_sim_s: float, top: int) -> None:
+def _profiled(n: int, t_sim_s: float) -> tuple[pstats.Stats, dict, float]:
+    """(stats, summary, profiled seconds in all) of one pipeline run under cProfile."""
     sc = scenario_for(n, t_sim_s)
     prof = cProfile.Profile()
     with tempfile.TemporaryDirectory(prefix="bench_swarm_") as tmp:
@@ -273,7 +299,23 @@ def profile(n: int, t_sim_s: float, top: int) -> None:
         summary = run(cfg)
         prof.disable()
     stats = pstats.Stats(prof)
-    total = sum(v[2] for v in stats.stats.values())
+    return stats, summary, sum(v[2] for v in stats.stats.values())
+
+
+def shares(n: int, t_sim_s: float, shown: int = SHARES_SHOWN) -> None:
+    """The rooms' top shares of one profiled pipeline run (what --profile prints first)."""
+    stats, summary, total = _profiled(n, t_sim_s)
+    print(
+        f"\nwhere the pipeline's time goes (N = {n}, one run under cProfile, "
+        f"{summary['realtime_factor']:.2f}x real time under it; top {shown} rooms of own time):"
+    )
+    rooms = rooms_from_stats(stats)
+    for label, tt in sorted(rooms.items(), key=lambda kv: -kv[1])[:shown]:
+        print(f"  {label:<36} {100.0 * tt / total:5.1f} %")
+
+
+def profile(n: int, t_sim_s: float, top: int) -> None:
+    stats, summary, total = _profiled(n, t_sim_s)
     print(
         f"profile of the lockstep pipeline: N = {n}, {t_sim_s:g} simulated s, loop "
         f"{summary['wall_s']:.2f} s wall under cProfile ({summary['realtime_factor']:.2f}x real "
@@ -311,6 +353,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--profile", action="store_true", help="cProfile the pipeline instead")
     ap.add_argument("--profile-n", type=int, default=10, help="N of the profiled run")
     ap.add_argument("--top", type=int, default=25, help="functions listed by --profile")
+    ap.add_argument(
+        "--no-shares", action="store_true", help="skip the profiled run after the table"
+    )
+    ap.add_argument(
+        "--airframe", default=None, help="airframe of the catalogue (default: the scenario's)"
+    )
     args = ap.parse_args(argv)
     if not (math.isfinite(args.t_sim_s) and args.t_sim_s >= 2.0):
         print("bench_swarm: --t-sim-s must be at least 2 (engaging takes ~1.5 s)", file=sys.stderr)
@@ -318,12 +366,25 @@ def main(argv: list[str] | None = None) -> int:
     if args.repeats < 1 or any(n < MIN_AIRCRAFT for n in args.n + [args.profile_n]):
         print(f"bench_swarm: --repeats >= 1 and every N >= {MIN_AIRCRAFT}", file=sys.stderr)
         return 2
-    print(f"bench_swarm: {pin_one_core(args.cpu)}; python {sys.version.split()[0]}", flush=True)
+    global AIRFRAME
+    AIRFRAME = args.airframe
+    try:
+        airframe = scenario_for(MIN_AIRCRAFT, args.t_sim_s).airframe
+    except ScenarioError as e:
+        print(f"bench_swarm: {e}", file=sys.stderr)
+        return 2
+    print(
+        f"bench_swarm: {pin_one_core(args.cpu)}; python {sys.version.split()[0]}; airframe "
+        f"{airframe}",
+        flush=True,
+    )
     if args.profile:
         profile(args.profile_n, args.t_sim_s, args.top)
     else:
         t_bare = 3.0 * args.t_sim_s if args.t_bare_s is None else args.t_bare_s
         bench(sorted(args.n), args.t_sim_s, t_bare, args.repeats)
+        if not args.no_shares:
+            shares(10, args.t_sim_s)
     return 0
 
 

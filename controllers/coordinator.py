@@ -118,10 +118,18 @@ class CoordinatorConfig:
     underspeed protection) and underspeed_band_mps; alpha_limit_rad (None: no pitch cap) caps
     the pitch at the upper flight-path bound plus it; airspeed_tau_s low-passes the airspeed
     that the energy control flies (0, the default: measured in calm air, 1.5 s put the
-    throttle at a stop 22 % of the time where none had it there 4 %); k_energy_balance (rad
-    per unit of (V - V_cmd) / V_cmd, 0: off) offsets the flight path by the speed error,
-    TECS's energy balance. It is off by default: with 1.0 the c172x's speed swung 26.5-33 m/s
-    in calm air and the throttle sat at a stop 23 % of the time (4 % without).
+    throttle at a stop 22 % of the time where none had it there 4 %). The pitch half of TECS,
+    both 0 (off) by default; the airframe's guidance table sets them (aircraft.guidance):
+    - k_energy_balance (rad per unit of (V - V_cmd) / V_cmd, within +-gamma_max) offsets the
+      flight path by the speed error, the energy balance: a surplus is flown up, a deficit
+      down. The offset widens the flight-path bounds by itself, since trading speed for
+      height costs no thrust, and the throttle's climb feed-forward leaves it out.
+    - k_height_per_s (1/s) is the height loop: each aircraft keeps a reference height h_ref
+      that advances at V_cmd sin(gamma of its m_d) and stays within height_error_max_m of it,
+      and flies an offset k_h (h_ref - h) / V_cmd (within +-gamma_max) toward it. What a
+      downdraft or the underspeed protection took is climbed back once air and speed allow
+      (without it each sustained downdraft's loss stays lost, while an updraft's surplus is
+      spent as speed at idle throttle: the height ratchets down).
     estimator "central" (default) flies every aircraft on the one m_d of the whole swarm's
     estimate; "consensus" gives each aircraft its own m_d_i from `consensus_rounds` rounds of
     average consensus with its neighbours on the Coordinator's `mesh` (controllers/consensus.py,
@@ -152,6 +160,8 @@ class CoordinatorConfig:
     alpha_limit_rad: float | None = None
     airspeed_tau_s: float = 0.0
     k_energy_balance: float = 0.0
+    k_height_per_s: float = 0.0
+    height_error_max_m: float = 60.0
     estimator: str = "central"
     consensus_rounds: int = 50
 
@@ -215,6 +225,14 @@ class CoordinatorConfig:
             )
         if not (np.isfinite(self.airspeed_tau_s) and self.airspeed_tau_s >= 0.0):
             raise ValueError(f"airspeed_tau_s must be finite and >= 0, got {self.airspeed_tau_s}")
+        for name in ("k_energy_balance", "k_height_per_s"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{name} must be finite and >= 0, got {value}")
+        if not (np.isfinite(self.height_error_max_m) and self.height_error_max_m > 0.0):
+            raise ValueError(
+                f"height_error_max_m must be finite and > 0, got {self.height_error_max_m}"
+            )
         if self.min_height_m is not None and not np.isfinite(self.min_height_m):
             raise ValueError(f"min_height_m must be finite or None, got {self.min_height_m}")
         # gain_k1 validates mu_star
@@ -573,6 +591,7 @@ class Coordinator:
         self._n_prev = np.ones(n)
         self._turn_side = 0.0  # the swarm's turn-round side: +1 right, -1 left, 0 none chosen
         self._v_filt = np.full(n, np.nan)  # the airspeed the energy control flies, low-passed
+        self._h_ref = np.full(n, np.nan)  # the height loop's reference (k_height_per_s)
         self._sigma = np.full(n, np.nan)
         self._latest_bad = np.zeros(n, dtype=bool)
         self._was_live = np.zeros(n, dtype=bool)
@@ -839,6 +858,22 @@ class Coordinator:
         bounds = energy_gamma_bounds(
             speed, self._n_prev, cfg.limits, self._hold, cfg.v_min_mps, cfg.underspeed_band_mps
         )
+        g_max = cfg.limits.gamma_max_rad
+        # the energy balance: a speed surplus is flown up, a deficit down, past the bounds
+        balance = None
+        if cfg.k_energy_balance > 0.0:
+            balance = np.clip(
+                cfg.k_energy_balance
+                * (nan_to_num(speed, nan=cfg.airspeed_cmd_mps) - cfg.airspeed_cmd_mps)
+                / cfg.airspeed_cmd_mps,
+                -g_max,
+                g_max,
+            )
+            bounds = (bounds[0] + np.minimum(balance, 0.0), bounds[1] + np.maximum(balance, 0.0))
+        offset = balance
+        if cfg.k_height_per_s > 0.0:
+            climb_back = self._height_loop(dt_s, m_each, commandable, joined_mask)
+            offset = climb_back if offset is None else offset + climb_back
         ac = fly_toward(
             m_each,
             v,
@@ -854,14 +889,7 @@ class Coordinator:
             wind_ned_mps=self._wind,
             gamma_bounds_rad=bounds,
             turn_side=side,
-            # the energy balance: a speed surplus is flown up, a deficit down (within the bounds)
-            gamma_offset_rad=np.clip(
-                cfg.k_energy_balance
-                * (nan_to_num(speed, nan=cfg.airspeed_cmd_mps) - cfg.airspeed_cmd_mps)
-                / cfg.airspeed_cmd_mps,
-                -cfg.limits.gamma_max_rad,
-                cfg.limits.gamma_max_rad,
-            ),
+            gamma_offset_rad=offset,
             pitch_max_rad=None
             if cfg.alpha_limit_rad is None
             else np.maximum(bounds[1], 0.0) + cfg.alpha_limit_rad,
@@ -872,9 +900,10 @@ class Coordinator:
         # Throttle: the total energy rate (commanded flight path, induced drag, speed error).
         # The flight path fed forward stays within +-gamma_max, and is never a descent while
         # the aircraft is slow (underspeed lowers the flight-path bounds to buy speed; the
-        # throttle must not follow them down).
-        g_max = cfg.limits.gamma_max_rad
-        gamma_ff = np.clip(cmd.gamma_cmd_rad, -g_max, g_max)
+        # throttle must not follow them down). The energy balance's part of the flight path is
+        # speed traded for height: it costs no thrust and is not fed forward.
+        gamma_ff = cmd.gamma_cmd_rad if balance is None else cmd.gamma_cmd_rad - balance
+        gamma_ff = np.clip(gamma_ff, -g_max, g_max)
         if cfg.v_min_mps is not None:
             slow = speed < cfg.v_min_mps + cfg.underspeed_band_mps
             gamma_ff = np.where(slow, np.maximum(gamma_ff, 0.0), gamma_ff)
@@ -943,6 +972,26 @@ class Coordinator:
             turn_side=self._turn_side,
             **({} if dist is None else {k: v for k, v in dist.items() if k != "m_each"}),
         )
+
+    def _height_loop(
+        self, dt_s: float, m_each: np.ndarray, commandable: np.ndarray, joined: np.ndarray
+    ) -> np.ndarray:
+        """TECS's height loop (CoordinatorConfig.k_height_per_s): advance each aircraft's
+        reference height at V_cmd sin(gamma of its m_d, within +-gamma_max), keep it within
+        height_error_max_m of the aircraft, and return the flight-path offset
+        k_h (h_ref - h) / V_cmd, within +-gamma_max, (N,). An aircraft that joins (`joined`,
+        (N,) bool), or is not commandable, starts again from its own height."""
+        cfg = self.config
+        g_max = cfg.limits.gamma_max_rad
+        h = -self._pos[:, 2]
+        sin_gamma = np.sin(np.clip(np.arcsin(np.clip(-m_each[:, 2], -1.0, 1.0)), -g_max, g_max))
+        ahead = self._h_ref + cfg.airspeed_cmd_mps * np.nan_to_num(sin_gamma) * dt_s
+        fresh = ~np.isfinite(ahead) | joined
+        e_max = cfg.height_error_max_m
+        h_ref = np.where(fresh, h, np.clip(ahead, h - e_max, h + e_max))
+        self._h_ref = np.where(commandable & np.isfinite(h), h_ref, np.nan)
+        err = np.nan_to_num(self._h_ref - h)
+        return np.clip(cfg.k_height_per_s * err / cfg.airspeed_cmd_mps, -g_max, g_max)
 
     def _consensus_estimate(
         self,

@@ -307,8 +307,9 @@ def rate_setpoint(
     |v_a| below path_frame.MIN_SPEED_MPS, falls back to the track frame (`air_fallback`).
     `gamma_bounds_rad` (lo, hi), each (...) or scalar: the flight-path bounds of this step in
     place of +-gamma_max (the energy controller's, e.g. underspeed protection), each within
-    [-gamma_max, gamma_max] (the lower one may go further down, to let an aircraft that
-    must gain speed sink with a downdraft instead of pulling up against it).
+    [-pi/2, pi/2] and in practice near [-gamma_max, gamma_max]: the lower one may go further
+    down, to let an aircraft that must gain speed sink with a downdraft instead of pulling up
+    against it, and the upper one further up, to let an energy balance fly a speed surplus up.
     `gamma_offset_rad` (...) or scalar: the energy balance's flight-path offset (a speed surplus
     climbs, a deficit descends), added to the law's vertical command as V k_gamma offset before
     the flight-path bounds.
@@ -404,7 +405,7 @@ def rate_setpoint(
         g_lo = np.broadcast_to(np.asarray(gamma_bounds_rad[0], dtype=float), lead).reshape(-1)
         g_hi = np.broadcast_to(np.asarray(gamma_bounds_rad[1], dtype=float), lead).reshape(-1)
         g_lo = np.clip(np.nan_to_num(g_lo, nan=-g_max), -0.5 * np.pi, g_max)
-        g_hi = np.clip(np.nan_to_num(g_hi, nan=g_max), g_lo, g_max)
+        g_hi = np.clip(np.nan_to_num(g_hi, nan=g_max), g_lo, 0.5 * np.pi)
     a_g_lo, a_g_hi = V * k_g * (g_lo - gamma), V * k_g * (g_hi - gamma)
     gamma_limited = (a_g < a_g_lo) | (a_g > a_g_hi)
     if gamma_offset_rad is not None:

@@ -111,6 +111,8 @@ def _edited(tmp_path, old: str, new: str, name: str = "edited.toml"):
         ("stall_lift_fraction = 0.8", "stall_lift_fraction = 1.5", "stall_lift_fraction"),
         ("underspeed_band_mps = 4.0", "underspeed_band_mps = 0.0", "underspeed_band_mps"),
         ("speed_kp = 0.15", "speed_kp = -1.0", "speed_kp"),
+        ("energy_balance_rad = 1.0", "energy_balance_rad = -1.0", "energy_balance_rad"),
+        ("height_gain_per_s = 0.1", "height_gain_per_s = nan", "height_gain_per_s"),
         ("[24.0, 0.664], [26.0, 0.636]", "[26.0, 0.664], [24.0, 0.636]", "increasing"),
         ("[24.0, 0.664]", "[24.0, 1.664]", "throttles in"),
         ("stall_airspeed_mps = 22.0", "stall_airspeed_mps = 25.0", "stall airspeed"),

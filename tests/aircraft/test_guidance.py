@@ -63,6 +63,10 @@ def test_stall_envelope_bank_and_throttle_by_closed_form(name):
     e = guidance.energy_settings(af, V)
     assert e["v_min_mps"] == min(af.min_cruise_airspeed_mps, V - g.underspeed_band_mps)
     assert e["alpha_limit_rad"] == af.alpha_limit_rad
+    assert (e["k_energy_balance"], e["k_height_per_s"]) == (
+        g.energy_balance_rad,
+        g.height_gain_per_s,
+    )
 
 
 def _turning_command(catalogue, name: str = "c172x") -> tuple[np.ndarray, np.ndarray]:

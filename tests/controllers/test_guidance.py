@@ -12,6 +12,7 @@ from controllers import fixed_wing as fw
 from controllers import path_frame as pf
 from controllers import so3
 from controllers.airspeed_hold import AirspeedHold, AirspeedHoldGains
+from controllers.fields import GaussianField
 from controllers.types import G_MPS2
 from controllers.wind import WindTriangleFilter, wind_triangle
 
@@ -372,3 +373,112 @@ def test_airspeed_hold_is_fed_the_airspeed_not_the_ground_speed():
     )
     # no speed error: the airspeed is the commanded one (the ground speed would cut 1.5)
     np.testing.assert_allclose(a.thrust, np.clip(ff, 0.0, 1.0), atol=1e-12)
+
+
+# TECS's pitch half: the energy balance and the height loop (CoordinatorConfig).
+
+_LEVEL_POS = np.array([[0, 0, -300], [0, 200, -330], [200, 0, -300], [100, 100, -360.0]])
+
+
+def _level_swarm(cfg_kw: dict, reports: list[tuple[float, np.ndarray, float]]):
+    """Four aircraft flying north, wings level, toward a source north at their height; each
+    report (t, positions, speed) is followed by a step. Returns the last output."""
+    cfg = co.CoordinatorConfig(
+        n_aircraft=4, field_mode="virtual",
+        field=lambda p: -np.linalg.norm(p - [3000.0, 75.0, -322.5], axis=-1),
+        limits=fw.FixedWingLimits(n_ref_airspeed_mps=33.0), **cfg_kw,
+    )  # fmt: skip
+    c = co.Coordinator(cfg)
+    for t, pos, V in reports:
+        c.report(t, np.arange(4), pos, np.tile([V, 0.0, 0.0], (4, 1)),
+                 np.tile(np.eye(3), (4, 1, 1)), np.full(4, V))  # fmt: skip
+        out = c.step(t)
+    assert np.all(out.commanded)
+    return out
+
+
+def _gamma_of_m_d(out, g_max: float) -> np.ndarray:
+    return np.clip(np.arcsin(-out.m_d_each_ned[:, 2]), -g_max, g_max)
+
+
+@pytest.mark.parametrize("drop_m", [4.0, 10.0])
+def test_height_loop_flies_back_to_the_reference_by_closed_form(drop_m):
+    """The reference starts at each aircraft's height and advances at V_cmd sin(gamma of m_d);
+    aircraft 0 then sinks drop_m: its flight path gains k_h (h_ref - h) / V_cmd, the others
+    k_h V_cmd sin(gamma_m) dt / V_cmd, against the same swarm without the loop."""
+    k_h, dt = 0.1, 0.5
+    low = _LEVEL_POS.copy()
+    low[0, 2] += drop_m
+    reports = [(0.0, _LEVEL_POS, 30.0), (dt, low, 30.0)]
+    on = _level_swarm({"k_height_per_s": k_h}, reports)
+    off = _level_swarm({}, reports)
+    g_max = fw.FixedWingLimits().gamma_max_rad
+    ahead = 30.0 * np.sin(_gamma_of_m_d(off, g_max)) * dt
+    err = ahead + np.array([drop_m, 0.0, 0.0, 0.0])
+    np.testing.assert_allclose(
+        on.fixed_wing.gamma_cmd_rad - off.fixed_wing.gamma_cmd_rad, k_h * err / 30.0,
+        rtol=1e-9, atol=1e-12,
+    )  # fmt: skip
+    # the climb back costs thrust: the feed-forward carries it
+    assert on.thrust[0] > off.thrust[0]
+
+
+def test_height_loop_reference_stays_within_its_bound():
+    """A 30 m sink with a 10 m bound: the reference is held height_error_max_m above the
+    aircraft, so the offset is k_h e_max / V_cmd."""
+    k_h, e_max = 0.1, 10.0
+    low = _LEVEL_POS.copy()
+    low[0, 2] += 30.0
+    reports = [(0.0, _LEVEL_POS, 30.0), (0.5, low, 30.0)]
+    on = _level_swarm({"k_height_per_s": k_h, "height_error_max_m": e_max}, reports)
+    off = _level_swarm({}, reports)
+    d = on.fixed_wing.gamma_cmd_rad[0] - off.fixed_wing.gamma_cmd_rad[0]
+    assert d == pytest.approx(k_h * e_max / 30.0, rel=1e-9)
+
+
+def test_energy_balance_flies_a_surplus_up_without_thrust():
+    """10 % fast: the flight path gains k_eb 0.1 (below gamma_max), and the throttle feeds no
+    climb forward for it (speed traded for height costs no thrust): it differs from the
+    throttle without the balance only by the induced drag of the pull-up's load factor."""
+    k_eb = 0.5
+    reports = [(0.0, _LEVEL_POS, 33.0)]
+    on = _level_swarm({"k_energy_balance": k_eb, "airspeed_cmd_mps": 30.0}, reports)
+    off = _level_swarm({"airspeed_cmd_mps": 30.0}, reports)
+    np.testing.assert_allclose(
+        on.fixed_wing.gamma_cmd_rad - off.fixed_wing.gamma_cmd_rad, k_eb * 0.1, rtol=1e-9
+    )
+    k_ind = AirspeedHoldGains().k_induced
+    np.testing.assert_allclose(
+        on.thrust - off.thrust, k_ind * (on.load_factor**2 - off.load_factor**2), atol=1e-12
+    )
+
+
+def test_energy_balance_widens_the_climb_bound():
+    """A source steeply above and an aircraft 20 % fast: without the balance the climb stops at
+    gamma_max; with it the surplus is flown up past gamma_max (by at most gamma_max more)."""
+    g_max = fw.FixedWingLimits().gamma_max_rad
+    field = GaussianField((3000.0, 75.0, -2000.0), (1500.0,) * 3)  # steeply above: climb
+
+    def gamma_cmd(k_eb: float) -> np.ndarray:
+        cfg = co.CoordinatorConfig(
+            n_aircraft=4, field_mode="virtual", field=field, k_energy_balance=k_eb,
+            limits=fw.FixedWingLimits(n_ref_airspeed_mps=33.0),
+        )  # fmt: skip
+        c = co.Coordinator(cfg)
+        V = 36.0
+        c.report(0.0, np.arange(4), _LEVEL_POS, np.tile([V, 0.0, 0.0], (4, 1)),
+                 np.tile(np.eye(3), (4, 1, 1)), np.full(4, V))  # fmt: skip
+        return c.step(0.0).fixed_wing.gamma_cmd_rad
+
+    assert np.all(gamma_cmd(0.0) <= g_max + 1e-12)
+    widened = gamma_cmd(1.0)
+    assert np.all(widened > 1.1 * g_max) and np.all(widened <= 2.0 * g_max + 1e-12)
+
+
+@pytest.mark.parametrize(
+    "key, value", [("k_energy_balance", -1.0), ("k_height_per_s", np.nan),
+                   ("height_error_max_m", 0.0)],
+)  # fmt: skip
+def test_bad_tecs_settings_are_refused_naming_them(key, value):
+    with pytest.raises(ValueError, match=key):
+        co.CoordinatorConfig(n_aircraft=4, **{key: value})

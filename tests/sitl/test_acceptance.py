@@ -95,20 +95,25 @@ def _check_seeking(s: dict, dist_factor: float = 3.0) -> None:
     assert s["crashed"] == []
 
 
-def _check_holds_in_weather(s: dict, lowest_m: float, dist_factor: float) -> None:
+def _check_holds_in_weather(
+    s: dict, dist_factor: float, height_m: float, thrust_at_stop: float
+) -> None:
     """What the guidance holds in wind and moderate turbulence, asserted: no crash, reached
-    within 80 % of the run, a deployment that spans 3D, no live aircraft below `lowest_m`, the
-    last-60 s mean distance within `dist_factor` x the reach radius, the throttle at a stop at
-    most 60 % of the time. These bounds sit just outside today's figures, to catch a regression;
-    issue 11's own bars for these runs (within 30 m of the 150 m floor, |height above source| <=
-    60 m, <= 3 x the reach radius, thrust saturated <= 20 %) are not met yet."""
+    within 80 % of the run, a deployment that spans 3D, no live aircraft more than 30 m below
+    the 150 m height floor (issue 11's bar), and, as given, the last-60 s mean distance within
+    `dist_factor` x the reach radius, |height above source| over the last 60 s within
+    `height_m`, and the throttle at a stop at most `thrust_at_stop` of the time. Where the
+    c172x misses issue 11's own bars (3 x, 60 m, 20 %) the bounds sit just outside its
+    figures, to catch a regression."""
     assert s["crashed"] == []
     assert s["t_reach_s"] is not None and s["t_reach_s"] <= 0.8 * s["t_end_s"]
     assert s["lambda_min_P_min_m2"] > 0.0
-    assert s["height_min_m"] >= lowest_m, s["height_min_m"]
+    assert s["height_min_m"] >= SwarmScenario().min_height_m - 30.0, s["height_min_m"]
     d = s["dist_centroid_mean_last60_m"]
     assert d <= dist_factor * s["reach_radius_m"], d
-    assert s["thrust_saturated_fraction"] <= 0.6, s["thrust_saturated_fraction"]
+    h = s["centroid_height_above_source_mean_last60_m"]
+    assert abs(h) <= height_m, h
+    assert s["thrust_saturated_fraction"] <= thrust_at_stop, s["thrust_saturated_fraction"]
 
 
 C172X = SwarmScenario(airframe="c172x")
@@ -141,7 +146,7 @@ def test_the_default_small_uav_meets_issue_11s_weather_bars(flights):
     with and without the fault run's faults, on the default Aerosonde: no crash, no live aircraft
     more than 30 m below the 150 m height floor, |height above source| over the last 60 s <= 60
     m, the last-60 s mean distance <= 3 x the reach radius, the throttle at a stop <= 20 % of
-    the time (the c172x's figures, which miss these bars, are asserted below as regressions)."""
+    the time (the c172x's figures, which miss some of these bars, are asserted below)."""
     for name in ("aerosonde_weather", "aerosonde_faults_weather"):
         s, _ = flights[name]()
         assert s["airframe"] == "aerosonde" and s["crashed"] == [], name
@@ -184,7 +189,8 @@ def test_swarm_in_a_10_mps_cross_wind(flights):
 @uses("weather")
 def test_swarm_holds_in_wind_and_moderate_turbulence_for_600_s(flights):
     s, _ = flights["weather"]()
-    _check_holds_in_weather(s, lowest_m=75.0, dist_factor=3.5)  # measured 91 m, 3.1 x
+    # measured: lowest 271 m, 2.49 x, -52 m (issue 11's bars met); throttle at a stop 58 %
+    _check_holds_in_weather(s, dist_factor=3.0, height_m=60.0, thrust_at_stop=0.65)
     assert s["lost"] == []
 
 
@@ -196,7 +202,8 @@ def test_swarm_keeps_seeking_through_faults_and_weather(flights):
     assert sorted(e["sysid"] for e in s["faults"]["events"] if e["event"] == "dropped") == [3, 7, 9]
     assert s["faults"]["setpoints_lost"] > 0
     _check_unchanged("faults_weather", s, tmp_path, ("t_reach_s", "dist_centroid_mean_last60_m"))
-    _check_holds_in_weather(s, lowest_m=70.0, dist_factor=4.0)  # measured 84 m, 3.7 x
+    # measured: lowest 271 m (issue 11's bar met), 3.10 x, -94 m, throttle at a stop 50 %
+    _check_holds_in_weather(s, dist_factor=3.5, height_m=120.0, thrust_at_stop=0.6)
 
 
 @pytest.mark.parametrize("name", ["source_above", "source_below"])
