@@ -305,10 +305,12 @@ class Aircraft:
     def set_controls(self, aileron: float, elevator: float, rudder: float, throttle: float) -> None:
         """Set the normalised commands (JSBSim's conventions, see ActuatorCommand), clipped."""
         self._state = None
-        self._n_ail.set_double_value(min(1.0, max(-1.0, aileron)))
-        self._n_ele.set_double_value(min(1.0, max(-1.0, elevator)))
-        self._n_rud.set_double_value(min(1.0, max(-1.0, rudder)))
-        self._n_thr.set_double_value(min(1.0, max(0.0, throttle)))
+        # min(1.0, max(lo, x)) spelled out (the same value for every x, NaN included: lo)
+        a, e, r, t = aileron, elevator, rudder, throttle
+        self._n_ail.set_double_value(a if -1.0 < a < 1.0 else 1.0 if a >= 1.0 else -1.0)
+        self._n_ele.set_double_value(e if -1.0 < e < 1.0 else 1.0 if e >= 1.0 else -1.0)
+        self._n_rud.set_double_value(r if -1.0 < r < 1.0 else 1.0 if r >= 1.0 else -1.0)
+        self._n_thr.set_double_value(t if 0.0 < t < 1.0 else 1.0 if t >= 1.0 else 0.0)
 
     def apply(self, cmd: ActuatorCommand) -> None:
         """Set the controls from an ActuatorCommand; non-finite values are refused."""
@@ -402,12 +404,15 @@ class Aircraft:
                 self.crashed = True
                 self.crash = CrashError(self.t_s, "non-finite state", self.read("h_agl_m"))
             raise self.crash
-        st = VehicleState(
+        # VehicleState.trusted: the four arrays are new ones made here for this state alone
+        # (the one-point geodesy and Euler paths return new arrays), from reads found finite
+        # above; the constructor's copies and shape checks would change nothing.
+        st = VehicleState.trusted(
             t_s=self.t_s,
             pos_ned_m=ned_from_geodetic(lat, lon, alt, self.origin),
-            vel_ned_mps=(vn, ve, vd),
+            vel_ned_mps=np.array((vn, ve, vd)),
             R_ned_frd=matrix_from_euler(roll, pitch, yaw),
-            rate_frd_rps=(p, q, r),
+            rate_frd_rps=np.array((p, q, r)),
             airspeed_mps=airspeed,
             lat_deg=lat,
             lon_deg=lon,

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Protocol
 
 import numpy as np
@@ -99,6 +99,53 @@ class VehicleState:
         object.__setattr__(self, "R_ned_frd", _vec("R_ned_frd", self.R_ned_frd, (3, 3)))
         object.__setattr__(self, "rate_frd_rps", _vec("rate_frd_rps", self.rate_frd_rps, (3,)))
 
+    @classmethod
+    def trusted(
+        cls,
+        *,
+        t_s: float,
+        pos_ned_m: np.ndarray,
+        vel_ned_mps: np.ndarray,
+        R_ned_frd: np.ndarray,
+        rate_frd_rps: np.ndarray,
+        airspeed_mps: float,
+        lat_deg: float,
+        lon_deg: float,
+        alt_msl_m: float,
+        alpha_rad: float,
+        beta_rad: float,
+        load_factor: float,
+        h_agl_m: float,
+        throttle: float,
+    ) -> VehicleState:
+        """The state the constructor would build, without its copies and shape checks: for
+        arrays the caller has just made for this state alone (aircraft.fdm builds one from
+        JSBSim's reads every few physics steps).
+
+        Safe only for such arrays: float64 ndarrays of the fields' shapes ((3,), (3,), (3, 3),
+        (3,)) that own their data and that nothing else refers to. The constructor's copy keeps
+        a caller's later writes out of the state; an array nobody else holds cannot be written
+        by anyone, so the copy would change nothing. The arrays are made read-only here, as the
+        constructor makes its copies. Every field is given (no defaults), so a state from here
+        equals the one `VehicleState(...)` builds from the same values. Anything from outside
+        (a peer's telemetry, a user, a file) goes through the constructor.
+        """
+        pos_ned_m.setflags(write=False)
+        vel_ned_mps.setflags(write=False)
+        R_ned_frd.setflags(write=False)
+        rate_frd_rps.setflags(write=False)
+        st = _new_object(cls)
+        for put, value in zip(
+            _STATE_SLOT_SETTERS,
+            (
+                t_s, pos_ned_m, vel_ned_mps, R_ned_frd, rate_frd_rps, airspeed_mps, lat_deg,
+                lon_deg, alt_msl_m, alpha_rad, beta_rad, load_factor, h_agl_m, throttle,
+            ),
+            strict=True,
+        ):  # fmt: skip
+            put(st, value)
+        return st
+
     def is_finite(self) -> bool:
         """True when position, velocity, attitude, rates and airspeed are all finite."""
         # Fast path: a finite sum means every term is finite (inf and NaN propagate); only an
@@ -119,6 +166,13 @@ class VehicleState:
             and np.all(np.isfinite(self.rate_frd_rps))
             and np.isfinite(self.airspeed_mps)
         )
+
+
+_new_object = object.__new__
+_STATE_SLOT_SETTERS = tuple(VehicleState.__dict__[f.name].__set__ for f in fields(VehicleState))
+"""The slots' own setters, in field order: `VehicleState.trusted` fills a new state with them
+(the class's frozen __setattr__ refuses every write; a field added to the class without one in
+`trusted` makes its zip(strict=True) fail)."""
 
 
 @dataclass(frozen=True, slots=True)

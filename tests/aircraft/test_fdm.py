@@ -213,3 +213,46 @@ def test_jsbsim_is_silent_and_writes_no_files(capfd, tmp_path, monkeypatch):
 def test_jsbsim_trim_error_type_exists():
     # the wrapper catches this type; a JSBSim upgrade that renames it must fail loudly here
     assert issubclass(jsbsim.TrimFailureError, Exception)
+
+
+def test_state_is_the_checked_vehicle_state_of_its_reads():
+    """Aircraft.state builds its VehicleState through the trusted constructor: the same object
+    as the checked one from the same values, with new arrays every state."""
+    from dataclasses import fields
+
+    from controllers.types import VehicleState
+
+    ac = Aircraft(origin=ORIGIN)
+    ac.set_controls(0.1, -0.05, 0.02, ac.trim_throttle)
+    ac.step()
+    a = ac.state()
+    ac.step()
+    b = ac.state()
+    for st in (a, b):
+        checked = VehicleState(**{f.name: getattr(st, f.name) for f in fields(VehicleState)})
+        for f in fields(VehicleState):
+            x, y = getattr(st, f.name), getattr(checked, f.name)
+            if isinstance(y, np.ndarray):
+                assert (x.dtype, x.shape, x.tobytes()) == (y.dtype, y.shape, y.tobytes())
+                assert not x.flags.writeable and x.flags.owndata
+            else:
+                assert type(x) is type(y) and repr(x) == repr(y)
+    for name in ("pos_ned_m", "vel_ned_mps", "R_ned_frd", "rate_frd_rps"):
+        assert getattr(a, name) is not getattr(b, name)
+        assert not np.shares_memory(getattr(a, name), getattr(b, name))
+    assert b.vel_ned_mps.tolist() == [ac.read("vn_mps"), ac.read("ve_mps"), ac.read("vd_mps")]
+    assert b.rate_frd_rps.tolist() == list(ac.rates_frd_rps())
+    assert b.throttle == ac.trim_throttle
+
+
+def test_controls_clip_as_min_max_do():
+    ac = Aircraft(origin=ORIGIN)
+    values = [-2.0, -1.0, -0.5, -0.0, 0.0, 1e-310, 0.5, 1.0, 2.0, math.inf, -math.inf, math.nan]
+    for v in values:
+        ac.set_controls(v, v, v, v)
+        got = ac.controls()
+        surface = min(1.0, max(-1.0, v))
+        for x in (got.aileron, got.elevator, got.rudder):
+            assert math.copysign(1.0, x) == math.copysign(1.0, surface) and x == surface
+        throttle = min(1.0, max(0.0, v))
+        assert got.throttle == throttle and math.copysign(1.0, got.throttle) == 1.0

@@ -55,3 +55,66 @@ def test_attitude_target_is_finite_fast_path_and_fallback():
     assert not AttitudeTarget(rate_frd_rps=(np.inf, -np.inf, 0.0)).is_finite()
     assert not AttitudeTarget(quat_wxyz=(1.0, 0.0, np.nan, 0.0)).is_finite()
     assert not AttitudeTarget(rate_frd_rps=(0.0, 0.0, 0.0), thrust=np.nan).is_finite()
+
+
+def _same_state(a: VehicleState, b: VehicleState) -> None:
+    """Field by field: the same type, the same bits, read-only owned float64 arrays."""
+    from dataclasses import fields
+
+    assert type(a) is type(b) is VehicleState
+    for f in fields(VehicleState):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(y, np.ndarray):
+            assert isinstance(x, np.ndarray)
+            assert (x.dtype, x.shape, x.tobytes()) == (y.dtype, y.shape, y.tobytes()), f.name
+            assert not x.flags.writeable and not y.flags.writeable, f.name
+            assert x.flags.owndata and x.flags.c_contiguous, f.name
+        else:
+            assert type(x) is type(y), f.name
+            assert repr(x) == repr(y), f.name  # (NaN == NaN is False; its repr is not)
+
+
+def test_trusted_state_is_the_checked_one():
+    values = dict(
+        t_s=1.25,
+        pos_ned_m=(12.5, -3.0, -300.0),
+        vel_ned_mps=(29.5, -0.0, 1e-310),
+        R_ned_frd=((0.0, -1.0, 0.0), (1.0, 0.0, 0.0), (0.0, 0.0, 1.0)),
+        rate_frd_rps=(0.01, -0.2, 0.3),
+        airspeed_mps=30.0,
+        lat_deg=47.4,
+        lon_deg=8.5,
+        alt_msl_m=788.0,
+        alpha_rad=0.05,
+        beta_rad=-0.001,
+        load_factor=1.0,
+        h_agl_m=float("nan"),
+        throttle=0.6,
+    )
+    checked = VehicleState(**values)
+    arrays = {
+        k: np.array(values[k]) for k in ("pos_ned_m", "vel_ned_mps", "R_ned_frd", "rate_frd_rps")
+    }
+    trusted = VehicleState.trusted(**{**values, **arrays})
+    _same_state(trusted, checked)
+    for k, arr in arrays.items():  # taken over (made read-only), not copied
+        assert getattr(trusted, k) is arr
+    assert repr(trusted) == repr(checked)
+    assert trusted.is_finite() and checked.is_finite()
+
+
+def test_trusted_state_is_frozen_and_takes_every_field():
+    arrays = [np.zeros(3), np.zeros(3), np.eye(3), np.zeros(3)]
+    st = VehicleState.trusted(
+        t_s=0.0, pos_ned_m=arrays[0], vel_ned_mps=arrays[1], R_ned_frd=arrays[2],
+        rate_frd_rps=arrays[3], airspeed_mps=30.0, lat_deg=0.0, lon_deg=0.0, alt_msl_m=0.0,
+        alpha_rad=0.0, beta_rad=0.0, load_factor=1.0, h_agl_m=100.0, throttle=0.5,
+    )  # fmt: skip
+    from dataclasses import FrozenInstanceError
+
+    with pytest.raises(FrozenInstanceError):
+        st.t_s = 1.0
+    with pytest.raises(ValueError, match="read-only"):
+        st.pos_ned_m[0] = 1.0
+    with pytest.raises(TypeError):
+        VehicleState.trusted(t_s=0.0, pos_ned_m=np.zeros(3))  # no defaults: every field given
