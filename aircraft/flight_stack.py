@@ -491,7 +491,7 @@ class FlightStack:
             return self._reject("no rates or attitude")
         att = None
         if rates is None:
-            if not float(np.linalg.norm(quat)) > 1e-6:
+            if not math.sqrt(quat.dot(quat)) > 1e-6:  # np.linalg.norm's sqrt(x.dot(x))
                 return self._reject("zero quaternion")
             roll, pitch, _ = euler_from_matrix(matrix_from_quat_wxyz(quat))
             att = (float(roll), float(pitch))

@@ -337,9 +337,16 @@ def statustext_fields(severity: int, text: str) -> dict:
                 chunk_seq=0)  # fmt: skip
 
 
+_SIGMA_NAME_ASCII = SIGMA_NAME.encode("ascii")
+
+
 def sigma_fields(sigma: float, time_boot_ms: int) -> dict:
-    """The field reading at the aircraft as NAMED_VALUE_FLOAT "sigma"."""
-    return named_value_float_fields(SIGMA_NAME, sigma, time_boot_ms)
+    """The field reading at the aircraft as NAMED_VALUE_FLOAT "sigma": the fields of
+    named_value_float_fields(SIGMA_NAME, ...), with the name encoded (and its length checked)
+    once, not at every message."""
+    return dict(
+        time_boot_ms=int(time_boot_ms), name=_SIGMA_NAME_ASCII, value=_finite(SIGMA_NAME, sigma)
+    )
 
 
 # --- telemetry: decode -------------------------------------------------------------------------

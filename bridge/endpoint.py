@@ -392,16 +392,26 @@ class VehicleEndpoint:
             )
         elif target.thrust is not None and not -1.0 <= target.thrust <= 1.0:
             why = f"thrust {target.thrust:g} outside [-1, 1]"
-        elif quat is not None and abs(float(np.linalg.norm(quat)) - 1.0) > QUAT_NORM_TOLERANCE:
+        elif quat is not None and abs(math.sqrt(quat.dot(quat)) - 1.0) > QUAT_NORM_TOLERANCE:
+            # (np.linalg.norm of a float vector is sqrt(x.dot(x)): the same bits)
             why = f"quaternion {quat.tolist()} is not a unit quaternion"
         if why is not None:
             self.counters.setpoints_out_of_range += 1
             log.debug("vehicle %d: SET_ATTITUDE_TARGET rejected: %s", self.sysid, why)
             return
-        if rates is not None:  # np.clip(rates, -lim, lim) on floats
-            rates = [min(max(v, -m), m) for v, m in zip(r, lims, strict=True)]
-        thrust = None if target.thrust is None else min(max(target.thrust, 0.0), 1.0)
-        target = AttitudeTarget(rate_frd_rps=rates, quat_wxyz=target.quat_wxyz, thrust=thrust)
+        if rates is not None:  # np.clip(rates, -lim, lim) on floats: min(max(v, -m), m)
+            clamped = []
+            for v, m in zip(r, lims, strict=True):
+                v = -m if -m > v else v
+                clamped.append(m if m < v else v)
+            rates = np.array(clamped)
+        thrust = target.thrust  # min(max(thrust, 0.0), 1.0)
+        if thrust is not None:
+            thrust = 0.0 if 0.0 > thrust else thrust
+            thrust = 1.0 if 1.0 < thrust else thrust
+        # trusted: the rates are a new array of the clamped (finite) floats, the quaternion the
+        # decoded target's read-only one, the thrust a float; nothing else holds them
+        target = AttitudeTarget.trusted(rates, target.quat_wxyz, thrust)
         if self.autopilot.offer_setpoint(target, t_s):
             self.counters.setpoints_accepted += 1
         else:

@@ -196,6 +196,34 @@ class AttitudeTarget:
         if self.thrust is not None:
             object.__setattr__(self, "thrust", float(self.thrust))
 
+    @classmethod
+    def trusted(
+        cls,
+        rate_frd_rps: np.ndarray | None,
+        quat_wxyz: np.ndarray | None,
+        thrust: float | None,
+    ) -> AttitudeTarget:
+        """The target the constructor would build, without its copies and shape checks: for
+        parts the caller has just made or checked itself (bridge.endpoint re-wraps a decoded
+        target with its rates and thrust clamped).
+
+        Safe only for float64 ndarrays of shapes (3,) and (4,) that nothing else writes: new
+        ones made for this target, or the read-only arrays of a checked target; and a float
+        thrust. The constructor's copy keeps a caller's later writes out of the target; arrays
+        that nobody writes make it change nothing. The arrays are made read-only here, as the
+        constructor makes its copies, so a target from here equals the one
+        `AttitudeTarget(...)` builds from the same values.
+        """
+        if rate_frd_rps is not None:
+            rate_frd_rps.setflags(write=False)
+        if quat_wxyz is not None:
+            quat_wxyz.setflags(write=False)
+        target = _new_object(cls)
+        _SET_TARGET_RATES(target, rate_frd_rps)
+        _SET_TARGET_QUAT(target, quat_wxyz)
+        _SET_TARGET_THRUST(target, thrust)
+        return target
+
     def is_finite(self) -> bool:
         """True when every part that is present is finite."""
         # a finite sum means every part is finite; only an overflowing one is checked part by part
@@ -210,6 +238,12 @@ class AttitudeTarget:
         if self.thrust is not None:
             parts.append(np.array([self.thrust]))
         return all(bool(np.all(np.isfinite(p))) for p in parts)
+
+
+_SET_TARGET_RATES = AttitudeTarget.__dict__["rate_frd_rps"].__set__
+_SET_TARGET_QUAT = AttitudeTarget.__dict__["quat_wxyz"].__set__
+_SET_TARGET_THRUST = AttitudeTarget.__dict__["thrust"].__set__
+"""The slots' own setters (`AttitudeTarget.trusted`; the frozen __setattr__ refuses writes)."""
 
 
 @dataclass(frozen=True, slots=True)

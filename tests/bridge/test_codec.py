@@ -7,6 +7,7 @@ pymavlink packing and parsing.
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -323,6 +324,18 @@ def test_extended_sys_state_golden():
         roundtrip("EXTENDED_SYS_STATE", codec.extended_sys_state_fields(True))
     )
     assert got.in_air and got.vtol_state == 0
+
+
+@pytest.mark.parametrize("sigma", [0.8125, -0.0, 1e-310, 3.4e38, float("nan"), -float("inf")])
+def test_sigma_fields_are_named_value_float_fields_of_sigma(sigma):
+    try:
+        want = codec.named_value_float_fields(codec.SIGMA_NAME, sigma, 7)
+    except codec.CodecError as exc:
+        with pytest.raises(codec.CodecError, match=re.escape(str(exc))):
+            codec.sigma_fields(sigma, 7)
+        return
+    got = codec.sigma_fields(sigma, 7)
+    assert list(got) == list(want) and repr(got) == repr(want)
 
 
 def test_sigma_named_value_float_golden():

@@ -483,6 +483,42 @@ def test_setpoint_rates_and_thrust_are_clamped_then_offered():
 @pytest.mark.parametrize(
     "kw",
     [
+        dict(rates=(3.0, -0.2, -4.9), thrust=1.0),
+        dict(rates=(-9.9, 0.0, 0.5), thrust=-0.0),
+        dict(rates=(1e-310, -0.5, -0.0), thrust=0.5),
+        dict(thrust=-0.5, type_mask=7, q=(0.995, 0.0998, 0.0, 0.0)),
+        dict(thrust=2.0, type_mask=71, q=(0.0, 0.6, 0.0, 0.8)),  # thrust ignored
+        dict(type_mask=128 | 64, rates=(0.25, 0.0, -0.75)),  # rates only
+    ],
+)
+def test_offered_setpoint_is_the_checked_target_of_the_clamped_values(kw):
+    """The endpoint re-wraps the clamped setpoint with AttitudeTarget.trusted: the target equals
+    the checked constructor's of np.clip(rates, -limit, limit) and thrust clipped to [0, 1]."""
+    ap, ep, gcs = make()
+    gcs.setpoint(**kw)
+    ((target, _),) = ap.offered
+    mask = kw.get("type_mask", 128)  # (Gcs.setpoint: the attitude ignored by default)
+    sent_rates = np.array(kw.get("rates", (0.0, 0.0, 0.0)), dtype=np.float32).astype(float)
+    lim = ap.max_rate_frd_rps()
+    want = AttitudeTarget(
+        rate_frd_rps=None if mask & 7 == 7 else np.clip(sent_rates, -lim, lim),
+        quat_wxyz=None if mask & 128 else np.float32(kw["q"]).astype(float),
+        thrust=None if mask & 64 else float(np.clip(np.float32(kw.get("thrust", 0.0)), 0.0, 1.0)),
+    )
+    for name in ("rate_frd_rps", "quat_wxyz"):
+        got, exp = getattr(target, name), getattr(want, name)
+        if exp is None:
+            assert got is None
+        else:
+            assert got.dtype == exp.dtype and got.tobytes() == exp.tobytes()
+            assert not got.flags.writeable
+    assert type(target.thrust) is type(want.thrust)
+    assert repr(target.thrust) == repr(want.thrust)  # the sign of a zero too
+
+
+@pytest.mark.parametrize(
+    "kw",
+    [
         dict(rates=(10.5, 0.0, 0.0)),  # more than 10 x the 1 rad/s roll limit
         dict(rates=(0.0, 0.0, -1e30)),
         dict(thrust=1.7),  # MAVLink's thrust is in [-1, 1]

@@ -118,3 +118,31 @@ def test_trusted_state_is_frozen_and_takes_every_field():
         st.pos_ned_m[0] = 1.0
     with pytest.raises(TypeError):
         VehicleState.trusted(t_s=0.0, pos_ned_m=np.zeros(3))  # no defaults: every field given
+
+
+@pytest.mark.parametrize(
+    "rates, quat, thrust",
+    [
+        ((0.5, -0.0, 1e-310), None, 0.25),
+        (None, (0.995, 0.0998, 0.0, -0.0), 0.0),
+        ((1.0, 2.0, 3.0), (1.0, 0.0, 0.0, 0.0), None),
+        (None, None, None),
+    ],
+)
+def test_trusted_attitude_target_is_the_checked_one(rates, quat, thrust):
+    from controllers.types import AttitudeTarget
+
+    checked = AttitudeTarget(rate_frd_rps=rates, quat_wxyz=quat, thrust=thrust)
+    r = None if rates is None else np.array(rates)
+    q = None if quat is None else checked.quat_wxyz  # a checked target's read-only array
+    trusted = AttitudeTarget.trusted(r, q, thrust)
+    assert type(trusted) is AttitudeTarget
+    for name in ("rate_frd_rps", "quat_wxyz"):
+        x, y = getattr(trusted, name), getattr(checked, name)
+        if y is None:
+            assert x is None
+        else:
+            assert (x.dtype, x.shape, x.tobytes()) == (y.dtype, y.shape, y.tobytes())
+            assert not x.flags.writeable
+    assert type(trusted.thrust) is type(checked.thrust) and trusted.thrust == checked.thrust
+    assert repr(trusted) == repr(checked) and trusted.is_finite()
