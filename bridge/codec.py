@@ -212,8 +212,10 @@ def global_position_int_fields(state: VehicleState, time_boot_ms: int, home_alt_
         alt=_int("alt_msl_m", float(alt) * 1000.0, INT32_MIN, INT32_MAX),
         relative_alt=_int(
             "relative_alt_m",
-            float(alt - _finite("home_alt_m", home_alt_m)) * 1000.0, INT32_MIN, INT32_MAX,
-        ),  # fmt: skip
+            float(alt - _finite("home_alt_m", home_alt_m)) * 1000.0,
+            INT32_MIN,
+            INT32_MAX,
+        ),
         vx=_int("vel_n_mps", vn * 100.0, INT16_MIN, INT16_MAX),
         vy=_int("vel_e_mps", ve * 100.0, INT16_MIN, INT16_MAX),
         vz=_int("vel_d_mps", vd * 100.0, INT16_MIN, INT16_MAX),
