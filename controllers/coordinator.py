@@ -81,18 +81,18 @@ TURN_RELEASE_RAD = float(np.radians(90.0))
 is kept until every commanded aircraft is within this of m_d again (hysteresis)."""
 
 
-def nan_to_num(x: np.ndarray, nan: float) -> np.ndarray:
-    """np.nan_to_num(x, nan=nan) of a float array, without its copy and its four passes when
-    every element is finite (a finite sum says so): x itself then, which the callers only read.
-    """
-    if math.isfinite(sum(x.ravel().tolist())):
-        return x
-    return np.nan_to_num(x, nan=nan)
+nan_to_num = vec.nan_to_num
+"""np.nan_to_num(x, nan=nan) of a float array, x itself when every element is finite."""
 
 
 def turn_side_votes(x_path_ned: np.ndarray, m_ned: np.ndarray) -> np.ndarray:
-    """(x_P x m) . e_D per aircraft: > 0 where the smallest turn toward m is to the right."""
-    return np.cross(x_path_ned, m_ned)[..., 2]
+    """(x_P x m) . e_D per aircraft: > 0 where the smallest turn toward m is to the right.
+
+    The down part of the cross product alone, x_N m_E - x_E m_N (np.cross's own products and
+    difference, without its copies of the other two parts)."""
+    x = np.asarray(x_path_ned, dtype=float)
+    m = np.asarray(m_ned, dtype=float)
+    return x[..., 0] * m[..., 1] - x[..., 1] * m[..., 0]
 
 
 class SwarmStatus(str, enum.Enum):
@@ -430,8 +430,8 @@ def fly_toward(
     omega, _, R_e = attitude.omega_control_with_error(R_path, R_d, k_w, omega_dk, feedforward)
     # attitude.alignment_errors(R_path, R_d), on the R_e the law already formed
     mu = so3.rotation_angle(R_e)
-    m_unit = m_s / np.linalg.norm(m_s, axis=-1, keepdims=True)
-    delta = np.arccos(np.clip(np.sum(R_path[..., :, 0] * m_unit, axis=-1), -1.0, 1.0))
+    m_unit = m_s / vec.norm2(m_s)[..., None]
+    delta = np.arccos(vec.dot(R_path[..., :, 0], m_unit).clip(-1.0, 1.0))
     if all_ok:  # invalid rows stay invalid in the conversion
         cmd = fw.rate_setpoint(
             omega, v, R_s, lim, turn=turn, path=(R_path, fallback, W_path),
@@ -574,6 +574,7 @@ class Coordinator:
         if config.estimator == "consensus" and mesh is None:
             raise ValueError("estimator 'consensus' needs a mesh (controllers.consensus.Mesh)")
         self.config = config
+        self._gain = config.gain  # k_w of every step (the config is frozen)
         self.mesh = mesh
         self._was_connected: bool | None = None
         self._warned_split = False
@@ -749,10 +750,9 @@ class Coordinator:
         if hold or not np.any(mask):
             return None
         v = self._vel[mask]
-        sp = np.linalg.norm(v, axis=-1, keepdims=True)
-        x = v / np.where(sp > 0.0, sp, 1.0)
+        x = vec.unit(v, vec.norm2(v))
         m = m_each[mask]
-        delta = np.arccos(np.clip(np.sum(x * m, axis=-1), -1.0, 1.0))
+        delta = np.arccos(vec.dot(x, m).clip(-1.0, 1.0))
         far = delta > pf.TURN_BLEND_RAD[0]
         if self._turn_side == 0.0 and np.any(far):
             self._turn_side = -1.0 if float(np.sum(turn_side_votes(x[far], m[far]))) < 0.0 else 1.0
@@ -790,20 +790,25 @@ class Coordinator:
         else:
             sigma[live] = self._sigma[live]
         in_est = live & np.isfinite(sigma)
-        n_est = int(np.sum(in_est))
+        n_est = int(np.count_nonzero(in_est))
 
         # Swarm estimate.
         nan3 = np.full(3, np.nan)
         centroid, lam, L, L_norm, m_d = nan3, float("nan"), nan3, float("nan"), nan3
         status = SwarmStatus.OK
-        if n_est >= 1:
+        if n_est == self._n:  # every aircraft in the estimate: nothing to mask
+            centroid, x_dep, _, ev, L, m_ascent = source_seeking.swarm_estimate(
+                self._pos, sigma, in_est
+            )
+        elif n_est >= 1:
             p = np.where(in_est[:, None], self._pos, 0.0)
             # centroid, deployment, covariance, eigvalsh, l_sigma, ascent_direction, at once
             centroid, x_dep, _, ev, L, m_ascent = source_seeking.swarm_estimate(
                 p, np.where(in_est, sigma, 0.0), in_est
             )
+        if n_est >= 1:
             lam = float(ev[0])
-            L_norm = float(np.linalg.norm(L))
+            L_norm = math.sqrt(L.dot(L))  # np.linalg.norm of a vector: sqrt(x . x)
         if n_est < cfg.min_live:
             status = SwarmStatus.TOO_FEW_LIVE
         elif not bool(ev[0] > np.maximum(cfg.min_lambda_m2, cfg.rel_lambda * ev[-1])):
@@ -822,8 +827,11 @@ class Coordinator:
         hold = status is not SwarmStatus.OK
 
         # Per-aircraft commands.
-        v = np.where(commandable[:, None], self._vel, np.nan)
-        R = np.where(commandable[:, None, None], self._R, np.eye(3))
+        if commandable.all():  # (the np.where would select every row)
+            v, R = self._vel, self._R
+        else:
+            v = np.where(commandable[:, None], self._vel, np.nan)
+            R = np.where(commandable[:, None, None], self._R, np.eye(3))
         dist = None
         if cfg.estimator == "consensus":
             dist = self._consensus_estimate(t_s, in_est, sigma, commandable, R)
@@ -832,16 +840,17 @@ class Coordinator:
             R_path = pf.path_frame(np.where(commandable[:, None], self._vel, 0.0), R)
             m_each = hold_course_direction(R_path, R)
         else:
-            m_each = np.broadcast_to(m_d, (self._n, 3)).copy()
+            m_each = np.empty((self._n, 3))
+            m_each[:] = m_d
         floor = np.zeros(self._n, dtype=bool)
         if cfg.min_height_m is not None:
             m_each, floor = height_floor(m_each, self._pos, cfg.min_height_m, cfg.limits)
             floor &= commandable
-        k_w = cfg.gain
+        k_w = self._gain
         wind = np.where(np.isfinite(self._wind), self._wind, 0.0)
         v_air = self._vel - wind
         speed_now = np.where(
-            np.isfinite(self._airspeed), self._airspeed, np.linalg.norm(v_air, axis=-1)
+            np.isfinite(self._airspeed), self._airspeed, vec.norm2(v_air)
         )
         # Energy control flies a low-passed airspeed (time constant airspeed_tau_s): a gust
         # moves the measured airspeed by metres per second for a second or two, and a throttle
@@ -936,7 +945,7 @@ class Coordinator:
             commanded=commanded,
             joined=tuple(int(i) for i in joined),
             left=tuple(int(i) for i in left),
-            n_live=int(np.sum(live)),
+            n_live=int(np.count_nonzero(live)),
             n_estimate=n_est,
             centroid_ned_m=centroid,
             lambda_min_m2=lam,

@@ -63,7 +63,9 @@ from controllers.vec import (
     cross,
     dot,
     finite_rows,
+    nan_to_num,
     norm,
+    per_row,
     rot_x,
     rot_y,
     wrap,
@@ -182,6 +184,8 @@ class FixedWingLimits:
 _max_reduce = np.maximum.reduce
 _or_reduce = np.logical_or.reduce
 _G_NED = np.array([0.0, 0.0, G_MPS2])
+_I3 = np.eye(3)
+_I3.setflags(write=False)
 
 _COMMAND_TAILS = {
     "rate_frd_rps": (3,),
@@ -336,8 +340,8 @@ def rate_setpoint(
     with np.errstate(all="ignore"):
         finite = finite_rows(w, 1) & finite_rows(v, 1) & finite_rows(R, 2)
         all_finite = finite.all()
-        Rs = R if all_finite else np.where(finite[:, None, None], R, np.eye(3))
-        orth = _max_reduce(np.abs(np.swapaxes(Rs, -1, -2) @ Rs - np.eye(3)).reshape(-1, 9), axis=-1)
+        Rs = R if all_finite else np.where(finite[:, None, None], R, _I3)
+        orth = _max_reduce(np.abs(np.swapaxes(Rs, -1, -2) @ Rs - _I3).reshape(-1, 9), axis=-1)
         is_rot = (orth <= ROTATION_TOL) & (np.abs(np.linalg.det(Rs) - 1.0) <= ROTATION_TOL)
         if all_finite:
             speed = norm(v)
@@ -348,7 +352,7 @@ def rate_setpoint(
     if not all_valid:
         w = np.where(valid[:, None], w, 0.0)
         v = np.where(valid[:, None], v, 0.0)
-        R = np.where(valid[:, None, None], R, np.eye(3))
+        R = np.where(valid[:, None, None], R, _I3)
         speed = np.where(valid, speed, 0.0)
     wn = norm(w)
     if (wn > OMEGA_SANE_RPS).any():
@@ -370,11 +374,11 @@ def rate_setpoint(
     v_air = v
     if wind_ned_mps is not None:
         # The air-relative path frame: what the lift, the bank and the turn rate act on.
-        wd = np.broadcast_to(np.asarray(wind_ned_mps, dtype=float), lead + (3,)).reshape(-1, 3)
+        wd = per_row(wind_ned_mps, lead + (3,)).reshape(-1, 3)
         with np.errstate(all="ignore"):
-            wok = finite_rows(wd, 1) & (
-                norm(np.where(finite_rows(wd, 1)[:, None], wd, 0.0)) < MAX_SPEED_MPS
-            )
+            w_fin = finite_rows(wd, 1)
+            w_all = w_fin.all()
+            wok = w_fin & (norm(wd if w_all else np.where(w_fin[:, None], wd, 0.0)) < MAX_SPEED_MPS)
             v_air = v - np.where(wok[:, None], wd, 0.0)
             sa = norm(v_air)
         air_fallback = valid & ~(wok & (sa >= MIN_SPEED_MPS))
@@ -402,15 +406,15 @@ def rate_setpoint(
     if gamma_bounds_rad is None:
         g_lo, g_hi = -g_max, g_max
     else:
-        g_lo = np.broadcast_to(np.asarray(gamma_bounds_rad[0], dtype=float), lead).reshape(-1)
-        g_hi = np.broadcast_to(np.asarray(gamma_bounds_rad[1], dtype=float), lead).reshape(-1)
-        g_lo = np.clip(np.nan_to_num(g_lo, nan=-g_max), -0.5 * np.pi, g_max)
-        g_hi = np.clip(np.nan_to_num(g_hi, nan=g_max), g_lo, 0.5 * np.pi)
+        g_lo = nan_to_num(per_row(gamma_bounds_rad[0], lead), nan=-g_max)
+        g_hi = nan_to_num(per_row(gamma_bounds_rad[1], lead), nan=g_max)
+        g_lo = g_lo.clip(-0.5 * np.pi, g_max)
+        g_hi = g_hi.clip(g_lo, 0.5 * np.pi)
     a_g_lo, a_g_hi = V * k_g * (g_lo - gamma), V * k_g * (g_hi - gamma)
     gamma_limited = (a_g < a_g_lo) | (a_g > a_g_hi)
     if gamma_offset_rad is not None:
-        off = np.broadcast_to(np.asarray(gamma_offset_rad, dtype=float), lead).reshape(-1)
-        a_g = a_g + V * k_g * np.nan_to_num(off, nan=0.0)
+        off = per_row(gamma_offset_rad, lead)
+        a_g = a_g + V * k_g * nan_to_num(off, nan=0.0)
     a_g = clip(a_g, a_g_lo, a_g_hi)
 
     # 3. Lift, 5b bank, 5c load factor.
@@ -422,7 +426,7 @@ def rate_setpoint(
     n_raw = np.maximum(L_g, 0.0) / (g * cos_phi_c)
     n_hi = lim.n_max
     if lim.n_ref_airspeed_mps is not None and airspeed_mps is not None:
-        va = np.broadcast_to(np.asarray(airspeed_mps, dtype=float), lead).reshape(-1)
+        va = per_row(airspeed_mps, lead)
         va = np.where(np.isfinite(va) & (va > 0.0), va, V)
         n_hi = np.minimum(lim.n_max, lim.n_max * (va / lim.n_ref_airspeed_mps) ** 2)
         n_hi = np.maximum(n_hi, lim.n_min)
@@ -475,10 +479,10 @@ def rate_setpoint(
     else:
         alpha_limited = np.zeros(len(V), dtype=bool)
     if pitch_max_rad is not None:
-        th_max = np.broadcast_to(np.asarray(pitch_max_rad, dtype=float), lead).reshape(-1)
-        theta = -np.arcsin(np.clip(R[:, 2, 0], -1.0, 1.0))
+        th_max = per_row(pitch_max_rad, lead)
+        theta = -np.arcsin(R[:, 2, 0].clip(-1.0, 1.0))
         phi_b = np.arctan2(R[:, 2, 1], R[:, 2, 2])
-        e_th = np.maximum(np.nan_to_num(theta - th_max, nan=0.0), 0.0)
+        e_th = np.maximum(nan_to_num(theta - th_max, nan=0.0), 0.0)
         rate_raw[:, 1] -= lim.k_alpha_per_s * e_th * np.cos(phi_b)
         rate_raw[:, 2] += lim.k_alpha_per_s * e_th * np.sin(phi_b)
         alpha_limited = alpha_limited | (e_th > 0.0)
@@ -515,7 +519,7 @@ def rate_setpoint(
             return np.where(m, x, fill).reshape(lead + tail)
 
         quat = np.where(valid[:, None], quat, np.array([1.0, 0.0, 0.0, 0.0]))
-        Rp = np.where(valid[:, None, None], Rp, np.eye(3))
+        Rp = np.where(valid[:, None, None], Rp, _I3)
     return FixedWingCommand(
         valid=valid.reshape(lead),
         rate_frd_rps=out(rate, 0.0, (3,)),

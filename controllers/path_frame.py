@@ -219,21 +219,29 @@ def turn_target(
     Rp = np.asarray(R_ned_path, dtype=float)
     x = Rp[..., :, 0]
     s = np.asarray(side, dtype=float)
-    cos_d = np.clip(np.sum(x * m, axis=-1), -1.0, 1.0)
-    delta = np.arccos(cos_d)
+    delta = np.arccos(dot(x, m).clip(-1.0, 1.0))
     # the side's horizontal normal of the course (the path's own y when the course is vertical)
-    e_h = np.stack([-x[..., 1], x[..., 0], np.zeros_like(x[..., 0])], axis=-1)
-    nh = np.linalg.norm(e_h, axis=-1, keepdims=True)
-    e_h = np.where(nh > VERTICAL_TOL, e_h / np.where(nh > VERTICAL_TOL, nh, 1.0), Rp[..., :, 1])
-    m_h = np.linalg.norm(m[..., :2], axis=-1, keepdims=True)
-    round_t = s[..., None] * e_h * m_h + np.stack(
-        [np.zeros_like(m[..., 2]), np.zeros_like(m[..., 2]), m[..., 2]], axis=-1
-    )
+    e_h = np.empty(x.shape)  # e_D x x
+    e_h[..., 0] = -x[..., 1]
+    e_h[..., 1] = x[..., 0]
+    e_h[..., 2] = 0.0
+    nh = norm2(e_h)[..., None]
+    level = nh > VERTICAL_TOL
+    if level.all():  # (the np.where below would select every row)
+        e_h = e_h / nh
+    else:
+        e_h = np.where(level, e_h / np.where(level, nh, 1.0), Rp[..., :, 1])
+    # s e_h |m_h| + (0, 0, m_D), the sum written out (0 added to the horizontal parts too)
+    round_t = s[..., None] * e_h * norm2(m[..., :2])[..., None]
+    round_t[..., :2] += 0.0
+    round_t[..., 2] += m[..., 2]
     lo, hi = TURN_BLEND_RAD
-    w = np.clip((delta - lo) / (hi - lo), 0.0, 1.0)[..., None]
+    w = ((delta - lo) / (hi - lo)).clip(0.0, 1.0)[..., None]
     w = w * w * (3.0 - 2.0 * w)  # smoothstep: the target's rate stays bounded
     t = (1.0 - w) * m + w * round_t
-    nt = np.linalg.norm(t, axis=-1, keepdims=True)
+    nt = norm2(t)[..., None]
+    if (nt > 1e-9).all():  # (the np.where below would select every row)
+        return t / nt
     return np.where(nt > 1e-9, t / np.where(nt > 1e-9, nt, 1.0), round_t)
 
 

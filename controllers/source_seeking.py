@@ -275,6 +275,20 @@ def swarm_estimate(
     sigma = np.asarray(sigma, dtype=float)
     if sigma.shape != p.shape[:-1]:
         raise ValueError(f"sigma must have shape {p.shape[:-1]} to match p, got {sigma.shape}")
+    if live is not None and p.ndim == 2 and _every_row(live, p.shape[0]):
+        # one swarm, every robot live: the masked branch below with each np.where selecting
+        # every row and the weights' sum N (the same operations on the same values, fewer of them)
+        n_live = np.float64(p.shape[0])
+        c = np.add.reduce(p, axis=0) / n_live
+        x = p - c
+        P = np.einsum("...ni,...nj->...ij", x, x) / n_live
+        total = np.einsum("...n,...ni->...i", sigma, x)
+        D = np.maximum.reduce(np.sqrt(np.add.reduce(x * x, axis=-1)))
+        L = _divide_or_zero(total, np.asarray(n_live * D**2)[..., None])
+        norm = np.sqrt(np.square(total) @ np.ones(3))
+        ok = (norm > rel_tol * (D * np.abs(sigma).sum(axis=-1))) & (norm < np.inf)
+        m_d = total / norm[..., None] if ok.all() else None
+        return c, x, P, np.linalg.eigvalsh(P), L, m_d
     w = _live_weights(p, live)
     if w is None:
         c = np.mean(p, axis=-2)
@@ -298,6 +312,13 @@ def swarm_estimate(
     ok = (norm > rel_tol * mag) & (norm < np.inf)
     m_d = total / norm[..., None] if ok.all() else None
     return c, x, P, np.linalg.eigvalsh(P), L, m_d
+
+
+def _every_row(live, n: int) -> bool:
+    """True when `live` is an (n,) boolean mask with every robot live."""
+    return (
+        type(live) is np.ndarray and live.dtype == bool and live.shape == (n,) and bool(live.all())
+    )
 
 
 def basis_from_direction(m: np.ndarray) -> np.ndarray:

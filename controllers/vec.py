@@ -9,6 +9,8 @@ any leading batch shape.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 _add_reduce = np.add.reduce
@@ -30,6 +32,24 @@ def as_matrices(name: str, a: np.ndarray, lead: tuple[int, ...]) -> np.ndarray:
     if a.shape != lead + (3, 3):
         raise ValueError(f"{name} must have shape {lead + (3, 3)}, got {a.shape}")
     return a
+
+
+def nan_to_num(x: np.ndarray, nan: float) -> np.ndarray:
+    """np.nan_to_num(x, nan=nan) of a float array, without its copy and its four passes when
+    every element is finite (a finite sum says so): x itself then, which the callers only read.
+    """
+    if math.isfinite(sum(x.ravel().tolist())):
+        return x
+    return np.nan_to_num(x, nan=nan)
+
+
+def per_row(a, lead: tuple[int, ...]) -> np.ndarray:
+    """`a` (a scalar, or an array that broadcasts to `lead`) as float rows (M,):
+    np.broadcast_to(a, lead).reshape(-1), without the broadcast when a has that shape already."""
+    a = np.asarray(a, dtype=float)
+    if a.shape != lead:
+        a = np.broadcast_to(a, lead)
+    return a.reshape(-1)
 
 
 def clip(a, lo, hi):

@@ -479,3 +479,16 @@ def test_nan_to_num_equals_numpys():
             assert np.array_equal(co.nan_to_num(x, nan=fill), np.nan_to_num(x, nan=fill))
     huge = np.full(4, 1e308)  # finite, with an overflowing sum
     assert np.array_equal(co.nan_to_num(huge, nan=1.0), huge)
+
+
+def test_turn_side_votes_is_the_down_part_of_numpys_cross():
+    """x_N m_E - x_E m_N, the bits of np.cross(x, m)[..., 2], non-finite rows included."""
+    rng = np.random.default_rng(8)
+    x, m = rng.normal(size=(2, 40, 3))
+    x[3, 0], m[5, 1], x[7, 1], m[9, 0] = np.nan, np.inf, -np.inf, np.nan
+    x[11], m[11] = 0.0, -0.0
+    with np.errstate(invalid="ignore"):
+        want = np.cross(x, m)[..., 2]
+        got = co.turn_side_votes(x, m)
+    assert got.tobytes() == want.tobytes()
+    assert co.turn_side_votes(np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])) == 1.0

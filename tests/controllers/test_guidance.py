@@ -482,3 +482,44 @@ def test_energy_balance_widens_the_climb_bound():
 def test_bad_tecs_settings_are_refused_naming_them(key, value):
     with pytest.raises(ValueError, match=key):
         co.CoordinatorConfig(n_aircraft=4, **{key: value})
+
+
+def _turn_target_masked(m, Rp, side):
+    """turn_target with every select taken row by row (its general branch), for the check below."""
+    x = Rp[..., :, 0]
+    delta = np.arccos(np.clip(np.sum(x * m, axis=-1), -1.0, 1.0))
+    e_h = np.stack([-x[..., 1], x[..., 0], np.zeros_like(x[..., 0])], axis=-1)
+    nh = np.linalg.norm(e_h, axis=-1, keepdims=True)
+    e_h = np.where(nh > pf.VERTICAL_TOL, e_h / np.where(nh > pf.VERTICAL_TOL, nh, 1.0), Rp[..., :, 1])
+    m_h = np.linalg.norm(m[..., :2], axis=-1, keepdims=True)
+    zero = np.zeros_like(m[..., 2])
+    round_t = np.asarray(side)[..., None] * e_h * m_h + np.stack([zero, zero, m[..., 2]], axis=-1)
+    lo, hi = pf.TURN_BLEND_RAD
+    w = np.clip((delta - lo) / (hi - lo), 0.0, 1.0)[..., None]
+    w = w * w * (3.0 - 2.0 * w)
+    t = (1.0 - w) * m + w * round_t
+    nt = np.linalg.norm(t, axis=-1, keepdims=True)
+    return np.where(nt > 1e-9, t / np.where(nt > 1e-9, nt, 1.0), round_t)
+
+
+def test_turn_target_equals_its_masked_form_bitwise():
+    """The rows-all-usable shortcuts of turn_target change no bit: courses at every delta, a
+    vertical course, a target opposite the course with no horizontal part (t = 0), signed zeros
+    and non-finite rows."""
+    rng = np.random.default_rng(12)
+    for trial in range(40):
+        n = 9
+        Rp = frame(rng.uniform(-1, 1, n), rng.uniform(-0.3, 0.3, n), rng.uniform(-3, 3, n))
+        m = rng.normal(size=(n, 3))
+        m /= np.linalg.norm(m, axis=-1, keepdims=True)
+        m[0] = -Rp[0, :, 0]  # delta = pi
+        if trial % 2:
+            Rp[1] = frame(0.0, np.pi / 2, 0.3)  # vertical course
+            m[2] = [0.0, 0.0, -0.0]
+            m[3] = [np.nan, 0.0, 1.0]
+            Rp[4, 0, 0] = np.inf
+        side = rng.choice([-1.0, 1.0], n) if trial % 3 else 1.0
+        with np.errstate(invalid="ignore"):
+            got = pf.turn_target(m, Rp, side)
+            want = _turn_target_masked(m, Rp, side)
+        assert got.tobytes() == want.tobytes()

@@ -46,3 +46,37 @@ def test_no_ascent_direction_is_none_where_ascent_direction_raises():
         assert m_d is None and np.array_equal(L, ss.l_sigma(p, sigma, np.ones(6, bool)))
     with pytest.raises(ValueError, match="sigma must have shape"):
         ss.swarm_estimate(p, np.zeros(5))
+
+
+@pytest.mark.parametrize("n", [4, 7, 12])
+def test_every_robot_live_equals_the_separate_functions_bitwise(n):
+    """An all-True mask takes swarm_estimate's every-row branch; the one-by-one functions take
+    their masked ones. The same bits, also with non-finite readings and equal ones."""
+    live = np.ones(n, bool)
+    for seed in range(30):
+        rng = np.random.default_rng(seed)
+        p = rng.normal(scale=100.0, size=(n, 3))
+        sigma = rng.uniform(0.0, 1.0, size=n)
+        if seed % 3 == 1:  # eigvalsh refuses a non-finite P, as in the masked branch
+            bad = p.copy()
+            bad[rng.integers(n), rng.integers(3)] = (np.nan, np.inf, -np.inf)[seed % 3]
+            with pytest.raises(np.linalg.LinAlgError), np.errstate(invalid="ignore"):
+                ss.swarm_estimate(bad, sigma, live)
+        if seed % 5 == 2:
+            sigma[rng.integers(n)] = np.nan
+        if seed % 7 == 3:
+            sigma[:] = 0.25  # equal readings: no ascent direction
+        c, x, P, ev, L, m_d = ss.swarm_estimate(p, sigma, live)
+        with np.errstate(all="ignore"):
+            assert np.array_equal(c, ss.centroid(p, live), equal_nan=True)
+            assert np.array_equal(x, ss.deployment(p, live), equal_nan=True)
+            assert np.array_equal(P, ss.covariance(ss.deployment(p, live), live), equal_nan=True)
+            assert np.array_equal(L, ss.l_sigma(p, sigma, live), equal_nan=True)
+            try:
+                want = ss.ascent_direction(p, sigma, live)
+            except ss.VanishingAscentError:
+                want = None
+        assert (m_d is None) == (want is None)
+        if want is not None:
+            assert np.array_equal(m_d, want)
+        assert np.array_equal(ev, np.linalg.eigvalsh(P))

@@ -65,3 +65,25 @@ def test_finite_rows_and_shape_checks_name_the_argument():
         vec.as_vectors("omega", np.zeros(4))
     with pytest.raises(ValueError, match="R_ned_frd"):
         vec.as_matrices("R_ned_frd", np.eye(3), (2,))
+
+
+def test_nan_to_num_is_numpys_and_returns_a_finite_array_itself():
+    rng = np.random.default_rng(5)
+    finite = rng.normal(size=(4, 3))
+    assert vec.nan_to_num(finite, nan=2.0) is finite
+    for special in (np.nan, np.inf, -np.inf):
+        x = finite.copy()
+        x[1, 2] = special
+        np.testing.assert_array_equal(vec.nan_to_num(x, nan=2.0), np.nan_to_num(x, nan=2.0))
+    huge = np.full(3, 1e308)  # finite, with an overflowing sum: numpy's way, the same values
+    np.testing.assert_array_equal(vec.nan_to_num(huge, nan=0.0), huge)
+
+
+def test_per_row_is_broadcast_then_flattened():
+    a = np.arange(6.0).reshape(2, 3)
+    assert np.shares_memory(vec.per_row(a, (2, 3)), a)  # the right shape: a view, no broadcast
+    np.testing.assert_array_equal(vec.per_row(a, (2, 3)), a.reshape(-1))
+    np.testing.assert_array_equal(vec.per_row(0.5, (2, 3)), np.full(6, 0.5))
+    np.testing.assert_array_equal(vec.per_row([1, 2, 3], (2, 3)), [1.0, 2, 3, 1, 2, 3])
+    with pytest.raises(ValueError):
+        vec.per_row(np.zeros(4), (2, 3))
