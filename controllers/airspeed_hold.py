@@ -89,11 +89,17 @@ class AirspeedHold:
         gn = self.gains
         gam = np.asarray(gamma_rad, dtype=float)
         ok = np.isfinite(gam)
-        ff = gn.trim_thrust + np.where(ok, gn.k_climb * np.sin(np.where(ok, gam, 0.0)), 0.0)
+        if ok.all():  # (each np.where would select every element)
+            ff = gn.trim_thrust + gn.k_climb * np.sin(gam)
+        else:
+            ff = gn.trim_thrust + np.where(ok, gn.k_climb * np.sin(np.where(ok, gam, 0.0)), 0.0)
         if load_factor is not None:
             n = np.asarray(load_factor, dtype=float)
             okn = np.isfinite(n)
-            ff = ff + np.where(okn, gn.k_induced * (np.where(okn, n, 1.0) ** 2 - 1.0), 0.0)
+            if okn.all():
+                ff = ff + gn.k_induced * (n**2 - 1.0)
+            else:
+                ff = ff + np.where(okn, gn.k_induced * (np.where(okn, n, 1.0) ** 2 - 1.0), 0.0)
         return ff
 
     def climb_available_rad(self, load_factor: np.ndarray) -> np.ndarray:
@@ -103,7 +109,7 @@ class AirspeedHold:
         if gn.k_climb <= 0.0:
             return np.full(np.shape(load_factor), np.pi / 2)
         margin = gn.thrust_max - self.feed_forward(np.zeros(np.shape(load_factor)), load_factor)
-        return np.arcsin(np.clip(margin / gn.k_climb, -1.0, 1.0))
+        return np.arcsin((margin / gn.k_climb).clip(-1.0, 1.0))
 
     def update(
         self,
@@ -133,13 +139,17 @@ class AirspeedHold:
                 raise ValueError(f"{name} must broadcast to {shape}, got {a.shape}") from None
 
         V = arr("airspeed_mps", airspeed_mps)
-        V_cmd = arr("airspeed_cmd_mps", airspeed_cmd_mps)
-        gam = arr("gamma_rad", gamma_rad)
-        act = (
-            np.ones(shape, bool)
-            if active is None
-            else np.broadcast_to(np.asarray(active, bool), shape)
+        # one commanded airspeed: a float, subtracted as the broadcast array would be
+        V_cmd = airspeed_cmd_mps if type(airspeed_cmd_mps) is float else arr(
+            "airspeed_cmd_mps", airspeed_cmd_mps
         )
+        gam = arr("gamma_rad", gamma_rad)
+        if active is None:
+            act = np.ones(shape, bool)
+        else:
+            act = np.asarray(active, bool)
+            if act.shape != shape:
+                act = np.broadcast_to(act, shape)
         e = V_cmd - V
         ok = np.isfinite(e) & act
         e = np.where(ok, e, 0.0)
@@ -151,8 +161,6 @@ class AirspeedHold:
         sat_lo = (u_now <= gn.thrust_min) & (e < 0.0)
         grow = ok & ~sat_hi & ~sat_lo
         span = gn.thrust_max - gn.thrust_min
-        self._i = np.clip(
-            np.where(grow, self._i + gn.ki_per_mps_s * e * dt_s, self._i), -span, span
-        )
+        self._i = np.where(grow, self._i + gn.ki_per_mps_s * e * dt_s, self._i).clip(-span, span)
         u = base + gn.kp_per_mps * e + self._i
-        return np.clip(u, gn.thrust_min, gn.thrust_max)
+        return u.clip(gn.thrust_min, gn.thrust_max)

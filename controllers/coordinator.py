@@ -314,7 +314,7 @@ def energy_gamma_bounds(
     n = nan_to_num(np.asarray(load_factor, dtype=float), nan=1.0)
     hi = np.minimum(g_max, hold.climb_available_rad(n))
     if v_min_mps is not None:
-        s = np.clip((nan_to_num(V, nan=np.inf) - v_min_mps) / band_mps, 0.0, 1.0)
+        s = ((nan_to_num(V, nan=np.inf) - v_min_mps) / band_mps).clip(0.0, 1.0)
         hi = np.minimum(
             hi, -UNDERSPEED_GAMMA_FRACTION * g_max + s * (1.0 + UNDERSPEED_GAMMA_FRACTION) * g_max
         )
@@ -912,7 +912,7 @@ class Coordinator:
         # throttle must not follow them down). The energy balance's part of the flight path is
         # speed traded for height: it costs no thrust and is not fed forward.
         gamma_ff = cmd.gamma_cmd_rad if balance is None else cmd.gamma_cmd_rad - balance
-        gamma_ff = np.clip(gamma_ff, -g_max, g_max)
+        gamma_ff = gamma_ff.clip(-g_max, g_max)
         if cfg.v_min_mps is not None:
             slow = speed < cfg.v_min_mps + cfg.underspeed_band_mps
             gamma_ff = np.where(slow, np.maximum(gamma_ff, 0.0), gamma_ff)

@@ -75,12 +75,23 @@ def exp(w: np.ndarray) -> np.ndarray:
     return np.eye(3) + a * W + b * (W @ W)
 
 
+_VEE_PLUS = np.array([7, 2, 3])
+"""Flat indices (row-major) of R21, R02, R10: vee(R) = (R[_VEE_PLUS] - R[_VEE_MINUS]) / 2."""
+_VEE_MINUS = np.array([5, 6, 1])
+
+
 def rotation_angle(R: np.ndarray) -> np.ndarray:
-    """The angle theta in [0, pi] of R: atan2(|vee(R)|, (tr R - 1) / 2). (..., 3, 3) -> (...)."""
+    """The angle theta in [0, pi] of R: atan2(|vee(R)|, (tr R - 1) / 2). (..., 3, 3) -> (...).
+
+    vee, its norm and the trace as `vee`, np.linalg.norm and np.trace form them (the same
+    differences, squares and sums in the same order), on the flattened matrices.
+    """
     R = np.asarray(R, dtype=float)
     _check_mat(R, "rotation_angle")
-    s = np.linalg.norm(vee(R), axis=-1)  # sin(theta)
-    c = 0.5 * (np.trace(R, axis1=-2, axis2=-1) - 1.0)  # cos(theta)
+    r = R.reshape(R.shape[:-2] + (9,))
+    v = 0.5 * (r.take(_VEE_PLUS, axis=-1) - r.take(_VEE_MINUS, axis=-1))
+    s = np.sqrt(np.add.reduce(v * v, axis=-1))  # sin(theta)
+    c = 0.5 * ((r[..., 0] + r[..., 4] + r[..., 8]) - 1.0)  # cos(theta)
     return np.arctan2(s, c)
 
 

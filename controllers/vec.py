@@ -91,8 +91,10 @@ _I120, _I201 = np.array([1, 2, 0]), np.array([2, 0, 1])
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """a x b for (M, 3) arrays: (a1 b2 - a2 b1, a2 b0 - a0 b2, a0 b1 - a1 b0), without np.cross's
-    axis bookkeeping."""
-    return a[:, _I120] * b[:, _I201] - a[:, _I201] * b[:, _I120]
+    axis bookkeeping (the permuted columns by `take`, half the cost of fancy indexing)."""
+    return a.take(_I120, axis=1) * b.take(_I201, axis=1) - a.take(_I201, axis=1) * b.take(
+        _I120, axis=1
+    )
 
 
 def unit(a: np.ndarray, n: np.ndarray) -> np.ndarray:

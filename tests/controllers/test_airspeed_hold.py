@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controllers.airspeed_hold import AirspeedHold
+from controllers.airspeed_hold import AirspeedHold, AirspeedHoldGains
 
 
 def test_airspeed_hold_trim_feed_forward_and_proportional():
@@ -63,3 +63,30 @@ def test_airspeed_hold_bad_input():
         hold.update(0.1, np.zeros(3), 30.0, 0.0)
     with pytest.raises(ValueError, match="n >= 1"):
         AirspeedHold(0)
+
+
+def test_feed_forward_of_finite_rows_equals_the_masked_form_bitwise():
+    """The all-finite shortcut of feed_forward gives the bits of its masked form, and a
+    non-finite gamma or load factor drops that term only."""
+    hold = AirspeedHold(6, AirspeedHoldGains(k_climb=3.6, k_induced=0.2, trim_thrust=0.5))
+    gn = hold.gains
+    rng = np.random.default_rng(4)
+    for _ in range(20):
+        gam, n = rng.uniform(-0.3, 0.3, 6), rng.uniform(0.5, 2.0, 6)
+        want = gn.trim_thrust + np.where(True, gn.k_climb * np.sin(np.where(True, gam, 0.0)), 0.0)
+        want = want + np.where(True, gn.k_induced * (np.where(True, n, 1.0) ** 2 - 1.0), 0.0)
+        assert hold.feed_forward(gam, n).tobytes() == want.tobytes()
+    gam[1], n[2] = np.nan, np.inf
+    ff = hold.feed_forward(gam, n)
+    assert ff[1] == gn.trim_thrust + gn.k_induced * (n[1] ** 2 - 1.0)
+    assert ff[2] == gn.trim_thrust + gn.k_climb * np.sin(gam[2])
+
+
+def test_update_with_one_commanded_airspeed_equals_the_broadcast_array():
+    a, b = AirspeedHold(4), AirspeedHold(4)
+    V = np.array([20.0, 25.0, np.nan, 31.0])
+    gam = np.array([0.0, 0.05, -0.02, np.nan])
+    for _ in range(5):
+        ua = a.update(0.04, V, 25.0, gam, np.array([True, True, True, False]))
+        ub = b.update(0.04, V, np.full(4, 25.0), gam, np.array([True, True, True, False]))
+        assert ua.tobytes() == ub.tobytes() and a.integrator.tobytes() == b.integrator.tobytes()

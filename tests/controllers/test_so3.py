@@ -219,3 +219,20 @@ def test_shape_errors_name_the_shape():
         so3.hat(np.zeros(4))
     with pytest.raises(ValueError, match=r"\(\.\.\., 3, 3\)"):
         so3.log(np.zeros((2, 3)))
+
+
+def test_rotation_angle_is_atan2_of_vee_norm_and_trace_bitwise():
+    """rotation_angle's flat form gives the bits of atan2(|vee(R)|, (tr R - 1) / 2) written with
+    vee, np.linalg.norm and np.trace, for rotations, perturbed matrices, signed zeros and NaN."""
+    rng = np.random.default_rng(21)
+    for k in range(50):
+        R = so3.exp(rng.normal(size=(8, 3)) * (1.0 + k % 4))
+        R = R + rng.normal(size=R.shape) * 10.0 ** -float(k % 17)
+        R[0] = np.diag([1.0, -1.0, -1.0])  # theta = pi
+        R[1] = -0.0
+        R[2, 1, 2] = np.nan
+        with np.errstate(invalid="ignore"):
+            want = np.arctan2(
+                np.linalg.norm(so3.vee(R), axis=-1), 0.5 * (np.trace(R, axis1=-2, axis2=-1) - 1.0)
+            )
+            assert so3.rotation_angle(R).tobytes() == want.tobytes()
