@@ -140,8 +140,10 @@ class AirspeedHold:
 
         V = arr("airspeed_mps", airspeed_mps)
         # one commanded airspeed: a float, subtracted as the broadcast array would be
-        V_cmd = airspeed_cmd_mps if type(airspeed_cmd_mps) is float else arr(
-            "airspeed_cmd_mps", airspeed_cmd_mps
+        V_cmd = (
+            airspeed_cmd_mps
+            if type(airspeed_cmd_mps) is float
+            else arr("airspeed_cmd_mps", airspeed_cmd_mps)
         )
         gam = arr("gamma_rad", gamma_rad)
         if active is None:

@@ -272,7 +272,7 @@ def height_floor(
     thin vertically reads the vertical gradient weakly, and turbulence bleeds energy in the
     bank-limited orbit around the source). (N, 3), (N, 3) -> (N, 3), (N,) bool."""
     low = -pos_ned_m[:, 2] < min_height_m  # False for NaN (as NaN -> inf would be)
-    if not np.any(low):
+    if not low.any():
         return m_ned, low
     m = np.array(m_ned, dtype=float)
     h = m[low, :2]
@@ -381,13 +381,16 @@ def fly_toward(
     v = np.asarray(vel_ned_mps, dtype=float)
     R = np.asarray(R_ned_frd, dtype=float)
     lead = v.shape[:-1]
-    finite_m = np.isfinite(m)
-    ok = (
-        _all_last(np.isfinite(v))
-        & _all_last(np.isfinite(R).reshape(R.shape[:-2] + (9,)))
-        & _all_last(finite_m)
-        & (vec.norm2(m if finite_m.all() else np.where(finite_m, m, 0.0)) > 0.0)
-    )
+    if _all_finite(v, R, m):  # then only a zero m_d makes a row invalid
+        ok = vec.norm2(m) > 0.0
+    else:
+        finite_m = np.isfinite(m)
+        ok = (
+            _all_last(np.isfinite(v))
+            & _all_last(np.isfinite(R).reshape(R.shape[:-2] + (9,)))
+            & _all_last(finite_m)
+            & (vec.norm2(m if finite_m.all() else np.where(finite_m, m, 0.0)) > 0.0)
+        )
     all_ok = bool(ok.all())  # (each np.where below is skipped when it would select every row)
     if all_ok:
         v_s, R_s, m_s = v, R, m
@@ -464,6 +467,12 @@ def fly_toward(
 
 
 _all_last = functools.partial(np.logical_and.reduce, axis=-1)
+
+
+def _all_finite(*arrays: np.ndarray) -> bool:
+    """True when every element of the arrays is finite: their sum is (False also when a sum of
+    finite elements overflows, which the caller's element-wise way then decides)."""
+    return math.isfinite(sum(sum(a.ravel().tolist()) for a in arrays))
 
 
 @dataclass(frozen=True, slots=True)
@@ -747,17 +756,17 @@ class Coordinator:
         Chosen when a commanded aircraft's delta first passes path_frame.TURN_BLEND_RAD[0], as
         the side most of those aircraft would turn to (the sum of their votes; right on a tie),
         and kept until every commanded aircraft is within TURN_RELEASE_RAD of its m_d."""
-        if hold or not np.any(mask):
+        if hold or not mask.any():
             return None
         v = self._vel[mask]
         x = vec.unit(v, vec.norm2(v))
         m = m_each[mask]
         delta = np.arccos(vec.dot(x, m).clip(-1.0, 1.0))
         far = delta > pf.TURN_BLEND_RAD[0]
-        if self._turn_side == 0.0 and np.any(far):
+        if self._turn_side == 0.0 and far.any():
             self._turn_side = -1.0 if float(np.sum(turn_side_votes(x[far], m[far]))) < 0.0 else 1.0
             log.info("swarm turns round to the %s", "right" if self._turn_side > 0 else "left")
-        elif self._turn_side != 0.0 and np.all(delta < TURN_RELEASE_RAD):
+        elif self._turn_side != 0.0 and (delta < TURN_RELEASE_RAD).all():
             self._turn_side = 0.0
         return None if self._turn_side == 0.0 else self._turn_side
 
@@ -849,9 +858,7 @@ class Coordinator:
         k_w = self._gain
         wind = np.where(np.isfinite(self._wind), self._wind, 0.0)
         v_air = self._vel - wind
-        speed_now = np.where(
-            np.isfinite(self._airspeed), self._airspeed, vec.norm2(v_air)
-        )
+        speed_now = np.where(np.isfinite(self._airspeed), self._airspeed, vec.norm2(v_air))
         # Energy control flies a low-passed airspeed (time constant airspeed_tau_s): a gust
         # moves the measured airspeed by metres per second for a second or two, and a throttle
         # that answers each gust at full gain sits at its stops (as TECS filters its airspeed).

@@ -43,6 +43,7 @@ controllers.airspeed_hold's.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -338,8 +339,13 @@ def rate_setpoint(
     # Validity and sanitising: invalid rows compute on benign values and are zeroed at the end.
     # (Each np.where below is skipped when it would select every row: the same values.)
     with np.errstate(all="ignore"):
-        finite = finite_rows(w, 1) & finite_rows(v, 1) & finite_rows(R, 2)
-        all_finite = finite.all()
+        # a finite sum of every element says every row is finite (an overflowing one: row-wise)
+        total = sum(w.ravel().tolist()) + sum(v.ravel().tolist()) + sum(R.ravel().tolist())
+        if math.isfinite(total):
+            finite, all_finite = np.ones(len(w), dtype=bool), True
+        else:
+            finite = finite_rows(w, 1) & finite_rows(v, 1) & finite_rows(R, 2)
+            all_finite = finite.all()
         Rs = R if all_finite else np.where(finite[:, None, None], R, _I3)
         orth = _max_reduce(np.abs(np.swapaxes(Rs, -1, -2) @ Rs - _I3).reshape(-1, 9), axis=-1)
         is_rot = (orth <= ROTATION_TOL) & (np.abs(np.linalg.det(Rs) - 1.0) <= ROTATION_TOL)

@@ -110,7 +110,10 @@ def wrap(a: np.ndarray) -> np.ndarray:
 
 def frame(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
     """The matrix with columns x, y, z: (..., 3) x3 -> (..., 3, 3)."""
-    out = np.empty(np.broadcast_shapes(x.shape, y.shape, z.shape) + (3,))
+    shape = x.shape
+    if not shape == y.shape == z.shape:
+        shape = np.broadcast_shapes(shape, y.shape, z.shape)
+    out = np.empty(shape + (3,))
     out[..., 0] = x
     out[..., 1] = y
     out[..., 2] = z

@@ -492,3 +492,40 @@ def test_turn_side_votes_is_the_down_part_of_numpys_cross():
         got = co.turn_side_votes(x, m)
     assert got.tobytes() == want.tobytes()
     assert co.turn_side_votes(np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])) == 1.0
+
+
+@pytest.mark.parametrize("spoil", ["nan_m", "zero_m", "inf_velocity", "huge_velocity"])
+def test_fly_toward_good_rows_are_the_same_bits_with_or_without_a_bad_row(spoil):
+    """fly_toward reads a batch's finiteness off one sum; a bad row (non-finite, a zero m_d, or
+    finite with a sum that overflows) sends it the row-wise way, and the good rows' results
+    are the same bits either way."""
+    rng = np.random.default_rng(23)
+    n = 7
+    R = so3.matrix_from_euler(rng.uniform(-0.5, 0.5, n), rng.uniform(-0.1, 0.1, n),
+                              rng.uniform(-3, 3, n))  # fmt: skip
+    v = R[:, :, 0] * rng.uniform(20.0, 30.0, (n, 1))
+    m = rng.normal(size=(n, 3))
+    m /= np.linalg.norm(m, axis=-1, keepdims=True)
+    wind = rng.normal(scale=3.0, size=(n, 3))
+
+    def call(k):
+        return co.fly_toward(m[:k], v[:k], R[:k], 0.9, wind_ned_mps=wind[:k],
+                             airspeed_mps=np.full(k, 25.0), turn_side=None)  # fmt: skip
+
+    good = call(6)
+    if spoil == "nan_m":
+        m[6, 0] = np.nan
+    elif spoil == "zero_m":
+        m[6] = 0.0
+    elif spoil == "inf_velocity":
+        v[6, 2] = -np.inf
+    else:
+        v[6] = [1e308, 1e308, 0.0]
+    with np.errstate(all="ignore"):
+        mixed = call(7)
+    for name in ("R_ned_path", "R_d", "omega_rps", "mu_rad", "delta_rad"):
+        assert getattr(good, name).tobytes() == getattr(mixed, name)[:6].tobytes(), name
+    for name in good.command.__slots__:
+        a, b = getattr(good.command, name), getattr(mixed.command, name)
+        assert a.tobytes() == b[:6].tobytes(), name
+    assert not mixed.command.valid[6]

@@ -530,3 +530,50 @@ def test_limits_validation_names_the_value():
     with pytest.raises(ValueError, match="n_min"):
         fw.FixedWingLimits(n_min=1.0)
     assert LIM.turn_rate_max_rps(30.0) == pytest.approx(G * np.tan(np.radians(40.0)) / 30.0)
+
+
+def _batch(rng, n):
+    w = rng.normal(scale=0.3, size=(n, 3))
+    R = so3.matrix_from_euler(rng.uniform(-0.6, 0.6, n), rng.uniform(-0.2, 0.2, n),
+                              rng.uniform(-3, 3, n))  # fmt: skip
+    v = (R @ np.array([1.0, 0.0, 0.1])) * rng.uniform(18.0, 32.0, (n, 1))
+    wind = rng.normal(scale=4.0, size=(n, 3))
+    return w, v, R, wind
+
+
+@pytest.mark.parametrize("spoil", ["nan_rate", "inf_wind", "huge_speed", "non_rotation"])
+def test_good_rows_are_the_same_bits_with_or_without_a_bad_row(spoil):
+    """A batch of finite rows takes the all-valid way (its finiteness read off one sum); adding a
+    bad row (non-finite, or finite with a sum that overflows) sends it the row-wise way. The
+    good rows' results are the same bits either way, and the bad row is invalid (or, for a
+    wind that is not finite, falls back to the track frame)."""
+    lim = fw.FixedWingLimits(n_ref_airspeed_mps=22.0, alpha_max_rad=0.25)
+    rng = np.random.default_rng(17)
+    w, v, R, wind = _batch(rng, 7)
+    lo, hi = np.full(7, -0.08), rng.uniform(0.02, 0.1, 7)
+    va = np.linalg.norm(v - wind, axis=-1)
+
+    def call(rows, w, v, R, wind):
+        return fw.rate_setpoint(
+            w[rows], v[rows], R[rows], lim, wind_ned_mps=wind[rows], airspeed_mps=va[rows],
+            gamma_bounds_rad=(lo[rows], hi[rows]), pitch_max_rad=hi[rows] + 0.3,
+            gamma_offset_rad=0.01 * w[rows, 0], attitude_form=True,
+        )  # fmt: skip
+
+    good = call(slice(0, 6), w, v, R, wind)
+    if spoil == "nan_rate":
+        w[6, 1] = np.nan
+    elif spoil == "inf_wind":
+        wind[6, 0] = np.inf
+    elif spoil == "huge_speed":
+        v[6] = [1e308, 1e308, 0.0]
+    else:
+        R[6] = 1.01 * R[6]
+    with np.errstate(all="ignore"):
+        mixed = call(slice(0, 7), w, v, R, wind)
+    for name in good.__slots__:
+        assert getattr(good, name).tobytes() == getattr(mixed, name)[:6].tobytes(), name
+    if spoil == "inf_wind":
+        assert mixed.valid[6] and mixed.air_fallback[6]
+    else:
+        assert not mixed.valid[6]

@@ -490,7 +490,8 @@ def _turn_target_masked(m, Rp, side):
     delta = np.arccos(np.clip(np.sum(x * m, axis=-1), -1.0, 1.0))
     e_h = np.stack([-x[..., 1], x[..., 0], np.zeros_like(x[..., 0])], axis=-1)
     nh = np.linalg.norm(e_h, axis=-1, keepdims=True)
-    e_h = np.where(nh > pf.VERTICAL_TOL, e_h / np.where(nh > pf.VERTICAL_TOL, nh, 1.0), Rp[..., :, 1])
+    level = nh > pf.VERTICAL_TOL
+    e_h = np.where(level, e_h / np.where(level, nh, 1.0), Rp[..., :, 1])
     m_h = np.linalg.norm(m[..., :2], axis=-1, keepdims=True)
     zero = np.zeros_like(m[..., 2])
     round_t = np.asarray(side)[..., None] * e_h * m_h + np.stack([zero, zero, m[..., 2]], axis=-1)
