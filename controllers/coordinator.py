@@ -407,7 +407,7 @@ def fly_toward(
             v = np.where(slow[..., None], v_air, v)
             wind_ned_mps = np.where(slow[..., None], 0.0, wd)
             all_ok = False
-    R_path, fallback = pf.path_frame_fallback(v_s, R_s)
+    R_path, fallback, speed = pf.path_frame_speed(v_s, R_s)
     # the path's wings-level frame, for the bank of R_d and for the conversion (computed once)
     W_path = pf.path_wings_level(R_path.reshape(-1, 3, 3)) if all_ok else None
     if desired_roll == "transported":
@@ -437,7 +437,7 @@ def fly_toward(
     delta = np.arccos(vec.dot(R_path[..., :, 0], m_unit).clip(-1.0, 1.0))
     if all_ok:  # invalid rows stay invalid in the conversion
         cmd = fw.rate_setpoint(
-            omega, v, R_s, lim, turn=turn, path=(R_path, fallback, W_path),
+            omega, v, R_s, lim, turn=turn, path=(R_path, fallback, W_path, speed),
             airspeed_mps=airspeed_mps,
             attitude_form=attitude_form, wind_ned_mps=wind_ned_mps,
             gamma_bounds_rad=gamma_bounds_rad, pitch_max_rad=pitch_max_rad,

@@ -66,6 +66,7 @@ from controllers.vec import (
     finite_rows,
     nan_to_num,
     norm,
+    norm2,
     per_row,
     rot_x,
     rot_y,
@@ -80,6 +81,7 @@ ROTATION_TOL = 1e-6
 
 OMEGA_SANE_RPS = 1.0e3
 """|omega| above this is scaled down to it (direction kept): every limit saturates long before."""
+_OMEGA_SANE_BELOW = OMEGA_SANE_RPS * (1.0 - 1e-9)
 
 COS_BANK_MIN = float(np.cos(np.radians(85.0)))
 """In "coordinated" turns a bank beyond 85 deg (cos below this) holds n_min: no vertical lift."""
@@ -297,8 +299,9 @@ def rate_setpoint(
     omega_path_rps is the paper's omega (eq: omega_control_know) computed with R = R_ned_path, in
     path axes; its x part is not used (the roll channel replaces it). See the module docstring.
     `path`: `path_frame.path_frame_fallback(vel_ned_mps, R_ned_frd)` when the caller has it already,
-    optionally with a third element, its `path_wings_level`; it is used (not recomputed) when
-    every row is valid.
+    optionally with a third element, its `path_wings_level` (or None), and a fourth, the speeds
+    `path_frame.path_frame_speed` gives with it (|vel_ned_mps| row-wise, controllers.vec.norm);
+    they are used (not recomputed) when every row is valid, the speeds when every row is finite.
     `airspeed_mps` (...): the air-relative speed (NaN: unknown, the ground speed stands in). With
     it the stall envelope of `FixedWingLimits.n_ref_airspeed_mps` applies.
     `attitude_form` False skips the ArduPilot form (a caller that sends body rates only): its
@@ -350,7 +353,7 @@ def rate_setpoint(
         orth = _max_reduce(np.abs(np.swapaxes(Rs, -1, -2) @ Rs - _I3).reshape(-1, 9), axis=-1)
         is_rot = (orth <= ROTATION_TOL) & (np.abs(np.linalg.det(Rs) - 1.0) <= ROTATION_TOL)
         if all_finite:
-            speed = norm(v)
+            speed = path[3].reshape(-1) if path is not None and len(path) > 3 else norm(v)
         else:
             speed = np.where(finite, norm(np.where(finite[:, None], v, 0.0)), 0.0)
     valid = finite & is_rot & (speed <= MAX_SPEED_MPS)
@@ -360,9 +363,12 @@ def rate_setpoint(
         v = np.where(valid[:, None], v, 0.0)
         R = np.where(valid[:, None, None], R, _I3)
         speed = np.where(valid, speed, 0.0)
-    wn = norm(w)
-    if (wn > OMEGA_SANE_RPS).any():
-        w = w * np.minimum(1.0, OMEGA_SANE_RPS / np.where(wn > 0.0, wn, 1.0))[:, None]
+    # |omega| by the sum of squares first: well below the limit (by far more than the two
+    # norms' rounding apart) the scaled norm need not be formed
+    if (norm2(w) > _OMEGA_SANE_BELOW).any():
+        wn = norm(w)
+        if (wn > OMEGA_SANE_RPS).any():
+            w = w * np.minimum(1.0, OMEGA_SANE_RPS / np.where(wn > 0.0, wn, 1.0))[:, None]
 
     # 1. Track frame (the law's R: ground velocity and body z) and its wings-level frame.
     W = None

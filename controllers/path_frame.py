@@ -86,12 +86,21 @@ def path_frame_fallback(
     vel_ned_mps: np.ndarray, R_ned_frd: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """(R_ned_path (..., 3, 3), fallback code (...) int8: PATH_OK, PATH_LOW_SPEED, ...)."""
+    return path_frame_speed(vel_ned_mps, R_ned_frd)[:2]
+
+
+def path_frame_speed(
+    vel_ned_mps: np.ndarray, R_ned_frd: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`path_frame_fallback` and the speeds it was formed with, |v| (...) (controllers.vec.norm),
+    for a caller that passes them on (controllers.fixed_wing.rate_setpoint's `path`)."""
     v = as_vectors("vel_ned_mps", vel_ned_mps)
     lead = v.shape[:-1]
     R = as_matrices("R_ned_frd", R_ned_frd, lead)
     vf, Rf = v.reshape(-1, 3), R.reshape(-1, 3, 3)
-    Rp, code = path_frame_rows(vf, norm(vf), Rf)
-    return Rp.reshape(lead + (3, 3)), code.reshape(lead)
+    speed = norm(vf)
+    Rp, code = path_frame_rows(vf, speed, Rf)
+    return Rp.reshape(lead + (3, 3)), code.reshape(lead), speed.reshape(lead)
 
 
 def _wings_level_core(x: np.ndarray, R_ref: np.ndarray) -> np.ndarray:

@@ -577,3 +577,20 @@ def test_good_rows_are_the_same_bits_with_or_without_a_bad_row(spoil):
         assert mixed.valid[6] and mixed.air_fallback[6]
     else:
         assert not mixed.valid[6]
+
+
+def test_sum_of_squares_precheck_never_misses_an_omega_over_the_sanity_limit():
+    """rate_setpoint forms the scaled norm of omega only where the plain sum of squares is above
+    OMEGA_SANE_RPS (1 - 1e-9): every row whose scaled norm is above the limit is among them,
+    at the limit to the last bits, and with entries so large the squares overflow."""
+    from controllers import vec
+
+    rng = np.random.default_rng(31)
+    d = rng.normal(size=(20000, 3))
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    r = fw.OMEGA_SANE_RPS * (1.0 + rng.integers(-20, 21, size=(20000, 1)) * 2.0**-52)
+    w = np.concatenate([d * r, d[:50] * 1e200, d[:50] * 1e-200])
+    over = vec.norm(w) > fw.OMEGA_SANE_RPS
+    assert over.any() and not over.all()
+    with np.errstate(over="ignore"):
+        assert np.all(vec.norm2(w)[over] > fw._OMEGA_SANE_BELOW)

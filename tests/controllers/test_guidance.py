@@ -524,3 +524,18 @@ def test_turn_target_equals_its_masked_form_bitwise():
             got = pf.turn_target(m, Rp, side)
             want = _turn_target_masked(m, Rp, side)
         assert got.tobytes() == want.tobytes()
+
+
+def test_path_frame_speed_is_the_fallback_frame_and_the_scaled_norm():
+    from controllers import vec
+
+    rng = np.random.default_rng(2)
+    v = rng.normal(scale=20.0, size=(2, 5, 3))
+    v[0, 1] = 0.1  # slow: the body frame
+    R = frame(
+        rng.uniform(-1, 1, (2, 5)), rng.uniform(-0.3, 0.3, (2, 5)), rng.uniform(-3, 3, (2, 5))
+    )
+    Rp, code, speed = pf.path_frame_speed(v, R)
+    Rp0, code0 = pf.path_frame_fallback(v, R)
+    assert Rp.tobytes() == Rp0.tobytes() and code.tobytes() == code0.tobytes()
+    assert speed.shape == (2, 5) and speed.tobytes() == vec.norm(v).tobytes()
