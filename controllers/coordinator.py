@@ -535,6 +535,24 @@ class CoordinatorOutput:
 
     def __post_init__(self) -> None:
         n = np.shape(self.live)[0]
+        shapes = _OUTPUT_SHAPES.get(n)
+        if shapes is None:
+            shapes = _OUTPUT_SHAPES[n] = self._shapes(n)
+        for name, shape in shapes:
+            value = getattr(self, name)
+            if type(value) is not np.ndarray:
+                value = np.asarray(value)
+                object.__setattr__(self, name, value)
+            if value.shape != shape:
+                raise ValueError(
+                    f"CoordinatorOutput.{name} must have shape {shape}, got {value.shape}"
+                )
+            value.setflags(write=False)
+        np.asarray(self.live).setflags(write=False)
+
+    @staticmethod
+    def _shapes(n: int) -> tuple[tuple[str, tuple[int, ...]], ...]:
+        """(field, shape) of every checked array field for N = n (kept per n in _OUTPUT_SHAPES)."""
         shapes = {
             "in_estimate": (n,),
             "commanded": (n,),
@@ -561,17 +579,11 @@ class CoordinatorOutput:
             "rate_limited": (n,),
             "floor_active": (n,),
         }
-        for name, shape in shapes.items():
-            value = getattr(self, name)
-            if type(value) is not np.ndarray:
-                value = np.asarray(value)
-                object.__setattr__(self, name, value)
-            if value.shape != shape:
-                raise ValueError(
-                    f"CoordinatorOutput.{name} must have shape {shape}, got {value.shape}"
-                )
-            value.setflags(write=False)
-        np.asarray(self.live).setflags(write=False)
+        return tuple(shapes.items())
+
+
+_OUTPUT_SHAPES: dict[int, tuple[tuple[str, tuple[int, ...]], ...]] = {}
+"""CoordinatorOutput._shapes by N, formed once per swarm size."""
 
 
 class Coordinator:
@@ -758,9 +770,10 @@ class Coordinator:
         and kept until every commanded aircraft is within TURN_RELEASE_RAD of its m_d."""
         if hold or not mask.any():
             return None
-        v = self._vel[mask]
+        every = mask.all()  # (the row selections would take every row)
+        v = self._vel if every else self._vel[mask]
         x = vec.unit(v, vec.norm2(v))
-        m = m_each[mask]
+        m = m_each if every else m_each[mask]
         delta = np.arccos(vec.dot(x, m).clip(-1.0, 1.0))
         far = delta > pf.TURN_BLEND_RAD[0]
         if self._turn_side == 0.0 and far.any():
@@ -878,13 +891,11 @@ class Coordinator:
         # the energy balance: a speed surplus is flown up, a deficit down, past the bounds
         balance = None
         if cfg.k_energy_balance > 0.0:
-            balance = np.clip(
+            balance = (
                 cfg.k_energy_balance
                 * (nan_to_num(speed, nan=cfg.airspeed_cmd_mps) - cfg.airspeed_cmd_mps)
-                / cfg.airspeed_cmd_mps,
-                -g_max,
-                g_max,
-            )
+                / cfg.airspeed_cmd_mps
+            ).clip(-g_max, g_max)
             bounds = (bounds[0] + np.minimum(balance, 0.0), bounds[1] + np.maximum(balance, 0.0))
         offset = balance
         if cfg.k_height_per_s > 0.0:
@@ -1000,14 +1011,14 @@ class Coordinator:
         cfg = self.config
         g_max = cfg.limits.gamma_max_rad
         h = -self._pos[:, 2]
-        sin_gamma = np.sin(np.clip(np.arcsin(np.clip(-m_each[:, 2], -1.0, 1.0)), -g_max, g_max))
-        ahead = self._h_ref + cfg.airspeed_cmd_mps * np.nan_to_num(sin_gamma) * dt_s
+        sin_gamma = np.sin(np.arcsin((-m_each[:, 2]).clip(-1.0, 1.0)).clip(-g_max, g_max))
+        ahead = self._h_ref + cfg.airspeed_cmd_mps * nan_to_num(sin_gamma, nan=0.0) * dt_s
         fresh = ~np.isfinite(ahead) | joined
         e_max = cfg.height_error_max_m
-        h_ref = np.where(fresh, h, np.clip(ahead, h - e_max, h + e_max))
+        h_ref = np.where(fresh, h, ahead.clip(h - e_max, h + e_max))
         self._h_ref = np.where(commandable & np.isfinite(h), h_ref, np.nan)
-        err = np.nan_to_num(self._h_ref - h)
-        return np.clip(cfg.k_height_per_s * err / cfg.airspeed_cmd_mps, -g_max, g_max)
+        err = nan_to_num(self._h_ref - h, nan=0.0)
+        return (cfg.k_height_per_s * err / cfg.airspeed_cmd_mps).clip(-g_max, g_max)
 
     def _consensus_estimate(
         self,

@@ -255,12 +255,12 @@ class FixedWingCommand:
 
     def __post_init__(self) -> None:
         lead = np.shape(self.valid)
-        for name in self.__slots__:
+        for name, tail in _COMMAND_FIELDS:
             value = getattr(self, name)
             if type(value) is not np.ndarray:
                 value = np.asarray(value)
                 object.__setattr__(self, name, value)
-            want = lead + _COMMAND_TAILS.get(name, ())
+            want = lead + tail if tail else lead
             if value.shape != want:
                 raise ValueError(
                     f"FixedWingCommand.{name} must have shape {want}, got {value.shape}"
@@ -277,6 +277,10 @@ class FixedWingCommand:
             | self.rate_limited
             | self.alpha_limited
         )
+
+
+_COMMAND_FIELDS = tuple((name, _COMMAND_TAILS.get(name, ())) for name in FixedWingCommand.__slots__)
+"""(field, trailing axes) of every FixedWingCommand field, for its shape checks."""
 
 
 def rate_setpoint(
