@@ -75,6 +75,7 @@ from controllers.vec import (
 
 MAX_SPEED_MPS = 1.0e4
 """A speed above this is not an aircraft's: the row is invalid."""
+_MAX_SPEED_BELOW = MAX_SPEED_MPS * (1.0 - 1e-9)
 
 ROTATION_TOL = 1e-6
 """R_ned_frd must be a rotation to within this (R^T R = I, det R = 1)."""
@@ -393,8 +394,11 @@ def rate_setpoint(
         wd = per_row(wind_ned_mps, lead + (3,)).reshape(-1, 3)
         with np.errstate(all="ignore"):
             w_fin = finite_rows(wd, 1)
-            w_all = w_fin.all()
-            wok = w_fin & (norm(wd if w_all else np.where(w_fin[:, None], wd, 0.0)) < MAX_SPEED_MPS)
+            if w_fin.all() and (norm2(wd) < _MAX_SPEED_BELOW).all():
+                wok = w_fin  # every wind well below the limit: the scaled norm is not needed
+            else:
+                wd_f = np.where(w_fin[:, None], wd, 0.0)
+                wok = w_fin & (norm(wd_f) < MAX_SPEED_MPS)
             v_air = v - np.where(wok[:, None], wd, 0.0)
             sa = norm(v_air)
         air_fallback = valid & ~(wok & (sa >= MIN_SPEED_MPS))

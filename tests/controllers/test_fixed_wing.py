@@ -594,3 +594,19 @@ def test_sum_of_squares_precheck_never_misses_an_omega_over_the_sanity_limit():
     assert over.any() and not over.all()
     with np.errstate(over="ignore"):
         assert np.all(vec.norm2(w)[over] > fw._OMEGA_SANE_BELOW)
+
+
+def test_sum_of_squares_precheck_never_passes_a_wind_at_the_speed_limit():
+    """A wind whose plain sum of squares is below MAX_SPEED_MPS (1 - 1e-9) is below the limit by
+    the scaled norm too (at the limit to the last bits), so that norm need not be formed."""
+    from controllers import vec
+
+    rng = np.random.default_rng(37)
+    d = rng.normal(size=(20000, 3))
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    wd = d * (fw.MAX_SPEED_MPS * (1.0 + rng.integers(-20, 21, size=(20000, 1)) * 2.0**-52))
+    passed = vec.norm2(wd) < fw._MAX_SPEED_BELOW
+    below = vec.norm(wd) < fw.MAX_SPEED_MPS
+    assert below.any() and not below.all()
+    assert np.all(below[passed])
+    assert not passed.any()  # within 20 ulps of the limit: always the scaled norm
