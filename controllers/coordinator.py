@@ -81,18 +81,18 @@ TURN_RELEASE_RAD = float(np.radians(90.0))
 is kept until every commanded aircraft is within this of m_d again (hysteresis)."""
 
 
-def nan_to_num(x: np.ndarray, nan: float) -> np.ndarray:
-    """np.nan_to_num(x, nan=nan) of a float array, without its copy and its four passes when
-    every element is finite (a finite sum says so): x itself then, which the callers only read.
-    """
-    if math.isfinite(sum(x.ravel().tolist())):
-        return x
-    return np.nan_to_num(x, nan=nan)
+nan_to_num = vec.nan_to_num
+"""np.nan_to_num(x, nan=nan) of a float array, x itself when every element is finite."""
 
 
 def turn_side_votes(x_path_ned: np.ndarray, m_ned: np.ndarray) -> np.ndarray:
-    """(x_P x m) . e_D per aircraft: > 0 where the smallest turn toward m is to the right."""
-    return np.cross(x_path_ned, m_ned)[..., 2]
+    """(x_P x m) . e_D per aircraft: > 0 where the smallest turn toward m is to the right.
+
+    The down part of the cross product alone, x_N m_E - x_E m_N (np.cross's own products and
+    difference, without its copies of the other two parts)."""
+    x = np.asarray(x_path_ned, dtype=float)
+    m = np.asarray(m_ned, dtype=float)
+    return x[..., 0] * m[..., 1] - x[..., 1] * m[..., 0]
 
 
 class SwarmStatus(str, enum.Enum):
@@ -272,7 +272,7 @@ def height_floor(
     thin vertically reads the vertical gradient weakly, and turbulence bleeds energy in the
     bank-limited orbit around the source). (N, 3), (N, 3) -> (N, 3), (N,) bool."""
     low = -pos_ned_m[:, 2] < min_height_m  # False for NaN (as NaN -> inf would be)
-    if not np.any(low):
+    if not low.any():
         return m_ned, low
     m = np.array(m_ned, dtype=float)
     h = m[low, :2]
@@ -314,7 +314,7 @@ def energy_gamma_bounds(
     n = nan_to_num(np.asarray(load_factor, dtype=float), nan=1.0)
     hi = np.minimum(g_max, hold.climb_available_rad(n))
     if v_min_mps is not None:
-        s = np.clip((nan_to_num(V, nan=np.inf) - v_min_mps) / band_mps, 0.0, 1.0)
+        s = ((nan_to_num(V, nan=np.inf) - v_min_mps) / band_mps).clip(0.0, 1.0)
         hi = np.minimum(
             hi, -UNDERSPEED_GAMMA_FRACTION * g_max + s * (1.0 + UNDERSPEED_GAMMA_FRACTION) * g_max
         )
@@ -381,13 +381,16 @@ def fly_toward(
     v = np.asarray(vel_ned_mps, dtype=float)
     R = np.asarray(R_ned_frd, dtype=float)
     lead = v.shape[:-1]
-    finite_m = np.isfinite(m)
-    ok = (
-        _all_last(np.isfinite(v))
-        & _all_last(np.isfinite(R).reshape(R.shape[:-2] + (9,)))
-        & _all_last(finite_m)
-        & (vec.norm2(m if finite_m.all() else np.where(finite_m, m, 0.0)) > 0.0)
-    )
+    if _all_finite(v, R, m):  # then only a zero m_d makes a row invalid
+        ok = vec.norm2(m) > 0.0
+    else:
+        finite_m = np.isfinite(m)
+        ok = (
+            _all_last(np.isfinite(v))
+            & _all_last(np.isfinite(R).reshape(R.shape[:-2] + (9,)))
+            & _all_last(finite_m)
+            & (vec.norm2(m if finite_m.all() else np.where(finite_m, m, 0.0)) > 0.0)
+        )
     all_ok = bool(ok.all())  # (each np.where below is skipped when it would select every row)
     if all_ok:
         v_s, R_s, m_s = v, R, m
@@ -404,7 +407,7 @@ def fly_toward(
             v = np.where(slow[..., None], v_air, v)
             wind_ned_mps = np.where(slow[..., None], 0.0, wd)
             all_ok = False
-    R_path, fallback = pf.path_frame_fallback(v_s, R_s)
+    R_path, fallback, speed = pf.path_frame_speed(v_s, R_s)
     # the path's wings-level frame, for the bank of R_d and for the conversion (computed once)
     W_path = pf.path_wings_level(R_path.reshape(-1, 3, 3)) if all_ok else None
     if desired_roll == "transported":
@@ -430,11 +433,11 @@ def fly_toward(
     omega, _, R_e = attitude.omega_control_with_error(R_path, R_d, k_w, omega_dk, feedforward)
     # attitude.alignment_errors(R_path, R_d), on the R_e the law already formed
     mu = so3.rotation_angle(R_e)
-    m_unit = m_s / np.linalg.norm(m_s, axis=-1, keepdims=True)
-    delta = np.arccos(np.clip(np.sum(R_path[..., :, 0] * m_unit, axis=-1), -1.0, 1.0))
+    m_unit = m_s / vec.norm2(m_s)[..., None]
+    delta = np.arccos(vec.dot(R_path[..., :, 0], m_unit).clip(-1.0, 1.0))
     if all_ok:  # invalid rows stay invalid in the conversion
         cmd = fw.rate_setpoint(
-            omega, v, R_s, lim, turn=turn, path=(R_path, fallback, W_path),
+            omega, v, R_s, lim, turn=turn, path=(R_path, fallback, W_path, speed),
             airspeed_mps=airspeed_mps,
             attitude_form=attitude_form, wind_ned_mps=wind_ned_mps,
             gamma_bounds_rad=gamma_bounds_rad, pitch_max_rad=pitch_max_rad,
@@ -464,6 +467,12 @@ def fly_toward(
 
 
 _all_last = functools.partial(np.logical_and.reduce, axis=-1)
+
+
+def _all_finite(*arrays: np.ndarray) -> bool:
+    """True when every element of the arrays is finite: their sum is (False also when a sum of
+    finite elements overflows, which the caller's element-wise way then decides)."""
+    return math.isfinite(sum(sum(a.ravel().tolist()) for a in arrays))
 
 
 @dataclass(frozen=True, slots=True)
@@ -526,6 +535,24 @@ class CoordinatorOutput:
 
     def __post_init__(self) -> None:
         n = np.shape(self.live)[0]
+        shapes = _OUTPUT_SHAPES.get(n)
+        if shapes is None:
+            shapes = _OUTPUT_SHAPES[n] = self._shapes(n)
+        for name, shape in shapes:
+            value = getattr(self, name)
+            if type(value) is not np.ndarray:
+                value = np.asarray(value)
+                object.__setattr__(self, name, value)
+            if value.shape != shape:
+                raise ValueError(
+                    f"CoordinatorOutput.{name} must have shape {shape}, got {value.shape}"
+                )
+            value.setflags(write=False)
+        np.asarray(self.live).setflags(write=False)
+
+    @staticmethod
+    def _shapes(n: int) -> tuple[tuple[str, tuple[int, ...]], ...]:
+        """(field, shape) of every checked array field for N = n (kept per n in _OUTPUT_SHAPES)."""
         shapes = {
             "in_estimate": (n,),
             "commanded": (n,),
@@ -552,17 +579,11 @@ class CoordinatorOutput:
             "rate_limited": (n,),
             "floor_active": (n,),
         }
-        for name, shape in shapes.items():
-            value = getattr(self, name)
-            if type(value) is not np.ndarray:
-                value = np.asarray(value)
-                object.__setattr__(self, name, value)
-            if value.shape != shape:
-                raise ValueError(
-                    f"CoordinatorOutput.{name} must have shape {shape}, got {value.shape}"
-                )
-            value.setflags(write=False)
-        np.asarray(self.live).setflags(write=False)
+        return tuple(shapes.items())
+
+
+_OUTPUT_SHAPES: dict[int, tuple[tuple[str, tuple[int, ...]], ...]] = {}
+"""CoordinatorOutput._shapes by N, formed once per swarm size."""
 
 
 class Coordinator:
@@ -574,6 +595,7 @@ class Coordinator:
         if config.estimator == "consensus" and mesh is None:
             raise ValueError("estimator 'consensus' needs a mesh (controllers.consensus.Mesh)")
         self.config = config
+        self._gain = config.gain  # k_w of every step (the config is frozen)
         self.mesh = mesh
         self._was_connected: bool | None = None
         self._warned_split = False
@@ -746,18 +768,18 @@ class Coordinator:
         Chosen when a commanded aircraft's delta first passes path_frame.TURN_BLEND_RAD[0], as
         the side most of those aircraft would turn to (the sum of their votes; right on a tie),
         and kept until every commanded aircraft is within TURN_RELEASE_RAD of its m_d."""
-        if hold or not np.any(mask):
+        if hold or not mask.any():
             return None
-        v = self._vel[mask]
-        sp = np.linalg.norm(v, axis=-1, keepdims=True)
-        x = v / np.where(sp > 0.0, sp, 1.0)
-        m = m_each[mask]
-        delta = np.arccos(np.clip(np.sum(x * m, axis=-1), -1.0, 1.0))
+        every = mask.all()  # (the row selections would take every row)
+        v = self._vel if every else self._vel[mask]
+        x = vec.unit(v, vec.norm2(v))
+        m = m_each if every else m_each[mask]
+        delta = np.arccos(vec.dot(x, m).clip(-1.0, 1.0))
         far = delta > pf.TURN_BLEND_RAD[0]
-        if self._turn_side == 0.0 and np.any(far):
+        if self._turn_side == 0.0 and far.any():
             self._turn_side = -1.0 if float(np.sum(turn_side_votes(x[far], m[far]))) < 0.0 else 1.0
             log.info("swarm turns round to the %s", "right" if self._turn_side > 0 else "left")
-        elif self._turn_side != 0.0 and np.all(delta < TURN_RELEASE_RAD):
+        elif self._turn_side != 0.0 and (delta < TURN_RELEASE_RAD).all():
             self._turn_side = 0.0
         return None if self._turn_side == 0.0 else self._turn_side
 
@@ -790,20 +812,25 @@ class Coordinator:
         else:
             sigma[live] = self._sigma[live]
         in_est = live & np.isfinite(sigma)
-        n_est = int(np.sum(in_est))
+        n_est = int(np.count_nonzero(in_est))
 
         # Swarm estimate.
         nan3 = np.full(3, np.nan)
         centroid, lam, L, L_norm, m_d = nan3, float("nan"), nan3, float("nan"), nan3
         status = SwarmStatus.OK
-        if n_est >= 1:
+        if n_est == self._n:  # every aircraft in the estimate: nothing to mask
+            centroid, x_dep, _, ev, L, m_ascent = source_seeking.swarm_estimate(
+                self._pos, sigma, in_est
+            )
+        elif n_est >= 1:
             p = np.where(in_est[:, None], self._pos, 0.0)
             # centroid, deployment, covariance, eigvalsh, l_sigma, ascent_direction, at once
             centroid, x_dep, _, ev, L, m_ascent = source_seeking.swarm_estimate(
                 p, np.where(in_est, sigma, 0.0), in_est
             )
+        if n_est >= 1:
             lam = float(ev[0])
-            L_norm = float(np.linalg.norm(L))
+            L_norm = math.sqrt(L.dot(L))  # np.linalg.norm of a vector: sqrt(x . x)
         if n_est < cfg.min_live:
             status = SwarmStatus.TOO_FEW_LIVE
         elif not bool(ev[0] > np.maximum(cfg.min_lambda_m2, cfg.rel_lambda * ev[-1])):
@@ -822,8 +849,11 @@ class Coordinator:
         hold = status is not SwarmStatus.OK
 
         # Per-aircraft commands.
-        v = np.where(commandable[:, None], self._vel, np.nan)
-        R = np.where(commandable[:, None, None], self._R, np.eye(3))
+        if commandable.all():  # (the np.where would select every row)
+            v, R = self._vel, self._R
+        else:
+            v = np.where(commandable[:, None], self._vel, np.nan)
+            R = np.where(commandable[:, None, None], self._R, np.eye(3))
         dist = None
         if cfg.estimator == "consensus":
             dist = self._consensus_estimate(t_s, in_est, sigma, commandable, R)
@@ -832,17 +862,16 @@ class Coordinator:
             R_path = pf.path_frame(np.where(commandable[:, None], self._vel, 0.0), R)
             m_each = hold_course_direction(R_path, R)
         else:
-            m_each = np.broadcast_to(m_d, (self._n, 3)).copy()
+            m_each = np.empty((self._n, 3))
+            m_each[:] = m_d
         floor = np.zeros(self._n, dtype=bool)
         if cfg.min_height_m is not None:
             m_each, floor = height_floor(m_each, self._pos, cfg.min_height_m, cfg.limits)
             floor &= commandable
-        k_w = cfg.gain
+        k_w = self._gain
         wind = np.where(np.isfinite(self._wind), self._wind, 0.0)
         v_air = self._vel - wind
-        speed_now = np.where(
-            np.isfinite(self._airspeed), self._airspeed, np.linalg.norm(v_air, axis=-1)
-        )
+        speed_now = np.where(np.isfinite(self._airspeed), self._airspeed, vec.norm2(v_air))
         # Energy control flies a low-passed airspeed (time constant airspeed_tau_s): a gust
         # moves the measured airspeed by metres per second for a second or two, and a throttle
         # that answers each gust at full gain sits at its stops (as TECS filters its airspeed).
@@ -862,13 +891,11 @@ class Coordinator:
         # the energy balance: a speed surplus is flown up, a deficit down, past the bounds
         balance = None
         if cfg.k_energy_balance > 0.0:
-            balance = np.clip(
+            balance = (
                 cfg.k_energy_balance
                 * (nan_to_num(speed, nan=cfg.airspeed_cmd_mps) - cfg.airspeed_cmd_mps)
-                / cfg.airspeed_cmd_mps,
-                -g_max,
-                g_max,
-            )
+                / cfg.airspeed_cmd_mps
+            ).clip(-g_max, g_max)
             bounds = (bounds[0] + np.minimum(balance, 0.0), bounds[1] + np.maximum(balance, 0.0))
         offset = balance
         if cfg.k_height_per_s > 0.0:
@@ -903,7 +930,7 @@ class Coordinator:
         # throttle must not follow them down). The energy balance's part of the flight path is
         # speed traded for height: it costs no thrust and is not fed forward.
         gamma_ff = cmd.gamma_cmd_rad if balance is None else cmd.gamma_cmd_rad - balance
-        gamma_ff = np.clip(gamma_ff, -g_max, g_max)
+        gamma_ff = gamma_ff.clip(-g_max, g_max)
         if cfg.v_min_mps is not None:
             slow = speed < cfg.v_min_mps + cfg.underspeed_band_mps
             gamma_ff = np.where(slow, np.maximum(gamma_ff, 0.0), gamma_ff)
@@ -936,7 +963,7 @@ class Coordinator:
             commanded=commanded,
             joined=tuple(int(i) for i in joined),
             left=tuple(int(i) for i in left),
-            n_live=int(np.sum(live)),
+            n_live=int(np.count_nonzero(live)),
             n_estimate=n_est,
             centroid_ned_m=centroid,
             lambda_min_m2=lam,
@@ -984,14 +1011,14 @@ class Coordinator:
         cfg = self.config
         g_max = cfg.limits.gamma_max_rad
         h = -self._pos[:, 2]
-        sin_gamma = np.sin(np.clip(np.arcsin(np.clip(-m_each[:, 2], -1.0, 1.0)), -g_max, g_max))
-        ahead = self._h_ref + cfg.airspeed_cmd_mps * np.nan_to_num(sin_gamma) * dt_s
+        sin_gamma = np.sin(np.arcsin((-m_each[:, 2]).clip(-1.0, 1.0)).clip(-g_max, g_max))
+        ahead = self._h_ref + cfg.airspeed_cmd_mps * nan_to_num(sin_gamma, nan=0.0) * dt_s
         fresh = ~np.isfinite(ahead) | joined
         e_max = cfg.height_error_max_m
-        h_ref = np.where(fresh, h, np.clip(ahead, h - e_max, h + e_max))
+        h_ref = np.where(fresh, h, ahead.clip(h - e_max, h + e_max))
         self._h_ref = np.where(commandable & np.isfinite(h), h_ref, np.nan)
-        err = np.nan_to_num(self._h_ref - h)
-        return np.clip(cfg.k_height_per_s * err / cfg.airspeed_cmd_mps, -g_max, g_max)
+        err = nan_to_num(self._h_ref - h, nan=0.0)
+        return (cfg.k_height_per_s * err / cfg.airspeed_cmd_mps).clip(-g_max, g_max)
 
     def _consensus_estimate(
         self,

@@ -43,6 +43,7 @@ controllers.airspeed_hold's.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -63,7 +64,10 @@ from controllers.vec import (
     cross,
     dot,
     finite_rows,
+    nan_to_num,
     norm,
+    norm2,
+    per_row,
     rot_x,
     rot_y,
     wrap,
@@ -71,12 +75,14 @@ from controllers.vec import (
 
 MAX_SPEED_MPS = 1.0e4
 """A speed above this is not an aircraft's: the row is invalid."""
+_MAX_SPEED_BELOW = MAX_SPEED_MPS * (1.0 - 1e-9)
 
 ROTATION_TOL = 1e-6
 """R_ned_frd must be a rotation to within this (R^T R = I, det R = 1)."""
 
 OMEGA_SANE_RPS = 1.0e3
 """|omega| above this is scaled down to it (direction kept): every limit saturates long before."""
+_OMEGA_SANE_BELOW = OMEGA_SANE_RPS * (1.0 - 1e-9)
 
 COS_BANK_MIN = float(np.cos(np.radians(85.0)))
 """In "coordinated" turns a bank beyond 85 deg (cos below this) holds n_min: no vertical lift."""
@@ -182,6 +188,8 @@ class FixedWingLimits:
 _max_reduce = np.maximum.reduce
 _or_reduce = np.logical_or.reduce
 _G_NED = np.array([0.0, 0.0, G_MPS2])
+_I3 = np.eye(3)
+_I3.setflags(write=False)
 
 _COMMAND_TAILS = {
     "rate_frd_rps": (3,),
@@ -248,12 +256,12 @@ class FixedWingCommand:
 
     def __post_init__(self) -> None:
         lead = np.shape(self.valid)
-        for name in self.__slots__:
+        for name, tail in _COMMAND_FIELDS:
             value = getattr(self, name)
             if type(value) is not np.ndarray:
                 value = np.asarray(value)
                 object.__setattr__(self, name, value)
-            want = lead + _COMMAND_TAILS.get(name, ())
+            want = lead + tail if tail else lead
             if value.shape != want:
                 raise ValueError(
                     f"FixedWingCommand.{name} must have shape {want}, got {value.shape}"
@@ -270,6 +278,10 @@ class FixedWingCommand:
             | self.rate_limited
             | self.alpha_limited
         )
+
+
+_COMMAND_FIELDS = tuple((name, _COMMAND_TAILS.get(name, ())) for name in FixedWingCommand.__slots__)
+"""(field, trailing axes) of every FixedWingCommand field, for its shape checks."""
 
 
 def rate_setpoint(
@@ -292,8 +304,9 @@ def rate_setpoint(
     omega_path_rps is the paper's omega (eq: omega_control_know) computed with R = R_ned_path, in
     path axes; its x part is not used (the roll channel replaces it). See the module docstring.
     `path`: `path_frame.path_frame_fallback(vel_ned_mps, R_ned_frd)` when the caller has it already,
-    optionally with a third element, its `path_wings_level`; it is used (not recomputed) when
-    every row is valid.
+    optionally with a third element, its `path_wings_level` (or None), and a fourth, the speeds
+    `path_frame.path_frame_speed` gives with it (|vel_ned_mps| row-wise, controllers.vec.norm);
+    they are used (not recomputed) when every row is valid, the speeds when every row is finite.
     `airspeed_mps` (...): the air-relative speed (NaN: unknown, the ground speed stands in). With
     it the stall envelope of `FixedWingLimits.n_ref_airspeed_mps` applies.
     `attitude_form` False skips the ArduPilot form (a caller that sends body rates only): its
@@ -334,13 +347,18 @@ def rate_setpoint(
     # Validity and sanitising: invalid rows compute on benign values and are zeroed at the end.
     # (Each np.where below is skipped when it would select every row: the same values.)
     with np.errstate(all="ignore"):
-        finite = finite_rows(w, 1) & finite_rows(v, 1) & finite_rows(R, 2)
-        all_finite = finite.all()
-        Rs = R if all_finite else np.where(finite[:, None, None], R, np.eye(3))
-        orth = _max_reduce(np.abs(np.swapaxes(Rs, -1, -2) @ Rs - np.eye(3)).reshape(-1, 9), axis=-1)
+        # a finite sum of every element says every row is finite (an overflowing one: row-wise)
+        total = sum(w.ravel().tolist()) + sum(v.ravel().tolist()) + sum(R.ravel().tolist())
+        if math.isfinite(total):
+            finite, all_finite = np.ones(len(w), dtype=bool), True
+        else:
+            finite = finite_rows(w, 1) & finite_rows(v, 1) & finite_rows(R, 2)
+            all_finite = finite.all()
+        Rs = R if all_finite else np.where(finite[:, None, None], R, _I3)
+        orth = _max_reduce(np.abs(np.swapaxes(Rs, -1, -2) @ Rs - _I3).reshape(-1, 9), axis=-1)
         is_rot = (orth <= ROTATION_TOL) & (np.abs(np.linalg.det(Rs) - 1.0) <= ROTATION_TOL)
         if all_finite:
-            speed = norm(v)
+            speed = path[3].reshape(-1) if path is not None and len(path) > 3 else norm(v)
         else:
             speed = np.where(finite, norm(np.where(finite[:, None], v, 0.0)), 0.0)
     valid = finite & is_rot & (speed <= MAX_SPEED_MPS)
@@ -348,11 +366,14 @@ def rate_setpoint(
     if not all_valid:
         w = np.where(valid[:, None], w, 0.0)
         v = np.where(valid[:, None], v, 0.0)
-        R = np.where(valid[:, None, None], R, np.eye(3))
+        R = np.where(valid[:, None, None], R, _I3)
         speed = np.where(valid, speed, 0.0)
-    wn = norm(w)
-    if (wn > OMEGA_SANE_RPS).any():
-        w = w * np.minimum(1.0, OMEGA_SANE_RPS / np.where(wn > 0.0, wn, 1.0))[:, None]
+    # |omega| by the sum of squares first: well below the limit (by far more than the two
+    # norms' rounding apart) the scaled norm need not be formed
+    if (norm2(w) > _OMEGA_SANE_BELOW).any():
+        wn = norm(w)
+        if (wn > OMEGA_SANE_RPS).any():
+            w = w * np.minimum(1.0, OMEGA_SANE_RPS / np.where(wn > 0.0, wn, 1.0))[:, None]
 
     # 1. Track frame (the law's R: ground velocity and body z) and its wings-level frame.
     W = None
@@ -370,11 +391,14 @@ def rate_setpoint(
     v_air = v
     if wind_ned_mps is not None:
         # The air-relative path frame: what the lift, the bank and the turn rate act on.
-        wd = np.broadcast_to(np.asarray(wind_ned_mps, dtype=float), lead + (3,)).reshape(-1, 3)
+        wd = per_row(wind_ned_mps, lead + (3,)).reshape(-1, 3)
         with np.errstate(all="ignore"):
-            wok = finite_rows(wd, 1) & (
-                norm(np.where(finite_rows(wd, 1)[:, None], wd, 0.0)) < MAX_SPEED_MPS
-            )
+            w_fin = finite_rows(wd, 1)
+            if w_fin.all() and (norm2(wd) < _MAX_SPEED_BELOW).all():
+                wok = w_fin  # every wind well below the limit: the scaled norm is not needed
+            else:
+                wd_f = np.where(w_fin[:, None], wd, 0.0)
+                wok = w_fin & (norm(wd_f) < MAX_SPEED_MPS)
             v_air = v - np.where(wok[:, None], wd, 0.0)
             sa = norm(v_air)
         air_fallback = valid & ~(wok & (sa >= MIN_SPEED_MPS))
@@ -402,15 +426,15 @@ def rate_setpoint(
     if gamma_bounds_rad is None:
         g_lo, g_hi = -g_max, g_max
     else:
-        g_lo = np.broadcast_to(np.asarray(gamma_bounds_rad[0], dtype=float), lead).reshape(-1)
-        g_hi = np.broadcast_to(np.asarray(gamma_bounds_rad[1], dtype=float), lead).reshape(-1)
-        g_lo = np.clip(np.nan_to_num(g_lo, nan=-g_max), -0.5 * np.pi, g_max)
-        g_hi = np.clip(np.nan_to_num(g_hi, nan=g_max), g_lo, 0.5 * np.pi)
+        g_lo = nan_to_num(per_row(gamma_bounds_rad[0], lead), nan=-g_max)
+        g_hi = nan_to_num(per_row(gamma_bounds_rad[1], lead), nan=g_max)
+        g_lo = g_lo.clip(-0.5 * np.pi, g_max)
+        g_hi = g_hi.clip(g_lo, 0.5 * np.pi)
     a_g_lo, a_g_hi = V * k_g * (g_lo - gamma), V * k_g * (g_hi - gamma)
     gamma_limited = (a_g < a_g_lo) | (a_g > a_g_hi)
     if gamma_offset_rad is not None:
-        off = np.broadcast_to(np.asarray(gamma_offset_rad, dtype=float), lead).reshape(-1)
-        a_g = a_g + V * k_g * np.nan_to_num(off, nan=0.0)
+        off = per_row(gamma_offset_rad, lead)
+        a_g = a_g + V * k_g * nan_to_num(off, nan=0.0)
     a_g = clip(a_g, a_g_lo, a_g_hi)
 
     # 3. Lift, 5b bank, 5c load factor.
@@ -422,7 +446,7 @@ def rate_setpoint(
     n_raw = np.maximum(L_g, 0.0) / (g * cos_phi_c)
     n_hi = lim.n_max
     if lim.n_ref_airspeed_mps is not None and airspeed_mps is not None:
-        va = np.broadcast_to(np.asarray(airspeed_mps, dtype=float), lead).reshape(-1)
+        va = per_row(airspeed_mps, lead)
         va = np.where(np.isfinite(va) & (va > 0.0), va, V)
         n_hi = np.minimum(lim.n_max, lim.n_max * (va / lim.n_ref_airspeed_mps) ** 2)
         n_hi = np.maximum(n_hi, lim.n_min)
@@ -475,10 +499,10 @@ def rate_setpoint(
     else:
         alpha_limited = np.zeros(len(V), dtype=bool)
     if pitch_max_rad is not None:
-        th_max = np.broadcast_to(np.asarray(pitch_max_rad, dtype=float), lead).reshape(-1)
-        theta = -np.arcsin(np.clip(R[:, 2, 0], -1.0, 1.0))
+        th_max = per_row(pitch_max_rad, lead)
+        theta = -np.arcsin(R[:, 2, 0].clip(-1.0, 1.0))
         phi_b = np.arctan2(R[:, 2, 1], R[:, 2, 2])
-        e_th = np.maximum(np.nan_to_num(theta - th_max, nan=0.0), 0.0)
+        e_th = np.maximum(nan_to_num(theta - th_max, nan=0.0), 0.0)
         rate_raw[:, 1] -= lim.k_alpha_per_s * e_th * np.cos(phi_b)
         rate_raw[:, 2] += lim.k_alpha_per_s * e_th * np.sin(phi_b)
         alpha_limited = alpha_limited | (e_th > 0.0)
@@ -515,7 +539,7 @@ def rate_setpoint(
             return np.where(m, x, fill).reshape(lead + tail)
 
         quat = np.where(valid[:, None], quat, np.array([1.0, 0.0, 0.0, 0.0]))
-        Rp = np.where(valid[:, None, None], Rp, np.eye(3))
+        Rp = np.where(valid[:, None, None], Rp, _I3)
     return FixedWingCommand(
         valid=valid.reshape(lead),
         rate_frd_rps=out(rate, 0.0, (3,)),

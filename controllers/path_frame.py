@@ -86,12 +86,21 @@ def path_frame_fallback(
     vel_ned_mps: np.ndarray, R_ned_frd: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """(R_ned_path (..., 3, 3), fallback code (...) int8: PATH_OK, PATH_LOW_SPEED, ...)."""
+    return path_frame_speed(vel_ned_mps, R_ned_frd)[:2]
+
+
+def path_frame_speed(
+    vel_ned_mps: np.ndarray, R_ned_frd: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`path_frame_fallback` and the speeds it was formed with, |v| (...) (controllers.vec.norm),
+    for a caller that passes them on (controllers.fixed_wing.rate_setpoint's `path`)."""
     v = as_vectors("vel_ned_mps", vel_ned_mps)
     lead = v.shape[:-1]
     R = as_matrices("R_ned_frd", R_ned_frd, lead)
     vf, Rf = v.reshape(-1, 3), R.reshape(-1, 3, 3)
-    Rp, code = path_frame_rows(vf, norm(vf), Rf)
-    return Rp.reshape(lead + (3, 3)), code.reshape(lead)
+    speed = norm(vf)
+    Rp, code = path_frame_rows(vf, speed, Rf)
+    return Rp.reshape(lead + (3, 3)), code.reshape(lead), speed.reshape(lead)
 
 
 def _wings_level_core(x: np.ndarray, R_ref: np.ndarray) -> np.ndarray:
@@ -219,21 +228,29 @@ def turn_target(
     Rp = np.asarray(R_ned_path, dtype=float)
     x = Rp[..., :, 0]
     s = np.asarray(side, dtype=float)
-    cos_d = np.clip(np.sum(x * m, axis=-1), -1.0, 1.0)
-    delta = np.arccos(cos_d)
+    delta = np.arccos(dot(x, m).clip(-1.0, 1.0))
     # the side's horizontal normal of the course (the path's own y when the course is vertical)
-    e_h = np.stack([-x[..., 1], x[..., 0], np.zeros_like(x[..., 0])], axis=-1)
-    nh = np.linalg.norm(e_h, axis=-1, keepdims=True)
-    e_h = np.where(nh > VERTICAL_TOL, e_h / np.where(nh > VERTICAL_TOL, nh, 1.0), Rp[..., :, 1])
-    m_h = np.linalg.norm(m[..., :2], axis=-1, keepdims=True)
-    round_t = s[..., None] * e_h * m_h + np.stack(
-        [np.zeros_like(m[..., 2]), np.zeros_like(m[..., 2]), m[..., 2]], axis=-1
-    )
+    e_h = np.empty(x.shape)  # e_D x x
+    e_h[..., 0] = -x[..., 1]
+    e_h[..., 1] = x[..., 0]
+    e_h[..., 2] = 0.0
+    nh = norm2(e_h)[..., None]
+    level = nh > VERTICAL_TOL
+    if level.all():  # (the np.where below would select every row)
+        e_h = e_h / nh
+    else:
+        e_h = np.where(level, e_h / np.where(level, nh, 1.0), Rp[..., :, 1])
+    # s e_h |m_h| + (0, 0, m_D), the sum written out (0 added to the horizontal parts too)
+    round_t = s[..., None] * e_h * norm2(m[..., :2])[..., None]
+    round_t[..., :2] += 0.0
+    round_t[..., 2] += m[..., 2]
     lo, hi = TURN_BLEND_RAD
-    w = np.clip((delta - lo) / (hi - lo), 0.0, 1.0)[..., None]
+    w = ((delta - lo) / (hi - lo)).clip(0.0, 1.0)[..., None]
     w = w * w * (3.0 - 2.0 * w)  # smoothstep: the target's rate stays bounded
     t = (1.0 - w) * m + w * round_t
-    nt = np.linalg.norm(t, axis=-1, keepdims=True)
+    nt = norm2(t)[..., None]
+    if (nt > 1e-9).all():  # (the np.where below would select every row)
+        return t / nt
     return np.where(nt > 1e-9, t / np.where(nt > 1e-9, nt, 1.0), round_t)
 
 

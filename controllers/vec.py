@@ -9,6 +9,8 @@ any leading batch shape.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 _add_reduce = np.add.reduce
@@ -30,6 +32,24 @@ def as_matrices(name: str, a: np.ndarray, lead: tuple[int, ...]) -> np.ndarray:
     if a.shape != lead + (3, 3):
         raise ValueError(f"{name} must have shape {lead + (3, 3)}, got {a.shape}")
     return a
+
+
+def nan_to_num(x: np.ndarray, nan: float) -> np.ndarray:
+    """np.nan_to_num(x, nan=nan) of a float array, without its copy and its four passes when
+    every element is finite (a finite sum says so): x itself then, which the callers only read.
+    """
+    if math.isfinite(sum(x.ravel().tolist())):
+        return x
+    return np.nan_to_num(x, nan=nan)
+
+
+def per_row(a, lead: tuple[int, ...]) -> np.ndarray:
+    """`a` (a scalar, or an array that broadcasts to `lead`) as float rows (M,):
+    np.broadcast_to(a, lead).reshape(-1), without the broadcast when a has that shape already."""
+    a = np.asarray(a, dtype=float)
+    if a.shape != lead:
+        a = np.broadcast_to(a, lead)
+    return a.reshape(-1)
 
 
 def clip(a, lo, hi):
@@ -71,8 +91,10 @@ _I120, _I201 = np.array([1, 2, 0]), np.array([2, 0, 1])
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """a x b for (M, 3) arrays: (a1 b2 - a2 b1, a2 b0 - a0 b2, a0 b1 - a1 b0), without np.cross's
-    axis bookkeeping."""
-    return a[:, _I120] * b[:, _I201] - a[:, _I201] * b[:, _I120]
+    axis bookkeeping (the permuted columns by `take`, half the cost of fancy indexing)."""
+    return a.take(_I120, axis=1) * b.take(_I201, axis=1) - a.take(_I201, axis=1) * b.take(
+        _I120, axis=1
+    )
 
 
 def unit(a: np.ndarray, n: np.ndarray) -> np.ndarray:
@@ -88,7 +110,10 @@ def wrap(a: np.ndarray) -> np.ndarray:
 
 def frame(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
     """The matrix with columns x, y, z: (..., 3) x3 -> (..., 3, 3)."""
-    out = np.empty(np.broadcast_shapes(x.shape, y.shape, z.shape) + (3,))
+    shape = x.shape
+    if not shape == y.shape == z.shape:
+        shape = np.broadcast_shapes(shape, y.shape, z.shape)
+    out = np.empty(shape + (3,))
     out[..., 0] = x
     out[..., 1] = y
     out[..., 2] = z
