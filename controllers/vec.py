@@ -53,7 +53,9 @@ def per_row(a, lead: tuple[int, ...]) -> np.ndarray:
 
 
 def clip(a, lo, hi):
-    """np.clip(a, lo, hi) (max then min, NaN kept) without its Python dispatch."""
+    """np.clip(a, lo, hi) (max then min, NaN kept) without its Python dispatch. Not the same
+    bits at a zero bound: a -0.0 clipped at a bound of +0.0 comes out +0.0 here and -0.0 from
+    np.clip (the ndarray method `a.clip(lo, hi)` is np.clip's own, for where bits matter)."""
     return np.minimum(np.maximum(a, lo), hi)
 
 
