@@ -76,8 +76,14 @@ def test_live_mask_equals_the_live_subset(seed, n):
     sigma[~live] = np.nan
     L = l_sigma(p, sigma, live=live)
     for b in range(2):
-        np.testing.assert_allclose(L[b], l_sigma(p[b][live[b]], sigma[b][live[b]]), rtol=1e-12)
-        np.testing.assert_allclose(centroid(p, live)[b], p[b][live[b]].mean(axis=0), rtol=1e-12)
+        # an absolute floor as well: a component that cancels to near zero (1e-7 against 1e-3)
+        # carries the other order of summation's rounding relative to the whole vector
+        np.testing.assert_allclose(
+            L[b], l_sigma(p[b][live[b]], sigma[b][live[b]]), rtol=1e-12, atol=1e-15
+        )
+        np.testing.assert_allclose(
+            centroid(p, live)[b], p[b][live[b]].mean(axis=0), rtol=1e-12, atol=1e-14
+        )
         np.testing.assert_allclose(
             covariance(deployment(p, live), live)[b],
             covariance(deployment(p[b][live[b]])),
