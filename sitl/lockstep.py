@@ -9,6 +9,7 @@ same builder the vehicle process (`python -m sitl.vehicle`) uses.
 from __future__ import annotations
 
 import logging
+import math
 import time
 import traceback
 
@@ -79,45 +80,53 @@ def run_lockstep(cfg: RunConfig) -> Flight:
     dec_sp = sc.physics_hz // sc.setpoint_hz
     n_steps = int(round(sc.t_end_s * sc.physics_hz))
     dt = 1.0 / sc.physics_hz
-    alive = [True] * sc.n
     crashed: list[int] = []
     killed: list[int] = []
     kill_at = {i: plan.kill_time(i + 1) for i in range(sc.n)}
     events = runlog.events
+    # The live vehicles in sysid order, each as (index, stack.step, endpoint.poll,
+    # endpoint.receive, its end of the link, its kill time or +inf): the loops of step_all look
+    # nothing up per vehicle and step, and a vehicle lost leaves the list.
+    live = [
+        (i, stack.step, ep.poll, ep.receive, end, math.inf if kill_at[i] is None else kill_at[i])
+        for i, (stack, ep, end) in enumerate(zip(stacks, endpoints, vehicle_ends, strict=True))
+    ]
 
     def step_all(k: int) -> object:
         """Physics step k of every live vehicle; the endpoints at the control rate; the bridge
         (and what it sent, delivered) at the setpoint rate. Returns the bridge's tick or None."""
+        nonlocal live
         t = k * dt
         clock.t_s = t
-        for i, stack in enumerate(stacks):
-            if not alive[i]:
-                continue
-            if kill_at[i] is not None and t >= kill_at[i]:
-                alive[i] = False
+        lost = None
+        for v in live:
+            i, step, _, _, end, kill_t = v
+            if t >= kill_t:
                 killed.append(i + 1)
-                vehicle_ends[i].close()
+                end.close()
                 events.append(dict(t_s=t, sysid=i + 1, event="killed"))
+                lost = [v] if lost is None else lost + [v]
                 continue
             try:
-                stack.step()
+                step()
             except CrashError as exc:
-                alive[i] = False
                 crashed.append(i + 1)
-                vehicle_ends[i].close()
+                end.close()
                 log.warning("aircraft %d %s", i + 1, exc)
+                lost = [v] if lost is None else lost + [v]
+        if lost is not None:
+            live = [v for v in live if not any(v is w for w in lost)]
         if k % dec_ctrl == 0:
-            for i, ep in enumerate(endpoints):
-                if alive[i]:
-                    for data in ep.poll(t):
-                        vehicle_ends[i].send(data)
+            for _, _, poll, _, end, _ in live:
+                send = end.send
+                for data in poll(t):
+                    send(data)
         if k % dec_sp != 0:
             return None
         tick = bridge.step(t)
-        for i, ep in enumerate(endpoints):
-            if alive[i]:
-                for data in vehicle_ends[i].recv():
-                    ep.receive(data, t)
+        for _, _, _, receive, end, _ in live:
+            for data in end.recv():
+                receive(data, t)
         return tick
 
     bar = progress(sc.t_end_s, cfg.quiet)
