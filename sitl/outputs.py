@@ -62,6 +62,10 @@ def atomic_write(path: Path, write: Callable[[object], None]) -> Path:
     return path
 
 
+_pack_us = struct.Struct(">Q").pack
+"""A tlog record's timestamp: 8 bytes big-endian microseconds (struct.pack(">Q", us))."""
+
+
 class TlogWriter:
     """Appends (timestamp, message bytes) records to a .tlog file: 8 bytes big-endian
     microseconds since 1970 (`epoch_us` plus the run's time), then one MAVLink frame, as MAVProxy
@@ -81,10 +85,11 @@ class TlogWriter:
         self.error: str | None = None
 
     def write(self, t_s: float, data: bytes) -> None:
+        """Append one record: the frame `data` (any bytes-like) at run time t_s."""
         if self._f.closed:
             return
         try:
-            self._f.write(struct.pack(">Q", self.epoch_us + int(round(t_s * 1e6))) + data)
+            self._f.write(_pack_us(self.epoch_us + int(round(t_s * 1e6))) + data)
         except OSError as exc:
             self._fail(exc)
             return
