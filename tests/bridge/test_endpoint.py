@@ -319,6 +319,24 @@ def test_heartbeat_1hz_from_component_1_in_the_dialect(personality, autopilot, c
     assert hb.get_header().incompat_flags == 0 and hb.get_msgbuf()[0] == 0xFD  # MAVLink 2
 
 
+def test_poll_heartbeat_precheck_agrees_with_due_heartbeat():
+    """poll asks _due_heartbeat only when its precheck does not rule the HEARTBEAT out: the
+    HEARTBEATs it sends are those the general form schedules, at times on and beside the 1 s
+    boundaries and across mode changes."""
+    ap, ep, gcs = make()
+    ref_ap, ref, _ = make()
+    rng = np.random.default_rng(7)
+    times = np.sort(np.concatenate([rng.uniform(0.0, 12.0, 400), np.arange(13.0)]))
+    times = np.concatenate([times, times[-1] + np.array([0.0, 1e-12, 1.0, 1.0 - 1e-12])])
+    for k, t in enumerate(times.tolist()):
+        if k % 97 == 50:
+            ap.mode = ref_ap.mode = (
+                FlightMode.EXTERNAL if ap.mode is FlightMode.HOLD else FlightMode.HOLD
+            )
+        sent = any(m.get_type() == "HEARTBEAT" for m in gcs.poll(t))
+        assert sent == ref._due_heartbeat(t, ref_ap.mode), (k, t)
+
+
 def test_default_rates_at_least_20hz_for_attitude_and_position():
     _, ep, gcs = make(field=GaussianField((0, 0, -300), (500, 500, 500)))
     seen = run_for(gcs, 0.0, 10.0, 120.0)
