@@ -490,17 +490,20 @@ def check_attitude_quaternion(msg) -> None:
 def attitude_quaternion_from_message(msg) -> AttitudeReading:
     """ATTITUDE_QUATERNION -> attitude (quaternion normalised) and rates; CodecError when the
     quaternion is zero or non-finite."""
-    q = np.array([float(msg.q1), float(msg.q2), float(msg.q3), float(msg.q4)])
+    # the matrix from the four floats (so3.matrix_from_quat_wxyz's one-quaternion path, without
+    # its array); the quaternion array only for the normalised copy the reading keeps
+    w, x, y, z = float(msg.q1), float(msg.q2), float(msg.q3), float(msg.q4)
+    q = np.array((w, x, y, z))
     try:
-        R = so3.matrix_from_quat_wxyz(q)
+        R = so3.matrix_from_quat_wxyz_floats(w, x, y, z)
     except ValueError as exc:
         raise CodecError(f"ATTITUDE_QUATERNION q = {q.tolist()}: {exc}") from None
     q = q / math.sqrt(q.dot(q))  # np.linalg.norm(q), without its dispatch
     q.setflags(write=False)
     R.setflags(write=False)
-    return AttitudeReading(
-        int(msg.time_boot_ms), q, R, _vec3(msg.rollspeed, msg.pitchspeed, msg.yawspeed)
-    )
+    rates = np.array((float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed)))
+    rates.setflags(write=False)
+    return AttitudeReading(int(msg.time_boot_ms), q, R, rates)
 
 
 def local_position_from_message(msg) -> LocalPosition:
@@ -650,6 +653,20 @@ def sigma_from_message(msg) -> float | None:
     return value if name == SIGMA_NAME else None
 
 
+def _readonly_f64(arr, shape: tuple[int, ...]) -> bool:
+    """True for a read-only float64 ndarray of `shape`: what the decoders here make (and
+    VehicleState's constructor would copy into an equal read-only array)."""
+    return (
+        type(arr) is np.ndarray
+        and arr.dtype == _F64
+        and arr.shape == shape
+        and not arr.flags.writeable
+    )
+
+
+_F64 = np.dtype(np.float64)
+
+
 def vehicle_state_from_telemetry(
     t_s: float,
     attitude: AttitudeReading,
@@ -659,19 +676,54 @@ def vehicle_state_from_telemetry(
 ) -> VehicleState:
     """A VehicleState from decoded telemetry, positions in the local NED of `origin` (geodesy
     through controllers/geodesy.py). Airspeed NaN without VFR_HUD; alpha, beta, load factor and
-    height above ground NaN (not on the wire); throttle from VFR_HUD."""
+    height above ground NaN (not on the wire); throttle from VFR_HUD.
+
+    Speed: when the readings hold what the decoders here make (read-only float64 arrays of the
+    fields' shapes; nobody writes them) the state is built with `VehicleState.trusted`: the
+    position is a new array made for it alone and the others are shared read-only, which is what
+    the constructor's copies would hold. Anything else goes through the constructor and its
+    checks. Both give equal states.
+    """
     pos = ned_from_geodetic(position.lat_deg, position.lon_deg, position.alt_msl_m, origin)
+    vel, R, rate = position.vel_ned_mps, attitude.R_ned_frd, attitude.rate_frd_rps
+    airspeed = float("nan") if air is None else air.airspeed_mps
+    throttle = float("nan") if air is None else air.throttle
+    if (
+        type(pos) is np.ndarray
+        and pos.dtype == _F64
+        and pos.shape == (3,)
+        and _readonly_f64(vel, (3,))
+        and _readonly_f64(R, (3, 3))
+        and _readonly_f64(rate, (3,))
+    ):
+        nan = float("nan")
+        return VehicleState.trusted(
+            t_s=float(t_s),
+            pos_ned_m=pos,
+            vel_ned_mps=vel,
+            R_ned_frd=R,
+            rate_frd_rps=rate,
+            airspeed_mps=airspeed,
+            lat_deg=position.lat_deg,
+            lon_deg=position.lon_deg,
+            alt_msl_m=position.alt_msl_m,
+            alpha_rad=nan,
+            beta_rad=nan,
+            load_factor=nan,
+            h_agl_m=nan,
+            throttle=throttle,
+        )
     return VehicleState(
         t_s=float(t_s),
         pos_ned_m=pos,
-        vel_ned_mps=position.vel_ned_mps,
-        R_ned_frd=attitude.R_ned_frd,
-        rate_frd_rps=attitude.rate_frd_rps,
-        airspeed_mps=float("nan") if air is None else air.airspeed_mps,
+        vel_ned_mps=vel,
+        R_ned_frd=R,
+        rate_frd_rps=rate,
+        airspeed_mps=airspeed,
         lat_deg=position.lat_deg,
         lon_deg=position.lon_deg,
         alt_msl_m=position.alt_msl_m,
-        throttle=float("nan") if air is None else air.throttle,
+        throttle=throttle,
     )
 
 

@@ -308,7 +308,7 @@ def matrix_from_quat_wxyz(q: np.ndarray) -> np.ndarray:
     if q.shape[-1:] != (4,):
         raise ValueError(f"matrix_from_quat_wxyz expects (..., 4), got {q.shape}")
     if q.ndim == 1:
-        return _matrix_from_quat_wxyz_one(q)
+        return matrix_from_quat_wxyz_floats(*q.tolist())
     n = np.linalg.norm(q, axis=-1, keepdims=True)
     if not np.all(np.isfinite(n)) or np.any(n < 1e-9):
         raise ValueError("quaternion must be finite and non-zero")
@@ -323,8 +323,12 @@ def matrix_from_quat_wxyz(q: np.ndarray) -> np.ndarray:
     )
 
 
-def _matrix_from_quat_wxyz_one(q: np.ndarray) -> np.ndarray:
-    w, x, y, z = q.tolist()
+def matrix_from_quat_wxyz_floats(w: float, x: float, y: float, z: float) -> np.ndarray:
+    """`matrix_from_quat_wxyz` of one quaternion given as four Python floats (a decoded message's
+    fields), without building its (4,) array first: the same operations, the same bits.
+
+    Raises ValueError for a zero or non-finite quaternion.
+    """
     n = math.sqrt(w * w + x * x + y * y + z * z)
     if not (math.isfinite(n) and n >= 1e-9):
         raise ValueError("quaternion must be finite and non-zero")

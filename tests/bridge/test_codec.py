@@ -371,6 +371,97 @@ def test_vehicle_state_from_telemetry_recovers_the_local_frame():
     assert got.airspeed_mps == 30.5 and got.t_s == 3.0 and math.isnan(got.alpha_rad)
 
 
+def _same_state(a: VehicleState, b: VehicleState) -> None:
+    """Field by field, bit for bit: arrays of one dtype, shape and content, read-only."""
+    for name in VehicleState.__slots__:
+        x, y = getattr(a, name), getattr(b, name)
+        if isinstance(y, np.ndarray):
+            assert type(x) is np.ndarray and x.dtype == y.dtype and x.shape == y.shape, name
+            assert x.tobytes() == y.tobytes() and not x.flags.writeable, name
+        else:
+            assert type(x) is type(y) and np.array_equal(x, y, equal_nan=True), name
+
+
+def test_vehicle_state_from_telemetry_trusted_path_equals_the_constructor():
+    """The decoders' read-only arrays take VehicleState.trusted; the state equals the checked
+    constructor's from the same values, and other arrays still go through the constructor."""
+    origin = GeodeticOrigin(47.39, 8.54, 400.0)
+    rng = np.random.default_rng(23)
+    for i in range(300):
+        s = level_east_state(
+            pos_ned_m=rng.normal(0.0, 2000.0, 3),
+            vel_ned_mps=rng.normal(0.0, 30.0, 3),
+            R_ned_frd=so3.exp(rng.normal(0.0, 2.0, 3)),
+            rate_frd_rps=rng.normal(0.0, 1.0, 3),
+            lat_deg=47.39 + rng.normal(0.0, 0.02),
+            lon_deg=8.54 + rng.normal(0.0, 0.02),
+        )
+        att = codec.attitude_quaternion_from_message(
+            roundtrip("ATTITUDE_QUATERNION", codec.attitude_quaternion_fields(s, 0))
+        )
+        gp = codec.global_position_from_message(
+            roundtrip("GLOBAL_POSITION_INT", codec.global_position_int_fields(s, 0, 400.0))
+        )
+        air = (
+            None
+            if i % 5 == 0
+            else codec.vfr_hud_from_message(roundtrip("VFR_HUD", codec.vfr_hud_fields(s)))
+        )
+        got = codec.vehicle_state_from_telemetry(3.0, att, gp, air, origin)
+        want = VehicleState(
+            t_s=3.0,
+            pos_ned_m=codec.ned_from_geodetic(gp.lat_deg, gp.lon_deg, gp.alt_msl_m, origin),
+            vel_ned_mps=gp.vel_ned_mps,
+            R_ned_frd=att.R_ned_frd,
+            rate_frd_rps=att.rate_frd_rps,
+            airspeed_mps=float("nan") if air is None else air.airspeed_mps,
+            lat_deg=gp.lat_deg,
+            lon_deg=gp.lon_deg,
+            alt_msl_m=gp.alt_msl_m,
+            throttle=float("nan") if air is None else air.throttle,
+        )
+        _same_state(got, want)
+        assert got.R_ned_frd is att.R_ned_frd  # shared: read-only, nobody writes it
+    # writeable arrays (a caller's own) are copied by the constructor, not shared
+    att_w = codec.AttitudeReading(att.time_boot_ms, att.quat_wxyz, att.R_ned_frd.copy(), [0, 0, 1])
+    got = codec.vehicle_state_from_telemetry(3.0, att_w, gp, air, origin)
+    assert got.R_ned_frd is not att_w.R_ned_frd and not got.R_ned_frd.flags.writeable
+    assert got.rate_frd_rps.dtype == np.float64 and got.rate_frd_rps.tolist() == [0.0, 0.0, 1.0]
+    gp_bad = codec.GlobalPosition(0, gp.lat_deg, gp.lon_deg, gp.alt_msl_m, 0.0, [1.0, 2.0], None)
+    with pytest.raises(ValueError, match="vel_ned_mps must have shape"):
+        codec.vehicle_state_from_telemetry(3.0, att, gp_bad, air, origin)
+
+
+def test_attitude_quaternion_decoder_equals_its_general_form():
+    """The decoder's matrix from four floats is so3.matrix_from_quat_wxyz of the (4,) array, and
+    it refuses the same quaternions with the same message."""
+    rng = np.random.default_rng(29)
+    special = [0.0, -0.0, 1e-300, 1e300, math.inf, -math.inf, math.nan]
+    qs = np.concatenate([rng.normal(size=(2000, 4)), rng.choice(special, size=(300, 4))])
+
+    class Msg:
+        time_boot_ms, rollspeed, pitchspeed, yawspeed = 7, 0.25, -0.0, 1e-3
+
+    for q in qs.tolist():
+        m = Msg()
+        m.q1, m.q2, m.q3, m.q4 = q
+        arr = np.array(q)
+        try:
+            with np.errstate(over="ignore"):
+                R = so3.matrix_from_quat_wxyz(arr[None, :])[0]
+        except ValueError as exc:
+            with pytest.raises(codec.CodecError) as got:
+                codec.attitude_quaternion_from_message(m)
+            assert str(got.value) == f"ATTITUDE_QUATERNION q = {arr.tolist()}: {exc}"
+            continue
+        a = codec.attitude_quaternion_from_message(m)
+        assert a.R_ned_frd.tobytes() == R.tobytes()
+        assert a.quat_wxyz.tobytes() == (arr / np.linalg.norm(arr)).tobytes()
+        assert a.rate_frd_rps.tobytes() == np.array([0.25, -0.0, 1e-3]).tobytes()
+        assert not (a.R_ned_frd.flags.writeable or a.quat_wxyz.flags.writeable)
+        assert not a.rate_frd_rps.flags.writeable
+
+
 @settings(max_examples=60, deadline=None)
 @given(
     st.floats(-1.5, 1.5),

@@ -62,3 +62,20 @@ def test_one_rotation_non_finite_and_zero_inputs_behave_as_the_batch():
     for q in ([0.0, 0.0, 0.0, 0.0], [nan, 0.0, 0.0, 1.0], [1e-10, 0.0, 0.0, 0.0]):
         with pytest.raises(ValueError, match="finite and non-zero"):
             so3.matrix_from_quat_wxyz(np.array(q))
+
+
+def test_matrix_of_four_floats_equals_the_array_path_bitwise_and_refuses_the_same():
+    rng = np.random.default_rng(17)
+    special = [0.0, -0.0, 1e-300, -1e-10, 1e300, np.inf, -np.inf, np.nan]
+    qs = np.concatenate(
+        [rng.normal(size=(3000, 4)), rng.choice(special, size=(500, 4)), [[0.0, -0.0, 0.0, 0.0]]]
+    )
+    for i, q in enumerate(qs):
+        try:
+            with np.errstate(over="ignore"):  # the batched general form
+                want = so3.matrix_from_quat_wxyz(q[None, :])[0]
+        except ValueError as exc:
+            with pytest.raises(ValueError, match=str(exc)):
+                so3.matrix_from_quat_wxyz_floats(*q.tolist())
+            continue
+        assert np.array_equal(so3.matrix_from_quat_wxyz_floats(*q.tolist()), want), i
