@@ -531,7 +531,16 @@ WIND_MAX_MPS = 100.0
 
 
 def _wind_checked(wind_ned_mps) -> np.ndarray:
+    """`wind_ned_mps` as a (3,) float array; CodecError unless 3 finite values within
+    WIND_MAX_MPS."""
     w = np.asarray(wind_ned_mps, dtype=float)
+    if w.shape == (3,):
+        # Fast path: a finite sum of squares means every component is finite (inf and NaN
+        # propagate), and then np.linalg.norm(w) is sqrt(w.dot(w)); an overflowing sum of huge
+        # finite values, or a wind too fast, takes the full check below.
+        ss = float(w.dot(w))
+        if math.isfinite(ss) and math.sqrt(ss) <= WIND_MAX_MPS:
+            return w
     if w.shape != (3,) or not np.all(np.isfinite(w)) or float(np.linalg.norm(w)) > WIND_MAX_MPS:
         raise CodecError(f"wind must be 3 finite NED values within {WIND_MAX_MPS} m/s, got {w}")
     return w

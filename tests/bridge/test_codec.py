@@ -462,6 +462,32 @@ def test_attitude_quaternion_decoder_equals_its_general_form():
         assert not a.rate_frd_rps.flags.writeable
 
 
+def test_wind_check_fast_path_accepts_and_refuses_as_the_full_check():
+    """_wind_checked's sum-of-squares precheck against the check it skips, at the speed limit,
+    for huge, non-finite and signed-zero components."""
+    rng = np.random.default_rng(31)
+    special = [0.0, -0.0, 1e-300, 1e200, -1e200, 100.0, -100.0, math.inf, -math.inf, math.nan]
+    limit = codec.WIND_MAX_MPS
+    edge = [[limit, 0.0, 0.0], [np.nextafter(limit, 200.0), -0.0, 0.0], [57.735026918962575] * 3]
+    winds = np.concatenate([rng.normal(0.0, 40.0, (3000, 3)), rng.choice(special, (1000, 3)), edge])
+
+    def full(w):
+        ok = np.all(np.isfinite(w))
+        with np.errstate(over="ignore"):
+            return ok and not float(np.linalg.norm(w)) > limit
+
+    for w in winds:
+        if full(w):
+            got = codec._wind_checked(tuple(w.tolist()))
+            assert got.tobytes() == w.tobytes() and got.dtype == np.float64
+        else:
+            with pytest.raises(codec.CodecError, match=re.escape(f"got {w}")):
+                with np.errstate(over="ignore"):
+                    codec._wind_checked(tuple(w.tolist()))
+    with pytest.raises(codec.CodecError, match="wind must be 3 finite NED values"):
+        codec._wind_checked([1.0, 2.0])
+
+
 @settings(max_examples=60, deadline=None)
 @given(
     st.floats(-1.5, 1.5),
