@@ -120,15 +120,17 @@ class VehicleState:
     ) -> VehicleState:
         """The state the constructor would build, without its copies and shape checks: for
         arrays the caller has just made for this state alone (aircraft.fdm builds one from
-        JSBSim's reads every few physics steps).
+        JSBSim's reads every few physics steps), or read-only arrays the code itself decoded and
+        checked (bridge.codec builds the bridge's state from its decoded, frozen readings).
 
         Safe only for such arrays: float64 ndarrays of the fields' shapes ((3,), (3,), (3, 3),
-        (3,)) that own their data and that nothing else refers to. The constructor's copy keeps
-        a caller's later writes out of the state; an array nobody else holds cannot be written
-        by anyone, so the copy would change nothing. The arrays are made read-only here, as the
+        (3,)) that nothing writes: new ones nobody else holds, or read-only ones. The
+        constructor's copy keeps a caller's later writes out of the state; an array nobody
+        writes makes the copy change nothing. The arrays are made read-only here, as the
         constructor makes its copies. Every field is given (no defaults), so a state from here
-        equals the one `VehicleState(...)` builds from the same values. Anything from outside
-        (a peer's telemetry, a user, a file) goes through the constructor.
+        equals the one `VehicleState(...)` builds from the same values. Arrays the code did not
+        make (a user's, a file's) go through the constructor; a peer's telemetry reaches here
+        only as arrays bridge.codec decoded from the message bytes and checked.
         """
         pos_ned_m.setflags(write=False)
         vel_ned_mps.setflags(write=False)
