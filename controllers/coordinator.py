@@ -381,7 +381,7 @@ def fly_toward(
     v = np.asarray(vel_ned_mps, dtype=float)
     R = np.asarray(R_ned_frd, dtype=float)
     lead = v.shape[:-1]
-    if _all_finite(v, R, m):  # then only a zero m_d makes a row invalid
+    if vec.all_finite(v, R, m):  # then only a zero m_d makes a row invalid
         ok = vec.norm2(m) > 0.0
     else:
         finite_m = np.isfinite(m)
@@ -467,12 +467,6 @@ def fly_toward(
 
 
 _all_last = functools.partial(np.logical_and.reduce, axis=-1)
-
-
-def _all_finite(*arrays: np.ndarray) -> bool:
-    """True when every element of the arrays is finite: their sum is (False also when a sum of
-    finite elements overflows, which the caller's element-wise way then decides)."""
-    return math.isfinite(sum(sum(a.ravel().tolist()) for a in arrays))
 
 
 @dataclass(frozen=True, slots=True)
@@ -696,8 +690,7 @@ class Coordinator:
         except ValueError as exc:
             raise ValueError(f"report for aircraft {idx.tolist()}: {exc}") from None
         # a finite sum means every element is finite; an overflowing one goes the masked way
-        total = sum(p.ravel().tolist()) + sum(v.ravel().tolist()) + sum(R.ravel().tolist())
-        if math.isfinite(total):
+        if vec.all_finite(p, v, R):
             self._pos[idx], self._vel[idx], self._R[idx] = p, v, R
             self._airspeed[idx], self._sigma[idx] = a, s
             self._heard_t_s[idx] = np.maximum(self._heard_t_s[idx], t_s)
@@ -736,7 +729,7 @@ class Coordinator:
         if not (isinstance(airspeed_mps, (float, int)) and isinstance(sigma, (float, int))):
             return False
         # a finite sum means every element is finite; an overflowing one goes the batch way
-        if not math.isfinite(sum(p.tolist()) + sum(v.tolist()) + sum(R.ravel().tolist())):
+        if not vec.all_finite(p, v, R):
             return False
         self._pos[i], self._vel[i], self._R[i] = p, v, R
         self._airspeed[i], self._sigma[i] = airspeed_mps, sigma

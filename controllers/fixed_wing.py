@@ -43,12 +43,11 @@ controllers.airspeed_hold's.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from controllers import so3
+from controllers import so3, vec
 from controllers.path_frame import (
     MIN_SPEED_MPS,
     PATH_LOW_SPEED,
@@ -348,8 +347,7 @@ def rate_setpoint(
     # (Each np.where below is skipped when it would select every row: the same values.)
     with np.errstate(all="ignore"):
         # a finite sum of every element says every row is finite (an overflowing one: row-wise)
-        total = sum(w.ravel().tolist()) + sum(v.ravel().tolist()) + sum(R.ravel().tolist())
-        if math.isfinite(total):
+        if vec.all_finite(w, v, R):
             finite, all_finite = np.ones(len(w), dtype=bool), True
         else:
             finite = finite_rows(w, 1) & finite_rows(v, 1) & finite_rows(R, 2)

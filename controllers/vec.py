@@ -34,11 +34,23 @@ def as_matrices(name: str, a: np.ndarray, lead: tuple[int, ...]) -> np.ndarray:
     return a
 
 
+def all_finite(*arrays: np.ndarray) -> bool:
+    """True when the sum of every element of the float arrays is finite, which says that every
+    element is (inf and NaN propagate). False also when a sum of finite elements overflows: a
+    fast check, for a caller whose element-wise way then decides."""
+    return math.isfinite(sum(sum(a.ravel().tolist()) for a in arrays))
+
+
+def is_f64(x, shape: tuple[int, ...]) -> bool:
+    """True for a float64 ndarray (not a subclass) of exactly `shape`."""
+    return type(x) is np.ndarray and x.shape == shape and x.dtype == np.float64
+
+
 def nan_to_num(x: np.ndarray, nan: float) -> np.ndarray:
     """np.nan_to_num(x, nan=nan) of a float array, without its copy and its four passes when
-    every element is finite (a finite sum says so): x itself then, which the callers only read.
+    every element is finite (`all_finite` says so): x itself then, which the callers only read.
     """
-    if math.isfinite(sum(x.ravel().tolist())):
+    if all_finite(x):
         return x
     return np.nan_to_num(x, nan=nan)
 

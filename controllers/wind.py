@@ -22,6 +22,8 @@ import math
 
 import numpy as np
 
+from controllers.vec import is_f64
+
 WIND_TRIANGLE_TAU_S = 10.0
 """Time constant of the wind-triangle low-pass: about half an orbit at the bank limit."""
 
@@ -58,10 +60,6 @@ def wind_triangle_one(vel_ned_mps, R_ned_frd, airspeed_mps: float) -> tuple[floa
     return _NAN3
 
 
-def _is_f64(x, shape: tuple[int, ...]) -> bool:
-    return type(x) is np.ndarray and x.shape == shape and x.dtype == np.float64
-
-
 class WindTriangleFilter:
     """A first-order low-pass of `wind_triangle` for one aircraft (tau WIND_TRIANGLE_TAU_S)."""
 
@@ -81,8 +79,8 @@ class WindTriangleFilter:
         """Take one sample at t_s; returns the estimate (None while there is none)."""
         if (
             isinstance(airspeed_mps, float)
-            and _is_f64(vel_ned_mps, (3,))
-            and _is_f64(R_ned_frd, (3, 3))
+            and is_f64(vel_ned_mps, (3,))
+            and is_f64(R_ned_frd, (3, 3))
         ):
             w = wind_triangle_one(vel_ned_mps, R_ned_frd, airspeed_mps)
         else:
