@@ -28,6 +28,7 @@ from bridge.mavlink import mavlink
 from controllers import so3
 from controllers.geodesy import GeodeticOrigin, ned_from_geodetic
 from controllers.types import AttitudeTarget, VehicleState
+from controllers.vec import is_f64
 
 UINT16_MAX = 65535
 INT16_MIN, INT16_MAX = -32768, 32767
@@ -665,15 +666,7 @@ def sigma_from_message(msg) -> float | None:
 def _readonly_f64(arr, shape: tuple[int, ...]) -> bool:
     """True for a read-only float64 ndarray of `shape`: what the decoders here make (and
     VehicleState's constructor would copy into an equal read-only array)."""
-    return (
-        type(arr) is np.ndarray
-        and arr.dtype == _F64
-        and arr.shape == shape
-        and not arr.flags.writeable
-    )
-
-
-_F64 = np.dtype(np.float64)
+    return is_f64(arr, shape) and not arr.flags.writeable
 
 
 def vehicle_state_from_telemetry(
@@ -695,45 +688,29 @@ def vehicle_state_from_telemetry(
     """
     pos = ned_from_geodetic(position.lat_deg, position.lon_deg, position.alt_msl_m, origin)
     vel, R, rate = position.vel_ned_mps, attitude.R_ned_frd, attitude.rate_frd_rps
-    airspeed = float("nan") if air is None else air.airspeed_mps
-    throttle = float("nan") if air is None else air.throttle
-    if (
-        type(pos) is np.ndarray
-        and pos.dtype == _F64
-        and pos.shape == (3,)
-        and _readonly_f64(vel, (3,))
-        and _readonly_f64(R, (3, 3))
-        and _readonly_f64(rate, (3,))
-    ):
-        nan = float("nan")
-        return VehicleState.trusted(
-            t_s=float(t_s),
-            pos_ned_m=pos,
-            vel_ned_mps=vel,
-            R_ned_frd=R,
-            rate_frd_rps=rate,
-            airspeed_mps=airspeed,
-            lat_deg=position.lat_deg,
-            lon_deg=position.lon_deg,
-            alt_msl_m=position.alt_msl_m,
-            alpha_rad=nan,
-            beta_rad=nan,
-            load_factor=nan,
-            h_agl_m=nan,
-            throttle=throttle,
-        )
-    return VehicleState(
+    fields = dict(
         t_s=float(t_s),
         pos_ned_m=pos,
         vel_ned_mps=vel,
         R_ned_frd=R,
         rate_frd_rps=rate,
-        airspeed_mps=airspeed,
+        airspeed_mps=float("nan") if air is None else air.airspeed_mps,
         lat_deg=position.lat_deg,
         lon_deg=position.lon_deg,
         alt_msl_m=position.alt_msl_m,
-        throttle=throttle,
+        throttle=float("nan") if air is None else air.throttle,
     )
+    if (
+        is_f64(pos, (3,))
+        and _readonly_f64(vel, (3,))
+        and _readonly_f64(R, (3, 3))
+        and _readonly_f64(rate, (3,))
+    ):
+        nan = float("nan")  # (the constructor's defaults: not on the wire)
+        return VehicleState.trusted(
+            **fields, alpha_rad=nan, beta_rad=nan, load_factor=nan, h_agl_m=nan
+        )
+    return VehicleState(**fields)
 
 
 # --- SET_ATTITUDE_TARGET -----------------------------------------------------------------------
