@@ -616,20 +616,11 @@ class VehicleEndpoint:
                     self.counters.telemetry_skipped += 1
                     log.debug("vehicle %d: %s not encoded: %s", self.sysid, name, exc)
         self._replies.clear()
-        try:  # (self._safe(self.autopilot.status) spelled out: this runs at the control rate)
-            status = self.autopilot.status()
-        except Exception as exc:  # noqa: BLE001 - an autopilot fault must not stop the link
-            self.counters.handler_errors += 1
-            log.warning("vehicle %d: %s failed: %s", self.sysid, "status", exc)
-            status = None
+        status = self._safe(self.autopilot.status)
         if status is None:
             status = AutopilotStatus(crashed=True)
-        note = None if status.failsafes <= self._failsafes_seen else self._mode_note(status)
-        mode = status.mode
-        hb_next = self._hb_next_s
-        if (
-            mode is not self._hb_mode or hb_next is None or not t < hb_next - _EPS_S
-        ) and self._due_heartbeat(t, mode):
+        note = self._mode_note(status)
+        if self._due_heartbeat(t, status.mode):
             out.append(("HEARTBEAT", self._heartbeat_fields(status)))
         due = [] if t < self._quiet_until_s else self._due_streams(t)
         if self._once:
