@@ -98,14 +98,13 @@ def run_lockstep(cfg: RunConfig) -> Flight:
         nonlocal live
         t = k * dt
         clock.t_s = t
-        lost = None
-        for v in live:
-            i, step, _, _, end, kill_t = v
+        lost = []  # indices of the vehicles lost at this step
+        for i, step, _, _, end, kill_t in live:
             if t >= kill_t:
                 killed.append(i + 1)
                 end.close()
                 events.append(dict(t_s=t, sysid=i + 1, event="killed"))
-                lost = [v] if lost is None else lost + [v]
+                lost.append(i)
                 continue
             try:
                 step()
@@ -113,9 +112,9 @@ def run_lockstep(cfg: RunConfig) -> Flight:
                 crashed.append(i + 1)
                 end.close()
                 log.warning("aircraft %d %s", i + 1, exc)
-                lost = [v] if lost is None else lost + [v]
-        if lost is not None:
-            live = [v for v in live if not any(v is w for w in lost)]
+                lost.append(i)
+        if lost:
+            live = [v for v in live if v[0] not in lost]
         if k % dec_ctrl == 0:
             for _, _, poll, _, end, _ in live:
                 send = end.send
