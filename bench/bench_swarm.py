@@ -58,6 +58,7 @@ sys.path.insert(0, str(ROOT))
 
 from aircraft.fdm import Aircraft, CrashError  # noqa: E402
 from sitl.scenario import (  # noqa: E402
+    DEFAULT_AIRFRAME,
     MIN_AIRCRAFT,
     ScenarioError,
     SwarmScenario,
@@ -75,15 +76,10 @@ SHARES_SHOWN = 10
 # ------------------------------------------------------------------------------- measurements
 
 
-AIRFRAME: str | None = None
-"""--airframe: the airframe benched (None: the scenario's default)."""
-
-
-def scenario_for(n: int, t_sim_s: float) -> SwarmScenario:
-    keys = {"n": n, "t_end_s": t_sim_s}
-    if AIRFRAME is not None:
-        keys["airframe"] = AIRFRAME
-    return scenario_from_mapping(keys, SwarmScenario())
+def scenario_for(n: int, t_sim_s: float, airframe: str) -> SwarmScenario:
+    return scenario_from_mapping(
+        {"n": n, "t_end_s": t_sim_s, "airframe": airframe}, SwarmScenario()
+    )
 
 
 def bare_jsbsim(sc: SwarmScenario, t_sim_s: float) -> tuple[float, int]:
@@ -130,10 +126,10 @@ def pin_one_core(cpu: int | None) -> str:
     return f"pinned to CPU {chosen} of {cpus}"
 
 
-def bench(ns: list[int], t_sim_s: float, t_bare_s: float, repeats: int) -> None:
+def bench(ns: list[int], t_sim_s: float, t_bare_s: float, repeats: int, airframe: str) -> None:
     rows = []
     for n in ns:
-        sc = scenario_for(n, t_sim_s)
+        sc = scenario_for(n, t_sim_s, airframe)
         a_rates, b_rates, ratios, notes = [], [], [], set()
         for r in range(repeats):
             order = ("a", "b") if r % 2 == 0 else ("b", "a")
@@ -174,7 +170,6 @@ def bench(ns: list[int], t_sim_s: float, t_bare_s: float, repeats: int) -> None:
         )
     if ns and ns[0] == MIN_AIRCRAFT:
         print(f"(N = {MIN_AIRCRAFT} stands for N = 1: the scenario refuses fewer than 4 aircraft)")
-    cost = {n: 1e6 / (b * n) for n, _a, b, _r, _ in rows}
     for n, _a, b, ratio, _ in rows:
         if n == 10:
             print(
@@ -183,15 +178,14 @@ def bench(ns: list[int], t_sim_s: float, t_bare_s: float, repeats: int) -> None:
             )
         if n == 100:
             print(f"target at N = 100: (b) {b:.2f}x real time (target >= {TARGET_RTF_N100:g}x)")
-    if 10 in cost and 100 in cost:
-        print(
-            f"target: (b) per-aircraft cost at N = 100 is {cost[100] / cost[10]:.2f} x that at "
-            "N = 10 (target <= 1)"
-        )
     if len(rows) >= 2:
         (n0, _, b0, _, _), (n1, _, b1, _, _) = rows[0], rows[-1]
         c0, c1 = 1e6 / (b0 * n0), 1e6 / (b1 * n1)
-        print(f"linearity: (b) per-aircraft cost at N = {n1} is {c1 / c0:.2f} x that at N = {n0}")
+        target = " (target <= 1)" if (n0, n1) == (10, 100) else ""
+        print(
+            f"linearity: (b) per-aircraft cost at N = {n1} is {c1 / c0:.2f} x that at N = {n0}"
+            + target
+        )
 
 
 # ------------------------------------------------------------------------------------ profile
@@ -289,9 +283,9 @@ def _label(func: tuple) -> str:
     return f"{rel}:{line}({name})"
 
 
-def _profiled(n: int, t_sim_s: float) -> tuple[pstats.Stats, dict, float]:
+def _profiled(n: int, t_sim_s: float, airframe: str) -> tuple[pstats.Stats, dict, float]:
     """(stats, summary, profiled seconds in all) of one pipeline run under cProfile."""
-    sc = scenario_for(n, t_sim_s)
+    sc = scenario_for(n, t_sim_s, airframe)
     prof = cProfile.Profile()
     with tempfile.TemporaryDirectory(prefix="bench_swarm_") as tmp:
         cfg = RunConfig(scenario=sc, out_dir=Path(tmp), quiet=True, plot=False, baseline=False)
@@ -302,29 +296,32 @@ def _profiled(n: int, t_sim_s: float) -> tuple[pstats.Stats, dict, float]:
     return stats, summary, sum(v[2] for v in stats.stats.values())
 
 
-def shares(n: int, t_sim_s: float, shown: int = SHARES_SHOWN) -> None:
+def _print_rooms(stats: pstats.Stats, total: float, shown: int | None = None) -> None:
+    """Own time and share of the rooms, largest first (the first `shown` of them)."""
+    rooms = sorted(rooms_from_stats(stats).items(), key=lambda kv: -kv[1])
+    for label, tt in rooms[:shown]:
+        print(f"  {label:<36} {tt:8.2f} s {100.0 * tt / total:5.1f} %")
+
+
+def shares(n: int, t_sim_s: float, airframe: str, shown: int = SHARES_SHOWN) -> None:
     """The rooms' top shares of one profiled pipeline run (what --profile prints first)."""
-    stats, summary, total = _profiled(n, t_sim_s)
+    stats, summary, total = _profiled(n, t_sim_s, airframe)
     print(
         f"\nwhere the pipeline's time goes (N = {n}, one run under cProfile, "
         f"{summary['realtime_factor']:.2f}x real time under it; top {shown} rooms of own time):"
     )
-    rooms = rooms_from_stats(stats)
-    for label, tt in sorted(rooms.items(), key=lambda kv: -kv[1])[:shown]:
-        print(f"  {label:<36} {100.0 * tt / total:5.1f} %")
+    _print_rooms(stats, total, shown)
 
 
-def profile(n: int, t_sim_s: float, top: int) -> None:
-    stats, summary, total = _profiled(n, t_sim_s)
+def profile(n: int, t_sim_s: float, top: int, airframe: str) -> None:
+    stats, summary, total = _profiled(n, t_sim_s, airframe)
     print(
         f"profile of the lockstep pipeline: N = {n}, {t_sim_s:g} simulated s, loop "
         f"{summary['wall_s']:.2f} s wall under cProfile ({summary['realtime_factor']:.2f}x real "
         f"time), {total:.2f} s profiled in all (set-up and outputs included)"
     )
     print("\nown time by room (numpy, builtins and stdlib charged to the room that called them):")
-    rooms = rooms_from_stats(stats)
-    for label, tt in sorted(rooms.items(), key=lambda kv: -kv[1]):
-        print(f"  {label:<36} {tt:8.2f} s {100.0 * tt / total:5.1f} %")
+    _print_rooms(stats, total)
     items = list(stats.stats.items())
     print(f"\ntop {top} functions by own time (tottime):")
     print(f"  {'tottime s':>9} {'calls':>9} {'us/call':>8}  {'room':<30} function")
@@ -354,10 +351,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--profile-n", type=int, default=10, help="N of the profiled run")
     ap.add_argument("--top", type=int, default=25, help="functions listed by --profile")
     ap.add_argument(
-        "--no-shares", action="store_true", help="skip the profiled run after the table"
+        "--no-shares",
+        action="store_true",
+        help="skip the profiled run at N = 10 after the table (default: it runs)",
     )
     ap.add_argument(
-        "--airframe", default=None, help="airframe of the catalogue (default: the scenario's)"
+        "--airframe",
+        default=DEFAULT_AIRFRAME,
+        help=f"airframe of the catalogue (default {DEFAULT_AIRFRAME}, the scenario's)",
     )
     args = ap.parse_args(argv)
     if not (math.isfinite(args.t_sim_s) and args.t_sim_s >= 2.0):
@@ -366,25 +367,23 @@ def main(argv: list[str] | None = None) -> int:
     if args.repeats < 1 or any(n < MIN_AIRCRAFT for n in args.n + [args.profile_n]):
         print(f"bench_swarm: --repeats >= 1 and every N >= {MIN_AIRCRAFT}", file=sys.stderr)
         return 2
-    global AIRFRAME
-    AIRFRAME = args.airframe
-    try:
-        airframe = scenario_for(MIN_AIRCRAFT, args.t_sim_s).airframe
+    try:  # an unknown airframe is refused here, naming the known ones
+        scenario_for(MIN_AIRCRAFT, args.t_sim_s, args.airframe)
     except ScenarioError as e:
         print(f"bench_swarm: {e}", file=sys.stderr)
         return 2
     print(
         f"bench_swarm: {pin_one_core(args.cpu)}; python {sys.version.split()[0]}; airframe "
-        f"{airframe}",
+        f"{args.airframe}",
         flush=True,
     )
     if args.profile:
-        profile(args.profile_n, args.t_sim_s, args.top)
+        profile(args.profile_n, args.t_sim_s, args.top, args.airframe)
     else:
         t_bare = 3.0 * args.t_sim_s if args.t_bare_s is None else args.t_bare_s
-        bench(sorted(args.n), args.t_sim_s, t_bare, args.repeats)
+        bench(sorted(args.n), args.t_sim_s, t_bare, args.repeats, args.airframe)
         if not args.no_shares:
-            shares(10, args.t_sim_s)
+            shares(10, args.t_sim_s, args.airframe)
     return 0
 
 
