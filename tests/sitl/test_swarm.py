@@ -291,7 +291,7 @@ def test_realtime_mode_flies_four_aerosondes(tmp_path):
     """The small UAV in real time: four `python -m sitl.vehicle --airframe aerosonde` processes
     come up, say what they are, take setpoints and close on the source."""
     sc = scenario_from_mapping(
-        dict(airframe="aerosonde", n=4, seed=3, t_end_s=24.0, realtime=True, speedup=2.0,
+        dict(airframe="aerosonde", n=4, seed=3, t_end_s=30.0, realtime=True, speedup=2.0,
              base_port=15350, gcs_port=0)
     )  # fmt: skip
     s = run(RunConfig(sc, tmp_path, quiet=True, plot=False, baseline=False))
@@ -299,5 +299,7 @@ def test_realtime_mode_flies_four_aerosondes(tmp_path):
     assert [v["airframe"] for v in s["vehicles"]] == ["aerosonde"] * 4
     assert s["lost"] == [] and s["failsafes"] == 0 and s["crashed"] == []
     assert sorted(s["released"]) == [1, 2, 3, 4]
-    # 25 m/s for about 20 s once engaged: most of the 500 m flown closes on the source
+    # 25 m/s for most of the 30 s: at least 300 m of it closes on the source. (The closing
+    # depends on the wall clock, run to run: over 24 s it measured 289-449 m on this machine,
+    # the lowest in a loaded run; over 30 s, 427 and 435 m.)
     assert s["dist_centroid_start_m"] - s["dist_centroid_final_m"] > 300.0
