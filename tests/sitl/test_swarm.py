@@ -274,7 +274,9 @@ def test_scenario_validation_is_strict():
 def test_realtime_mode_flies_four_vehicle_processes(tmp_path):
     """--realtime: one `python -m sitl.vehicle` process per aircraft over UDP on loopback, the
     bridge in this process, paced to the wall clock."""
-    sc = SwarmScenario(n=4, seed=3, t_end_s=15.0, realtime=True, base_port=15340, gcs_port=0)
+    # 20 s: the closing on the source depends on the wall clock (190 m of the 200 m bar in a
+    # loaded CI run over 15 s)
+    sc = SwarmScenario(n=4, seed=3, t_end_s=20.0, realtime=True, base_port=15340, gcs_port=0)
     s = run(RunConfig(sc, tmp_path, quiet=True, plot=False, baseline=False))
     assert s["mode"] == "realtime"
     assert s["lost"] == [] and s["failsafes"] == 0
