@@ -33,7 +33,8 @@ from controllers.types import ActuatorCommand, VehicleState
 
 from .airframes import Airframe, load_airframe
 from .errors import FdmError, TrimError
-from .properties import PA_PER_PSF, PROPERTIES, TURBULENCE_LEVELS
+from .properties import M_PER_FT, PA_PER_PSF, PROPERTIES, TURBULENCE_LEVELS
+from .turbulence import DrydenGusts, gust_ned
 
 logger = logging.getLogger(__name__)
 
@@ -107,7 +108,7 @@ class Aircraft:
         physics_hz: physics rate; one `step()` advances 1 / physics_hz seconds.
         terrain_alt_m: terrain altitude (flat) of the same datum as origin.alt_m; the origin's
             altitude by default, so that the origin lies on the ground as PX4's home does.
-        seed: JSBSim's random seed (turbulence); fixed, so runs repeat.
+        seed: the random seed (JSBSim's, and the turbulence's); fixed, so runs repeat.
 
     Raises TrimAirspeedError (airspeed outside the airframe's range), TrimError (start below the
     terrain, or JSBSim's trim failed), ValueError for non-finite inputs.
@@ -168,6 +169,9 @@ class Aircraft:
                 raise FdmError(f"{self.airframe.jsbsim_model}: no JSBSim property {prop.path}")
             self._nodes[key] = (node, prop.to_si)
 
+        self.seed = int(seed)
+        self._gusts: DrydenGusts | None = None
+        self._wind_azimuth_rad = 0.0
         self.write("random_seed", float(seed))
         self.write("atmosphere_random_seed", float(seed))
         self.write("ic_lat_deg", lat)
@@ -214,6 +218,8 @@ class Aircraft:
         self._n_ele = self._nodes["elevator_cmd"][0]
         self._n_rud = self._nodes["rudder_cmd"][0]
         self._n_thr = self._nodes["throttle_cmd"][0]
+        self._n_vt = self._nodes["airspeed_mps"][0]
+        self._n_gust = [self._nodes[k][0] for k in ("gust_n_mps", "gust_e_mps", "gust_d_mps")]
         self._state_reads = [
             (self._nodes[key][0].get_double_value, self._nodes[key][1])
             for key in (
@@ -338,11 +344,23 @@ class Aircraft:
             raise self.crash
         if cmd is not None:
             self.apply(cmd)
+        if self._gusts is not None:
+            self._gust()
         ok = self._run()
         self._steps += 1
         h = self._n_hagl.get_double_value()
         if not (h > 0.0) or self._n_gear.get_double_value() != 0.0 or not ok:
             self._check_crash(ran=ok)
+
+    def _gust(self) -> None:
+        """Advance the turbulence one step at the height above the ground and airspeed of the
+        step's start, and hand it to JSBSim as its gust."""
+        uvw = self._gusts.step(
+            self.dt_s, self._n_hagl.get_double_value() * M_PER_FT,
+            self._n_vt.get_double_value() * M_PER_FT,
+        )  # fmt: skip
+        for node, v in zip(self._n_gust, gust_ned(uvw, self._wind_azimuth_rad)):
+            node.set_double_value(v / M_PER_FT)
 
     def _check_crash(self, ran: bool = True) -> None:
         h = self.read("h_agl_m")
@@ -436,18 +454,28 @@ class Aircraft:
         self.write("wind_n_mps", w[0])
         self.write("wind_e_mps", w[1])
         self.write("wind_d_mps", w[2])
+        # the turbulence's u axis lies along the mean wind (north in calm air)
+        self._wind_azimuth_rad = math.atan2(w[1], w[0]) if w[0] or w[1] else 0.0
 
     def wind_ned_mps(self) -> np.ndarray:
         """The steady wind set, NED, m/s."""
         return np.array([self.read("wind_n_mps"), self.read("wind_e_mps"), self.read("wind_d_mps")])
 
     def set_turbulence(self, level: str) -> None:
-        """Turbulence: 'none', 'light', 'moderate' or 'severe' (JSBSim's milspec Dryden model)."""
+        """Turbulence: 'none', 'light', 'moderate' or 'severe': MIL-F-8785C's Dryden model at
+        the height above the ground (aircraft.turbulence, which says why not JSBSim's own),
+        seeded by the aircraft's seed, fed to JSBSim as its gust."""
         if level not in TURBULENCE_LEVELS:
             raise ValueError(
                 f"turbulence level {level!r} unknown; choose from {', '.join(TURBULENCE_LEVELS)}"
             )
-        severity, w20 = TURBULENCE_LEVELS[level]
-        self.write("turb_type", 3.0 if severity else 0.0)
-        self.write("turb_severity", float(severity))
-        self.write("turb_wind_20ft_mps", w20)
+        index, w20 = TURBULENCE_LEVELS[level]
+        self.write("turb_type", 0.0)  # JSBSim's own turbulence stays off
+        self._gusts = DrydenGusts(index, w20, self.seed) if index else None
+        if self._gusts is None:
+            for node in self._n_gust:
+                node.set_double_value(0.0)
+
+    def gust_ned_mps(self) -> np.ndarray:
+        """The turbulence's gust velocity at the last step, NED, m/s (zero without turbulence)."""
+        return np.array([n.get_double_value() * M_PER_FT for n in self._n_gust])

@@ -3,8 +3,8 @@
 - `PROPERTIES` is the one catalogue of the JSBSim property paths used, each with its JSBSim unit
   and the factor that turns it into SI; feet, knots, psf and pounds are converted here and nowhere
   else (the unit factors below).
-- `TURBULENCE_LEVELS` maps a named turbulence level to the values of JSBSim's milspec turbulence
-  properties.
+- `TURBULENCE_LEVELS` maps a named turbulence level to MIL-F-8785C's parameters of it, which
+  aircraft.turbulence's Dryden model takes.
 
 Data only: aircraft.fdm, the one module that imports jsbsim, binds these paths to property nodes.
 """
@@ -26,10 +26,11 @@ TURBULENCE_LEVELS: dict[str, tuple[int, float]] = {
     "moderate": (4, 30.0 * MPS_PER_KT),
     "severe": (6, 45.0 * MPS_PER_KT),
 }
-"""Turbulence level -> (JSBSim milspec probability-of-exceedance index, wind at 20 ft in m/s).
+"""Turbulence level -> (MIL-F-8785C probability-of-exceedance curve, wind 20 ft above the ground
+in m/s).
 
-Indices as JSBSim documents them (3 light, 4 moderate, 6 severe); the 20 ft winds are
-MIL-F-8785C's low-altitude values (15, 30, 45 kt).
+Curve indices as JSBSim numbers them (3 light, 4 moderate, 6 severe: exceedance probabilities
+1e-2, 1e-3 and 1e-5); the 20 ft winds are MIL-F-8785C's low-altitude values (15, 30, 45 kt).
 """
 
 
@@ -84,11 +85,10 @@ PROPERTIES: dict[str, Prop] = {
     "wind_n_mps": Prop("atmosphere/wind-north-fps", "ft/s", M_PER_FT, True),
     "wind_e_mps": Prop("atmosphere/wind-east-fps", "ft/s", M_PER_FT, True),
     "wind_d_mps": Prop("atmosphere/wind-down-fps", "ft/s", M_PER_FT, True),
+    "gust_n_mps": Prop("atmosphere/gust-north-fps", "ft/s", M_PER_FT, True),
+    "gust_e_mps": Prop("atmosphere/gust-east-fps", "ft/s", M_PER_FT, True),
+    "gust_d_mps": Prop("atmosphere/gust-down-fps", "ft/s", M_PER_FT, True),
     "turb_type": Prop("atmosphere/turb-type", "enum", 1.0, True),
-    "turb_severity": Prop("atmosphere/turbulence/milspec/severity", "index", 1.0, True),
-    "turb_wind_20ft_mps": Prop(
-        "atmosphere/turbulence/milspec/windspeed_at_20ft_AGL-fps", "ft/s", M_PER_FT, True
-    ),
     # initial conditions and simulation
     "ic_lat_deg": Prop("ic/lat-geod-deg", "deg", 1.0, True),
     "ic_lon_deg": Prop("ic/long-gc-deg", "deg", 1.0, True),

@@ -125,11 +125,16 @@ class CoordinatorConfig:
       down. The offset widens the flight-path bounds by itself, since trading speed for
       height costs no thrust, and the throttle's climb feed-forward leaves it out.
     - k_height_per_s (1/s) is the height loop: each aircraft keeps a reference height h_ref
-      that advances at V_cmd sin(gamma of its m_d) and stays within height_error_max_m of it,
-      and flies an offset k_h (h_ref - h) / V_cmd (within +-gamma_max) toward it. What a
-      downdraft or the underspeed protection took is climbed back once air and speed allow
-      (without it each sustained downdraft's loss stays lost, while an updraft's surplus is
-      spent as speed at idle throttle: the height ratchets down).
+      that advances at the vertical speed m_d asks, V_cmd sin(gamma of m_d), and stays within
+      height_error_max_m of it, and flies an offset k_h (h_ref - h) / V_cmd (within
+      +-gamma_max) toward it. What a downdraft or the underspeed protection took is climbed
+      back once air and speed allow (without it each sustained downdraft's loss stays lost,
+      while an updraft's surplus is spent as speed at idle throttle: the height ratchets down).
+      The advance is not clipped to gamma_max: around the source m_d points steeply up for a
+      few seconds of each pass and slightly down for most of the orbit (the formation's tilt
+      in L_sigma), and a clipped advance turned a mean of +0.6 to +1.9 deg into -0.3 to -0.8
+      deg (c172x, 8 m/s of wind, moderate turbulence, 120-600 s), so the swarm sank under the
+      source; height_error_max_m bounds what a pass adds.
     estimator "central" (default) flies every aircraft on the one m_d of the whole swarm's
     estimate; "consensus" gives each aircraft its own m_d_i from `consensus_rounds` rounds of
     average consensus with its neighbours on the Coordinator's `mesh` (controllers/consensus.py,
@@ -997,14 +1002,14 @@ class Coordinator:
         self, dt_s: float, m_each: np.ndarray, commandable: np.ndarray, joined: np.ndarray
     ) -> np.ndarray:
         """TECS's height loop (CoordinatorConfig.k_height_per_s): advance each aircraft's
-        reference height at V_cmd sin(gamma of its m_d, within +-gamma_max), keep it within
+        reference height at V_cmd sin(gamma of its m_d) (not clipped), keep it within
         height_error_max_m of the aircraft, and return the flight-path offset
         k_h (h_ref - h) / V_cmd, within +-gamma_max, (N,). An aircraft that joins (`joined`,
         (N,) bool), or is not commandable, starts again from its own height."""
         cfg = self.config
         g_max = cfg.limits.gamma_max_rad
         h = -self._pos[:, 2]
-        sin_gamma = np.sin(np.arcsin((-m_each[:, 2]).clip(-1.0, 1.0)).clip(-g_max, g_max))
+        sin_gamma = (-m_each[:, 2]).clip(-1.0, 1.0)
         ahead = self._h_ref + cfg.airspeed_cmd_mps * nan_to_num(sin_gamma, nan=0.0) * dt_s
         fresh = ~np.isfinite(ahead) | joined
         e_max = cfg.height_error_max_m

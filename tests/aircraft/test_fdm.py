@@ -179,11 +179,16 @@ def test_wind_and_turbulence_setters():
     with pytest.raises(ValueError):
         ac.set_wind_ned_mps([1.0, 2.0])
     ac.set_turbulence("moderate")
-    assert ac._fdm["atmosphere/turb-type"] == 3.0
-    assert ac._fdm["atmosphere/turbulence/milspec/severity"] == 4.0
+    assert ac._fdm["atmosphere/turb-type"] == 0.0  # JSBSim's own (sea-level heights) stays off
     for _ in range(240):
         ac.step()
     assert abs(ac.rates_frd_rps()[0]) > 1e-4  # turbulence disturbs the roll rate
+    gust = ac.gust_ned_mps()
+    assert np.linalg.norm(gust) > 0.05
+    total = [ac._fdm[f"atmosphere/total-wind-{k}-fps"] * 0.3048 for k in ("north", "east", "down")]
+    assert np.allclose(total, gust + [0.0, 5.0, 0.0])  # JSBSim flies the steady wind plus it
+    ac.set_turbulence("none")
+    assert not np.any(ac.gust_ned_mps())
     with pytest.raises(ValueError, match="unknown"):
         ac.set_turbulence("extreme")
 

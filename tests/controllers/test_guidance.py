@@ -423,6 +423,43 @@ def test_height_loop_flies_back_to_the_reference_by_closed_form(drop_m):
     assert on.thrust[0] > off.thrust[0]
 
 
+def test_height_loop_reference_advances_at_the_climb_m_d_asks_unclipped():
+    """A source far above for one step, then level again: the reference gained
+    V_cmd sin(gamma of the steep m_d) dt, not V_cmd sin(gamma_max) dt (a clipped advance let
+    the short steep passes over a source count for less than the long shallow rest, and the
+    swarm sank under it); the next step's offset is k_h times that over V_cmd."""
+    k_h, dt = 0.1, 0.5
+    src = np.array([3000.0, 75.0, -322.5])
+
+    def field(p):
+        return -np.linalg.norm(p - src, axis=-1)
+
+    def swarm(cfg_kw):
+        src[:] = [3000.0, 75.0, -322.5]
+        cfg = co.CoordinatorConfig(
+            n_aircraft=4, field_mode="virtual", field=field,
+            limits=fw.FixedWingLimits(n_ref_airspeed_mps=33.0), **cfg_kw,
+        )  # fmt: skip
+        c = co.Coordinator(cfg)
+        outs = []
+        for k, up in enumerate((0.0, 30000.0, 0.0)):
+            src[2] = -322.5 - up  # 30 km up over 3 km north: m_d steeply up
+            c.report(k * dt, np.arange(4), _LEVEL_POS, np.tile([30.0, 0.0, 0.0], (4, 1)),
+                     np.tile(np.eye(3), (4, 1, 1)), np.full(4, 30.0))  # fmt: skip
+            outs.append(c.step(k * dt))
+        return outs
+
+    on, off = swarm({"k_height_per_s": k_h}), swarm({})
+    g_max = fw.FixedWingLimits().gamma_max_rad
+    steep = -off[1].m_d_each_ned[:, 2]
+    assert np.all(steep > 2.0 * np.sin(g_max))  # the clip would have cut it
+    rise = 30.0 * (steep + -off[2].m_d_each_ned[:, 2]) * dt
+    np.testing.assert_allclose(
+        on[2].fixed_wing.gamma_cmd_rad - off[2].fixed_wing.gamma_cmd_rad, k_h * rise / 30.0,
+        rtol=1e-9, atol=1e-12,
+    )  # fmt: skip
+
+
 def test_height_loop_reference_stays_within_its_bound():
     """A 30 m sink with a 10 m bound: the reference is held height_error_max_m above the
     aircraft, so the offset is k_h e_max / V_cmd."""
