@@ -359,7 +359,7 @@ class Aircraft:
             self.dt_s, self._n_hagl.get_double_value() * M_PER_FT,
             self._n_vt.get_double_value() * M_PER_FT,
         )  # fmt: skip
-        for node, v in zip(self._n_gust, gust_ned(uvw, self._wind_azimuth_rad)):
+        for node, v in zip(self._n_gust, gust_ned(uvw, self._wind_azimuth_rad), strict=True):
             node.set_double_value(v / M_PER_FT)
 
     def _check_crash(self, ran: bool = True) -> None:

@@ -64,7 +64,10 @@ def poe_sigma_fps(index: int, h_ft: float) -> float:
     return float(np.interp(h_ft, POE_ALT_FT, POE_FPS[index]))
 
 
-def scales(index: int, w20_mps: float, h_agl_m: float) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+Triple = tuple[float, float, float]
+
+
+def scales(index: int, w20_mps: float, h_agl_m: float) -> tuple[Triple, Triple]:
     """((sigma_u, sigma_v, sigma_w) in m/s, (L_u, L_v, L_w) in m) at h_agl_m above the ground,
     for the probability-of-exceedance curve `index` and the wind 20 ft above the ground."""
     h = max(h_agl_m / M_PER_FT, MIN_H_FT)
@@ -76,8 +79,8 @@ def scales(index: int, w20_mps: float, h_agl_m: float) -> tuple[tuple[float, flo
     (ls, ll) = _low(w20_mps, LOW_FT)
     f = (h - LOW_FT) / (HIGH_FT - LOW_FT)
     return (
-        tuple(a + f * (b - a) for a, b in zip(ls, hs)),
-        tuple(a + f * (b - a) for a, b in zip(ll, hl)),
+        tuple(a + f * (b - a) for a, b in zip(ls, hs, strict=True)),
+        tuple(a + f * (b - a) for a, b in zip(ll, hl, strict=True)),
     )  # type: ignore[return-value]
 
 

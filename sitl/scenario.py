@@ -121,10 +121,11 @@ class SwarmScenario:
     turbulence: str = _VEHICLE.turbulence  # none | light | moderate | severe
     # JSBSim's random seed of each aircraft: "shared" gives every aircraft seed 0 (one gust
     # history for the whole swarm), "per-aircraft" gives aircraft i the seed seed * 1000 + i.
-    # Independent gusts are the physical choice; "shared" stays the default while per-aircraft
-    # misses the weather bars too (8 m/s wind, moderate turbulence, 600 s; with the fault run's
-    # faults its last-60 s mean distance is 876 m against 803 m shared, the bar 656 m; without
-    # them it holds height and distance, 392 m and +22 m, but the throttle is at a stop 56 %).
+    # Independent gusts are the physical choice; "shared" stays the default, the one the
+    # goldens and acceptance runs were recorded with. Per-aircraft meets the same weather bars
+    # but the throttle's (c172x, 8 m/s wind, moderate turbulence, 600 s: centroid 19 m above
+    # the source, 1.08 x the reach radius, lowest aircraft 180 m, throttle at a stop 41 %; with
+    # the fault run's faults +22 m, 1.03 x, 271 m, 38 %; shared: -57 m, 0.81 x, 271 m, 34 %).
     turbulence_seeds: str = "shared"
     signing_key_file: str = ""  # MAVLink 2 signing key (32 raw bytes or 64 hex digits); "" none
     # real time only: every vehicle's ground-station link sends to UDP gcs_port (0: none), and

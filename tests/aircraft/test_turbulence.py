@@ -137,6 +137,7 @@ def test_every_level_maps_to_a_curve():
     for level in ("light", "moderate", "severe"):
         index, w20 = TURBULENCE_LEVELS[level]
         DrydenGusts(index, w20, 0)
-    assert scales(*TURBULENCE_LEVELS["light"], 200.0)[0][2] < scales(
-        *TURBULENCE_LEVELS["severe"], 200.0
-    )[0][2]
+    assert (
+        scales(*TURBULENCE_LEVELS["light"], 200.0)[0][2]
+        < scales(*TURBULENCE_LEVELS["severe"], 200.0)[0][2]
+    )
