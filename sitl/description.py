@@ -60,9 +60,9 @@ class VehicleDescription:
 
     `alt_m` is the height above the origin (local NED down = -alt_m); `connect` None means
     `udpout:127.0.0.1:{BASE_PORT + instance}`. `stream_rates_hz` overrides the endpoint's
-    telemetry rates ((message name, Hz) pairs; 0 turns a stream off). `seed` is JSBSim's random
-    seed (turbulence). `speedup` paces a vehicle process (simulated s per wall s); lockstep runs
-    ignore it and the address.
+    telemetry rates ((message name, Hz) pairs; 0 turns a stream off). `seed` is the random seed
+    of JSBSim and of the turbulence. `speedup` paces a vehicle process (simulated s per wall s);
+    lockstep runs ignore it and the address.
     """
 
     instance: int = 0
@@ -345,7 +345,7 @@ def argument_parser() -> argparse.ArgumentParser:
         "--seed",
         type=int,
         default=d.seed,
-        help=f"JSBSim's random seed (turbulence) (default {d.seed})",
+        help=f"the random seed of JSBSim and of the turbulence (default {d.seed})",
     )
     p.add_argument(
         "--wind-ned-mps",
@@ -358,7 +358,8 @@ def argument_parser() -> argparse.ArgumentParser:
         "--turbulence",
         choices=TURBULENCE,
         default=d.turbulence,
-        help=f"JSBSim's milspec turbulence (default {d.turbulence})",
+        help=f"MIL-F-8785C's Dryden turbulence, by the height above the ground "
+        f"(default {d.turbulence})",
     )
     p.add_argument(
         "--signing-key",

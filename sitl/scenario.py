@@ -119,8 +119,9 @@ class SwarmScenario:
     kills: tuple[str, ...] = ()  # "SYSID@T": the aircraft is lost at T
     wind_ned_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
     turbulence: str = _VEHICLE.turbulence  # none | light | moderate | severe
-    # JSBSim's random seed of each aircraft: "shared" gives every aircraft seed 0 (one gust
-    # history for the whole swarm), "per-aircraft" gives aircraft i the seed seed * 1000 + i.
+    # The random seed of each aircraft (JSBSim's and its turbulence's): "shared" gives every
+    # aircraft seed 0 (one gust history for the whole swarm), "per-aircraft" gives aircraft i
+    # the seed seed * 1000 + i.
     # Independent gusts are the physical choice; "shared" stays the default, the one the
     # goldens and acceptance runs were recorded with. Per-aircraft meets the same weather bars
     # but the throttle's (c172x, 8 m/s wind, moderate turbulence, 600 s: centroid 19 m above
@@ -188,7 +189,8 @@ class SwarmScenario:
         return np.array(pos)
 
     def vehicle_seed(self, i: int) -> int:
-        """JSBSim's random seed (turbulence) of aircraft i (0-based), by `turbulence_seeds`."""
+        """The random seed of aircraft i (0-based; JSBSim's and its turbulence's), by
+        `turbulence_seeds`."""
         return self.seed * 1000 + i if self.turbulence_seeds == "per-aircraft" else 0
 
     def vehicles(self) -> list[VehicleDescription]:
