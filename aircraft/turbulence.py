@@ -73,9 +73,9 @@ def scales(index: int, w20_mps: float, h_agl_m: float) -> tuple[Triple, Triple]:
     h = max(h_agl_m / M_PER_FT, MIN_H_FT)
     if h <= LOW_FT:
         return _low(w20_mps, h)
-    (hs, hl) = _high(index)
     if h >= HIGH_FT:
-        return hs, hl
+        return _high(index, h)
+    (hs, hl) = _high(index, HIGH_FT)
     (ls, ll) = _low(w20_mps, LOW_FT)
     f = (h - LOW_FT) / (HIGH_FT - LOW_FT)
     return (
@@ -92,8 +92,8 @@ def _low(w20_mps: float, h_ft: float):
     return (su, su, sw), (lu, lu, h_ft * M_PER_FT)
 
 
-def _high(index: int):
-    s = poe_sigma_fps(index, HIGH_FT) * M_PER_FT
+def _high(index: int, h_ft: float):
+    s = poe_sigma_fps(index, h_ft) * M_PER_FT
     return (s, s, s), (HIGH_L_FT * M_PER_FT,) * 3
 
 

@@ -31,10 +31,14 @@ def test_low_altitude_scales_by_closed_form():
 
 def test_high_altitude_scales_are_figure_7s():
     (su, sv, sw), ls = scales(4, W20, 3000.0 * FT)
-    # figure 7, curve 4 (moderate, 1e-3) at 2000 ft: 9.6 ft/s at 1750 ft, 10.6 at 3750 ft
-    expected = (9.6 + (2000.0 - 1750.0) / 2000.0 * 1.0) * FT
+    # figure 7, curve 4 (moderate, 1e-3): 9.6 ft/s at 1750 ft, 10.6 at 3750 ft
+    expected = (9.6 + (3000.0 - 1750.0) / 2000.0 * 1.0) * FT
     assert su == sv == sw == pytest.approx(expected)
     assert ls == pytest.approx((1750.0 * FT,) * 3)
+    # curve 6 (severe) at 10,000 ft, between its 7500 and 15000 ft points
+    assert scales(6, 45.0 * MPS_PER_KT, 10000.0 * FT)[0][2] == pytest.approx(
+        (23.6 + (10000.0 - 7500.0) / 7500.0 * (22.1 - 23.6)) * FT
+    )
     assert poe_sigma_fps(6, 80000.0) == 5.1 and poe_sigma_fps(6, 100000.0) == 5.1  # held
 
 
@@ -62,7 +66,7 @@ def test_moderate_at_400_m_is_weaker_than_the_high_altitude_model():
     sw_agl = scales(4, W20, 400.0)[0][2]
     sw_asl = scales(4, W20, 888.0)[0][2]
     assert 1.8 < sw_agl < 2.1
-    assert sw_asl > 1.45 * sw_agl
+    assert 3.0 < sw_asl < 3.2 and sw_asl > 1.45 * sw_agl
 
 
 def test_stationary_variance_and_correlation_time():
