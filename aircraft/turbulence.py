@@ -6,7 +6,7 @@ low-altitude model is a model of the ground's boundary layer: its height is the 
 ground (the 20 ft wind W20 is measured 20 ft above it, and the vertical scale length L_w is that
 height). At PX4's default home, 488 m above sea level, JSBSim therefore flies every aircraft in
 the medium/high-altitude model: for "moderate" at 400 m above the ground its vertical gusts are
-about 3.1 m/s RMS with a scale length of 533 m, where the specification gives 1.9 m/s and 400 m.
+about 3.1 m/s RMS with a scale length of 533 m, where the specification gives 2.0 m/s and 376 m.
 This module is the same Dryden model evaluated at the height above the ground; `Aircraft` feeds
 it to JSBSim as a gust (`atmosphere/gust-*-fps`) and keeps JSBSim's own turbulence off.
 
@@ -15,7 +15,7 @@ NASA CR-1998-206937, eqs. 30-32 give it):
 
 - below 1000 ft above the ground: L_w = h, L_u = L_v = h / (0.177 + 0.000823 h)^1.2 ft;
   sigma_w = 0.1 W20, sigma_u = sigma_v = sigma_w / (0.177 + 0.000823 h)^0.4;
-- above 2000 ft: L_u = L_v = L_w = 1750 ft and sigma_u = sigma_v = sigma_w from the
+- above 2000 ft: L_u = L_v = L_w = 1750 ft and sigma_u = sigma_v = sigma_w at h from the
   probability-of-exceedance curves of MIL-F-8785C figure 7 (`POE_FPS`);
 - between them: every sigma and L linear in h between the two models' values at 1000 and 2000 ft;
 - h clipped below at 10 ft (the specification's 20 ft reference is its lower end).

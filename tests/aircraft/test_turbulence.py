@@ -61,7 +61,7 @@ def test_height_is_clipped_at_10_ft():
 
 def test_moderate_at_400_m_is_weaker_than_the_high_altitude_model():
     """The fact this module exists for: at 400 m above the ground the specification's moderate
-    vertical gusts are about 1.9 m/s RMS; its medium/high-altitude model, which JSBSim's own
+    vertical gusts are about 2.0 m/s RMS; its medium/high-altitude model, which JSBSim's own
     evaluates at PX4's home 488 m above sea level (888 m, 2913 ft), gives about 3 m/s."""
     sw_agl = scales(4, W20, 400.0)[0][2]
     sw_asl = scales(4, W20, 888.0)[0][2]
