@@ -10,7 +10,7 @@ about 3.1 m/s RMS with a scale length of 533 m, where the specification gives 2.
 This module is the same Dryden model evaluated at the height above the ground; `Aircraft` feeds
 it to JSBSim as a gust (`atmosphere/gust-*-fps`) and keeps JSBSim's own turbulence off.
 
-The model (MIL-F-8785C section 3.7, with the discrete form of MIL-HDBK-1797 as Yeager 1998,
+The model (MIL-F-8785C section 3.7, with the discrete form of MIL-STD-1797A as Yeager 1998,
 NASA CR-1998-206937, eqs. 30-32 give it):
 
 - below 1000 ft above the ground: L_w = h, L_u = L_v = h / (0.177 + 0.000823 h)^1.2 ft;
@@ -21,7 +21,7 @@ NASA CR-1998-206937, eqs. 30-32 give it):
 - h clipped below at 10 ft (the specification's 20 ft reference is its lower end).
 
 Each component is a first-order Gauss-Markov process with correlation time L_u / V (u),
-L_v / (2 V) (v) and L_w / (2 V) (w), V the true airspeed: the time constants of MIL-HDBK-1797's
+L_v / (2 V) (v) and L_w / (2 V) (w), V the true airspeed: the time constants of MIL-STD-1797A's
 discrete Dryden form, discretised exactly (x <- a x + sigma sqrt(1 - a^2) n, a = exp(-dt / tau)),
 so that the variance is sigma^2 at every step size. u lies along the mean wind's horizontal
 direction (north in calm air), v 90 deg to its right, w down, as in the specification's
