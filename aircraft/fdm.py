@@ -34,12 +34,15 @@ from controllers.types import ActuatorCommand, VehicleState
 from .airframes import Airframe, load_airframe
 from .errors import FdmError, TrimError
 from .properties import M_PER_FT, PA_PER_PSF, PROPERTIES, TURBULENCE_LEVELS
-from .turbulence import DrydenGusts, gust_ned
+from .turbulence import DrydenGusts, gust_ned, wind_axis
 
 logger = logging.getLogger(__name__)
 
 LATERAL_TRIM_STEPS = 5
 LATERAL_TRIM_TOL_RPS2 = 1e-6
+_GUST_KEYS = ("gust_n_mps", "gust_e_mps", "gust_d_mps")
+"""The catalogue's gust properties, NED: where the turbulence reaches JSBSim."""
+
 DEFAULT_ORIGIN = GeodeticOrigin(47.397742, 8.545594, 488.0)
 """PX4 SITL's default home (Zurich), used when no origin is given."""
 
@@ -171,7 +174,7 @@ class Aircraft:
 
         self.seed = int(seed)
         self._gusts: DrydenGusts | None = None
-        self._wind_azimuth_rad = 0.0
+        self._wind_axis = wind_axis((0.0, 0.0))  # the gust's u axis (calm air: north)
         self.write("random_seed", float(seed))
         self.write("atmosphere_random_seed", float(seed))
         self.write("ic_lat_deg", lat)
@@ -219,7 +222,7 @@ class Aircraft:
         self._n_rud = self._nodes["rudder_cmd"][0]
         self._n_thr = self._nodes["throttle_cmd"][0]
         self._n_vt = self._nodes["airspeed_mps"][0]
-        self._n_gust = [self._nodes[k][0] for k in ("gust_n_mps", "gust_e_mps", "gust_d_mps")]
+        self._n_gust = [self._nodes[k][0] for k in _GUST_KEYS]
         self._state_reads = [
             (self._nodes[key][0].get_double_value, self._nodes[key][1])
             for key in (
@@ -359,7 +362,7 @@ class Aircraft:
             self.dt_s, self._n_hagl.get_double_value() * M_PER_FT,
             self._n_vt.get_double_value() * M_PER_FT,
         )  # fmt: skip
-        for node, v in zip(self._n_gust, gust_ned(uvw, self._wind_azimuth_rad), strict=True):
+        for node, v in zip(self._n_gust, gust_ned(uvw, self._wind_axis), strict=True):
             node.set_double_value(v / M_PER_FT)
 
     def _check_crash(self, ran: bool = True) -> None:
@@ -454,8 +457,7 @@ class Aircraft:
         self.write("wind_n_mps", w[0])
         self.write("wind_e_mps", w[1])
         self.write("wind_d_mps", w[2])
-        # the turbulence's u axis lies along the mean wind (north in calm air)
-        self._wind_azimuth_rad = math.atan2(w[1], w[0]) if w[0] or w[1] else 0.0
+        self._wind_axis = wind_axis(w)  # the turbulence's u axis lies along the mean wind
 
     def wind_ned_mps(self) -> np.ndarray:
         """The steady wind set, NED, m/s."""
@@ -473,9 +475,9 @@ class Aircraft:
         self.write("turb_type", 0.0)  # JSBSim's own turbulence stays off
         self._gusts = DrydenGusts(index, w20, self.seed) if index else None
         if self._gusts is None:
-            for node in self._n_gust:
-                node.set_double_value(0.0)
+            for key in _GUST_KEYS:
+                self.write(key, 0.0)
 
     def gust_ned_mps(self) -> np.ndarray:
         """The turbulence's gust velocity at the last step, NED, m/s (zero without turbulence)."""
-        return np.array([n.get_double_value() * M_PER_FT for n in self._n_gust])
+        return np.array([self.read(key) for key in _GUST_KEYS])

@@ -31,6 +31,7 @@ JSBSim takes them only from its own turbulence.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -75,8 +76,7 @@ def scales(index: int, w20_mps: float, h_agl_m: float) -> tuple[Triple, Triple]:
         return _low(w20_mps, h)
     if h >= HIGH_FT:
         return _high(index, h)
-    (hs, hl) = _high(index, HIGH_FT)
-    (ls, ll) = _low(w20_mps, LOW_FT)
+    (ls, ll), (hs, hl) = _band_ends(index, w20_mps)
     f = (h - LOW_FT) / (HIGH_FT - LOW_FT)
     return (
         tuple(a + f * (b - a) for a, b in zip(ls, hs, strict=True)),
@@ -90,6 +90,13 @@ def _low(w20_mps: float, h_ft: float):
     su = sw / k**0.4
     lu = h_ft / k**1.2 * M_PER_FT
     return (su, su, sw), (lu, lu, h_ft * M_PER_FT)
+
+
+@functools.cache
+def _band_ends(index: int, w20_mps: float):
+    """The two models' scales at the transition band's ends, 1000 and 2000 ft (formed once per
+    level, not at every step of an aircraft in the band)."""
+    return _low(w20_mps, LOW_FT), _high(index, HIGH_FT)
 
 
 def _high(index: int, h_ft: float):
@@ -120,7 +127,7 @@ class DrydenGusts:
         self._rng = np.random.default_rng(seed)
         self._draws: list[float] = []
         self._k = 0
-        self.uvw_mps = [0.0, 0.0, 0.0]
+        self._x = [0.0, 0.0, 0.0]  # the gust (u, v, w), m/s
 
     def _normals(self) -> list[float]:
         if self._k + 3 > len(self._draws):
@@ -130,22 +137,30 @@ class DrydenGusts:
         self._k = k + 3
         return self._draws[k : k + 3]
 
-    def step(self, dt_s: float, h_agl_m: float, airspeed_mps: float) -> list[float]:
+    def step(self, dt_s: float, h_agl_m: float, airspeed_mps: float) -> Triple:
         """Advance by dt_s at this height above the ground and true airspeed; the gust's
         (u, v, w) in m/s: along the mean wind, to its right, down."""
         sig, ls = scales(self.index, self.w20_mps, h_agl_m)
         v = max(airspeed_mps, MIN_AIRSPEED_MPS)
         n = self._normals()
-        x = self.uvw_mps
+        x = self._x
         for i, tau in enumerate((ls[0] / v, 0.5 * ls[1] / v, 0.5 * ls[2] / v)):
             a = math.exp(-dt_s / tau)
             x[i] = a * x[i] + sig[i] * math.sqrt(1.0 - a * a) * n[i]
-        return x
+        return x[0], x[1], x[2]
 
 
-def gust_ned(uvw_mps, wind_azimuth_rad: float) -> tuple[float, float, float]:
-    """The gust (u along the mean wind, v to its right, w down) in NED, for a mean wind blowing
-    towards azimuth wind_azimuth_rad (0 north, pi/2 east)."""
-    c, s = math.cos(wind_azimuth_rad), math.sin(wind_azimuth_rad)
+def wind_axis(wind_ned_mps) -> tuple[float, float]:
+    """(cos, sin) of the azimuth toward which the mean wind blows (0 north, pi/2 east): the
+    direction of the gust's u axis; north in calm air."""
+    n, e = float(wind_ned_mps[0]), float(wind_ned_mps[1])
+    azimuth = math.atan2(e, n) if n or e else 0.0
+    return math.cos(azimuth), math.sin(azimuth)
+
+
+def gust_ned(uvw_mps, axis: tuple[float, float]) -> Triple:
+    """The gust (u along the mean wind, v to its right, w down) in NED, for the mean wind's
+    `wind_axis` (cos, sin of its azimuth)."""
+    c, s = axis
     u, v, w = uvw_mps
     return (c * u - s * v, s * u + c * v, w)

@@ -11,7 +11,7 @@ import pytest
 
 from aircraft.fdm import Aircraft
 from aircraft.properties import MPS_PER_KT, TURBULENCE_LEVELS
-from aircraft.turbulence import DrydenGusts, gust_ned, poe_sigma_fps, scales
+from aircraft.turbulence import DrydenGusts, gust_ned, poe_sigma_fps, scales, wind_axis
 from controllers.geodesy import GeodeticOrigin
 
 FT = 0.3048
@@ -101,12 +101,20 @@ def test_seed_repeats_and_differs():
 
 
 def test_frame_rotates_u_onto_the_mean_wind():
-    assert gust_ned((1.0, 0.0, 0.5), 0.0) == pytest.approx((1.0, 0.0, 0.5))
+    calm, east, north_east = (
+        wind_axis((0.0, 0.0, 0.0)),
+        wind_axis((0.0, 8.0, 0.0)),
+        wind_axis((3.0, 3.0, 1.0)),
+    )
+    assert calm == (1.0, 0.0)  # north in calm air
+    assert wind_axis((3.0, 0.0, 0.0)) == (1.0, 0.0)
+    assert east == pytest.approx((0.0, 1.0), abs=1e-12)
+    assert gust_ned((1.0, 0.0, 0.5), calm) == pytest.approx((1.0, 0.0, 0.5))
     # wind blowing east: u east, v (to its right) south
-    assert gust_ned((1.0, 0.0, 0.0), math.pi / 2) == pytest.approx((0.0, 1.0, 0.0), abs=1e-12)
-    assert gust_ned((0.0, 1.0, 0.0), math.pi / 2) == pytest.approx((-1.0, 0.0, 0.0), abs=1e-12)
-    # wind blowing north-east
-    n, e, d = gust_ned((2.0, 0.0, -1.0), math.pi / 4)
+    assert gust_ned((1.0, 0.0, 0.0), east) == pytest.approx((0.0, 1.0, 0.0), abs=1e-12)
+    assert gust_ned((0.0, 1.0, 0.0), east) == pytest.approx((-1.0, 0.0, 0.0), abs=1e-12)
+    # wind blowing north-east (its vertical part does not turn the axis)
+    n, e, d = gust_ned((2.0, 0.0, -1.0), north_east)
     assert (n, e, d) == pytest.approx((math.sqrt(2.0), math.sqrt(2.0), -1.0))
 
 
