@@ -7,7 +7,10 @@ For each N it measures, on one core (this process pinned to one CPU, numpy singl
 
 (a) bare JSBSim: N default airframes (aircraft.fdm.Aircraft, trimmed at the scenario's start
     positions, heading and airspeed) stepped at the physics rate with fixed (trim) controls, for
-    3 x --t-sim-s simulated seconds by default (it is fast, and a short timing is noisy);
+    3 x --t-sim-s simulated seconds by default (it is fast, and a short timing is noisy), in the
+    lockstep loop's order: each aircraft's physics steps of one setpoint period together, one
+    aircraft after another (at N = 100 that costs about 0.6 of stepping all aircraft once
+    before the next step: each JSBSim instance stays in the processor's caches);
 (b) the whole lockstep pipeline: sitl.swarm.run on the default scenario with that N (JSBSim,
     flight stacks, MAVLink endpoints, in-memory transports carrying MAVLink bytes, the links, the
     outer loop and the coordinator), quiet, no plot, no unicycle baseline, outputs in a temporary
@@ -91,14 +94,17 @@ def bare_jsbsim(sc: SwarmScenario, t_sim_s: float) -> tuple[float, int]:
                  physics_hz=sc.physics_hz)
         for i in range(sc.n)
     ]  # fmt: skip
-    n_steps = int(round(t_sim_s * sc.physics_hz))
+    block = sc.physics_hz // sc.setpoint_hz  # as the lockstep loop flies them (sitl.lockstep)
+    n_blocks = int(round(t_sim_s * sc.physics_hz)) // block
+    n_steps = n_blocks * block
     alive = list(aircraft)
     crashed = 0
     t0 = time.perf_counter()
-    for _ in range(n_steps):
+    for _ in range(n_blocks):
         for ac in alive:
             try:
-                ac.step()
+                for _ in range(block):
+                    ac.step()
             except CrashError:
                 crashed += 1
         if crashed:

@@ -85,48 +85,64 @@ def run_lockstep(cfg: RunConfig) -> Flight:
     kill_at = {i: plan.kill_time(i + 1) for i in range(sc.n)}
     events = runlog.events
     # The live vehicles in sysid order, each as (index, stack.step, endpoint.poll,
-    # endpoint.receive, its end of the link, its kill time or +inf): the loops of step_all look
+    # endpoint.receive, its end of the link, its kill time or +inf): the loops of fly_block look
     # nothing up per vehicle and step, and a vehicle lost leaves the list.
     live = [
         (i, stack.step, ep.poll, ep.receive, end, math.inf if kill_at[i] is None else kill_at[i])
         for i, (stack, ep, end) in enumerate(zip(stacks, endpoints, vehicle_ends, strict=True))
     ]
 
-    def step_all(k: int) -> object:
-        """Physics step k of every live vehicle; the endpoints at the control rate; the bridge
-        (and what it sent, delivered) at the setpoint rate. Returns the bridge's tick or None."""
+    def fly_block(k0: int, k1: int) -> object:
+        """Physics steps k0 + 1 .. k1 of every live vehicle, one vehicle's steps after another's,
+        its endpoint polled at the control rate; then the bridge (and what it sent, delivered)
+        if k1 is a setpoint step. Returns the bridge's tick or None.
+
+        The vehicles meet only through the bridge, which runs at the block's end, and each
+        vehicle's own order (step, poll at the control steps) is the one of step-by-step
+        lockstep, so the run is the same; flying one vehicle's steps together keeps its JSBSim
+        instance in the processor's caches (bare JSBSim: 100 aircraft 5 steps each in turn cost
+        about 0.6 of one step each in turn; bench/bench_swarm.py measures both)."""
         nonlocal live
-        t = k * dt
-        clock.t_s = t
-        lost = []  # indices of the vehicles lost at this step
-        for i, step, _, _, end, kill_t in live:
-            if t >= kill_t:
-                killed.append(i + 1)
-                end.close()
-                events.append(dict(t_s=t, sysid=i + 1, event="killed"))
-                lost.append(i)
-                continue
-            try:
-                step()
-            except CrashError as exc:
-                crashed.append(i + 1)
-                end.close()
-                log.warning("aircraft %d %s", i + 1, exc)
-                lost.append(i)
+        lost = []  # indices of the vehicles lost in this block
+        kills = []
+        for i, step, poll, _, end, kill_t in live:
+            send = end.send
+            for k in range(k0 + 1, k1 + 1):
+                t = k * dt
+                if t >= kill_t:
+                    killed.append(i + 1)
+                    end.close()
+                    kills.append((t, i + 1))
+                    lost.append(i)
+                    break
+                try:
+                    step()
+                except CrashError as exc:
+                    crashed.append(i + 1)
+                    end.close()
+                    log.warning("aircraft %d %s", i + 1, exc)
+                    lost.append(i)
+                    break
+                if k % dec_ctrl == 0:
+                    for data in poll(t):
+                        send(data)
+        for t, sysid in sorted(kills):  # in the order of time, then of sysid
+            events.append(dict(t_s=t, sysid=sysid, event="killed"))
         if lost:
             live = [v for v in live if v[0] not in lost]
-        if k % dec_ctrl == 0:
-            for _, _, poll, _, end, _ in live:
-                send = end.send
-                for data in poll(t):
-                    send(data)
-        if k % dec_sp != 0:
+        t = k1 * dt
+        clock.t_s = t  # (the faults' clock: read on the bridge's side of the links only)
+        if k1 % dec_sp != 0:
             return None
         tick = bridge.step(t)
         for _, _, _, receive, end, _ in live:
             for data in end.recv():
                 receive(data, t)
         return tick
+
+    def block_end(k: int) -> int:
+        """The setpoint step after step k: where the block from k ends."""
+        return (k // dec_sp + 1) * dec_sp
 
     bar = progress(sc.t_end_s, cfg.quiet)
     bridge.engage(0.0)
@@ -135,14 +151,15 @@ def run_lockstep(cfg: RunConfig) -> Flight:
     k = 0
     stopped = reason = trace = None
     try:
-        for k in range(1, n_steps + 1):
-            tick = step_all(k)
+        while k < n_steps:
+            k0, k = k, min(n_steps, block_end(k))
+            tick = fly_block(k0, k)
             if tick is not None:
                 runlog.tick(tick, bridge.ticks)
             t = k * dt
             if bar is not None and int(t) > last_bar_s:
+                bar.update(int(t) - last_bar_s)
                 last_bar_s = int(t)
-                bar.update(1)
                 d = runlog.last_centroid_distance_m()
                 if d is not None:
                     bar.set_postfix(
@@ -163,8 +180,8 @@ def run_lockstep(cfg: RunConfig) -> Flight:
         # Hand every aircraft back (and confirm), as the bridge does at the end of a real flight.
         bridge.release(n_steps * dt)
         while not bridge.releasing_done() and k < n_steps + 10 * sc.physics_hz:
-            k += 1
-            step_all(k)
+            k0, k = k, block_end(k)
+            fly_block(k0, k)
     for tl in tlogs:
         tl.close()
     released = [
