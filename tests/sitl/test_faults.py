@@ -172,3 +172,18 @@ def test_five_second_setpoint_stop_holds_altitude_and_is_reengaged(tmp_path):
     t, z = series["t_s"], series["pos_ned_m"][:, 2, 2]
     before, after = z[(t > 7.0) & (t < 8.0)], z[(t > 13.5) & (t < 15.0) & np.isfinite(z)]
     assert before.size and after.size and abs(np.mean(after) - np.mean(before)) < 30.0
+
+
+def test_kills_within_one_setpoint_period_are_logged_in_time_order(tmp_path):
+    """The lockstep flies one setpoint period (5 physics steps) one vehicle after another: two
+    kills a step apart inside one period, the higher sysid first, are still logged in the order
+    of time, each at the first physics step at or after its time, and neither vehicle is heard
+    after it."""
+    sc = dataclasses.replace(SwarmScenario(n=4, seed=1, t_end_s=2.0), kills=("3@0.51", "2@0.52"))
+    s = run(RunConfig(sc, tmp_path, quiet=True, plot=False, baseline=False))
+    hz = sc.physics_hz
+    assert hz // sc.setpoint_hz == 5 and 60 <= 0.51 * hz < 0.52 * hz < 65  # one period: 60-65
+    killed = [(e["t_s"], e["sysid"]) for e in s["faults"]["events"] if e["event"] == "killed"]
+    dt = 1.0 / hz  # (the loop's times are k * dt)
+    assert killed == [(62 * dt, 3), (63 * dt, 2)]
+    assert s["lost"] == [2, 3] and s["crashed"] == []
