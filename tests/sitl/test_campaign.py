@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from sitl.campaign import main
+from sitl.campaign import load_campaign, main, plan
 from sitl.scenario import SwarmScenario
 from sitl.swarm import RunConfig, run
 from tests.sitl.waiting import wait_for
@@ -438,3 +438,19 @@ def test_a_scheduler_that_is_not_there_is_one_clear_line(tmp_path):
     p = _campaign(str(f), "--out", str(tmp_path / "out"), "--scheduler", "tcp://127.0.0.1:9")
     _, stderr = _output(p, 60)
     assert p.returncode == 2 and "cannot connect" in stderr and "Traceback" not in stderr
+
+
+@pytest.mark.parametrize(
+    "path", sorted((Path(__file__).resolve().parents[2] / "sitl" / "data").glob("campaign_*.toml"))
+)
+def test_the_shipped_campaign_files_build(path):
+    """Every campaign file the project ships builds into runs (each one a checked scenario), so
+    a renamed scenario key cannot leave one behind."""
+    runs = plan(load_campaign(path))
+    assert runs and len({r.run_id for r in runs}) == len(runs)
+    if path.name == "campaign_c172x_weather.toml":  # the weather run of the acceptance tests
+        assert len(runs) == 8 and len({r.scenario.seed for r in runs}) == 8
+        for r in runs:
+            sc = r.scenario
+            assert (sc.airframe, sc.turbulence, sc.t_end_s) == ("c172x", "moderate", 600.0)
+            assert tuple(sc.wind_ned_mps) == (0.0, 8.0, 0.0)
