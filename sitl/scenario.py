@@ -120,13 +120,17 @@ class SwarmScenario:
     wind_ned_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
     turbulence: str = _VEHICLE.turbulence  # none | light | moderate | severe
     # The random seed of each aircraft (JSBSim's and its turbulence's): "shared" gives every
-    # aircraft seed 0 (one gust history for the whole swarm), "per-aircraft" gives aircraft i
-    # the seed seed * 1000 + i.
+    # aircraft seed 0 in every run, whatever `seed` is (one gust history for the whole swarm and
+    # for every run; `seed` then moves the start positions and the link and mesh faults only),
+    # "per-aircraft" gives aircraft i the seed seed * 1000 + i.
     # Independent gusts are the physical choice; "shared" stays the default, the one the
-    # goldens and acceptance runs were recorded with. Per-aircraft meets the same weather bars
-    # but the throttle's (c172x, 8 m/s wind, moderate turbulence, 600 s: centroid 19 m above
-    # the source, 1.08 x the reach radius, lowest aircraft 180 m, throttle at a stop 41 %; with
-    # the fault run's faults +22 m, 1.03 x, 271 m, 38 %; shared: -57 m, 0.81 x, 271 m, 34 %).
+    # goldens and acceptance runs were recorded with. At seed 1 per-aircraft meets the same
+    # weather bars but the throttle's (c172x, 8 m/s wind, moderate turbulence, 600 s: centroid
+    # 19 m above the source, 1.08 x the reach radius, lowest aircraft 180 m, throttle at a stop
+    # 41 %; with the fault run's faults +22 m, 1.03 x, 271 m, 38 %; shared: -57 m, 0.81 x,
+    # 271 m, 34 %). Over 8 seeds (sitl/data/campaign_c172x_weather.toml with per-aircraft) the
+    # centroid ends from 263 m above to 251 m below the source, median 175 m away (shared: from
+    # 6 to 235 m below, median 81 m), and the throttle is at a stop 31-55 % of the time.
     turbulence_seeds: str = "shared"
     signing_key_file: str = ""  # MAVLink 2 signing key (32 raw bytes or 64 hex digits); "" none
     # real time only: every vehicle's ground-station link sends to UDP gcs_port (0: none), and
