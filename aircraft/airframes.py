@@ -139,6 +139,8 @@ class GuidanceData:
     # error, rad) and the height loop toward the commanded climb's reference (1/s); 0 turns off
     energy_balance_rad: float = 0.0
     height_gain_per_s: float = 0.0
+    # throttle kept back from the climb bound for the speed loop (AirspeedHoldGains.climb_reserve)
+    climb_throttle_reserve: float = 0.0
 
     def trim_throttle_at(self, airspeed_mps: float) -> float:
         """Level-flight throttle at this airspeed, from the table (flat beyond its ends)."""
@@ -301,6 +303,7 @@ def _check_guidance(name: str, g: GuidanceData, af: Airframe) -> None:
         "throttle_per_n2",
         "energy_balance_rad",
         "height_gain_per_s",
+        "climb_throttle_reserve",
     ):
         v = getattr(g, key)
         if not (math.isfinite(v) and v >= 0.0):
@@ -450,6 +453,7 @@ def _build_airframe(name: str, path: Path) -> Airframe:
                 trim_throttle=tuple(tuple(float(x) for x in row) for row in gd["trim_throttle"]),
                 energy_balance_rad=float(gd["energy_balance_rad"]),
                 height_gain_per_s=float(gd["height_gain_per_s"]),
+                climb_throttle_reserve=float(gd["climb_throttle_reserve"]),
             ),
             stall_airspeed_mps=float(t["stall_airspeed_mps"]),
             alpha_stall_rad=rad(float(t["alpha_stall_deg"])),

@@ -89,6 +89,7 @@ def airspeed_gains(airframe: Airframe, airspeed_mps: float) -> AirspeedHoldGains
         k_climb=g.throttle_per_sin_gamma,
         k_induced=g.throttle_per_n2,
         trim_thrust=g.trim_throttle_at(airspeed_mps),
+        climb_reserve=g.climb_throttle_reserve,
     )
 
 

@@ -3,6 +3,7 @@
     python -m bridge --connect URL [--connect URL ...] [--dialect px4|ardupilot]
         [--origin LAT,LON,ALT] [--field gaussian|mavlink] [--source-ned N,E,D]
         [--field-scale-m S[,S,S]] [--airspeed-mps V] [--bank-max-deg B] [--setpoint-hz F]
+        [--ascent compensated|paper]
         [--engage (--min-height-m H | --no-height-floor)] [--on-takeover drop|release-all]
         [--duration-s S] [--wait-s W] [--summary OUT.json] [--quiet]
 
@@ -73,6 +74,7 @@ from bridge.transport import Transport, TransportError, normalise_url, open_tran
 from controllers.coordinator import CoordinatorConfig
 from controllers.fields import GaussianField
 from controllers.geodesy import GeodeticOrigin
+from controllers.source_seeking import ASCENT_FORMS
 from controllers.types import Personality
 
 log = logging.getLogger(__name__)
@@ -108,6 +110,7 @@ class BridgeConfig:
     airframe: str | None = None
     airspeed_mps: float | None = None  # None: the airframe's cruise airspeed
     bank_max_deg: float | None = None  # None: the airframe's guidance bank
+    ascent: str = "compensated"  # how m_d comes from the readings (source_seeking.ASCENT_FORMS)
     min_height_m: float | None = None  # below it (above the origin) an aircraft climbs back
     stall_ref_airspeed_mps: float | None = None  # n <= n_max (V / this)^2; None: the vehicles'
     no_stall_envelope: bool = False  # no stall envelope, said explicitly
@@ -267,6 +270,7 @@ class BridgeConfig:
             field_mode=FIELD_MODE[self.field],
             field=field,
             min_height_m=self.min_height_m,
+            ascent=self.ascent,
         )
 
 
@@ -460,6 +464,13 @@ def build_parser() -> argparse.ArgumentParser:
         "guidance bank, narrowed to the smallest bank limit the vehicles publish)",
     )
     p.add_argument(
+        "--ascent",
+        choices=ASCENT_FORMS,
+        default="compensated",
+        help="compensated (default): m_d from L_sigma with the flat swarm's tilt and the field's "
+        "curvature removed from its vertical part; paper: m_d = L_sigma / |L_sigma|",
+    )
+    p.add_argument(
         "--min-height-m",
         type=float,
         metavar="H",
@@ -554,6 +565,7 @@ def config_from_args(args: argparse.Namespace) -> BridgeConfig:
         airframe=args.airframe,
         airspeed_mps=args.airspeed_mps,
         bank_max_deg=args.bank_max_deg,
+        ascent=args.ascent,
         min_height_m=args.min_height_m,
         stall_ref_airspeed_mps=args.stall_ref_airspeed_mps,
         setpoint_hz=args.setpoint_hz,

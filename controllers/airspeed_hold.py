@@ -25,19 +25,21 @@ class AirspeedHoldGains:
     3000 ft: throttle 0.588 level, 0.724 / 0.833 / 0.959 at gamma 2 / 4 / 6 deg, i.e. about 3.6
     per unit sin(gamma). k_induced: the induced drag goes with n^2 at a given airspeed; at the
     c172x's trim alpha it is roughly a third of the drag, so (n^2 - 1) costs about 0.2 of throttle
-    per unit (an estimate from the drag split, not a trim measurement).
+    per unit (an estimate from the drag split, not a trim measurement). climb_reserve: the
+    throttle `climb_available_rad` keeps back for the PI (the c172x table's 0.1).
     """
 
-    kp_per_mps: float = 0.15
-    ki_per_mps_s: float = 0.04
+    kp_per_mps: float = 0.10
+    ki_per_mps_s: float = 0.005
     k_climb: float = 3.6
     k_induced: float = 0.2
     trim_thrust: float = 0.588
     thrust_min: float = 0.0
     thrust_max: float = 1.0
+    climb_reserve: float = 0.1
 
     def __post_init__(self) -> None:
-        for name in ("kp_per_mps", "ki_per_mps_s", "k_climb", "k_induced"):
+        for name in ("kp_per_mps", "ki_per_mps_s", "k_climb", "k_induced", "climb_reserve"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0.0):
                 raise ValueError(f"AirspeedHoldGains.{name} must be finite and >= 0, got {value}")
@@ -104,11 +106,18 @@ class AirspeedHold:
 
     def climb_available_rad(self, load_factor: np.ndarray) -> np.ndarray:
         """The flight-path angle the thrust left after the level-flight and turn feed-forwards
-        can hold at the commanded airspeed: asin((thrust_max - ff(0, n)) / k_climb)."""
+        and the reserve can hold at the commanded airspeed:
+        asin((thrust_max - climb_reserve - ff(0, n)) / k_climb). The reserve is throttle kept
+        for the speed loop in a climb at this bound (none: the feed-forward alone is then at
+        the stop, and any speed deficit holds it there)."""
         gn = self.gains
         if gn.k_climb <= 0.0:
             return np.full(np.shape(load_factor), np.pi / 2)
-        margin = gn.thrust_max - self.feed_forward(np.zeros(np.shape(load_factor)), load_factor)
+        margin = (
+            gn.thrust_max
+            - gn.climb_reserve
+            - self.feed_forward(np.zeros(np.shape(load_factor)), load_factor)
+        )
         return np.arcsin((margin / gn.k_climb).clip(-1.0, 1.0))
 
     def update(

@@ -47,10 +47,17 @@ from typing import Protocol
 import numpy as np
 from scipy.sparse.csgraph import connected_components
 
-from controllers.source_seeking import DEFAULT_REL_LAMBDA, REL_ZERO_L_SIGMA
+from controllers.source_seeking import (
+    ASCENT_FORMS,
+    DEFAULT_REL_LAMBDA,
+    REL_ZERO_L_SIGMA,
+    compensated_direction,
+)
 
-MOMENT_WIDTH = 14
-"""Columns of `local_moments`: p (3), sigma p (3), sigma (1), |sigma| (1), upper p p^T (6)."""
+MOMENT_WIDTH = 20
+"""Columns of `local_moments`: p (3), sigma p (3), sigma (1), |sigma| (1), upper p p^T (6), and
+with w = |p_h|^2 (the squared horizontal distance from the origin, for the compensated ascent):
+w (1), sigma w (1), w p (3), w^2 (1)."""
 _IU = np.triu_indices(3)
 
 
@@ -176,13 +183,25 @@ def reach_counts(W: np.ndarray, rounds: int) -> np.ndarray:
 
 
 def local_moments(pos_ned_m: np.ndarray, sigma: np.ndarray) -> np.ndarray:
-    """Each aircraft's own moments r_i = (p_i, sigma_i p_i, sigma_i, |sigma_i|, upper(p_i p_i^T)).
-    (N, 3), (N,) -> (N, MOMENT_WIDTH)."""
+    """Each aircraft's own moments r_i = (p_i, sigma_i p_i, sigma_i, |sigma_i|, upper(p_i p_i^T),
+    w_i, sigma_i w_i, w_i p_i, w_i^2) with w_i = |p_i,h|^2. (N, 3), (N,) -> (N, MOMENT_WIDTH)."""
     p = np.asarray(pos_ned_m, dtype=float)
     s = np.asarray(sigma, dtype=float)
     pp = p[:, :, None] * p[:, None, :]
+    w = (p[:, 0] * p[:, 0] + p[:, 1] * p[:, 1])[:, None]
     return np.concatenate(
-        [p, s[:, None] * p, s[:, None], np.abs(s)[:, None], pp[:, _IU[0], _IU[1]]], axis=1
+        [
+            p,
+            s[:, None] * p,
+            s[:, None],
+            np.abs(s)[:, None],
+            pp[:, _IU[0], _IU[1]],
+            w,
+            s[:, None] * w,
+            w * p,
+            w * w,
+        ],
+        axis=1,
     )
 
 
@@ -191,6 +210,8 @@ def estimates(
     min_lambda_m2: float,
     rel_lambda: float = DEFAULT_REL_LAMBDA,
     rel_tol: float = REL_ZERO_L_SIGMA,
+    ascent: str = "paper",
+    curvature: np.ndarray | bool = True,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Each aircraft's swarm numbers from its averaged moments z (N, MOMENT_WIDTH):
     (c (N, 3), P (N, 3, 3), eigenvalues of P ascending (N, 3), L (N, 3) = avg(sigma (p - c)),
@@ -200,7 +221,12 @@ def estimates(
     lambda_max), as source_seeking.is_degenerate) or L_i has no direction (|L_i| <= rel_tol
     sqrt(trace P_i) avg|sigma|_i, the test of source_seeking.ascent_direction with the RMS radius
     for D); m_d is NaN there. L_i is L_sigma times D^2 (the paper's 1/D^2 scales, it does not
-    turn: m_d is the same)."""
+    turn: m_d is the same). ascent "compensated" takes m_d from
+    source_seeking.compensated_direction instead (the curvature fitted where `curvature`, bool
+    or (N,)), with the same `usable`: it is then the central estimate's compensated m_d when z is
+    the exact average."""
+    if ascent not in ASCENT_FORMS:
+        raise ValueError(f"ascent must be one of {ASCENT_FORMS}, got {ascent!r}")
     z = np.asarray(z, dtype=float)
     c = z[:, 0:3]
     sp, s, sabs = z[:, 3:6], z[:, 6], z[:, 7]
@@ -216,9 +242,36 @@ def estimates(
     solid = ev[:, 0] > np.maximum(min_lambda_m2, rel_lambda * ev[:, -1])
     direction = (norm > rel_tol * spread * sabs) & (norm < np.inf)
     usable = solid & direction
+    if ascent == "compensated" and usable.any():
+        m = np.full((len(z), 3), np.nan)
+        m[usable] = _compensated(
+            z[usable], c[usable], P[usable], L[usable], s[usable], curvature, usable
+        )
+        usable = usable & np.isfinite(m).all(axis=-1)
+        return c, P, ev, L, m, usable
     with np.errstate(invalid="ignore", divide="ignore"):
         m = np.where(usable[:, None], L / np.where(norm > 0, norm, 1.0)[:, None], np.nan)
     return c, P, ev, L, m, usable
+
+
+def _compensated(z, c, P, L, s, curvature, usable) -> np.ndarray:
+    """compensated_direction from averaged moments (rows where usable): the centred moments of
+    u = |x_h|^2 - avg |x_h|^2 from those of w = |p_h|^2, as |x_h|^2 = w - 2 c_h . p_h + |c_h|^2."""
+    w, sw, wp, ww = z[:, 14], z[:, 15], z[:, 16:19], z[:, 19]
+    ch = c[:, :2]
+    P_xu = wp - c * w[:, None] - 2.0 * np.einsum("nij,nj->ni", P[:, :, :2], ch)
+    cov_hw = wp[:, :2] - ch * w[:, None]
+    P_uu = (
+        (ww - w * w)
+        - 4.0 * np.einsum("ni,ni->n", ch, cov_hw)
+        + 4.0 * np.einsum("ni,nij,nj->n", ch, P[:, :2, :2], ch)
+    )
+    sp_h = L[:, :2] + s[:, None] * ch  # avg(sigma p_h)
+    r2 = np.trace(P[:, :2, :2], axis1=1, axis2=2)  # avg |x_h|^2
+    s_r2 = sw - 2.0 * np.einsum("ni,ni->n", ch, sp_h) + np.einsum("ni,ni->n", ch, ch) * s
+    L_u = s_r2 - s * r2
+    curv = np.broadcast_to(np.asarray(curvature, dtype=bool), usable.shape)[usable]
+    return compensated_direction(P, L, P_xu, L_u, P_uu, curv)
 
 
 def max_pairwise_angle(m: np.ndarray, mask: np.ndarray | None = None) -> float:

@@ -139,6 +139,11 @@ class CoordinatorConfig:
     estimate; "consensus" gives each aircraft its own m_d_i from `consensus_rounds` rounds of
     average consensus with its neighbours on the Coordinator's `mesh` (controllers/consensus.py,
     DESIGN.md section 9).
+    ascent "compensated" (default) takes m_d from source_seeking.compensated_direction, which
+    removes from L_sigma's vertical part the deployment's tilt and the field's curvature (a swarm
+    of aircraft is hundreds of metres wide and tens deep, and both outweigh the vertical slope
+    there); "paper" takes m_d = L_sigma / |L_sigma| (eq. md) as the paper does (DESIGN.md
+    section 6, item 7).
     """
 
     n_aircraft: int
@@ -168,6 +173,7 @@ class CoordinatorConfig:
     k_height_per_s: float = 0.0
     height_error_max_m: float = 60.0
     estimator: str = "central"
+    ascent: str = "compensated"
     consensus_rounds: int = 50
 
     def __post_init__(self) -> None:
@@ -188,6 +194,10 @@ class CoordinatorConfig:
         if self.desired_roll not in DESIRED_ROLLS:
             raise ValueError(
                 f"desired_roll must be one of {DESIRED_ROLLS}, got {self.desired_roll!r}"
+            )
+        if self.ascent not in source_seeking.ASCENT_FORMS:
+            raise ValueError(
+                f"ascent must be one of {source_seeking.ASCENT_FORMS}, got {self.ascent!r}"
             )
         if self.estimator not in ESTIMATORS:
             raise ValueError(f"estimator must be one of {ESTIMATORS}, got {self.estimator!r}")
@@ -836,8 +846,14 @@ class Coordinator:
         else:
             if m_ascent is None:  # ascent_direction would raise VanishingAscentError
                 status = SwarmStatus.NO_ASCENT_DIRECTION
-            else:
+            elif cfg.ascent == "paper":
                 m_d = m_ascent
+            else:
+                m_c = source_seeking.compensated_ascent(x_dep[in_est], sigma[in_est])
+                if np.isfinite(m_c).all():
+                    m_d = m_c
+                else:
+                    status = SwarmStatus.NO_ASCENT_DIRECTION
             if status is SwarmStatus.OK and not np.isfinite(self._k2):
                 x0 = x_dep[in_est]
                 try:
@@ -1044,8 +1060,15 @@ class Coordinator:
             np.where(in_est[:, None], self._pos, 0.0), np.where(in_est, sigma, 0.0)
         )
         z = consensus.consensus_rounds(z0, W, K)
-        c_est, _, _, _, m_est, usable = consensus.estimates(z, cfg.min_lambda_m2, cfg.rel_lambda)
-        ok = in_est & usable & (consensus.reach_counts(W, K) >= cfg.min_live)
+        reach = consensus.reach_counts(W, K)
+        c_est, _, _, _, m_est, usable = consensus.estimates(
+            z,
+            cfg.min_lambda_m2,
+            cfg.rel_lambda,
+            ascent=cfg.ascent,
+            curvature=reach >= source_seeking.MIN_CURVATURE_ROBOTS,
+        )
+        ok = in_est & usable & (reach >= cfg.min_live)
         m_est = np.where(ok[:, None], m_est, np.nan)
         self._c_last = np.where(ok[:, None], c_est, self._c_last)
         R_path = pf.path_frame(np.where(commandable[:, None], self._vel, 0.0), R)

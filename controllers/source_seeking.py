@@ -321,6 +321,95 @@ def _every_row(live, n: int) -> bool:
     )
 
 
+ASCENT_FORMS = ("paper", "compensated")
+"""How m_d is taken from the readings: "paper", L_sigma / |L_sigma| (eq. md); "compensated",
+`compensated_direction` (DESIGN.md section 6, item 7)."""
+
+MIN_CURVATURE_ROBOTS = 6
+"""The compensated direction fits the field's horizontal curvature only with at least this many
+robots: the fit has five unknowns (mean, gradient, curvature), and a sixth robot leaves the
+readings one more than it needs."""
+
+REL_CURVATURE_FLOOR = 1e-6
+"""The curvature is not fitted when the part of the squared horizontal radius that the
+positions do not explain linearly is at or below this share of its variance (robots on a
+circle, or too few of them): it is then indistinguishable from the gradient."""
+
+
+def compensated_direction(
+    P: np.ndarray,
+    L: np.ndarray,
+    P_xu: np.ndarray,
+    L_u: np.ndarray,
+    P_uu: np.ndarray,
+    curvature: np.ndarray | bool = True,
+) -> np.ndarray:
+    """The ascent direction of a deployment much wider than it is deep, (..., 3) unit or NaN.
+
+    Inputs are centred moments over the robots: P = avg(x x^T) (..., 3, 3), L = avg(sigma x)
+    (..., 3) (L_sigma times D^2), and, with u = |x_h|^2 - avg |x_h|^2 the squared horizontal
+    radius about the centroid, P_xu = avg(x u) (..., 3), L_u = avg(sigma u) (...) and
+    P_uu = avg(u^2) (...). `curvature` (bool or (...)) allows the curvature fit.
+
+    L_sigma's vertical part, in a deployment a few tens of metres deep and hundreds wide, is
+    mostly two things other than the field's vertical slope:
+    - the deployment's tilt: for a linear field L_sigma = P g, so L_z = P_zz g_z + P_zh g_h,
+      and the horizontal gradient g_h leaks into the vertical through P_zh;
+    - the field's curvature H: to second order L = P g + avg((x^T H x / 2) x), and the second
+      term's vertical part is H's horizontal curvature times avg(|x_h|^2 z), nonzero whenever
+      the robots far from the centroid fly higher or lower than the rest.
+    Here g (the gradient at the centroid) and the horizontal curvature are fitted to the
+    readings by least squares, sigma_i ~ mean + g . x_i + c u_i (the curvature where
+    `curvature` and it is determinable: REL_CURVATURE_FLOOR), and the direction is
+    blkdiag(P_hh, S_z) g / |.|, S_z = P_zz - P_zh P_hh^-1 P_hz (the vertical spread that the
+    horizontal positions do not explain). Properties (tests/controllers/test_source_seeking.py):
+    - for a linear field and a deployment with P_hz = 0 it is L_sigma's direction exactly;
+    - for every linear field and deployment it ascends: g . m > 0 (blkdiag(P_hh, S_z) is
+      positive definite);
+    - for a quadratic field curved alike in both horizontal axes its vertical part is the
+      field's vertical slope alone: zero at the source's height.
+    P must be non-degenerate (the caller's check_deployment); NaN where the direction is zero.
+    """
+    P = np.asarray(P, dtype=float)
+    L = np.asarray(L, dtype=float)
+    P_xu = np.asarray(P_xu, dtype=float)
+    L_u = np.asarray(L_u, dtype=float)
+    P_uu = np.asarray(P_uu, dtype=float)
+    g0 = np.linalg.solve(P, L[..., None])[..., 0]  # the gradient without curvature
+    a = np.linalg.solve(P, P_xu[..., None])[..., 0]  # u's linear part in x
+    s_u = P_uu - np.einsum("...i,...i->...", P_xu, a)  # u's variance that x leaves
+    fit = np.asarray(curvature, dtype=bool) & (s_u > REL_CURVATURE_FLOOR * P_uu)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        c = np.where(
+            fit, (L_u - np.einsum("...i,...i->...", P_xu, g0)) / np.where(fit, s_u, 1.0), 0.0
+        )
+    g = g0 - c[..., None] * a
+    P_hh = P[..., :2, :2]
+    P_hz = P[..., :2, 2]
+    s_z = P[..., 2, 2] - np.einsum(
+        "...i,...i->...", P_hz, np.linalg.solve(P_hh, P_hz[..., None])[..., 0]
+    )
+    d = np.concatenate([(P_hh @ g[..., :2, None])[..., 0], (s_z * g[..., 2])[..., None]], axis=-1)
+    norm = np.sqrt(np.einsum("...i,...i->...", d, d))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where((norm > 0.0)[..., None], d / norm[..., None], np.nan)
+
+
+def compensated_ascent(x: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+    """`compensated_direction` of one swarm from its centroid-relative positions x (N, 3) and
+    readings (N,), the curvature fitted with at least MIN_CURVATURE_ROBOTS robots; (3,) unit or
+    NaN. The deployment must be non-degenerate."""
+    x = np.asarray(x, dtype=float)
+    s = np.asarray(sigma, dtype=float)
+    n = len(x)
+    s = s - s.mean()
+    r2 = x[:, 0] * x[:, 0] + x[:, 1] * x[:, 1]
+    u = r2 - r2.mean()
+    return compensated_direction(
+        x.T @ x / n, s @ x / n, u @ x / n, s @ u / n, u @ u / n, n >= MIN_CURVATURE_ROBOTS
+    )
+
+
 def basis_from_direction(m: np.ndarray) -> np.ndarray:
     """B(m) = [m y_Bd z_Bd], the authors' completion of a unit m to a right-handed frame.
 

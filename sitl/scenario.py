@@ -24,6 +24,7 @@ from aircraft.airframes import airframe_names, load_airframe
 from bridge.signing import SigningKeyError, load_signing_key
 from controllers.fields import GaussianField
 from controllers.geodesy import GeodeticOrigin
+from controllers.source_seeking import ASCENT_FORMS
 from controllers.types import Personality
 from sitl.description import (
     BASE_PORT,
@@ -142,6 +143,11 @@ class SwarmScenario:
     # of average consensus per tick with the aircraft within comm_range_m, over mesh links each
     # lost per tick with probability mesh_drop_rate (both directions together; seeded from seed)
     estimator: str = "central"
+    # how m_d is taken from the readings (controllers.source_seeking.ASCENT_FORMS, DESIGN.md
+    # section 6, item 7): "compensated", L_sigma with the flat deployment's tilt and the
+    # field's curvature removed from its vertical part; "paper", L_sigma / |L_sigma| as the
+    # paper flies it
+    ascent: str = "compensated"
     comm_range_m: float = 5000.0
     mesh_drop_rate: float = 0.0
     consensus_rounds: int = 50
@@ -257,6 +263,7 @@ _CHOICES = {
     "turbulence": TURBULENCE,
     "turbulence_seeds": TURBULENCE_SEEDS,
     "estimator": ("central", "consensus"),
+    "ascent": ASCENT_FORMS,
 }
 _VECTORS = {"origin": 3, "source_ned_m": 3, "field_scale_m": 3, "wind_ned_mps": 3}
 _STRING_LISTS = ("link_outages", "kills")

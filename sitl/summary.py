@@ -89,6 +89,7 @@ def estimator_figures(sc, s: dict, t_reach_s: float | None) -> dict:
     own. graph_connected_fraction comes from the runner (every setpoint tick)."""
     out = dict(
         estimator=sc.estimator,
+        ascent=sc.ascent,
         comm_range_m=sc.comm_range_m if sc.estimator == "consensus" else None,
         m_d_spread_max_rad=0.0,
         consensus_hold_fraction=None,

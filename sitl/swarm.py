@@ -33,6 +33,7 @@ from pathlib import Path
 from aircraft.airframes import airframe_names, load_airframe
 from aircraft.errors import FdmError, TrimError
 from bridge.transport import TransportError
+from controllers.source_seeking import ASCENT_FORMS
 from controllers.types import Personality
 from sitl.baseline import run_unicycle, simulate_unicycles
 from sitl.description import TURBULENCE
@@ -295,6 +296,13 @@ def build_parser() -> argparse.ArgumentParser:
         f"default {_D.estimator})",
     )
     e.add_argument(
+        "--ascent",
+        choices=ASCENT_FORMS,
+        help="compensated: m_d from L_sigma with the flat swarm's tilt and the field's curvature "
+        "removed from its vertical part; paper: m_d = L_sigma / |L_sigma| as the paper flies it "
+        f"(default {_D.ascent})",
+    )
+    e.add_argument(
         "--comm-range-m",
         type=float,
         metavar="R",
@@ -352,7 +360,8 @@ _FLAG_KEYS = {
     "jitter_ms": "jitter_ms", "link_outage": "link_outages", "kill": "kills",
     "turbulence": "turbulence", "signing_key": "signing_key_file", "gcs_port": "gcs_port",
     "base_port": "base_port",
-    "on_takeover": "on_takeover", "estimator": "estimator", "comm_range_m": "comm_range_m",
+    "on_takeover": "on_takeover", "estimator": "estimator", "ascent": "ascent",
+    "comm_range_m": "comm_range_m",
     "mesh_drop_rate": "mesh_drop_rate", "consensus_rounds": "consensus_rounds",
 }  # fmt: skip
 

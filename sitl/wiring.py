@@ -191,6 +191,7 @@ def coordinator_for(sc: SwarmScenario, limits: fw.FixedWingLimits) -> Coordinato
             # an autopilot that takes body rates only needs no attitude form of the setpoint
             attitude_form=dialect_for(sc.autopilot).uses_attitude_setpoint,
             estimator=sc.estimator,
+            ascent=sc.ascent,
             consensus_rounds=sc.consensus_rounds,
         ),
         mesh=mesh_for(sc),

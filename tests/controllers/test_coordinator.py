@@ -13,6 +13,7 @@ from controllers import attitude, so3, source_seeking
 from controllers import coordinator as co
 from controllers import fixed_wing as fw
 from controllers import path_frame as pf
+from controllers.airspeed_hold import AirspeedHoldGains
 from controllers.fields import GaussianField
 from controllers.types import DEFAULT_AIRSPEED_MPS, G_MPS2, VehicleState
 
@@ -319,9 +320,12 @@ def test_options_reach_the_conversion(turn, desired_roll):
     rng = np.random.default_rng(3)
     p = cube() + rng.normal(size=(8, 3))
     field = GaussianField((-2000.0, 1500.0, -1300.0), (1200.0,) * 3)
+    # no climb reserve: the thrust margin's bound stays above gamma_max, so the conversion flies
+    # the limits alone, as `want` below
     cfg = co.CoordinatorConfig(
-        8, field_mode="virtual", field=field, turn=turn, desired_roll=desired_roll
-    )
+        8, field_mode="virtual", field=field, turn=turn, desired_roll=desired_roll,
+        airspeed_gains=AirspeedHoldGains(climb_reserve=0.0),
+    )  # fmt: skip
     c = co.Coordinator(cfg)
     Rp = so3.matrix_from_euler(rng.uniform(-0.5, 0.5, 8), rng.uniform(-0.05, 0.05, 8), 0.3)
     R = Rp @ so3.matrix_from_euler(0.0, ALPHA, 0.0)

@@ -211,7 +211,7 @@ def test_the_swarm_turns_round_one_way_with_hysteresis():
 
 @pytest.mark.parametrize("V", SPEEDS)
 def test_underspeed_gives_speed_priority(V):
-    hold = AirspeedHold(3)
+    hold = AirspeedHold(3, AirspeedHoldGains(climb_reserve=0.0))
     v_min = V - 6.0
     lo, hi = co.energy_gamma_bounds(
         np.array([V - 8.0, V - 4.0, V]), np.ones(3), LIM, hold, v_min, 4.0
@@ -220,18 +220,26 @@ def test_underspeed_gives_speed_priority(V):
     np.testing.assert_allclose(hi[0], -co.UNDERSPEED_GAMMA_FRACTION * g, atol=1e-12)
     np.testing.assert_allclose(lo[0], -g - co.UNDERSPEED_DIVE_RAD, atol=1e-12)
     np.testing.assert_allclose(hi[1], (-co.UNDERSPEED_GAMMA_FRACTION + 0.5 * 1.5) * g, atol=1e-12)
-    np.testing.assert_allclose(hi[2], g, atol=1e-12)  # thrust margin at n = 1 is 6.6 deg
+    np.testing.assert_allclose(hi[2], g, atol=1e-12)  # thrust margin at n = 1: 6.6 deg
     np.testing.assert_allclose(lo[2], -g, atol=1e-12)
 
 
-def test_thrust_margin_bounds_the_climb_in_a_turn():
+@pytest.mark.parametrize("n", [1.0, 1.5])
+def test_thrust_margin_bounds_the_climb_in_a_turn(n):
+    """The climb bound keeps the reserve (0.1 of throttle) for the speed loop: level, it is
+    4.97 deg, under gamma_max's 5 (6.6 deg without the reserve)."""
     gains = AirspeedHoldGains()
+    assert gains.climb_reserve == 0.1
     hold = AirspeedHold(1, gains)
-    n = 1.5
     lo, hi = co.energy_gamma_bounds(np.array([30.0]), np.array([n]), LIM, hold, None)
-    want = np.arcsin((1.0 - gains.trim_thrust - gains.k_induced * (n * n - 1.0)) / gains.k_climb)
-    np.testing.assert_allclose(hi, min(want, LIM.gamma_max_rad), atol=1e-12)
+    margin = 1.0 - gains.climb_reserve - gains.trim_thrust - gains.k_induced * (n * n - 1.0)
+    want = np.arcsin(margin / gains.k_climb)
+    np.testing.assert_allclose(hi, want, atol=1e-12)
     assert want < LIM.gamma_max_rad
+    bare = AirspeedHold(1, AirspeedHoldGains(climb_reserve=0.0))
+    _, hi_bare = co.energy_gamma_bounds(np.array([30.0]), np.array([n]), LIM, bare, None)
+    want_bare = np.arcsin((margin + 0.1) / gains.k_climb)
+    np.testing.assert_allclose(hi_bare, min(want_bare, LIM.gamma_max_rad), atol=1e-12)
 
 
 def test_thrust_feed_forwards_by_value():
@@ -438,7 +446,9 @@ def test_height_loop_reference_advances_at_the_climb_m_d_asks_unclipped():
         src[:] = [3000.0, 75.0, -322.5]
         cfg = co.CoordinatorConfig(
             n_aircraft=4, field_mode="virtual", field=field,
-            limits=fw.FixedWingLimits(n_ref_airspeed_mps=33.0), **cfg_kw,
+            limits=fw.FixedWingLimits(n_ref_airspeed_mps=33.0),
+            # no climb reserve: the thrust margin's bound stays above the offset climb
+            airspeed_gains=AirspeedHoldGains(climb_reserve=0.0), **cfg_kw,
         )  # fmt: skip
         c = co.Coordinator(cfg)
         outs = []

@@ -102,9 +102,7 @@ def _check_holds_in_weather(
     within 80 % of the run, a deployment that spans 3D, no live aircraft more than 30 m below
     the 150 m height floor (issue 11's bar), and, as given, the last-60 s mean distance within
     `dist_factor` x the reach radius, |height above source| over the last 60 s within
-    `height_m`, and the throttle at a stop at most `thrust_at_stop` of the time. Where the
-    c172x misses issue 11's own bar (20 % for the throttle) the bound sits just outside its
-    figure, to catch a regression."""
+    `height_m`, and the throttle at a stop at most `thrust_at_stop` of the time."""
     assert s["crashed"] == []
     assert s["t_reach_s"] is not None and s["t_reach_s"] <= 0.8 * s["t_end_s"]
     assert s["lambda_min_P_min_m2"] > 0.0
@@ -146,7 +144,7 @@ def test_the_default_small_uav_meets_issue_11s_weather_bars(flights):
     with and without the fault run's faults, on the default Aerosonde: no crash, no live aircraft
     more than 30 m below the 150 m height floor, |height above source| over the last 60 s <= 60
     m, the last-60 s mean distance <= 3 x the reach radius, the throttle at a stop <= 20 % of
-    the time (the c172x's figures, which miss the throttle's bar, are asserted below)."""
+    the time (the c172x's, the same bars, are asserted below)."""
     for name in ("aerosonde_weather", "aerosonde_faults_weather"):
         s, _ = flights[name]()
         assert s["airframe"] == "aerosonde" and s["crashed"] == [], name
@@ -189,9 +187,9 @@ def test_swarm_in_a_10_mps_cross_wind(flights):
 @uses("weather")
 def test_swarm_holds_in_wind_and_moderate_turbulence_for_600_s(flights):
     s, _ = flights["weather"]()
-    # measured: lowest 271 m, 0.81 x, -57 m (issue 11's bars met); throttle at a stop 34 %
-    _check_holds_in_weather(s, dist_factor=3.0, height_m=60.0, thrust_at_stop=0.4)
-    assert s["lost"] == []
+    # measured: lowest 256 m, 1.03 x, +13.6 m, throttle at a stop 14.0 %
+    _check_holds_in_weather(s, dist_factor=3.0, height_m=60.0, thrust_at_stop=0.2)
+    assert s["lost"] == [] and s["ascent"] == "compensated"
 
 
 @uses("faults_weather")
@@ -202,8 +200,8 @@ def test_swarm_keeps_seeking_through_faults_and_weather(flights):
     assert sorted(e["sysid"] for e in s["faults"]["events"] if e["event"] == "dropped") == [3, 7, 9]
     assert s["faults"]["setpoints_lost"] > 0
     _check_unchanged("faults_weather", s, tmp_path, ("t_reach_s", "dist_centroid_mean_last60_m"))
-    # measured: lowest 271 m, 0.71 x, -29 m (issue 11's bars met); throttle at a stop 36 %
-    _check_holds_in_weather(s, dist_factor=3.0, height_m=60.0, thrust_at_stop=0.4)
+    # measured: lowest 256 m, 1.07 x, +12.7 m, throttle at a stop 14.6 %
+    _check_holds_in_weather(s, dist_factor=3.0, height_m=60.0, thrust_at_stop=0.2)
 
 
 @pytest.mark.parametrize("name", ["source_above", "source_below"])

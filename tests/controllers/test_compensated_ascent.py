@@ -1,0 +1,155 @@
+"""The compensated ascent direction (source_seeking.compensated_direction, DESIGN.md 6.8): closed
+forms on flat deployments, where L_sigma's vertical part is the deployment's tilt and the field's
+curvature more than the field's vertical slope."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from controllers.source_seeking import (
+    MIN_CURVATURE_ROBOTS,
+    ascent_direction,
+    compensated_ascent,
+    compensated_direction,
+)
+
+
+def _flat(rng: np.random.Generator, n: int = 10, wide: float = 150.0, deep: float = 15.0):
+    """A centred deployment n x 3, hundreds of metres wide and tens deep."""
+    x = rng.uniform(-wide, wide, (n, 3))
+    x[:, 2] = rng.normal(0.0, deep, n)
+    return x - x.mean(axis=0)
+
+
+def _untilted(x: np.ndarray) -> np.ndarray:
+    """x with its heights made uncorrelated with its horizontal positions (P_hz = 0)."""
+    x = x.copy()
+    h = x[:, :2]
+    x[:, 2] -= h @ np.linalg.lstsq(h, x[:, 2], rcond=None)[0]
+    return x
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v)
+
+
+def _blocks(x: np.ndarray) -> np.ndarray:
+    """blkdiag(P_hh, S_z) of the deployment, S_z = P_zz - P_zh P_hh^-1 P_hz."""
+    P = x.T @ x / len(x)
+    B = np.zeros((3, 3))
+    B[:2, :2] = P[:2, :2]
+    B[2, 2] = P[2, 2] - P[2, :2] @ np.linalg.solve(P[:2, :2], P[:2, 2])
+    return B
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_untilted_deployment_in_a_linear_field_is_the_papers_direction(seed):
+    rng = np.random.default_rng(seed)
+    x = _untilted(_flat(rng)) + np.array([800.0, -300.0, -450.0])
+    g = rng.normal(size=3) * [1e-3, 1e-3, 5e-3]
+    sigma = 0.7 + x @ g
+    m = compensated_ascent(x - x.mean(axis=0), sigma)
+    np.testing.assert_allclose(m, ascent_direction(x, sigma), atol=1e-9)
+
+
+def test_a_tilted_deployment_does_not_turn_a_horizontal_gradient_vertical():
+    """sigma = 2e-3 x_north: L_sigma's vertical part is P_zx g_x (the tilt), the compensated
+    one is S_z g_z = 0, and its horizontal part is P_hh g_h."""
+    rng = np.random.default_rng(7)
+    x = _flat(rng)
+    x[:, 2] += 0.1 * x[:, 0]  # lower toward the south: a 6 deg tilt
+    x -= x.mean(axis=0)
+    g = np.array([2e-3, 0.0, 0.0])
+    sigma = 0.5 + x @ g
+    paper = ascent_direction(x, sigma)
+    m = compensated_ascent(x, sigma)
+    P = x.T @ x / len(x)
+    assert paper[2] == pytest.approx(_unit(P @ g)[2], abs=1e-12)
+    assert abs(paper[2]) > 0.05  # the tilt's climb or descent the paper's form asks for
+    assert abs(m[2]) < 1e-12
+    np.testing.assert_allclose(m[:2], _unit(P[:2, :2] @ g[:2]), atol=1e-12)
+
+
+@pytest.mark.parametrize("g_z", [0.0, 4e-4, -4e-4])
+def test_horizontal_curvature_of_a_skewed_deployment_leaves_the_vertical_slope(g_z):
+    """sigma = 1 - k |p_h - s_h|^2 + g_z z, with the aircraft far from the centroid 20 m
+    lower: L_sigma's vertical part is mostly k avg(|x_h|^2 z); the compensated direction is
+    blkdiag(P_hh, S_z) g, g the gradient at the centroid, exactly."""
+    rng = np.random.default_rng(3)
+    x = _flat(rng, n=10)
+    r2 = x[:, 0] ** 2 + x[:, 1] ** 2
+    x[:, 2] = -20.0 * (r2 - r2.mean()) / r2.std() + rng.normal(0.0, 3.0, len(x))
+    x -= x.mean(axis=0)
+    c = np.array([300.0, 200.0, -450.0])
+    p = x + c
+    s_h = np.array([600.0, 100.0])
+    k = 1e-6
+    sigma = 1.0 - k * ((p[:, :2] - s_h) ** 2).sum(axis=1) + g_z * (p[:, 2] - c[2])
+    grad = np.array([*(-2.0 * k * (c[:2] - s_h)), g_z])
+    m = compensated_ascent(x, sigma)
+    np.testing.assert_allclose(m, _unit(_blocks(x) @ grad), atol=1e-9)
+    if g_z == 0.0:
+        assert abs(m[2]) < 1e-9
+        assert abs(ascent_direction(p, sigma)[2]) > 0.05  # the paper's: a climb or a dive
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.floats(-3.0, 3.0), st.integers(4, 12))
+def test_every_linear_field_is_ascended(seed, tilt, n):
+    """g . m > 0 for every linear field and non-degenerate deployment, tilted steeply or not
+    (blkdiag(P_hh, S_z) is positive definite)."""
+    rng = np.random.default_rng(seed)
+    x = _flat(rng, n=n)
+    x[:, 2] += tilt * x[:, 0] + rng.normal(0.0, 1.0, n)
+    x -= x.mean(axis=0)
+    g = rng.normal(size=3)
+    g /= np.linalg.norm(g)
+    m = compensated_ascent(x, 0.3 + x @ g)
+    assert np.linalg.norm(m) == pytest.approx(1.0)
+    assert g @ m > 0.0
+
+
+def test_the_curvature_is_fitted_only_with_enough_robots():
+    """Five robots (fewer than MIN_CURVATURE_ROBOTS) give blkdiag(P_hh, S_z) P^-1 L, the
+    gradient without curvature; six or more fit it."""
+    assert MIN_CURVATURE_ROBOTS == 6
+    rng = np.random.default_rng(11)
+    s_h = np.array([500.0, 0.0])
+    for n, fitted in ((5, False), (6, True)):
+        x = _flat(rng, n=n)
+        sigma = 1.0 - 1e-6 * ((x[:, :2] - s_h) ** 2).sum(axis=1)
+        P = x.T @ x / n
+        no_curvature = _unit(_blocks(x) @ np.linalg.solve(P, x.T @ (sigma - sigma.mean()) / n))
+        exact = _unit(_blocks(x) @ np.array([*(2e-6 * s_h), 0.0]))
+        m = compensated_ascent(x, sigma)
+        np.testing.assert_allclose(m, exact if fitted else no_curvature, atol=1e-9)
+        assert not np.allclose(exact, no_curvature, atol=1e-6)
+
+
+def test_robots_on_a_circle_skip_the_curvature_and_equal_readings_have_no_direction():
+    ang = np.linspace(0.0, 2.0 * np.pi, 8, endpoint=False)
+    x = np.stack([100 * np.cos(ang), 100 * np.sin(ang), 10 * np.sin(2 * ang + 0.3)], axis=1)
+    x -= x.mean(axis=0)
+    g = np.array([1e-3, -2e-3, 0.0])
+    m = compensated_ascent(x, 0.4 + x @ g)  # |x_h|^2 constant: no curvature to fit
+    np.testing.assert_allclose(m, _unit(_blocks(x) @ g), atol=1e-9)
+    assert np.isnan(compensated_ascent(x, np.full(8, 0.4))).all()
+
+
+def test_batched_rows_equal_one_by_one():
+    rng = np.random.default_rng(5)
+    rows = []
+    for _ in range(4):
+        x = _flat(rng)
+        s = rng.normal(size=10)
+        s -= s.mean()
+        r2 = x[:, 0] ** 2 + x[:, 1] ** 2
+        u = r2 - r2.mean()
+        rows.append((x.T @ x / 10, s @ x / 10, u @ x / 10, s @ u / 10, u @ u / 10))
+    args = [np.stack(a) for a in zip(*rows, strict=True)]
+    batched = compensated_direction(*args, np.array([True, False, True, False]))
+    for i, r in enumerate(rows):
+        np.testing.assert_allclose(batched[i], compensated_direction(*r, i % 2 == 0), atol=1e-12)
