@@ -375,22 +375,20 @@ def compensated_direction(
     P_xu = np.asarray(P_xu, dtype=float)
     L_u = np.asarray(L_u, dtype=float)
     P_uu = np.asarray(P_uu, dtype=float)
-    g0 = np.linalg.solve(P, L[..., None])[..., 0]  # the gradient without curvature
-    a = np.linalg.solve(P, P_xu[..., None])[..., 0]  # u's linear part in x
-    s_u = P_uu - np.einsum("...i,...i->...", P_xu, a)  # u's variance that x leaves
+    P_inv = np.linalg.inv(P)
+    g0 = (P_inv @ L[..., None])[..., 0]  # the gradient without curvature
+    a = (P_inv @ P_xu[..., None])[..., 0]  # u's linear part in x
+    s_u = P_uu - (P_xu * a).sum(axis=-1)  # u's variance that x leaves
     fit = np.asarray(curvature, dtype=bool) & (s_u > REL_CURVATURE_FLOOR * P_uu)
     with np.errstate(invalid="ignore", divide="ignore"):
-        c = np.where(
-            fit, (L_u - np.einsum("...i,...i->...", P_xu, g0)) / np.where(fit, s_u, 1.0), 0.0
-        )
+        c = np.where(fit, (L_u - (P_xu * g0).sum(axis=-1)) / np.where(fit, s_u, 1.0), 0.0)
     g = g0 - c[..., None] * a
-    P_hh = P[..., :2, :2]
-    P_hz = P[..., :2, 2]
-    s_z = P[..., 2, 2] - np.einsum(
-        "...i,...i->...", P_hz, np.linalg.solve(P_hh, P_hz[..., None])[..., 0]
+    # S_z = P_zz - P_zh P_hh^-1 P_hz, the Schur complement of P_hh: 1 / (P^-1)_zz
+    d = np.concatenate(
+        [(P[..., :2, :2] @ g[..., :2, None])[..., 0], (g[..., 2] / P_inv[..., 2, 2])[..., None]],
+        axis=-1,
     )
-    d = np.concatenate([(P_hh @ g[..., :2, None])[..., 0], (s_z * g[..., 2])[..., None]], axis=-1)
-    norm = np.sqrt(np.einsum("...i,...i->...", d, d))
+    norm = np.sqrt((d * d).sum(axis=-1))
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where((norm > 0.0)[..., None], d / norm[..., None], np.nan)
 

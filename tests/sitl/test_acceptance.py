@@ -132,6 +132,8 @@ def test_default_swarm_is_the_small_uav_and_seeks(flights):
     assert s["t_reach_s"] <= 1.3 * s["t_reach_unicycle_s"]
     assert s["thrust_saturated_fraction"] <= 0.1, s["thrust_saturated_fraction"]
     assert s["alpha_above_limit_fraction"] == 0.0
+    # the compensated m_d climbs the 150 m to the source's height (measured: +0.8 m)
+    assert abs(s["centroid_height_above_source_mean_last60_m"]) <= 40.0
     _check_unchanged(
         "default_aerosonde", s, tmp_path,
         ("t_reach_s", "dist_centroid_mean_last60_m", "t_reach_unicycle_s"),
@@ -168,6 +170,8 @@ def test_default_swarm_reaches_and_orbits_the_source(flights):
     assert s["t_reach_s"] <= 1.3 * s["t_reach_unicycle_s"]
     assert abs(s["t_reach_s"] - CALM_T_REACH_S) <= 0.05 * CALM_T_REACH_S, s["t_reach_s"]
     assert s["thrust_saturated_fraction"] <= 0.1, s["thrust_saturated_fraction"]
+    # the compensated m_d climbs the 150 m to the source's height (measured: +1.2 m)
+    assert abs(s["centroid_height_above_source_mean_last60_m"]) <= 40.0
     _check_unchanged(
         "default", s, tmp_path, ("t_reach_s", "dist_centroid_mean_last60_m", "t_reach_unicycle_s")
     )
