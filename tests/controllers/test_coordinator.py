@@ -46,6 +46,31 @@ def report_all(c, t, p, v, R, sigma=np.nan):
 # --- the swarm estimate -----------------------------------------------------------------------
 
 
+@pytest.mark.parametrize("ascent", ["compensated", "paper"])
+def test_the_ascent_form_is_the_configured_one(ascent):
+    """A tilted flat swarm (10 aircraft, 300 m wide, 30 m deep, 6 deg off level) level with a
+    source far to the north: "paper" flies L_sigma / |L_sigma|, which climbs or dives with the
+    tilt; "compensated" flies source_seeking.compensated_ascent, level to within the field's
+    own vertical slope (zero here)."""
+    rng = np.random.default_rng(4)
+    x = rng.uniform(-150.0, 150.0, (10, 3))
+    x[:, 2] = rng.normal(0.0, 10.0, 10) + 0.1 * x[:, 0]
+    p = x - x.mean(axis=0) + [0.0, 0.0, -450.0]
+    field = GaussianField((4000.0, 0.0, -450.0), (1200.0, 1200.0, 600.0))
+    c = co.Coordinator(co.CoordinatorConfig(10, field_mode="virtual", field=field, ascent=ascent))
+    report_all(c, 0.0, p, np.tile([V, 0.0, 0.0], (10, 1)), np.tile(np.eye(3), (10, 1, 1)))
+    out = c.step(0.0)
+    paper = source_seeking.ascent_direction(p, field(p))
+    comp = source_seeking.compensated_ascent(p - p.mean(axis=0), field(p))
+    np.testing.assert_allclose(out.m_d_ned, paper if ascent == "paper" else comp, atol=1e-12)
+    assert abs(paper[2]) > 0.03 and abs(comp[2]) < 0.003  # measured 2.3 and 0.01 deg
+
+
+def test_an_unknown_ascent_form_is_refused_by_name():
+    with pytest.raises(ValueError, match="ascent must be one of .*'gradient'"):
+        co.CoordinatorConfig(4, ascent="gradient")
+
+
 @pytest.mark.parametrize("shape", [cube, octahedron])
 def test_symmetric_deployment_points_m_d_at_the_source(shape):
     p = shape()
