@@ -9,7 +9,9 @@ engage / release sequence of its dialect:
   sent and restarted by any gap longer than `stream_gap_s`; then COMMAND_LONG DO_SET_MODE
   OFFBOARD, resent every `command_retry_s`; engaged once the HEARTBEAT shows OFFBOARD. A refusal
   (DENIED, FAILED, UNSUPPORTED) fails at once; TEMPORARILY_REJECTED is retried until
-  `engage_timeout_s`, and the failure then names it.
+  `engage_timeout_s`, and the failure then names it. The stream itself must be long enough
+  within `engage_timeout_s` of the vehicle's first HEARTBEAT (on a lossy link the first ones
+  may be lost; no setpoint can be sent before the dialect is known).
 - ArduPilot (GUIDED): DO_SET_MODE GUIDED, then attitude targets (the quaternion's roll and pitch).
 - A vehicle that leaves the external mode while engaged: back in its hold mode in a failsafe (the
   setpoint-loss failsafe: its HEARTBEAT's system_status CRITICAL, as PX4 and ArduPilot send) it
@@ -200,6 +202,7 @@ class VehicleLink:
         self.statustexts: list[tuple[float, str]] = []  # (t_s, text) of the vehicle's STATUSTEXT
         self.params: dict[str, float] = {}  # PARAM_VALUEs heard (request_param)
         self._phase_t_s = 0.0
+        self._unknown_t_s = -math.inf  # the last update that had no dialect or system id yet
         self._last_command_t_s = -math.inf
         self._want_engaged = False
         self._target_mode: FlightMode | None = None
@@ -674,7 +677,11 @@ class VehicleLink:
             if self.dialect is None or self.sysid is None:
                 if since > tm.engage_timeout_s:
                     self._enter(EngageState.FAILED, t_s, "no HEARTBEAT from an autopilot")
+                self._unknown_t_s = t_s
                 return
+            # the stream has its engage timeout from when the vehicle is known (its first
+            # HEARTBEAT): before, no setpoint could be sent
+            since = t_s - max(self._phase_t_s, self._unknown_t_s)
             if self.dialect.needs_stream_before_external:
                 last = self.counters.last_setpoint_t_s
                 streaming = (

@@ -360,6 +360,31 @@ def test_px4_stream_is_counted_from_the_first_setpoint_and_restarted_by_a_gap():
     assert rig.link.engaged
 
 
+def _msgid(frame: bytes) -> int:
+    """The message id of one MAVLink 2 frame."""
+    assert frame[0] == 0xFD
+    return frame[7] | frame[8] << 8 | frame[9] << 16
+
+
+def test_px4_whose_first_heartbeats_were_lost_streams_and_engages_once_heard():
+    """The stream's engage timeout counts from the vehicle's first HEARTBEAT (its dialect): a
+    vehicle whose first five HEARTBEATs were lost (a lossy link at the start: in 8 fault runs
+    of 10 aircraft at 20 % loss, one vehicle lost its first four) is engaged once heard, not
+    failed for a stream it could not have had. Its other telemetry arrived all along."""
+    rig = Rig(FakeAutopilot(Personality.PX4))
+    poll = rig.ep.poll
+    heard = 4.6
+    rig.ep.poll = lambda t: [f for f in poll(t) if t >= heard or _msgid(f) != 0]
+    rig.link.engage(0.0)
+    rig.run(4.5)
+    assert rig.link.dialect is None and rig.link.engage_state is EngageState.STREAMING
+    assert rig.of_type("SET_ATTITUDE_TARGET") == []
+    rig.run(4.0, until=lambda: rig.link.engaged)
+    assert rig.link.engaged, rig.link.engage_reason
+    (t_cmd, _), *_ = rig.mode_commands()
+    assert t_cmd - heard >= rig.link.timing.stream_before_engage_s
+
+
 def test_px4_without_any_setpoint_fails_naming_the_missing_stream():
     rig = Rig(FakeAutopilot(Personality.PX4))
     rig.run(0.5)
