@@ -193,6 +193,10 @@ class BridgeConfig:
                 f"--airspeed-mps {v:g} m/s is outside what the {af.name} airframe cruises at, "
                 f"[{af.min_cruise_airspeed_mps:g}, {af.max_trim_airspeed_mps:g}] m/s (--airframe)"
             )
+        if self.ascent not in ASCENT_FORMS:
+            raise BridgeConfigError(
+                f"--ascent must be one of {', '.join(ASCENT_FORMS)}, got {self.ascent!r}"
+            )
         if self.min_height_m is not None and not (
             math.isfinite(self.min_height_m) and self.min_height_m >= 0.0
         ):

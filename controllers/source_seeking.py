@@ -362,7 +362,7 @@ def compensated_direction(
     readings by least squares, sigma_i ~ mean + g . x_i + c u_i (the curvature where
     `curvature` and it is determinable: REL_CURVATURE_FLOOR), and the direction is
     blkdiag(P_hh, S_z) g / |.|, S_z = P_zz - P_zh P_hh^-1 P_hz (the vertical spread that the
-    horizontal positions do not explain). Properties (tests/controllers/test_source_seeking.py):
+    horizontal positions do not explain). Properties (tests/controllers/test_compensated_ascent.py):
     - for a linear field and a deployment with P_hz = 0 it is L_sigma's direction exactly;
     - for every linear field and deployment it ascends: g . m > 0 (blkdiag(P_hh, S_z) is
       positive definite);

@@ -259,6 +259,20 @@ def test_the_airframe_gives_every_limit_of_the_bridge():
     narrow = config("--airframe", "aerosonde", "--bank-max-deg", "30", "--airspeed-mps", "20")
     assert narrow.limits.phi_max_rad == pytest.approx(math.radians(30.0))
     assert narrow.airspeed_gains.trim_thrust == pytest.approx(0.108)  # the table at 20 m/s
+    assert config().ascent == "compensated" and config("--ascent", "paper").ascent == "paper"
+
+
+def test_an_unknown_ascent_form_is_refused_by_the_flag_and_the_config(capsys):
+    from bridge.cli import BridgeConfig, BridgeConfigError
+
+    with pytest.raises(SystemExit) as exit_:
+        main(["--connect", url(0), "--source-ned", SOURCE, "--ascent", "gradient"])
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err
+    assert "--ascent" in err and "'gradient'" in err and "Traceback" not in err
+
+    with pytest.raises(BridgeConfigError, match="--ascent must be one of paper, compensated"):
+        BridgeConfig(connect=(url(0),), source_ned_m=(0.0, 0.0, -100.0), ascent="x").validate()
 
 
 @pytest.mark.parametrize(
