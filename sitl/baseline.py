@@ -26,8 +26,9 @@ def simulate_unicycles(sc: SwarmScenario, limits: fw.FixedWingLimits, record=Non
     """The paper's ideal 3D unicycles on the scenario (p_dot = s x_B, R_dot = R hat(omega)).
 
     Same start positions and heading, same speed, same field and the same k_w as the fixed-wing
-    swarm; R_d is wings level along m_d, the known feed-forward zero. Explicit Lie-Euler at
-    UNICYCLE_DT_S (the paper's scheme). Returns the series as arrays.
+    swarm; R_d is wings level along m_d (the paper's, L_sigma / |L_sigma|, whatever the
+    scenario's `ascent`: this is the paper's law), the known feed-forward zero. Explicit
+    Lie-Euler at UNICYCLE_DT_S (the paper's scheme). Returns the series as arrays.
     """
     field = sc.gaussian_field()
     p = sc.start_positions_ned_m()

@@ -89,7 +89,8 @@ def estimator_figures(sc, s: dict, t_reach_s: float | None) -> dict:
     own. graph_connected_fraction comes from the runner (every setpoint tick)."""
     out = dict(
         estimator=sc.estimator,
-        ascent=sc.ascent,
+        # the ideal unicycles (sitl/baseline.py) fly the paper's m_d whatever the scenario says
+        ascent=sc.ascent if sc.model == "jsbsim" else "paper",
         comm_range_m=sc.comm_range_m if sc.estimator == "consensus" else None,
         m_d_spread_max_rad=0.0,
         consensus_hold_fraction=None,
@@ -277,9 +278,12 @@ def print_summary(s: dict, out) -> None:
         f"{f(s['lambda_min_P_min_m2'], ' m^2', '{:.0f}')} (it must stay > 0: a swarm flat in "
         "some direction cannot estimate the field's gradient in 3D)"
     )
+    ascent = {"compensated": "compensated for the flat swarm", "paper": "the paper's"}.get(
+        s.get("ascent"), "the paper's"
+    )
     print(
-        "  alignment error delta (angle between an aircraft's path and the ascent direction m_d)"
-        f" within delta* = {s['delta_star_rad']:g} rad: "
+        "  alignment error delta (angle between an aircraft's path and the ascent direction m_d, "
+        f"{ascent}) within delta* = {s['delta_star_rad']:g} rad: "
         f"{f(s.get('delta_within_fraction_approach'), '', '{:.1%}')} of the approach, "
         f"{f(s.get('delta_within_fraction_run'), '', '{:.1%}')} of the whole run"
     )

@@ -44,6 +44,7 @@ def test_printed_summary_says_what_each_number_means(short_run, capsys):
         "smallest spread of the deployment, lambda_min(P)",
         "it must stay > 0",
         "alignment error delta",
+        "the ascent direction m_d, compensated for the flat swarm)",
         "of the approach",
         "of the whole run",
     ):
@@ -180,6 +181,7 @@ def test_unicycle_baseline_reaches_the_source(tmp_path):
     sc = dataclasses.replace(SwarmScenario(), model="unicycle", t_end_s=250.0)
     s = run(RunConfig(sc, tmp_path, quiet=True, plot=False))
     assert s["model"] == "unicycle"
+    assert s["ascent"] == "paper"  # the ideal unicycles fly the paper's m_d
     assert s["t_reach_s"] is not None and s["t_reach_s"] < 200.0
     assert s["lambda_min_P_min_m2"] > 0.0
 
