@@ -211,7 +211,7 @@ def estimates(
     rel_lambda: float = DEFAULT_REL_LAMBDA,
     rel_tol: float = REL_ZERO_L_SIGMA,
     ascent: str = "paper",
-    curvature: np.ndarray | bool = True,
+    compensate: np.ndarray | bool = True,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Each aircraft's swarm numbers from its averaged moments z (N, MOMENT_WIDTH):
     (c (N, 3), P (N, 3, 3), eigenvalues of P ascending (N, 3), L (N, 3) = avg(sigma (p - c)),
@@ -222,9 +222,9 @@ def estimates(
     sqrt(trace P_i) avg|sigma|_i, the test of source_seeking.ascent_direction with the RMS radius
     for D); m_d is NaN there. L_i is L_sigma times D^2 (the paper's 1/D^2 scales, it does not
     turn: m_d is the same). ascent "compensated" takes m_d from
-    source_seeking.compensated_direction instead (the curvature fitted where `curvature`, bool
-    or (N,)), with the same `usable`: it is then the central estimate's compensated m_d when z is
-    the exact average."""
+    source_seeking.compensated_direction instead where `compensate` (bool or (N,): the caller's
+    test that at least MIN_COMPENSATED_ROBOTS aircraft reach i), with the same `usable`: it is
+    then the central estimate's m_d when z is the exact average."""
     if ascent not in ASCENT_FORMS:
         raise ValueError(f"ascent must be one of {ASCENT_FORMS}, got {ascent!r}")
     z = np.asarray(z, dtype=float)
@@ -242,19 +242,17 @@ def estimates(
     solid = ev[:, 0] > np.maximum(min_lambda_m2, rel_lambda * ev[:, -1])
     direction = (norm > rel_tol * spread * sabs) & (norm < np.inf)
     usable = solid & direction
-    if ascent == "compensated" and usable.any():
-        m = np.full((len(z), 3), np.nan)
-        m[usable] = _compensated(
-            z[usable], c[usable], P[usable], L[usable], s[usable], curvature, usable
-        )
-        usable = usable & np.isfinite(m).all(axis=-1)
-        return c, P, ev, L, m, usable
     with np.errstate(invalid="ignore", divide="ignore"):
         m = np.where(usable[:, None], L / np.where(norm > 0, norm, 1.0)[:, None], np.nan)
+    if ascent == "compensated":
+        rows = usable & np.broadcast_to(np.asarray(compensate, dtype=bool), usable.shape)
+        if rows.any():
+            m[rows] = _compensated(z[rows], c[rows], P[rows], L[rows], s[rows])
+            usable = usable & np.isfinite(m).all(axis=-1)
     return c, P, ev, L, m, usable
 
 
-def _compensated(z, c, P, L, s, curvature, usable) -> np.ndarray:
+def _compensated(z, c, P, L, s) -> np.ndarray:
     """compensated_direction from averaged moments (rows where usable): the centred moments of
     u = |x_h|^2 - avg |x_h|^2 from those of w = |p_h|^2, as |x_h|^2 = w - 2 c_h . p_h + |c_h|^2."""
     w, sw, wp, ww = z[:, 14], z[:, 15], z[:, 16:19], z[:, 19]
@@ -270,8 +268,7 @@ def _compensated(z, c, P, L, s, curvature, usable) -> np.ndarray:
     r2 = np.trace(P[:, :2, :2], axis1=1, axis2=2)  # avg |x_h|^2
     s_r2 = sw - 2.0 * np.einsum("ni,ni->n", ch, sp_h) + np.einsum("ni,ni->n", ch, ch) * s
     L_u = s_r2 - s * r2
-    curv = np.broadcast_to(np.asarray(curvature, dtype=bool), usable.shape)[usable]
-    return compensated_direction(P, L, P_xu, L_u, P_uu, curv)
+    return compensated_direction(P, L, P_xu, L_u, P_uu)
 
 
 def max_pairwise_angle(m: np.ndarray, mask: np.ndarray | None = None) -> float:

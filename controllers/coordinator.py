@@ -846,8 +846,8 @@ class Coordinator:
         else:
             if m_ascent is None:  # ascent_direction would raise VanishingAscentError
                 status = SwarmStatus.NO_ASCENT_DIRECTION
-            elif cfg.ascent == "paper":
-                m_d = m_ascent
+            elif cfg.ascent == "paper" or n_est < source_seeking.MIN_COMPENSATED_ROBOTS:
+                m_d = m_ascent  # (too few aircraft for the compensated one: its docstring)
             else:
                 m_c = source_seeking.compensated_ascent(x_dep[in_est], sigma[in_est])
                 if np.isfinite(m_c).all():
@@ -1066,7 +1066,7 @@ class Coordinator:
             cfg.min_lambda_m2,
             cfg.rel_lambda,
             ascent=cfg.ascent,
-            curvature=reach >= source_seeking.MIN_CURVATURE_ROBOTS,
+            compensate=reach >= source_seeking.MIN_COMPENSATED_ROBOTS,
         )
         ok = in_est & usable & (reach >= cfg.min_live)
         m_est = np.where(ok[:, None], m_est, np.nan)

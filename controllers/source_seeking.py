@@ -20,6 +20,8 @@ direction and Prop. 3's gain k2 infinite: `check_deployment` refuses it.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 DEFAULT_MIN_LAMBDA_M2 = 1e-9
@@ -325,10 +327,12 @@ ASCENT_FORMS = ("paper", "compensated")
 """How m_d is taken from the readings: "paper", L_sigma / |L_sigma| (eq. md); "compensated",
 `compensated_direction` (DESIGN.md section 6, item 7)."""
 
-MIN_CURVATURE_ROBOTS = 6
-"""The compensated direction fits the field's horizontal curvature only with at least this many
-robots: the fit has five unknowns (mean, gradient, curvature), and a sixth robot leaves the
-readings one more than it needs."""
+MIN_COMPENSATED_ROBOTS = 6
+"""The compensated direction needs at least this many robots; with fewer the paper's m_d is
+flown. The fit has five unknowns (mean, gradient, curvature), and S_z needs heights that the
+horizontal positions do not explain: 4 robots leave one degree of freedom for that, and a
+4-aircraft swarm had S_z / P_zz = 0.11 (10 aircraft: 0.89), so its compensated m_d kept it level
+153 m under a source it never reached (the paper's m_d reached it at 128 s; Aerosonde, 360 s)."""
 
 REL_CURVATURE_FLOOR = 1e-6
 """The curvature is not fitted when the part of the squared horizontal radius that the
@@ -349,7 +353,8 @@ def compensated_direction(
     Inputs are centred moments over the robots: P = avg(x x^T) (..., 3, 3), L = avg(sigma x)
     (..., 3) (L_sigma times D^2), and, with u = |x_h|^2 - avg |x_h|^2 the squared horizontal
     radius about the centroid, P_xu = avg(x u) (..., 3), L_u = avg(sigma u) (...) and
-    P_uu = avg(u^2) (...). `curvature` (bool or (...)) allows the curvature fit.
+    P_uu = avg(u^2) (...). `curvature` (bool or (...)) allows the curvature fit (callers with
+    fewer than MIN_COMPENSATED_ROBOTS robots fly the paper's m_d instead).
 
     L_sigma's vertical part, in a deployment a few tens of metres deep and hundreds wide, is
     mostly two things other than the field's vertical slope:
@@ -395,17 +400,19 @@ def compensated_direction(
 
 def compensated_ascent(x: np.ndarray, sigma: np.ndarray) -> np.ndarray:
     """`compensated_direction` of one swarm from its centroid-relative positions x (N, 3) and
-    readings (N,), the curvature fitted with at least MIN_CURVATURE_ROBOTS robots; (3,) unit or
-    NaN. The deployment must be non-degenerate."""
+    readings (N,); (3,) unit or NaN. With fewer than MIN_COMPENSATED_ROBOTS robots, the paper's
+    L_sigma / |L_sigma| (NaN where it is zero). The deployment must be non-degenerate."""
     x = np.asarray(x, dtype=float)
     s = np.asarray(sigma, dtype=float)
     n = len(x)
     s = s - s.mean()
+    L = s @ x / n
+    if n < MIN_COMPENSATED_ROBOTS:
+        norm = math.sqrt(L @ L)
+        return L / norm if norm > 0.0 else np.full(3, np.nan)
     r2 = x[:, 0] * x[:, 0] + x[:, 1] * x[:, 1]
     u = r2 - r2.mean()
-    return compensated_direction(
-        x.T @ x / n, s @ x / n, u @ x / n, s @ u / n, u @ u / n, n >= MIN_CURVATURE_ROBOTS
-    )
+    return compensated_direction(x.T @ x / n, L, u @ x / n, s @ u / n, u @ u / n)
 
 
 def basis_from_direction(m: np.ndarray) -> np.ndarray:

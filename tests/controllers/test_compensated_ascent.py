@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from controllers.source_seeking import (
-    MIN_CURVATURE_ROBOTS,
+    MIN_COMPENSATED_ROBOTS,
     ascent_direction,
     compensated_ascent,
     compensated_direction,
@@ -112,21 +112,22 @@ def test_every_linear_field_is_ascended(seed, tilt, n):
     assert g @ m > 0.0
 
 
-def test_the_curvature_is_fitted_only_with_enough_robots():
-    """Five robots (fewer than MIN_CURVATURE_ROBOTS) give blkdiag(P_hh, S_z) P^-1 L, the
-    gradient without curvature; six or more fit it."""
-    assert MIN_CURVATURE_ROBOTS == 6
+def test_fewer_than_six_robots_fly_the_papers_direction():
+    """Five robots (fewer than MIN_COMPENSATED_ROBOTS) give L_sigma / |L_sigma|; six give the
+    compensated direction, curvature fitted."""
+    assert MIN_COMPENSATED_ROBOTS == 6
     rng = np.random.default_rng(11)
     s_h = np.array([500.0, 0.0])
-    for n, fitted in ((5, False), (6, True)):
+    for n, compensated in ((5, False), (6, True)):
         x = _flat(rng, n=n)
+        x[:, 2] += 0.1 * x[:, 0]
+        x -= x.mean(axis=0)
         sigma = 1.0 - 1e-6 * ((x[:, :2] - s_h) ** 2).sum(axis=1)
-        P = x.T @ x / n
-        no_curvature = _unit(_blocks(x) @ np.linalg.solve(P, x.T @ (sigma - sigma.mean()) / n))
+        paper = ascent_direction(x, sigma)
         exact = _unit(_blocks(x) @ np.array([*(2e-6 * s_h), 0.0]))
         m = compensated_ascent(x, sigma)
-        np.testing.assert_allclose(m, exact if fitted else no_curvature, atol=1e-9)
-        assert not np.allclose(exact, no_curvature, atol=1e-6)
+        np.testing.assert_allclose(m, exact if compensated else paper, atol=1e-9)
+        assert not np.allclose(exact, paper, atol=1e-6)
 
 
 def test_robots_on_a_circle_skip_the_curvature_and_equal_readings_have_no_direction():

@@ -212,21 +212,22 @@ def test_the_exact_average_gives_the_central_estimate():
 
 @pytest.mark.parametrize("n", [5, 6, 10])
 def test_the_exact_average_gives_the_central_compensated_direction(n):
-    """From the averaged moments (w = |p_h|^2 among them) each aircraft's compensated m_d is
-    the central one of source_seeking.compensated_ascent, curvature fitted (6 or more
-    aircraft) or not (5); and it is not the paper's direction there."""
+    """From the averaged moments (w = |p_h|^2 among them) each aircraft's m_d is the central
+    one of source_seeking.compensated_ascent: compensated with 6 or more aircraft (and then not
+    the paper's direction), the paper's with 5."""
     p, _ = deployment(n, 3)
     p[:, 2] += 0.08 * (p[:, 0] - p[:, 0].mean())  # a tilted deployment
     s = GaussianField((4500.0, 700.0, -450.0), (1200.0, 1200.0, 600.0))(p)
     z = cs.consensus_rounds(cs.local_moments(p, s), cs.metropolis_weights(~np.eye(n, dtype=bool)),
                             1)  # fmt: skip
-    curvature = n >= source_seeking.MIN_CURVATURE_ROBOTS
-    *_, m, usable = cs.estimates(z, 1.0, ascent="compensated", curvature=curvature)
+    compensate = n >= source_seeking.MIN_COMPENSATED_ROBOTS
+    *_, m, usable = cs.estimates(z, 1.0, ascent="compensated", compensate=compensate)
     x = p - p.mean(axis=0)
     central = source_seeking.compensated_ascent(x, s)
     assert usable.all()
     np.testing.assert_allclose(m, np.tile(central, (n, 1)), atol=1e-7)
-    assert np.degrees(np.arccos(central @ source_seeking.ascent_direction(p, s))) > 0.5
+    angle = np.degrees(np.arccos(min(1.0, central @ source_seeking.ascent_direction(p, s))))
+    assert angle > 0.5 if compensate else angle < 1e-6
     with pytest.raises(ValueError, match="ascent must be one of"):
         cs.estimates(z, 1.0, ascent="gradient")
 

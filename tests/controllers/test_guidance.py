@@ -477,8 +477,11 @@ def test_height_loop_reference_stays_within_its_bound():
     low = _LEVEL_POS.copy()
     low[0, 2] += 30.0
     reports = [(0.0, _LEVEL_POS, 30.0), (0.5, low, 30.0)]
-    on = _level_swarm({"k_height_per_s": k_h, "height_error_max_m": e_max}, reports)
-    off = _level_swarm({}, reports)
+    # no climb reserve: the four aircraft fly the paper's m_d (fewer than 6), which climbs
+    # 2.9 deg here, and the offset must stay under the thrust margin's bound after the pull-up
+    free = {"airspeed_gains": AirspeedHoldGains(climb_reserve=0.0)}
+    on = _level_swarm({"k_height_per_s": k_h, "height_error_max_m": e_max, **free}, reports)
+    off = _level_swarm(free, reports)
     d = on.fixed_wing.gamma_cmd_rad[0] - off.fixed_wing.gamma_cmd_rad[0]
     assert d == pytest.approx(k_h * e_max / 30.0, rel=1e-9)
 
