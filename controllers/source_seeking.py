@@ -346,15 +346,14 @@ def compensated_direction(
     P_xu: np.ndarray,
     L_u: np.ndarray,
     P_uu: np.ndarray,
-    curvature: np.ndarray | bool = True,
 ) -> np.ndarray:
     """The ascent direction of a deployment much wider than it is deep, (..., 3) unit or NaN.
 
     Inputs are centred moments over the robots: P = avg(x x^T) (..., 3, 3), L = avg(sigma x)
     (..., 3) (L_sigma times D^2), and, with u = |x_h|^2 - avg |x_h|^2 the squared horizontal
     radius about the centroid, P_xu = avg(x u) (..., 3), L_u = avg(sigma u) (...) and
-    P_uu = avg(u^2) (...). `curvature` (bool or (...)) allows the curvature fit (callers with
-    fewer than MIN_COMPENSATED_ROBOTS robots fly the paper's m_d instead).
+    P_uu = avg(u^2) (...). Callers with fewer than MIN_COMPENSATED_ROBOTS robots fly the
+    paper's m_d instead.
 
     L_sigma's vertical part, in a deployment a few tens of metres deep and hundreds wide, is
     mostly two things other than the field's vertical slope:
@@ -364,8 +363,8 @@ def compensated_direction(
       term's vertical part is H's horizontal curvature times avg(|x_h|^2 z), nonzero whenever
       the robots far from the centroid fly higher or lower than the rest.
     Here g (the gradient at the centroid) and the horizontal curvature are fitted to the
-    readings by least squares, sigma_i ~ mean + g . x_i + c u_i (the curvature where
-    `curvature` and it is determinable: REL_CURVATURE_FLOOR), and the direction is
+    readings by least squares, sigma_i ~ mean + g . x_i + c u_i (the curvature where it is
+    determinable: REL_CURVATURE_FLOOR), and the direction is
     blkdiag(P_hh, S_z) g / |.|, S_z = P_zz - P_zh P_hh^-1 P_hz (the vertical spread that the
     horizontal positions do not explain). Properties (tests/controllers/test_compensated_ascent.py):
     - for a linear field and a deployment with P_hz = 0 it is L_sigma's direction exactly;
@@ -384,7 +383,7 @@ def compensated_direction(
     g0 = (P_inv @ L[..., None])[..., 0]  # the gradient without curvature
     a = (P_inv @ P_xu[..., None])[..., 0]  # u's linear part in x
     s_u = P_uu - (P_xu * a).sum(axis=-1)  # u's variance that x leaves
-    fit = np.asarray(curvature, dtype=bool) & (s_u > REL_CURVATURE_FLOOR * P_uu)
+    fit = s_u > REL_CURVATURE_FLOOR * P_uu
     with np.errstate(invalid="ignore", divide="ignore"):
         c = np.where(fit, (L_u - (P_xu * g0).sum(axis=-1)) / np.where(fit, s_u, 1.0), 0.0)
     g = g0 - c[..., None] * a

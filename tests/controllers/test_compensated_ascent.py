@@ -130,12 +130,18 @@ def test_fewer_than_six_robots_fly_the_papers_direction():
         assert not np.allclose(exact, paper, atol=1e-6)
 
 
-def test_robots_on_a_circle_skip_the_curvature_and_equal_readings_have_no_direction():
+@pytest.mark.parametrize("uneven", [False, True])
+def test_robots_on_a_circle_skip_the_curvature_and_equal_readings_have_no_direction(uneven):
+    """On a circle |x_h|^2 is a linear function of x (a constant when the robots are evenly
+    spaced, since the centroid is then the centre): the curvature cannot be told from the
+    gradient, and is not fitted."""
     ang = np.linspace(0.0, 2.0 * np.pi, 8, endpoint=False)
+    if uneven:
+        ang = ang + np.array([0.0, 0.3, -0.2, 0.5, 0.1, -0.4, 0.25, 0.0])
     x = np.stack([100 * np.cos(ang), 100 * np.sin(ang), 10 * np.sin(2 * ang + 0.3)], axis=1)
     x -= x.mean(axis=0)
     g = np.array([1e-3, -2e-3, 0.0])
-    m = compensated_ascent(x, 0.4 + x @ g)  # |x_h|^2 constant: no curvature to fit
+    m = compensated_ascent(x, 0.4 + x @ g)
     np.testing.assert_allclose(m, _unit(_blocks(x) @ g), atol=1e-9)
     assert np.isnan(compensated_ascent(x, np.full(8, 0.4))).all()
 
@@ -151,6 +157,6 @@ def test_batched_rows_equal_one_by_one():
         u = r2 - r2.mean()
         rows.append((x.T @ x / 10, s @ x / 10, u @ x / 10, s @ u / 10, u @ u / 10))
     args = [np.stack(a) for a in zip(*rows, strict=True)]
-    batched = compensated_direction(*args, np.array([True, False, True, False]))
+    batched = compensated_direction(*args)
     for i, r in enumerate(rows):
-        np.testing.assert_allclose(batched[i], compensated_direction(*r, i % 2 == 0), atol=1e-12)
+        np.testing.assert_allclose(batched[i], compensated_direction(*r), atol=1e-12)
