@@ -204,7 +204,7 @@ def test_swarm_keeps_seeking_through_faults_and_weather(flights):
     assert sorted(e["sysid"] for e in s["faults"]["events"] if e["event"] == "dropped") == [3, 7, 9]
     assert s["faults"]["setpoints_lost"] > 0
     _check_unchanged("faults_weather", s, tmp_path, ("t_reach_s", "dist_centroid_mean_last60_m"))
-    # measured: lowest 256 m, 1.07 x, +12.7 m, throttle at a stop 14.6 %
+    # measured: lowest 256 m, 0.96 x, +10.9 m, throttle at a stop 15.9 %
     _check_holds_in_weather(s, dist_factor=3.0, height_m=60.0, thrust_at_stop=0.2)
 
 
