@@ -470,9 +470,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--ascent",
         choices=ASCENT_FORMS,
-        default="compensated",
-        help="compensated (default): m_d from L_sigma with the flat swarm's tilt and the field's "
-        "curvature removed from its vertical part; paper: m_d = L_sigma / |L_sigma|",
+        default=d.ascent,
+        help="compensated: m_d from L_sigma with the flat swarm's tilt and the field's curvature "
+        "removed from its vertical part; paper: m_d = L_sigma / |L_sigma| (default "
+        f"{d.ascent})",
     )
     p.add_argument(
         "--min-height-m",
