@@ -60,6 +60,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from aircraft.fdm import Aircraft, CrashError  # noqa: E402
+from bridge.mavlink import MavlinkStream  # noqa: E402
 from sitl.scenario import (  # noqa: E402
     DEFAULT_AIRFRAME,
     MIN_AIRCRAFT,
@@ -113,12 +114,67 @@ def bare_jsbsim(sc: SwarmScenario, t_sim_s: float) -> tuple[float, int]:
     return n_steps / sc.physics_hz / wall, crashed
 
 
-def pipeline(sc: SwarmScenario) -> tuple[float, dict]:
-    """(simulated s per wall s of the lockstep loop, summary)."""
+def pipeline(sc: SwarmScenario, keep_frames: bool = False) -> tuple[float, dict, list]:
+    """(simulated s per wall s of the lockstep loop, summary, frames): frames are, with
+    `keep_frames`, every MAVLink frame each link carried (both directions, from its tlog), one
+    list of bytes per aircraft; else []."""
     with tempfile.TemporaryDirectory(prefix="bench_swarm_") as tmp:
         cfg = RunConfig(scenario=sc, out_dir=Path(tmp), quiet=True, plot=False, baseline=False)
         summary = run(cfg)
-    return float(summary["realtime_factor"]), summary
+        frames = [tlog_frames(p) for p in sorted(Path(tmp).glob("*.tlog"))] if keep_frames else []
+    return float(summary["realtime_factor"]), summary, frames
+
+
+def tlog_frames(path: Path) -> list[bytes]:
+    """The MAVLink frames of a tlog (8-byte timestamp, then a frame, record after record)."""
+    data = path.read_bytes()
+    out, i = [], 0
+    while i + 8 < len(data):
+        j = i + 8
+        if data[j] == 0xFD:  # MAVLink 2: 10-byte header, payload, CRC, optional signature
+            end = j + 12 + data[j + 1] + (13 if data[j + 2] & 0x01 else 0)
+        elif data[j] == 0xFE:  # MAVLink 1
+            end = j + 8 + data[j + 1]
+        else:
+            raise ValueError(f"{path.name}: no MAVLink frame at byte {j}")
+        out.append(data[j:end])
+        i = end
+    return out
+
+
+def bytes_alone(frames: list[list[bytes]], t_sim_s: float) -> tuple[float, float]:
+    """(us per aircraft per simulated s, messages per aircraft per simulated s) of the links'
+    MAVLink bytes alone: every frame the pipeline's links carried (its tlogs), parsed once by a
+    receiving MavlinkStream and encoded once from its fields by a sending one, the project's
+    codec on both ends, with none of the work around a message (state reads, fields, handlers,
+    logs). What a pipeline that keeps real MAVLink bytes on every link cannot go below."""
+    n = len(frames)
+    parsed = []
+    t_parse = 0.0
+    for link in frames:
+        rx = MavlinkStream(255, 190)
+        t0 = time.perf_counter()
+        msgs = [m for f in link for m in rx.parse(f)]
+        t_parse += time.perf_counter() - t0
+        parsed.append(msgs)
+    t_encode = 0.0
+    count = 0
+    for msgs in parsed:
+        work = []
+        for m in msgs:
+            fields = {}
+            for k in m.fieldnames:
+                v = getattr(m, k)
+                fields[k] = v.encode("ascii") if isinstance(v, str) else v
+            work.append((m.get_type(), fields))
+        tx = MavlinkStream(1, 1)
+        encode = tx.encode
+        t0 = time.perf_counter()
+        for name, fields in work:
+            encode(name, fields)
+        t_encode += time.perf_counter() - t0
+        count += len(work)
+    return 1e6 * (t_parse + t_encode) / (n * t_sim_s), count / (n * t_sim_s)
 
 
 def pin_one_core(cpu: int | None) -> str:
@@ -136,7 +192,7 @@ def bench(ns: list[int], t_sim_s: float, t_bare_s: float, repeats: int, airframe
     rows = []
     for n in ns:
         sc = scenario_for(n, t_sim_s, airframe)
-        a_rates, b_rates, ratios, notes = [], [], [], set()
+        a_rates, b_rates, ratios, c_costs, rates, notes = [], [], [], [], [], set()
         for r in range(repeats):
             order = ("a", "b") if r % 2 == 0 else ("b", "a")
             got = {}
@@ -146,46 +202,63 @@ def bench(ns: list[int], t_sim_s: float, t_bare_s: float, repeats: int, airframe
                     if crashed:
                         notes.add(f"bare: {crashed} crashed")
                 else:
-                    got["b"], s = pipeline(sc)
+                    got["b"], s, frames = pipeline(sc, keep_frames=True)
                     if s["crashed"] or s["failsafes"]:
                         notes.add(f"pipeline: crashed {s['crashed']}, failsafes {s['failsafes']}")
+                    got["c"], msg_rate = bytes_alone(frames, t_sim_s)
+                    del frames
             a_rates.append(got["a"])
             b_rates.append(got["b"])
             ratios.append(got["b"] / got["a"])
+            c_costs.append(got["c"])
+            rates.append(msg_rate)
             print(
                 f"  N = {n:3d} repeat {r + 1}/{repeats} ({' then '.join(order)}): "
-                f"(a) {got['a']:7.2f}x  (b) {got['b']:7.2f}x  (b)/(a) {got['b'] / got['a']:.3f}",
+                f"(a) {got['a']:7.2f}x  (b) {got['b']:7.2f}x  (b)/(a) {got['b'] / got['a']:.3f}  "
+                f"(c) {got['c']:5.0f} us/ac/sim-s",
                 flush=True,
             )
         rows.append((n, statistics.median(a_rates), statistics.median(b_rates),
-                     statistics.median(ratios), sorted(notes)))  # fmt: skip
+                     statistics.median(ratios), statistics.median(c_costs),
+                     statistics.median(rates), sorted(notes)))  # fmt: skip
     print()
     print(
         f"simulated {t_sim_s:g} s per pipeline run, {t_bare_s:g} s per bare run, {repeats} "
-        "repeat(s), medians; x = sim s per wall s"
+        "repeat(s), medians; x = sim s per wall s; cost = us per aircraft per simulated s"
     )
     print(
         f"{'N':>4} {'(a) JSBSim':>11} {'(b) pipeline':>13} {'(b)/(a)':>8} "
-        f"{'(a) us/ac/sim-s':>16} {'(b) us/ac/sim-s':>16} {'(b)-(a) us/ac/sim-s':>20}"
+        f"{'(a) cost':>9} {'(b) cost':>9} {'(b)-(a)':>8} {'(c) bytes':>10} {'msgs/ac/s':>10}"
     )
-    for n, a, b, ratio, notes in rows:
+    for n, a, b, ratio, c, rate, notes in rows:
         ca, cb = 1e6 / (a * n), 1e6 / (b * n)
         print(
-            f"{n:>4} {a:>10.2f}x {b:>12.2f}x {ratio:>8.3f} {ca:>16.0f} {cb:>16.0f} {cb - ca:>20.0f}"
-            + (f"  [{'; '.join(notes)}]" if notes else "")
+            f"{n:>4} {a:>10.2f}x {b:>12.2f}x {ratio:>8.3f} {ca:>9.0f} {cb:>9.0f} {cb - ca:>8.0f} "
+            f"{c:>10.0f} {rate:>10.1f}" + (f"  [{'; '.join(notes)}]" if notes else "")
         )
+    print(
+        "(c) bytes: the links' MAVLink frames alone (from the pipeline run's tlogs), each parsed "
+        "and encoded once by bridge.mavlink.MavlinkStream"
+    )
     if ns and ns[0] == MIN_AIRCRAFT:
         print(f"(N = {MIN_AIRCRAFT} stands for N = 1: the scenario refuses fewer than 4 aircraft)")
-    for n, _a, b, ratio, _ in rows:
+    for n, a, b, ratio, c, _, _ in rows:
         if n == 10:
             print(
                 f"targets at N = 10: (b)/(a) {ratio:.3f} (target >= {TARGET_RATIO_N10}), "
                 f"(b) {b:.1f}x real time (target >= {TARGET_RTF_N10:g}x)"
             )
+            ca = 1e6 / (a * n)
+            room = ca / TARGET_RATIO_N10 - ca
+            print(
+                f"  at (b)/(a) = {TARGET_RATIO_N10} the pipeline may spend {room:.0f} us per "
+                f"aircraft per simulated s beyond JSBSim; the bytes alone (c) take {c:.0f} of it "
+                f"({100.0 * c / room:.0f} %)"
+            )
         if n == 100:
             print(f"target at N = 100: (b) {b:.2f}x real time (target >= {TARGET_RTF_N100:g}x)")
     if len(rows) >= 2:
-        (n0, _, b0, _, _), (n1, _, b1, _, _) = rows[0], rows[-1]
+        (n0, _, b0, *_), (n1, _, b1, *_) = rows[0], rows[-1]
         c0, c1 = 1e6 / (b0 * n0), 1e6 / (b1 * n1)
         target = " (target <= 1)" if (n0, n1) == (10, 100) else ""
         print(
