@@ -17,10 +17,20 @@ For each N it measures, on one core (this process pinned to one CPU, numpy singl
     directory. Its rate is the summary's `realtime_factor` (the simulation loop only, as (a) times
     the stepping loop only; set-up, trim and writing the outputs are outside both).
 
-and prints (a), (b), (b)/(a) and what one aircraft costs per simulated second in each. The scenario
-refuses fewer than four aircraft, so the smallest N is 4 (not 1). (a) and (b) are measured in
-alternating order, repeat after repeat, so that a shared, noisy machine slows both alike; the
-table shows the median over the repeats (the ratio is the median of the per-repeat ratios).
+(c) the links' MAVLink bytes alone: every frame the pipeline run's links carried (read back from
+    its tlogs), parsed once and encoded once from its fields by bridge.mavlink.MavlinkStream, the
+    project's codec, with none of the work around a message (what a pipeline that keeps real
+    MAVLink bytes on every link cannot go below);
+(d) the N flight stacks alone (aircraft.flight_stack, JSBSim and the control loops) in EXTERNAL
+    mode with a fixed setpoint handed over once per setpoint period, no endpoint and no MAVLink,
+    stepped as (a), for as long as (a); (d) - (a) is what the flight stacks' own loops cost;
+
+and prints (a), (b), (b)/(a) and what one aircraft costs per simulated second in each, (c) and
+(d) - (a). At N = 10 it prints what (b)/(a) = 0.4 would leave the pipeline beyond JSBSim, and how
+much of that (c) and (c) + (d) - (a) take. The scenario refuses fewer than four aircraft, so the
+smallest N is 4 (not 1). (a), (d) and (b) are measured in alternating order, repeat after repeat
+(a, d, b, then b, d, a), so that a shared, noisy machine slows them alike; the table shows the
+median over the repeats (the ratio is the median of the per-repeat ratios).
 
 Targets: (b) >= 0.4 (a) and (b) >= 20x real time at N = 10, (b) >= 2.5x real time at N = 100,
 and the per-aircraft cost of (b) at N = 100 no more than at N = 10. After the table the bench
@@ -60,7 +70,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from aircraft.fdm import Aircraft, CrashError  # noqa: E402
+from aircraft.flight_stack import FlightMode  # noqa: E402
 from bridge.mavlink import MavlinkStream  # noqa: E402
+from controllers.types import AttitudeTarget  # noqa: E402
+from sitl import description  # noqa: E402
 from sitl.scenario import (  # noqa: E402
     DEFAULT_AIRFRAME,
     MIN_AIRCRAFT,
@@ -112,6 +125,41 @@ def bare_jsbsim(sc: SwarmScenario, t_sim_s: float) -> tuple[float, int]:
             alive = [ac for ac in alive if not ac.crashed]
     wall = time.perf_counter() - t0
     return n_steps / sc.physics_hz / wall, crashed
+
+
+def flight_stacks_alone(sc: SwarmScenario, t_sim_s: float) -> tuple[float, int]:
+    """(simulated s per wall s, crashed count) of the scenario's N vehicles' flight stacks
+    (aircraft.flight_stack.FlightStack: the control loops and JSBSim, no endpoint, no MAVLink)
+    in EXTERNAL mode (OFFBOARD), each handed a level-rate setpoint at the trim throttle once per
+    setpoint period as a decoded AttitudeTarget, stepped in the lockstep loop's order as (a)."""
+    stacks = []
+    for desc in sc.vehicles():
+        stack, _ = description.build_vehicle(desc, signing_key=sc.signing_key())
+        target = AttitudeTarget(rate_frd_rps=(0.0, 0.0, 0.0), thrust=stack.state().throttle)
+        stack.offer_setpoint(target, 0.0)
+        if not stack.request_mode(FlightMode.EXTERNAL, 0.0):
+            raise SystemExit("bench_swarm: a flight stack refused EXTERNAL mode")
+        stacks.append((stack, target))
+    block = sc.physics_hz // sc.setpoint_hz
+    n_blocks = int(round(t_sim_s * sc.physics_hz)) // block
+    alive = list(stacks)
+    crashed = 0
+    t0 = time.perf_counter()
+    for b in range(n_blocks):
+        t = b * block / sc.physics_hz
+        for stack, target in alive:
+            stack.offer_setpoint(target, t)
+            try:
+                for _ in range(block):
+                    stack.step()
+            except CrashError:
+                crashed += 1
+        if crashed:
+            alive = [v for v in alive if not v[0].aircraft.crashed]
+    wall = time.perf_counter() - t0
+    if any(stack.mode is not FlightMode.EXTERNAL for stack, _ in alive):
+        raise SystemExit("bench_swarm: a flight stack left EXTERNAL mode in (d)")
+    return n_blocks * block / sc.physics_hz / wall, crashed
 
 
 def pipeline(sc: SwarmScenario, keep_frames: bool = False) -> tuple[float, dict, list]:
@@ -192,15 +240,20 @@ def bench(ns: list[int], t_sim_s: float, t_bare_s: float, repeats: int, airframe
     rows = []
     for n in ns:
         sc = scenario_for(n, t_sim_s, airframe)
-        a_rates, b_rates, ratios, c_costs, rates, notes = [], [], [], [], [], set()
+        a_rates, b_rates, ratios, c_costs, d_rates, rates = [], [], [], [], [], []
+        notes = set()
         for r in range(repeats):
-            order = ("a", "b") if r % 2 == 0 else ("b", "a")
+            order = ("a", "d", "b") if r % 2 == 0 else ("b", "d", "a")
             got = {}
             for which in order:
                 if which == "a":
                     got["a"], crashed = bare_jsbsim(sc, t_bare_s)
                     if crashed:
                         notes.add(f"bare: {crashed} crashed")
+                elif which == "d":
+                    got["d"], crashed = flight_stacks_alone(sc, t_bare_s)
+                    if crashed:
+                        notes.add(f"flight stacks: {crashed} crashed")
                 else:
                     got["b"], s, frames = pipeline(sc, keep_frames=True)
                     if s["crashed"] or s["failsafes"]:
@@ -211,16 +264,18 @@ def bench(ns: list[int], t_sim_s: float, t_bare_s: float, repeats: int, airframe
             b_rates.append(got["b"])
             ratios.append(got["b"] / got["a"])
             c_costs.append(got["c"])
+            d_rates.append(got["d"])
             rates.append(msg_rate)
             print(
                 f"  N = {n:3d} repeat {r + 1}/{repeats} ({' then '.join(order)}): "
                 f"(a) {got['a']:7.2f}x  (b) {got['b']:7.2f}x  (b)/(a) {got['b'] / got['a']:.3f}  "
-                f"(c) {got['c']:5.0f} us/ac/sim-s",
+                f"(c) {got['c']:5.0f} us/ac/sim-s  (d) {got['d']:7.2f}x",
                 flush=True,
             )
         rows.append((n, statistics.median(a_rates), statistics.median(b_rates),
                      statistics.median(ratios), statistics.median(c_costs),
-                     statistics.median(rates), sorted(notes)))  # fmt: skip
+                     statistics.median(rates), statistics.median(d_rates),
+                     sorted(notes)))  # fmt: skip
     print()
     print(
         f"simulated {t_sim_s:g} s per pipeline run, {t_bare_s:g} s per bare run, {repeats} "
@@ -228,21 +283,25 @@ def bench(ns: list[int], t_sim_s: float, t_bare_s: float, repeats: int, airframe
     )
     print(
         f"{'N':>4} {'(a) JSBSim':>11} {'(b) pipeline':>13} {'(b)/(a)':>8} "
-        f"{'(a) cost':>9} {'(b) cost':>9} {'(b)-(a)':>8} {'(c) bytes':>10} {'msgs/ac/s':>10}"
+        f"{'(a) cost':>9} {'(b) cost':>9} {'(b)-(a)':>8} {'(c) bytes':>10} {'msgs/ac/s':>10} "
+        f"{'(d)-(a)':>8}"
     )
-    for n, a, b, ratio, c, rate, notes in rows:
-        ca, cb = 1e6 / (a * n), 1e6 / (b * n)
+    for n, a, b, ratio, c, rate, d, notes in rows:
+        ca, cb, cd = 1e6 / (a * n), 1e6 / (b * n), 1e6 / (d * n)
         print(
             f"{n:>4} {a:>10.2f}x {b:>12.2f}x {ratio:>8.3f} {ca:>9.0f} {cb:>9.0f} {cb - ca:>8.0f} "
-            f"{c:>10.0f} {rate:>10.1f}" + (f"  [{'; '.join(notes)}]" if notes else "")
+            f"{c:>10.0f} {rate:>10.1f} {cd - ca:>8.0f}"
+            + (f"  [{'; '.join(notes)}]" if notes else "")
         )
     print(
         "(c) bytes: the links' MAVLink frames alone (from the pipeline run's tlogs), each parsed "
-        "and encoded once by bridge.mavlink.MavlinkStream"
+        "and encoded once by bridge.mavlink.MavlinkStream\n"
+        "(d)-(a): the flight stacks' own loops, from (d), the N flight stacks alone in EXTERNAL "
+        "mode with a fixed setpoint and no MAVLink"
     )
     if ns and ns[0] == MIN_AIRCRAFT:
         print(f"(N = {MIN_AIRCRAFT} stands for N = 1: the scenario refuses fewer than 4 aircraft)")
-    for n, a, b, ratio, c, _, _ in rows:
+    for n, a, b, ratio, c, _, d, _ in rows:
         if n == 10:
             print(
                 f"targets at N = 10: (b)/(a) {ratio:.3f} (target >= {TARGET_RATIO_N10}), "
@@ -250,10 +309,12 @@ def bench(ns: list[int], t_sim_s: float, t_bare_s: float, repeats: int, airframe
             )
             ca = 1e6 / (a * n)
             room = ca / TARGET_RATIO_N10 - ca
+            floor = c + 1e6 / (d * n) - ca
             print(
                 f"  at (b)/(a) = {TARGET_RATIO_N10} the pipeline may spend {room:.0f} us per "
                 f"aircraft per simulated s beyond JSBSim; the bytes alone (c) take {c:.0f} of it "
-                f"({100.0 * c / room:.0f} %)"
+                f"({100.0 * c / room:.0f} %), the bytes and the flight stacks' own loops "
+                f"{floor:.0f} ({100.0 * floor / room:.0f} %)"
             )
         if n == 100:
             print(f"target at N = 100: (b) {b:.2f}x real time (target >= {TARGET_RTF_N100:g}x)")

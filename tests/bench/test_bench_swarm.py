@@ -50,3 +50,10 @@ def test_bytes_alone_counts_messages_per_aircraft_and_second():
     cost, rate = bench_swarm.bytes_alone([frames, frames[:2]], t_sim_s=2.0)
     assert rate == pytest.approx((4 + 2) / (2 * 2.0))
     assert cost > 0.0
+
+
+def test_flight_stacks_alone_fly_in_external_mode():
+    sc = bench_swarm.scenario_for(4, 2.0, "aerosonde")
+    rate, crashed = bench_swarm.flight_stacks_alone(sc, 2.0)
+    assert crashed == 0
+    assert rate > 0.0
