@@ -108,23 +108,34 @@ def bare_jsbsim(sc: SwarmScenario, t_sim_s: float) -> tuple[float, int]:
                  physics_hz=sc.physics_hz)
         for i in range(sc.n)
     ]  # fmt: skip
-    block = sc.physics_hz // sc.setpoint_hz  # as the lockstep loop flies them (sitl.lockstep)
+
+    def fly(ac: Aircraft, _t: float, block: int) -> None:
+        for _ in range(block):
+            ac.step()
+
+    return in_lockstep_order(sc, t_sim_s, aircraft, fly, lambda ac: ac.crashed)
+
+
+def in_lockstep_order(sc: SwarmScenario, t_sim_s: float, units: list, fly, crashed_of):
+    """(simulated s per wall s, crashed count) of `fly(unit, t_s, block)` called for each unit
+    in turn, block after block of one setpoint period's physics steps (as sitl.lockstep flies
+    its vehicles), for t_sim_s; a unit whose fly raised CrashError is dropped."""
+    block = sc.physics_hz // sc.setpoint_hz
     n_blocks = int(round(t_sim_s * sc.physics_hz)) // block
-    n_steps = n_blocks * block
-    alive = list(aircraft)
+    alive = list(units)
     crashed = 0
     t0 = time.perf_counter()
-    for _ in range(n_blocks):
-        for ac in alive:
+    for b in range(n_blocks):
+        t = b * block / sc.physics_hz
+        for u in alive:
             try:
-                for _ in range(block):
-                    ac.step()
+                fly(u, t, block)
             except CrashError:
                 crashed += 1
         if crashed:
-            alive = [ac for ac in alive if not ac.crashed]
+            alive = [u for u in alive if not crashed_of(u)]
     wall = time.perf_counter() - t0
-    return n_steps / sc.physics_hz / wall, crashed
+    return n_blocks * block / sc.physics_hz / wall, crashed
 
 
 def flight_stacks_alone(sc: SwarmScenario, t_sim_s: float) -> tuple[float, int]:
@@ -140,26 +151,17 @@ def flight_stacks_alone(sc: SwarmScenario, t_sim_s: float) -> tuple[float, int]:
         if not stack.request_mode(FlightMode.EXTERNAL, 0.0):
             raise SystemExit("bench_swarm: a flight stack refused EXTERNAL mode")
         stacks.append((stack, target))
-    block = sc.physics_hz // sc.setpoint_hz
-    n_blocks = int(round(t_sim_s * sc.physics_hz)) // block
-    alive = list(stacks)
-    crashed = 0
-    t0 = time.perf_counter()
-    for b in range(n_blocks):
-        t = b * block / sc.physics_hz
-        for stack, target in alive:
-            stack.offer_setpoint(target, t)
-            try:
-                for _ in range(block):
-                    stack.step()
-            except CrashError:
-                crashed += 1
-        if crashed:
-            alive = [v for v in alive if not v[0].aircraft.crashed]
-    wall = time.perf_counter() - t0
-    if any(stack.mode is not FlightMode.EXTERNAL for stack, _ in alive):
+
+    def fly(unit: tuple, t: float, block: int) -> None:
+        stack, target = unit
+        stack.offer_setpoint(target, t)
+        for _ in range(block):
+            stack.step()
+
+    rate, crashed = in_lockstep_order(sc, t_sim_s, stacks, fly, lambda u: u[0].aircraft.crashed)
+    if any(s.mode is not FlightMode.EXTERNAL for s, _ in stacks if not s.aircraft.crashed):
         raise SystemExit("bench_swarm: a flight stack left EXTERNAL mode in (d)")
-    return n_blocks * block / sc.physics_hz / wall, crashed
+    return rate, crashed
 
 
 def pipeline(sc: SwarmScenario, keep_frames: bool = False) -> tuple[float, dict, list]:
