@@ -21,6 +21,9 @@ For each N it measures, on one core (this process pinned to one CPU, numpy singl
     its tlogs), parsed once and encoded once from its fields by bridge.mavlink.MavlinkStream, the
     project's codec, with none of the work around a message (what a pipeline that keeps real
     MAVLink bytes on every link cannot go below);
+    beside it, (c) bare: the same frames with nothing but the wire format (the CRC checked, the
+    payload unpacked and packed again by its struct, framed, the CRC computed), the floor of
+    MAVLink bytes in Python;
 (d) the N flight stacks alone (aircraft.flight_stack, JSBSim and the control loops) in EXTERNAL
     mode with a fixed setpoint handed over once per setpoint period, no endpoint and no MAVLink,
     stepped as (a), for as long as (a); (d) - (a) is what the flight stacks' own loops cost;
@@ -60,6 +63,7 @@ import cProfile  # noqa: E402
 import math  # noqa: E402
 import pstats  # noqa: E402
 import statistics  # noqa: E402
+import struct  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
@@ -68,6 +72,8 @@ from pathlib import Path  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2  # noqa: E402
 
 from aircraft.fdm import Aircraft, CrashError  # noqa: E402
 from aircraft.flight_stack import FlightMode  # noqa: E402
@@ -192,6 +198,48 @@ def tlog_frames(path: Path) -> list[bytes]:
     return out
 
 
+def bytes_bare(frames: list[list[bytes]], t_sim_s: float) -> float:
+    """us per aircraft per simulated s of the same MAVLink 2 frames as `bytes_alone` with
+    nothing but the wire format: the CRC checked and the payload unpacked by the message's
+    struct, then packed again, framed and its CRC computed (fastcrc's, as pymavlink's): no
+    message objects, no checks of the values. What Python with the struct module cannot go
+    below; frames of MAVLink 1 or signed ones are left out of it."""
+    mavlink_map = mavlink2.mavlink_map
+    header = struct.Struct("<BBBBBBBBBB")
+    crc_pack = struct.Struct("<H").pack
+    crc = mavlink2.mcrf4xx or (lambda b, _: mavlink2.x25crc(b).crc)
+    t_all = 0.0
+    for link in frames:
+        plain = [f for f in link if f[0] == 0xFD and f[2] == 0]
+        decoded = []
+        t0 = time.perf_counter()
+        for f in plain:
+            mlen = f[1]
+            cls = mavlink_map[f[7] | (f[8] << 8) | (f[9] << 16)]
+            if crc(f[1 : 10 + mlen] + bytes((cls.crc_extra,)), 0xFFFF) != (
+                f[10 + mlen] | (f[11 + mlen] << 8)
+            ):
+                raise ValueError("bad CRC in a tlog frame")
+            unpacker = cls.unpacker
+            payload = f[10 : 10 + mlen]
+            if mlen < unpacker.size:
+                payload += bytes(unpacker.size - mlen)
+            decoded.append((cls, unpacker.unpack(payload), f[4:7]))
+        encoded = []
+        for cls, values, (seq, sysid, compid) in decoded:
+            payload = cls.unpacker.pack(*values).rstrip(b"\x00") or b"\x00"
+            mid = cls.id
+            buf = header.pack(
+                0xFD, len(payload), 0, 0, seq, sysid, compid, mid & 0xFF, (mid >> 8) & 0xFF,
+                mid >> 16,
+            ) + payload  # fmt: skip
+            encoded.append(buf + crc_pack(crc(buf[1:] + bytes((cls.crc_extra,)), 0xFFFF)))
+        t_all += time.perf_counter() - t0
+        if encoded != plain:  # (the same bytes again, or this is no floor of real MAVLink)
+            raise ValueError("the bare codec did not give the tlog's frames back")
+    return 1e6 * t_all / (len(frames) * t_sim_s)
+
+
 def bytes_alone(frames: list[list[bytes]], t_sim_s: float) -> tuple[float, float]:
     """(us per aircraft per simulated s, messages per aircraft per simulated s) of the links'
     MAVLink bytes alone: every frame the pipeline's links carried (its tlogs), parsed once by a
@@ -242,7 +290,7 @@ def bench(ns: list[int], t_sim_s: float, t_bare_s: float, repeats: int, airframe
     rows = []
     for n in ns:
         sc = scenario_for(n, t_sim_s, airframe)
-        a_rates, b_rates, ratios, c_costs, d_rates, rates = [], [], [], [], [], []
+        a_rates, b_rates, ratios, c_costs, c0_costs, d_rates, rates = ([] for _ in range(7))
         notes = set()
         for r in range(repeats):
             order = ("a", "d", "b") if r % 2 == 0 else ("b", "d", "a")
@@ -261,11 +309,13 @@ def bench(ns: list[int], t_sim_s: float, t_bare_s: float, repeats: int, airframe
                     if s["crashed"] or s["failsafes"]:
                         notes.add(f"pipeline: crashed {s['crashed']}, failsafes {s['failsafes']}")
                     got["c"], msg_rate = bytes_alone(frames, t_sim_s)
+                    got["c0"] = bytes_bare(frames, t_sim_s)
                     del frames
             a_rates.append(got["a"])
             b_rates.append(got["b"])
             ratios.append(got["b"] / got["a"])
             c_costs.append(got["c"])
+            c0_costs.append(got["c0"])
             d_rates.append(got["d"])
             rates.append(msg_rate)
             print(
@@ -277,7 +327,7 @@ def bench(ns: list[int], t_sim_s: float, t_bare_s: float, repeats: int, airframe
         rows.append((n, statistics.median(a_rates), statistics.median(b_rates),
                      statistics.median(ratios), statistics.median(c_costs),
                      statistics.median(rates), statistics.median(d_rates),
-                     sorted(notes)))  # fmt: skip
+                     statistics.median(c0_costs), sorted(notes)))  # fmt: skip
     print()
     print(
         f"simulated {t_sim_s:g} s per pipeline run, {t_bare_s:g} s per bare run, {repeats} "
@@ -286,37 +336,42 @@ def bench(ns: list[int], t_sim_s: float, t_bare_s: float, repeats: int, airframe
     print(
         f"{'N':>4} {'(a) JSBSim':>11} {'(b) pipeline':>13} {'(b)/(a)':>8} "
         f"{'(a) cost':>9} {'(b) cost':>9} {'(b)-(a)':>8} {'(c) bytes':>10} {'msgs/ac/s':>10} "
-        f"{'(d)-(a)':>8}"
+        f"{'(d)-(a)':>8} {'(c) bare':>9}"
     )
-    for n, a, b, ratio, c, rate, d, notes in rows:
+    for n, a, b, ratio, c, rate, d, c0, notes in rows:
         ca, cb, cd = 1e6 / (a * n), 1e6 / (b * n), 1e6 / (d * n)
         print(
             f"{n:>4} {a:>10.2f}x {b:>12.2f}x {ratio:>8.3f} {ca:>9.0f} {cb:>9.0f} {cb - ca:>8.0f} "
-            f"{c:>10.0f} {rate:>10.1f} {cd - ca:>8.0f}"
+            f"{c:>10.0f} {rate:>10.1f} {cd - ca:>8.0f} {c0:>9.0f}"
             + (f"  [{'; '.join(notes)}]" if notes else "")
         )
     print(
         "(c) bytes: the links' MAVLink frames alone (from the pipeline run's tlogs), each parsed "
         "and encoded once by bridge.mavlink.MavlinkStream\n"
         "(d)-(a): the flight stacks' own loops, from (d), the N flight stacks alone in EXTERNAL "
-        "mode with a fixed setpoint and no MAVLink"
+        "mode with a fixed setpoint and no MAVLink\n"
+        "(c) bare: the same frames with nothing but the wire format (CRC, struct unpack, struct "
+        "pack, framing): the floor of MAVLink bytes in Python"
     )
     if ns and ns[0] == MIN_AIRCRAFT:
         print(f"(N = {MIN_AIRCRAFT} stands for N = 1: the scenario refuses fewer than 4 aircraft)")
-    for n, a, b, ratio, c, _, d, _ in rows:
+    for n, a, b, ratio, c, _, d, c0, _ in rows:
         if n == 10:
             print(
                 f"targets at N = 10: (b)/(a) {ratio:.3f} (target >= {TARGET_RATIO_N10}), "
                 f"(b) {b:.1f}x real time (target >= {TARGET_RTF_N10:g}x)"
             )
-            ca = 1e6 / (a * n)
+            ca, cb = 1e6 / (a * n), 1e6 / (b * n)
             room = ca / TARGET_RATIO_N10 - ca
             floor = c + 1e6 / (d * n) - ca
             print(
                 f"  at (b)/(a) = {TARGET_RATIO_N10} the pipeline may spend {room:.0f} us per "
                 f"aircraft per simulated s beyond JSBSim; the bytes alone (c) take {c:.0f} of it "
                 f"({100.0 * c / room:.0f} %), the bytes and the flight stacks' own loops "
-                f"{floor:.0f} ({100.0 * floor / room:.0f} %)"
+                f"{floor:.0f} ({100.0 * floor / room:.0f} %); with the bare wire format "
+                f"{floor - c + c0:.0f} ({100.0 * (floor - c + c0) / room:.0f} %), leaving "
+                f"{room - (floor - c + c0):.0f} for the rest (the endpoint, the link, the outer "
+                f"loop, the coordinator, the logs), which takes {cb - ca - floor:.0f} now"
             )
         if n == 100:
             print(f"target at N = 100: (b) {b:.2f}x real time (target >= {TARGET_RTF_N100:g}x)")

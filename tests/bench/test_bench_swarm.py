@@ -57,3 +57,14 @@ def test_flight_stacks_alone_fly_in_external_mode():
     rate, crashed = bench_swarm.flight_stacks_alone(sc, 2.0)
     assert crashed == 0
     assert rate > 0.0
+
+
+def test_bytes_bare_gives_the_frames_back_and_refuses_a_bad_crc():
+    frames = _frames()
+    # it raises unless it encodes every unsigned MAVLink 2 frame back to the same bytes (the
+    # last one with its payload's trailing zeros cut); the signed frame is left out
+    assert bench_swarm.bytes_bare([frames], t_sim_s=1.0) > 0.0
+    bad = bytearray(frames[1])
+    bad[-1] ^= 0xFF
+    with pytest.raises(ValueError, match="bad CRC"):
+        bench_swarm.bytes_bare([[frames[0], bytes(bad)]], t_sim_s=1.0)
