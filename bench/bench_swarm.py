@@ -19,8 +19,8 @@ For each N it measures, on one core (this process pinned to one CPU, numpy singl
 
 (c) the links' MAVLink bytes alone: every frame the pipeline run's links carried (read back from
     its tlogs), parsed once and encoded once from its fields by bridge.mavlink.MavlinkStream, the
-    project's codec, with none of the work around a message (what a pipeline that keeps real
-    MAVLink bytes on every link cannot go below);
+    project's codec, with none of the work around a message (what the pipeline's bytes cost with
+    this codec);
     beside it, (c) bare: the same frames with nothing but the wire format (the CRC checked, the
     payload unpacked and packed again by its struct, framed, the CRC computed), the floor of
     MAVLink bytes in Python;
@@ -245,7 +245,7 @@ def bytes_alone(frames: list[list[bytes]], t_sim_s: float) -> tuple[float, float
     MAVLink bytes alone: every frame the pipeline's links carried (its tlogs), parsed once by a
     receiving MavlinkStream and encoded once from its fields by a sending one, the project's
     codec on both ends, with none of the work around a message (state reads, fields, handlers,
-    logs). What a pipeline that keeps real MAVLink bytes on every link cannot go below."""
+    logs): what the pipeline's bytes cost with this codec."""
     n = len(frames)
     parsed = []
     t_parse = 0.0
