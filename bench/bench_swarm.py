@@ -80,6 +80,7 @@ from aircraft.flight_stack import FlightMode  # noqa: E402
 from bridge.mavlink import MavlinkStream  # noqa: E402
 from controllers.types import AttitudeTarget  # noqa: E402
 from sitl import description  # noqa: E402
+from sitl.outputs import tlog_frames  # noqa: E402
 from sitl.scenario import (  # noqa: E402
     DEFAULT_AIRFRAME,
     MIN_AIRCRAFT,
@@ -179,23 +180,6 @@ def pipeline(sc: SwarmScenario, keep_frames: bool = False) -> tuple[float, dict,
         summary = run(cfg)
         frames = [tlog_frames(p) for p in sorted(Path(tmp).glob("*.tlog"))] if keep_frames else []
     return float(summary["realtime_factor"]), summary, frames
-
-
-def tlog_frames(path: Path) -> list[bytes]:
-    """The MAVLink frames of a tlog (8-byte timestamp, then a frame, record after record)."""
-    data = path.read_bytes()
-    out, i = [], 0
-    while i + 8 < len(data):
-        j = i + 8
-        if data[j] == 0xFD:  # MAVLink 2: 10-byte header, payload, CRC, optional signature
-            end = j + 12 + data[j + 1] + (13 if data[j + 2] & 0x01 else 0)
-        elif data[j] == 0xFE:  # MAVLink 1
-            end = j + 8 + data[j + 1]
-        else:
-            raise ValueError(f"{path.name}: no MAVLink frame at byte {j}")
-        out.append(data[j:end])
-        i = end
-    return out
 
 
 def bytes_bare(frames: list[list[bytes]], t_sim_s: float) -> float:

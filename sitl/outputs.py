@@ -4,7 +4,8 @@
   distances, field readings, setpoints) written as one `.npz` file that numpy (and pandas, through
   numpy) loads: `np.load("series.npz")`.
 - `TlogWriter`: a MAVLink telemetry log (the format of mavlogdump and of ground stations):
-  each record is an 8-byte big-endian timestamp in microseconds since the epoch, then one message.
+  each record is an 8-byte big-endian timestamp in microseconds since the epoch, then one message;
+  `tlog_frames` reads the frames back.
 - `atomic_write`: every output file is written to a temporary file beside it, then renamed, so a
   file of a run is either complete or not there; a write error (disk full, permissions) is an
   `OutputError` naming the file.
@@ -106,6 +107,25 @@ class TlogWriter:
                 self._f.close()
             except OSError as exc:
                 self._fail(exc)
+
+
+def tlog_frames(path: Path) -> list[bytes]:
+    """The MAVLink frames of a tlog, in order (each record: the 8-byte timestamp, then one frame
+    of MAVLink 2, signed or not, or of MAVLink 1). Raises ValueError naming the file and the byte
+    where a record holds no frame."""
+    data = Path(path).read_bytes()
+    out, i = [], 0
+    while i + 8 < len(data):
+        j = i + 8
+        if data[j] == 0xFD:  # MAVLink 2: 10-byte header, payload, CRC, optional signature
+            end = j + 12 + data[j + 1] + (13 if data[j + 2] & 0x01 else 0)
+        elif data[j] == 0xFE:  # MAVLink 1
+            end = j + 8 + data[j + 1]
+        else:
+            raise ValueError(f"{Path(path).name}: no MAVLink frame at byte {j}")
+        out.append(data[j:end])
+        i = end
+    return out
 
 
 SERIES_KEYS = {

@@ -37,6 +37,7 @@ from bridge.signing import (
 from bridge.transport import memory_pair
 from controllers.geodesy import GeodeticOrigin
 from controllers.types import FlightMode
+from sitl.outputs import tlog_frames
 from sitl.scenario import SwarmScenario
 from sitl.swarm import RunConfig, run
 
@@ -156,15 +157,9 @@ def test_keyed_swarm_flies_with_the_right_key(tmp_path):
     for sysid, sent in s["setpoints_sent"].items():
         assert sent > 150 and s["setpoints_accepted"][sysid] == sent
     # Every frame in the logs was signed.
-    data = (tmp_path / "out" / "1.tlog").read_bytes()
     rx = MavlinkStream(*BRIDGE)
     rx.enable_signing(KEY, 0, accept_unsigned=False)
-    msgs = []
-    i = 0
-    while i + 8 < len(data):  # tlog records: 8-byte timestamp, then one frame
-        length = data[i + 9] + 12 + 13  # MAVLink 2 header 10 + payload + CRC 2 + signature 13
-        msgs += rx.parse(data[i + 8 : i + 8 + length])
-        i += 8 + length
+    msgs = [m for f in tlog_frames(tmp_path / "out" / "1.tlog") for m in rx.parse(f)]
     assert len(msgs) > 500 and rx.signature_errors == 0
     assert all(m.get_signed() for m in msgs)
 
