@@ -151,8 +151,9 @@ def flight_stacks_alone(sc: SwarmScenario, t_sim_s: float) -> tuple[float, int]:
     in EXTERNAL mode (OFFBOARD), each handed a level-rate setpoint at the trim throttle once per
     setpoint period as a decoded AttitudeTarget, stepped in the lockstep loop's order as (a)."""
     stacks = []
+    key = sc.signing_key()  # (read once, as sitl.lockstep does)
     for desc in sc.vehicles():
-        stack, _ = description.build_vehicle(desc, signing_key=sc.signing_key())
+        stack, _ = description.build_vehicle(desc, signing_key=key)
         target = AttitudeTarget(rate_frd_rps=(0.0, 0.0, 0.0), thrust=stack.state().throttle)
         stack.offer_setpoint(target, 0.0)
         if not stack.request_mode(FlightMode.EXTERNAL, 0.0):
