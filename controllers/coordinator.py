@@ -541,6 +541,10 @@ class CoordinatorOutput:
     m_d_spread_rad: float = float("nan")  # the largest angle between two aircraft's m_d_i
     graph_connected: bool | None = None  # the estimate's aircraft formed one component
     n_components: int = 0  # components of the communication graph among them
+    # what was flown this step: the commanded aircraft following an ascent direction whose m_d
+    # was the compensated form, and those whose m_d was the paper's (holding aircraft: neither)
+    n_compensated: int = 0
+    n_paper: int = 0
 
     def __post_init__(self) -> None:
         n = np.shape(self.live)[0]
@@ -593,6 +597,8 @@ class CoordinatorOutput:
 
 _OUTPUT_SHAPES: dict[int, tuple[tuple[str, tuple[int, ...]], ...]] = {}
 """CoordinatorOutput._shapes by N, formed once per swarm size."""
+_LOCAL = ("m_each", "compensated_each")
+"""Keys of Coordinator._consensus_estimate's result used in `step` only, not output fields."""
 
 
 class Coordinator:
@@ -630,6 +636,16 @@ class Coordinator:
         self._hold = AirspeedHold(n, config.airspeed_gains)
         self._k2 = self._D0 = self._lam0 = float("nan")
         self.rejected_reports = 0
+        self._ascent_counts = {"compensated": 0, "paper": 0}
+
+    @property
+    def ascent_counts(self) -> dict[str, int]:
+        """What m_d was flown so far, in aircraft-ticks: {"compensated": c, "paper": p}, each
+        step's commanded aircraft that followed an ascent direction counted under the form of
+        their m_d (the paper's where fewer than source_seeking.MIN_COMPENSATED_ROBOTS aircraft
+        are in the estimate, or reach the aircraft under estimator "consensus", whatever
+        `ascent` asks; aircraft holding their course count under neither)."""
+        return dict(self._ascent_counts)
 
     @property
     def n(self) -> int:
@@ -826,6 +842,7 @@ class Coordinator:
         nan3 = np.full(3, np.nan)
         centroid, lam, L, L_norm, m_d = nan3, float("nan"), nan3, float("nan"), nan3
         status = SwarmStatus.OK
+        compensated = False  # the m_d of this step is the compensated form (counted, below)
         if n_est == self._n:  # every aircraft in the estimate: nothing to mask
             centroid, x_dep, _, ev, L, m_ascent = source_seeking.swarm_estimate(
                 self._pos, sigma, in_est
@@ -852,6 +869,7 @@ class Coordinator:
                 m_c = source_seeking.compensated_ascent(x_dep[in_est], sigma[in_est])
                 if np.isfinite(m_c).all():
                     m_d = m_c
+                    compensated = True
                 else:
                     status = SwarmStatus.NO_ASCENT_DIRECTION
             if status is SwarmStatus.OK and not np.isfinite(self._k2):
@@ -937,6 +955,18 @@ class Coordinator:
         )
         cmd = ac.command
         commanded = commandable & cmd.valid
+        # What was flown, counted (it changes nothing flown): the commanded aircraft that follow
+        # an ascent direction, by its form (central: the swarm's m_d; consensus: each its own)
+        if dist is None:
+            following = commanded if not hold else np.zeros(self._n, dtype=bool)
+            n_following = int(np.count_nonzero(following))
+            n_comp = n_following if compensated else 0
+        else:
+            following = commanded & ~dist["hold_each"]
+            n_following = int(np.count_nonzero(following))
+            n_comp = int(np.count_nonzero(following & dist["compensated_each"]))
+        self._ascent_counts["compensated"] += n_comp
+        self._ascent_counts["paper"] += n_following - n_comp
 
         # Throttle: the total energy rate (commanded flight path, induced drag, speed error).
         # The flight path fed forward stays within +-gamma_max, and is never a descent while
@@ -1011,7 +1041,9 @@ class Coordinator:
             lambda_min_P0_m2=self._lam0,
             fixed_wing=cmd,
             turn_side=self._turn_side,
-            **({} if dist is None else {k: v for k, v in dist.items() if k != "m_each"}),
+            n_compensated=n_comp,
+            n_paper=n_following - n_comp,
+            **({} if dist is None else {k: v for k, v in dist.items() if k not in _LOCAL}),
         )
 
     def _height_loop(
@@ -1083,6 +1115,10 @@ class Coordinator:
         m_each = np.where(
             ok[:, None], m_est, np.where(rally[:, None], toward, hold_course_direction(R_path, R))
         )
+        # the aircraft whose own m_d_i is the compensated form (usable, and 6 reach it)
+        compensated_each = ok & (reach >= source_seeking.MIN_COMPENSATED_ROBOTS)
+        if cfg.ascent != "compensated":
+            compensated_each = np.zeros_like(ok)
         labels = consensus.components(adj)
         n_comp = len(np.unique(labels[in_est]))
         connected = n_comp <= 1
@@ -1098,6 +1134,7 @@ class Coordinator:
         self._was_connected = connected
         return dict(
             m_each=m_each,
+            compensated_each=compensated_each,
             m_d_estimate_ned=m_est,
             hold_each=~ok,
             m_d_spread_rad=consensus.max_pairwise_angle(m_est, ok & commandable),

@@ -66,6 +66,73 @@ def test_the_ascent_form_is_the_configured_one(ascent):
     assert abs(paper[2]) > 0.03 and abs(comp[2]) < 0.003  # measured 2.3 and 0.01 deg
 
 
+def _tilted_swarm(n, seed=7):
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(-150.0, 150.0, (n, 3))
+    x[:, 2] = rng.normal(0.0, 10.0, n) + 0.1 * x[:, 0]
+    return x - x.mean(axis=0) + [0.0, 0.0, -450.0]
+
+
+@pytest.mark.parametrize(
+    "n, flown", [(4, "paper"), (5, "paper"), (6, "compensated"), (10, "compensated")]
+)
+def test_the_coordinator_counts_the_ascent_form_it_flew(n, flown):
+    """With fewer than MIN_COMPENSATED_ROBOTS aircraft in the estimate the paper's m_d is flown
+    whatever `ascent` asks, and the count says so: per step, the commanded aircraft following
+    m_d under the form flown (the m_d itself is the one of that form)."""
+    p = _tilted_swarm(n)
+    field = GaussianField((4000.0, 0.0, -450.0), (1200.0, 1200.0, 600.0))
+    c = co.Coordinator(co.CoordinatorConfig(n, field_mode="virtual", field=field))
+    v, R = np.tile([V, 0.0, 0.0], (n, 1)), np.tile(np.eye(3), (n, 1, 1))
+    for k in range(3):
+        report_all(c, 0.1 * k, p, v, R)
+        out = c.step(0.1 * k)
+        assert out.commanded.all() and not out.hold_course
+        assert (out.n_compensated, out.n_paper) == ((n, 0) if flown == "compensated" else (0, n))
+    assert c.ascent_counts == {"compensated": 3 * n if flown == "compensated" else 0,
+                               "paper": 3 * n if flown == "paper" else 0}  # fmt: skip
+    paper = source_seeking.ascent_direction(p, field(p))
+    if flown == "paper":
+        np.testing.assert_allclose(out.m_d_ned, paper, atol=1e-12)
+    if flown == "compensated":
+        comp = source_seeking.compensated_ascent(p - p.mean(axis=0), field(p))
+        np.testing.assert_allclose(out.m_d_ned, comp, atol=1e-12)
+        assert abs(comp[2] - paper[2]) > 1e-3  # the two forms differ here
+
+
+class _CompleteMesh:
+    def graph(self, t_s, pos_ned_m, nodes):
+        return np.logical_and.outer(nodes, nodes) & ~np.eye(len(nodes), dtype=bool)
+
+
+@pytest.mark.parametrize("n, flown", [(5, "paper"), (8, "compensated")])
+def test_the_consensus_estimator_counts_what_each_aircraft_flew(n, flown):
+    """Estimator "consensus": each aircraft's own m_d_i is compensated where 6 or more aircraft
+    reach it (all of them, on a complete graph), the paper's otherwise."""
+    p = _tilted_swarm(n)
+    field = GaussianField((4000.0, 0.0, -450.0), (1200.0, 1200.0, 600.0))
+    cfg = co.CoordinatorConfig(n, field_mode="virtual", field=field, estimator="consensus")
+    c = co.Coordinator(cfg, mesh=_CompleteMesh())
+    report_all(c, 0.0, p, np.tile([V, 0.0, 0.0], (n, 1)), np.tile(np.eye(3), (n, 1, 1)))
+    out = c.step(0.0)
+    assert out.commanded.all() and not out.hold_each.any()
+    assert c.ascent_counts == {"compensated": n if flown == "compensated" else 0,
+                               "paper": n if flown == "paper" else 0}  # fmt: skip
+
+
+def test_holding_aircraft_count_under_no_ascent_form():
+    """A degenerate (planar) deployment holds its course: no ascent form is flown or counted."""
+    p = _tilted_swarm(8)
+    p[:, 2] = -450.0  # flat: lambda_min(P) = 0
+    field = GaussianField((4000.0, 0.0, -450.0), (1200.0, 1200.0, 600.0))
+    c = co.Coordinator(co.CoordinatorConfig(8, field_mode="virtual", field=field))
+    report_all(c, 0.0, p, np.tile([V, 0.0, 0.0], (8, 1)), np.tile(np.eye(3), (8, 1, 1)))
+    out = c.step(0.0)
+    assert out.status is co.SwarmStatus.DEGENERATE_DEPLOYMENT and out.commanded.all()
+    assert (out.n_compensated, out.n_paper) == (0, 0)
+    assert c.ascent_counts == {"compensated": 0, "paper": 0}
+
+
 def test_an_unknown_ascent_form_is_refused_by_name():
     with pytest.raises(ValueError, match="ascent must be one of .*'gradient'"):
         co.CoordinatorConfig(4, ascent="gradient")
