@@ -198,6 +198,7 @@ def run_lockstep(cfg: RunConfig) -> Flight:
         failsafes_by_sysid=failsafes,
         released=released,
         graph_connected_fraction=runlog.graph_connected_fraction(),
+        ascent_counts=coord.ascent_counts,
         steps=n_steps,
         realtime_factor=t_flown / loop_wall if loop_wall > 0 else None,
         wall_s=loop_wall,

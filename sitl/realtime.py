@@ -242,7 +242,7 @@ def run_realtime(cfg: RunConfig) -> Flight:
             aircraft=[i + 1 for i in range(sc.n)], vehicles=reports, crashed=[], lost=lost,
             faults=faults_summary(plan, links, events, sc),
             failsafes=sum(failsafes.values()), failsafes_by_sysid=failsafes, released=released,
-            taken_over_by_pilot=taken, steps=bridge.ticks,
+            taken_over_by_pilot=taken, steps=bridge.ticks, ascent_counts=coord.ascent_counts,
             realtime_factor=t / loop_wall if loop_wall > 0 else None,
             wall_s=loop_wall,
             setpoints_sent={str(lk.sysid): lk.counters.setpoints_sent for lk in links},

@@ -11,6 +11,7 @@ import numpy as np
 
 from controllers import attitude
 from controllers import fixed_wing as fw
+from controllers.source_seeking import MIN_COMPENSATED_ROBOTS
 from sitl.outputs import atomic_write, delta_within_fraction, first_time_within, plot_run
 from sitl.wiring import Flight, RunConfig, reach_radius_m
 
@@ -69,6 +70,7 @@ def summarise(cfg: RunConfig, flight: Flight, limits: fw.FixedWingLimits) -> dic
         **estimator_figures(sc, s, t_reach),
     )
     summary.update(flight.extra)
+    summary.update(ascent_figures(sc, summary.get("ascent_counts")))
     summary.update(
         complete=flight.stopped_by is None,
         stopped_by=flight.stopped_by,
@@ -76,7 +78,7 @@ def summarise(cfg: RunConfig, flight: Flight, limits: fw.FixedWingLimits) -> dic
         t_flown_s=flight.t_flown_s,
         write_errors=list(flight.write_errors),
     )
-    summary["degenerate"] = degenerate(sc, summary)
+    summary["degenerate"] = degenerate(sc, summary) + degenerate_deployment(sc, s)
     summary["scenario"] = sc.to_dict()
     return summary
 
@@ -89,8 +91,6 @@ def estimator_figures(sc, s: dict, t_reach_s: float | None) -> dict:
     own. graph_connected_fraction comes from the runner (every setpoint tick)."""
     out = dict(
         estimator=sc.estimator,
-        # the ideal unicycles (sitl/baseline.py) fly the paper's m_d whatever the scenario says
-        ascent=sc.ascent if sc.model == "jsbsim" else "paper",
         comm_range_m=sc.comm_range_m if sc.estimator == "consensus" else None,
         m_d_spread_max_rad=0.0,
         consensus_hold_fraction=None,
@@ -108,6 +108,33 @@ def estimator_figures(sc, s: dict, t_reach_s: float | None) -> dict:
     connected = np.asarray(s["graph_connected"], bool)
     out["graph_connected_fraction"] = float(np.mean(connected))  # the runner's, if it counts
     return out
+
+
+ASCENT_FLOWN = {0.0: "paper", 1.0: "compensated"}
+"""The summary's `ascent` by the share of compensated aircraft-ticks; any other share is
+"mixed"."""
+
+
+def ascent_figures(sc, counts: dict | None) -> dict:
+    """What m_d was flown, from the coordinator's count (Coordinator.ascent_counts: commanded
+    aircraft-ticks that followed an ascent direction, by its form):
+
+    - ascent_requested: the scenario's `ascent` (the ideal unicycles: "paper", which is all
+      they fly);
+    - ascent_compensated_fraction: the share of those aircraft-ticks that flew the compensated
+      m_d (None when none followed an ascent direction);
+    - ascent: what flew: "compensated" (every one), "paper" (none: the paper's m_d, asked for,
+      or flown because fewer than source_seeking.MIN_COMPENSATED_ROBOTS aircraft were in the
+      estimate), "mixed" (some; the fraction says how many), or "none" (the swarm never
+      followed an ascent direction: it held its course throughout)."""
+    if sc.model != "jsbsim":
+        # the ideal unicycles (sitl/baseline.py) fly the paper's m_d whatever the scenario says
+        return dict(ascent="paper", ascent_requested="paper", ascent_compensated_fraction=0.0)
+    comp = int((counts or {}).get("compensated", 0))
+    paper = int((counts or {}).get("paper", 0))
+    frac = comp / (comp + paper) if comp + paper else None
+    flown = "none" if frac is None else ASCENT_FLOWN.get(frac, "mixed")
+    return dict(ascent=flown, ascent_requested=sc.ascent, ascent_compensated_fraction=frac)
 
 
 def energy_figures(s: dict, source: np.ndarray, last60: np.ndarray) -> dict:
@@ -172,16 +199,25 @@ change's round trip)."""
 def degenerate(sc, summary: dict) -> list[str]:
     """Why a flown run is not worth reading, one line each: a vehicle that stayed alive but got
     fewer than MIN_SETPOINT_FRACTION of its setpoints (a speedup the machine cannot keep, a link
-    that delivers nothing). Empty for a healthy run, and for the ideal unicycles."""
+    that delivers nothing). Empty for a healthy run, and for the ideal unicycles.
+
+    An aircraft a pilot took over (`taken_over_by_pilot`) gets no setpoints after it by design
+    and is not counted; with on_takeover "release-all" the bridge released every aircraft at the
+    first takeover, so the others are counted up to it."""
     received = summary.get("setpoints_received")
-    span = summary["t_flown_s"] - ENGAGE_LEAD_IN_S
+    taken = summary.get("taken_over_by_pilot") or {}
+    end_s = summary["t_flown_s"]
+    taken_at = [float(t) for t in taken.values() if t is not None]
+    if taken_at and sc.on_takeover == "release-all":
+        end_s = min(end_s, min(taken_at))
+    span = end_s - ENGAGE_LEAD_IN_S
     if not received or span * sc.setpoint_hz < 10:
         return []
     nominal = sc.setpoint_hz * span
     lost = set(summary.get("lost", ()))
     out = []
     for sysid, got in sorted(received.items(), key=lambda kv: int(kv[0])):
-        if int(sysid) in lost:
+        if int(sysid) in lost or str(sysid) in taken:
             continue
         if got is None:
             out.append(f"vehicle {sysid} did not say how many setpoints it received")
@@ -192,6 +228,42 @@ def degenerate(sc, summary: dict) -> list[str]:
                 f"{MIN_SETPOINT_FRACTION:.0%})"
             )
     return out
+
+
+DEGENERATE_LAMBDA_M2 = 1.0
+"""lambda_min(P), m^2, at or below which the deployment is degenerate: the coordinator's own
+floor (CoordinatorConfig.min_lambda_m2, the swarm's coordinator keeps its default; a test holds
+the two equal). Its thinnest direction then spreads less than about 1 m RMS, L_sigma cannot
+tell the field's slope across it, and the coordinator holds every aircraft's course instead of
+seeking."""
+DEGENERATE_MIN_S = 5.0
+"""A run is degenerate when its deployment was at or below DEGENERATE_LAMBDA_M2 for this long
+in all (over the logged ticks): four aircraft pass through a plane now and then as the formation
+changes shape, for a fraction of a second each time, and the swarm seeks on after; a deployment
+that stays flat does not."""
+
+
+def degenerate_deployment(sc, s: dict) -> list[str]:
+    """One line when the run's deployment was degenerate (lambda_min(P) at or below
+    DEGENERATE_LAMBDA_M2 for DEGENERATE_MIN_S or more of the logged ticks), else none; none
+    for the ideal unicycles, which fly without the coordinator."""
+    t = s.get("t_s")
+    lam = s.get("lambda_min_P_m2")
+    if sc.model != "jsbsim" or t is None or len(t) < 2 or lam is None:
+        return []
+    dt = float(np.median(np.diff(t)))
+    with np.errstate(invalid="ignore"):
+        flat = np.asarray(lam) <= DEGENERATE_LAMBDA_M2  # (False for NaN: fewer than four)
+    flat_s = float(np.count_nonzero(flat)) * dt
+    if flat_s < DEGENERATE_MIN_S:
+        return []
+    first = float(t[np.flatnonzero(flat)[0]])
+    return [
+        f"the deployment was degenerate for {flat_s:.1f} s from t = {first:.1f} s: lambda_min(P) "
+        f"at or below {DEGENERATE_LAMBDA_M2:g} m^2 (down to {float(np.nanmin(lam)):.2g} m^2), "
+        f"where the coordinator holds every aircraft's course instead of seeking ({sc.n} "
+        "aircraft: the fewer, the more often they fly in one plane)"
+    ]
 
 
 def write_outputs(
@@ -278,9 +350,7 @@ def print_summary(s: dict, out) -> None:
         f"{f(s['lambda_min_P_min_m2'], ' m^2', '{:.0f}')} (it must stay > 0: a swarm flat in "
         "some direction cannot estimate the field's gradient in 3D)"
     )
-    ascent = {"compensated": "compensated for the flat swarm", "paper": "the paper's"}.get(
-        s.get("ascent"), "the paper's"
-    )
+    ascent = ascent_words(s)
     print(
         "  alignment error delta (angle between an aircraft's path and the ascent direction m_d, "
         f"{ascent}) within delta* = {s['delta_star_rad']:g} rad: "
@@ -302,6 +372,23 @@ def print_summary(s: dict, out) -> None:
     )
     print(f"outputs in {out}/")
     print(FIGURE_NOTE)
+
+
+def ascent_words(s: dict) -> str:
+    """The m_d flown, in words, for the alignment line of the printed summary."""
+    flown, asked = s.get("ascent"), s.get("ascent_requested")
+    few = f"; {s['n']} aircraft are too few for the compensated one ({MIN_COMPENSATED_ROBOTS})"
+    if flown == "compensated":
+        return "compensated for the flat swarm"
+    if flown == "paper":
+        return "the paper's" + (few if asked == "compensated" else "")
+    if flown == "mixed":
+        share = s.get("ascent_compensated_fraction") or 0.0
+        return (
+            f"compensated for the flat swarm {share:.1%} of the time, the paper's the rest, when "
+            f"fewer than {MIN_COMPENSATED_ROBOTS} aircraft were in the estimate"
+        )
+    return "none flown: the swarm held its course throughout"
 
 
 FIGURE_NOTE = (

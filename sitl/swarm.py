@@ -33,7 +33,7 @@ from pathlib import Path
 from aircraft.airframes import airframe_names, load_airframe
 from aircraft.errors import FdmError, TrimError
 from bridge.transport import TransportError
-from controllers.source_seeking import ASCENT_FORMS
+from controllers.source_seeking import ASCENT_FORMS, MIN_COMPENSATED_ROBOTS
 from controllers.types import Personality
 from sitl.baseline import run_unicycle, simulate_unicycles
 from sitl.description import TURBULENCE
@@ -299,8 +299,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--ascent",
         choices=ASCENT_FORMS,
         help="compensated: m_d from L_sigma with the flat swarm's tilt and the field's curvature "
-        "removed from its vertical part; paper: m_d = L_sigma / |L_sigma| as the paper flies it "
-        f"(default {_D.ascent})",
+        f"removed from its vertical part, which needs {MIN_COMPENSATED_ROBOTS} or more aircraft "
+        "in the estimate (fewer fly the paper's; the summary's ascent says what flew); paper: "
+        f"m_d = L_sigma / |L_sigma| as the paper flies it (default {_D.ascent})",
     )
     e.add_argument(
         "--comm-range-m",
@@ -462,6 +463,16 @@ def main(argv: list[str] | None = None) -> int:
             f"control ticks (--comm-range-m {summary['comm_range_m']:g}): aircraft out of reach "
             "of the others fly on estimates of their own neighbourhood, or back toward the last "
             "centroid they estimated (holding their course if they never had one)",
+            file=sys.stderr,
+        )
+    if summary.get("ascent_requested") == "compensated" and summary["ascent"] in ("paper", "mixed"):
+        frac = summary.get("ascent_compensated_fraction")
+        print(
+            f"sitl.swarm: warning: --ascent {summary['ascent_requested']} was asked for, and "
+            f"the swarm flew {summary['ascent']} (the compensated m_d "
+            + ("never" if not frac else f"{frac:.1%} of the time")
+            + f"): it needs {MIN_COMPENSATED_ROBOTS} or more aircraft in the estimate, and "
+            "flies the paper's m_d with fewer",
             file=sys.stderr,
         )
     for why in summary["degenerate"]:
