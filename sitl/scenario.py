@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import sys
+import textwrap
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -73,7 +74,25 @@ def _is_nan(v) -> bool:
 
 
 class ScenarioError(ValueError):
-    """A scenario value that is unknown, of the wrong type or impossible; names the key."""
+    """A scenario value that is unknown, of the wrong type or impossible; names the key.
+
+    `key` is the key the message is about (None when it names none, or several alike),
+    `why` the message without its "scenario key 'KEY': " prefix, and `related` the other keys
+    whose values made the value impossible (t_end_s for a kill after the run's end), so that a
+    command line can say which of its flags the message is about."""
+
+    def __init__(
+        self, message: str, key: str | None = None, why: str | None = None, related=()
+    ) -> None:
+        super().__init__(message)
+        self.key = key
+        self.why = message if why is None else why
+        self.related = tuple(related)
+
+
+def key_error(key: str, why: str, *related: str) -> ScenarioError:
+    """The ScenarioError of one key: "scenario key 'KEY': WHY"."""
+    return ScenarioError(f"scenario key {key!r}: {why}", key=key, why=why, related=related)
 
 
 @dataclass(frozen=True)
@@ -182,9 +201,12 @@ class SwarmScenario:
         while len(pos) < self.n:
             tries += 1
             if tries > 100_000:
-                raise ScenarioError(
-                    f"spread_horizontal_m = {self.spread_horizontal_m} is too small for "
-                    f"{self.n} aircraft at least {self.min_separation_m} m apart"
+                raise key_error(
+                    "spread_horizontal_m",
+                    f"+-{self.spread_horizontal_m:g} m is too small for {self.n} aircraft at "
+                    f"least {self.min_separation_m:g} m apart",
+                    "n",
+                    "min_separation_m",
                 )
             h = self.spread_horizontal_m
             p = np.array(
@@ -250,7 +272,7 @@ class SwarmScenario:
         try:
             return load_signing_key(self.signing_key_file)
         except SigningKeyError as exc:
-            raise ScenarioError(f"scenario key 'signing_key_file': {exc}") from None
+            raise key_error("signing_key_file", str(exc)) from None
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -277,8 +299,7 @@ _FAULT_KEYS = (
 
 
 def _validate(s: SwarmScenario) -> None:
-    def bad(key: str, why: str) -> ScenarioError:
-        return ScenarioError(f"scenario key {key!r}: {why}")
+    bad = key_error
 
     if not isinstance(s.airframe, str) or s.airframe not in airframe_names():
         raise bad(
@@ -331,45 +352,59 @@ def _validate(s: SwarmScenario) -> None:
     if s.alt_m <= 50:
         raise bad("alt_m", f"must be more than 50 m above the origin, got {s.alt_m}")
     if s.spread_vertical_m >= s.alt_m - 50:
-        raise bad("spread_vertical_m", "would start aircraft within 50 m of the origin's height")
+        raise bad(
+            "spread_vertical_m",
+            f"{s.spread_vertical_m:g} m about a start height of {s.alt_m:g} m would start "
+            "aircraft within 50 m of the origin's height",
+            "alt_m",
+        )
     if -s.source_ned_m[2] + s.origin[2] <= 0:
         raise bad(
             "source_ned_m",
             f"puts the source at {s.origin[2] - s.source_ned_m[2]:.0f} m above sea level, "
             "inside the ground (down is negative above the origin)",
+            "origin",
         )
     if s.source_ned_m[2] > 0:
         raise bad("source_ned_m", "puts the source below the origin, inside the ground")
     if any(v <= 0 for v in s.field_scale_m):
         raise bad("field_scale_m", f"scales must be > 0, got {s.field_scale_m}")
-    if s.spread_horizontal_m <= 0 or s.spread_vertical_m <= 0:
-        raise bad("spread_horizontal_m", "spreads must be > 0 (a flat swarm cannot span 3D)")
+    for key in ("spread_horizontal_m", "spread_vertical_m"):
+        if getattr(s, key) <= 0:
+            raise bad(key, f"must be > 0 m (a flat swarm cannot span 3D), got {getattr(s, key)}")
     if not 0 <= s.min_height_m < s.alt_m - s.spread_vertical_m:
         raise bad(
             "min_height_m",
             f"must be >= 0 and below the lowest start height "
             f"({s.alt_m - s.spread_vertical_m:g} m), got {s.min_height_m}",
+            "alt_m",
+            "spread_vertical_m",
         )
     if not 0 < s.mu_star_rad < math.pi:
         raise bad("mu_star_rad", f"must be in (0, pi), got {s.mu_star_rad}")
-    if s.physics_hz <= 0 or s.control_hz <= 0 or s.setpoint_hz <= 0:
-        raise bad("physics_hz", "rates must be > 0")
+    for key in ("physics_hz", "control_hz", "setpoint_hz"):
+        if getattr(s, key) <= 0:
+            raise bad(key, f"must be > 0 Hz, got {getattr(s, key)}")
     if s.physics_hz % s.control_hz:
         raise bad(
             "control_hz",
             f"{s.control_hz} Hz does not divide the physics rate {s.physics_hz} Hz",
+            "physics_hz",
         )
     if s.physics_hz % s.setpoint_hz:
         raise bad(
             "setpoint_hz",
             f"{s.setpoint_hz} Hz does not divide the physics rate {s.physics_hz} Hz",
+            "physics_hz",
         )
     if s.setpoint_hz < 20:
         raise bad("setpoint_hz", f"must be at least 20 Hz, got {s.setpoint_hz}")
     if not 0 < s.speedup <= MAX_SPEEDUP:
         raise bad("speedup", f"must be in (0, {MAX_SPEEDUP:g}], got {s.speedup}")
     if not 1024 <= s.base_port <= 65535 - s.n:
-        raise bad("base_port", f"must leave room for {s.n} ports below 65536, got {s.base_port}")
+        raise bad(
+            "base_port", f"must leave room for {s.n} ports below 65536, got {s.base_port}", "n"
+        )
     if s.gcs_port != 0 and not 1024 <= s.gcs_port <= 65535:
         raise bad("gcs_port", f"must be 0 (none) or in [1024, 65535], got {s.gcs_port}")
     if not s.comm_range_m > 0.0:
@@ -386,6 +421,8 @@ def _validate(s: SwarmScenario) -> None:
             "estimator",
             "consensus is lockstep-only for now (the jsbsim model without --realtime); "
             "use estimator central there",
+            "realtime",
+            "model",
         )
     if s.on_takeover not in ("drop", "release-all"):
         raise bad("on_takeover", f"must be drop or release-all, got {s.on_takeover!r}")
@@ -398,16 +435,124 @@ def _validate(s: SwarmScenario) -> None:
     except FaultSpecError as exc:
         text = str(exc)
         key = next((k for word, k in _FAULT_KEYS if text.startswith(word)), "drop_rate")
-        raise bad(key, text) from None
-    for sysid, *_ in (*plan.link_outages, *plan.kills):
-        if not 1 <= sysid <= s.n:
-            raise bad("kills/link_outages", f"system id {sysid} is not one of 1..{s.n}")
+        raise bad(key, text, *(("latency_ms",) if key == "jitter_ms" else ())) from None
+    for key, specs, faults in (
+        ("link_outages", s.link_outages, plan.link_outages),
+        ("kills", s.kills, plan.kills),
+    ):
+        for text, (sysid, t0, *_) in zip(specs, faults, strict=True):
+            if not 1 <= sysid <= s.n:
+                raise bad(key, f"{text!r}: system id {sysid} is not one of 1..{s.n}", "n")
+            if t0 >= s.t_end_s:
+                # a campaign that sweeps t_end_s meets this too: a run that cannot have its
+                # fault is not the run its row would say it is
+                what = "starts" if key == "link_outages" else "is"
+                raise bad(
+                    key,
+                    f"{text!r} {what} at {t0:g} s, not before the run's end "
+                    f"(t_end_s = {s.t_end_s:g} s): it would never happen",
+                    "t_end_s",
+                )
     if any(abs(w) > 40.0 for w in s.wind_ned_mps):
         raise bad("wind_ned_mps", f"wind above 40 m/s is beyond the airframe, got {s.wind_ned_mps}")
 
 
 def field_names() -> list[str]:
     return [f.name for f in dataclasses.fields(SwarmScenario)]
+
+
+KEY_HELP: dict[str, tuple[str, str]] = {
+    "n": ("", f"number of aircraft, {MIN_AIRCRAFT} to 500"),
+    "seed": ("", "start positions (and the link and mesh faults) are drawn from it"),
+    "t_end_s": ("s", "simulated duration"),
+    "model": ("", "jsbsim (the aircraft through MAVLink) or unicycle (the paper's ideal ones)"),
+    "airframe": ("", f"the airframe catalogue's aircraft: {', '.join(airframe_names())}"),
+    "autopilot": ("", "vehicle personality: " + ", ".join(p.value for p in Personality)),
+    "airspeed_mps": ("m/s", "commanded and trim airspeed; not given: the airframe's cruise"),
+    "origin": ("deg, deg, m", "the local frame's origin: latitude, longitude, height above sea"),
+    "alt_m": ("m", "mean start height above the origin"),
+    "heading_deg": ("deg", "common start heading, clockwise from north"),
+    "spread_horizontal_m": (
+        "m",
+        f"start positions uniform in +- this north and east; not given: {DEFAULT_SPREAD_M:g} up to "
+        f"ten aircraft, {DEFAULT_SPREAD_M:g} sqrt(n / 10) beyond",
+    ),
+    "spread_vertical_m": ("m", "and +- this in height about alt_m"),
+    "min_separation_m": ("m", "no two aircraft start closer than this"),
+    "source_ned_m": ("m", "the source, north, east, down of the origin (down < 0 is up)"),
+    "field_scale_m": ("m", "the Gaussian field's scale lengths, north, east, down"),
+    "field": ("", "where sigma comes from: measured (each vehicle sends it) or virtual"),
+    "mu_star_rad": ("rad", "the law's mu* (Prop. 2; k1 = sqrt(2) omega_max / mu*)"),
+    "min_height_m": ("m", "below this height above the origin an aircraft climbs back"),
+    "physics_hz": ("Hz", "JSBSim's step rate"),
+    "control_hz": ("Hz", "the flight stack's rate loop; divides physics_hz"),
+    "setpoint_hz": ("Hz", "the bridge's setpoint rate, >= 20; divides physics_hz"),
+    "speedup": ("", f"real time only: simulated s per wall s, at most {MAX_SPEEDUP:g}"),
+    "realtime": ("", "one vehicle process per aircraft, paced to the wall clock"),
+    "base_port": ("", "real time only: vehicle i sends to UDP base_port + i"),
+    "drop_rate": ("", "probability that a datagram is lost, each way, in [0, 1)"),
+    "latency_ms": ("ms", f"link latency, up to {MAX_LATENCY_MS:g}"),
+    "jitter_ms": ("ms", "link jitter (uniform +-), at most latency_ms"),
+    "link_outages": ("s", 'list of "SYSID@T0-T1": nothing to or from SYSID in [T0, T1)'),
+    "kills": ("s", 'list of "SYSID@T": aircraft SYSID is lost at T, before t_end_s'),
+    "wind_ned_mps": ("m/s", "steady wind (the air's velocity), north, east, down"),
+    "turbulence": ("", "Dryden turbulence: " + ", ".join(TURBULENCE)),
+    "turbulence_seeds": (
+        "",
+        "shared (every aircraft's gusts seeded 0, whatever seed) or per-aircraft",
+    ),
+    "signing_key_file": ("", 'MAVLink 2 signing key (32 raw bytes or 64 hex digits); "": none'),
+    "gcs_port": ("", "real time only: every vehicle's ground-station UDP port; 0: none"),
+    "on_takeover": ("", "when a pilot takes one aircraft: drop it, or release-all"),
+    "estimator": ("", "central (one L_sigma) or consensus (each aircraft its own)"),
+    "ascent": ("", "m_d from L_sigma: " + ", ".join(ASCENT_FORMS)),
+    "comm_range_m": ("m", "consensus: aircraft within this range hear each other"),
+    "mesh_drop_rate": ("", "consensus: probability a mesh link is lost for a tick, in [0, 1)"),
+    "consensus_rounds": ("", f"consensus: rounds per control tick, 1 to {MAX_CONSENSUS_ROUNDS}"),
+}
+"""What each scenario key is, and its unit ("" for none): the command lines' --help lists
+every key from it, with SwarmScenario's defaults (a test keeps it and the fields one set)."""
+
+
+def toml_text(value) -> str:
+    """A scenario value as a scenario file writes it."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(value, (tuple, list)):
+        return "[" + ", ".join(toml_text(v) for v in value) + "]"
+    return repr(value)
+
+
+def describe_keys(default: SwarmScenario | None = None) -> list[tuple[str, str, str, str]]:
+    """Every scenario key as (key, its default as TOML, unit, what it is)."""
+    d = default or SwarmScenario()
+    missing = [k for k in field_names() if k not in KEY_HELP]
+    if missing:  # pragma: no cover - a key added without its help
+        raise RuntimeError(f"scenario key(s) without help: {', '.join(missing)}")
+    return [(k, toml_text(getattr(d, k)), *KEY_HELP[k]) for k in field_names()]
+
+
+def keys_help(intro: str, flags: dict[str, str] | None = None, width: int = 98) -> str:
+    """A --help epilog: `intro`, then one entry per scenario key, "key = default unit: what"
+    (with the flag that sets it, from `flags`), from KEY_HELP and SwarmScenario's defaults, so
+    that it cannot go stale."""
+    flags = flags or {}
+    lines = [textwrap.fill(intro, width)]
+    for key, default, unit, what in describe_keys():
+        head = f"{key} = {default}" + (f" {unit}" if unit else "")
+        flag = f" ({flags[key]})" if key in flags else ""
+        lines.append(
+            textwrap.fill(
+                f"{head}: {what}{flag}",
+                width,
+                initial_indent="  ",
+                subsequent_indent="      ",
+                break_on_hyphens=False,
+            )
+        )
+    return "\n".join(lines)
 
 
 def _coerce(key: str, value):
@@ -417,13 +562,13 @@ def _coerce(key: str, value):
         if isinstance(value, str):
             value = [value]
         if not isinstance(value, (list, tuple)):
-            raise ScenarioError(f"scenario key {key!r}: needs a list of strings, got {value!r}")
+            raise key_error(key, f"needs a list of strings, got {value!r}")
         return tuple(value)
     if key in _VECTORS:
         if not isinstance(value, (list, tuple)):
-            raise ScenarioError(f"scenario key {key!r}: needs a list of numbers, got {value!r}")
+            raise key_error(key, f"needs a list of numbers, got {value!r}")
         if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
-            raise ScenarioError(f"scenario key {key!r}: needs numbers, got {value!r}")
+            raise key_error(key, f"needs numbers, got {value!r}")
         return tuple(float(v) for v in value)
     if ftype == "float" and isinstance(value, int) and not isinstance(value, bool):
         return float(value)

@@ -11,7 +11,7 @@ import pytest
 from bridge.mavlink import MavlinkStream
 from bridge.transport import memory_pair
 from sitl.faults import FaultPlan, FaultSpecError, FaultyTransport, parse_kill, parse_outage
-from sitl.scenario import SwarmScenario
+from sitl.scenario import ScenarioError, SwarmScenario
 from sitl.swarm import RunConfig, run
 
 
@@ -95,6 +95,21 @@ def test_fault_specs_parse_and_refuse():
         FaultPlan(link_outages=((1, 5.0, 4.0),))
     with pytest.raises(FaultSpecError, match="drop rate"):
         FaultPlan(drop_rate=1.0)
+
+
+def test_a_fault_the_run_cannot_reach_is_refused_naming_its_key():
+    """A kill at or after t_end_s, or an outage that starts there, would never happen: the
+    scenario refuses it (in a campaign that sweeps t_end_s too: its row would claim a fault
+    that was not flown). An outage that starts before the end and lasts past it is a fault."""
+    with pytest.raises(ScenarioError, match="'kills': '3@60' is at 60 s, not before") as e:
+        SwarmScenario(n=4, t_end_s=60.0, kills=("1@5", "3@60"))
+    assert (e.value.key, e.value.related) == ("kills", ("t_end_s",))
+    with pytest.raises(ScenarioError, match="'link_outages': '2@61-70' starts at 61 s") as e:
+        SwarmScenario(n=4, t_end_s=60.0, link_outages=("2@61-70",))
+    assert e.value.key == "link_outages"
+    assert SwarmScenario(n=4, t_end_s=60.0, kills=("3@59.9",), link_outages=("2@50-90",))
+    with pytest.raises(ScenarioError, match="'kills': '9@5': system id 9 is not one of 1..4"):
+        SwarmScenario(n=4, kills=("9@5",))
 
 
 @pytest.fixture(scope="module")
