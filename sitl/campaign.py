@@ -45,6 +45,7 @@ import shutil
 import signal
 import sys
 import tempfile
+import textwrap
 import threading
 import time
 from dataclasses import dataclass, field
@@ -55,6 +56,7 @@ from sitl.scenario import (
     ScenarioError,
     SwarmScenario,
     field_names,
+    keys_help,
     read_toml,
     scenario_from_mapping,
 )
@@ -912,8 +914,18 @@ def run_campaign(
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m sitl.campaign",
-        description="Many seeded lockstep swarm runs on Dask: a LocalCluster on this machine by "
-        "default, an existing cluster with --scheduler.",
+        description=textwrap.fill(
+            "Many seeded lockstep swarm runs on Dask: a LocalCluster on this machine by "
+            "default, an existing cluster with --scheduler.",
+            98,
+        ),
+        epilog=keys_help(
+            "A campaign file: repeat = K (each point flown K times; default 1), baseline = "
+            "true|false (fly the ideal unicycles too; default true), a [base] table of scenario "
+            "keys and a [sweep] table of scenario keys each with a list of values (the runs are "
+            "their product). The scenario keys, each with its default and unit:"
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("campaign", type=Path, help="the campaign file (TOML: [base], [sweep], repeat)")
     p.add_argument(

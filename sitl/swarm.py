@@ -26,6 +26,7 @@ import logging
 import secrets
 import signal
 import sys
+import textwrap
 import threading
 import time
 from pathlib import Path
@@ -41,8 +42,10 @@ from sitl.lockstep import run_lockstep
 from sitl.outputs import PLOT_FORMATS, OutputError, atomic_write, first_time_within
 from sitl.realtime import run_realtime
 from sitl.scenario import (
+    DEFAULT_SPREAD_M,
     ScenarioError,
     SwarmScenario,
+    keys_help,
     load_scenario,
     scenario_from_mapping,
 )
@@ -74,7 +77,12 @@ def run(cfg: RunConfig) -> dict:
         af = load_airframe(sc.airframe)
         af.check_trim_airspeed(sc.airspeed_mps, sc.origin[2] + sc.alt_m + sc.spread_vertical_m)
     except (FdmError, ValueError) as exc:
-        raise ScenarioError(f"scenario key 'airspeed_mps', 'alt_m' or 'airframe': {exc}") from None
+        raise ScenarioError(
+            f"scenario key 'airspeed_mps', 'alt_m' or 'airframe': {exc}",
+            why=str(exc),
+            related=("airspeed_mps", "alt_m", "airframe"),
+        ) from None
+    sc.start_positions_ned_m()  # a spread too small for n is refused before anything is made
     check_memory(sc)
     prepare_out(cfg.out_dir, cfg.overwrite)
     try:
@@ -85,7 +93,11 @@ def run(cfg: RunConfig) -> dict:
         else:
             flight = run_lockstep(cfg)
     except TrimError as exc:  # before the flight: JSBSim cannot start an aircraft there
-        raise ScenarioError(f"scenario keys 'alt_m' and 'airspeed_mps': {exc}") from None
+        raise ScenarioError(
+            f"scenario keys 'alt_m' and 'airspeed_mps': {exc}",
+            why=str(exc),
+            related=("alt_m", "airspeed_mps"),
+        ) from None
     limits = limits_for(sc)
     summary = summarise(cfg, flight, limits)
     base = None
@@ -169,11 +181,20 @@ def default_out_dir(root: Path = Path("runs")) -> Path:
 _D = SwarmScenario()  # the embedded scenario, whose values are the flags' defaults
 
 
+def _vec(v) -> str:
+    return ",".join(f"{x:g}" for x in v)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m sitl.swarm",
-        description="A JSBSim fixed-wing swarm seeks a 3D source through MAVLink. Lockstep "
-        "(deterministic) by default; --realtime runs one vehicle process per aircraft.",
+        description=textwrap.fill(
+            "A JSBSim fixed-wing swarm seeks a 3D source through MAVLink. Lockstep "
+            "(deterministic) by default; --realtime runs one vehicle process per aircraft.",
+            HELP_WIDTH,
+        ),
+        epilog=scenario_keys_epilog(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--n", type=int, metavar="N", help=f"number of aircraft, >= 4 (default {_D.n})")
     p.add_argument(
@@ -250,8 +271,41 @@ def build_parser() -> argparse.ArgumentParser:
         "--scenario",
         type=Path,
         metavar="FILE.toml",
-        help="a TOML scenario file, keys of sitl.scenario.SwarmScenario (flags override it; "
-        "default: the embedded scenario)",
+        help="a TOML scenario file, keys of sitl.scenario.SwarmScenario, listed below (flags "
+        "override it; default: the embedded scenario)",
+    )
+    w = p.add_argument_group("where the swarm starts and the field it seeks")
+    w.add_argument(
+        "--source-ned",
+        metavar="N,E,D",
+        help="the source, m north, east and down of the origin (down < 0 is up; default "
+        f"{_vec(_D.source_ned_m)}, {-_D.source_ned_m[2] - _D.alt_m:g} m above the mean start "
+        "height)",
+    )
+    w.add_argument(
+        "--field-scale-m",
+        metavar="L|N,E,D",
+        help="the Gaussian field's scale lengths, m, north, east and down, or one for all three "
+        f"(default {_vec(_D.field_scale_m)})",
+    )
+    w.add_argument(
+        "--alt-m",
+        type=float,
+        metavar="H",
+        help=f"mean start height above the origin, m (default {_D.alt_m:g})",
+    )
+    w.add_argument(
+        "--spread-m",
+        type=float,
+        metavar="S",
+        help="start positions uniform in +-S m north and east of the origin (default "
+        f"{DEFAULT_SPREAD_M:g} up to ten aircraft, {DEFAULT_SPREAD_M:g} sqrt(n / 10) beyond)",
+    )
+    w.add_argument(
+        "--spread-vertical-m",
+        type=float,
+        metavar="V",
+        help=f"and +-V m in height about --alt-m (default {_D.spread_vertical_m:g})",
     )
     g = p.add_argument_group("faults and weather")
     g.add_argument(
@@ -269,13 +323,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--link-outage",
         action="append",
         metavar="SYSID@T0-T1",
-        help="no traffic to or from SYSID between T0 and T1 s (repeatable; default none)",
+        help="no traffic to or from SYSID between T0 and T1 s, T0 before --t-end-s "
+        "(repeatable; default none)",
     )
     g.add_argument(
         "--kill",
         action="append",
         metavar="SYSID@T",
-        help="aircraft SYSID is lost at T s (repeatable; default none)",
+        help="aircraft SYSID is lost at T s, before --t-end-s (repeatable; default none)",
     )
     g.add_argument(
         "--wind-ned-mps",
@@ -285,7 +340,8 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument(
         "--turbulence",
         choices=TURBULENCE,
-        help=f"JSBSim's milspec turbulence (default {_D.turbulence})",
+        help="MIL-F-8785C's Dryden turbulence at the height above the ground (default "
+        f"{_D.turbulence})",
     )
     e = p.add_argument_group("estimator (where L_sigma comes from)")
     e.add_argument(
@@ -364,27 +420,103 @@ _FLAG_KEYS = {
     "on_takeover": "on_takeover", "estimator": "estimator", "ascent": "ascent",
     "comm_range_m": "comm_range_m",
     "mesh_drop_rate": "mesh_drop_rate", "consensus_rounds": "consensus_rounds",
+    "alt_m": "alt_m", "spread_m": "spread_horizontal_m",
+    "spread_vertical_m": "spread_vertical_m",
 }  # fmt: skip
+"""Each flag (its argparse dest) and the scenario key it sets."""
+_VECTOR_FLAGS = {
+    "source_ned": ("source_ned_m", (3,)),
+    "field_scale_m": ("field_scale_m", (1, 3)),
+    "wind_ned_mps": ("wind_ned_mps", (3,)),
+}
+"""The flags that take N,E,D (or, where 1 is allowed, one value for all three)."""
+HELP_WIDTH = 98
+
+
+def flag_name(dest: str) -> str:
+    return "--" + dest.replace("_", "-")
+
+
+def _flags_of_keys() -> dict[str, str]:
+    out = {key: flag_name(dest) for dest, key in _FLAG_KEYS.items()}
+    out.update({key: flag_name(dest) for dest, (key, _) in _VECTOR_FLAGS.items()})
+    return out
+
+
+def scenario_keys_epilog() -> str:
+    """--help's list of every scenario key with its default, unit and flag."""
+    return keys_help(
+        "scenario keys: the top level of a --scenario FILE.toml (and a campaign file's [base] "
+        "and [sweep]), each with its default, unit and the flag that sets it; a flag overrides "
+        "the file:",
+        flags=_flags_of_keys(),
+        width=HELP_WIDTH,
+    )
+
+
+def _parse_vector(flag: str, text: str, sizes: tuple[int, ...], unit: str) -> list[float]:
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) not in sizes:
+        shape = " or ".join("N,E,D" if k == 3 else "one number" for k in sizes)
+        raise ScenarioError(f"{flag} {text!r}: expected {shape} in {unit}")
+    return values * (3 // len(values))
+
+
+def flags_given(args: argparse.Namespace) -> dict[str, str]:
+    """For each scenario key the command line sets, the flag as it was given (an error about a
+    value from a flag names the flag, not the key)."""
+    given: dict[str, str] = {}
+    for dest, key in (*_FLAG_KEYS.items(), *((d, k) for d, (k, _) in _VECTOR_FLAGS.items())):
+        v = getattr(args, dest, None)
+        if v is None:
+            continue
+        if isinstance(v, (bool, list)):  # a list's message quotes the item it is about
+            given[key] = flag_name(dest)
+        elif isinstance(v, float):
+            given[key] = f"{flag_name(dest)} {v:g}"
+        else:
+            given[key] = f"{flag_name(dest)} {v}"
+    return given
+
+
+def flag_overrides(args: argparse.Namespace) -> dict:
+    """The scenario keys the command line sets, with their values."""
+    overrides = {key: getattr(args, dest) for dest, key in _FLAG_KEYS.items()
+                 if getattr(args, dest, None) is not None}  # fmt: skip
+    for dest, (key, sizes) in _VECTOR_FLAGS.items():
+        text = getattr(args, dest, None)
+        if text is not None:
+            unit = "m/s" if key.endswith("_mps") else "m"
+            overrides[key] = _parse_vector(flag_name(dest), text, sizes, unit)
+    return overrides
+
+
+def flag_error(exc: ScenarioError, given: dict[str, str]) -> ScenarioError:
+    """The error named by its flag when a flag gave the value, and led by the flags that gave
+    the values it depends on; an error about values no flag gave is left as it is."""
+    also = [given[k] for k in exc.related if k in given and k != exc.key]
+    if exc.key in given:  # (the error returned names no key: it is not translated twice)
+        tail = f" (with {', '.join(also)})" if also else ""
+        return ScenarioError(f"{given[exc.key]}: {exc.why}{tail}")
+    if also:
+        body = exc.why if exc.key is None else str(exc)
+        return ScenarioError(f"{', '.join(also)}: {body}")
+    return exc
 
 
 def config_from_args(args: argparse.Namespace) -> RunConfig:
-    """The run a command line asks for; ScenarioError naming the flag or key otherwise. The
-    default output directory is not made here (run() or main() makes it)."""
+    """The run a command line asks for; ScenarioError naming the flag (for a value a flag
+    gave) or the key (for one from the scenario file) otherwise. The default output directory is
+    not made here (run() or main() makes it)."""
     sc = load_scenario(args.scenario) if args.scenario else SwarmScenario()
-    overrides = {
-        key: getattr(args, flag)
-        for flag, key in _FLAG_KEYS.items()
-        if getattr(args, flag) is not None
-    }
-    if args.wind_ned_mps is not None:
-        try:
-            wind = [float(v) for v in args.wind_ned_mps.split(",")]
-        except ValueError:
-            wind = []
-        if len(wind) != 3:
-            raise ScenarioError(f"--wind-ned-mps {args.wind_ned_mps!r}: expected N,E,D in m/s")
-        overrides["wind_ned_mps"] = wind
-    sc = scenario_from_mapping(overrides, sc)
+    overrides = flag_overrides(args)
+    try:
+        sc = scenario_from_mapping(overrides, sc)
+    except ScenarioError as exc:
+        raise flag_error(exc, flags_given(args)) from None
     return RunConfig(
         scenario=sc,
         out_dir=args.out,
@@ -427,7 +559,10 @@ def main(argv: list[str] | None = None) -> int:
                 file=sys.stderr,
             )
         summary = run(cfg)
-    except (ScenarioError, RunError, TransportError) as exc:
+    except ScenarioError as exc:
+        print(f"sitl.swarm: {flag_error(exc, flags_given(args))}", file=sys.stderr)
+        return 2
+    except (RunError, TransportError) as exc:
         print(f"sitl.swarm: {exc}", file=sys.stderr)
         return 2
     except OutputError as exc:

@@ -189,7 +189,95 @@ def test_unicycle_baseline_reaches_the_source(tmp_path):
 def test_fewer_than_four_aircraft_refused(capsys):
     assert main(["--n", "3", "--quiet"]) == 2
     err = capsys.readouterr().err
-    assert "'n'" in err and "4" in err and "Traceback" not in err
+    assert "--n 3: must be at least 4" in err and "Traceback" not in err
+
+
+def test_the_geometry_flags_set_their_scenario_keys():
+    parse = build_parser().parse_args
+    sc = config_from_args(parse(["--source-ned", "1800,-600,-420", "--field-scale-m", "900",
+                                 "--alt-m", "260", "--spread-m", "200",
+                                 "--spread-vertical-m", "20"])).scenario  # fmt: skip
+    assert sc.source_ned_m == (1800.0, -600.0, -420.0)
+    assert sc.field_scale_m == (900.0, 900.0, 900.0)  # one value: all three
+    assert (sc.alt_m, sc.spread_horizontal_m, sc.spread_vertical_m) == (260.0, 200.0, 20.0)
+    sc = config_from_args(parse(["--field-scale-m", "1500,1400,500"])).scenario
+    assert sc.field_scale_m == (1500.0, 1400.0, 500.0)
+    # the defaults given as flags are the default scenario: the flags set keys, nothing else
+    d = SwarmScenario()
+    same = config_from_args(parse([
+        "--source-ned", ",".join(map(repr, d.source_ned_m)),
+        "--field-scale-m", ",".join(map(repr, d.field_scale_m)),
+        "--alt-m", repr(d.alt_m), "--spread-m", repr(d.spread_horizontal_m),
+        "--spread-vertical-m", repr(d.spread_vertical_m),
+    ])).scenario  # fmt: skip
+    assert same == d
+    # a flag overrides the scenario file's key
+    assert config_from_args(parse(["--n", "12", "--spread-m", "300"])).scenario.n == 12
+
+
+def test_the_geometry_flags_fly_the_swarm_they_describe(tmp_path):
+    """`--source-ned`, `--alt-m` and `--spread-m` on the command line, through JSBSim: the
+    aircraft start where the flags say and the distances are to the flags' source."""
+    out = tmp_path / "o"
+    argv = ["--n", "4", "--seed", "3", "--t-end-s", "3", "--source-ned", "900,-300,-380",
+            "--field-scale-m", "700", "--alt-m", "260", "--spread-m", "120", "--out", str(out),
+            "--quiet", "--no-plot"]  # fmt: skip
+    assert main(argv) == 0
+    s = json.loads((out / "summary.json").read_text())
+    with np.load(out / "series.npz") as z:
+        pos = z["pos_ned_m"][0]
+    assert np.all(np.abs(pos[:, :2]) <= 120.0 + 5.0)  # within the spread (and 3 s of flight)
+    assert abs(-pos[:, 2].mean() - 260.0) < 30.0 + 5.0
+    centroid = pos.mean(axis=0)
+    start = float(np.linalg.norm(centroid - np.array([900.0, -300.0, -380.0])))
+    assert s["dist_centroid_start_m"] == pytest.approx(start, abs=3.0 * 25.0 / 8.0)
+
+
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["--kill", "3@50", "--t-end-s", "5"], ["--kill: '3@50' is at 50 s", "run's end"]),
+        (["--link-outage", "2@400-500"], ["--link-outage: '2@400-500' starts at 400 s"]),
+        (["--kill", "7@10", "--n", "5"], ["--kill: '7@10': system id 7 is not one of 1..5"]),
+        (["--drop-rate", "1.5"], ["--drop-rate 1.5: drop rate must be in [0, 1)"]),
+        (["--jitter-ms", "5"], ["--jitter-ms 5: jitter"]),
+        (["--source-ned", "1,2"], ["--source-ned '1,2': expected N,E,D in m"]),
+        (["--source-ned", "100,0,50"], ["--source-ned 100,0,50: puts the source below"]),
+        (["--field-scale-m", "500,500"], ["--field-scale-m '500,500': expected one number or"]),
+        (["--field-scale-m", "0"], ["--field-scale-m 0: scales must be > 0"]),
+        (["--spread-m", "-5"], ["--spread-m -5: must be > 0 m"]),
+        (["--spread-m", "10"], ["--spread-m 10: +-10 m is too small for 10 aircraft"]),
+        (["--alt-m", "120"], ["--alt-m 120: scenario key 'min_height_m'", "(90 m)"]),
+        (["--airspeed-mps", "5"], ["--airspeed-mps 5: cannot trim at airspeed 5 m/s"]),
+        (["--wind-ned-mps", "1,x,3"], ["--wind-ned-mps '1,x,3': expected N,E,D in m/s"]),
+        (["--realtime", "--estimator", "consensus"],
+         ["--estimator consensus: consensus is lockstep-only", "(with --realtime)"]),
+    ],
+)  # fmt: skip
+def test_a_bad_flag_is_refused_naming_the_flag(tmp_path, capsys, args, words):
+    out = tmp_path / "o"
+    assert main([*args, "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    for w in words:
+        assert w in err, (w, err)
+    assert "Traceback" not in err and not (out / "summary.json").exists()
+    # the value came from a flag: the message is not about "scenario key 'drop_rate'" etc.
+    for flag in (a for a in args if a.startswith("--")):
+        key = {"--kill": "kills", "--link-outage": "link_outages"}.get(flag, flag[2:])
+        assert f"scenario key {key.replace('-', '_')!r}" not in err, err
+
+
+def test_a_scenario_file_s_fault_after_its_end_names_the_key_and_the_flag(tmp_path, capsys):
+    f = tmp_path / "late.toml"
+    f.write_text("n = 5\nkills = ['3@300']\n")
+    assert main(["--scenario", str(f), "--t-end-s", "100", "--out", str(tmp_path / "b"),
+                 "--quiet"]) == 2  # fmt: skip
+    err = capsys.readouterr().err
+    assert "--t-end-s 100: scenario key 'kills': '3@300' is at 300 s" in err, err
+    f.write_text("t_end_s = 100.0\nkills = ['3@300']\n")
+    assert main(["--scenario", str(f), "--out", str(tmp_path / "c"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert f"scenario file {str(f)!r}: scenario key 'kills': '3@300'" in err, err
 
 
 @pytest.mark.parametrize(
@@ -289,6 +377,8 @@ def test_realtime_mode_flies_four_vehicle_processes(tmp_path):
     assert 0.5 < s["realtime_factor"] < 1.5
     for i in range(1, 5):
         assert (tmp_path / f"{i}.tlog").stat().st_size > 10_000
+    # each vehicle's stderr went to vehicle-<sysid>.log; one with nothing in it is not left
+    assert all(p.stat().st_size > 0 for p in tmp_path.glob("vehicle-*.log"))
 
 
 def test_realtime_mode_flies_four_aerosondes(tmp_path):
