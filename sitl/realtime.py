@@ -149,7 +149,7 @@ def run_realtime(cfg: RunConfig) -> Flight:
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         for i, desc in enumerate(descriptions):
             # each vehicle's warnings go to DIR/vehicle-<sysid>.log (a pipe nobody reads during
-            # the run could fill and stall it)
+            # the run could fill and stall it); an empty one is removed at the end
             errlog = open(cfg.out_dir / f"vehicle-{i + 1}.log", "w")  # noqa: SIM115
             errlogs.append(errlog)
             procs.append(
@@ -269,8 +269,11 @@ def run_realtime(cfg: RunConfig) -> Flight:
                 p.wait()
             if p.stdout:
                 p.stdout.close()
-        for f in errlogs:
+        for f in errlogs:  # a vehicle that had nothing to say leaves no log
             f.close()
+            with contextlib.suppress(OSError):
+                if os.path.getsize(f.name) == 0:
+                    os.unlink(f.name)
         for lk in links:
             lk.transport.close()
         for tl in tlogs:
