@@ -312,6 +312,9 @@ def jsonable(x):
     return x
 
 
+AUTOPILOT_NAMES = {"px4": "PX4", "ardupilot": "ArduPilot"}
+
+
 def print_summary(s: dict, out) -> None:
     """What `python -m sitl.swarm` prints at the end: one line per figure, each saying in words
     what its number means, and where the outputs are."""
@@ -320,8 +323,14 @@ def print_summary(s: dict, out) -> None:
         return "never" if v is None else fmt.format(v) + unit
 
     rt = s.get("realtime_factor")
+    flown_by = (  # the ideal unicycles have no autopilot
+        f" ({AUTOPILOT_NAMES.get(s.get('autopilot'), s.get('autopilot'))})"
+        if s["model"] == "jsbsim"
+        else ""
+    )
     print(
-        f"{s['n']} x {s['airframe']} ({s['model']}, {s['mode']}): {f(s['t_flown_s'], ' s', '{:g}')}"
+        f"{s['n']} x {s['airframe']}{flown_by}, {s['model']}, {s['mode']}: "
+        f"{f(s['t_flown_s'], ' s', '{:g}')}"
         f" simulated in {s['wall_s']:.1f} s of wall time"
         + ("" if rt is None else f" ({rt:.1f} x real time)")
     )

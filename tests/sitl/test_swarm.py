@@ -38,13 +38,16 @@ def test_printed_summary_says_what_each_number_means(short_run, capsys):
     s, out = short_run
     print_summary(s, out)
     text = capsys.readouterr().out
+    # the header says what flew: how many of which airframe, under which autopilot
+    assert text.startswith("4 x aerosonde (PX4), jsbsim, lockstep: 20 s simulated in "), text
     for words in (
         "distance from the swarm's centroid to the source",
         "twice the aircraft's minimum turn radius): did not reach it",  # 20 s is too short
         "smallest spread of the deployment, lambda_min(P)",
         "it must stay > 0",
         "alignment error delta",
-        "the ascent direction m_d, compensated for the flat swarm)",
+        # four aircraft are too few for the compensated m_d (six): they fly the paper's
+        "the ascent direction m_d, the paper's; 4 aircraft are too few for the compensated one",
         "of the approach",
         "of the whole run",
     ):
