@@ -390,6 +390,10 @@ def test_runs_parquet_when_pyarrow_is_importable(tmp_path):
         ("[sweep]\nn = [4, 'ten']\n", ["'n'", "integer"]),
         ("[sweep]\nwind_ned_mps = [[0, 0, 0], [5, 0]]\n", ["'wind_ned_mps'", "3 numbers"]),
         ("[sweep]\nkills = [['19@5']]\n", ["'kills", "system id 19"]),
+        (
+            "[base]\nkills = ['3@100']\n[sweep]\nt_end_s = [360.0, 60.0]\n",
+            ["key 't_end_s', value 2 (60.0)", "'kills': '3@100' is at 100 s, not before"],
+        ),
         ("[sweep]\nairspeed_mps = [30.0, 80.0]\n", ["'airspeed_mps'", "trims only"]),
         ("[sweep]\nseed = [1, 1]\n", ["'seed'", "twice"]),
         ("repeat = 0\n", ["'repeat'"]),
@@ -454,3 +458,28 @@ def test_the_shipped_campaign_files_build(path):
             sc = r.scenario
             assert (sc.airframe, sc.turbulence, sc.t_end_s) == ("c172x", "moderate", 600.0)
             assert tuple(sc.wind_ned_mps) == (0.0, 8.0, 0.0)
+
+
+def test_the_readme_campaign_example_reaches_the_source(cluster, tmp_path):
+    """The README's example (sitl/data/campaign_example.toml) flies the default law (six or more
+    aircraft: the compensated m_d) long enough that every run reaches the source and orbits it,
+    so its campaign.png has a t_reach panel: each run's t_reach, and the last 60 s within the
+    reach radius."""
+    path = REPO / "sitl" / "data" / "campaign_example.toml"
+    runs = plan(load_campaign(path))
+    assert len(runs) == 4 and all(r.scenario.n >= 6 for r in runs)
+    out = tmp_path / "out"
+    p = _campaign(str(path), "--out", str(out), "--scheduler", cluster.address)
+    _, stderr = _output(p, 240)
+    assert p.returncode == 0, stderr
+    rows = _rows(out)
+    assert len(rows) == 4 and {r["status"] for r in rows} == {"ok"}, rows
+    for r in rows:
+        # the compensated m_d all the way, but for the odd tick with an aircraft's telemetry
+        # lost to the 20 % drop rate (five left in the estimate fly the paper's m_d)
+        assert float(r["ascent_compensated_fraction"]) >= 0.99, r["ascent_compensated_fraction"]
+        t_end = float(r["t_end_s"])
+        assert r["t_reach_s"] != "" and float(r["t_reach_s"]) <= 0.7 * t_end, r["t_reach_s"]
+        assert float(r["dist_centroid_mean_last60_m"]) < float(r["reach_radius_m"])
+        assert r["crashed_count"] == "0" and r["lost_count"] == "0"
+    assert (out / "campaign.png").stat().st_size > 10_000
