@@ -50,6 +50,21 @@ MAX_WIND_MPS = 40.0
 MAX_SPEEDUP = 1000.0
 
 
+def default_swarm_start(instance: int) -> tuple[float, float, float]:
+    """(north_m, east_m, alt_m) where aircraft `instance` of the default scenario starts
+    (`sitl.scenario.SwarmScenario`, seed 1: `python -m sitl.swarm`'s deployment): for instances
+    0-9 that of the ten-aircraft swarm (the first N of it are `--n N`'s for every N <= 10, as the
+    draws come in order), for instance I >= 10 that of the default swarm of I + 1 aircraft (whose
+    spread grows with its size). `python -m sitl.vehicle --instance I` starts there unless its
+    command line gives the position, so that N vehicles started by instance alone form the
+    default swarm's deployment, which spans 3D (lambda_min(P) = 10 m^2 for the first four)."""
+    from sitl.scenario import SwarmScenario  # sitl.scenario builds on this module
+
+    n = max(SwarmScenario().n, instance + 1)
+    north, east, down = SwarmScenario(n=n).start_positions_ned_m()[instance]
+    return (float(north), float(east), float(-down))
+
+
 class VehicleDescriptionError(ValueError):
     """A vehicle description that cannot run; the message names the value and the reason."""
 
@@ -282,18 +297,13 @@ def argument_parser() -> argparse.ArgumentParser:
         help="geodetic origin of the local NED frame and home, on the ground, deg, deg, m "
         f"(default {d.origin.lat_deg},{d.origin.lon_deg},{d.origin.alt_m})",
     )
-    p.add_argument(
-        "--north-m", type=float, default=d.north_m, help="start north of the origin, m (default 0)"
+    where = (
+        "(default: where aircraft I of the default swarm, python -m sitl.swarm's, starts, so "
+        "that instances 0..N-1 form its deployment)"
     )
-    p.add_argument(
-        "--east-m", type=float, default=d.east_m, help="start east of the origin, m (default 0)"
-    )
-    p.add_argument(
-        "--alt-m",
-        type=float,
-        default=d.alt_m,
-        help=f"start height above the origin, m (default {d.alt_m:g})",
-    )
+    p.add_argument("--north-m", type=float, help=f"start north of the origin, m {where}")
+    p.add_argument("--east-m", type=float, help=f"start east of the origin, m {where}")
+    p.add_argument("--alt-m", type=float, help=f"start height above the origin, m {where}")
     p.add_argument(
         "--heading-deg",
         type=float,
@@ -387,15 +397,33 @@ def argument_parser() -> argparse.ArgumentParser:
     return p
 
 
+_START = ("north_m", "east_m", "alt_m")
+
+
 def from_argv(argv: list[str] | None = None) -> VehicleDescription:
     """Parse a vehicle command line (argparse exits 2 on malformed flags). Each field is read from
-    its own flag (`_flag`), so the parser and the description cannot drift apart."""
+    its own flag (`_flag`), so the parser and the description cannot drift apart. A start
+    coordinate the command line does not give is that of aircraft I of the default swarm
+    (`default_swarm_start`); `to_argv` always gives all three, so a runner's vehicle starts
+    exactly where its description says."""
     a = vars(argument_parser().parse_args(argv))
     values = {}
     for f in dataclasses.fields(VehicleDescription):
         v = a[_flag(f.name).replace("-", "_")]
         values[f.name] = tuple(v or ()) if f.name == "stream_rates_hz" else v
+    missing = [k for k in _START if values[k] is None]
+    if missing:
+        i = values["instance"]
+        ok = not isinstance(i, bool) and isinstance(i, int) and 0 <= i <= MAX_INSTANCE
+        # an instance out of range keeps the description's default start; validate refuses it
+        start = default_swarm_start(i) if ok else tuple(getattr(_DEFAULT, k) for k in _START)
+        for k, v in zip(_START, start, strict=True):
+            if values[k] is None:
+                values[k] = v
     return VehicleDescription(**values)
+
+
+_DEFAULT = VehicleDescription()
 
 
 # --- the builder ------------------------------------------------------------------------------

@@ -14,6 +14,12 @@ back on the link its request came in on.
         [--control-hz F] [--seed S] [--wind-ned-mps N,E,D] [--turbulence LEVEL]
         [--signing-key FILE] [--stream-rate MESSAGE=HZ ...] [--gcs-connect URL|none]
 
+Without `--north-m`, `--east-m` and `--alt-m`, instance I starts where aircraft I of the default
+swarm starts (`sitl.description.default_swarm_start`: `python -m sitl.swarm`'s deployment, seed
+1), so that instances 0..N-1, each started by its instance alone, form a deployment that spans 3D
+for one `python -m bridge` with a `--connect` per vehicle (the README's recipe). A coordinate that
+is given is kept.
+
 The command line is a `VehicleDescription` (sitl/description.py, which parses it) and the vehicle
 is built by the same `build_vehicle` that lockstep runs use. It prints exactly one line on stdout
 when ready (`ready_line`: what the built vehicle is, readable back with `parse_ready_line`), runs
@@ -59,13 +65,16 @@ def ready_line(
     description: VehicleDescription, stack: FlightStack, endpoint: VehicleEndpoint
 ) -> str:
     """The one line printed when the vehicle is up: what the built vehicle reports it is (airframe,
-    personality, rates, seed), where it is, and where it sends."""
+    personality, rates, seed), where it starts (geodetic, and about the origin), and where it
+    sends."""
     r = vehicle_report(stack, endpoint)
     s = stack.state()
     return (
         f"vehicle {description.instance} ready: {r['autopilot']} {r['airframe']} "
         f"sysid {r['sysid']} physics {r['physics_hz']!r} Hz control {r['control_hz']!r} Hz "
         f"seed {r['seed']} at {s.lat_deg:.7f},{s.lon_deg:.7f},{s.alt_msl_m:.1f} m "
+        f"({description.north_m:.0f} m north, {description.east_m:.0f} m east, "
+        f"{description.alt_m:.0f} m above the origin) "
         f"heading {description.heading_deg:g} deg {description.airspeed_mps:g} m/s "
         f"x{description.speedup:g} sending to {description.url}, ground station "
         f"{description.gcs_connect}"

@@ -12,6 +12,7 @@ import sys
 import threading
 from pathlib import Path
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -130,6 +131,59 @@ def test_scenario_describes_each_aircraft():
         assert parse_field_spec(d.field) == sc.gaussian_field()
     shared = dataclasses.replace(sc, turbulence_seeds="shared").vehicles()
     assert {d.seed for d in shared} == {0}
+
+
+def test_an_instance_alone_starts_where_the_default_swarm_puts_it():
+    """`--instance I` without a position is aircraft I of the default scenario (seed 1): its
+    first N aircraft for any `--n N` up to ten, the first ten's for I < 10 and the default swarm
+    of I + 1 aircraft's beyond."""
+    starts = SwarmScenario().start_positions_ned_m()
+    for i in range(10):
+        d = from_argv(["--instance", str(i)])
+        assert d.start_ned_m == tuple(starts[i])  # exactly
+    for n in range(4, 10):
+        assert (SwarmScenario(n=n).start_positions_ned_m() == starts[:n]).all()
+    assert from_argv(["--instance", "12"]).start_ned_m == tuple(
+        SwarmScenario(n=13).start_positions_ned_m()[12]
+    )
+    # a coordinate that is given is kept, the others come from the swarm
+    d = from_argv(["--instance", "3", "--alt-m", "400"])
+    assert (d.north_m, d.east_m, d.alt_m) == (starts[3][0], starts[3][1], 400.0)
+    d = from_argv(["--instance", "3", "--north-m=-20", "--east-m", "5"])
+    assert (d.north_m, d.east_m, d.alt_m) == (-20.0, 5.0, -starts[3][2])
+    # an instance out of range is refused by name, not by a failed default start
+    with pytest.raises(VehicleDescriptionError, match="--instance must be an integer"):
+        from_argv(["--instance", "300"]).validate()
+
+
+@pytest.mark.parametrize("n", [4, 6, 10])
+def test_n_instances_alone_form_a_deployment_the_bridge_flies(n):
+    """The first n instances, each started by its instance alone, span 3D for the bridge's own
+    coordinator (python -m bridge with a --connect each): the law runs on their starts."""
+    from bridge.cli import BridgeConfig
+    from controllers.coordinator import Coordinator, SwarmStatus
+
+    pos = np.array([from_argv(["--instance", str(i)]).start_ned_m for i in range(n)])
+    cfg = BridgeConfig(connect=tuple(f"udpin:127.0.0.1:{14540 + i}" for i in range(n)),
+                       source_ned_m=(2500.0, 1500.0, -450.0))  # fmt: skip
+    c = Coordinator(cfg.coordinator_config())
+    c.report(0.0, np.arange(n), pos, np.tile((30.0, 0.0, 0.0), (n, 1)),
+             np.tile(np.eye(3), (n, 1, 1)), np.full(n, 30.0), np.full(n, np.nan))  # fmt: skip
+    out = c.step(0.0)
+    assert out.status is SwarmStatus.OK and out.n_estimate == n
+    assert out.lambda_min_m2 > 10.0 * cfg.coordinator_config().min_lambda_m2
+    separations = np.linalg.norm(pos[:, None] - pos[None], axis=-1)[np.triu_indices(n, 1)]
+    assert separations.min() >= SwarmScenario().min_separation_m
+
+
+def test_the_swarm_runner_starts_its_vehicles_where_their_descriptions_say():
+    """A runner's vehicle command line gives its whole start, so the default start of a bare
+    --instance never moves a swarm's aircraft."""
+    for sc in (SwarmScenario(), SwarmScenario(n=4, seed=7), SwarmScenario(n=12)):
+        for d in sc.vehicles():
+            argv = d.to_argv()
+            assert {a.split("=")[0] for a in argv} >= {"--north-m", "--east-m", "--alt-m"}
+            assert from_argv(argv) == d
 
 
 class _Spy:

@@ -340,7 +340,9 @@ def test_mavsdk_flies_the_vehicle_with_offboard_attitude_rate(processes, mavsdk_
     from mavsdk.plugins.telemetry import FlightMode as MavsdkMode
     from mavsdk.plugins.telemetry import Telemetry
 
-    v = VehicleProcess("--instance", "61", "--connect", f"udpout:127.0.0.1:{port}")
+    v = VehicleProcess(
+        "--instance", "61", "--connect", f"udpout:127.0.0.1:{port}", "--alt-m", "300"
+    )
     processes.append(v)
     system = sdk.first_autopilot(10.0)
     assert system is not None and system.get_system_id() == 62
@@ -418,7 +420,7 @@ def test_mavlogdump_reads_a_tlog_of_what_the_vehicle_sends(processes, tmp_path):
         port = station.local_address[1]
         v = VehicleProcess(
             "--instance", "62", "--connect", f"udpout:127.0.0.1:{port}", "--speedup", "2",
-            "--field", "gaussian:0,0,-300:500",
+            "--field", "gaussian:0,0,-300:500", "--alt-m", "300",
         )  # fmt: skip
         processes.append(v)
         tx = MavlinkStream(*GCS)
@@ -476,6 +478,7 @@ def test_mavlogdump_reads_a_tlog_of_what_the_vehicle_sends(processes, tmp_path):
 READY = re.compile(
     r"^vehicle (\d+) ready: (px4|ardupilot) c172x sysid (\d+) physics 120.0 Hz control 60.0 Hz "
     r"seed 0 at -?[\d.]+,-?[\d.]+,[\d.]+ m "
+    r"\((?:-?\d+) m north, (?:-?\d+) m east, (?:\d+) m above the origin\) "
     r"heading \S+ deg \S+ m/s x\S+ sending to (\S+), ground station (\S+)$"
 )
 
@@ -493,6 +496,7 @@ def test_cli_starts_announces_answers_and_exits_cleanly(processes, sig):
         processes.append(v)
         m = READY.match(v.ready)
         assert m, v.ready
+        assert "(100 m north, -50 m east, 250 m above the origin)" in v.ready  # as given
         assert m.groups() == (
             "63", "ardupilot", "64", f"udpout:127.0.0.1:{port}", "udpout:127.0.0.1:14550",
         )  # fmt: skip
@@ -523,6 +527,33 @@ def test_cli_starts_announces_answers_and_exits_cleanly(processes, sig):
     assert vfr.airspeed == pytest.approx(28.0, abs=1.5)
     acks = [(m.command, m.result) for m in msgs if m.get_type() == "COMMAND_ACK"]
     assert acks == [(mavlink.MAV_CMD_NAV_TAKEOFF, mavlink.MAV_RESULT_UNSUPPORTED)]
+
+
+def test_cli_instance_alone_starts_where_the_default_swarm_puts_it(processes):
+    """`--instance 2` with no position starts where aircraft 2 of the default swarm starts
+    (sitl.scenario, seed 1), says so, and its telemetry shows it there."""
+    from sitl.scenario import SwarmScenario
+
+    north, east, down = SwarmScenario().start_positions_ned_m()[2]
+    station = open_transport("udpin:127.0.0.1:0")
+    try:
+        port = station.local_address[1]
+        v = VehicleProcess("--instance", "2", "--connect", f"udpout:127.0.0.1:{port}",
+                           "--gcs-connect", "none")  # fmt: skip
+        processes.append(v)
+        assert READY.match(v.ready), v.ready
+        assert (f"({north:.0f} m north, {east:.0f} m east, {-down:.0f} m above the origin)"
+                in v.ready), v.ready  # fmt: skip
+        rx = MavlinkStream(*GCS)
+        msgs = [m for _, d in collect(station, 1.0) for m in rx.parse(d)]
+    finally:
+        station.close()
+    assert v.stop()[0] == 0
+    lp = [m for m in msgs if m.get_type() == "LOCAL_POSITION_NED"]
+    assert lp, [m.get_type() for m in msgs]
+    # within the second of flight at 30 m/s since the start
+    assert math.hypot(lp[0].x - north, lp[0].y - east) < 40.0, (lp[0].x, lp[0].y)
+    assert lp[0].z == pytest.approx(down, abs=5.0)
 
 
 @pytest.mark.parametrize("airspeed", [18.0, 22.0, 25.0, 30.0])
