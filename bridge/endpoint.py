@@ -25,6 +25,11 @@ Contract (DESIGN.md section 7):
   QUAT_NORM_TOLERANCE), since such a value is garbage rather than an aggressive command. Otherwise
   body rates are clamped to the airframe's limits and thrust to [0, 1] (no reverse thrust), and
   the autopilot decides (it knows its mode and personality).
+- STATUSTEXT, in the datagram of the HEARTBEAT that shows the new mode, for a mode change out
+  of the external mode: by itself (the setpoint-loss failsafe, WARNING), at the request of the
+  system whose setpoints it was flying (a release, INFO: "Released by system 200: OFFBOARD to
+  AUTO.LOITER") or of any other (a takeover by a ground station or a pilot, NOTICE: "Taken over
+  by system 255: ...").
 - Messages and commands for another system or component are ignored (counted).
 - MAVLink 2 signing, when a 32-byte key is given: everything sent is signed, and unsigned or
   wrongly signed input is dropped (counted as parse errors), as DESIGN.md section 7 asks of both
@@ -227,6 +232,8 @@ class VehicleEndpoint:
         self._link = 0  # the link the message being handled came in on (`receive`'s link)
         self._side: list[tuple[int, bytes]] = []  # encoded replies for links other than 0
         self._failsafes_seen = 0  # failsafes already announced by STATUSTEXT
+        self._notes: list[tuple[int, str]] = []  # STATUSTEXTs for the next HEARTBEAT's datagram
+        self._offboard_sysid: int | None = None  # the system whose setpoints it last took
         self._once: list[int] = []  # streamed messages asked for by REQUEST_MESSAGE
 
         self._state_path = None  # persist_signing: the signing state file, its period, next save
@@ -414,6 +421,7 @@ class VehicleEndpoint:
         target = AttitudeTarget.trusted(rates, target.quat_wxyz, thrust)
         if self.autopilot.offer_setpoint(target, t_s):
             self.counters.setpoints_accepted += 1
+            self._offboard_sysid = msg.get_srcSystem()
         else:
             self.counters.setpoints_refused += 1
 
@@ -455,24 +463,37 @@ class VehicleEndpoint:
             )
         )
 
-    def _request_mode(self, mode: FlightMode | None, t_s: float) -> int:
+    def _request_mode(self, mode: FlightMode | None, t_s: float, src_system: int) -> int:
         if mode is None:
             return DENIED
-        return (
-            ACCEPTED
-            if self.autopilot.request_mode(mode, t_s)
-            else self.dialect.mode_rejected_result
-        )
+        status = self._safe(self.autopilot.status)
+        before = None if status is None else status.mode
+        if not self.autopilot.request_mode(mode, t_s):
+            return self.dialect.mode_rejected_result
+        if before is FlightMode.EXTERNAL and mode is not FlightMode.EXTERNAL:
+            self._notes.append(self._leave_note(mode, int(src_system)))
+        return ACCEPTED
+
+    def _leave_note(self, mode: FlightMode, src_system: int) -> tuple[int, str]:
+        """(severity, text) of the STATUSTEXT for a request that took the vehicle out of its
+        external mode: from the system whose setpoints it was flying, a release (the offboard
+        controller hands it back); from any other (a ground station, a pilot), a takeover."""
+        d = self.dialect
+        change = f"{d.external_name} to {d.flight_mode_name(mode)}"
+        if src_system == self._offboard_sysid:
+            return (mavlink.MAV_SEVERITY_INFO, f"Released by system {src_system}: {change}")
+        return (mavlink.MAV_SEVERITY_NOTICE, f"Taken over by system {src_system}: {change}")
 
     def _cmd_set_mode(self, cmd: _Command, t_s: float) -> int:
         p1, p2, p3 = cmd.params[:3]
-        return self._request_mode(self.dialect.mode_from_do_set_mode(p1, p2, p3), t_s)
+        mode = self.dialect.mode_from_do_set_mode(p1, p2, p3)
+        return self._request_mode(mode, t_s, cmd.src_system)
 
     def _on_set_mode(self, msg, t_s: float) -> None:
         mode = None
         if int(msg.base_mode) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             mode = self.dialect.mode_from_custom_mode(int(msg.custom_mode))
-        result = self._request_mode(mode, t_s)
+        result = self._request_mode(mode, t_s, msg.get_srcSystem())
         self._ack(mavlink.MAV_CMD_DO_SET_MODE, result, msg.get_srcSystem(), msg.get_srcComponent())
 
     def _cmd_arm(self, cmd: _Command, t_s: float) -> int:
@@ -619,7 +640,7 @@ class VehicleEndpoint:
         status = self._safe(self.autopilot.status)
         if status is None:
             status = AutopilotStatus(crashed=True)
-        note = self._mode_note(status)
+        notes = self._mode_notes(status)
         if self._due_heartbeat(t, status.mode):
             out.append(("HEARTBEAT", self._heartbeat_fields(status)))
         due = [] if t < self._quiet_until_s else self._due_streams(t)
@@ -642,13 +663,15 @@ class VehicleEndpoint:
         for name, fields in out:
             try:
                 frame = encode(name, fields)
-                if note is not None and name == "HEARTBEAT":
-                    # the STATUSTEXT rides in the HEARTBEAT's datagram, which announces the
+                if notes and name == "HEARTBEAT":
+                    # the STATUSTEXTs ride in the HEARTBEAT's datagram, which announces the
                     # new mode: the link carries no datagram more than before
-                    frame += encode("STATUSTEXT", codec.statustext_fields(*note))
-                    self.counters.messages_sent += 1
+                    for note in notes:
+                        frame += encode("STATUSTEXT", codec.statustext_fields(*note))
+                    self.counters.messages_sent += len(notes)
                     self._failsafes_seen = status.failsafes
-                    note = None
+                    self._notes.clear()
+                    notes = []
                 frames.append(frame)
             except Exception as exc:  # noqa: BLE001 - a bad value must not stop the others
                 self.counters.telemetry_skipped += 1
@@ -662,13 +685,15 @@ class VehicleEndpoint:
         out, self._side = self._side, []
         return out
 
-    def _mode_note(self, status: AutopilotStatus) -> tuple[int, str] | None:
-        """(severity, text) of a STATUSTEXT for a mode change the vehicle made by itself (the
-        setpoint-loss failsafe), as PX4 and ArduPlane announce theirs; None otherwise. It goes
-        out with the next HEARTBEAT (at once: the mode changed)."""
-        if status.failsafes <= self._failsafes_seen:
-            return None
-        return (mavlink.MAV_SEVERITY_WARNING, self.dialect.failsafe_text(status.mode))
+    def _mode_notes(self, status: AutopilotStatus) -> list[tuple[int, str]]:
+        """(severity, text) of each STATUSTEXT due: a mode change the vehicle made by itself
+        (the setpoint-loss failsafe), as PX4 and ArduPlane announce theirs, and the requests
+        that took it out of its external mode (`_leave_note`: a takeover or a release). They go
+        out with the next HEARTBEAT (at once: the mode changed), on every link."""
+        notes = list(self._notes)
+        if status.failsafes > self._failsafes_seen:
+            notes.append((mavlink.MAV_SEVERITY_WARNING, self.dialect.failsafe_text(status.mode)))
+        return notes
 
     def _safe(self, fn):
         try:

@@ -401,7 +401,11 @@ class VehicleLink:
                 and self.engage_state in (EngageState.REQUESTED, EngageState.ENGAGED)
             ):
                 self._taken_t_s = t_s  # out of the external mode, and not by its failsafe
-                log.warning("%s: taken over by a pilot (%s)", self.name, name)
+                log.warning(
+                    "system %s (%s): taken over by a pilot at t = %.1f s: %s to %s, not by its "
+                    "failsafe; the bridge does not command it again",
+                    self.sysid, self.name, t_s, self.dialect.external_name, name,
+                )  # fmt: skip
             elif self.engage_state is EngageState.ENGAGED and mode is not FlightMode.EXTERNAL:
                 self.counters.failsafes += 1
                 log.warning("%s: left %s for %s", self.name, self.dialect.external_name, name)

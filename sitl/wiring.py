@@ -207,12 +207,46 @@ def bridge_stream(key: bytes | None, sign_t0: int) -> MavlinkStream:
 
 
 def progress(total_s: float, quiet: bool):
-    """A progress bar in simulated seconds on a terminal, None otherwise."""
+    """A progress bar in simulated seconds on a terminal, None otherwise. While it is open, what
+    the run logs goes through it (tqdm.write) on a line of its own, and the bar is drawn again
+    below, instead of breaking into its line; `close()` ends both."""
     if quiet or not sys.stderr.isatty():
         return None
     from tqdm import tqdm
+    from tqdm.contrib.logging import logging_redirect_tqdm
 
-    return tqdm(total=round(total_s), unit="sim s", leave=True, mininterval=0.5)
+    redirect = logging_redirect_tqdm()
+    redirect.__enter__()
+    try:
+        bar = tqdm(total=round(total_s), unit="sim s", leave=True, mininterval=0.5)
+    except BaseException:
+        redirect.__exit__(None, None, None)
+        raise
+    return ProgressBar(bar, redirect)
+
+
+class ProgressBar:
+    """A tqdm bar and the logging redirected through it (`progress`)."""
+
+    def __init__(self, bar, redirect) -> None:
+        self._bar, self._redirect = bar, redirect
+        self._open = True
+
+    def update(self, n: int) -> None:
+        self._bar.update(n)
+
+    def set_postfix(self, **kwargs) -> None:
+        self._bar.set_postfix(**kwargs)
+
+    def close(self) -> None:
+        """Close the bar and give logging its handlers back (once; later calls do nothing)."""
+        if not self._open:
+            return
+        self._open = False
+        try:
+            self._bar.close()
+        finally:
+            self._redirect.__exit__(None, None, None)
 
 
 class SimClock:

@@ -1,21 +1,26 @@
 """A ground station watches a real-time swarm on its own link (UDP, as PX4 SITL's 14550) and a
-pilot takes one aircraft: pymavlink as the ground station, five `python -m sitl.vehicle`
-processes, the bridge in this process, all over loopback UDP."""
+pilot takes one aircraft with the README's MAVProxy command: pymavlink as the ground station,
+five `python -m sitl.vehicle` processes (PX4 and ArduPilot), the bridge in this process, all over
+loopback UDP."""
 
 from __future__ import annotations
 
+import json
+import logging
 import socket
 import threading
 import time
 
 import numpy as np
+import pytest
 
+from bridge.dialects import dialect_for
 from bridge.mavlink import mavlink, mavutil
-from sitl.scenario import SwarmScenario
-from sitl.swarm import RunConfig, run
+from controllers.types import FlightMode, Personality
+from sitl.swarm import main
 
 TAKEN = 3  # the system id the pilot takes
-PX4_AUTO, PX4_LOITER, PX4_OFFBOARD = 4, 3, 6
+GCS_SYSID = 255
 
 
 def _free_udp_port() -> int:
@@ -26,21 +31,40 @@ def _free_udp_port() -> int:
     return port
 
 
-def _main_mode(custom_mode: int) -> int:
-    return (int(custom_mode) >> 16) & 0xFF
+def _hold_command(gcs, autopilot: str) -> None:
+    """The README's ground-station command for Hold, as MAVProxy sends it (pymavlink's bytes on
+    the ground-station link): PX4 `long DO_SET_MODE 1 4 3` (COMMAND_LONG DO_SET_MODE with
+    CUSTOM_MODE_ENABLED, main mode AUTO 4, sub mode LOITER 3: AUTO.LOITER), ArduPilot
+    `mode LOITER` (pymavlink's set_mode_apm with the ArduPlane mode map, which MAVProxy picks
+    from the HEARTBEAT's autopilot ARDUPILOTMEGA and type FIXED_WING: DO_SET_MODE 1, 12)."""
+    if autopilot == "px4":
+        gcs.mav.command_long_send(
+            TAKEN, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 4, 3, 0, 0, 0, 0
+        )  # fmt: skip
+    else:
+        gcs.target_system, gcs.target_component = TAKEN, 1
+        assert gcs.mode_mapping()["LOITER"] == 12  # ArduPlane's map
+        gcs.set_mode_apm("LOITER")
 
 
-def test_ground_station_sees_every_aircraft_and_a_pilot_takes_one(tmp_path):
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_ground_station_sees_every_aircraft_and_a_pilot_takes_one(tmp_path, caplog, autopilot):
+    dialect = dialect_for(Personality(autopilot))
     port = _free_udp_port()
     gcs = mavutil.mavlink_connection(
-        f"udpin:127.0.0.1:{port}", source_system=255, source_component=190
+        f"udpin:127.0.0.1:{port}", source_system=GCS_SYSID, source_component=190
     )
-    sc = SwarmScenario(n=5, seed=4, t_end_s=24.0, realtime=True, base_port=16210, gcs_port=port)
+    out = tmp_path / "run"
+    base_port = 16210 if autopilot == "px4" else 16230
+    argv = ["--n", "5", "--seed", "4", "--t-end-s", "24", "--realtime", "--autopilot", autopilot,
+            "--base-port", str(base_port), "--gcs-port", str(port), "--out", str(out),
+            "--no-plot", "--quiet"]  # fmt: skip
     result: dict = {}
 
     def fly() -> None:
-        result["summary"] = run(RunConfig(sc, tmp_path, quiet=True, plot=False, baseline=False))
+        result["exit"] = main(argv)
 
+    caplog.set_level(logging.WARNING)
     runner = threading.Thread(target=fly)
     runner.start()
     try:
@@ -48,14 +72,13 @@ def test_ground_station_sees_every_aircraft_and_a_pilot_takes_one(tmp_path):
         params: dict[str, float] = {}
         count = None
         ack = None
-        texts: list[tuple[int, str]] = []
+        texts: list[tuple[int, int, str]] = []
         t0 = time.monotonic()
         asked_params = sent_hold = False
         engaged_at = None
-        while time.monotonic() - t0 < 60.0 and runner.is_alive():
-            msg = gcs.recv_match(blocking=True, timeout=0.2)
-            if msg is None:
-                continue
+
+        def take(msg) -> None:
+            nonlocal count, ack
             kind, src = msg.get_type(), msg.get_srcSystem()
             if kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
                 heard[src] = int(msg.custom_mode)
@@ -66,37 +89,47 @@ def test_ground_station_sees_every_aircraft_and_a_pilot_takes_one(tmp_path):
                 if msg.command == mavlink.MAV_CMD_DO_SET_MODE:
                     ack = msg.result
             elif kind == "STATUSTEXT":
-                texts.append((src, msg.text))
+                texts.append((src, msg.severity, msg.text))
+
+        while time.monotonic() - t0 < 60.0 and runner.is_alive():
+            msg = gcs.recv_match(blocking=True, timeout=0.2)
+            if msg is None:
+                continue
+            take(msg)
             if len(heard) == 5 and not asked_params:
                 gcs.mav.param_request_list_send(TAKEN, 1)
                 asked_params = True
-            if engaged_at is None and _main_mode(heard.get(TAKEN, 0)) == PX4_OFFBOARD:
+            mode = dialect.mode_from_custom_mode(heard.get(TAKEN, 0))
+            if engaged_at is None and mode is FlightMode.EXTERNAL:
                 engaged_at = time.monotonic()
             flown = engaged_at is not None and time.monotonic() - engaged_at > 3.0
             if asked_params and count and len(params) == count and flown and not sent_hold:
-                gcs.mav.command_long_send(
-                    TAKEN, 1, mavlink.MAV_CMD_DO_SET_MODE, 0,
-                    mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_AUTO, PX4_LOITER, 0, 0, 0, 0,
-                )  # fmt: skip
+                _hold_command(gcs, autopilot)
                 sent_hold = True
+        runner.join(timeout=120)
+        while (msg := gcs.recv_match(blocking=True, timeout=0.5)) is not None:  # the last ones
+            take(msg)
     finally:
         runner.join(timeout=120)
         gcs.close()
-    s = result["summary"]
+    assert result["exit"] == 0  # a pilot's takeover is no degenerate run
+    s = json.loads((out / "summary.json").read_text())
+    assert s["degenerate"] == [] and s["complete"]
     assert sorted(heard) == [1, 2, 3, 4, 5]  # every aircraft on the ground station's link
-    assert count and len(params) == count and "COM_OF_LOSS_T" in params
+    stall = "FW_AIRSPD_STALL" if autopilot == "px4" else "AIRSPEED_STALL"
+    assert count and len(params) == count and stall in params
     assert sent_hold and ack == mavlink.MAV_RESULT_ACCEPTED
-    # the pilot keeps it: still in Hold at the end, never asked back into OFFBOARD
-    assert _main_mode(heard[TAKEN]) == PX4_AUTO
+    # the pilot keeps it: still in Hold at the end, never asked back into the external mode
+    assert dialect.mode_from_custom_mode(heard[TAKEN]) is FlightMode.HOLD
     assert list(s["taken_over_by_pilot"]) == [str(TAKEN)]
     t_taken = s["taken_over_by_pilot"][str(TAKEN)]
     modes = [m["mode"] for m in s["faults"]["links"][str(TAKEN)]["mode_changes"]]
-    assert modes[-1] == "AUTO.LOITER" and modes.count("OFFBOARD") == 1
+    assert modes[-1] == dialect.hold_name and modes.count(dialect.external_name) == 1
     assert s["failsafes"] == 0  # a pilot's switch is no failsafe
     events = [e for e in s["faults"]["events"] if e.get("sysid") == TAKEN]
     assert events[-1]["event"] == "dropped" and events[-1]["t_s"] > t_taken  # out of the estimate
     # the others fly on, seeking: commanded to the end, and the swarm's centroid closes in
-    with np.load(tmp_path / "series.npz") as z:
+    with np.load(out / "series.npz") as z:
         t, commanded, live = z["t_s"], z["commanded"], z["live"]
         late = t > t_taken + 2.5
         assert late.sum() > 20
@@ -105,4 +138,18 @@ def test_ground_station_sees_every_aircraft_and_a_pilot_takes_one(tmp_path):
         assert commanded[late][:, others].all() and live[late][:, others].all()
     assert s["dist_centroid_start_m"] - s["dist_centroid_final_m"] > 250.0
     assert s["released"] == [1, 2, 4, 5]  # released at the end; the pilot's aircraft is not
-    assert not texts  # no failsafe happened: nothing for the vehicles to announce
+    # the bridge's warning names the aircraft by its system id
+    taken_logs = [
+        r.getMessage() for r in caplog.records if "taken over by a pilot" in r.getMessage()
+    ]
+    assert len(taken_logs) == 1 and taken_logs[0].startswith(f"system {TAKEN} (udpin:")
+    # each vehicle said on the ground-station link who took it out of its external mode: the
+    # pilot's aircraft the ground station (a takeover), the others the bridge (their release)
+    change = f"{dialect.external_name} to {dialect.hold_name}"
+    assert sorted(texts) == sorted(
+        [(TAKEN, mavlink.MAV_SEVERITY_NOTICE, f"Taken over by system {GCS_SYSID}: {change}")]
+        + [
+            (i, mavlink.MAV_SEVERITY_INFO, f"Released by system 200: {change}")
+            for i in (1, 2, 4, 5)
+        ]
+    )  # and no failsafe was announced
