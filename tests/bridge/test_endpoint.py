@@ -825,3 +825,57 @@ def test_due_streams_moves_each_due_stream_on_and_sets_the_quiet_time():
     for s in ep._streams.values():
         s.interval_s = None
     assert ep._due_streams(1.0) == [] and ep._quiet_until_s == math.inf
+
+
+def test_a_takeover_and_a_release_are_announced_by_statustext():
+    """Out of the external mode at a ground station's request: a takeover (NOTICE); at the
+    request of the system whose setpoints it flew: a release (INFO). Each rides in the datagram
+    of the HEARTBEAT that shows the new mode; a request that changes nothing says nothing."""
+    ap, ep, gcs = make()
+    bridge, rx = MavlinkStream(200, 191), MavlinkStream(*GCS)
+
+    def from_bridge(name, t_s, **fields):
+        ep.receive(bridge.encode(name, fields), t_s)
+
+    def texts(msgs):
+        return [(m.severity, m.text) for m in msgs if m.get_type() == "STATUSTEXT"]
+
+    from_bridge(
+        "SET_ATTITUDE_TARGET", 0.0, time_boot_ms=0, target_system=SYSID, target_component=1,
+        type_mask=128, q=[1.0, 0.0, 0.0, 0.0], body_roll_rate=0.0, body_pitch_rate=0.0,
+        body_yaw_rate=0.0, thrust=0.5,
+    )  # fmt: skip
+    ap.mode = FlightMode.EXTERNAL
+    gcs.poll(0.0)
+    msgs = gcs.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 4, 3, t_s=0.5)  # long DO_SET_MODE 1 4 3
+    assert ap.mode is FlightMode.HOLD
+    took = "Taken over by system 255: OFFBOARD to AUTO.LOITER"
+    assert texts(msgs) == [(mavlink.MAV_SEVERITY_NOTICE, took)]
+    msgs = gcs.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 4, 3, t_s=0.6)  # already in Hold
+    assert acks(msgs) == [(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_RESULT_ACCEPTED)]
+    assert texts(msgs) == []
+    ap.mode = FlightMode.EXTERNAL
+    ep.poll(0.7)
+    from_bridge(
+        "COMMAND_LONG", 1.0, target_system=SYSID, target_component=1,
+        command=mavlink.MAV_CMD_DO_SET_MODE, confirmation=0, param1=129.0, param2=4.0,
+        param3=3.0, param4=0.0, param5=0.0, param6=0.0, param7=0.0,
+    )  # fmt: skip
+    frames = ep.poll(1.0)
+    first = [m.get_type() for m in rx.parse(frames[1])]  # after the COMMAND_ACK's frame
+    assert first == ["HEARTBEAT", "STATUSTEXT"]
+    msgs = [m for f in frames for m in MavlinkStream(*GCS).parse(f)]
+    released = "Released by system 200: OFFBOARD to AUTO.LOITER"
+    assert texts(msgs) == [(mavlink.MAV_SEVERITY_INFO, released)]
+
+
+def test_the_takeover_text_names_the_ground_station():
+    ap, ep, gcs = make(Personality.ARDUPILOT)
+    ap.mode = FlightMode.EXTERNAL
+    gcs.poll(0.0)
+    msgs = gcs.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 12, t_s=0.5)  # MAVProxy: mode LOITER
+    assert acks(msgs) == [(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_RESULT_ACCEPTED)]
+    texts = [(m.severity, m.text) for m in msgs if m.get_type() == "STATUSTEXT"]
+    assert texts == [(mavlink.MAV_SEVERITY_NOTICE, "Taken over by system 255: GUIDED to LOITER")]
+    later = [m.get_type() for t in (1.0, 2.0) for m in gcs.poll(t)]
+    assert "STATUSTEXT" not in later  # once
