@@ -4,7 +4,8 @@
         [--origin LAT,LON,ALT] [--field gaussian|mavlink] [--source-ned N,E,D]
         [--field-scale-m S[,S,S]] [--airspeed-mps V] [--bank-max-deg B] [--setpoint-hz F]
         [--ascent compensated|paper]
-        [--engage (--min-height-m H | --no-height-floor)] [--on-takeover drop|release-all]
+        [--engage (--min-height-m H | --no-height-floor) [--allow-too-few]]
+        [--on-takeover drop|release-all]
         [--duration-s S] [--wait-s W] [--summary OUT.json] [--quiet]
 
 One link per connection string (pymavlink's: `udpin:127.0.0.1:14540` is where PX4 SITL instance 0
@@ -14,13 +15,20 @@ NED origin from `--origin` or the first vehicle's HOME_POSITION, and runs the ou
 SIGTERM). The field is virtual (`gaussian`: centred at `--source-ned`, metres NED from the origin,
 down negative above it) or measured (`mavlink`: each vehicle's NAMED_VALUE_FLOAT "sigma").
 
-About once a second it prints one line for the swarm: the time, the coordinator's status, how many
-aircraft are in its estimate, the centroid's distance to the source (`--field gaussian`) or the
-field readings (`--field mavlink`), and how many vehicles are in each mode; `--verbose` adds one
-line per vehicle with what it is (or would be) commanded (body rates, thrust, bank; roll and
-pitch for ArduPilot). Without `--engage` it only watches and sends no setpoint and no mode
-change, the safe default next to a real aircraft (it does send its own HEARTBEAT, asks for its
-telemetry rates with SET_MESSAGE_INTERVAL, and for HOME_POSITION when it needs the origin).
+About once a second it prints one line for the swarm: the time, what the law does in words (the
+ascent direction m_d flown, as a heading and a climb angle, and from how many aircraft it is
+estimated; or why it cannot run, e.g. "waiting: 1 of the 4 aircraft the estimate needs is
+live", and that the aircraft then hold their course), the centroid's distance to the source
+(`--field gaussian`) or the field readings (`--field mavlink`), and how many vehicles are in each
+mode. Without `--engage` it only watches: it also prints one line per vehicle with what it would
+command (bank, thrust and body rates; roll and pitch for ArduPilot), and sends no setpoint and no
+mode change, the safe default next to a real aircraft (it does send its own HEARTBEAT, asks for
+its telemetry rates with SET_MESSAGE_INTERVAL, and for HOME_POSITION when it needs the origin);
+with `--engage`, `--verbose` prints those lines. The law needs at least 4 aircraft in its
+estimate, in a deployment that spans 3D: `--engage` with fewer `--connect`s is refused at once,
+and when the vehicles' reports do not let the law run within 2 s (a deployment too flat to span
+3D, fewer reporting) it is refused before anything is sent; `--allow-too-few` engages anyway (the
+aircraft then hold their course, straight on, until the law can run).
 With `--engage` it engages every vehicle (PX4: setpoints for more than 1 s, then DO_SET_MODE
 OFFBOARD, confirmed by the ACK and the HEARTBEAT; ArduPilot: GUIDED and attitude targets) and on
 every way out (end of the duration, SIGINT, SIGTERM, an error) releases every vehicle it engaged
@@ -31,9 +39,14 @@ swarm's estimate; the others fly on (`--on-takeover release-all`: the whole swar
 instead). Any other link failure (a refused mode change, a setpoint stream that cannot start)
 ends the run: the whole swarm is released.
 
-Exit status: 0 after a clean run; 1 when a release could not be confirmed; 2 for bad input, a
-connection that cannot be opened, a vehicle that does not answer or a refused mode change (one
-message naming the vehicle's connection string and system id, no traceback).
+Exit status (one message naming the vehicle's connection string and system id, no traceback):
+0 after a clean run (to the end of `--duration-s`, or stopped by SIGINT / SIGTERM); 1 for a run
+that failed: a vehicle that does not answer within `--wait-s`, two vehicles with one system id, a
+refused mode change or a setpoint stream that cannot start, a release that could not be
+confirmed; 2 for input refused before anything ran: a bad command line (`--engage` with fewer
+than 4 `--connect`s among them), a connection that cannot be opened; 3 for `--engage` refused by
+a safety check on what the vehicles report, with nothing sent: the law cannot run on them (see
+`--allow-too-few`), or a vehicle that publishes no stall airspeed.
 
 `main(argv)` parses into a `BridgeConfig` and calls `run(config)`, which runs one
 `bridge.session.BridgeSession` and returns its summary (also written to `--summary`). This module
@@ -68,7 +81,7 @@ from aircraft.airframes import (
 )
 from bridge import dialects
 from bridge.outer_loop import ON_TAKEOVER
-from bridge.session import BridgeError, BridgeSession
+from bridge.session import EXIT_INPUT, BridgeError, BridgeSession
 from bridge.signing import SigningKeyError, load_signing_key
 from bridge.transport import Transport, TransportError, normalise_url, open_transport
 from controllers.coordinator import CoordinatorConfig
@@ -124,6 +137,9 @@ class BridgeConfig:
     signing_key: bytes | None = None  # 32 bytes: sign everything, accept only signed input
     on_takeover: str = "drop"  # a vehicle a pilot takes: "drop" it, or "release-all"
     no_height_floor: bool = False  # --engage without --min-height-m, said explicitly
+    # --engage although the law cannot run (fewer than min_live aircraft, a flat deployment):
+    # the aircraft then only hold their course
+    allow_too_few: bool = False
 
     @property
     def airframe_name(self) -> str:
@@ -209,6 +225,16 @@ class BridgeConfig:
                 "aircraft is made to climb back) next to a real aircraft, or an explicit "
                 "--no-height-floor"
             )
+        need = self.coordinator_config().min_live if self.engage else 0
+        if self.engage and len(self.connect) < need and not self.allow_too_few:
+            raise BridgeConfigError(
+                f"--engage with {len(self.connect)} vehicle(s): the law needs at least {need} "
+                "aircraft to span 3D (one --connect each), and fewer only hold their course, "
+                "flying straight on whichever way they point; give --allow-too-few to engage "
+                "them anyway"
+            )
+        if self.allow_too_few and not self.engage:
+            raise BridgeConfigError("--allow-too-few is a flag of --engage; give --engage too")
         if self.stall_ref_airspeed_mps is not None and self.no_stall_envelope:
             raise BridgeConfigError(
                 "--stall-ref-airspeed-mps and --no-stall-envelope contradict each other"
@@ -311,7 +337,13 @@ def run(
         finally:
             r.close()
     if error is not None:
-        wrapped = BridgeError(f"{error}; {r.released_note()}", error.url, error.sysid)
+        note = r.released_note()
+        wrapped = BridgeError(
+            str(error) if note is None else f"{error}; {note}",
+            error.url,
+            error.sysid,
+            exit_code=error.exit_code,
+        )
         wrapped.summary = r.summary(wrapped)
         _write_summary(config.summary, wrapped.summary)
         raise wrapped
@@ -402,7 +434,17 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m bridge",
         description="Fly PX4 / ArduPilot fixed-wings toward a 3D source with the SO(3) law "
-        "(SET_ATTITUDE_TARGET at constant airspeed). Without --engage it only watches.",
+        "(SET_ATTITUDE_TARGET at constant airspeed). Without --engage it only watches, and "
+        "prints what it would command.",
+        epilog="The law needs at least 4 aircraft in its estimate, in a deployment that spans "
+        "3D (one --connect per vehicle). Exit status: 0 a clean run (to the end of "
+        "--duration-s, or stopped by SIGINT / SIGTERM); 1 a run that failed (a vehicle that "
+        "does not answer within --wait-s, two vehicles with one system id, a refused mode "
+        "change, a release that could not be confirmed); 2 input refused before anything ran "
+        "(a bad command line, a connection that cannot be opened, --engage with fewer than 4 "
+        "--connect); 3 --engage refused by "
+        "a safety check on what the vehicles report, nothing sent (the law cannot run on "
+        "them: --allow-too-few; a vehicle that publishes no stall airspeed).",
     )
     p.add_argument(
         "--connect",
@@ -513,7 +555,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--engage",
         action="store_true",
-        help="take control (OFFBOARD / GUIDED) and fly (default: watch only, send nothing)",
+        help="take control (OFFBOARD / GUIDED) and fly (default: watch only, send nothing and "
+        "print what it would command); needs 4 or more --connect (see --allow-too-few)",
+    )
+    p.add_argument(
+        "--allow-too-few",
+        action="store_true",
+        help="with --engage: engage even when the law cannot run, with fewer than 4 aircraft in "
+        "its estimate or a deployment too flat to span 3D; the aircraft then hold their course, "
+        "straight on (default: --engage is refused, exit status 3, or 2 for fewer than 4 "
+        "--connect)",
     )
     p.add_argument(
         "--duration-s",
@@ -544,7 +595,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--verbose",
         action="store_true",
-        help="also one line per vehicle each second (default: one line for the swarm)",
+        help="with --engage, also one line per vehicle each second with what it commands "
+        "(watching prints them always; default: with --engage, one line for the swarm)",
     )
     p.add_argument(
         "--quiet", action="store_true", help="print nothing but errors (default: progress lines)"
@@ -581,6 +633,7 @@ def config_from_args(args: argparse.Namespace) -> BridgeConfig:
         signing_key=None if args.signing_key is None else _load_key(args.signing_key),
         on_takeover=args.on_takeover,
         no_height_floor=args.no_height_floor,
+        allow_too_few=args.allow_too_few,
         no_stall_envelope=args.no_stall_envelope,
         verbose=args.verbose,
     )
@@ -606,9 +659,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         config = config_from_args(args)
         summary = run(config, stop=stop, out=None if args.quiet else sys.stdout)
-    except (BridgeConfigError, BridgeError) as exc:
+    except BridgeConfigError as exc:
         print(f"bridge: error: {exc}", file=sys.stderr, flush=True)
-        return 2
+        return EXIT_INPUT
+    except BridgeError as exc:
+        print(f"bridge: error: {exc}", file=sys.stderr, flush=True)
+        return exc.exit_code
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)

@@ -9,9 +9,12 @@ session through its phases:
    known), at most `wait_s`; a `BridgeError` names the first vehicle still missing something,
    or two vehicles with one system id; then the stall envelope from the stall airspeed each
    vehicle publishes (unless the command line gives it or turns it off);
-3. `fly`: the outer loop for `duration_s` or until stopped, engaging every vehicle with `engage`,
-   printing about once a second one line for the swarm (and, with `verbose`, what each vehicle
-   is or would be commanded), a vehicle taken over by a pilot, a link gone quiet;
+3. `fly`: the outer loop for `duration_s` or until stopped, engaging every vehicle with `engage`
+   once the law can run on what they report (at least `min_live` aircraft in the estimate, a
+   deployment that spans 3D, an ascent direction; `allow_too_few` engages them anyway), printing
+   about once a second one line for the swarm, in words (what the law does, or why it cannot
+   run), and, when only watching or with `verbose`, one line per vehicle with what it would be
+   (or is) commanded; a vehicle taken over by a pilot, a link gone quiet;
 4. `release_all` (on every way out): every vehicle asked to engage is handed back to its hold mode,
    confirmed from the COMMAND_ACK and the HEARTBEAT; then `close`;
 5. `summary`: what happened, as a JSON-ready dict.
@@ -46,15 +49,25 @@ from bridge.mavlink import MavlinkStream
 from bridge.outer_loop import BridgeTiming, SwarmBridge, Tick
 from bridge.signing import signing_timestamp
 from bridge.transport import Transport, TransportError
-from controllers.coordinator import Coordinator
+from controllers.coordinator import Coordinator, CoordinatorOutput, SwarmStatus
 
 if TYPE_CHECKING:
     from bridge.cli import BridgeConfig
 
 log = logging.getLogger("bridge.cli")  # everything python -m bridge logs goes under one name
 
-MIN_SWARM = 4
-"""Fewer aircraft cannot span 3D: the coordinator then only holds their course."""
+EXIT_OK = 0
+EXIT_FAILED = 1
+"""A run that failed: a vehicle that did not answer within wait_s, a link that failed (a refused
+mode change, a setpoint stream that could not start), a release that could not be confirmed."""
+EXIT_INPUT = 2
+"""Input refused before anything ran: a bad command line, a connection that cannot be opened."""
+EXIT_ENGAGE_REFUSED = 3
+"""--engage refused by a safety check on what the vehicles report, before anything was sent: the
+law cannot run on them (too few aircraft in the estimate, a deployment that does not span 3D, no
+ascent direction), or a vehicle whose stall airspeed is unknown."""
+ENGAGE_CHECK_S = 2.0
+"""How long `fly` waits for the law to run on the vehicles' reports before --engage is refused."""
 PARAM_WAIT_S = 3.0
 """How long the session waits for every vehicle's stall airspeed parameter."""
 OPTIONAL_PARAM_WAIT_S = 1.0
@@ -70,11 +83,62 @@ class BridgeError(RuntimeError):
     """A vehicle that cannot be opened, does not answer, or refuses; names it (connection string
     and system id) and what went wrong. `summary` holds the run's summary once it is known."""
 
-    def __init__(self, message: str, url: str | None = None, sysid: int | None = None) -> None:
+    def __init__(
+        self,
+        message: str,
+        url: str | None = None,
+        sysid: int | None = None,
+        *,
+        exit_code: int = EXIT_FAILED,
+    ) -> None:
         super().__init__(message)
         self.url = url
         self.sysid = sysid
+        self.exit_code = exit_code  # the process's exit status (EXIT_*)
         self.summary: dict | None = None
+
+
+def _are(n: int) -> str:
+    return "is" if n == 1 else "are"
+
+
+def describe_law(out: CoordinatorOutput, n_links: int, min_live: int, engaged: bool) -> str:
+    """What the law does this tick, in words: the ascent direction the swarm flies (or would
+    fly), or why the law cannot run and what the aircraft do instead (hold their course)."""
+    would = "" if engaged else "would "
+    hold = f"each aircraft {would}hold{'' if would else 's'} its course (wings level, no turn)"
+    st, n_est, n_live = out.status, out.n_estimate, out.n_live
+    if st is SwarmStatus.OK:
+        m = out.m_d_ned
+        heading = math.degrees(math.atan2(m[1], m[0])) % 360.0
+        climb = math.degrees(math.asin(max(-1.0, min(1.0, -m[2]))))
+        return (
+            f"{'flying' if engaged else 'would fly'} the ascent direction m_d, heading "
+            f"{heading:03.0f} deg, climb {climb:+.0f} deg, estimated from {n_est} of {n_links} "
+            "aircraft"
+        )
+    if st is SwarmStatus.TOO_FEW_LIVE:
+        if n_links < min_live:
+            return (
+                f"the law cannot run: {n_links} vehicle{'' if n_links == 1 else 's'} connected, "
+                f"the estimate needs {min_live} (one --connect each); {hold}"
+            )
+        if n_live > n_est:
+            return (
+                f"waiting: {n_est} of the {min_live} aircraft the estimate needs {_are(n_est)} "
+                f"in it ({n_live} live, {n_live - n_est} without a field reading); {hold}"
+            )
+        return (
+            f"waiting: {n_est} of the {min_live} aircraft the estimate needs {_are(n_est)} "
+            f"live; {hold}"
+        )
+    if st is SwarmStatus.DEGENERATE_DEPLOYMENT:
+        thin = math.sqrt(max(out.lambda_min_m2, 0.0))
+        return (
+            f"the law cannot run: the {n_est} aircraft lie too close to one plane or line to "
+            f"span 3D (thinnest spread {thin:.1f} m RMS); {hold}"
+        )
+    return f"the law cannot run: the field readings give no ascent direction; {hold}"
 
 
 def _who(link: VehicleLink) -> str:
@@ -158,7 +222,7 @@ class BridgeSession:
             try:
                 transport = self._open(url)
             except TransportError as exc:
-                raise BridgeError(str(exc), url=url) from None
+                raise BridgeError(str(exc), url=url, exit_code=EXIT_INPUT) from None
             stream = MavlinkStream(BRIDGE_SYSID, BRIDGE_COMPID)
             if cfg.signing_key is not None:
                 stream.enable_signing(cfg.signing_key, signing_timestamp(self._unix_time()))
@@ -248,10 +312,11 @@ class BridgeSession:
                 f"  {_who(link)}: {link.dialect.personality.value}, {link.mode_name}"
                 + ("" if link.armed else ", DISARMED")
             )
-        if len(self.links) < MIN_SWARM:
+        need = self.bridge.coordinator.config.min_live
+        if len(self.links) < need:
             self.say(
-                f"note: {len(self.links)} vehicle(s) cannot span 3D (the swarm needs "
-                f"{MIN_SWARM}); they are only held on their course"
+                f"note: {len(self.links)} vehicle(s) cannot span 3D: the law needs {need} "
+                "(one --connect each); fewer only hold their course"
             )
         return True
 
@@ -317,7 +382,7 @@ class BridgeSession:
                 if lk.peer_signs and lk.stream.mav.signing.secret_key is None:
                     why += " (the vehicle signs its messages: it needs the signing key)"
                 if cfg.engage:
-                    raise BridgeError(why, lk.name, lk.sysid)
+                    raise BridgeError(why, lk.name, lk.sysid, exit_code=EXIT_ENGAGE_REFUSED)
                 self.say(f"note: {why}; watching without a stall envelope")
             else:
                 for lk in missing:
@@ -387,6 +452,8 @@ class BridgeSession:
         """The outer loop until duration_s or `stop`, engaging every vehicle when config.engage;
         BridgeError naming a vehicle whose link failed."""
         cfg, bridge = self.config, self.bridge
+        if cfg.engage and not self._law_runs(stop):
+            return
         t_start = self.t_start_s = self.now()
         if cfg.engage:
             self.say("engaging every vehicle")
@@ -439,6 +506,43 @@ class BridgeSession:
                 self._pause(bridge.next_setpoint_t_s)
         finally:
             self.flight_s = self.now() - t_start
+
+    def _law_runs(self, stop: threading.Event) -> bool:
+        """Before engaging: watch (nothing sent) until a tick on which the law runs, at most
+        ENGAGE_CHECK_S. When it does not, BridgeError (EXIT_ENGAGE_REFUSED) saying why, unless
+        allow_too_few, which engages anyway after a note. False if stopped meanwhile."""
+        cfg, bridge = self.config, self.bridge
+        few = len(self.links) < bridge.coordinator.config.min_live  # no tick can change that
+        t_end = self.now() + (0.0 if few else ENGAGE_CHECK_S)
+        last: Tick | None = None
+        while not stop.is_set():
+            t = self.now()
+            tick = bridge.step(t)
+            if tick is not None:
+                last = tick
+                if tick.output.status is SwarmStatus.OK:
+                    return True
+            if t >= t_end and last is not None:
+                break
+            if t >= t_end + ENGAGE_CHECK_S:  # no tick at all (no origin): say so, as below
+                break
+            self._pause(bridge.next_setpoint_t_s)
+        else:
+            return False
+        why = (
+            "the bridge computed no setpoint (no origin)"
+            if last is None
+            else describe_law(
+                last.output, len(self.links), bridge.coordinator.config.min_live, engaged=False
+            )  # fmt: skip
+        )
+        if cfg.allow_too_few:
+            self.say(f"note: {why}; engaging anyway (--allow-too-few)")
+            return True
+        raise BridgeError(
+            f"--engage refused, nothing was sent: {why} (--allow-too-few engages anyway)",
+            exit_code=EXIT_ENGAGE_REFUSED,
+        )
 
     def release_all(self) -> None:
         """Hand back every vehicle that was asked to engage; confirm from the HEARTBEAT."""
@@ -503,46 +607,48 @@ class BridgeSession:
         return None if c is None or src is None else float(np.linalg.norm(c - src))
 
     def _print_tick(self, tick: Tick, t_rel_s: float) -> None:
-        """One line for the swarm; with `verbose`, one more per vehicle."""
-        out = tick.output
-        if self.config.field == "gaussian" and self.centroid_end is not None:
+        """One line for the swarm, in words: what the law does (or why it cannot run), where the
+        centroid is, the modes. Watching, or with `verbose`, one more per vehicle with what it
+        would be (is) commanded."""
+        cfg, out = self.config, tick.output
+        if cfg.field == "gaussian" and self.centroid_end is not None:
             where = f"centroid {self._dist(self.centroid_end):.0f} m from the source"
         else:
             sig = [s for lk in self.links if (s := lk.fresh_sigma(tick.t_s)) is not None]
             where = f"sigma mean {np.mean(sig):.3g}, max {np.max(sig):.3g}" if sig else "no sigma"
         modes = Counter(lk.mode_name for lk in self.links)
         mode_text = ", ".join(f"{n} {name}" for name, n in sorted(modes.items()))
-        doing = "flying" if self.config.engage else "watching: nothing is sent"
-        self.say(
-            f"t {t_rel_s:6.1f} s  {out.status.value}, {out.n_estimate}/{len(self.links)} in the "
-            f"estimate, {where}; {mode_text}  [{doing}]"
-        )
-        if not self.config.verbose:
+        doing = "flying" if cfg.engage else "watching: nothing is sent"
+        law = describe_law(out, len(self.links), self.bridge.coordinator.config.min_live,
+                           engaged=cfg.engage)  # fmt: skip
+        self.say(f"t {t_rel_s:6.1f} s  {law}; {where}; {mode_text}  [{doing}]")
+        if cfg.engage and not cfg.verbose:
             return
-        verb = "commands" if self.config.engage else "would command"
+        verb = "commands" if cfg.engage else "would command"
         for i, link in enumerate(self.links):
             ap = link.dialect.personality.value if link.dialect else "?"
-            head = (
-                f"  system {link.sysid} {ap:9s} {link.mode_name:11s} {link.engage_state.value:9s}"
-            )
+            head = f"  system {link.sysid} {ap} {link.mode_name}"
+            if cfg.engage:
+                head += f" {link.engage_state.value}"
             if not out.commanded[i]:
-                self.say(f"{head} no command (no fresh telemetry)")
+                self.say(f"{head}: no command (no fresh telemetry)")
                 continue
             p, q, r = np.degrees(out.rate_frd_rps[i])
             line = (
-                f"{head} {verb} p {p:+5.1f} q {q:+5.1f} r {r:+5.1f} deg/s  "
-                f"thrust {out.thrust[i]:.2f}  bank {math.degrees(out.bank_cmd_rad[i]):+5.1f} deg"
+                f"{head}: {verb} bank {math.degrees(out.bank_cmd_rad[i]):+5.1f} deg, thrust "
+                f"{out.thrust[i]:.2f}, body rates p {p:+5.1f} q {q:+5.1f} r {r:+5.1f} deg/s"
             )
             if link.dialect is not None and link.dialect.uses_attitude_setpoint:
                 line += (
-                    f"  (roll {math.degrees(out.roll_cmd_rad[i]):+5.1f} "
+                    f" (sent as roll {math.degrees(out.roll_cmd_rad[i]):+5.1f} "
                     f"pitch {math.degrees(out.pitch_cmd_rad[i]):+5.1f} deg)"
                 )
             self.say(line)
 
     def summary(self, error: BridgeError | None) -> dict:
         """What the run did (vehicles, engagements, setpoints, centroid, modes, errors), as a
-        JSON-ready dict; `exit_code` 2 with an error, 1 after an unconfirmed release, else 0."""
+        JSON-ready dict; `exit_code` the error's (EXIT_*), 1 after an unconfirmed release, else
+        0."""
         cfg = self.config
         t0 = self.t_start_s if self.t_start_s is not None else 0.0
 
@@ -554,7 +660,10 @@ class BridgeSession:
 
         o = self.bridge.origin if self.bridge is not None else cfg.origin
         flown = None if self.bridge is None else self.bridge.coordinator.config
-        exit_code = 2 if error is not None else (1 if self.release_errors else 0)
+        if error is not None:
+            exit_code = error.exit_code
+        else:
+            exit_code = EXIT_FAILED if self.release_errors else EXIT_OK
         return {
             "vehicles": [lk.sysid for lk in self.links],
             "connections": {_key(lk): lk.name for lk in self.links},
@@ -563,6 +672,7 @@ class BridgeSession:
                 for lk in self.links
             },
             "engage": cfg.engage,
+            "allow_too_few": cfg.allow_too_few,
             "engaged": sorted(int(k) for k in self.engaged_at),
             "engage_time_s": dict(self.engaged_at),
             "duration_s": self.flight_s,
@@ -598,13 +708,17 @@ class BridgeSession:
             "exit_code": exit_code,
         }
 
-    def released_note(self) -> str:
-        """What the release did, for the message of an error: released ids and release errors."""
+    def released_note(self) -> str | None:
+        """What the release did, for the message of an error: released ids and release errors;
+        "no vehicle was engaged" when engaging was asked for and none was, None when only
+        watching (nothing was to be engaged)."""
         parts = []
         if self.released:
             parts.append("released system(s) " + ", ".join(map(str, self.released)))
         parts += self.release_errors
-        return "; ".join(parts) if parts else "no vehicle was engaged"
+        if parts:
+            return "; ".join(parts)
+        return "no vehicle was engaged" if self.config.engage else None
 
 
 def _listed(v: np.ndarray | None) -> list[float] | None:

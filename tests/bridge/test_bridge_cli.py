@@ -285,6 +285,11 @@ def test_an_unknown_ascent_form_is_refused_by_the_flag_and_the_config(capsys):
         (["--connect", url(0), "--setpoint-hz", "5"], ["--setpoint-hz", "[20, 100]"]),
         (["--connect", url(0), "--min-height-m", "-5"], ["--min-height-m", ">= 0"]),
         (["--connect", url(0), "--engage"], ["--engage needs --min-height-m", "--no-height-floor"]),
+        (
+            [*connects(0, 1, 2), "--engage", "--no-height-floor"],
+            ["--engage with 3 vehicle(s)", "needs at least 4 aircraft", "--allow-too-few"],
+        ),
+        (["--connect", url(0), "--allow-too-few"], ["--allow-too-few", "give --engage too"]),
         (["--connect", url(0), "--min-height-m", "50", "--no-height-floor"], ["contradict"]),
         (["--connect", url(0), "--stall-ref-airspeed-mps", "0"], ["--stall-ref-airspeed-mps"]),
         (["--connect", url(0), "--airframe", "rascal"], ["unknown airframe 'rascal'", "c172x"]),
@@ -314,24 +319,33 @@ def test_a_connection_that_cannot_be_opened_is_named(capsys):
         holder.close()
     err = capsys.readouterr().err
     assert f"'udpin:127.0.0.1:{BUSY_PORT}'" in err and "already in use" in err
-    assert "no vehicle was engaged" in err and "Traceback" not in err
+    # watching only: engaging was not asked for, so the message does not say none was
+    assert "engaged" not in err and "Traceback" not in err
 
 
 # --- with the vehicles ---------------------------------------------------------------------------
 
 
-def test_a_vehicle_that_never_answers_is_named_and_nothing_is_engaged(swarm, capsys, tmp_path):
+@pytest.mark.parametrize("engage", [True, False])
+def test_a_vehicle_that_never_answers_is_named_and_nothing_is_engaged(
+    swarm, capsys, tmp_path, engage
+):
+    """A timeout is a run that failed (exit status 1), not input refused (2); the message says
+    that no vehicle was engaged only when engaging was asked for."""
     t0 = time.monotonic()
     out = tmp_path / "silent.json"
     silent = f"udpin:127.0.0.1:{SILENT_PORT}"
-    args = [*connects(0), "--connect", silent, "--engage", "--no-height-floor", "--wait-s", "1.5",
-            "--source-ned", SOURCE, "--summary", str(out)]  # fmt: skip
-    assert main(args) == 2
+    args = [*connects(0), "--connect", silent, "--wait-s", "1.5", "--source-ned", SOURCE,
+            "--summary", str(out)]  # fmt: skip
+    if engage:
+        args += ["--engage", "--no-height-floor", "--allow-too-few"]
+    assert main(args) == 1
     err = capsys.readouterr().err
     assert f"{silent}: no HEARTBEAT from an autopilot" in err and "within 1.5 s" in err
-    assert "no vehicle was engaged" in err and "Traceback" not in err
+    assert ("no vehicle was engaged" in err) is engage and "Traceback" not in err
+    assert err.count("bridge: error:") == 1
     s = json.loads(out.read_text())
-    assert s["vehicles"] == [1, None] and s["engaged"] == [] and s["exit_code"] == 2
+    assert s["vehicles"] == [1, None] and s["engaged"] == [] and s["exit_code"] == 1
     assert swarm.setpoints_since(0, t0) == []
     assert [c for c in swarm.mode_commands[0] if c[0] >= t0] == []
 
@@ -340,19 +354,24 @@ def test_watching_prints_what_it_would_command_and_sends_no_setpoint(swarm, tmp_
     t0 = time.monotonic()
     out = tmp_path / "watch.json"
     args = [*connects(0, 1, 2, 3), "--field", "mavlink", "--source-ned", SOURCE,
-            "--duration-s", "3", "--summary", str(out), "--verbose"]  # fmt: skip
+            "--duration-s", "3", "--summary", str(out)]  # fmt: skip
     p = _bridge(args, timeout_s=30)
     assert p.returncode == 0, p.stderr
     assert "Traceback" not in p.stderr
     lines = p.stdout.splitlines()
-    swarm_lines = [ln for ln in lines if ln.startswith("t ") and "in the estimate" in ln]
+    swarm_lines = [ln for ln in lines if ln.startswith("t ")]
     assert len(swarm_lines) >= 2
-    assert "4/4 in the estimate, sigma mean" in swarm_lines[-1]  # --field mavlink: the readings
+    # in words: the direction the law would fly, from how many aircraft; --field mavlink: the
+    # readings
+    assert "would fly the ascent direction m_d, heading " in swarm_lines[-1], p.stdout
+    assert "estimated from 4 of 4 aircraft; sigma mean" in swarm_lines[-1]
     assert "2 AUTO.LOITER, 2 LOITER" in swarm_lines[-1]
-    for sysid in (1, 2, 3, 4):
-        mine = [ln for ln in lines if f"system {sysid} " in ln and "would command" in ln]
-        assert len(mine) >= 2, p.stdout
-        assert "thrust" in mine[-1] and "bank" in mine[-1] and "deg/s" in mine[-1]
+    for sysid, (_, personality) in enumerate(FLEET, start=1):
+        # watching prints what each vehicle would be commanded without --verbose
+        mine = [ln for ln in lines if ln.startswith(f"  system {sysid} {personality} ")]
+        assert len(mine) >= 2 and all("would command bank" in ln for ln in mine), p.stdout
+        assert "thrust" in mine[-1] and "deg/s" in mine[-1]
+        assert ("(sent as roll" in mine[-1]) is (personality == "ardupilot")
     assert "watching only: no setpoint is sent" in p.stdout
     for i, (_, personality) in enumerate(FLEET):
         assert swarm.setpoints_since(i, t0) == []
@@ -419,6 +438,9 @@ def test_engaged_bridge_flies_four_vehicles_toward_the_source_and_releases_them(
     for sysid, mode in ((1, "OFFBOARD"), (2, "OFFBOARD"), (3, "GUIDED"), (4, "GUIDED")):
         assert f"(system {sysid}) engaged ({mode})" in p.stdout
     assert p.stdout.count("released: HEARTBEAT shows") == 4
+    swarm_lines = [ln for ln in p.stdout.splitlines() if ln.startswith("t ")]
+    assert swarm_lines and all("flying the ascent direction m_d" in ln for ln in swarm_lines)
+    assert "would command" not in p.stdout  # engaged, without --verbose: one line for the swarm
 
 
 def test_a_refused_mode_change_is_named_and_the_engaged_vehicle_released(swarm, capsys, tmp_path):
@@ -427,14 +449,15 @@ def test_a_refused_mode_change_is_named_and_the_engaged_vehicle_released(swarm, 
     t0 = time.monotonic()
     out = tmp_path / "refused.json"
     args = [*connects(0, 2), "--dialect", "px4", "--engage", "--no-height-floor",
-            "--duration-s", "20", "--source-ned", SOURCE, "--summary", str(out)]  # fmt: skip
-    assert main(args) == 2
+            "--allow-too-few", "--duration-s", "20", "--source-ned", SOURCE,
+            "--summary", str(out)]  # fmt: skip
+    assert main(args) == 1  # a run that failed
     err = capsys.readouterr().err
     assert f"{url(2)} (system 3): DO_SET_MODE OFFBOARD refused (DENIED)" in err, err
     assert "released system(s) 1" in err and "Traceback" not in err
     assert err.count("bridge: error:") == 1
     s = json.loads(out.read_text())
-    assert s["released"] == [1] and s["exit_code"] == 2 and "DENIED" in s["error"]
+    assert s["released"] == [1] and s["exit_code"] == 1 and "DENIED" in s["error"]
     assert s["duration_s"] < 5.0
     assert swarm.last_mode(0) == HOLD["px4"]
     assert swarm.modes_since(2, t0) == [HOLD["ardupilot"]]  # never left LOITER
@@ -446,8 +469,8 @@ def test_a_refused_mode_change_is_named_and_the_engaged_vehicle_released(swarm, 
 def test_sigterm_ends_the_run_and_releases_every_vehicle(swarm, tmp_path):
     t0 = time.monotonic()
     out = tmp_path / "term.json"
-    args = [*connects(1, 3), "--engage", "--no-height-floor", "--source-ned", SOURCE,
-            "--summary", str(out)]  # fmt: skip
+    args = [*connects(1, 3), "--engage", "--no-height-floor", "--allow-too-few",
+            "--source-ned", SOURCE, "--summary", str(out)]  # fmt: skip
     p = subprocess.Popen(
         [sys.executable, "-m", "bridge", *args],
         cwd=REPO, env=ENV, text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -464,6 +487,10 @@ def test_sigterm_ends_the_run_and_releases_every_vehicle(swarm, tmp_path):
             except queue.Empty:
                 assert p.poll() is None, p.stderr.read()
         assert sum("engaged (" in ln for ln in seen) == 2, "".join(seen)
+        # two vehicles: engaged only because --allow-too-few says so, and the note says what
+        # they fly
+        assert any("the law cannot run: 2 vehicles connected, the estimate needs 4" in ln
+                   and "engaging anyway (--allow-too-few)" in ln for ln in seen), seen  # fmt: skip
         time.sleep(1.0)
         p.send_signal(signal.SIGTERM)
         assert p.wait(timeout=15) == 0
@@ -476,3 +503,128 @@ def test_sigterm_ends_the_run_and_releases_every_vehicle(swarm, tmp_path):
     assert swarm.modes_since(1, t0)[-1] == HOLD["px4"]
     assert swarm.modes_since(3, t0)[-1] == HOLD["ardupilot"]
     assert EXTERNAL["px4"] in swarm.modes_since(1, t0)
+
+
+# --- in this process: stand-in vehicles on in-memory links, on a simulated clock ---------------
+
+
+def _session_with(starts, out=None, **cfg_kw) -> dict:
+    """`bridge.cli.run` against one real stand-in vehicle per start (north, east, height above
+    the origin; JSBSim, flight stack, endpoint) on in-memory links, stepped by the session's own
+    sleeps on a simulated clock."""
+    from aircraft.fdm import Aircraft
+    from aircraft.flight_stack import FlightStack
+    from bridge.cli import BridgeConfig, run
+    from bridge.endpoint import VehicleEndpoint
+    from bridge.transport import memory_pair
+    from controllers.geodesy import GeodeticOrigin
+    from sitl.description import airframe_params
+
+    origin = GeodeticOrigin(47.397742, 8.545594, 488.0)
+    vehicles, ends = [], {}
+    for i, (n, e, h) in enumerate(starts):
+        stack = FlightStack(Aircraft("c172x", origin, (n, e, -h), 0.0, 30.0), "px4")
+        ep = VehicleEndpoint(
+            stack, i + 1, home=origin, extra_params=airframe_params("c172x", "px4")
+        )
+        vehicle_end, bridge_end = memory_pair()
+        vehicles.append((stack, ep, vehicle_end))
+        ends[f"udpin:127.0.0.1:{17100 + i}"] = bridge_end  # names only: nothing is bound
+    clock = [0.0]
+
+    def sleep(dt: float) -> None:
+        t1 = clock[0] + dt
+        for stack, ep, end in vehicles:
+            stack.run_until(t1)
+            for chunk in end.recv():
+                ep.receive(chunk, t1)
+            for f in ep.poll(t1):
+                end.send(f)
+        clock[0] = t1
+
+    cfg = BridgeConfig(connect=tuple(ends), source_ned_m=(2500.0, 1500.0, -450.0), wait_s=5.0,
+                       **cfg_kw)  # fmt: skip
+    return run(cfg, out=out, clock=lambda: clock[0], sleep=sleep, open_fn=ends.__getitem__)
+
+
+FLAT = [(0.0, 0.0, 300.0), (150.0, 0.0, 300.0), (0.0, 150.0, 300.0), (150.0, 150.0, 300.0)]
+"""Four aircraft at one height: a deployment with no vertical extent, which cannot span 3D."""
+
+
+def test_engaging_a_deployment_the_law_cannot_fly_is_refused_with_nothing_sent():
+    import io
+
+    from bridge.session import EXIT_ENGAGE_REFUSED, BridgeError
+
+    out = io.StringIO()
+    with pytest.raises(BridgeError) as err:
+        _session_with(FLAT, out, engage=True, min_height_m=150.0, duration_s=5.0)
+    e = err.value
+    assert e.exit_code == EXIT_ENGAGE_REFUSED == 3
+    assert str(e).startswith("--engage refused, nothing was sent: the law cannot run: the 4 "
+                             "aircraft lie too close to one plane or line to span 3D")  # fmt: skip
+    assert "--allow-too-few engages anyway" in str(e) and "no vehicle was engaged" in str(e)
+    s = e.summary
+    assert s["exit_code"] == 3 and s["engaged"] == [] and s["released"] == []
+    assert s["setpoints_sent"] == {"1": 0, "2": 0, "3": 0, "4": 0}
+    assert "engaging every vehicle" not in out.getvalue()
+
+
+def test_allow_too_few_engages_a_deployment_the_law_cannot_fly_and_says_so():
+    import io
+
+    out = io.StringIO()
+    s = _session_with(FLAT, out, engage=True, min_height_m=150.0, duration_s=3.0,
+                      allow_too_few=True)  # fmt: skip
+    assert s["exit_code"] == 0 and s["engaged"] == [1, 2, 3, 4] and s["allow_too_few"] is True
+    text = out.getvalue()
+    assert "lie too close to one plane or line to span 3D" in text
+    assert "engaging anyway (--allow-too-few)" in text
+    assert "each aircraft holds its course (wings level, no turn)" in text  # the flying line
+    assert all(n > 0 for n in s["setpoints_sent"].values())
+
+
+def test_the_law_in_words():
+    """What the bridge's line says for each state of the law, from a real coordinator."""
+    from bridge.cli import BridgeConfig
+    from bridge.session import describe_law
+    from controllers.coordinator import Coordinator
+    from sitl.scenario import SwarmScenario
+
+    def law(positions, n_links, engaged=False, vel=(30.0, 0.0, 0.0)):
+        cfg = BridgeConfig(
+            connect=tuple(url(i) for i in range(n_links)), source_ned_m=(2500.0, 1500.0, -450.0)
+        ).coordinator_config()
+        c = Coordinator(cfg)
+        k = len(positions)
+        c.report(0.0, np.arange(k), np.asarray(positions, dtype=float),
+                 np.tile(vel, (k, 1)), np.tile(np.eye(3), (k, 1, 1)), np.full(k, 30.0),
+                 np.full(k, np.nan))  # fmt: skip
+        return describe_law(c.step(0.0), n_links, cfg.min_live, engaged)
+
+    one = law([(0.0, 0.0, -300.0)], 1)
+    assert one == ("the law cannot run: 1 vehicle connected, the estimate needs 4 (one --connect "
+                   "each); each aircraft would hold its course (wings level, no turn)")  # fmt: skip
+    assert law([(0.0, 0.0, -300.0)], 4) == (
+        "waiting: 1 of the 4 aircraft the estimate needs is live; each aircraft would hold its "
+        "course (wings level, no turn)"
+    )
+    flat = [(n, e, -h) for n, e, h in FLAT]
+    assert law(flat, 4, engaged=True).startswith(
+        "the law cannot run: the 4 aircraft lie too close to one plane or line to span 3D "
+        "(thinnest spread 0.0 m RMS); each aircraft holds its course"
+    )
+    # the default swarm's first four: the law runs; the words give its m_d as a heading and a
+    # climb angle, an ascent direction (within 90 deg of the source's, north-east and up)
+    first4 = SwarmScenario().start_positions_ned_m()[:4]
+    flying = law(first4, 4, engaged=True)
+    assert flying.startswith("flying the ascent direction m_d, heading ") and flying.endswith(
+        "deg, estimated from 4 of 4 aircraft"
+    ), flying
+    heading = math.radians(float(flying.split("heading ")[1][:3]))
+    climb = math.radians(float(flying.split("climb ")[1].split(" deg")[0]))
+    m_d = np.array([math.cos(climb) * math.cos(heading), math.cos(climb) * math.sin(heading),
+                    -math.sin(climb)])  # fmt: skip
+    to_source = np.array([2500.0, 1500.0, -450.0]) - first4.mean(axis=0)
+    assert m_d @ to_source > 0.0, flying
+    assert law(first4, 4).startswith("would fly the ascent direction m_d, heading ")

@@ -109,7 +109,7 @@ def test_bridge_without_the_key_is_refused_by_keyed_vehicles(tmp_path, key_file)
         )  # > 1.2 s streaming + 5 s engage timeout, with margin for a loaded machine
     finally:
         stats = _stop(procs)
-    assert r.returncode == 2
+    assert r.returncode == 3  # --engage refused: the vehicles' stall airspeed cannot be read
     assert "udpin:127.0.0.1:" in r.stderr and "Traceback" not in r.stderr
     assert "signs its messages" in r.stderr and "signing key" in r.stderr
     assert s["engaged"] == [] and s["release_errors"] == []  # nothing was taken, nothing to undo

@@ -58,7 +58,7 @@ def test_two_vehicles_with_one_system_id_on_one_port_are_refused_by_name(capsys)
     finally:
         _stop(procs)
     err = capsys.readouterr().err
-    assert code == 2 and "Traceback" not in err
+    assert code == 1 and "Traceback" not in err  # a run that failed, not input refused
     assert "a second vehicle with system id 1" in err and f"127.0.0.1:{TWINS_PORT}" in err
 
 
@@ -167,9 +167,10 @@ def _session_against(extra_params, **cfg_kw):
             vehicle_end.send(f)
         clock[0] = t1
 
+    # one vehicle: engaged only with allow_too_few
     cfg = BridgeConfig(
         connect=("udpin:127.0.0.1:16222",), source_ned_m=(1500.0, 800.0, -330.0), wait_s=5.0,
-        duration_s=4.0, **cfg_kw,
+        duration_s=4.0, allow_too_few=cfg_kw.get("engage", False), **cfg_kw,
     )  # fmt: skip
     return run(cfg, out=None, clock=lambda: clock[0], sleep=sleep, open_fn=lambda _url: bridge_end)
 
