@@ -80,11 +80,14 @@ def flights(request, tmp_path_factory):
     pool.shutdown(cancel_futures=True)
 
 
-def _check_unchanged(name: str, s: dict, out, figures: tuple) -> None:
-    """The run is the one recorded (tests/sitl/golden.py)."""
+def _check_unchanged(name: str, s: dict, out) -> None:
+    """The run is the one recorded (tests/sitl/golden.py): bit for bit on the recorded platform,
+    elsewhere its recorded figures within golden.FIGURE_REL (the same-machine determinism check
+    flies the short golden runs twice, in test_golden.py: flying these twice would double the
+    suite's longest runs)."""
     with np.load(out / "series.npz") as z:
         prints = golden.fingerprint({k: z[k] for k in z.files})
-    golden.check(name, prints, {k: s[k] for k in figures})
+    golden.check(name, prints, {k: s[k] for k in golden.RUNS[name].figures})
 
 
 def _check_seeking(s: dict, dist_factor: float = 3.0) -> None:
@@ -134,10 +137,7 @@ def test_default_swarm_is_the_small_uav_and_seeks(flights):
     assert s["alpha_above_limit_fraction"] == 0.0
     # the compensated m_d climbs the 150 m to the source's height (measured: +0.8 m)
     assert abs(s["centroid_height_above_source_mean_last60_m"]) <= 40.0
-    _check_unchanged(
-        "default_aerosonde", s, tmp_path,
-        ("t_reach_s", "dist_centroid_mean_last60_m", "t_reach_unicycle_s"),
-    )  # fmt: skip
+    _check_unchanged("default_aerosonde", s, tmp_path)
 
 
 @uses("aerosonde_weather", "aerosonde_faults_weather")
@@ -172,9 +172,7 @@ def test_default_swarm_reaches_and_orbits_the_source(flights):
     assert s["thrust_saturated_fraction"] <= 0.1, s["thrust_saturated_fraction"]
     # the compensated m_d climbs the 150 m to the source's height (measured: +1.2 m)
     assert abs(s["centroid_height_above_source_mean_last60_m"]) <= 40.0
-    _check_unchanged(
-        "default", s, tmp_path, ("t_reach_s", "dist_centroid_mean_last60_m", "t_reach_unicycle_s")
-    )
+    _check_unchanged("default", s, tmp_path)
 
 
 @uses("wind")
@@ -203,7 +201,7 @@ def test_swarm_keeps_seeking_through_faults_and_weather(flights):
     # the three killed aircraft leave the estimate (in the order their last report ages out)
     assert sorted(e["sysid"] for e in s["faults"]["events"] if e["event"] == "dropped") == [3, 7, 9]
     assert s["faults"]["setpoints_lost"] > 0
-    _check_unchanged("faults_weather", s, tmp_path, ("t_reach_s", "dist_centroid_mean_last60_m"))
+    _check_unchanged("faults_weather", s, tmp_path)
     # measured: lowest 256 m, 0.96 x, +10.9 m, throttle at a stop 15.9 %
     _check_holds_in_weather(s, dist_factor=3.0, height_m=60.0, thrust_at_stop=0.2)
 
