@@ -1,10 +1,12 @@
 """Every command of the README's table runs as written, each with a short duration added (later
-flags override earlier ones). Ports are the one change: the tests keep to their own (a vehicle
-sends to a free port, the realtime swarm gets --base-port and --gcs-port, and the bridge's
-14540 is a port of this test's vehicle), so that nothing here meets a real ground station."""
+flags override earlier ones), and so does its recipe of N vehicles and one bridge. Ports are the
+one change: the tests keep to their own (a vehicle sends to a free port, the realtime swarm gets
+--base-port and --gcs-port, and the bridge's 14540 + I are ports of this test's vehicles), so
+that nothing here meets a real ground station."""
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import shlex
@@ -18,6 +20,8 @@ REPO = Path(__file__).resolve().parents[2]
 ENV = dict(os.environ, PYTHONUNBUFFERED="1", PYTHONPATH=str(REPO))
 REALTIME_BASE_PORT = 16250
 BRIDGE_PORT = 16260
+RECIPE_BASE_PORT = 16330  # the recipe's vehicle I sends to RECIPE_BASE_PORT + I
+RECIPE_FLIGHT_S = 25.0
 
 
 def readme_commands() -> list[list[str]]:
@@ -25,6 +29,24 @@ def readme_commands() -> list[list[str]]:
     table = text[text.index("| command | what it does |") :].split("\n\n", 1)[0]
     cmds = re.findall(r"^\| `(python [^`]+)` \|", table, flags=re.M)
     return [shlex.split(c) for c in cmds]
+
+
+def readme_recipe() -> list[list[str]]:
+    """The commands of the README's recipe "N vehicles and one bridge", in order: its sh block's
+    lines joined where they end in a backslash, each split as the shell would (a trailing `&`
+    dropped), the lines that are not `python` commands left out."""
+    text = (REPO / "README.md").read_text()
+    section = text[text.index("## N vehicles and one bridge") :]
+    start = section.index("```sh\n") + len("```sh\n")
+    block = section[start : section.index("\n```", start)]
+    cmds = []
+    for line in block.replace("\\\n", " ").splitlines():
+        words = shlex.split(line)
+        if words and words[-1] == "&":
+            words = words[:-1]
+        if words[:1] == ["python"]:
+            cmds.append(words)
+    return cmds
 
 
 def _free_udp_port() -> int:
@@ -100,9 +122,66 @@ def test_every_readme_command_runs_as_written(tmp_path):
                 v.terminate()
                 v.communicate(timeout=20)
             assert r.returncode == 0, r.stderr
-            assert "watching only" in r.stdout and "would command" not in r.stdout  # --verbose
-            swarm = [ln for ln in r.stdout.splitlines() if "in the estimate" in ln]
-            assert swarm and "1/1 in the estimate, centroid" in swarm[-1], r.stdout
-            assert "m from the source; 1 AUTO.LOITER" in swarm[-1]
+            assert "watching only" in r.stdout
+            # one vehicle: the line says in words that the law cannot run, not a status code
+            swarm = [ln for ln in r.stdout.splitlines() if ln.startswith("t ")]
+            assert swarm and "too_few_live" not in r.stdout, r.stdout
+            assert (
+                "the law cannot run: 1 vehicle connected, the estimate needs 4 (one "
+                "--connect each); each aircraft would hold its course"
+            ) in swarm[-1]
+            assert "m from the source; 1 AUTO.LOITER  [watching: nothing is sent]" in swarm[-1]
+            # and what it would command that vehicle
+            mine = [ln for ln in r.stdout.splitlines() if ln.startswith("  system 1 px4 ")]
+            assert mine and "would command bank" in mine[-1] and "thrust" in mine[-1]
+            assert "deg/s" in mine[-1] and "no vehicle was engaged" not in r.stdout + r.stderr
         ran.append(prog)
     assert len(ran) == len(readme_commands()) >= 5
+
+
+def test_the_readme_recipe_flies_n_vehicles_toward_the_source_with_one_bridge(tmp_path):
+    """N `sitl.vehicle`s started by their instance alone, as the recipe shows, and one bridge
+    with a --connect each: the bridge finds a deployment the law runs on, engages every vehicle
+    and flies the swarm toward the source; then it hands them back to Hold."""
+    cmds = readme_recipe()
+    vehicles = [c for c in cmds if c[2] == "sitl.vehicle"]
+    bridges = [c for c in cmds if c[2] == "bridge"]
+    n = len(vehicles)
+    assert n >= 4 and len(bridges) == 1 and cmds[-1] == bridges[0]
+    assert [c[3:] for c in vehicles] == [["--instance", str(i)] for i in range(n)]
+    bridge = bridges[0]
+    for i in range(n):
+        assert f"udpin:127.0.0.1:{14540 + i}" in bridge
+        bridge = [a.replace(f"127.0.0.1:{14540 + i}", f"127.0.0.1:{RECIPE_BASE_PORT + i}")
+                  for a in bridge]  # fmt: skip
+    assert "--engage" in bridge
+    procs = []
+    summary = tmp_path / "bridge.json"
+    try:
+        for i, cmd in enumerate(vehicles):
+            procs.append(_vehicle(tmp_path, *cmd[3:], "--connect",
+                                  f"udpout:127.0.0.1:{RECIPE_BASE_PORT + i}",
+                                  "--gcs-connect", "none"))  # fmt: skip
+        r = _run([*bridge, "--duration-s", str(RECIPE_FLIGHT_S), "--wait-s", "20",
+                  "--summary", str(summary)], tmp_path, timeout=RECIPE_FLIGHT_S + 90)  # fmt: skip
+    finally:
+        for p in procs:
+            p.terminate()
+        stats = [p.communicate(timeout=20)[0] for p in procs]
+    assert r.returncode == 0, r.stdout + r.stderr
+    s = json.loads(summary.read_text())
+    everyone = list(range(1, n + 1))
+    assert s["engaged"] == everyone and s["released"] == everyone, r.stdout
+    assert s["failsafes"] == {str(k): 0 for k in everyone}
+    # the law ran: the swarm's lines say the ascent direction it flies, never that it cannot run
+    lines = [ln for ln in r.stdout.splitlines() if ln.startswith("t ")]
+    assert lines and all("flying the ascent direction m_d" in ln for ln in lines), r.stdout
+    assert "cannot run" not in r.stdout and "waiting:" not in r.stdout
+    assert set(s["swarm_status"]) == {"ok"}, s["swarm_status"]
+    # toward the source, from loitering in Hold: hundreds of metres closer in 25 s at 30 m/s
+    start, end = s["dist_centroid_start_m"], s["dist_centroid_end_m"]
+    print(f"recipe, {n} vehicles: centroid {start:.0f} -> {end:.0f} m from the source")
+    assert end < start - 300.0, (start, end)
+    for out in stats:
+        st = json.loads(out.splitlines()[-1][len("stats ") :])
+        assert st["setpoints_accepted"] > 20 * (RECIPE_FLIGHT_S - 3), st
