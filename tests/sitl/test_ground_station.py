@@ -8,8 +8,11 @@ from __future__ import annotations
 import json
 import logging
 import socket
+import subprocess
+import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -146,6 +149,16 @@ def test_ground_station_sees_every_aircraft_and_a_pilot_takes_one(tmp_path, capl
     # each vehicle said on the ground-station link who took it out of its external mode: the
     # pilot's aircraft the ground station (a takeover), the others the bridge (their release)
     change = f"{dialect.external_name} to {dialect.hold_name}"
+    # the README's replay: pymavlink's mavlogdump.py reads the pilot's aircraft's tlog, with the
+    # bridge's setpoints and the vehicle's takeover text in it
+    script = Path(sys.executable).parent / "mavlogdump.py"
+    dump = subprocess.run(
+        [sys.executable, str(script), "--types", "SET_ATTITUDE_TARGET,STATUSTEXT",
+         str(out / f"{TAKEN}.tlog")], capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert dump.returncode == 0, dump.stderr
+    assert dump.stdout.count("SET_ATTITUDE_TARGET {") > 24 * 3
+    assert f"text : Taken over by system {GCS_SYSID}: {change}" in dump.stdout
     assert sorted(texts) == sorted(
         [(TAKEN, mavlink.MAV_SEVERITY_NOTICE, f"Taken over by system {GCS_SYSID}: {change}")]
         + [
