@@ -173,6 +173,6 @@ def test_the_cli_refuses_bad_consensus_flags_without_a_traceback(tmp_path, capsy
     err = capsys.readouterr().err
     assert "lockstep-only" in err and "Traceback" not in err
     assert main(["--comm-range-m", "-1", "--out", str(tmp_path / "y")]) == 2
-    assert "'comm_range_m'" in capsys.readouterr().err
+    assert "--comm-range-m -1: must be > 0 m" in capsys.readouterr().err
     assert main(["--mesh-drop-rate", "1.5", "--out", str(tmp_path / "z")]) == 2
-    assert "'mesh_drop_rate'" in capsys.readouterr().err
+    assert "--mesh-drop-rate 1.5: must be in [0, 1)" in capsys.readouterr().err

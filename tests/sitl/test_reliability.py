@@ -222,10 +222,10 @@ def test_item4_a_full_disk_is_one_clear_line_and_what_was_written_stays_valid(sm
 @pytest.mark.parametrize(
     "args, words",
     [
-        (["--t-end-s", "0.01"], "'t_end_s'"),
-        (["--seed", "-1"], "'seed'"),
-        (["--realtime", "--speedup", "1e9"], "'speedup'"),
-        (["--latency-ms", "1e300"], "'latency_ms'"),
+        (["--t-end-s", "0.01"], "--t-end-s 0.01: must be in [1, 86400] s"),
+        (["--seed", "-1"], "--seed -1: must be an integer >= 0"),
+        (["--realtime", "--speedup", "1e9"], "--speedup 1e+09: must be in (0, 1000]"),
+        (["--latency-ms", "1e300"], "--latency-ms 1e+300: must be in [0, 10000] ms"),
     ],
 )
 def test_item7_and_8_bad_flags_are_refused_before_anything_runs(tmp_path, capsys, args, words):
