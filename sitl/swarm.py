@@ -476,7 +476,7 @@ def flags_given(args: argparse.Namespace) -> dict[str, str]:
         if isinstance(v, (bool, list)):  # a list's message quotes the item it is about
             given[key] = flag_name(dest)
         elif isinstance(v, float):
-            given[key] = f"{flag_name(dest)} {v:g}"
+            given[key] = f"{flag_name(dest)} {v:.12g}"
         else:
             given[key] = f"{flag_name(dest)} {v}"
     return given

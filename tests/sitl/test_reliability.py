@@ -224,7 +224,7 @@ def test_item4_a_full_disk_is_one_clear_line_and_what_was_written_stays_valid(sm
     [
         (["--t-end-s", "0.01"], "--t-end-s 0.01: must be in [1, 86400] s"),
         (["--seed", "-1"], "--seed -1: must be an integer >= 0"),
-        (["--realtime", "--speedup", "1e9"], "--speedup 1e+09: must be in (0, 1000]"),
+        (["--realtime", "--speedup", "1e9"], "--speedup 1000000000: must be in (0, 1000]"),
         (["--latency-ms", "1e300"], "--latency-ms 1e+300: must be in [0, 10000] ms"),
     ],
 )
