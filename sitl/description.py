@@ -48,6 +48,10 @@ TURBULENCE = ("none", "light", "moderate", "severe")
 MAX_WIND_MPS = 40.0
 """Steady wind above this (per component) is beyond any airframe of the catalogue."""
 MAX_SPEEDUP = 1000.0
+MAX_SEED = 2**31 - 1
+"""JSBSim's random seed, simulation/randomseed, is a C int (FGFDMExec::SRand(int), tied in
+FGFDMExec.cpp): measured with JSBSim 1.3.3, 2**31 - 1 reads back as written and 2**31 (or any
+larger value) as -2147483648, so a larger seed would silently be another one."""
 
 
 def default_swarm_start(instance: int) -> tuple[float, float, float]:
@@ -159,8 +163,15 @@ class VehicleDescription:
             parse_field_spec(self.field)
         except FieldSpecError as exc:
             raise VehicleDescriptionError(f"--field: {exc}") from None
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise VehicleDescriptionError(f"--seed must be an integer >= 0, got {self.seed!r}")
+        if (
+            isinstance(self.seed, bool)
+            or not isinstance(self.seed, int)
+            or not 0 <= self.seed <= MAX_SEED
+        ):
+            raise VehicleDescriptionError(
+                f"--seed must be an integer in [0, {MAX_SEED}] (JSBSim's random seed is a "
+                f"32-bit int), got {self.seed!r}"
+            )
         if len(self.wind_ned_mps) != 3 or not all(
             math.isfinite(w) and abs(w) <= MAX_WIND_MPS for w in self.wind_ned_mps
         ):
@@ -355,7 +366,8 @@ def argument_parser() -> argparse.ArgumentParser:
         "--seed",
         type=int,
         default=d.seed,
-        help=f"the random seed of JSBSim and of the turbulence (default {d.seed})",
+        help=f"the random seed of JSBSim and of the turbulence, in [0, {MAX_SEED}] "
+        f"(default {d.seed})",
     )
     p.add_argument(
         "--wind-ned-mps",

@@ -98,10 +98,22 @@ def test_round_trip_holds_for_any_float(north, east, alt, heading, airspeed, win
     assert from_argv(d.to_argv()) == d
 
 
+def test_the_seed_range_is_jsbsim_s_and_its_largest_seed_arrives_unchanged():
+    """JSBSim's simulation/randomseed is a C int: the largest seed the description takes is
+    read back by the built vehicle as written; one more is refused (JSBSim would make it
+    -2147483648)."""
+    top = dataclasses.replace(VehicleDescription(), seed=description.MAX_SEED)
+    stack, endpoint = description.build_vehicle(top)
+    assert description.vehicle_report(stack, endpoint)["seed"] == 2**31 - 1
+    with pytest.raises(VehicleDescriptionError, match="--seed"):
+        dataclasses.replace(top, seed=2**31).validate()
+
+
 def test_bad_values_are_named():
     for changes, word in (
         (dict(alt_m=-5.0), "--alt-m"),
         (dict(seed=-1), "--seed"),
+        (dict(seed=2**31), r"--seed must be an integer in \[0, 2147483647\]"),
         (dict(turbulence="gale"), "--turbulence"),
         (dict(stream_rates_hz=(("NOPE", 1.0),)), "--stream-rate"),
         (dict(wind_ned_mps=(0.0, 99.0, 0.0)), "--wind-ned-mps"),

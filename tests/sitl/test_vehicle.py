@@ -615,6 +615,9 @@ def test_cli_default_connection_is_udp_14540_plus_instance(processes):
         (["--airframe", "rascal"], "unknown airframe 'rascal'"),
         (["--origin", "91,8,400"], "latitude must be in"),
         (["--signing-key", "/nonexistent/key"], "--signing-key: signing key"),
+        # JSBSim's simulation/randomseed is a C int: 2**31 and above would wrap to -2147483648
+        (["--seed", "99999999999999999999999"], "--seed must be an integer in [0, 2147483647]"),
+        (["--seed", "2147483648"], "--seed must be an integer in [0, 2147483647]"),
     ],
 )
 def test_cli_bad_input_exits_2_with_the_reason(capsys, args, reason):
