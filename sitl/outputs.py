@@ -5,7 +5,7 @@
   numpy) loads: `np.load("series.npz")`.
 - `TlogWriter`: a MAVLink telemetry log (the format of mavlogdump and of ground stations):
   each record is an 8-byte big-endian timestamp in microseconds since the epoch, then one message;
-  `tlog_frames` reads the frames back.
+  the file holds whole records only, also after a full disk; `tlog_frames` reads the frames back.
 - `atomic_write`: every output file is written to a temporary file beside it, then renamed, so a
   file of a run is either complete or not there; a write error (disk full, permissions) is an
   `OutputError` naming the file.
@@ -73,38 +73,79 @@ class TlogWriter:
     writes them. The runners log both directions of each link in one tlog per aircraft: what the
     vehicle sent and what the bridge sent it (SET_ATTITUDE_TARGET, COMMAND_LONG, HEARTBEAT).
 
-    A write error (disk full) does not stop the run: the log keeps what was written before, stops
-    taking records and keeps the error in `error` (a message naming the file) for the run to
-    report.
+    Records are gathered in memory and written CHUNK_BYTES at a time, each write whole records
+    only, so the file always ends at a record's end. A write error (disk full, a file size limit)
+    does not stop the run: the file is cut back to the last whole record that reached it, the log
+    stops taking records and keeps the error in `error` (a message naming the file) for the run
+    to report; `records` counts the records in the file.
     """
+
+    CHUNK_BYTES = 32768
 
     def __init__(self, path: Path, epoch_us: int = LOCKSTEP_EPOCH_US) -> None:
         self.path = Path(path)
-        self._f = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        self._fd: int | None = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
         self.epoch_us = int(epoch_us)
         self.records = 0
         self.error: str | None = None
+        self._buf = bytearray()
+        self._ends: list[int] = []  # the end of each record held in _buf
+        self._size = 0  # bytes in the file, whole records all
 
     def write(self, t_s: float, data: bytes) -> None:
         """Append one record: the frame `data` (any bytes-like) at run time t_s."""
-        if self._f.closed:
+        if self._fd is None:
             return
+        buf = self._buf
+        buf += _pack_us(self.epoch_us + int(round(t_s * 1e6)))
+        buf += data
+        self._ends.append(len(buf))
+        if len(buf) >= self.CHUNK_BYTES:
+            self._flush()
+
+    def _flush(self) -> None:
+        """Write the records held; on an error keep the whole ones that reached the file."""
+        buf, done = self._buf, 0
         try:
-            self._f.write(_pack_us(self.epoch_us + int(round(t_s * 1e6))) + data)
+            with memoryview(buf) as view:
+                while done < len(buf):
+                    done += os.write(self._fd, view[done:])
         except OSError as exc:
+            whole = [e for e in self._ends if e <= done]
+            keep = whole[-1] if whole else 0
+            self.records += len(whole)
+            self._size += keep
+            with contextlib.suppress(OSError):
+                os.ftruncate(self._fd, self._size)
             self._fail(exc)
             return
-        self.records += 1
+        self.records += len(self._ends)
+        self._size += len(buf)
+        buf.clear()
+        self._ends.clear()
 
     def _fail(self, exc: OSError) -> None:
         self.error = f"cannot write {str(self.path)!r}: {exc.strerror or exc}"
-        with contextlib.suppress(OSError):
-            self._f.close()
+        self._buf = bytearray()
+        self._ends = []
+        fd, self._fd = self._fd, None
+        if fd is not None:
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
+    def __del__(self) -> None:  # a runner stopped before close(): still a file of whole records
+        with contextlib.suppress(Exception):
+            self.close()
 
     def close(self) -> None:
-        if not self._f.closed:
+        if self._fd is None:
+            return
+        if self._buf:
+            self._flush()
+        if self._fd is not None:
+            fd, self._fd = self._fd, None
             try:
-                self._f.close()
+                os.close(fd)
             except OSError as exc:
                 self._fail(exc)
 

@@ -65,3 +65,70 @@ def test_tlog_frames_names_a_record_that_is_no_frame(tmp_path):
     (tmp_path / "2.tlog").write_bytes(bytes(8) + b"\x00" * 12)
     with pytest.raises(ValueError, match="2.tlog: no MAVLink frame at byte 8"):
         tlog_frames(tmp_path / "2.tlog")
+
+
+def mavutil_messages(path) -> tuple[list[str], int]:
+    """The message types pymavlink's mavutil reads from a tlog, to its end, and the byte where it
+    stopped."""
+    from pymavlink import mavutil
+
+    mlog = mavutil.mavlink_connection(str(path))
+    types = []
+    while (m := mlog.recv_msg()) is not None:
+        types.append(m.get_type())
+    offset = mlog.f.tell()
+    mlog.close()
+    return types, offset
+
+
+_CHILD = """
+import resource, sys
+from bridge.mavlink import MavlinkStream
+from sitl.outputs import TlogWriter
+
+limit = int(sys.argv[2])
+resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+s = MavlinkStream(1, 1)
+tl = TlogWriter(sys.argv[1])
+for k in range(4000):
+    tl.write(0.01 * k, s.encode("NAMED_VALUE_FLOAT", dict(time_boot_ms=k, name=b"sigma", value=0.5)))
+    if k % 7 == 0:
+        tl.write(0.01 * k, s.encode("HEARTBEAT", dict(type=1, autopilot=12, base_mode=1,
+                 custom_mode=0, system_status=4, mavlink_version=3)))
+tl.close()
+print(tl.records)
+print(tl.error)
+"""
+
+
+def test_a_tlog_that_hits_the_file_size_limit_ends_at_its_last_whole_record(tmp_path):
+    """A real write that fails part-way (RLIMIT_FSIZE: the kernel writes up to the limit, then
+    EFBIG) leaves the tlog cut back to the last whole record: pymavlink reads it to its last byte
+    with no bad data, and the writer says what failed."""
+    import subprocess
+    import sys
+
+    path = tmp_path / "1.tlog"
+    limit = 50_001  # not on a record's end
+    out = subprocess.run(
+        [sys.executable, "-c", _CHILD, str(path), str(limit)],
+        capture_output=True, text=True, timeout=60, check=True,
+    ).stdout.split("\n")  # fmt: skip
+    records, error = int(out[0]), out[1]
+    assert "1.tlog" in error and "too large" in error.lower()
+    size = path.stat().st_size
+    assert 0 < size <= limit and limit - size < 200  # the records that fit, whole
+    types, offset = mavutil_messages(path)
+    assert offset == size and "BAD_DATA" not in types
+    assert set(types) == {"NAMED_VALUE_FLOAT", "HEARTBEAT"}
+    frames = tlog_frames(path)
+    assert len(types) == records == len(frames)
+    assert all(whole_frame(f) for f in frames)  # the last one too
+
+
+def whole_frame(frame: bytes) -> bool:
+    """pymavlink's own parser takes the frame as one whole, valid message."""
+    from pymavlink.dialects.v20 import common
+
+    msg = common.MAVLink(None).parse_buffer(frame)
+    return bool(msg) and len(msg) == 1 and msg[0].get_type() != "BAD_DATA"

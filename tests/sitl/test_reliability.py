@@ -216,6 +216,33 @@ def test_item4_a_full_disk_is_one_clear_line_and_what_was_written_stays_valid(sm
             assert len(z["t_s"]) > 0
 
 
+def test_a_full_disk_cuts_every_tlog_at_its_last_whole_record(small_disk):
+    """Every output written whole or not at all, the tlogs too: on the full disk each tlog ends
+    where its last whole record ends, and pymavlink reads every frame of it as a whole message."""
+    from sitl.outputs import tlog_frames
+    from tests.sitl.test_outputs import mavutil_messages, whole_frame
+
+    mnt, is_tmpfs = small_disk
+    out = mnt / "run"
+    r = subprocess.run(
+        [sys.executable, "-m", "sitl.swarm", "--n", "4", "--t-end-s", "30", "--out", str(out),
+         "--quiet", "--no-plot"],
+        cwd=REPO, capture_output=True, text=True, timeout=120,
+        preexec_fn=None if is_tmpfs else _limit_file_size,
+    )  # fmt: skip
+    assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
+    tlogs = sorted(out.glob("*.tlog"))
+    assert [t.name for t in tlogs] == ["1.tlog", "2.tlog", "3.tlog", "4.tlog"]
+    assert any(t.stat().st_size > 0 for t in tlogs)
+    for t in tlogs:
+        frames = tlog_frames(t)
+        assert all(whole_frame(f) for f in frames), t.name
+        assert sum(8 + len(f) for f in frames) == t.stat().st_size
+        types, offset = mavutil_messages(t)
+        assert len(types) == len(frames) and offset == t.stat().st_size
+        assert "BAD_DATA" not in types
+
+
 # --- item 7: tracebacks instead of messages -----------------------------------------------------
 
 
