@@ -8,6 +8,13 @@ Contract (DESIGN.md section 7):
   ATTITUDE_QUATERNION, ATTITUDE, LOCAL_POSITION_NED, GLOBAL_POSITION_INT, VFR_HUD, SYS_STATUS,
   GPS_RAW_INT, HOME_POSITION, EXTENDED_SYS_STATE, and the field reading at the aircraft position as
   NAMED_VALUE_FLOAT "sigma" (when a field is given; its stream is NAMED_VALUE_FLOAT's id).
+- Links: link 0 (the offboard link, `poll`'s frames) and any link opened with `open_link` (a
+  ground station's, out of `take_link_frames`) each have their own stream rates, schedules and
+  sequence numbers, as PX4 keeps them per mavlink instance and ArduPilot per channel: a
+  SET_MESSAGE_INTERVAL or REQUEST_MESSAGE changes or answers only the link it came in on (MAVLink's
+  message-rates guide: "The interval set by this command only applies to the link (connection)
+  the command was received on"). Every link starts at the same rates; HEARTBEAT and STATUSTEXT go
+  on every link.
 - Commands, in COMMAND_LONG or COMMAND_INT, each answered by COMMAND_ACK to its sender:
   DO_SET_MODE (also the SET_MODE message, acknowledged as DO_SET_MODE the way ArduPilot does),
   COMPONENT_ARM_DISARM, REQUEST_MESSAGE (AUTOPILOT_VERSION and any streamed message),
@@ -42,6 +49,7 @@ the `t_s` arguments (seconds since the vehicle booted).
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from collections.abc import Callable, Mapping, Sequence
@@ -109,6 +117,7 @@ QUAT_NORM_TOLERANCE = 0.1
 """A used attitude quaternion must have a norm within 1 +- this."""
 
 _ID_HEARTBEAT = message_id("HEARTBEAT")
+_UNREAD = object()  # (poll: the autopilot's state not read yet)
 _ID_AUTOPILOT_VERSION = message_id("AUTOPILOT_VERSION")
 _EPS_S = 1e-9
 
@@ -145,6 +154,16 @@ class _Stream:
     default_hz: float
     interval_s: float | None
     next_due_s: float | None = None  # None: due at the next poll
+
+
+@dataclass(slots=True)
+class _Link:
+    """The telemetry of one link: its streams (rates and schedules), the time before which none
+    of them is due, and the streamed messages REQUEST_MESSAGE asked for on it."""
+
+    streams: dict[int, _Stream]
+    quiet_until_s: float = -math.inf
+    once: list[int] = dataclasses.field(default_factory=list)
 
 
 @dataclass(frozen=True, slots=True)
@@ -214,16 +233,20 @@ class VehicleEndpoint:
             self.home = home
             self.home_pos_ned_m = np.zeros(3)
 
-        self._streams: dict[int, _Stream] = {}
-        self._quiet_until_s = -math.inf  # before this time no stream is due (poll skips them)
+        # the rates every link starts with (`rates_hz` over the defaults), each link's streams
+        self._start: dict[int, _Stream] = {}
         for name, hz in DEFAULT_RATES_HZ.items():
-            self._streams[message_id(name)] = _Stream(name, hz, _interval(hz))
+            self._start[message_id(name)] = _Stream(name, hz, _interval(hz))
         # the autopilot's wind estimate, in its dialect's message, when it has one
         self._wind_name = self.dialect.wind_message
         if callable(getattr(autopilot, "wind_estimate_ned_mps", None)):
-            self._streams[message_id(self._wind_name)] = _Stream(
+            self._start[message_id(self._wind_name)] = _Stream(
                 self._wind_name, WIND_RATE_HZ, _interval(WIND_RATE_HZ)
             )
+        self._links: dict[int, _Link] = {0: _Link(self._fresh_streams())}
+        self._streams = self._links[0].streams  # the offboard link's (link 0)
+        self._others: list[tuple[int, _Link]] = []  # the open links but 0, in link order
+        self._seq: dict[int, int] = {}  # the next sequence number of each link but 0
         for name, hz in (rates_hz or {}).items():
             self.set_rate_hz(name, hz)
         self._hb_next_s: float | None = None
@@ -234,7 +257,7 @@ class VehicleEndpoint:
         self._failsafes_seen = 0  # failsafes already announced by STATUSTEXT
         self._notes: list[tuple[int, str]] = []  # STATUSTEXTs for the next HEARTBEAT's datagram
         self._offboard_sysid: int | None = None  # the system whose setpoints it last took
-        self._once: list[int] = []  # streamed messages asked for by REQUEST_MESSAGE
+        self._once_closed: dict[int, list[int]] = {}  # REQUEST_MESSAGE on a link not open
 
         self._state_path = None  # persist_signing: the signing state file, its period, next save
         self._state_every_s = 1.0
@@ -286,28 +309,55 @@ class VehicleEndpoint:
 
     # ---------------------------------------------------------------------------------- rates
 
-    def set_rate_hz(self, name: str, rate_hz: float | None) -> None:
-        """Set a telemetry rate by message name; 0 or None stops it. KeyError naming the streams
-        if `name` is not one; ValueError for a negative or non-finite rate."""
+    def open_link(self, link: int) -> None:
+        """Stream telemetry and HEARTBEAT on `link` (>= 1; link 0 always streams), out of
+        `take_link_frames`, at the rates every link starts with; its own SET_MESSAGE_INTERVAL
+        changes only its own rates. A link that is not open gets only the answers to what it
+        sent. Opening an open link changes nothing."""
+        if isinstance(link, bool) or not isinstance(link, int) or link < 1:
+            raise ValueError(f"link must be an integer >= 1 (0 is the offboard link), got {link!r}")
+        if link not in self._links:
+            self._links[link] = _Link(self._fresh_streams())
+            self._others = sorted((k, v) for k, v in self._links.items() if k != 0)
+
+    def _fresh_streams(self) -> dict[int, _Stream]:
+        return {mid: _Stream(s.name, s.default_hz, s.interval_s) for mid, s in self._start.items()}
+
+    def set_rate_hz(self, name: str, rate_hz: float | None, *, link: int | None = None) -> None:
+        """Set a telemetry rate by message name; 0 or None stops it. On `link` alone, or (None)
+        on every open link and on those opened later. KeyError naming the streams if `name` is
+        not one, or naming the link if it is not open; ValueError for a negative or non-finite
+        rate."""
         try:
             mid = message_id(name)
-            stream = self._streams[mid]
+            self._start[mid]
         except KeyError:
             raise KeyError(
                 f"{name!r} is not a telemetry stream; streams: {', '.join(DEFAULT_RATES_HZ)}"
             ) from None
+        if link is not None and link not in self._links:
+            raise KeyError(f"link {link!r} is not open")
         if rate_hz is not None and not (math.isfinite(rate_hz) and rate_hz >= 0):
             raise ValueError(f"rate of {name} must be >= 0 Hz, got {rate_hz}")
-        stream.interval_s = _interval(rate_hz)
-        stream.next_due_s = None
-        self._quiet_until_s = -math.inf
+        if link is None:
+            self._start[mid].interval_s = _interval(rate_hz)
+        for k, ln in self._links.items():
+            if link is None or k == link:
+                stream = ln.streams[mid]
+                stream.interval_s = _interval(rate_hz)
+                stream.next_due_s = None
+                ln.quiet_until_s = -math.inf
 
     @property
     def rates_hz(self) -> dict[str, float]:
-        """Current telemetry rates by message name (0 when off)."""
+        """Current telemetry rates of the offboard link (0) by message name (0 when off)."""
+        return self.link_rates_hz(0)
+
+    def link_rates_hz(self, link: int) -> dict[str, float]:
+        """Current telemetry rates of an open link by message name (0 when off)."""
         return {
             s.name: (0.0 if s.interval_s is None else 1.0 / s.interval_s)
-            for s in self._streams.values()
+            for s in self._links[link].streams.values()
         }
 
     # ---------------------------------------------------------------------------------- input
@@ -510,17 +560,23 @@ class VehicleEndpoint:
                 ("AUTOPILOT_VERSION", self._autopilot_version_fields(), self._link)
             )
             return ACCEPTED
-        if mid == _ID_HEARTBEAT or mid in self._streams:
+        if mid == _ID_HEARTBEAT or mid in self._start:
             if mid == _ID_HEARTBEAT:
-                self._hb_next_s = None
+                self._hb_next_s = None  # (every link's: they share the HEARTBEAT's schedule)
+            elif self._link in self._links:
+                self._links[self._link].once.append(mid)  # on the requester's link only
             else:
-                self._once.append(mid)
+                self._once_closed.setdefault(self._link, []).append(mid)
             return ACCEPTED
         return DENIED
 
     def _cmd_set_interval(self, cmd: _Command, t_s: float) -> int:
+        """The interval of one stream on the link the command came in on (and no other: MAVLink's
+        message-rates guide, and PX4 and ArduPilot keep rates per mavlink instance or channel).
+        A link that is not open streams nothing: DENIED."""
         mid, interval_us = _as_int(cmd.params[0]), float(cmd.params[1])
-        stream = self._streams.get(mid) if mid is not None else None
+        link = self._links.get(self._link)
+        stream = link.streams.get(mid) if mid is not None and link is not None else None
         if stream is None or not math.isfinite(interval_us):
             return DENIED
         if interval_us == -1.0:
@@ -532,7 +588,7 @@ class VehicleEndpoint:
         else:
             return DENIED
         stream.next_due_s = None
-        self._quiet_until_s = -math.inf
+        link.quiet_until_s = -math.inf
         return ACCEPTED
 
     def _autopilot_version_fields(self) -> dict:
@@ -621,7 +677,9 @@ class VehicleEndpoint:
     # --------------------------------------------------------------------------------- output
 
     def poll(self, t_s: float) -> list[bytes]:
-        """The encoded messages due at t_s: replies first, then HEARTBEAT and telemetry."""
+        """The encoded messages due at t_s on the offboard link (0): replies first, then
+        HEARTBEAT and telemetry. What is due on the other links (their replies, and for an open
+        link its HEARTBEAT and its own telemetry) is encoded here too, for `take_link_frames`."""
         t = float(t_s)
         if self._state_path is not None and t >= self._state_due_s:
             self._state_due_s = t + self._state_every_s
@@ -631,35 +689,39 @@ class VehicleEndpoint:
             if link == 0:
                 out.append((name, fields))
             else:
-                try:
-                    self._side.append((link, self.stream.encode(name, fields)))
-                except Exception as exc:  # noqa: BLE001 - a bad value must not stop the others
-                    self.counters.telemetry_skipped += 1
-                    log.debug("vehicle %d: %s not encoded: %s", self.sysid, name, exc)
+                frame = self._encode_on(link, name, fields)
+                if frame is not None:
+                    self._side.append((link, frame))
         self._replies.clear()
         status = self._safe(self.autopilot.status)
         if status is None:
             status = AutopilotStatus(crashed=True)
         notes = self._mode_notes(status)
+        heartbeat = None
         if self._due_heartbeat(t, status.mode):
-            out.append(("HEARTBEAT", self._heartbeat_fields(status)))
-        due = [] if t < self._quiet_until_s else self._due_streams(t)
-        if self._once:
-            due += [mid for mid in self._once if mid not in due]
-            self._once.clear()
+            heartbeat = self._heartbeat_fields(status)
+            out.append(("HEARTBEAT", heartbeat))
+        link0 = self._links[0]
+        due = [] if t < link0.quiet_until_s else self._due_streams(t, link0)
+        if link0.once:
+            due += [mid for mid in link0.once if mid not in due]
+            link0.once.clear()
+        state = _UNREAD
+        sent: dict[int, dict | None] = {}  # this poll's telemetry fields, for the other links
         if due:
             state = self._safe(self.autopilot.state)
             ms = _boot_ms(t)
             streams = self._streams
             for mid in due:
                 name = streams[mid].name
-                fields = self._telemetry(name, state, status, t, ms)
+                fields = sent[mid] = self._telemetry(name, state, status, t, ms)
                 if fields is not None:
                     out.append((name, fields))
-        if not out:
+        if not out and not self._others and not self._once_closed:
             return []
         frames = []
         encode = self.stream.encode
+        noted: list[tuple[int, str]] = []  # the STATUSTEXTs that went with link 0's HEARTBEAT
         for name, fields in out:
             try:
                 frame = encode(name, fields)
@@ -671,17 +733,70 @@ class VehicleEndpoint:
                     self.counters.messages_sent += len(notes)
                     self._failsafes_seen = status.failsafes
                     self._notes.clear()
-                    notes = []
+                    noted, notes = notes, []
                 frames.append(frame)
             except Exception as exc:  # noqa: BLE001 - a bad value must not stop the others
                 self.counters.telemetry_skipped += 1
                 log.debug("vehicle %d: %s not encoded: %s", self.sysid, name, exc)
         self.counters.messages_sent += len(frames)
+        if self._others or self._once_closed:
+            self._poll_others(t, status, heartbeat, noted, sent, state)
         return frames
 
+    def _poll_others(self, t, status, heartbeat, noted, sent, state) -> None:
+        """Each open link but 0: the HEARTBEAT of this poll (with the STATUSTEXTs link 0's
+        carried) and the telemetry due on its own schedule, fields computed once per poll for
+        every link (`sent`); then what REQUEST_MESSAGE asked for on links that are not open."""
+        ms = _UNREAD
+        for link, ln in [*self._others, *((k, None) for k in self._once_closed)]:
+            if ln is None:
+                due = self._once_closed.pop(link)
+            else:
+                due = [] if t < ln.quiet_until_s else self._due_streams(t, ln)
+                if ln.once:
+                    due += [mid for mid in ln.once if mid not in due]
+                    ln.once.clear()
+                if heartbeat is not None:
+                    frame = self._encode_on(link, "HEARTBEAT", heartbeat, noted)
+                    if frame is not None:
+                        self._side.append((link, frame))
+            for mid in due:
+                if mid not in sent:
+                    if state is _UNREAD:
+                        state = self._safe(self.autopilot.state)
+                    if ms is _UNREAD:
+                        ms = _boot_ms(t)
+                    sent[mid] = self._telemetry(self._start[mid].name, state, status, t, ms)
+                fields = sent[mid]
+                if fields is not None:
+                    frame = self._encode_on(link, self._start[mid].name, fields)
+                    if frame is not None:
+                        self._side.append((link, frame))
+
+    def _encode_on(self, link: int, name: str, fields: dict, notes=()) -> bytes | None:
+        """A message for a link other than 0, encoded with that link's own sequence numbers (each
+        link counts its own, as each PX4 mavlink instance and ArduPilot channel does), and any
+        STATUSTEXTs in its datagram; None (counted) if it cannot be encoded."""
+        mav = self.stream.mav
+        own = mav.seq
+        mav.seq = self._seq.get(link, 0)
+        try:
+            frame = self.stream.encode(name, fields)
+            for note in notes:
+                frame += self.stream.encode("STATUSTEXT", codec.statustext_fields(*note))
+        except Exception as exc:  # noqa: BLE001 - a bad value must not stop the others
+            self.counters.telemetry_skipped += 1
+            log.debug("vehicle %d: %s not encoded: %s", self.sysid, name, exc)
+            return None
+        finally:
+            self._seq[link] = mav.seq
+            mav.seq = own
+        return frame
+
     def take_link_frames(self) -> list[tuple[int, bytes]]:
-        """The encoded replies for links other than 0, (link, frame), since the last call (they
-        are encoded by `poll`); the caller sends each on its link."""
+        """The frames for links other than 0, (link, frame), since the last call (encoded by
+        `poll`): the answers to what each link sent, and for an open link its HEARTBEAT,
+        STATUSTEXTs and telemetry; the caller sends each on its link."""
         out, self._side = self._side, []
         return out
 
@@ -712,13 +827,15 @@ class VehicleEndpoint:
         self._hb_next_s = _next_due(self._hb_next_s, t, 1.0 / HEARTBEAT_HZ)
         return True
 
-    def _due_streams(self, t: float) -> list[int]:
-        """The ids of the streams due at t, in stream order, each moved on to its next due
-        time; sets `_quiet_until_s` to just before the earliest next due time of a running
-        stream (+inf when none runs), before which no poll needs to look."""
+    def _due_streams(self, t: float, link: _Link | None = None) -> list[int]:
+        """The ids of the streams of `link` (the offboard link's by default) due at t, in stream
+        order, each moved on to its next due time; sets the link's `quiet_until_s` to just
+        before the earliest next due time of a running stream (+inf when none runs), before
+        which no poll needs to look."""
+        ln = self._links[0] if link is None else link
         due = []
         quiet = None  # (as min() over the running streams: the first, then any smaller one)
-        for mid, s in self._streams.items():
+        for mid, s in ln.streams.items():
             interval = s.interval_s
             if interval is None:
                 continue
@@ -730,7 +847,7 @@ class VehicleEndpoint:
                 nxt -= _EPS_S
                 if quiet is None or nxt < quiet:
                     quiet = nxt
-        self._quiet_until_s = math.inf if quiet is None else quiet
+        ln.quiet_until_s = math.inf if quiet is None else quiet
         return due
 
     def _heartbeat_fields(self, status: AutopilotStatus) -> dict:

@@ -6,7 +6,9 @@ the wall clock times `--speedup`. As PX4's multi-vehicle SITL: instance I is sys
 sends to UDP 14540 + I on the loopback interface, where a bridge or MAVSDK listens, and every
 vehicle also sends to UDP 14550 (`--gcs-connect`), the ground-station link where QGroundControl
 and MAVProxy listen: the same telemetry, STATUSTEXT, parameters and commands, each answer going
-back on the link its request came in on.
+back on the link its request came in on, and each link with its own stream rates (a
+SET_MESSAGE_INTERVAL changes the rate on its own link only, as PX4 keeps rates per mavlink
+instance).
 
     python -m sitl.vehicle --instance I [--connect URL] [--origin LAT,LON,ALT] [--north-m N]
         [--east-m E] [--alt-m A] [--heading-deg H] [--airspeed-mps V] [--speedup X]
@@ -123,15 +125,17 @@ def serve(
     the CPU (fewer wake-ups, warm caches), which is what lets dozens of vehicles share a machine;
     it adds at most 1 / _WAKE_HZ of latency, well inside a 20 Hz setpoint period.
 
-    `gcs` is the ground-station link: what it receives is handled as link 1, everything the
-    vehicle sends by itself goes on both links, and each answer on the link its request came in.
+    `gcs` is the ground-station link, the endpoint's link 1: what it receives is handled there,
+    and it gets its own HEARTBEAT, STATUSTEXTs and telemetry at its own stream rates (a ground
+    station's SET_MESSAGE_INTERVAL changes its link only), and the answers to its requests.
     """
     links = [transport] if gcs is None else [transport, gcs]
+    if gcs is not None:
+        endpoint.open_link(1)
 
     def send(frames: list[bytes]) -> None:
         for frame in frames:
-            for tr in links:
-                tr.send(frame)
+            transport.send(frame)
         if gcs is not None:
             for _, frame in endpoint.take_link_frames():
                 gcs.send(frame)

@@ -819,12 +819,12 @@ def test_due_streams_moves_each_due_stream_on_and_sets_the_quiet_time():
     running = {mid: s for mid, s in ep._streams.items() if s.interval_s}
     assert ep._due_streams(0.0) == list(running)
     assert all(s.next_due_s == s.interval_s for s in running.values())
-    assert ep._quiet_until_s == 0.02 - _EPS_S  # VFR_HUD at 50 Hz comes first
+    assert ep._links[0].quiet_until_s == 0.02 - _EPS_S  # VFR_HUD at 50 Hz comes first
     assert ep._due_streams(0.02) == [message_id("VFR_HUD")]
-    assert ep._quiet_until_s == min(s.next_due_s for s in running.values()) - _EPS_S
+    assert ep._links[0].quiet_until_s == min(s.next_due_s for s in running.values()) - _EPS_S
     for s in ep._streams.values():
         s.interval_s = None
-    assert ep._due_streams(1.0) == [] and ep._quiet_until_s == math.inf
+    assert ep._due_streams(1.0) == [] and ep._links[0].quiet_until_s == math.inf
 
 
 def test_a_takeover_and_a_release_are_announced_by_statustext():
@@ -879,3 +879,82 @@ def test_the_takeover_text_names_the_ground_station():
     assert texts == [(mavlink.MAV_SEVERITY_NOTICE, "Taken over by system 255: GUIDED to LOITER")]
     later = [m.get_type() for t in (1.0, 2.0) for m in gcs.poll(t)]
     assert "STATUSTEXT" not in later  # once
+
+
+# --- stream rates per link (issue 26, item 3)
+
+
+def _interval_command(tx: MavlinkStream, name: str, interval_us: float) -> bytes:
+    return tx.encode("COMMAND_LONG", dict(
+        target_system=SYSID, target_component=1, command=mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+        confirmation=0, param1=float(message_id(name)), param2=float(interval_us), param3=0.0,
+        param4=0.0, param5=0.0, param6=0.0, param7=0.0,
+    ))  # fmt: skip
+
+
+def test_a_ground_station_s_message_interval_changes_its_own_link_only():
+    """Link 1 (a ground station's, opened) starts at the rates of link 0; its
+    SET_MESSAGE_INTERVAL -1 stops the stream on link 1 alone, answered there; link 0 streams on
+    at its rate, and its frames are byte for byte those of an endpoint without link 1 (the
+    offboard link's messages, times and sequence numbers are what they were)."""
+    ap, ep, _ = make()
+    _, alone, _ = make()
+    ep.open_link(1)
+    tx = MavlinkStream(*GCS)
+    main: list = []
+    side: list = []
+    for k in range(301):  # 3 s at 100 Hz
+        t = k / 100.0
+        if k == 100:
+            ep.receive(_interval_command(tx, "ATTITUDE_QUATERNION", -1), t, link=1)
+            ep.receive(tx.encode("COMMAND_LONG", dict(
+                target_system=SYSID, target_component=1, command=mavlink.MAV_CMD_REQUEST_MESSAGE,
+                confirmation=0, param1=float(message_id("HOME_POSITION")), param2=0.0,
+                param3=0.0, param4=0.0, param5=0.0, param6=0.0, param7=0.0,
+            )), t, link=1)  # fmt: skip
+        frames = ep.poll(t)
+        assert frames == alone.poll(t)  # link 0 as if link 1 were not there
+        main += [(t, f) for f in frames]
+        side += [(t, f) for _, f in ep.take_link_frames()]
+    rx0, rx1 = MavlinkStream(*GCS), MavlinkStream(*GCS)
+    m0 = [(t, m) for t, f in main for m in rx0.parse(f)]
+    m1 = [(t, m) for t, f in side for m in rx1.parse(f)]
+
+    def count(msgs, name, t0, t1):
+        return sum(1 for t, m in msgs if m.get_type() == name and t0 <= t < t1)
+
+    q = "ATTITUDE_QUATERNION"
+    assert count(m0, q, 0.0, 1.0) == count(m1, q, 0.0, 1.0) == 25  # the same start rates
+    assert count(m0, q, 1.0, 3.0) == 50 and count(m1, q, 1.01, 3.0) == 0
+    assert count(m1, "GLOBAL_POSITION_INT", 1.0, 3.0) == 50  # its other streams go on
+    assert count(m1, "HEARTBEAT", 1.0, 3.0) == 2
+    acks1 = [(m.command, m.result) for _, m in m1 if m.get_type() == "COMMAND_ACK"]
+    assert acks1 == [(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0), (mavlink.MAV_CMD_REQUEST_MESSAGE, 0)]
+    assert not [m for _, m in m0 if m.get_type() == "COMMAND_ACK"]
+    assert count(m1, "HOME_POSITION", 1.0, 1.01) == 1 and count(m0, "HOME_POSITION", 1.0, 1.01) == 0
+    assert ep.rates_hz[q] == 25.0 and ep.link_rates_hz(1)[q] == 0.0
+    # each link numbers its own frames: no gap on either
+    for msgs in (m0, m1):
+        seqs = [m.get_seq() for _, m in msgs]
+        assert all((b - a) % 256 == 1 for a, b in zip(seqs, seqs[1:], strict=False))
+
+
+def test_a_link_that_is_not_open_streams_nothing_and_set_rate_names_what_is_wrong():
+    _, ep, _ = make()
+    tx = MavlinkStream(*GCS)
+    ep.receive(_interval_command(tx, "ATTITUDE", 100_000), 0.0, link=2)
+    ep.poll(0.0)
+    side = [m for _, f in ep.take_link_frames() for m in MavlinkStream(*GCS).parse(f)]
+    assert [(m.get_type(), m.result) for m in side] == [
+        ("COMMAND_ACK", mavlink.MAV_RESULT_DENIED)
+    ]  # answered on its link, nothing streamed there
+    assert ep.rates_hz["ATTITUDE"] == DEFAULT_RATES_HZ["ATTITUDE"]
+    with pytest.raises(KeyError, match="link 3 is not open"):
+        ep.set_rate_hz("ATTITUDE", 1.0, link=3)
+    with pytest.raises(ValueError, match="link must be"):
+        ep.open_link(0)
+    ep.set_rate_hz("ATTITUDE", 5.0)  # every link, and those opened later
+    ep.open_link(1)
+    assert ep.link_rates_hz(1)["ATTITUDE"] == 5.0
+    ep.set_rate_hz("ATTITUDE", 1.0, link=1)
+    assert ep.rates_hz["ATTITUDE"] == 5.0 and ep.link_rates_hz(1)["ATTITUDE"] == 1.0

@@ -166,3 +166,75 @@ def test_ground_station_sees_every_aircraft_and_a_pilot_takes_one(tmp_path, capl
             for i in (1, 2, 4, 5)
         ]
     )  # and no failsafe was announced
+
+
+def test_a_ground_station_s_set_message_interval_changes_its_own_link_only():
+    """A real `python -m sitl.vehicle` over loopback UDP with both links: the ground station
+    sends SET_MESSAGE_INTERVAL -1 for ATTITUDE_QUATERNION on its link (14550's); it no longer
+    receives that stream there, while the offboard link still does at its 25 Hz (by the
+    messages' own time_boot_ms), and each link's sequence numbers run without a gap."""
+    from bridge.mavlink import MavlinkStream, message_id
+    from bridge.transport import open_transport
+
+    offboard = open_transport("udpin:127.0.0.1:0")
+    station = open_transport("udpin:127.0.0.1:0")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sitl.vehicle", "--instance", "40", "--connect",
+         f"udpout:127.0.0.1:{offboard.local_address[1]}", "--gcs-connect",
+         f"udpout:127.0.0.1:{station.local_address[1]}"],
+        cwd=Path(__file__).resolve().parents[2], stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    q = "ATTITUDE_QUATERNION"
+    rx0, rx1, tx = MavlinkStream(GCS_SYSID, 190), MavlinkStream(GCS_SYSID, 190), None
+    heard: dict[int, list] = {0: [], 1: []}  # link -> [(phase, message)]
+    phase = 0  # 0 before the command, 1 after its ACK
+    try:
+        assert "ready" in proc.stdout.readline()
+        tx = MavlinkStream(GCS_SYSID, 190)
+        t0 = time.monotonic()
+        sent_at = None
+        while time.monotonic() - t0 < 8.0:
+            for link, tr, rx in ((0, offboard, rx0), (1, station, rx1)):
+                for chunk in tr.recv():
+                    for m in rx.parse(chunk):
+                        heard[link].append((phase, m))
+                        if (link == 1 and m.get_type() == "COMMAND_ACK"
+                                and m.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL):  # fmt: skip
+                            assert m.result == mavlink.MAV_RESULT_ACCEPTED
+                            phase = 1
+                            t_ack = time.monotonic()
+            if sent_at is None and time.monotonic() - t0 > 1.5 and heard[1]:
+                station.send(tx.encode("COMMAND_LONG", dict(
+                    target_system=41, target_component=1,
+                    command=mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, confirmation=0,
+                    param1=float(message_id(q)), param2=-1.0, param3=0.0, param4=0.0,
+                    param5=0.0, param6=0.0, param7=0.0,
+                )))  # fmt: skip
+                sent_at = time.monotonic()
+            if phase == 1 and time.monotonic() - t_ack > 3.0:
+                break
+            time.sleep(0.005)
+    finally:
+        proc.terminate()
+        out, err = proc.communicate(timeout=15)
+        offboard.close()
+        station.close()
+    assert proc.returncode == 0 and "Traceback" not in err, err
+    assert phase == 1, "no COMMAND_ACK on the ground-station link"
+
+    def stream(link, ph):
+        return [m for p, m in heard[link] if p == ph and m.get_type() == q]
+
+    assert len(stream(1, 0)) > 20  # the ground station had it before ...
+    assert stream(1, 1) == []  # ... and not after
+    after = stream(0, 1)
+    assert len(after) > 50  # 3 s of it on the offboard link
+    span_s = (after[-1].time_boot_ms - after[0].time_boot_ms) / 1000.0
+    assert (len(after) - 1) / span_s == pytest.approx(25.0, rel=0.02)
+    # the ground station's other streams go on, and the ACK went to it alone
+    assert sum(1 for p, m in heard[1] if p == 1 and m.get_type() == "GLOBAL_POSITION_INT") > 50
+    assert not any(m.get_type() == "COMMAND_ACK" for _, m in heard[0])
+    for link in (0, 1):
+        seqs = [m.get_seq() for _, m in heard[link]]
+        assert all((b - a) % 256 == 1 for a, b in zip(seqs, seqs[1:], strict=False)), link
