@@ -275,10 +275,12 @@ class VehicleEndpoint:
     def persist_signing(self, path, *, every_s: float = 1.0) -> SigningState | None:
         """Keep the signing state in `path` across restarts: take up what is saved there now
         (the own timestamps go on above it, a frame signed before is refused as a replay; a
-        damaged file gives bridge.signing's safe fallback), then save it every `every_s` of the
-        `t_s` clock from `poll` and at `save_signing_state`. Returns what was taken up (None:
-        nothing saved yet). ValueError without a signing key; SigningStateError if the file
-        exists but cannot even be looked at."""
+        damaged file gives bridge.signing's safe fallback), write it back at once (so that a
+        file that cannot be written is found now, not after the first frame), then save it
+        every `every_s` of the `t_s` clock from `poll` and at `save_signing_state`. Returns
+        what was taken up (None: nothing saved yet). ValueError without a signing key;
+        SigningStateError, naming the file and the reason, if it exists but cannot even be
+        looked at, or cannot be written (nothing is kept then)."""
         if self.stream.signing_state() is None:
             raise ValueError("persist_signing needs a signing key")
         if not (math.isfinite(every_s) and every_s > 0.0):
@@ -286,6 +288,7 @@ class VehicleEndpoint:
         state = load_signing_state(path)
         if state is not None:
             self.stream.restore_signing_state(state)
+        save_signing_state(path, self.stream.signing_state(), durable=True)
         self._state_path = path
         self._state_every_s = float(every_s)
         self._state_due_s = -math.inf

@@ -48,6 +48,11 @@ TURBULENCE = ("none", "light", "moderate", "severe")
 MAX_WIND_MPS = 40.0
 """Steady wind above this (per component) is beyond any airframe of the catalogue."""
 MAX_SPEEDUP = 1000.0
+SIGNING_STATE = ("require", "new")
+"""`--signing-state`: what a keyed vehicle does when its signing state file (beside the key,
+bridge.signing.signing_state_path) does not exist yet. `require` (the default) refuses to start;
+`new` starts a new one, with a warning. Both take up a file that exists and refuse one that
+cannot be written."""
 MAX_SEED = 2**31 - 1
 """JSBSim's random seed, simulation/randomseed, is a C int (FGFDMExec::SRand(int), tied in
 FGFDMExec.cpp): measured with JSBSim 1.3.3, 2**31 - 1 reads back as written and 2**31 (or any
@@ -102,6 +107,7 @@ class VehicleDescription:
     wind_ned_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
     turbulence: str = "none"
     signing_key_file: str | None = None  # 32 raw bytes or 64 hex digits
+    signing_state: str = SIGNING_STATE[0]  # with a key and no state file: refuse, or start anew
     stream_rates_hz: tuple[tuple[str, float], ...] = ()
     gcs_connect: str = GCS_CONNECT
 
@@ -178,6 +184,11 @@ class VehicleDescription:
             raise VehicleDescriptionError(
                 f"--wind-ned-mps must be 3 finite components of at most {MAX_WIND_MPS:g} m/s, "
                 f"got {self.wind_ned_mps!r}"
+            )
+        if self.signing_state not in SIGNING_STATE:
+            raise VehicleDescriptionError(
+                f"--signing-state must be one of {', '.join(SIGNING_STATE)}, "
+                f"got {self.signing_state!r}"
             )
         if self.turbulence not in TURBULENCE:
             raise VehicleDescriptionError(
@@ -388,6 +399,18 @@ def argument_parser() -> argparse.ArgumentParser:
         metavar="FILE",
         help="MAVLink 2 signing key file (32 raw bytes or 64 hex digits): sign everything, "
         "accept only correctly signed input (default: no signing)",
+    )
+    p.add_argument(
+        "--signing-state",
+        choices=SIGNING_STATE,
+        default=d.signing_state,
+        help="with --signing-key: the signing state file FILE.<sysid>.state beside the key keeps "
+        "the signing timestamps across restarts, so that a signed frame captured before a "
+        "restart (a command, a setpoint) is refused after it. 'require' (default): refuse to "
+        "start when it does not exist; 'new': start a new one (a first start, or the file was "
+        "lost), which leaves frames signed within the minute before this start open to replay "
+        "until the genuine sender's newer frames are heard. Either way an existing file is "
+        "taken up, and one that cannot be written is refused",
     )
     p.add_argument(
         "--stream-rate",

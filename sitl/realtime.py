@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import dataclasses
 import json
 import logging
 import os
@@ -54,7 +55,11 @@ VEHICLE_NICENESS = 15
 
 
 def vehicle_command(description: VehicleDescription) -> list[str]:
-    """The command line that starts a vehicle process for a description."""
+    """The command line that starts a vehicle process for a description. A keyed vehicle of a
+    run takes up its signing state file beside the key, and starts a new one when there is none
+    yet (`--signing-state new`: a first run with this key), where one started by hand refuses."""
+    if description.signing_key_file is not None:
+        description = dataclasses.replace(description, signing_state="new")
     return [sys.executable, "-m", "sitl.vehicle", *description.to_argv()]
 
 

@@ -14,7 +14,8 @@ instance).
         [--east-m E] [--alt-m A] [--heading-deg H] [--airspeed-mps V] [--speedup X]
         [--autopilot px4|ardupilot] [--field SPEC] [--airframe NAME] [--physics-hz F]
         [--control-hz F] [--seed S] [--wind-ned-mps N,E,D] [--turbulence LEVEL]
-        [--signing-key FILE] [--stream-rate MESSAGE=HZ ...] [--gcs-connect URL|none]
+        [--signing-key FILE [--signing-state require|new]] [--stream-rate MESSAGE=HZ ...]
+        [--gcs-connect URL|none]
 
 Without `--north-m`, `--east-m` and `--alt-m`, instance I starts where aircraft I of the default
 swarm starts (`sitl.description.default_swarm_start`: `python -m sitl.swarm`'s deployment, seed
@@ -46,7 +47,7 @@ from aircraft.errors import FdmError
 from aircraft.fdm import CrashError
 from aircraft.flight_stack import FlightStack
 from bridge.endpoint import VehicleEndpoint
-from bridge.signing import signing_state_path, signing_timestamp
+from bridge.signing import SigningStateError, signing_state_path, signing_timestamp
 from bridge.transport import Transport, TransportError, carries_datagrams, open_transport
 from sitl import description as vehicle_description
 from sitl.description import (
@@ -102,6 +103,37 @@ def parse_ready_line(line: str) -> dict | None:
         physics_hz=float(m["physics_hz"]),
         control_hz=float(m["control_hz"]),
         seed=int(m["seed"]),
+    )
+
+
+def signing_state_file(description: VehicleDescription):
+    """The signing state file of a keyed vehicle (None without a key), checked against
+    `--signing-state`: VehicleDescriptionError naming the file and the flag if it does not exist
+    and the description requires it. What it protects: the signing timestamps a restart must not
+    forget (bridge/signing.py; MAVLink's signing specification asks that they be kept in
+    persistent storage). Without it the vehicle starts from its clock and, as pymavlink accepts
+    a stream it does not know when its timestamp is at most a minute behind its own, takes a
+    frame signed within the minute before its start, or after it, as a new stream."""
+    if description.signing_key_file is None:
+        return None
+    path = signing_state_path(description.signing_key_file, description.sysid)
+    if description.signing_state == "require" and not path.exists():
+        raise VehicleDescriptionError(
+            f"--signing-key: no signing state {str(path)!r} beside the key. It keeps this "
+            "vehicle's signing timestamps across restarts, so that a signed frame captured "
+            "before a restart (an OFFBOARD command, its setpoints) is refused after it; without "
+            "it such frames are accepted again. Start with --signing-state new to begin a new "
+            "one (a first start, or the file was lost)"
+        )
+    return path
+
+
+def _new_state_warning(path) -> str:
+    return (
+        f"no signing state {str(path)!r}: a new one is started (--signing-state new). Until "
+        "the genuine senders' newer frames are heard, signed frames captured less than a "
+        "minute before this start (by this machine's clock), or after it, are accepted again "
+        "(a captured OFFBOARD command and its setpoints included); earlier ones are refused"
     )
 
 
@@ -193,6 +225,7 @@ def run(
     """
     description.validate()
     key = description.load_signing_key()
+    state_file = signing_state_file(description)  # refused before anything starts
     stop = stop or threading.Event()
     transport = open_transport(description.url)
     gcs = None
@@ -203,9 +236,17 @@ def run(
             description, signing_key=key, signing_timestamp=signing_timestamp(time.time())
         )
         endpoint.datagrams = carries_datagrams(transport)  # UDP: each datagram parsed alone
-        if description.signing_key_file is not None:  # replay protection across restarts
-            state_file = signing_state_path(description.signing_key_file, description.sysid)
-            endpoint.persist_signing(state_file, every_s=description.speedup)  # 1 s of wall time
+        if state_file is not None:  # replay protection across restarts
+            existed = state_file.exists()
+            try:
+                endpoint.persist_signing(state_file, every_s=description.speedup)  # 1 s of wall
+            except SigningStateError as exc:
+                raise VehicleDescriptionError(
+                    f"--signing-key: {exc}: the signing state must be writable, or frames "
+                    "captured before a restart are accepted again after it"
+                ) from None
+            if not existed:
+                log.warning("vehicle %d: %s", description.sysid, _new_state_warning(state_file))
         if on_ready is not None:
             on_ready(ready_line(description, stack, endpoint))
         ok = serve(stack, endpoint, transport, stop, speedup=description.speedup, gcs=gcs)

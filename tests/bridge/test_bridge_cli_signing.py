@@ -42,6 +42,8 @@ def _vehicles(key_file: Path, base: int) -> list[subprocess.Popen]:
                     str(h),
                     "--signing-key",
                     str(key_file),
+                    "--signing-state",  # a first start: no state file beside the key yet
+                    "new",
                 ],
                 stdout=subprocess.PIPE,
                 stderr=subprocess.PIPE,

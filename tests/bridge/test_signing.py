@@ -240,10 +240,11 @@ def test_item6_damaged_state_file_warns_and_refuses_what_was_signed_before_it(
 class _Vehicle:
     """`python -m sitl.vehicle` sending to `port`, read until its ready line."""
 
-    def __init__(self, port: int, key_file, instance: int) -> None:
+    def __init__(self, port: int, key_file, instance: int, *extra: str) -> None:
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "sitl.vehicle", "--instance", str(instance), "--connect",
-             f"udpout:127.0.0.1:{port}", "--signing-key", str(key_file), "--gcs-connect", "none"],
+             f"udpout:127.0.0.1:{port}", "--signing-key", str(key_file), "--gcs-connect", "none",
+             *extra],
             cwd=REPO, env=dict(os.environ, PYTHONUNBUFFERED="1"),
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
@@ -285,12 +286,12 @@ def test_item6_signed_frame_captured_before_a_restart_is_refused_after_it(tmp_pa
     port = sock.getsockname()[1]
     procs: list[_Vehicle] = []
 
-    def start() -> tuple[_Vehicle, tuple[str, int]]:
+    def start(*extra: str) -> tuple[_Vehicle, tuple[str, int]]:
         sock.setblocking(False)
         with contextlib.suppress(BlockingIOError):
             while True:  # what the previous run left in the socket
                 sock.recvfrom(65536)
-        v = _Vehicle(port, key_file, instance)
+        v = _Vehicle(port, key_file, instance, *extra)
         procs.append(v)
         assert v.ready.startswith(f"vehicle {instance} ready"), v.proc.stderr.read()
         return v, _vehicle_address(sock)
@@ -301,7 +302,7 @@ def test_item6_signed_frame_captured_before_a_restart_is_refused_after_it(tmp_pa
         return s.encode("SET_ATTITUDE_TARGET", target)
 
     try:
-        v, addr = start()
+        v, addr = start("--signing-state", "new")  # the first start: no state file yet
         captured = fresh()
         sock.sendto(captured, addr)
         time.sleep(0.5)
@@ -311,7 +312,8 @@ def test_item6_signed_frame_captured_before_a_restart_is_refused_after_it(tmp_pa
         saved = load_signing_state(state_file)
         assert saved.streams[(0, *BRIDGE)] == _sig_timestamp(captured)
 
-        v, addr = start()  # the restart, seconds later: well inside pymavlink's minute
+        v, addr = start()  # the restart, seconds later: well inside pymavlink's minute (the
+        # default --signing-state require: the file is there)
         sock.sendto(captured, addr)  # the replay
         time.sleep(0.2)
         sock.sendto(fresh(), addr)
@@ -340,3 +342,115 @@ def test_item6_signed_frame_captured_before_a_restart_is_refused_after_it(tmp_pa
             if p.proc.poll() is None:
                 p.proc.kill()
                 p.proc.communicate(timeout=5)
+
+
+# --- issue 26, item 7: a keyed vehicle does not start without its signing state ----------------
+
+
+def _vehicle_cli(key_file, instance: int, *extra: str, timeout_s: float = 60.0):
+    """`python -m sitl.vehicle` with a key, expected to refuse: (exit status, stdout, stderr)."""
+    r = subprocess.run(
+        [sys.executable, "-m", "sitl.vehicle", "--instance", str(instance), "--connect",
+         "udpout:127.0.0.1:17201", "--signing-key", str(key_file), "--gcs-connect", "none",
+         *extra],
+        cwd=REPO, capture_output=True, text=True, timeout=timeout_s,
+    )  # fmt: skip
+    return r.returncode, r.stdout, r.stderr
+
+
+def test_item7_a_keyed_vehicle_without_its_state_file_refuses_to_start(tmp_path):
+    """No state file beside the key (a fresh machine, or it was deleted): exit 2 before anything
+    runs, the message naming the file, what it protects and the flag that starts anew; nothing
+    is written."""
+    key_file = tmp_path / "swarm.key"
+    key_file.write_text(KEY.hex())
+    rc, out, err = _vehicle_cli(key_file, 72)
+    state = signing_state_path(key_file, 73)
+    assert rc == 2 and out == "", (rc, out, err)
+    assert str(state) in err and "--signing-state new" in err and "refused after it" in err
+    assert "Traceback" not in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["swarm.key"]
+
+
+def test_item7_signing_state_new_starts_warns_and_writes_the_file(tmp_path):
+    key_file = tmp_path / "swarm.key"
+    key_file.write_text(KEY.hex())
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    try:
+        v = _Vehicle(sock.getsockname()[1], key_file, 73, "--signing-state", "new")
+        assert v.ready.startswith("vehicle 73 ready"), v.proc.stderr.read()
+        state = signing_state_path(key_file, 74)
+        assert load_signing_state(state) is not None  # written at once, before any frame
+        _, err = v.stop()
+    finally:
+        sock.close()
+        if v.proc.poll() is None:
+            v.proc.kill()
+            v.proc.communicate(timeout=5)
+    assert str(state) in err and "a new one is started (--signing-state new)" in err
+    assert "accepted again" in err and "Traceback" not in err
+    # started again with the file there, the default takes it up and says nothing of it
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    try:
+        v = _Vehicle(sock.getsockname()[1], key_file, 73)
+        assert v.ready.startswith("vehicle 73 ready"), v.proc.stderr.read()
+        _, err = v.stop()
+    finally:
+        sock.close()
+        if v.proc.poll() is None:
+            v.proc.kill()
+            v.proc.communicate(timeout=5)
+    assert "signing state" not in err
+
+
+@contextlib.contextmanager
+def _read_only_dir(path: Path):
+    """`path` made unwritable: mode 0555 for a user, the immutable attribute for root (whom
+    mode bits do not stop); skips where neither holds."""
+    if os.geteuid() != 0:
+        path.chmod(0o555)
+        try:
+            yield
+        finally:
+            path.chmod(0o755)
+        return
+    if subprocess.run(["chattr", "+i", str(path)], capture_output=True).returncode != 0:
+        pytest.skip("cannot make a directory unwritable here (root without chattr +i)")
+    try:
+        probe = path / "probe"
+        try:
+            probe.write_text("")
+        except OSError:
+            pass
+        else:
+            probe.unlink()
+            pytest.skip("chattr +i does not stop root here")
+        yield
+    finally:
+        subprocess.run(["chattr", "-i", str(path)], capture_output=True)
+
+
+@pytest.mark.parametrize("mode", ["require", "new"])
+def test_item7_an_unwritable_signing_state_is_refused(tmp_path, mode):
+    """The state file's place cannot be written: the key's directory read only (with a state
+    file there, or none and --signing-state new), or a directory where the file should be.
+    Refused whichever --signing-state: exit 2 naming the file, no traceback."""
+    key_dir = tmp_path / "keys"
+    key_dir.mkdir()
+    key_file = key_dir / "swarm.key"
+    key_file.write_text(KEY.hex())
+    state = signing_state_path(key_file, 75)
+    if mode == "require":
+        save_signing_state(state, SigningState(T0, {}))
+    with _read_only_dir(key_dir):
+        rc, out, err = _vehicle_cli(key_file, 74, "--signing-state", mode)
+    assert rc == 2 and out == "", (rc, out, err)
+    assert str(state) in err and "must be writable" in err and "Traceback" not in err
+    if mode == "require":
+        state.unlink()
+    state.mkdir()  # a directory in the file's place
+    rc, out, err = _vehicle_cli(key_file, 74, "--signing-state", "new")
+    assert rc == 2 and out == "", (rc, out, err)
+    assert str(state) in err and "must be writable" in err and "Traceback" not in err

@@ -48,6 +48,7 @@ ODD = VehicleDescription(
     wind_ned_mps=(-1.25, 7.5, 0.1),
     turbulence="moderate",
     signing_key_file="/tmp/some key file",
+    signing_state="new",
     stream_rates_hz=(("ATTITUDE", 2.0), ("GPS_RAW_INT", 0.0), ("VFR_HUD", 3.3333333333333335)),
     gcs_connect="udpout:127.0.0.1:16290",
 )
@@ -115,6 +116,7 @@ def test_bad_values_are_named():
         (dict(seed=-1), "--seed"),
         (dict(seed=2**31), r"--seed must be an integer in \[0, 2147483647\]"),
         (dict(turbulence="gale"), "--turbulence"),
+        (dict(signing_state="maybe"), "--signing-state must be one of require, new"),
         (dict(stream_rates_hz=(("NOPE", 1.0),)), "--stream-rate"),
         (dict(wind_ned_mps=(0.0, 99.0, 0.0)), "--wind-ned-mps"),
         (dict(control_hz=50.0), "control rate"),
@@ -261,3 +263,16 @@ def test_realtime_vehicles_report_the_scenario_settings(tmp_path):
         stats = s["links"][str(i + 1)]["vehicle"]
         assert (stats["physics_hz"], stats["control_hz"], stats["seed"]) == (240.0, 80.0, 5000 + i)
         assert math.isclose(stats["t_s"], 5.0, abs_tol=3.0)
+
+
+def test_a_run_s_keyed_vehicles_start_a_new_signing_state_where_one_started_by_hand_refuses():
+    """The real-time runner starts a keyed vehicle with --signing-state new (its first run
+    with a key has no state files yet); a vehicle started by hand requires the file."""
+    from sitl.realtime import vehicle_command
+
+    keyed = dataclasses.replace(VehicleDescription(), signing_key_file="/keys/swarm.key")
+    argv = vehicle_command(keyed)
+    assert argv[1:3] == ["-m", "sitl.vehicle"]
+    assert from_argv(argv[3:]) == dataclasses.replace(keyed, signing_state="new")
+    assert from_argv(["--instance", "0", "--signing-key", "/k"]).signing_state == "require"
+    assert from_argv(vehicle_command(VehicleDescription())[3:]) == VehicleDescription()

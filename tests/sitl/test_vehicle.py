@@ -661,7 +661,7 @@ def test_cli_signing_key_signs_and_enforces(processes, tmp_path):
         port = station.local_address[1]
         v = VehicleProcess(
             "--instance", "67", "--connect", f"udpout:127.0.0.1:{port}", "--signing-key",
-            str(key_file), "--speedup", "2",
+            str(key_file), "--signing-state", "new", "--speedup", "2",
         )  # fmt: skip
         processes.append(v)
         signed_rx = MavlinkStream(*GCS)
