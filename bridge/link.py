@@ -22,11 +22,26 @@ engage / release sequence of its dialect:
   until an ACCEPTED COMMAND_ACK and a HEARTBEAT after it in the hold mode confirm it. A link that
   never asked for the external mode has nothing to undo and goes back to IDLE without a command.
 
+Who else talks to a UDP link's port is judged from whole frames only: each datagram from
+another address than the vehicle's is parsed in full, its CRC checked and, when the link has a
+signing key, its signature and timestamp, as the link checks its vehicle's own frames. One with
+no frame that passes is counted (`forged_datagrams`) and has no other effect; a valid HEARTBEAT of
+the vehicle's system id from its autopilot (component 1) at another address is another autopilot
+of that system:
+- while the vehicle is still talking (heard within SILENCE_S of it), CONFLICT_HEARTBEATS of them
+  make it a second vehicle with the same system id;
+- once the vehicle has been silent for longer than the heartbeat timeout (it is lost), it is the
+  vehicle, restarted on a new port (`sitl.vehicle`'s, like any program that sends from an
+  ephemeral port, changes with each start): the link is bound to the new address, forgets the
+  old boot (modes, sequence numbers, acknowledgements), records it in `restarts`, and, when it
+  was engaging or engaged, engages it again from the start of its dialect's sequence.
+
 A link that cannot be trusted says so (`conflict`, a sentence naming the system and why) and is
 never commanded: two autopilots with one system id on it (one UDP port hearing that system's
-HEARTBEAT from a second address, or the sequence numbers of its frames running as two
-interleaved counters). `silence_note` says when its traffic stopped, and why when it can tell
-(another program bound to the same UDP port, which takes the datagrams: `udp_port_sockets`).
+valid HEARTBEATs from a second address while the first still talks, or the sequence numbers of
+its frames running as two interleaved counters). `silence_note` says when its traffic stopped,
+and why when it can tell (another program bound to the same UDP port, which takes the
+datagrams: `udp_port_sockets`).
 
 Time comes in as `t_s` (any monotonic clock the caller owns); nothing here reads the wall clock.
 Nothing a peer sends can raise out of `poll`: undecodable messages are counted and dropped.
@@ -75,7 +90,14 @@ SEQ_BACK_MAX = 10
 """More frames than this of SEQ_WINDOW whose sequence number went back by SEQ_BACK_MIN or more
 (two interleaved counters: two autopilots with one system id) make the link a conflict."""
 SILENCE_S = 1.0
-"""A link that heard its vehicle and then nothing for this long says so (`silence_note`)."""
+"""A link that heard its vehicle and then nothing for this long says so (`silence_note`), and
+is shown silent rather than in the last mode its vehicle reported (`silent`)."""
+CONFLICT_HEARTBEATS = 2
+"""Valid HEARTBEATs of the vehicle's system id from another address, each within SILENCE_S of
+the vehicle's own traffic, that make a second vehicle with that system id: one stray frame does
+not end a run, a second autopilot (1 Hz, MAVLink's HEARTBEAT rate) is named within seconds."""
+MAX_OTHER_ADDRESSES = 16
+"""Other addresses a link keeps track of (a flood from many ports cannot grow it)."""
 
 
 class EngageState(enum.Enum):
@@ -111,6 +133,30 @@ class LinkCounters:
     heartbeats_received: int = 0
     max_heartbeat_gap_s: float = 0.0  # longest time between two of the vehicle's HEARTBEATs
     foreign_datagrams: int = 0  # UDP datagrams from an address other than the vehicle's, dropped
+    # of those, the ones with no frame that passes the CRC (and the signature, with a key):
+    # ignored, never taken for a vehicle
+    forged_datagrams: int = 0
+
+
+@dataclass(slots=True)
+class Restart:
+    """The link's vehicle heard again from a new address after it was lost: a restart."""
+
+    t_s: float
+    old_address: tuple[str, int] | None
+    new_address: tuple[str, int]
+    silent_s: float  # how long the old address had been silent
+    engaged_again: bool  # the link was engaging or engaged: its sequence starts again
+
+
+@dataclass(slots=True)
+class _OtherAddress:
+    """Valid HEARTBEATs of the link's own system id heard from an address not its vehicle's."""
+
+    heartbeats: int = 0
+    overlapping: int = 0  # of them, within SILENCE_S of the vehicle's own traffic
+    pending: list = field(default_factory=list)  # t_s of those not judged yet
+    last: object = None  # the last of them (a restart takes it as the vehicle's first)
 
 
 @dataclass(frozen=True, slots=True)
@@ -156,6 +202,15 @@ class VehicleLink:
             transport.auto_bind = False
         else:
             self._recv_from = None
+        # the UDP connection under any wrapper (sitl/faults.py's): its foreign datagrams are
+        # handed here to be checked in full (`_on_foreign`), and a restarted vehicle rebinds it
+        self._udp = _udp_connection(transport)
+        if self._udp is not None:
+            self._udp.on_foreign = self._on_foreign
+        self._foreign_stream: MavlinkStream | None = None  # parses them (the link's key, if any)
+        self._others: dict[tuple[str, int], _OtherAddress] = {}
+        self.restarts: list[Restart] = []
+        self.forged_from: tuple[str, int] | None = None  # where the first forged datagram came from
         self.on_message = on_message  # (t_s, raw bytes) of every valid message, e.g. a tlog
         self.on_sent = on_sent  # (t_s, raw bytes) of every frame sent (setpoints, commands)
         self._now_s = 0.0  # the latest t_s the link was given (poll, send_setpoint)
@@ -236,6 +291,7 @@ class VehicleLink:
                 peer = getattr(transport, "peer", None)
                 if peer is not None and source != peer:
                     transport.foreign_datagrams += 1  # read before this poll bound the peer
+                    self._on_foreign(bytes(chunk), source)
                     continue
             for msg in parse(chunk, datagram=self._datagrams):
                 if not self.peer_signs:
@@ -251,19 +307,133 @@ class VehicleLink:
                     self.counters.decode_errors += 1
                     log.debug("%s: dropped %s: %s", self.name, msg.get_type(), exc)
         self.counters.foreign_datagrams = wrapped_attr(self.transport, "foreign_datagrams", 0)
-        if self.conflict is None and self.sysid is not None:
-            heard = wrapped_attr(self.transport, "foreign_heartbeats", None) or {}
-            for addr, src in heard.items():
-                if src == (self.sysid, AUTOPILOT_COMPID):
-                    peer = getattr(self.transport, "peer", None)
-                    where = f" (this link's vehicle is at {peer[0]}:{peer[1]})" if peer else ""
+        if self._others:
+            self._judge_others(t_s)
+        return taken
+
+    # --- other addresses: a second vehicle, or this one restarted ----------------------------
+
+    def _on_foreign(self, data: bytes, address: tuple[str, int]) -> None:
+        """A datagram from an address other than the vehicle's (the transport dropped it): parse
+        it in full; only a valid HEARTBEAT of this link's system from its autopilot is kept, to
+        be judged after this poll's own frames (`_judge_others`)."""
+        parser = self._foreign_parser()
+        msgs = parser.parse(data, datagram=True)
+        if not msgs:
+            self.counters.forged_datagrams += 1
+            if self.forged_from is None:
+                self.forged_from = address
+                log.warning(
+                    "%s: a datagram from %s:%d with no valid MAVLink frame (CRC%s) ignored",
+                    self.name, *address,
+                    ", signature" if parser.mav.signing.secret_key is not None else "",
+                )  # fmt: skip
+            return
+        if self.sysid is None or self.conflict is not None:
+            return
+        for msg in msgs:
+            if (
+                msg.get_type() == "HEARTBEAT"
+                and msg.get_srcSystem() == self.sysid
+                and msg.get_srcComponent() == AUTOPILOT_COMPID
+                and int(msg.type) not in NON_VEHICLE_TYPES
+            ):
+                other = self._others.get(address)
+                if other is None:
+                    if len(self._others) >= MAX_OTHER_ADDRESSES:
+                        return
+                    other = self._others[address] = _OtherAddress()
+                other.heartbeats += 1
+                other.pending.append(self._now_s)
+                other.last = msg
+                return
+
+    def _foreign_parser(self) -> MavlinkStream:
+        """The parser of foreign datagrams: the link's own checks (its key, whether it takes
+        unsigned frames), and the timestamps of every signed stream the link accepted, so that a
+        frame of its vehicle replayed from elsewhere is refused as it would be on the link (the
+        MAVLink signing specification: a timestamp not above the stream's last is a replay)."""
+        mine = self.stream.mav.signing
+        fs = self._foreign_stream
+        if fs is None:
+            fs = self._foreign_stream = MavlinkStream(self.stream.sysid, self.stream.compid)
+            if mine.secret_key is not None:
+                fs.enable_signing(mine.secret_key, int(mine.timestamp), sign_outgoing=False)
+                fs.mav.signing.allow_unsigned_callback = mine.allow_unsigned_callback
+        theirs = fs.mav.signing
+        if theirs.secret_key is not None:
+            theirs.timestamp = max(int(theirs.timestamp), int(mine.timestamp))
+            for key, ts in mine.stream_timestamps.items():
+                if ts > theirs.stream_timestamps.get(key, -1):
+                    theirs.stream_timestamps[key] = ts
+        return fs
+
+    def _judge_others(self, t_s: float) -> None:
+        """Each valid HEARTBEAT of this system from another address, against the vehicle's own
+        traffic: while it talks, a second vehicle (CONFLICT_HEARTBEATS of them); once it has been
+        silent past the heartbeat timeout, the vehicle restarted there."""
+        quiet = t_s - self.last_message_t_s
+        for address, other in list(self._others.items()):
+            if not other.pending or self.conflict is not None:
+                continue
+            other.pending.clear()
+            if quiet <= SILENCE_S:
+                other.overlapping += 1
+                if other.overlapping >= CONFLICT_HEARTBEATS:
+                    peer = self._udp.peer if self._udp is not None else None
+                    where = f" while this link's vehicle still sends from {peer[0]}:{peer[1]}"
                     self._set_conflict(
                         f"a second vehicle with system id {self.sysid} sends to {self.name} "
-                        f"from {addr[0]}:{addr[1]}{where}: give each vehicle its own system id "
-                        "(PX4 MAV_SYS_ID, ArduPilot SYSID_THISMAV)"
+                        f"from {address[0]}:{address[1]}{where if peer else ''}: give each "
+                        "vehicle its own system id (PX4 MAV_SYS_ID, ArduPilot SYSID_THISMAV)"
                     )
-                    break
-        return taken
+            elif quiet > self.timing.heartbeat_timeout_s:
+                self._restart(address, other.last, t_s, quiet)
+                return
+
+    def _restart(self, address: tuple[str, int], heartbeat, t_s: float, quiet_s: float) -> None:
+        """The vehicle, lost at its old address, is back at `address` (`heartbeat` the last
+        HEARTBEAT heard from there): bind to it, forget what the old boot said, take its mode
+        from that HEARTBEAT, and engage it again if it was being engaged."""
+        old = self._udp.peer
+        self._udp.bind_peer(address)
+        fs, mine = self._foreign_stream, self.stream.mav.signing
+        if fs is not None and mine.secret_key is not None:  # what the new address signed
+            for key, ts in fs.mav.signing.stream_timestamps.items():
+                if ts > mine.stream_timestamps.get(key, -1):
+                    mine.stream_timestamps[key] = ts
+        self._others.clear()
+        # a new boot: its modes, sequence numbers and answers start again
+        self.custom_mode, self.mode, self.mode_name = None, None, "unknown"
+        self.in_failsafe = False
+        self._taken_t_s = None
+        self._last_seq = None
+        self._seq_recent.clear()
+        self._seq_backs = 0
+        self.acks.clear()
+        self._target_mode = None
+        self._sent_external = self._seen_external = False
+        self._last_command_t_s = -math.inf
+        again = (
+            self._want_engaged
+            and not self.overridden
+            and self.engage_state
+            in (EngageState.STREAMING, EngageState.REQUESTED, EngageState.ENGAGED)
+        )
+        self.restarts.append(Restart(t_s, old, address, quiet_s, again))
+        log.warning(
+            "%s: system %d restarted (new address %s:%d, silent %.1f s)%s",
+            self.name, self.sysid, *address, quiet_s, ": engaging again" if again else "",
+        )  # fmt: skip
+        if again:  # from the start of the sequence: a new boot is in its own mode, not ours
+            self._enter(EngageState.STREAMING, t_s, "restarted")
+        if self.on_message is not None:
+            self.on_message(t_s, bytes(heartbeat.get_msgbuf()))
+        try:
+            self._handle(heartbeat, t_s)  # its mode, now, rather than at the next HEARTBEAT
+        except (codec.CodecError, ValueError, TypeError, AttributeError) as exc:
+            self.counters.decode_errors += 1
+            log.debug("%s: dropped %s: %s", self.name, heartbeat.get_type(), exc)
 
     def _handle(self, msg, t_s: float) -> bool:
         kind = msg.get_type()
@@ -355,6 +525,12 @@ class VehicleLink:
         if self.conflict is None:
             self.conflict = why
             log.error("%s: %s", self.name, why)
+
+    def silent(self, t_s: float) -> bool:
+        """Heard, and then nothing for more than SILENCE_S: what it last reported (its mode) is
+        no longer known to hold."""
+        quiet = t_s - self.last_message_t_s
+        return math.isfinite(quiet) and quiet > SILENCE_S
 
     def silence_note(self, t_s: float) -> str | None:
         """Once per silence: a sentence when the vehicle was heard and then nothing for
@@ -785,6 +961,18 @@ class VehicleLink:
         who = f"system {self.sysid}" if self.sysid is not None else "no heartbeat yet"
         ap = self.dialect.personality.value if self.dialect else "?"
         return f"{self.name} ({who}, {ap}, {self.mode_name}, {self.engage_state.value})"
+
+
+def _udp_connection(transport):
+    """The UDP connection with one peer under `transport` (itself, or the one it wraps through
+    `inner`), or None (in memory, TCP, serial, broadcast)."""
+    for _ in range(16):
+        if transport is None:
+            return None
+        if getattr(transport, "one_peer", False) and hasattr(transport, "bind_peer"):
+            return transport
+        transport = getattr(transport, "inner", None)
+    return None
 
 
 def setpoint_for(dialect: Dialect, rate_frd_rps: np.ndarray, quat_wxyz: np.ndarray, thrust: float):

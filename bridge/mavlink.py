@@ -219,16 +219,6 @@ def message_name(msg_id: int) -> str | None:
     return None if cls is None else cls.msgname
 
 
-def heartbeat_source(data: bytes) -> tuple[int, int] | None:
-    """(system id, component id) when `data` begins with a HEARTBEAT frame's header (MAVLink 2
-    or 1; nothing else is checked), None otherwise."""
-    if len(data) >= 10 and data[0] == _V2 and data[7:10] == b"\0\0\0":
-        return data[5], data[6]
-    if len(data) >= 6 and data[0] == mavlink.PROTOCOL_MARKER_V1 and data[5] == 0:
-        return data[3], data[4]
-    return None
-
-
 def starts_with_frame(data: bytes) -> bool:
     """True if `data` begins with a whole MAVLink 2 (or 1) frame of a known message whose CRC is
     right (a signature is not checked: that needs the key)."""

@@ -92,7 +92,9 @@ class SwarmBridge:
         self.timing = timing or BridgeTiming()
         self._next_setpoint_t_s = -math.inf
         self._next_heartbeat_t_s = -math.inf
-        self._rates_requested = [False] * len(links)
+        # per link, how many restarts it had when its rates were asked for (None: not yet): a
+        # restarted vehicle starts again from its default rates, and is asked again
+        self._rates_requested: list[int | None] = [None] * len(links)
         self.last_tick: Tick | None = None
         self.ticks = 0
         self.on_takeover = on_takeover
@@ -122,13 +124,14 @@ class SwarmBridge:
             self._next_heartbeat_t_s = t_s + 1.0 / self.timing.heartbeat_hz
             for i, link in enumerate(self.links):
                 link.send_heartbeat(t_s)
-                if self.timing.request_rates and not self._rates_requested[i] and link.sysid:
+                boot = len(getattr(link, "restarts", ()))
+                if self.timing.request_rates and self._rates_requested[i] != boot and link.sysid:
                     for name, hz in {
                         **TELEMETRY_RATES_HZ,
                         **(self.timing.extra_rates_hz or {}),
                     }.items():
                         link.set_message_interval(name, hz)
-                    self._rates_requested[i] = True
+                    self._rates_requested[i] = boot
             first = self.links[0]
             if self.origin is None and first.home is None and first.sysid is not None:
                 first.request_message("HOME_POSITION")

@@ -192,6 +192,8 @@ class BridgeSession:
         self.status_counts: Counter = Counter()
         self._ever_engaged: set[int] = set()
         self.taken_over: dict[int, float] = {}  # sysid -> s after the start
+        self._restarts_said: dict[int, int] = {}  # id(link) -> restarts already printed
+        self._forged_said: set[int] = set()  # id(link) of links whose forged datagram was named
         self.stall_ref_airspeed_mps: float | None = config.stall_ref_airspeed_mps
 
     # --- helpers --------------------------------------------------------------------------------
@@ -209,6 +211,35 @@ class BridgeSession:
         except OSError as exc:  # a closed pipe must not end a flight: stop printing instead
             log.warning("output closed (%s): printing stopped", exc)
             self.out = None
+
+    def _notes(self, link: VehicleLink) -> None:
+        """What a link saw at another address, said once: a datagram that is no valid frame
+        (ignored), the vehicle restarted on a new port (and whether it is engaged again)."""
+        if link.forged_from is not None and id(link) not in self._forged_said:
+            self._forged_said.add(id(link))
+            host, port = link.forged_from
+            signed = link.stream.mav.signing.secret_key is not None
+            self.say(
+                f"{_who(link)}: a datagram from {host}:{port} with no valid MAVLink frame "
+                f"(CRC{', signature' if signed else ''}) ignored; such datagrams are counted "
+                "(forged_datagrams)"
+            )
+        said = self._restarts_said.get(id(link), 0)
+        for r in link.restarts[said:]:
+            host, port = r.new_address
+            t0 = self.t_start_s if self.t_start_s is not None else 0.0
+            what = (
+                "engaging again"
+                if r.engaged_again
+                else ("taken over by a pilot: not commanded" if link.overridden else "watching")
+            )
+            self.say(
+                f"system {link.sysid} restarted (new address {host}:{port}, silent "
+                f"{r.silent_s:.1f} s, at t {r.t_s - t0:.1f} s): {what}"
+            )
+            if r.engaged_again:
+                self._ever_engaged.discard(link.sysid)  # "engaged" is said again when it is
+        self._restarts_said[id(link)] = len(link.restarts)
 
     def _pause(self, until_t_s: float) -> None:
         self._sleep(min(max(until_t_s - self.now(), _MIN_SLEEP_S), _MAX_SLEEP_S))
@@ -277,6 +308,7 @@ class BridgeSession:
             t = self.now()
             self.bridge.step(t)
             for lk in self.links:
+                self._notes(lk)
                 if lk.conflict is not None:
                     raise BridgeError(lk.conflict, lk.name, lk.sysid)
             missing = [(lk, m) for lk in self.links if (m := self._missing(lk, t)) is not None]
@@ -474,6 +506,7 @@ class BridgeSession:
                 for link in self.links:
                     if (note := link.silence_note(t)) is not None:
                         self.say(note)
+                    self._notes(link)
                     if link.conflict is not None:
                         raise BridgeError(link.conflict, link.name, link.sysid)
                     if link.engaged and link.sysid not in self._ever_engaged:
@@ -616,7 +649,8 @@ class BridgeSession:
         else:
             sig = [s for lk in self.links if (s := lk.fresh_sigma(tick.t_s)) is not None]
             where = f"sigma mean {np.mean(sig):.3g}, max {np.max(sig):.3g}" if sig else "no sigma"
-        modes = Counter(lk.mode_name for lk in self.links)
+        # a link gone silent is shown so, not in the mode its vehicle last reported
+        modes = Counter("silent" if lk.silent(tick.t_s) else lk.mode_name for lk in self.links)
         mode_text = ", ".join(f"{n} {name}" for name, n in sorted(modes.items()))
         doing = "flying" if cfg.engage else "watching: nothing is sent"
         law = describe_law(out, len(self.links), self.bridge.coordinator.config.min_live,
@@ -627,7 +661,8 @@ class BridgeSession:
         verb = "commands" if cfg.engage else "would command"
         for i, link in enumerate(self.links):
             ap = link.dialect.personality.value if link.dialect else "?"
-            head = f"  system {link.sysid} {ap} {link.mode_name}"
+            mode = "silent" if link.silent(tick.t_s) else link.mode_name
+            head = f"  system {link.sysid} {ap} {mode}"
             if cfg.engage:
                 head += f" {link.engage_state.value}"
             if not out.commanded[i]:
@@ -687,6 +722,21 @@ class BridgeSession:
             "released": sorted(self.released),
             "taken_over_by_pilot": {str(k): round(v, 3) for k, v in self.taken_over.items()},
             "final_modes": {_key(lk): lk.mode_name for lk in self.links},
+            "restarts": {
+                _key(lk): [
+                    dict(
+                        t_s=round(r.t_s - t0, 3),
+                        new_address=f"{r.new_address[0]}:{r.new_address[1]}",
+                        silent_s=round(r.silent_s, 3),
+                        engaged_again=r.engaged_again,
+                    )
+                    for r in lk.restarts
+                ]
+                for lk in self.links
+                if lk.restarts
+            },
+            "foreign_datagrams": {_key(lk): lk.counters.foreign_datagrams for lk in self.links},
+            "forged_datagrams": {_key(lk): lk.counters.forged_datagrams for lk in self.links},
             "mode_changes": {
                 _key(lk): [[round(t - t0, 3), name] for t, name in lk.counters.mode_changes]
                 for lk in self.links

@@ -9,7 +9,10 @@ then parsed one by one (a frame cut short in one datagram does not run into the 
 A UDP connection talks to one peer: `udpout` to its destination, `udpin` to the first address
 a whole MAVLink frame came from (or the one `bind_peer` names). Datagrams from any other address
 are counted (`foreign_datagrams`) and dropped, and nothing is sent to anyone else, so a local
-program that sends a byte to the port is neither heard nor sent the setpoints.
+program that sends a byte to the port is neither heard nor sent the setpoints. A caller that
+judges who else talks to the port (bridge/link.py: a second vehicle with its vehicle's system id,
+or its vehicle restarted on a new port) is handed each foreign datagram (`on_foreign`) and
+checks it itself: the transport reads no header byte of it.
 
 Connection strings are pymavlink's (`udpin:HOST:PORT`, `udpout:HOST:PORT`, `udp:HOST:PORT`
 (= udpin), `tcp:HOST:PORT`, `tcpin:HOST:PORT`, a serial device `/dev/ttyUSB0[,BAUD]`); an empty
@@ -25,9 +28,10 @@ import errno
 import logging
 import socket
 from collections import deque
+from collections.abc import Callable
 from typing import Protocol
 
-from bridge.mavlink import heartbeat_source, mavutil, starts_with_frame
+from bridge.mavlink import mavutil, starts_with_frame
 
 log = logging.getLogger(__name__)
 
@@ -211,6 +215,9 @@ class ConnectionTransport:
     more, such as bridge/link.py, which binds to the vehicle it engaged, turns `auto_bind` off).
     Until then it takes datagrams from anyone and sends nothing; from then on it takes only the
     peer's and sends only to it. `udpbcast` keeps pymavlink's broadcast behaviour.
+
+    `on_foreign(data, address)`, when set, is called with each datagram dropped for coming from
+    another address than the peer (after counting it), so that its caller can check it in full.
     """
 
     def __init__(self, url: str, kind: str, conn, rcvbuf_bytes: int) -> None:
@@ -225,9 +232,8 @@ class ConnectionTransport:
         self.peer: tuple[str, int] | None = None
         self.auto_bind = True
         self.foreign_datagrams = 0  # datagrams from an address other than the peer, dropped
-        # who sent the last foreign HEARTBEAT from each (at most 16) address, (sysid, compid):
-        # bridge/link.py names a second vehicle with its vehicle's system id by it
-        self.foreign_heartbeats: dict[tuple[str, int], tuple[int, int]] = {}
+        # called with each of them, (bytes, address): bridge/link.py checks them in full
+        self.on_foreign: Callable[[bytes, tuple[str, int]], None] | None = None
         self.unsent_no_peer = 0  # sends dropped because udpin has no peer yet
         scheme = url.split(":", 1)[0]
         self._one_peer = kind == "udp" and scheme != "udpbcast"
@@ -237,6 +243,11 @@ class ConnectionTransport:
                 self.peer = (socket.gethostbyname(host), int(port))
             except OSError as exc:
                 raise TransportError(url, f"cannot resolve {host!r}: {exc}") from None
+
+    @property
+    def one_peer(self) -> bool:
+        """True for a UDP connection that talks to one peer (udpin, udpout; not udpbcast)."""
+        return self._one_peer
 
     def bind_peer(self, address: tuple[str, int]) -> None:
         """Talk to `address` only, from now on (a `udpin` connection; see the class)."""
@@ -298,10 +309,8 @@ class ConnectionTransport:
                     self.bind_peer(addr)
                 if self.peer is not None and addr != self.peer:
                     self.foreign_datagrams += 1
-                    src = heartbeat_source(chunk)
-                    fh = self.foreign_heartbeats
-                    if src is not None and (addr in fh or len(fh) < 16):
-                        fh[addr] = src
+                    if self.on_foreign is not None:
+                        self.on_foreign(bytes(chunk), addr)
                     if self.foreign_datagrams == 1:
                         log.warning(
                             "%s: datagrams from %s:%d ignored (peer %s:%d)",
