@@ -38,15 +38,19 @@ other than the autopilot's own setpoint-loss failsafe) is never commanded again 
 swarm's estimate; the others fly on (`--on-takeover release-all`: the whole swarm is released
 instead). Any other link failure (a refused mode change, a setpoint stream that cannot start)
 ends the run: the whole swarm is released.
+A vehicle heard again from a new UDP port after it was silent for 3 s (restarted) is engaged
+again, and the console says so ("system N restarted (new address ...): engaging again"); a
+datagram from another port with no valid MAVLink frame (CRC, and signature with
+`--signing-key`) is counted (`forged_datagrams` in the summary) and ignored.
 
 Exit status (one message naming the vehicle's connection string and system id, no traceback):
 0 after a clean run (to the end of `--duration-s`, or stopped by SIGINT / SIGTERM); 1 for a run
-that failed: a vehicle that does not answer within `--wait-s`, two vehicles with one system id, a
-refused mode change or a setpoint stream that cannot start, a release that could not be
-confirmed; 2 for input refused before anything ran: a bad command line (`--engage` with fewer
-than 4 `--connect`s among them), a connection that cannot be opened; 3 for `--engage` refused by
-a safety check on what the vehicles report, with nothing sent: the law cannot run on them (see
-`--allow-too-few`), or a vehicle that publishes no stall airspeed.
+that failed: a vehicle that does not answer within `--wait-s`, two vehicles with one system id
+talking at once, a refused mode change or a setpoint stream that cannot start, a release that
+could not be confirmed; 2 for input refused before anything ran: a bad command line (`--engage`
+with fewer than 4 `--connect`s among them), a connection that cannot be opened; 3 for
+`--engage` refused by a safety check on what the vehicles report, with nothing sent: the law
+cannot run on them (see `--allow-too-few`), or a vehicle that publishes no stall airspeed.
 
 `main(argv)` parses into a `BridgeConfig` and calls `run(config)`, which runs one
 `bridge.session.BridgeSession` and returns its summary (also written to `--summary`). This module
@@ -439,8 +443,9 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="The law needs at least 4 aircraft in its estimate, in a deployment that spans "
         "3D (one --connect per vehicle). Exit status: 0 a clean run (to the end of "
         "--duration-s, or stopped by SIGINT / SIGTERM); 1 a run that failed (a vehicle that "
-        "does not answer within --wait-s, two vehicles with one system id, a refused mode "
-        "change, a release that could not be confirmed); 2 input refused before anything ran "
+        "does not answer within --wait-s, two vehicles with one system id talking at once, a "
+        "refused mode change, a release that could not be confirmed); 2 input refused before "
+        "anything ran "
         "(a bad command line, a connection that cannot be opened, --engage with fewer than 4 "
         "--connect); 3 --engage refused by "
         "a safety check on what the vehicles report, nothing sent (the law cannot run on "
