@@ -16,10 +16,25 @@ from controllers.path_frame import wings_level_frame
 from controllers.unicycle import lie_euler_step
 from sitl.outputs import SeriesRecorder
 from sitl.scenario import SwarmScenario
-from sitl.wiring import Flight, RunConfig, limits_for
+from sitl.wiring import (
+    Flight,
+    FlightError,
+    RunConfig,
+    limits_for,
+    no_ascent_reason,
+    stop_reason,
+)
 
 UNICYCLE_DT_S = 0.01
 """The paper's integration step for the ideal unicycles."""
+
+
+class UnicycleFlightError(FlightError):
+    """The unicycles' L_sigma vanished at `t_s`: the paper's law has no direction to fly."""
+
+    def __init__(self, message: str, t_s: float) -> None:
+        super().__init__(message)
+        self.t_s = t_s
 
 
 def simulate_unicycles(sc: SwarmScenario, limits: fw.FixedWingLimits, record=None) -> dict:
@@ -28,7 +43,8 @@ def simulate_unicycles(sc: SwarmScenario, limits: fw.FixedWingLimits, record=Non
     Same start positions and heading, same speed, same field and the same k_w as the fixed-wing
     swarm; R_d is wings level along m_d (the paper's, L_sigma / |L_sigma|, whatever the
     scenario's `ascent`: this is the paper's law), the known feed-forward zero. Explicit
-    Lie-Euler at UNICYCLE_DT_S (the paper's scheme). Returns the series as arrays.
+    Lie-Euler at UNICYCLE_DT_S (the paper's scheme). Returns the series as arrays; raises
+    UnicycleFlightError when L_sigma vanishes (what was flown is in `record`, when given).
     """
     field = sc.gaussian_field()
     p = sc.start_positions_ned_m()
@@ -44,7 +60,10 @@ def simulate_unicycles(sc: SwarmScenario, limits: fw.FixedWingLimits, record=Non
     for k in range(steps + 1):
         t = k * UNICYCLE_DT_S
         sigma = field(p)
-        m_d = source_seeking.ascent_direction(p, sigma)
+        try:
+            m_d = source_seeking.ascent_direction(p, sigma)
+        except source_seeking.VanishingAscentError:  # the paper's law has no course to hold
+            raise UnicycleFlightError(no_ascent_reason(), t) from None
         R_d = wings_level_frame(np.broadcast_to(m_d, (n, 3)), R)
         omega = attitude.omega_control(R, R_d, k_w)
         if k % every == 0:
@@ -71,12 +90,23 @@ def run_unicycle(cfg: RunConfig) -> Flight:
     sc = cfg.scenario
     limits = limits_for(sc)
     wall0 = time.perf_counter()
-    series = simulate_unicycles(sc, limits)
+    rec = SeriesRecorder(sc.n)
+    stopped = reason = None
+    t_flown = sc.t_end_s
+    try:
+        series = simulate_unicycles(sc, limits, record=rec)
+    except UnicycleFlightError as exc:
+        series = rec.arrays()
+        t_flown = exc.t_s
+        stopped, reason = stop_reason(exc, exc.t_s)
     wall = time.perf_counter() - wall0
     x0 = source_seeking.deployment(sc.start_positions_ned_m())
     extra = dict(
         aircraft=list(range(1, sc.n + 1)), crashed=[], lost=[], failsafes=0, released=[],
-        steps=int(round(sc.t_end_s / UNICYCLE_DT_S)), realtime_factor=sc.t_end_s / wall,
+        steps=int(round(sc.t_end_s / UNICYCLE_DT_S)), realtime_factor=t_flown / wall,
         wall_s=wall,
     )  # fmt: skip
-    return Flight(series, attitude.gain_k2(sc.airspeed_mps, x0), extra, t_flown_s=sc.t_end_s)
+    return Flight(
+        series, attitude.gain_k2(sc.airspeed_mps, x0), extra, t_flown_s=t_flown,
+        stopped_by=stopped, reason=reason,
+    )  # fmt: skip

@@ -26,6 +26,7 @@ from sitl.faults import FaultyTransport
 from sitl.outputs import TlogWriter, utc_text
 from sitl.wiring import (
     Flight,
+    FlightError,
     Interrupted,
     RunConfig,
     RunLog,
@@ -167,7 +168,7 @@ def run_lockstep(cfg: RunConfig) -> Flight:
                     )
     except (KeyboardInterrupt, Interrupted, Exception) as exc:
         stopped, reason = stop_reason(exc, k * dt)
-        if stopped == "error":
+        if stopped == "error" and not isinstance(exc, FlightError):
             trace = traceback.format_exc()
     t_flown = k * dt
     loop_wall = time.perf_counter() - wall0

@@ -35,6 +35,7 @@ from sitl.scenario import UNREAD_STREAM_RATES_HZ
 from sitl.vehicle import parse_ready_line
 from sitl.wiring import (
     Flight,
+    FlightError,
     Interrupted,
     RunConfig,
     RunError,
@@ -224,7 +225,7 @@ def run_realtime(cfg: RunConfig) -> Flight:
                     time.sleep(min(sleep, 0.05))
         except (KeyboardInterrupt, Interrupted, Exception) as exc:
             stopped, reason = stop_reason(exc, t)
-            if stopped == "error":
+            if stopped == "error" and not isinstance(exc, FlightError):
                 trace = traceback.format_exc()
         loop_wall = time.monotonic() - wall0
         if bar is not None:

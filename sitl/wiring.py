@@ -20,7 +20,7 @@ from bridge.link import BRIDGE_COMPID, BRIDGE_SYSID, VehicleLink
 from bridge.mavlink import MavlinkStream
 from controllers import consensus
 from controllers import fixed_wing as fw
-from controllers.coordinator import Coordinator
+from controllers.coordinator import Coordinator, SwarmStatus
 from controllers.types import G_MPS2
 from sitl import memory
 from sitl.faults import FaultPlan
@@ -45,9 +45,33 @@ class Interrupted(BaseException):
         self.signame = signame
 
 
+class FlightError(Exception):
+    """A flight that cannot go on, for a reason the message says (no traceback): the field gives
+    the swarm no ascending direction. The runner stops there, and the run is written as failed
+    (`complete` false, exit status 1)."""
+
+
+NO_ASCENT_LIMIT_S = 5.0
+"""A swarm with no ascending direction (L_sigma zero: the readings equal or all zero) for this
+long fails its flight: it holds its course toward nothing (the same 5 s as a flat deployment's,
+sitl.summary.degenerate_deployment)."""
+
+
+def no_ascent_reason(held_s: float | None = None) -> str:
+    """Why a flight whose L_sigma vanished (for held_s, when the swarm held its course) failed."""
+    return (
+        "no ascending direction"
+        + ("" if held_s is None else f" for {held_s:g} s")
+        + ": L_sigma vanished (every aircraft read the same value of the field, or zero: the "
+        "source is too far, or the field too flat, for the readings to differ across the swarm)"
+    )
+
+
 def stop_reason(exc: BaseException, t_s: float) -> tuple[str, str]:
     """(what stopped the run, the summary's incomplete_reason) for an exception that ended a
     flight: 'SIGINT', 'SIGTERM' or 'error'."""
+    if isinstance(exc, FlightError):
+        return "error", f"failed at t = {t_s:.2f} s: {exc}"
     if isinstance(exc, KeyboardInterrupt):
         return "SIGINT", f"interrupted by SIGINT at t = {t_s:.2f} s"
     if isinstance(exc, Interrupted):
@@ -271,6 +295,7 @@ class RunLog:
         # estimator "consensus": setpoint ticks with a communication graph, and connected ones
         self.graph_ticks = 0
         self.graph_connected_ticks = 0
+        self.no_ascent_since_s: float | None = None  # the swarm has had no m_d since then
 
     def graph_connected_fraction(self) -> float | None:
         """The share of setpoint ticks (with aircraft in the estimate) whose communication graph
@@ -302,8 +327,17 @@ class RunLog:
             self.log_tick(tick)
 
     def note_events(self, tick) -> None:
+        """Note the tick's events; FlightError when the swarm has had no ascending direction for
+        NO_ASCENT_LIMIT_S."""
         events = self.events
         out = tick.output
+        if out.status is SwarmStatus.NO_ASCENT_DIRECTION:
+            if self.no_ascent_since_s is None:
+                self.no_ascent_since_s = tick.t_s
+            elif tick.t_s - self.no_ascent_since_s >= NO_ASCENT_LIMIT_S:
+                raise FlightError(no_ascent_reason(NO_ASCENT_LIMIT_S))
+        else:
+            self.no_ascent_since_s = None
         if out.graph_connected is not None and out.n_estimate > 0:
             self.graph_ticks += 1
             self.graph_connected_ticks += bool(out.graph_connected)
