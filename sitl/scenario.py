@@ -54,6 +54,11 @@ MAX_CONSENSUS_ROUNDS = 1000
 """More rounds per control tick than this is no mesh a radio could carry."""
 MAX_LATENCY_MS = 10_000.0
 """A link later than 10 s delivers nothing a 1.5 s estimate timeout can use."""
+MAX_EXTENT_M = 100_000.0
+"""The local frame is flat about its origin: a start height, spread or separation beyond 100 km
+is no swarm of this frame."""
+FIELD_SCALE_RANGE_M = (1.0, 1e7)
+"""A Gaussian field's scale lengths: no smaller than an aircraft, no larger than the Earth."""
 _VEHICLE = VehicleDescription()  # the vehicle defaults, which the scenario's defaults are
 DEFAULT_AIRFRAME = "aerosonde"
 """What `python -m sitl.swarm` flies: the small UAV (issue 12's comparison, in the README)."""
@@ -349,8 +354,25 @@ def _validate(s: SwarmScenario) -> None:
     if s.airspeed_mps <= 0:
         raise bad("airspeed_mps", f"must be > 0, got {s.airspeed_mps}")
 
-    if s.alt_m <= 50:
-        raise bad("alt_m", f"must be more than 50 m above the origin, got {s.alt_m}")
+    if not 50 < s.alt_m <= MAX_EXTENT_M:
+        raise bad(
+            "alt_m",
+            f"must be more than 50 m above the origin and at most {MAX_EXTENT_M:g} m, got "
+            f"{s.alt_m:g}",
+        )
+    if not -360.0 <= s.heading_deg <= 360.0:
+        raise bad("heading_deg", f"must be in [-360, 360] deg, got {s.heading_deg:g}")
+    if not 0.0 <= s.min_separation_m <= MAX_EXTENT_M:
+        raise bad(
+            "min_separation_m",
+            f"must be in [0, {MAX_EXTENT_M:g}] m, got {s.min_separation_m:g}",
+        )
+    if s.spread_horizontal_m > MAX_EXTENT_M:
+        raise bad(
+            "spread_horizontal_m",
+            f"must be at most {MAX_EXTENT_M:g} m (the local frame is flat about the origin), "
+            f"got {s.spread_horizontal_m:g}",
+        )
     if s.spread_vertical_m >= s.alt_m - 50:
         raise bad(
             "spread_vertical_m",
@@ -367,8 +389,13 @@ def _validate(s: SwarmScenario) -> None:
         )
     if s.source_ned_m[2] > 0:
         raise bad("source_ned_m", "puts the source below the origin, inside the ground")
-    if any(v <= 0 for v in s.field_scale_m):
-        raise bad("field_scale_m", f"scales must be > 0, got {s.field_scale_m}")
+    lo, hi = FIELD_SCALE_RANGE_M
+    if not all(lo <= v <= hi for v in s.field_scale_m):
+        raise bad(
+            "field_scale_m",
+            f"scales must be in [{lo:g}, {hi:g}] m (no smaller than an aircraft, no larger "
+            f"than the Earth), got {', '.join(f'{v:g}' for v in s.field_scale_m)}",
+        )
     for key in ("spread_horizontal_m", "spread_vertical_m"):
         if getattr(s, key) <= 0:
             raise bad(key, f"must be > 0 m (a flat swarm cannot span 3D), got {getattr(s, key)}")
@@ -471,16 +498,20 @@ KEY_HELP: dict[str, tuple[str, str]] = {
     "airspeed_mps": ("m/s", "commanded and trim airspeed; not given: the airframe's cruise"),
     "origin": ("deg, deg, m", "the local frame's origin: latitude, longitude, height above sea"),
     "alt_m": ("m", "mean start height above the origin"),
-    "heading_deg": ("deg", "common start heading, clockwise from north"),
+    "heading_deg": ("deg", "common start heading, clockwise from north, in [-360, 360]"),
     "spread_horizontal_m": (
         "m",
         f"start positions uniform in +- this north and east; not given: {DEFAULT_SPREAD_M:g} up to "
         f"ten aircraft, {DEFAULT_SPREAD_M:g} sqrt(n / 10) beyond",
     ),
     "spread_vertical_m": ("m", "and +- this in height about alt_m"),
-    "min_separation_m": ("m", "no two aircraft start closer than this"),
+    "min_separation_m": ("m", "no two aircraft start closer than this, >= 0"),
     "source_ned_m": ("m", "the source, north, east, down of the origin (down < 0 is up)"),
-    "field_scale_m": ("m", "the Gaussian field's scale lengths, north, east, down"),
+    "field_scale_m": (
+        "m",
+        f"the Gaussian field's scale lengths, north, east, down, each in "
+        f"[{FIELD_SCALE_RANGE_M[0]:g}, {FIELD_SCALE_RANGE_M[1]:g}]",
+    ),
     "field": ("", "where sigma comes from: measured (each vehicle sends it) or virtual"),
     "mu_star_rad": ("rad", "the law's mu* (Prop. 2; k1 = sqrt(2) omega_max / mu*)"),
     "min_height_m": ("m", "below this height above the origin an aircraft climbs back"),
@@ -585,6 +616,10 @@ def scenario_from_mapping(values: dict, base: SwarmScenario | None = None) -> Sw
             f"{', '.join(sorted(known))}"
         )
     changes = {k: _coerce(k, v) for k, v in values.items()}
+    for k, v in changes.items():
+        # NaN is the scenario's own "not given" (airspeed_mps, spread_horizontal_m): never a value
+        if _is_nan(v) or (isinstance(v, tuple) and any(_is_nan(x) for x in v)):
+            raise key_error(k, "must be a number, got nan")
     base = base or SwarmScenario()
     if (
         "airframe" in changes

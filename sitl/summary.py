@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 
@@ -274,6 +275,7 @@ def write_outputs(
     OutputError naming it, and what was written before it stays as it is. `baseline` is the ideal
     unicycles' series, drawn beside the distance when given."""
     sc = cfg.scenario
+    summary["outputs"] = run_outputs(cfg, len(series["t_s"]))
     text = json.dumps(jsonable(summary), indent=2, sort_keys=True).encode("utf-8")
     atomic_write(cfg.out_dir / "summary.json", lambda f: f.write(text))
     atomic_write(cfg.out_dir / "series.npz", lambda f: np.savez_compressed(f, **series))
@@ -289,6 +291,20 @@ def write_outputs(
             title,
             baseline=baseline,
         )
+
+
+def run_outputs(cfg: RunConfig, rows: int) -> list[str]:
+    """The files a run writes in cfg.out_dir, as its summary lists them (`outputs`, what
+    `--overwrite` may remove): the tlogs, vehicle logs and error.log the runner left, then
+    series.npz and, with cfg.plot and more than one row of series, the figure set."""
+    out = Path(cfg.out_dir)
+    n = cfg.scenario.n
+    left = [f"{i}.tlog" for i in range(1, n + 1)] + [f"vehicle-{i}.log" for i in range(1, n + 1)]
+    names = [x for x in [*left, "error.log"] if (out / x).is_file()]
+    names.append("series.npz")
+    if cfg.plot and rows > 1:
+        names.append(f"swarm.{cfg.plot_format}")
+    return names
 
 
 def _first_finite(x: np.ndarray) -> float | None:

@@ -20,8 +20,9 @@ flight that failed.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
-import fnmatch
+import json
 import logging
 import secrets
 import signal
@@ -36,7 +37,7 @@ from aircraft.errors import FdmError, TrimError
 from bridge.transport import TransportError
 from controllers.source_seeking import ASCENT_FORMS, MIN_COMPENSATED_ROBOTS
 from controllers.types import Personality
-from sitl.baseline import run_unicycle, simulate_unicycles
+from sitl.baseline import UnicycleFlightError, run_unicycle, simulate_unicycles
 from sitl.description import TURBULENCE
 from sitl.lockstep import run_lockstep
 from sitl.outputs import PLOT_FORMATS, OutputError, atomic_write, first_time_within
@@ -84,7 +85,7 @@ def run(cfg: RunConfig) -> dict:
         ) from None
     sc.start_positions_ned_m()  # a spread too small for n is refused before anything is made
     check_memory(sc)
-    prepare_out(cfg.out_dir, cfg.overwrite)
+    made = prepare_out(cfg.out_dir, cfg.overwrite)
     try:
         if sc.model == "unicycle":
             flight = run_unicycle(cfg)
@@ -93,6 +94,7 @@ def run(cfg: RunConfig) -> dict:
         else:
             flight = run_lockstep(cfg)
     except TrimError as exc:  # before the flight: JSBSim cannot start an aircraft there
+        _remove_made(cfg.out_dir, made)
         raise ScenarioError(
             f"scenario keys 'alt_m' and 'airspeed_mps': {exc}",
             why=str(exc),
@@ -102,28 +104,29 @@ def run(cfg: RunConfig) -> dict:
     summary = summarise(cfg, flight, limits)
     base = None
     if sc.model == "jsbsim" and cfg.baseline and flight.stopped_by is None:
-        base = simulate_unicycles(sc, limits)
-        summary["t_reach_unicycle_s"] = first_time_within(
-            base["t_s"], base["dist_centroid_m"], reach_radius_m(sc, limits)
-        )
+        try:
+            base = simulate_unicycles(sc, limits)
+        except UnicycleFlightError:  # the ideal unicycles found no direction: none to compare
+            summary["t_reach_unicycle_s"] = None
+        else:
+            summary["t_reach_unicycle_s"] = first_time_within(
+                base["t_s"], base["dist_centroid_m"], reach_radius_m(sc, limits)
+            )
     if flight.traceback:
         atomic_write(cfg.out_dir / "error.log", lambda f: f.write(flight.traceback.encode()))
     write_outputs(cfg, summary, flight.series, limits, baseline=base)
     return summary
 
 
-RUN_OUTPUTS = (
-    "summary.json", "series.npz", "swarm.png", "swarm.pdf", "swarm.svg", "error.log", "*.tlog",
-    "vehicle-*.log",
-)  # fmt: skip
-"""What a run writes in its directory; --overwrite removes these and nothing else."""
-
-
-def prepare_out(out: Path, overwrite: bool = False) -> None:
-    """Make the run directory. An existing non-empty one is refused (two runs never mix their
-    files) unless `overwrite`, which empties it first, and only of files a run writes."""
+def prepare_out(out: Path, overwrite: bool = False) -> bool:
+    """Make the run directory; True if it was made here. An existing non-empty one is refused
+    (two runs never mix their files) unless `overwrite`, which empties it first of the files a
+    previous run wrote, as its summary.json lists them (`outputs`), and of nothing else: a
+    directory with any other file, or with no summary of a run, is refused naming them, nothing
+    deleted."""
     out = Path(out)
     try:
+        made = not out.exists()
         entries = sorted(out.iterdir()) if out.is_dir() else []
     except OSError as exc:
         raise RunError(f"output directory {str(out)!r} cannot be read: {exc.strerror}") from None
@@ -132,12 +135,21 @@ def prepare_out(out: Path, overwrite: bool = False) -> None:
             f"output directory {str(out)!r} is not empty ({len(entries)} entries): give "
             "--overwrite to replace the run in it, or another --out"
         )
-    foreign = [e.name for e in entries if not _is_run_output(e)]
-    if foreign:
-        raise RunError(
-            f"output directory {str(out)!r} holds files that no run writes "
-            f"({', '.join(foreign[:5])}): --overwrite empties only run directories"
-        )
+    if entries:
+        ours = previous_run_outputs(out)
+        foreign = [e.name for e in entries if not _is_listed(e, ours)]
+        if foreign:
+            more = f" and {len(foreign) - 5} more" if foreign[5:] else ""
+            shown = ", ".join(foreign[:5]) + more
+            why = (
+                "that its summary.json does not list as a run's outputs"
+                if ours is not None
+                else "and no summary.json of a run (a run's summary lists the files it wrote)"
+            )
+            raise RunError(
+                f"output directory {str(out)!r} holds files {why}: {shown}; --overwrite "
+                "removes only a previous run's files: nothing was deleted"
+            )
     try:
         for e in entries:
             e.unlink()
@@ -147,15 +159,46 @@ def prepare_out(out: Path, overwrite: bool = False) -> None:
         probe.unlink()
     except OSError as exc:
         raise RunError(f"output directory {str(out)!r} cannot be written: {exc.strerror}") from None
+    return made
 
 
-def _is_run_output(path: Path) -> bool:
-    if not path.is_file() or path.is_symlink():
+def previous_run_outputs(out: Path) -> set[str] | None:
+    """The files a previous run in `out` wrote, from its summary.json's `outputs` (with the
+    summary itself); None when `out` holds no readable summary of a run."""
+    try:
+        summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    names = summary.get("outputs") if isinstance(summary, dict) else None
+    if not (isinstance(names, list) and isinstance(summary.get("scenario"), dict)):
+        return None
+    if not all(isinstance(x, str) and x and "/" not in x and x not in (".", "..") for x in names):
+        return None
+    return {*names, "summary.json"}
+
+
+def _is_listed(path: Path, ours: set[str] | None) -> bool:
+    if ours is None or path.is_symlink() or not path.is_file():
         return False
     name = path.name
-    return any(fnmatch.fnmatch(name, pat) for pat in RUN_OUTPUTS) or (
-        name.startswith(".") and name.endswith(".tmp")
-    )
+    if name in ours:
+        return True
+    # what a run stopped while writing a file leaves: its temporary file (outputs.atomic_write)
+    head, _, tail = name.rpartition(".")
+    stem, _, pid = head.rpartition(".")
+    return tail == "tmp" and pid.isdigit() and stem.startswith(".") and stem[1:] in ours
+
+
+def _remove_made(out: Path, made: bool) -> None:
+    """After input refused once the run directory exists: remove the files the runner wrote
+    there (the directory was empty when the run began), and the directory if it was made for
+    the run."""
+    with contextlib.suppress(OSError):
+        for e in out.iterdir():
+            if e.is_file() and not e.is_symlink():
+                e.unlink()
+        if made:
+            out.rmdir()
 
 
 def default_out_dir(root: Path = Path("runs")) -> Path:
@@ -393,8 +436,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--overwrite",
         action="store_true",
-        help="empty an existing --out of a previous run's files first (default: a non-empty "
-        "--out is refused)",
+        help="empty an existing --out of the files a previous run wrote (those its summary.json "
+        "lists; any other file is refused, nothing deleted; default: a non-empty --out is "
+        "refused)",
     )
     p.add_argument("--no-plot", action="store_true", help="skip the figures (default: drawn)")
     p.add_argument(
@@ -517,6 +561,14 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
         sc = scenario_from_mapping(overrides, sc)
     except ScenarioError as exc:
         raise flag_error(exc, flags_given(args)) from None
+    given = flags_given(args)
+    mesh = [given[_FLAG_KEYS[d]] for d in _CONSENSUS_FLAGS if getattr(args, d) is not None]
+    if mesh and sc.estimator != "consensus":
+        raise ScenarioError(
+            f"{', '.join(mesh)}: {'sets' if len(mesh) == 1 else 'set'} the consensus "
+            f"estimator's mesh, and the estimator is {sc.estimator}, which has none: give "
+            f"--estimator consensus, or leave {'it' if len(mesh) == 1 else 'them'} out"
+        )
     return RunConfig(
         scenario=sc,
         out_dir=args.out,
@@ -527,12 +579,20 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
     )
 
 
+_CONSENSUS_FLAGS = ("comm_range_m", "mesh_drop_rate", "consensus_rounds")
+"""The flags of the consensus estimator's mesh, which no other estimator has."""
 EXIT_SIGNAL = {"SIGINT": 130, "SIGTERM": 143, "error": 1}
 EXIT_DEGENERATE = 3
 
 
 def _on_sigterm(signum, _frame) -> None:
     raise Interrupted("SIGTERM")
+
+
+def _remove_empty(out: Path | None) -> None:
+    if out is not None:
+        with contextlib.suppress(OSError):
+            out.rmdir()  # only when empty: what a run wrote stays
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -542,12 +602,14 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     previous = None
+    made = None  # the default run directory, when main made it: removed if nothing ran
     if threading.current_thread() is threading.main_thread():
         previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         cfg = config_from_args(args)
         if cfg.out_dir is None:
             cfg = dataclasses.replace(cfg, out_dir=default_out_dir())
+            made = cfg.out_dir
         sc = cfg.scenario
         if sc.realtime and not cfg.quiet:
             wall = sc.t_end_s / sc.speedup
@@ -560,18 +622,22 @@ def main(argv: list[str] | None = None) -> int:
             )
         summary = run(cfg)
     except ScenarioError as exc:
+        _remove_empty(made)
         print(f"sitl.swarm: {flag_error(exc, flags_given(args))}", file=sys.stderr)
         return 2
     except (RunError, TransportError) as exc:
+        _remove_empty(made)
         print(f"sitl.swarm: {exc}", file=sys.stderr)
         return 2
     except OutputError as exc:
         print(f"sitl.swarm: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
+        _remove_empty(made)
         print("sitl.swarm: interrupted before the flight", file=sys.stderr)
         return EXIT_SIGNAL["SIGINT"]
     except Interrupted as exc:
+        _remove_empty(made)
         print(f"sitl.swarm: {exc.signame} before the flight", file=sys.stderr)
         return EXIT_SIGNAL[exc.signame]
     finally:
@@ -583,8 +649,8 @@ def main(argv: list[str] | None = None) -> int:
     if not summary["complete"]:
         print(
             f"sitl.swarm: {summary['incomplete_reason']}; what was flown is in {cfg.out_dir}/"
-            + (f" (traceback in {cfg.out_dir / 'error.log'})" if summary["stopped_by"] == "error"
-               else ""),
+            + (f" (traceback in {cfg.out_dir / 'error.log'})"
+               if (cfg.out_dir / "error.log").is_file() else ""),
             file=sys.stderr,
         )  # fmt: skip
         code = EXIT_SIGNAL[summary["stopped_by"]]

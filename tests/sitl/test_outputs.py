@@ -91,7 +91,8 @@ resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
 s = MavlinkStream(1, 1)
 tl = TlogWriter(sys.argv[1])
 for k in range(4000):
-    tl.write(0.01 * k, s.encode("NAMED_VALUE_FLOAT", dict(time_boot_ms=k, name=b"sigma", value=0.5)))
+    nvf = dict(time_boot_ms=k, name=b"sigma", value=0.5)
+    tl.write(0.01 * k, s.encode("NAMED_VALUE_FLOAT", nvf))
     if k % 7 == 0:
         tl.write(0.01 * k, s.encode("HEARTBEAT", dict(type=1, autopilot=12, base_mode=1,
                  custom_mode=0, system_status=4, mavlink_version=3)))

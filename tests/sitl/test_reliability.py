@@ -126,6 +126,41 @@ def test_item2_overwrite_removes_only_a_runs_files(tmp_path, capsys):
     assert (out / "notes.txt").read_text() == "mine"
 
 
+def test_overwrite_refuses_a_folder_of_logs_no_run_wrote(tmp_path, capsys):
+    """A folder of real flight logs (tlogs and vehicle logs with no summary of a run) is refused
+    naming them, and nothing in it is deleted."""
+    out = tmp_path / "flights"
+    out.mkdir()
+    logs = {"1.tlog": b"flight one", "17.tlog": b"flight two", "vehicle-3.log": b"notes"}
+    for name, data in logs.items():
+        (out / name).write_bytes(data)
+    assert main(["--n", "4", "--t-end-s", "2", "--out", str(out), "--quiet", "--no-plot",
+                 "--overwrite"]) == 2  # fmt: skip
+    err = capsys.readouterr().err
+    assert "no summary.json of a run" in err and "nothing was deleted" in err, err
+    assert all(name in err for name in logs), err
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == logs
+
+
+def test_overwrite_removes_the_files_a_run_listed_and_refuses_any_other(tmp_path, capsys):
+    out = tmp_path / "d"
+    assert main(["--n", "5", "--t-end-s", "2", "--out", str(out), "--quiet", "--no-plot"]) == 0
+    listed = json.loads((out / "summary.json").read_text())["outputs"]
+    assert sorted(listed) == sorted(["series.npz", *(f"{i}.tlog" for i in range(1, 6))])
+    (out / "9.tlog").write_bytes(b"a log of another flight")  # matches a run's name, unlisted
+    args = ["--n", "4", "--t-end-s", "2", "--out", str(out), "--quiet", "--no-plot", "--overwrite"]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert "9.tlog" in err and "does not list" in err and "nothing was deleted" in err, err
+    assert (out / "5.tlog").exists() and json.loads((out / "summary.json").read_text())["n"] == 5
+    (out / "9.tlog").unlink()
+    (out / ".series.npz.4242.tmp").write_bytes(b"")  # a write the previous run did not finish
+    assert main(args) == 0
+    assert sorted(p.name for p in out.iterdir()) == sorted(
+        ["summary.json", "series.npz", "1.tlog", "2.tlog", "3.tlog", "4.tlog"]
+    )
+
+
 def test_item2_runs_started_in_the_same_second_get_their_own_directories(tmp_path):
     a, b = default_out_dir(tmp_path), default_out_dir(tmp_path)
     assert a != b and a.is_dir() and b.is_dir()

@@ -247,7 +247,19 @@ def test_the_geometry_flags_fly_the_swarm_they_describe(tmp_path):
         (["--source-ned", "1,2"], ["--source-ned '1,2': expected N,E,D in m"]),
         (["--source-ned", "100,0,50"], ["--source-ned 100,0,50: puts the source below"]),
         (["--field-scale-m", "500,500"], ["--field-scale-m '500,500': expected one number or"]),
-        (["--field-scale-m", "0"], ["--field-scale-m 0: scales must be > 0"]),
+        (["--field-scale-m", "0"], ["--field-scale-m 0: scales must be in [1, 1e+07] m"]),
+        (["--field-scale-m", "1e-9"], ["--field-scale-m 1e-9: scales must be in [1, 1e+07] m"]),
+        (["--field-scale-m", "1e12"], ["--field-scale-m 1e12: scales must be in [1, 1e+07] m"]),
+        (["--airspeed-mps", "nan"], ["--airspeed-mps nan: must be a number, got nan"]),
+        (["--spread-m", "nan"], ["--spread-m nan: must be a number, got nan"]),
+        (["--spread-m", "1e300"], ["--spread-m 1e+300: must be at most 100000 m"]),
+        (["--alt-m", "1e300"], ["--alt-m 1e+300: must be more than 50 m", "at most 100000 m"]),
+        (["--alt-m", "60000"], ["--alt-m 60000: cannot trim at airspeed 25 m/s"]),
+        (["--comm-range-m", "140", "--mesh-drop-rate", "0.1"],
+         ["--comm-range-m 140, --mesh-drop-rate 0.1: set the consensus estimator's mesh",
+          "give --estimator consensus"]),
+        (["--consensus-rounds", "3", "--estimator", "central"],
+         ["--consensus-rounds 3: sets the consensus", "the estimator is central"]),
         (["--spread-m", "-5"], ["--spread-m -5: must be > 0 m"]),
         (["--spread-m", "10"], ["--spread-m 10: +-10 m is too small for 10 aircraft"]),
         (["--alt-m", "120"], ["--alt-m 120: scenario key 'min_height_m'", "(90 m)"]),
@@ -263,7 +275,7 @@ def test_a_bad_flag_is_refused_naming_the_flag(tmp_path, capsys, args, words):
     err = capsys.readouterr().err
     for w in words:
         assert w in err, (w, err)
-    assert "Traceback" not in err and not (out / "summary.json").exists()
+    assert "Traceback" not in err and not out.exists()  # input refused: no directory made
     # the value came from a flag: the message is not about "scenario key 'drop_rate'" etc.
     for flag in (a for a in args if a.startswith("--")):
         key = {"--kill": "kills", "--link-outage": "link_outages"}.get(flag, flag[2:])
@@ -292,6 +304,12 @@ def test_a_scenario_file_s_fault_after_its_end_names_the_key_and_the_flag(tmp_pa
         ("airspeed_mps = 12.0\n", "airspeed_mps"),
         ("n = 10\n[extra]\nx = 1\n", "extra"),
         ("control_hz = 50\n", "control_hz"),
+        ("min_separation_m = -5.0\n", "min_separation_m"),
+        ("heading_deg = 1e300\n", "heading_deg"),
+        ("heading_deg = inf\n", "heading_deg"),
+        ("airspeed_mps = nan\n", "airspeed_mps"),
+        ("field_scale_m = [1e-9, 1e-9, 1e-9]\n", "field_scale_m"),
+        ("source_ned_m = [2500.0, nan, -450.0]\n", "source_ned_m"),
     ],
 )
 def test_scenario_file_errors_name_the_key(tmp_path, capsys, text, key):
@@ -300,7 +318,7 @@ def test_scenario_file_errors_name_the_key(tmp_path, capsys, text, key):
     assert main(["--scenario", str(f), "--out", str(tmp_path / "o"), "--quiet"]) == 2
     err = capsys.readouterr().err
     assert key in err and "Traceback" not in err
-    assert not (tmp_path / "o" / "summary.json").exists()
+    assert not (tmp_path / "o").exists()
 
 
 def test_scenario_file_values_are_used(tmp_path):
@@ -362,6 +380,54 @@ def test_scenario_validation_is_strict():
         SwarmScenario(speedup=0.0)
     with pytest.raises(ScenarioError, match="'origin'"):
         SwarmScenario(origin=(95.0, 0.0, 0.0))
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["--airspeed-mps", "nan"],  # refused by the scenario
+        ["--spread-m", "10"],  # refused by run(), which places the aircraft
+        ["--airspeed-mps", "100"],  # refused by the airframe's trim range
+        ["--alt-m", "60000"],  # refused by JSBSim's trim, in the runner
+    ],
+)
+def test_input_refused_leaves_no_default_run_directory(tmp_path, monkeypatch, capsys, args):
+    monkeypatch.chdir(tmp_path)
+    assert main([*args, "--n", "4", "--t-end-s", "2", "--quiet", "--no-plot"]) == 2
+    assert "Traceback" not in capsys.readouterr().err
+    assert not (tmp_path / "runs").exists() or not list((tmp_path / "runs").iterdir())
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["--source-ned", "1e9,0,-450"],  # every reading underflows to 0
+        ["--field-scale-m", "1e7"],  # the readings (float32, as sent) equal across the swarm
+        ["--model", "unicycle", "--source-ned", "1e9,0,-450"],
+    ],
+)
+def test_a_field_that_vanishes_in_flight_is_a_failed_run_with_its_summary(tmp_path, capsys, args):
+    """No ascending direction: the flight fails (exit status 1) and writes what it flew, with
+    complete false and the reason, and no traceback anywhere."""
+    out = tmp_path / "o"
+    assert main([*args, "--n", "4", "--t-end-s", "30", "--out", str(out), "--quiet",
+                 "--no-plot"]) == 1  # fmt: skip
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and "no ascending direction" in err, err
+    assert "what was flown is in" in err and "error.log" not in err
+    s = json.loads((out / "summary.json").read_text())
+    assert s["complete"] is False and s["stopped_by"] == "error"
+    assert "no ascending direction" in s["incomplete_reason"]
+    assert "L_sigma vanished" in s["incomplete_reason"]
+    unicycle = "unicycle" in args
+    # the fixed-wing swarm holds its course 5 s, then fails; the paper's law has no course
+    assert s["t_flown_s"] == (0.0 if unicycle else pytest.approx(5.04, abs=0.05))
+    assert not (out / "error.log").exists()
+    with np.load(out / "series.npz") as z:
+        assert len(z["t_s"]) == (0 if unicycle else pytest.approx(40, abs=2))
+    assert sorted(s["outputs"]) == sorted(
+        ["series.npz"] + ([] if unicycle else [f"{i}.tlog" for i in range(1, 5)])
+    )
 
 
 def test_realtime_mode_flies_four_vehicle_processes(tmp_path):
