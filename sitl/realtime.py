@@ -305,6 +305,11 @@ def _link_stats(links: list[VehicleLink], vstats: dict[int, dict], speedup: floa
             setpoints_sent=c.setpoints_sent,
             setpoints_received_by_vehicle=got,
             received_rate_hz=None if got is None or streamed <= 0 else got / streamed,
+            # datagrams from another address than the vehicle's, and of them the ones with no
+            # valid frame (a forged header, a wrong signature): ignored
+            foreign_datagrams=c.foreign_datagrams,
+            forged_datagrams=c.forged_datagrams,
+            restarts=len(lk.restarts),
             vehicle=vstats.get(i + 1),
         )
     return out
