@@ -30,6 +30,7 @@ from controllers.types import Personality
 from sitl.description import (
     BASE_PORT,
     GCS_PORT,
+    MAX_SEED,
     MAX_SPEEDUP,
     NO_GCS,
     TURBULENCE,
@@ -338,6 +339,13 @@ def _validate(s: SwarmScenario) -> None:
             raise bad(key, f"must be one of {', '.join(choices)}, got {getattr(s, key)!r}")
     if s.seed < 0:
         raise bad("seed", f"must be an integer >= 0, got {s.seed}")
+    if s.turbulence_seeds == "per-aircraft" and s.vehicle_seed(s.n - 1) > MAX_SEED:
+        raise bad(
+            "seed",
+            f"with turbulence_seeds = 'per-aircraft' aircraft i takes seed * 1000 + i, which must "
+            f"stay within JSBSim's random seed (at most {MAX_SEED}): seed at most "
+            f"{(MAX_SEED - (s.n - 1)) // 1000} for {s.n} aircraft, got {s.seed}",
+        )
     if s.n < MIN_AIRCRAFT:
         raise bad("n", f"must be at least {MIN_AIRCRAFT} (fewer cannot span 3D), got {s.n}")
     if s.n > 500:

@@ -310,6 +310,8 @@ def test_a_scenario_file_s_fault_after_its_end_names_the_key_and_the_flag(tmp_pa
         ("airspeed_mps = nan\n", "airspeed_mps"),
         ("field_scale_m = [1e-9, 1e-9, 1e-9]\n", "field_scale_m"),
         ("source_ned_m = [2500.0, nan, -450.0]\n", "source_ned_m"),
+        # aircraft 9's JSBSim seed 2147484 * 1000 + 9 would pass 2^31 - 1
+        ("turbulence_seeds = 'per-aircraft'\nseed = 2147484\n", "seed"),
     ],
 )
 def test_scenario_file_errors_name_the_key(tmp_path, capsys, text, key):
