@@ -63,7 +63,16 @@ from sitl.scenario import (
 from sitl.summary import jsonable
 from sitl.wiring import Interrupted, RunError
 
-__all__ = ["Campaign", "CampaignError", "RunSpec", "load_campaign", "plan", "run_campaign", "main"]
+__all__ = [
+    "Campaign",
+    "CampaignError",
+    "RunSpec",
+    "load_campaign",
+    "load_campaign_runs",
+    "plan",
+    "run_campaign",
+    "main",
+]
 
 TOP_KEYS = ("base", "sweep", "repeat", "baseline")
 MAX_RUNS = 100_000
@@ -128,20 +137,47 @@ def _digest(value) -> str:
 
 
 def run_id(sc: SwarmScenario, baseline: bool) -> str:
-    """A run's identity: the hash of its full scenario and of whether its baseline is flown."""
-    return _digest(dict(scenario=sc.to_dict(), baseline=bool(baseline)))[:16]
+    """A run's identity: the hash of its full scenario (`to_dict`) and of whether its baseline
+    is flown."""
+    return _digest(dict(scenario=_fields(sc), baseline=bool(baseline)))[:16]
+
+
+_PLAIN = (type(None), bool, int, float, str)
+_FIELDS: dict[type, tuple[str, ...]] = {}
+
+
+def _fields(sc: SwarmScenario) -> dict:
+    """`sc.to_dict()`, the same JSON, without its deep copy when every field is a plain value or
+    a tuple of them (dataclasses.asdict keeps those as they are): a tenth of the cost."""
+    names = _FIELDS.get(type(sc))
+    if names is None:
+        names = _FIELDS[type(sc)] = tuple(f.name for f in dataclasses.fields(sc))
+    d = {k: getattr(sc, k) for k in names}
+    for v in d.values():
+        if not (isinstance(v, _PLAIN) or isinstance(v, tuple) and _plain_tuple(v)):
+            return sc.to_dict()
+    return d
+
+
+def _plain_tuple(t: tuple) -> bool:
+    return all(isinstance(x, _PLAIN) or isinstance(x, tuple) and _plain_tuple(x) for x in t)
 
 
 def load_campaign(path: str | Path) -> Campaign:
     """A campaign from a TOML file, checked; CampaignError naming the file and key otherwise."""
+    return load_campaign_runs(path)[0]
+
+
+def load_campaign_runs(path: str | Path) -> tuple[Campaign, list[RunSpec]]:
+    """A campaign from a TOML file and its runs (`plan`), built once; CampaignError naming the
+    file and key otherwise."""
     p = Path(path)
     values = read_toml(p, "campaign file", CampaignError)
     try:
         camp = campaign_from_mapping(values)
-        plan(camp)
+        return camp, plan(camp)
     except CampaignError as exc:
         raise CampaignError(f"campaign file {str(p)!r}: {exc}") from None
-    return camp
 
 
 def campaign_from_mapping(values: dict) -> Campaign:
@@ -182,11 +218,15 @@ def campaign_from_mapping(values: dict) -> Campaign:
             raise CampaignError(f"[sweep] key {key!r} needs a list of values, got {vals!r}")
         if not vals:
             raise CampaignError(f"[sweep] key {key!r} has an empty list: give at least one value")
-        seen = []
+    # the size from the lengths alone, before anything is built or compared
+    _check_size(math.prod(len(v) for v in sweep.values()) * repeat)
+    for key, vals in sweep.items():
+        seen = set()
         for v in vals:
-            if v in seen:
+            k = _frozen(v)
+            if k in seen:
                 raise CampaignError(f"[sweep] key {key!r} lists the value {v!r} twice")
-            seen.append(v)
+            seen.add(k)
     both = sorted(set(base) & set(sweep))
     if both:
         raise CampaignError(
@@ -201,25 +241,32 @@ def campaign_from_mapping(values: dict) -> Campaign:
     return Campaign(base=dict(base), sweep=dict(sweep), repeat=repeat, baseline=baseline)
 
 
+def _check_size(total: int) -> None:
+    if total > MAX_RUNS:
+        raise CampaignError(
+            f"[sweep] and 'repeat' make {total} runs; at most {MAX_RUNS} in one campaign"
+        )
+
+
+def _frozen(v):
+    """A TOML value as a hashable one that is equal where the values are equal (1 and 1.0 alike,
+    as `==` has them): lists as tuples, tables as sorted items."""
+    if isinstance(v, list):
+        return ("list", tuple(_frozen(x) for x in v))
+    if isinstance(v, dict):
+        return ("table", tuple(sorted((k, _frozen(x)) for k, x in v.items())))  # keys differ
+    return v
+
+
 def plan(camp: Campaign) -> list[RunSpec]:
     """Every run of the campaign, each built (and so checked) as a SwarmScenario; CampaignError
     naming the key of the first that cannot be built."""
+    _check_size(math.prod(len(v) for v in camp.sweep.values()) * camp.repeat)
     try:
         base = scenario_from_mapping(camp.base)
     except ScenarioError as exc:
         raise CampaignError(f"[base]: {exc}") from None
     keys = list(camp.sweep)
-    for key in keys:  # each value alone, so that the message names the key and the value
-        for i, v in enumerate(camp.sweep[key]):
-            try:
-                scenario_from_mapping({key: v}, base)
-            except ScenarioError as exc:
-                raise CampaignError(f"[sweep] key {key!r}, value {i + 1} ({v!r}): {exc}") from None
-    total = math.prod(len(camp.sweep[k]) for k in keys) * camp.repeat
-    if total > MAX_RUNS:
-        raise CampaignError(
-            f"[sweep] and 'repeat' make {total} runs; at most {MAX_RUNS} in one campaign"
-        )
     runs: list[RunSpec] = []
     seen: dict[str, int] = {}
     for combo in itertools.product(*(camp.sweep[k] for k in keys)):
@@ -227,8 +274,7 @@ def plan(camp: Campaign) -> list[RunSpec]:
         try:
             sc = scenario_from_mapping(point, base)
         except ScenarioError as exc:
-            where = ", ".join(f"{k} = {v!r}" for k, v in point.items())
-            raise CampaignError(f"[sweep] point ({where}): {exc}") from None
+            raise _point_error(camp, base, point, exc) from None
         for r in range(camp.repeat):
             s = sc if camp.repeat == 1 else dataclasses.replace(sc, seed=sc.seed * camp.repeat + r)
             rid = run_id(s, camp.baseline)
@@ -241,6 +287,19 @@ def plan(camp: Campaign) -> list[RunSpec]:
             runs.append(RunSpec(len(runs), r, point, s, rid))
     _check_before_flight(runs)
     return runs
+
+
+def _point_error(camp: Campaign, base: SwarmScenario, point: dict, exc: ScenarioError):
+    """The error of a point that cannot be built: naming the key and the value when one of its
+    values cannot be built alone, else the point."""
+    for key, v in point.items():
+        try:
+            scenario_from_mapping({key: v}, base)
+        except ScenarioError as alone:
+            i = next(i for i, x in enumerate(camp.sweep[key]) if x is v)
+            return CampaignError(f"[sweep] key {key!r}, value {i + 1} ({v!r}): {alone}")
+    where = ", ".join(f"{k} = {v!r}" for k, v in point.items())
+    return CampaignError(f"[sweep] point ({where}): {exc}")
 
 
 def _check_before_flight(runs: list[RunSpec]) -> None:
@@ -278,10 +337,15 @@ def _where(spec: RunSpec) -> str:
 # ------------------------------------------------------------------------------------ one run
 
 
-def fly(sc: SwarmScenario, baseline: bool, keep_dir: str | None) -> dict:
+def fly(
+    sc: SwarmScenario, baseline: bool, keep_dir: str | None, tmp_name: str | None = None
+) -> dict:
     """The Dask task: one lockstep run, its summary returned. Its outputs go to `keep_dir`
-    (with the figure) or to a temporary directory that is removed. Raises RunFailedError for a
-    flight that did not reach its end, RunInterruptedError for one stopped by a signal."""
+    (with the figure) or to a temporary directory that is removed, in the worker's temporary
+    folder, under `tmp_name` (the campaign's own folder there, which the campaign removes at its
+    end, whatever stopped it, on its own host; a task removes it when it leaves it empty).
+    Raises RunFailedError for a flight that did not reach its end, RunInterruptedError for one
+    stopped by a signal."""
     from sitl.swarm import RunConfig, run
 
     if keep_dir is not None:
@@ -290,17 +354,35 @@ def fly(sc: SwarmScenario, baseline: bool, keep_dir: str | None) -> dict:
         cfg = RunConfig(sc, out, quiet=True, plot=True, baseline=baseline, overwrite=True)
         summary = run(cfg)
     else:
-        tmp = tempfile.mkdtemp(prefix="sitl-campaign-")
+        root = Path(tempfile.gettempdir()) / tmp_name if tmp_name else None
+        tmp = _run_tmp(root)
         try:
             cfg = RunConfig(sc, Path(tmp) / "run", quiet=True, plot=False, baseline=baseline)
             summary = run(cfg)
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
+            if root is not None:
+                with contextlib.suppress(OSError):
+                    root.rmdir()  # only when no other run is in it
     if summary["stopped_by"] in ("SIGINT", "SIGTERM"):
         raise RunInterruptedError(summary["incomplete_reason"])
     if not summary["complete"]:
         raise RunFailedError(summary["incomplete_reason"])
     return summary
+
+
+def _run_tmp(root: Path | None) -> str:
+    """A new temporary directory for one run, under `root` when given (made if need be: another
+    run may have just removed it)."""
+    if root is None:
+        return tempfile.mkdtemp(prefix="sitl-campaign-")
+    for _ in range(10):
+        root.mkdir(exist_ok=True)
+        try:
+            return tempfile.mkdtemp(prefix="run-", dir=root)
+        except FileNotFoundError:
+            continue
+    return tempfile.mkdtemp(prefix="run-", dir=root)
 
 
 def scalars(summary: dict) -> dict:
@@ -377,7 +459,7 @@ class RunsTable:
             return cls(path)
         try:
             raw = path.read_bytes()
-            text = raw.decode("utf-8")
+            text = raw.decode("utf-8-sig")  # a spreadsheet's byte order mark is not a column
         except OSError as exc:
             raise RunError(f"cannot read {str(path)!r} to resume: {exc.strerror}") from None
         except UnicodeDecodeError as exc:
@@ -387,14 +469,19 @@ class RunsTable:
             text = text[: text.rfind("\n") + 1]
         try:
             reader = csv.DictReader(io.StringIO(text, newline=""))
-            rows = list(reader)
+            rows, lines = [], []  # each row, and the line of the file it ends on
+            for r in reader:
+                rows.append(r)
+                lines.append(reader.line_num)
         except csv.Error as exc:
             raise RunError(f"cannot read {str(path)!r} to resume: {exc}") from None
         header = reader.fieldnames or []
-        if header and "run_id" not in header:
-            raise RunError(f"{str(path)!r} has no run_id column: it is not a campaign's runs.csv")
-        if any(None in r or None in r.values() for r in rows):
-            raise RunError(f"{str(path)!r} has rows that do not match its header")
+        for col in ("run_id", "status"):
+            if header and col not in header:
+                raise RunError(
+                    f"{str(path)!r} has no {col} column: it is not a campaign's runs.csv"
+                )
+        _check_rows(path, rows, lines)
         table = cls(path, rows, header)
         if torn:
             table.write()  # whole rows only, before anything is appended
@@ -461,6 +548,49 @@ class RunsTable:
         table = pa.table({c: column(c) for c in self.columns()})
         atomic_write(path, lambda f: pq.write_table(table, f))
         return True
+
+
+STATUSES = ("ok", "degenerate", "failed")
+NUMERIC_COLUMNS = ("t_reach_s", "dist_centroid_mean_last60_m")
+"""Columns that campaign.png reads as numbers: a cell of text there is refused on --resume."""
+
+
+def _check_rows(path: Path, rows: list[dict], lines: list[int]) -> None:
+    """RunError naming the line of the first row of runs.csv that a campaign cannot have written:
+    cells that do not match the header, no run_id, a run_id twice, an unknown status, text where
+    campaign.png needs a number."""
+    first: dict[str, int] = {}
+    for r, line in zip(rows, lines, strict=True):
+        where = f"{str(path)!r} line {line}"
+        if None in r:
+            raise RunError(f"{where} has more cells than its header has columns")
+        if None in r.values():
+            raise RunError(f"{where} has fewer cells than its header has columns")
+        rid = r["run_id"]
+        if not rid:
+            raise RunError(f"{where} has no run_id")
+        if rid in first:
+            raise RunError(
+                f"{where} repeats run {rid} of line {first[rid]}: keep one of the two rows"
+            )
+        first[rid] = line
+        if r["status"] not in STATUSES:
+            raise RunError(
+                f"{where} (run {rid}) has status {r['status']!r}; a run's status is "
+                f"{', '.join(STATUSES)}"
+            )
+        for col in NUMERIC_COLUMNS:
+            c = r.get(col, "")
+            if c != "" and not _is_number(c):
+                raise RunError(f"{where} (run {rid}) has {c!r} in column {col}: a number or empty")
+
+
+def _is_number(c: str) -> bool:
+    try:
+        float(c)
+    except ValueError:
+        return False
+    return True
 
 
 def typed(cells: list[str]) -> list:
@@ -574,30 +704,106 @@ class CampaignResult:
     files: list[str] = field(default_factory=list)
 
 
-def prepare_campaign_dir(out: Path, resume: bool) -> None:
-    """A new or empty DIR for a new campaign; with --resume, any DIR (its runs.csv goes on)."""
+LOCK_NAME = ".lock"
+"""The campaign's lock in DIR: held (flock) for the campaign's life, removed at its end; one left
+by a process that died holds nothing."""
+
+
+class CampaignLock:
+    """An exclusive lock on DIR/.lock for one campaign's life, with the holder's pid in the file:
+    a second campaign into the same DIR is refused at once. The kernel drops the lock with the
+    process, so a .lock left by a process that died does not block."""
+
+    def __init__(self, out: Path) -> None:
+        import fcntl
+
+        self.path = Path(out) / LOCK_NAME
+        for _ in range(10):
+            try:
+                fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            except OSError as exc:
+                raise RunError(
+                    f"output directory {str(out)!r} cannot be written: {exc.strerror}"
+                ) from None
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError as exc:
+                holder = _pid_in(fd)
+                os.close(fd)
+                if exc.errno not in (errno.EAGAIN, errno.EACCES):
+                    raise RunError(
+                        f"output directory {str(out)!r}: cannot lock {LOCK_NAME}: {exc.strerror}"
+                    ) from None
+                raise RunError(
+                    f"output directory {str(out)!r} is in use by another campaign"
+                    + (f" (pid {holder})" if holder else "")
+                    + ": wait for it to end, or give another --out"
+                ) from None
+            try:
+                same = os.fstat(fd).st_ino == os.stat(self.path).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:  # not a file its holder removed as this one opened it
+                break
+            os.close(fd)
+        else:
+            raise RunError(f"output directory {str(out)!r}: cannot lock {LOCK_NAME}")
+        self.fd = fd
+        with contextlib.suppress(OSError):
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+
+    def release(self) -> None:
+        if self.fd is None:
+            return
+        with contextlib.suppress(OSError):
+            self.path.unlink()  # while held: a campaign waiting on it opens a new file
+        os.close(self.fd)
+        self.fd = None
+
+
+def _pid_in(fd: int) -> str:
+    with contextlib.suppress(OSError, UnicodeDecodeError):
+        text = os.pread(fd, 32, 0).decode("ascii").strip()
+        if text.isdigit():
+            return text
+    return ""
+
+
+def prepare_campaign_dir(out: Path, resume: bool) -> tuple[CampaignLock, bool]:
+    """A new or empty DIR for a new campaign; with --resume, any DIR (its runs.csv goes on).
+    The campaign's lock on it, and whether it was made here."""
     try:
-        entries = sorted(p.name for p in out.iterdir()) if out.is_dir() else []
-    except OSError as exc:
-        raise RunError(f"output directory {str(out)!r} cannot be read: {exc.strerror}") from None
-    if entries and not resume:
-        what = "a campaign" if "runs.csv" in entries else f"{len(entries)} entries"
-        raise RunError(
-            f"output directory {str(out)!r} is not empty (it holds {what}): give --resume to go "
-            "on with the campaign in it, or another --out"
-        )
-    try:
+        made = not out.is_dir()
         out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".write-test"
-        probe.write_text("ok")
-        probe.unlink()
     except OSError as exc:
-        raise RunError(f"output directory {str(out)!r} cannot be written: {exc.strerror}") from None
+        raise RunError(f"output directory {str(out)!r} cannot be made: {exc.strerror}") from None
+    lock = CampaignLock(out)
+    try:
+        try:
+            entries = sorted(p.name for p in out.iterdir() if p.name != LOCK_NAME)
+        except OSError as exc:
+            raise RunError(
+                f"output directory {str(out)!r} cannot be read: {exc.strerror}"
+            ) from None
+        if entries and not resume:
+            what = "a campaign" if "runs.csv" in entries else f"{len(entries)} entries"
+            raise RunError(
+                f"output directory {str(out)!r} is not empty (it holds {what}): give --resume to "
+                "go on with the campaign in it, or another --out"
+            )
+    except BaseException:
+        lock.release()
+        if made:
+            with contextlib.suppress(OSError):
+                out.rmdir()
+        raise
+    return lock, made
 
 
-def _open_client(scheduler: str | None, workers: int):
+def _open_client(scheduler: str | None, workers: int, scratch: Path):
     """(client, cluster or None, where): an existing cluster, or a LocalCluster of `workers`
-    one-thread processes."""
+    one-thread processes (their Dask scratch space in `scratch`)."""
     import dask
     from dask.distributed import Client, LocalCluster
 
@@ -623,7 +829,9 @@ def _open_client(scheduler: str | None, workers: int):
             )
         return client, None, f"the cluster at {scheduler} ({len(threads)} workers now)"
     # a worker that dies fails its task at once; the campaign tries it once more (ATTEMPTS)
-    with dask.config.set({"distributed.scheduler.allowed-failures": 0}), _sigint_ignored():
+    # the scheduler's and the workers' scratch space in the campaign's temporary folder
+    settings = {"distributed.scheduler.allowed-failures": 0, "temporary-directory": str(scratch)}
+    with dask.config.set(settings), _sigint_ignored():
         # the worker processes start with SIGINT ignored (kept across exec): a Ctrl-C reaches
         # the whole process group of the terminal, and it is this process that ends them
         cluster = LocalCluster(
@@ -631,6 +839,7 @@ def _open_client(scheduler: str | None, workers: int):
             threads_per_worker=1,
             processes=True,
             dashboard_address=":0",
+            local_directory=str(scratch),
             silence_logs=logging.CRITICAL,  # what a run did is in its row
         )
         client = Client(cluster)
@@ -650,9 +859,15 @@ def _sigint_ignored():
         signal.signal(signal.SIGINT, previous)
 
 
+PROBE_TIMEOUT_S = 10.0
+"""How long a --scheduler has to accept a connection, and then to say its first words."""
+
+
 def _probe(address: str) -> None:
     """RunError at once when nothing listens at a tcp:// address (Dask would retry for its whole
-    connect timeout)."""
+    connect timeout), and after PROBE_TIMEOUT_S when what listens does not send what a Dask
+    scheduler sends first (its handshake, at once on a connection): Dask's client would wait
+    for it as long as the other end holds the connection."""
     import socket
     from urllib.parse import urlsplit
 
@@ -666,10 +881,43 @@ def _probe(address: str) -> None:
     if not u.hostname or port is None:
         raise RunError(f"--scheduler {address!r}: expected tcp://HOST:PORT")
     try:
-        socket.create_connection((u.hostname, port), timeout=10).close()
+        conn = socket.create_connection((u.hostname, port), timeout=PROBE_TIMEOUT_S)
     except OSError as exc:
         why = exc.strerror or type(exc).__name__
         raise RunError(f"--scheduler {address!r}: cannot connect: {why}") from None
+    with conn:
+        deadline = time.monotonic() + PROBE_TIMEOUT_S
+        try:
+            head = _read_exactly(conn, 8, deadline)
+            size = int.from_bytes(head, sys.byteorder)  # a Dask message: its length, its frames
+            if not 0 < size <= 1 << 20:
+                raise ValueError(size)
+            _read_exactly(conn, size, deadline)
+        except TimeoutError:
+            raise RunError(
+                f"--scheduler {address!r}: accepted the connection but said nothing in "
+                f"{PROBE_TIMEOUT_S:g} s: not a Dask scheduler (`dask scheduler` prints its "
+                "address)"
+            ) from None
+        except (OSError, ValueError):
+            raise RunError(
+                f"--scheduler {address!r}: what answers there is not a Dask scheduler "
+                "(`dask scheduler` prints its address)"
+            ) from None
+
+
+def _read_exactly(conn, n: int, deadline: float) -> bytes:
+    data = b""
+    while len(data) < n:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            raise TimeoutError
+        conn.settimeout(left)
+        chunk = conn.recv(min(n - len(data), 65536))  # TimeoutError when nothing comes
+        if not chunk:
+            raise ConnectionError("closed")
+        data += chunk
+    return data
 
 
 def _dashboard(client) -> str | None:
@@ -756,156 +1004,207 @@ def run_campaign(
     keep_runs: bool = False,
     quiet: bool = False,
     source: str = "",
+    specs: list[RunSpec] | None = None,
 ) -> CampaignResult:
     """Fly every run of the campaign not yet in out/runs.csv; the table, campaign.json and the
-    figure written as it goes. KeyboardInterrupt / Interrupted propagate after the outputs are
-    written (rows of finished runs only: interrupted runs are run again on --resume)."""
-    specs = plan(camp)
+    figure written as it goes (`specs`: the campaign's `plan`, when it is at hand). DIR is locked
+    for the campaign's life. KeyboardInterrupt / Interrupted propagate after the outputs are
+    written (rows of finished runs only: interrupted runs are run again on --resume); nothing
+    is written in DIR when the campaign is refused before it flies (RunError)."""
+    specs = plan(camp) if specs is None else specs
     out = Path(out)
-    prepare_campaign_dir(out, resume)
-    table = RunsTable.read(out / "runs.csv") if resume else RunsTable(out / "runs.csv")
-    have = table.ids()
-    todo = [s for s in specs if s.run_id not in have]
-    counts = Counts(runs=len(specs), skipped=len(specs) - len(todo))
-    workers = workers or os.cpu_count() or 1
-    t0 = time.monotonic()
-    started = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
-    info: dict = dict(where=None, dashboard=None)
-
-    def write_meta(final: bool) -> None:
-        meta = dict(
-            campaign=camp.to_dict(),
-            hash=camp.hash(),
-            file=source,
-            counts=counts.to_dict(),
-            complete=final and counts.left == 0,
-            wall_s=time.monotonic() - t0,
-            started_utc=started,
-            where=info["where"],
-            dashboard=info["dashboard"],
-            keep_runs=keep_runs,
-            other_rows=len(table.ids() - {s.run_id for s in specs}),
-            # runs.csv as a whole (with the rows of earlier sessions on --resume), by status
-            rows_by_status={
-                st: sum(r.get("status") == st for r in table.rows)
-                for st in ("ok", "degenerate", "failed")
-            },
-        )
-        text = json.dumps(meta, indent=2, sort_keys=True).encode("utf-8")
-        atomic_write(out / "campaign.json", lambda f: f.write(text))
-
-    def finish() -> list[str]:
-        files = []
-        if table.rows:
-            if table.header is None:
-                table.write()
-            files.append("runs.csv")
-            if table.write_parquet(out / "runs.parquet"):
-                files.append("runs.parquet")
-            ours = {s.run_id for s in specs}  # not the rows of another campaign file's runs
-            mine = [r for r in table.rows if r["run_id"] in ours]
-            if plot_campaign(mine, list(camp.sweep), out / "campaign.png"):
-                files.append("campaign.png")
-        write_meta(final=True)
-        return files + ["campaign.json"]
-
-    say = (lambda *a: None) if quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
-    write_meta(final=False)
-    if not todo:
-        say(f"sitl.campaign: all {len(specs)} runs are in {out / 'runs.csv'}; nothing to run")
-        files = finish()
-        return CampaignResult(out, counts, time.monotonic() - t0, None, files)
-
-    client = cluster = None
-    progress = None
-    futures = []
+    lock, made = prepare_campaign_dir(out, resume)
+    wrote = False
     try:
-        client, cluster, where = _open_client(scheduler, workers)
-        info["where"] = where
-        info["dashboard"] = _dashboard(client)
-        dash = _dashboard_line(info["dashboard"])
-        say(
-            f"sitl.campaign: {len(todo)} runs to fly"
-            + (f" ({counts.skipped} of {len(specs)} already in runs.csv)" if counts.skipped else "")
-            + f" on {where}; Dask dashboard: {dash}"
-        )
-        write_meta(final=False)
-        from dask.distributed import as_completed
+        table = RunsTable.read(out / "runs.csv") if resume else RunsTable(out / "runs.csv")
+        have = table.ids()
+        todo = [s for s in specs if s.run_id not in have]
+        counts = Counts(runs=len(specs), skipped=len(specs) - len(todo))
+        workers = workers or os.cpu_count() or 1
+        t0 = time.monotonic()
+        started = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+        info: dict = dict(where=None, dashboard=None)
 
-        tag = os.urandom(4).hex()
-        by_key: dict[str, tuple[RunSpec, int]] = {}
-
-        def submit(spec: RunSpec, attempt: int):
-            keep = str((out / "runs" / spec.run_id).resolve()) if keep_runs else None
-            f = client.submit(
-                fly,
-                spec.scenario,
-                camp.baseline,
-                keep,
-                key=f"run-{spec.run_id}-{tag}-{attempt}",
-                pure=False,
+        def write_meta(final: bool) -> None:
+            nonlocal wrote
+            meta = dict(
+                campaign=camp.to_dict(),
+                hash=camp.hash(),
+                file=source,
+                counts=counts.to_dict(),
+                complete=final and counts.left == 0,
+                wall_s=time.monotonic() - t0,
+                started_utc=started,
+                where=info["where"],
+                dashboard=info["dashboard"],
+                keep_runs=keep_runs,
+                other_rows=len(table.ids() - {s.run_id for s in specs}),
+                # runs.csv as a whole (with the rows of earlier sessions on --resume), by status
+                rows_by_status={
+                    st: sum(r.get("status") == st for r in table.rows) for st in STATUSES
+                },
             )
-            by_key[f.key] = (spec, attempt)
-            futures.append(f)
-            return f
+            text = json.dumps(meta, indent=2, sort_keys=True).encode("utf-8")
+            wrote = True
+            atomic_write(out / "campaign.json", lambda f: f.write(text))
 
-        ac = as_completed([submit(s, 1) for s in todo])
-        progress = _Progress(counts, quiet)
-        for f in ac:
-            spec, attempt = by_key.pop(f.key)
-            summary = exc = lost = None
-            try:
-                if f.status == "finished":
-                    summary = f.result()
-                elif f.status == "cancelled":
-                    lost = "its runs were cancelled"
-                else:
-                    exc = f.exception()
-            except Exception as e:  # noqa: BLE001 - a finished run whose result cannot be had
-                lost = _one_line(e)
-            if lost:
-                # nothing here cancels a run: the scheduler was lost (its futures are cancelled
-                # once the client gives up reconnecting); the runs not written are not failures
-                raise SchedulerLostError(
-                    f"lost the Dask scheduler at {client.scheduler.address} ({lost}); the "
-                    f"{counts.done} runs finished are in {out / 'runs.csv'}, and --resume "
-                    f"flies the {counts.left} left"
+        def finish() -> list[str]:
+            files = []
+            if table.rows:
+                if table.header is None:
+                    table.write()
+                files.append("runs.csv")
+                if table.write_parquet(out / "runs.parquet"):
+                    files.append("runs.parquet")
+                ours = {s.run_id for s in specs}  # not the rows of another campaign file's runs
+                mine = [r for r in table.rows if r["run_id"] in ours]
+                if plot_campaign(mine, list(camp.sweep), out / "campaign.png"):
+                    files.append("campaign.png")
+            write_meta(final=True)
+            return files + ["campaign.json"]
+
+        say = (lambda *a: None) if quiet else (lambda m: print(m, file=sys.stderr, flush=True))
+        if not todo:
+            say(f"sitl.campaign: all {len(specs)} runs are in {out / 'runs.csv'}; nothing to run")
+            files = finish()
+            return CampaignResult(out, counts, time.monotonic() - t0, None, files)
+
+        # the runs' temporary folders, and the LocalCluster's scratch space, in one folder of
+        # the campaign's own, removed at its end whatever ends it
+        tmp_name = f"sitl-campaign-{os.getpid()}-{os.urandom(4).hex()}"
+        tmp_root = Path(tempfile.gettempdir()) / tmp_name
+        client = cluster = None
+        progress = None
+        futures: dict = {}
+        files: list[str] = []
+        try:
+            client, cluster, where = _open_client(scheduler, workers, tmp_root / "dask")
+            info["where"] = where
+            info["dashboard"] = _dashboard(client)
+            dash = _dashboard_line(info["dashboard"])
+            say(
+                f"sitl.campaign: {len(todo)} runs to fly"
+                + (
+                    f" ({counts.skipped} of {len(specs)} already in runs.csv)"
+                    if counts.skipped
+                    else ""
                 )
-            if summary is not None:
-                row = row_for(spec, summary, status_of(summary), attempt)
-                if row["status"] == "ok":
-                    counts.ok += 1
-                else:
-                    counts.degenerate += 1
-            else:
-                if isinstance(exc, RunInterruptedError):
-                    continue  # stopped on its worker: not a result; --resume runs it again
-                if attempt < ATTEMPTS:
-                    f.release()
+                + f" on {where}; Dask dashboard: {dash}"
+            )
+            write_meta(final=False)
+            from dask.distributed import as_completed
+
+            tag = os.urandom(4).hex()
+            by_key: dict[str, tuple[RunSpec, int]] = {}
+
+            def submit(spec: RunSpec, attempt: int):
+                keep = str((out / "runs" / spec.run_id).resolve()) if keep_runs else None
+                f = client.submit(
+                    fly,
+                    spec.scenario,
+                    camp.baseline,
+                    keep,
+                    tmp_name,
+                    key=f"run-{spec.run_id}-{tag}-{attempt}",
+                    pure=False,
+                )
+                by_key[f.key] = (spec, attempt)
+                futures[f.key] = f
+                return f
+
+            # the runs go to the scheduler a few at a time (a few more than the cluster's
+            # threads), not all at once: a campaign of many runs starts at once, holds only
+            # the runs in flight, and a Ctrl-C has only those to cancel
+            pending = iter(todo)
+            window = _Window(client, cluster, workers)
+            ac = as_completed([submit(s, 1) for s in itertools.islice(pending, window.size())])
+            progress = _Progress(counts, quiet)
+            for f in ac:
+                spec, attempt = by_key.pop(f.key)
+                futures.pop(f.key, None)
+                summary = exc = lost = None
+                try:
+                    if f.status == "finished":
+                        summary = f.result()
+                    elif f.status == "cancelled":
+                        lost = "its runs were cancelled"
+                    else:
+                        exc = f.exception()
+                except Exception as e:  # noqa: BLE001 - a finished run whose result cannot be had
+                    lost = _one_line(e)
+                if lost:
+                    # nothing here cancels a run: the scheduler was lost (its futures are
+                    # cancelled once the client gives up reconnecting); the runs not written are
+                    # not failures
+                    raise SchedulerLostError(
+                        f"lost the Dask scheduler at {client.scheduler.address} ({lost}); the "
+                        f"{counts.done} runs finished are in {out / 'runs.csv'}, and --resume "
+                        f"flies the {counts.left} left"
+                    )
+                row = None
+                if summary is not None:
+                    row = row_for(spec, summary, status_of(summary), attempt)
+                    if row["status"] == "ok":
+                        counts.ok += 1
+                    else:
+                        counts.degenerate += 1
+                elif isinstance(exc, RunInterruptedError):
+                    pass  # stopped on its worker: not a result; --resume runs it again
+                elif attempt < ATTEMPTS:
                     ac.add(submit(spec, attempt + 1))
-                    continue
-                row = row_for(spec, None, "failed", attempt, _one_line(exc))
-                counts.failed += 1
-            f.release()
-            table.add(row)
-            progress.step(row)
-    except (KeyboardInterrupt, Interrupted):
-        counts.interrupted = True
-        raise
+                else:
+                    row = row_for(spec, None, "failed", attempt, _one_line(exc))
+                    counts.failed += 1
+                f.release()
+                if row is not None:
+                    table.add(row)
+                    progress.step(row)
+                for s in itertools.islice(pending, max(0, window.size() - len(by_key))):
+                    ac.add(submit(s, 1))
+        except (KeyboardInterrupt, Interrupted):
+            counts.interrupted = True
+            raise
+        finally:
+            if progress is not None:
+                progress.close()
+            with contextlib.suppress(Exception):
+                if client is not None and counts.interrupted:
+                    client.cancel(list(futures.values()))
+            with contextlib.suppress(Exception):
+                if client is not None:
+                    client.close(timeout=10)
+            with contextlib.suppress(Exception):
+                if cluster is not None:
+                    cluster.close(timeout=10)
+            shutil.rmtree(tmp_root, ignore_errors=True)
+            if wrote or table.rows:
+                files = finish()
+        return CampaignResult(out, counts, time.monotonic() - t0, info["dashboard"], files)
     finally:
-        if progress is not None:
-            progress.close()
-        with contextlib.suppress(Exception):
-            if client is not None and counts.interrupted:
-                client.cancel(futures)
-        with contextlib.suppress(Exception):
-            if client is not None:
-                client.close(timeout=10)
-        with contextlib.suppress(Exception):
-            if cluster is not None:
-                cluster.close(timeout=10)
-        files = finish()
-    return CampaignResult(out, counts, time.monotonic() - t0, info["dashboard"], files)
+        lock.release()
+        if made and not wrote:
+            with contextlib.suppress(OSError):
+                out.rmdir()
+
+
+class _Window:
+    """How many runs the campaign keeps on the scheduler: twice the cluster's threads (asked
+    again every 10 s: a cluster's workers come and go), and at least 4."""
+
+    def __init__(self, client, cluster, workers: int) -> None:
+        self.client = client
+        self.fixed = 2 * workers if cluster is not None else None
+        self.at = -math.inf
+        self.n = 4
+
+    def size(self) -> int:
+        if self.fixed is not None:
+            return max(4, self.fixed)
+        if time.monotonic() - self.at >= 10.0:
+            self.at = time.monotonic()
+            with contextlib.suppress(Exception):
+                self.n = max(4, 2 * sum(self.client.nthreads().values()))
+        return self.n
 
 
 # ---------------------------------------------------------------------------------------- CLI
@@ -983,17 +1282,19 @@ def main(argv: list[str] | None = None) -> int:
         print(f"sitl.campaign: --scheduler {args.scheduler!r}: expected tcp://HOST:PORT",
               file=sys.stderr)  # fmt: skip
         return 2
+    if args.resume and args.out is None:
+        print("sitl.campaign: --resume needs the campaign's --out DIR", file=sys.stderr)
+        return 2
     previous = None
     if threading.current_thread() is threading.main_thread():
         previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    made = None  # the default --out, made here
     try:
-        camp = load_campaign(args.campaign)
+        camp, specs = load_campaign_runs(args.campaign)
         if args.out is None:
             from sitl.swarm import default_out_dir
 
-            if args.resume:
-                raise RunError("--resume needs the campaign's --out DIR")
-            args.out = default_out_dir(Path("campaigns"))
+            args.out = made = default_out_dir(Path("campaigns"))
         res = run_campaign(
             camp,
             args.out,
@@ -1003,6 +1304,7 @@ def main(argv: list[str] | None = None) -> int:
             keep_runs=args.keep_runs,
             quiet=args.quiet,
             source=str(args.campaign),
+            specs=specs,
         )
     except (CampaignError, RunError) as exc:
         print(f"sitl.campaign: {exc}", file=sys.stderr)
@@ -1010,17 +1312,20 @@ def main(argv: list[str] | None = None) -> int:
     except (OutputError, SchedulerLostError) as exc:
         print(f"sitl.campaign: {exc}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        print(f"sitl.campaign: interrupted by SIGINT; the finished runs are in {args.out}/runs.csv "
-              "(--resume goes on)", file=sys.stderr)  # fmt: skip
-        return EXIT_SIGNAL["SIGINT"]
-    except Interrupted as exc:
-        print(f"sitl.campaign: interrupted by {exc.signame}; the finished runs are in "
-              f"{args.out}/runs.csv (--resume goes on)", file=sys.stderr)  # fmt: skip
-        return EXIT_SIGNAL[exc.signame]
+    except (KeyboardInterrupt, Interrupted) as exc:
+        name = exc.signame if isinstance(exc, Interrupted) else "SIGINT"
+        if args.out is not None and (Path(args.out) / "campaign.json").exists():
+            where = f"the finished runs are in {args.out}/runs.csv (--resume goes on)"
+        else:
+            where = "no run had started, and nothing was written"
+        print(f"sitl.campaign: interrupted by {name}; {where}", file=sys.stderr)
+        return EXIT_SIGNAL[name]
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
+        if made is not None:
+            with contextlib.suppress(OSError):
+                made.rmdir()  # only when nothing was written in it
     c = res.counts
     if not args.quiet:
         print(
