@@ -44,6 +44,7 @@ controllers.airspeed_hold's.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -340,10 +341,31 @@ def rate_setpoint(
     if v.shape != w.shape:
         raise ValueError(f"vel_ned_mps must have shape {w.shape}, got {v.shape}")
     R = as_matrices("R_ned_frd", R_ned_frd, lead)
-    w, v, R = w.reshape(-1, 3), v.reshape(-1, 3), R.reshape(-1, 3, 3)
-    g = G_MPS2
+    rows = _usable_rows(w.reshape(-1, 3), v.reshape(-1, 3), R.reshape(-1, 3, 3), path)
+    frame = _lift_frame(rows, path, wind_ned_mps, lead)
+    fp = _flight_path(frame, lim, lead, gamma_bounds_rad, gamma_offset_rad)
+    lift = _bank_and_load(frame, fp.a_g, lim, lead, airspeed_mps)
+    turning = _path_turn(turn, frame, lift, lim)
+    rates = _body_rates(rows.R, turning.Omega, frame, lim, lead, pitch_max_rad)
+    att = _attitude_target(rows.R, frame, fp, lift, turning.V_div, lim, attitude_form)
+    return _command(lead, rows, frame, fp, lift, turning, rates, att)
 
-    # Validity and sanitising: invalid rows compute on benign values and are zeroed at the end.
+
+class _Rows(NamedTuple):
+    """The input rows flattened to (n, ...); invalid rows hold benign values (zeroed at the end)."""
+
+    w: np.ndarray
+    v: np.ndarray
+    R: np.ndarray
+    speed: np.ndarray
+    valid: np.ndarray
+    all_valid: bool
+
+
+def _usable_rows(
+    w: np.ndarray, v: np.ndarray, R: np.ndarray, path: tuple[np.ndarray, ...] | None
+) -> _Rows:
+    """Validity and sanitising: finite, R a rotation, a sane speed; |omega| capped."""
     # (Each np.where below is skipped when it would select every row: the same values.)
     with np.errstate(all="ignore"):
         # a finite sum of every element says every row is finite (an overflowing one: row-wise)
@@ -372,10 +394,41 @@ def rate_setpoint(
         wn = norm(w)
         if (wn > OMEGA_SANE_RPS).any():
             w = w * np.minimum(1.0, OMEGA_SANE_RPS / np.where(wn > 0.0, wn, 1.0))[:, None]
+    return _Rows(w, v, R, speed, valid, all_valid)
 
+
+class _Frame(NamedTuple):
+    """The path frame the lift acts in (the air-relative one with a wind estimate), its angles
+    and the law's commanded acceleration in it."""
+
+    Rp: np.ndarray
+    W: np.ndarray
+    fallback: np.ndarray
+    low: np.ndarray
+    any_low: bool
+    V: np.ndarray
+    a: np.ndarray
+    v_air: np.ndarray
+    air_fallback: np.ndarray
+    e_h: np.ndarray
+    e_g: np.ndarray
+    gamma: np.ndarray
+    cos_g: np.ndarray
+    bank: np.ndarray
+
+
+def _lift_frame(
+    rows: _Rows,
+    path: tuple[np.ndarray, ...] | None,
+    wind_ned_mps: np.ndarray | None,
+    lead: tuple[int, ...],
+) -> _Frame:
+    """Steps 1 and 2: the track frame and a_cmd = V Omega_perp x x_P; with a wind estimate the
+    air-relative frame and the part of a_cmd orthogonal to the air-relative velocity."""
+    w, v, R, speed, valid = rows.w, rows.v, rows.R, rows.speed, rows.valid
     # 1. Track frame (the law's R: ground velocity and body z) and its wings-level frame.
     W = None
-    if path is not None and all_valid:
+    if path is not None and rows.all_valid:
         Rp, fallback = path[0].reshape(-1, 3, 3), path[1].reshape(-1)
         if len(path) > 2:
             W = path[2]
@@ -409,17 +462,38 @@ def rate_setpoint(
         V = np.where(low, 0.0, sa)
         xa = Rp[:, :, 0]
         a = a - dot(a, xa)[:, None] * xa
-    any_low = bool(low.any())
-    xP, yP, zP = Rp[:, :, 0], Rp[:, :, 1], Rp[:, :, 2]
+    xP, yP = Rp[:, :, 0], Rp[:, :, 1]
     if W is None:
         W = path_wings_level(Rp)
     e_h, e_g = W[:, :, 1], -W[:, :, 2]
     gamma = np.arctan2(-xP[:, 2], np.hypot(xP[:, 0], xP[:, 1]))
     cos_g = np.cos(gamma)
     bank = np.arctan2(-dot(yP, e_g), dot(yP, e_h))
-    a_h, a_g = dot(a, e_h), dot(a, e_g)
+    any_low = bool(low.any())
+    return _Frame(
+        Rp, W, fallback, low, any_low, V, a, v_air, air_fallback, e_h, e_g, gamma, cos_g, bank
+    )
 
-    # 5a. Flight-path angle, with push-back.
+
+class _FlightPath(NamedTuple):
+    """The vertical command a_g after the flight-path bounds [g_lo, g_hi]."""
+
+    a_g: np.ndarray
+    g_lo: np.ndarray | float
+    g_hi: np.ndarray | float
+    gamma_limited: np.ndarray
+
+
+def _flight_path(
+    frame: _Frame,
+    lim: FixedWingLimits,
+    lead: tuple[int, ...],
+    gamma_bounds_rad: tuple[np.ndarray, np.ndarray] | None,
+    gamma_offset_rad: np.ndarray | float | None,
+) -> _FlightPath:
+    """Step 5a: the flight-path angle, with push-back (and the energy balance's offset)."""
+    V, gamma = frame.V, frame.gamma
+    a_g = dot(frame.a, frame.e_g)
     k_g, g_max = lim.k_gamma_per_s, lim.gamma_max_rad
     if gamma_bounds_rad is None:
         g_lo, g_hi = -g_max, g_max
@@ -434,8 +508,32 @@ def rate_setpoint(
         off = per_row(gamma_offset_rad, lead)
         a_g = a_g + V * k_g * nan_to_num(off, nan=0.0)
     a_g = clip(a_g, a_g_lo, a_g_hi)
+    return _FlightPath(a_g, g_lo, g_hi, gamma_limited)
 
-    # 3. Lift, 5b bank, 5c load factor.
+
+class _Lift(NamedTuple):
+    """The commanded bank and load factor after their limits, and the acceleration they give."""
+
+    phi_c: np.ndarray
+    n_c: np.ndarray
+    n_hi: np.ndarray | float
+    L_g: np.ndarray
+    a_g: np.ndarray
+    a_cmd: np.ndarray
+    bank_limited: np.ndarray
+    load_limited: np.ndarray
+
+
+def _bank_and_load(
+    frame: _Frame,
+    a_g: np.ndarray,
+    lim: FixedWingLimits,
+    lead: tuple[int, ...],
+    airspeed_mps: np.ndarray | None,
+) -> _Lift:
+    """Steps 3, 5b and 5c: the lift, the bank and the load factor (with the stall envelope)."""
+    g, V, cos_g = G_MPS2, frame.V, frame.cos_g
+    a_h = dot(frame.a, frame.e_h)
     L_h, L_g = a_h, a_g + g * cos_g
     phi_raw = np.arctan2(L_h, np.abs(L_g))
     bank_limited = np.abs(phi_raw) > lim.phi_max_rad
@@ -460,17 +558,33 @@ def rate_setpoint(
     n_c = clip(n_raw, lim.n_min, n_hi)
     L_h, L_g = n_c * g * np.sin(phi_c), n_c * g * cos_phi_c
     a_h, a_g = L_h, L_g - g * cos_g
-    a_cmd = a_h[:, None] * e_h + a_g[:, None] * e_g
+    a_cmd = a_h[:, None] * frame.e_h + a_g[:, None] * frame.e_g
+    return _Lift(phi_c, n_c, n_hi, L_g, a_g, a_cmd, bank_limited, load_limited)
 
-    # The path turn the rates carry.
+
+class _Turn(NamedTuple):
+    """The path turn the rates carry and the roll about x_P: Omega = turn_rate + roll_rate x_P."""
+
+    n_now: np.ndarray
+    a_turn: np.ndarray
+    V_div: np.ndarray
+    turn_rate: np.ndarray
+    roll_rate: np.ndarray
+    Omega: np.ndarray
+
+
+def _path_turn(turn: str, frame: _Frame, lift: _Lift, lim: FixedWingLimits) -> _Turn:
+    """The path turn (`turn`) and step 4, the roll about x_P: bank tracking plus the roll of W."""
+    g, low, any_low, V = G_MPS2, frame.low, frame.any_low, frame.V
+    xP, zP = frame.Rp[:, :, 0], frame.Rp[:, :, 2]
     if turn == "commanded":
-        n_now = n_c
-        a_turn = a_cmd
+        n_now = lift.n_c
+        a_turn = lift.a_cmd
     else:
-        cb = np.cos(bank)
+        cb = np.cos(frame.bank)
         n_now = np.where(
             cb > COS_BANK_MIN,
-            clip(L_g / (g * np.maximum(cb, COS_BANK_MIN)), lim.n_min, n_hi),
+            clip(lift.L_g / (g * np.maximum(cb, COS_BANK_MIN)), lim.n_min, lift.n_hi),
             lim.n_min,
         )
         g_perp = _G_NED - (g * xP[:, 2])[:, None] * xP
@@ -481,21 +595,42 @@ def rate_setpoint(
         turn_rate = np.where(low[:, None], 0.0, turn_rate)
 
     # 4. Roll about x_P: bank tracking plus the roll of W (-chi_dot sin(gamma)).
-    chi_dot = dot(a_turn, e_h) / (V_div * np.maximum(cos_g, COS_GAMMA_FF_MIN))
+    cos_g, gamma = frame.cos_g, frame.gamma
+    chi_dot = dot(a_turn, frame.e_h) / (V_div * np.maximum(cos_g, COS_GAMMA_FF_MIN))
     roll_ff = np.where(low | (cos_g < COS_GAMMA_FF_MIN), 0.0, -chi_dot * np.sin(gamma))
-    roll_rate = roll_ff + lim.k_bank_per_s * wrap(phi_c - bank)
+    roll_rate = roll_ff + lim.k_bank_per_s * wrap(lift.phi_c - frame.bank)
     Omega = turn_rate + roll_rate[:, None] * xP
+    return _Turn(n_now, a_turn, V_div, turn_rate, roll_rate, Omega)
 
-    # 5d. Body rates, with the angle-of-attack limit on the pitch rate.
+
+class _Rates(NamedTuple):
+    """The body-rate setpoint after its limits, and the angle-of-attack estimate."""
+
+    rate: np.ndarray
+    rate_limited: np.ndarray
+    alpha: np.ndarray
+    alpha_limited: np.ndarray
+
+
+def _body_rates(
+    R: np.ndarray,
+    Omega: np.ndarray,
+    frame: _Frame,
+    lim: FixedWingLimits,
+    lead: tuple[int, ...],
+    pitch_max_rad: np.ndarray | float | None,
+) -> _Rates:
+    """Step 5d: rate_frd = R^T Omega, the alpha limit and the pitch cap on it, each axis limited."""
+    low = frame.low
     rate_raw = np.einsum("nji,nj->ni", R, Omega)
-    v_body = np.einsum("nji,nj->ni", R, v_air)
+    v_body = np.einsum("nji,nj->ni", R, frame.v_air)
     alpha = np.where(low, 0.0, np.arctan2(v_body[:, 2], v_body[:, 0]))
     if lim.alpha_max_rad is not None:
         excess = np.maximum(alpha - lim.alpha_max_rad, 0.0)
         alpha_limited = excess > 0.0
         rate_raw[:, 1] -= lim.k_alpha_per_s * excess
     else:
-        alpha_limited = np.zeros(len(V), dtype=bool)
+        alpha_limited = np.zeros(len(frame.V), dtype=bool)
     if pitch_max_rad is not None:
         th_max = per_row(pitch_max_rad, lead)
         theta = -np.arcsin(R[:, 2, 0].clip(-1.0, 1.0))
@@ -507,25 +642,61 @@ def rate_setpoint(
     r_max = np.asarray(lim.max_rate_frd_rps)
     rate_limited = _or_reduce(np.abs(rate_raw) > r_max, axis=-1)
     rate = clip(rate_raw, -r_max, r_max)
+    return _Rates(rate, rate_limited, alpha, alpha_limited)
 
-    # The ArduPilot form: the commanded bank and flight path, the present alpha and beta.
-    gamma_c = clip(gamma + a_g / (V_div * k_g), g_lo, g_hi)
-    if any_low:
-        gamma_c = np.where(low, gamma, gamma_c)
+
+class _Attitude(NamedTuple):
+    """The ArduPilot form: the commanded flight path, the attitude as Euler ZYX and quaternion."""
+
+    gamma_c: np.ndarray
+    euler: np.ndarray
+    quat: np.ndarray
+
+
+def _attitude_target(
+    R: np.ndarray,
+    frame: _Frame,
+    fp: _FlightPath,
+    lift: _Lift,
+    V_div: np.ndarray,
+    lim: FixedWingLimits,
+    attitude_form: bool,
+) -> _Attitude:
+    """W Ry(gamma_c - gamma) Rx(phi_c) (R_ned_path^T R): the commanded bank and flight path, the
+    present alpha and beta (NaN without `attitude_form`)."""
+    gamma, Rp = frame.gamma, frame.Rp
+    gamma_c = clip(gamma + lift.a_g / (V_div * lim.k_gamma_per_s), fp.g_lo, fp.g_hi)
+    if frame.any_low:
+        gamma_c = np.where(frame.low, gamma, gamma_c)
     if attitude_form:
-        R_cmd = W @ rot_y(gamma_c - gamma) @ rot_x(phi_c) @ (np.swapaxes(Rp, -1, -2) @ R)
+        R_cmd = frame.W @ rot_y(gamma_c - gamma) @ rot_x(lift.phi_c) @ (np.swapaxes(Rp, -1, -2) @ R)
         euler = so3.euler_from_matrix(R_cmd)
         quat = so3.quat_wxyz_from_matrix(R_cmd)
     else:
-        euler = np.full((len(V), 3), np.nan)
-        quat = np.full((len(V), 4), np.nan)
+        euler = np.full((len(frame.V), 3), np.nan)
+        quat = np.full((len(frame.V), 4), np.nan)
+    return _Attitude(gamma_c, euler, quat)
 
-    if all_valid and len(lead) == 1:
+
+def _command(
+    lead: tuple[int, ...],
+    rows: _Rows,
+    frame: _Frame,
+    fp: _FlightPath,
+    lift: _Lift,
+    turning: _Turn,
+    rates: _Rates,
+    att: _Attitude,
+) -> FixedWingCommand:
+    """The rows back in the batch shape, invalid ones zeroed (bank 0, n 1, identity quaternion)."""
+    valid = rows.valid
+    quat, Rp = att.quat, frame.Rp
+    if rows.all_valid and len(lead) == 1:
 
         def out(x: np.ndarray, fill: float, tail: tuple[int, ...] = ()) -> np.ndarray:
             return x
 
-    elif all_valid:
+    elif rows.all_valid:
 
         def out(x: np.ndarray, fill: float, tail: tuple[int, ...] = ()) -> np.ndarray:
             return x.reshape(lead + tail)
@@ -540,29 +711,29 @@ def rate_setpoint(
         Rp = np.where(valid[:, None, None], Rp, _I3)
     return FixedWingCommand(
         valid=valid.reshape(lead),
-        rate_frd_rps=out(rate, 0.0, (3,)),
+        rate_frd_rps=out(rates.rate, 0.0, (3,)),
         quat_wxyz=quat.reshape(lead + (4,)),
-        roll_cmd_rad=out(euler[:, 0], 0.0),
-        pitch_cmd_rad=out(euler[:, 1], 0.0),
-        bank_rad=out(bank, 0.0),
-        bank_cmd_rad=out(phi_c, 0.0),
-        load_factor=out(n_c, 1.0),
-        load_factor_now=out(n_now, 1.0),
-        a_cmd_ned_mps2=out(a_cmd, 0.0, (3,)),
-        a_turn_ned_mps2=out(a_turn, 0.0, (3,)),
-        turn_rate_ned_rps=out(turn_rate, 0.0, (3,)),
-        roll_rate_rps=out(roll_rate, 0.0),
-        gamma_rad=out(gamma, 0.0),
-        gamma_cmd_rad=out(gamma_c, 0.0),
-        speed_mps=out(speed, 0.0),
+        roll_cmd_rad=out(att.euler[:, 0], 0.0),
+        pitch_cmd_rad=out(att.euler[:, 1], 0.0),
+        bank_rad=out(frame.bank, 0.0),
+        bank_cmd_rad=out(lift.phi_c, 0.0),
+        load_factor=out(lift.n_c, 1.0),
+        load_factor_now=out(turning.n_now, 1.0),
+        a_cmd_ned_mps2=out(lift.a_cmd, 0.0, (3,)),
+        a_turn_ned_mps2=out(turning.a_turn, 0.0, (3,)),
+        turn_rate_ned_rps=out(turning.turn_rate, 0.0, (3,)),
+        roll_rate_rps=out(turning.roll_rate, 0.0),
+        gamma_rad=out(frame.gamma, 0.0),
+        gamma_cmd_rad=out(att.gamma_c, 0.0),
+        speed_mps=out(rows.speed, 0.0),
         R_ned_path=Rp.reshape(lead + (3, 3)),
-        gamma_limited=out(gamma_limited, False),
-        bank_limited=out(bank_limited, False),
-        load_limited=out(load_limited, False),
-        rate_limited=out(rate_limited, False),
-        path_fallback=out(fallback, PATH_OK).astype(np.int8),
-        alpha_rad=out(alpha, 0.0),
-        alpha_limited=out(alpha_limited, False),
-        airspeed_est_mps=out(V, 0.0),
-        air_fallback=out(air_fallback, False),
+        gamma_limited=out(fp.gamma_limited, False),
+        bank_limited=out(lift.bank_limited, False),
+        load_limited=out(lift.load_limited, False),
+        rate_limited=out(rates.rate_limited, False),
+        path_fallback=out(frame.fallback, PATH_OK).astype(np.int8),
+        alpha_rad=out(rates.alpha, 0.0),
+        alpha_limited=out(rates.alpha_limited, False),
+        airspeed_est_mps=out(frame.V, 0.0),
+        air_fallback=out(frame.air_fallback, False),
     )
