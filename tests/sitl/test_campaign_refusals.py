@@ -51,8 +51,7 @@ def test_a_second_campaign_into_the_same_folder_is_refused_naming_the_first(tmp_
     out = tmp_path / "out"
     first = _start(str(f), "--out", str(out), "--workers", "1")
     try:
-        _wait_for(lambda: (out / ".lock").exists() and (out / ".lock").read_text().strip(), 60,
-                  "the first campaign's lock")  # fmt: skip
+        _wait_for(lambda: (out / "campaign.json").exists(), 60, "the first campaign to start")
         assert first.poll() is None
         # two --resume into one folder: the second is refused at once, and flies nothing
         t0 = time.monotonic()
