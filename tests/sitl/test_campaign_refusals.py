@@ -189,9 +189,7 @@ def test_resume_reads_a_runs_csv_saved_with_a_byte_order_mark(flown, tmp_path, c
     ],
     ids=["duplicated-row", "unknown-status", "text-in-a-number", "no-run-id"],
 )
-def test_resume_refuses_a_hand_edited_runs_csv_naming_the_row(
-    flown, tmp_path, capsys, edit, words
-):
+def test_resume_refuses_a_hand_edited_runs_csv_naming_the_row(flown, tmp_path, capsys, edit, words):
     out, data = _edited(flown, tmp_path, edit)
     before = {p.name: p.read_bytes() for p in out.iterdir()}
     assert _resume(flown, out) == 2
