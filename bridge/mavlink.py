@@ -79,7 +79,7 @@ _HEADER = struct.Struct("<BBBBBBBHB")
 _CRC = struct.Struct("<H")
 
 
-_mcrf4xx = mavlink.mcrf4xx  # fastcrc's, when installed
+_mcrf4xx = getattr(mavlink, "mcrf4xx", None)  # fastcrc's, when installed
 
 
 def _crc16(buf: bytes) -> int:
@@ -282,7 +282,7 @@ class MavlinkStream:
     def encode(self, name: str, fields: dict) -> bytes:
         """pack(message(name, fields)), the same bytes; framed here unless the link signs."""
         mav = self.mav
-        if mav.signing.sign_outgoing:
+        if mav.signing.sign_outgoing or not _FAST.encode:
             return self.pack(message(name, fields))
         id_low, id_high, crc_extra, pack, n_fields, getter, arrays = _encoder(name)
         try:
@@ -327,7 +327,8 @@ class MavlinkStream:
         if datagram and mav.buf_index != len(mav.buf):
             self._reset_parser()  # (a byte-stream call left bytes: not part of this datagram)
         if (
-            mav.buf_index == len(mav.buf)
+            _FAST.parse
+            and mav.buf_index == len(mav.buf)
             and mav.signing.secret_key is None
             and mav.callback is None
             and not mavlink.MAVLINK_IGNORE_CRC
@@ -492,3 +493,102 @@ class MavlinkStream:
         s.timestamp = max(int(s.timestamp), int(state.timestamp))
         for key, ts in state.streams.items():
             s.stream_timestamps[key] = max(int(ts), s.stream_timestamps.get(key, 0))
+
+
+PYMAVLINK_CHECKED = ("2.4.50",)
+"""The pymavlink releases the fast framing and parsing were checked against (the all-messages
+comparison in tests/bridge/test_mavlink_frames.py). pyproject.toml admits 2.4.50 up to 2.5; an
+earlier release lacks what this module and the message set rely on (2.4.47: no `mcrf4xx`;
+2.4.48-2.4.49: SYS_STATUS without its extended sensor fields)."""
+
+PARSER_FIELDS = ("buf", "buf_index", "expected_length", "have_prefix_error",
+                 "total_bytes_received", "total_packets_received", "total_packets_sent",
+                 "total_bytes_sent", "seq")  # fmt: skip
+"""pymavlink's MAVLink parser fields that the fast path reads or writes."""
+
+MESSAGE_FIELDS = ("_signed", "_msgbuf", "_payload", "_crc", "_header")
+"""pymavlink's private message fields that the fast parser writes."""
+
+
+class _FastPaths:
+    """Whether MavlinkStream frames (`encode`) and parses (`parse`) plain MAVLink 2 itself, decided
+    once, at import, by `self_check`: on a pymavlink whose message objects or parser state are not
+    what the fast paths write, each falls back to pymavlink's own packer or parser (the same
+    bytes and objects, slower) with a warning, never to different bits."""
+
+    encode = True
+    parse = True
+    why = ""
+
+
+_FAST = _FastPaths()
+
+
+def self_check() -> str:
+    """Compare the fast paths with pymavlink's own on messages of every kind the plans handle
+    (plain fields, reordered fields, arrays, char fields, a zero-cut payload); turn off whichever
+    differs. Returns why one was turned off ("" when both agree)."""
+    samples = [
+        ("HEARTBEAT", dict(type=1, autopilot=12, base_mode=217, custom_mode=393216,
+                           system_status=4, mavlink_version=3)),
+        ("SET_ATTITUDE_TARGET", dict(time_boot_ms=5, target_system=1, target_component=1,
+                                     type_mask=128, q=[1.0, 0.0, 0.0, 0.0], body_roll_rate=0.1,
+                                     body_pitch_rate=-0.2, body_yaw_rate=0.0, thrust=0.5)),
+        ("STATUSTEXT", dict(severity=6, text=b"self check", id=0, chunk_seq=0)),
+        ("NAMED_VALUE_FLOAT", dict(time_boot_ms=0, name=b"sigma", value=0.0)),
+    ]  # fmt: skip
+    _FAST.encode = _FAST.parse = True
+    why = []
+    missing = [f for f in PARSER_FIELDS if not hasattr(new_mavlink(1, 1), f)]
+    if missing:
+        why.append(f"its MAVLink parser has no {', '.join(missing)}")
+    fast, ref = MavlinkStream(7, 1), MavlinkStream(7, 1)
+    frames = b""
+    try:
+        for name, fields in samples:
+            got, want = fast.encode(name, fields), ref.pack(message(name, fields))
+            if got != want:
+                why.append(f"{name} frames as {want.hex()}, the fast path as {got.hex()}")
+            frames += want
+    except Exception as exc:  # noqa: BLE001 - an unknown field or message: pymavlink's path
+        why.append(f"encoding failed: {type(exc).__name__}: {exc}")
+    if why:
+        _FAST.encode = False
+    parsed = []
+    try:
+        reference = new_mavlink(200, 191)
+        m = reference.parse_char(frames)
+        while m is not None:
+            parsed.append(m)
+            m = reference.parse_char(b"")
+        own = MavlinkStream(200, 191)
+        ours = own._parse_frames(frames, got_back := [])
+        for a, b in zip(got_back, parsed, strict=True):
+            da, db = dict(vars(a)), dict(vars(b))
+            ha, hb = da.pop("_header", None), db.pop("_header", None)
+            if type(a) is not type(b) or da != db or vars(ha) != vars(hb):
+                keys = sorted(set(da) ^ set(db)) or [k for k in da if da[k] != db.get(k)]
+                why.append(f"a parsed {b.get_type()} differs in {keys or ['_header']}")
+                break
+        state = ("total_bytes_received", "total_packets_received", "expected_length")
+        if ours != len(frames) or any(getattr(own.mav, f) != getattr(reference, f) for f in state):
+            why.append("the parser's counters and state differ after the same frames")
+        for f in MESSAGE_FIELDS:
+            if parsed and not hasattr(parsed[0], f):
+                why.append(f"its messages have no {f}")
+    except Exception as exc:  # noqa: BLE001
+        why.append(f"parsing failed: {type(exc).__name__}: {exc}")
+    if why:
+        _FAST.parse = False
+    _FAST.why = "; ".join(why)
+    if _FAST.why:
+        from importlib.metadata import version
+
+        log.warning(
+            "pymavlink %s (checked: %s): %s; framing and parsing with pymavlink's own code",
+            version("pymavlink"), ", ".join(PYMAVLINK_CHECKED), _FAST.why,
+        )  # fmt: skip
+    return _FAST.why
+
+
+self_check()

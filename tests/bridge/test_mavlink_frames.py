@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+import bridge.mavlink
 from bridge.mavlink import (
     MavlinkStream,
     frame_message_id,
@@ -260,3 +261,37 @@ def test_each_kind_of_argument_picker_is_exercised():
             want.append(v.rstrip(b"\x00") if isinstance(v, bytes) else
                         (v if n == 1 else list(t[tip : tip + n])))  # fmt: skip
         assert list(_argument_picker(cls, zero)(t)) == want, cls.msgname
+
+
+def test_the_fast_paths_agree_with_the_installed_pymavlink():
+    """bridge/mavlink.py writes pymavlink's private message fields and parser state itself; on a
+    pymavlink that changed them this fails, naming what changed (then check _parse_frames against
+    pymavlink's MAVLink.decode and widen PYMAVLINK_CHECKED and pyproject.toml's pin)."""
+    from importlib.metadata import version
+
+    why = bridge.mavlink.self_check()
+    assert why == "", f"pymavlink {version('pymavlink')}: {why}"
+    assert bridge.mavlink._FAST.encode and bridge.mavlink._FAST.parse
+
+
+def test_a_pymavlink_the_fast_parser_does_not_know_gets_pymavlinks_own_paths(monkeypatch, caplog):
+    """A private field the fast parser would write but pymavlink's messages lack turns both fast
+    paths off at the check, with a warning naming it; every message still parses and frames as
+    pymavlink's own code does."""
+    monkeypatch.setattr(bridge.mavlink, "MESSAGE_FIELDS", (*bridge.mavlink.MESSAGE_FIELDS, "_gone"))
+    try:
+        why = bridge.mavlink.self_check()
+        assert "_gone" in why and "_gone" in caplog.text
+        assert not bridge.mavlink._FAST.parse
+        rng = random.Random(1)
+        for _, cls in ALL[:40]:
+            fields = random_fields(cls, rng)
+            got = MavlinkStream(7, 1).encode(cls.msgname, fields)
+            assert got == MavlinkStream(7, 1).pack(message(cls.msgname, fields))
+            parser = MavlinkStream(200, 191)
+            (a,) = parser.parse(got)
+            (b,) = _reference_parse(got)
+            _same_message(a, b)
+    finally:
+        monkeypatch.undo()
+        assert bridge.mavlink.self_check() == ""

@@ -152,7 +152,7 @@ def test_a_small_real_time_swarm_warns_that_it_flew_the_paper_s_m_d(tmp_path):
     the warning say the paper's m_d was flown."""
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "sitl.swarm", "--n", "4", "--realtime", "--speedup", "2",
-           "--t-end-s", "16", "--base-port", "16330", "--gcs-port", "0", "--out", str(out),
+           "--t-end-s", "16", "--base-port", "16370", "--gcs-port", "0", "--out", str(out),
            "--no-plot"]  # fmt: skip
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stderr
