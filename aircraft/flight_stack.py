@@ -27,6 +27,9 @@ imitates a PX4 fixed-wing (OFFBOARD) or, with `Personality.ARDUPILOT`, ArduPlane
   but does not fly them; ArduPlane rejects setpoints outside GUIDED. Entering GUIDED is always
   allowed; until the first setpoint arrives it keeps orbiting, and the loss timer runs from entry.
 
+The modes, the stored setpoint and the failsafe are `aircraft.modes.FlightModes`'s; this module
+holds the control loops that fly them and the parameters.
+
 Parameters (`params`, `set_param`: PX4's or ArduPlane's names) are bounded so that no accepted
 value makes the aircraft unflyable (see _param_table); a value outside its bounds is refused.
 
@@ -45,7 +48,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controllers.so3 import euler_from_matrix, matrix_from_quat_wxyz
 from controllers.types import (
     G_MPS2,
     AttitudeTarget,
@@ -57,6 +59,7 @@ from controllers.types import (
 )
 
 from .fdm import Aircraft
+from .modes import FlightModes, clip
 
 logger = logging.getLogger(__name__)
 
@@ -212,15 +215,11 @@ def _within(v: float, p: _Param) -> float | None:
     tol_hi = _BOUND_REL_TOL * max(1.0, abs(p.maximum))
     if not p.minimum - tol_lo <= v <= p.maximum + tol_hi:
         return None
-    return _clip(v, p.minimum, p.maximum)
+    return clip(v, p.minimum, p.maximum)
 
 
 def _wrap_pi(a: float) -> float:
     return (a + math.pi) % _TWO_PI - math.pi
-
-
-def _clip(x: float, lo: float, hi: float) -> float:
-    return lo if x < lo else hi if x > hi else x
 
 
 class FlightStack:
@@ -269,7 +268,7 @@ class FlightStack:
         self._values: dict[str, float] = {
             "loss_timeout_s": float(loss_timeout_s),
             "cruise_airspeed_mps": float(
-                _clip(
+                clip(
                     aircraft.trim_airspeed_mps,
                     af.min_cruise_airspeed_mps,
                     af.max_trim_airspeed_mps,
@@ -309,21 +308,15 @@ class FlightStack:
         self._bl_dir = [0.0, 0.0, 0.0]
         self._load_gains()
 
-        self._mode = FlightMode.HOLD
-        self._t_last_sp: float | None = None
-        self._sp_kind: str | None = None  # "rates" | "attitude" | None
-        self._sp_rates = (0.0, 0.0, 0.0)
-        self._sp_att = (0.0, 0.0)
-        self._sp_thrust: float | None = None
-        self._failsafes = 0
-        self._last_failsafe_t_s = float("nan")
-        self._failsafe_active = False  # in HOLD after a setpoint loss, until a mode request
+        self._modes = FlightModes(
+            self.personality,
+            self._max_rate,
+            lambda: self._values["loss_timeout_s"],
+            self._enter_hold,
+        )
         self._param_version = 0
         self._status_key: tuple | None = None
         self._status = AutopilotStatus()
-        self._accepted = 0
-        self._rejected = 0
-        self._rejected_why: dict[str, int] = {}
         self._speed_loop_on = False
         self._thr_int = aircraft.trim_throttle
         self._throttle = aircraft.trim_throttle
@@ -343,7 +336,7 @@ class FlightStack:
 
     @property
     def mode(self) -> FlightMode:
-        return self._mode
+        return self._modes.mode
 
     @property
     def alpha_report(self) -> tuple[float, float]:
@@ -384,15 +377,15 @@ class FlightStack:
         last_setpoint_t_s, last_failsafe_t_s, failsafe_active, rejected_by_reason,
         cruise_airspeed_mps, hold_alt_msl_m, hold_center_ned_m, hold_radius_m and crash.
         """
-        ac = self.aircraft
+        ac, m = self.aircraft, self._modes
         key = (
-            self._mode,
+            m.mode,
             ac.crashed,
-            self._failsafes,
-            self._accepted,
-            self._rejected,
-            self._t_last_sp,
-            self._failsafe_active,
+            m.failsafes,
+            m.accepted,
+            m.rejected,
+            m.t_last_sp,
+            m.failsafe_active,
             self._h_ref,
             self._c_n,
             self._param_version,
@@ -401,18 +394,18 @@ class FlightStack:
             return self._status
         self._status_key = key
         self._status = AutopilotStatus(
-            mode=self._mode,
+            mode=m.mode,
             armed=True,
             crashed=ac.crashed,
-            failsafes=self._failsafes,
-            setpoints_accepted=self._accepted,
-            setpoints_rejected=self._rejected,
+            failsafes=m.failsafes,
+            setpoints_accepted=m.accepted,
+            setpoints_rejected=m.rejected,
             extra={
                 "personality": self.personality.value,
-                "last_setpoint_t_s": self._t_last_sp,
-                "last_failsafe_t_s": self._last_failsafe_t_s,
-                "failsafe_active": self._failsafe_active,
-                "rejected_by_reason": dict(self._rejected_why),
+                "last_setpoint_t_s": m.t_last_sp,
+                "last_failsafe_t_s": m.last_failsafe_t_s,
+                "failsafe_active": m.failsafe_active,
+                "rejected_by_reason": dict(m.rejected_why),
                 "cruise_airspeed_mps": self._values["cruise_airspeed_mps"],
                 "hold_alt_msl_m": self._h_ref,
                 "hold_center_ned_m": (self._c_n, self._c_e),
@@ -430,30 +423,7 @@ class FlightStack:
         """
         if self.aircraft.crashed:
             return False
-        if mode is self._mode:
-            self._failsafe_active = False
-            return True
-        if mode is FlightMode.HOLD:
-            self._set_mode(FlightMode.HOLD, t_s)
-            self._failsafe_active = False
-            return True
-        if mode is not FlightMode.EXTERNAL:
-            return False
-        if self.personality.needs_stream_before_external:
-            fresh = (
-                self._t_last_sp is not None
-                and t_s - self._t_last_sp < self._values["loss_timeout_s"]
-            )
-            if not fresh:
-                logger.info("OFFBOARD refused at t = %.3f s: no setpoint stream", t_s)
-                return False
-        else:
-            self._sp_kind = None
-            self._sp_thrust = None
-            self._t_last_sp = t_s
-        self._set_mode(FlightMode.EXTERNAL, t_s)
-        self._failsafe_active = False
-        return True
+        return self._modes.request_mode(mode, t_s)
 
     def request_arm(self, arm: bool, t_s: float) -> bool:
         """Always armed in flight: arming succeeds, disarming is refused."""
@@ -466,50 +436,7 @@ class FlightStack:
         personality, a zero quaternion, (ArduPilot) any setpoint outside GUIDED, or a crashed
         aircraft.
         """
-        if not isinstance(target, AttitudeTarget):
-            return self._reject("not an AttitudeTarget")
-        if self.aircraft.crashed:
-            return self._reject("crashed")
-        rates, quat, thrust = target.rate_frd_rps, target.quat_wxyz, target.thrust
-        # One sum of every number present is finite iff each is (cheaper than numpy per part).
-        total = t_s + (0.0 if thrust is None else thrust)
-        if rates is not None:
-            rates = rates.tolist()
-            total += rates[0] + rates[1] + rates[2]
-        if quat is not None:
-            total += float(quat.sum())
-        if not math.isfinite(total):
-            return self._reject("non-finite")
-        personality = self.personality
-        if not personality.needs_stream_before_external and self._mode is not FlightMode.EXTERNAL:
-            return self._reject("not in GUIDED")
-        if personality.uses_attitude_setpoint:
-            if quat is None:
-                return self._reject("no attitude")
-            rates = None
-        elif rates is None and quat is None:
-            return self._reject("no rates or attitude")
-        att = None
-        if rates is None:
-            if not math.sqrt(quat.dot(quat)) > 1e-6:  # np.linalg.norm's sqrt(x.dot(x))
-                return self._reject("zero quaternion")
-            roll, pitch, _ = euler_from_matrix(matrix_from_quat_wxyz(quat))
-            att = (float(roll), float(pitch))
-        if rates is not None:
-            lim = self._max_rate
-            self._sp_rates = (
-                _clip(rates[0], -lim[0], lim[0]),
-                _clip(rates[1], -lim[1], lim[1]),
-                _clip(rates[2], -lim[2], lim[2]),
-            )
-            self._sp_kind = "rates"
-        else:
-            self._sp_att = att
-            self._sp_kind = "attitude"
-        self._sp_thrust = None if thrust is None else _clip(thrust, 0.0, 1.0)
-        self._t_last_sp = t_s if self._t_last_sp is None else max(self._t_last_sp, t_s)
-        self._accepted += 1
-        return True
+        return self._modes.offer(target, t_s, self.aircraft.crashed)
 
     def params(self) -> list[ParamSpec]:
         """The parameters, under this personality's names, with their bounds."""
@@ -573,11 +500,6 @@ class FlightStack:
     def _name(self, p: _Param) -> str:
         return p.name_for(self.personality)
 
-    def _reject(self, why: str) -> bool:
-        self._rejected += 1
-        self._rejected_why[why] = self._rejected_why.get(why, 0) + 1
-        return False
-
     def _load_gains(self) -> None:
         """Per axis, the constants of the rate loop: (kp, ki dt, kff, i_max, prefilter alpha,
         command range lo and hi in the axis's positive sense, hysteresis width)."""
@@ -601,12 +523,6 @@ class FlightStack:
             )
         self._axis = tuple(axis_consts)
 
-    def _set_mode(self, mode: FlightMode, t_s: float) -> None:
-        logger.info("mode %s -> %s at t = %.3f s", self._mode.value, mode.value, t_s)
-        self._mode = mode
-        if mode is FlightMode.HOLD or self._sp_kind is None:
-            self._enter_hold()
-
     def _enter_hold(self) -> None:
         """Anchor HOLD here: altitude now, centre one radius to the right of the course."""
         ac = self.aircraft
@@ -629,15 +545,6 @@ class FlightStack:
         r_min = v * v / (G_MPS2 * math.tan(0.85 * self.airframe.hold.bank_max_rad))
         return max(self._values["loiter_radius_m"], r_min)
 
-    def _failsafe(self, t: float) -> None:
-        self._failsafes += 1
-        self._last_failsafe_t_s = t
-        self._failsafe_active = True
-        logger.warning(
-            "setpoint loss at t = %.3f s (last at %.3f s): falling back to HOLD", t, self._t_last_sp
-        )
-        self._set_mode(FlightMode.HOLD, t)
-
     def _control(self) -> None:
         t = self.t_s
         alpha = self.aircraft.read("alpha_rad")
@@ -646,19 +553,16 @@ class FlightStack:
             self._alpha_max = alpha
         if alpha > self.airframe.alpha_limit_rad:
             self._alpha_above_steps += 1
-        ext = self._mode is FlightMode.EXTERNAL
-        if ext and t - self._t_last_sp >= self._values["loss_timeout_s"]:
-            self._failsafe(t)
-            ext = False
-        kind = self._sp_kind if ext else None
+        modes = self._modes
+        kind = modes.setpoint_due(t)
         if kind == "rates":
-            rates = self._sp_rates
+            rates = modes.sp_rates
         elif kind == "attitude":
-            rates = self._attitude_loop(*self._sp_att)
+            rates = self._attitude_loop(*modes.sp_att)
         else:
             rates = self._attitude_loop(*self._hold_guidance())
-        if ext and kind is not None and self._sp_thrust is not None:
-            throttle = self._sp_thrust
+        if kind is not None and modes.sp_thrust is not None:
+            throttle = modes.sp_thrust
             self._speed_loop_on = False
         else:
             throttle = self._speed_loop()
@@ -714,8 +618,8 @@ class FlightStack:
         hd = af.hold
         phi, theta = ac.read("roll_rad"), ac.read("pitch_rad")
         v = max(ac.read("airspeed_mps"), 1.0)
-        phi_c = _clip(roll_cmd_rad, -af.bank_limit_rad, af.bank_limit_rad)
-        theta_c = _clip(pitch_cmd_rad, af.pitch_min_rad, af.pitch_max_rad)
+        phi_c = clip(roll_cmd_rad, -af.bank_limit_rad, af.bank_limit_rad)
+        theta_c = clip(pitch_cmd_rad, af.pitch_min_rad, af.pitch_max_rad)
         # Angle-of-attack protection (every mode that flies attitudes: HOLD, ArduPlane GUIDED):
         # the pitch command is capped so that alpha would come down to the airframe's limit,
         # theta_c <= theta + (alpha_limit - alpha) cos(phi) (alpha ~ (theta - gamma) / cos(phi)
@@ -726,13 +630,13 @@ class FlightStack:
             theta_c = max(theta_cap, af.pitch_min_rad)
         phi_dot = (phi_c - phi) / hd.roll_tau_s
         theta_dot = (theta_c - theta) / hd.pitch_tau_s
-        psi_dot = G_MPS2 * math.tan(_clip(phi, -1.4, 1.4)) / v
+        psi_dot = G_MPS2 * math.tan(clip(phi, -1.4, 1.4)) / v
         sf, cf, st, ct = math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta)
         lp, lq, lr = self._max_rate
         return (
-            _clip(phi_dot - psi_dot * st, -lp, lp),
-            _clip(theta_dot * cf + psi_dot * sf * ct, -lq, lq),
-            _clip(-theta_dot * sf + psi_dot * cf * ct, -lr, lr),
+            clip(phi_dot - psi_dot * st, -lp, lp),
+            clip(theta_dot * cf + psi_dot * sf * ct, -lq, lq),
+            clip(-theta_dot * sf + psi_dot * cf * ct, -lr, lr),
         )
 
     def _hold_guidance(self) -> tuple[float, float]:
@@ -753,14 +657,14 @@ class FlightStack:
         vg2 = vn * vn + ve * ve
         chi = math.atan2(ve, vn)
         phi_ff = math.atan(vg2 / (G_MPS2 * radius))
-        phi_c = _clip(
+        phi_c = clip(
             phi_ff + hd.k_course * _wrap_pi(chi_d - chi), -hd.bank_max_rad, hd.bank_max_rad
         )
         # altitude -> bounded climb-rate command -> flight-path angle -> pitch about the trim
         # angle of attack (PI on the flight-path error, integrator bounded)
         v = max(ac.read("airspeed_mps"), 1.0)
         e_h = self._h_ref - ac.read("alt_msl_m")
-        climb_cmd = _clip(hd.alt_gain_per_s * e_h, -hd.climb_max_mps, hd.climb_max_mps)
+        climb_cmd = clip(hd.alt_gain_per_s * e_h, -hd.climb_max_mps, hd.climb_max_mps)
         # Underspeed protection: from v_min + band down to v_min the climb limit falls to a
         # gentle sink (speed before height, as both TECS do below their minimum airspeed); the band
         # is the airframe's, as the outer loop's (aircraft.guidance.energy_settings)
@@ -769,13 +673,13 @@ class FlightStack:
             self.airframe.min_cruise_airspeed_mps,
             self._values["cruise_airspeed_mps"] - band,
         )
-        s_us = _clip((v - v_min) / band, 0.0, 1.0)
+        s_us = clip((v - v_min) / band, 0.0, 1.0)
         climb_cmd = min(climb_cmd, hd.climb_max_mps * (1.5 * s_us - 0.5))
         self._climb_cmd = climb_cmd
-        gamma_cmd = math.asin(_clip(climb_cmd / v, -0.5, 0.5))
-        gamma = math.asin(_clip(-vd / v, -1.0, 1.0))
+        gamma_cmd = math.asin(clip(climb_cmd / v, -0.5, 0.5))
+        gamma = math.asin(clip(-vd / v, -1.0, 1.0))
         e_g = gamma_cmd - gamma
-        self._alt_int = _clip(
+        self._alt_int = clip(
             self._alt_int + hd.gamma_ki * e_g * dt, -hd.gamma_i_max_rad, hd.gamma_i_max_rad
         )
         theta_c = self._theta0 + gamma_cmd + hd.gamma_kp * e_g + self._alt_int
@@ -790,12 +694,12 @@ class FlightStack:
         v = self.aircraft.read("airspeed_mps")
         e_v = self._values["cruise_airspeed_mps"] - v
         ff = 0.0
-        if self._mode is FlightMode.HOLD:
+        if self._modes.mode is FlightMode.HOLD:
             # Throttle answers the total-energy error in speed units (e_v + g e_h / V, e_h
             # bounded), so a speed surplus from a dive below the held altitude is not met by
             # cutting power while the pitch loop climbs back (the idea of TECS, kept small).
-            e_h = _clip(self._h_ref - self.aircraft.read("alt_msl_m"), -20.0, 20.0)
+            e_h = clip(self._h_ref - self.aircraft.read("alt_msl_m"), -20.0, 20.0)
             e_v += G_MPS2 * e_h / max(v, 1.0)
             ff = hd.speed_k_climb * self._climb_cmd
-        self._thr_int = _clip(self._thr_int + hd.speed_ki * e_v * self._dt_c, 0.0, 1.0)
-        return _clip(self._thr_int + hd.speed_kp * e_v + ff, 0.0, 1.0)
+        self._thr_int = clip(self._thr_int + hd.speed_ki * e_v * self._dt_c, 0.0, 1.0)
+        return clip(self._thr_int + hd.speed_kp * e_v + ff, 0.0, 1.0)
