@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import logging
-import socket
 import subprocess
 import sys
 import threading
@@ -21,17 +20,10 @@ from bridge.dialects import dialect_for
 from bridge.mavlink import mavlink, mavutil
 from controllers.types import FlightMode, Personality
 from sitl.swarm import main
+from tests.ports import free_udp_port
 
 TAKEN = 3  # the system id the pilot takes
 GCS_SYSID = 255
-
-
-def _free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 def _hold_command(gcs, autopilot: str) -> None:
@@ -53,7 +45,7 @@ def _hold_command(gcs, autopilot: str) -> None:
 @pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
 def test_ground_station_sees_every_aircraft_and_a_pilot_takes_one(tmp_path, caplog, autopilot):
     dialect = dialect_for(Personality(autopilot))
-    port = _free_udp_port()
+    port = free_udp_port()
     gcs = mavutil.mavlink_connection(
         f"udpin:127.0.0.1:{port}", source_system=GCS_SYSID, source_component=190
     )

@@ -11,10 +11,11 @@ import os
 import re
 import shlex
 import signal
-import socket
 import subprocess
 import sys
 from pathlib import Path
+
+from tests.ports import free_udp_port
 
 REPO = Path(__file__).resolve().parents[2]
 ENV = dict(os.environ, PYTHONUNBUFFERED="1", PYTHONPATH=str(REPO))
@@ -47,14 +48,6 @@ def readme_recipe() -> list[list[str]]:
         if words[:1] == ["python"]:
             cmds.append(words)
     return cmds
-
-
-def _free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 def _run(argv: list[str], cwd: Path, timeout: float = 120.0) -> subprocess.CompletedProcess:
@@ -105,7 +98,7 @@ def test_every_readme_command_runs_as_written(tmp_path):
             rows = (where / "campaign" / "runs.csv").read_text().splitlines()
             assert len(rows) == 1 + 4 and all(",ok," in row for row in rows[1:]), rows
         elif prog == "sitl.vehicle":
-            port = _free_udp_port()
+            port = free_udp_port()
             p = _vehicle(where, *cmd[3:], "--connect", f"udpout:127.0.0.1:{port}",
                          "--gcs-connect", f"udpout:127.0.0.1:{port}")  # fmt: skip
             p.send_signal(signal.SIGTERM)

@@ -20,7 +20,6 @@ import os
 import re
 import select
 import signal
-import socket
 import struct
 import subprocess
 import sys
@@ -38,6 +37,7 @@ from controllers import so3
 from controllers.types import AttitudeTarget, FlightMode
 from sitl import vehicle as sv
 from sitl.description import VehicleDescription, build_vehicle
+from tests.ports import free_udp_port
 
 REPO = Path(__file__).resolve().parents[2]
 GCS = (255, 190)
@@ -242,14 +242,6 @@ def test_nan_wrong_target_and_corrupt_input_change_nothing():
 
 
 # --- processes over loopback UDP ---------------------------------------------------------------
-
-
-def free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 class VehicleProcess:
