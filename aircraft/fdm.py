@@ -23,20 +23,24 @@ from __future__ import annotations
 import logging
 import math
 import os
+from pathlib import Path
 
 import jsbsim
 import numpy as np
 
+from controllers.airframes import REFERENCE_AIRFRAME, Airframe, load_airframe
+from controllers.errors import FdmError, TrimError
 from controllers.geodesy import GeodeticOrigin, geodetic_from_ned, ned_from_geodetic
 from controllers.so3 import matrix_from_euler
 from controllers.types import ActuatorCommand, VehicleState
 
-from .airframes import Airframe, load_airframe
-from .errors import FdmError, TrimError
 from .properties import M_PER_FT, PA_PER_PSF, PROPERTIES, TURBULENCE_LEVELS
 from .turbulence import DrydenGusts, gust_ned, wind_axis
 
 logger = logging.getLogger(__name__)
+
+PACKAGE_DIR = Path(__file__).parent
+"""The aircraft package, which an airframe's catalogue key jsbsim_dir is relative to."""
 
 LATERAL_TRIM_STEPS = 5
 LATERAL_TRIM_TOL_RPS2 = 1e-6
@@ -119,7 +123,7 @@ class Aircraft:
 
     def __init__(
         self,
-        airframe: Airframe | str = "c172x",
+        airframe: Airframe | str = REFERENCE_AIRFRAME,
         origin: GeodeticOrigin | None = None,
         pos_ned_m=(0.0, 0.0, -300.0),
         heading_rad: float = 0.0,
@@ -152,8 +156,9 @@ class Aircraft:
         fdm = jsbsim.FGFDMExec(None)
         fdm.set_debug_level(0)
         if self.airframe.jsbsim_dir is not None:  # a model of our own (aircraft/models/)
-            fdm.set_aircraft_path(str(self.airframe.jsbsim_dir))
-            fdm.set_engine_path(str(self.airframe.jsbsim_dir / "engine"))
+            models = PACKAGE_DIR / self.airframe.jsbsim_dir
+            fdm.set_aircraft_path(str(models))
+            fdm.set_engine_path(str(models / "engine"))
         if not fdm.load_model(self.airframe.jsbsim_model):
             raise TrimError(airspeed, alt, f"JSBSim cannot load {self.airframe.jsbsim_model!r}")
         # A model's own <output> (c172x has one) would write a CSV file into the working

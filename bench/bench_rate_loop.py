@@ -26,9 +26,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from aircraft.airframes import load_airframe
 from aircraft.fdm import Aircraft
 from aircraft.flight_stack import FlightStack
+from controllers.airframes import load_airframe
 from controllers.types import AttitudeTarget, FlightMode
 
 AIRSPEEDS_MPS = (25.0, 30.0, 35.0)
@@ -189,12 +189,12 @@ def main(argv: list[str] | None = None) -> int:
         "--param", action="append", default=[], metavar="NAME=VALUE", help="PX4 parameter"
     )
     parser.add_argument(
-        "--airframe", default="c172x", help="airframe of aircraft/airframes.toml (default c172x)"
+        "--airframe", default="c172x", help="airframe of controllers/airframes.toml (default c172x)"
     )
     parser.add_argument(
         "--catalogue",
         metavar="FILE.toml",
-        help="an airframe catalogue to take --airframe from (default aircraft/airframes.toml)",
+        help="an airframe catalogue to take --airframe from (default controllers/airframes.toml)",
     )
     parser.add_argument(
         "--steps-rps",

@@ -35,7 +35,6 @@ from typing import TYPE_CHECKING, TextIO
 
 import numpy as np
 
-from aircraft import guidance
 from bridge import dialects
 from bridge.link import (
     BRIDGE_COMPID,
@@ -49,10 +48,11 @@ from bridge.mavlink import MavlinkStream
 from bridge.outer_loop import BridgeTiming, SwarmBridge, Tick
 from bridge.signing import signing_timestamp
 from bridge.transport import Transport, TransportError
+from controllers import guidance
 from controllers.coordinator import Coordinator, CoordinatorOutput, SwarmStatus
 
 if TYPE_CHECKING:
-    from bridge.cli import BridgeConfig
+    from bridge.config import BridgeConfig
 
 log = logging.getLogger("bridge.cli")  # everything python -m bridge logs goes under one name
 
@@ -154,7 +154,7 @@ class BridgeSession:
     """One run of the bridge: its links, the outer loop, the clock, what is printed and summarised.
 
     Args:
-        config: what to run (bridge.cli.BridgeConfig, validated).
+        config: what to run (bridge.config.BridgeConfig, validated).
         out: where progress lines go (None: nowhere; a closed pipe stops the printing, not the
             flight).
         clock: monotonic seconds; the session's time t_s counts from its first reading.

@@ -1,6 +1,11 @@
 """The airframe catalogue: each airframe's flight envelope, limits and gains, as data.
 
-`Airframe` is an airframe's data (limits and gains), loaded from `aircraft/airframes.toml` by
+Data and arithmetic only (no JSBSim, no MAVLink), in controllers/ so that both ends read it: the
+aircraft room's JSBSim wrapper and `python -m bridge` alike. `DEFAULT_AIRFRAME` is the swarm's
+airframe when none is named; `REFERENCE_AIRFRAME` is the one a single-aircraft tool (the vehicle
+process, `python -m bridge`, `load_airframe()`, `aircraft.fdm.Aircraft`) takes when none is named.
+
+`Airframe` is an airframe's data (limits and gains), loaded from `controllers/airframes.toml` by
 `load_airframe(name)`; another airframe is another table in that file. A catalogue file is parsed
 once per process (keyed by its resolved path) and each airframe is built once from it, so every
 `load_airframe(name, path)` of the same file and name returns the same frozen `Airframe`. A file
@@ -8,7 +13,7 @@ edited after its first read is read again only under another path.
 
 Raises `UnknownAirframeError` (a name the catalogue does not hold) and `AirframeDataError` (a
 missing key or a bad value); an airframe refuses an airspeed outside its trim range with
-aircraft.errors' `TrimAirspeedError`.
+controllers.errors' `TrimAirspeedError`.
 """
 
 from __future__ import annotations
@@ -28,8 +33,13 @@ from controllers.types import G_MPS2
 
 from .errors import FdmError, TrimAirspeedError
 
-PACKAGE_DIR = Path(__file__).parent
-AIRFRAMES_TOML = PACKAGE_DIR / "airframes.toml"
+AIRFRAMES_TOML = Path(__file__).parent / "airframes.toml"
+
+DEFAULT_AIRFRAME = "aerosonde"
+"""The swarm's airframe when a scenario names none (sitl.scenario)."""
+REFERENCE_AIRFRAME = "c172x"
+"""A single-aircraft tool's airframe when none is named: the vehicle process, `python -m bridge`
+(its limits next to an unknown real aircraft), `load_airframe()` and `aircraft.fdm.Aircraft`."""
 """The airframe catalogue shipped with the package."""
 TRIM_MODES = ("full", "longitudinal")
 
@@ -112,7 +122,7 @@ class HoldGains:
 class GuidanceData:
     """What the outer loop (the coordinator, in the bridge and in every runner) flies the airframe
     with: its limits (controllers.fixed_wing.FixedWingLimits) and its throttle model
-    (controllers.airspeed_hold.AirspeedHoldGains). aircraft.guidance turns these into both.
+    (controllers.airspeed_hold.AirspeedHoldGains). controllers.guidance turns these into both.
 
     The bank, load factor and body rates are tighter than the flight stack's own limits (the
     airframe's `bank_limit_rad`, `load_factor_*`, `max_rate_frd_rps`): the stack's are what it
@@ -156,8 +166,8 @@ class Airframe:
     jsbsim_model: str
     description: str
     # where the JSBSim model lives: None for JSBSim's own aircraft, else a folder (catalogue key
-    # jsbsim_dir, relative to the aircraft package) holding <model>/<model>.xml and engine/ (the
-    # engine and thruster files it names)
+    # jsbsim_dir, relative to the aircraft package, where aircraft.fdm resolves it) holding
+    # <model>/<model>.xml and engine/ (the engine and thruster files it names)
     jsbsim_dir: Path | None
     # "full": JSBSim's full trim; "longitudinal": JSBSim's longitudinal trim, then aileron and
     # rudder solved for zero roll and yaw acceleration (aircraft.fdm)
@@ -352,7 +362,7 @@ def airframe_names(path: Path | str = AIRFRAMES_TOML) -> list[str]:
     return sorted(_read_catalogue(Path(path)))
 
 
-def load_airframe(name: str = "c172x", path: Path | str = AIRFRAMES_TOML) -> Airframe:
+def load_airframe(name: str = REFERENCE_AIRFRAME, path: Path | str = AIRFRAMES_TOML) -> Airframe:
     """The airframe `name` of the catalogue at `path` (the shipped one by default).
 
     Built once per process for each resolved path and name: later calls return the same frozen
@@ -401,7 +411,7 @@ def _build_airframe(name: str, path: Path) -> Airframe:
             name=name,
             jsbsim_model=str(t["jsbsim_model"]),
             description=str(t.get("description", "")),
-            jsbsim_dir=(PACKAGE_DIR / str(t["jsbsim_dir"])) if "jsbsim_dir" in t else None,
+            jsbsim_dir=Path(str(t["jsbsim_dir"])) if "jsbsim_dir" in t else None,
             trim_mode=_trim_mode(name, str(t.get("trim_mode", "full"))),
             cruise_airspeed_mps=float(t["cruise_airspeed_mps"]),
             min_trim_airspeed_mps=float(t["min_trim_airspeed_mps"]),

@@ -1,6 +1,7 @@
-"""The aircraft room's shared errors, below both the airframe catalogue and the JSBSim wrapper.
+"""The airframe's errors, below both the airframe catalogue and the JSBSim wrapper.
 
-`FdmError` is the base of every error that aircraft.airframes and aircraft.fdm raise. The trim
+`FdmError` is the base of every error that controllers.airframes and aircraft.fdm raise (and
+aircraft.errors names them for the aircraft room). The trim
 errors live here because both raise them: an airframe refuses an airspeed outside its trim range
 (`TrimAirspeedError`) before JSBSim is asked, and the JSBSim instance raises `TrimError` when its
 own trim fails.
@@ -10,7 +11,7 @@ from __future__ import annotations
 
 
 class FdmError(Exception):
-    """Base of the errors raised by aircraft.airframes and aircraft.fdm."""
+    """Base of the errors raised by controllers.airframes and aircraft.fdm."""
 
 
 class TrimError(FdmError):

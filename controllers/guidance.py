@@ -3,9 +3,9 @@
 The coordinator that turns the paper's omega into body-rate setpoints flies with limits (bank,
 load factor, flight path, body rates, the stall envelope, the angle of attack), a throttle model
 (trim throttle, climb and induced-drag feed-forwards, the airspeed PI) and underspeed protection.
-Each comes from the airframe's catalogue table (`[NAME.guidance]`, aircraft/airframes.toml), here,
-for every user of the coordinator alike: the swarm runners (sitl.wiring) and `python -m bridge`
-(bridge.cli), which may narrow the bank or take the stall airspeed a vehicle publishes.
+Each comes from the airframe's catalogue table (`[NAME.guidance]`, controllers/airframes.toml),
+here, for every user of the coordinator alike: the swarm runners (sitl.wiring) and `python -m bridge`
+(bridge.session), which may narrow the bank or take the stall airspeed a vehicle publishes.
 
 - `conversion_limits(airframe)`: controllers.fixed_wing.FixedWingLimits.
 - `stall_ref_airspeed_mps(airframe, stall)`: the stall envelope's reference airspeed,
@@ -21,11 +21,10 @@ from __future__ import annotations
 import dataclasses
 import math
 
-from controllers import fixed_wing as fw
-from controllers.airspeed_hold import AirspeedHoldGains
-from controllers.coordinator import CoordinatorConfig
-
+from . import fixed_wing as fw
 from .airframes import Airframe
+from .airspeed_hold import AirspeedHoldGains
+from .coordinator import CoordinatorConfig
 
 AIRFRAME_STALL = object()
 """`stall_airspeed_mps=AIRFRAME_STALL`: the stall envelope from the catalogue's stall airspeed."""

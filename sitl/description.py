@@ -21,14 +21,14 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
-from aircraft.airframes import load_airframe
-from aircraft.errors import FdmError
 from aircraft.fdm import DEFAULT_ORIGIN, Aircraft
 from aircraft.flight_stack import FlightStack, control_decimation
 from bridge.dialects import dialect_for
 from bridge.endpoint import DEFAULT_RATES_HZ, VehicleEndpoint
 from bridge.signing import SigningKeyError, load_signing_key
 from bridge.transport import TransportError, normalise_url
+from controllers.airframes import load_airframe
+from controllers.errors import FdmError
 from controllers.fields import FieldSpecError, parse_field_spec
 from controllers.geodesy import GeodeticOrigin
 from controllers.types import DEFAULT_AIRSPEED_MPS, ParamSpec, Personality
@@ -359,7 +359,7 @@ def argument_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--airframe",
         default=d.airframe,
-        help=f"airframe, a table of aircraft/airframes.toml (default {d.airframe})",
+        help=f"airframe, a table of controllers/airframes.toml (default {d.airframe})",
     )
     p.add_argument(
         "--physics-hz",

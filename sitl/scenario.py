@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from aircraft.airframes import airframe_names, load_airframe
 from bridge.signing import SigningKeyError, load_signing_key
+from controllers.airframes import airframe_names, load_airframe
 from controllers.fields import GaussianField
 from controllers.geodesy import GeodeticOrigin
 from controllers.source_seeking import ASCENT_FORMS

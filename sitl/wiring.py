@@ -13,13 +13,12 @@ from pathlib import Path
 
 import numpy as np
 
-from aircraft import guidance
-from aircraft.airframes import load_airframe
 from bridge.dialects import dialect_for
 from bridge.link import BRIDGE_COMPID, BRIDGE_SYSID, VehicleLink
 from bridge.mavlink import MavlinkStream
-from controllers import consensus
+from controllers import consensus, guidance
 from controllers import fixed_wing as fw
+from controllers.airframes import load_airframe
 from controllers.coordinator import Coordinator, SwarmStatus
 from controllers.types import G_MPS2
 from sitl import memory

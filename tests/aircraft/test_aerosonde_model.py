@@ -12,10 +12,10 @@ import sys
 import numpy as np
 import pytest
 
-from aircraft.airframes import AIRFRAMES_TOML, PACKAGE_DIR, load_airframe
 from aircraft.errors import TrimAirspeedError
-from aircraft.fdm import Aircraft
+from aircraft.fdm import PACKAGE_DIR, Aircraft
 from aircraft.flight_stack import FlightStack
+from controllers.airframes import AIRFRAMES_TOML, load_airframe
 from controllers.types import AttitudeTarget, FlightMode
 
 CATALOGUE = AIRFRAMES_TOML

@@ -8,7 +8,7 @@ import jsbsim
 import numpy as np
 import pytest
 
-from aircraft.airframes import AIRFRAMES_TOML, airframe_names, load_airframe
+from controllers.airframes import AIRFRAMES_TOML, airframe_names, load_airframe
 from aircraft.errors import TrimAirspeedError, TrimError
 from aircraft.fdm import Aircraft, CrashError
 from controllers.geodesy import GeodeticOrigin

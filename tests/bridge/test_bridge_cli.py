@@ -239,9 +239,9 @@ def test_safety_nets_reach_the_coordinator_and_are_off_by_default():
 
 
 def test_the_airframe_gives_every_limit_of_the_bridge():
-    from aircraft import guidance
-    from aircraft.airframes import load_airframe
     from bridge.cli import build_parser, config_from_args
+    from controllers import guidance
+    from controllers.airframes import load_airframe
 
     def config(*extra):
         args = ["--connect", url(0), "--source-ned", SOURCE, *extra]

@@ -187,25 +187,3 @@ def test_only_the_dialects_branch_on_the_personality():
                 ):
                     found.append(f"{rel}:{node.lineno}")
     assert found == []
-
-
-def test_the_bridge_reads_only_the_airframe_catalogue_of_aircraft():
-    """bridge/ may take the airframe catalogue and the guidance built from it (pure data) from
-    aircraft/, nothing else of it: the bridge flies a real autopilot without JSBSim."""
-    import subprocess
-    import sys
-
-    allowed = {"aircraft.airframes", "aircraft.guidance", "aircraft"}
-    for path in sorted((Path(__file__).resolve().parents[2] / "bridge").glob("*.py")):
-        for node in ast.walk(ast.parse(path.read_text())):
-            names = []
-            if isinstance(node, ast.ImportFrom) and node.module:
-                names = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
-                names = names[:1] if node.module != "aircraft" else names[1:]
-            elif isinstance(node, ast.Import):
-                names = [a.name for a in node.names]
-            for name in names:
-                if name.split(".")[0] == "aircraft":
-                    assert name in allowed, f"{path.name} imports {name}"
-    code = "import sys, bridge.cli, bridge.session; sys.exit('jsbsim' in sys.modules)"
-    assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0

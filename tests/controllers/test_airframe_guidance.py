@@ -1,4 +1,4 @@
-"""aircraft/guidance.py: every limit and gain the coordinator flies comes from the catalogue.
+"""controllers/guidance.py: every limit and gain the coordinator flies comes from the catalogue.
 
 The closed-form checks: the stall envelope's reference airspeed V_s sqrt(n_max / fraction), the
 bank clipped to the airframe's limit, the throttle model at the commanded airspeed; and the test
@@ -12,10 +12,9 @@ import math
 import numpy as np
 import pytest
 
-from aircraft import guidance
-from aircraft.airframes import AIRFRAMES_TOML, load_airframe
 from controllers import fixed_wing as fw
-from controllers import so3
+from controllers import guidance, so3
+from controllers.airframes import AIRFRAMES_TOML, load_airframe
 from controllers.airspeed_hold import AirspeedHoldGains
 from controllers.coordinator import Coordinator
 from controllers.fields import GaussianField

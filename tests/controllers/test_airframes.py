@@ -1,4 +1,4 @@
-"""aircraft/airframes.py: the catalogue's data, its errors, and one parse per file and process."""
+"""controllers/airframes.py: the catalogue's data, its errors, one parse per file and process."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import sys
 
 import pytest
 
-from aircraft import airframes
-from aircraft.airframes import (
+from controllers import airframes
+from controllers.airframes import (
     AIRFRAMES_TOML,
     AirframeDataError,
     UnknownAirframeError,
@@ -87,8 +87,8 @@ def test_an_unknown_name_is_refused_on_every_call(tmp_path):
 
 def test_the_catalogue_does_not_import_jsbsim():
     code = (
-        "import sys, aircraft.airframes, aircraft.properties, aircraft.errors; "
-        "sys.exit('jsbsim' in sys.modules)"
+        "import sys, controllers.airframes, controllers.guidance, aircraft.airframes, "
+        "aircraft.properties, aircraft.errors; sys.exit('jsbsim' in sys.modules)"
     )
     assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0
 
