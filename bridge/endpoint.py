@@ -43,13 +43,15 @@ Contract (DESIGN.md section 7):
   ends. `persist_signing(path)` keeps the signing state (bridge/signing.py) in a file across
   restarts, so that frames signed before a restart are refused after it.
 
+Each link's stream rates and schedules, and the HEARTBEAT's, are bridge/streams.py's
+`LinkStreams`; this module holds what the messages carry and the handling of what comes in.
+
 `receive()` never raises, whatever the bytes; `poll()` never raises either. Time comes only from
 the `t_s` arguments (seconds since the vehicle booted).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import math
 from collections.abc import Callable, Mapping, Sequence
@@ -66,6 +68,7 @@ from bridge.signing import (
     load_signing_state,
     save_signing_state,
 )
+from bridge.streams import LinkStreams, Stream, interval_s
 from controllers.geodesy import GeodeticOrigin
 from controllers.types import (
     AttitudeTarget,
@@ -79,7 +82,6 @@ from controllers.types import (
 log = logging.getLogger(__name__)
 
 AUTOPILOT_COMPID = 1  # MAV_COMP_ID_AUTOPILOT1
-HEARTBEAT_HZ = 1.0
 
 DEFAULT_RATES_HZ: dict[str, float] = {
     "ATTITUDE_QUATERNION": 25.0,
@@ -119,7 +121,6 @@ QUAT_NORM_TOLERANCE = 0.1
 _ID_HEARTBEAT = message_id("HEARTBEAT")
 _UNREAD = object()  # (poll: the autopilot's state not read yet)
 _ID_AUTOPILOT_VERSION = message_id("AUTOPILOT_VERSION")
-_EPS_S = 1e-9
 
 Field = Callable[[np.ndarray], np.ndarray]
 
@@ -146,24 +147,6 @@ class EndpointCounters:
 
     def as_dict(self) -> dict:
         return asdict(self)
-
-
-@dataclass(slots=True)
-class _Stream:
-    name: str
-    default_hz: float
-    interval_s: float | None
-    next_due_s: float | None = None  # None: due at the next poll
-
-
-@dataclass(slots=True)
-class _Link:
-    """The telemetry of one link: its streams (rates and schedules), the time before which none
-    of them is due, and the streamed messages REQUEST_MESSAGE asked for on it."""
-
-    streams: dict[int, _Stream]
-    quiet_until_s: float = -math.inf
-    once: list[int] = dataclasses.field(default_factory=list)
 
 
 @dataclass(frozen=True, slots=True)
@@ -234,30 +217,25 @@ class VehicleEndpoint:
             self.home_pos_ned_m = np.zeros(3)
 
         # the rates every link starts with (`rates_hz` over the defaults), each link's streams
-        self._start: dict[int, _Stream] = {}
+        start: dict[int, Stream] = {}
         for name, hz in DEFAULT_RATES_HZ.items():
-            self._start[message_id(name)] = _Stream(name, hz, _interval(hz))
+            start[message_id(name)] = Stream(name, hz, interval_s(hz))
         # the autopilot's wind estimate, in its dialect's message, when it has one
         self._wind_name = self.dialect.wind_message
         if callable(getattr(autopilot, "wind_estimate_ned_mps", None)):
-            self._start[message_id(self._wind_name)] = _Stream(
-                self._wind_name, WIND_RATE_HZ, _interval(WIND_RATE_HZ)
+            start[message_id(self._wind_name)] = Stream(
+                self._wind_name, WIND_RATE_HZ, interval_s(WIND_RATE_HZ)
             )
-        self._links: dict[int, _Link] = {0: _Link(self._fresh_streams())}
-        self._streams = self._links[0].streams  # the offboard link's (link 0)
-        self._others: list[tuple[int, _Link]] = []  # the open links but 0, in link order
+        self._schedule = LinkStreams(start)
         self._seq: dict[int, int] = {}  # the next sequence number of each link but 0
         for name, hz in (rates_hz or {}).items():
             self.set_rate_hz(name, hz)
-        self._hb_next_s: float | None = None
-        self._hb_mode: FlightMode | None = None
         self._replies: list[tuple[str, dict, int]] = []  # (message, fields, link)
         self._link = 0  # the link the message being handled came in on (`receive`'s link)
         self._side: list[tuple[int, bytes]] = []  # encoded replies for links other than 0
         self._failsafes_seen = 0  # failsafes already announced by STATUSTEXT
         self._notes: list[tuple[int, str]] = []  # STATUSTEXTs for the next HEARTBEAT's datagram
         self._offboard_sysid: int | None = None  # the system whose setpoints it last took
-        self._once_closed: dict[int, list[int]] = {}  # REQUEST_MESSAGE on a link not open
 
         self._state_path = None  # persist_signing: the signing state file, its period, next save
         self._state_every_s = 1.0
@@ -319,37 +297,27 @@ class VehicleEndpoint:
         sent. Opening an open link changes nothing."""
         if isinstance(link, bool) or not isinstance(link, int) or link < 1:
             raise ValueError(f"link must be an integer >= 1 (0 is the offboard link), got {link!r}")
-        if link not in self._links:
-            self._links[link] = _Link(self._fresh_streams())
-            self._others = sorted((k, v) for k, v in self._links.items() if k != 0)
-
-    def _fresh_streams(self) -> dict[int, _Stream]:
-        return {mid: _Stream(s.name, s.default_hz, s.interval_s) for mid, s in self._start.items()}
+        self._schedule.open_link(link)
 
     def set_rate_hz(self, name: str, rate_hz: float | None, *, link: int | None = None) -> None:
         """Set a telemetry rate by message name; 0 or None stops it. On `link` alone, or (None)
         on every open link and on those opened later. KeyError naming the streams if `name` is
         not one, or naming the link if it is not open; ValueError for a negative or non-finite
         rate."""
+        schedule = self._schedule
         try:
             mid = message_id(name)
-            self._start[mid]
         except KeyError:
+            mid = None
+        if mid is None or not schedule.is_stream(mid):
             raise KeyError(
                 f"{name!r} is not a telemetry stream; streams: {', '.join(DEFAULT_RATES_HZ)}"
-            ) from None
-        if link is not None and link not in self._links:
+            )
+        if link is not None and link not in schedule.links:
             raise KeyError(f"link {link!r} is not open")
         if rate_hz is not None and not (math.isfinite(rate_hz) and rate_hz >= 0):
             raise ValueError(f"rate of {name} must be >= 0 Hz, got {rate_hz}")
-        if link is None:
-            self._start[mid].interval_s = _interval(rate_hz)
-        for k, ln in self._links.items():
-            if link is None or k == link:
-                stream = ln.streams[mid]
-                stream.interval_s = _interval(rate_hz)
-                stream.next_due_s = None
-                ln.quiet_until_s = -math.inf
+        schedule.set_rate(mid, rate_hz, link)
 
     @property
     def rates_hz(self) -> dict[str, float]:
@@ -358,10 +326,7 @@ class VehicleEndpoint:
 
     def link_rates_hz(self, link: int) -> dict[str, float]:
         """Current telemetry rates of an open link by message name (0 when off)."""
-        return {
-            s.name: (0.0 if s.interval_s is None else 1.0 / s.interval_s)
-            for s in self._links[link].streams.values()
-        }
+        return self._schedule.link_rates_hz(link)
 
     # ---------------------------------------------------------------------------------- input
 
@@ -563,13 +528,11 @@ class VehicleEndpoint:
                 ("AUTOPILOT_VERSION", self._autopilot_version_fields(), self._link)
             )
             return ACCEPTED
-        if mid == _ID_HEARTBEAT or mid in self._start:
-            if mid == _ID_HEARTBEAT:
-                self._hb_next_s = None  # (every link's: they share the HEARTBEAT's schedule)
-            elif self._link in self._links:
-                self._links[self._link].once.append(mid)  # on the requester's link only
-            else:
-                self._once_closed.setdefault(self._link, []).append(mid)
+        if mid == _ID_HEARTBEAT:
+            self._schedule.heartbeat_now()  # (every link's: they share the HEARTBEAT's schedule)
+            return ACCEPTED
+        if mid is not None and self._schedule.is_stream(mid):
+            self._schedule.request_once(self._link, mid)  # on the requester's link only
             return ACCEPTED
         return DENIED
 
@@ -578,21 +541,7 @@ class VehicleEndpoint:
         message-rates guide, and PX4 and ArduPilot keep rates per mavlink instance or channel).
         A link that is not open streams nothing: DENIED."""
         mid, interval_us = _as_int(cmd.params[0]), float(cmd.params[1])
-        link = self._links.get(self._link)
-        stream = link.streams.get(mid) if mid is not None and link is not None else None
-        if stream is None or not math.isfinite(interval_us):
-            return DENIED
-        if interval_us == -1.0:
-            stream.interval_s = None
-        elif interval_us == 0.0:
-            stream.interval_s = _interval(stream.default_hz)
-        elif interval_us > 0.0:
-            stream.interval_s = interval_us * 1e-6
-        else:
-            return DENIED
-        stream.next_due_s = None
-        link.quiet_until_s = -math.inf
-        return ACCEPTED
+        return ACCEPTED if self._schedule.set_interval_us(self._link, mid, interval_us) else DENIED
 
     def _autopilot_version_fields(self) -> dict:
         major, minor, patch = FIRMWARE_VERSION
@@ -700,27 +649,24 @@ class VehicleEndpoint:
         if status is None:
             status = AutopilotStatus(crashed=True)
         notes = self._mode_notes(status)
+        schedule = self._schedule
         heartbeat = None
-        if self._due_heartbeat(t, status.mode):
+        if schedule.due_heartbeat(t, status.mode):
             heartbeat = self._heartbeat_fields(status)
             out.append(("HEARTBEAT", heartbeat))
-        link0 = self._links[0]
-        due = [] if t < link0.quiet_until_s else self._due_streams(t, link0)
-        if link0.once:
-            due += [mid for mid in link0.once if mid not in due]
-            link0.once.clear()
+        streams = schedule.links[0].streams
+        due = schedule.due(t, schedule.links[0])
         state = _UNREAD
         sent: dict[int, dict | None] = {}  # this poll's telemetry fields, for the other links
         if due:
             state = self._safe(self.autopilot.state)
             ms = _boot_ms(t)
-            streams = self._streams
             for mid in due:
                 name = streams[mid].name
                 fields = sent[mid] = self._telemetry(name, state, status, t, ms)
                 if fields is not None:
                     out.append((name, fields))
-        if not out and not self._others and not self._once_closed:
+        if not out and not schedule.others and not schedule.once_closed:
             return []
         frames = []
         encode = self.stream.encode
@@ -742,7 +688,7 @@ class VehicleEndpoint:
                 self.counters.telemetry_skipped += 1
                 log.debug("vehicle %d: %s not encoded: %s", self.sysid, name, exc)
         self.counters.messages_sent += len(frames)
-        if self._others or self._once_closed:
+        if schedule.others or schedule.once_closed:
             self._poll_others(t, status, heartbeat, noted, sent, state)
         return frames
 
@@ -751,14 +697,12 @@ class VehicleEndpoint:
         carried) and the telemetry due on its own schedule, fields computed once per poll for
         every link (`sent`); then what REQUEST_MESSAGE asked for on links that are not open."""
         ms = _UNREAD
-        for link, ln in [*self._others, *((k, None) for k in self._once_closed)]:
+        schedule = self._schedule
+        for link, ln in [*schedule.others, *((k, None) for k in schedule.once_closed)]:
             if ln is None:
-                due = self._once_closed.pop(link)
+                due = schedule.once_closed.pop(link)
             else:
-                due = [] if t < ln.quiet_until_s else self._due_streams(t, ln)
-                if ln.once:
-                    due += [mid for mid in ln.once if mid not in due]
-                    ln.once.clear()
+                due = schedule.due(t, ln)
                 if heartbeat is not None:
                     frame = self._encode_on(link, "HEARTBEAT", heartbeat, noted)
                     if frame is not None:
@@ -769,10 +713,10 @@ class VehicleEndpoint:
                         state = self._safe(self.autopilot.state)
                     if ms is _UNREAD:
                         ms = _boot_ms(t)
-                    sent[mid] = self._telemetry(self._start[mid].name, state, status, t, ms)
+                    sent[mid] = self._telemetry(schedule.name(mid), state, status, t, ms)
                 fields = sent[mid]
                 if fields is not None:
-                    frame = self._encode_on(link, self._start[mid].name, fields)
+                    frame = self._encode_on(link, schedule.name(mid), fields)
                     if frame is not None:
                         self._side.append((link, frame))
 
@@ -820,38 +764,6 @@ class VehicleEndpoint:
             self.counters.handler_errors += 1
             log.warning("vehicle %d: %s failed: %s", self.sysid, fn.__name__, exc)
             return None
-
-    def _due_heartbeat(self, t: float, mode: FlightMode) -> bool:
-        if mode is not self._hb_mode:
-            self._hb_next_s = None  # announce a mode change at once
-        if self._hb_next_s is not None and t < self._hb_next_s - _EPS_S:
-            return False
-        self._hb_mode = mode
-        self._hb_next_s = _next_due(self._hb_next_s, t, 1.0 / HEARTBEAT_HZ)
-        return True
-
-    def _due_streams(self, t: float, link: _Link | None = None) -> list[int]:
-        """The ids of the streams of `link` (the offboard link's by default) due at t, in stream
-        order, each moved on to its next due time; sets the link's `quiet_until_s` to just
-        before the earliest next due time of a running stream (+inf when none runs), before
-        which no poll needs to look."""
-        ln = self._links[0] if link is None else link
-        due = []
-        quiet = None  # (as min() over the running streams: the first, then any smaller one)
-        for mid, s in ln.streams.items():
-            interval = s.interval_s
-            if interval is None:
-                continue
-            nxt = s.next_due_s
-            if nxt is None or not t < nxt - _EPS_S:
-                nxt = s.next_due_s = _next_due(nxt, t, interval)
-                due.append(mid)
-            if interval:
-                nxt -= _EPS_S
-                if quiet is None or nxt < quiet:
-                    quiet = nxt
-        ln.quiet_until_s = math.inf if quiet is None else quiet
-        return due
 
     def _heartbeat_fields(self, status: AutopilotStatus) -> dict:
         failsafe = bool(status.extra.get("failsafe_active", False))
@@ -918,16 +830,6 @@ def _boot_ms(t: float) -> int | None:
         return codec.time_boot_ms(t)
     except codec.CodecError:
         return None
-
-
-def _interval(rate_hz: float | None) -> float | None:
-    return None if not rate_hz else 1.0 / float(rate_hz)
-
-
-def _next_due(prev_due: float | None, t: float, interval: float) -> float:
-    """Keep the schedule's phase (prev + interval) unless it fell behind t."""
-    nxt = (t if prev_due is None else prev_due) + interval
-    return nxt if nxt > t + _EPS_S else t + interval
 
 
 def _within_bounds(value: float, minimum: float, maximum: float) -> bool:

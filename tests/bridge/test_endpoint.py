@@ -334,7 +334,7 @@ def test_poll_heartbeat_precheck_agrees_with_due_heartbeat():
                 FlightMode.EXTERNAL if ap.mode is FlightMode.HOLD else FlightMode.HOLD
             )
         sent = any(m.get_type() == "HEARTBEAT" for m in gcs.poll(t))
-        assert sent == ref._due_heartbeat(t, ref_ap.mode), (k, t)
+        assert sent == ref._schedule.due_heartbeat(t, ref_ap.mode), (k, t)
 
 
 def test_default_rates_at_least_20hz_for_attitude_and_position():
@@ -813,18 +813,20 @@ def test_due_streams_moves_each_due_stream_on_and_sets_the_quiet_time():
     """_due_streams, by hand: at t = 0 every running stream is due and moves on by its interval;
     the endpoint is quiet until just before the earliest next due time; a stopped stream is
     neither due nor counted."""
-    from bridge.endpoint import _EPS_S
+    from bridge.streams import _EPS_S
 
     _, ep, _ = make(rates_hz={"ATTITUDE": 0, "VFR_HUD": 50.0})
-    running = {mid: s for mid, s in ep._streams.items() if s.interval_s}
-    assert ep._due_streams(0.0) == list(running)
+    link0 = ep._schedule.links[0]
+    due_streams = ep._schedule.due_streams
+    running = {mid: s for mid, s in link0.streams.items() if s.interval_s}
+    assert due_streams(0.0, link0) == list(running)
     assert all(s.next_due_s == s.interval_s for s in running.values())
-    assert ep._links[0].quiet_until_s == 0.02 - _EPS_S  # VFR_HUD at 50 Hz comes first
-    assert ep._due_streams(0.02) == [message_id("VFR_HUD")]
-    assert ep._links[0].quiet_until_s == min(s.next_due_s for s in running.values()) - _EPS_S
-    for s in ep._streams.values():
+    assert link0.quiet_until_s == 0.02 - _EPS_S  # VFR_HUD at 50 Hz comes first
+    assert due_streams(0.02, link0) == [message_id("VFR_HUD")]
+    assert link0.quiet_until_s == min(s.next_due_s for s in running.values()) - _EPS_S
+    for s in link0.streams.values():
         s.interval_s = None
-    assert ep._due_streams(1.0) == [] and ep._links[0].quiet_until_s == math.inf
+    assert due_streams(1.0, link0) == [] and link0.quiet_until_s == math.inf
 
 
 def test_a_takeover_and_a_release_are_announced_by_statustext():
