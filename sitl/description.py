@@ -27,7 +27,7 @@ from bridge.dialects import dialect_for
 from bridge.endpoint import DEFAULT_RATES_HZ, VehicleEndpoint
 from bridge.signing import SigningKeyError, load_signing_key
 from bridge.transport import TransportError, normalise_url
-from controllers.airframes import load_airframe
+from controllers.airframes import REFERENCE_AIRFRAME, load_airframe
 from controllers.errors import FdmError
 from controllers.fields import FieldSpecError, parse_field_spec
 from controllers.geodesy import GeodeticOrigin
@@ -100,7 +100,7 @@ class VehicleDescription:
     speedup: float = 1.0
     autopilot: str = Personality.PX4.value
     field: str = DEFAULT_FIELD_SPEC
-    airframe: str = "c172x"
+    airframe: str = REFERENCE_AIRFRAME
     physics_hz: float = 120.0
     control_hz: float = 60.0
     seed: int = 0

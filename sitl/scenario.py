@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from bridge.signing import SigningKeyError, load_signing_key
-from controllers.airframes import airframe_names, load_airframe
+from controllers.airframes import DEFAULT_AIRFRAME, airframe_names, load_airframe
 from controllers.fields import GaussianField
 from controllers.geodesy import GeodeticOrigin
 from controllers.source_seeking import ASCENT_FORMS
@@ -61,8 +61,8 @@ is no swarm of this frame."""
 FIELD_SCALE_RANGE_M = (1.0, 1e7)
 """A Gaussian field's scale lengths: no smaller than an aircraft, no larger than the Earth."""
 _VEHICLE = VehicleDescription()  # the vehicle defaults, which the scenario's defaults are
-DEFAULT_AIRFRAME = "aerosonde"
-"""What `python -m sitl.swarm` flies: the small UAV (issue 12's comparison, in the README)."""
+AIRFRAMES_CRUISE = "the airframe's cruise"
+"""What the key list says of airspeed_mps when the scenario gives none."""
 
 
 DEFAULT_SPREAD_M = 150.0
@@ -111,9 +111,10 @@ class SwarmScenario:
     model: str = "jsbsim"  # jsbsim | unicycle
     airframe: str = DEFAULT_AIRFRAME
     autopilot: str = _VEHICLE.autopilot  # px4 | ardupilot
-    # NaN (the default): the airframe's cruise airspeed; another airframe given without an
-    # airspeed (scenario_from_mapping, the command line) flies at its own
-    airspeed_mps: float = math.nan
+    # None (not given, the default): the airframe's cruise airspeed, set when the scenario is
+    # made; another airframe given without an airspeed (scenario_from_mapping, the command line)
+    # flies at its own, and an airspeed given is kept whatever the airframe
+    airspeed_mps: float | None = None
     origin: tuple[float, float, float] = (  # lat deg, lon deg, alt m
         _VEHICLE.origin.lat_deg,
         _VEHICLE.origin.lon_deg,
@@ -180,11 +181,17 @@ class SwarmScenario:
     def __post_init__(self) -> None:
         if _is_nan(self.spread_horizontal_m) and isinstance(self.n, int):
             object.__setattr__(self, "spread_horizontal_m", default_spread_m(self.n))
-        if _is_nan(self.airspeed_mps):
-            if self.airframe in airframe_names():
-                cruise = load_airframe(self.airframe).cruise_airspeed_mps
-                object.__setattr__(self, "airspeed_mps", cruise)
+        # not a field: whether airspeed_mps is the airframe's, for another airframe to take its own
+        object.__setattr__(self, "_airspeed_is_the_airframes", self.airspeed_mps is None)
+        if self.airspeed_mps is None and self.airframe in airframe_names():
+            cruise = load_airframe(self.airframe).cruise_airspeed_mps
+            object.__setattr__(self, "airspeed_mps", cruise)
         _validate(self)
+
+    @property
+    def airspeed_is_the_airframes(self) -> bool:
+        """True when no airspeed was given: airspeed_mps is the airframe's cruise."""
+        return self._airspeed_is_the_airframes
 
     # --- derived ------------------------------------------------------------------------------
 
@@ -325,7 +332,7 @@ def _validate(s: SwarmScenario) -> None:
         elif f.type in ("int",):
             if isinstance(v, bool) or not isinstance(v, int):
                 raise bad(f.name, f"must be an integer, got {v!r}")
-        elif f.type in ("float",):
+        elif f.type in ("float", "float | None"):
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise bad(f.name, f"must be a finite number, got {v!r}")
         elif f.type in ("bool",):
@@ -503,7 +510,7 @@ KEY_HELP: dict[str, tuple[str, str]] = {
     "model": ("", "jsbsim (the aircraft through MAVLink) or unicycle (the paper's ideal ones)"),
     "airframe": ("", f"the airframe catalogue's aircraft: {', '.join(airframe_names())}"),
     "autopilot": ("", "vehicle personality: " + ", ".join(p.value for p in Personality)),
-    "airspeed_mps": ("m/s", "commanded and trim airspeed; not given: the airframe's cruise"),
+    "airspeed_mps": ("m/s", "commanded and trim airspeed"),
     "origin": ("deg, deg, m", "the local frame's origin: latitude, longitude, height above sea"),
     "alt_m": ("m", "mean start height above the origin"),
     "heading_deg": ("deg", "common start heading, clockwise from north, in [-360, 360]"),
@@ -570,7 +577,10 @@ def describe_keys(default: SwarmScenario | None = None) -> list[tuple[str, str, 
     missing = [k for k in field_names() if k not in KEY_HELP]
     if missing:  # pragma: no cover - a key added without its help
         raise RuntimeError(f"scenario key(s) without help: {', '.join(missing)}")
-    return [(k, toml_text(getattr(d, k)), *KEY_HELP[k]) for k in field_names()]
+    shown = {k: toml_text(getattr(d, k)) for k in field_names()}
+    if d.airspeed_is_the_airframes:
+        shown["airspeed_mps"] = f"{AIRFRAMES_CRUISE} ({d.airspeed_mps:g} for the {d.airframe})"
+    return [(k, shown[k], *KEY_HELP[k]) for k in field_names()]
 
 
 def keys_help(intro: str, flags: dict[str, str] | None = None, width: int = 98) -> str:
@@ -625,7 +635,7 @@ def scenario_from_mapping(values: dict, base: SwarmScenario | None = None) -> Sw
         )
     changes = {k: _coerce(k, v) for k, v in values.items()}
     for k, v in changes.items():
-        # NaN is the scenario's own "not given" (airspeed_mps, spread_horizontal_m): never a value
+        # NaN is the scenario's own "not given" (spread_horizontal_m): never a value
         if _is_nan(v) or (isinstance(v, tuple) and any(_is_nan(x) for x in v)):
             raise key_error(k, "must be a number, got nan")
     base = base or SwarmScenario()
@@ -633,11 +643,10 @@ def scenario_from_mapping(values: dict, base: SwarmScenario | None = None) -> Sw
         "airframe" in changes
         and "airspeed_mps" not in changes
         and changes["airframe"] != base.airframe
-        and changes["airframe"] in airframe_names()
-        and base.airspeed_mps == load_airframe(base.airframe).cruise_airspeed_mps
+        and base.airspeed_is_the_airframes
     ):
         # another airframe flies at its own cruise airspeed unless one is given
-        changes["airspeed_mps"] = math.nan
+        changes["airspeed_mps"] = None
     if (
         "n" in changes
         and "spread_horizontal_m" not in changes

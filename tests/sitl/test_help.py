@@ -96,6 +96,9 @@ def test_help_lists_every_scenario_key_with_its_default_and_unit(name):
     default = SwarmScenario()
     assert list(entries) == [f.name for f in dataclasses.fields(SwarmScenario)]
     for key, text in entries.items():
+        if key == "airspeed_mps":  # not given: the airframe's, whatever airframe is flown
+            assert text.startswith("the airframe's cruise (25 for the aerosonde) m/s:"), text
+            continue
         value = toml_text(getattr(default, key))
         assert text.startswith(f"{value} ") or text.startswith(f"{value}:"), (key, text)
         assert tomllib.loads(f"v = {value}")["v"] == _as_toml(getattr(default, key)), key
