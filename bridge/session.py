@@ -14,7 +14,8 @@ session through its phases:
    deployment that spans 3D, an ascent direction; `allow_too_few` engages them anyway), printing
    about once a second one line for the swarm, in words (what the law does, or why it cannot
    run), and, when only watching or with `verbose`, one line per vehicle with what it would be
-   (or is) commanded; a vehicle taken over by a pilot, a link gone quiet;
+   (or is) commanded; a vehicle taken over by a pilot, a link gone quiet (the lines are
+   bridge/console.py's);
 4. `release_all` (on every way out): every vehicle asked to engage is handed back to its hold mode,
    confirmed from the COMMAND_ACK and the HEARTBEAT; then `close`;
 5. `summary`: what happened, as a JSON-ready dict.
@@ -36,6 +37,7 @@ from typing import TYPE_CHECKING, TextIO
 import numpy as np
 
 from bridge import dialects
+from bridge.console import Console, describe_law, who
 from bridge.link import (
     BRIDGE_COMPID,
     BRIDGE_SYSID,
@@ -49,7 +51,7 @@ from bridge.outer_loop import BridgeTiming, SwarmBridge, Tick
 from bridge.signing import signing_timestamp
 from bridge.transport import Transport, TransportError
 from controllers import guidance
-from controllers.coordinator import Coordinator, CoordinatorOutput, SwarmStatus
+from controllers.coordinator import Coordinator, SwarmStatus
 
 if TYPE_CHECKING:
     from bridge.config import BridgeConfig
@@ -98,53 +100,6 @@ class BridgeError(RuntimeError):
         self.summary: dict | None = None
 
 
-def _are(n: int) -> str:
-    return "is" if n == 1 else "are"
-
-
-def describe_law(out: CoordinatorOutput, n_links: int, min_live: int, engaged: bool) -> str:
-    """What the law does this tick, in words: the ascent direction the swarm flies (or would
-    fly), or why the law cannot run and what the aircraft do instead (hold their course)."""
-    would = "" if engaged else "would "
-    hold = f"each aircraft {would}hold{'' if would else 's'} its course (wings level, no turn)"
-    st, n_est, n_live = out.status, out.n_estimate, out.n_live
-    if st is SwarmStatus.OK:
-        m = out.m_d_ned
-        heading = math.degrees(math.atan2(m[1], m[0])) % 360.0
-        climb = math.degrees(math.asin(max(-1.0, min(1.0, -m[2]))))
-        return (
-            f"{'flying' if engaged else 'would fly'} the ascent direction m_d, heading "
-            f"{heading:03.0f} deg, climb {climb:+.0f} deg, estimated from {n_est} of {n_links} "
-            "aircraft"
-        )
-    if st is SwarmStatus.TOO_FEW_LIVE:
-        if n_links < min_live:
-            return (
-                f"the law cannot run: {n_links} vehicle{'' if n_links == 1 else 's'} connected, "
-                f"the estimate needs {min_live} (one --connect each); {hold}"
-            )
-        if n_live > n_est:
-            return (
-                f"waiting: {n_est} of the {min_live} aircraft the estimate needs {_are(n_est)} "
-                f"in it ({n_live} live, {n_live - n_est} without a field reading); {hold}"
-            )
-        return (
-            f"waiting: {n_est} of the {min_live} aircraft the estimate needs {_are(n_est)} "
-            f"live; {hold}"
-        )
-    if st is SwarmStatus.DEGENERATE_DEPLOYMENT:
-        thin = math.sqrt(max(out.lambda_min_m2, 0.0))
-        return (
-            f"the law cannot run: the {n_est} aircraft lie too close to one plane or line to "
-            f"span 3D (thinnest spread {thin:.1f} m RMS); {hold}"
-        )
-    return f"the law cannot run: the field readings give no ascent direction; {hold}"
-
-
-def _who(link: VehicleLink) -> str:
-    return link.name if link.sysid is None else f"{link.name} (system {link.sysid})"
-
-
 def _key(link: VehicleLink) -> str:
     """A summary key: the system id, or the connection string of a vehicle never heard."""
     return link.name if link.sysid is None else str(link.sysid)
@@ -176,7 +131,8 @@ class BridgeSession:
         unix_time: Callable[[], float],
     ) -> None:
         self.config = config
-        self.out = out
+        self.console = Console(out)
+        self.say = self.console.say  # every line the session prints goes through its console
         self._clock, self._sleep, self._open = clock, sleep, open_fn
         self._unix_time = unix_time
         self._t0 = clock()
@@ -192,8 +148,6 @@ class BridgeSession:
         self.status_counts: Counter = Counter()
         self._ever_engaged: set[int] = set()
         self.taken_over: dict[int, float] = {}  # sysid -> s after the start
-        self._restarts_said: dict[int, int] = {}  # id(link) -> restarts already printed
-        self._forged_said: set[int] = set()  # id(link) of links whose forged datagram was named
         self.stall_ref_airspeed_mps: float | None = config.stall_ref_airspeed_mps
 
     # --- helpers --------------------------------------------------------------------------------
@@ -202,44 +156,13 @@ class BridgeSession:
         """Seconds since the session was made, on its clock."""
         return self._clock() - self._t0
 
-    def say(self, text: str) -> None:
-        """Print one line to `out`, if any."""
-        if self.out is None:
-            return
-        try:
-            print(text, file=self.out, flush=True)
-        except OSError as exc:  # a closed pipe must not end a flight: stop printing instead
-            log.warning("output closed (%s): printing stopped", exc)
-            self.out = None
-
     def _notes(self, link: VehicleLink) -> None:
-        """What a link saw at another address, said once: a datagram that is no valid frame
-        (ignored), the vehicle restarted on a new port (and whether it is engaged again)."""
-        if link.forged_from is not None and id(link) not in self._forged_said:
-            self._forged_said.add(id(link))
-            host, port = link.forged_from
-            signed = link.stream.mav.signing.secret_key is not None
-            self.say(
-                f"{_who(link)}: a datagram from {host}:{port} with no valid MAVLink frame "
-                f"(CRC{', signature' if signed else ''}) ignored; such datagrams are counted "
-                "(forged_datagrams)"
-            )
-        said = self._restarts_said.get(id(link), 0)
-        for r in link.restarts[said:]:
-            host, port = r.new_address
-            t0 = self.t_start_s if self.t_start_s is not None else 0.0
-            what = (
-                "engaging again"
-                if r.engaged_again
-                else ("taken over by a pilot: not commanded" if link.overridden else "watching")
-            )
-            self.say(
-                f"system {link.sysid} restarted (new address {host}:{port}, silent "
-                f"{r.silent_s:.1f} s, at t {r.t_s - t0:.1f} s): {what}"
-            )
+        """What a link saw at another address, said once (`Console.link_notes`); a vehicle
+        restarted to be engaged again is said "engaged" again when it is."""
+        t0 = self.t_start_s if self.t_start_s is not None else 0.0
+        for r in self.console.link_notes(link, t0):
             if r.engaged_again:
-                self._ever_engaged.discard(link.sysid)  # "engaged" is said again when it is
-        self._restarts_said[id(link)] = len(link.restarts)
+                self._ever_engaged.discard(link.sysid)
 
     def _pause(self, until_t_s: float) -> None:
         self._sleep(min(max(until_t_s - self.now(), _MIN_SLEEP_S), _MAX_SLEEP_S))
@@ -317,7 +240,7 @@ class BridgeSession:
             if t > cfg.wait_s:
                 link, what = missing[0]
                 raise BridgeError(
-                    f"{_who(link)}: {what} within {cfg.wait_s:g} s", link.name, link.sysid
+                    f"{who(link)}: {what} within {cfg.wait_s:g} s", link.name, link.sysid
                 )
             self._pause(t + _MAX_SLEEP_S)
         else:
@@ -337,11 +260,11 @@ class BridgeSession:
         o = self.bridge.origin
         self.say(
             f"origin {o.lat_deg:.7f},{o.lon_deg:.7f},{o.alt_m:.1f} m"
-            + ("" if cfg.origin is not None else f" (home of {_who(self.links[0])})")
+            + ("" if cfg.origin is not None else f" (home of {who(self.links[0])})")
         )
         for link in self.links:
             self.say(
-                f"  {_who(link)}: {link.dialect.personality.value}, {link.mode_name}"
+                f"  {who(link)}: {link.dialect.personality.value}, {link.mode_name}"
                 + ("" if link.armed else ", DISARMED")
             )
         need = self.bridge.coordinator.config.min_live
@@ -407,7 +330,7 @@ class BridgeSession:
             if missing and cfg.airframe is None:
                 lk = missing[0]
                 why = (
-                    f"{_who(lk)} publishes no {lk.dialect.stall_param} (its stall airspeed) "
+                    f"{who(lk)} publishes no {lk.dialect.stall_param} (its stall airspeed) "
                     f"within {PARAM_WAIT_S:g} s: give --airframe NAME (the catalogue's stall "
                     "airspeed), --stall-ref-airspeed-mps V, or --no-stall-envelope"
                 )
@@ -513,29 +436,32 @@ class BridgeSession:
                         self._ever_engaged.add(link.sysid)
                         self.engaged_at.setdefault(str(link.sysid), t - t_start)
                         self.say(
-                            f"{_who(link)} engaged ({link.dialect.external_name}) after "
+                            f"{who(link)} engaged ({link.dialect.external_name}) after "
                             f"{t - t_start:.1f} s"
                         )
                     elif not link.engaged and link.sysid in self._ever_engaged:
                         if link.engage_state is EngageState.STREAMING:
                             self._ever_engaged.discard(link.sysid)
-                            self.say(f"{_who(link)} fell back to {link.mode_name}: re-engaging")
+                            self.say(f"{who(link)} fell back to {link.mode_name}: re-engaging")
                     if link.overridden and link.sysid not in self.taken_over:
                         self.taken_over[link.sysid] = t - t_start
                         if cfg.on_takeover == "drop":
                             self.say(
-                                f"{_who(link)} taken over by a pilot ({link.mode_name}): never "
+                                f"{who(link)} taken over by a pilot ({link.mode_name}): never "
                                 "commanded again, out of the swarm's estimate; the others fly on"
                             )
                             continue
                     if link.engage_state is EngageState.FAILED and not (
                         link.overridden and cfg.on_takeover == "drop"
                     ):
-                        raise BridgeError(f"{_who(link)}: {link.engage_reason}", link.name,
+                        raise BridgeError(f"{who(link)}: {link.engage_reason}", link.name,
                                           link.sysid)  # fmt: skip
                 if t >= next_print and last is not None:
                     next_print = max(next_print + cfg.print_every_s, t)
-                    self._print_tick(last, t - t_start)
+                    self.console.tick(
+                        last, t - t_start, self.links, cfg, bridge.coordinator.config.min_live,
+                        None if self.centroid_end is None else self._dist(self.centroid_end),
+                    )  # fmt: skip
                 self._pause(bridge.next_setpoint_t_s)
         finally:
             self.flight_s = self.now() - t_start
@@ -605,19 +531,19 @@ class BridgeSession:
         for lk in pending:
             if lk.engage_state is EngageState.RELEASED:
                 self.released.append(lk.sysid)
-                self.say(f"{_who(lk)} released: HEARTBEAT shows {lk.mode_name}")
+                self.say(f"{who(lk)} released: HEARTBEAT shows {lk.mode_name}")
             elif lk.engage_state is EngageState.IDLE:
-                self.say(f"{_who(lk)} never took the external mode: nothing to release")
+                self.say(f"{who(lk)} never took the external mode: nothing to release")
             else:
                 why = (
                     lk.engage_reason
                     if lk.engage_state is EngageState.FAILED
                     else f"release still unconfirmed (HEARTBEAT shows {lk.mode_name})"
                 )
-                self.release_errors.append(f"{_who(lk)}: {why}")
+                self.release_errors.append(f"{who(lk)}: {why}")
         for lk in busy:
             if lk.overridden and self.config.on_takeover == "release-all":
-                self.release_errors.append(f"{_who(lk)}: {lk.engage_reason}")
+                self.release_errors.append(f"{who(lk)}: {lk.engage_reason}")
 
     def close(self) -> None:
         """Close every transport."""
@@ -638,47 +564,6 @@ class BridgeSession:
     def _dist(self, c: np.ndarray | None) -> float | None:
         src = self.config.source
         return None if c is None or src is None else float(np.linalg.norm(c - src))
-
-    def _print_tick(self, tick: Tick, t_rel_s: float) -> None:
-        """One line for the swarm, in words: what the law does (or why it cannot run), where the
-        centroid is, the modes. Watching, or with `verbose`, one more per vehicle with what it
-        would be (is) commanded."""
-        cfg, out = self.config, tick.output
-        if cfg.field == "gaussian" and self.centroid_end is not None:
-            where = f"centroid {self._dist(self.centroid_end):.0f} m from the source"
-        else:
-            sig = [s for lk in self.links if (s := lk.fresh_sigma(tick.t_s)) is not None]
-            where = f"sigma mean {np.mean(sig):.3g}, max {np.max(sig):.3g}" if sig else "no sigma"
-        # a link gone silent is shown so, not in the mode its vehicle last reported
-        modes = Counter("silent" if lk.silent(tick.t_s) else lk.mode_name for lk in self.links)
-        mode_text = ", ".join(f"{n} {name}" for name, n in sorted(modes.items()))
-        doing = "flying" if cfg.engage else "watching: nothing is sent"
-        law = describe_law(out, len(self.links), self.bridge.coordinator.config.min_live,
-                           engaged=cfg.engage)  # fmt: skip
-        self.say(f"t {t_rel_s:6.1f} s  {law}; {where}; {mode_text}  [{doing}]")
-        if cfg.engage and not cfg.verbose:
-            return
-        verb = "commands" if cfg.engage else "would command"
-        for i, link in enumerate(self.links):
-            ap = link.dialect.personality.value if link.dialect else "?"
-            mode = "silent" if link.silent(tick.t_s) else link.mode_name
-            head = f"  system {link.sysid} {ap} {mode}"
-            if cfg.engage:
-                head += f" {link.engage_state.value}"
-            if not out.commanded[i]:
-                self.say(f"{head}: no command (no fresh telemetry)")
-                continue
-            p, q, r = np.degrees(out.rate_frd_rps[i])
-            line = (
-                f"{head}: {verb} bank {math.degrees(out.bank_cmd_rad[i]):+5.1f} deg, thrust "
-                f"{out.thrust[i]:.2f}, body rates p {p:+5.1f} q {q:+5.1f} r {r:+5.1f} deg/s"
-            )
-            if link.dialect is not None and link.dialect.uses_attitude_setpoint:
-                line += (
-                    f" (sent as roll {math.degrees(out.roll_cmd_rad[i]):+5.1f} "
-                    f"pitch {math.degrees(out.pitch_cmd_rad[i]):+5.1f} deg)"
-                )
-            self.say(line)
 
     def summary(self, error: BridgeError | None) -> dict:
         """What the run did (vehicles, engagements, setpoints, centroid, modes, errors), as a
