@@ -56,6 +56,7 @@ import logging
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -601,6 +602,39 @@ _LOCAL = ("m_each", "compensated_each")
 """Keys of Coordinator._consensus_estimate's result used in `step` only, not output fields."""
 
 
+class _RollCall(NamedTuple):
+    """Who is live, commandable, joined and left at a step (Coordinator._roll_call)."""
+
+    live: np.ndarray
+    commandable: np.ndarray
+    joined_mask: np.ndarray
+    joined: np.ndarray
+    left: np.ndarray
+
+
+class _SwarmEstimate(NamedTuple):
+    """The central estimate of a step (Coordinator._swarm_estimate)."""
+
+    n_est: int
+    centroid: np.ndarray
+    lam: float
+    L: np.ndarray
+    L_norm: float
+    m_d: np.ndarray
+    status: SwarmStatus
+    compensated: bool
+
+
+class _Directions(NamedTuple):
+    """Each aircraft's m_d and what the law flies it with (Coordinator._directions)."""
+
+    v: np.ndarray
+    R: np.ndarray
+    dist: dict | None
+    m_each: np.ndarray
+    floor: np.ndarray
+
+
 class Coordinator:
     """Stateful face of the swarm computation: `report` what was heard, `step` for setpoints."""
 
@@ -815,6 +849,52 @@ class Coordinator:
         dt_s = 0.0 if self._last_step_t_s is None else max(0.0, t_s - self._last_step_t_s)
         self._last_step_t_s = t_s
 
+        roll = self._roll_call(t_s)
+        sigma, in_est = self._readings(roll.live)
+        est = self._swarm_estimate(sigma, in_est)
+        hold = est.status is not SwarmStatus.OK
+        dirs = self._directions(t_s, est.m_d, hold, sigma, in_est, roll.commandable)
+        speed = self._airspeed_flown(dt_s, roll.joined_mask)
+        if dirs.dist is None:
+            side = self._swarm_turn_side(dirs.m_each, roll.commandable & ~dirs.floor, hold)
+        else:  # the aircraft that follow their own m_d_i vote
+            followers = roll.commandable & ~dirs.floor & ~dirs.dist["hold_each"]
+            side = self._swarm_turn_side(dirs.m_each, followers, False)
+        bounds, balance, offset = self._flight_path_bounds(
+            dt_s, speed, dirs.m_each, roll.commandable, roll.joined_mask
+        )
+        ac = fly_toward(
+            dirs.m_each,
+            dirs.v,
+            dirs.R,
+            self._gain,
+            cfg.limits,
+            feedforward=cfg.feedforward,
+            omega_dk_x_rps=cfg.omega_dk_x_rps,
+            desired_roll=cfg.desired_roll,
+            turn=cfg.turn,
+            airspeed_mps=self._airspeed,
+            attitude_form=cfg.attitude_form,
+            wind_ned_mps=self._wind,
+            gamma_bounds_rad=bounds,
+            turn_side=side,
+            gamma_offset_rad=offset,
+            pitch_max_rad=None
+            if cfg.alpha_limit_rad is None
+            else np.maximum(bounds[1], 0.0) + cfg.alpha_limit_rad,
+        )
+        commanded = roll.commandable & ac.command.valid
+        n_following, n_comp = self._count_ascent(commanded, hold, est.compensated, dirs.dist)
+        thrust = self._thrust(dt_s, speed, ac.command, commanded, balance)
+        return self._output(
+            t_s, roll, sigma, in_est, est, hold, dirs, ac, commanded, thrust, n_following, n_comp
+        )
+
+    def _roll_call(self, t_s: float) -> _RollCall:
+        """Who is live (heard within timeout_s), commandable (and its latest report usable and
+        within command_timeout_s), and who joined or left the estimate since the last step (an
+        aircraft that joins starts its airspeed hold again)."""
+        cfg = self.config
         age = t_s - self._heard_t_s
         live = age <= cfg.timeout_s
         commandable = live & ~self._latest_bad & (age <= cfg.command_timeout_s)
@@ -827,18 +907,26 @@ class Coordinator:
             log.info("aircraft %s joined the estimate at t = %.2f s", joined.tolist(), t_s)
         if len(left):
             log.info("aircraft %s left the estimate at t = %.2f s", left.tolist(), t_s)
+        return _RollCall(live, commandable, joined_mask, joined, left)
 
-        # Field readings.
+    def _readings(self, live: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The field readings of the live aircraft (the virtual field at their positions, or
+        what they reported), and which aircraft are in the estimate (live with a finite one)."""
+        cfg = self.config
         sigma = np.full(self._n, np.nan)
         if cfg.field_mode == "virtual":
             if np.any(live):
                 sigma[live] = np.asarray(cfg.field(self._pos[live]), dtype=float)
         else:
             sigma[live] = self._sigma[live]
-        in_est = live & np.isfinite(sigma)
-        n_est = int(np.count_nonzero(in_est))
+        return sigma, live & np.isfinite(sigma)
 
-        # Swarm estimate.
+    def _swarm_estimate(self, sigma: np.ndarray, in_est: np.ndarray) -> _SwarmEstimate:
+        """The central estimate: centroid, lambda_min(P), L_sigma and the swarm's m_d (the
+        paper's or the compensated form), or the status that holds the course; the paper's gain
+        k2 from the first deployment that gives an m_d."""
+        cfg = self.config
+        n_est = int(np.count_nonzero(in_est))
         nan3 = np.full(3, np.nan)
         centroid, lam, L, L_norm, m_d = nan3, float("nan"), nan3, float("nan"), nan3
         status = SwarmStatus.OK
@@ -878,9 +966,21 @@ class Coordinator:
                     self._k2, self._D0, self._lam0 = attitude.gain_k2(cfg.airspeed_cmd_mps, x0)
                 except source_seeking.DegenerateDeploymentError:
                     pass
-        hold = status is not SwarmStatus.OK
+        return _SwarmEstimate(n_est, centroid, lam, L, L_norm, m_d, status, compensated)
 
-        # Per-aircraft commands.
+    def _directions(
+        self,
+        t_s: float,
+        m_d: np.ndarray,
+        hold: bool,
+        sigma: np.ndarray,
+        in_est: np.ndarray,
+        commandable: np.ndarray,
+    ) -> _Directions:
+        """Each aircraft's m_d (the swarm's; its own under estimator "consensus"; its course
+        held while the swarm holds), with the height floor, and the velocities and attitudes
+        the law flies them with (a row not commandable: NaN velocity, identity attitude)."""
+        cfg = self.config
         if commandable.all():  # (the np.where would select every row)
             v, R = self._vel, self._R
         else:
@@ -900,7 +1000,11 @@ class Coordinator:
         if cfg.min_height_m is not None:
             m_each, floor = height_floor(m_each, self._pos, cfg.min_height_m, cfg.limits)
             floor &= commandable
-        k_w = self._gain
+        return _Directions(v, R, dist, m_each, floor)
+
+    def _airspeed_flown(self, dt_s: float, joined_mask: np.ndarray) -> np.ndarray:
+        """The airspeed the energy control flies, low-passed (time constant airspeed_tau_s)."""
+        cfg = self.config
         wind = np.where(np.isfinite(self._wind), self._wind, 0.0)
         v_air = self._vel - wind
         speed_now = np.where(np.isfinite(self._airspeed), self._airspeed, vec.norm2(v_air))
@@ -911,11 +1015,20 @@ class Coordinator:
         fresh = ~np.isfinite(self._v_filt) | joined_mask
         self._v_filt = np.where(fresh, speed_now, self._v_filt + a_f * (speed_now - self._v_filt))
         self._v_filt = np.where(np.isfinite(self._v_filt), self._v_filt, speed_now)
-        speed = self._v_filt
-        if dist is None:
-            side = self._swarm_turn_side(m_each, commandable & ~floor, hold)
-        else:  # the aircraft that follow their own m_d_i vote
-            side = self._swarm_turn_side(m_each, commandable & ~floor & ~dist["hold_each"], False)
+        return self._v_filt
+
+    def _flight_path_bounds(
+        self,
+        dt_s: float,
+        speed: np.ndarray,
+        m_each: np.ndarray,
+        commandable: np.ndarray,
+        joined_mask: np.ndarray,
+    ) -> tuple[tuple[np.ndarray, np.ndarray], np.ndarray | None, np.ndarray | None]:
+        """(the flight-path bounds, the energy balance, the flight-path offset): the energy
+        controller's bounds (underspeed protection) widened by the energy balance, and the
+        offset of the balance plus the height loop's climb back (None where neither is on)."""
+        cfg = self.config
         bounds = energy_gamma_bounds(
             speed, self._n_prev, cfg.limits, self._hold, cfg.v_min_mps, cfg.underspeed_band_mps
         )
@@ -933,30 +1046,14 @@ class Coordinator:
         if cfg.k_height_per_s > 0.0:
             climb_back = self._height_loop(dt_s, m_each, commandable, joined_mask)
             offset = climb_back if offset is None else offset + climb_back
-        ac = fly_toward(
-            m_each,
-            v,
-            R,
-            k_w,
-            cfg.limits,
-            feedforward=cfg.feedforward,
-            omega_dk_x_rps=cfg.omega_dk_x_rps,
-            desired_roll=cfg.desired_roll,
-            turn=cfg.turn,
-            airspeed_mps=self._airspeed,
-            attitude_form=cfg.attitude_form,
-            wind_ned_mps=self._wind,
-            gamma_bounds_rad=bounds,
-            turn_side=side,
-            gamma_offset_rad=offset,
-            pitch_max_rad=None
-            if cfg.alpha_limit_rad is None
-            else np.maximum(bounds[1], 0.0) + cfg.alpha_limit_rad,
-        )
-        cmd = ac.command
-        commanded = commandable & cmd.valid
-        # What was flown, counted (it changes nothing flown): the commanded aircraft that follow
-        # an ascent direction, by its form (central: the swarm's m_d; consensus: each its own)
+        return bounds, balance, offset
+
+    def _count_ascent(
+        self, commanded: np.ndarray, hold: bool, compensated: bool, dist: dict | None
+    ) -> tuple[int, int]:
+        """What was flown, counted (it changes nothing flown): the commanded aircraft that follow
+        an ascent direction, and of them those on the compensated form (central: the swarm's
+        m_d; consensus: each its own)."""
         if dist is None:
             following = commanded if not hold else np.zeros(self._n, dtype=bool)
             n_following = int(np.count_nonzero(following))
@@ -967,7 +1064,19 @@ class Coordinator:
             n_comp = int(np.count_nonzero(following & dist["compensated_each"]))
         self._ascent_counts["compensated"] += n_comp
         self._ascent_counts["paper"] += n_following - n_comp
+        return n_following, n_comp
 
+    def _thrust(
+        self,
+        dt_s: float,
+        speed: np.ndarray,
+        cmd: fw.FixedWingCommand,
+        commanded: np.ndarray,
+        balance: np.ndarray | None,
+    ) -> np.ndarray:
+        """The thrust of the airspeed hold (the trim thrust where not commanded)."""
+        cfg = self.config
+        g_max = cfg.limits.gamma_max_rad
         # Throttle: the total energy rate (commanded flight path, induced drag, speed error).
         # The flight path fed forward stays within +-gamma_max, and is never a descent while
         # the aircraft is slow (underspeed lowers the flight-path bounds to buy speed; the
@@ -987,10 +1096,28 @@ class Coordinator:
             load_factor=np.where(commanded, cmd.load_factor, 1.0),
         )
         self._n_prev = np.where(commanded, cmd.load_factor, 1.0)
-        trim = cfg.airspeed_gains.trim_thrust
+        if not commanded.all():
+            thrust = np.where(commanded, thrust, cfg.airspeed_gains.trim_thrust)
+        return thrust
+
+    def _output(
+        self,
+        t_s: float,
+        roll: _RollCall,
+        sigma: np.ndarray,
+        in_est: np.ndarray,
+        est: _SwarmEstimate,
+        hold: bool,
+        dirs: _Directions,
+        ac: AircraftCommands,
+        commanded: np.ndarray,
+        thrust: np.ndarray,
+        n_following: int,
+        n_comp: int,
+    ) -> CoordinatorOutput:
+        """The step's output; an aircraft not commanded gets NaN directions and zero rates."""
+        cmd, dist = ac.command, dirs.dist
         every = bool(commanded.all())  # then each np.where below would select x: skipped
-        if not every:
-            thrust = np.where(commanded, thrust, trim)
 
         def per(x: np.ndarray, fill: float) -> np.ndarray:
             if every:
@@ -1000,21 +1127,21 @@ class Coordinator:
 
         return CoordinatorOutput(
             t_s=float(t_s),
-            status=status,
+            status=est.status,
             hold_course=hold,
-            live=live,
+            live=roll.live,
             in_estimate=in_est,
             commanded=commanded,
-            joined=tuple(int(i) for i in joined),
-            left=tuple(int(i) for i in left),
-            n_live=int(np.count_nonzero(live)),
-            n_estimate=n_est,
-            centroid_ned_m=centroid,
-            lambda_min_m2=lam,
-            l_sigma=L,
-            l_sigma_norm=L_norm,
-            m_d_ned=m_d if not hold else nan3,
-            m_d_each_ned=per(m_each, np.nan),
+            joined=tuple(int(i) for i in roll.joined),
+            left=tuple(int(i) for i in roll.left),
+            n_live=int(np.count_nonzero(roll.live)),
+            n_estimate=est.n_est,
+            centroid_ned_m=est.centroid,
+            lambda_min_m2=est.lam,
+            l_sigma=est.L,
+            l_sigma_norm=est.L_norm,
+            m_d_ned=est.m_d if not hold else np.full(3, np.nan),
+            m_d_each_ned=per(dirs.m_each, np.nan),
             sigma=sigma,
             R_d=per(ac.R_d, np.nan),
             mu_rad=per(ac.mu_rad, np.nan),
@@ -1034,8 +1161,8 @@ class Coordinator:
             bank_limited=per(cmd.bank_limited, False),
             load_limited=per(cmd.load_limited, False),
             rate_limited=per(cmd.rate_limited, False),
-            floor_active=floor & commanded,
-            k_w=float(k_w),
+            floor_active=dirs.floor & commanded,
+            k_w=float(self._gain),
             k2=self._k2,
             D0_m=self._D0,
             lambda_min_P0_m2=self._lam0,
