@@ -19,7 +19,7 @@ import numpy as np
 from bridge import dialects
 from bridge.outer_loop import ON_TAKEOVER
 from bridge.transport import TransportError, normalise_url
-from controllers import guidance
+from controllers import checks, guidance
 from controllers.airframes import (
     REFERENCE_AIRFRAME,
     Airframe,
@@ -118,14 +118,10 @@ class BridgeConfig:
                     f"--connect {url!r} given twice (as {seen[norm]!r}): one link per vehicle"
                 )
             seen[norm] = url
-        if self.on_takeover not in ON_TAKEOVER:
-            raise BridgeConfigError(
-                f"--on-takeover must be {' or '.join(ON_TAKEOVER)}, got {self.on_takeover!r}"
-            )
-        if self.dialect is not None and self.dialect not in DIALECTS:
-            raise BridgeConfigError(
-                f"--dialect must be {' or '.join(DIALECTS)}, got {self.dialect!r}"
-            )
+        if why := checks.either(self.on_takeover, ON_TAKEOVER):
+            raise BridgeConfigError(f"--on-takeover {why}")
+        if self.dialect is not None and (why := checks.either(self.dialect, DIALECTS)):
+            raise BridgeConfigError(f"--dialect {why}")
         if self.field not in FIELDS:
             raise BridgeConfigError(f"--field must be gaussian or mavlink, got {self.field!r}")
         if self.field == "gaussian" and self.source_ned_m is None:
@@ -138,20 +134,15 @@ class BridgeConfig:
         if not all(math.isfinite(s) and s > 0.0 for s in self.field_scale_m):
             raise BridgeConfigError(f"--field-scale-m must be positive, got {self.field_scale_m}")
         v = self.commanded_airspeed_mps
-        if not (math.isfinite(v) and MIN_AIRSPEED_MPS <= v <= MAX_AIRSPEED_MPS):
-            raise BridgeConfigError(
-                f"--airspeed-mps must be in [{MIN_AIRSPEED_MPS:g}, {MAX_AIRSPEED_MPS:g}] m/s "
-                f"(a fixed-wing's airspeed), got {v:g}"
-            )
+        if why := checks.in_interval(v, MIN_AIRSPEED_MPS, MAX_AIRSPEED_MPS, "m/s"):
+            raise BridgeConfigError(f"--airspeed-mps {why} (a fixed-wing's airspeed)")
         if not af.min_cruise_airspeed_mps <= v <= af.max_trim_airspeed_mps:
             raise BridgeConfigError(
                 f"--airspeed-mps {v:g} m/s is outside what the {af.name} airframe cruises at, "
                 f"[{af.min_cruise_airspeed_mps:g}, {af.max_trim_airspeed_mps:g}] m/s (--airframe)"
             )
-        if self.ascent not in ASCENT_FORMS:
-            raise BridgeConfigError(
-                f"--ascent must be one of {', '.join(ASCENT_FORMS)}, got {self.ascent!r}"
-            )
+        if why := checks.one_of(self.ascent, ASCENT_FORMS):
+            raise BridgeConfigError(f"--ascent {why}")
         if self.min_height_m is not None and not (
             math.isfinite(self.min_height_m) and self.min_height_m >= 0.0
         ):
@@ -178,33 +169,21 @@ class BridgeConfig:
             raise BridgeConfigError(
                 "--stall-ref-airspeed-mps and --no-stall-envelope contradict each other"
             )
-        if self.stall_ref_airspeed_mps is not None and not (
-            math.isfinite(self.stall_ref_airspeed_mps) and self.stall_ref_airspeed_mps > 0.0
-        ):
-            raise BridgeConfigError(
-                f"--stall-ref-airspeed-mps must be positive, got {self.stall_ref_airspeed_mps:g}"
-            )
+        stall = self.stall_ref_airspeed_mps
+        if stall is not None and (why := checks.positive(stall)):
+            raise BridgeConfigError(f"--stall-ref-airspeed-mps {why}")
         if self.bank_max_deg is not None:
             top = math.degrees(af.bank_limit_rad)
-            if not (math.isfinite(self.bank_max_deg) and 5.0 <= self.bank_max_deg <= top):
+            if why := checks.in_interval(self.bank_max_deg, 5.0, top, "deg"):
                 raise BridgeConfigError(
-                    f"--bank-max-deg must be in [5, {top:g}] deg (the {af.name} airframe's bank "
-                    f"limit), got {self.bank_max_deg:g}"
+                    f"--bank-max-deg {why} (the {af.name} airframe's bank limit)"
                 )
-        if not (
-            math.isfinite(self.setpoint_hz)
-            and MIN_SETPOINT_HZ <= self.setpoint_hz <= MAX_SETPOINT_HZ
-        ):
-            raise BridgeConfigError(
-                f"--setpoint-hz must be in [{MIN_SETPOINT_HZ:g}, {MAX_SETPOINT_HZ:g}] Hz, "
-                f"got {self.setpoint_hz:g}"
-            )
-        if self.duration_s is not None and not (
-            math.isfinite(self.duration_s) and self.duration_s > 0.0
-        ):
-            raise BridgeConfigError(f"--duration-s must be positive, got {self.duration_s:g}")
-        if not (math.isfinite(self.wait_s) and self.wait_s > 0.0):
-            raise BridgeConfigError(f"--wait-s must be positive, got {self.wait_s:g}")
+        if why := checks.in_interval(self.setpoint_hz, MIN_SETPOINT_HZ, MAX_SETPOINT_HZ, "Hz"):
+            raise BridgeConfigError(f"--setpoint-hz {why}")
+        if self.duration_s is not None and (why := checks.positive(self.duration_s)):
+            raise BridgeConfigError(f"--duration-s {why}")
+        if why := checks.positive(self.wait_s):
+            raise BridgeConfigError(f"--wait-s {why}")
         try:
             self.coordinator_config()
         except ValueError as exc:

@@ -27,6 +27,7 @@ from bridge.dialects import dialect_for
 from bridge.endpoint import DEFAULT_RATES_HZ, VehicleEndpoint
 from bridge.signing import SigningKeyError, load_signing_key
 from bridge.transport import TransportError, normalise_url
+from controllers import checks
 from controllers.airframes import REFERENCE_AIRFRAME, load_airframe
 from controllers.errors import FdmError
 from controllers.fields import FieldSpecError, parse_field_spec
@@ -150,21 +151,12 @@ class VehicleDescription:
             raise VehicleDescriptionError(
                 f"--alt-m must be above the origin (the ground), got {self.alt_m:g} m"
             )
-        if not (math.isfinite(self.airspeed_mps) and self.airspeed_mps > 0.0):
-            raise VehicleDescriptionError(
-                f"--airspeed-mps must be positive, got {self.airspeed_mps:g}"
-            )
-        if not (math.isfinite(self.speedup) and 0.0 < self.speedup <= MAX_SPEEDUP):
-            raise VehicleDescriptionError(
-                f"--speedup must be in (0, {MAX_SPEEDUP:g}], got {self.speedup:g}"
-            )
-        try:
-            Personality(self.autopilot)
-        except ValueError:
-            raise VehicleDescriptionError(
-                f"--autopilot must be one of {', '.join(p.value for p in Personality)}, "
-                f"got {self.autopilot!r}"
-            ) from None
+        if why := checks.positive(self.airspeed_mps):
+            raise VehicleDescriptionError(f"--airspeed-mps {why}")
+        if why := checks.in_interval(self.speedup, 0.0, MAX_SPEEDUP, open_low=True):
+            raise VehicleDescriptionError(f"--speedup {why}")
+        if why := checks.one_of(self.autopilot, (p.value for p in Personality)):
+            raise VehicleDescriptionError(f"--autopilot {why}")
         try:
             parse_field_spec(self.field)
         except FieldSpecError as exc:
@@ -185,25 +177,18 @@ class VehicleDescription:
                 f"--wind-ned-mps must be 3 finite components of at most {MAX_WIND_MPS:g} m/s, "
                 f"got {self.wind_ned_mps!r}"
             )
-        if self.signing_state not in SIGNING_STATE:
-            raise VehicleDescriptionError(
-                f"--signing-state must be one of {', '.join(SIGNING_STATE)}, "
-                f"got {self.signing_state!r}"
-            )
-        if self.turbulence not in TURBULENCE:
-            raise VehicleDescriptionError(
-                f"--turbulence must be one of {', '.join(TURBULENCE)}, got {self.turbulence!r}"
-            )
+        if why := checks.one_of(self.signing_state, SIGNING_STATE):
+            raise VehicleDescriptionError(f"--signing-state {why}")
+        if why := checks.one_of(self.turbulence, TURBULENCE):
+            raise VehicleDescriptionError(f"--turbulence {why}")
         for name, hz in self.stream_rates_hz:
             if name not in DEFAULT_RATES_HZ:
                 raise VehicleDescriptionError(
                     f"--stream-rate {name!r} is not a telemetry stream; streams: "
                     f"{', '.join(DEFAULT_RATES_HZ)}"
                 )
-            if not (math.isfinite(hz) and 0.0 <= hz <= 1000.0):
-                raise VehicleDescriptionError(
-                    f"--stream-rate {name}: rate must be in [0, 1000] Hz, got {hz:g}"
-                )
+            if why := checks.in_interval(hz, 0.0, 1000.0, "Hz"):
+                raise VehicleDescriptionError(f"--stream-rate {name}: rate {why}")
         try:
             airframe = load_airframe(self.airframe)
             airframe.check_trim_airspeed(self.airspeed_mps, self.origin.alt_m + self.alt_m)

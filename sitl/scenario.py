@@ -21,7 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
+from bridge.outer_loop import ON_TAKEOVER
 from bridge.signing import SigningKeyError, load_signing_key
+from controllers import checks
 from controllers.airframes import DEFAULT_AIRFRAME, airframe_names, load_airframe
 from controllers.fields import GaussianField
 from controllers.geodesy import GeodeticOrigin
@@ -342,8 +344,8 @@ def _validate(s: SwarmScenario) -> None:
             if not isinstance(v, str):
                 raise bad(f.name, f"must be a string, got {v!r}")
     for key, choices in _CHOICES.items():
-        if getattr(s, key) not in choices:
-            raise bad(key, f"must be one of {', '.join(choices)}, got {getattr(s, key)!r}")
+        if why := checks.one_of(getattr(s, key), choices):
+            raise bad(key, why)
     if s.seed < 0:
         raise bad("seed", f"must be an integer >= 0, got {s.seed}")
     if s.turbulence_seeds == "per-aircraft" and s.vehicle_seed(s.n - 1) > MAX_SEED:
@@ -364,10 +366,10 @@ def _validate(s: SwarmScenario) -> None:
             f"got {s.t_end_s}",
         )
     for key in ("latency_ms", "jitter_ms"):
-        if not 0.0 <= getattr(s, key) <= MAX_LATENCY_MS:
-            raise bad(key, f"must be in [0, {MAX_LATENCY_MS:g}] ms, got {getattr(s, key)}")
-    if s.airspeed_mps <= 0:
-        raise bad("airspeed_mps", f"must be > 0, got {s.airspeed_mps}")
+        if why := checks.in_interval(getattr(s, key), 0.0, MAX_LATENCY_MS, "ms"):
+            raise bad(key, why)
+    if why := checks.positive(s.airspeed_mps):
+        raise bad("airspeed_mps", why)
 
     if not 50 < s.alt_m <= MAX_EXTENT_M:
         raise bad(
@@ -375,12 +377,12 @@ def _validate(s: SwarmScenario) -> None:
             f"must be more than 50 m above the origin and at most {MAX_EXTENT_M:g} m, got "
             f"{s.alt_m:g}",
         )
-    if not -360.0 <= s.heading_deg <= 360.0:
-        raise bad("heading_deg", f"must be in [-360, 360] deg, got {s.heading_deg:g}")
-    if not 0.0 <= s.min_separation_m <= MAX_EXTENT_M:
+    if why := checks.in_interval(s.heading_deg, -360.0, 360.0, "deg"):
+        raise bad("heading_deg", why)
+    if why := checks.in_interval(s.min_separation_m, 0.0, MAX_EXTENT_M, "m"):
         raise bad(
             "min_separation_m",
-            f"must be in [0, {MAX_EXTENT_M:g}] m, got {s.min_separation_m:g}",
+            why,
         )
     if s.spread_horizontal_m > MAX_EXTENT_M:
         raise bad(
@@ -441,8 +443,8 @@ def _validate(s: SwarmScenario) -> None:
         )
     if s.setpoint_hz < 20:
         raise bad("setpoint_hz", f"must be at least 20 Hz, got {s.setpoint_hz}")
-    if not 0 < s.speedup <= MAX_SPEEDUP:
-        raise bad("speedup", f"must be in (0, {MAX_SPEEDUP:g}], got {s.speedup}")
+    if why := checks.in_interval(s.speedup, 0.0, MAX_SPEEDUP, open_low=True):
+        raise bad("speedup", why)
     if not 1024 <= s.base_port <= 65535 - s.n:
         raise bad(
             "base_port", f"must leave room for {s.n} ports below 65536, got {s.base_port}", "n"
@@ -466,8 +468,8 @@ def _validate(s: SwarmScenario) -> None:
             "realtime",
             "model",
         )
-    if s.on_takeover not in ("drop", "release-all"):
-        raise bad("on_takeover", f"must be drop or release-all, got {s.on_takeover!r}")
+    if why := checks.either(s.on_takeover, ON_TAKEOVER):
+        raise bad("on_takeover", why)
     try:
         GeodeticOrigin(*s.origin)
     except ValueError as exc:
