@@ -26,7 +26,7 @@ from collections.abc import Callable
 from controllers.so3 import euler_from_matrix, matrix_from_quat_wxyz
 from controllers.types import AttitudeTarget, FlightMode, Personality
 
-logger = logging.getLogger("aircraft.flight_stack")
+logger = logging.getLogger("aircraft.flight_stack")  # the flight stack's log, whose part this is
 
 
 def clip(x: float, lo: float, hi: float) -> float:
