@@ -5,7 +5,7 @@ running) at a local NED position about a geodetic origin. It steps at a fixed ph
 reports `VehicleState` on demand, and treats ground contact or a non-finite state as a crash:
 `step()` raises `CrashError` then and on every later call. Its properties are those of the
 catalogue aircraft.properties.PROPERTIES (SI in, SI out); its airframe comes from
-aircraft.airframes.
+controllers.airframes.
 
 Speed: every property is read through a cached property node (about 0.05 us a read). `step()` does
 one `run()` plus two node reads for the crash check; `VehicleState` (which converts geodetic to NED
@@ -52,7 +52,7 @@ DEFAULT_ORIGIN = GeodeticOrigin(47.397742, 8.545594, 488.0)
 
 
 # --------------------------------------------------------------------------------------------
-# errors (the shared ones, FdmError and the trim errors, are in aircraft.errors)
+# errors (the shared ones, FdmError and the trim errors, are in controllers.errors)
 
 
 class CrashError(FdmError):

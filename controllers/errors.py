@@ -1,7 +1,6 @@
 """The airframe's errors, below both the airframe catalogue and the JSBSim wrapper.
 
-`FdmError` is the base of every error that controllers.airframes and aircraft.fdm raise (and
-aircraft.errors names them for the aircraft room). The trim
+`FdmError` is the base of every error that controllers.airframes and aircraft.fdm raise. The trim
 errors live here because both raise them: an airframe refuses an airspeed outside its trim range
 (`TrimAirspeedError`) before JSBSim is asked, and the JSBSim instance raises `TrimError` when its
 own trim fails.

@@ -306,8 +306,8 @@ def _check_before_flight(runs: list[RunSpec]) -> None:
     """What sitl.swarm.run would refuse before flying that can be known here: an airframe that
     is not in the catalogue or cannot trim at the airspeed, a signing key that cannot be read.
     (Whether a run fits in memory is its worker's to say.)"""
-    from aircraft.airframes import load_airframe
-    from aircraft.errors import FdmError
+    from controllers.airframes import load_airframe
+    from controllers.errors import FdmError
 
     checked = set()
     for spec in runs:

@@ -32,9 +32,9 @@ import threading
 import time
 from pathlib import Path
 
-from aircraft.errors import FdmError, TrimError
 from bridge.transport import TransportError
 from controllers.airframes import airframe_names, load_airframe
+from controllers.errors import FdmError, TrimError
 from controllers.source_seeking import ASCENT_FORMS, MIN_COMPENSATED_ROBOTS
 from controllers.types import Personality
 from sitl.baseline import UnicycleFlightError, run_unicycle, simulate_unicycles

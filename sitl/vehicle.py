@@ -43,12 +43,12 @@ import threading
 import time
 from collections.abc import Callable
 
-from aircraft.errors import FdmError
 from aircraft.fdm import CrashError
 from aircraft.flight_stack import FlightStack
 from bridge.endpoint import VehicleEndpoint
 from bridge.signing import SigningStateError, signing_state_path, signing_timestamp
 from bridge.transport import Transport, TransportError, carries_datagrams, open_transport
+from controllers.errors import FdmError
 from sitl import description as vehicle_description
 from sitl.description import (
     VehicleDescription,

@@ -12,10 +12,10 @@ import sys
 import numpy as np
 import pytest
 
-from aircraft.errors import TrimAirspeedError
 from aircraft.fdm import PACKAGE_DIR, Aircraft
 from aircraft.flight_stack import FlightStack
 from controllers.airframes import AIRFRAMES_TOML, load_airframe
+from controllers.errors import TrimAirspeedError
 from controllers.types import AttitudeTarget, FlightMode
 
 CATALOGUE = AIRFRAMES_TOML

@@ -8,9 +8,9 @@ import jsbsim
 import numpy as np
 import pytest
 
-from controllers.airframes import AIRFRAMES_TOML, airframe_names, load_airframe
-from aircraft.errors import TrimAirspeedError, TrimError
 from aircraft.fdm import Aircraft, CrashError
+from controllers.airframes import AIRFRAMES_TOML, airframe_names, load_airframe
+from controllers.errors import TrimAirspeedError, TrimError
 from controllers.geodesy import GeodeticOrigin
 from controllers.types import ActuatorCommand
 

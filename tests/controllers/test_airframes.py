@@ -87,8 +87,8 @@ def test_an_unknown_name_is_refused_on_every_call(tmp_path):
 
 def test_the_catalogue_does_not_import_jsbsim():
     code = (
-        "import sys, controllers.airframes, controllers.guidance, aircraft.airframes, "
-        "aircraft.properties, aircraft.errors; sys.exit('jsbsim' in sys.modules)"
+        "import sys, controllers.airframes, controllers.guidance, "
+        "aircraft.properties; sys.exit('jsbsim' in sys.modules)"
     )
     assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0
 
