@@ -44,7 +44,8 @@ Contract (DESIGN.md section 7):
   restarts, so that frames signed before a restart are refused after it.
 
 Each link's stream rates and schedules, and the HEARTBEAT's, are bridge/streams.py's
-`LinkStreams`; this module holds what the messages carry and the handling of what comes in.
+`LinkStreams`, and the parameter protocol bridge/param_protocol.py's `ParameterServer`; this
+module holds what the messages carry and the handling of what comes in.
 
 `receive()` never raises, whatever the bytes; `poll()` never raises either. Time comes only from
 the `t_s` arguments (seconds since the vehicle booted).
@@ -54,7 +55,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -62,6 +63,7 @@ import numpy as np
 from bridge import codec, dialects
 from bridge.dialects import Dialect
 from bridge.mavlink import MavlinkStream, mavlink, message_id
+from bridge.param_protocol import ParameterServer
 from bridge.signing import (
     SigningState,
     SigningStateError,
@@ -242,11 +244,7 @@ class VehicleEndpoint:
         self._state_due_s = -math.inf
         self._state_error = ""
 
-        self._extra_params = tuple(extra_params)  # read only: a PARAM_SET of one is refused
-        self._params = self._all_params()
-        for p in self._params:
-            if len(p.name.encode("ascii")) > 16:
-                raise ValueError(f"parameter name {p.name!r} longer than MAVLink's 16 characters")
+        self._params = ParameterServer(autopilot, extra_params, self.counters, sysid)
 
     # ------------------------------------------------------------------------- signing state
 
@@ -385,15 +383,18 @@ class VehicleEndpoint:
                 self._on_set_mode(msg, t_s)
         elif kind == "PARAM_REQUEST_LIST":
             if self._addressed(msg.target_system, msg.target_component):
-                self._params = self._all_params()
-                for i in range(len(self._params)):
-                    self._reply_param(i)
+                self._reply_params(self._params.request_list())
         elif kind == "PARAM_REQUEST_READ":
             if self._addressed(msg.target_system, msg.target_component):
-                self._on_param_read(msg)
+                self._reply_params(self._params.read(msg))
         elif kind == "PARAM_SET":
             if self._addressed(msg.target_system, msg.target_component):
-                self._on_param_set(msg)
+                self._reply_params(self._params.set(msg))
+
+    def _reply_params(self, values: Iterable[dict]) -> None:
+        """PARAM_VALUEs (their fields) back on the link the request came in on."""
+        for fields in values:
+            self._replies.append(("PARAM_VALUE", fields, self._link))
 
     # ------------------------------------------------------------------------------ setpoints
 
@@ -559,72 +560,6 @@ class VehicleEndpoint:
             uid=UID_BASE | self.sysid,
             uid2=[0] * 18,
         )
-
-    # ----------------------------------------------------------------------------- parameters
-
-    def _reply_param(self, index: int) -> None:
-        p = self._params[index]
-        self._replies.append(
-            (
-                "PARAM_VALUE",
-                dict(
-                    param_id=p.name.encode("ascii"),
-                    param_value=float(p.value),
-                    param_type=mavlink.MAV_PARAM_TYPE_REAL32,
-                    param_count=len(self._params),
-                    param_index=index,
-                ),
-                self._link,
-            )
-        )
-
-    def _all_params(self) -> list[ParamSpec]:
-        return [*self.autopilot.params(), *self._extra_params]
-
-    def _param_index(self, name) -> int | None:
-        if isinstance(name, (bytes, bytearray)):
-            name = bytes(name).rstrip(b"\x00").decode("ascii", errors="replace")
-        name = str(name).rstrip("\x00")
-        for i, p in enumerate(self._params):
-            if p.name == name:
-                return i
-        self.counters.params_unknown += 1
-        log.debug("vehicle %d: no parameter %r", self.sysid, name)
-        return None
-
-    def _on_param_read(self, msg) -> None:
-        self._params = self._all_params()
-        index = int(msg.param_index)
-        if index >= 0:
-            if index < len(self._params):
-                self._reply_param(index)
-            else:
-                self.counters.params_unknown += 1
-            return
-        i = self._param_index(msg.param_id)
-        if i is not None:
-            self._reply_param(i)
-
-    def _on_param_set(self, msg) -> None:
-        i = self._param_index(msg.param_id)
-        if i is None:
-            return
-        value = float(msg.param_value)
-        spec = self._params[i]
-        ok = (
-            spec not in self._extra_params
-            and _within_bounds(value, spec.minimum, spec.maximum)
-            and self.autopilot.set_param(spec.name, value)
-        )
-        if not ok:
-            self.counters.params_refused += 1
-            log.info(
-                "vehicle %d: PARAM_SET %s = %g from %d/%d refused (bounds [%g, %g])",
-                self.sysid, spec.name, value, msg.get_srcSystem(), msg.get_srcComponent(),
-                spec.minimum, spec.maximum,
-            )  # fmt: skip
-        self._params = self._all_params()
-        self._reply_param(i)
 
     # --------------------------------------------------------------------------------- output
 
@@ -830,15 +765,6 @@ def _boot_ms(t: float) -> int | None:
         return codec.time_boot_ms(t)
     except codec.CodecError:
         return None
-
-
-def _within_bounds(value: float, minimum: float, maximum: float) -> bool:
-    """value is finite and within [minimum, maximum], up to the float32 rounding of a bound (a
-    PARAM_SET carries a float32, so the maximum a PARAM_VALUE showed may round above it)."""
-    if not math.isfinite(value):
-        return False
-    tol = 1e-6
-    return minimum - tol * max(1.0, abs(minimum)) <= value <= maximum + tol * max(1.0, abs(maximum))
 
 
 def _as_int(value: float) -> int | None:
