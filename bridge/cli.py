@@ -86,7 +86,6 @@ from controllers.source_seeking import ASCENT_FORMS
 log = logging.getLogger(__name__)
 
 
-
 def run(
     config: BridgeConfig,
     *,

@@ -220,4 +220,3 @@ class BridgeConfig:
             min_height_m=self.min_height_m,
             ascent=self.ascent,
         )
-

@@ -4,8 +4,9 @@ The coordinator that turns the paper's omega into body-rate setpoints flies with
 load factor, flight path, body rates, the stall envelope, the angle of attack), a throttle model
 (trim throttle, climb and induced-drag feed-forwards, the airspeed PI) and underspeed protection.
 Each comes from the airframe's catalogue table (`[NAME.guidance]`, controllers/airframes.toml),
-here, for every user of the coordinator alike: the swarm runners (sitl.wiring) and `python -m bridge`
-(bridge.session), which may narrow the bank or take the stall airspeed a vehicle publishes.
+here, for every user of the coordinator alike: the swarm runners (sitl.wiring) and
+`python -m bridge` (bridge.session), which may narrow the bank or take the stall airspeed a
+vehicle publishes.
 
 - `conversion_limits(airframe)`: controllers.fixed_wing.FixedWingLimits.
 - `stall_ref_airspeed_mps(airframe, stall)`: the stall envelope's reference airspeed,

@@ -931,7 +931,10 @@ def test_a_ground_station_s_message_interval_changes_its_own_link_only():
     assert count(m1, "GLOBAL_POSITION_INT", 1.0, 3.0) == 50  # its other streams go on
     assert count(m1, "HEARTBEAT", 1.0, 3.0) == 2
     acks1 = [(m.command, m.result) for _, m in m1 if m.get_type() == "COMMAND_ACK"]
-    assert acks1 == [(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0), (mavlink.MAV_CMD_REQUEST_MESSAGE, 0)]
+    assert acks1 == [
+        (mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0),
+        (mavlink.MAV_CMD_REQUEST_MESSAGE, 0),
+    ]
     assert not [m for _, m in m0 if m.get_type() == "COMMAND_ACK"]
     assert count(m1, "HOME_POSITION", 1.0, 1.01) == 1 and count(m0, "HOME_POSITION", 1.0, 1.01) == 0
     assert ep.rates_hz[q] == 25.0 and ep.link_rates_hz(1)[q] == 0.0

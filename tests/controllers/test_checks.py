@@ -55,8 +55,9 @@ def test_the_three_configurations_refuse_a_speedup_or_an_airspeed_alike():
     with pytest.raises(VehicleDescriptionError, match="--airspeed-mps must be positive, got -3"):
         VehicleDescription(airspeed_mps=-3.0).validate()
     with pytest.raises(BridgeConfigError, match="--wait-s must be positive, got -3"):
-        BridgeConfig(connect=("udpin:127.0.0.1:14550",), source_ned_m=(0, 0, 0), wait_s=-3.0)\
-            .validate()
+        BridgeConfig(
+            connect=("udpin:127.0.0.1:14550",), source_ned_m=(0, 0, 0), wait_s=-3.0
+        ).validate()
     with pytest.raises(ScenarioError, match="on_takeover.*must be drop or release-all"):
         SwarmScenario(on_takeover="hold")
     with pytest.raises(BridgeConfigError, match="--on-takeover must be drop or release-all"):

@@ -46,4 +46,3 @@ def test_a_scenario_file_at_the_cruise_airspeed_keeps_it_under_another_airframe(
 def test_a_bad_airspeed_is_refused_naming_the_key(bad):
     with pytest.raises(ScenarioError, match="airspeed_mps"):
         SwarmScenario(airspeed_mps=bad)
-
