@@ -155,8 +155,16 @@ def test_a_small_real_time_swarm_warns_that_it_flew_the_paper_s_m_d(tmp_path):
            "--t-end-s", "16", "--base-port", "16370", "--gcs-port", "0", "--out", str(out),
            "--no-plot"]  # fmt: skip
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
-    assert p.returncode == 0, p.stderr
     s = _summary(out)
+    # A real-time start is not deterministic (the vehicles trim and loiter before the bridge
+    # engages them), and four aircraft 3 m thick at the start sometimes pass through one plane
+    # for seconds, as the README's run did: then the run is degenerate, says so and exits 3.
+    if p.returncode == 3:
+        (why,) = s["degenerate"]
+        assert why.startswith("the deployment was degenerate for "), why
+        assert f"sitl.swarm: warning: degenerate run: {why}" in p.stderr
+    else:
+        assert p.returncode == 0 and s["degenerate"] == [], p.stderr
     assert s["mode"] == "realtime" and s["ascent"] == "paper"
     assert s["ascent_compensated_fraction"] == 0.0
     assert "--ascent compensated was asked for, and the swarm flew paper" in p.stderr
