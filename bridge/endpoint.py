@@ -62,7 +62,7 @@ import numpy as np
 
 from bridge import codec, dialects
 from bridge.dialects import Dialect
-from bridge.mavlink import MavlinkStream, mavlink, message_id
+from bridge.mavlink import AUTOPILOT_COMPID, MavlinkStream, mavlink, message_id
 from bridge.param_protocol import ParameterServer
 from bridge.signing import (
     SigningState,
@@ -83,7 +83,6 @@ from controllers.types import (
 
 log = logging.getLogger(__name__)
 
-AUTOPILOT_COMPID = 1  # MAV_COMP_ID_AUTOPILOT1
 
 DEFAULT_RATES_HZ: dict[str, float] = {
     "ATTITUDE_QUATERNION": 25.0,

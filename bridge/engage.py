@@ -36,8 +36,8 @@ from collections.abc import Callable
 
 from bridge import codec
 from bridge.dialects import Dialect
-from bridge.identity import AUTOPILOT_COMPID, LinkIdentity
-from bridge.mavlink import MAVLINK_VERSION, MavlinkStream, mavlink, result_name
+from bridge.identity import LinkIdentity
+from bridge.mavlink import AUTOPILOT_COMPID, MAVLINK_VERSION, MavlinkStream, mavlink, result_name
 from bridge.telemetry import LinkTiming
 from bridge.transport import Transport
 from controllers.types import AttitudeTarget, FlightMode

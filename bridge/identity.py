@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 
 from bridge import codec, dialects
 from bridge.dialects import Dialect
-from bridge.mavlink import MavlinkStream, is_signed_frame, mavlink
+from bridge.mavlink import AUTOPILOT_COMPID, MavlinkStream, is_signed_frame, mavlink
 from bridge.telemetry import LinkTelemetry, LinkTiming
 from bridge.transport import Transport, carries_datagrams, wrapped_attr
 from controllers.types import FlightMode
@@ -51,7 +51,6 @@ log = logging.getLogger("bridge.link")  # one log for the whole link, whichever 
 BRIDGE_SYSID = 200
 """The bridge's own system id (an onboard controller; not 245/255, which ground stations use)."""
 BRIDGE_COMPID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
-AUTOPILOT_COMPID = mavlink.MAV_COMP_ID_AUTOPILOT1
 NON_VEHICLE_TYPES = (
     mavlink.MAV_TYPE_GCS,
     mavlink.MAV_TYPE_ONBOARD_CONTROLLER,

@@ -34,6 +34,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 from bridge.signing import SigningState  # noqa: E402
 
 __all__ = [
+    "AUTOPILOT_COMPID",
     "mavlink",
     "mavutil",
     "MAVLINK_VERSION",
@@ -54,6 +55,10 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 SIGNING_KEY_BYTES = 32
+
+AUTOPILOT_COMPID = mavlink.MAV_COMP_ID_AUTOPILOT1
+"""The component id an autopilot speaks as (1): the vehicle side's own, and the one the bridge
+takes for a vehicle's."""
 
 MAVLINK_VERSION = 3
 """HEARTBEAT mavlink_version: the version of the message set (common.xml), the value pymavlink's
