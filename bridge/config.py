@@ -27,7 +27,7 @@ from controllers.airframes import (
     UnknownAirframeError,
     load_airframe,
 )
-from controllers.coordinator import CoordinatorConfig
+from controllers.coordinator_config import CoordinatorConfig
 from controllers.fields import GaussianField
 from controllers.geodesy import GeodeticOrigin
 from controllers.source_seeking import ASCENT_FORMS

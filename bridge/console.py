@@ -21,7 +21,7 @@ import numpy as np
 
 from bridge.link import Restart, VehicleLink
 from bridge.outer_loop import Tick
-from controllers.coordinator import CoordinatorOutput, SwarmStatus
+from controllers.coordinator_output import CoordinatorOutput, SwarmStatus
 
 if TYPE_CHECKING:
     from bridge.config import BridgeConfig

@@ -31,7 +31,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from bridge.link import EngageState, VehicleLink, setpoint_for
-from controllers.coordinator import Coordinator, CoordinatorOutput
+from controllers.coordinator import Coordinator
+from controllers.coordinator_output import CoordinatorOutput
 from controllers.geodesy import GeodeticOrigin
 from controllers.types import VehicleState
 

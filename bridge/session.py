@@ -51,7 +51,8 @@ from bridge.outer_loop import BridgeTiming, SwarmBridge, Tick
 from bridge.signing import signing_timestamp
 from bridge.transport import Transport, TransportError
 from controllers import guidance
-from controllers.coordinator import Coordinator, SwarmStatus
+from controllers.coordinator import Coordinator
+from controllers.coordinator_output import SwarmStatus
 
 if TYPE_CHECKING:
     from bridge.config import BridgeConfig

@@ -5,8 +5,8 @@ does the throttle half of total-energy control (TECS, Lambregts 1983) itself: th
 total specific energy rate demand, V (g sin(gamma_c) + V_dot_c) with V_dot_c from the speed error,
 as feed-forwards (the commanded flight path, the induced drag of n > 1) and a PI on the airspeed
 error, vectorised over the aircraft of a swarm. The pitch half (the energy balance, speed priority
-below the minimum airspeed) is the flight-path bound that controllers.coordinator gives the
-conversion (`energy_gamma_bounds`).
+below the minimum airspeed) is the flight-path bound that the coordinator gives the conversion
+(controllers.steering.energy_gamma_bounds).
 """
 
 from __future__ import annotations

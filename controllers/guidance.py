@@ -25,7 +25,7 @@ import math
 from . import fixed_wing as fw
 from .airframes import Airframe
 from .airspeed_hold import AirspeedHoldGains
-from .coordinator import CoordinatorConfig
+from .coordinator_config import CoordinatorConfig
 
 AIRFRAME_STALL = object()
 """`stall_airspeed_mps=AIRFRAME_STALL`: the stall envelope from the catalogue's stall airspeed."""

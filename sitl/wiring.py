@@ -19,7 +19,8 @@ from bridge.mavlink import MavlinkStream
 from controllers import consensus, guidance
 from controllers import fixed_wing as fw
 from controllers.airframes import load_airframe
-from controllers.coordinator import Coordinator, SwarmStatus
+from controllers.coordinator import Coordinator
+from controllers.coordinator_output import SwarmStatus
 from controllers.types import G_MPS2
 from sitl import memory
 from sitl.faults import FaultPlan

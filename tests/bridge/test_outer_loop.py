@@ -17,7 +17,8 @@ from bridge.link import EngageState, VehicleLink
 from bridge.mavlink import MavlinkStream, message_id
 from bridge.outer_loop import TELEMETRY_RATES_HZ, BridgeTiming, SwarmBridge
 from bridge.transport import memory_pair
-from controllers.coordinator import Coordinator, CoordinatorConfig
+from controllers.coordinator import Coordinator
+from controllers.coordinator_config import CoordinatorConfig
 from controllers.fields import GaussianField
 from controllers.geodesy import GeodeticOrigin
 from controllers.types import FlightMode

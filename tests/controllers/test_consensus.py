@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 from controllers import consensus as cs
 from controllers import coordinator as co
 from controllers import so3, source_seeking
+from controllers.coordinator_config import CoordinatorConfig
 from controllers.fields import GaussianField
 
 # --- graphs ------------------------------------------------------------------------------------
@@ -270,7 +271,7 @@ class FixedMesh:
 def _fly(mesh, n=10, seed=2, estimator="consensus", rounds=10):
     p, _ = deployment(n, seed)
     field = GaussianField((4500.0, 700.0, -450.0), (1200.0, 1200.0, 600.0))
-    cfg = co.CoordinatorConfig(n, field_mode="virtual", field=field, estimator=estimator,
+    cfg = CoordinatorConfig(n, field_mode="virtual", field=field, estimator=estimator,
                                consensus_rounds=rounds)  # fmt: skip
     c = co.Coordinator(cfg, mesh=mesh)
     R = np.tile(so3.matrix_from_euler(0.0, 0.05, 0.0), (n, 1, 1))
@@ -326,7 +327,7 @@ def test_an_aircraft_that_loses_its_neighbours_flies_back_to_its_last_centroid()
     n = 10
     p, _ = deployment(n, 2)
     field = GaussianField((4500.0, 700.0, -450.0), (1200.0, 1200.0, 600.0))
-    cfg = co.CoordinatorConfig(n, field_mode="virtual", field=field, estimator="consensus",
+    cfg = CoordinatorConfig(n, field_mode="virtual", field=field, estimator="consensus",
                                consensus_rounds=10)  # fmt: skip
     c = co.Coordinator(cfg, mesh=SwitchedMesh(n, 1.0))
     R = np.tile(so3.matrix_from_euler(0.0, 0.05, 0.0), (n, 1, 1))
@@ -360,8 +361,8 @@ def test_a_path_mesh_gives_each_aircraft_its_own_m_d():
 
 def test_consensus_needs_a_mesh_and_a_valid_round_count():
     with pytest.raises(ValueError, match="mesh"):
-        co.Coordinator(co.CoordinatorConfig(5, estimator="consensus"))
+        co.Coordinator(CoordinatorConfig(5, estimator="consensus"))
     with pytest.raises(ValueError, match="estimator"):
-        co.CoordinatorConfig(5, estimator="gossip")
+        CoordinatorConfig(5, estimator="gossip")
     with pytest.raises(ValueError, match="consensus_rounds"):
-        co.CoordinatorConfig(5, estimator="consensus", consensus_rounds=0)
+        CoordinatorConfig(5, estimator="consensus", consensus_rounds=0)

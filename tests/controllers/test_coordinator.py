@@ -9,12 +9,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controllers import attitude, so3, source_seeking
+from controllers import attitude, so3, source_seeking, vec
 from controllers import coordinator as co
 from controllers import fixed_wing as fw
 from controllers import path_frame as pf
 from controllers.airspeed_hold import AirspeedHoldGains
+from controllers.coordinator_config import CoordinatorConfig
+from controllers.coordinator_output import CoordinatorOutput, SwarmStatus
 from controllers.fields import GaussianField
+from controllers.steering import fly_toward, turn_side_votes
 from controllers.types import DEFAULT_AIRSPEED_MPS, G_MPS2, VehicleState
 
 G = G_MPS2
@@ -57,7 +60,7 @@ def test_the_ascent_form_is_the_configured_one(ascent):
     x[:, 2] = rng.normal(0.0, 10.0, 10) + 0.1 * x[:, 0]
     p = x - x.mean(axis=0) + [0.0, 0.0, -450.0]
     field = GaussianField((4000.0, 0.0, -450.0), (1200.0, 1200.0, 600.0))
-    c = co.Coordinator(co.CoordinatorConfig(10, field_mode="virtual", field=field, ascent=ascent))
+    c = co.Coordinator(CoordinatorConfig(10, field_mode="virtual", field=field, ascent=ascent))
     report_all(c, 0.0, p, np.tile([V, 0.0, 0.0], (10, 1)), np.tile(np.eye(3), (10, 1, 1)))
     out = c.step(0.0)
     paper = source_seeking.ascent_direction(p, field(p))
@@ -82,7 +85,7 @@ def test_the_coordinator_counts_the_ascent_form_it_flew(n, flown):
     m_d under the form flown (the m_d itself is the one of that form)."""
     p = _tilted_swarm(n)
     field = GaussianField((4000.0, 0.0, -450.0), (1200.0, 1200.0, 600.0))
-    c = co.Coordinator(co.CoordinatorConfig(n, field_mode="virtual", field=field))
+    c = co.Coordinator(CoordinatorConfig(n, field_mode="virtual", field=field))
     v, R = np.tile([V, 0.0, 0.0], (n, 1)), np.tile(np.eye(3), (n, 1, 1))
     for k in range(3):
         report_all(c, 0.1 * k, p, v, R)
@@ -111,7 +114,7 @@ def test_the_consensus_estimator_counts_what_each_aircraft_flew(n, flown):
     reach it (all of them, on a complete graph), the paper's otherwise."""
     p = _tilted_swarm(n)
     field = GaussianField((4000.0, 0.0, -450.0), (1200.0, 1200.0, 600.0))
-    cfg = co.CoordinatorConfig(n, field_mode="virtual", field=field, estimator="consensus")
+    cfg = CoordinatorConfig(n, field_mode="virtual", field=field, estimator="consensus")
     c = co.Coordinator(cfg, mesh=_CompleteMesh())
     report_all(c, 0.0, p, np.tile([V, 0.0, 0.0], (n, 1)), np.tile(np.eye(3), (n, 1, 1)))
     out = c.step(0.0)
@@ -125,17 +128,17 @@ def test_holding_aircraft_count_under_no_ascent_form():
     p = _tilted_swarm(8)
     p[:, 2] = -450.0  # flat: lambda_min(P) = 0
     field = GaussianField((4000.0, 0.0, -450.0), (1200.0, 1200.0, 600.0))
-    c = co.Coordinator(co.CoordinatorConfig(8, field_mode="virtual", field=field))
+    c = co.Coordinator(CoordinatorConfig(8, field_mode="virtual", field=field))
     report_all(c, 0.0, p, np.tile([V, 0.0, 0.0], (8, 1)), np.tile(np.eye(3), (8, 1, 1)))
     out = c.step(0.0)
-    assert out.status is co.SwarmStatus.DEGENERATE_DEPLOYMENT and out.commanded.all()
+    assert out.status is SwarmStatus.DEGENERATE_DEPLOYMENT and out.commanded.all()
     assert (out.n_compensated, out.n_paper) == (0, 0)
     assert c.ascent_counts == {"compensated": 0, "paper": 0}
 
 
 def test_an_unknown_ascent_form_is_refused_by_name():
     with pytest.raises(ValueError, match="ascent must be one of .*'gradient'"):
-        co.CoordinatorConfig(4, ascent="gradient")
+        CoordinatorConfig(4, ascent="gradient")
 
 
 @pytest.mark.parametrize("shape", [cube, octahedron])
@@ -145,11 +148,11 @@ def test_symmetric_deployment_points_m_d_at_the_source(shape):
     # A source on a symmetry axis of the deployment: m_d is exactly the source direction.
     axis = np.array([1.0, 1.0, -1.0]) / np.sqrt(3.0) if shape is cube else np.array([0, 1.0, 0])
     field = GaussianField(tuple(pc + 2500.0 * axis), (1500.0, 1500.0, 1500.0))
-    c = co.Coordinator(co.CoordinatorConfig(len(p), field_mode="virtual", field=field))
+    c = co.Coordinator(CoordinatorConfig(len(p), field_mode="virtual", field=field))
     v, R = level_flight(len(p))
     report_all(c, 0.0, p, v, R)
     out = c.step(0.0)
-    assert out.status is co.SwarmStatus.OK and not out.hold_course
+    assert out.status is SwarmStatus.OK and not out.hold_course
     np.testing.assert_allclose(out.centroid_ned_m, pc, atol=1e-9)
     np.testing.assert_allclose(out.m_d_ned, axis, atol=1e-12)
     np.testing.assert_allclose(out.m_d_each_ned, np.tile(axis, (len(p), 1)), atol=1e-12)
@@ -162,7 +165,7 @@ def test_symmetric_deployment_points_m_d_at_the_source(shape):
     d = np.array([0.5, -0.7, 0.3])
     d /= np.linalg.norm(d)
     field2 = GaussianField(tuple(pc + 2500.0 * d), (1500.0, 1500.0, 1500.0))
-    c2 = co.Coordinator(co.CoordinatorConfig(len(p), field_mode="virtual", field=field2))
+    c2 = co.Coordinator(CoordinatorConfig(len(p), field_mode="virtual", field=field2))
     report_all(c2, 0.0, p, v, R)
     m = c2.step(0.0).m_d_ned
     assert np.arccos(np.clip(m @ d, -1, 1)) < 2e-3
@@ -172,7 +175,7 @@ def test_source_straight_ahead_gives_zero_rates_and_trim_thrust():
     p = cube()
     pc = p.mean(axis=0)
     field = GaussianField(tuple(pc + [3000.0, 0.0, 0.0]), (1500.0,) * 3)
-    c = co.Coordinator(co.CoordinatorConfig(len(p), field_mode="virtual", field=field))
+    c = co.Coordinator(CoordinatorConfig(len(p), field_mode="virtual", field=field))
     v, R = level_flight(len(p))
     report_all(c, 0.0, p, v, R)
     out = c.step(0.0)
@@ -189,8 +192,8 @@ def test_virtual_and_measured_readings_agree():
     field = GaussianField((2000.0, -1500.0, -1300.0), (1200.0, 1200.0, 800.0))
     R = so3.exp(rng.normal(size=(7, 3)) * 0.3)
     v = 30.0 * R[:, :, 0]
-    virt = co.Coordinator(co.CoordinatorConfig(7, field_mode="virtual", field=field))
-    meas = co.Coordinator(co.CoordinatorConfig(7, field_mode="measured"))
+    virt = co.Coordinator(CoordinatorConfig(7, field_mode="virtual", field=field))
+    meas = co.Coordinator(CoordinatorConfig(7, field_mode="measured"))
     for t in (0.0, 0.05, 0.1):
         report_all(virt, t, p, v, R)
         report_all(meas, t, p, v, R, field(p))
@@ -199,7 +202,7 @@ def test_virtual_and_measured_readings_agree():
             x, y = getattr(a, name), getattr(b, name)
             if isinstance(x, np.ndarray):
                 np.testing.assert_array_equal(x, y, err_msg=name)
-        assert a.status is b.status is co.SwarmStatus.OK
+        assert a.status is b.status is SwarmStatus.OK
 
 
 # --- liveness ---------------------------------------------------------------------------------
@@ -209,7 +212,7 @@ def test_timeout_drops_a_silent_aircraft_and_it_rejoins_when_heard():
     p = cube()[:6]
     p[:, 2] += np.array([0, 7, -5, 3, 11, -9.0])  # keep 5 of them non-coplanar
     field = GaussianField((3000.0, 500.0, -1100.0), (1500.0,) * 3)
-    c = co.Coordinator(co.CoordinatorConfig(6, field_mode="virtual", field=field))
+    c = co.Coordinator(CoordinatorConfig(6, field_mode="virtual", field=field))
     v, R = level_flight(6)
     events = {}
     for k in range(32):  # 8 s at 4 Hz (exact binary times); aircraft 5 silent for t in [1, 5)
@@ -227,13 +230,13 @@ def test_timeout_drops_a_silent_aircraft_and_it_rejoins_when_heard():
     assert all(e[0] == () for t, e in events.items() if t not in (0.0, 5.0))
     assert events[5.0][0] == (5,) and events[5.0][2] and events[5.0][3]
     out = c.step(7.75)
-    assert out.n_live == 6 and out.status is co.SwarmStatus.OK
+    assert out.n_live == 6 and out.status is SwarmStatus.OK
 
 
 def test_while_out_of_the_estimate_the_swarm_uses_only_the_others():
     p = cube()
     field = GaussianField((3000.0, 500.0, -1100.0), (1500.0,) * 3)
-    cfg = co.CoordinatorConfig(8, field_mode="virtual", field=field)
+    cfg = CoordinatorConfig(8, field_mode="virtual", field=field)
     c = co.Coordinator(cfg)
     v, R = level_flight(8)
     report_all(c, 0.0, p, v, R)
@@ -250,7 +253,7 @@ def test_while_out_of_the_estimate_the_swarm_uses_only_the_others():
 def test_non_finite_or_stale_states_never_produce_a_setpoint():
     p = cube()
     field = GaussianField((3000.0, 500.0, -1100.0), (1500.0,) * 3)
-    c = co.Coordinator(co.CoordinatorConfig(9, field_mode="virtual", field=field))
+    c = co.Coordinator(CoordinatorConfig(9, field_mode="virtual", field=field))
     v, R = level_flight(8)
     c.report(0.0, np.arange(8), p, v, R, V)  # aircraft 8 never heard
     out = c.step(0.0)
@@ -277,14 +280,14 @@ def test_degenerate_deployment_holds_course():
     rng = np.random.default_rng(2)
     p = np.c_[rng.uniform(-150, 150, (6, 2)), np.full(6, -1000.0)]  # one altitude: planar
     field = GaussianField((3000.0, 3000.0, -1200.0), (1500.0,) * 3)
-    c = co.Coordinator(co.CoordinatorConfig(6, field_mode="virtual", field=field))
+    c = co.Coordinator(CoordinatorConfig(6, field_mode="virtual", field=field))
     chi = np.radians(20.0)
     banks = np.radians([0.0, 0.0, 20.0, -30.0, 0.0, 0.0])
     Rp = so3.matrix_from_euler(banks, np.radians([0, 3.0, 0, 0, -4.0, 0]), np.full(6, chi))
     R = Rp @ so3.matrix_from_euler(0.0, np.radians(6.0), 0.0)
     c.report(0.0, np.arange(6), p, V * Rp[:, :, 0], R, V)
     out = c.step(0.0)
-    assert out.status is co.SwarmStatus.DEGENERATE_DEPLOYMENT and out.hold_course
+    assert out.status is SwarmStatus.DEGENERATE_DEPLOYMENT and out.hold_course
     assert out.lambda_min_m2 < 1e-6 and np.all(np.isnan(out.m_d_ned))
     np.testing.assert_allclose(
         out.m_d_each_ned, np.tile([np.cos(chi), np.sin(chi), 0.0], (6, 1)), atol=1e-12
@@ -302,18 +305,18 @@ def test_degenerate_deployment_holds_course():
 def test_too_few_live_and_no_ascent_direction_hold_course():
     p = cube()
     v, R = level_flight(8)
-    c = co.Coordinator(co.CoordinatorConfig(8, field_mode="measured"))
+    c = co.Coordinator(CoordinatorConfig(8, field_mode="measured"))
     c.report(0.0, np.arange(3), p[:3], v[:3], R[:3], V, [1.0, 2.0, 3.0])
     out = c.step(0.0)
-    assert out.status is co.SwarmStatus.TOO_FEW_LIVE and out.hold_course
+    assert out.status is SwarmStatus.TOO_FEW_LIVE and out.hold_course
     assert out.n_estimate == 3 and np.all(np.isfinite(out.centroid_ned_m))
     np.testing.assert_allclose(out.rate_frd_rps, 0.0, atol=1e-12)
     c.report(0.1, np.arange(8), p, v, R, V, np.full(8, 0.7))  # equal readings: no gradient
     out = c.step(0.1)
-    assert out.status is co.SwarmStatus.NO_ASCENT_DIRECTION and out.hold_course
+    assert out.status is SwarmStatus.NO_ASCENT_DIRECTION and out.hold_course
     c.report(0.2, np.arange(8), p, v, R, V, np.full(8, np.nan))  # no readings at all
     out = c.step(0.2)
-    assert out.status is co.SwarmStatus.TOO_FEW_LIVE and out.n_estimate == 0
+    assert out.status is SwarmStatus.TOO_FEW_LIVE and out.n_estimate == 0
     assert np.all(np.isnan(out.centroid_ned_m)) and np.all(out.commanded)
 
 
@@ -323,7 +326,7 @@ def test_too_few_live_and_no_ascent_direction_hold_course():
 def test_gains_from_prop_2_and_3():
     p = cube()
     field = GaussianField((3000.0, 500.0, -1100.0), (1500.0,) * 3)
-    cfg = co.CoordinatorConfig(8, field_mode="virtual", field=field)
+    cfg = CoordinatorConfig(8, field_mode="virtual", field=field)
     lim = cfg.limits
     omega_m = G * np.tan(lim.phi_max_rad) / V
     assert cfg.omega_m_max_rps == pytest.approx(omega_m)
@@ -340,13 +343,13 @@ def test_gains_from_prop_2_and_3():
     assert D0 == pytest.approx(60.0 * np.sqrt(3.0)) and lam0 == pytest.approx(3600.0)
     report_all(c, 0.2, p + 50.0, v, R)
     assert c.step(0.2).k2 == pytest.approx(k2)  # taken once, at t0
-    assert co.CoordinatorConfig(8, k_w=2.5).gain == 2.5
+    assert CoordinatorConfig(8, k_w=2.5).gain == 2.5
 
 
 def test_k2_report_is_none_until_prop_3_is_computed_then_fixed():
     p = cube()
     field = GaussianField((3000.0, 500.0, -1100.0), (1500.0,) * 3)
-    c = co.Coordinator(co.CoordinatorConfig(8, field_mode="virtual", field=field))
+    c = co.Coordinator(CoordinatorConfig(8, field_mode="virtual", field=field))
     assert c.k2_report is None
     v, R = level_flight(8)
     c.report(0.0, np.arange(3), p[:3], v[:3], R[:3], V)
@@ -363,21 +366,21 @@ def test_k2_report_is_none_until_prop_3_is_computed_then_fixed():
 
 
 def test_default_commanded_airspeed_is_the_project_default():
-    assert co.CoordinatorConfig(4).airspeed_cmd_mps == DEFAULT_AIRSPEED_MPS == 30.0
+    assert CoordinatorConfig(4).airspeed_cmd_mps == DEFAULT_AIRSPEED_MPS == 30.0
 
 
 def test_config_errors_name_the_value():
     with pytest.raises(ValueError, match="virtual"):
-        co.CoordinatorConfig(4, field_mode="virtual")
+        CoordinatorConfig(4, field_mode="virtual")
     with pytest.raises(ValueError, match="field_mode"):
-        co.CoordinatorConfig(4, field_mode="guess")
+        CoordinatorConfig(4, field_mode="guess")
     with pytest.raises(ValueError, match="min_live"):
-        co.CoordinatorConfig(4, min_live=3)
+        CoordinatorConfig(4, min_live=3)
     with pytest.raises(ValueError, match="command_timeout_s"):
-        co.CoordinatorConfig(4, command_timeout_s=3.0)
+        CoordinatorConfig(4, command_timeout_s=3.0)
     with pytest.raises(ValueError, match="mu_star"):
-        co.CoordinatorConfig(4, mu_star_rad=0.0)
-    c = co.Coordinator(co.CoordinatorConfig(4))
+        CoordinatorConfig(4, mu_star_rad=0.0)
+    c = co.Coordinator(CoordinatorConfig(4))
     with pytest.raises(ValueError, match="outside 0..3"):
         c.report(0.0, 4, np.zeros(3), np.zeros(3), np.eye(3))
     with pytest.raises(ValueError, match=r"aircraft \[0, 1\]"):
@@ -396,9 +399,9 @@ def test_fly_toward_batched_equals_looped():
     m /= np.linalg.norm(m, axis=-1, keepdims=True)
     m[2] = [0.0, 0.0, -1.0]  # straight up
     k = 0.97
-    batch = co.fly_toward(m, v, R, k, omega_dk_x_rps=0.3)
+    batch = fly_toward(m, v, R, k, omega_dk_x_rps=0.3)
     for i in range(n):
-        one = co.fly_toward(m[i], v[i], R[i], k, omega_dk_x_rps=0.3)
+        one = fly_toward(m[i], v[i], R[i], k, omega_dk_x_rps=0.3)
         for name in ("R_ned_path", "R_d", "omega_rps", "mu_rad", "delta_rad"):
             np.testing.assert_allclose(getattr(batch, name)[i], getattr(one, name), atol=1e-12)
         np.testing.assert_allclose(
@@ -414,7 +417,7 @@ def test_options_reach_the_conversion(turn, desired_roll):
     field = GaussianField((-2000.0, 1500.0, -1300.0), (1200.0,) * 3)
     # no climb reserve: the thrust margin's bound stays above gamma_max, so the conversion flies
     # the limits alone, as `want` below
-    cfg = co.CoordinatorConfig(
+    cfg = CoordinatorConfig(
         8, field_mode="virtual", field=field, turn=turn, desired_roll=desired_roll,
         airspeed_gains=AirspeedHoldGains(climb_reserve=0.0),
     )  # fmt: skip
@@ -442,8 +445,8 @@ def test_batch_reports_equal_single_reports():
     R = so3.exp(rng.normal(size=(6, 3)) * 0.3)
     v = 30.0 * R[:, :, 0]
     field = GaussianField((2000.0, -1500.0, -1300.0), (1200.0,) * 3)
-    a = co.Coordinator(co.CoordinatorConfig(6, field_mode="virtual", field=field))
-    b = co.Coordinator(co.CoordinatorConfig(6, field_mode="virtual", field=field))
+    a = co.Coordinator(CoordinatorConfig(6, field_mode="virtual", field=field))
+    b = co.Coordinator(CoordinatorConfig(6, field_mode="virtual", field=field))
     for t in (0.0, 0.05):
         a.report(t, np.arange(6), p, v, R, V)
         for i in range(6):
@@ -474,7 +477,7 @@ def fly_point_masses(p, source, t_end_s, dt_s=0.1, chi0=0.0):
     """
     n_ac = len(p)
     field = GaussianField(tuple(source), (1500.0, 1500.0, 1500.0))
-    cfg = co.CoordinatorConfig(n_ac, airspeed_cmd_mps=V, field_mode="virtual", field=field)
+    cfg = CoordinatorConfig(n_ac, airspeed_cmd_mps=V, field_mode="virtual", field=field)
     lim = cfg.limits
     c = co.Coordinator(cfg)
     Ry = so3.matrix_from_euler(0.0, np.radians(6.0), 0.0)
@@ -514,7 +517,7 @@ def test_closed_loop_point_masses_reach_a_source_within_the_limits(n_ac, source,
     assert d0 > 2500.0
     rec, lim = fly_point_masses(p0, source, t_end_s=250.0, chi0=chi0)
     dist = np.array(rec["dist"])
-    assert rec["status"] == {co.SwarmStatus.OK}
+    assert rec["status"] == {SwarmStatus.OK}
     assert dist.min() < 100.0  # from about 3 km
     assert dist[-500:].max() < 400.0  # and it stays around the source (orbiting)
     n = np.array(rec["n"])
@@ -530,7 +533,7 @@ def test_without_the_attitude_form_everything_else_is_the_same(n_bad):
     field = GaussianField((500.0, 3000.0, -1300.0), (1500.0,) * 3)  # a turn and a climb
     cs = [
         co.Coordinator(
-            co.CoordinatorConfig(len(p), field_mode="virtual", field=field, attitude_form=form)
+            CoordinatorConfig(len(p), field_mode="virtual", field=field, attitude_form=form)
         )
         for form in (True, False)
     ]
@@ -551,7 +554,7 @@ def test_without_the_attitude_form_everything_else_is_the_same(n_bad):
         assert np.all(np.isfinite(got[~rates_only.commanded])), name
     assert rates_only.commanded.sum() == len(p) - n_bad
     skip = {"quat_wxyz", "roll_cmd_rad", "pitch_cmd_rad", "fixed_wing"}
-    for name in co.CoordinatorOutput.__slots__:
+    for name in CoordinatorOutput.__slots__:
         if name in skip:
             continue
         a, b = getattr(full, name), getattr(rates_only, name)
@@ -567,14 +570,14 @@ def test_nan_to_num_equals_numpys():
     numpy's replacements (NaN -> the fill, +-inf -> the largest floats) otherwise."""
     rng = np.random.default_rng(3)
     finite = rng.normal(size=7)
-    assert co.nan_to_num(finite, nan=1.0) is finite
+    assert vec.nan_to_num(finite, nan=1.0) is finite
     for special in (np.nan, np.inf, -np.inf):
         x = finite.copy()
         x[2] = special
         for fill in (1.0, np.inf, 30.0):
-            assert np.array_equal(co.nan_to_num(x, nan=fill), np.nan_to_num(x, nan=fill))
+            assert np.array_equal(vec.nan_to_num(x, nan=fill), np.nan_to_num(x, nan=fill))
     huge = np.full(4, 1e308)  # finite, with an overflowing sum
-    assert np.array_equal(co.nan_to_num(huge, nan=1.0), huge)
+    assert np.array_equal(vec.nan_to_num(huge, nan=1.0), huge)
 
 
 def test_turn_side_votes_is_the_down_part_of_numpys_cross():
@@ -585,9 +588,9 @@ def test_turn_side_votes_is_the_down_part_of_numpys_cross():
     x[11], m[11] = 0.0, -0.0
     with np.errstate(invalid="ignore"):
         want = np.cross(x, m)[..., 2]
-        got = co.turn_side_votes(x, m)
+        got = turn_side_votes(x, m)
     assert got.tobytes() == want.tobytes()
-    assert co.turn_side_votes(np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])) == 1.0
+    assert turn_side_votes(np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])) == 1.0
 
 
 @pytest.mark.parametrize("spoil", ["nan_m", "zero_m", "inf_velocity", "huge_velocity"])
@@ -605,7 +608,7 @@ def test_fly_toward_good_rows_are_the_same_bits_with_or_without_a_bad_row(spoil)
     wind = rng.normal(scale=3.0, size=(n, 3))
 
     def call(k):
-        return co.fly_toward(m[:k], v[:k], R[:k], 0.9, wind_ned_mps=wind[:k],
+        return fly_toward(m[:k], v[:k], R[:k], 0.9, wind_ned_mps=wind[:k],
                              airspeed_mps=np.full(k, 25.0), turn_side=None)  # fmt: skip
 
     good = call(6)

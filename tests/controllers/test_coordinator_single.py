@@ -6,6 +6,8 @@ import numpy as np
 
 from controllers import coordinator as co
 from controllers import so3
+from controllers.coordinator_config import CoordinatorConfig
+from controllers.coordinator_output import CoordinatorOutput
 
 
 def _swarm(n: int, seed: int = 4):
@@ -16,7 +18,7 @@ def _swarm(n: int, seed: int = 4):
     return p, v, R, 30.0 + rng.normal(size=n), rng.uniform(0.1, 0.9, n)
 
 
-def _outputs_equal(a: co.CoordinatorOutput, b: co.CoordinatorOutput) -> None:
+def _outputs_equal(a: CoordinatorOutput, b: CoordinatorOutput) -> None:
     for name in ("rate_frd_rps", "thrust", "quat_wxyz", "mu_rad", "delta_rad", "m_d_ned",
                  "centroid_ned_m", "live", "commanded", "sigma"):  # fmt: skip
         assert np.array_equal(getattr(a, name), getattr(b, name), equal_nan=True), name
@@ -25,7 +27,7 @@ def _outputs_equal(a: co.CoordinatorOutput, b: co.CoordinatorOutput) -> None:
 def test_single_reports_equal_a_batch_report_bitwise():
     n = 9
     p, v, R, V, s = _swarm(n)
-    one, batch = co.Coordinator(co.CoordinatorConfig(n)), co.Coordinator(co.CoordinatorConfig(n))
+    one, batch = co.Coordinator(CoordinatorConfig(n)), co.Coordinator(CoordinatorConfig(n))
     for t in (0.0, 0.05, 0.1):
         for i in range(n):
             one.report(t, i, p[i], v[i], R[i], float(V[i]), float(s[i]))
@@ -37,7 +39,7 @@ def test_single_reports_equal_a_batch_report_bitwise():
 def test_single_report_edge_cases_take_the_batch_rules():
     n = 5
     p, v, R, V, s = _swarm(n)
-    c = co.Coordinator(co.CoordinatorConfig(n))
+    c = co.Coordinator(CoordinatorConfig(n))
     c.report(1.0, np.int64(2), p[2], v[2], R[2], np.float64(V[2]), float(s[2]))
     assert c.last_heard_t_s[2] == 1.0
     c.report(0.5, 2, p[2], v[2], R[2], float(V[2]), float(s[2]))  # older: time kept
@@ -59,7 +61,7 @@ def test_all_finite_batch_records_what_the_row_by_row_rules_record():
     n = 6
     p, v, R, V, s = _swarm(n)
     w = np.tile([2.0, -1.0, 0.0], (n, 1))
-    fast, masked = co.Coordinator(co.CoordinatorConfig(n)), co.Coordinator(co.CoordinatorConfig(n))
+    fast, masked = co.Coordinator(CoordinatorConfig(n)), co.Coordinator(CoordinatorConfig(n))
     idx = np.array([4, 0, 2, 5, 1, 3])  # any order
     fast.report(1.0, idx, p[idx], v[idx], R[idx], V[idx], s[idx], wind_ned_mps=w)
     bad_p = p[idx].copy()

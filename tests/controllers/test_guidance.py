@@ -12,7 +12,14 @@ from controllers import fixed_wing as fw
 from controllers import path_frame as pf
 from controllers import so3
 from controllers.airspeed_hold import AirspeedHold, AirspeedHoldGains
+from controllers.coordinator_config import CoordinatorConfig
 from controllers.fields import GaussianField
+from controllers.steering import (
+    UNDERSPEED_DIVE_RAD,
+    UNDERSPEED_GAMMA_FRACTION,
+    energy_gamma_bounds,
+    fly_toward,
+)
 from controllers.types import G_MPS2
 from controllers.wind import WindTriangleFilter, wind_triangle
 
@@ -100,7 +107,7 @@ def test_head_wind_equal_to_the_airspeed_flies_the_air_velocity():
     V_a = 25.0
     v = np.array([0.0, 0.0, 0.0])
     wind = np.array([-V_a, 0.0, 0.0])
-    ac = co.fly_toward(
+    ac = fly_toward(
         np.array([0.0, 1.0, 0.0]), v, np.eye(3), 0.5, LIM, wind_ned_mps=wind,
         airspeed_mps=np.array(V_a),
     )  # fmt: skip
@@ -164,7 +171,7 @@ def test_turning_round_keeps_the_climb_command(climb):
     m = np.array([-np.cos(climb), 0.0, -np.sin(climb)])
     t = pf.turn_target(m, Rp, 1.0)
     np.testing.assert_allclose(t, [0.0, np.cos(climb), -np.sin(climb)], atol=1e-12)
-    ac = co.fly_toward(m, 30.0 * Rp[:, 0], Rp, 0.5, LIM, turn_side=1.0)
+    ac = fly_toward(m, 30.0 * Rp[:, 0], Rp, 0.5, LIM, turn_side=1.0)
     assert ac.omega_rps[2] > 0.0  # turns right
     assert np.sign(ac.omega_rps[1]) == np.sign(climb)  # pitches toward the climb (+q up)
     # delta is m_d's, not the target's
@@ -182,7 +189,7 @@ def test_turn_target_is_continuous_in_delta():
 
 
 def _swarm_coordinator(n=6):
-    cfg = co.CoordinatorConfig(n_aircraft=n, field_mode="virtual", field=lambda p: np.ones(len(p)))
+    cfg = CoordinatorConfig(n_aircraft=n, field_mode="virtual", field=lambda p: np.ones(len(p)))
     return co.Coordinator(cfg)
 
 
@@ -213,13 +220,11 @@ def test_the_swarm_turns_round_one_way_with_hysteresis():
 def test_underspeed_gives_speed_priority(V):
     hold = AirspeedHold(3, AirspeedHoldGains(climb_reserve=0.0))
     v_min = V - 6.0
-    lo, hi = co.energy_gamma_bounds(
-        np.array([V - 8.0, V - 4.0, V]), np.ones(3), LIM, hold, v_min, 4.0
-    )
+    lo, hi = energy_gamma_bounds(np.array([V - 8.0, V - 4.0, V]), np.ones(3), LIM, hold, v_min, 4.0)
     g = LIM.gamma_max_rad
-    np.testing.assert_allclose(hi[0], -co.UNDERSPEED_GAMMA_FRACTION * g, atol=1e-12)
-    np.testing.assert_allclose(lo[0], -g - co.UNDERSPEED_DIVE_RAD, atol=1e-12)
-    np.testing.assert_allclose(hi[1], (-co.UNDERSPEED_GAMMA_FRACTION + 0.5 * 1.5) * g, atol=1e-12)
+    np.testing.assert_allclose(hi[0], -UNDERSPEED_GAMMA_FRACTION * g, atol=1e-12)
+    np.testing.assert_allclose(lo[0], -g - UNDERSPEED_DIVE_RAD, atol=1e-12)
+    np.testing.assert_allclose(hi[1], (-UNDERSPEED_GAMMA_FRACTION + 0.5 * 1.5) * g, atol=1e-12)
     np.testing.assert_allclose(hi[2], g, atol=1e-12)  # thrust margin at n = 1: 6.6 deg
     np.testing.assert_allclose(lo[2], -g, atol=1e-12)
 
@@ -231,13 +236,13 @@ def test_thrust_margin_bounds_the_climb_in_a_turn(n):
     gains = AirspeedHoldGains()
     assert gains.climb_reserve == 0.1
     hold = AirspeedHold(1, gains)
-    lo, hi = co.energy_gamma_bounds(np.array([30.0]), np.array([n]), LIM, hold, None)
+    lo, hi = energy_gamma_bounds(np.array([30.0]), np.array([n]), LIM, hold, None)
     margin = 1.0 - gains.climb_reserve - gains.trim_thrust - gains.k_induced * (n * n - 1.0)
     want = np.arcsin(margin / gains.k_climb)
     np.testing.assert_allclose(hi, want, atol=1e-12)
     assert want < LIM.gamma_max_rad
     bare = AirspeedHold(1, AirspeedHoldGains(climb_reserve=0.0))
-    _, hi_bare = co.energy_gamma_bounds(np.array([30.0]), np.array([n]), LIM, bare, None)
+    _, hi_bare = energy_gamma_bounds(np.array([30.0]), np.array([n]), LIM, bare, None)
     want_bare = np.arcsin((margin + 0.1) / gains.k_climb)
     np.testing.assert_allclose(hi_bare, min(want_bare, LIM.gamma_max_rad), atol=1e-12)
 
@@ -348,7 +353,7 @@ def test_roll_in_turn_rate_by_value(V):
 
 
 def _one(cfg_kw=None, airspeed=30.0, vel=(30.0, 0.0, 0.0), wind=None):
-    cfg = co.CoordinatorConfig(
+    cfg = CoordinatorConfig(
         n_aircraft=4, field_mode="virtual", k_energy_balance=0.0,
         field=lambda p: -np.linalg.norm(p - [3000, 0, 0], axis=-1),
         limits=fw.FixedWingLimits(n_ref_airspeed_mps=33.0), **(cfg_kw or {}),
@@ -391,7 +396,7 @@ _LEVEL_POS = np.array([[0, 0, -300], [0, 200, -330], [200, 0, -300], [100, 100, 
 def _level_swarm(cfg_kw: dict, reports: list[tuple[float, np.ndarray, float]]):
     """Four aircraft flying north, wings level, toward a source north at their height; each
     report (t, positions, speed) is followed by a step. Returns the last output."""
-    cfg = co.CoordinatorConfig(
+    cfg = CoordinatorConfig(
         n_aircraft=4, field_mode="virtual",
         field=lambda p: -np.linalg.norm(p - [3000.0, 75.0, -322.5], axis=-1),
         limits=fw.FixedWingLimits(n_ref_airspeed_mps=33.0), **cfg_kw,
@@ -444,7 +449,7 @@ def test_height_loop_reference_advances_at_the_climb_m_d_asks_unclipped():
 
     def swarm(cfg_kw):
         src[:] = [3000.0, 75.0, -322.5]
-        cfg = co.CoordinatorConfig(
+        cfg = CoordinatorConfig(
             n_aircraft=4, field_mode="virtual", field=field,
             limits=fw.FixedWingLimits(n_ref_airspeed_mps=33.0),
             # no climb reserve: the thrust margin's bound stays above the offset climb
@@ -510,7 +515,7 @@ def test_energy_balance_widens_the_climb_bound():
     field = GaussianField((3000.0, 75.0, -2000.0), (1500.0,) * 3)  # steeply above: climb
 
     def gamma_cmd(k_eb: float) -> np.ndarray:
-        cfg = co.CoordinatorConfig(
+        cfg = CoordinatorConfig(
             n_aircraft=4, field_mode="virtual", field=field, k_energy_balance=k_eb,
             limits=fw.FixedWingLimits(n_ref_airspeed_mps=33.0),
         )  # fmt: skip
@@ -531,7 +536,7 @@ def test_energy_balance_widens_the_climb_bound():
 )  # fmt: skip
 def test_bad_tecs_settings_are_refused_naming_them(key, value):
     with pytest.raises(ValueError, match=key):
-        co.CoordinatorConfig(n_aircraft=4, **{key: value})
+        CoordinatorConfig(n_aircraft=4, **{key: value})
 
 
 def _turn_target_masked(m, Rp, side):

@@ -7,8 +7,10 @@ import numpy as np
 import pytest
 
 from controllers import fixed_wing as fw
-from controllers.coordinator import Coordinator, CoordinatorConfig, height_floor
+from controllers.coordinator import Coordinator
+from controllers.coordinator_config import CoordinatorConfig
 from controllers.fields import GaussianField
+from controllers.steering import height_floor
 
 
 def test_floor_tilts_only_the_low_aircraft_up_to_gamma_max():

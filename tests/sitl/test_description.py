@@ -175,7 +175,8 @@ def test_n_instances_alone_form_a_deployment_the_bridge_flies(n):
     """The first n instances, each started by its instance alone, span 3D for the bridge's own
     coordinator (python -m bridge with a --connect each): the law runs on their starts."""
     from bridge.cli import BridgeConfig
-    from controllers.coordinator import Coordinator, SwarmStatus
+    from controllers.coordinator import Coordinator
+    from controllers.coordinator_output import SwarmStatus
 
     pos = np.array([from_argv(["--instance", str(i)]).start_ned_m for i in range(n)])
     cfg = BridgeConfig(connect=tuple(f"udpin:127.0.0.1:{14540 + i}" for i in range(n)),
