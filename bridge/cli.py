@@ -75,8 +75,9 @@ from typing import TextIO
 import numpy as np
 
 from bridge.config import DIALECTS, FIELDS, BridgeConfig, BridgeConfigError
+from bridge.errors import EXIT_INPUT, BridgeError
 from bridge.outer_loop import ON_TAKEOVER
-from bridge.session import EXIT_INPUT, BridgeError, BridgeSession
+from bridge.session import BridgeSession
 from bridge.signing import SigningKeyError, load_signing_key
 from bridge.transport import Transport, open_transport
 from controllers.airframes import REFERENCE_AIRFRAME, airframe_names

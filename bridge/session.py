@@ -26,7 +26,6 @@ first signing timestamp) come from the caller (bridge/cli.py owns the wall clock
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import math
 import threading
@@ -36,8 +35,8 @@ from typing import TYPE_CHECKING, TextIO
 
 import numpy as np
 
-from bridge import dialects
 from bridge.console import Console, describe_law, who
+from bridge.errors import EXIT_ENGAGE_REFUSED, EXIT_FAILED, EXIT_INPUT, EXIT_OK, BridgeError
 from bridge.link import (
     BRIDGE_COMPID,
     BRIDGE_SYSID,
@@ -50,7 +49,7 @@ from bridge.mavlink import MavlinkStream
 from bridge.outer_loop import BridgeTiming, SwarmBridge, Tick
 from bridge.signing import signing_timestamp
 from bridge.transport import Transport, TransportError
-from controllers import guidance
+from bridge.vehicle_limits import PublishedLimits
 from controllers.coordinator import Coordinator
 from controllers.coordinator_output import SwarmStatus
 
@@ -59,46 +58,12 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("bridge.cli")  # everything python -m bridge logs goes under one name
 
-EXIT_OK = 0
-EXIT_FAILED = 1
-"""A run that failed: a vehicle that did not answer within wait_s, a link that failed (a refused
-mode change, a setpoint stream that could not start), a release that could not be confirmed."""
-EXIT_INPUT = 2
-"""Input refused before anything ran: a bad command line, a connection that cannot be opened."""
-EXIT_ENGAGE_REFUSED = 3
-"""--engage refused by a safety check on what the vehicles report, before anything was sent: the
-law cannot run on them (too few aircraft in the estimate, a deployment that does not span 3D, no
-ascent direction), or a vehicle whose stall airspeed is unknown."""
 ENGAGE_CHECK_S = 2.0
 """How long `fly` waits for the law to run on the vehicles' reports before --engage is refused."""
-PARAM_WAIT_S = 3.0
-"""How long the session waits for every vehicle's stall airspeed parameter."""
-OPTIONAL_PARAM_WAIT_S = 1.0
-"""How much longer it waits for the bank limits and minimum airspeeds once every stall airspeed
-is in (a vehicle may publish none of them)."""
 RELEASE_MARGIN_S = 1.0
 """How much longer than the links' release timeout the session waits for the releases."""
 _MAX_SLEEP_S = 0.01
 _MIN_SLEEP_S = 0.001
-
-
-class BridgeError(RuntimeError):
-    """A vehicle that cannot be opened, does not answer, or refuses; names it (connection string
-    and system id) and what went wrong. `summary` holds the run's summary once it is known."""
-
-    def __init__(
-        self,
-        message: str,
-        url: str | None = None,
-        sysid: int | None = None,
-        *,
-        exit_code: int = EXIT_FAILED,
-    ) -> None:
-        super().__init__(message)
-        self.url = url
-        self.sysid = sysid
-        self.exit_code = exit_code  # the process's exit status (EXIT_*)
-        self.summary: dict | None = None
 
 
 def _key(link: VehicleLink) -> str:
@@ -277,132 +242,23 @@ class BridgeSession:
         return True
 
     def _vehicle_limits(self, stop: threading.Event) -> bool:
-        """The limits the vehicles publish, over the airframe catalogue's: the stall envelope
-        from their stall airspeed parameters (the largest: the most cautious) unless the command
-        line gives it or turns it off; the bank narrowed to the smallest bank limit published
-        (PX4 FW_R_LIM, ArduPlane ROLL_LIMIT_DEG) unless --bank-max-deg gives it; the underspeed
-        protection raised to the largest minimum airspeed published (FW_AIRSPD_MIN,
-        AIRSPEED_MIN). A vehicle that publishes no stall airspeed flies the catalogue's when
-        --airframe names one; otherwise BridgeError naming it when engaging. False if stopped
-        meanwhile."""
-        cfg = self.config
-        need_stall = not cfg.no_stall_envelope and cfg.stall_ref_airspeed_mps is None
-        kinds = ("stall_param", "roll_limit_param", "min_airspeed_param")
-        every = {k: {getattr(d, k) for d in (dialects.PX4, dialects.ARDUPILOT)} for k in kinds}
-
-        def found(lk: VehicleLink, kind: str) -> str | None:
-            # the dialect's own name first; a vehicle whose dialect is forced may use the other's
-            own = getattr(lk.dialect, kind)
-            return next((n for n in (own, *sorted(every[kind])) if n in lk.params), None)
-
-        t_end = self.now() + PARAM_WAIT_S
-        t_optional = math.inf  # the bank and minimum airspeed get 1 s more than the stall
-        next_ask = -math.inf
-        while True:
-            if stop.is_set():
-                return False
+        """The limits the vehicles publish, over the airframe catalogue's: asked for and waited
+        for, then the coordinator flown with them (bridge/vehicle_limits.py's `PublishedLimits`).
+        False if stopped meanwhile."""
+        limits = PublishedLimits(self.config, self.links, self.now())
+        while not stop.is_set():
             t = self.now()
             self.bridge.step(t)
-            # the stall airspeed is waited for only when the envelope is to come from it
-            missing = [lk for lk in self.links if need_stall and found(lk, "stall_param") is None]
-            if not missing and t_optional == math.inf:
-                t_optional = t + OPTIONAL_PARAM_WAIT_S
-            rest = [lk for lk in self.links for k in kinds[1:] if found(lk, k) is None]
-            if not missing and (not rest or t >= t_optional):
+            if limits.done(t):
                 break
-            if missing and t >= t_end:
-                break
-            if t >= next_ask:
-                next_ask = t + 0.5
-                for lk in self.links:
-                    for kind in kinds:
-                        if found(lk, kind) is None:
-                            for name in every[kind]:
-                                lk.request_param(name)
+            limits.ask(t)
             self._pause(t + _MAX_SLEEP_S)
-        af = cfg.flown_airframe()
-        coordinator = cfg.coordinator_config()
-        if need_stall:
-            stall = {
-                lk.sysid: lk.params[found(lk, "stall_param")]
-                for lk in self.links
-                if found(lk, "stall_param") is not None
-            }
-            if missing and cfg.airframe is None:
-                lk = missing[0]
-                why = (
-                    f"{who(lk)} publishes no {lk.dialect.stall_param} (its stall airspeed) "
-                    f"within {PARAM_WAIT_S:g} s: give --airframe NAME (the catalogue's stall "
-                    "airspeed), --stall-ref-airspeed-mps V, or --no-stall-envelope"
-                )
-                if lk.peer_signs and lk.stream.mav.signing.secret_key is None:
-                    why += " (the vehicle signs its messages: it needs the signing key)"
-                if cfg.engage:
-                    raise BridgeError(why, lk.name, lk.sysid, exit_code=EXIT_ENGAGE_REFUSED)
-                self.say(f"note: {why}; watching without a stall envelope")
-            else:
-                for lk in missing:
-                    stall[lk.sysid] = af.stall_airspeed_mps
-                v_s = max(stall.values())
-                if not (math.isfinite(v_s) and v_s > 0.0):
-                    raise BridgeError(f"stall airspeed {v_s:g} m/s published: not a stall airspeed")
-                ref = guidance.stall_ref_airspeed_mps(af, v_s)
-                self.stall_ref_airspeed_mps = ref
-                coordinator = guidance.with_stall_airspeed(coordinator, af, v_s)
-                self.say(
-                    f"stall envelope: load factor <= {coordinator.limits.n_max:g} (airspeed / "
-                    f"{ref:.1f} m/s)^2, from the largest stall airspeed, {v_s:g} m/s (system(s) "
-                    + ", ".join(str(k) for k, v in stall.items() if v == v_s)
-                    + (f"; {len(missing)} from the {af.name} catalogue" if missing else "")
-                    + ")"
-                )
-        elif cfg.no_stall_envelope:
-            self.say("no stall envelope (--no-stall-envelope)")
-        coordinator = self._published_bank_and_speed(coordinator, found)
-        self.bridge.coordinator = Coordinator(coordinator)
+        else:
+            return False
+        flown = limits.flown(self.say)
+        self.stall_ref_airspeed_mps = flown.stall_ref_airspeed_mps
+        self.bridge.coordinator = Coordinator(flown.coordinator)
         return True
-
-    def _published_bank_and_speed(self, coordinator, found):
-        """The coordinator config with the bank no wider than any vehicle's published limit
-        (unless --bank-max-deg) and v_min no lower than any published minimum airspeed."""
-        cfg = self.config
-        banks = {
-            lk.sysid: lk.params[n]
-            for lk in self.links
-            if (n := found(lk, "roll_limit_param")) is not None
-            and math.isfinite(lk.params[n])
-            and 5.0 <= lk.params[n] < 90.0
-        }
-        lim = coordinator.limits
-        if banks and cfg.bank_max_deg is None:
-            top = min(banks.values())
-            if math.radians(top) < lim.phi_max_rad:
-                phi = math.radians(top)
-                try:
-                    lim = dataclasses.replace(lim, phi_max_rad=phi)
-                    coordinator = dataclasses.replace(coordinator, limits=lim)
-                except ValueError as exc:
-                    raise BridgeError(f"published bank limit {top:g} deg: {exc}") from None
-                self.say(
-                    f"bank limit {top:g} deg, the smallest published (system(s) "
-                    + ", ".join(str(k) for k, v in banks.items() if v == top)
-                    + ")"
-                )
-        speeds = [
-            lk.params[n]
-            for lk in self.links
-            if (n := found(lk, "min_airspeed_param")) is not None and math.isfinite(lk.params[n])
-        ]
-        v_cmd = coordinator.airspeed_cmd_mps
-        band = coordinator.underspeed_band_mps
-        if speeds and coordinator.v_min_mps is not None:
-            v_min = min(max(max(speeds), coordinator.v_min_mps), v_cmd - band)
-            if v_min > coordinator.v_min_mps:
-                coordinator = dataclasses.replace(coordinator, v_min_mps=v_min)
-                self.say(
-                    f"underspeed protection below {v_min:g} m/s (the minimum airspeed published)"
-                )
-        return coordinator
 
     def fly(self, stop: threading.Event) -> None:
         """The outer loop until duration_s or `stop`, engaging every vehicle when config.engage;

@@ -554,7 +554,7 @@ FLAT = [(0.0, 0.0, 300.0), (150.0, 0.0, 300.0), (0.0, 150.0, 300.0), (150.0, 150
 def test_engaging_a_deployment_the_law_cannot_fly_is_refused_with_nothing_sent():
     import io
 
-    from bridge.session import EXIT_ENGAGE_REFUSED, BridgeError
+    from bridge.errors import EXIT_ENGAGE_REFUSED, BridgeError
 
     out = io.StringIO()
     with pytest.raises(BridgeError) as err:
@@ -587,7 +587,7 @@ def test_allow_too_few_engages_a_deployment_the_law_cannot_fly_and_says_so():
 def test_the_law_in_words():
     """What the bridge's line says for each state of the law, from a real coordinator."""
     from bridge.cli import BridgeConfig
-    from bridge.session import describe_law
+    from bridge.console import describe_law
     from controllers.coordinator import Coordinator
     from sitl.scenario import SwarmScenario
 

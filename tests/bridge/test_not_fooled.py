@@ -184,7 +184,7 @@ def test_the_stall_envelope_comes_from_the_airframe_the_vehicle_publishes():
 
 
 def test_engaging_a_vehicle_that_publishes_no_stall_airspeed_is_refused_by_name():
-    from bridge.session import BridgeError
+    from bridge.errors import BridgeError
 
     with pytest.raises(BridgeError, match="system 1.*publishes no FW_AIRSPD_STALL"):
         _session_against((), engage=True, min_height_m=100.0)
@@ -193,7 +193,7 @@ def test_engaging_a_vehicle_that_publishes_no_stall_airspeed_is_refused_by_name(
 
 
 def test_a_port_taken_before_the_bridge_hears_anything_is_named():
-    from bridge.session import BridgeError
+    from bridge.errors import BridgeError
     from bridge.transport import open_transport
 
     thief = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
