@@ -210,16 +210,7 @@ class Coordinator:
             raise ValueError(f"t_s must be finite, got {t_s}")
         idx = np.atleast_1d(np.asarray(index))
         if wind_ned_mps is not None:
-            wv = np.asarray(wind_ned_mps, dtype=float)
-            if wv.shape != (len(idx), 3):  # (3,) for every row, or a shape error
-                try:
-                    wv = np.broadcast_to(wv, (len(idx), 3))
-                except ValueError:
-                    raise ValueError(
-                        f"wind_ned_mps must be (3,) or (M, 3), got {np.shape(wind_ned_mps)}"
-                    ) from None
-            if idx.dtype.kind in "iu" and idx.ndim == 1 and np.all((idx >= 0) & (idx < self._n)):
-                self._wind[idx] = wv
+            self._record_wind(idx, wind_ned_mps)
         if isinstance(index, (int, np.integer)) and not isinstance(index, bool):
             if self._report_one(t_s, int(index), pos_ned_m, vel_ned_mps, R_ned_frd,
                                 airspeed_mps, sigma):  # fmt: skip
@@ -228,6 +219,26 @@ class Coordinator:
             raise ValueError(f"index must be an int or a 1-D array of ints, got {index!r}")
         if np.any((idx < 0) | (idx >= self._n)):
             raise ValueError(f"aircraft index {idx.tolist()} outside 0..{self._n - 1}")
+        rows = self._report_rows(idx, pos_ned_m, vel_ned_mps, R_ned_frd, airspeed_mps, sigma)
+        self._record_rows(t_s, idx, *rows)
+
+    def _record_wind(self, idx: np.ndarray, wind_ned_mps: np.ndarray) -> None:
+        """`report`'s wind estimate, (3,) for every row or (M, 3); recorded when `idx` is a 1-D
+        array of indices in range (the rest of `report` refuses any other)."""
+        wv = np.asarray(wind_ned_mps, dtype=float)
+        if wv.shape != (len(idx), 3):  # (3,) for every row, or a shape error
+            try:
+                wv = np.broadcast_to(wv, (len(idx), 3))
+            except ValueError:
+                raise ValueError(
+                    f"wind_ned_mps must be (3,) or (M, 3), got {np.shape(wind_ned_mps)}"
+                ) from None
+        if idx.dtype.kind in "iu" and idx.ndim == 1 and np.all((idx >= 0) & (idx < self._n)):
+            self._wind[idx] = wv
+
+    def _report_rows(self, idx, pos_ned_m, vel_ned_mps, R_ned_frd, airspeed_mps, sigma):
+        """`report`'s arrays as M rows: (M, 3), (M, 3), (M, 3, 3), (M,), (M,); an airspeed or a
+        reading given once goes to every row. ValueError naming the aircraft on a bad shape."""
         m = len(idx)
         try:
             p = np.asarray(pos_ned_m, dtype=float).reshape(m, 3)
@@ -241,6 +252,11 @@ class Coordinator:
                 s = np.broadcast_to(s, (m,))
         except ValueError as exc:
             raise ValueError(f"report for aircraft {idx.tolist()}: {exc}") from None
+        return p, v, R, a, s
+
+    def _record_rows(self, t_s, idx, p, v, R, a, s) -> None:
+        """Record `report`'s rows: every row when all are finite, else the finite ones, the
+        others counted in `rejected_reports` and their aircraft's latest report marked bad."""
         # a finite sum means every element is finite; an overflowing one goes the masked way
         if vec.all_finite(p, v, R):
             self._pos[idx], self._vel[idx], self._R[idx] = p, v, R
@@ -698,6 +714,31 @@ class Coordinator:
         no estimate yet, holds its course, as the whole swarm does under the central estimator
         (and an aircraft outside the estimate always holds)."""
         cfg = self.config
+        adj, c_est, m_est, usable, reach = self._consensus_rounds(t_s, in_est, sigma)
+        ok = in_est & usable & (reach >= cfg.min_live)
+        m_est = np.where(ok[:, None], m_est, np.nan)
+        self._c_last = np.where(ok[:, None], c_est, self._c_last)
+        m_each = self._rally_or_hold(ok, m_est, commandable, R)
+        # the aircraft whose own m_d_i is the compensated form (usable, and 6 reach it)
+        compensated_each = ok & (reach >= source_seeking.MIN_COMPENSATED_ROBOTS)
+        if cfg.ascent != "compensated":
+            compensated_each = np.zeros_like(ok)
+        connected, n_comp = self._watch_graph(t_s, adj, in_est)
+        return dict(
+            m_each=m_each,
+            compensated_each=compensated_each,
+            m_d_estimate_ned=m_est,
+            hold_each=~ok,
+            m_d_spread_rad=consensus.max_pairwise_angle(m_est, ok & commandable),
+            graph_connected=connected,
+            n_components=int(n_comp),
+        )
+
+    def _consensus_rounds(self, t_s: float, in_est: np.ndarray, sigma: np.ndarray):
+        """The mesh's graph among the aircraft in the estimate, K rounds of Metropolis consensus
+        on their local moments, and each aircraft's estimate from its averaged moments:
+        (adjacency, centroid estimates, m_d_i, usable, how many aircraft reach each)."""
+        cfg = self.config
         K = int(cfg.consensus_rounds)
         adj = np.asarray(self.mesh.graph(t_s, self._pos, in_est), dtype=bool)
         adj = adj & in_est[:, None] & in_est[None, :]
@@ -714,9 +755,14 @@ class Coordinator:
             ascent=cfg.ascent,
             compensate=reach >= source_seeking.MIN_COMPENSATED_ROBOTS,
         )
-        ok = in_est & usable & (reach >= cfg.min_live)
-        m_est = np.where(ok[:, None], m_est, np.nan)
-        self._c_last = np.where(ok[:, None], c_est, self._c_last)
+        return adj, c_est, m_est, usable, reach
+
+    def _rally_or_hold(
+        self, ok: np.ndarray, m_est: np.ndarray, commandable: np.ndarray, R: np.ndarray
+    ) -> np.ndarray:
+        """Each aircraft's direction under estimator "consensus", (N, 3): its own m_d_i where `ok`;
+        else toward its last centroid estimate (its rally point) from farther than REJOIN_MIN_M;
+        else its own course."""
         R_path = pf.path_frame(np.where(commandable[:, None], self._vel, 0.0), R)
         # an aircraft that lost its neighbours flies back toward its last estimate of the
         # centroid (it circles there until it hears enough of the swarm again); one that never
@@ -726,13 +772,13 @@ class Coordinator:
         rally = ~ok & np.isfinite(back_n) & (back_n > REJOIN_MIN_M)
         with np.errstate(invalid="ignore", divide="ignore"):
             toward = back / back_n[:, None]
-        m_each = np.where(
+        return np.where(
             ok[:, None], m_est, np.where(rally[:, None], toward, hold_course_direction(R_path, R))
         )
-        # the aircraft whose own m_d_i is the compensated form (usable, and 6 reach it)
-        compensated_each = ok & (reach >= source_seeking.MIN_COMPENSATED_ROBOTS)
-        if cfg.ascent != "compensated":
-            compensated_each = np.zeros_like(ok)
+
+    def _watch_graph(self, t_s: float, adj: np.ndarray, in_est: np.ndarray) -> tuple[bool, int]:
+        """(connected, number of components) of the communication graph among the aircraft in
+        the estimate; a split is logged once per run, a reconnection each time."""
         labels = consensus.components(adj)
         n_comp = len(np.unique(labels[in_est]))
         connected = n_comp <= 1
@@ -746,15 +792,7 @@ class Coordinator:
         elif connected and self._was_connected is False:
             log.info("the communication graph is connected again at t = %.2f s", t_s)
         self._was_connected = connected
-        return dict(
-            m_each=m_each,
-            compensated_each=compensated_each,
-            m_d_estimate_ned=m_est,
-            hold_each=~ok,
-            m_d_spread_rad=consensus.max_pairwise_angle(m_est, ok & commandable),
-            graph_connected=connected,
-            n_components=int(n_comp),
-        )
+        return connected, n_comp
 
 
 __all__ = ["REJOIN_MIN_M", "TURN_RELEASE_RAD", "Coordinator"]
