@@ -120,7 +120,7 @@ def run(
         finally:
             r.close()
     if error is not None:
-        note = r.released_note()
+        note = r.record.released_note()
         wrapped = BridgeError(
             str(error) if note is None else f"{error}; {note}",
             error.url,

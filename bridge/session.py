@@ -7,8 +7,9 @@ session through its phases:
    the outer loop (`SwarmBridge`) over them;
 2. `wait_for_vehicles`: until every vehicle is heard with fresh telemetry (and the origin is
    known), at most `wait_s`; a `BridgeError` names the first vehicle still missing something,
-   or two vehicles with one system id; then the stall envelope from the stall airspeed each
-   vehicle publishes (unless the command line gives it or turns it off);
+   or two vehicles with one system id; then the limits the vehicles publish, narrowed against the
+   airframe's (bridge/vehicle_limits.py): the stall envelope from the stall airspeed each vehicle
+   publishes (unless the command line gives it or turns it off), the bank and minimum airspeed;
 3. `fly`: the outer loop for `duration_s` or until stopped, engaging every vehicle with `engage`
    once the law can run on what they report (at least `min_live` aircraft in the estimate, a
    deployment that spans 3D, an ascent direction; `allow_too_few` engages them anyway), printing
@@ -18,7 +19,8 @@ session through its phases:
    bridge/console.py's);
 4. `release_all` (on every way out): every vehicle asked to engage is handed back to its hold mode,
    confirmed from the COMMAND_ACK and the HEARTBEAT; then `close`;
-5. `summary`: what happened, as a JSON-ready dict.
+5. `summary`: what happened, as a JSON-ready dict, from what the session noted into its
+   `record` as it ran (bridge/session_record.py's `SessionRecord`).
 
 The session reads no clock of its own: the monotonic clock, the sleep and the Unix time (for the
 first signing timestamp) come from the caller (bridge/cli.py owns the wall clock).
@@ -27,16 +29,12 @@ first signing timestamp) come from the caller (bridge/cli.py owns the wall clock
 from __future__ import annotations
 
 import logging
-import math
 import threading
-from collections import Counter
 from collections.abc import Callable
 from typing import TYPE_CHECKING, TextIO
 
-import numpy as np
-
 from bridge.console import Console, describe_law, who
-from bridge.errors import EXIT_ENGAGE_REFUSED, EXIT_FAILED, EXIT_INPUT, EXIT_OK, BridgeError
+from bridge.errors import EXIT_ENGAGE_REFUSED, EXIT_INPUT, BridgeError
 from bridge.link import (
     BRIDGE_COMPID,
     BRIDGE_SYSID,
@@ -47,6 +45,7 @@ from bridge.link import (
 )
 from bridge.mavlink import MavlinkStream
 from bridge.outer_loop import BridgeTiming, SwarmBridge, Tick
+from bridge.session_record import SessionRecord
 from bridge.signing import signing_timestamp
 from bridge.transport import Transport, TransportError
 from bridge.vehicle_limits import PublishedLimits
@@ -66,13 +65,8 @@ _MAX_SLEEP_S = 0.01
 _MIN_SLEEP_S = 0.001
 
 
-def _key(link: VehicleLink) -> str:
-    """A summary key: the system id, or the connection string of a vehicle never heard."""
-    return link.name if link.sysid is None else str(link.sysid)
-
-
 class BridgeSession:
-    """One run of the bridge: its links, the outer loop, the clock, what is printed and summarised.
+    """One run of the bridge: its links, the outer loop, the clock, and its phases.
 
     Args:
         config: what to run (bridge.config.BridgeConfig, validated).
@@ -84,7 +78,8 @@ class BridgeSession:
         unix_time: seconds since 1970, read once per link for the first signing timestamp.
 
     Phases, in order: `open`, `wait_for_vehicles`, `fly`; then, on every way out, `release_all`
-    and `close`. `summary` reports the run; a `BridgeError` names the vehicle that failed it.
+    and `close`. `record` holds what the run did and `summary` reports it; a `BridgeError` names
+    the vehicle that failed it.
     """
 
     def __init__(
@@ -104,17 +99,8 @@ class BridgeSession:
         self._t0 = clock()
         self.links: list[VehicleLink] = []
         self.bridge: SwarmBridge | None = None
-        self.t_start_s: float | None = None
-        self.flight_s = 0.0
-        self.engaged_at: dict[str, float] = {}
-        self.released: list[int] = []
-        self.release_errors: list[str] = []
-        self.centroid_start: np.ndarray | None = None
-        self.centroid_end: np.ndarray | None = None
-        self.status_counts: Counter = Counter()
+        self.record = SessionRecord(config, stall_ref_airspeed_mps=config.stall_ref_airspeed_mps)
         self._ever_engaged: set[int] = set()
-        self.taken_over: dict[int, float] = {}  # sysid -> s after the start
-        self.stall_ref_airspeed_mps: float | None = config.stall_ref_airspeed_mps
 
     # --- helpers --------------------------------------------------------------------------------
 
@@ -125,7 +111,7 @@ class BridgeSession:
     def _notes(self, link: VehicleLink) -> None:
         """What a link saw at another address, said once (`Console.link_notes`); a vehicle
         restarted to be engaged again is said "engaged" again when it is."""
-        t0 = self.t_start_s if self.t_start_s is not None else 0.0
+        t0 = self.record.t_start_s if self.record.t_start_s is not None else 0.0
         for r in self.console.link_notes(link, t0):
             if r.engaged_again:
                 self._ever_engaged.discard(link.sysid)
@@ -256,7 +242,7 @@ class BridgeSession:
         else:
             return False
         flown = limits.flown(self.say)
-        self.stall_ref_airspeed_mps = flown.stall_ref_airspeed_mps
+        self.record.stall_ref_airspeed_mps = flown.stall_ref_airspeed_mps
         self.bridge.coordinator = Coordinator(flown.coordinator)
         return True
 
@@ -266,7 +252,7 @@ class BridgeSession:
         cfg, bridge = self.config, self.bridge
         if cfg.engage and not self._law_runs(stop):
             return
-        t_start = self.t_start_s = self.now()
+        t_start = self.record.t_start_s = self.now()
         if cfg.engage:
             self.say("engaging every vehicle")
             bridge.engage(t_start)
@@ -281,7 +267,7 @@ class BridgeSession:
                     break
                 tick = bridge.step(t)
                 if tick is not None:
-                    self._record(tick)
+                    self.record.tick(tick)
                     last = tick
                 for link in self.links:
                     if (note := link.silence_note(t)) is not None:
@@ -291,7 +277,7 @@ class BridgeSession:
                         raise BridgeError(link.conflict, link.name, link.sysid)
                     if link.engaged and link.sysid not in self._ever_engaged:
                         self._ever_engaged.add(link.sysid)
-                        self.engaged_at.setdefault(str(link.sysid), t - t_start)
+                        self.record.engaged_at.setdefault(str(link.sysid), t - t_start)
                         self.say(
                             f"{who(link)} engaged ({link.dialect.external_name}) after "
                             f"{t - t_start:.1f} s"
@@ -300,8 +286,8 @@ class BridgeSession:
                         if link.engage_state is EngageState.STREAMING:
                             self._ever_engaged.discard(link.sysid)
                             self.say(f"{who(link)} fell back to {link.mode_name}: re-engaging")
-                    if link.overridden and link.sysid not in self.taken_over:
-                        self.taken_over[link.sysid] = t - t_start
+                    if link.overridden and link.sysid not in self.record.taken_over:
+                        self.record.taken_over[link.sysid] = t - t_start
                         if cfg.on_takeover == "drop":
                             self.say(
                                 f"{who(link)} taken over by a pilot ({link.mode_name}): never "
@@ -317,11 +303,11 @@ class BridgeSession:
                     next_print = max(next_print + cfg.print_every_s, t)
                     self.console.tick(
                         last, t - t_start, self.links, cfg, bridge.coordinator.config.min_live,
-                        None if self.centroid_end is None else self._dist(self.centroid_end),
+                        self.record.dist(self.record.centroid_end),
                     )  # fmt: skip
                 self._pause(bridge.next_setpoint_t_s)
         finally:
-            self.flight_s = self.now() - t_start
+            self.record.flight_s = self.now() - t_start
 
     def _law_runs(self, stop: threading.Event) -> bool:
         """Before engaging: watch (nothing sent) until a tick on which the law runs, at most
@@ -387,7 +373,7 @@ class BridgeSession:
             self._pause(t + _MAX_SLEEP_S)
         for lk in pending:
             if lk.engage_state is EngageState.RELEASED:
-                self.released.append(lk.sysid)
+                self.record.released.append(lk.sysid)
                 self.say(f"{who(lk)} released: HEARTBEAT shows {lk.mode_name}")
             elif lk.engage_state is EngageState.IDLE:
                 self.say(f"{who(lk)} never took the external mode: nothing to release")
@@ -397,121 +383,16 @@ class BridgeSession:
                     if lk.engage_state is EngageState.FAILED
                     else f"release still unconfirmed (HEARTBEAT shows {lk.mode_name})"
                 )
-                self.release_errors.append(f"{who(lk)}: {why}")
+                self.record.release_errors.append(f"{who(lk)}: {why}")
         for lk in busy:
             if lk.overridden and self.config.on_takeover == "release-all":
-                self.release_errors.append(f"{who(lk)}: {lk.engage_reason}")
+                self.record.release_errors.append(f"{who(lk)}: {lk.engage_reason}")
 
     def close(self) -> None:
         """Close every transport."""
         for link in self.links:
             link.transport.close()
 
-    # --- records --------------------------------------------------------------------------------
-
-    def _record(self, tick: Tick) -> None:
-        self.status_counts[tick.output.status.value] += 1
-        if any(st is None for st in tick.states):
-            return
-        c = np.mean([st.pos_ned_m for st in tick.states], axis=0)
-        if self.centroid_start is None:
-            self.centroid_start = c
-        self.centroid_end = c
-
-    def _dist(self, c: np.ndarray | None) -> float | None:
-        src = self.config.source
-        return None if c is None or src is None else float(np.linalg.norm(c - src))
-
     def summary(self, error: BridgeError | None) -> dict:
-        """What the run did (vehicles, engagements, setpoints, centroid, modes, errors), as a
-        JSON-ready dict; `exit_code` the error's (EXIT_*), 1 after an unconfirmed release, else
-        0."""
-        cfg = self.config
-        t0 = self.t_start_s if self.t_start_s is not None else 0.0
-
-        def rate(lk: VehicleLink) -> float | None:
-            c = lk.counters
-            if c.setpoints_sent < 2 or c.last_setpoint_t_s <= c.first_setpoint_t_s:
-                return None
-            return (c.setpoints_sent - 1) / (c.last_setpoint_t_s - c.first_setpoint_t_s)
-
-        o = self.bridge.origin if self.bridge is not None else cfg.origin
-        flown = None if self.bridge is None else self.bridge.coordinator.config
-        if error is not None:
-            exit_code = error.exit_code
-        else:
-            exit_code = EXIT_FAILED if self.release_errors else EXIT_OK
-        return {
-            "vehicles": [lk.sysid for lk in self.links],
-            "connections": {_key(lk): lk.name for lk in self.links},
-            "dialects": {
-                _key(lk): (lk.dialect.personality.value if lk.dialect else None)
-                for lk in self.links
-            },
-            "engage": cfg.engage,
-            "allow_too_few": cfg.allow_too_few,
-            "engaged": sorted(int(k) for k in self.engaged_at),
-            "engage_time_s": dict(self.engaged_at),
-            "duration_s": self.flight_s,
-            "setpoints_sent": {_key(lk): lk.counters.setpoints_sent for lk in self.links},
-            "setpoint_rate_hz": {_key(lk): rate(lk) for lk in self.links},
-            "max_setpoint_gap_s": {_key(lk): lk.counters.max_setpoint_gap_s for lk in self.links},
-            "dist_centroid_start_m": self._dist(self.centroid_start),
-            "dist_centroid_end_m": self._dist(self.centroid_end),
-            "centroid_start_ned_m": _listed(self.centroid_start),
-            "centroid_end_ned_m": _listed(self.centroid_end),
-            "failsafes": {_key(lk): lk.counters.failsafes for lk in self.links},
-            "released": sorted(self.released),
-            "taken_over_by_pilot": {str(k): round(v, 3) for k, v in self.taken_over.items()},
-            "final_modes": {_key(lk): lk.mode_name for lk in self.links},
-            "restarts": {
-                _key(lk): [
-                    dict(
-                        t_s=round(r.t_s - t0, 3),
-                        new_address=f"{r.new_address[0]}:{r.new_address[1]}",
-                        silent_s=round(r.silent_s, 3),
-                        engaged_again=r.engaged_again,
-                    )
-                    for r in lk.restarts
-                ]
-                for lk in self.links
-                if lk.restarts
-            },
-            "foreign_datagrams": {_key(lk): lk.counters.foreign_datagrams for lk in self.links},
-            "forged_datagrams": {_key(lk): lk.counters.forged_datagrams for lk in self.links},
-            "mode_changes": {
-                _key(lk): [[round(t - t0, 3), name] for t, name in lk.counters.mode_changes]
-                for lk in self.links
-            },
-            "origin": None if o is None else [o.lat_deg, o.lon_deg, o.alt_m],
-            "field": cfg.field,
-            "source_ned_m": None if cfg.source_ned_m is None else list(cfg.source_ned_m),
-            "airframe": cfg.airframe_name,
-            "airspeed_mps": cfg.commanded_airspeed_mps,
-            "bank_max_deg": None if flown is None else math.degrees(flown.limits.phi_max_rad),
-            "v_min_mps": None if flown is None else flown.v_min_mps,
-            "stall_ref_airspeed_mps": self.stall_ref_airspeed_mps,
-            "min_height_m": cfg.min_height_m,
-            "setpoint_hz": cfg.setpoint_hz,
-            "ticks": 0 if self.bridge is None else self.bridge.ticks,
-            "swarm_status": dict(self.status_counts),
-            "error": None if error is None else str(error),
-            "release_errors": list(self.release_errors),
-            "exit_code": exit_code,
-        }
-
-    def released_note(self) -> str | None:
-        """What the release did, for the message of an error: released ids and release errors;
-        "no vehicle was engaged" when engaging was asked for and none was, None when only
-        watching (nothing was to be engaged)."""
-        parts = []
-        if self.released:
-            parts.append("released system(s) " + ", ".join(map(str, self.released)))
-        parts += self.release_errors
-        if parts:
-            return "; ".join(parts)
-        return "no vehicle was engaged" if self.config.engage else None
-
-
-def _listed(v: np.ndarray | None) -> list[float] | None:
-    return None if v is None else [float(x) for x in v]
+        """The run's summary, as a JSON-ready dict (`SessionRecord.summary`)."""
+        return self.record.summary(self.links, self.bridge, error)
