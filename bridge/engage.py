@@ -268,115 +268,143 @@ class LinkHandover(LinkIdentity):
         return result_name(ack[0])
 
     def update(self, t_s: float) -> None:
-        """Advance the engage / release sequence; re-engage a vehicle that fell back to hold."""
-        s, tm = self.engage_state, self.timing
-        since = t_s - self._phase_t_s
+        """Advance the engage / release sequence, one method per state; re-engage a vehicle that
+        fell back to hold. A conflict on the link (two autopilots, one system id) fails it."""
+        s = self.engage_state
         if self.conflict is not None:
             if s is not EngageState.FAILED:
                 self._enter(EngageState.FAILED, t_s, self.conflict)
             return
         if s is EngageState.STREAMING:
-            if self.dialect is None or self.sysid is None:
-                if since > tm.engage_timeout_s:
-                    self._enter(EngageState.FAILED, t_s, "no HEARTBEAT from an autopilot")
-                self._unknown_t_s = t_s
-                return
-            # the stream has its engage timeout from when the vehicle is known (its first
-            # HEARTBEAT): before, no setpoint could be sent
-            since = t_s - max(self._phase_t_s, self._unknown_t_s)
-            if self.dialect.needs_stream_before_external:
-                last = self.counters.last_setpoint_t_s
-                streaming = (
-                    self._stream_t0_s is not None
-                    and last is not None
-                    and t_s - last <= tm.stream_gap_s
-                )
-                ready = streaming and t_s - self._stream_t0_s >= tm.stream_before_engage_s
-            else:
-                ready = True
-            if ready:
-                self._enter(EngageState.REQUESTED, t_s)
-                self._last_command_t_s = -math.inf
-                self._target_mode = None
-                self.acks.pop(mavlink.MAV_CMD_DO_SET_MODE, None)
-                self._request_mode(FlightMode.EXTERNAL, t_s)
-            elif since > tm.engage_timeout_s:
-                self._enter(
-                    EngageState.FAILED, t_s,
-                    f"no setpoint stream for {tm.stream_before_engage_s:g} s within "
-                    f"{tm.engage_timeout_s:g} s (no fresh telemetry to compute setpoints from), "
-                    f"so {self.dialect.external_name} was not requested",
-                )  # fmt: skip
+            self._update_streaming(t_s)
         elif s in (EngageState.REQUESTED, EngageState.ENGAGED) and self._taken_t_s is not None:
-            self.overridden = True
-            self.overridden_t_s = self._taken_t_s
-            why = "not in a failsafe" if self.mode is FlightMode.HOLD else "not its hold mode"
+            self._taken_over(t_s)
+        elif s is EngageState.REQUESTED:
+            self._update_requested(t_s)
+        elif s is EngageState.ENGAGED:
+            self._update_engaged(t_s)
+        elif s is EngageState.RELEASING:
+            self._update_releasing(t_s)
+
+    def _update_streaming(self, t_s: float) -> None:
+        """STREAMING: once the setpoint stream has run long enough (when the dialect needs one
+        before the external mode), request it; FAILED when the vehicle stays unknown or the
+        stream does not start within the engage timeout."""
+        tm = self.timing
+        if self.dialect is None or self.sysid is None:
+            if t_s - self._phase_t_s > tm.engage_timeout_s:
+                self._enter(EngageState.FAILED, t_s, "no HEARTBEAT from an autopilot")
+            self._unknown_t_s = t_s
+            return
+        # the stream has its engage timeout from when the vehicle is known (its first
+        # HEARTBEAT): before, no setpoint could be sent
+        since = t_s - max(self._phase_t_s, self._unknown_t_s)
+        if self.dialect.needs_stream_before_external:
+            last = self.counters.last_setpoint_t_s
+            streaming = (
+                self._stream_t0_s is not None and last is not None and t_s - last <= tm.stream_gap_s
+            )
+            ready = streaming and t_s - self._stream_t0_s >= tm.stream_before_engage_s
+        else:
+            ready = True
+        if ready:
+            self._enter(EngageState.REQUESTED, t_s)
+            self._last_command_t_s = -math.inf
+            self._target_mode = None
+            self.acks.pop(mavlink.MAV_CMD_DO_SET_MODE, None)
+            self._request_mode(FlightMode.EXTERNAL, t_s)
+        elif since > tm.engage_timeout_s:
             self._enter(
                 EngageState.FAILED, t_s,
-                f"left {self.dialect.external_name} for {self.mode_name}, {why}: taken over by "
-                "a pilot or the autopilot, not commanded again",
+                f"no setpoint stream for {tm.stream_before_engage_s:g} s within "
+                f"{tm.engage_timeout_s:g} s (no fresh telemetry to compute setpoints from), "
+                f"so {self.dialect.external_name} was not requested",
             )  # fmt: skip
-        elif s is EngageState.REQUESTED:
-            refused = self._refused()
-            if refused is not None:
-                if self.mode is not FlightMode.EXTERNAL:
-                    self._sent_external = False  # refused and still out of it: nothing to undo
-                self._enter(
-                    EngageState.FAILED, t_s,
-                    f"DO_SET_MODE {self.dialect.external_name} refused ({refused})",
-                )  # fmt: skip
-                return
-            if self.mode is FlightMode.EXTERNAL:
-                self._enter(EngageState.ENGAGED, t_s)
-                return
-            if since > tm.engage_timeout_s:
-                self._enter(
-                    EngageState.FAILED, t_s,
-                    f"{self.dialect.external_name} not entered within {tm.engage_timeout_s:g} s: "
-                    f"{self._ack_why()}",
-                )  # fmt: skip
-                return
-            self._request_mode(FlightMode.EXTERNAL, t_s)
-        elif s is EngageState.ENGAGED:
-            if self.mode is not FlightMode.EXTERNAL and self._want_engaged:
-                # out of it by its own failsafe (a pilot's switch is handled above): ask again
-                self._enter(EngageState.STREAMING, t_s, f"vehicle in {self.mode_name}")
-        elif s is EngageState.RELEASING:
-            ack = self.acks.get(mavlink.MAV_CMD_DO_SET_MODE)
-            confirmed = (
-                self.mode is FlightMode.HOLD
-                and self._target_mode is FlightMode.HOLD
-                and ack is not None
-                and ack[0] == mavlink.MAV_RESULT_ACCEPTED
-                and self.last_heartbeat_t_s >= ack[1]
+
+    def _taken_over(self, t_s: float) -> None:
+        """REQUESTED or ENGAGED, and the vehicle left the external mode for neither a failsafe
+        nor its hold mode: overridden, FAILED, never commanded again."""
+        self.overridden = True
+        self.overridden_t_s = self._taken_t_s
+        why = "not in a failsafe" if self.mode is FlightMode.HOLD else "not its hold mode"
+        self._enter(
+            EngageState.FAILED, t_s,
+            f"left {self.dialect.external_name} for {self.mode_name}, {why}: taken over by "
+            "a pilot or the autopilot, not commanded again",
+        )  # fmt: skip
+
+    def _update_requested(self, t_s: float) -> None:
+        """REQUESTED: ENGAGED once the HEARTBEAT shows the external mode; FAILED when refused or
+        not entered within the engage timeout; otherwise ask again."""
+        tm = self.timing
+        refused = self._refused()
+        if refused is not None:
+            if self.mode is not FlightMode.EXTERNAL:
+                self._sent_external = False  # refused and still out of it: nothing to undo
+            self._enter(
+                EngageState.FAILED, t_s,
+                f"DO_SET_MODE {self.dialect.external_name} refused ({refused})",
+            )  # fmt: skip
+            return
+        if self.mode is FlightMode.EXTERNAL:
+            self._enter(EngageState.ENGAGED, t_s)
+            return
+        if t_s - self._phase_t_s > tm.engage_timeout_s:
+            self._enter(
+                EngageState.FAILED, t_s,
+                f"{self.dialect.external_name} not entered within {tm.engage_timeout_s:g} s: "
+                f"{self._ack_why()}",
+            )  # fmt: skip
+            return
+        self._request_mode(FlightMode.EXTERNAL, t_s)
+
+    def _update_engaged(self, t_s: float) -> None:
+        """ENGAGED: back to STREAMING (to engage again) when the vehicle's own failsafe took it
+        out of the external mode and it is still wanted engaged."""
+        if self.mode is not FlightMode.EXTERNAL and self._want_engaged:
+            # out of it by its own failsafe (a pilot's switch is `_taken_over`, first): ask again
+            self._enter(EngageState.STREAMING, t_s, f"vehicle in {self.mode_name}")
+
+    def _update_releasing(self, t_s: float) -> None:
+        """RELEASING: RELEASED once the hold mode is confirmed (COMMAND_ACK, then a HEARTBEAT),
+        IDLE when the vehicle never took the external mode, FAILED after the release timeout;
+        otherwise ask again."""
+        tm = self.timing
+        ack = self.acks.get(mavlink.MAV_CMD_DO_SET_MODE)
+        confirmed = (
+            self.mode is FlightMode.HOLD
+            and self._target_mode is FlightMode.HOLD
+            and ack is not None
+            and ack[0] == mavlink.MAV_RESULT_ACCEPTED
+            and self.last_heartbeat_t_s >= ack[1]
+        )
+        # A vehicle that never showed the external mode, is in hold, and has sent HEARTBEATs for
+        # a while after the last external-mode request (which it ignored, e.g. for want of a
+        # signature) has nothing to undo and will not answer either.
+        never_taken = (
+            self._target_mode is FlightMode.HOLD  # a hold request went out all the same
+            and not self._seen_external
+            and self.mode is FlightMode.HOLD
+            and self.last_heartbeat_t_s > self._last_external_request_t_s + 2.0
+        )
+        if confirmed or never_taken:
+            self._sent_external = False
+            self._seen_external = False
+            self._enter(EngageState.RELEASED if confirmed else EngageState.IDLE, t_s)
+            return
+        if t_s - self._phase_t_s > tm.release_timeout_s:
+            hold = self.dialect.hold_name if self.dialect else "hold"
+            why = (
+                self._ack_why()
+                if self._target_mode is FlightMode.HOLD
+                else "no DO_SET_MODE sent (dialect unknown)"
             )
-            # A vehicle that never showed the external mode, is in hold, and has sent HEARTBEATs for
-            # a while after the last external-mode request (which it ignored, e.g. for want of a
-            # signature) has nothing to undo and will not answer either.
-            never_taken = (
-                self._target_mode is FlightMode.HOLD  # a hold request went out all the same
-                and not self._seen_external
-                and self.mode is FlightMode.HOLD
-                and self.last_heartbeat_t_s > self._last_external_request_t_s + 2.0
-            )
-            if confirmed or never_taken:
-                self._sent_external = False
-                self._seen_external = False
-                self._enter(EngageState.RELEASED if confirmed else EngageState.IDLE, t_s)
-                return
-            if since > tm.release_timeout_s:
-                hold = self.dialect.hold_name if self.dialect else "hold"
-                why = (
-                    self._ack_why()
-                    if self._target_mode is FlightMode.HOLD
-                    else "no DO_SET_MODE sent (dialect unknown)"
-                )
-                self._enter(
-                    EngageState.FAILED, t_s,
-                    f"release to {hold} not confirmed within {tm.release_timeout_s:g} s: {why}",
-                )  # fmt: skip
-                return
-            self._request_mode(FlightMode.HOLD, t_s)
+            self._enter(
+                EngageState.FAILED, t_s,
+                f"release to {hold} not confirmed within {tm.release_timeout_s:g} s: {why}",
+            )  # fmt: skip
+            return
+        self._request_mode(FlightMode.HOLD, t_s)
 
     # --- what the vehicle's HEARTBEATs and restarts say to the sequence --------------------
 
