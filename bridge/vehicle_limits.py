@@ -105,7 +105,8 @@ class PublishedLimits:
         for lk in self.links:
             for kind in KINDS:
                 if published_name(lk, kind) is None:
-                    for name in _EVERY[kind]:
+                    # (a set: sorted, so that what is sent does not vary with the hash seed)
+                    for name in sorted(_EVERY[kind]):
                         lk.request_param(name)
 
     def flown(self, say: Callable[[str], None]) -> FlownLimits:
