@@ -9,7 +9,7 @@
 - the fast tier, everything else: `python -m pytest -m "not slow and not realtime"`, about a
   minute on 2 cores.
 
-`python -m tests` runs the whole suite as CI does: the fast and slow tiers in parallel
+The README's test command runs the whole suite as CI does: the fast and slow tiers in parallel
 (pytest-xdist, one worker per core, each module on one worker), then the real-time tier by
 itself (its modules side by side, each module's tests one after another).
 `python -m pytest` still runs everything, one test after the other.
