@@ -6,8 +6,8 @@
   CPU-bound tiers.
 - `slow`: a test that takes seconds of one core: the acceptance and golden runs, campaigns,
   consensus runs, the fuzzers, long lockstep flights (`python -m pytest -m slow`).
-- the fast tier, everything else: `python -m pytest -m "not slow and not realtime"`, about a
-  minute on 2 cores.
+- the fast tier, everything else: `python -m pytest -m "not slow and not realtime"`, about
+  25 s of one core.
 
 The README's test command runs the whole suite as CI does: the fast and slow tiers in parallel
 (pytest-xdist, one worker per core, each module on one worker), then the real-time tier by

@@ -7,12 +7,7 @@ import socket
 
 def free_udp_port() -> int:
     """A UDP port on 127.0.0.1 that was free a moment ago (the kernel's choice: bound to 0)."""
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-    finally:
-        s.close()
+    return free_udp_ports(1)[0]
 
 
 def free_udp_ports(k: int) -> list[int]:

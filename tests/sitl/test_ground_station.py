@@ -20,7 +20,6 @@ from bridge.dialects import dialect_for
 from bridge.mavlink import mavlink, mavutil
 from controllers.types import FlightMode, Personality
 from sitl.swarm import main
-from tests.ports import free_udp_port
 
 TAKEN = 3  # the system id the pilot takes
 GCS_SYSID = 255
@@ -43,9 +42,11 @@ def _hold_command(gcs, autopilot: str) -> None:
 
 
 @pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
-def test_ground_station_sees_every_aircraft_and_a_pilot_takes_one(tmp_path, caplog, autopilot):
+def test_ground_station_sees_every_aircraft_and_a_pilot_takes_one(
+    tmp_path, caplog, autopilot, udp_port
+):
     dialect = dialect_for(Personality(autopilot))
-    port = free_udp_port()
+    port = udp_port
     gcs = mavutil.mavlink_connection(
         f"udpin:127.0.0.1:{port}", source_system=GCS_SYSID, source_component=190
     )
