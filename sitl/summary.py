@@ -69,6 +69,7 @@ def summarise(cfg: RunConfig, flight: Flight, limits: fw.FixedWingLimits) -> dic
         delta_within_fraction_run=delta_within_run,
         **energy_figures(s, sc.source, last60),
         **estimator_figures(sc, s, t_reach),
+        **guidance_figures(s, t_reach, limits.turn_rate_max_rps(sc.airspeed_mps)),
     )
     summary.update(flight.extra)
     summary.update(ascent_figures(sc, summary.get("ascent_counts")))
@@ -109,6 +110,87 @@ def estimator_figures(sc, s: dict, t_reach_s: float | None) -> dict:
     connected = np.asarray(s["graph_connected"], bool)
     out["graph_connected_fraction"] = float(np.mean(connected))  # the runner's, if it counts
     return out
+
+
+MU_SETTLE_S = 5.0
+"""mu_max_rad is taken after this much of the run: the first setpoints meet the start attitude."""
+BANK_REVERSAL_RAD = float(np.radians(60.0))
+"""A bank command that changes sign by more than this from the logged one before is a reversal."""
+M_D_RATE_TOL = 1.01
+"""||dm_d/dt|| above this times omega_m_max is a violation of Prop. 2's premise (1 %: the
+rounding of a rotation bounded at exactly omega_m_max dt)."""
+
+
+def guidance_figures(s: dict, t_reach_s: float | None, omega_m_max_rps: float) -> dict:
+    """What a flight-test engineer reads of the guidance, from the logged ticks (every
+    wiring.LOG_EVERY_TICKS-th setpoint, 8 Hz at the default 24 Hz), over commanded aircraft:
+
+    - mu_max_rad: the largest attitude error mu_i = ||log(R_d^T R)|| after the first MU_SETTLE_S
+      (mu = pi is the set the paper's theorem excludes; a desired attitude that jumps shows as mu
+      near pi);
+    - bank_reversals: logged setpoints whose bank command changed sign by more than 60 deg from
+      the aircraft's one before (a parametrisation flip, or actuators thrashed by noise);
+    - airspeed_min_mps: the lowest airspeed of a live aircraft over the whole run, the first
+      second included;
+    - m_d_rate_violation_fraction: over the approach (up to t_reach, or the whole run), the share
+      of consecutive sample pairs whose direction m_d turned faster than omega_m_max (Prop. 2's
+      premise, ||dm_d/dt|| <= omega_m_max, the turn rate behind the gain k1); the direction is
+      each aircraft's flown one (`m_d_flown_ned`) where the series has it, else its estimate
+      (`m_d_estimate_ned`, consensus), else the swarm's (`m_d_ned`);
+    - throttle_activity_per_s: the mean |d thrust / dt| between consecutive samples.
+    None where the run has no such samples."""
+    out = dict(
+        mu_max_rad=None,
+        bank_reversals=0,
+        airspeed_min_mps=None,
+        m_d_rate_violation_fraction=None,
+        throttle_activity_per_s=None,
+    )
+    t = np.asarray(s["t_s"], dtype=float)
+    if len(t) < 2:
+        return out
+    cmd = np.asarray(s["commanded"], bool)
+    live = np.asarray(s["live"], bool)
+    with np.errstate(invalid="ignore"):
+        mu = np.where(cmd & (t >= t[0] + MU_SETTLE_S)[:, None], s["mu_rad"], np.nan)
+        if np.any(np.isfinite(mu)):
+            out["mu_max_rad"] = float(np.nanmax(mu))
+        pair = cmd[1:] & cmd[:-1]
+        b = np.asarray(s["bank_cmd_rad"], dtype=float)
+        flip = (np.sign(b[1:]) * np.sign(b[:-1]) < 0) & (np.abs(b[1:] - b[:-1]) > BANK_REVERSAL_RAD)
+        out["bank_reversals"] = int(np.count_nonzero(flip & pair))
+        va = np.where(live, s["airspeed_mps"], np.nan)
+        if np.any(np.isfinite(va)):
+            out["airspeed_min_mps"] = float(np.nanmin(va))
+        dt = np.diff(t)[:, None]
+        thr = np.asarray(s["thrust_sp"], dtype=float)
+        rate = np.abs(np.diff(thr, axis=0)) / np.where(dt > 0, dt, np.nan)
+        rate = rate[pair & np.isfinite(rate)]
+        if rate.size:
+            out["throttle_activity_per_s"] = float(np.mean(rate))
+        out["m_d_rate_violation_fraction"] = _m_d_rate_violations(
+            s, t, pair, t_reach_s, omega_m_max_rps
+        )
+    return out
+
+
+def _m_d_rate_violations(s, t, pair, t_reach_s, omega_m_max_rps) -> float | None:
+    """The share of approach sample pairs whose flown m_d turned faster than omega_m_max."""
+    for key in ("m_d_flown_ned", "m_d_estimate_ned", "m_d_ned"):
+        if key in s:
+            m = np.asarray(s[key], dtype=float)
+            break
+    else:
+        return None
+    if m.ndim == 2:  # the swarm's one m_d: every aircraft's
+        m = np.broadcast_to(m[:, None, :], (len(t), pair.shape[1], 3))
+    cos = np.einsum("tij,tij->ti", m[1:], m[:-1]).clip(-1.0, 1.0)
+    rate = np.arccos(cos) / np.diff(t)[:, None]
+    stop = t[-1] if t_reach_s is None else t_reach_s
+    use = pair & (t[1:] <= stop)[:, None] & np.isfinite(rate)
+    if not np.any(use):
+        return None
+    return float(np.mean(rate[use] > M_D_RATE_TOL * omega_m_max_rps))
 
 
 ASCENT_FLOWN = {0.0: "paper", 1.0: "compensated"}
