@@ -3,7 +3,7 @@
     python -m bridge --connect URL [--connect URL ...] [--dialect px4|ardupilot]
         [--origin LAT,LON,ALT] [--field gaussian|mavlink] [--source-ned N,E,D]
         [--field-scale-m S[,S,S]] [--airspeed-mps V] [--bank-max-deg B] [--setpoint-hz F]
-        [--ascent compensated|paper]
+        [--ascent compensated|paper] [--desired-roll transported|aircraft_turn|aircraft|level]
         [--engage (--min-height-m H | --no-height-floor) [--allow-too-few]]
         [--on-takeover drop|release-all]
         [--duration-s S] [--wait-s W] [--summary OUT.json] [--quiet]
@@ -83,6 +83,7 @@ from bridge.transport import Transport, open_transport
 from controllers.airframes import REFERENCE_AIRFRAME, airframe_names
 from controllers.geodesy import GeodeticOrigin
 from controllers.source_seeking import ASCENT_FORMS
+from controllers.steering import DESIRED_ROLLS
 
 log = logging.getLogger(__name__)
 
@@ -302,6 +303,16 @@ def build_parser() -> argparse.ArgumentParser:
         f"{d.ascent})",
     )
     p.add_argument(
+        "--desired-roll",
+        choices=DESIRED_ROLLS,
+        default=d.desired_roll,
+        help="how the desired attitude R_d is built from m_d: transported, the path frame "
+        "turned by the smallest rotation onto the target (continuous for every m_d); "
+        "aircraft_turn, the wings-level frame along the target banked by the aircraft's bank "
+        f"(it jumps as m_d passes the vertical); aircraft, level: older forms (default "
+        f"{d.desired_roll})",
+    )
+    p.add_argument(
         "--min-height-m",
         type=float,
         metavar="H",
@@ -407,6 +418,7 @@ def config_from_args(args: argparse.Namespace) -> BridgeConfig:
         airspeed_mps=args.airspeed_mps,
         bank_max_deg=args.bank_max_deg,
         ascent=args.ascent,
+        desired_roll=args.desired_roll,
         min_height_m=args.min_height_m,
         stall_ref_airspeed_mps=args.stall_ref_airspeed_mps,
         setpoint_hz=args.setpoint_hz,

@@ -31,6 +31,7 @@ from controllers.coordinator_config import CoordinatorConfig
 from controllers.fields import GaussianField
 from controllers.geodesy import GeodeticOrigin
 from controllers.source_seeking import ASCENT_FORMS
+from controllers.steering import DESIRED_ROLLS
 from controllers.types import Personality
 
 DIALECTS = tuple(p.value for p in Personality)
@@ -63,6 +64,7 @@ class BridgeConfig:
     airspeed_mps: float | None = None  # None: the airframe's cruise airspeed
     bank_max_deg: float | None = None  # None: the airframe's guidance bank
     ascent: str = "compensated"  # how m_d comes from the readings (source_seeking.ASCENT_FORMS)
+    desired_roll: str = "transported"  # how R_d comes from m_d (steering.DESIRED_ROLLS)
     min_height_m: float | None = None  # below it (above the origin) an aircraft climbs back
     stall_ref_airspeed_mps: float | None = None  # n <= n_max (V / this)^2; None: the vehicles'
     no_stall_envelope: bool = False  # no stall envelope, said explicitly
@@ -143,6 +145,8 @@ class BridgeConfig:
             )
         if why := checks.one_of(self.ascent, ASCENT_FORMS):
             raise BridgeConfigError(f"--ascent {why}")
+        if why := checks.one_of(self.desired_roll, DESIRED_ROLLS):
+            raise BridgeConfigError(f"--desired-roll {why}")
         if self.min_height_m is not None and not (
             math.isfinite(self.min_height_m) and self.min_height_m >= 0.0
         ):
@@ -219,4 +223,5 @@ class BridgeConfig:
             field=field,
             min_height_m=self.min_height_m,
             ascent=self.ascent,
+            desired_roll=self.desired_roll,
         )

@@ -76,7 +76,7 @@ class CoordinatorConfig:
     k_w: float | None = None
     feedforward: str = "adjoint"
     omega_dk_x_rps: float = 0.0
-    desired_roll: str = "aircraft_turn"
+    desired_roll: str = "transported"
     turn: str = "coordinated"
     timeout_s: float = 2.0
     command_timeout_s: float = 1.0

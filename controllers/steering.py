@@ -142,7 +142,7 @@ def fly_toward(
     *,
     feedforward: str = "adjoint",
     omega_dk_x_rps: float = 0.0,
-    desired_roll: str = "aircraft_turn",
+    desired_roll: str = "transported",
     turn: str = "coordinated",
     airspeed_mps: np.ndarray | None = None,
     attitude_form: bool = True,

@@ -28,6 +28,7 @@ from controllers.airframes import DEFAULT_AIRFRAME, airframe_names, load_airfram
 from controllers.fields import GaussianField
 from controllers.geodesy import GeodeticOrigin
 from controllers.source_seeking import ASCENT_FORMS
+from controllers.steering import DESIRED_ROLLS
 from controllers.types import Personality
 from sitl.description import (
     BASE_PORT,
@@ -176,6 +177,11 @@ class SwarmScenario:
     # field's curvature removed from its vertical part; "paper", L_sigma / |L_sigma| as the
     # paper flies it
     ascent: str = "compensated"
+    # how the desired attitude R_d is built from m_d (controllers.steering.DESIRED_ROLLS, DESIGN.md
+    # section 6, item 1): "transported", the path frame turned by the smallest rotation onto the
+    # target, continuous for every m_d; "aircraft_turn", W(target) Rx(phi), which jumps as m_d
+    # passes the vertical
+    desired_roll: str = "transported"
     comm_range_m: float = 5000.0
     mesh_drop_rate: float = 0.0
     consensus_rounds: int = 50
@@ -301,6 +307,7 @@ _CHOICES = {
     "turbulence_seeds": TURBULENCE_SEEDS,
     "estimator": ("central", "consensus"),
     "ascent": ASCENT_FORMS,
+    "desired_roll": DESIRED_ROLLS,
 }
 _VECTORS = {"origin": 3, "source_ned_m": 3, "field_scale_m": 3, "wind_ned_mps": 3}
 _STRING_LISTS = ("link_outages", "kills")
@@ -554,6 +561,7 @@ KEY_HELP: dict[str, tuple[str, str]] = {
     "on_takeover": ("", "when a pilot takes one aircraft: drop it, or release-all"),
     "estimator": ("", "central (one L_sigma) or consensus (each aircraft its own)"),
     "ascent": ("", "m_d from L_sigma: " + ", ".join(ASCENT_FORMS)),
+    "desired_roll": ("", "R_d from m_d: " + ", ".join(DESIRED_ROLLS)),
     "comm_range_m": ("m", "consensus: aircraft within this range hear each other"),
     "mesh_drop_rate": ("", "consensus: probability a mesh link is lost for a tick, in [0, 1)"),
     "consensus_rounds": ("", f"consensus: rounds per control tick, 1 to {MAX_CONSENSUS_ROUNDS}"),

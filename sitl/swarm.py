@@ -36,6 +36,7 @@ from bridge.transport import TransportError
 from controllers.airframes import airframe_names, load_airframe
 from controllers.errors import FdmError, TrimError
 from controllers.source_seeking import ASCENT_FORMS, MIN_COMPENSATED_ROBOTS
+from controllers.steering import DESIRED_ROLLS
 from controllers.types import Personality
 from sitl.baseline import UnicycleFlightError, run_unicycle, simulate_unicycles
 from sitl.description import TURBULENCE
@@ -386,6 +387,16 @@ def build_parser() -> argparse.ArgumentParser:
         help="MIL-F-8785C's Dryden turbulence at the height above the ground (default "
         f"{_D.turbulence})",
     )
+    d = p.add_argument_group("guidance (how each aircraft flies its m_d)")
+    d.add_argument(
+        "--desired-roll",
+        choices=DESIRED_ROLLS,
+        help="how the desired attitude R_d is built from m_d: transported, the path frame "
+        "turned by the smallest rotation onto the target (continuous for every m_d, the "
+        "vertical included); aircraft_turn, the wings-level frame along the target banked by the "
+        "aircraft's bank (it jumps as m_d passes the vertical); aircraft and level, the older "
+        f"forms without the turn-round target (default {_D.desired_roll})",
+    )
     e = p.add_argument_group("estimator (where L_sigma comes from)")
     e.add_argument(
         "--estimator",
@@ -462,6 +473,7 @@ _FLAG_KEYS = {
     "turbulence": "turbulence", "signing_key": "signing_key_file", "gcs_port": "gcs_port",
     "base_port": "base_port",
     "on_takeover": "on_takeover", "estimator": "estimator", "ascent": "ascent",
+    "desired_roll": "desired_roll",
     "comm_range_m": "comm_range_m",
     "mesh_drop_rate": "mesh_drop_rate", "consensus_rounds": "consensus_rounds",
     "alt_m": "alt_m", "spread_m": "spread_horizontal_m",

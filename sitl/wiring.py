@@ -216,6 +216,7 @@ def coordinator_for(sc: SwarmScenario, limits: fw.FixedWingLimits) -> Coordinato
             attitude_form=dialect_for(sc.autopilot).uses_attitude_setpoint,
             estimator=sc.estimator,
             ascent=sc.ascent,
+            desired_roll=sc.desired_roll,
             consensus_rounds=sc.consensus_rounds,
         ),
         mesh=mesh_for(sc),
