@@ -8,7 +8,7 @@ Per step, over the aircraft in the estimate (heard within `timeout_s`, with a fi
 
 and per commanded aircraft, with its path frame R_ned_path as the paper's R (DESIGN.md section 6):
 
-    R_d = W(m_d) Rx(phi)                             (path_frame.desired_path_attitude)
+    R_d = the path frame turned onto m_d             (path_frame.transported_attitude)
     omega = -k_w tau_e + R_e^T omega_d^k             (eq: omega_control_know)
     omega -> bank, load factor, body rates           (fixed_wing.rate_setpoint)
     thrust from the airspeed hold                    (airspeed_hold.AirspeedHold)
@@ -17,11 +17,15 @@ The per-aircraft chain is controllers/steering.py's `fly_toward`; what the coord
 with is controllers/coordinator_config.py's `CoordinatorConfig`, and what a step returns
 controllers/coordinator_output.py's `CoordinatorOutput`.
 
-The desired attitude. x_Bd = m_d, and the paper's free roll of R_d about m_d is spent on the bank
-(DESIGN.md section 6): R_d is wings level along m_d (y_Bd horizontal) and then banked by the
-aircraft's own path bank (`desired_roll = "aircraft"`, default), so the bank is never an attitude
-error and the commanded path turn does not depend on it. `desired_roll = "level"` uses the
-wings-level R_d itself (its roll error then leaks into the turn axes; see desired_path_attitude).
+The desired attitude. x_Bd = m_d (or the turn-round target near delta = pi), and the paper's
+free roll of R_d about m_d is spent on the bank (DESIGN.md section 6, item 1): by default
+(`desired_roll = "transported"`) R_d is the path frame turned by the smallest rotation that takes
+x_P onto the target, so R_e turns about an axis orthogonal to x_P, mu = delta, and R_d is
+continuous for every m_d, the vertical included. `"aircraft_turn"` is the wings-level frame along
+the target banked by the aircraft's own bank (W(target) Rx(phi)), so the bank is never an attitude
+error, but it jumps as m_d passes the vertical (mu to pi); `"aircraft"` is the same without the
+turn-round target, and `"level"` uses the wings-level R_d itself (its roll error then leaks into
+the turn axes; see desired_path_attitude).
 
 The known part omega_d^k of R_d's motion is zero by default: m_d's motion is what the paper calls
 unknown (bounded by omega_m_max), and R_d's roll follows the aircraft's bank, which the bank loop
