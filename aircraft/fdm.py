@@ -16,6 +16,16 @@ and leaves the elevator trim in `fcs/pitch-trim-cmd-norm` and the aileron and ru
 `fcs/aileron-cmd-norm` / `fcs/rudder-cmd-norm` (moved here to the roll and yaw trim inputs so that
 the commands start at zero); `simulation/trim-completed` reads 1 after a good trim. Several
 instances may live in one process; create the first before starting any thread (JSBSim issue 666).
+
+The start in a wind: JSBSim's initial condition and its dynamics take the wind with opposite
+signs. `FGFDMExec::Initialize` (run by `run_ic` and by every iteration of the trim) overwrites the
+atmosphere's wind with the initial condition's, so a wind written to `atmosphere/wind-*-fps`
+before the trim is gone when it runs; and the initial condition holds its airspeed vector as the
+ground velocity *plus* its wind (`FGInitialCondition::GetWindNEDFpsIC` is the airspeed vector less
+the ground velocity) while `FGAuxiliary` flies the ground velocity *less* the wind
+(`vAeroUVW = vUVW - Tl2b * TotalWindNED`). Measured: with `ic/vw-mag-fps` at 12 m/s the
+Aerosonde's trim flies 13 m/s of air for 25 commanded and fails. `Aircraft` therefore trims in
+still air and then starts that same air-relative state in the wind (`_start_in_wind`).
 """
 
 from __future__ import annotations
@@ -44,6 +54,9 @@ PACKAGE_DIR = Path(__file__).parent
 
 LATERAL_TRIM_STEPS = 5
 LATERAL_TRIM_TOL_RPS2 = 1e-6
+START_AIRSPEED_TOL_MPS = 0.01
+"""How far the start in a wind may put the airspeed (and each ground velocity component) from
+the trimmed one, m/s: a shifted start is exact to rounding, a wrong one is metres per second off."""
 _GUST_KEYS = ("gust_n_mps", "gust_e_mps", "gust_d_mps")
 """The catalogue's gust properties, NED: where the turbulence reaches JSBSim."""
 
@@ -63,6 +76,17 @@ class CrashError(FdmError):
         super().__init__(
             f"crashed at t = {t_s:.3f} s: {reason} (height above ground {h_agl_m:g} m)"
         )
+
+
+def _wind_vector(wind_ned_mps) -> np.ndarray:
+    """The wind as a (3,) float array; ValueError naming the value unless 3 finite numbers."""
+    try:
+        w = np.asarray(wind_ned_mps, dtype=float)
+    except (TypeError, ValueError):
+        w = None
+    if w is None or w.shape != (3,) or not np.all(np.isfinite(w)):
+        raise ValueError(f"wind must be 3 finite NED values in m/s, got {wind_ned_mps!r}")
+    return w
 
 
 # --------------------------------------------------------------------------------------------
@@ -116,6 +140,10 @@ class Aircraft:
         terrain_alt_m: terrain altitude (flat) of the same datum as origin.alt_m; the origin's
             altitude by default, so that the origin lies on the ground as PX4's home does.
         seed: the random seed (JSBSim's, and the turbulence's); fixed, so runs repeat.
+        wind_ned_mps: the steady wind the aircraft starts in, NED, m/s (the velocity of the air).
+            The start is trimmed in it: `airspeed_mps` is relative to the air, the heading is
+            `heading_rad` (the nose; in a crosswind the track differs by the crab angle) and the
+            velocity over the ground is the trimmed air-relative velocity plus the wind.
 
     Raises TrimAirspeedError (airspeed outside the airframe's range), TrimError (start below the
     terrain, or JSBSim's trim failed), ValueError for non-finite inputs.
@@ -131,6 +159,7 @@ class Aircraft:
         physics_hz: float = 120.0,
         terrain_alt_m: float | None = None,
         seed: int = 0,
+        wind_ned_mps=(0.0, 0.0, 0.0),
     ) -> None:
         self.airframe = load_airframe(airframe) if isinstance(airframe, str) else airframe
         self.origin = origin if origin is not None else DEFAULT_ORIGIN
@@ -141,6 +170,7 @@ class Aircraft:
             raise ValueError(f"heading_rad must be finite, got {heading_rad}")
         if not (math.isfinite(physics_hz) and physics_hz > 0.0):
             raise ValueError(f"physics_hz must be positive, got {physics_hz}")
+        wind = _wind_vector(wind_ned_mps)
         airspeed = self.airframe.cruise_airspeed_mps if airspeed_mps is None else airspeed_mps
         self.physics_hz = float(physics_hz)
         self.dt_s = 1.0 / self.physics_hz
@@ -209,6 +239,8 @@ class Aircraft:
         self.write("aileron_cmd", 0.0)
         self.write("rudder_cmd", 0.0)
         self.write("elevator_cmd", 0.0)
+        if np.any(wind):
+            self._start_in_wind(wind, airspeed, alt)
         self.trim_airspeed_mps = float(airspeed)
         self.trim_throttle = self.read("throttle_cmd")
         self.trim_pitch_rad = self.read("pitch_rad")
@@ -266,6 +298,60 @@ class Aircraft:
         node, k = self._nodes[key]
         node.set_double_value(float(value) / k)
 
+    def _start_in_wind(self, wind: np.ndarray, airspeed: float, alt: float) -> None:
+        """Restart the still-air trim in the steady wind `wind` (NED, m/s): the same attitude,
+        body rates, controls and engine, the same velocity relative to the air, and the velocity
+        over the ground that velocity plus the wind. A steady, uniform wind is a change of
+        inertial frame for the aerodynamics (their forces and moments depend on the velocity
+        relative to the air alone), so the still-air equilibrium is one in the wind too, up to
+        the earth's rotation and curvature acting on a ground speed changed by the wind (of order
+        2 Omega |wind|, 1e-3 m/s^2 for 12 m/s).
+
+        Through JSBSim's initial condition, which this writes in the order its setters keep the
+        other terms (attitude, which keeps the body velocity; the NED velocity, which keeps the
+        initial condition's wind; its horizontal wind, which keeps the ground velocity); `run_ic`
+        hands the wind to the atmosphere (`FGFDMExec::Initialize`). The initial condition has
+        no vertical wind to write, so that one goes to the atmosphere after it. Raises TrimError
+        if the airspeed or the ground velocity that results is not the one meant."""
+        vel_air = np.array([self.read("vn_mps"), self.read("ve_mps"), self.read("vd_mps")])
+        for ic, key in (
+            ("ic_roll_rad", "roll_rad"), ("ic_pitch_rad", "pitch_rad"),
+            ("ic_heading_rad", "yaw_rad"), ("ic_p_rps", "p_rps"), ("ic_q_rps", "q_rps"),
+            ("ic_r_rps", "r_rps"),
+        ):  # fmt: skip
+            self.write(ic, self.read(key))
+        ground = vel_air + wind
+        for ic, v in zip(("ic_vn_mps", "ic_ve_mps", "ic_vd_mps"), ground, strict=True):
+            self.write(ic, v)
+        speed = math.hypot(wind[0], wind[1])
+        if speed > 0.0:
+            self.write("ic_wind_speed_mps", speed)
+            self.write("ic_wind_dir_rad", math.atan2(wind[1], wind[0]))
+        if not self._fdm.run_ic():
+            raise TrimError(airspeed, alt, "JSBSim refused the initial conditions in the wind")
+        self.set_wind_ned_mps(wind)
+        self._settle()  # the air data of the state now, the vertical wind included
+        vel = np.array([self.read("vn_mps"), self.read("ve_mps"), self.read("vd_mps")])
+        va = self.read("airspeed_mps")
+        if abs(va - airspeed) > START_AIRSPEED_TOL_MPS or not np.allclose(
+            vel, ground, rtol=0.0, atol=START_AIRSPEED_TOL_MPS
+        ):
+            raise TrimError(
+                airspeed,
+                alt,
+                f"the start in the wind {wind.tolist()} m/s flies {va:.3f} m/s of air and "
+                f"{vel.round(3).tolist()} m/s over the ground, not {ground.round(3).tolist()}",
+            )
+
+    def _settle(self) -> None:
+        """One JSBSim run with the integration suspended: the derived values (airspeed, alpha,
+        accelerations) of the state as it is, nothing moved."""
+        self._fdm.suspend_integration()
+        try:
+            self._fdm.run()
+        finally:
+            self._fdm.resume_integration()
+
     # ---- time
 
     def _trim_lateral(self, airspeed: float, alt: float) -> None:
@@ -282,11 +368,7 @@ class Aircraft:
         def accel(a: float, r: float) -> np.ndarray:
             self.write("aileron_cmd", a)
             self.write("rudder_cmd", r)
-            fdm.suspend_integration()
-            try:
-                fdm.run()
-            finally:
-                fdm.resume_integration()
+            self._settle()
             return np.array([pdot.get_double_value(), rdot.get_double_value()])
 
         x = np.zeros(2)
@@ -455,10 +537,11 @@ class Aircraft:
     # ---- atmosphere
 
     def set_wind_ned_mps(self, wind_ned_mps) -> None:
-        """Steady wind, NED, m/s (the velocity of the air: [5, 0, 0] blows towards the north)."""
-        w = np.asarray(wind_ned_mps, dtype=float)
-        if w.shape != (3,) or not np.all(np.isfinite(w)):
-            raise ValueError(f"wind must be 3 finite NED values in m/s, got {wind_ned_mps!r}")
+        """Steady wind, NED, m/s (the velocity of the air: [5, 0, 0] blows towards the north),
+        from now on: the air changes at once, the velocity over the ground does not, so the
+        airspeed jumps by the change (a wind front). The wind to start in is the constructor's
+        `wind_ned_mps`, which trims the start in it."""
+        w = _wind_vector(wind_ned_mps)
         self.write("wind_n_mps", w[0])
         self.write("wind_e_mps", w[1])
         self.write("wind_d_mps", w[2])

@@ -11,6 +11,7 @@ Data only: aircraft.fdm, the one module that imports jsbsim, binds these paths t
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 # Unit factors: SI value = JSBSim value * factor.
@@ -98,6 +99,16 @@ PROPERTIES: dict[str, Prop] = {
     "ic_heading_rad": Prop("ic/psi-true-rad", "rad", 1.0, True),
     "ic_gamma_rad": Prop("ic/gamma-rad", "rad", 1.0, True),
     "ic_roll_rad": Prop("ic/phi-rad", "rad", 1.0, True),
+    "ic_pitch_rad": Prop("ic/theta-rad", "rad", 1.0, True),
+    "ic_vn_mps": Prop("ic/vn-fps", "ft/s", M_PER_FT, True),  # velocity over the earth, NED
+    "ic_ve_mps": Prop("ic/ve-fps", "ft/s", M_PER_FT, True),
+    "ic_vd_mps": Prop("ic/vd-fps", "ft/s", M_PER_FT, True),
+    "ic_p_rps": Prop("ic/p-rad_sec", "rad/s", 1.0, True),
+    "ic_q_rps": Prop("ic/q-rad_sec", "rad/s", 1.0, True),
+    "ic_r_rps": Prop("ic/r-rad_sec", "rad/s", 1.0, True),
+    # the initial condition's horizontal wind: its speed and the azimuth it blows toward
+    "ic_wind_speed_mps": Prop("ic/vw-mag-fps", "ft/s", M_PER_FT, True),
+    "ic_wind_dir_rad": Prop("ic/vw-dir-deg", "deg", math.pi / 180.0, True),
     "engine_set_running": Prop("propulsion/set-running", "flag", 1.0, True),
     "trim_completed": Prop("simulation/trim-completed", "flag"),
     "random_seed": Prop("simulation/randomseed", "int", 1.0, True),

@@ -479,9 +479,8 @@ def build_vehicle(
         airspeed_mps=d.airspeed_mps,
         physics_hz=d.physics_hz,
         seed=d.seed,
+        wind_ned_mps=d.wind_ned_mps,  # trimmed in it: the airspeed is relative to the air
     )
-    if any(d.wind_ned_mps):
-        aircraft.set_wind_ned_mps(d.wind_ned_mps)
     if d.turbulence != "none":
         aircraft.set_turbulence(d.turbulence)
     stack = FlightStack(aircraft, personality=d.autopilot, control_hz=d.control_hz)
