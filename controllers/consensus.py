@@ -4,7 +4,9 @@ The central estimate (source_seeking.swarm_estimate) needs every aircraft's posi
 one place. Here each aircraft i keeps its own estimate of the swarm's averages and refreshes it
 every control tick from its neighbours only (DESIGN.md section 9):
 
-    r_i   = (p_i, sigma_i p_i, sigma_i, |sigma_i|, p_i p_i^T)   moments   (`local_moments`)
+    r_i   = (p_i, sigma_i p_i, sigma_i, |sigma_i|, p_i p_i^T,   moments   (`local_moments`)
+             and for the compensated ascent, with h = (n, e): sigma_i p_h p_h^T, the third
+             moments p_h p_h p_i, the fourth p_h p_h p_h p_h)
     z(0)  = r;  z(k+1) = W(t) z(k),  k < K                     K rounds  (`consensus_rounds`)
     c_i   = avg(p)_i
     P_i   = avg(p p^T)_i - c_i c_i^T                            covariance
@@ -50,15 +52,27 @@ from scipy.sparse.csgraph import connected_components
 from controllers.source_seeking import (
     ASCENT_FORMS,
     DEFAULT_REL_LAMBDA,
+    HESSIAN_TERMS,
     REL_ZERO_L_SIGMA,
     compensated_direction,
+    hessian_direction,
 )
 
-MOMENT_WIDTH = 20
-"""Columns of `local_moments`: p (3), sigma p (3), sigma (1), |sigma| (1), upper p p^T (6), and
-with w = |p_h|^2 (the squared horizontal distance from the origin, for the compensated ascent):
-w (1), sigma w (1), w p (3), w^2 (1)."""
+_THIRD = ((0, 0, 0), (0, 0, 1), (0, 1, 1), (1, 1, 1), (0, 0, 2), (0, 1, 2), (1, 1, 2))
+"""The third moments the compensated ascent needs: p_a p_b p_c with two horizontal factors."""
+_FOURTH = ((0, 0, 0, 0), (0, 0, 0, 1), (0, 0, 1, 1), (0, 1, 1, 1), (1, 1, 1, 1))
+"""The fourth moments it needs: the horizontal ones."""
+
+MOMENT_WIDTH = 29
+"""Columns of `local_moments` (floats each aircraft sends per round): p (3), sigma p (3),
+sigma (1), |sigma| (1), upper p p^T (6), and for the compensated ascent (the full horizontal
+Hessian fit, from which the one-curvature fit's moments follow too): sigma p_n^2, sigma p_e^2,
+sigma p_n p_e (3, source_seeking.HESSIAN_TERMS), the third moments `_THIRD` (7) and the fourth
+`_FOURTH` (5)."""
 _IU = np.triu_indices(3)
+_COL2 = {(int(i), int(j)): 8 + k for k, (i, j) in enumerate(zip(*_IU, strict=True))}
+_COL3 = {t: 17 + k for k, t in enumerate(_THIRD)}
+_COL4 = {t: 24 + k for k, t in enumerate(_FOURTH)}
 
 
 class Mesh(Protocol):
@@ -182,13 +196,18 @@ def reach_counts(W: np.ndarray, rounds: int) -> np.ndarray:
     return R.sum(axis=1)
 
 
+def _products(p: np.ndarray, terms) -> np.ndarray:
+    """(N, len(terms)): the product of p's columns named by each index tuple."""
+    return np.stack([np.prod(p[:, list(t)], axis=1) for t in terms], axis=1)
+
+
 def local_moments(pos_ned_m: np.ndarray, sigma: np.ndarray) -> np.ndarray:
     """Each aircraft's own moments r_i = (p_i, sigma_i p_i, sigma_i, |sigma_i|, upper(p_i p_i^T),
-    w_i, sigma_i w_i, w_i p_i, w_i^2) with w_i = |p_i,h|^2. (N, 3), (N,) -> (N, MOMENT_WIDTH)."""
+    sigma_i q_i, the third moments _THIRD, the fourth _FOURTH) with q_i = (p_n^2, p_e^2, p_n p_e)
+    (source_seeking.HESSIAN_TERMS). (N, 3), (N,) -> (N, MOMENT_WIDTH)."""
     p = np.asarray(pos_ned_m, dtype=float)
     s = np.asarray(sigma, dtype=float)
     pp = p[:, :, None] * p[:, None, :]
-    w = (p[:, 0] * p[:, 0] + p[:, 1] * p[:, 1])[:, None]
     return np.concatenate(
         [
             p,
@@ -196,10 +215,9 @@ def local_moments(pos_ned_m: np.ndarray, sigma: np.ndarray) -> np.ndarray:
             s[:, None],
             np.abs(s)[:, None],
             pp[:, _IU[0], _IU[1]],
-            w,
-            s[:, None] * w,
-            w * p,
-            w * w,
+            s[:, None] * _products(p, HESSIAN_TERMS),
+            _products(p, _THIRD),
+            _products(p, _FOURTH),
         ],
         axis=1,
     )
@@ -212,6 +230,7 @@ def estimates(
     rel_tol: float = REL_ZERO_L_SIGMA,
     ascent: str = "paper",
     compensate: np.ndarray | bool = True,
+    hessian: np.ndarray | bool = False,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Each aircraft's swarm numbers from its averaged moments z (N, MOMENT_WIDTH):
     (c (N, 3), P (N, 3, 3), eigenvalues of P ascending (N, 3), L (N, 3) = avg(sigma (p - c)),
@@ -224,7 +243,9 @@ def estimates(
     turn: m_d is the same). ascent "compensated" takes m_d from
     source_seeking.compensated_direction instead where `compensate` (bool or (N,): the caller's
     test that at least MIN_COMPENSATED_ROBOTS aircraft reach i), with the same `usable`: it is
-    then the central estimate's m_d when z is the exact average."""
+    then the central estimate's m_d when z is the exact average. Where `hessian` too (bool or
+    (N,): at least MIN_HESSIAN_ROBOTS reach i) it is the full horizontal Hessian's
+    (source_seeking.hessian_direction), elsewhere the one curvature's."""
     if ascent not in ASCENT_FORMS:
         raise ValueError(f"ascent must be one of {ASCENT_FORMS}, got {ascent!r}")
     z = np.asarray(z, dtype=float)
@@ -247,28 +268,77 @@ def estimates(
     if ascent == "compensated":
         rows = usable & np.broadcast_to(np.asarray(compensate, dtype=bool), usable.shape)
         if rows.any():
-            m[rows] = _compensated(z[rows], c[rows], P[rows], L[rows], s[rows])
+            full = np.broadcast_to(np.asarray(hessian, dtype=bool), usable.shape)[rows]
+            m[rows] = _compensated(z[rows], c[rows], P[rows], L[rows], s[rows], full)
             usable = usable & np.isfinite(m).all(axis=-1)
     return c, P, ev, L, m, usable
 
 
-def _compensated(z, c, P, L, s) -> np.ndarray:
-    """compensated_direction from averaged moments (rows where usable): the centred moments of
-    u = |x_h|^2 - avg |x_h|^2 from those of w = |p_h|^2, as |x_h|^2 = w - 2 c_h . p_h + |c_h|^2."""
-    w, sw, wp, ww = z[:, 14], z[:, 15], z[:, 16:19], z[:, 19]
-    ch = c[:, :2]
-    P_xu = wp - c * w[:, None] - 2.0 * np.einsum("nij,nj->ni", P[:, :, :2], ch)
-    cov_hw = wp[:, :2] - ch * w[:, None]
-    P_uu = (
-        (ww - w * w)
-        - 4.0 * np.einsum("ni,ni->n", ch, cov_hw)
-        + 4.0 * np.einsum("ni,nij,nj->n", ch, P[:, :2, :2], ch)
+def _compensated(z, c, P, L, s, full) -> np.ndarray:
+    """The compensated m_d from averaged moments (rows where usable): hessian_direction where
+    `full`, compensated_direction elsewhere. The centred moments of q = (x_n^2, x_e^2, x_n x_e)
+    minus their means, x = p - c, from the raw ones by the binomial expansion:
+    avg(x_a x_b x_c) = M3_abc - (c_a M2_bc + c_b M2_ac + c_c M2_ab) + 2 c_a c_b c_c and
+    avg(x_a x_b x_c x_d) = M4_abcd - (c_a M3_bcd + 3 more) + (c_a c_b M2_cd + 5 more)
+    - 3 c_a c_b c_c c_d. The one curvature's u = q_1 + q_2."""
+
+    def m2(i, j):
+        return z[:, _COL2[tuple(sorted((i, j)))]]
+
+    def m3(*t):
+        return z[:, _COL3[tuple(sorted(t))]]
+
+    def c3(a, b, d):  # avg(x_a x_b x_d)
+        return (
+            m3(a, b, d)
+            - c[:, a] * m2(b, d)
+            - c[:, b] * m2(a, d)
+            - c[:, d] * m2(a, b)
+            + 2.0 * c[:, a] * c[:, b] * c[:, d]
+        )
+
+    def c4(a, b, d, e):  # avg(x_a x_b x_d x_e), horizontal indices
+        idx = (a, b, d, e)
+        out = z[:, _COL4[tuple(sorted(idx))]] - 3.0 * np.prod(c[:, list(idx)], axis=1)
+        for k in range(4):
+            rest = idx[:k] + idx[k + 1 :]
+            out = out - c[:, idx[k]] * m3(*rest)
+        for k in range(4):
+            for m in range(k + 1, 4):
+                rest = tuple(idx[r] for r in range(4) if r not in (k, m))
+                out = out + c[:, idx[k]] * c[:, idx[m]] * m2(*rest)
+        return out
+
+    terms = HESSIAN_TERMS
+    P_xq = np.stack([np.stack([c3(a, b, d) for b, d in terms], axis=1) for a in range(3)], axis=1)
+    P_qq = np.stack(
+        [
+            np.stack([c4(b, d, b2, d2) - P[:, b, d] * P[:, b2, d2] for b2, d2 in terms], axis=1)
+            for b, d in terms
+        ],
+        axis=1,
     )
-    sp_h = L[:, :2] + s[:, None] * ch  # avg(sigma p_h)
-    r2 = np.trace(P[:, :2, :2], axis1=1, axis2=2)  # avg |x_h|^2
-    s_r2 = sw - 2.0 * np.einsum("ni,ni->n", ch, sp_h) + np.einsum("ni,ni->n", ch, ch) * s
-    L_u = s_r2 - s * r2
-    return compensated_direction(P, L, P_xu, L_u, P_uu)
+    sp = z[:, 3:6]
+    L_q = np.stack(
+        [
+            z[:, 14 + j]
+            - c[:, b] * sp[:, d]
+            - c[:, d] * sp[:, b]
+            + c[:, b] * c[:, d] * s
+            - s * P[:, b, d]
+            for j, (b, d) in enumerate(terms)
+        ],
+        axis=1,
+    )
+    out = np.empty_like(L)
+    if full.any():
+        out[full] = hessian_direction(P[full], L[full], P_xq[full], L_q[full], P_qq[full])
+    one = ~full
+    if one.any():
+        e = np.array([1.0, 1.0, 0.0])  # u = q_1 + q_2
+        P_xu, L_u, P_uu = P_xq[one] @ e, L_q[one] @ e, e @ P_qq[one] @ e
+        out[one] = compensated_direction(P[one], L[one], P_xu, L_u, P_uu)
+    return out
 
 
 def max_pairwise_angle(m: np.ndarray, mask: np.ndarray | None = None) -> float:

@@ -758,6 +758,7 @@ class Coordinator:
             cfg.rel_lambda,
             ascent=cfg.ascent,
             compensate=reach >= source_seeking.MIN_COMPENSATED_ROBOTS,
+            hessian=reach >= source_seeking.MIN_HESSIAN_ROBOTS,
         )
         return adj, c_est, m_est, usable, reach
 

@@ -334,6 +334,19 @@ horizontal positions do not explain: 4 robots leave one degree of freedom for th
 4-aircraft swarm had S_z / P_zz = 0.11 (10 aircraft: 0.89), so its compensated m_d kept it level
 153 m under a source it never reached (the paper's m_d reached it at 128 s; Aerosonde, 360 s)."""
 
+MIN_HESSIAN_ROBOTS = 8
+"""With at least this many robots the compensated fit takes the field's whole horizontal Hessian
+(`hessian_direction`: three curvatures, x_n^2, x_e^2 and x_n x_e) instead of one (the squared
+horizontal radius, `compensated_direction`). The fit then has seven unknowns, and 8 robots leave
+S_z a height the horizontal positions and their squares do not explain. In a field three times
+longer north than east (scales 2400, 800, 600 m) the one-curvature fit left a 10-aircraft
+Aerosonde swarm 73 m under the source (seed 1; seeds 2-4: +6.9, +20.9, +27.6 m; 360 s): the
+curvature it does not model leaks into the vertical as the tilt did."""
+
+HESSIAN_TERMS = ((0, 0), (1, 1), (0, 1))
+"""The horizontal quadratic terms of the full-Hessian fit, as index pairs of x: x_n^2, x_e^2,
+x_n x_e. Their sum over the first two is the squared horizontal radius of the one-curvature fit."""
+
 REL_CURVATURE_FLOOR = 1e-6
 """The curvature is not fitted when the part of the squared horizontal radius that the
 positions do not explain linearly is at or below this share of its variance (robots on a
@@ -387,6 +400,11 @@ def compensated_direction(
     with np.errstate(invalid="ignore", divide="ignore"):
         c = np.where(fit, (L_u - (P_xu * g0).sum(axis=-1)) / np.where(fit, s_u, 1.0), 0.0)
     g = g0 - c[..., None] * a
+    return _weighted_direction(P, P_inv, g)
+
+
+def _weighted_direction(P: np.ndarray, P_inv: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """blkdiag(P_hh, S_z) g / |.|, (..., 3) unit or NaN where it is zero."""
     # S_z = P_zz - P_zh P_hh^-1 P_hz, the Schur complement of P_hh: 1 / (P^-1)_zz
     d = np.concatenate(
         [(P[..., :2, :2] @ g[..., :2, None])[..., 0], (g[..., 2] / P_inv[..., 2, 2])[..., None]],
@@ -397,10 +415,60 @@ def compensated_direction(
         return np.where((norm > 0.0)[..., None], d / norm[..., None], np.nan)
 
 
+def hessian_direction(
+    P: np.ndarray,
+    L: np.ndarray,
+    P_xq: np.ndarray,
+    L_q: np.ndarray,
+    P_qq: np.ndarray,
+) -> np.ndarray:
+    """`compensated_direction` with the field's whole horizontal Hessian fitted, (..., 3) unit
+    or NaN.
+
+    With q = (x_n^2, x_e^2, x_n x_e) minus their means (HESSIAN_TERMS), the inputs are the
+    centred moments P = avg(x x^T) (..., 3, 3), L = avg(sigma x) (..., 3), P_xq = avg(x q^T)
+    (..., 3, 3: row a, column term j), L_q = avg(sigma q) (..., 3) and P_qq = avg(q q^T)
+    (..., 3, 3). The readings are fitted by least squares,
+    sigma_i ~ mean + g . x_i + h . q_i, which is exact for every field quadratic in the
+    horizontal position (sigma = a + g . x + x_h^T H_hh x_h / 2: h = (H_nn / 2, H_ee / 2, H_ne)),
+    whatever its curvatures and their axes; and m_d = blkdiag(P_hh, S_z) g / |.| as in
+    `compensated_direction`. Solved by the Schur complement of P in the normal equations:
+    g0 = P^-1 L, A = P^-1 P_xq, S_q = P_qq - P_xq^T A (what of q the positions x leave),
+    h = S_q^+ (L_q - P_xq^T g0), g = g0 - A h. S_q^+ inverts S_q on its eigenvectors whose
+    eigenvalue is above REL_CURVATURE_FLOOR times P_qq's largest, so a combination of the
+    terms that is linear in x (robots on a circle: q_1 + q_2) is not fitted, the others are.
+    Callers with fewer than MIN_HESSIAN_ROBOTS robots fit the one curvature
+    (`compensated_direction`). Properties (tests/controllers/test_compensated_ascent.py): those
+    of `compensated_direction`, and for every field quadratic in the horizontal position, the
+    direction is blkdiag(P_hh, S_z) g exactly: its vertical part is the vertical slope alone.
+    """
+    P = np.asarray(P, dtype=float)
+    L = np.asarray(L, dtype=float)
+    P_xq = np.asarray(P_xq, dtype=float)
+    L_q = np.asarray(L_q, dtype=float)
+    P_qq = np.asarray(P_qq, dtype=float)
+    P_inv = np.linalg.inv(P)
+    g0 = (P_inv @ L[..., None])[..., 0]
+    A = P_inv @ P_xq
+    S_q = P_qq - np.swapaxes(P_xq, -1, -2) @ A
+    S_q = 0.5 * (S_q + np.swapaxes(S_q, -1, -2))
+    r = L_q - (np.swapaxes(P_xq, -1, -2) @ g0[..., None])[..., 0]
+    ev, V = np.linalg.eigh(S_q)
+    floor = REL_CURVATURE_FLOOR * np.linalg.eigvalsh(P_qq)[..., -1:]
+    keep = ev > floor
+    with np.errstate(invalid="ignore", divide="ignore"):
+        inv_ev = np.where(keep, 1.0 / np.where(keep, ev, 1.0), 0.0)
+    h = (V @ (inv_ev * (np.swapaxes(V, -1, -2) @ r[..., None])[..., 0])[..., None])[..., 0]
+    g = g0 - (A @ h[..., None])[..., 0]
+    return _weighted_direction(P, P_inv, g)
+
+
 def compensated_ascent(x: np.ndarray, sigma: np.ndarray) -> np.ndarray:
-    """`compensated_direction` of one swarm from its centroid-relative positions x (N, 3) and
-    readings (N,); (3,) unit or NaN. With fewer than MIN_COMPENSATED_ROBOTS robots, the paper's
-    L_sigma / |L_sigma| (NaN where it is zero). The deployment must be non-degenerate."""
+    """The compensated m_d of one swarm from its centroid-relative positions x (N, 3) and
+    readings (N,); (3,) unit or NaN: `hessian_direction` with MIN_HESSIAN_ROBOTS robots or
+    more, `compensated_direction` (one curvature) with MIN_COMPENSATED_ROBOTS or more, and with
+    fewer the paper's L_sigma / |L_sigma| (NaN where it is zero). The deployment must be
+    non-degenerate."""
     x = np.asarray(x, dtype=float)
     s = np.asarray(sigma, dtype=float)
     n = len(x)
@@ -409,6 +477,10 @@ def compensated_ascent(x: np.ndarray, sigma: np.ndarray) -> np.ndarray:
     if n < MIN_COMPENSATED_ROBOTS:
         norm = math.sqrt(L @ L)
         return L / norm if norm > 0.0 else np.full(3, np.nan)
+    if n >= MIN_HESSIAN_ROBOTS:
+        q = np.stack([x[:, a] * x[:, b] for a, b in HESSIAN_TERMS], axis=1)
+        q = q - q.mean(axis=0)
+        return hessian_direction(x.T @ x / n, L, x.T @ q / n, s @ q / n, q.T @ q / n)
     r2 = x[:, 0] * x[:, 0] + x[:, 1] * x[:, 1]
     u = r2 - r2.mean()
     return compensated_direction(x.T @ x / n, L, u @ x / n, s @ u / n, u @ u / n)

@@ -211,26 +211,58 @@ def test_the_exact_average_gives_the_central_estimate():
     assert cs.max_pairwise_angle(m) < 1e-6
 
 
-@pytest.mark.parametrize("n", [5, 6, 10])
-def test_the_exact_average_gives_the_central_compensated_direction(n):
-    """From the averaged moments (w = |p_h|^2 among them) each aircraft's m_d is the central
-    one of source_seeking.compensated_ascent: compensated with 6 or more aircraft (and then not
-    the paper's direction), the paper's with 5."""
+@pytest.mark.parametrize("n", [5, 6, 7, 8, 10])
+@pytest.mark.parametrize("scale_m", [(1200.0, 1200.0, 600.0), (2400.0, 800.0, 600.0)])
+def test_the_exact_average_gives_the_central_compensated_direction(n, scale_m):
+    """From the averaged moments (sigma p_h p_h^T, the third and fourth moments among them)
+    each aircraft's m_d is the central one of source_seeking.compensated_ascent: the full
+    horizontal Hessian's with 8 or more aircraft, the one curvature's with 6 or 7 (and then not
+    the paper's direction), the paper's with 5; in a round field and one three times longer
+    north than east, over a tilted deployment 2 km from the origin whose heights follow the
+    squares of the horizontal positions."""
     p, _ = deployment(n, 3)
-    p[:, 2] += 0.08 * (p[:, 0] - p[:, 0].mean())  # a tilted deployment
-    s = GaussianField((4500.0, 700.0, -450.0), (1200.0, 1200.0, 600.0))(p)
+    x = p - p.mean(axis=0)
+    p[:, 2] += 0.08 * x[:, 0] + 2e-4 * x[:, 0] * x[:, 1] - 1e-4 * (x[:, 0] ** 2 - x[:, 1] ** 2)
+    s = GaussianField((4500.0, 700.0, -450.0), scale_m)(p)
     z = cs.consensus_rounds(cs.local_moments(p, s), cs.metropolis_weights(~np.eye(n, dtype=bool)),
                             1)  # fmt: skip
     compensate = n >= source_seeking.MIN_COMPENSATED_ROBOTS
-    *_, m, usable = cs.estimates(z, 1.0, ascent="compensated", compensate=compensate)
+    full = n >= source_seeking.MIN_HESSIAN_ROBOTS
+    *_, m, usable = cs.estimates(z, 1.0, ascent="compensated", compensate=compensate, hessian=full)
     x = p - p.mean(axis=0)
     central = source_seeking.compensated_ascent(x, s)
     assert usable.all()
-    np.testing.assert_allclose(m, np.tile(central, (n, 1)), atol=1e-7)
+    np.testing.assert_allclose(m, np.tile(central, (n, 1)), atol=1e-9)
     angle = np.degrees(np.arccos(min(1.0, central @ source_seeking.ascent_direction(p, s))))
     assert angle > 0.5 if compensate else angle < 1e-6
+    if full:  # the one curvature's direction is another one
+        *_, one, _ = cs.estimates(z, 1.0, ascent="compensated", compensate=True, hessian=False)
+        assert np.degrees(np.arccos(min(1.0, central @ one[0]))) > 0.2
     with pytest.raises(ValueError, match="ascent must be one of"):
         cs.estimates(z, 1.0, ascent="gradient")
+
+
+def test_the_moments_fit_one_mavlink_frame():
+    """29 floats per aircraft per round (a later frame carries at most 58)."""
+    p, s = deployment(9, 1)
+    assert cs.local_moments(p, s).shape == (9, cs.MOMENT_WIDTH) and cs.MOMENT_WIDTH == 29
+
+
+def test_aircraft_reached_by_different_counts_fit_each_its_own_way():
+    """A (N,) hessian mask: the rows where it is set fit the whole horizontal Hessian, the
+    others one curvature, row by row as when each is asked alone."""
+    n = 10
+    p, _ = deployment(n, 5)
+    s = GaussianField((4500.0, 700.0, -450.0), (2400.0, 800.0, 600.0))(p)
+    z = cs.consensus_rounds(cs.local_moments(p, s), cs.metropolis_weights(~np.eye(n, dtype=bool)),
+                            1)  # fmt: skip
+    mask = np.arange(n) % 3 == 0
+    *_, m, _ = cs.estimates(z, 1.0, ascent="compensated", hessian=mask)
+    *_, m_full, _ = cs.estimates(z, 1.0, ascent="compensated", hessian=True)
+    *_, m_one, _ = cs.estimates(z, 1.0, ascent="compensated", hessian=False)
+    np.testing.assert_array_equal(m[mask], m_full[mask])
+    np.testing.assert_array_equal(m[~mask], m_one[~mask])
+    assert np.linalg.norm(m_full[0] - m_one[0]) > 1e-3
 
 
 @settings(max_examples=40, deadline=None)
