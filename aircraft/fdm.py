@@ -307,12 +307,17 @@ class Aircraft:
         the earth's rotation and curvature acting on a ground speed changed by the wind (of order
         2 Omega |wind|, 1e-3 m/s^2 for 12 m/s).
 
-        Through JSBSim's initial condition, which this writes in the order its setters keep the
-        other terms (attitude, which keeps the body velocity; the NED velocity, which keeps the
-        initial condition's wind; its horizontal wind, which keeps the ground velocity); `run_ic`
-        hands the wind to the atmosphere (`FGFDMExec::Initialize`). The initial condition has
-        no vertical wind to write, so that one goes to the atmosphere after it. Raises TrimError
-        if the airspeed or the ground velocity that results is not the one meant."""
+        Written to JSBSim's initial condition: the attitude and body rates, then the velocity
+        over the ground (NED, all three components, so whatever the setters keep), then the
+        horizontal wind (`ic/vw-mag-fps`, `ic/vw-dir-deg`, which keep the ground velocity).
+        `run_ic` hands that wind to the atmosphere (`FGFDMExec::Initialize`) and initialises
+        JSBSim's own state, its integrators' derivatives included, in it; the initial
+        condition's own airspeed, off by twice the wind (above), is read by nothing after. The
+        initial condition has no vertical wind to write: that one goes to the atmosphere after
+        `run_ic`, and so JSBSim's state starts without it (measured in 2 m/s down, after 1 s:
+        the vertical speed through the air 0.017 m/s off for the Aerosonde, 0.007 for the
+        c172x; a horizontal wind left out of the initial condition puts 0.04 m/s there). Raises
+        TrimError if the airspeed or the ground velocity that results is not the one meant."""
         vel_air = np.array([self.read("vn_mps"), self.read("ve_mps"), self.read("vd_mps")])
         for ic, key in (
             ("ic_roll_rad", "roll_rad"), ("ic_pitch_rad", "pitch_rad"),
@@ -324,13 +329,13 @@ class Aircraft:
         for ic, v in zip(("ic_vn_mps", "ic_ve_mps", "ic_vd_mps"), ground, strict=True):
             self.write(ic, v)
         speed = math.hypot(wind[0], wind[1])
-        if speed > 0.0:
+        if speed > 0.0:  # JSBSim 1.3.3: toward which it blows, 0 deg north (measured)
             self.write("ic_wind_speed_mps", speed)
             self.write("ic_wind_dir_rad", math.atan2(wind[1], wind[0]))
         if not self._fdm.run_ic():
             raise TrimError(airspeed, alt, "JSBSim refused the initial conditions in the wind")
         self.set_wind_ned_mps(wind)
-        self._settle()  # the air data of the state now, the vertical wind included
+        self._settle()  # the air data in the wind written last
         vel = np.array([self.read("vn_mps"), self.read("ve_mps"), self.read("vd_mps")])
         va = self.read("airspeed_mps")
         if abs(va - airspeed) > START_AIRSPEED_TOL_MPS or not np.allclose(
