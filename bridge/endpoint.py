@@ -7,7 +7,9 @@ Contract (DESIGN.md section 7):
 - Telemetry streams at settable rates (DEFAULT_RATES_HZ; SET_MESSAGE_INTERVAL changes them):
   ATTITUDE_QUATERNION, ATTITUDE, LOCAL_POSITION_NED, GLOBAL_POSITION_INT, VFR_HUD, SYS_STATUS,
   GPS_RAW_INT, HOME_POSITION, EXTENDED_SYS_STATE, and the field reading at the aircraft position as
-  NAMED_VALUE_FLOAT "sigma" (when a field is given; its stream is NAMED_VALUE_FLOAT's id).
+  NAMED_VALUE_FLOAT "sigma" (when a field or a sensor is given; its stream is NAMED_VALUE_FLOAT's
+  id): the sensor's reading (`Sensor.read`, with its noise and reading rate) when there is one,
+  else the field's exact value.
 - Links: link 0 (the offboard link, `poll`'s frames) and any link opened with `open_link` (a
   ground station's, out of `take_link_frames`) each have their own stream rates, schedules and
   sequence numbers, as PX4 keeps them per mavlink instance and ArduPilot per channel: a
@@ -57,6 +59,7 @@ import logging
 import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -126,6 +129,14 @@ _ID_AUTOPILOT_VERSION = message_id("AUTOPILOT_VERSION")
 Field = Callable[[np.ndarray], np.ndarray]
 
 
+class Sensor(Protocol):
+    """What the endpoint reads the field through: a reading at the vehicle's time t_s and
+    position (3,), as the vehicle's sensor gives it (aircraft/sensor.py's FieldSensor, with its
+    noise and reading rate, or a real sensor's driver)."""
+
+    def read(self, t_s: float, pos_ned_m: np.ndarray) -> float: ...
+
+
 @dataclass(slots=True)
 class EndpointCounters:
     """What the endpoint has seen and done, for logs, tests and SYS_STATUS errors_comm."""
@@ -165,7 +176,10 @@ class VehicleEndpoint:
         autopilot: the autopilot it speaks for (aircraft.flight_stack.FlightStack in SITL).
         sysid: MAVLink system id of the vehicle (1..255).
         compid: its component id (1, the autopilot).
-        field: sigma at local NED positions, (..., 3) -> (...); None sends no "sigma".
+        field: sigma at local NED positions, (..., 3) -> (...), read exactly at every
+            NAMED_VALUE_FLOAT; None (and no sensor) sends no "sigma".
+        sensor: the vehicle's field sensor (`Sensor`: its reading at the poll's time and the
+            aircraft's position), sampled for "sigma" instead of `field` when given.
         home: the geodetic home, which is the origin of the autopilot's local NED frame
             (LOCAL_POSITION_NED and HOME_POSITION x, y, z are relative to it). None takes the
             aircraft's first reported position, at its reported local position.
@@ -188,6 +202,7 @@ class VehicleEndpoint:
         *,
         compid: int = AUTOPILOT_COMPID,
         field: Field | None = None,
+        sensor: Sensor | None = None,
         home: GeodeticOrigin | None = None,
         rates_hz: Mapping[str, float | None] | None = None,
         dialect: Dialect | None = None,
@@ -202,6 +217,7 @@ class VehicleEndpoint:
         self.sysid = sysid
         self.compid = compid
         self.field = field
+        self.sensor = sensor
         self.dialect = dialect or dialects.dialect_for(autopilot.personality)
         self.stream = MavlinkStream(sysid, compid)
         self.datagrams = bool(datagrams)
@@ -748,9 +764,12 @@ class VehicleEndpoint:
                     return None
                 return self.dialect.wind_fields(wind, codec.time_usec(t), state.alt_msl_m)
             if name == "NAMED_VALUE_FLOAT":
-                if self.field is None:
+                if self.sensor is not None:
+                    sigma = float(self.sensor.read(t, np.asarray(state.pos_ned_m)))
+                elif self.field is not None:
+                    sigma = float(np.asarray(self.field(np.asarray(state.pos_ned_m))))
+                else:
                     return None
-                sigma = float(np.asarray(self.field(np.asarray(state.pos_ned_m))))
                 return codec.sigma_fields(sigma, ms)
         except (codec.CodecError, ValueError, TypeError) as exc:
             self.counters.telemetry_skipped += 1

@@ -23,6 +23,15 @@ from dataclasses import dataclass
 
 from aircraft.fdm import DEFAULT_ORIGIN, Aircraft
 from aircraft.flight_stack import FlightStack, control_decimation
+from aircraft.sensor import (
+    MAX_NOISE_ABS,
+    MAX_NOISE_REL,
+    MAX_RATE_HZ,
+    MAX_TAU_S,
+    FieldSensor,
+    ReadingNoise,
+    sensor_rng,
+)
 from bridge.dialects import dialect_for
 from bridge.endpoint import DEFAULT_RATES_HZ, VehicleEndpoint
 from bridge.signing import SigningKeyError, load_signing_key
@@ -87,7 +96,10 @@ class VehicleDescription:
     `udpout:127.0.0.1:{BASE_PORT + instance}`. `stream_rates_hz` overrides the endpoint's
     telemetry rates ((message name, Hz) pairs; 0 turns a stream off). `seed` is the random seed
     of JSBSim and of the turbulence. `speedup` paces a vehicle process (simulated s per wall s);
-    lockstep runs ignore it and the address.
+    lockstep runs ignore it and the address. The field sensor (aircraft/sensor.py): reading
+    noise relative to the reading and absolute (standard deviations), its correlation time (0:
+    white), the reading rate (0: a sample at every NAMED_VALUE_FLOAT) and `reading_seed`, the
+    run's seed, from which with the system id the vehicle's own noise stream is drawn.
     """
 
     instance: int = 0
@@ -111,6 +123,11 @@ class VehicleDescription:
     signing_state: str = SIGNING_STATE[0]  # with a key and no state file: refuse, or start anew
     stream_rates_hz: tuple[tuple[str, float], ...] = ()
     gcs_connect: str = GCS_CONNECT
+    reading_noise_rel: float = 0.0
+    reading_noise_abs: float = 0.0
+    reading_noise_tau_s: float = 0.0
+    reading_rate_hz: float = 0.0
+    reading_seed: int = 0
 
     @property
     def sysid(self) -> int:
@@ -176,6 +193,22 @@ class VehicleDescription:
             raise VehicleDescriptionError(
                 f"--wind-ned-mps must be 3 finite components of at most {MAX_WIND_MPS:g} m/s, "
                 f"got {self.wind_ned_mps!r}"
+            )
+        for name, hi in (
+            ("reading_noise_rel", MAX_NOISE_REL),
+            ("reading_noise_abs", MAX_NOISE_ABS),
+            ("reading_noise_tau_s", MAX_TAU_S),
+            ("reading_rate_hz", MAX_RATE_HZ),
+        ):
+            if why := checks.in_interval(getattr(self, name), 0.0, hi):
+                raise VehicleDescriptionError(f"--{_flag(name)} {why}")
+        if (
+            isinstance(self.reading_seed, bool)
+            or not isinstance(self.reading_seed, int)
+            or self.reading_seed < 0
+        ):
+            raise VehicleDescriptionError(
+                f"--reading-seed must be an integer >= 0, got {self.reading_seed!r}"
             )
         if why := checks.one_of(self.signing_state, SIGNING_STATE):
             raise VehicleDescriptionError(f"--signing-state {why}")
@@ -380,6 +413,43 @@ def argument_parser() -> argparse.ArgumentParser:
         f"(default {d.turbulence})",
     )
     p.add_argument(
+        "--reading-noise-rel",
+        type=float,
+        default=d.reading_noise_rel,
+        metavar="R",
+        help="the field sensor's noise, relative: standard deviation R |sigma| (default "
+        f"{d.reading_noise_rel:g}: exact)",
+    )
+    p.add_argument(
+        "--reading-noise-abs",
+        type=float,
+        default=d.reading_noise_abs,
+        metavar="A",
+        help=f"and absolute: standard deviation A (default {d.reading_noise_abs:g})",
+    )
+    p.add_argument(
+        "--reading-noise-tau-s",
+        type=float,
+        default=d.reading_noise_tau_s,
+        metavar="T",
+        help="the noise's correlation time, s: first-order Gauss-Markov, exp(-dt / T) (default "
+        f"{d.reading_noise_tau_s:g}: white)",
+    )
+    p.add_argument(
+        "--reading-rate-hz",
+        type=float,
+        default=d.reading_rate_hz,
+        help="the field sensor's reading rate, Hz: samples per second, each held until the "
+        f"next (default {d.reading_rate_hz:g}: a sample at every NAMED_VALUE_FLOAT 'sigma')",
+    )
+    p.add_argument(
+        "--reading-seed",
+        type=int,
+        default=d.reading_seed,
+        help="the run's seed, from which with the system id the reading noise is drawn "
+        f"(numpy SeedSequence; default {d.reading_seed})",
+    )
+    p.add_argument(
         "--signing-key",
         metavar="FILE",
         help="MAVLink 2 signing key file (32 raw bytes or 64 hex digits): sign everything, "
@@ -484,10 +554,12 @@ def build_vehicle(
     if d.turbulence != "none":
         aircraft.set_turbulence(d.turbulence)
     stack = FlightStack(aircraft, personality=d.autopilot, control_hz=d.control_hz)
+    field = parse_field_spec(d.field)
     endpoint = VehicleEndpoint(
         stack,
         d.sysid,
-        field=parse_field_spec(d.field),
+        field=field,
+        sensor=field_sensor(d, field),
         home=d.origin,
         rates_hz=dict(d.stream_rates_hz) or None,
         signing_key=signing_key,
@@ -495,6 +567,14 @@ def build_vehicle(
         extra_params=airframe_params(d.airframe, d.autopilot),
     )
     return stack, endpoint
+
+
+def field_sensor(description: VehicleDescription, field) -> FieldSensor:
+    """The vehicle's field sensor (aircraft/sensor.py): `field` read with the description's
+    noise and reading rate, the noise drawn from the vehicle's own stream of the run's seed."""
+    d = description
+    noise = ReadingNoise(d.reading_noise_rel, d.reading_noise_abs, d.reading_noise_tau_s)
+    return FieldSensor(field, noise, d.reading_rate_hz, sensor_rng(d.reading_seed, d.sysid))
 
 
 def airframe_params(airframe: str, autopilot: str) -> tuple[ParamSpec, ...]:

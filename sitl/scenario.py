@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from aircraft.sensor import MAX_NOISE_ABS, MAX_NOISE_REL, MAX_RATE_HZ, MAX_TAU_S
 from bridge.outer_loop import ON_TAKEOVER
 from bridge.signing import SigningKeyError, load_signing_key
 from controllers import checks
@@ -185,6 +186,16 @@ class SwarmScenario:
     comm_range_m: float = 5000.0
     mesh_drop_rate: float = 0.0
     consensus_rounds: int = 50
+    # the field sensor of each vehicle (aircraft/sensor.py), applied where the vehicle measures:
+    # reading = sigma (1 + reading_noise_rel e_rel) + reading_noise_abs e_abs, with e_rel, e_abs
+    # unit-variance noise, white (reading_noise_tau_s = 0) or first-order Gauss-Markov of
+    # correlation time reading_noise_tau_s; each vehicle's noise its own stream of seed and its
+    # system id; reading_rate_hz samples per second, each held until the next (0: a sample at
+    # every NAMED_VALUE_FLOAT)
+    reading_noise_rel: float = _VEHICLE.reading_noise_rel
+    reading_noise_abs: float = _VEHICLE.reading_noise_abs
+    reading_noise_tau_s: float = _VEHICLE.reading_noise_tau_s
+    reading_rate_hz: float = _VEHICLE.reading_rate_hz
 
     def __post_init__(self) -> None:
         if _is_nan(self.spread_horizontal_m) and isinstance(self.n, int):
@@ -273,6 +284,11 @@ class SwarmScenario:
                 signing_key_file=self.signing_key_file or None,
                 stream_rates_hz=tuple(UNREAD_STREAM_RATES_HZ.items()),
                 gcs_connect=f"udpout:127.0.0.1:{self.gcs_port}" if self.gcs_port else NO_GCS,
+                reading_noise_rel=float(self.reading_noise_rel),
+                reading_noise_abs=float(self.reading_noise_abs),
+                reading_noise_tau_s=float(self.reading_noise_tau_s),
+                reading_rate_hz=float(self.reading_rate_hz),
+                reading_seed=self.seed,
             )
             for i, p in enumerate(starts)
         ]
@@ -377,6 +393,7 @@ def _validate(s: SwarmScenario) -> None:
             raise bad(key, why)
     if why := checks.positive(s.airspeed_mps):
         raise bad("airspeed_mps", why)
+    _validate_sensor(s)
 
     if not 50 < s.alt_m <= MAX_EXTENT_M:
         raise bad(
@@ -508,6 +525,37 @@ def _validate(s: SwarmScenario) -> None:
         raise bad("wind_ned_mps", f"wind above 40 m/s is beyond the airframe, got {s.wind_ned_mps}")
 
 
+def _validate_sensor(s: SwarmScenario) -> None:
+    """The reading noise's and the reading rate's keys: each in its range, and only where a
+    vehicle's sensor gives the readings (field "measured", model "jsbsim")."""
+    for key, hi, unit in (
+        ("reading_noise_rel", MAX_NOISE_REL, ""),
+        ("reading_noise_abs", MAX_NOISE_ABS, ""),
+        ("reading_noise_tau_s", MAX_TAU_S, "s"),
+        ("reading_rate_hz", MAX_RATE_HZ, "Hz"),
+    ):
+        if why := checks.in_interval(getattr(s, key), 0.0, hi, unit):
+            raise key_error(key, why)
+    sensed = [k for k in ("reading_noise_rel", "reading_noise_abs") if getattr(s, k) > 0.0]
+    if s.reading_rate_hz > 0.0:
+        sensed.append("reading_rate_hz")
+    for key in sensed:
+        if s.field != "measured":
+            raise key_error(
+                key,
+                f"is the vehicles' sensor's, and field {s.field!r} reads no sensor (the "
+                "coordinator evaluates the field itself): use field 'measured'",
+                "field",
+            )
+        if s.model != "jsbsim":
+            raise key_error(
+                key,
+                f"is the vehicles' sensor's, and model {s.model!r} has no vehicles: use model "
+                "'jsbsim'",
+                "model",
+            )
+
+
 def field_names() -> list[str]:
     return [f.name for f in dataclasses.fields(SwarmScenario)]
 
@@ -565,6 +613,20 @@ KEY_HELP: dict[str, tuple[str, str]] = {
     "comm_range_m": ("m", "consensus: aircraft within this range hear each other"),
     "mesh_drop_rate": ("", "consensus: probability a mesh link is lost for a tick, in [0, 1)"),
     "consensus_rounds": ("", f"consensus: rounds per control tick, 1 to {MAX_CONSENSUS_ROUNDS}"),
+    "reading_noise_rel": (
+        "",
+        f"each vehicle's field sensor: noise standard deviation relative to the reading, in "
+        f"[0, {MAX_NOISE_REL:g}] (0: exact)",
+    ),
+    "reading_noise_abs": ("", "and absolute, >= 0, in the field's unit (0: none)"),
+    "reading_noise_tau_s": (
+        "s",
+        "the reading noise's correlation time: first-order Gauss-Markov, 0: white",
+    ),
+    "reading_rate_hz": (
+        "Hz",
+        "the sensor's samples per second, each held until the next; 0: one every 'sigma' sent",
+    ),
 }
 """What each scenario key is, and its unit ("" for none): the command lines' --help lists
 every key from it, with SwarmScenario's defaults (a test keeps it and the fields one set)."""

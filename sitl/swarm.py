@@ -397,6 +397,34 @@ def build_parser() -> argparse.ArgumentParser:
         "aircraft's bank (it jumps as m_d passes the vertical); aircraft and level, the older "
         f"forms without the turn-round target (default {_D.desired_roll})",
     )
+    r = p.add_argument_group("the vehicles' field sensor (readings as a sensor gives them)")
+    r.add_argument(
+        "--reading-noise-rel",
+        type=float,
+        metavar="R",
+        help="noise on each reading, standard deviation R times the reading (default "
+        f"{_D.reading_noise_rel:g}: exact)",
+    )
+    r.add_argument(
+        "--reading-noise-abs",
+        type=float,
+        metavar="A",
+        help=f"and absolute, standard deviation A (default {_D.reading_noise_abs:g})",
+    )
+    r.add_argument(
+        "--reading-noise-tau-s",
+        type=float,
+        metavar="T",
+        help="the noise's correlation time, s: first-order Gauss-Markov, correlation "
+        f"exp(-dt / T); 0: white (default {_D.reading_noise_tau_s:g}); seeded from --seed",
+    )
+    r.add_argument(
+        "--reading-rate-hz",
+        type=float,
+        metavar="HZ",
+        help="the sensor's reading rate, Hz: samples per second, each held until the next "
+        f"(default {_D.reading_rate_hz:g}: a sample for every 'sigma' the vehicle sends)",
+    )
     e = p.add_argument_group("estimator (where L_sigma comes from)")
     e.add_argument(
         "--estimator",
@@ -478,6 +506,8 @@ _FLAG_KEYS = {
     "mesh_drop_rate": "mesh_drop_rate", "consensus_rounds": "consensus_rounds",
     "alt_m": "alt_m", "spread_m": "spread_horizontal_m",
     "spread_vertical_m": "spread_vertical_m",
+    "reading_noise_rel": "reading_noise_rel", "reading_noise_abs": "reading_noise_abs",
+    "reading_noise_tau_s": "reading_noise_tau_s", "reading_rate_hz": "reading_rate_hz",
 }  # fmt: skip
 """Each flag (its argparse dest) and the scenario key it sets."""
 _VECTOR_FLAGS = {

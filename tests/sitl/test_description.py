@@ -51,6 +51,11 @@ ODD = VehicleDescription(
     signing_state="new",
     stream_rates_hz=(("ATTITUDE", 2.0), ("GPS_RAW_INT", 0.0), ("VFR_HUD", 3.3333333333333335)),
     gcs_connect="udpout:127.0.0.1:16290",
+    reading_noise_rel=0.0125,
+    reading_noise_abs=0.003,
+    reading_noise_tau_s=2.5,
+    reading_rate_hz=7.5,
+    reading_seed=99,
 )
 
 

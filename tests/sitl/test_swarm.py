@@ -267,6 +267,13 @@ def test_the_geometry_flags_fly_the_swarm_they_describe(tmp_path):
         (["--wind-ned-mps", "1,x,3"], ["--wind-ned-mps '1,x,3': expected N,E,D in m/s"]),
         (["--realtime", "--estimator", "consensus"],
          ["--estimator consensus: consensus is lockstep-only", "(with --realtime)"]),
+        (["--reading-noise-rel", "-0.01"], ["--reading-noise-rel -0.01: must be in [0, 10]"]),
+        (["--reading-noise-tau-s", "-1"], ["--reading-noise-tau-s -1: must be in [0, 86400] s"]),
+        (["--reading-rate-hz", "2000"], ["--reading-rate-hz 2000: must be in [0, 1000] Hz"]),
+        (["--reading-noise-abs", "0.1", "--field", "virtual"],
+         ["--reading-noise-abs 0.1: is the vehicles' sensor's", "(with --field virtual)"]),
+        (["--reading-noise-rel", "0.01", "--model", "unicycle"],
+         ["--reading-noise-rel 0.01: is the vehicles' sensor's", "(with --model unicycle)"]),
     ],
 )  # fmt: skip
 def test_a_bad_flag_is_refused_naming_the_flag(tmp_path, capsys, args, words):
