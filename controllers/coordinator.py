@@ -37,6 +37,14 @@ the airframe's turn rate at its bank limit (m_d cannot be followed faster than t
 Prop. 3's k2, D0 and lambda_min(P0) are computed at the first step with a usable deployment and
 reported, not used.
 
+The m_d rate bound (`m_d_rate_bound`, on by default). Prop. 2's gain k1 = sqrt(2) omega_m_max /
+mu_star keeps mu below mu_star only while ||dm_d/dt|| <= omega_m_max; an m_d from noisy readings
+(or from a consensus of few rounds) turns faster than any aircraft. Each aircraft's flown m_d
+is therefore turned toward the step's direction by at most omega_m_max dt per step, on the
+sphere (`_bound_m_d_rate`), for the central and the consensus estimators alike, the hold-course
+and height-floor directions included; an aircraft commanded anew takes its direction as it is.
+The output's m_d_each_ned is the flown one; m_d_ned (and m_d_estimate_ned) the estimates.
+
 Hold course. With fewer than `min_live` aircraft in the estimate, a degenerate deployment
 (lambda_min(P) <= max(min_lambda_m2, rel_lambda lambda_max(P))) or no ascent direction
 (|L_sigma| ~ 0), L_sigma means nothing: every aircraft is then given m_d = its own horizontal
@@ -136,6 +144,9 @@ class Coordinator:
             raise ValueError("estimator 'consensus' needs a mesh (controllers.consensus.Mesh)")
         self.config = config
         self._gain = config.gain  # k_w of every step (the config is frozen)
+        # the turn rate of m_d behind the gain, k_w = sqrt(2) omega_m_max / mu_star (Prop. 2):
+        # omega_m_max itself unless k_w is configured
+        self._m_d_rate_max_rps = self._gain * config.mu_star_rad / math.sqrt(2.0)
         self.mesh = mesh
         self._was_connected: bool | None = None
         self._warned_split = False
@@ -157,6 +168,7 @@ class Coordinator:
         self._sigma = np.full(n, np.nan)
         self._latest_bad = np.zeros(n, dtype=bool)
         self._was_live = np.zeros(n, dtype=bool)
+        self._m_flown = np.full((n, 3), np.nan)  # each aircraft's last flown m_d (the bound's)
         self._last_step_t_s: float | None = None
         self._hold = AirspeedHold(n, config.airspeed_gains)
         self._k2 = self._D0 = self._lam0 = float("nan")
@@ -361,6 +373,7 @@ class Coordinator:
         est = self._swarm_estimate(sigma, in_est)
         hold = est.status is not SwarmStatus.OK
         dirs = self._directions(t_s, est.m_d, hold, sigma, in_est, roll.commandable)
+        dirs = dirs._replace(m_each=self._bound_m_d_rate(dt_s, dirs.m_each, roll.commandable))
         speed = self._airspeed_flown(dt_s, roll.joined_mask)
         if dirs.dist is None:
             side = self._swarm_turn_side(dirs.m_each, roll.commandable & ~dirs.floor, hold)
@@ -508,6 +521,31 @@ class Coordinator:
             m_each, floor = height_floor(m_each, self._pos, cfg.min_height_m, cfg.limits)
             floor &= commandable
         return _Directions(v, R, dist, m_each, floor)
+
+    def _bound_m_d_rate(
+        self, dt_s: float, m_each: np.ndarray, commandable: np.ndarray
+    ) -> np.ndarray:
+        """Each aircraft's flown m_d, (N, 3), its rotation since the last step bounded at
+        omega_m_max dt_s (Prop. 2's premise, ||dm_d/dt|| <= omega_m_max, by construction;
+        config.m_d_rate_bound): the direction of this step (the estimate's, the rally point's, the
+        course held, the height floor's) where it is within that angle of the last flown one,
+        else the last one turned toward it by exactly that angle on the sphere
+        (vec.rotate_toward). An aircraft commanded for the first time, or again after a step
+        without a command (one that rejoins the estimate among them), takes the direction as
+        it is: its last flown m_d is forgotten in every step it is not commandable."""
+        if not self.config.m_d_rate_bound:
+            return m_each
+        prev = self._m_flown
+        fresh = ~vec.finite_rows(prev, 1) | ~vec.finite_rows(m_each, 1)
+        if fresh.all():
+            out = m_each
+        else:
+            turned = vec.rotate_toward(
+                np.where(fresh[:, None], m_each, prev), m_each, self._m_d_rate_max_rps * dt_s
+            )
+            out = np.where(fresh[:, None], m_each, turned)
+        self._m_flown = np.where(commandable[:, None], out, np.nan)
+        return out
 
     def _airspeed_flown(self, dt_s: float, joined_mask: np.ndarray) -> np.ndarray:
         """The airspeed the energy control flies, low-passed (time constant airspeed_tau_s)."""

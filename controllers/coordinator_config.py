@@ -64,6 +64,9 @@ class CoordinatorConfig:
     of aircraft is hundreds of metres wide and tens deep, and both outweigh the vertical slope
     there); "paper" takes m_d = L_sigma / |L_sigma| (eq. md) as the paper does (DESIGN.md
     section 6, item 7).
+    m_d_rate_bound True (default) turns each aircraft's flown m_d by at most omega_m_max dt per
+    step (the omega_m_max behind the gain: k_w mu_star / sqrt(2)), so that Prop. 2's premise
+    ||dm_d/dt|| <= omega_m_max holds by construction (Coordinator._bound_m_d_rate).
     """
 
     n_aircraft: int
@@ -95,6 +98,7 @@ class CoordinatorConfig:
     estimator: str = "central"
     ascent: str = "compensated"
     consensus_rounds: int = 50
+    m_d_rate_bound: bool = True
 
     def __post_init__(self) -> None:
         if int(self.n_aircraft) != self.n_aircraft or self.n_aircraft < 1:

@@ -111,6 +111,29 @@ def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     )
 
 
+def rotate_toward(a: np.ndarray, b: np.ndarray, max_angle_rad) -> np.ndarray:
+    """Unit vectors a turned toward unit vectors b by at most max_angle_rad on the sphere,
+    (..., 3), (..., 3), (...) or a number -> (..., 3): b itself where the angle between them is
+    at most max_angle_rad, else a rotated by exactly max_angle_rad in the plane of a and b,
+    cos(max) a + sin(max) c with c the unit part of b orthogonal to a. For b opposite a (no such
+    plane) c is horizontal, e_down x a normalised (north for a vertical a), so that the turn is
+    the same each time."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    lim = np.asarray(max_angle_rad, dtype=float)
+    cos_ab = dot(a, b).clip(-1.0, 1.0)
+    perp = b - cos_ab[..., None] * a
+    s = norm2(perp)
+    angle = np.arctan2(s, cos_ab)
+    side = np.stack([-a[..., 1], a[..., 0], np.zeros_like(a[..., 0])], axis=-1)  # e_down x a
+    s_side = norm2(side)
+    side = np.where((s_side > 1e-9)[..., None], side / np.where(s_side > 0, s_side, 1.0)[..., None],
+                    np.array([1.0, 0.0, 0.0]))  # fmt: skip
+    c = np.where((s > 1e-12)[..., None], perp / np.where(s > 0, s, 1.0)[..., None], side)
+    turned = np.cos(lim)[..., None] * a + np.sin(lim)[..., None] * c
+    return np.where((angle > lim)[..., None], turned, b)
+
+
 def unit(a: np.ndarray, n: np.ndarray) -> np.ndarray:
     """a / n row-wise for the rows' norms n (..., 3), (...) -> (..., 3); a row with n <= 0 is
     returned as it is (divided by 1)."""

@@ -199,6 +199,11 @@ CONSENSUS_SERIES_KEYS = {
     "graph_connected": (),  # the communication graph among the estimate's aircraft is connected
     "n_components": (),  # its components
 }
+FLOWN_SERIES_KEYS = {
+    # the coordinator's runs (not the ideal unicycles'): each aircraft's flown m_d, after the
+    # rate bound and the height floor (NaN where not commanded)
+    "m_d_flown_ned": ("N", 3),
+}
 BOOL_SERIES = ("live", "commanded", "hold_each", "graph_connected")
 
 

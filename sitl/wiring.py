@@ -24,7 +24,7 @@ from controllers.coordinator_output import SwarmStatus
 from controllers.types import G_MPS2
 from sitl import memory
 from sitl.faults import FaultPlan
-from sitl.outputs import CONSENSUS_SERIES_KEYS, SeriesRecorder
+from sitl.outputs import CONSENSUS_SERIES_KEYS, FLOWN_SERIES_KEYS, SeriesRecorder
 from sitl.scenario import MIN_AIRCRAFT, SwarmScenario
 
 LOG_EVERY_TICKS = 3
@@ -289,7 +289,8 @@ class RunLog:
 
     def __init__(self, sc: SwarmScenario) -> None:
         self.rec = SeriesRecorder(
-            sc.n, CONSENSUS_SERIES_KEYS if sc.estimator == "consensus" else None
+            sc.n,
+            {**FLOWN_SERIES_KEYS, **(CONSENSUS_SERIES_KEYS if sc.estimator == "consensus" else {})},
         )
         self.src = sc.source
         self.events: list[dict] = []
@@ -379,6 +380,7 @@ def row_from_output(out) -> dict:
         commanded=out.commanded,
         centroid_ned_m=out.centroid_ned_m,
         m_d_ned=out.m_d_ned,
+        m_d_flown_ned=out.m_d_each_ned,
         # lambda_min(P) of the live estimate; NaN while fewer than four aircraft are in it (the
         # first reports of a run), where a deployment cannot span 3D by definition
         lambda_min_P_m2=out.lambda_min_m2 if out.n_estimate >= MIN_AIRCRAFT else float("nan"),

@@ -359,8 +359,9 @@ def test_an_aircraft_that_loses_its_neighbours_flies_back_to_its_last_centroid()
     n = 10
     p, _ = deployment(n, 2)
     field = GaussianField((4500.0, 700.0, -450.0), (1200.0, 1200.0, 600.0))
+    # (the direction each aircraft is given, not its rate: the m_d rate bound is off)
     cfg = CoordinatorConfig(n, field_mode="virtual", field=field, estimator="consensus",
-                               consensus_rounds=10)  # fmt: skip
+                            consensus_rounds=10, m_d_rate_bound=False)  # fmt: skip
     c = co.Coordinator(cfg, mesh=SwitchedMesh(n, 1.0))
     R = np.tile(so3.matrix_from_euler(0.0, 0.05, 0.0), (n, 1, 1))
     v = np.tile([30.0, 0.0, 0.0], (n, 1))
