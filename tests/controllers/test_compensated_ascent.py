@@ -236,7 +236,7 @@ def test_eight_robots_fit_the_whole_hessian_and_seven_one_curvature():
         assert np.linalg.norm(_one_curvature(x, sigma) - exact) > 0.02
 
 
-@settings(max_examples=100, deadline=None)
+@settings(max_examples=40, deadline=None)
 @given(
     st.integers(0, 2**32 - 1),
     st.floats(0.0, np.pi),

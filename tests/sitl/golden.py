@@ -254,6 +254,10 @@ RUNS: dict[str, GoldenRun] = {
     "faults_weather": GoldenRun(
         ("t_reach_s", "dist_centroid_mean_last60_m"), _acceptance("faults_weather")
     ),
+    "aerosonde_anisotropic": GoldenRun(
+        ("t_reach_s", "dist_centroid_mean_last60_m", "centroid_height_above_source_mean_last60_m"),
+        _acceptance("aerosonde_anisotropic"),
+    ),
 }
 
 

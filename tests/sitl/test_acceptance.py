@@ -2,8 +2,9 @@
 bars are exact: the default swarm (calm air); 10 m/s of cross wind; 8 m/s of wind with moderate
 turbulence over 600 s, with and without the fault run's faults (20 % loss, 100 ms, three
 aircraft lost at 60 s); a source 400 m straight above the start and one 500 m below
-(tests/sitl/data/source_*.toml). Each takes 30 to 110 s of one core; the module flies the runs
-its selected tests need two at a time, each in a process of its own (`flights`)."""
+(tests/sitl/data/source_*.toml); a field three times longer north than east. Each takes 30 to
+110 s of one core; the module flies the runs its selected tests need two at a time, each in a
+process of its own (`flights`)."""
 
 from __future__ import annotations
 
@@ -24,6 +25,8 @@ CALM_T_REACH_S = 92.25
 """The default run's t_reach before issue 11 (golden 'default' as first recorded)."""
 FAULTS = dict(drop_rate=0.2, latency_ms=100.0, kills=("3@60", "7@60", "9@60"))
 WEATHER = dict(wind_ned_mps=(0.0, 8.0, 0.0), turbulence="moderate", t_end_s=600.0)
+ANISOTROPIC = dict(field_scale_m=(2400.0, 800.0, 600.0))
+"""A field three times longer north than east: the full horizontal Hessian's case."""
 
 
 def _scenarios() -> dict[str, tuple[SwarmScenario, bool]]:
@@ -38,6 +41,7 @@ def _scenarios() -> dict[str, tuple[SwarmScenario, bool]]:
         "faults_weather": (dataclasses.replace(C172X, **FAULTS, **WEATHER), False),
         "c172x": (C172X, True),
         "aerosonde": (SwarmScenario(), True),
+        "aerosonde_anisotropic": (dataclasses.replace(SwarmScenario(), **ANISOTROPIC), False),
         "wind": (dataclasses.replace(C172X, wind_ned_mps=(0.0, 10.0, 0.0)), False),
         "source_above": (load_scenario(DATA / "source_above.toml"), False),
         "source_below": (load_scenario(DATA / "source_below.toml"), False),
@@ -204,6 +208,22 @@ def test_swarm_keeps_seeking_through_faults_and_weather(flights):
     _check_unchanged("faults_weather", s, tmp_path)
     # measured: lowest 256 m, 0.96 x, +10.9 m, throttle at a stop 15.9 %
     _check_holds_in_weather(s, dist_factor=3.0, height_m=60.0, thrust_at_stop=0.2)
+
+
+@uses("aerosonde_anisotropic")
+def test_a_field_longer_one_way_than_the_other_is_climbed_to_the_source(flights):
+    """`python -m sitl.swarm --field-scale-m 2400,800,600`: ten Aerosondes in a field three
+    times longer north than east reach the source and hold its height, |height above source|
+    over the last 60 s <= 30 m (the one-curvature fit left seed 1 73 m under it; the full
+    horizontal Hessian, fitted with 8 or more aircraft, does not leak the curvature it did not
+    model into the vertical)."""
+    s, tmp_path = flights["aerosonde_anisotropic"]()
+    assert s["crashed"] == [] and s["lost"] == []
+    assert s["t_reach_s"] is not None and s["t_reach_s"] <= 0.8 * s["t_end_s"], s["t_reach_s"]
+    assert s["ascent"] == "compensated"
+    h = s["centroid_height_above_source_mean_last60_m"]
+    assert abs(h) <= 30.0, h
+    _check_unchanged("aerosonde_anisotropic", s, tmp_path)
 
 
 @pytest.mark.parametrize("name", ["source_above", "source_below"])
