@@ -312,6 +312,42 @@ def test_coordinated_turn_beyond_85_deg_of_bank_holds_n_min():
     close(c.a_turn_ned_mps2, -LIM.n_min * G * Rp[:, 2] + G * E_D)
 
 
+def test_coordinated_load_factor_now_is_held_within_n_min_and_n_hi():
+    """n_now = L_g / (g cos(bank)) (L_g after the limits) within [n_min, n_hi], level, north:
+    - bank 1.3 rad, omega = 0: L_g = g, 1 / cos(1.3) = 3.74 -> n_max 1.8;
+    - bank 0.7 with the stall envelope (n_ref 30, V_a 24: n_hi = 1.8 (24/30)^2 = 1.152):
+      1 / cos(0.7) = 1.31 -> 1.152;
+    - bank 0, the push-over a = (0, 2, 15) (wide flight-path bounds): phi_c = atan2(2, 15 - g),
+      n_c = n_min, L_g = n_min g cos(phi_c), so L_g / g = 0.47 -> n_min.
+    Each time a_turn = -n_now g z_P + g e_D."""
+    V = 30.0
+    envelope = fw.FixedWingLimits(n_ref_airspeed_mps=30.0)
+    cases = (
+        (1.3, np.zeros(3), LIM, {}, LIM.n_max),
+        (0.7, np.zeros(3), envelope, {"airspeed_mps": 24.0}, LIM.n_max * (24.0 / 30.0) ** 2),
+        (0.0, [0.0, 2.0, 15.0], LIM, {"gamma_bounds_rad": (-1.5, 1.5)}, LIM.n_min),
+    )
+    for bank, a, lim, kw, n_now in cases:
+        v, R, Rp, _ = flight(V, bank=bank)
+        c = fw.rate_setpoint(omega_for(a, Rp, V), v, R, lim, turn="coordinated", **kw)
+        assert c.load_factor_now == pytest.approx(n_now, abs=TOL)
+        close(c.a_turn_ned_mps2, -n_now * G * Rp[:, 2] + G * E_D)
+
+
+def test_below_one_metre_per_second_the_path_does_not_turn():
+    """|v| = 0.5 m/s: the path frame is the body frame Ry(0.3) Rx(0.3) (gamma 0.3, bank 0.3), V
+    = 0, so a_cmd = 0 and phi_c = 0. No path turn, no roll feed-forward, the flight path held:
+    rate_frd = k_bank (0 - 0.3) x_B = (-0.6, 0, 0), gamma_c = gamma = 0.3, and the attitude
+    target W Ry(0) Rx(0) (R_path^T R) = W: pitch_cmd 0.3, roll_cmd 0."""
+    R = Ry(0.3) @ Rx(0.3)
+    c = fw.rate_setpoint(np.array([0.0, 0.1, 0.2]), np.array([0.5, 0.0, 0.0]), R)
+    close(c.turn_rate_ned_rps, [0.0, 0.0, 0.0])
+    close(c.rate_frd_rps, [-K_BANK * 0.3, 0.0, 0.0])
+    assert c.gamma_cmd_rad == pytest.approx(0.3, abs=TOL)
+    assert c.pitch_cmd_rad == pytest.approx(0.3, abs=TOL)
+    assert c.roll_cmd_rad == pytest.approx(0.0, abs=TOL)
+
+
 # --- the flight-path push-back and bounds ---------------------------------------------------
 
 
@@ -392,6 +428,8 @@ def test_bank_limit_keeps_the_vertical_part_of_the_lift(side):
         assert bool(c.bank_limited) and not bool(c.load_limited)
     close(cm.rate_frd_rps, [side * 0.8, 0.0, side * G * np.tan(pm) / V])
     close(cc.rate_frd_rps, [side * 0.8, 0.0, 0.0])
+    assert cm.load_factor_now == pytest.approx(1.0 / np.cos(pm), abs=TOL)
+    assert cc.load_factor_now == pytest.approx(1.0, abs=TOL)
 
 
 def test_load_factor_limits_and_the_downward_lift_request():
@@ -534,13 +572,30 @@ def test_attitude_target_of_a_push_back_is_the_bound_plus_alpha():
     assert c.roll_cmd_rad == pytest.approx(0.0, abs=1e-12)
 
 
+def test_attitude_target_of_a_load_limited_pull_out_stays_within_the_bounds():
+    """Wings level, heading 0, a dive at gamma = -0.5, omega = 0: the push-back asks a_g = V k
+    (-gmax + 0.5) = 12.4, n = (12.4 + g cos 0.5) / g = 2.14, cut to n_max 1.8: a_g = 1.8 g -
+    g cos(0.5) = 9.05, q = a_g / V = 0.30. gamma + a_g / (V k) = -0.198 is below the lower bound:
+    gamma_c = -gmax, the pitch target -gmax (alpha 0)."""
+    V, gamma = 30.0, -0.5
+    v, R, _, _ = flight(V, gamma=gamma)
+    c = fw.rate_setpoint(np.zeros(3), v, R)
+    a_g = LIM.n_max * G - G * np.cos(gamma)
+    close(c.rate_frd_rps, [0.0, a_g / V, 0.0])
+    assert gamma + a_g / V < -GMAX - 0.1
+    assert c.gamma_cmd_rad == pytest.approx(-GMAX, abs=TOL)
+    assert c.pitch_cmd_rad == pytest.approx(-GMAX, abs=TOL)
+    assert bool(c.load_limited) and bool(c.gamma_limited)
+
+
 # --- body-rate limits; invalid rows --------------------------------------------------------
 
 
 def test_each_body_rate_axis_is_cut_to_its_own_limit():
     """A climbing turn with a bank error (heading 0.5, gamma 0.05, bank 0.3, a = 6 right, 1 up):
     its unlimited rates (wide limits) exceed (0.05, 0.04, 0.03) on every axis; with those limits
-    each axis is its own limit times its sign, and the limit is reported."""
+    each axis is its own limit times its sign, and the limit is reported; with one of them alone
+    only that axis is cut."""
     V = 30.0
     v, R, Rp, W = flight(V, chi=0.5, gamma=0.05, bank=0.3)
     w = omega_for(6.0 * W[:, 1] - 1.0 * W[:, 2], Rp, V)
@@ -551,22 +606,32 @@ def test_each_body_rate_axis_is_cut_to_its_own_limit():
     c = fw.rate_setpoint(w, v, R, lim)
     close(c.rate_frd_rps, np.sign(raw) * r_max, 0.0)
     assert bool(c.rate_limited)
+    for axis in range(3):  # one axis limited at a time: only it is cut, and it is reported
+        one = np.full(3, 10.0)
+        one[axis] = r_max[axis]
+        c = fw.rate_setpoint(w, v, R, fw.FixedWingLimits(max_rate_frd_rps=tuple(one)))
+        want = raw.copy()
+        want[axis] = np.sign(raw[axis]) * r_max[axis]
+        close(c.rate_frd_rps, want, 0.0)
+        assert bool(c.rate_limited), axis
 
 
 def test_invalid_rows_are_zeroed_and_the_good_row_is_untouched():
     """Rows: a good climbing turn; NaN omega; an infinite velocity; R scaled by 1.01 (not
     orthogonal); a reflection diag(1, 1, -1) (R^T R = I, det -1); a speed of 2e4 m/s (above
-    MAX_SPEED_MPS). Every bad row: valid False, rates 0, bank and bank_cmd 0, n 1, quaternion
-    (1, 0, 0, 0), path frame I; the good row the same bits as its call alone."""
+    MAX_SPEED_MPS); a shear (det 1, R^T R != I). Every bad row: valid False, rates 0, bank and
+    bank_cmd 0, n 1, quaternion (1, 0, 0, 0), path frame I; the good row the same bits as its
+    call alone."""
     V = 30.0
     v, R, Rp, _ = flight(V, chi=0.7, gamma=0.04, bank=0.25)
     w = np.array([0.0, 0.01, 0.05])
-    ws = np.array([w, [np.nan, 0.0, 0.0], w, w, w, w])
-    vs = np.array([v, v, [np.inf, 0.0, 0.0], v, v, [2.0e4, 0.0, 0.0]])
-    Rs = np.array([R, R, R, 1.01 * R, np.diag([1.0, 1.0, -1.0]), np.eye(3)])
+    shear = np.array([[1.0, 0.1, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+    ws = np.array([w, [np.nan, 0.0, 0.0], w, w, w, w, w])
+    vs = np.array([v, v, [np.inf, 0.0, 0.0], v, v, [2.0e4, 0.0, 0.0], v])
+    Rs = np.array([R, R, R, 1.01 * R, np.diag([1.0, 1.0, -1.0]), np.eye(3), shear])
     c = fw.rate_setpoint(ws, vs, Rs)
     one = fw.rate_setpoint(w, v, R)
-    assert c.valid.tolist() == [True, False, False, False, False, False]
+    assert c.valid.tolist() == [True, False, False, False, False, False, False]
     close(c.rate_frd_rps[0], one.rate_frd_rps, 0.0)
     close(c.quat_wxyz[0], one.quat_wxyz, 0.0)
     assert np.linalg.norm(one.rate_frd_rps) > 0.05
@@ -575,7 +640,7 @@ def test_invalid_rows_are_zeroed_and_the_good_row_is_untouched():
     close(c.bank_cmd_rad[1:], 0.0, 0.0)
     close(c.load_factor[1:], 1.0, 0.0)
     close(c.load_factor_now[1:], 1.0, 0.0)
-    close(c.quat_wxyz[1:], np.tile([1.0, 0.0, 0.0, 0.0], (5, 1)), 0.0)
-    close(c.R_ned_path[1:], np.tile(np.eye(3), (5, 1, 1)), 0.0)
+    close(c.quat_wxyz[1:], np.tile([1.0, 0.0, 0.0, 0.0], (6, 1)), 0.0)
+    close(c.R_ned_path[1:], np.tile(np.eye(3), (6, 1, 1)), 0.0)
     for name in ("rate_frd_rps", "quat_wxyz", "a_cmd_ned_mps2", "roll_cmd_rad", "alpha_rad"):
         assert np.all(np.isfinite(getattr(c, name))), name
