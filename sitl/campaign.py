@@ -22,7 +22,10 @@ recorded as failed with its error. The campaign always finishes and says how man
 Outputs in `--out DIR`: runs.csv (one row per run, appended as a whole line as each run finishes,
 or rewritten whole through a temporary file when a row brings a new column, so it is always a
 valid table), runs.parquet when pyarrow is importable,
-campaign.json (the campaign, its hash, counts, wall time) and campaign.png; each run's own folder
+campaign.json (the campaign, its hash, counts, wall time, the project's version and commit and
+the libraries'), stats.csv (per swept value, each headline figure's n, mean, standard deviation
+and 95 % bootstrap interval of the mean) and campaign.png (those intervals drawn); runs.csv is
+rewritten in the runs' index order when the campaign ends; each run's own folder
 (runs/<run_id>/) only with --keep-runs. A run is identified by the hash of its full scenario and
 of whether the baseline is flown (`run_id`); --resume skips the runs already in runs.csv.
 """
@@ -50,6 +53,8 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+
+import numpy as np
 
 from sitl.outputs import OutputError, atomic_write
 from sitl.scenario import (
@@ -433,6 +438,19 @@ def row_for(
     return {k: cell(v) for k, v in row.items()}
 
 
+def _index_order(row: dict) -> tuple:
+    """runs.csv's order: by the run's index in the campaign, then its repeat (a row of another
+    campaign file's runs, read back on --resume, keeps its own index)."""
+
+    def num(c) -> float:
+        try:
+            return float(c)
+        except (TypeError, ValueError):
+            return math.inf
+
+    return (num(row.get("index")), num(row.get("repeat")), str(row.get("run_id")))
+
+
 def status_of(summary: dict) -> str:
     return "degenerate" if summary.get("degenerate") else "ok"
 
@@ -616,59 +634,219 @@ def _boolean(c: str) -> bool:
 # ------------------------------------------------------------------------------------ figure
 
 
-def plot_campaign(rows: list[dict], sweep_keys: list[str], path: Path) -> Path | None:
-    """campaign.png: for each swept key (one row of panels), against its values: the share of
-    flown runs whose centroid reached the source (and how many failed), t_reach and the mean
-    distance over the last 60 s (box plots with every run as a dot). None when no run flew."""
-    import matplotlib
+CONFIDENCE = 0.95
+N_RESAMPLES = 9999
+HEADLINE = (
+    # (column, what it is, unit): the figures stats.csv and campaign.png give per swept value
+    ("reached", "reached the source", "share of flown runs"),
+    ("t_reach_s", "t_reach", "s"),
+    ("t_reach_ratio_unicycle", "t_reach / the ideal unicycles'", "ratio"),
+    ("centroid_height_above_source_mean_last60_m", "centroid above the source, last 60 s", "m"),
+    ("thrust_saturated_fraction", "throttle at a stop", "share of setpoints"),
+    ("dist_over_reach_radius", "last-60 s distance / reach radius", "ratio"),
+    ("dist_centroid_mean_last60_m", "last-60 s distance", "m"),
+)
+"""The campaign's headline figures: the README's weather table's (height above the source,
+throttle at a stop, distance over the reach radius), t_reach and its ratio to the paper's ideal
+unicycles (flown with `baseline = true`), and the share that reached the source."""
+STATS_COLUMNS = ("sweep_key", "sweep_value", "figure", "unit", "n", "mean", "std", "ci_low",
+                 "ci_high", "confidence", "method")  # fmt: skip
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
+
+def _float(c) -> float | None:
+    try:
+        v = float(c)
+    except (TypeError, ValueError):
+        return None
+    return v if math.isfinite(v) else None
+
+
+def headline_values(row: dict) -> dict:
+    """A runs.csv row's headline figures (HEADLINE) as numbers, None where the run has none; a
+    failed run has none at all."""
+    out = {name: None for name, _, _ in HEADLINE}
+    if row.get("status") == "failed":
+        return out
+    for name, _, _ in HEADLINE:
+        out[name] = _float(row.get(name))
+    t, tu = out["t_reach_s"], _float(row.get("t_reach_unicycle_s"))
+    out["reached"] = 1.0 if t is not None else 0.0
+    out["t_reach_ratio_unicycle"] = t / tu if t is not None and tu else None
+    d, r = out["dist_centroid_mean_last60_m"], _float(row.get("reach_radius_m"))
+    out["dist_over_reach_radius"] = d / r if d is not None and r else None
+    return out
+
+
+def mean_interval(x, rng, n_resamples: int = N_RESAMPLES, confidence: float = CONFIDENCE):
+    """The bootstrap confidence interval of the mean of x along its last axis
+    (scipy.stats.bootstrap, BCa; the percentile interval where BCa is undefined): (low, high,
+    method), arrays for a batch (x of shape (..., n)). Fewer than 2 values: no interval (NaN);
+    values all equal: the value itself, both ends."""
+    from scipy import stats
+
+    x = np.asarray(x, dtype=float)
+    nan = np.full(x.shape[:-1], np.nan)
+    if x.shape[-1] < 2:
+        return nan, nan.copy(), "none"
+    same = np.all(x == x[..., :1], axis=-1)
+    if np.all(same):
+        return x[..., 0].copy(), x[..., 0].copy(), "constant"
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # BCa's degenerate cases are NaN, taken below
+        res = stats.bootstrap((x,), np.mean, axis=-1, vectorized=True, rng=rng,
+                              n_resamples=n_resamples, confidence_level=confidence,
+                              method="BCa")  # fmt: skip
+    lo, hi = np.asarray(res.confidence_interval.low), np.asarray(res.confidence_interval.high)
+    method = "BCa"
+    if np.any(~np.isfinite(lo) | ~np.isfinite(hi)):
+        res = stats.bootstrap((x,), np.mean, axis=-1, vectorized=True, rng=rng,
+                              n_resamples=n_resamples, confidence_level=confidence,
+                              method="percentile")  # fmt: skip
+        bad = ~np.isfinite(lo) | ~np.isfinite(hi)
+        lo = np.where(bad, res.confidence_interval.low, lo)
+        hi = np.where(bad, res.confidence_interval.high, hi)
+        method = "BCa, percentile where BCa is undefined"
+    lo = np.where(same, x[..., 0], lo)
+    hi = np.where(same, x[..., 0], hi)
+    return lo, hi, method
+
+
+def _groups(rows: list[dict], sweep_keys: list[str]):
+    """(key, value label, rows) per swept value of each swept key (the other keys pooled), or
+    ("", "all runs", every row) without a sweep."""
+    if not sweep_keys:
+        yield "", "all runs", rows
+        return
+    for key in sweep_keys:
+        col = SWEEP_PREFIX + key
+        for value in dict.fromkeys(r.get(col, "") for r in rows):
+            yield key, value, [r for r in rows if r.get(col, "") == value]
+
+
+def stats_seed(campaign_hash: str) -> int:
+    """The bootstrap's seed, from the campaign's hash: stats.csv is the same on every write."""
+    return int(campaign_hash[:16], 16)
+
+
+def campaign_stats(rows: list[dict], sweep_keys: list[str], seed: int) -> list[dict]:
+    """Per swept value and headline figure (HEADLINE): n (runs with a value), mean, standard
+    deviation (n - 1), and the 95 % bootstrap interval of the mean (mean_interval), each group
+    drawn from its own generator seeded by `seed` and the group's place, so that a group's
+    interval does not depend on the others."""
+    out = []
+    rows = sorted(rows, key=_index_order)  # the same draws whatever order the runs finished in
+    for g, (key, value, group) in enumerate(_groups(rows, sweep_keys)):
+        vals = [headline_values(r) for r in group]
+        for f, (name, _, unit) in enumerate(HEADLINE):
+            x = np.array([v[name] for v in vals if v[name] is not None], dtype=float)
+            rng = np.random.default_rng([seed, g, f])
+            lo, hi, method = mean_interval(x, rng)
+            out.append(dict(
+                sweep_key=key, sweep_value=value, figure=name, unit=unit, n=len(x),
+                mean=float(np.mean(x)) if len(x) else None,
+                std=float(np.std(x, ddof=1)) if len(x) > 1 else None,
+                ci_low=_float(lo), ci_high=_float(hi), confidence=CONFIDENCE, method=method,
+            ))  # fmt: skip
+    return out
+
+
+def write_stats(stats: list[dict], path: Path) -> Path:
+    """stats.csv: one row per swept value and headline figure (STATS_COLUMNS)."""
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=STATS_COLUMNS, lineterminator="\n")
+    w.writeheader()
+    w.writerows({k: cell(v) for k, v in r.items()} for r in stats)
+    data = buf.getvalue().encode("utf-8")
+    return atomic_write(path, lambda f: f.write(data))
+
+
+def plot_campaign(
+    rows: list[dict], sweep_keys: list[str], path: Path, stats: list[dict] | None = None,
+    title: str = "",
+) -> Path | None:  # fmt: skip
+    """campaign.png: for each swept key (one row of panels), against its values, each headline
+    figure (HEADLINE) as its mean with the 95 % bootstrap interval (`stats`, campaign_stats's),
+    every run as a grey dot beside it and n under it; the share that reached the source says
+    how many failed. None when no run flew."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
     if not rows:
         return None
-    keys = sweep_keys or [None]
-    fig, axes = plt.subplots(len(keys), 3, figsize=(14, 3.6 * len(keys)), squeeze=False)
+    stats = campaign_stats(rows, sweep_keys, 0) if stats is None else stats
+    keys = sweep_keys or [""]
+    figs = [h for h in HEADLINE if h[0] != "dist_centroid_mean_last60_m"]
+    fig = Figure(figsize=(3.0 * len(figs), 3.2 * len(keys) + 0.6), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(len(keys), len(figs), squeeze=False)
     jitter = np.random.default_rng(0)
     for ax_row, key in zip(axes, keys, strict=True):
-        col = SWEEP_PREFIX + key if key else None
-        labels = list(dict.fromkeys(r.get(col, "") for r in rows)) if col else ["all runs"]
-        groups = [[r for r in rows if (r.get(col, "") if col else "all runs") == lab]
-                  for lab in labels]  # fmt: skip
-        x = np.arange(len(labels))
-        flown = [[r for r in g if r["status"] != "failed"] for g in groups]
-        reached = [sum(r.get("t_reach_s", "") != "" for r in g) for g in flown]
-        share = [a / len(g) if g else 0.0 for a, g in zip(reached, flown, strict=True)]
-        failed = [len(g) - len(f) for g, f in zip(groups, flown, strict=True)]
-        ax = ax_row[0]
-        ax.bar(x, share, color="tab:green")
-        for xi, (s, nf, g) in enumerate(zip(share, failed, groups, strict=True)):
-            ax.text(xi, s + 0.02, f"{len(g) - nf} flown" + (f", {nf} failed" if nf else ""),
-                    ha="center", fontsize=8)  # fmt: skip
-        ax.set_ylim(0, 1.15)
-        ax.set_ylabel("reached the source (share)")
-        for ax, name, ylabel in (
-            (ax_row[1], "t_reach_s", "t_reach [s]"),
-            (ax_row[2], "dist_centroid_mean_last60_m", "last-60 s distance [m]"),
-        ):
-            data = [[float(r[name]) for r in g if r.get(name, "") != ""] for g in flown]
-            if any(data):
-                ax.boxplot([d if d else [np.nan] for d in data], positions=x, widths=0.5)
-            for xi, d in enumerate(data):
-                ax.scatter(xi + jitter.uniform(-0.12, 0.12, len(d)), d, s=10, alpha=0.6)
-            if not any(data):
-                ax.text(0.5, 0.5, "no run has a value", transform=ax.transAxes, ha="center")
-            ax.set_ylabel(ylabel)
-        for ax in ax_row:
+        groups = [(v, g) for k, v, g in _groups(rows, sweep_keys) if k == key]
+        labels = [v if v != "" else "(none)" for v, _ in groups]
+        x = np.arange(len(groups))
+        for ax, (name, what, unit) in zip(ax_row, figs, strict=True):
+            st = {r["sweep_value"]: r for r in stats if r["sweep_key"] == key
+                  and r["figure"] == name}  # fmt: skip
+            for xi, (value, group) in enumerate(groups):
+                vals = [headline_values(r)[name] for r in group]
+                vals = [v for v in vals if v is not None]
+                ax.scatter(xi + 0.18 + jitter.uniform(-0.05, 0.05, len(vals)), vals, s=9,
+                           color="0.55", zorder=2)  # fmt: skip
+                s = st.get(value)
+                if s and s["mean"] is not None:
+                    lo, hi = s["ci_low"], s["ci_high"]
+                    yerr = None if lo is None else [[s["mean"] - lo], [hi - s["mean"]]]
+                    ax.errorbar(xi, s["mean"], yerr=yerr, fmt="o", color="C0", capsize=4,
+                                zorder=3)  # fmt: skip
+                failed = sum(r.get("status") == "failed" for r in group)
+                note = f"n={len(vals)}" + (f", {failed} failed" if failed else "")
+                ax.annotate(note, (xi, 0), xycoords=("data", "axes fraction"),
+                            xytext=(0, 3), textcoords="offset points", ha="center",
+                            fontsize=7, color="0.3")  # fmt: skip
+            if name == "reached":
+                ax.set_ylim(-0.1, 1.1)
+            if name in ("t_reach_ratio_unicycle", "dist_over_reach_radius"):
+                ax.axhline(1.0, color="k", ls=":", lw=1)
+            ax.margins(y=0.15)
+            ax.set_title(what, fontsize=9)
+            ax.set_ylabel(unit, fontsize=8)
             ax.set_xticks(x, labels, fontsize=8)
-            ax.set_xlim(-0.6, len(labels) - 0.4)
-            ax.set_xlabel(key or "")
-    fig.tight_layout()
+            ax.set_xlim(-0.6, len(groups) - 0.4)
+            ax.set_xlabel(key or "all runs", fontsize=8)
+            ax.tick_params(labelsize=7)
+            ax.grid(alpha=0.3)
+    fig.suptitle((title + "\n" if title else "") + f"mean and {CONFIDENCE:.0%} bootstrap "
+                 "interval of the mean per swept value; grey: each run", fontsize=9)  # fmt: skip
+    return atomic_write(path, lambda f: fig.savefig(f, dpi=110, format="png"))
+
+
+def code_versions(package_dir: Path | None = None) -> dict:
+    """What produced a campaign: the project's version (importlib.metadata), its git commit
+    where the package is a checkout (None elsewhere, quietly), and the versions of the
+    libraries a run depends on (None for one not installed)."""
+    import importlib.metadata as md
+    import subprocess
+
+    def version(dist: str) -> str | None:
+        try:
+            return md.version(dist)
+        except md.PackageNotFoundError:
+            return None
+
+    commit = None
+    where = Path(package_dir or Path(__file__).resolve().parent)
     try:
-        return atomic_write(path, lambda f: fig.savefig(f, dpi=100, format="png"))
-    finally:
-        plt.close(fig)
+        res = subprocess.run(["git", "rev-parse", "HEAD"], cwd=where, capture_output=True,
+                             text=True, timeout=5, check=False)  # fmt: skip
+        if res.returncode == 0 and res.stdout.strip():
+            commit = res.stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        commit = None
+    libs = ("jsbsim", "numpy", "scipy", "pymavlink", "dask", "distributed", "matplotlib")
+    return dict(project=version("so3-swarm"), commit=commit,
+                libraries={d: version(d) for d in libs})  # fmt: skip
 
 
 # ------------------------------------------------------------------------------- the campaign
@@ -1024,6 +1202,7 @@ def run_campaign(
         t0 = time.monotonic()
         started = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
         info: dict = dict(where=None, dashboard=None)
+        versions = code_versions()
 
         def write_meta(final: bool) -> None:
             nonlocal wrote
@@ -1043,6 +1222,7 @@ def run_campaign(
                 rows_by_status={
                     st: sum(r.get("status") == st for r in table.rows) for st in STATUSES
                 },
+                versions=versions,
             )
             text = json.dumps(meta, indent=2, sort_keys=True).encode("utf-8")
             wrote = True
@@ -1051,14 +1231,18 @@ def run_campaign(
         def finish() -> list[str]:
             files = []
             if table.rows:
-                if table.header is None:
-                    table.write()
+                table.rows.sort(key=_index_order)  # in index order, whatever finished first
+                table.write()
                 files.append("runs.csv")
                 if table.write_parquet(out / "runs.parquet"):
                     files.append("runs.parquet")
                 ours = {s.run_id for s in specs}  # not the rows of another campaign file's runs
                 mine = [r for r in table.rows if r["run_id"] in ours]
-                if plot_campaign(mine, list(camp.sweep), out / "campaign.png"):
+                stats = campaign_stats(mine, list(camp.sweep), stats_seed(camp.hash()))
+                write_stats(stats, out / "stats.csv")
+                files.append("stats.csv")
+                title = f"{source or 'campaign'} ({camp.hash()[:12]}): {len(mine)} runs"
+                if plot_campaign(mine, list(camp.sweep), out / "campaign.png", stats, title):
                     files.append("campaign.png")
             write_meta(final=True)
             return files + ["campaign.json"]

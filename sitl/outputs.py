@@ -9,8 +9,7 @@
 - `atomic_write`: every output file is written to a temporary file beside it, then renamed, so a
   file of a run is either complete or not there; a write error (disk full, permissions) is an
   `OutputError` naming the file.
-- `plot_run`: 3D trajectories with the source and a slice of the field, delta_i(t) with delta_star,
-  distance to the source, lambda_min(P)(t), as PNG.
+- `plot_run`: the run's figure set (sitl/figures.py draws it, from the series and the summary).
 """
 
 from __future__ import annotations
@@ -271,176 +270,17 @@ def delta_within_fraction(
 
 
 PLOT_FORMATS = ("png", "pdf", "svg")
-PANELS = ("3d", "top", "altitude", "distance", "delta", "lambda")
-"""The panels of a run's figure set, by name (each axes carries its name as its label)."""
-CONSENSUS_PANELS = ("spread", "graph")
-"""The panels a run with estimator "consensus" adds."""
-
-
-def figure_set(
-    series: dict[str, np.ndarray],
-    source_ned_m,
-    field,
-    delta_star_rad: float,
-    reach_radius_m: float,
-    title: str = "",
-    baseline: dict[str, np.ndarray] | None = None,
-):
-    """The run's figure set, (figure, {panel name: axes}), named as PANELS:
-
-    - 3d: the trajectories (up = -down) with equal axes, one colour per aircraft (legend by
-      system id), the source;
-    - top: the top-down view with the field's contours at the source's height (colour bar) and
-      the reach circle around the source;
-    - altitude: each aircraft's height above the origin versus time, with the source's height;
-    - distance: each aircraft's and the centroid's distance to the source versus time, with the
-      paper's ideal unicycles (`baseline`, when given) and the reach radius;
-    - delta: the alignment error delta_i as the median over live aircraft with the min-max band,
-      and delta*;
-    - lambda: lambda_min(P), the deployment's smallest spread, versus time;
-    - spread and graph (CONSENSUS_PANELS, when the series is a consensus run's): the largest
-      angle between two aircraft's m_d_i, and the communication graph's components with the
-      number of aircraft holding their course.
-    """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-    from mpl_toolkits.mplot3d import Axes3D  # noqa: F401  (registers the 3d projection)
-
-    t = series["t_s"]
-    pos = series["pos_ned_m"]
-    n = pos.shape[1]
-    src = np.asarray(source_ned_m, dtype=float)
-    colors = [f"C{i % 10}" for i in range(n)]
-    fig = Figure(figsize=(15, 10))
-    FigureCanvasAgg(fig)
-    gs = fig.add_gridspec(3, 3, width_ratios=(1.0, 1.0, 1.1))
-    panels = {}
-
-    def panel(name, spec, caption, **kw):
-        ax = fig.add_subplot(spec, **kw)
-        ax.set_label(name)
-        ax.set_title(caption, fontsize=10)
-        panels[name] = ax
-        return ax
-
-    pts = np.concatenate([pos.reshape(-1, 3), src[None]])
-    lo = np.nanmin(pts, axis=0) - 200.0
-    hi = np.nanmax(pts, axis=0) + 200.0
-
-    ax3 = panel("3d", gs[0:2, 2], "(a) trajectories, to scale", projection="3d")
-    for i in range(n):
-        ax3.plot(pos[:, i, 1], pos[:, i, 0], -pos[:, i, 2], lw=0.8, color=colors[i],
-                 label=f"{i + 1}")  # fmt: skip
-        ax3.scatter(pos[0, i, 1], pos[0, i, 0], -pos[0, i, 2], s=8, color=colors[i])
-    ax3.scatter(src[1], src[0], -src[2], marker="*", s=200, color="red", label="source")
-    ax3.set_xlabel("east [m]")
-    ax3.set_ylabel("north [m]")
-    ax3.set_zlabel("up [m]")
-    ext = np.maximum(hi - lo, 1.0)
-    ax3.set_box_aspect((ext[1], ext[0], ext[2]))  # equal scale on every axis
-    ax3.legend(loc="upper left", fontsize=7, ncol=2 if n > 6 else 1, title="system")
-
-    ax = panel("top", gs[0, 0:2], "(b) top view, field at the source's height")
-    gn, ge = np.meshgrid(np.linspace(lo[0], hi[0], 80), np.linspace(lo[1], hi[1], 80))
-    sig = field(np.stack([gn, ge, np.full_like(gn, src[2])], axis=-1))
-    cs = ax.contourf(ge, gn, sig, levels=12, cmap="viridis", alpha=0.5)
-    fig.colorbar(cs, ax=ax, label=f"sigma at {-src[2]:.0f} m up")
-    for i in range(n):
-        ax.plot(pos[:, i, 1], pos[:, i, 0], lw=0.8, color=colors[i])
-    a = np.linspace(0.0, 2.0 * np.pi, 200)
-    ax.plot(src[1] + reach_radius_m * np.sin(a), src[0] + reach_radius_m * np.cos(a), "r--",
-            lw=1, label=f"reach radius {reach_radius_m:.0f} m")  # fmt: skip
-    ax.plot(src[1], src[0], "r*", ms=12, label="source")
-    ax.set_aspect("equal")
-    ax.set_xlabel("east [m]")
-    ax.set_ylabel("north [m]")
-    ax.legend(loc="lower right", fontsize=8)
-
-    ax = panel("altitude", gs[1, 0], "(c) height")
-    for i in range(n):
-        ax.plot(t, -pos[:, i, 2], lw=0.7, color=colors[i])
-    ax.axhline(-src[2], color="r", ls="--", lw=1, label="source")
-    ax.set_ylabel("height above the origin [m]")
-    ax.legend(loc="lower right", fontsize=8)
-
-    ax = panel("distance", gs[1, 1], "(d) distance to the source")
-    for i in range(n):
-        ax.plot(t, series["dist_source_m"][:, i], lw=0.5, alpha=0.6, color=colors[i])
-    ax.plot(t, series["dist_centroid_m"], color="k", lw=1.5, label="centroid")
-    if baseline is not None:
-        ax.plot(baseline["t_s"], baseline["dist_centroid_m"], color="k", ls=":", lw=1.5,
-                label="centroid, ideal unicycles")  # fmt: skip
-    ax.axhline(reach_radius_m, color="r", ls="--", lw=1, label="reach radius")
-    ax.set_ylabel("distance [m]")
-    ax.set_yscale("log")
-    ax.legend(loc="upper right", fontsize=8)
-
-    ax = panel("delta", gs[2, 0], "(e) alignment error delta_i, over live aircraft")
-    d = np.where(series["live"], series["delta_rad"], np.nan)
-    have = np.any(np.isfinite(d), axis=1)
-    med = np.full(len(t), np.nan)
-    dlo, dhi = med.copy(), med.copy()
-    if have.any():
-        med[have] = np.nanmedian(d[have], axis=1)
-        dlo[have], dhi[have] = np.nanmin(d[have], axis=1), np.nanmax(d[have], axis=1)
-    ax.fill_between(t, dlo, dhi, color="C0", alpha=0.25, lw=0, label="min-max")
-    ax.plot(t, med, color="C0", lw=1.2, label="median")
-    ax.axhline(delta_star_rad, color="k", ls="--", lw=1, label="delta*")
-    ax.set_ylabel("delta [rad]")
-    ax.set_xlabel("t [s]")
-    ax.legend(loc="upper right", fontsize=8)
-
-    ax = panel("lambda", gs[2, 1], "(f) smallest spread of the deployment")
-    ax.plot(t, series["lambda_min_P_m2"], color="k")
-    ax.set_ylabel("lambda_min(P) [m^2]")
-    ax.set_xlabel("t [s]")
-
-    if "m_d_spread_rad" in series:
-        consensus_panels(fig, gs[2, 2], t, series, panel)
-    else:
-        ax = fig.add_subplot(gs[2, 2])
-        ax.axis("off")
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    return fig, panels
-
-
-def consensus_panels(fig, spec, t, series, panel) -> None:
-    """The consensus estimator's two panels in one cell of the grid: `spread`, the largest angle
-    between two aircraft's m_d_i (log scale), and `graph`, the components of the communication
-    graph (1: connected) with the aircraft holding their course."""
-    cell = spec.subgridspec(2, 1, hspace=0.6)
-    ax = panel("spread", cell[0], "(g) m_d spread between aircraft (consensus)")
-    spread = np.asarray(series["m_d_spread_rad"], dtype=float)
-    ax.plot(t, np.maximum(spread, 1e-9), color="C3", lw=1.0)
-    ax.set_yscale("log")
-    ax.set_ylabel("max angle [rad]")
-    ax = panel("graph", cell[1], "(h) communication graph")
-    ax.step(t, series["n_components"], where="post", color="k", lw=1.0, label="components")
-    held = np.sum(np.asarray(series["hold_each"], bool) & np.asarray(series["commanded"], bool),
-                  axis=1)  # fmt: skip
-    ax.step(t, held, where="post", color="C1", lw=1.0, label="aircraft holding course")
-    ax.set_ylim(bottom=0)
-    ax.set_xlabel("t [s]")
-    ax.legend(loc="upper right", fontsize=7)
 
 
 def plot_run(
     series: dict[str, np.ndarray],
-    source_ned_m,
-    field,
-    delta_star_rad: float,
-    reach_radius_m: float,
+    summary: dict,
     path: Path,
-    title: str = "",
     baseline: dict[str, np.ndarray] | None = None,
+    run_name: str = "",
 ) -> Path:
-    """Write the run's figure set (`figure_set`) to `path`, in the format its suffix names
-    (PLOT_FORMATS), atomically."""
-    fmt = Path(path).suffix.lstrip(".")
-    if fmt not in PLOT_FORMATS:
-        raise OutputError(f"{path}: figures are written as {', '.join(PLOT_FORMATS)}")
-    fig, _ = figure_set(series, source_ned_m, field, delta_star_rad, reach_radius_m, title,
-                        baseline)  # fmt: skip
-    return atomic_write(path, lambda f: fig.savefig(f, dpi=110, format=fmt))
+    """Write the run's figure set (sitl.figures: the swarm sheet and the fixed-wing sheet) to
+    `path`, in the format its suffix names (PLOT_FORMATS), atomically."""
+    from sitl import figures
+
+    return figures.plot_run(series, summary, path, baseline=baseline, run_name=run_name)

@@ -356,22 +356,17 @@ def write_outputs(
     cfg.out_dir, in that order, each written atomically; the first that cannot be written raises
     OutputError naming it, and what was written before it stays as it is. `baseline` is the ideal
     unicycles' series, drawn beside the distance when given."""
-    sc = cfg.scenario
     summary["outputs"] = run_outputs(cfg, len(series["t_s"]))
     text = json.dumps(jsonable(summary), indent=2, sort_keys=True).encode("utf-8")
     atomic_write(cfg.out_dir / "summary.json", lambda f: f.write(text))
     atomic_write(cfg.out_dir / "series.npz", lambda f: np.savez_compressed(f, **series))
     if cfg.plot and len(series["t_s"]) > 1:
-        title = f"{sc.n} x {sc.airframe}, {sc.model}"
         plot_run(
             series,
-            sc.source,
-            sc.gaussian_field(),
-            sc.mu_star_rad,
-            reach_radius_m(sc, limits),
+            jsonable(summary),
             cfg.out_dir / f"swarm.{cfg.plot_format}",
-            title,
             baseline=baseline,
+            run_name=Path(cfg.out_dir).name,
         )
 
 

@@ -50,6 +50,8 @@ SLOW: dict[str, tuple[str, ...]] = {
     "sitl/test_acceptance.py": EVERY,
     "sitl/test_golden.py": EVERY,
     "sitl/test_campaign.py": EVERY,
+    "sitl/test_campaign_stats.py": ("*campaign_png*",),
+    "sitl/test_figures.py": ("*drawn*", "*sitl_plot_redraws*"),
     "sitl/test_consensus_runs.py": EVERY,
     "sitl/test_ascent_flown.py": EVERY,
     "sitl/test_faults.py": EVERY,

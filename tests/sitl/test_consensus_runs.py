@@ -111,17 +111,20 @@ def test_a_lossy_incomplete_mesh_still_reaches(central, mesh):
 
 
 def test_the_figure_set_shows_the_spread_and_the_graph(mesh):
-    from sitl.outputs import CONSENSUS_PANELS, PANELS, figure_set
+    from sitl import figures
 
     s, z = mesh
     assert (z["_out"] / "swarm.png").stat().st_size > 10_000
     series = {k: v for k, v in z.items() if k != "_out"}
-    sc = SwarmScenario(**MESH)
-    fig, panels = figure_set(series, sc.source, sc.gaussian_field(), 0.4, s["reach_radius_m"])
-    assert tuple(panels) == PANELS + CONSENSUS_PANELS
+    fig, panels = figures.figure_set(series, s)
+    assert tuple(panels) == (
+        figures.SWARM_PANELS + figures.CONSENSUS_PANELS + figures.FIXED_WING_PANELS
+    )
     ax = panels["graph"]
-    comps = ax.get_lines()[0].get_ydata()
-    np.testing.assert_array_equal(comps, z["n_components"])
+    share = ax.get_lines()[0].get_ydata()  # the graph connected, over windows of WINDOW_S
+    t, connected = z["t_s"], np.asarray(z["graph_connected"], float)
+    np.testing.assert_allclose(share, figures._windowed(t, connected, "share")[1])
+    assert 0.0 <= share.min() and share.max() <= 1.0
 
 
 def test_a_range_too_short_says_so_and_every_aircraft_holds(apart):

@@ -90,38 +90,33 @@ def test_outputs_are_written_and_readable(short_run):
 
 
 def test_the_figure_set_has_every_panel_by_name_and_writes_each_format(short_run, tmp_path):
-    from sitl.outputs import PANELS, PLOT_FORMATS, figure_set, plot_run
+    from sitl.figures import PANELS, figure_set
+    from sitl.outputs import PLOT_FORMATS, plot_run
 
     s, out = short_run
     with np.load(out / "series.npz") as z:
         series = {k: z[k] for k in z.files}
     base = {"t_s": series["t_s"], "dist_centroid_m": series["dist_centroid_m"] * 0.9}
-    field = SHORT.gaussian_field()
-    fig, panels = figure_set(series, SHORT.source, field, SHORT.mu_star_rad,
-                             s["reach_radius_m"], "short", baseline=base)  # fmt: skip
+    fig, panels = figure_set(series, s, baseline=base, run_name="short")
     assert tuple(panels) == PANELS
     assert [ax.get_label() for ax in fig.axes if ax.get_label() in PANELS] == list(PANELS)
     n = SHORT.n
     ax3 = panels["3d"]
-    assert len(ax3.lines) == n and len(ax3.get_legend().get_texts()) == n + 1  # and the source
-    box = ax3.get_box_aspect()
-    ext = np.ptp(np.concatenate([series["pos_ned_m"].reshape(-1, 3), SHORT.source[None]]), axis=0)
-    assert box[2] / box[1] == pytest.approx((ext[2] + 400) / (ext[0] + 400), rel=1e-6)
+    assert len(ax3.lines) == n and "vertical x" in ax3.get_title()
     top = panels["top"]
     assert top.collections and any("reach radius" in t.get_text()
                                    for t in top.get_legend().get_texts())  # fmt: skip
-    assert len(fig.axes) == len(PANELS) + 2  # the colour bar of the field and the note's place
-    assert any("source" in t.get_text() for t in panels["altitude"].get_legend().get_texts())
+    assert any("source" in t.get_text() for t in panels["side"].get_legend().get_texts())
     labels = [t.get_text() for t in panels["distance"].get_legend().get_texts()]
     assert "centroid, ideal unicycles" in labels and "reach radius" in labels
     delta = panels["delta"]
     legend = {t.get_text() for t in delta.get_legend().get_texts()}
-    assert legend == {"median", "delta*", "min-max"}
-    assert len(delta.lines) == 2  # one median, not one curve per aircraft
-    assert len(panels["lambda"].lines) == 1
+    assert legend == {"median", r"$\delta^*$", "min-max"}
+    assert [li.get_label() for li in delta.lines].count("median") == 1  # not one per aircraft
+    assert panels["lambda"].lines[0].get_ydata()[0] == 0.0  # lambda_min(P(t)) - lambda_min(P(0))
+    assert len(panels["mu"].lines) >= n
     for fmt in PLOT_FORMATS:
-        p = plot_run(series, SHORT.source, field, SHORT.mu_star_rad, s["reach_radius_m"],
-                     tmp_path / f"swarm.{fmt}", baseline=base)  # fmt: skip
+        p = plot_run(series, s, tmp_path / f"swarm.{fmt}", baseline=base)
         head = p.read_bytes()[:5]
         assert head == {"png": b"\x89PNG\r", "pdf": b"%PDF-", "svg": b"<?xml"}[fmt]
 
