@@ -47,6 +47,8 @@ import math
 
 import numpy as np
 
+from controllers import tecs
+from controllers.guidance import tecs_settings
 from controllers.types import (
     G_MPS2,
     AttitudeTarget,
@@ -188,6 +190,22 @@ class FlightStack:
         self._speed_loop_on = False
         self._thr_int = aircraft.trim_throttle
         self._throttle = aircraft.trim_throttle
+        # HOLD's TECS protections, the airframe's as the outer loop's (controllers.tecs)
+        self._tecs = ts = tecs_settings(af)
+        self._v_filter = (
+            tecs.AirspeedFilter(1, ts.airspeed_omega_rps) if ts.airspeed_omega_rps > 0.0 else None
+        )
+        self._vel_prev: tuple[float, float, float] | None = None
+        self._v_est = float("nan")  # HOLD's filtered airspeed and its rate
+        self._v_dot = 0.0
+        self._underspeed = tecs.UnderspeedLatch(1)
+        self._descent = (
+            tecs.DescentMonitor(1, ts.descent_ste_error_j_per_kg)
+            if ts.descent_ste_error_j_per_kg > 0.0
+            else None
+        )
+        self._us_on = False
+        self._recovering = False
         # the angle of attack flown (JSBSim's, for reports): its maximum and the control steps
         # spent above the airframe's alpha limit
         self._alpha_max = -math.inf
@@ -504,16 +522,29 @@ class FlightStack:
         v = max(ac.read("airspeed_mps"), 1.0)
         e_h = self._h_ref - ac.read("alt_msl_m")
         climb_cmd = clip(hd.alt_gain_per_s * e_h, -hd.climb_max_mps, hd.climb_max_mps)
+        # no sink steeper than the airframe's idle glide allows at constant airspeed
+        if self._tecs.gamma_min_rad is not None:
+            climb_cmd = max(climb_cmd, v * math.sin(self._tecs.gamma_min_rad))
         # Underspeed protection: from v_min + band down to v_min the climb limit falls to a
-        # gentle sink (speed before height, as both TECS do below their minimum airspeed); the band
-        # is the airframe's, as the outer loop's (aircraft.guidance.energy_settings)
+        # gentle sink (speed before height, as both TECS do below their minimum airspeed), and
+        # below v_min the latch (controllers.tecs.UnderspeedLatch) holds the sink and full
+        # throttle until the filtered airspeed is back above v_min + hysteresis; the band is the
+        # airframe's, as the outer loop's (controllers.guidance.energy_settings)
         band = self.airframe.guidance.underspeed_band_mps
         v_min = min(
             self.airframe.min_cruise_airspeed_mps,
             self._values["cruise_airspeed_mps"] - band,
         )
-        s_us = clip((v - v_min) / band, 0.0, 1.0)
+        v_est = self._hold_airspeed()
+        self._us_on = bool(
+            self._underspeed.update(np.array([v_est]), v_min, self._tecs.underspeed_hysteresis_mps)[
+                0
+            ]
+        )
+        s_us = 0.0 if self._us_on else clip((v_est - v_min) / band, 0.0, 1.0)
         climb_cmd = min(climb_cmd, hd.climb_max_mps * (1.5 * s_us - 0.5))
+        if self._recovering:  # uncommanded descent: speed first, no climb asked
+            climb_cmd = min(climb_cmd, 0.0)
         self._climb_cmd = climb_cmd
         gamma_cmd = math.asin(clip(climb_cmd / v, -0.5, 0.5))
         gamma = math.asin(clip(-vd / v, -1.0, 1.0))
@@ -524,21 +555,72 @@ class FlightStack:
         theta_c = self._theta0 + gamma_cmd + hd.gamma_kp * e_g + self._alt_int
         return phi_c, theta_c
 
+    def _hold_airspeed(self) -> float:
+        """HOLD's airspeed: TECS's complementary filter of the measured airspeed and the
+        along-track change of the inertial velocity (controllers.tecs.AirspeedFilter), or the
+        measurement where the airframe sets no filter. Also keeps its rate (self._v_dot)."""
+        ac = self.aircraft
+        v_meas = ac.read("airspeed_mps")
+        if self._v_filter is None:
+            self._v_est, self._v_dot = v_meas, 0.0
+            return v_meas
+        vel = (ac.read("vn_mps"), ac.read("ve_mps"), ac.read("vd_mps"))
+        dv = 0.0
+        if self._vel_prev is not None:
+            # the change of the ground velocity along the course (the mean wind is steady)
+            speed = math.sqrt(vel[0] ** 2 + vel[1] ** 2 + vel[2] ** 2)
+            if speed > 1.0:
+                dv = sum((a - b) * a for a, b in zip(vel, self._vel_prev, strict=True)) / speed
+        self._vel_prev = vel
+        self._v_est = float(
+            self._v_filter.update(self._dt_c, np.array([v_meas]), np.array([dv]))[0]
+        )
+        self._v_dot = float(self._v_filter.airspeed_rate_mps2[0])
+        return self._v_est
+
     def _speed_loop(self) -> float:
-        """Airspeed -> throttle, PI; bumpless (starts from the throttle in use)."""
+        """Airspeed -> throttle, PI; bumpless (starts from the throttle in use). In HOLD, with
+        TECS's protections (controllers.tecs): the filtered airspeed, the energy-rate damping,
+        full throttle while underspeed or recovering from an uncommanded descent, the slew
+        limit."""
         hd = self.airframe.hold
+        ts = self._tecs
         if not self._speed_loop_on:
             self._thr_int = self._throttle
             self._speed_loop_on = True
-        v = self.aircraft.read("airspeed_mps")
-        e_v = self._values["cruise_airspeed_mps"] - v
+        hold = self._modes.mode is FlightMode.HOLD
+        v = (
+            self._v_est
+            if hold and math.isfinite(self._v_est)
+            else self.aircraft.read("airspeed_mps")
+        )
+        v_cmd = self._values["cruise_airspeed_mps"]
+        e_v = v_cmd - v
         ff = 0.0
-        if self._modes.mode is FlightMode.HOLD:
+        if hold:
             # Throttle answers the total-energy error in speed units (e_v + g e_h / V, e_h
             # bounded), so a speed surplus from a dive below the held altitude is not met by
             # cutting power while the pitch loop climbs back (the idea of TECS, kept small).
-            e_h = clip(self._h_ref - self.aircraft.read("alt_msl_m"), -20.0, 20.0)
-            e_v += G_MPS2 * e_h / max(v, 1.0)
+            e_h_m = self._h_ref - self.aircraft.read("alt_msl_m")
+            e_v += G_MPS2 * clip(e_h_m, -20.0, 20.0) / max(v, 1.0)
             ff = hd.speed_k_climb * self._climb_cmd
+            climb_mps = -self.aircraft.read("vd_mps")
+            if ts.k_ste_rate > 0.0:
+                e_rate = float(
+                    tecs.ste_rate_error(
+                        self._climb_cmd / max(v, 1.0), climb_mps, max(v, 1.0), self._v_dot
+                    )
+                )
+                ff += self.airframe.guidance.throttle_per_sin_gamma * ts.k_ste_rate * e_rate
         self._thr_int = clip(self._thr_int + hd.speed_ki * e_v * self._dt_c, 0.0, 1.0)
-        return clip(self._thr_int + hd.speed_kp * e_v + ff, 0.0, 1.0)
+        thr = clip(self._thr_int + hd.speed_kp * e_v + ff, 0.0, 1.0)
+        if hold:
+            if self._descent is not None:
+                err = float(tecs.specific_energy_error(self._h_ref, self._h_ref - e_h_m, v_cmd, v))
+                rate = G_MPS2 * climb_mps + v * self._v_dot
+                on = self._descent.update(err, rate, self._throttle, 1.0, self._us_on)
+                self._recovering = bool(on[0])
+            if self._us_on or self._recovering:
+                thr = 1.0
+            thr = float(tecs.slew(self._throttle, thr, self._dt_c, ts.throttle_slew_per_s))
+        return thr

@@ -151,6 +151,18 @@ class GuidanceData:
     height_gain_per_s: float = 0.0
     # throttle kept back from the climb bound for the speed loop (AirspeedHoldGains.climb_reserve)
     climb_throttle_reserve: float = 0.0
+    # TECS's protections (controllers.tecs.TecsSettings; each 0 or None is off): the
+    # complementary airspeed filter's crossover (rad/s), the underspeed latch's hysteresis (m/s),
+    # the throttle slew limit (1/s), the idle glide and the margin above it that make the lower
+    # flight-path bound (rad), the energy-rate damping (a fraction of throttle_per_sin_gamma) and
+    # the total-energy shortfall that starts descent recovery (J/kg)
+    airspeed_filter_omega_rps: float = 0.0
+    underspeed_hysteresis_mps: float = 2.0
+    throttle_slew_per_s: float = 0.0
+    idle_glide_rad: float | None = None
+    glide_margin_rad: float = 0.0
+    energy_rate_damping: float = 0.0
+    descent_energy_error_j_per_kg: float = 0.0
 
     def trim_throttle_at(self, airspeed_mps: float) -> float:
         """Level-flight throttle at this airspeed, from the table (flat beyond its ends)."""
@@ -314,10 +326,24 @@ def _check_guidance(name: str, g: GuidanceData, af: Airframe) -> None:
         "energy_balance_rad",
         "height_gain_per_s",
         "climb_throttle_reserve",
+        "airspeed_filter_omega_rps",
+        "underspeed_hysteresis_mps",
+        "throttle_slew_per_s",
+        "energy_rate_damping",
+        "descent_energy_error_j_per_kg",
     ):
         v = getattr(g, key)
         if not (math.isfinite(v) and v >= 0.0):
             raise bad(f"{key} must be finite and >= 0, got {v:g}")
+    if g.idle_glide_rad is not None and not (
+        -g.flight_path_max_rad * 3.0 < g.idle_glide_rad < 0.0
+        and 0.0 <= g.glide_margin_rad < -g.idle_glide_rad
+    ):
+        raise bad(
+            f"idle_glide_deg must be < 0 (within 3 x flight_path_max_deg) and glide_margin_deg in "
+            f"[0, -idle_glide_deg), got {math.degrees(g.idle_glide_rad):g} and "
+            f"{math.degrees(g.glide_margin_rad):g}"
+        )
     table = g.trim_throttle
     if not table or any(len(row) != 2 for row in table):
         raise bad("trim_throttle needs rows [airspeed m/s, throttle]")
@@ -464,6 +490,13 @@ def _build_airframe(name: str, path: Path) -> Airframe:
                 energy_balance_rad=float(gd["energy_balance_rad"]),
                 height_gain_per_s=float(gd["height_gain_per_s"]),
                 climb_throttle_reserve=float(gd["climb_throttle_reserve"]),
+                airspeed_filter_omega_rps=float(gd.get("airspeed_filter_omega_rps", 0.0)),
+                underspeed_hysteresis_mps=float(gd.get("underspeed_hysteresis_mps", 2.0)),
+                throttle_slew_per_s=float(gd.get("throttle_slew_per_s", 0.0)),
+                idle_glide_rad=rad(float(gd["idle_glide_deg"])) if "idle_glide_deg" in gd else None,
+                glide_margin_rad=rad(float(gd.get("glide_margin_deg", 0.0))),
+                energy_rate_damping=float(gd.get("energy_rate_damping", 0.0)),
+                descent_energy_error_j_per_kg=float(gd.get("descent_energy_error_j_per_kg", 0.0)),
             ),
             stall_airspeed_mps=float(t["stall_airspeed_mps"]),
             alpha_stall_rad=rad(float(t["alpha_stall_deg"])),

@@ -72,7 +72,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from controllers import attitude, consensus, source_seeking, vec
+from controllers import attitude, consensus, source_seeking, tecs, vec
 from controllers import fixed_wing as fw
 from controllers import path_frame as pf
 from controllers.airspeed_hold import AirspeedHold
@@ -171,6 +171,21 @@ class Coordinator:
         self._m_flown = np.full((n, 3), np.nan)  # each aircraft's last flown m_d (the bound's)
         self._last_step_t_s: float | None = None
         self._hold = AirspeedHold(n, config.airspeed_gains)
+        # TECS's protections (controllers.tecs; config.tecs says which are on)
+        ts = config.tecs
+        self._speed_filter = (
+            tecs.AirspeedFilter(n, ts.airspeed_omega_rps) if ts.airspeed_omega_rps > 0.0 else None
+        )
+        self._vel_prev = np.full((n, 3), np.nan)  # the velocity the filter last saw
+        self._v_dot = np.zeros(n)  # the filtered airspeed's rate, m/s^2
+        self._underspeed = tecs.UnderspeedLatch(n)
+        self._us = np.zeros(n, dtype=bool)
+        self._descent = (
+            tecs.DescentMonitor(n, ts.descent_ste_error_j_per_kg)
+            if ts.descent_ste_error_j_per_kg > 0.0
+            else None
+        )
+        self._thrust_prev = np.full(n, np.nan)  # the thrust last output (the slew limit's)
         self._k2 = self._D0 = self._lam0 = float("nan")
         self.rejected_reports = 0
         self._ascent_counts = {"compensated": 0, "paper": 0}
@@ -548,11 +563,24 @@ class Coordinator:
         return out
 
     def _airspeed_flown(self, dt_s: float, joined_mask: np.ndarray) -> np.ndarray:
-        """The airspeed the energy control flies, low-passed (time constant airspeed_tau_s)."""
+        """The airspeed the energy control flies: TECS's complementary filter of the measured
+        airspeed and the along-track change of the reported velocity (config.tecs's
+        airspeed_omega_rps > 0, controllers.tecs.AirspeedFilter), else low-passed (time
+        constant airspeed_tau_s)."""
         cfg = self.config
         wind = np.where(np.isfinite(self._wind), self._wind, 0.0)
         v_air = self._vel - wind
         speed_now = np.where(np.isfinite(self._airspeed), self._airspeed, vec.norm2(v_air))
+        if self._speed_filter is not None:
+            va = vec.norm2(v_air)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                u_air = v_air / np.where(va > 1.0, va, np.nan)[:, None]
+            dv = nan_to_num(vec.dot(self._vel - self._vel_prev, u_air), nan=0.0)
+            self._vel_prev = self._vel.copy()
+            self._v_filt = self._speed_filter.update(dt_s, speed_now, dv, joined_mask)
+            self._v_dot = self._speed_filter.airspeed_rate_mps2
+            self._v_filt = np.where(np.isfinite(self._v_filt), self._v_filt, speed_now)
+            return self._v_filt
         # Energy control flies a low-passed airspeed (time constant airspeed_tau_s): a gust
         # moves the measured airspeed by metres per second for a second or two, and a throttle
         # that answers each gust at full gain sits at its stops (as TECS filters its airspeed).
@@ -574,9 +602,29 @@ class Coordinator:
         controller's bounds (underspeed protection) widened by the energy balance, and the
         offset of the balance plus the height loop's climb back (None where neither is on)."""
         cfg = self.config
-        bounds = energy_gamma_bounds(
-            speed, self._n_prev, cfg.limits, self._hold, cfg.v_min_mps, cfg.underspeed_band_mps
+        ts = cfg.tecs
+        # TECS's underspeed latch (set below v_min, cleared above v_min + hysteresis): the
+        # bounds of v_min (speed priority) and, in _thrust, full throttle while it is set
+        if cfg.v_min_mps is not None:
+            self._us = self._underspeed.update(
+                speed, cfg.v_min_mps, ts.underspeed_hysteresis_mps, reset=joined_mask
+            )
+        recovering = (
+            np.zeros(self._n, dtype=bool) if self._descent is None else self._descent.active
         )
+        bounds = energy_gamma_bounds(
+            speed,
+            self._n_prev,
+            cfg.limits,
+            self._hold,
+            cfg.v_min_mps,
+            cfg.underspeed_band_mps,
+            gamma_min_rad=ts.gamma_min_rad,
+            underspeed=self._us,
+        )
+        if recovering.any():  # descent recovery: speed priority, no climb asked
+            hi = np.minimum(bounds[1], np.maximum(bounds[0], 0.0))
+            bounds = (bounds[0], np.where(recovering, hi, bounds[1]))
         g_max = cfg.limits.gamma_max_rad
         # the energy balance: a speed surplus is flown up, a deficit down, past the bounds
         balance = None
@@ -588,9 +636,12 @@ class Coordinator:
             ).clip(-g_max, g_max)
             bounds = (bounds[0] + np.minimum(balance, 0.0), bounds[1] + np.maximum(balance, 0.0))
         offset = balance
-        if cfg.k_height_per_s > 0.0:
+        if cfg.k_height_per_s > 0.0 or self._descent is not None:
             climb_back = self._height_loop(dt_s, m_each, commandable, joined_mask)
-            offset = climb_back if offset is None else offset + climb_back
+            if cfg.k_height_per_s > 0.0:
+                # speed priority (underspeed, descent recovery): the height waits
+                climb_back = np.where(self._us | recovering, 0.0, climb_back)
+                offset = climb_back if offset is None else offset + climb_back
         return bounds, balance, offset
 
     def _count_ascent(
@@ -619,16 +670,20 @@ class Coordinator:
         commanded: np.ndarray,
         balance: np.ndarray | None,
     ) -> np.ndarray:
-        """The thrust of the airspeed hold (the trim thrust where not commanded)."""
+        """The thrust of the airspeed hold with TECS's protections (config.tecs): the
+        energy-rate damping, full throttle while underspeed or recovering from an uncommanded
+        descent, the slew limit (the trim thrust where not commanded)."""
         cfg = self.config
+        ts = cfg.tecs
         g_max = cfg.limits.gamma_max_rad
+        g_lo = -g_max if ts.gamma_min_rad is None else max(-g_max, ts.gamma_min_rad)
         # Throttle: the total energy rate (commanded flight path, induced drag, speed error).
         # The flight path fed forward stays within +-gamma_max, and is never a descent while
         # the aircraft is slow (underspeed lowers the flight-path bounds to buy speed; the
         # throttle must not follow them down). The energy balance's part of the flight path is
         # speed traded for height: it costs no thrust and is not fed forward.
         gamma_ff = cmd.gamma_cmd_rad if balance is None else cmd.gamma_cmd_rad - balance
-        gamma_ff = gamma_ff.clip(-g_max, g_max)
+        gamma_ff = gamma_ff.clip(g_lo, g_max)
         if cfg.v_min_mps is not None:
             slow = speed < cfg.v_min_mps + cfg.underspeed_band_mps
             gamma_ff = np.where(slow, np.maximum(gamma_ff, 0.0), gamma_ff)
@@ -641,8 +696,29 @@ class Coordinator:
             load_factor=np.where(commanded, cmd.load_factor, 1.0),
         )
         self._n_prev = np.where(commanded, cmd.load_factor, 1.0)
+        gn = cfg.airspeed_gains
+        climb_mps = -self._vel[:, 2]
+        if ts.k_ste_rate > 0.0:
+            # throttle on the total energy rate: what the commanded flight path asks less what
+            # the aircraft climbs and accelerates (a downdraft at constant airspeed gets throttle)
+            e_rate = tecs.ste_rate_error(np.sin(gamma_ff), climb_mps, speed, self._v_dot)
+            thrust = (thrust + gn.k_climb * ts.k_ste_rate * nan_to_num(e_rate, nan=0.0)).clip(
+                gn.thrust_min, gn.thrust_max
+            )
+        full = self._us if cfg.v_min_mps is not None else np.zeros(self._n, dtype=bool)
+        if self._descent is not None:
+            h = -self._pos[:, 2]
+            err = tecs.specific_energy_error(self._h_ref, h, cfg.airspeed_cmd_mps, speed)
+            rate = tecs.G_MPS2 * climb_mps + speed * self._v_dot
+            prev = nan_to_num(self._thrust_prev, nan=gn.trim_thrust)
+            full = full | self._descent.update(
+                nan_to_num(err, nan=0.0), nan_to_num(rate, nan=0.0), prev, gn.thrust_max, self._us
+            )
+        thrust = np.where(full, gn.thrust_max, thrust)
+        thrust = tecs.slew(self._thrust_prev, thrust, dt_s, ts.throttle_slew_per_s)
         if not commanded.all():
-            thrust = np.where(commanded, thrust, cfg.airspeed_gains.trim_thrust)
+            thrust = np.where(commanded, thrust, gn.trim_thrust)
+        self._thrust_prev = thrust
         return thrust
 
     def _output(

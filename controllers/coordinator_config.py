@@ -16,6 +16,7 @@ from controllers import attitude, source_seeking
 from controllers import fixed_wing as fw
 from controllers.airspeed_hold import AirspeedHoldGains
 from controllers.steering import DESIRED_ROLLS
+from controllers.tecs import TecsSettings
 from controllers.types import DEFAULT_AIRSPEED_MPS
 
 FIELD_MODES = ("measured", "virtual")
@@ -95,6 +96,10 @@ class CoordinatorConfig:
     k_energy_balance: float = 0.0
     k_height_per_s: float = 0.0
     height_error_max_m: float = 60.0
+    # TECS's protections (controllers.tecs.TecsSettings: the complementary airspeed filter, the
+    # underspeed latch, descent recovery, the throttle slew, the idle-glide flight-path bound and
+    # the energy-rate damping); all off by default, the airframe's guidance table sets them
+    tecs: TecsSettings = TecsSettings()
     estimator: str = "central"
     ascent: str = "compensated"
     consensus_rounds: int = 50

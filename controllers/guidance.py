@@ -14,6 +14,8 @@ vehicle publishes.
 - `airspeed_gains(airframe, airspeed)`: controllers.airspeed_hold.AirspeedHoldGains at the
   commanded airspeed (the trim throttle interpolated from the airframe's trim table).
 - `energy_settings(airframe, airspeed)`: the coordinator's underspeed protection and pitch cap.
+- `tecs_settings(airframe)`: controllers.tecs.TecsSettings, TECS's protections (energy_settings
+  puts them in the config).
 - `coordinator_config(airframe, ...)`: a CoordinatorConfig with all of the above.
 """
 
@@ -26,6 +28,7 @@ from . import fixed_wing as fw
 from .airframes import Airframe
 from .airspeed_hold import AirspeedHoldGains
 from .coordinator_config import CoordinatorConfig
+from .tecs import TecsSettings, glide_gamma_min_rad
 
 AIRFRAME_STALL = object()
 """`stall_airspeed_mps=AIRFRAME_STALL`: the stall envelope from the catalogue's stall airspeed."""
@@ -106,6 +109,27 @@ def energy_settings(airframe: Airframe, airspeed_mps: float) -> dict:
         alpha_limit_rad=airframe.alpha_limit_rad,
         k_energy_balance=g.energy_balance_rad,
         k_height_per_s=g.height_gain_per_s,
+        tecs=tecs_settings(airframe),
+    )
+
+
+def tecs_settings(airframe: Airframe) -> TecsSettings:
+    """TECS's protections for the airframe (controllers.tecs.TecsSettings), from its guidance
+    table; the lower flight-path bound is its idle glide raised by the glide margin, and never
+    below -flight_path_max."""
+    g = airframe.guidance
+    gamma_min = None
+    if g.idle_glide_rad is not None:
+        gamma_min = max(
+            glide_gamma_min_rad(g.idle_glide_rad, g.glide_margin_rad), -g.flight_path_max_rad
+        )
+    return TecsSettings(
+        airspeed_omega_rps=g.airspeed_filter_omega_rps,
+        underspeed_hysteresis_mps=g.underspeed_hysteresis_mps,
+        throttle_slew_per_s=g.throttle_slew_per_s,
+        gamma_min_rad=gamma_min,
+        k_ste_rate=g.energy_rate_damping,
+        descent_ste_error_j_per_kg=g.descent_energy_error_j_per_kg,
     )
 
 

@@ -84,6 +84,8 @@ def energy_gamma_bounds(
     hold: AirspeedHold,
     v_min_mps: float | None,
     band_mps: float = 4.0,
+    gamma_min_rad: float | None = None,
+    underspeed: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The pitch half of total-energy control: the flight-path bounds (lo, hi) of this step.
 
@@ -94,22 +96,30 @@ def energy_gamma_bounds(
       from gamma_max to -UNDERSPEED_GAMMA_FRACTION gamma_max and lo from -gamma_max by up to
       UNDERSPEED_DIVE_RAD: speed takes priority over height, and the climb demand, the height
       floor and the flight-path push-back yield (the first two arrive as m_d, bounded here).
+      Where `underspeed` (N,) bool is set (controllers.tecs.UnderspeedLatch) the bounds are
+      those at v_min, whatever the airspeed, until the latch clears.
+    - The lower bound is gamma_min_rad (the airframe's idle glide raised by a margin,
+      controllers.tecs.glide_gamma_min_rad; None: -gamma_max): a steeper descent cannot be
+      flown at the commanded airspeed, it sits at idle throttle and gains speed.
     Unknown airspeed or load factor (NaN): that bound does not act. (N,) each.
     """
     g_max = limits.gamma_max_rad
     V = np.asarray(airspeed_mps, dtype=float)
     n = nan_to_num(np.asarray(load_factor, dtype=float), nan=1.0)
     hi = np.minimum(g_max, hold.climb_available_rad(n))
+    g_lo = -g_max if gamma_min_rad is None else max(-g_max, gamma_min_rad)
     if v_min_mps is not None:
         s = ((nan_to_num(V, nan=np.inf) - v_min_mps) / band_mps).clip(0.0, 1.0)
+        if underspeed is not None:
+            s = np.where(underspeed, 0.0, s)
         hi = np.minimum(
             hi, -UNDERSPEED_GAMMA_FRACTION * g_max + s * (1.0 + UNDERSPEED_GAMMA_FRACTION) * g_max
         )
         # speed priority also below: an aircraft pushed under the flight-path limit (a
         # downdraft) is not pulled back up while it is slow
-        lo = -g_max - (1.0 - s) * UNDERSPEED_DIVE_RAD
+        lo = g_lo - (1.0 - s) * UNDERSPEED_DIVE_RAD
     else:
-        lo = np.full(np.shape(hi), -g_max)
+        lo = np.full(np.shape(hi), g_lo)
     return lo, np.maximum(hi, lo)
 
 

@@ -76,6 +76,37 @@ def test_hold_keeps_altitude_and_airspeed_for_30_s(airspeed_mps):
     assert fs.status().failsafes == 0
 
 
+def test_hold_underspeed_latch_gives_full_throttle_through_the_slew_limit():
+    """TECS's pieces in HOLD (controllers.tecs): an Aerosonde trimmed at 17 m/s told to hold
+    21 m/s is below v_min (18 m/s): the latch asks full throttle, reached at the slew limit (1 per
+    second from the trim throttle) and held until the airspeed is back above v_min + 2 m/s. The
+    speed PI alone (4 m/s of error at 0.1 per m/s) would ask about half of it."""
+    ac = Aircraft(
+        airframe="aerosonde", origin=ORIGIN, pos_ned_m=(0.0, 0.0, -300.0), airspeed_mps=17.0
+    )
+    fs = FlightStack(ac, cruise_airspeed_mps=21.0)
+    slew = fs.airframe.guidance.throttle_slew_per_s
+    dt = 1.0 / fs.control_hz
+    prev = ac.read("throttle_cmd")
+    t_full = None
+    trace = []
+    while fs.t_s < 2.0:
+        fs.step()
+        thr = ac.read("throttle_cmd")
+        assert thr - prev <= slew * dt + 1e-9
+        prev = thr
+        if t_full is None and thr >= 1.0 - 1e-12:
+            t_full = fs.t_s
+        trace.append((fs.t_s, thr, ac.read("airspeed_mps")))
+    assert t_full == pytest.approx((1.0 - ac.trim_throttle) / slew, abs=0.1)
+    t, thr, v = np.array(trace).T
+    # above v_min, within the hysteresis: still latched at full throttle
+    held = (t >= t_full) & (v > 19.0) & (v < 19.8)
+    assert held.any() and np.all(thr[held] == pytest.approx(1.0))
+    # above v_min + hysteresis: released, the throttle comes down (at the slew limit)
+    assert thr[-1] < 0.6 and v[-1] > 20.5
+
+
 # ------------------------------------------------------------------------- rate tracking (PX4)
 
 
