@@ -715,7 +715,9 @@ def mean_interval(x, rng, n_resamples: int = N_RESAMPLES, confidence: float = CO
 
 def _groups(rows: list[dict], sweep_keys: list[str]):
     """(key, value label, rows) per swept value of each swept key (the other keys pooled), or
-    ("", "all runs", every row) without a sweep."""
+    ("", "all runs", every row) without a sweep; the rows and the values in the campaign's
+    order (the same bootstrap draws whatever order the runs finished in)."""
+    rows = sorted(rows, key=_index_order)
     if not sweep_keys:
         yield "", "all runs", rows
         return
@@ -736,7 +738,6 @@ def campaign_stats(rows: list[dict], sweep_keys: list[str], seed: int) -> list[d
     drawn from its own generator seeded by `seed` and the group's place, so that a group's
     interval does not depend on the others."""
     out = []
-    rows = sorted(rows, key=_index_order)  # the same draws whatever order the runs finished in
     for g, (key, value, group) in enumerate(_groups(rows, sweep_keys)):
         vals = [headline_values(r) for r in group]
         for f, (name, _, unit) in enumerate(HEADLINE):

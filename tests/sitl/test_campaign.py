@@ -203,6 +203,18 @@ def test_a_campaign_on_a_dask_cluster_gives_each_run_as_it_is_flown_alone(four_r
     assert meta["campaign"]["sweep"] == {"drop_rate": [0.0, 0.1]} and len(meta["hash"]) == 64
     assert (out / "campaign.png").stat().st_size > 10_000
     assert not (out / "runs").exists()  # no --keep-runs
+    # runs.csv in the runs' index order, whatever order they finished in
+    assert [int(r["index"]) for r in rows] == sorted(int(r["index"]) for r in rows)
+    # what produced it, and its statistics per swept value
+    v = meta["versions"]
+    assert v["project"] and all(v["libraries"][d] for d in ("jsbsim", "numpy", "scipy",
+                                                            "pymavlink", "dask"))  # fmt: skip
+    with open(out / "stats.csv", newline="") as f:
+        stats = list(csv.DictReader(f))
+    t = [s for s in stats if s["figure"] == "t_reach_s" or s["figure"] == "reached"]
+    assert {(s["sweep_key"], s["sweep_value"]) for s in t} == {("drop_rate", "0.0"),
+                                                               ("drop_rate", "0.1")}  # fmt: skip
+    assert all(s["n"] in ("0", "2") for s in stats)
 
 
 def test_one_run_from_the_campaign_is_the_same_with_python_m_sitl_swarm(four_runs, tmp_path):

@@ -201,12 +201,18 @@ def test_drawn_limits_are_the_airframes():
 
 
 def test_alpha_estimate_is_the_air_velocitys_angle_in_the_body_xz_plane():
-    s = hand_series(n=1, rows=2)
-    s["vel_ned_mps"] = np.array([[[20.0, 8.0, 2.0]], [[20.0, 8.0, -2.0]]])
-    a = figures.alpha_estimate_rad(s, (0.0, 8.0, 0.0))
-    np.testing.assert_allclose(a[:, 0], [math.atan2(2.0, 20.0), math.atan2(-2.0, 20.0)])
-    s["alpha_rad"] = np.array([[0.05], [0.06]])
-    np.testing.assert_allclose(figures.alpha_estimate_rad(s, (0.0, 8.0, 0.0)), s["alpha_rad"])
+    s = hand_series(n=1, rows=3)
+    wind = (4.0, 3.0, 1.0)
+    # level body: the air velocity (20, 0, +-2) m/s, 2 down (alpha > 0) and 2 up
+    s["vel_ned_mps"] = np.array([[[24.0, 3.0, 3.0]], [[24.0, 3.0, -1.0]], [[24.0, 3.0, 1.0]]])
+    # the third row pitched up by 0.1 rad in level air flight: alpha = the pitch
+    th = 0.1
+    s["R_ned_frd"][2, 0] = [[math.cos(th), 0, math.sin(th)], [0, 1, 0], [-math.sin(th), 0,
+                                                                     math.cos(th)]]  # fmt: skip
+    a = figures.alpha_estimate_rad(s, wind)
+    np.testing.assert_allclose(a[:, 0], [math.atan2(2.0, 20.0), math.atan2(-2.0, 20.0), th])
+    s["alpha_rad"] = np.array([[0.05], [0.06], [0.07]])
+    np.testing.assert_allclose(figures.alpha_estimate_rad(s, wind), s["alpha_rad"])
 
 
 def test_drawn_series_without_an_array_leaves_its_panel_out():
