@@ -362,6 +362,30 @@ def test_telemetry_carries_the_state_and_home():
     np.testing.assert_allclose(att.euler_rad, [0, 0.05, 0], atol=1e-7)
 
 
+def test_sigma_is_the_sensor_s_reading_at_the_poll_s_time_and_the_aircraft_s_position():
+    """With a sensor (aircraft/sensor.py: 5 % noise, 4 Hz reading rate) the endpoint sends its
+    reading, not the exact field: a twin sensor of the same seed read at the same times and
+    position gives every value sent (float32), held between its samples."""
+    from aircraft.sensor import FieldSensor, ReadingNoise, sensor_rng
+
+    field = GaussianField((100, -50, -300), (500, 500, 500), 2.0)
+
+    def sensor():
+        return FieldSensor(field, ReadingNoise(0.05), 4.0, sensor_rng(7, SYSID))
+
+    _, ep, gcs = make(field=field, sensor=sensor())
+    twin = sensor()
+    sent, want = [], []
+    for k in range(20):
+        t = k / 10.0
+        for m in of_type(gcs.poll(t), "NAMED_VALUE_FLOAT"):
+            sent.append(codec.sigma_from_message(m))
+            want.append(twin.read(t, np.array([100.0, -50.0, -300.0])))
+    assert len(sent) == 20 and len(set(sent)) == 8  # 4 Hz over 2 s: 8 samples, each held
+    np.testing.assert_allclose(sent, want, rtol=1e-6)
+    assert np.std(np.array(sent) / 2.0 - 1.0) > 0.01  # not the exact field's 2.0
+
+
 def test_no_field_no_sigma_and_home_defaults_to_first_position():
     ap = FakeAutopilot()
     ep = VehicleEndpoint(ap, SYSID)
