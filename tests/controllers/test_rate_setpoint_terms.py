@@ -377,9 +377,11 @@ def test_given_flight_path_bounds_replace_plus_minus_gamma_max():
     - (-0.3, -0.1): a_g = 0 above V k (-0.1 - 0): q = -0.1, gamma_c = -0.1;
     - (0.2, 0.3): the lower bound is first clipped to gamma_max (0.0873), q = +gamma_max;
     - (NaN, NaN): +-gamma_max, and level flight inside them: q = 0;
-    - at gamma = -0.5, (-0.4, -0.3): the lower bound may go below -gamma_max, q = -0.4 + 0.5."""
+    - at gamma = -0.5, (-0.4, -0.3): the lower bound may go below -gamma_max, q = -0.4 + 0.5;
+    - (0.05, -0.2): the upper bound is raised to the lower one, both 0.05: q = +0.05."""
     for gamma, bounds, q in (
         (0.0, (-0.3, -0.1), -0.1),
+        (0.0, (0.05, -0.2), 0.05),
         (0.0, (0.2, 0.3), GMAX),
         (0.0, (np.nan, np.nan), 0.0),
         (-0.5, (-0.4, -0.3), 0.1),
