@@ -185,6 +185,10 @@ def _mosaic(names: list[str], ncols: int) -> list[list[str]]:
     return [[n for n in r for _ in range(width // len(r))] for r in out]
 
 
+WIDTH = {"3d": 1.35}
+"""A panel's width in its row against the others' 1 (the 3D box needs room for its three axes)."""
+
+
 def _grid(fig, names: list[str], ncols: int) -> dict:
     """The panels laid out as `_mosaic` says, each row a subfigure of its own (so that one
     row's colour bar or 3D box does not squeeze the columns of another): {name: axes}."""
@@ -193,7 +197,8 @@ def _grid(fig, names: list[str], ncols: int) -> dict:
     axes: dict = {}
     for sub, row in zip(subs, rows, strict=True):
         kw = {"3d": {"projection": "3d"}} if "3d" in row else None
-        axes.update(sub.subplot_mosaic([row], per_subplot_kw=kw))
+        widths = [WIDTH.get(n, 1.0) for n in row]
+        axes.update(sub.subplot_mosaic([row], per_subplot_kw=kw, width_ratios=widths))
     return axes
 
 
@@ -345,7 +350,7 @@ def draw_swarm_sheet(fig, series: dict, ctx: RunContext, baseline: dict | None =
             ax.plot(pos[:, i, 1], pos[:, i, 0], -pos[:, i, 2], lw=0.7, color=colors[i])
         ax.scatter(pos[0, :, 1], pos[0, :, 0], -pos[0, :, 2], s=6, color=colors[:n])
         ax.scatter(src[1], src[0], -src[2], marker="*", s=120, color="red")
-        ax.set_box_aspect((ext[1], ext[0], ext[2] * exag), zoom=0.78)
+        ax.set_box_aspect((ext[1], ext[0], ext[2] * exag), zoom=0.85)
         ax.set_xlabel(r"$e$ [m]", labelpad=-2)
         ax.set_ylabel(r"$n$ [m]", labelpad=-2)
         ax.set_zlabel(r"$h$ [m]", labelpad=-2)
@@ -423,8 +428,7 @@ def draw_swarm_sheet(fig, series: dict, ctx: RunContext, baseline: dict | None =
         _marks(ax, t, ctx)
         ax.set_ylabel(r"$\delta_i$ [rad]")
         ax.legend(loc="upper right", fontsize=FONT_PT - 2)
-        ax.set_title(f"{letter['delta']} alignment error (approach, then orbit shaded)",
-                     fontsize=FONT_PT + 1)  # fmt: skip
+        ax.set_title(f"{letter['delta']} alignment error", fontsize=FONT_PT + 1)
     if "mu" in axes:
         ax = axes["mu"]
         mu = _commanded(series, "mu_rad")
@@ -540,8 +544,8 @@ def draw_fixed_wing_sheet(fig, series: dict, ctx: RunContext, start: int = 0) ->
         if ctx.alpha_max_flown_rad is not None:
             _hlimits(ax, (math.degrees(ctx.alpha_max_flown_rad),),
                      r"largest $\alpha$ flown (JSBSim's)", color="tab:red", ls=":")  # fmt: skip
-        ax.set_ylabel(r"$\alpha$ [deg]" + ("" if measured else " (est.)"))
-        what = "angle of attack" if measured else "angle of attack, from R, v and the mean wind"
+        ax.set_ylabel(r"$\alpha$ [deg]" + ("" if measured else r" from $R$, $v$, mean wind"))
+        what = "angle of attack" if measured else "angle of attack, estimated"
         ax.set_title(f"{letter['alpha']} {what}", fontsize=FONT_PT + 1)
     if "height" in axes:
         ax = axes["height"]

@@ -97,8 +97,9 @@ def _texts(fig):
 
 
 def assert_readable(fig, panels):
-    """Every panel holds data and has its axes labelled; no text leaves the canvas: each text's
-    window extent, and the figure's tight box (every drawn artist, tick labels included)."""
+    """Every panel holds data and has its axes labelled; no text leaves the canvas (each text's
+    window extent, and each axes' tight box: every drawn artist, tick labels included), and no
+    two panels' tight boxes overlap."""
     fig.canvas.draw()
     renderer = fig.canvas.get_renderer()
     for name, ax in panels.items():
@@ -123,6 +124,14 @@ def assert_readable(fig, panels):
             inside(box, repr(text.get_text()))
     for ax in fig.axes:
         inside(ax.get_tightbbox(renderer), f"axes {ax.get_label()!r}")
+    # and no panel (its title, labels, ticks, legend) runs into another
+    boxes = {name: ax.get_tightbbox(renderer) for name, ax in panels.items()}
+    names = list(boxes)
+    for i, a in enumerate(names):
+        for b in names[i + 1 :]:
+            w = min(boxes[a].x1, boxes[b].x1) - max(boxes[a].x0, boxes[b].x0)
+            h = min(boxes[a].y1, boxes[b].y1) - max(boxes[a].y0, boxes[b].y0)
+            assert w <= 1.0 or h <= 1.0, f"panels {a} and {b} overlap by {w:.0f} x {h:.0f} px"
 
 
 def test_drawn_figure_set_has_every_panel_in_reading_order_with_data_and_labels():
@@ -190,8 +199,10 @@ def test_drawn_limits_are_the_airframes():
         return sorted({round(float(li.get_ydata()[0]), 6) for li in ax.lines
                        if len(set(li.get_ydata())) == 1})  # fmt: skip
 
-    p = math.degrees(lim.max_rate_frd_rps[0])
-    assert hlines("roll_rate") == pytest.approx([-p, p])
+    for k, name in enumerate(("roll_rate", "pitch_rate", "yaw_rate")):
+        r = math.degrees(lim.max_rate_frd_rps[k])
+        assert hlines(name) == pytest.approx([-r, r]), name
+    assert lim.max_rate_frd_rps[0] != lim.max_rate_frd_rps[1]  # each axis its own limit
     b = math.degrees(lim.phi_max_rad)
     assert hlines("bank") == pytest.approx([-b, b])
     assert hlines("alpha") == pytest.approx(sorted([math.degrees(af.alpha_limit_rad), 9.0]))
