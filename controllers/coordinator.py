@@ -186,6 +186,7 @@ class Coordinator:
             else None
         )
         self._thrust_prev = np.full(n, np.nan)  # the thrust last output (the slew limit's)
+        self._h_dem = np.full(n, np.nan)  # descent recovery's demanded height (_height_demand)
         self._k2 = self._D0 = self._lam0 = float("nan")
         self.rejected_reports = 0
         self._ascent_counts = {"compensated": 0, "paper": 0}
@@ -636,7 +637,7 @@ class Coordinator:
             ).clip(-g_max, g_max)
             bounds = (bounds[0] + np.minimum(balance, 0.0), bounds[1] + np.maximum(balance, 0.0))
         offset = balance
-        if cfg.k_height_per_s > 0.0 or self._descent is not None:
+        if cfg.k_height_per_s > 0.0:
             climb_back = self._height_loop(dt_s, m_each, commandable, joined_mask)
             if cfg.k_height_per_s > 0.0:
                 # speed priority (underspeed, descent recovery): the height waits
@@ -708,7 +709,8 @@ class Coordinator:
         full = self._us if cfg.v_min_mps is not None else np.zeros(self._n, dtype=bool)
         if self._descent is not None:
             h = -self._pos[:, 2]
-            err = tecs.specific_energy_error(self._h_ref, h, cfg.airspeed_cmd_mps, speed)
+            h_dem = self._height_demand(dt_s, cmd.gamma_cmd_rad, commanded)
+            err = tecs.specific_energy_error(h_dem, h, cfg.airspeed_cmd_mps, speed)
             rate = tecs.G_MPS2 * climb_mps + speed * self._v_dot
             prev = nan_to_num(self._thrust_prev, nan=gn.trim_thrust)
             full = full | self._descent.update(
@@ -793,6 +795,23 @@ class Coordinator:
             n_paper=n_following - n_comp,
             **({} if dist is None else {k: v for k, v in dist.items() if k not in _LOCAL}),
         )
+
+    def _height_demand(
+        self, dt_s: float, gamma_cmd_rad: np.ndarray, commanded: np.ndarray
+    ) -> np.ndarray:
+        """Descent recovery's demanded height: advanced at V_cmd sin(gamma_c) of the flight path
+        commanded (within its bounds, so a climb the thrust cannot give builds no shortfall, as
+        PX4 limits its height demand's rate to the climb it can fly), and within
+        height_error_max_m of the aircraft; an aircraft not commanded starts again from its own
+        height. (N,)."""
+        cfg = self.config
+        h = -self._pos[:, 2]
+        sin_gamma = np.sin(nan_to_num(gamma_cmd_rad, nan=0.0))
+        ahead = self._h_dem + cfg.airspeed_cmd_mps * sin_gamma * dt_s
+        e_max = cfg.height_error_max_m
+        h_dem = np.where(np.isfinite(ahead), ahead.clip(h - e_max, h + e_max), h)
+        self._h_dem = np.where(commanded & np.isfinite(h), h_dem, np.nan)
+        return self._h_dem
 
     def _height_loop(
         self, dt_s: float, m_each: np.ndarray, commandable: np.ndarray, joined: np.ndarray

@@ -258,10 +258,12 @@ def test_descent_recovery_gives_full_throttle_once_the_energy_shortfall_passes_2
 
     c, on = flight(200.0)
     _, off = flight(0.0)
-    # shortfall g 4 t + (25^2 - 21^2) / 2 = 92 J/kg at the start: 200 J/kg after 2.75 s
+    # shortfall g (4 + V_cmd sin(gamma_c)) t + (25^2 - 21^2) / 2 (92 J/kg at the start), the
+    # demanded height advancing at the commanded (climb-back) flight path: 200 J/kg within
+    # 2.75 s, sooner by what gamma_c > 0 adds
     assert np.all(off[:, 1] < 0.99) and off[:, 1].max() > 0.9
     tripped = on[on[:, 1] >= 1.0 - 1e-12, 0]
-    assert tripped.size and 2.7 <= tripped.min() <= 4.0
+    assert tripped.size and 1.5 <= tripped.min() <= 2.8
     after = on[:, 0] > tripped.min() + 0.5
     assert np.all(on[after, 1] == pytest.approx(1.0))
     assert c._descent.active.all()
