@@ -46,7 +46,7 @@ class CoordinatorOutput:
     l_sigma: np.ndarray  # (3,)
     l_sigma_norm: float
     m_d_ned: np.ndarray  # (3,) the swarm's m_d (NaN in hold)
-    m_d_each_ned: np.ndarray  # (N, 3) the direction each aircraft was given
+    m_d_each_ned: np.ndarray  # (N, 3) the direction each aircraft flew (rate-bounded m_d)
     sigma: np.ndarray  # (N,) readings used (NaN where none)
     R_d: np.ndarray  # (N, 3, 3)
     mu_rad: np.ndarray  # (N,)
