@@ -263,7 +263,7 @@ def test_descent_recovery_gives_full_throttle_once_the_energy_shortfall_passes_2
     # 2.75 s, sooner by what gamma_c > 0 adds
     assert np.all(off[:, 1] < 0.99) and off[:, 1].max() > 0.9
     tripped = on[on[:, 1] >= 1.0 - 1e-12, 0]
-    assert tripped.size and 1.5 <= tripped.min() <= 2.8
+    assert tripped.size and 1.5 <= tripped.min() <= 2.6
     after = on[:, 0] > tripped.min() + 0.5
     assert np.all(on[after, 1] == pytest.approx(1.0))
     assert c._descent.active.all()
