@@ -711,13 +711,9 @@ def scenario_from_mapping(values: dict, base: SwarmScenario | None = None) -> Sw
         if _is_nan(v) or (isinstance(v, tuple) and any(_is_nan(x) for x in v)):
             raise key_error(k, "must be a number, got nan")
     base = base or SwarmScenario()
-    if (
-        "airframe" in changes
-        and "airspeed_mps" not in changes
-        and changes["airframe"] != base.airframe
-        and base.airspeed_is_the_airframes
-    ):
-        # another airframe flies at its own cruise airspeed unless one is given
+    if "airspeed_mps" not in changes and base.airspeed_is_the_airframes:
+        # an airspeed nobody gave stays the airframe's cruise, also in the scenario made here
+        # (so that a file without one, then --airframe, flies that airframe's own cruise)
         changes["airspeed_mps"] = None
     if (
         "n" in changes

@@ -46,3 +46,15 @@ def test_a_scenario_file_at_the_cruise_airspeed_keeps_it_under_another_airframe(
 def test_a_bad_airspeed_is_refused_naming_the_key(bad):
     with pytest.raises(ScenarioError, match="airspeed_mps"):
         SwarmScenario(airspeed_mps=bad)
+
+
+def test_a_scenario_file_without_an_airspeed_flies_the_airframe_flag_at_its_own_cruise(tmp_path):
+    parse = build_parser().parse_args
+    f = tmp_path / "seed.toml"
+    f.write_text("seed = 2\n")
+    sc = config_from_args(parse(["--airframe", "c172x", "--scenario", str(f)])).scenario
+    assert (sc.airframe, sc.airspeed_mps, sc.seed) == ("c172x", 30.0, 2)
+    f.write_text("seed = 2\nairframe = 'c172x'\n")
+    sc = config_from_args(parse(["--airframe", "aerosonde", "--scenario", str(f)])).scenario
+    assert (sc.airframe, sc.airspeed_mps) == ("aerosonde", 25.0)
+    assert sc.airspeed_is_the_airframes
