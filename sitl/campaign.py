@@ -806,6 +806,9 @@ def plot_campaign(
                 ax.annotate(note, (xi, 0), xycoords=("data", "axes fraction"),
                             xytext=(0, 3), textcoords="offset points", ha="center",
                             fontsize=7, color="0.3")  # fmt: skip
+            if not any(r["n"] for r in st.values()):
+                ax.text(0.5, 0.5, "no run has this figure", transform=ax.transAxes,
+                        ha="center", fontsize=8, color="0.3")  # fmt: skip
             if name == "reached":
                 ax.set_ylim(-0.1, 1.1)
             if name in ("t_reach_ratio_unicycle", "dist_over_reach_radius"):
@@ -825,7 +828,8 @@ def plot_campaign(
 
 def code_versions(package_dir: Path | None = None) -> dict:
     """What produced a campaign: the project's version (importlib.metadata), its git commit
-    where the package is a checkout (None elsewhere, quietly), and the versions of the
+    where the package is a checkout (None elsewhere, quietly) and whether its tracked files
+    differ from that commit (`dirty`), and the versions of the
     libraries a run depends on (None for one not installed)."""
     import importlib.metadata as md
     import subprocess
@@ -836,17 +840,21 @@ def code_versions(package_dir: Path | None = None) -> dict:
         except md.PackageNotFoundError:
             return None
 
-    commit = None
+    commit = dirty = None
     where = Path(package_dir or Path(__file__).resolve().parent)
     try:
         res = subprocess.run(["git", "rev-parse", "HEAD"], cwd=where, capture_output=True,
                              text=True, timeout=5, check=False)  # fmt: skip
         if res.returncode == 0 and res.stdout.strip():
             commit = res.stdout.strip()
+            st = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                                cwd=where, capture_output=True, text=True, timeout=5,
+                                check=False)  # fmt: skip
+            dirty = bool(st.stdout.strip()) if st.returncode == 0 else None
     except (OSError, subprocess.SubprocessError):
-        commit = None
+        commit = dirty = None
     libs = ("jsbsim", "numpy", "scipy", "pymavlink", "dask", "distributed", "matplotlib")
-    return dict(project=version("so3-swarm"), commit=commit,
+    return dict(project=version("so3-swarm"), commit=commit, dirty=dirty,
                 libraries={d: version(d) for d in libs})  # fmt: skip
 
 

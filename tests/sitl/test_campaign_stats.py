@@ -108,8 +108,9 @@ def test_code_versions_name_the_project_and_the_libraries(tmp_path):
     assert v["project"] and set(v["libraries"]) >= {"jsbsim", "numpy", "scipy", "pymavlink",
                                                    "dask"}  # fmt: skip
     assert v["libraries"]["numpy"] == np.__version__
-    assert v["commit"] is None or len(v["commit"]) == 40
-    assert cp.code_versions(tmp_path)["commit"] is None  # not a checkout: no commit, no error
+    assert v["commit"] is None or (len(v["commit"]) == 40 and isinstance(v["dirty"], bool))
+    bare = cp.code_versions(tmp_path)
+    assert bare["commit"] is None and bare["dirty"] is None  # not a checkout: quietly none
 
 
 def test_campaign_png_draws_each_headline_figure_with_its_interval(tmp_path):
