@@ -453,7 +453,9 @@ def test_height_loop_reference_advances_at_the_climb_m_d_asks_unclipped():
             n_aircraft=4, field_mode="virtual", field=field,
             limits=fw.FixedWingLimits(n_ref_airspeed_mps=33.0),
             # no climb reserve: the thrust margin's bound stays above the offset climb
-            airspeed_gains=AirspeedHoldGains(climb_reserve=0.0), **cfg_kw,
+            airspeed_gains=AirspeedHoldGains(climb_reserve=0.0),
+            # a one-step m_d (the m_d rate bound would turn it by omega_m_max dt only)
+            m_d_rate_bound=False, **cfg_kw,
         )  # fmt: skip
         c = co.Coordinator(cfg)
         outs = []
