@@ -279,7 +279,9 @@ def test_sigint_keeps_the_finished_rows_and_resume_flies_only_the_rest(cluster, 
     _, stderr = _output(p, 120)
     assert p.returncode == 0, stderr
     rows = _rows(out)
-    assert rows[: len(first)] == first  # what was there stays as it was
+    by_id = {r["run_id"]: r for r in rows}
+    assert all(by_id.get(r["run_id"]) == r for r in first)  # what was there stays as it was
+    assert [int(r["index"]) for r in rows] == list(range(6))  # in index order at the end
     assert sorted(int(r["seed"]) for r in rows) == [11, 12, 13, 14, 15, 16]
     assert len({r["run_id"] for r in rows}) == 6
 
