@@ -1240,8 +1240,12 @@ def run_campaign(
         def finish() -> list[str]:
             files = []
             if table.rows:
-                table.rows.sort(key=_index_order)  # in index order, whatever finished first
-                table.write()
+                ordered = sorted(table.rows, key=_index_order)
+                if [id(r) for r in ordered] != [id(r) for r in table.rows]:
+                    # in index order, whatever finished first (a table already in that order is
+                    # on disk as it is, row by row: left untouched)
+                    table.rows[:] = ordered
+                    table.write()
                 files.append("runs.csv")
                 if table.write_parquet(out / "runs.parquet"):
                     files.append("runs.parquet")
