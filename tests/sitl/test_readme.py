@@ -69,7 +69,8 @@ def _vehicle(cwd: Path, *args: str) -> subprocess.Popen:
 
 def test_the_readme_table_names_every_command():
     progs = [c[2] if c[1] == "-m" else c[1] for c in readme_commands()]
-    assert set(progs) == {"sitl.paper", "sitl.swarm", "sitl.campaign", "sitl.vehicle", "bridge"}
+    programs = {"sitl.paper", "sitl.swarm", "sitl.plot", "sitl.campaign", "sitl.vehicle", "bridge"}
+    assert set(progs) == programs
 
 
 def test_every_readme_command_runs_as_written(tmp_path):
@@ -90,6 +91,19 @@ def test_every_readme_command_runs_as_written(tmp_path):
             r = _run([*cmd, *extra], where)
             assert r.returncode == 0, r.stderr
             assert (where / "run" / "summary.json").exists()
+        elif prog == "sitl.plot":
+            # the run it redraws is the one the row names: flown first, briefly, into that path
+            run_dir = next(a for a in cmd[3:] if not a.startswith("-"))
+            fly = [sys.executable, "-m", "sitl.swarm", "--n", "10", "--t-end-s", "3",
+                   "--out", run_dir, "--quiet", "--no-plot"]  # fmt: skip
+            assert _run(fly, where).returncode == 0
+            sheet, fmt = cmd[cmd.index("--sheet") + 1], cmd[cmd.index("--format") + 1]
+            made = where / run_dir / f"swarm_{sheet}.{fmt}"
+            assert not made.exists()
+            r = _run(cmd, where)
+            assert r.returncode == 0, r.stderr
+            assert made.read_bytes().startswith(b"%PDF" if fmt == "pdf" else b"")
+            assert made.stat().st_size > 10_000
         elif prog == "sitl.campaign":
             # the README's campaign file is a path from the repository's root
             argv = [str(REPO / a) if a.endswith(".toml") else a for a in cmd]
