@@ -72,7 +72,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from controllers import attitude, consensus, source_seeking, tecs, vec
+from controllers import attitude, consensus, estimators, source_seeking, tecs, vec
 from controllers import fixed_wing as fw
 from controllers import path_frame as pf
 from controllers.airspeed_hold import AirspeedHold
@@ -83,7 +83,6 @@ from controllers.steering import (
     energy_gamma_bounds,
     fly_toward,
     height_floor,
-    hold_course_direction,
     turn_side_votes,
 )
 from controllers.types import VehicleState
@@ -91,14 +90,10 @@ from controllers.vec import nan_to_num
 
 log = logging.getLogger(__name__)
 
-REJOIN_MIN_M = 1.0
-"""Estimator "consensus": an aircraft without neighbours enough flies back toward its last
-centroid estimate from farther than this (closer, it holds its course)."""
+REJOIN_MIN_M = estimators.REJOIN_MIN_M
 TURN_RELEASE_RAD = float(np.radians(90.0))
 """The swarm's turn side, chosen when an aircraft's delta passes path_frame.TURN_BLEND_RAD[0],
 is kept until every commanded aircraft is within this of m_d again (hysteresis)."""
-_LOCAL = ("m_each", "compensated_each")
-"""Keys of Coordinator._consensus_estimate's result used in `step` only, not output fields."""
 
 
 class _RollCall(NamedTuple):
@@ -129,7 +124,7 @@ class _Directions(NamedTuple):
 
     v: np.ndarray
     R: np.ndarray
-    dist: dict | None
+    rows: estimators.EstimateRows
     m_each: np.ndarray
     floor: np.ndarray
 
@@ -137,22 +132,23 @@ class _Directions(NamedTuple):
 class Coordinator:
     """Stateful face of the swarm computation: `report` what was heard, `step` for setpoints."""
 
-    def __init__(self, config: CoordinatorConfig, mesh: consensus.Mesh | None = None) -> None:
+    def __init__(
+        self,
+        config: CoordinatorConfig,
+        mesh: consensus.Mesh | None = None,
+        estimator: estimators.Estimator | None = None,
+    ) -> None:
         """`mesh` (controllers.consensus.Mesh) is the communication graph that estimator
-        "consensus" averages over; it is required then, and unused by "central"."""
-        if config.estimator == "consensus" and mesh is None:
-            raise ValueError("estimator 'consensus' needs a mesh (controllers.consensus.Mesh)")
+        "consensus" averages over; it is required then, and unused by "central". `estimator`
+        (controllers.estimators.Estimator), when given, replaces the one config.estimator names:
+        each aircraft's direction then comes from it alone (e.g. a node fed by messages)."""
+        self.estimator = estimator or estimators.make_estimator(config, mesh)
         self.config = config
         self._gain = config.gain  # k_w of every step (the config is frozen)
         # the turn rate of m_d behind the gain, k_w = sqrt(2) omega_m_max / mu_star (Prop. 2):
         # omega_m_max itself unless k_w is configured
         self._m_d_rate_max_rps = self._gain * config.mu_star_rad / math.sqrt(2.0)
         self.mesh = mesh
-        self._was_connected: bool | None = None
-        self._warned_split = False
-        # estimator "consensus": each aircraft's last usable estimate of the swarm's centroid,
-        # where it flies back to when its neighbours are lost (its rally point)
-        self._c_last = np.full((int(config.n_aircraft), 3), np.nan)
         n = int(config.n_aircraft)
         self._n = n
         self._heard_t_s = np.full(n, -np.inf)
@@ -355,13 +351,13 @@ class Coordinator:
         """The swarm's turn-round side: +1 right, -1 left, 0 while none is chosen."""
         return self._turn_side
 
-    def _swarm_turn_side(self, m_each: np.ndarray, mask: np.ndarray, hold: bool):
+    def _swarm_turn_side(self, m_each: np.ndarray, mask: np.ndarray):
         """One turn-round side for the whole swarm (None: each aircraft its own smallest turn).
 
         Chosen when a commanded aircraft's delta first passes path_frame.TURN_BLEND_RAD[0], as
         the side most of those aircraft would turn to (the sum of their votes; right on a tie),
         and kept until every commanded aircraft is within TURN_RELEASE_RAD of its m_d."""
-        if hold or not mask.any():
+        if not mask.any():
             return None
         every = mask.all()  # (the row selections would take every row)
         v = self._vel if every else self._vel[mask]
@@ -388,14 +384,12 @@ class Coordinator:
         sigma, in_est = self._readings(roll.live)
         est = self._swarm_estimate(sigma, in_est)
         hold = est.status is not SwarmStatus.OK
-        dirs = self._directions(t_s, est.m_d, hold, sigma, in_est, roll.commandable)
+        dirs = self._directions(t_s, est, hold, sigma, in_est, roll.commandable)
         dirs = dirs._replace(m_each=self._bound_m_d_rate(dt_s, dirs.m_each, roll.commandable))
         speed = self._airspeed_flown(dt_s, roll.joined_mask)
-        if dirs.dist is None:
-            side = self._swarm_turn_side(dirs.m_each, roll.commandable & ~dirs.floor, hold)
-        else:  # the aircraft that follow their own m_d_i vote
-            followers = roll.commandable & ~dirs.floor & ~dirs.dist["hold_each"]
-            side = self._swarm_turn_side(dirs.m_each, followers, False)
+        # the aircraft that follow their estimate vote (none while the central one holds)
+        followers = roll.commandable & ~dirs.floor & dirs.rows.follow
+        side = self._swarm_turn_side(dirs.m_each, followers)
         bounds, balance, offset = self._flight_path_bounds(
             dt_s, speed, dirs.m_each, roll.commandable, roll.joined_mask
         )
@@ -420,7 +414,7 @@ class Coordinator:
             else np.maximum(bounds[1], 0.0) + cfg.alpha_limit_rad,
         )
         commanded = roll.commandable & ac.command.valid
-        n_following, n_comp = self._count_ascent(commanded, hold, est.compensated, dirs.dist)
+        n_following, n_comp = self._count_ascent(commanded, dirs.rows)
         thrust = self._thrust(dt_s, speed, ac.command, commanded, balance)
         return self._output(
             t_s, roll, sigma, in_est, est, hold, dirs, ac, commanded, thrust, n_following, n_comp
@@ -507,36 +501,31 @@ class Coordinator:
     def _directions(
         self,
         t_s: float,
-        m_d: np.ndarray,
+        est: _SwarmEstimate,
         hold: bool,
         sigma: np.ndarray,
         in_est: np.ndarray,
         commandable: np.ndarray,
     ) -> _Directions:
-        """Each aircraft's m_d (the swarm's; its own under estimator "consensus"; its course
-        held while the swarm holds), with the height floor, and the velocities and attitudes
-        the law flies them with (a row not commandable: NaN velocity, identity attitude)."""
+        """Each aircraft's m_d (its estimator's: the swarm's, or its own under estimator
+        "consensus"; where it does not follow it, back to its rally point or its course held:
+        estimators.rally_or_hold), with the height floor, and the velocities and attitudes the
+        law flies them with (a row not commandable: NaN velocity, identity attitude)."""
         cfg = self.config
         if commandable.all():  # (the np.where would select every row)
             v, R = self._vel, self._R
         else:
             v = np.where(commandable[:, None], self._vel, np.nan)
             R = np.where(commandable[:, None, None], self._R, np.eye(3))
-        dist = None
-        if cfg.estimator == "consensus":
-            dist = self._consensus_estimate(t_s, in_est, sigma, commandable, R)
-            m_each = dist["m_each"]
-        elif hold:
-            R_path = pf.path_frame(np.where(commandable[:, None], self._vel, 0.0), R)
-            m_each = hold_course_direction(R_path, R)
-        else:
-            m_each = np.empty((self._n, 3))
-            m_each[:] = m_d
+        rows = self.estimator.rows(
+            t_s, self._pos, sigma, in_est, commandable, est.m_d, hold, est.compensated
+        )
+        m_each = estimators.rally_or_hold(rows, self._pos, self._vel, R, commandable)
         floor = np.zeros(self._n, dtype=bool)
         if cfg.min_height_m is not None:
             m_each, floor = height_floor(m_each, self._pos, cfg.min_height_m, cfg.limits)
             floor &= commandable
-        return _Directions(v, R, dist, m_each, floor)
+        return _Directions(v, R, rows, m_each, floor)
 
     def _bound_m_d_rate(
         self, dt_s: float, m_each: np.ndarray, commandable: np.ndarray
@@ -646,19 +635,14 @@ class Coordinator:
         return bounds, balance, offset
 
     def _count_ascent(
-        self, commanded: np.ndarray, hold: bool, compensated: bool, dist: dict | None
+        self, commanded: np.ndarray, rows: estimators.EstimateRows
     ) -> tuple[int, int]:
         """What was flown, counted (it changes nothing flown): the commanded aircraft that follow
         an ascent direction, and of them those on the compensated form (central: the swarm's
         m_d; consensus: each its own)."""
-        if dist is None:
-            following = commanded if not hold else np.zeros(self._n, dtype=bool)
-            n_following = int(np.count_nonzero(following))
-            n_comp = n_following if compensated else 0
-        else:
-            following = commanded & ~dist["hold_each"]
-            n_following = int(np.count_nonzero(following))
-            n_comp = int(np.count_nonzero(following & dist["compensated_each"]))
+        following = commanded & rows.follow
+        n_following = int(np.count_nonzero(following))
+        n_comp = int(np.count_nonzero(following & rows.compensated))
         self._ascent_counts["compensated"] += n_comp
         self._ascent_counts["paper"] += n_following - n_comp
         return n_following, n_comp
@@ -739,7 +723,7 @@ class Coordinator:
         n_comp: int,
     ) -> CoordinatorOutput:
         """The step's output; an aircraft not commanded gets NaN directions and zero rates."""
-        cmd, dist = ac.command, dirs.dist
+        cmd = ac.command
         every = bool(commanded.all())  # then each np.where below would select x: skipped
 
         def per(x: np.ndarray, fill: float) -> np.ndarray:
@@ -793,7 +777,7 @@ class Coordinator:
             turn_side=self._turn_side,
             n_compensated=n_comp,
             n_paper=n_following - n_comp,
-            **({} if dist is None else {k: v for k, v in dist.items() if k not in _LOCAL}),
+            **dirs.rows.extra,
         )
 
     def _height_demand(
@@ -832,105 +816,6 @@ class Coordinator:
         self._h_ref = np.where(commandable & np.isfinite(h), h_ref, np.nan)
         err = nan_to_num(self._h_ref - h, nan=0.0)
         return (cfg.k_height_per_s * err / cfg.airspeed_cmd_mps).clip(-g_max, g_max)
-
-    def _consensus_estimate(
-        self,
-        t_s: float,
-        in_est: np.ndarray,
-        sigma: np.ndarray,
-        commandable: np.ndarray,
-        R: np.ndarray,
-    ) -> dict:
-        """Estimator "consensus": each aircraft's m_d_i from K rounds of Metropolis consensus on
-        the mesh's graph among the aircraft in the estimate (controllers/consensus.py).
-
-        Aircraft i follows its m_d_i when its estimate is usable (a non-degenerate weighted
-        deployment with an ascent direction) and at least min_live aircraft reach it within
-        the K rounds. Otherwise it flies back toward the last centroid it estimated (where the
-        swarm was when it last heard enough of it: it circles there until it rejoins), or, with
-        no estimate yet, holds its course, as the whole swarm does under the central estimator
-        (and an aircraft outside the estimate always holds)."""
-        cfg = self.config
-        adj, c_est, m_est, usable, reach = self._consensus_rounds(t_s, in_est, sigma)
-        ok = in_est & usable & (reach >= cfg.min_live)
-        m_est = np.where(ok[:, None], m_est, np.nan)
-        self._c_last = np.where(ok[:, None], c_est, self._c_last)
-        m_each = self._rally_or_hold(ok, m_est, commandable, R)
-        # the aircraft whose own m_d_i is the compensated form (usable, and 6 reach it)
-        compensated_each = ok & (reach >= source_seeking.MIN_COMPENSATED_ROBOTS)
-        if cfg.ascent != "compensated":
-            compensated_each = np.zeros_like(ok)
-        connected, n_comp = self._watch_graph(t_s, adj, in_est)
-        return dict(
-            m_each=m_each,
-            compensated_each=compensated_each,
-            m_d_estimate_ned=m_est,
-            hold_each=~ok,
-            m_d_spread_rad=consensus.max_pairwise_angle(m_est, ok & commandable),
-            graph_connected=connected,
-            n_components=int(n_comp),
-        )
-
-    def _consensus_rounds(self, t_s: float, in_est: np.ndarray, sigma: np.ndarray):
-        """The mesh's graph among the aircraft in the estimate, K rounds of Metropolis consensus
-        on their local moments, and each aircraft's estimate from its averaged moments:
-        (adjacency, centroid estimates, m_d_i, usable, how many aircraft reach each)."""
-        cfg = self.config
-        K = int(cfg.consensus_rounds)
-        adj = np.asarray(self.mesh.graph(t_s, self._pos, in_est), dtype=bool)
-        adj = adj & in_est[:, None] & in_est[None, :]
-        W = consensus.metropolis_weights(adj)
-        z0 = consensus.local_moments(
-            np.where(in_est[:, None], self._pos, 0.0), np.where(in_est, sigma, 0.0)
-        )
-        z = consensus.consensus_rounds(z0, W, K)
-        reach = consensus.reach_counts(W, K)
-        c_est, _, _, _, m_est, usable = consensus.estimates(
-            z,
-            cfg.min_lambda_m2,
-            cfg.rel_lambda,
-            ascent=cfg.ascent,
-            compensate=reach >= source_seeking.MIN_COMPENSATED_ROBOTS,
-            hessian=reach >= source_seeking.MIN_HESSIAN_ROBOTS,
-        )
-        return adj, c_est, m_est, usable, reach
-
-    def _rally_or_hold(
-        self, ok: np.ndarray, m_est: np.ndarray, commandable: np.ndarray, R: np.ndarray
-    ) -> np.ndarray:
-        """Each aircraft's direction under estimator "consensus", (N, 3): its own m_d_i where `ok`;
-        else toward its last centroid estimate (its rally point) from farther than REJOIN_MIN_M;
-        else its own course."""
-        R_path = pf.path_frame(np.where(commandable[:, None], self._vel, 0.0), R)
-        # an aircraft that lost its neighbours flies back toward its last estimate of the
-        # centroid (it circles there until it hears enough of the swarm again); one that never
-        # had an estimate holds its course
-        back = self._c_last - self._pos
-        back_n = np.linalg.norm(back, axis=-1)
-        rally = ~ok & np.isfinite(back_n) & (back_n > REJOIN_MIN_M)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            toward = back / back_n[:, None]
-        return np.where(
-            ok[:, None], m_est, np.where(rally[:, None], toward, hold_course_direction(R_path, R))
-        )
-
-    def _watch_graph(self, t_s: float, adj: np.ndarray, in_est: np.ndarray) -> tuple[bool, int]:
-        """(connected, number of components) of the communication graph among the aircraft in
-        the estimate; a split is logged once per run, a reconnection each time."""
-        labels = consensus.components(adj)
-        n_comp = len(np.unique(labels[in_est]))
-        connected = n_comp <= 1
-        if not connected and not self._warned_split and np.sum(in_est) > 1:
-            # once per run: a graph that splits and joins again is counted, not logged each time
-            log.warning(
-                "the communication graph is not connected at t = %.2f s (%d components): the "
-                "comm range is too short for the swarm, or links were lost", t_s, n_comp,
-            )  # fmt: skip
-            self._warned_split = True
-        elif connected and self._was_connected is False:
-            log.info("the communication graph is connected again at t = %.2f s", t_s)
-        self._was_connected = connected
-        return connected, n_comp
 
 
 __all__ = ["REJOIN_MIN_M", "TURN_RELEASE_RAD", "Coordinator"]

@@ -204,12 +204,12 @@ def test_the_swarm_turns_round_one_way_with_hysteresis():
     x /= np.linalg.norm(x, axis=-1, keepdims=True)
     c._vel = 30.0 * x
     mask = np.ones(6, bool)
-    assert c._swarm_turn_side(np.broadcast_to(m, (6, 3)), mask, False) == 1.0
+    assert c._swarm_turn_side(np.broadcast_to(m, (6, 3)), mask) == 1.0
     # the votes flip, the side does not
     c._vel = 30.0 * x * np.array([1.0, -1.0, 1.0])
-    assert c._swarm_turn_side(np.broadcast_to(m, (6, 3)), mask, False) == 1.0
+    assert c._swarm_turn_side(np.broadcast_to(m, (6, 3)), mask) == 1.0
     # all within 90 deg: released
-    assert c._swarm_turn_side(np.broadcast_to(-m, (6, 3)), mask, False) is None
+    assert c._swarm_turn_side(np.broadcast_to(-m, (6, 3)), mask) is None
     assert c.turn_side == 0.0
 
 
