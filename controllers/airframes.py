@@ -163,6 +163,9 @@ class GuidanceData:
     glide_margin_rad: float = 0.0
     energy_rate_damping: float = 0.0
     descent_energy_error_j_per_kg: float = 0.0
+    # the separation minimum the guidance keeps between two aircraft (m; 0: no separation term;
+    # controllers.separation)
+    separation_m: float = 0.0
 
     def trim_throttle_at(self, airspeed_mps: float) -> float:
         """Level-flight throttle at this airspeed, from the table (flat beyond its ends)."""
@@ -331,6 +334,7 @@ def _check_guidance(name: str, g: GuidanceData, af: Airframe) -> None:
         "throttle_slew_per_s",
         "energy_rate_damping",
         "descent_energy_error_j_per_kg",
+        "separation_m",
     ):
         v = getattr(g, key)
         if not (math.isfinite(v) and v >= 0.0):
@@ -497,6 +501,7 @@ def _build_airframe(name: str, path: Path) -> Airframe:
                 glide_margin_rad=rad(float(gd.get("glide_margin_deg", 0.0))),
                 energy_rate_damping=float(gd.get("energy_rate_damping", 0.0)),
                 descent_energy_error_j_per_kg=float(gd.get("descent_energy_error_j_per_kg", 0.0)),
+                separation_m=float(gd.get("separation_m", 0.0)),
             ),
             stall_airspeed_mps=float(t["stall_airspeed_mps"]),
             alpha_stall_rad=rad(float(t["alpha_stall_deg"])),

@@ -68,6 +68,9 @@ class CoordinatorConfig:
     m_d_rate_bound True (default) turns each aircraft's flown m_d by at most omega_m_max dt per
     step (the omega_m_max behind the gain: k_w mu_star / sqrt(2)), so that Prop. 2's premise
     ||dm_d/dt|| <= omega_m_max holds by construction (Coordinator._bound_m_d_rate).
+    separation_m (m; 0, the default, turns the term off) is the separation minimum that
+    controllers.separation keeps between two aircraft; dispersion_floor_m2 (m^2; 0 off) the floor
+    on lambda_min(P) that its dispersion term keeps (DESIGN.md section 6, item 9).
     """
 
     n_aircraft: int
@@ -104,6 +107,8 @@ class CoordinatorConfig:
     ascent: str = "compensated"
     consensus_rounds: int = 50
     m_d_rate_bound: bool = True
+    separation_m: float = 0.0
+    dispersion_floor_m2: float = 0.0
 
     def __post_init__(self) -> None:
         if int(self.n_aircraft) != self.n_aircraft or self.n_aircraft < 1:
@@ -177,6 +182,10 @@ class CoordinatorConfig:
             raise ValueError(
                 f"height_error_max_m must be finite and > 0, got {self.height_error_max_m}"
             )
+        for name in ("separation_m", "dispersion_floor_m2"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{name} must be finite and >= 0, got {value}")
         if self.min_height_m is not None and not np.isfinite(self.min_height_m):
             raise ValueError(f"min_height_m must be finite or None, got {self.min_height_m}")
         # gain_k1 validates mu_star

@@ -16,7 +16,8 @@ vehicle publishes.
 - `energy_settings(airframe, airspeed)`: the coordinator's underspeed protection and pitch cap.
 - `tecs_settings(airframe)`: controllers.tecs.TecsSettings, TECS's protections (energy_settings
   puts them in the config).
-- `coordinator_config(airframe, ...)`: a CoordinatorConfig with all of the above.
+- `coordinator_config(airframe, ...)`: a CoordinatorConfig with all of the above, and the
+  separation minimum and dispersion floor (controllers.separation).
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from . import fixed_wing as fw
 from .airframes import Airframe
 from .airspeed_hold import AirspeedHoldGains
 from .coordinator_config import CoordinatorConfig
+from .separation import DEFAULT_DISPERSION_FLOOR_M2
 from .tecs import TecsSettings, glide_gamma_min_rad
 
 AIRFRAME_STALL = object()
@@ -138,12 +140,18 @@ def coordinator_config(
     *,
     airspeed_cmd_mps: float,
     limits: fw.FixedWingLimits | None = None,
+    separation_m: float | None = None,
+    dispersion_floor_m2: float = DEFAULT_DISPERSION_FLOOR_M2,
     **config,
 ) -> CoordinatorConfig:
     """A CoordinatorConfig flying this airframe at airspeed_cmd_mps: its limits (or the ones
-    given, e.g. conversion_limits with a narrower bank), throttle model and energy settings; the
-    other CoordinatorConfig fields (n_aircraft, field, min_height_m, ...) as keywords."""
+    given, e.g. conversion_limits with a narrower bank), throttle model and energy settings, its
+    separation minimum (separation_m None: the airframe's guidance table's; 0 turns the term off)
+    and the dispersion floor (m^2, 0 off; controllers.separation); the other CoordinatorConfig
+    fields (n_aircraft, field, min_height_m, ...) as keywords."""
     return CoordinatorConfig(
+        separation_m=airframe.guidance.separation_m if separation_m is None else separation_m,
+        dispersion_floor_m2=dispersion_floor_m2,
         airspeed_cmd_mps=airspeed_cmd_mps,
         limits=conversion_limits(airframe) if limits is None else limits,
         airspeed_gains=airspeed_gains(airframe, airspeed_cmd_mps),
