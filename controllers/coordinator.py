@@ -72,7 +72,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from controllers import attitude, consensus, source_seeking, tecs, vec
+from controllers import attitude, consensus, separation, source_seeking, tecs, vec
 from controllers import fixed_wing as fw
 from controllers import path_frame as pf
 from controllers.airspeed_hold import AirspeedHold
@@ -97,7 +97,7 @@ centroid estimate from farther than this (closer, it holds its course)."""
 TURN_RELEASE_RAD = float(np.radians(90.0))
 """The swarm's turn side, chosen when an aircraft's delta passes path_frame.TURN_BLEND_RAD[0],
 is kept until every commanded aircraft is within this of m_d again (hysteresis)."""
-_LOCAL = ("m_each", "compensated_each")
+_LOCAL = ("m_each", "compensated_each", "adjacency", "dispersion_active")
 """Keys of Coordinator._consensus_estimate's result used in `step` only, not output fields."""
 
 
@@ -122,6 +122,7 @@ class _SwarmEstimate(NamedTuple):
     m_d: np.ndarray
     status: SwarmStatus
     compensated: bool
+    P: np.ndarray  # (3, 3) the deployment's covariance (NaN: no aircraft in the estimate)
 
 
 class _Directions(NamedTuple):
@@ -132,6 +133,8 @@ class _Directions(NamedTuple):
     dist: dict | None
     m_each: np.ndarray
     floor: np.ndarray
+    dispersion: np.ndarray  # (N,) bool: the dispersion term turned this aircraft's direction
+    separation: np.ndarray  # (N,) bool: the separation term did (Coordinator._separate)
 
 
 class Coordinator:
@@ -147,6 +150,8 @@ class Coordinator:
         # the turn rate of m_d behind the gain, k_w = sqrt(2) omega_m_max / mu_star (Prop. 2):
         # omega_m_max itself unless k_w is configured
         self._m_d_rate_max_rps = self._gain * config.mu_star_rad / math.sqrt(2.0)
+        # the separation term's look-ahead: a half turn at the bank limit (controllers.separation)
+        self._horizon_s = separation.horizon_s(config.omega_m_max_rps)
         self.mesh = mesh
         self._was_connected: bool | None = None
         self._warned_split = False
@@ -388,8 +393,9 @@ class Coordinator:
         sigma, in_est = self._readings(roll.live)
         est = self._swarm_estimate(sigma, in_est)
         hold = est.status is not SwarmStatus.OK
-        dirs = self._directions(t_s, est.m_d, hold, sigma, in_est, roll.commandable)
+        dirs = self._directions(t_s, est, hold, sigma, in_est, roll.commandable)
         dirs = dirs._replace(m_each=self._bound_m_d_rate(dt_s, dirs.m_each, roll.commandable))
+        dirs = self._separate(t_s, dirs, roll.live, roll.commandable)
         speed = self._airspeed_flown(dt_s, roll.joined_mask)
         if dirs.dist is None:
             side = self._swarm_turn_side(dirs.m_each, roll.commandable & ~dirs.floor, hold)
@@ -465,16 +471,17 @@ class Coordinator:
         n_est = int(np.count_nonzero(in_est))
         nan3 = np.full(3, np.nan)
         centroid, lam, L, L_norm, m_d = nan3, float("nan"), nan3, float("nan"), nan3
+        P = np.full((3, 3), np.nan)
         status = SwarmStatus.OK
         compensated = False  # the m_d of this step is the compensated form (counted, below)
         if n_est == self._n:  # every aircraft in the estimate: nothing to mask
-            centroid, x_dep, _, ev, L, m_ascent = source_seeking.swarm_estimate(
+            centroid, x_dep, P, ev, L, m_ascent = source_seeking.swarm_estimate(
                 self._pos, sigma, in_est
             )
         elif n_est >= 1:
             p = np.where(in_est[:, None], self._pos, 0.0)
             # centroid, deployment, covariance, eigvalsh, l_sigma, ascent_direction, at once
-            centroid, x_dep, _, ev, L, m_ascent = source_seeking.swarm_estimate(
+            centroid, x_dep, P, ev, L, m_ascent = source_seeking.swarm_estimate(
                 p, np.where(in_est, sigma, 0.0), in_est
             )
         if n_est >= 1:
@@ -502,21 +509,24 @@ class Coordinator:
                     self._k2, self._D0, self._lam0 = attitude.gain_k2(cfg.airspeed_cmd_mps, x0)
                 except source_seeking.DegenerateDeploymentError:
                     pass
-        return _SwarmEstimate(n_est, centroid, lam, L, L_norm, m_d, status, compensated)
+        return _SwarmEstimate(n_est, centroid, lam, L, L_norm, m_d, status, compensated, P)
 
     def _directions(
         self,
         t_s: float,
-        m_d: np.ndarray,
+        est: _SwarmEstimate,
         hold: bool,
         sigma: np.ndarray,
         in_est: np.ndarray,
         commandable: np.ndarray,
     ) -> _Directions:
         """Each aircraft's m_d (the swarm's; its own under estimator "consensus"; its course
-        held while the swarm holds), with the height floor, and the velocities and attitudes
-        the law flies them with (a row not commandable: NaN velocity, identity attitude)."""
+        held while the swarm holds), with the dispersion term (while lambda_min(P) is below
+        its floor: controllers.separation.dispersion_directions, from the swarm's P or each
+        aircraft's own P_i) and the height floor, and the velocities and attitudes the law
+        flies them with (a row not commandable: NaN velocity, identity attitude)."""
         cfg = self.config
+        m_d = est.m_d
         if commandable.all():  # (the np.where would select every row)
             v, R = self._vel, self._R
         else:
@@ -532,11 +542,51 @@ class Coordinator:
         else:
             m_each = np.empty((self._n, 3))
             m_each[:] = m_d
+        dispersed = np.zeros(self._n, dtype=bool)
+        if cfg.dispersion_floor_m2 > 0.0:
+            if dist is not None:
+                dispersed = dist["dispersion_active"]
+                m_each = dist["m_each"]
+            elif est.n_est >= cfg.min_live:
+                m_each, dispersed = separation.dispersion_directions(
+                    m_each, self._pos, est.centroid, est.P, cfg.dispersion_floor_m2
+                )
+            dispersed &= commandable
         floor = np.zeros(self._n, dtype=bool)
         if cfg.min_height_m is not None:
             m_each, floor = height_floor(m_each, self._pos, cfg.min_height_m, cfg.limits)
             floor &= commandable
-        return _Directions(v, R, dist, m_each, floor)
+        none = np.zeros(self._n, dtype=bool)
+        return _Directions(v, R, dist, m_each, floor, dispersed, none)
+
+    def _separate(
+        self, t_s: float, dirs: _Directions, live: np.ndarray, commandable: np.ndarray
+    ) -> _Directions:
+        """The separation term (controllers.separation.separation_directions) on the flown
+        directions, after the m_d rate bound (which it bypasses: DESIGN.md section 6, item 9),
+        then the height floor again, so that near the ground the climb still wins. Each
+        aircraft knows of every live aircraft under the central estimator, of its neighbours
+        of the tick's mesh graph under "consensus"; positions are carried forward to t_s along
+        the reported velocity."""
+        cfg = self.config
+        if cfg.separation_m <= 0.0:
+            return dirs
+        age = np.where(live, t_s - self._heard_t_s, np.nan)
+        pos = self._pos + self._vel * age[:, None]
+        vel = np.where(live[:, None], self._vel, np.nan)
+        if dirs.dist is None:
+            known = np.broadcast_to(live[None, :] & live[:, None], (self._n, self._n))
+        else:
+            known = dirs.dist["adjacency"]
+        m_each, active = separation.separation_directions(
+            dirs.m_each, pos, vel, known, cfg.separation_m, self._horizon_s
+        )
+        active &= commandable
+        floor = dirs.floor
+        if cfg.min_height_m is not None and active.any():
+            m_each, low = height_floor(m_each, self._pos, cfg.min_height_m, cfg.limits)
+            floor = floor | (low & commandable)
+        return dirs._replace(m_each=m_each, floor=floor, separation=active)
 
     def _bound_m_d_rate(
         self, dt_s: float, m_each: np.ndarray, commandable: np.ndarray
@@ -793,6 +843,8 @@ class Coordinator:
             turn_side=self._turn_side,
             n_compensated=n_comp,
             n_paper=n_following - n_comp,
+            separation_active=dirs.separation & commanded,
+            dispersion_active=dirs.dispersion & commanded,
             **({} if dist is None else {k: v for k, v in dist.items() if k not in _LOCAL}),
         )
 
@@ -851,11 +903,23 @@ class Coordinator:
         no estimate yet, holds its course, as the whole swarm does under the central estimator
         (and an aircraft outside the estimate always holds)."""
         cfg = self.config
-        adj, c_est, m_est, usable, reach = self._consensus_rounds(t_s, in_est, sigma)
+        adj, c_est, P_est, m_est, usable, reach = self._consensus_rounds(t_s, in_est, sigma)
         ok = in_est & usable & (reach >= cfg.min_live)
         m_est = np.where(ok[:, None], m_est, np.nan)
         self._c_last = np.where(ok[:, None], c_est, self._c_last)
         m_each = self._rally_or_hold(ok, m_est, commandable, R)
+        dispersed = np.zeros(self._n, dtype=bool)
+        if cfg.dispersion_floor_m2 > 0.0:
+            # each aircraft from its own P_i and c_i, where enough of the swarm reaches it
+            knows = in_est & (reach >= cfg.min_live)
+            m_disp, dispersed = separation.dispersion_directions(
+                m_each,
+                self._pos,
+                np.where(knows[:, None], c_est, np.nan),
+                np.where(knows[:, None, None], P_est, np.nan),
+                cfg.dispersion_floor_m2,
+            )
+            m_each = m_disp
         # the aircraft whose own m_d_i is the compensated form (usable, and 6 reach it)
         compensated_each = ok & (reach >= source_seeking.MIN_COMPENSATED_ROBOTS)
         if cfg.ascent != "compensated":
@@ -863,6 +927,8 @@ class Coordinator:
         connected, n_comp = self._watch_graph(t_s, adj, in_est)
         return dict(
             m_each=m_each,
+            adjacency=adj,
+            dispersion_active=dispersed,
             compensated_each=compensated_each,
             m_d_estimate_ned=m_est,
             hold_each=~ok,
@@ -874,7 +940,8 @@ class Coordinator:
     def _consensus_rounds(self, t_s: float, in_est: np.ndarray, sigma: np.ndarray):
         """The mesh's graph among the aircraft in the estimate, K rounds of Metropolis consensus
         on their local moments, and each aircraft's estimate from its averaged moments:
-        (adjacency, centroid estimates, m_d_i, usable, how many aircraft reach each)."""
+        (adjacency, centroid estimates, covariance estimates, m_d_i, usable, how many aircraft
+        reach each)."""
         cfg = self.config
         K = int(cfg.consensus_rounds)
         adj = np.asarray(self.mesh.graph(t_s, self._pos, in_est), dtype=bool)
@@ -885,7 +952,7 @@ class Coordinator:
         )
         z = consensus.consensus_rounds(z0, W, K)
         reach = consensus.reach_counts(W, K)
-        c_est, _, _, _, m_est, usable = consensus.estimates(
+        c_est, P_est, _, _, m_est, usable = consensus.estimates(
             z,
             cfg.min_lambda_m2,
             cfg.rel_lambda,
@@ -893,7 +960,7 @@ class Coordinator:
             compensate=reach >= source_seeking.MIN_COMPENSATED_ROBOTS,
             hessian=reach >= source_seeking.MIN_HESSIAN_ROBOTS,
         )
-        return adj, c_est, m_est, usable, reach
+        return adj, c_est, P_est, m_est, usable, reach
 
     def _rally_or_hold(
         self, ok: np.ndarray, m_est: np.ndarray, commandable: np.ndarray, R: np.ndarray

@@ -81,6 +81,10 @@ class CoordinatorOutput:
     # was the compensated form, and those whose m_d was the paper's (holding aircraft: neither)
     n_compensated: int = 0
     n_paper: int = 0
+    # the separation and dispersion terms (controllers.separation): (N,) bool, the aircraft whose
+    # direction each corrected this step (all False while the term is off)
+    separation_active: np.ndarray | None = None
+    dispersion_active: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = np.shape(self.live)[0]

@@ -2,19 +2,242 @@
 
 The paper's law aligns every aircraft with one direction; nothing in it keeps two aircraft
 apart, and its Prop. 3 assumes a non-degenerate deployment (lambda_min(P) bounded away from 0)
-without making it so. This module holds the two terms that do (DESIGN.md section 6, item 9):
+without making it so. This module holds the two terms that do (DESIGN.md section 6, item 9).
+Both are pure and vectorised over the swarm; neither changes the airspeed (a fixed-wing cannot
+stop or hover): each turns the unit direction m_i that the law then flies within its bank and
+flight-path limits.
 
-- `separation_directions`: each aircraft's m_i turned away from the neighbours it would pass
-  closer than the separation minimum within a time horizon;
-- `dispersion_directions`: each aircraft's m_i given a component along the deployment's
-  thinnest direction while lambda_min(P) is below a floor.
+`separation_directions`: each aircraft's m_i turned away from the neighbours it knows of that it
+would pass closer than the separation minimum within a time horizon. For a pair (i, j), with the
+relative position r = p_j - p_i and velocity w = v_j - v_i, the time of closest approach
+t* = clip(-r.w / |w|^2, 0, T_h) and the miss vector d = r + w t* (where j is seen from i then)
+give the conflict's weight
+
+    g = clip((D_act - |d|) / (D_act - s), 0, 1) clip(2 (1 - t* / T_h), 0, 1)
+
+(s the separation minimum, D_act = (1 + ACTIVATION_MARGIN) s: nothing from a predicted miss of
+D_act on, the whole correction from s down, and from half the horizon on), and the correction
+away from j
+
+    a_ij = -d / s + TIE_GAIN clip(1 - |d| / s, 0, 1) (e_ij + e_D sign(i - j) VERTICAL_TIE)
+
+with e_ij the horizontal unit vector 90 deg counter-clockwise (seen from above) of w's
+horizontal part: (w_E, -w_N) / |w_h|. Every part of a_ij is antisymmetric in (i, j) (d, w and
+sign(i - j) change sign, |d| and g do not), so a_ji = -a_ij: whatever the geometry, the two
+aircraft resolve a conflict the same way and move apart, never into each other's way. The tie
+part acts where the miss vector vanishes, which is where -d / s has no direction: for two
+aircraft head-on (w opposite to the course) e_ij is each aircraft's own right, so both turn
+right, as the rules of the air have it (ICAO Annex 2, 3.2.2.2: aircraft approaching head-on each
+alter heading to the right); for an overtaking pair the overtaking aircraft turns right and the
+overtaken one left (ICAO Annex 2, 3.2.2.4 gives way by the overtaking aircraft's right turn);
+and the lower index climbs while the higher one descends. The horizontal part of a_ij counts
+whole and its vertical part times VERTICAL_SHARE (a flight-path limit of a few degrees buys
+little height in the seconds of a conflict; the turn buys distance). Each aircraft flies
+
+    m_i' = (m_i + GAIN sum_j g_ij a_ij) / |...|
+
+and m_i itself, exactly, where no neighbour weighs. The form is Reynolds' (1987) separation
+steering, taken at the predicted closest point of approach as velocity obstacles do (Fiorini and
+Shiller 1998: the conflict is the relative velocity that brings the miss distance below the
+minimum within the horizon) and made reciprocal as in reciprocal velocity obstacles (van den
+Berg, Lin and Manocha 2008: each aircraft takes its share of the avoidance, both the same way).
+T_h (`horizon_s`) is HORIZON_HALF_TURNS half turns at the bank limit, pi V / (g tan(phi_max)):
+the time a fixed-wing takes to fly its course round by 180 deg, in which two aircraft that turn
+away from each other gain two turn diameters.
+
+`dispersion_directions`: while lambda_min(P) is below a floor (plus DISPERSION_BAND of it), each
+aircraft's m_i gains a component along the gradient of lambda_min(P) with respect to its own
+position, which for a simple smallest eigenvalue with unit eigenvector v is
+(2 / N) (v . (p_i - c)) v (the first-order perturbation of a symmetric matrix's eigenvalue):
+each aircraft moves away from the deployment's thinnest plane, on its own side of it, so
+lambda_min(P) grows. The paper (Assumption on lambda_min(P) in Prop. 3) assumes the
+deployment stays non-degenerate and leaves a distributed adjustment of its covariance out of
+scope, naming dispersion-based algorithms as the way to strengthen the deployment's guarantees
+(Chen et al. 2025, whose dispersion spreads a swarm by gradient ascent on a measure of its
+spread). The component is DISPERSION_GAIN ramp sign(v . x_i) v, with the ramp
+clip((floor (1 + DISPERSION_BAND) - lambda_min) / (floor DISPERSION_BAND), 0, 1): the sign and not
+the gradient's magnitude, since the gradient vanishes with the spread it should restore; an
+aircraft on the plane itself (|v . x_i| below DISPERSION_ON_PLANE_M) goes up or down by the
+parity of its index.
 """
 
 from __future__ import annotations
+
+import math
+
+import numpy as np
 
 DEFAULT_DISPERSION_FLOOR_M2 = 50.0
 """The dispersion term's default floor on lambda_min(P), m^2 (an RMS spread of about 7 m along the
 deployment's thinnest direction). The default deployment's lambda_min(P) is about 199 m^2 and
 stays nearly constant: the floor does not act there."""
 
-__all__ = ["DEFAULT_DISPERSION_FLOOR_M2"]
+GAIN = 2.0
+"""Weight of the separation correction against the unit m_i: a whole conflict turns m_i by
+atan(GAIN |a|), about 63 deg for |a| = 1."""
+ACTIVATION_MARGIN = 0.5
+"""The separation correction starts at a predicted miss of (1 + this) x the separation minimum."""
+TIE_GAIN = 1.0
+"""Weight of the tie rule (turn right head-on, the lower index climbs) where the miss vanishes."""
+VERTICAL_TIE = 0.5
+"""The tie rule's vertical part against its horizontal one."""
+VERTICAL_SHARE = 0.5
+"""What the correction's vertical part counts against its horizontal one."""
+HORIZON_HALF_TURNS = 1.0
+"""The look-ahead T_h in half turns at the bank limit (pi V / (g tan(phi_max)))."""
+DISPERSION_GAIN = 0.5
+"""Weight of the dispersion component against the unit m_i."""
+DISPERSION_BAND = 0.5
+"""The dispersion component ramps in from (1 + this) x the floor down to the floor."""
+DISPERSION_ON_PLANE_M = 0.1
+"""An aircraft within this of the thinnest plane through the centroid takes its side by parity."""
+
+_EPS = 1e-9
+
+
+def horizon_s(turn_rate_max_rps: float) -> float:
+    """T_h: HORIZON_HALF_TURNS x pi / omega_max, the time to turn the course round at the bank
+    limit (omega_max = g tan(phi_max) / V, CoordinatorConfig.omega_m_max_rps)."""
+    if not (math.isfinite(turn_rate_max_rps) and turn_rate_max_rps > 0.0):
+        raise ValueError(f"turn_rate_max_rps must be finite and > 0, got {turn_rate_max_rps}")
+    return HORIZON_HALF_TURNS * math.pi / turn_rate_max_rps
+
+
+def _unit_rows(x: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    n = np.linalg.norm(x, axis=-1, keepdims=True)
+    ok = n > _EPS
+    return np.where(ok, x / np.where(ok, n, 1.0), fallback)
+
+
+def conflicts(
+    pos_ned_m: np.ndarray,
+    vel_ned_mps: np.ndarray,
+    separation_m: float,
+    horizon_s: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every pair's closest approach within the horizon: (t* (N, N) s, d (N, N, 3) m, the
+    conflict's weight g (N, N) in [0, 1]), row i seen from aircraft i (d[i, j] is where j is
+    relative to i at t*). The diagonal, and a pair with a non-finite state, weigh 0."""
+    p = np.asarray(pos_ned_m, dtype=float)
+    v = np.asarray(vel_ned_mps, dtype=float)
+    r = p[None, :, :] - p[:, None, :]
+    w = v[None, :, :] - v[:, None, :]
+    ww = np.einsum("ijk,ijk->ij", w, w)
+    rw = np.einsum("ijk,ijk->ij", r, w)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t = np.where(ww > _EPS, -rw / np.where(ww > _EPS, ww, 1.0), 0.0)
+    t = np.clip(np.nan_to_num(t, nan=0.0), 0.0, horizon_s)
+    d = r + w * t[:, :, None]
+    dist = np.linalg.norm(d, axis=-1)
+    s = float(separation_m)
+    d_act = (1.0 + ACTIVATION_MARGIN) * s
+    g = np.clip((d_act - dist) / (d_act - s), 0.0, 1.0) * np.clip(
+        2.0 * (1.0 - t / horizon_s), 0.0, 1.0
+    )
+    g = np.nan_to_num(g, nan=0.0)
+    np.fill_diagonal(g, 0.0)
+    return t, d, g
+
+
+def separation_directions(
+    m_ned: np.ndarray,
+    pos_ned_m: np.ndarray,
+    vel_ned_mps: np.ndarray,
+    neighbours: np.ndarray,
+    separation_m: float,
+    horizon_s: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each aircraft's direction turned away from its conflicts (the module's docstring):
+    (m' (N, 3), active (N,) bool). neighbours (N, N) bool: row i the aircraft i knows of (its
+    own entry ignored). A row with a non-finite direction, position or velocity is neither
+    corrected nor a neighbour; a row without a conflict is m_i exactly. separation_m 0: no
+    correction at all."""
+    m = np.asarray(m_ned, dtype=float)
+    n = len(m)
+    if separation_m <= 0.0 or n < 2:
+        return m, np.zeros(n, dtype=bool)
+    p = np.asarray(pos_ned_m, dtype=float)
+    v = np.asarray(vel_ned_mps, dtype=float)
+    ok = np.isfinite(p).all(axis=-1) & np.isfinite(v).all(axis=-1)
+    known = np.asarray(neighbours, dtype=bool) & ok[None, :] & ok[:, None]
+    known = known & np.isfinite(m).all(axis=-1)[:, None]
+    p0 = np.where(ok[:, None], p, 0.0)
+    v0 = np.where(ok[:, None], v, 0.0)
+    t, d, g = conflicts(p0, v0, separation_m, horizon_s)
+    g = np.where(known, g, 0.0)
+    active = (g > 0.0).any(axis=1)
+    if not active.any():
+        return m, active
+    s = float(separation_m)
+    w = v0[None, :, :] - v0[:, None, :]
+    e = np.stack([w[..., 1], -w[..., 0], np.zeros_like(w[..., 0])], axis=-1)
+    e = _unit_rows(e, np.zeros(3))
+    idx = np.arange(n)
+    e[..., 2] = VERTICAL_TIE * np.sign(idx[:, None] - idx[None, :])
+    tie = TIE_GAIN * np.clip(1.0 - np.linalg.norm(d, axis=-1) / s, 0.0, 1.0)
+    a = -d / s + tie[..., None] * e
+    a[..., 2] *= VERTICAL_SHARE
+    corr = GAIN * np.einsum("ij,ijk->ik", g, a)
+    m_new = _unit_rows(np.where(active[:, None], m, 0.0) + corr, m)
+    return np.where(active[:, None], m_new, m), active
+
+
+def dispersion_directions(
+    m_ned: np.ndarray,
+    pos_ned_m: np.ndarray,
+    centroid_ned_m: np.ndarray,
+    P_m2: np.ndarray,
+    floor_m2: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each aircraft's direction with the dispersion component (the module's docstring):
+    (m' (N, 3), active (N,) bool). centroid_ned_m (3,) or (N, 3) and P_m2 (3, 3) or (N, 3, 3):
+    the deployment each aircraft knows (the swarm's, or its own estimate's under consensus).
+    floor_m2 0, or a row with a non-finite direction, P or position: m_i exactly."""
+    m = np.asarray(m_ned, dtype=float)
+    n = len(m)
+    if floor_m2 <= 0.0 or n == 0:
+        return m, np.zeros(n, dtype=bool)
+    p = np.asarray(pos_ned_m, dtype=float)
+    c = np.broadcast_to(np.asarray(centroid_ned_m, dtype=float), (n, 3))
+    P = np.broadcast_to(np.asarray(P_m2, dtype=float), (n, 3, 3))
+    ok = (
+        np.isfinite(m).all(axis=-1)
+        & np.isfinite(p).all(axis=-1)
+        & np.isfinite(c).all(axis=-1)
+        & np.isfinite(P).all(axis=(-2, -1))
+    )
+    if not ok.any():
+        return m, np.zeros(n, dtype=bool)
+    Ps = np.where(ok[:, None, None], 0.5 * (P + np.swapaxes(P, 1, 2)), np.eye(3))
+    ev, vecs = np.linalg.eigh(Ps)
+    lam = ev[:, 0]
+    top = floor_m2 * (1.0 + DISPERSION_BAND)
+    ramp = np.clip((top - lam) / (floor_m2 * DISPERSION_BAND), 0.0, 1.0)
+    active = ok & (ramp > 0.0)
+    if not active.any():
+        return m, active
+    v = vecs[:, :, 0]
+    along = np.einsum("ij,ij->i", v, np.where(ok[:, None], p - c, 0.0))
+    parity = np.where(np.arange(n) % 2 == 0, 1.0, -1.0)
+    side = np.where(np.abs(along) > DISPERSION_ON_PLANE_M, np.sign(along), parity)
+    push = (DISPERSION_GAIN * ramp * side)[:, None] * v
+    m_new = _unit_rows(np.where(active[:, None], m, 0.0) + push, m)
+    return np.where(active[:, None], m_new, m), active
+
+
+__all__ = [
+    "ACTIVATION_MARGIN",
+    "DEFAULT_DISPERSION_FLOOR_M2",
+    "DISPERSION_BAND",
+    "DISPERSION_GAIN",
+    "DISPERSION_ON_PLANE_M",
+    "GAIN",
+    "HORIZON_HALF_TURNS",
+    "TIE_GAIN",
+    "VERTICAL_SHARE",
+    "VERTICAL_TIE",
+    "conflicts",
+    "dispersion_directions",
+    "horizon_s",
+    "separation_directions",
+]

@@ -1,0 +1,301 @@
+"""The separation and dispersion terms (controllers.separation): closed-form conflicts (head-on,
+overtaking, one above the other, beyond the horizon), the pair's reciprocity, the dispersion
+direction on a degenerate deployment, and both wired into the coordinator."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from controllers import separation as sep
+from controllers.coordinator import Coordinator
+from controllers.coordinator_config import CoordinatorConfig
+from controllers.fields import GaussianField
+
+S = 30.0  # separation minimum, m
+T_H = 8.0  # horizon, s (the Aerosonde's half turn at 25 m/s and 45 deg of bank: 8.0 s)
+NORTH, SOUTH = np.array([1.0, 0.0, 0.0]), np.array([-1.0, 0.0, 0.0])
+
+
+def _pair(p_j, v_i, v_j, m_i=None, m_j=None, p_i=(0.0, 0.0, -300.0)):
+    pos = np.array([p_i, p_j], dtype=float)
+    vel = np.array([v_i, v_j], dtype=float)
+    m = np.array(
+        [
+            vel[0] / np.linalg.norm(vel[0]) if m_i is None else m_i,
+            vel[1] / np.linalg.norm(vel[1]) if m_j is None else m_j,
+        ],
+        dtype=float,
+    )
+    known = np.ones((2, 2), dtype=bool)
+    out, active = sep.separation_directions(m, pos, vel, known, S, T_H)
+    return m, out, active
+
+
+def _right_of(v):
+    """The horizontal unit vector to the right of a course (NED: north -> east)."""
+    return np.array([-v[1], v[0], 0.0]) / math.hypot(v[0], v[1])
+
+
+def test_horizon_is_a_half_turn_at_the_bank_limit():
+    w = 9.80665 * math.tan(math.radians(45.0)) / 25.0
+    assert sep.horizon_s(w) == pytest.approx(math.pi / w)
+    assert sep.horizon_s(w) == pytest.approx(8.0, abs=0.05)
+    with pytest.raises(ValueError, match="turn_rate_max_rps"):
+        sep.horizon_s(0.0)
+
+
+def test_head_on_both_turn_right_and_the_lower_index_climbs():
+    # 300 m apart on one line at one height, closing at 50 m/s: CPA at 6 s, miss 0
+    v_i, v_j = 25.0 * NORTH, 25.0 * SOUTH
+    m, out, active = _pair((300.0, 0.0, -300.0), v_i, v_j)
+    assert active.all()
+    # each turns to its own right: i (north) toward the east, j (south) toward the west
+    assert out[0] @ _right_of(v_i) > 0.2
+    assert out[1] @ _right_of(v_j) > 0.2
+    # the same turn sense in each one's own frame: the same amount, mirrored
+    assert out[0] @ _right_of(v_i) == pytest.approx(out[1] @ _right_of(v_j))
+    # the lower index climbs (up is -D), the higher descends
+    assert out[0, 2] < 0.0 < out[1, 2]
+    np.testing.assert_allclose(np.linalg.norm(out, axis=-1), 1.0)
+    # moved apart: after a second along the new directions the predicted miss has grown
+    t, d, _ = sep.conflicts(
+        np.array([[0.0, 0, -300], [300.0, 0, -300]]) + out * 25.0,
+        out * 25.0,
+        S,
+        T_H,
+    )
+    assert np.linalg.norm(d[0, 1]) > 1.0
+
+
+def test_head_on_with_an_offset_turns_away_from_the_other():
+    # j passes 25 m to i's left (west of i's track): i turns right, away; j (southbound, i
+    # on its left too) turns to its right as well: each away from the other's predicted point
+    v_i, v_j = 25.0 * NORTH, 25.0 * SOUTH
+    m, out, active = _pair((300.0, -25.0, -300.0), v_i, v_j)
+    assert active.all()
+    assert out[0, 1] > 0.0  # i east
+    assert out[1, 1] < 0.0  # j west: the lateral gap grows
+
+
+def test_overtaking_the_overtaker_turns_right_the_overtaken_left():
+    # i 40 m behind j on one track, 10 m/s faster: CPA (a collision) in 4 s
+    v_i, v_j = 30.0 * NORTH, 20.0 * NORTH
+    m, out, active = _pair((40.0, 0.0, -300.0), v_i, v_j)
+    assert active.all()
+    assert out[0, 1] > 0.0  # i, overtaking, to its right (east)
+    assert out[1, 1] < 0.0  # j, overtaken, to its left (west): apart laterally
+    assert out[0, 2] < 0.0 < out[1, 2]  # the lower index climbs
+
+
+def test_one_above_the_other_already_separated_no_correction():
+    # j 50 m above i on the same course: beyond 1.5 x 30 m, nothing happens, bit for bit
+    v = 25.0 * NORTH
+    m, out, active = _pair((0.0, 0.0, -350.0), v, v)
+    assert not active.any()
+    np.testing.assert_array_equal(out, m)
+
+
+def test_one_above_the_other_within_the_margin_only_a_vertical_correction():
+    # j 40 m above i, the same course: predicted miss 40 m (above the minimum, inside the
+    # margin): a vertical correction, i down and j up, and no turn
+    v = 25.0 * NORTH
+    m, out, active = _pair((0.0, 0.0, -340.0), v, v)
+    assert active.all()
+    assert out[0, 2] > 0.0 > out[1, 2]
+    np.testing.assert_allclose(out[:, 1], 0.0, atol=1e-15)
+
+
+def test_a_conflict_beyond_the_horizon_is_no_conflict():
+    # head-on 1500 m apart at 50 m/s: collision at 30 s, far beyond T_h = 8 s (at T_h still
+    # 1100 m apart): m exactly
+    m, out, active = _pair((1500.0, 0.0, -300.0), 25.0 * NORTH, 25.0 * SOUTH)
+    assert not active.any()
+    np.testing.assert_array_equal(out, m)
+
+
+def test_a_conflict_in_the_horizons_second_half_weighs_less():
+    # the same geometry at CPA 5 s and 7 s: the later conflict turns less
+    _, early, _ = _pair((250.0, 0.0, -300.0), 25.0 * NORTH, 25.0 * SOUTH)
+    _, late, _ = _pair((350.0, 0.0, -300.0), 25.0 * NORTH, 25.0 * SOUTH)
+    assert 0.0 < late[0, 1] < early[0, 1]
+
+
+def test_diverging_pair_and_unknown_neighbour_no_correction():
+    # 100 m apart and flying apart: nothing
+    m, out, active = _pair((100.0, 0.0, -300.0), 25.0 * SOUTH, 25.0 * NORTH)
+    assert not active.any()
+    np.testing.assert_array_equal(out, m)
+    # a head-on conflict with a neighbour it does not know of: nothing
+    pos = np.array([[0.0, 0.0, -300.0], [300.0, 0.0, -300.0]])
+    vel = np.array([25.0 * NORTH, 25.0 * SOUTH])
+    m = np.array([NORTH, SOUTH])
+    out, active = sep.separation_directions(m, pos, vel, np.eye(2, dtype=bool), S, T_H)
+    assert not active.any()
+    np.testing.assert_array_equal(out, m)
+    # separation_m 0: off
+    out, active = sep.separation_directions(m, pos, vel, np.ones((2, 2), bool), 0.0, T_H)
+    assert not active.any()
+    np.testing.assert_array_equal(out, m)
+
+
+def test_a_non_finite_row_is_neither_corrected_nor_a_neighbour():
+    pos = np.array([[0.0, 0.0, -300.0], [300.0, 0.0, -300.0], [np.nan] * 3])
+    vel = np.array([25.0 * NORTH, 25.0 * SOUTH, [np.nan] * 3])
+    m = np.array([NORTH, SOUTH, [np.nan] * 3])
+    out, active = sep.separation_directions(m, pos, vel, np.ones((3, 3), bool), S, T_H)
+    assert active.tolist() == [True, True, False]
+    assert np.isnan(out[2]).all()
+
+
+_coord = st.floats(-200.0, 200.0)
+_speed = st.floats(-30.0, 30.0)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.tuples(_coord, _coord, st.floats(-40.0, 40.0)),
+    st.tuples(_speed, _speed, st.floats(-3.0, 3.0)),
+    st.tuples(_speed, _speed, st.floats(-3.0, 3.0)),
+)
+def test_the_pair_resolves_a_conflict_the_same_way(r, v_i, v_j):
+    # reciprocity: with nothing else to fly (m = 0) each aircraft's correction is the other's
+    # reversed, whatever the geometry: they never turn into each other's way
+    pos = np.array([[0.0, 0.0, -300.0], np.add((0.0, 0.0, -300.0), r)])
+    vel = np.array([v_i, v_j], dtype=float)
+    out, active = sep.separation_directions(
+        np.zeros((2, 3)), pos, vel, np.ones((2, 2), bool), S, T_H
+    )
+    if active.all():
+        np.testing.assert_allclose(out[0], -out[1], atol=1e-9)
+
+
+def test_dispersion_moves_a_flat_deployment_off_its_plane_on_each_side():
+    # six aircraft on a grid at one height to within +-2 m: the thinnest direction is the
+    # vertical, and the heights are uncorrelated with north and east (the plane is level)
+    n = 6
+    pos = np.column_stack([[-100.0, 0.0, 100.0] * 2, [-100.0] * 3 + [100.0] * 3,
+                           -300.0 + np.array([1.0, -2.0, 1.0, -1.0, 2.0, -1.0])])  # fmt: skip
+    c = pos.mean(axis=0)
+    x = pos - c
+    P = x.T @ x / n
+    m = np.tile(NORTH, (n, 1))
+    out, active = sep.dispersion_directions(m, pos, c, P, 50.0)
+    assert active.all()
+    above = -x[:, 2] > 0.0  # -D is up
+    assert np.all(out[above, 2] < 0.0)  # those above the plane climb
+    assert np.all(out[~above, 2] > 0.0)  # those below descend
+    np.testing.assert_allclose(out[:, 1], 0.0, atol=1e-12)
+    # and lambda_min(P) grows when each moves along its new direction
+    moved = pos + 5.0 * out
+    xm = moved - moved.mean(axis=0)
+    lam0 = np.linalg.eigvalsh(P)[0]
+    lam1 = np.linalg.eigvalsh(xm.T @ xm / n)[0]
+    assert lam1 > lam0 + 1.0
+
+
+def test_dispersion_on_a_collinear_deployment_leaves_the_line():
+    # four aircraft on one north-south line: the push is orthogonal to the line, and an
+    # aircraft exactly on it takes a side by its index's parity
+    pos = np.array([[x, 0.0, -300.0] for x in (-150.0, -50.0, 50.0, 150.0)])
+    c = pos.mean(axis=0)
+    P = (pos - c).T @ (pos - c) / 4
+    m = np.tile(NORTH, (4, 1))
+    out, active = sep.dispersion_directions(m, pos, c, P, 50.0)
+    assert active.all()
+    push = out - out @ NORTH[:, None] * NORTH  # the part off the line
+    assert np.all(np.linalg.norm(push, axis=-1) > 0.1)
+    # parity: neighbours on the list go to opposite sides
+    assert np.all(np.einsum("ij,ij->i", push[:-1], push[1:]) < 0.0)
+
+
+def test_dispersion_does_not_act_above_its_band():
+    rng = np.random.default_rng(4)
+    pos = rng.normal(0.0, 30.0, (8, 3)) + [0, 0, -300.0]  # lambda_min some hundreds of m^2
+    c = pos.mean(axis=0)
+    P = (pos - c).T @ (pos - c) / 8
+    assert np.linalg.eigvalsh(P)[0] > 50.0 * (1 + sep.DISPERSION_BAND)
+    m = np.tile(NORTH, (8, 1))
+    out, active = sep.dispersion_directions(m, pos, c, P, 50.0)
+    assert not active.any()
+    np.testing.assert_array_equal(out, m)
+    out, active = sep.dispersion_directions(m, pos, c, P, 0.0)
+    assert not active.any()
+
+
+def _head_on_coordinator(separation_m, min_height_m=None, height_m=300.0):
+    cfg = CoordinatorConfig(
+        n_aircraft=2,
+        field_mode="virtual",
+        field=GaussianField((5000.0, 0.0, -300.0), (800.0, 800.0, 800.0)),
+        airspeed_cmd_mps=25.0,
+        separation_m=separation_m,
+        min_height_m=min_height_m,
+    )
+    c = Coordinator(cfg)
+    pos = np.array([[0.0, 0.0, -height_m], [300.0, 0.0, -height_m]])
+    vel = np.array([25.0 * NORTH, 25.0 * SOUTH])
+    R = np.array([np.eye(3), np.diag([-1.0, -1.0, 1.0])])
+    c.report(0.0, np.arange(2), pos, vel, R, np.full(2, 25.0))
+    c.step(0.0)
+    c.report(0.1, np.arange(2), pos + 0.1 * vel, vel, R, np.full(2, 25.0))
+    return cfg, c.step(0.1)
+
+
+def test_coordinator_head_on_turns_both_right_at_once_past_the_rate_bound():
+    cfg, off = _head_on_coordinator(0.0)
+    # two aircraft: too few for an estimate, both hold their course toward each other
+    np.testing.assert_allclose(off.m_d_each_ned, [NORTH, SOUTH], atol=1e-12)
+    assert not off.separation_active.any()
+    cfg, on = _head_on_coordinator(S)
+    assert on.separation_active.all()
+    assert on.m_d_each_ned[0, 1] > 0.2 and on.m_d_each_ned[1, 1] < -0.2
+    # the correction is flown at once: more than the m_d rate bound's omega_m_max dt allows
+    turned = math.acos(on.m_d_each_ned[0] @ NORTH)
+    assert turned > 5.0 * cfg.omega_m_max_rps * 0.1
+    assert on.bank_cmd_rad[0] > 0.0 and on.bank_cmd_rad[1] > 0.0  # both bank right
+
+
+def test_coordinator_height_floor_still_wins_over_separation():
+    cfg, on = _head_on_coordinator(S, min_height_m=400.0, height_m=300.0)
+    assert on.separation_active.all() and on.floor_active.all()
+    # both climb at the flight-path limit, whatever the tie rule says of the higher index
+    np.testing.assert_allclose(-on.m_d_each_ned[:, 2], math.sin(cfg.limits.gamma_max_rad))
+    assert on.m_d_each_ned[0, 1] > 0.0 and on.m_d_each_ned[1, 1] < 0.0  # and still turn
+
+
+def test_coordinator_disperses_a_flat_swarm_and_leaves_a_solid_one():
+    n = 6
+    xy = np.column_stack([[-150.0, 0.0, 150.0] * 2, [-150.0] * 3 + [150.0] * 3])
+
+    def run(dz, floor):
+        cfg = CoordinatorConfig(
+            n_aircraft=n,
+            field_mode="virtual",
+            field=GaussianField((4000.0, 0.0, -300.0), (900.0, 900.0, 900.0)),
+            airspeed_cmd_mps=25.0,
+            dispersion_floor_m2=floor,
+            rel_lambda=0.0,
+        )
+        c = Coordinator(cfg)
+        pos = np.column_stack([xy, -300.0 + dz])
+        c.report(0.0, np.arange(n), pos, np.tile(25.0 * NORTH, (n, 1)),
+                 np.tile(np.eye(3), (n, 1, 1)), np.full(n, 25.0))  # fmt: skip
+        return pos, c.step(0.0)
+
+    flat = np.array([1.0, -2.0, 1.0, -1.0, 2.0, -1.0])  # level, lambda_min 2 m^2
+    pos, out = run(flat, 50.0)
+    assert out.lambda_min_m2 < 50.0
+    assert out.dispersion_active.all()
+    above = flat < 0.0  # a negative D offset is higher
+    assert np.all(out.m_d_each_ned[above, 2] < out.m_d_ned[2])  # climb more than m_d asks
+    assert np.all(out.m_d_each_ned[~above, 2] > out.m_d_ned[2])
+    _, off = run(flat, 0.0)
+    assert not off.dispersion_active.any()
+    np.testing.assert_allclose(off.m_d_each_ned, np.tile(off.m_d_ned, (n, 1)))
+    _, solid = run(flat * 20.0, 50.0)  # lambda_min 800 m^2
+    assert not solid.dispersion_active.any()
