@@ -14,7 +14,7 @@ from controllers import attitude, so3, source_seeking
 from controllers import fixed_wing as fw
 from controllers.path_frame import wings_level_frame
 from controllers.unicycle import lie_euler_step
-from sitl.outputs import SeriesRecorder
+from sitl.outputs import SeriesRecorder, closest_pairs
 from sitl.scenario import SwarmScenario
 from sitl.wiring import (
     Flight,
@@ -40,7 +40,7 @@ class UnicycleFlightError(FlightError):
 def simulate_unicycles(sc: SwarmScenario, limits: fw.FixedWingLimits, record=None) -> dict:
     """The paper's ideal 3D unicycles on the scenario (p_dot = s x_B, R_dot = R hat(omega)).
 
-    Same start positions and heading, same speed, same field and the same k_w as the fixed-wing
+    Same start positions and headings, same speed, same field and the same k_w as the fixed-wing
     swarm; R_d is wings level along m_d (the paper's, L_sigma / |L_sigma|, whatever the
     scenario's `ascent`: this is the paper's law), the known feed-forward zero. Explicit
     Lie-Euler at UNICYCLE_DT_S (the paper's scheme). Returns the series as arrays; raises
@@ -49,8 +49,9 @@ def simulate_unicycles(sc: SwarmScenario, limits: fw.FixedWingLimits, record=Non
     field = sc.gaussian_field()
     p = sc.start_positions_ned_m()
     n = sc.n
-    R = np.broadcast_to(so3.matrix_from_euler(0.0, 0.0, math.radians(sc.heading_deg)), (n, 3, 3))
-    R = R.copy()
+    R = np.stack(
+        [so3.matrix_from_euler(0.0, 0.0, math.radians(h)) for h in sc.start_headings_deg()]
+    )
     k_w = attitude.gain_k1(limits.turn_rate_max_rps(sc.airspeed_mps), sc.mu_star_rad)
     steps = int(round(sc.t_end_s / UNICYCLE_DT_S))
     every = max(1, int(round(1.0 / (UNICYCLE_DT_S * 8.0))))  # log at 8 Hz, as the jsbsim run
@@ -78,6 +79,7 @@ def simulate_unicycles(sc: SwarmScenario, limits: fw.FixedWingLimits, record=Non
                 live=live, commanded=live, centroid_ned_m=c, m_d_ned=m_d,
                 lambda_min_P_m2=float(source_seeking.lambda_min(source_seeking.covariance(x))),
                 dist_centroid_m=float(np.linalg.norm(c - src)), turn_side=0.0,
+                closest_distance_m=closest_pairs(p, live)[0],
             )  # fmt: skip
         if k == steps:
             break

@@ -84,6 +84,9 @@ MAX_RUNS = 100_000
 MAX_REPEAT = 10_000
 COUNTED = ("crashed", "lost", "degenerate", "write_errors")
 """Summary lists that go into runs.csv as their length (`<key>_count`)."""
+LISTED = ("closest_pair",)
+"""Short summary lists that go into runs.csv whole, as JSON (the closest pair's two system
+ids: "[3, 7]")."""
 FIRST_COLUMNS = ("run_id", "index", "repeat", "status", "error", "attempts")
 ATTEMPTS = 2
 """A run that fails (raises, or its worker dies) is tried once more, then recorded as failed."""
@@ -391,13 +394,17 @@ def _run_tmp(root: Path | None) -> str:
 
 
 def scalars(summary: dict) -> dict:
-    """The summary's values that fit one cell: its scalars, `<key>_count` for its lists of
-    events, and the setpoints the faults lost."""
+    """The summary's values that fit one cell: its scalars, the short lists of LISTED (cell()
+    writes them as JSON), `<key>_count` for its lists of events, and the setpoints the faults
+    lost."""
     summary = jsonable(summary)  # numpy scalars as Python numbers, NaN as None (summary.json's)
     out = {}
     for k, v in summary.items():
         if v is None or isinstance(v, (bool, int, float, str)):
             out[k] = v
+    for k in LISTED:
+        if isinstance(summary.get(k), list):
+            out[k] = summary[k]
     for k in COUNTED:
         if isinstance(summary.get(k), list):
             out[f"{k}_count"] = len(summary[k])
@@ -645,10 +652,12 @@ HEADLINE = (
     ("thrust_saturated_fraction", "throttle at a stop", "share of setpoints"),
     ("dist_over_reach_radius", "last-60 s distance / reach radius", "ratio"),
     ("dist_centroid_mean_last60_m", "last-60 s distance", "m"),
+    ("closest_approach_m", "closest approach between two aircraft", "m"),
 )
 """The campaign's headline figures: the README's weather table's (height above the source,
 throttle at a stop, distance over the reach radius), t_reach and its ratio to the paper's ideal
-unicycles (flown with `baseline = true`), and the share that reached the source."""
+unicycles (flown with `baseline = true`), the share that reached the source, and the closest
+approach between two aircraft."""
 STATS_COLUMNS = ("sweep_key", "sweep_value", "figure", "unit", "n", "mean", "std", "ci_low",
                  "ci_high", "confidence", "method")  # fmt: skip
 

@@ -5,9 +5,10 @@ Two sheets, each a figure of its own or together the run's figure set (swarm.png
 - `swarm` (the law, as the paper draws it): (a) the 3D trajectories with the vertical
   exaggeration stated, (b) the top view over the field's contours, (c) the side view (height
   against the horizontal distance to the source), (d) the distances to the source, (e) delta_i,
-  (f) mu_i, (g) lambda_min(P(t)) - lambda_min(P(0)); a consensus run adds (h) the m_d spread
-  between aircraft and (i) the graph's connected share and the aircraft holding their course,
-  each over windows of WINDOW_S;
+  (f) mu_i, (g) lambda_min(P(t)) - lambda_min(P(0)), (h) the closest distance between two
+  aircraft against the separation minimum; a consensus run adds (i) the m_d spread between
+  aircraft and (j) the graph's connected share and the aircraft holding their course, each over
+  windows of WINDOW_S;
 - `fixed_wing` (what a UAV reviewer asks for): the commanded body rates p, q, r with the
   conversion's rate limits, thrust with its stops, the bank command with the bank limit, the
   airspeed with its command and the underspeed protection's v_min, the angle of attack with the
@@ -33,7 +34,7 @@ from sitl.outputs import PLOT_FORMATS, OutputError, atomic_write
 
 SHEETS = ("swarm", "fixed_wing")
 """The sheets, by name; "all" (the run's figure set) draws both, one above the other."""
-SWARM_PANELS = ("3d", "top", "side", "distance", "delta", "mu", "lambda")
+SWARM_PANELS = ("3d", "top", "side", "distance", "delta", "mu", "lambda", "separation")
 CONSENSUS_PANELS = ("spread", "graph")
 """The panels a series of estimator "consensus" adds to the swarm sheet."""
 FIXED_WING_PANELS = ("roll_rate", "pitch_rate", "yaw_rate", "thrust", "bank", "airspeed",
@@ -67,6 +68,8 @@ class RunContext:
     alpha_limit_rad: float | None = None
     alpha_max_flown_rad: float | None = None
     min_height_m: float | None = None
+    separation_m: float | None = None  # the minimum the closest distance is drawn against
+    separation_term_on: bool = True
     wind_ned_mps: np.ndarray = field(default_factory=lambda: np.zeros(3))
     events: tuple = ()  # (t0_s, t1_s or None, label): a kill, a takeover, a link outage
 
@@ -157,6 +160,8 @@ def context_from_summary(summary: dict, run_name: str = "") -> RunContext:
         airspeed_cmd_mps=airspeed,
         alpha_max_flown_rad=None if alpha_flown is None else math.radians(alpha_flown),
         min_height_m=_num(sc.get("min_height_m")),
+        separation_m=_num(summary.get("separation_reference_m", summary.get("separation_m"))),
+        separation_term_on=(_num(summary.get("separation_m")) or 0.0) > 0.0,
         wind_ned_mps=np.asarray(sc.get("wind_ned_mps") or (0.0, 0.0, 0.0), float),
         events=_events(summary),
         **limits,
@@ -215,7 +220,7 @@ def swarm_panels(series: dict) -> list[str]:
     need = dict(
         top=("pos_ned_m",), side=("pos_ned_m",), distance=("dist_source_m",),
         delta=("delta_rad",), mu=("mu_rad",), lambda_=("lambda_min_P_m2",),
-        spread=("m_d_spread_rad",), graph=("graph_connected",),
+        separation=("closest_distance_m",), spread=("m_d_spread_rad",), graph=("graph_connected",),
     )  # fmt: skip
     names = ["3d"] if _has(series, "pos_ned_m") else []
     for n in (*SWARM_PANELS[1:], *CONSENSUS_PANELS):
@@ -400,7 +405,8 @@ def draw_swarm_sheet(fig, series: dict, ctx: RunContext, baseline: dict | None =
         ax.legend(loc="best", fontsize=FONT_PT - 1)
         ax.set_title(f"{letter['side']} side view", fontsize=FONT_PT + 1)
 
-    timed = [k for k in ("distance", "delta", "mu", "lambda", "spread", "graph") if k in axes]
+    timed = [k for k in ("distance", "delta", "mu", "lambda", "separation", "spread", "graph")
+             if k in axes]  # fmt: skip
     if "distance" in axes:
         ax = axes["distance"]
         d = _live(series, "dist_source_m")
@@ -449,6 +455,19 @@ def draw_swarm_sheet(fig, series: dict, ctx: RunContext, baseline: dict | None =
         ax.set_ylabel(r"$\lambda_{min}(P(t)) - \lambda_{min}(P(0))$ [m$^2$]")
         ax.set_title(f"{letter['lambda']} smallest spread of the deployment",
                      fontsize=FONT_PT + 1)  # fmt: skip
+    if "separation" in axes:
+        ax = axes["separation"]
+        ax.plot(t, np.asarray(series["closest_distance_m"], float), color="k", lw=1,
+                label="closest pair")  # fmt: skip
+        if ctx.separation_m:
+            what = "separation minimum" if ctx.separation_term_on else "minimum (term off)"
+            ax.axhline(ctx.separation_m, color="r", ls="--", lw=1,
+                       label=f"{what}, {ctx.separation_m:g} m")  # fmt: skip
+        ax.set_ylim(bottom=0.0)
+        _marks(ax, t, ctx)
+        ax.set_ylabel(r"$\min_{i \neq j} \|p_i - p_j\|$ [m]")
+        ax.legend(loc="upper right", fontsize=FONT_PT - 2)
+        ax.set_title(f"{letter['separation']} closest approach", fontsize=FONT_PT + 1)
     if "spread" in axes:
         ax = axes["spread"]
         tc, med = _windowed(t, np.asarray(series["m_d_spread_rad"], float), "median")

@@ -189,6 +189,8 @@ SERIES_KEYS = {
     "lambda_min_P_m2": (),
     "dist_centroid_m": (),
     "turn_side": (),  # the swarm's turn-round side (+1 right, -1 left, 0 none)
+    # the smallest 3D distance between two live aircraft (NaN with fewer than two): closest_pairs
+    "closest_distance_m": (),
 }
 CONSENSUS_SERIES_KEYS = {
     # estimator "consensus" only (a central run's series keeps exactly SERIES_KEYS)
@@ -238,6 +240,51 @@ class SeriesRecorder:
     def save(self, path: Path) -> Path:
         arrays = self.arrays()
         return atomic_write(path, lambda f: np.savez_compressed(f, **arrays))
+
+
+PAIR_CHUNK_ROWS = 1024
+"""closest_pairs takes the pairwise distances of this many rows at a time (at 40 aircraft,
+780 pairs: 19 MB of differences per chunk)."""
+
+
+def closest_pairs(
+    pos_ned_m: np.ndarray, live: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The closest pair of live aircraft at every row: positions (T, N, 3) (or one row, (N, 3))
+    and which aircraft are live (T, N) (None: every aircraft with finite positions) ->
+    (distance_m (T,), i (T,), j (T,)), the 3D distance between aircraft i < j (0-based) that are
+    closest; NaN and -1, -1 in a row with fewer than two live aircraft (one row in: a float and
+    two ints out). Vectorised over the rows
+    and the N (N - 1) / 2 pairs (PAIR_CHUNK_ROWS rows at a time)."""
+    pos = np.asarray(pos_ned_m, dtype=float)
+    one = pos.ndim == 2
+    if one:
+        pos = pos[None]
+    if pos.ndim != 3 or pos.shape[-1] != 3:
+        raise ValueError(f"closest_pairs needs positions (T, N, 3), got {np.shape(pos_ned_m)}")
+    rows, n = pos.shape[:2]
+    ok = np.all(np.isfinite(pos), axis=-1)
+    if live is not None:
+        ok &= np.asarray(live, bool).reshape(rows, n)
+    ii, jj = np.triu_indices(n, k=1)
+    dist = np.full(rows, np.nan)
+    first = np.full(rows, -1, dtype=int)
+    second = np.full(rows, -1, dtype=int)
+    if ii.size:
+        for a in range(0, rows, PAIR_CHUNK_ROWS):
+            b = min(rows, a + PAIR_CHUNK_ROWS)
+            diff = pos[a:b, ii] - pos[a:b, jj]
+            d2 = np.einsum("tpk,tpk->tp", diff, diff)
+            d2 = np.where(ok[a:b, ii] & ok[a:b, jj], d2, np.inf)
+            k = np.argmin(d2, axis=1)
+            best = d2[np.arange(b - a), k]
+            has = np.isfinite(best)
+            dist[a:b] = np.where(has, np.sqrt(np.where(has, best, 0.0)), np.nan)
+            first[a:b] = np.where(has, ii[k], -1)
+            second[a:b] = np.where(has, jj[k], -1)
+    if one:
+        return float(dist[0]), int(first[0]), int(second[0])
+    return dist, first, second
 
 
 def first_time_within(t_s: np.ndarray, dist_m: np.ndarray, radius_m: float) -> float | None:

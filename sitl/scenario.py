@@ -28,6 +28,7 @@ from controllers import checks
 from controllers.airframes import DEFAULT_AIRFRAME, airframe_names, load_airframe
 from controllers.fields import GaussianField
 from controllers.geodesy import GeodeticOrigin
+from controllers.separation import DEFAULT_DISPERSION_FLOOR_M2
 from controllers.source_seeking import ASCENT_FORMS
 from controllers.steering import DESIRED_ROLLS
 from controllers.types import Personality
@@ -49,6 +50,18 @@ else:  # pragma: no cover - Python 3.10
 
 MIN_AIRCRAFT = 4
 """Fewer than four aircraft cannot span 3D (lambda_min(P) = 0)."""
+MIN_AIRCRAFT_WITH_STARTS = 2
+"""With explicit `starts` (a conflict set up on purpose) two or three aircraft may fly: they are
+too few for an estimate of L_sigma, and the coordinator holds each one's course."""
+MAX_SEPARATION_M = 1000.0
+"""A separation minimum beyond a kilometre keeps no swarm together."""
+MAX_DISPERSION_FLOOR_M2 = 1e6
+"""A floor on lambda_min(P) beyond (1 km)^2 is no swarm's deployment."""
+START_FIELDS = ("north_m", "east_m", "height_m", "heading_deg")
+"""One entry of `starts`: where an aircraft starts (local NED north and east, height above the
+origin) and its heading (deg clockwise from north)."""
+AIRFRAMES_SEPARATION = "the airframe's"
+"""What the key list says of separation_m when the scenario gives none."""
 UNREAD_STREAM_RATES_HZ = {"ATTITUDE": 2.0, "LOCAL_POSITION_NED": 2.0, "GPS_RAW_INT": 1.0}
 """The scenario's vehicles send the streams the bridge does not read (it takes
 ATTITUDE_QUATERNION and GLOBAL_POSITION_INT) at low rates: the same messages, less radio traffic."""
@@ -131,6 +144,15 @@ class SwarmScenario:
     spread_horizontal_m: float = math.nan
     spread_vertical_m: float = 30.0  # and +-spread in height
     min_separation_m: float = 40.0  # no two aircraft start closer than this
+    # explicit starts, one [north_m, east_m, height_m, heading_deg] per aircraft (a conflict set
+    # up on purpose); None (the default): drawn from seed as above, all on heading_deg
+    starts: tuple[tuple[float, float, float, float], ...] | None = None
+    # the guidance's separation minimum (controllers.separation; m): None (not given, the
+    # default) is the airframe catalogue's (30 m for both airframes), set when the scenario is
+    # made as airspeed_mps is; 0 turns the separation term off (the paper's law alone)
+    separation_m: float | None = None
+    # the dispersion term's floor on lambda_min(P) (m^2; controllers.separation); 0 turns it off
+    dispersion_floor_m2: float = DEFAULT_DISPERSION_FLOOR_M2
     source_ned_m: tuple[float, float, float] = (2500.0, 1500.0, -450.0)
     field_scale_m: tuple[float, float, float] = (1200.0, 1200.0, 600.0)
     field: str = "measured"  # measured (NAMED_VALUE_FLOAT from each vehicle) | virtual
@@ -205,12 +227,22 @@ class SwarmScenario:
         if self.airspeed_mps is None and self.airframe in airframe_names():
             cruise = load_airframe(self.airframe).cruise_airspeed_mps
             object.__setattr__(self, "airspeed_mps", cruise)
+        # and whether separation_m is the airframe's, likewise
+        object.__setattr__(self, "_separation_is_the_airframes", self.separation_m is None)
+        if self.separation_m is None and self.airframe in airframe_names():
+            minimum = load_airframe(self.airframe).guidance.separation_m
+            object.__setattr__(self, "separation_m", minimum)
         _validate(self)
 
     @property
     def airspeed_is_the_airframes(self) -> bool:
         """True when no airspeed was given: airspeed_mps is the airframe's cruise."""
         return self._airspeed_is_the_airframes
+
+    @property
+    def separation_is_the_airframes(self) -> bool:
+        """True when no separation minimum was given: separation_m is the airframe's."""
+        return self._separation_is_the_airframes
 
     # --- derived ------------------------------------------------------------------------------
 
@@ -226,7 +258,10 @@ class SwarmScenario:
         return GaussianField(tuple(self.source_ned_m), tuple(self.field_scale_m), 1.0)
 
     def start_positions_ned_m(self) -> np.ndarray:
-        """(n, 3) start positions, reproducible from `seed`, at least min_separation_m apart."""
+        """(n, 3) start positions: the `starts` given, else drawn reproducibly from `seed`, at
+        least min_separation_m apart."""
+        if self.starts is not None:
+            return np.array([(north, east, -height) for north, east, height, _ in self.starts])
         rng = np.random.default_rng(self.seed)
         pos: list[np.ndarray] = []
         tries = 0
@@ -252,6 +287,12 @@ class SwarmScenario:
                 pos.append(p)
         return np.array(pos)
 
+    def start_headings_deg(self) -> np.ndarray:
+        """(n,) start headings, deg clockwise from north: each of `starts`, else heading_deg."""
+        if self.starts is not None:
+            return np.array([float(st[3]) for st in self.starts])
+        return np.full(self.n, float(self.heading_deg))
+
     def vehicle_seed(self, i: int) -> int:
         """The random seed of aircraft i (0-based; JSBSim's and its turbulence's), by
         `turbulence_seeds`."""
@@ -261,6 +302,7 @@ class SwarmScenario:
         """The description of every aircraft of the scenario: instance i (system id i + 1) at its
         start position, sending to UDP base_port + i when it runs as a process."""
         starts = self.start_positions_ned_m()
+        headings = self.start_headings_deg()
         field = self.gaussian_field().spec()
         return [
             VehicleDescription(
@@ -270,7 +312,7 @@ class SwarmScenario:
                 north_m=float(p[0]),
                 east_m=float(p[1]),
                 alt_m=float(-p[2]),
-                heading_deg=float(self.heading_deg),
+                heading_deg=float(headings[i]),
                 airspeed_mps=float(self.airspeed_mps),
                 speedup=float(self.speedup),
                 autopilot=self.autopilot,
@@ -378,8 +420,13 @@ def _validate(s: SwarmScenario) -> None:
             f"stay within JSBSim's random seed (at most {MAX_SEED}): seed at most "
             f"{(MAX_SEED - (s.n - 1)) // 1000} for {s.n} aircraft, got {s.seed}",
         )
-    if s.n < MIN_AIRCRAFT:
-        raise bad("n", f"must be at least {MIN_AIRCRAFT} (fewer cannot span 3D), got {s.n}")
+    if s.n < (MIN_AIRCRAFT if s.starts is None else MIN_AIRCRAFT_WITH_STARTS):
+        raise bad(
+            "n",
+            f"must be at least {MIN_AIRCRAFT} (fewer cannot span 3D; {MIN_AIRCRAFT_WITH_STARTS} "
+            f"or {MIN_AIRCRAFT - 1} only with explicit starts, where each holds its course), "
+            f"got {s.n}",
+        )
     if s.n > 500:
         raise bad("n", f"at most 500 aircraft, got {s.n}")
     if not MIN_T_END_S <= s.t_end_s <= MAX_T_END_S:
@@ -408,6 +455,11 @@ def _validate(s: SwarmScenario) -> None:
             "min_separation_m",
             why,
         )
+    if why := checks.in_interval(s.separation_m, 0.0, MAX_SEPARATION_M, "m"):
+        raise bad("separation_m", why + " (0 turns the separation term off)")
+    if why := checks.in_interval(s.dispersion_floor_m2, 0.0, MAX_DISPERSION_FLOOR_M2, "m^2"):
+        raise bad("dispersion_floor_m2", why + " (0 turns the dispersion term off)")
+    _validate_starts(s)
     if s.spread_horizontal_m > MAX_EXTENT_M:
         raise bad(
             "spread_horizontal_m",
@@ -440,13 +492,15 @@ def _validate(s: SwarmScenario) -> None:
     for key in ("spread_horizontal_m", "spread_vertical_m"):
         if getattr(s, key) <= 0:
             raise bad(key, f"must be > 0 m (a flat swarm cannot span 3D), got {getattr(s, key)}")
-    if not 0 <= s.min_height_m < s.alt_m - s.spread_vertical_m:
+    lowest_m, lowest_from = s.alt_m - s.spread_vertical_m, ("alt_m", "spread_vertical_m")
+    if s.starts is not None:
+        lowest_m, lowest_from = min(st[2] for st in s.starts), ("starts",)
+    if not 0 <= s.min_height_m < lowest_m:
         raise bad(
             "min_height_m",
-            f"must be >= 0 and below the lowest start height "
-            f"({s.alt_m - s.spread_vertical_m:g} m), got {s.min_height_m}",
-            "alt_m",
-            "spread_vertical_m",
+            f"must be >= 0 and below the lowest start height ({lowest_m:g} m), got "
+            f"{s.min_height_m}",
+            *lowest_from,
         )
     if not 0 < s.mu_star_rad < math.pi:
         raise bad("mu_star_rad", f"must be in (0, pi), got {s.mu_star_rad}")
@@ -525,6 +579,60 @@ def _validate(s: SwarmScenario) -> None:
         raise bad("wind_ned_mps", f"wind above 40 m/s is beyond the airframe, got {s.wind_ned_mps}")
 
 
+MIN_START_HEIGHT_M = 50.0
+"""No aircraft starts within 50 m of the origin's height (as alt_m and spread_vertical_m)."""
+
+
+def _validate_starts(s: SwarmScenario) -> None:
+    """`starts`: None, or one [north_m, east_m, height_m, heading_deg] per aircraft, each four
+    finite numbers, north and east within MAX_EXTENT_M, the height more than MIN_START_HEIGHT_M
+    above the origin and at most MAX_EXTENT_M, the heading in [-360, 360] deg, and every pair at
+    least min_separation_m apart (in 3D); a refusal names the key and the aircraft (system id
+    i + 1)."""
+    starts = s.starts
+    if starts is None:
+        return
+
+    def bad(why: str, *related: str) -> ScenarioError:
+        return key_error("starts", why, *related)
+
+    if not isinstance(starts, (tuple, list)):
+        raise bad(f"needs a list of [{', '.join(START_FIELDS)}], one per aircraft, got {starts!r}")
+    if len(starts) != s.n:
+        raise bad(f"needs one start per aircraft (n = {s.n}), got {len(starts)}", "n")
+    for i, st in enumerate(starts):
+        who = f"aircraft {i + 1}"
+        if not isinstance(st, (tuple, list)) or len(st) != len(START_FIELDS):
+            raise bad(f"{who}: needs [{', '.join(START_FIELDS)}], got {st!r}")
+        if not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in st
+        ):
+            raise bad(f"{who}: needs four finite numbers, got {st!r}")
+        north, east, height, heading = st
+        if abs(north) > MAX_EXTENT_M or abs(east) > MAX_EXTENT_M:
+            raise bad(
+                f"{who}: north and east must be within +-{MAX_EXTENT_M:g} m of the origin (the "
+                f"local frame is flat about it), got {north:g}, {east:g}"
+            )
+        if not MIN_START_HEIGHT_M < height <= MAX_EXTENT_M:
+            raise bad(
+                f"{who}: height_m must be more than {MIN_START_HEIGHT_M:g} m above the origin "
+                f"and at most {MAX_EXTENT_M:g} m, got {height:g}"
+            )
+        if why := checks.in_interval(heading, -360.0, 360.0, "deg"):
+            raise bad(f"{who}: heading_deg {why}")
+    pos = s.start_positions_ned_m()
+    d = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=-1)
+    d[np.diag_indices(len(pos))] = np.inf
+    i, j = np.unravel_index(np.argmin(d), d.shape)
+    if d[i, j] < s.min_separation_m:
+        raise bad(
+            f"aircraft {i + 1} and {j + 1} start {d[i, j]:.3g} m apart, closer than "
+            f"min_separation_m ({s.min_separation_m:g} m)",
+            "min_separation_m",
+        )
+
+
 def _validate_sensor(s: SwarmScenario) -> None:
     """The reading noise's and the reading rate's keys: each in its range, and only where a
     vehicle's sensor gives the readings (field "measured", model "jsbsim")."""
@@ -561,7 +669,10 @@ def field_names() -> list[str]:
 
 
 KEY_HELP: dict[str, tuple[str, str]] = {
-    "n": ("", f"number of aircraft, {MIN_AIRCRAFT} to 500"),
+    "n": (
+        "",
+        f"number of aircraft, {MIN_AIRCRAFT} to 500 ({MIN_AIRCRAFT_WITH_STARTS} with starts)",
+    ),
     "seed": ("", "start positions (and the link and mesh faults) are drawn from it"),
     "t_end_s": ("s", "simulated duration"),
     "model": ("", "jsbsim (the aircraft through MAVLink) or unicycle (the paper's ideal ones)"),
@@ -578,6 +689,22 @@ KEY_HELP: dict[str, tuple[str, str]] = {
     ),
     "spread_vertical_m": ("m", "and +- this in height about alt_m"),
     "min_separation_m": ("m", "no two aircraft start closer than this, >= 0"),
+    "starts": (
+        "m, m, m, deg",
+        "explicit starts, one [north_m, east_m, height_m, heading_deg] per aircraft (n follows "
+        "when not given; 2 or 3 aircraft then fly, each holding its course): replace the drawn "
+        "positions and heading_deg",
+    ),
+    "separation_m": (
+        "m",
+        f"the guidance's separation minimum between two aircraft, in [0, {MAX_SEPARATION_M:g}]; "
+        "0 turns the separation term off",
+    ),
+    "dispersion_floor_m2": (
+        "m^2",
+        f"the dispersion term's floor on lambda_min(P), in [0, {MAX_DISPERSION_FLOOR_M2:g}]; 0 "
+        "turns it off",
+    ),
     "source_ned_m": ("m", "the source, north, east, down of the origin (down < 0 is up)"),
     "field_scale_m": (
         "m",
@@ -652,6 +779,10 @@ def describe_keys(default: SwarmScenario | None = None) -> list[tuple[str, str, 
     shown = {k: toml_text(getattr(d, k)) for k in field_names()}
     if d.airspeed_is_the_airframes:
         shown["airspeed_mps"] = f"{AIRFRAMES_CRUISE} ({d.airspeed_mps:g} for the {d.airframe})"
+    if d.separation_is_the_airframes:
+        shown["separation_m"] = f"{AIRFRAMES_SEPARATION} ({d.separation_m:g} for the {d.airframe})"
+    if d.starts is None:
+        shown["starts"] = "none (drawn from seed)"
     return [(k, shown[k], *KEY_HELP[k]) for k in field_names()]
 
 
@@ -685,6 +816,18 @@ def _coerce(key: str, value):
         if not isinstance(value, (list, tuple)):
             raise key_error(key, f"needs a list of strings, got {value!r}")
         return tuple(value)
+    if key == "starts":
+        if not isinstance(value, (list, tuple)) or not all(
+            isinstance(st, (list, tuple)) for st in value
+        ):
+            raise key_error(
+                key, f"needs a list of [{', '.join(START_FIELDS)}], one per aircraft, got {value!r}"
+            )
+        # whole numbers as floats; anything else is left for _validate_starts to name
+        return tuple(
+            tuple(float(v) if isinstance(v, int) and not isinstance(v, bool) else v for v in st)
+            for st in value
+        )
     if key in _VECTORS:
         if not isinstance(value, (list, tuple)):
             raise key_error(key, f"needs a list of numbers, got {value!r}")
@@ -715,6 +858,11 @@ def scenario_from_mapping(values: dict, base: SwarmScenario | None = None) -> Sw
         # an airspeed nobody gave stays the airframe's cruise, also in the scenario made here
         # (so that a file without one, then --airframe, flies that airframe's own cruise)
         changes["airspeed_mps"] = None
+    if "separation_m" not in changes and base.separation_is_the_airframes:
+        changes["separation_m"] = None  # likewise the airframe's separation minimum
+    if isinstance(changes.get("starts"), tuple) and "n" not in changes:
+        # starts without n: one aircraft per start
+        changes["n"] = len(changes["starts"])
     if (
         "n" in changes
         and "spread_horizontal_m" not in changes

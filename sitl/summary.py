@@ -10,10 +10,18 @@ from pathlib import Path
 
 import numpy as np
 
-from controllers import attitude
+from controllers import attitude, source_seeking
 from controllers import fixed_wing as fw
+from controllers.airframes import airframe_names, load_airframe
 from controllers.source_seeking import MIN_COMPENSATED_ROBOTS
-from sitl.outputs import atomic_write, delta_within_fraction, first_time_within, plot_run
+from sitl.outputs import (
+    atomic_write,
+    closest_pairs,
+    delta_within_fraction,
+    first_time_within,
+    plot_run,
+)
+from sitl.scenario import MIN_AIRCRAFT
 from sitl.wiring import Flight, RunConfig, reach_radius_m
 
 
@@ -39,7 +47,6 @@ def summarise(cfg: RunConfig, flight: Flight, limits: fw.FixedWingLimits) -> dic
     )
     k_w = attitude.gain_k1(limits.turn_rate_max_rps(sc.airspeed_mps), sc.mu_star_rad)
     k2, D0, lam0 = flight.k2_report or (None, None, None)
-    lam = s["lambda_min_P_m2"]
     summary = dict(
         n=sc.n,
         model=sc.model,
@@ -62,11 +69,11 @@ def summarise(cfg: RunConfig, flight: Flight, limits: fw.FixedWingLimits) -> dic
         dist_centroid_mean_last60_m=float(np.nanmean(s["dist_centroid_m"][last60]))
         if np.any(last60)
         else None,
-        lambda_min_P_min_m2=float(np.nanmin(lam)) if np.any(np.isfinite(lam)) else None,
         delta_star_rad=sc.mu_star_rad,
         delta_within_fraction=delta_within,  # the approach's, as delta_within_fraction_approach
         delta_within_fraction_approach=delta_within,
         delta_within_fraction_run=delta_within_run,
+        **separation_figures(sc, s),
         **energy_figures(s, sc.source, last60),
         **estimator_figures(sc, s, t_reach),
         **guidance_figures(s, t_reach, limits.turn_rate_max_rps(sc.airspeed_mps)),
@@ -109,6 +116,74 @@ def estimator_figures(sc, s: dict, t_reach_s: float | None) -> dict:
         out["consensus_hold_fraction"] = float(np.mean(np.asarray(s["hold_each"], bool)[cmd]))
     connected = np.asarray(s["graph_connected"], bool)
     out["graph_connected_fraction"] = float(np.mean(connected))  # the runner's, if it counts
+    return out
+
+
+def separation_reference_m(sc) -> float:
+    """The distance below_separation_fraction counts against: the scenario's separation_m, or
+    with the separation term off (0) the airframe's own minimum, so that a run with the term
+    off is measured against the minimum it did not keep."""
+    if sc.separation_m > 0.0 or sc.airframe not in airframe_names():
+        return float(sc.separation_m)
+    return float(load_airframe(sc.airframe).guidance.separation_m)
+
+
+def lambda_min_from_positions(pos_ned_m: np.ndarray, live: np.ndarray) -> np.ndarray:
+    """lambda_min(P) of every logged tick from the live aircraft's positions (T, N, 3), the
+    central P = (1/N) sum x_i x_i^T whatever the estimator (a consensus run's aircraft know only
+    their neighbours'): (T,), NaN where fewer than MIN_AIRCRAFT are live."""
+    pos = np.asarray(pos_ned_m, dtype=float)
+    ok = np.asarray(live, bool) & np.all(np.isfinite(pos), axis=-1)
+    count = ok.sum(axis=-1)
+    w = np.where(count[:, None] > 0, ok, True)  # a row with no one live: any weights, NaN below
+    p = np.where(ok[..., None], pos, 0.0)
+    lam = source_seeking.lambda_min(
+        source_seeking.covariance(source_seeking.deployment(p, w), w)
+    ).astype(float)
+    return np.where(count >= MIN_AIRCRAFT, lam, np.nan)
+
+
+def separation_figures(sc, s: dict) -> dict:
+    """How close the aircraft came, over the logged ticks (8 Hz) and the live aircraft:
+
+    - separation_m, dispersion_floor_m2: the guidance's minimum and floor (0: the term off);
+    - closest_approach_m: the smallest 3D distance between two live aircraft over the run;
+      closest_pair [sysid, sysid] and closest_approach_t_s, where and when (None with fewer
+      than two live aircraft throughout);
+    - below_separation_fraction: the share of the ticks with two or more live aircraft in which
+      a pair was closer than separation_reference_m (separation_m, or the airframe's with the
+      term off);
+    - lambda_min_P_min_m2: the smallest lambda_min(P) over the run after its first logged tick,
+      P from the live aircraft's positions (lambda_min_from_positions: the same figure for
+      either estimator), against the floor dispersion_floor_m2."""
+    ref = separation_reference_m(sc)
+    out = dict(
+        separation_m=float(sc.separation_m),
+        separation_reference_m=ref,
+        dispersion_floor_m2=float(sc.dispersion_floor_m2),
+        closest_approach_m=None,
+        closest_pair=None,
+        closest_approach_t_s=None,
+        below_separation_fraction=None,
+        lambda_min_P_min_m2=None,
+    )
+    t = np.asarray(s["t_s"], dtype=float)
+    if not len(t):
+        return out
+    live = np.asarray(s["live"], bool)
+    d, i, j = closest_pairs(s["pos_ned_m"], live)
+    have = np.isfinite(d)
+    if np.any(have):
+        k = int(np.nanargmin(d))
+        out.update(
+            closest_approach_m=float(d[k]),
+            closest_pair=[int(i[k]) + 1, int(j[k]) + 1],
+            closest_approach_t_s=float(t[k]),
+            below_separation_fraction=float(np.mean(d[have] < ref)),
+        )
+    lam = lambda_min_from_positions(s["pos_ned_m"], live)[1:]
+    if np.any(np.isfinite(lam)):
+        out["lambda_min_P_min_m2"] = float(np.nanmin(lam))
     return out
 
 
@@ -452,6 +527,23 @@ def print_summary(s: dict, out) -> None:
         f"{f(s['lambda_min_P_min_m2'], ' m^2', '{:.0f}')} (it must stay > 0: a swarm flat in "
         "some direction cannot estimate the field's gradient in 3D)"
     )
+    pair = s.get("closest_pair")
+    term = (
+        f"the separation term keeps {s['separation_m']:g} m"
+        if s.get("separation_m")
+        else "the separation term off"
+    )
+    print(
+        "  closest approach between two aircraft: "
+        f"{f(s.get('closest_approach_m'), ' m', '{:.1f}')}"
+        + (
+            f" (aircraft {pair[0]} and {pair[1]} at t = {s['closest_approach_t_s']:.1f} s)"
+            if pair
+            else ""
+        )
+        + f"; closer than {f(s.get('separation_reference_m'), ' m', '{:g}')} "
+        f"{f(s.get('below_separation_fraction'), '', '{:.1%}')} of the time ({term})"
+    )
     ascent = ascent_words(s)
     print(
         "  alignment error delta (angle between an aircraft's path and the ascent direction m_d, "
@@ -498,7 +590,8 @@ FIGURE_NOTE = (
     "(b) the top view over the field's contours at the source's height, with the reach circle; "
     "(c) each aircraft's height and the source's; (d) the distances to the source, the centroid "
     "bold, the ideal unicycles dotted; (e) delta_i's median and min-max band against delta*; "
-    "(f) lambda_min(P); with --estimator consensus (g) the largest angle between two aircraft's "
-    "m_d and (h) the communication graph's components"
+    "(f) mu_i; (g) lambda_min(P); (h) the closest distance between two aircraft against the "
+    "separation minimum; with --estimator consensus (i) the largest angle between two "
+    "aircraft's m_d and (j) the communication graph's components"
 )
 """What the panels of the figure set show, printed after the summary."""

@@ -397,6 +397,21 @@ def build_parser() -> argparse.ArgumentParser:
         "aircraft's bank (it jumps as m_d passes the vertical); aircraft and level, the older "
         f"forms without the turn-round target (default {_D.desired_roll})",
     )
+    d.add_argument(
+        "--separation-m",
+        type=float,
+        metavar="M",
+        help="the separation minimum the guidance keeps between two aircraft, m; 0 turns the "
+        "separation term off (the paper's law alone; default: the airframe's, "
+        f"{_D.separation_m:g} m for the {_D.airframe})",
+    )
+    d.add_argument(
+        "--dispersion-floor-m2",
+        type=float,
+        metavar="F",
+        help="the floor on lambda_min(P) that the dispersion term keeps, m^2; 0 turns it off "
+        f"(default {_D.dispersion_floor_m2:g})",
+    )
     r = p.add_argument_group("the vehicles' field sensor (readings as a sensor gives them)")
     r.add_argument(
         "--reading-noise-rel",
@@ -502,6 +517,7 @@ _FLAG_KEYS = {
     "base_port": "base_port",
     "on_takeover": "on_takeover", "estimator": "estimator", "ascent": "ascent",
     "desired_roll": "desired_roll",
+    "separation_m": "separation_m", "dispersion_floor_m2": "dispersion_floor_m2",
     "comm_range_m": "comm_range_m",
     "mesh_drop_rate": "mesh_drop_rate", "consensus_rounds": "consensus_rounds",
     "alt_m": "alt_m", "spread_m": "spread_horizontal_m",

@@ -24,7 +24,12 @@ from controllers.coordinator_output import SwarmStatus
 from controllers.types import G_MPS2
 from sitl import memory
 from sitl.faults import FaultPlan
-from sitl.outputs import CONSENSUS_SERIES_KEYS, FLOWN_SERIES_KEYS, SeriesRecorder
+from sitl.outputs import (
+    CONSENSUS_SERIES_KEYS,
+    FLOWN_SERIES_KEYS,
+    SeriesRecorder,
+    closest_pairs,
+)
 from sitl.scenario import MIN_AIRCRAFT, SwarmScenario
 
 LOG_EVERY_TICKS = 3
@@ -197,8 +202,8 @@ def mesh_for(sc: SwarmScenario) -> DiskMesh | None:
 
 def coordinator_for(sc: SwarmScenario, limits: fw.FixedWingLimits) -> Coordinator:
     """The swarm coordinator of a scenario: the airframe's limits, throttle model and energy
-    settings (aircraft.guidance), the scenario's field and height floor, and with estimator
-    "consensus" its mesh."""
+    settings (aircraft.guidance), the scenario's field, height floor, separation minimum and
+    dispersion floor, and with estimator "consensus" its mesh."""
     return Coordinator(
         guidance.coordinator_config(
             load_airframe(sc.airframe),
@@ -218,6 +223,8 @@ def coordinator_for(sc: SwarmScenario, limits: fw.FixedWingLimits) -> Coordinato
             ascent=sc.ascent,
             desired_roll=sc.desired_roll,
             consensus_rounds=sc.consensus_rounds,
+            separation_m=sc.separation_m,
+            dispersion_floor_m2=sc.dispersion_floor_m2,
         ),
         mesh=mesh_for(sc),
     )
@@ -315,6 +322,7 @@ class RunLog:
             airspeed_mps=airspeed,
             dist_source_m=d,
             dist_centroid_m=float(np.linalg.norm(c - self.src)),
+            closest_distance_m=closest_pairs(pos, row["live"])[0],
             **row,
         )
 

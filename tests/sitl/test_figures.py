@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from sitl import figures, plot
+from sitl.outputs import closest_pairs
 
 N, ROWS = 5, 240  # 30 s at 8 Hz
 SOURCE = (600.0, 300.0, -250.0)
@@ -53,6 +54,7 @@ def hand_series(n: int = N, rows: int = ROWS, consensus: bool = False) -> dict:
         lambda_min_P_m2=200.0 + 0.01 * t,
         dist_centroid_m=np.linalg.norm(centroid - np.asarray(SOURCE), axis=-1),
         turn_side=np.zeros(rows),
+        closest_distance_m=closest_pairs(pos)[0],
     )
     if consensus:
         s.update(

@@ -99,6 +99,12 @@ def test_help_lists_every_scenario_key_with_its_default_and_unit(name):
         if key == "airspeed_mps":  # not given: the airframe's, whatever airframe is flown
             assert text.startswith("the airframe's cruise (25 for the aerosonde) m/s:"), text
             continue
+        if key == "separation_m":  # likewise the airframe's separation minimum
+            assert text.startswith("the airframe's (30 for the aerosonde) m:"), text
+            continue
+        if key == "starts":  # not given: the positions drawn from seed
+            assert text.startswith("none (drawn from seed) m, m, m, deg:"), text
+            continue
         value = toml_text(getattr(default, key))
         assert text.startswith(f"{value} ") or text.startswith(f"{value}:"), (key, text)
         assert tomllib.loads(f"v = {value}")["v"] == _as_toml(getattr(default, key)), key
