@@ -4,6 +4,7 @@
         [--origin LAT,LON,ALT] [--field gaussian|mavlink] [--source-ned N,E,D]
         [--field-scale-m S[,S,S]] [--airspeed-mps V] [--bank-max-deg B] [--setpoint-hz F]
         [--ascent compensated|paper] [--desired-roll transported|aircraft_turn|aircraft|level]
+        [--separation-m M] [--dispersion-floor-m2 F]
         [--engage (--min-height-m H | --no-height-floor) [--allow-too-few]]
         [--on-takeover drop|release-all]
         [--duration-s S] [--wait-s W] [--summary OUT.json] [--quiet]
@@ -38,6 +39,9 @@ other than the autopilot's own setpoint-loss failsafe) is never commanded again 
 swarm's estimate; the others fly on (`--on-takeover release-all`: the whole swarm is released
 instead). Any other link failure (a refused mode change, a setpoint stream that cannot start)
 ends the run: the whole swarm is released.
+The guidance keeps the airframe's separation minimum between any two aircraft it commands
+(`--separation-m M`, 0 off) and the deployment's thinnest spread above a floor
+(`--dispersion-floor-m2 F`, 0 off): controllers/separation.py, DESIGN.md section 6, item 9.
 A vehicle heard again from a new UDP port after it was silent for 3 s (restarted) is engaged
 again, and the console says so ("system N restarted (new address ...): engaging again"); a
 datagram from another port with no valid MAVLink frame (CRC, and signature with
@@ -82,6 +86,7 @@ from bridge.signing import SigningKeyError, load_signing_key
 from bridge.transport import Transport, open_transport
 from controllers.airframes import REFERENCE_AIRFRAME, airframe_names
 from controllers.geodesy import GeodeticOrigin
+from controllers.separation import DEFAULT_DISPERSION_FLOOR_M2
 from controllers.source_seeking import ASCENT_FORMS
 from controllers.steering import DESIRED_ROLLS
 
@@ -320,6 +325,22 @@ def build_parser() -> argparse.ArgumentParser:
         "(default none; --engage needs it, or --no-height-floor)",
     )
     p.add_argument(
+        "--separation-m",
+        type=float,
+        metavar="M",
+        help="the separation minimum the guidance keeps between two aircraft, m, from 0 to "
+        "1000; 0 turns the separation term off, the paper's law alone (default: the airframe's, "
+        "30 m for c172x and aerosonde)",
+    )
+    p.add_argument(
+        "--dispersion-floor-m2",
+        type=float,
+        metavar="F",
+        help="the floor on lambda_min(P), the deployment's thinnest spread, that the dispersion "
+        "term keeps, m^2, from 0 to 1e6; 0 turns it off (default "
+        f"{DEFAULT_DISPERSION_FLOOR_M2:g})",
+    )
+    p.add_argument(
         "--no-height-floor",
         action="store_true",
         help="engage without a height floor, said explicitly (default: --engage refuses to start "
@@ -420,6 +441,8 @@ def config_from_args(args: argparse.Namespace) -> BridgeConfig:
         ascent=args.ascent,
         desired_roll=args.desired_roll,
         min_height_m=args.min_height_m,
+        separation_m=args.separation_m,
+        dispersion_floor_m2=args.dispersion_floor_m2,
         stall_ref_airspeed_mps=args.stall_ref_airspeed_mps,
         setpoint_hz=args.setpoint_hz,
         engage=args.engage,

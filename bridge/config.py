@@ -30,6 +30,11 @@ from controllers.airframes import (
 from controllers.coordinator_config import CoordinatorConfig
 from controllers.fields import GaussianField
 from controllers.geodesy import GeodeticOrigin
+from controllers.separation import (
+    DEFAULT_DISPERSION_FLOOR_M2,
+    MAX_DISPERSION_FLOOR_M2,
+    MAX_SEPARATION_M,
+)
 from controllers.source_seeking import ASCENT_FORMS
 from controllers.steering import DESIRED_ROLLS
 from controllers.types import Personality
@@ -66,6 +71,11 @@ class BridgeConfig:
     ascent: str = "compensated"  # how m_d comes from the readings (source_seeking.ASCENT_FORMS)
     desired_roll: str = "transported"  # how R_d comes from m_d (steering.DESIRED_ROLLS)
     min_height_m: float | None = None  # below it (above the origin) an aircraft climbs back
+    # the separation minimum kept between two aircraft, m (None: the airframe's; 0: off) and the
+    # dispersion term's floor on lambda_min(P), m^2 (None: the default; 0: off); see
+    # controllers.separation
+    separation_m: float | None = None
+    dispersion_floor_m2: float | None = None
     stall_ref_airspeed_mps: float | None = None  # n <= n_max (V / this)^2; None: the vehicles'
     no_stall_envelope: bool = False  # no stall envelope, said explicitly
     verbose: bool = False  # per-vehicle console lines too
@@ -182,6 +192,16 @@ class BridgeConfig:
                 raise BridgeConfigError(
                     f"--bank-max-deg {why} (the {af.name} airframe's bank limit)"
                 )
+        if self.separation_m is not None and (
+            why := checks.in_interval(self.separation_m, 0.0, MAX_SEPARATION_M, "m")
+        ):
+            raise BridgeConfigError(f"--separation-m {why} (0 turns the separation term off)")
+        if self.dispersion_floor_m2 is not None and (
+            why := checks.in_interval(self.dispersion_floor_m2, 0.0, MAX_DISPERSION_FLOOR_M2, "m^2")
+        ):
+            raise BridgeConfigError(
+                f"--dispersion-floor-m2 {why} (0 turns the dispersion term off)"
+            )
         if why := checks.in_interval(self.setpoint_hz, MIN_SETPOINT_HZ, MAX_SETPOINT_HZ, "Hz"):
             raise BridgeConfigError(f"--setpoint-hz {why}")
         if self.duration_s is not None and (why := checks.positive(self.duration_s)):
@@ -203,7 +223,8 @@ class BridgeConfig:
 
     def coordinator_config(self) -> CoordinatorConfig:
         """The coordinator: the airframe's limits, throttle model and energy settings
-        (controllers.guidance), the bank narrowed by --bank-max-deg, the stall envelope at
+        (controllers.guidance), its separation minimum (or --separation-m) and the dispersion
+        floor (--dispersion-floor-m2), the bank narrowed by --bank-max-deg, the stall envelope at
         stall_ref_airspeed_mps (None: none yet; the session sets it from the vehicles)."""
         af = self.flown_airframe()
         bank = None if self.bank_max_deg is None else math.radians(self.bank_max_deg)
@@ -224,4 +245,8 @@ class BridgeConfig:
             min_height_m=self.min_height_m,
             ascent=self.ascent,
             desired_roll=self.desired_roll,
+            separation_m=self.separation_m,
+            dispersion_floor_m2=DEFAULT_DISPERSION_FLOOR_M2
+            if self.dispersion_floor_m2 is None
+            else self.dispersion_floor_m2,
         )

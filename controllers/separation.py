@@ -72,6 +72,12 @@ DEFAULT_DISPERSION_FLOOR_M2 = 50.0
 deployment's thinnest direction). The default deployment's lambda_min(P) is about 199 m^2 and
 stays nearly constant: the floor does not act there."""
 
+MAX_SEPARATION_M = 1000.0
+"""The largest separation minimum a configuration accepts: beyond a kilometre no swarm stays
+together (the scenario's and python -m bridge's bound)."""
+MAX_DISPERSION_FLOOR_M2 = 1e6
+"""The largest dispersion floor a configuration accepts: (1 km)^2 is no swarm's deployment."""
+
 GAIN = 2.0
 """Weight of the separation correction against the unit m_i: a whole conflict turns m_i by
 atan(GAIN |a|), about 63 deg for |a| = 1."""
@@ -233,6 +239,8 @@ __all__ = [
     "DISPERSION_ON_PLANE_M",
     "GAIN",
     "HORIZON_HALF_TURNS",
+    "MAX_DISPERSION_FLOOR_M2",
+    "MAX_SEPARATION_M",
     "TIE_GAIN",
     "VERTICAL_SHARE",
     "VERTICAL_TIE",

@@ -262,6 +262,25 @@ def test_the_airframe_gives_every_limit_of_the_bridge():
     assert config().ascent == "compensated" and config("--ascent", "paper").ascent == "paper"
 
 
+def test_separation_and_dispersion_flags_reach_the_coordinator():
+    from bridge.cli import build_parser, config_from_args
+    from controllers.airframes import load_airframe
+    from controllers.separation import DEFAULT_DISPERSION_FLOOR_M2
+
+    def config(*extra):
+        args = ["--connect", url(0), "--source-ned", SOURCE, *extra]
+        return config_from_args(build_parser().parse_args(args)).coordinator_config()
+
+    default = config()
+    assert default.separation_m == load_airframe("c172x").guidance.separation_m == 30.0
+    assert default.dispersion_floor_m2 == DEFAULT_DISPERSION_FLOOR_M2 > 0.0
+    assert config("--airframe", "aerosonde").separation_m == 30.0
+    given = config("--separation-m", "45", "--dispersion-floor-m2", "120")
+    assert given.separation_m == 45.0 and given.dispersion_floor_m2 == 120.0
+    off = config("--separation-m", "0", "--dispersion-floor-m2", "0")
+    assert off.separation_m == 0.0 and off.dispersion_floor_m2 == 0.0
+
+
 def test_an_unknown_ascent_form_is_refused_by_the_flag_and_the_config(capsys):
     from bridge.cli import BridgeConfig, BridgeConfigError
 
@@ -294,6 +313,12 @@ def test_an_unknown_ascent_form_is_refused_by_the_flag_and_the_config(capsys):
         (["--connect", url(0), "--stall-ref-airspeed-mps", "0"], ["--stall-ref-airspeed-mps"]),
         (["--connect", url(0), "--airframe", "rascal"], ["unknown airframe 'rascal'", "c172x"]),
         (["--connect", url(0), "--bank-max-deg", "50"], ["--bank-max-deg", "[5, 45]", "c172x"]),
+        (["--connect", url(0), "--separation-m", "-1"], ["--separation-m", "[0, 1000] m", "-1"]),
+        (["--connect", url(0), "--separation-m", "nan"], ["--separation-m", "nan"]),
+        (
+            ["--connect", url(0), "--dispersion-floor-m2", "2e6"],
+            ["--dispersion-floor-m2", "[0, 1e+06] m^2", "2e+06"],
+        ),
         (
             ["--connect", url(0), "--airframe", "aerosonde", "--airspeed-mps", "45"],
             ["--airspeed-mps 45", "aerosonde", "[18, 40]"],
