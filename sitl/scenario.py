@@ -28,7 +28,11 @@ from controllers import checks
 from controllers.airframes import DEFAULT_AIRFRAME, airframe_names, load_airframe
 from controllers.fields import GaussianField
 from controllers.geodesy import GeodeticOrigin
-from controllers.separation import DEFAULT_DISPERSION_FLOOR_M2
+from controllers.separation import (
+    DEFAULT_DISPERSION_FLOOR_M2,
+    MAX_DISPERSION_FLOOR_M2,
+    MAX_SEPARATION_M,
+)
 from controllers.source_seeking import ASCENT_FORMS
 from controllers.steering import DESIRED_ROLLS
 from controllers.types import Personality
@@ -53,10 +57,6 @@ MIN_AIRCRAFT = 4
 MIN_AIRCRAFT_WITH_STARTS = 2
 """With explicit `starts` (a conflict set up on purpose) two or three aircraft may fly: they are
 too few for an estimate of L_sigma, and the coordinator holds each one's course."""
-MAX_SEPARATION_M = 1000.0
-"""A separation minimum beyond a kilometre keeps no swarm together."""
-MAX_DISPERSION_FLOOR_M2 = 1e6
-"""A floor on lambda_min(P) beyond (1 km)^2 is no swarm's deployment."""
 START_FIELDS = ("north_m", "east_m", "height_m", "heading_deg")
 """One entry of `starts`: where an aircraft starts (local NED north and east, height above the
 origin) and its heading (deg clockwise from north)."""

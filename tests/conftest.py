@@ -56,6 +56,7 @@ SLOW: dict[str, tuple[str, ...]] = {
     "sitl/test_reading_noise.py": EVERY,
     "sitl/test_ascent_flown.py": EVERY,
     "sitl/test_faults.py": EVERY,
+    "sitl/test_separation_flown.py": EVERY,
     "sitl/test_reliability.py": EVERY,
     "sitl/test_swarm.py": (
         "*baseline*",
