@@ -32,11 +32,17 @@ alter heading to the right); for an overtaking pair the overtaking aircraft turn
 overtaken one left (ICAO Annex 2, 3.2.2.4 gives way by the overtaking aircraft's right turn);
 and the lower index climbs while the higher one descends. The horizontal part of a_ij counts
 whole and its vertical part times VERTICAL_SHARE (a flight-path limit of a few degrees buys
-little height in the seconds of a conflict; the turn buys distance). Each aircraft flies
+little height in the seconds of a conflict; the turn buys distance). With the correction
+c_i = sum_j g_ij a_ij and the severity G_i = max_j g_ij, each aircraft flies
 
-    m_i' = (m_i + GAIN sum_j g_ij a_ij) / |...|
+    m_i' = unit((1 - G_i) m_i + G_i unit(x_i + GAIN c_i))
 
-and m_i itself, exactly, where no neighbour weighs. The form is Reynolds' (1987) separation
+with x_i its own course (the unit velocity), and m_i itself, exactly, where no neighbour
+weighs. The avoidance direction is taken from the aircraft's course, not from m_i: an m_i
+behind the aircraft (the turn round after the source is passed) would otherwise outweigh any
+correction and keep the aircraft turning the way it was, into its neighbour; from its course
+the aircraft turns the avoidance's way, by atan(GAIN |c_i|) at most 90 deg off, and a whole
+conflict (G_i = 1) flies that alone. The form is Reynolds' (1987) separation
 steering, taken at the predicted closest point of approach as velocity obstacles do (Fiorini and
 Shiller 1998: the conflict is the relative velocity that brings the miss distance below the
 minimum within the horizon) and made reciprocal as in reciprocal velocity obstacles (van den
@@ -145,6 +151,42 @@ def conflicts(
     return t, d, g
 
 
+def corrections(
+    pos_ned_m: np.ndarray,
+    vel_ned_mps: np.ndarray,
+    neighbours: np.ndarray,
+    separation_m: float,
+    horizon_s: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each aircraft's separation correction c_i = sum_j g_ij a_ij (N, 3) and its conflict's
+    severity G_i = max_j g_ij (N,) in [0, 1] (the module's docstring). neighbours (N, N) bool:
+    row i the aircraft i knows of (its own entry ignored); a row with a non-finite position or
+    velocity is no one's neighbour and has no correction. For any two aircraft that know of each
+    other and of no one else, c_j = -c_i."""
+    p = np.asarray(pos_ned_m, dtype=float)
+    v = np.asarray(vel_ned_mps, dtype=float)
+    n = len(p)
+    ok = np.isfinite(p).all(axis=-1) & np.isfinite(v).all(axis=-1)
+    known = np.asarray(neighbours, dtype=bool) & ok[None, :] & ok[:, None]
+    p0 = np.where(ok[:, None], p, 0.0)
+    v0 = np.where(ok[:, None], v, 0.0)
+    _, d, g = conflicts(p0, v0, separation_m, horizon_s)
+    g = np.where(known, g, 0.0)
+    severity = g.max(axis=1) if n else np.zeros(0)
+    if not (severity > 0.0).any():
+        return np.zeros((n, 3)), severity
+    s = float(separation_m)
+    w = v0[None, :, :] - v0[:, None, :]
+    e = np.stack([w[..., 1], -w[..., 0], np.zeros_like(w[..., 0])], axis=-1)
+    e = _unit_rows(e, np.zeros(3))
+    idx = np.arange(n)
+    e[..., 2] = VERTICAL_TIE * np.sign(idx[:, None] - idx[None, :])
+    tie = TIE_GAIN * np.clip(1.0 - np.linalg.norm(d, axis=-1) / s, 0.0, 1.0)
+    a = -d / s + tie[..., None] * e
+    a[..., 2] *= VERTICAL_SHARE
+    return np.einsum("ij,ijk->ik", g, a), severity
+
+
 def separation_directions(
     m_ned: np.ndarray,
     pos_ned_m: np.ndarray,
@@ -162,29 +204,17 @@ def separation_directions(
     n = len(m)
     if separation_m <= 0.0 or n < 2:
         return m, np.zeros(n, dtype=bool)
-    p = np.asarray(pos_ned_m, dtype=float)
     v = np.asarray(vel_ned_mps, dtype=float)
-    ok = np.isfinite(p).all(axis=-1) & np.isfinite(v).all(axis=-1)
-    known = np.asarray(neighbours, dtype=bool) & ok[None, :] & ok[:, None]
-    known = known & np.isfinite(m).all(axis=-1)[:, None]
-    p0 = np.where(ok[:, None], p, 0.0)
-    v0 = np.where(ok[:, None], v, 0.0)
-    t, d, g = conflicts(p0, v0, separation_m, horizon_s)
-    g = np.where(known, g, 0.0)
-    active = (g > 0.0).any(axis=1)
+    known = np.asarray(neighbours, dtype=bool) & np.isfinite(m).all(axis=-1)[:, None]
+    c, severity = corrections(pos_ned_m, v, known, separation_m, horizon_s)
+    active = severity > 0.0
     if not active.any():
         return m, active
-    s = float(separation_m)
-    w = v0[None, :, :] - v0[:, None, :]
-    e = np.stack([w[..., 1], -w[..., 0], np.zeros_like(w[..., 0])], axis=-1)
-    e = _unit_rows(e, np.zeros(3))
-    idx = np.arange(n)
-    e[..., 2] = VERTICAL_TIE * np.sign(idx[:, None] - idx[None, :])
-    tie = TIE_GAIN * np.clip(1.0 - np.linalg.norm(d, axis=-1) / s, 0.0, 1.0)
-    a = -d / s + tie[..., None] * e
-    a[..., 2] *= VERTICAL_SHARE
-    corr = GAIN * np.einsum("ij,ijk->ik", g, a)
-    m_new = _unit_rows(np.where(active[:, None], m, 0.0) + corr, m)
+    x = _unit_rows(np.where(active[:, None], v, 0.0), np.zeros(3))
+    avoid = _unit_rows(x + GAIN * c, x)
+    G = severity[:, None]
+    mixed = (1.0 - G) * np.where(active[:, None], m, 0.0) + G * avoid
+    m_new = _unit_rows(mixed, avoid)
     return np.where(active[:, None], m_new, m), active
 
 

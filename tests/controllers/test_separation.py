@@ -125,6 +125,17 @@ def test_a_conflict_in_the_horizons_second_half_weighs_less():
     assert 0.0 < late[0, 1] < early[0, 1]
 
 
+def test_a_direction_behind_does_not_outweigh_a_conflict():
+    # head-on, each aircraft's m_i behind it and to its left (turning round into the other):
+    # the conflict turns it right all the same, from its own course
+    v_i, v_j = 25.0 * NORTH, 25.0 * SOUTH
+    back_left_i = np.array([-0.9, -0.3, 0.0]) / math.hypot(0.9, 0.3)
+    m, out, active = _pair((150.0, 0.0, -300.0), v_i, v_j, m_i=back_left_i, m_j=-back_left_i)
+    assert active.all()
+    assert out[0] @ _right_of(v_i) > 0.5 and out[1] @ _right_of(v_j) > 0.5
+    assert out[0] @ v_i > 0.0  # ahead of the wing line: a turn right, not a reversal left
+
+
 def test_diverging_pair_and_unknown_neighbour_no_correction():
     # 100 m apart and flying apart: nothing
     m, out, active = _pair((100.0, 0.0, -300.0), 25.0 * SOUTH, 25.0 * NORTH)
@@ -163,15 +174,13 @@ _speed = st.floats(-30.0, 30.0)
     st.tuples(_speed, _speed, st.floats(-3.0, 3.0)),
 )
 def test_the_pair_resolves_a_conflict_the_same_way(r, v_i, v_j):
-    # reciprocity: with nothing else to fly (m = 0) each aircraft's correction is the other's
-    # reversed, whatever the geometry: they never turn into each other's way
+    # reciprocity: each aircraft's correction is the other's reversed, with the same severity,
+    # whatever the geometry: they never turn into each other's way
     pos = np.array([[0.0, 0.0, -300.0], np.add((0.0, 0.0, -300.0), r)])
     vel = np.array([v_i, v_j], dtype=float)
-    out, active = sep.separation_directions(
-        np.zeros((2, 3)), pos, vel, np.ones((2, 2), bool), S, T_H
-    )
-    if active.all():
-        np.testing.assert_allclose(out[0], -out[1], atol=1e-9)
+    c, severity = sep.corrections(pos, vel, np.ones((2, 2), bool), S, T_H)
+    assert severity[0] == severity[1]
+    np.testing.assert_allclose(c[0], -c[1], atol=1e-12)
 
 
 def test_dispersion_moves_a_flat_deployment_off_its_plane_on_each_side():
