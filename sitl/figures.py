@@ -457,13 +457,16 @@ def draw_swarm_sheet(fig, series: dict, ctx: RunContext, baseline: dict | None =
                      fontsize=FONT_PT + 1)  # fmt: skip
     if "separation" in axes:
         ax = axes["separation"]
-        ax.plot(t, np.asarray(series["closest_distance_m"], float), color="k", lw=1,
-                label="closest pair")  # fmt: skip
+        d = np.asarray(series["closest_distance_m"], float)
+        ax.plot(t, d, color="k", lw=1, label="closest pair")
         if ctx.separation_m:
             what = "separation minimum" if ctx.separation_term_on else "minimum (term off)"
             ax.axhline(ctx.separation_m, color="r", ls="--", lw=1,
                        label=f"{what}, {ctx.separation_m:g} m")  # fmt: skip
-        ax.set_ylim(bottom=0.0)
+        if np.any(np.isfinite(d) & (d > 0)):
+            k = int(np.nanargmin(np.where(d > 0, d, np.nan)))
+            ax.plot(t[k], d[k], "rv", ms=6, label=f"closest, {d[k]:.1f} m at {t[k]:.1f} s")
+            ax.set_yscale("log")  # the pass near the minimum, and the spread far above it
         _marks(ax, t, ctx)
         ax.set_ylabel(r"$\min_{i \neq j} \|p_i - p_j\|$ [m]")
         ax.legend(loc="upper right", fontsize=FONT_PT - 2)
