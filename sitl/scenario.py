@@ -427,6 +427,14 @@ def _validate(s: SwarmScenario) -> None:
             f"or {MIN_AIRCRAFT - 1} only with explicit starts, where each holds its course), "
             f"got {s.n}",
         )
+    if s.n < MIN_AIRCRAFT and s.model != "jsbsim":
+        raise bad(
+            "n",
+            f"{s.n} aircraft hold their course, which the ideal unicycles (model "
+            f"{s.model!r}: the paper's law alone) have no form of: at least {MIN_AIRCRAFT}, or "
+            "model 'jsbsim'",
+            "model",
+        )
     if s.n > 500:
         raise bad("n", f"at most 500 aircraft, got {s.n}")
     if not MIN_T_END_S <= s.t_end_s <= MAX_T_END_S:

@@ -98,6 +98,8 @@ def test_two_or_three_aircraft_fly_only_from_explicit_starts():
     assert "only with explicit starts" in _refused(dict(n=2))
     assert scenario_from_mapping(dict(starts=HEAD_ON)).n == 2
     assert "must be at least 4" in _refused(dict(starts=HEAD_ON[:1]))
+    # the ideal unicycles fly the paper's law alone, which two aircraft cannot
+    assert "model 'jsbsim'" in _refused(dict(starts=HEAD_ON, model="unicycle"))
 
 
 def test_shipped_conflict_scenarios_load_and_say_what_they_set_up():
