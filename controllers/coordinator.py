@@ -579,8 +579,9 @@ class Coordinator:
         else:
             known = dirs.dist["adjacency"]
         m_each, active = separation.separation_directions(
-            dirs.m_each, pos, vel, known, cfg.separation_m, self._horizon_s
-        )
+            dirs.m_each, pos, vel, known, cfg.separation_m, self._horizon_s,
+            turn_rate_rps=cfg.omega_m_max_rps,
+        )  # fmt: skip
         active &= commandable
         floor = dirs.floor
         if cfg.min_height_m is not None and active.any():

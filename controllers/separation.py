@@ -104,6 +104,11 @@ DISPERSION_BAND = 0.5
 DISPERSION_ON_PLANE_M = 0.1
 """An aircraft within this of the thinnest plane through the centroid takes its side by parity."""
 
+PREDICTION_STEP_S = 0.125
+"""The sampling step of the predicted paths (the control tick's)."""
+TIME_WEIGHT_SLOPE = 2.0
+"""The conflict's weight is whole up to (1 - 1 / this) of the horizon, and 0 at its end."""
+
 _EPS = 1e-9
 
 
@@ -121,30 +126,79 @@ def _unit_rows(x: np.ndarray, fallback: np.ndarray) -> np.ndarray:
     return np.where(ok, x / np.where(ok, n, 1.0), fallback)
 
 
+def predicted_paths(
+    pos_ned_m: np.ndarray,
+    vel_ned_mps: np.ndarray,
+    intent_ned: np.ndarray,
+    turn_rate_rps: float,
+    horizon_s: float,
+    dt_s: float = PREDICTION_STEP_S,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each aircraft's predicted positions over the horizon, (times (K,), positions (K, N, 3)):
+    its ground speed and climb rate kept, its course turned toward its intent's (the direction
+    it is flying toward) at turn_rate_rps until it is on it, then straight on. A row whose
+    intent has no horizontal part (or is not finite) flies straight on."""
+    p = np.asarray(pos_ned_m, dtype=float)
+    v = np.asarray(vel_ned_mps, dtype=float)
+    m = np.asarray(intent_ned, dtype=float)
+    k = int(math.ceil(horizon_s / dt_s))
+    times = np.linspace(0.0, horizon_s, k + 1)
+    step = horizon_s / k
+    speed_h = np.hypot(v[:, 0], v[:, 1])
+    psi = np.arctan2(v[:, 1], v[:, 0])
+    mh = np.hypot(m[:, 0], m[:, 1])
+    has = np.isfinite(mh) & (mh > 1e-6)
+    psi_m = np.where(has, np.arctan2(np.nan_to_num(m[:, 1]), np.nan_to_num(m[:, 0])), psi)
+    turn = (psi_m - psi + np.pi) % (2.0 * np.pi) - np.pi  # the smallest turn onto it, rad
+    out = np.empty((k + 1,) + p.shape)
+    out[0] = p
+    climb = v[:, 2]
+    for n in range(1, k + 1):
+        # the course at mid-step, so that the arc's chord is followed
+        tau = (n - 0.5) * step
+        heading = psi + np.sign(turn) * np.minimum(turn_rate_rps * tau, np.abs(turn))
+        out[n, :, 0] = out[n - 1, :, 0] + speed_h * np.cos(heading) * step
+        out[n, :, 1] = out[n - 1, :, 1] + speed_h * np.sin(heading) * step
+        out[n, :, 2] = out[n - 1, :, 2] + climb * step
+    return times, out
+
+
 def conflicts(
     pos_ned_m: np.ndarray,
     vel_ned_mps: np.ndarray,
     separation_m: float,
     horizon_s: float,
+    intent_ned: np.ndarray | None = None,
+    turn_rate_rps: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Every pair's closest approach within the horizon: (t* (N, N) s, d (N, N, 3) m, the
     conflict's weight g (N, N) in [0, 1]), row i seen from aircraft i (d[i, j] is where j is
-    relative to i at t*). The diagonal, and a pair with a non-finite state, weigh 0."""
+    relative to i at t*). Straight paths (closed form) without an intent; with intent_ned
+    (N, 3) and turn_rate_rps, the paths of `predicted_paths`, sampled. The diagonal, and a pair
+    with a non-finite state, weigh 0."""
     p = np.asarray(pos_ned_m, dtype=float)
     v = np.asarray(vel_ned_mps, dtype=float)
-    r = p[None, :, :] - p[:, None, :]
-    w = v[None, :, :] - v[:, None, :]
-    ww = np.einsum("ijk,ijk->ij", w, w)
-    rw = np.einsum("ijk,ijk->ij", r, w)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        t = np.where(ww > _EPS, -rw / np.where(ww > _EPS, ww, 1.0), 0.0)
-    t = np.clip(np.nan_to_num(t, nan=0.0), 0.0, horizon_s)
-    d = r + w * t[:, :, None]
+    if intent_ned is None or turn_rate_rps is None:
+        r = p[None, :, :] - p[:, None, :]
+        w = v[None, :, :] - v[:, None, :]
+        ww = np.einsum("ijk,ijk->ij", w, w)
+        rw = np.einsum("ijk,ijk->ij", r, w)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            t = np.where(ww > _EPS, -rw / np.where(ww > _EPS, ww, 1.0), 0.0)
+        t = np.clip(np.nan_to_num(t, nan=0.0), 0.0, horizon_s)
+        d = r + w * t[:, :, None]
+    else:
+        times, path = predicted_paths(p, v, intent_ned, turn_rate_rps, horizon_s)
+        rel = path[:, None, :, :] - path[:, :, None, :]  # (K, N, N, 3): j seen from i
+        dist2 = np.einsum("kijc,kijc->kij", rel, rel)
+        kmin = np.argmin(np.nan_to_num(dist2, nan=np.inf), axis=0)
+        t = times[kmin]
+        d = np.take_along_axis(rel, kmin[None, :, :, None], axis=0)[0]
     dist = np.linalg.norm(d, axis=-1)
     s = float(separation_m)
     d_act = (1.0 + ACTIVATION_MARGIN) * s
     g = np.clip((d_act - dist) / (d_act - s), 0.0, 1.0) * np.clip(
-        2.0 * (1.0 - t / horizon_s), 0.0, 1.0
+        TIME_WEIGHT_SLOPE * (1.0 - t / horizon_s), 0.0, 1.0
     )
     g = np.nan_to_num(g, nan=0.0)
     np.fill_diagonal(g, 0.0)
@@ -157,6 +211,8 @@ def corrections(
     neighbours: np.ndarray,
     separation_m: float,
     horizon_s: float,
+    intent_ned: np.ndarray | None = None,
+    turn_rate_rps: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Each aircraft's separation correction c_i = sum_j g_ij a_ij (N, 3) and its conflict's
     severity G_i = max_j g_ij (N,) in [0, 1] (the module's docstring). neighbours (N, N) bool:
@@ -170,7 +226,8 @@ def corrections(
     known = np.asarray(neighbours, dtype=bool) & ok[None, :] & ok[:, None]
     p0 = np.where(ok[:, None], p, 0.0)
     v0 = np.where(ok[:, None], v, 0.0)
-    _, d, g = conflicts(p0, v0, separation_m, horizon_s)
+    intent = None if intent_ned is None else np.where(ok[:, None], intent_ned, np.nan)
+    _, d, g = conflicts(p0, v0, separation_m, horizon_s, intent, turn_rate_rps)
     g = np.where(known, g, 0.0)
     severity = g.max(axis=1) if n else np.zeros(0)
     if not (severity > 0.0).any():
@@ -194,19 +251,22 @@ def separation_directions(
     neighbours: np.ndarray,
     separation_m: float,
     horizon_s: float,
+    turn_rate_rps: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Each aircraft's direction turned away from its conflicts (the module's docstring):
     (m' (N, 3), active (N,) bool). neighbours (N, N) bool: row i the aircraft i knows of (its
-    own entry ignored). A row with a non-finite direction, position or velocity is neither
-    corrected nor a neighbour; a row without a conflict is m_i exactly. separation_m 0: no
-    correction at all."""
+    own entry ignored). turn_rate_rps given, each path is predicted turning toward its m_i at
+    that rate (`predicted_paths`: the aircraft's intent), else straight on. A row with a
+    non-finite direction, position or velocity is neither corrected nor a neighbour; a row
+    without a conflict is m_i exactly. separation_m 0: no correction at all."""
     m = np.asarray(m_ned, dtype=float)
     n = len(m)
     if separation_m <= 0.0 or n < 2:
         return m, np.zeros(n, dtype=bool)
     v = np.asarray(vel_ned_mps, dtype=float)
     known = np.asarray(neighbours, dtype=bool) & np.isfinite(m).all(axis=-1)[:, None]
-    c, severity = corrections(pos_ned_m, v, known, separation_m, horizon_s)
+    intent = m if turn_rate_rps is not None else None
+    c, severity = corrections(pos_ned_m, v, known, separation_m, horizon_s, intent, turn_rate_rps)
     active = severity > 0.0
     if not active.any():
         return m, active
@@ -271,11 +331,15 @@ __all__ = [
     "HORIZON_HALF_TURNS",
     "MAX_DISPERSION_FLOOR_M2",
     "MAX_SEPARATION_M",
+    "PREDICTION_STEP_S",
     "TIE_GAIN",
+    "TIME_WEIGHT_SLOPE",
     "VERTICAL_SHARE",
     "VERTICAL_TIE",
     "conflicts",
+    "corrections",
     "dispersion_directions",
     "horizon_s",
+    "predicted_paths",
     "separation_directions",
 ]

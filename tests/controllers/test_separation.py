@@ -136,6 +136,38 @@ def test_a_direction_behind_does_not_outweigh_a_conflict():
     assert out[0] @ v_i > 0.0  # ahead of the wing line: a turn right, not a reversal left
 
 
+def test_predicted_paths_turn_onto_the_intent_then_fly_straight():
+    w = 0.4  # rad/s
+    times, path = sep.predicted_paths(
+        np.zeros((1, 3)), np.array([[25.0, 0.0, -1.0]]), np.array([[0.0, 1.0, 0.0]]), w, 8.0
+    )
+    assert times[-1] == pytest.approx(8.0)
+    # a quarter turn right at 0.4 rad/s takes 3.93 s: the arc's end is (R, R), R = V / w
+    k = np.argmin(np.abs(times - math.pi / 2 / w))
+    R = 25.0 / w
+    np.testing.assert_allclose(path[k, 0, :2], [R, R], atol=1.5)
+    # then straight east; the climb rate kept
+    np.testing.assert_allclose(path[-1, 0, 0], R, atol=1.5)
+    assert path[-1, 0, 1] == pytest.approx(R + 25.0 * (8.0 - math.pi / 2 / w), abs=1.5)
+    assert path[-1, 0, 2] == pytest.approx(-8.0)
+
+
+def test_two_aircraft_turning_into_each_other_are_a_conflict_only_with_their_intent():
+    # side by side 80 m apart, both northbound, each about to turn toward the other
+    pos = np.array([[0.0, 0.0, -300.0], [0.0, 80.0, -300.0]])
+    vel = np.array([25.0 * NORTH, 25.0 * NORTH])
+    m = np.array([[0.0, 1.0, 0.0], [0.0, -1.0, 0.0]])
+    known = np.ones((2, 2), dtype=bool)
+    straight, active = sep.separation_directions(m, pos, vel, known, S, T_H)
+    assert not active.any()
+    np.testing.assert_array_equal(straight, m)
+    w = 9.80665 / 25.0
+    out, active = sep.separation_directions(m, pos, vel, known, S, T_H, turn_rate_rps=w)
+    assert active.all()
+    # each turns less toward the other than it meant to (0 would be straight on)
+    assert out[0, 1] < m[0, 1] and out[1, 1] > m[1, 1]
+
+
 def test_diverging_pair_and_unknown_neighbour_no_correction():
     # 100 m apart and flying apart: nothing
     m, out, active = _pair((100.0, 0.0, -300.0), 25.0 * SOUTH, 25.0 * NORTH)
