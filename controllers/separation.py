@@ -1,70 +1,72 @@
 """Separation assurance and dispersion: two corrections of each aircraft's desired direction.
 
-The paper's law aligns every aircraft with one direction; nothing in it keeps two aircraft
-apart, and its Prop. 3 assumes a non-degenerate deployment (lambda_min(P) bounded away from 0)
-without making it so. This module holds the two terms that do (DESIGN.md section 6, item 9).
-Both are pure and vectorised over the swarm; neither changes the airspeed (a fixed-wing cannot
-stop or hover): each turns the unit direction m_i that the law then flies within its bank and
-flight-path limits.
+The paper's law aligns every aircraft with one direction; nothing in it keeps two aircraft apart,
+and its Prop. 3 assumes a non-degenerate deployment (lambda_min(P) bounded away from 0) without
+making it so. This module holds the two terms that do (DESIGN.md section 6, item 9). Both are pure
+and vectorised over the swarm; neither changes the airspeed (a fixed-wing cannot stop or hover):
+each turns the unit direction m_i that the law then flies within its bank and flight-path limits.
 
 `separation_directions`: each aircraft's m_i turned away from the neighbours it knows of that it
 would pass closer than the separation minimum within a time horizon. For a pair (i, j), with the
-relative position r = p_j - p_i and velocity w = v_j - v_i, the time of closest approach
-t* = clip(-r.w / |w|^2, 0, T_h) and the miss vector d = r + w t* (where j is seen from i then)
-give the conflict's weight
+relative position r = p_j - p_i and velocity w = v_j - v_i, the time of closest approach t* =
+clip(-r.w / |w|^2, 0, T_h) and the miss vector d = r + w t* (where j is seen from i then) give the
+conflict's weight
 
-    g = clip((D_act - |d|) / (D_act - s), 0, 1) clip(2 (1 - t* / T_h), 0, 1)
+    g = clip((D_act - |d|) / (D_act - s), 0, 1) clip(TIME_WEIGHT_SLOPE (1 - t* / T_h), 0, 1)
 
 (s the separation minimum, D_act = (1 + ACTIVATION_MARGIN) s: nothing from a predicted miss of
-D_act on, the whole correction from s down, and from half the horizon on), and the correction
-away from j
+D_act on, the whole correction from s down, and from 1 - 1 / TIME_WEIGHT_SLOPE of the horizon on).
+Given each aircraft's intent (the direction it flies toward, and the turn rate it turns at), the
+same is taken along the intended paths too (`predicted_paths`: the course turned onto the intent's
+at that rate, then straight on; the minimum sampled at PREDICTION_STEP_S), and a pair's conflict is
+the heavier of the two predictions: two aircraft about to turn into each other are in conflict
+before they turn. The correction away from j is
 
-    a_ij = -d / s + TIE_GAIN clip(1 - |d| / s, 0, 1) (e_ij + e_D sign(i - j) VERTICAL_TIE)
+    a_ij = -d / s + TIE_GAIN clip(1 - |d| / s, 0, 1) (e_ij + e_D VERTICAL_TIE z_ij)
 
-with e_ij the horizontal unit vector 90 deg counter-clockwise (seen from above) of w's
-horizontal part: (w_E, -w_N) / |w_h|. Every part of a_ij is antisymmetric in (i, j) (d, w and
-sign(i - j) change sign, |d| and g do not), so a_ji = -a_ij: whatever the geometry, the two
-aircraft resolve a conflict the same way and move apart, never into each other's way. The tie
-part acts where the miss vector vanishes, which is where -d / s has no direction: for two
-aircraft head-on (w opposite to the course) e_ij is each aircraft's own right, so both turn
+with e_ij the horizontal unit vector 90 deg counter-clockwise (seen from above) of w's horizontal
+part, (w_E, -w_N) / |w_h|, and z_ij = -sign(d_D) where the miss has a metre or more of height in it
+(the lower one descends, the higher climbs), else sign(i - j). Every part of a_ij is antisymmetric
+in (i, j) (d, w and sign(i - j) change sign, |d| and g do not), so a_ji = -a_ij: whatever the
+geometry, the two aircraft resolve a conflict the same way and move apart, never into each other's
+way. The tie part acts where the miss vector vanishes, which is where -d / s has no direction: for
+two aircraft head-on (w opposite to the course) e_ij is each aircraft's own right, so both turn
 right, as the rules of the air have it (ICAO Annex 2, 3.2.2.2: aircraft approaching head-on each
 alter heading to the right); for an overtaking pair the overtaking aircraft turns right and the
-overtaken one left (ICAO Annex 2, 3.2.2.4 gives way by the overtaking aircraft's right turn);
-and the lower index climbs while the higher one descends. The horizontal part of a_ij counts
-whole and its vertical part times VERTICAL_SHARE (a flight-path limit of a few degrees buys
-little height in the seconds of a conflict; the turn buys distance). With the correction
-c_i = sum_j g_ij a_ij and the severity G_i = max_j g_ij, each aircraft flies
+overtaken one left (ICAO Annex 2, 3.2.2.4 gives way by the overtaking aircraft's right turn); and,
+at one height, the lower index climbs while the higher one descends. The horizontal part of a_ij
+counts whole and its vertical part times VERTICAL_SHARE (a flight-path limit of a few degrees buys
+little height in the seconds of a conflict; the turn buys distance). With the correction c_i =
+sum_j g_ij a_ij and the severity G_i = max_j g_ij, each aircraft flies
 
     m_i' = unit((1 - G_i) m_i + G_i unit(x_i + GAIN c_i))
 
-with x_i its own course (the unit velocity), and m_i itself, exactly, where no neighbour
-weighs. The avoidance direction is taken from the aircraft's course, not from m_i: an m_i
-behind the aircraft (the turn round after the source is passed) would otherwise outweigh any
-correction and keep the aircraft turning the way it was, into its neighbour; from its course
-the aircraft turns the avoidance's way, by atan(GAIN |c_i|) at most 90 deg off, and a whole
-conflict (G_i = 1) flies that alone. The form is Reynolds' (1987) separation
-steering, taken at the predicted closest point of approach as velocity obstacles do (Fiorini and
-Shiller 1998: the conflict is the relative velocity that brings the miss distance below the
-minimum within the horizon) and made reciprocal as in reciprocal velocity obstacles (van den
-Berg, Lin and Manocha 2008: each aircraft takes its share of the avoidance, both the same way).
-T_h (`horizon_s`) is HORIZON_HALF_TURNS half turns at the bank limit, pi V / (g tan(phi_max)):
-the time a fixed-wing takes to fly its course round by 180 deg, in which two aircraft that turn
-away from each other gain two turn diameters.
+with x_i its own course (the unit velocity), and m_i itself, exactly, where no neighbour weighs.
+The avoidance direction is taken from the aircraft's course, not from m_i: an m_i behind the
+aircraft (the turn round after the source is passed) would otherwise outweigh any correction and
+keep the aircraft turning the way it was, into its neighbour; from its course the aircraft turns
+the avoidance's way, by atan(GAIN |c_i|) at most 90 deg off, and a whole conflict (G_i = 1) flies
+that alone. The form is Reynolds' (1987) separation steering, taken at the predicted closest point
+of approach as velocity obstacles do (Fiorini and Shiller 1998: the conflict is the relative
+velocity that brings the miss distance below the minimum within the horizon) and made reciprocal as
+in reciprocal velocity obstacles (van den Berg, Lin and Manocha 2008: each aircraft takes its share
+of the avoidance, both the same way). T_h (`horizon_s`) is HORIZON_HALF_TURNS half turns at the
+bank limit, pi V / (g tan(phi_max)): the time a fixed-wing takes to fly its course round by 180
+deg, in which two aircraft that turn away from each other gain two turn diameters.
 
 `dispersion_directions`: while lambda_min(P) is below a floor (plus DISPERSION_BAND of it), each
 aircraft's m_i gains a component along the gradient of lambda_min(P) with respect to its own
-position, which for a simple smallest eigenvalue with unit eigenvector v is
-(2 / N) (v . (p_i - c)) v (the first-order perturbation of a symmetric matrix's eigenvalue):
-each aircraft moves away from the deployment's thinnest plane, on its own side of it, so
-lambda_min(P) grows. The paper (Assumption on lambda_min(P) in Prop. 3) assumes the
-deployment stays non-degenerate and leaves a distributed adjustment of its covariance out of
-scope, naming dispersion-based algorithms as the way to strengthen the deployment's guarantees
-(Chen et al. 2025, whose dispersion spreads a swarm by gradient ascent on a measure of its
-spread). The component is DISPERSION_GAIN ramp sign(v . x_i) v, with the ramp
-clip((floor (1 + DISPERSION_BAND) - lambda_min) / (floor DISPERSION_BAND), 0, 1): the sign and not
-the gradient's magnitude, since the gradient vanishes with the spread it should restore; an
-aircraft on the plane itself (|v . x_i| below DISPERSION_ON_PLANE_M) goes up or down by the
-parity of its index.
+position, which for a simple smallest eigenvalue with unit eigenvector v is (2 / N) (v . (p_i - c))
+v (the first-order perturbation of a symmetric matrix's eigenvalue): each aircraft moves away from
+the deployment's thinnest plane, on its own side of it, so lambda_min(P) grows. The paper
+(Assumption on lambda_min(P) in Prop. 3) assumes the deployment stays non-degenerate and leaves a
+distributed adjustment of its covariance out of scope, naming the combination with dispersion-based
+algorithms (Chen et al. 2025) as future work to strengthen the deployment's guarantees; this term
+is that combination in its simplest form, an ascent of lambda_min(P) itself. The component is
+DISPERSION_GAIN ramp sign(v . x_i) v, with the ramp clip((floor (1 + DISPERSION_BAND) - lambda_min)
+/ (floor DISPERSION_BAND), 0, 1): the sign and not the gradient's magnitude, since the gradient
+vanishes with the spread it should restore; an aircraft on the plane itself (|v . x_i| below
+DISPERSION_ON_PLANE_M) goes up or down by the parity of its index.
 """
 
 from __future__ import annotations
@@ -87,7 +89,7 @@ MAX_DISPERSION_FLOOR_M2 = 1e6
 GAIN = 2.0
 """Weight of the separation correction against the unit m_i: a whole conflict turns m_i by
 atan(GAIN |a|), about 63 deg for |a| = 1."""
-ACTIVATION_MARGIN = 0.5
+ACTIVATION_MARGIN = 1.0
 """The separation correction starts at a predicted miss of (1 + this) x the separation minimum."""
 TIE_GAIN = 1.0
 """Weight of the tie rule (turn right head-on, the lower index climbs) where the miss vanishes."""
@@ -106,7 +108,7 @@ DISPERSION_ON_PLANE_M = 0.1
 
 PREDICTION_STEP_S = 0.125
 """The sampling step of the predicted paths (the control tick's)."""
-TIME_WEIGHT_SLOPE = 2.0
+TIME_WEIGHT_SLOPE = 4.0
 """The conflict's weight is whole up to (1 - 1 / this) of the horizon, and 0 at its end."""
 
 _EPS = 1e-9
@@ -178,31 +180,41 @@ def conflicts(
     with a non-finite state, weigh 0."""
     p = np.asarray(pos_ned_m, dtype=float)
     v = np.asarray(vel_ned_mps, dtype=float)
-    if intent_ned is None or turn_rate_rps is None:
-        r = p[None, :, :] - p[:, None, :]
-        w = v[None, :, :] - v[:, None, :]
-        ww = np.einsum("ijk,ijk->ij", w, w)
-        rw = np.einsum("ijk,ijk->ij", r, w)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            t = np.where(ww > _EPS, -rw / np.where(ww > _EPS, ww, 1.0), 0.0)
-        t = np.clip(np.nan_to_num(t, nan=0.0), 0.0, horizon_s)
-        d = r + w * t[:, :, None]
-    else:
+    r = p[None, :, :] - p[:, None, :]
+    w = v[None, :, :] - v[:, None, :]
+    ww = np.einsum("ijk,ijk->ij", w, w)
+    rw = np.einsum("ijk,ijk->ij", r, w)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t = np.where(ww > _EPS, -rw / np.where(ww > _EPS, ww, 1.0), 0.0)
+    t = np.clip(np.nan_to_num(t, nan=0.0), 0.0, horizon_s)
+    d = r + w * t[:, :, None]
+    g = _weight(d, t, separation_m, horizon_s)
+    if intent_ned is not None and turn_rate_rps is not None:
+        # the intended paths too: the pair's conflict is the heavier of the two predictions
         times, path = predicted_paths(p, v, intent_ned, turn_rate_rps, horizon_s)
         rel = path[:, None, :, :] - path[:, :, None, :]  # (K, N, N, 3): j seen from i
         dist2 = np.einsum("kijc,kijc->kij", rel, rel)
         kmin = np.argmin(np.nan_to_num(dist2, nan=np.inf), axis=0)
-        t = times[kmin]
-        d = np.take_along_axis(rel, kmin[None, :, :, None], axis=0)[0]
+        t_i = times[kmin]
+        d_i = np.take_along_axis(rel, kmin[None, :, :, None], axis=0)[0]
+        g_i = _weight(d_i, t_i, separation_m, horizon_s)
+        turned = g_i > g
+        t = np.where(turned, t_i, t)
+        d = np.where(turned[:, :, None], d_i, d)
+        g = np.where(turned, g_i, g)
+    np.fill_diagonal(g, 0.0)
+    return t, d, g
+
+
+def _weight(d: np.ndarray, t: np.ndarray, separation_m: float, horizon_s: float) -> np.ndarray:
+    """A conflict's weight from its miss vector and time (the module's docstring), (N, N)."""
     dist = np.linalg.norm(d, axis=-1)
     s = float(separation_m)
     d_act = (1.0 + ACTIVATION_MARGIN) * s
     g = np.clip((d_act - dist) / (d_act - s), 0.0, 1.0) * np.clip(
         TIME_WEIGHT_SLOPE * (1.0 - t / horizon_s), 0.0, 1.0
     )
-    g = np.nan_to_num(g, nan=0.0)
-    np.fill_diagonal(g, 0.0)
-    return t, d, g
+    return np.nan_to_num(g, nan=0.0)
 
 
 def corrections(
@@ -237,7 +249,10 @@ def corrections(
     e = np.stack([w[..., 1], -w[..., 0], np.zeros_like(w[..., 0])], axis=-1)
     e = _unit_rows(e, np.zeros(3))
     idx = np.arange(n)
-    e[..., 2] = VERTICAL_TIE * np.sign(idx[:, None] - idx[None, :])
+    # vertically: away from the other where the miss has a vertical part (a metre or more),
+    # else the lower index climbs
+    by_index = np.sign(idx[:, None] - idx[None, :])
+    e[..., 2] = VERTICAL_TIE * np.where(np.abs(d[..., 2]) >= 1.0, -np.sign(d[..., 2]), by_index)
     tie = TIE_GAIN * np.clip(1.0 - np.linalg.norm(d, axis=-1) / s, 0.0, 1.0)
     a = -d / s + tie[..., None] * e
     a[..., 2] *= VERTICAL_SHARE

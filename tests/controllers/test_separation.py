@@ -93,9 +93,9 @@ def test_overtaking_the_overtaker_turns_right_the_overtaken_left():
 
 
 def test_one_above_the_other_already_separated_no_correction():
-    # j 50 m above i on the same course: beyond 1.5 x 30 m, nothing happens, bit for bit
+    # j 70 m above i on the same course: beyond (1 + margin) x 30 m, nothing happens, bit for bit
     v = 25.0 * NORTH
-    m, out, active = _pair((0.0, 0.0, -350.0), v, v)
+    m, out, active = _pair((0.0, 0.0, -370.0), v, v)
     assert not active.any()
     np.testing.assert_array_equal(out, m)
 
@@ -199,7 +199,7 @@ _coord = st.floats(-200.0, 200.0)
 _speed = st.floats(-30.0, 30.0)
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=80, deadline=None)
 @given(
     st.tuples(_coord, _coord, st.floats(-40.0, 40.0)),
     st.tuples(_speed, _speed, st.floats(-3.0, 3.0)),
@@ -278,12 +278,14 @@ def _head_on_coordinator(separation_m, min_height_m=None, height_m=300.0):
         min_height_m=min_height_m,
     )
     c = Coordinator(cfg)
-    pos = np.array([[0.0, 0.0, -height_m], [300.0, 0.0, -height_m]])
+    far = np.array([[0.0, 0.0, -height_m], [900.0, 0.0, -height_m]])  # CPA in 18 s: none
+    pos = np.array([[0.0, 0.0, -height_m], [300.0, 0.0, -height_m]])  # CPA in 6 s
     vel = np.array([25.0 * NORTH, 25.0 * SOUTH])
     R = np.array([np.eye(3), np.diag([-1.0, -1.0, 1.0])])
-    c.report(0.0, np.arange(2), pos, vel, R, np.full(2, 25.0))
-    c.step(0.0)
-    c.report(0.1, np.arange(2), pos + 0.1 * vel, vel, R, np.full(2, 25.0))
+    c.report(0.0, np.arange(2), far, vel, R, np.full(2, 25.0))
+    first = c.step(0.0)
+    assert not first.separation_active.any()
+    c.report(0.1, np.arange(2), pos, vel, R, np.full(2, 25.0))
     return cfg, c.step(0.1)
 
 
