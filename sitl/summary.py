@@ -4,6 +4,7 @@ figure to the run's directory, and the two lines printed at the end of `python -
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -146,7 +147,8 @@ def lambda_min_from_positions(pos_ned_m: np.ndarray, live: np.ndarray) -> np.nda
 def separation_figures(sc, s: dict) -> dict:
     """How close the aircraft came, over the logged ticks (8 Hz) and the live aircraft:
 
-    - separation_m, dispersion_floor_m2: the guidance's minimum and floor (0: the term off);
+    - separation_m, dispersion_floor_m2: the guidance's minimum and floor as flown (0: the term
+      off; always 0 for the ideal unicycles, which fly the paper's law alone);
     - closest_approach_m: the smallest 3D distance between two live aircraft over the run;
       closest_pair [sysid, sysid] and closest_approach_t_s, where and when (None with fewer
       than two live aircraft throughout);
@@ -156,11 +158,13 @@ def separation_figures(sc, s: dict) -> dict:
     - lambda_min_P_min_m2: the smallest lambda_min(P) over the run after its first logged tick,
       P from the live aircraft's positions (lambda_min_from_positions: the same figure for
       either estimator), against the floor dispersion_floor_m2."""
-    ref = separation_reference_m(sc)
+    # the ideal unicycles fly the paper's law alone: neither term, whatever the scenario says
+    flown = sc.model == "jsbsim"
+    ref = separation_reference_m(sc if flown else dataclasses.replace(sc, separation_m=0.0))
     out = dict(
-        separation_m=float(sc.separation_m),
+        separation_m=float(sc.separation_m) if flown else 0.0,
         separation_reference_m=ref,
-        dispersion_floor_m2=float(sc.dispersion_floor_m2),
+        dispersion_floor_m2=float(sc.dispersion_floor_m2) if flown else 0.0,
         closest_approach_m=None,
         closest_pair=None,
         closest_approach_t_s=None,

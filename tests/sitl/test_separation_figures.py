@@ -103,6 +103,11 @@ def test_separation_figures_count_against_the_airframes_minimum_with_the_term_of
     assert off["below_separation_fraction"] == on["below_separation_fraction"] > 0.0
     wide = separation_figures(SwarmScenario(separation_m=100.0), series)
     assert wide["below_separation_fraction"] > on["below_separation_fraction"]
+    # the ideal unicycles fly neither term, and are measured against the airframe's minimum
+    ideal = separation_figures(SwarmScenario(model="unicycle", separation_m=100.0), series)
+    assert (ideal["separation_m"], ideal["dispersion_floor_m2"]) == (0.0, 0.0)
+    assert ideal["separation_reference_m"] == 30.0
+    assert ideal["below_separation_fraction"] == on["below_separation_fraction"]
 
 
 def test_separation_figures_of_a_run_without_pairs_are_none():
