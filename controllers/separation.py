@@ -90,7 +90,13 @@ GAIN = 2.0
 """Weight of the separation correction against the unit m_i: a whole conflict turns m_i by
 atan(GAIN |a|), about 63 deg for |a| = 1."""
 ACTIVATION_MARGIN = 1.0
-"""The separation correction starts at a predicted miss of (1 + this) x the separation minimum."""
+"""The separation correction starts at a predicted miss of (1 + this) x the separation minimum,
+for a pair closing at CLOSING_SPEED_REF_MPS or faster (in proportion below: two aircraft flying
+side by side at the formation's spacing are no conflict)."""
+CLOSING_SPEED_REF_MPS = 20.0
+"""The relative speed from which a conflict is answered from the whole margin on, m/s."""
+MIN_RAMP = 0.1
+"""The conflict's weight grows from 0 to 1 over at least this fraction of the minimum."""
 TIE_GAIN = 1.0
 """Weight of the tie rule (turn right head-on, the lower index climbs) where the miss vanishes."""
 VERTICAL_TIE = 0.5
@@ -188,7 +194,8 @@ def conflicts(
         t = np.where(ww > _EPS, -rw / np.where(ww > _EPS, ww, 1.0), 0.0)
     t = np.clip(np.nan_to_num(t, nan=0.0), 0.0, horizon_s)
     d = r + w * t[:, :, None]
-    g = _weight(d, t, separation_m, horizon_s)
+    closing = np.sqrt(ww)
+    g = _weight(d, t, closing, separation_m, horizon_s)
     if intent_ned is not None and turn_rate_rps is not None:
         # the intended paths too: the pair's conflict is the heavier of the two predictions
         times, path = predicted_paths(p, v, intent_ned, turn_rate_rps, horizon_s)
@@ -197,7 +204,7 @@ def conflicts(
         kmin = np.argmin(np.nan_to_num(dist2, nan=np.inf), axis=0)
         t_i = times[kmin]
         d_i = np.take_along_axis(rel, kmin[None, :, :, None], axis=0)[0]
-        g_i = _weight(d_i, t_i, separation_m, horizon_s)
+        g_i = _weight(d_i, t_i, closing, separation_m, horizon_s)
         turned = g_i > g
         t = np.where(turned, t_i, t)
         d = np.where(turned[:, :, None], d_i, d)
@@ -206,12 +213,16 @@ def conflicts(
     return t, d, g
 
 
-def _weight(d: np.ndarray, t: np.ndarray, separation_m: float, horizon_s: float) -> np.ndarray:
-    """A conflict's weight from its miss vector and time (the module's docstring), (N, N)."""
+def _weight(
+    d: np.ndarray, t: np.ndarray, closing_mps: np.ndarray, separation_m: float, horizon_s: float
+) -> np.ndarray:
+    """A conflict's weight from its miss vector, its time and the pair's relative speed (the
+    module's docstring), (N, N)."""
     dist = np.linalg.norm(d, axis=-1)
     s = float(separation_m)
-    d_act = (1.0 + ACTIVATION_MARGIN) * s
-    g = np.clip((d_act - dist) / (d_act - s), 0.0, 1.0) * np.clip(
+    margin = ACTIVATION_MARGIN * np.clip(closing_mps / CLOSING_SPEED_REF_MPS, 0.0, 1.0)
+    ramp = np.maximum(margin, MIN_RAMP) * s
+    g = np.clip((s * (1.0 + margin) - dist) / ramp, 0.0, 1.0) * np.clip(
         TIME_WEIGHT_SLOPE * (1.0 - t / horizon_s), 0.0, 1.0
     )
     return np.nan_to_num(g, nan=0.0)

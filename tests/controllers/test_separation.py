@@ -100,11 +100,13 @@ def test_one_above_the_other_already_separated_no_correction():
     np.testing.assert_array_equal(out, m)
 
 
-def test_one_above_the_other_within_the_margin_only_a_vertical_correction():
-    # j 40 m above i, the same course: predicted miss 40 m (above the minimum, inside the
-    # margin): a vertical correction, i down and j up, and no turn
+def test_one_above_the_other_within_the_minimum_only_a_vertical_correction():
+    # j 28 m above i, the same course: 40 m would be no conflict (not closing, the margin is
+    # 0), 28 m is within the minimum: a vertical correction, i down and j up, and no turn
     v = 25.0 * NORTH
     m, out, active = _pair((0.0, 0.0, -340.0), v, v)
+    assert not active.any()
+    m, out, active = _pair((0.0, 0.0, -328.0), v, v)
     assert active.all()
     assert out[0, 2] > 0.0 > out[1, 2]
     np.testing.assert_allclose(out[:, 1], 0.0, atol=1e-15)
