@@ -14,8 +14,11 @@ conflict's weight
 
     g = clip((D_act - |d|) / (D_act - s), 0, 1) clip(TIME_WEIGHT_SLOPE (1 - t* / T_h), 0, 1)
 
-(s the separation minimum, D_act = (1 + ACTIVATION_MARGIN) s: nothing from a predicted miss of
-D_act on, the whole correction from s down, and from 1 - 1 / TIME_WEIGHT_SLOPE of the horizon on).
+(s the separation minimum, D_act = (1 + k) s with the margin k = ACTIVATION_MARGIN
+clip(|w| / CLOSING_SPEED_REF_MPS, 0, 1), and D_act - s at least MIN_RAMP s: nothing from a
+predicted miss of D_act on, the whole correction from s down, and from 1 - 1 / TIME_WEIGHT_SLOPE
+of the horizon on; a fast conflict is answered from farther, two aircraft flying side by side at
+the formation's spacing not at all).
 Given each aircraft's intent (the direction it flies toward, and the turn rate it turns at), the
 same is taken along the intended paths too (`predicted_paths`: the course turned onto the intent's
 at that rate, then straight on; the minimum sampled at PREDICTION_STEP_S), and a pair's conflict is

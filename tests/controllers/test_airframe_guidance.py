@@ -116,3 +116,32 @@ def test_the_turn_the_limits_allow_is_the_airframes():
         assert af.loiter_radius_min_m(V) == pytest.approx(
             V**2 / (G_MPS2 * math.tan(lim.phi_max_rad))
         )
+
+
+def test_the_separation_minimum_comes_from_the_catalogue(tmp_path):
+    from controllers.airframes import AirframeDataError
+    from controllers.separation import DEFAULT_DISPERSION_FLOOR_M2
+
+    for name in ("c172x", "aerosonde"):
+        af = load_airframe(name)
+        assert af.guidance.separation_m == 30.0
+        cfg = guidance.coordinator_config(af, airspeed_cmd_mps=af.cruise_airspeed_mps, n_aircraft=4)
+        assert cfg.separation_m == 30.0 and cfg.dispersion_floor_m2 == DEFAULT_DISPERSION_FLOOR_M2
+        off = guidance.coordinator_config(
+            af, airspeed_cmd_mps=af.cruise_airspeed_mps, n_aircraft=4, separation_m=0.0,
+            dispersion_floor_m2=0.0,
+        )  # fmt: skip
+        assert off.separation_m == 0.0 and off.dispersion_floor_m2 == 0.0
+    text = AIRFRAMES_TOML.read_text()
+    assert text.count("separation_m = 30.0") == 2
+    wider = tmp_path / "wider.toml"
+    wider.write_text(text.replace("separation_m = 30.0", "separation_m = 55.0", 1))
+    assert load_airframe("c172x", wider).guidance.separation_m == 55.0
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text.replace("separation_m = 30.0", "separation_m = -5.0", 1))
+    with pytest.raises(AirframeDataError, match="separation_m must be finite and >= 0"):
+        load_airframe("c172x", bad)
+    with pytest.raises(ValueError, match="separation_m must be finite and >= 0, got -1"):
+        guidance.coordinator_config(
+            load_airframe("c172x"), airspeed_cmd_mps=30.0, n_aircraft=4, separation_m=-1.0
+        )
