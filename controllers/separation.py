@@ -25,7 +25,8 @@ at that rate, then straight on; the minimum sampled at PREDICTION_STEP_S), and a
 the heavier of the two predictions: two aircraft about to turn into each other are in conflict
 before they turn. The correction away from j is
 
-    a_ij = -d / s + TIE_GAIN clip(1 - |d| / s, 0, 1) (e_ij + e_D VERTICAL_TIE z_ij)
+    a_ij,h = -d_h / max(|d_h|, s / 2) + TIE_GAIN clip(1 - |d_h| / s, 0, 1) e_ij
+    a_ij,D = VERTICAL_SHARE (-d_D / s + TIE_GAIN clip(1 - |d| / s, 0, 1) VERTICAL_TIE z_ij)
 
 with e_ij the horizontal unit vector 90 deg counter-clockwise (seen from above) of w's horizontal
 part, (w_E, -w_N) / |w_h|, and z_ij = -sign(d_D) where the miss has a metre or more of height in it
@@ -37,9 +38,12 @@ two aircraft head-on (w opposite to the course) e_ij is each aircraft's own righ
 right, as the rules of the air have it (ICAO Annex 2, 3.2.2.2: aircraft approaching head-on each
 alter heading to the right); for an overtaking pair the overtaking aircraft turns right and the
 overtaken one left (ICAO Annex 2, 3.2.2.4 gives way by the overtaking aircraft's right turn); and,
-at one height, the lower index climbs while the higher one descends. The horizontal part of a_ij
-counts whole and its vertical part times VERTICAL_SHARE (a flight-path limit of a few degrees buys
-little height in the seconds of a conflict; the turn buys distance). With the correction c_i =
+at one height, the lower index climbs while the higher one descends. The horizontal part is a whole
+unit away from the other's predicted point from half the minimum on, whatever the height in the
+miss, and the vertical part counts in proportion to the miss times VERTICAL_SHARE: a flight-path
+limit of a few degrees buys little height in the seconds of a conflict, and the turn buys distance
+(measured: two aircraft 20 m apart in height, one turning under the other, came within 25 m while
+the horizontal push was -d_h / s). With the correction c_i =
 sum_j g_ij a_ij and the severity G_i = max_j g_ij, each aircraft flies
 
     m_i' = unit((1 - G_i) m_i + G_i unit(x_i + GAIN c_i))
@@ -267,9 +271,15 @@ def corrections(
     # else the lower index climbs
     by_index = np.sign(idx[:, None] - idx[None, :])
     e[..., 2] = VERTICAL_TIE * np.where(np.abs(d[..., 2]) >= 1.0, -np.sign(d[..., 2]), by_index)
-    tie = TIE_GAIN * np.clip(1.0 - np.linalg.norm(d, axis=-1) / s, 0.0, 1.0)
-    a = -d / s + tie[..., None] * e
-    a[..., 2] *= VERTICAL_SHARE
+    # horizontally a whole unit away from the other's predicted point (a flight-path limit of a
+    # few degrees cannot resolve a conflict that is mostly vertical in time), fading out within
+    # half the minimum, where the tie rule takes over; vertically in proportion to the miss
+    d_h = np.linalg.norm(d[..., :2], axis=-1)
+    tie_h = TIE_GAIN * np.clip(1.0 - d_h / s, 0.0, 1.0)
+    tie_v = TIE_GAIN * np.clip(1.0 - np.linalg.norm(d, axis=-1) / s, 0.0, 1.0)
+    a = np.empty_like(d)
+    a[..., :2] = -d[..., :2] / np.maximum(d_h, 0.5 * s)[..., None] + tie_h[..., None] * e[..., :2]
+    a[..., 2] = VERTICAL_SHARE * (-d[..., 2] / s + tie_v * e[..., 2])
     return np.einsum("ij,ijk->ik", g, a), severity
 
 

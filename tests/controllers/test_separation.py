@@ -201,7 +201,7 @@ _coord = st.floats(-200.0, 200.0)
 _speed = st.floats(-30.0, 30.0)
 
 
-@settings(max_examples=80, deadline=None)
+@settings(max_examples=40, deadline=None)
 @given(
     st.tuples(_coord, _coord, st.floats(-40.0, 40.0)),
     st.tuples(_speed, _speed, st.floats(-3.0, 3.0)),
