@@ -175,3 +175,22 @@ def test_campaign_rows_carry_the_separation_figures():
     assert cells["below_separation_fraction"] == "0.01"
     assert "closest_approach_m" in [name for name, _, _ in campaign.HEADLINE]
     assert campaign.headline_values(cells)["closest_approach_m"] == 12.5
+
+
+def test_the_run_log_records_the_closest_distance_of_the_live_aircraft():
+    from sitl.outputs import FLOWN_SERIES_KEYS, SERIES_KEYS
+    from sitl.wiring import RunLog
+
+    sc = SwarmScenario(n=4)
+    log = RunLog(sc)
+    pos = np.array([[0.0, 0.0, -300.0], [0.0, 10.0, -300.0], [0.0, 60.0, -300.0],
+                    [0.0, 200.0, -300.0]])  # fmt: skip
+    given = {"t_s", "pos_ned_m", "vel_ned_mps", "R_ned_frd", "airspeed_mps", "dist_source_m",
+             "dist_centroid_m", "closest_distance_m"}  # fmt: skip
+    keys = {**SERIES_KEYS, **FLOWN_SERIES_KEYS}
+    row = {k: np.zeros(tuple(4 if d == "N" else d for d in shape)) for k, shape in keys.items()
+           if k not in given}  # fmt: skip
+    for live, expect in (([True] * 4, 10.0), ([True, False, True, True], 60.0)):
+        row.update(live=np.array(live), centroid_ned_m=pos.mean(axis=0))
+        log.log(0.0, pos, np.zeros((4, 3)), np.zeros((4, 3, 3)), np.zeros(4), dict(row))
+        assert log.rec.arrays()["closest_distance_m"][-1] == pytest.approx(expect)
