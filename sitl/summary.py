@@ -529,7 +529,12 @@ def print_summary(s: dict, out) -> None:
     print(
         "  smallest spread of the deployment, lambda_min(P): "
         f"{f(s['lambda_min_P_min_m2'], ' m^2', '{:.0f}')} (it must stay > 0: a swarm flat in "
-        "some direction cannot estimate the field's gradient in 3D)"
+        "some direction cannot estimate the field's gradient in 3D; "
+        + (
+            f"the dispersion term's floor {s['dispersion_floor_m2']:g} m^2)"
+            if s.get("dispersion_floor_m2")
+            else "the dispersion term off)"
+        )
     )
     pair = s.get("closest_pair")
     term = (

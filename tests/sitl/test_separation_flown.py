@@ -54,3 +54,17 @@ def test_head_on_with_the_separation_term_passes_the_minimum_apart(with_term):
     assert s["below_separation_fraction"] == 0.0
     assert s["crashed"] == [] and s["complete"]
     assert np.nanmin(series["closest_distance_m"]) == pytest.approx(s["closest_approach_m"])
+
+
+def test_the_printed_summary_says_how_close_they_came(with_term, without_term, capsys):
+    from sitl.summary import print_summary
+
+    for (s, _), term in ((with_term, "the separation term keeps 30 m"),
+                         (without_term, "the separation term off")):  # fmt: skip
+        print_summary(s, "out")
+        text = capsys.readouterr().out
+        assert (
+            f"closest approach between two aircraft: {s['closest_approach_m']:.1f} m (aircraft 1 "
+            f"and 2 at t = {s['closest_approach_t_s']:.1f} s); closer than 30 m"
+        ) in text, text
+        assert term in text and "the dispersion term's floor 50 m^2" in text
