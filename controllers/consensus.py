@@ -185,15 +185,25 @@ def is_connected(adj: np.ndarray, nodes: np.ndarray | None = None) -> bool:
     return int(connected_components(sub.astype(np.int8), directed=False)[0]) == 1
 
 
-def reach_counts(W: np.ndarray, rounds: int) -> np.ndarray:
-    """(N,) how many nodes (itself included) reach each node within `rounds` rounds: the non-zeros
-    of its row of W^K (a node knows this by passing the ids it has heard of along)."""
+def reach_sets(W: np.ndarray, rounds: int) -> np.ndarray:
+    """(N, N) bool: row i the nodes (itself included) that reach node i within `rounds` rounds,
+    the non-zeros of its row of W^K (a node knows them by passing the ids it has heard of
+    along)."""
     n = len(W)
     R = np.eye(n, dtype=bool)
     step = np.asarray(W) > 0.0
     for _ in range(int(rounds)):
-        R = (R.astype(np.int64) @ step.astype(np.int64)) > 0
-    return R.sum(axis=1)
+        R_next = (R.astype(np.int64) @ step.astype(np.int64)) > 0
+        if np.array_equal(R_next, R):  # nothing new reaches anyone: W^K's pattern is fixed
+            break
+        R = R_next
+    return R
+
+
+def reach_counts(W: np.ndarray, rounds: int) -> np.ndarray:
+    """(N,) how many nodes (itself included) reach each node within `rounds` rounds: the non-zeros
+    of its row of W^K (a node knows this by passing the ids it has heard of along)."""
+    return reach_sets(W, rounds).sum(axis=1)
 
 
 def _products(p: np.ndarray, terms) -> np.ndarray:
@@ -369,4 +379,5 @@ __all__ = [
     "metropolis_update",
     "metropolis_weights",
     "reach_counts",
+    "reach_sets",
 ]

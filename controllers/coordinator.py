@@ -97,7 +97,7 @@ centroid estimate from farther than this (closer, it holds its course)."""
 TURN_RELEASE_RAD = float(np.radians(90.0))
 """The swarm's turn side, chosen when an aircraft's delta passes path_frame.TURN_BLEND_RAD[0],
 is kept until every commanded aircraft is within this of m_d again (hysteresis)."""
-_LOCAL = ("m_each", "compensated_each", "adjacency", "dispersion_active")
+_LOCAL = ("m_each", "compensated_each", "known", "dispersion_active")
 """Keys of Coordinator._consensus_estimate's result used in `step` only, not output fields."""
 
 
@@ -565,9 +565,10 @@ class Coordinator:
         """The separation term (controllers.separation.separation_directions) on the flown
         directions, after the m_d rate bound (which it bypasses: DESIGN.md section 6, item 9),
         then the height floor again, so that near the ground the climb still wins. Each
-        aircraft knows of every live aircraft under the central estimator, of its neighbours
-        of the tick's mesh graph under "consensus"; positions are carried forward to t_s along
-        the reported velocity."""
+        aircraft knows of every live aircraft under the central estimator; under "consensus" of
+        the aircraft that reach it within the tick's K rounds on the mesh graph (whose moments
+        its estimate is made of: their states travel with their ids, as the reach sets do);
+        positions are carried forward to t_s along the reported velocity."""
         cfg = self.config
         if cfg.separation_m <= 0.0:
             return dirs
@@ -577,7 +578,7 @@ class Coordinator:
         if dirs.dist is None:
             known = np.broadcast_to(live[None, :] & live[:, None], (self._n, self._n))
         else:
-            known = dirs.dist["adjacency"]
+            known = dirs.dist["known"]
         m_each, active = separation.separation_directions(
             dirs.m_each, pos, vel, known, cfg.separation_m, self._horizon_s,
             turn_rate_rps=cfg.omega_m_max_rps,
@@ -904,7 +905,9 @@ class Coordinator:
         no estimate yet, holds its course, as the whole swarm does under the central estimator
         (and an aircraft outside the estimate always holds)."""
         cfg = self.config
-        adj, c_est, P_est, m_est, usable, reach = self._consensus_rounds(t_s, in_est, sigma)
+        adj, reached, c_est, P_est, m_est, usable, reach = self._consensus_rounds(
+            t_s, in_est, sigma
+        )
         ok = in_est & usable & (reach >= cfg.min_live)
         m_est = np.where(ok[:, None], m_est, np.nan)
         self._c_last = np.where(ok[:, None], c_est, self._c_last)
@@ -928,7 +931,7 @@ class Coordinator:
         connected, n_comp = self._watch_graph(t_s, adj, in_est)
         return dict(
             m_each=m_each,
-            adjacency=adj,
+            known=reached,
             dispersion_active=dispersed,
             compensated_each=compensated_each,
             m_d_estimate_ned=m_est,
@@ -941,8 +944,8 @@ class Coordinator:
     def _consensus_rounds(self, t_s: float, in_est: np.ndarray, sigma: np.ndarray):
         """The mesh's graph among the aircraft in the estimate, K rounds of Metropolis consensus
         on their local moments, and each aircraft's estimate from its averaged moments:
-        (adjacency, centroid estimates, covariance estimates, m_d_i, usable, how many aircraft
-        reach each)."""
+        (adjacency, who reaches each aircraft (N, N), centroid estimates, covariance estimates,
+        m_d_i, usable, how many aircraft reach each)."""
         cfg = self.config
         K = int(cfg.consensus_rounds)
         adj = np.asarray(self.mesh.graph(t_s, self._pos, in_est), dtype=bool)
@@ -952,7 +955,8 @@ class Coordinator:
             np.where(in_est[:, None], self._pos, 0.0), np.where(in_est, sigma, 0.0)
         )
         z = consensus.consensus_rounds(z0, W, K)
-        reach = consensus.reach_counts(W, K)
+        reached = consensus.reach_sets(W, K)
+        reach = reached.sum(axis=1)
         c_est, P_est, _, _, m_est, usable = consensus.estimates(
             z,
             cfg.min_lambda_m2,
@@ -961,7 +965,7 @@ class Coordinator:
             compensate=reach >= source_seeking.MIN_COMPENSATED_ROBOTS,
             hessian=reach >= source_seeking.MIN_HESSIAN_ROBOTS,
         )
-        return adj, c_est, P_est, m_est, usable, reach
+        return adj, reached, c_est, P_est, m_est, usable, reach
 
     def _rally_or_hold(
         self, ok: np.ndarray, m_est: np.ndarray, commandable: np.ndarray, R: np.ndarray
