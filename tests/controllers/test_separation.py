@@ -344,3 +344,37 @@ def test_coordinator_disperses_a_flat_swarm_and_leaves_a_solid_one():
     np.testing.assert_allclose(off.m_d_each_ned, np.tile(off.m_d_ned, (n, 1)))
     _, solid = run(flat * 20.0, 50.0)  # lambda_min 800 m^2
     assert not solid.dispersion_active.any()
+
+
+class _ChainMesh:
+    """A fixed chain 0 - 1 - ... - (n-1): each aircraft hears its list neighbours only."""
+
+    def __init__(self, n):
+        self.adj = np.eye(n, k=1, dtype=bool) | np.eye(n, k=-1, dtype=bool)
+
+    def graph(self, t_s, pos_ned_m, nodes):
+        return self.adj & nodes[:, None] & nodes[None, :]
+
+
+@pytest.mark.parametrize("rounds, known", [(1, False), (4, False), (5, True), (50, True)])
+def test_consensus_knows_of_the_aircraft_that_reach_it_within_the_rounds(rounds, known):
+    # aircraft 0 and 5 head-on (CPA in 5 s), at the two ends of a chain of six: each reaches the
+    # other only within 5 rounds, and avoids it only then
+    n = 6
+    cfg = CoordinatorConfig(
+        n_aircraft=n,
+        field_mode="virtual",
+        field=GaussianField((5000.0, 0.0, -300.0), (800.0, 800.0, 800.0)),
+        airspeed_cmd_mps=25.0,
+        separation_m=S,
+        estimator="consensus",
+        consensus_rounds=rounds,
+    )
+    c = Coordinator(cfg, mesh=_ChainMesh(n))
+    pos = np.array([[0.0, 0.0, -300.0]] + [[0.0, 400.0 * k, -300.0 - 20.0 * k] for k in
+                   range(1, 5)] + [[250.0, 0.0, -300.0]])  # fmt: skip
+    vel = np.array([25.0 * NORTH] * 5 + [25.0 * SOUTH])
+    R = np.array([np.eye(3)] * 5 + [np.diag([-1.0, -1.0, 1.0])])
+    c.report(0.0, np.arange(n), pos, vel, R, np.full(n, 25.0))
+    out = c.step(0.0)
+    assert out.separation_active.tolist() == [known, False, False, False, False, known]
