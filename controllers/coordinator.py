@@ -72,7 +72,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from controllers import attitude, consensus, estimators, source_seeking, tecs, vec
+from controllers import attitude, consensus, estimators, separation, source_seeking, tecs, vec
 from controllers import fixed_wing as fw
 from controllers import path_frame as pf
 from controllers.airspeed_hold import AirspeedHold
@@ -117,6 +117,7 @@ class _SwarmEstimate(NamedTuple):
     m_d: np.ndarray
     status: SwarmStatus
     compensated: bool
+    P: np.ndarray  # (3, 3) the deployment's covariance (NaN: no aircraft in the estimate)
 
 
 class _Directions(NamedTuple):
@@ -127,6 +128,8 @@ class _Directions(NamedTuple):
     rows: estimators.EstimateRows
     m_each: np.ndarray
     floor: np.ndarray
+    dispersion: np.ndarray  # (N,) bool: the dispersion term turned this aircraft's direction
+    separation: np.ndarray  # (N,) bool: the separation term did (Coordinator._separate)
 
 
 class Coordinator:
@@ -148,6 +151,8 @@ class Coordinator:
         # the turn rate of m_d behind the gain, k_w = sqrt(2) omega_m_max / mu_star (Prop. 2):
         # omega_m_max itself unless k_w is configured
         self._m_d_rate_max_rps = self._gain * config.mu_star_rad / math.sqrt(2.0)
+        # the separation term's look-ahead: a half turn at the bank limit (controllers.separation)
+        self._horizon_s = separation.horizon_s(config.omega_m_max_rps)
         self.mesh = mesh
         n = int(config.n_aircraft)
         self._n = n
@@ -386,6 +391,7 @@ class Coordinator:
         hold = est.status is not SwarmStatus.OK
         dirs = self._directions(t_s, est, hold, sigma, in_est, roll.commandable)
         dirs = dirs._replace(m_each=self._bound_m_d_rate(dt_s, dirs.m_each, roll.commandable))
+        dirs = self._separate(t_s, dirs, roll.live, roll.commandable)
         speed = self._airspeed_flown(dt_s, roll.joined_mask)
         # the aircraft that follow their estimate vote (none while the central one holds)
         followers = roll.commandable & ~dirs.floor & dirs.rows.follow
@@ -459,16 +465,17 @@ class Coordinator:
         n_est = int(np.count_nonzero(in_est))
         nan3 = np.full(3, np.nan)
         centroid, lam, L, L_norm, m_d = nan3, float("nan"), nan3, float("nan"), nan3
+        P = np.full((3, 3), np.nan)
         status = SwarmStatus.OK
         compensated = False  # the m_d of this step is the compensated form (counted, below)
         if n_est == self._n:  # every aircraft in the estimate: nothing to mask
-            centroid, x_dep, _, ev, L, m_ascent = source_seeking.swarm_estimate(
+            centroid, x_dep, P, ev, L, m_ascent = source_seeking.swarm_estimate(
                 self._pos, sigma, in_est
             )
         elif n_est >= 1:
             p = np.where(in_est[:, None], self._pos, 0.0)
             # centroid, deployment, covariance, eigvalsh, l_sigma, ascent_direction, at once
-            centroid, x_dep, _, ev, L, m_ascent = source_seeking.swarm_estimate(
+            centroid, x_dep, P, ev, L, m_ascent = source_seeking.swarm_estimate(
                 p, np.where(in_est, sigma, 0.0), in_est
             )
         if n_est >= 1:
@@ -496,7 +503,7 @@ class Coordinator:
                     self._k2, self._D0, self._lam0 = attitude.gain_k2(cfg.airspeed_cmd_mps, x0)
                 except source_seeking.DegenerateDeploymentError:
                     pass
-        return _SwarmEstimate(n_est, centroid, lam, L, L_norm, m_d, status, compensated)
+        return _SwarmEstimate(n_est, centroid, lam, L, L_norm, m_d, status, compensated, P)
 
     def _directions(
         self,
@@ -509,8 +516,11 @@ class Coordinator:
     ) -> _Directions:
         """Each aircraft's m_d (its estimator's: the swarm's, or its own under estimator
         "consensus"; where it does not follow it, back to its rally point or its course held:
-        estimators.rally_or_hold), with the height floor, and the velocities and attitudes the
-        law flies them with (a row not commandable: NaN velocity, identity attitude)."""
+        estimators.rally_or_hold), with the dispersion term (while lambda_min(P) is below its
+        floor: controllers.separation.dispersion_directions, from the deployment each aircraft
+        knows: the swarm's P, or its own P_i under "consensus") and the height floor, and the
+        velocities and attitudes the law flies them with (a row not commandable: NaN velocity,
+        identity attitude)."""
         cfg = self.config
         if commandable.all():  # (the np.where would select every row)
             v, R = self._vel, self._R
@@ -521,11 +531,54 @@ class Coordinator:
             t_s, self._pos, sigma, in_est, commandable, est.m_d, hold, est.compensated
         )
         m_each = estimators.rally_or_hold(rows, self._pos, self._vel, R, commandable)
+        dispersed = np.zeros(self._n, dtype=bool)
+        if cfg.dispersion_floor_m2 > 0.0:
+            if rows.centroid_ned_m is None:  # the swarm's deployment, known to every aircraft
+                knows = est.n_est >= cfg.min_live
+                c, P = (est.centroid, est.P) if knows else (np.full(3, np.nan), est.P * np.nan)
+            else:
+                c, P = rows.centroid_ned_m, rows.P_m2
+            m_each, dispersed = separation.dispersion_directions(
+                m_each, self._pos, c, P, cfg.dispersion_floor_m2
+            )
+            dispersed &= commandable
         floor = np.zeros(self._n, dtype=bool)
         if cfg.min_height_m is not None:
             m_each, floor = height_floor(m_each, self._pos, cfg.min_height_m, cfg.limits)
             floor &= commandable
-        return _Directions(v, R, rows, m_each, floor)
+        none = np.zeros(self._n, dtype=bool)
+        return _Directions(v, R, rows, m_each, floor, dispersed, none)
+
+    def _separate(
+        self, t_s: float, dirs: _Directions, live: np.ndarray, commandable: np.ndarray
+    ) -> _Directions:
+        """The separation term (controllers.separation.separation_directions) on the flown
+        directions, after the m_d rate bound (which it bypasses: DESIGN.md section 6, item 9),
+        then the height floor again, so that near the ground the climb still wins. Each
+        aircraft knows of the aircraft its estimator says it knows of (EstimateRows.known): every
+        live aircraft under the central estimator; under "consensus" the aircraft that reach it
+        within the tick's K rounds on the mesh graph (whose moments its estimate is made of:
+        their states travel with their ids, as the reach sets do); positions are carried
+        forward to t_s along the reported velocity."""
+        cfg = self.config
+        if cfg.separation_m <= 0.0:
+            return dirs
+        age = np.where(live, t_s - self._heard_t_s, np.nan)
+        pos = self._pos + self._vel * age[:, None]
+        vel = np.where(live[:, None], self._vel, np.nan)
+        known = dirs.rows.known
+        if known is None:
+            known = np.broadcast_to(live[None, :] & live[:, None], (self._n, self._n))
+        m_each, active = separation.separation_directions(
+            dirs.m_each, pos, vel, known, cfg.separation_m, self._horizon_s,
+            turn_rate_rps=cfg.omega_m_max_rps,
+        )  # fmt: skip
+        active &= commandable
+        floor = dirs.floor
+        if cfg.min_height_m is not None and active.any():
+            m_each, low = height_floor(m_each, self._pos, cfg.min_height_m, cfg.limits)
+            floor = floor | (low & commandable)
+        return dirs._replace(m_each=m_each, floor=floor, separation=active)
 
     def _bound_m_d_rate(
         self, dt_s: float, m_each: np.ndarray, commandable: np.ndarray
@@ -777,6 +830,8 @@ class Coordinator:
             turn_side=self._turn_side,
             n_compensated=n_comp,
             n_paper=n_following - n_comp,
+            separation_active=dirs.separation & commanded,
+            dispersion_active=dirs.dispersion & commanded,
             **dirs.rows.extra,
         )
 

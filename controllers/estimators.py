@@ -52,6 +52,14 @@ class EstimateRows(NamedTuple):
     """(N,) bool: m_est is the compensated form (counted in the coordinator's ascent_counts)."""
     extra: dict
     """The step's diagnostics, CoordinatorOutput fields by name (empty for the central one)."""
+    known: np.ndarray | None = None
+    """(N, N) bool: row i the aircraft whose states aircraft i knows of this step (the
+    separation term's neighbours); None: every live aircraft (one place knows them all)."""
+    centroid_ned_m: np.ndarray | None = None
+    """(N, 3) each aircraft's estimate of the deployment's centroid, and"""
+    P_m2: np.ndarray | None = None
+    """(N, 3, 3) of its covariance (the dispersion term's; NaN rows: too few aircraft reach it);
+    None: the swarm's own, as the coordinator formed it."""
 
 
 class Estimator(Protocol):
@@ -113,7 +121,9 @@ class ConsensusEstimator:
 
     def rows(self, t_s, pos_ned_m, sigma, in_est, commandable, m_d, hold, compensated):
         cfg = self.config
-        adj, c_est, m_est, usable, reach = self._rounds(t_s, pos_ned_m, in_est, sigma)
+        adj, reached, c_est, P_est, m_est, usable, reach = self._rounds(
+            t_s, pos_ned_m, in_est, sigma
+        )
         ok = in_est & usable & (reach >= cfg.min_live)
         m_est = np.where(ok[:, None], m_est, np.nan)
         self._c_last = np.where(ok[:, None], c_est, self._c_last)
@@ -129,12 +139,24 @@ class ConsensusEstimator:
             graph_connected=connected,
             n_components=int(n_comp),
         )
-        return EstimateRows(m_est, ok, self._c_last.copy(), compensated_each, extra)
+        # the deployment each aircraft knows (its own P_i and c_i), where enough of it reaches it
+        knows = in_est & (reach >= cfg.min_live)
+        return EstimateRows(
+            m_est,
+            ok,
+            self._c_last.copy(),
+            compensated_each,
+            extra,
+            known=reached,
+            centroid_ned_m=np.where(knows[:, None], c_est, np.nan),
+            P_m2=np.where(knows[:, None, None], P_est, np.nan),
+        )
 
     def _rounds(self, t_s: float, pos_ned_m: np.ndarray, in_est: np.ndarray, sigma: np.ndarray):
         """The mesh's graph among the aircraft in the estimate, K rounds of Metropolis consensus
         on their local moments, and each aircraft's estimate from its averaged moments:
-        (adjacency, centroid estimates, m_d_i, usable, how many aircraft reach each)."""
+        (adjacency, who reaches each aircraft (N, N), centroid estimates, covariance estimates,
+        m_d_i, usable, how many aircraft reach each)."""
         cfg = self.config
         K = int(cfg.consensus_rounds)
         adj = np.asarray(self.mesh.graph(t_s, pos_ned_m, in_est), dtype=bool)
@@ -144,8 +166,9 @@ class ConsensusEstimator:
             np.where(in_est[:, None], pos_ned_m, 0.0), np.where(in_est, sigma, 0.0)
         )
         z = consensus.consensus_rounds(z0, W, K)
-        reach = consensus.reach_counts(W, K)
-        c_est, _, _, _, m_est, usable = consensus.estimates(
+        reached = consensus.reach_sets(W, K)
+        reach = reached.sum(axis=1)
+        c_est, P_est, _, _, m_est, usable = consensus.estimates(
             z,
             cfg.min_lambda_m2,
             cfg.rel_lambda,
@@ -153,7 +176,7 @@ class ConsensusEstimator:
             compensate=reach >= source_seeking.MIN_COMPENSATED_ROBOTS,
             hessian=reach >= source_seeking.MIN_HESSIAN_ROBOTS,
         )
-        return adj, c_est, m_est, usable, reach
+        return adj, reached, c_est, P_est, m_est, usable, reach
 
     def _watch_graph(self, t_s: float, adj: np.ndarray, in_est: np.ndarray) -> tuple[bool, int]:
         """(connected, number of components) of the communication graph among the aircraft in
