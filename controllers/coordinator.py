@@ -45,6 +45,15 @@ sphere (`_bound_m_d_rate`), for the central and the consensus estimators alike, 
 and height-floor directions included; an aircraft commanded anew takes its direction as it is.
 The output's m_d_each_ned is the flown one; m_d_ned (and m_d_estimate_ned) the estimates.
 
+Separation and dispersion (controllers/separation.py, DESIGN.md section 6, item 9). While
+lambda_min(P) is below `dispersion_floor_m2` (x 1.5), each aircraft's direction gains a component
+away from the deployment's thinnest plane, before the m_d rate bound (the swarm's P, or each
+aircraft's own P_i under "consensus"). After the bound, each aircraft's flown direction is turned
+away from the aircraft it knows of that it would pass closer than `separation_m` within a half
+turn (every live aircraft; under "consensus" those that reach it within the K rounds), bypassing
+the bound, and the height floor is applied again. The output's separation_active and
+dispersion_active say whom each term turned.
+
 Hold course. With fewer than `min_live` aircraft in the estimate, a degenerate deployment
 (lambda_min(P) <= max(min_lambda_m2, rel_lambda lambda_max(P))) or no ascent direction
 (|L_sigma| ~ 0), L_sigma means nothing: every aircraft is then given m_d = its own horizontal
