@@ -1,0 +1,469 @@
+"""Dynamic average consensus over a radio: one exchange per mesh tick, states carried across ticks.
+
+The static consensus of controllers/consensus.py starts again from the local moments every control
+tick and runs K = 50 rounds within it: 50 messages per node per tick. A radio carries at most
+`mesh_rate_hz` (10) messages a second per node, so here each node sends ONE message per mesh
+exchange and its estimate tracks the moving averages across exchanges (DESIGN.md section 9).
+
+The estimator: the first-order discrete dynamic average consensus (Zhu and Martinez,
+"Discrete-time dynamic average consensus", Automatica 46, 2010; Kia, Van Scoy, Cortes, Freeman,
+Lynch and Martinez, "Tutorial on dynamic average consensus", IEEE Control Systems 39(3), 2019,
+its first strategy), written in its edge form, in which the correction for topology changes is
+exact:
+
+    x_i(k) = r_i(k) + sum_j f_ij(k)                         (r_i the node's own moments, now)
+    f_ij  += alpha w_ij (x^_j(e) - x^_i(e))                 (once per exchange e on link {i, j})
+    w_ij   = 1 / (1 + max(d_i, d_j))                        (Metropolis-Hastings, consensus.py)
+
+with x^ the float32 values that went on the wire. As x_i(k+1) - x_i(k) = r_i(k+1) - r_i(k) + the
+flows of the exchange, this is x <- x + alpha (W - I) x + (r(k+1) - r(k)), the first-order form.
+Because both ends compute the same increment from the same two wire values, f_ji = -f_ij exactly
+(in the reals; each node keeps its flows in float64), so sum_i x_i = sum_i r_i at every exchange:
+the average is tracked with no drift, and on a connected graph the disagreement decays at the
+rate of alpha (I - W)'s smallest non-zero eigenvalue; for signals that stop moving x_i converges
+to the exact average, for signals that move the error is bounded by their increments over that
+rate.
+
+The step: alpha = `DEFAULT_STEP` (0.25). An exchange's flow is applied two exchanges later (the
+acknowledgement below), so the disagreement obeys y(k) - y(k-1) = -alpha mu y(k-2) for each
+eigenvalue mu in [0, 2) of I - W; that delayed iteration is stable for alpha mu < 2 sin(pi / 10)
+= 0.62, hence alpha = 0.25 (alpha mu < 0.5).
+
+Symmetry (a link lost in one direction is dropped both ways). Each message of exchange k carries
+`heard` (the nodes whose exchange k-1 message arrived) and `heard_before` (those of k-2). The flow
+of exchange e on {i, j} is applied by i iff i received j's message e and j received i's message
+e (j's `heard` of exchange e+1 says so, or, when that message was lost, the `heard_before` of
+e+2); the weight uses d_i = |heard_i(e+1)| and d_j = |heard_j(e+1)|, which both ends then know.
+Node j applies the same flow on the same evidence. It stays a two generals' problem: when one
+end learns the evidence and the other loses both messages that carry it, the two differ by one
+increment (probability ~ 2 p^2 per link and exchange for a loss rate p; 0.02 at p = 0.1), which
+then stays in the sum as a small error of the size of one increment. The weights keep
+sum_j alpha w_ij < 1 because every link i applies at e is one it heard at e.
+
+A neighbour that joins: its links start with f = 0, so its own state starts at its own signal
+and every other estimate moves only by its flows as they come (no jump). A neighbour that leaves
+(or a link that fades out of range): when a link has had no flow applied for `forget_after`
+exchanges, both ends drop it, subtracting its accumulated flow f_ij from their states (the
+"robust" correction): the sum over the remaining nodes is again the sum of their own moments and
+their estimates re-converge to their average. Both ends decide the drop on the same evidence
+(the applications of exchanges at least four old, final at both ends), and a drop discards the
+link's applications not yet final at both ends too, so the two flows leave together. A node that
+comes back is a new link (f = 0) on both sides. A node that restarts from nothing must stay
+silent for `forget_after` + 4 exchanges first, so that its neighbours have dropped its old links.
+
+The reference and float32. The moments are products of up to four coordinates; of positions 3 km
+from the origin, avg(p^4) ~ 8e13 m^4 against a centred fourth moment of ~1e8 m^4 (a 100 m
+swarm): float32's 6e-8 would leave 5 % of it. So each node forms its moments about its own
+reference point, a corner of a `REFERENCE_CELL_M` (128 m) grid near itself (re-centred when it
+moves more than a cell away), sends the cell with them, and a receiver shifts what it hears into
+its own reference (`shift_map`, the binomial expansion; exact and affine, so the sum invariant
+holds in any one reference). Moments about a point within a few hundred metres of the swarm keep
+float32's relative precision where it matters (`test_float32_round_trip_at_3_km`).
+
+`DynamicConsensusNode` is one node, from the messages it received (`MeshState`); `DynamicConsensus`
+is every node at once for a lockstep runner, given who received whom (tested equal to the nodes).
+Nodes are numbered 0 .. MAX_NODES - 1 (the `heard` masks are 32 bits).
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from controllers.consensus import _FOURTH, _IU, _THIRD, MOMENT_WIDTH, local_moments
+from controllers.source_seeking import HESSIAN_TERMS
+
+DEFAULT_STEP = 0.25
+"""alpha: the fraction of the Metropolis step taken per exchange (stable with the 2-exchange
+delay of the acknowledgement for alpha (1 - lambda(W)) < 0.62)."""
+DEFAULT_FORGET_AFTER = 20
+"""Exchanges without a flow after which both ends drop a link (2 s at 10 Hz)."""
+REFERENCE_CELL_M = 128.0
+"""The reference grid's cell: a node's reference is a multiple of it (exact in float32)."""
+MAX_NODES = 32
+"""Nodes a `heard` mask can name."""
+MAX_CELL = 2**15 - 1
+"""A cell index's bound (int16 on the wire): +-4194 km at 128 m."""
+
+
+def _columns() -> list[tuple[str, tuple[int, ...]]]:
+    """Each moment column as (weight, coordinate indices): weight "1", "s" (sigma) or "a"
+    (|sigma|), the column's value avg(weight prod_k p_idx[k])."""
+    cols: list[tuple[str, tuple[int, ...]]] = [("1", (a,)) for a in range(3)]
+    cols += [("s", (a,)) for a in range(3)] + [("s", ()), ("a", ())]
+    cols += [("1", (int(i), int(j))) for i, j in zip(*_IU, strict=True)]
+    cols += [("s", tuple(t)) for t in HESSIAN_TERMS]
+    cols += [("1", t) for t in _THIRD] + [("1", t) for t in _FOURTH]
+    assert len(cols) == MOMENT_WIDTH
+    return cols
+
+
+_COLS = _columns()
+_INDEX = {(w, tuple(sorted(t))): c for c, (w, t) in enumerate(_COLS)}
+
+
+def _shift_cells(dcell: tuple[int, int, int], cell_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """shift_map for a move of whole cells, kept (references move by cells)."""
+    return _SHIFTS.get((dcell, cell_m)) or _SHIFTS.setdefault(
+        (dcell, cell_m), shift_map(np.asarray(dcell, dtype=float) * cell_m)
+    )
+
+
+_SHIFTS: dict = {}
+
+
+def shift_map(d_ned_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(A (29, 29), b (29,)) with local_moments(p - d, sigma) = A @ local_moments(p, sigma) + b:
+    the moments about a reference moved by d. Each product prod_k (p_k - d_k) expands over the
+    subsets S of its factors kept, prod_{k not in S} (-d_k) times the moment of S (the empty
+    product of weight "1" is the constant 1, which goes to b). A difference of two moment vectors
+    (a flow) moves by A alone."""
+    d = np.asarray(d_ned_m, dtype=float).reshape(3)
+    A = np.zeros((MOMENT_WIDTH, MOMENT_WIDTH))
+    b = np.zeros(MOMENT_WIDTH)
+    for c, (w, idx) in enumerate(_COLS):
+        for keep in itertools.product((True, False), repeat=len(idx)):
+            kept = tuple(sorted(i for i, k in zip(idx, keep, strict=True) if k))
+            coef = float(np.prod([-d[i] for i, k in zip(idx, keep, strict=True) if not k]))
+            if w == "1" and not kept:
+                b[c] += coef
+            else:
+                A[c, _INDEX[(w, kept)]] += coef
+    return A, b
+
+
+def reference_cell(pos_ned_m: np.ndarray, cell_m: float = REFERENCE_CELL_M) -> np.ndarray:
+    """(3,) int: the grid corner nearest a position, in cells."""
+    p = np.asarray(pos_ned_m, dtype=float).reshape(3)
+    if not np.all(np.isfinite(p)):
+        raise ValueError(f"position must be finite, got {p}")
+    cell = np.round(p / cell_m).astype(np.int64)
+    if np.any(np.abs(cell) > MAX_CELL):
+        raise ValueError(f"position {p} m is beyond the reference grid (+-{MAX_CELL} cells)")
+    return cell
+
+
+def _moved(cell: np.ndarray, pos_ned_m: np.ndarray, cell_m: float) -> bool:
+    """A node re-centres its reference when it is more than a cell from it on some axis."""
+    return bool(np.any(np.abs(np.asarray(pos_ned_m) - cell * cell_m) > cell_m))
+
+
+def _cells(d: np.ndarray) -> tuple[int, int, int]:
+    return (int(d[0]), int(d[1]), int(d[2]))
+
+
+@dataclass(frozen=True)
+class MeshState:
+    """What one node sends in one exchange (one MAVLink frame, bridge/mesh_codec.py)."""
+
+    node: int
+    exchange: int
+    moments: np.ndarray  # (29,) float32: the consensus state about ref_cell * cell_m
+    ref_cell: tuple[int, int, int]
+    heard: int  # bit j: node j's message of exchange - 1 arrived
+    heard_before: int  # bit j: node j's message of exchange - 2 arrived
+
+
+def _mask(nodes: Iterable[int]) -> int:
+    m = 0
+    for j in nodes:
+        m |= 1 << int(j)
+    return m
+
+
+def _check_node(node) -> int:
+    if isinstance(node, bool) or not isinstance(node, (int, np.integer)):
+        raise ValueError(f"node must be an integer in 0..{MAX_NODES - 1}, got {node!r}")
+    if not 0 <= int(node) < MAX_NODES:
+        raise ValueError(f"node must be in 0..{MAX_NODES - 1}, got {node}")
+    return int(node)
+
+
+def _check_params(step: float, forget_after: int, cell_m: float) -> None:
+    if not 0.0 < step <= 0.3:
+        raise ValueError(f"step must be in (0, 0.3] (stable with the acknowledgement's delay), "
+                         f"got {step}")  # fmt: skip
+    if isinstance(forget_after, bool) or int(forget_after) != forget_after or forget_after < 1:
+        raise ValueError(f"forget_after must be an integer >= 1 (exchanges), got {forget_after}")
+    if not (np.isfinite(cell_m) and cell_m > 0.0):
+        raise ValueError(f"cell_m must be positive, got {cell_m}")
+
+
+def _check_signal(pos_ned_m, sigma) -> tuple[np.ndarray, float]:
+    p = np.asarray(pos_ned_m, dtype=float)
+    if p.shape != (3,) or not np.all(np.isfinite(p)):
+        raise ValueError(f"pos_ned_m must be 3 finite numbers, got {pos_ned_m!r}")
+    s = float(sigma)
+    if not np.isfinite(s):
+        raise ValueError(f"sigma must be finite, got {sigma!r}")
+    return p, s
+
+
+@dataclass
+class _Link:
+    flow: np.ndarray = field(default_factory=lambda: np.zeros(MOMENT_WIDTH))
+    epoch: int = -(2**62)  # exchanges before this do not count (reset)
+    applied: list[int] = field(default_factory=list)  # the latest three applied exchanges
+
+
+class DynamicConsensusNode:
+    """One node of the dynamic consensus: its own moments, its flows to each neighbour, and what
+    it keeps of the last exchanges to apply a flow once both ends know both messages arrived.
+
+    `exchange(k, pos_ned_m, sigma, received)` runs exchange k: `received` are the MeshStates of
+    exchange k - 1 that arrived (others are ignored: late, duplicated or its own) and it returns
+    this node's message of exchange k. `state` is x_i about `reference_ned_m`."""
+
+    def __init__(
+        self,
+        node: int,
+        *,
+        step: float = DEFAULT_STEP,
+        forget_after: int = DEFAULT_FORGET_AFTER,
+        cell_m: float = REFERENCE_CELL_M,
+    ) -> None:
+        _check_params(step, forget_after, cell_m)
+        self.node = _check_node(node)
+        self.step = float(step)
+        self.forget_after = int(forget_after)
+        self.cell_m = float(cell_m)
+        self.cell: np.ndarray | None = None
+        self.state = np.zeros(MOMENT_WIDTH)
+        self.last_exchange: int | None = None
+        self.links: dict[int, _Link] = {}
+        self._heard: dict[int, int] = {}  # exchange e -> mask of nodes whose e - 1 arrived
+        self._sent: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # e -> (moments, cell)
+        self._got: dict[int, dict[int, MeshState]] = {}  # e -> {j: j's message of e}
+        self.ignored = 0  # messages not of the exchange before, or from itself
+
+    @property
+    def reference_ned_m(self) -> np.ndarray:
+        return (np.zeros(3) if self.cell is None else self.cell) * self.cell_m
+
+    def _into_mine(self, moments: np.ndarray, cell: np.ndarray) -> np.ndarray:
+        """Moments about cell's corner, about this node's reference."""
+        if np.array_equal(cell, self.cell):
+            return np.asarray(moments, dtype=float)
+        A, b = _shift_cells(_cells(self.cell - cell), self.cell_m)
+        return A @ np.asarray(moments, dtype=float) + b
+
+    def exchange(
+        self, k: int, pos_ned_m: np.ndarray, sigma: float, received: Iterable[MeshState]
+    ) -> MeshState:
+        k = int(k)
+        if self.last_exchange is not None and k <= self.last_exchange:
+            raise ValueError(f"exchange must increase, got {k} after {self.last_exchange}")
+        p, s = _check_signal(pos_ned_m, sigma)
+        if self.cell is None or _moved(self.cell, p, self.cell_m):
+            new = reference_cell(p, self.cell_m)
+            if self.cell is not None:
+                A, _ = shift_map((new - self.cell) * self.cell_m)
+                for link in self.links.values():
+                    link.flow = A @ link.flow
+            self.cell = new
+        got: dict[int, MeshState] = {}
+        for m in received:
+            if m.exchange != k - 1 or m.node == self.node:
+                self.ignored += 1
+                continue
+            got[_check_node(m.node)] = m
+        self._got[k - 1] = got
+        self._heard[k] = _mask(got)
+        self.last_exchange = k
+        self._forget(k)
+        self._decide(k)
+        for old in [e for e in self._got if e < k - 3]:
+            del self._got[old]
+        for old in [e for e in self._sent if e < k - 3]:
+            del self._sent[old]
+        for old in [e for e in self._heard if e < k - 3]:
+            del self._heard[old]
+        r = local_moments((p - self.reference_ned_m)[None, :], np.array([s]))[0]
+        self.state = r + sum((link.flow for link in self.links.values()), np.zeros(MOMENT_WIDTH))
+        sent = self.state.astype(np.float32)
+        self._sent[k] = (sent.astype(float), self.cell.copy())
+        return MeshState(
+            node=self.node,
+            exchange=k,
+            moments=sent,
+            ref_cell=tuple(int(c) for c in self.cell),
+            heard=self._heard[k],
+            heard_before=self._heard.get(k - 1, 0),
+        )
+
+    def _forget(self, k: int) -> None:
+        """Drop a link with no flow applied in the exchanges [k-3-L, k-4] (final at both ends)
+        after one that was: subtract its flow, discard its applications not yet final."""
+        for link in self.links.values():
+            final = [e for e in link.applied if e <= k - 4]
+            if final and max(final) < k - 3 - self.forget_after:
+                link.flow = np.zeros(MOMENT_WIDTH)
+                link.epoch = k - 1
+                link.applied = []
+
+    def _decide(self, k: int) -> None:
+        """Apply the flows of exchanges k-2 (from the messages of k-1) and k-3 (from their
+        heard_before, when the message of k-2 was lost)."""
+        now = self._got.get(k - 1, {})
+        for e, late in ((k - 3, True), (k - 2, False)):
+            mine = self._heard.get(e + 1, 0)
+            theirs = self._got.get(e, {})
+            for j, m in now.items():
+                if not mine >> j & 1 or j not in theirs or e not in self._sent:
+                    continue  # i did not hear j's e (or did not send its own)
+                if late and (k - 2) in self._got and j in self._got[k - 2]:
+                    continue  # decided from j's message of e + 1 already
+                link = self.links.setdefault(j, _Link())
+                if e < link.epoch:
+                    continue
+                their_heard = m.heard_before if late else m.heard
+                if not their_heard >> self.node & 1:
+                    continue  # j did not hear i's e
+                d_i = bin(mine).count("1")
+                d_j = bin(their_heard).count("1")
+                w = self.step / (1.0 + max(d_i, d_j))
+                x_j = self._into_mine(theirs[j].moments, np.asarray(theirs[j].ref_cell))
+                own, own_cell = self._sent[e]
+                link.flow = link.flow + w * (x_j - self._into_mine(own, own_cell))
+                link.applied = sorted(link.applied + [e])[-3:]
+
+
+class DynamicConsensus:
+    """Every node of the dynamic consensus at once (a lockstep runner's form): the same
+    arithmetic as N `DynamicConsensusNode`s, on (N, N) arrays.
+
+    `exchange(k, pos_ned_m (N, 3), sigma (N,), delivered (N, N), active (N,))`: delivered[i, j]
+    is True when i received j's message of exchange k - 1 (ignored where j did not send it);
+    only the active nodes run the exchange and send. Returns the states (N, 29), each about its
+    node's reference (`reference_ned_m`, (N, 3))."""
+
+    def __init__(
+        self,
+        n: int,
+        *,
+        step: float = DEFAULT_STEP,
+        forget_after: int = DEFAULT_FORGET_AFTER,
+        cell_m: float = REFERENCE_CELL_M,
+    ) -> None:
+        _check_params(step, forget_after, cell_m)
+        if isinstance(n, bool) or int(n) != n or not 1 <= n <= MAX_NODES:
+            raise ValueError(f"n must be an integer in 1..{MAX_NODES}, got {n!r}")
+        n = int(n)
+        self.n = n
+        self.step = float(step)
+        self.forget_after = int(forget_after)
+        self.cell_m = float(cell_m)
+        self.cell = np.zeros((n, 3), dtype=np.int64)
+        self.started = np.zeros(n, dtype=bool)
+        self.state = np.zeros((n, MOMENT_WIDTH))
+        self.flow = np.zeros((n, n, MOMENT_WIDTH))
+        self.epoch = np.full((n, n), -(2**62), dtype=np.int64)
+        self.applied = np.full((n, n, 3), -(2**62), dtype=np.int64)  # ascending, latest last
+        self.last_exchange: int | None = None
+        self._heard: dict[int, np.ndarray] = {}  # e -> (N, N): i received j's e - 1
+        self._sent: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # moments, cell, who
+
+    @property
+    def reference_ned_m(self) -> np.ndarray:
+        return self.cell * self.cell_m
+
+    def exchange(
+        self,
+        k: int,
+        pos_ned_m: np.ndarray,
+        sigma: np.ndarray,
+        delivered: np.ndarray,
+        active: np.ndarray | None = None,
+    ) -> np.ndarray:
+        k, n = int(k), self.n
+        if self.last_exchange is not None and k <= self.last_exchange:
+            raise ValueError(f"exchange must increase, got {k} after {self.last_exchange}")
+        p = np.asarray(pos_ned_m, dtype=float)
+        s = np.asarray(sigma, dtype=float)
+        act = np.ones(n, dtype=bool) if active is None else np.asarray(active, dtype=bool)
+        dl = np.asarray(delivered, dtype=bool)
+        if p.shape != (n, 3) or s.shape != (n,) or dl.shape != (n, n) or act.shape != (n,):
+            raise ValueError(f"exchange expects ({n}, 3), ({n},), ({n}, {n}), ({n},), got "
+                             f"{p.shape}, {s.shape}, {dl.shape}, {act.shape}")  # fmt: skip
+        if not (np.all(np.isfinite(p[act])) and np.all(np.isfinite(s[act]))):
+            raise ValueError("pos_ned_m and sigma must be finite for the active nodes")
+        for i in np.flatnonzero(act):
+            if not self.started[i] or _moved(self.cell[i], p[i], self.cell_m):
+                new = reference_cell(p[i], self.cell_m)
+                if self.started[i]:
+                    A, _ = shift_map((new - self.cell[i]) * self.cell_m)
+                    self.flow[i] = self.flow[i] @ A.T
+                self.cell[i] = new
+                self.started[i] = True
+        prev = self._sent.get(k - 1)
+        sent_prev = prev[2] if prev is not None else np.zeros(n, dtype=bool)
+        heard = dl & sent_prev[None, :] & act[:, None]
+        np.fill_diagonal(heard, False)
+        self._heard[k] = heard
+        self.last_exchange = k
+        self._forget(k, act)
+        self._decide(k, act)
+        for old in [e for e in self._heard if e < k - 3]:
+            del self._heard[old]
+        for old in [e for e in self._sent if e < k - 3]:
+            del self._sent[old]
+        ref = self.reference_ned_m
+        r = np.zeros((n, MOMENT_WIDTH))
+        r[act] = local_moments(p[act] - ref[act], s[act])
+        x = r + self.flow.sum(axis=1)
+        self.state[act] = x[act]
+        sent = self.state.astype(np.float32).astype(float)
+        self._sent[k] = (sent, self.cell.copy(), act.copy())
+        return self.state.copy()
+
+    def _forget(self, k: int, act: np.ndarray) -> None:
+        final = np.where(self.applied <= k - 4, self.applied, -(2**62)).max(axis=2)
+        drop = (final > -(2**62)) & (final < k - 3 - self.forget_after) & act[:, None]
+        self.flow[drop] = 0.0
+        self.epoch[drop] = k - 1
+        self.applied[drop] = -(2**62)
+
+    def _decide(self, k: int, act: np.ndarray) -> None:
+        n = self.n
+        none = np.zeros((n, n), dtype=bool)
+        now = self._heard[k]  # i received j's k - 1: carries j's heard of k - 1 and of k - 2
+        got_k2 = self._heard.get(k - 1, none)  # i received j's k - 2
+        for e, late in ((k - 3, True), (k - 2, False)):
+            mine = self._heard.get(e + 1, none)  # i received j's e
+            if e not in self._sent or e + 1 not in self._heard:
+                continue
+            theirs = mine.T  # j received i's e: what j's message says
+            deg = mine.sum(axis=1)
+            sent_e, cell_e, _ = self._sent[e]
+            ok = now & mine & (e >= self.epoch) & act[:, None]
+            if late:
+                ok &= ~got_k2
+            apply = ok & theirs
+            for i, j in zip(*np.nonzero(apply), strict=True):
+                w = self.step / (1.0 + max(deg[i], deg[j]))
+                x_j = self._shift(sent_e[j], cell_e[j], self.cell[i])
+                x_i = self._shift(sent_e[i], cell_e[i], self.cell[i])
+                self.flow[i, j] += w * (x_j - x_i)
+                self.applied[i, j] = np.sort(np.append(self.applied[i, j], e))[-3:]
+
+    def _shift(self, moments: np.ndarray, cell: np.ndarray, to: np.ndarray) -> np.ndarray:
+        if np.array_equal(cell, to):
+            return moments
+        A, b = _shift_cells(_cells(to - cell), self.cell_m)
+        return A @ moments + b
+
+
+__all__ = [
+    "DEFAULT_FORGET_AFTER",
+    "DEFAULT_STEP",
+    "DynamicConsensus",
+    "DynamicConsensusNode",
+    "MAX_NODES",
+    "MeshState",
+    "REFERENCE_CELL_M",
+    "reference_cell",
+    "shift_map",
+]
