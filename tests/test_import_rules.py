@@ -25,7 +25,9 @@ PACKAGES = ("controllers", "aircraft", "bridge", "sitl")
 DESIGN_TABLE = {
     "controllers": {"numpy", "scipy", "pymap3d", "tomli"},
     "aircraft": {"controllers", "jsbsim"},
-    "bridge": {"controllers", "pymavlink", "serial"},  # pyserial: pymavlink's serial ports
+    # pyserial: pymavlink's serial ports; fastcrc: the optional CRC of the mesh's dialect, as
+    # pymavlink's own generator writes it (bridge/swarm_mesh.py)
+    "bridge": {"controllers", "pymavlink", "serial", "fastcrc"},
     "sitl": None,  # everything
 }
 MAY_IMPORT = {
