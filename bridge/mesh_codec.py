@@ -7,10 +7,10 @@ Why a dialect of our own and not DEBUG_FLOAT_ARRAY (common.xml, 58 floats): the 
 may be 150 bytes. DEBUG_FLOAT_ARRAY's fixed fields (time_usec, name, array_id: 20 bytes) plus the
 29 moments make 148 bytes with nothing left: the exchange number, the reference cell and the two
 `heard` masks would have to be bit-packed into time_usec and array_id, fields that mean something
-else. MESH_MOMENTS carries them as typed fields (uint32 exchange, uint32 heard, uint32
-heard_before, int16[3] ref_cell, float[29] moments): 145 bytes unsigned (1450 B/s at 10 Hz),
-158 signed (13 bytes of signature: 1580 B/s at 10 Hz, so a signed mesh fits 1500 B/s at
-mesh_rate_hz 9). The message is the only one on the mesh link, so its dialect is its own, apart
+else. MESH_MOMENTS carries them as typed fields (uint32 exchange, uint32[3] heard, int16[3]
+ref_cell, float[29] moments): 150 bytes unsigned (1500 B/s at 10 Hz: the cap, just), 163 signed
+(13 bytes of signature: 1630 B/s at 10 Hz, so a signed mesh fits 1500 B/s at mesh_rate_hz 9,
+1467 B/s). The message is the only one on the mesh link, so its dialect is its own, apart
 from the autopilot links' ardupilotmega (its id, 42700, is not one of ardupilotmega's).
 
 The sender's node number is its system id minus one (node 0 .. 31 is system id 1 .. 32); the
@@ -26,13 +26,13 @@ import numpy as np
 
 from bridge import swarm_mesh
 from controllers.consensus import MOMENT_WIDTH
-from controllers.dynamic_consensus import MAX_CELL, MAX_NODES, MeshState
+from controllers.dynamic_consensus import ACK_DEPTH, MAX_CELL, MAX_NODES, MeshState
 
 MESH_COMPID = 191
 """MAV_COMP_ID_ONBOARD_COMPUTER: a companion computer speaks on the mesh."""
 SIGNING_KEY_BYTES = 32
-FRAME_BYTES_UNSIGNED = 145
-"""A MESH_MOMENTS frame's length (all 29 moments non-zero), unsigned."""
+FRAME_BYTES_UNSIGNED = 150
+"""A MESH_MOMENTS frame's longest (MAVLink 2 drops trailing zero bytes), unsigned."""
 FRAME_BYTES_SIGNED = FRAME_BYTES_UNSIGNED + 13
 
 
@@ -53,10 +53,12 @@ def _fields(state: MeshState) -> list:
     k = state.exchange
     if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 0 <= k < 2**32:
         raise MeshCodecError(f"exchange must be an integer in 0..2**32-1, got {k!r}")
-    for name in ("heard", "heard_before"):
-        v = getattr(state, name)
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 0 <= v < 2**32:
-            raise MeshCodecError(f"{name} must be a 32-bit mask, got {v!r}")
+    heard = tuple(state.heard)
+    if len(heard) != ACK_DEPTH or any(
+        isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 0 <= v < 2**32
+        for v in heard
+    ):
+        raise MeshCodecError(f"heard must be {ACK_DEPTH} 32-bit masks, got {state.heard!r}")
     cell = tuple(state.ref_cell)
     if len(cell) != 3 or any(not -MAX_CELL <= int(c) <= MAX_CELL for c in cell):
         raise MeshCodecError(f"ref_cell must be 3 integers in +-{MAX_CELL}, got {cell!r}")
@@ -64,8 +66,7 @@ def _fields(state: MeshState) -> list:
     if m.shape != (MOMENT_WIDTH,) or not np.all(np.isfinite(m)):
         raise MeshCodecError(f"moments must be {MOMENT_WIDTH} finite float32, got shape "
                              f"{m.shape} (finite: {bool(np.all(np.isfinite(m)))})")  # fmt: skip
-    return [int(k), int(state.heard), int(state.heard_before), [int(c) for c in cell],
-            [float(v) for v in m]]  # fmt: skip
+    return [int(k), [int(v) for v in heard], [int(c) for c in cell], [float(v) for v in m]]
 
 
 class MeshLink:
@@ -126,8 +127,7 @@ class MeshLink:
                     exchange=int(m.exchange),
                     moments=moments,
                     ref_cell=tuple(int(c) for c in m.ref_cell),
-                    heard=int(m.heard),
-                    heard_before=int(m.heard_before),
+                    heard=tuple(int(v) for v in m.heard),
                 )
             )
         return out

@@ -372,34 +372,33 @@ class MAVLink_mesh_moments_message(MAVLink_message):
 
     id = MAVLINK_MSG_ID_MESH_MOMENTS
     msgname = "MESH_MOMENTS"
-    fieldnames = ["exchange", "heard", "heard_before", "ref_cell", "moments"]
-    ordered_fieldnames = ["exchange", "heard", "heard_before", "moments", "ref_cell"]
-    fieldtypes = ["uint32_t", "uint32_t", "uint32_t", "int16_t", "float"]
+    fieldnames = ["exchange", "heard", "ref_cell", "moments"]
+    ordered_fieldnames = ["exchange", "heard", "moments", "ref_cell"]
+    fieldtypes = ["uint32_t", "uint32_t", "int16_t", "float"]
     fielddisplays_by_name: Dict[str, str] = {}
     fieldenums_by_name: Dict[str, str] = {}
     fieldunits_by_name: Dict[str, str] = {}
-    native_format = bytearray(b"<IIIfh")
-    orders = [0, 1, 2, 4, 3]
-    lengths = [1, 1, 1, 29, 3]
-    array_lengths = [0, 0, 0, 29, 3]
-    crc_extra = 48
-    unpacker = struct.Struct("<III29f3h")
+    native_format = bytearray(b"<IIfh")
+    orders = [0, 1, 3, 2]
+    lengths = [1, 3, 29, 3]
+    array_lengths = [0, 3, 29, 3]
+    crc_extra = 67
+    unpacker = struct.Struct("<I3I29f3h")
     instance_field = None
     instance_offset = -1
 
-    def __init__(self, exchange: int, heard: int, heard_before: int, ref_cell: Sequence[int], moments: Sequence[float]):
+    def __init__(self, exchange: int, heard: Sequence[int], ref_cell: Sequence[int], moments: Sequence[float]):
         MAVLink_message.__init__(self, MAVLink_mesh_moments_message.id, MAVLink_mesh_moments_message.msgname)
         self._fieldnames = MAVLink_mesh_moments_message.fieldnames
         self._instance_field = MAVLink_mesh_moments_message.instance_field
         self._instance_offset = MAVLink_mesh_moments_message.instance_offset
         self.exchange = exchange
         self.heard = heard
-        self.heard_before = heard_before
         self.ref_cell = ref_cell
         self.moments = moments
 
     def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
-        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.exchange, self.heard, self.heard_before, self.moments[0], self.moments[1], self.moments[2], self.moments[3], self.moments[4], self.moments[5], self.moments[6], self.moments[7], self.moments[8], self.moments[9], self.moments[10], self.moments[11], self.moments[12], self.moments[13], self.moments[14], self.moments[15], self.moments[16], self.moments[17], self.moments[18], self.moments[19], self.moments[20], self.moments[21], self.moments[22], self.moments[23], self.moments[24], self.moments[25], self.moments[26], self.moments[27], self.moments[28], self.ref_cell[0], self.ref_cell[1], self.ref_cell[2]), force_mavlink1=force_mavlink1)
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.exchange, self.heard[0], self.heard[1], self.heard[2], self.moments[0], self.moments[1], self.moments[2], self.moments[3], self.moments[4], self.moments[5], self.moments[6], self.moments[7], self.moments[8], self.moments[9], self.moments[10], self.moments[11], self.moments[12], self.moments[13], self.moments[14], self.moments[15], self.moments[16], self.moments[17], self.moments[18], self.moments[19], self.moments[20], self.moments[21], self.moments[22], self.moments[23], self.moments[24], self.moments[25], self.moments[26], self.moments[27], self.moments[28], self.ref_cell[0], self.ref_cell[1], self.ref_cell[2]), force_mavlink1=force_mavlink1)
 
 
 # Define name on the class for backwards compatibility (it is now msgname).
@@ -805,30 +804,28 @@ class MAVLink(object):
         m._header = MAVLink_header(msgId, incompat_flags, compat_flags, mlen, seq, srcSystem, srcComponent)
         return m
 
-    def mesh_moments_encode(self, exchange: int, heard: int, heard_before: int, ref_cell: Sequence[int], moments: Sequence[float]) -> MAVLink_mesh_moments_message:
+    def mesh_moments_encode(self, exchange: int, heard: Sequence[int], ref_cell: Sequence[int], moments: Sequence[float]) -> MAVLink_mesh_moments_message:
         """
         One node's dynamic average consensus state in one exchange of the
         swarm mesh. The sender is the frame's system id.
 
         exchange                  : Exchange number k (slot k of the mesh clock). (type:uint32_t)
-        heard                     : Bit j set: node j's message of exchange k-1 arrived. (type:uint32_t)
-        heard_before              : Bit j set: node j's message of exchange k-2 arrived. (type:uint32_t)
+        heard                     : Bit j of heard[q] set: node j's message of exchange k-1-q arrived. (type:uint32_t)
         ref_cell                  : Reference point of the moments, in grid cells (north, east, down). (type:int16_t)
         moments                   : The consensus state: the 29 moments about the reference point, SI units. (type:float)
 
         """
-        return MAVLink_mesh_moments_message(exchange, heard, heard_before, ref_cell, moments)
+        return MAVLink_mesh_moments_message(exchange, heard, ref_cell, moments)
 
-    def mesh_moments_send(self, exchange: int, heard: int, heard_before: int, ref_cell: Sequence[int], moments: Sequence[float], force_mavlink1: bool = False) -> None:
+    def mesh_moments_send(self, exchange: int, heard: Sequence[int], ref_cell: Sequence[int], moments: Sequence[float], force_mavlink1: bool = False) -> None:
         """
         One node's dynamic average consensus state in one exchange of the
         swarm mesh. The sender is the frame's system id.
 
         exchange                  : Exchange number k (slot k of the mesh clock). (type:uint32_t)
-        heard                     : Bit j set: node j's message of exchange k-1 arrived. (type:uint32_t)
-        heard_before              : Bit j set: node j's message of exchange k-2 arrived. (type:uint32_t)
+        heard                     : Bit j of heard[q] set: node j's message of exchange k-1-q arrived. (type:uint32_t)
         ref_cell                  : Reference point of the moments, in grid cells (north, east, down). (type:int16_t)
         moments                   : The consensus state: the 29 moments about the reference point, SI units. (type:float)
 
         """
-        self.send(self.mesh_moments_encode(exchange, heard, heard_before, ref_cell, moments), force_mavlink1=force_mavlink1)
+        self.send(self.mesh_moments_encode(exchange, heard, ref_cell, moments), force_mavlink1=force_mavlink1)

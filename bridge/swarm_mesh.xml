@@ -13,8 +13,7 @@
     <message id="42700" name="MESH_MOMENTS">
       <description>One node's dynamic average consensus state in one exchange of the swarm mesh. The sender is the frame's system id.</description>
       <field type="uint32_t" name="exchange">Exchange number k (slot k of the mesh clock).</field>
-      <field type="uint32_t" name="heard">Bit j set: node j's message of exchange k-1 arrived.</field>
-      <field type="uint32_t" name="heard_before">Bit j set: node j's message of exchange k-2 arrived.</field>
+      <field type="uint32_t[3]" name="heard">Bit j of heard[q] set: node j's message of exchange k-1-q arrived.</field>
       <field type="int16_t[3]" name="ref_cell">Reference point of the moments, in grid cells (north, east, down).</field>
       <field type="float[29]" name="moments">The consensus state: the 29 moments about the reference point, SI units.</field>
     </message>

@@ -25,20 +25,21 @@ to the exact average, for signals that move the error is bounded by their increm
 rate.
 
 The step: alpha = `DEFAULT_STEP` (0.25). An exchange's flow is applied two exchanges later (the
-acknowledgement below), so the disagreement obeys y(k) - y(k-1) = -alpha mu y(k-2) for each
-eigenvalue mu in [0, 2) of I - W; that delayed iteration is stable for alpha mu < 2 sin(pi / 10)
-= 0.62, hence alpha = 0.25 (alpha mu < 0.5).
+acknowledgement below; later still when that message is lost), so the disagreement obeys
+y(k) - y(k-1) = -alpha mu y(k-2) for each eigenvalue mu in [0, 2) of I - W; that delayed
+iteration is stable for alpha mu < 2 sin(pi / 10) = 0.62, hence alpha = 0.25 (alpha mu < 0.5).
 
 Symmetry (a link lost in one direction is dropped both ways). Each message of exchange k carries
-`heard` (the nodes whose exchange k-1 message arrived) and `heard_before` (those of k-2). The flow
-of exchange e on {i, j} is applied by i iff i received j's message e and j received i's message
-e (j's `heard` of exchange e+1 says so, or, when that message was lost, the `heard_before` of
-e+2); the weight uses d_i = |heard_i(e+1)| and d_j = |heard_j(e+1)|, which both ends then know.
-Node j applies the same flow on the same evidence. It stays a two generals' problem: when one
-end learns the evidence and the other loses both messages that carry it, the two differ by one
-increment (probability ~ 2 p^2 per link and exchange for a loss rate p; 0.02 at p = 0.1), which
-then stays in the sum as a small error of the size of one increment. The weights keep
-sum_j alpha w_ij < 1 because every link i applies at e is one it heard at e.
+`heard`, ACK_DEPTH (3) masks: heard[q] names the nodes whose message of exchange k-1-q arrived.
+The flow of exchange e on {i, j} is applied by i iff i received j's message e and j received
+i's message e, which i learns from the first of j's messages e+1 .. e+3 to arrive (its heard of
+exchange e); the weight uses d_i = |heard_i(e+1)| and d_j = |heard_j(e+1)|, which both ends
+then know. Node j applies the same flow on the same evidence. It stays a two generals' problem:
+when one end learns the evidence and the other loses all three of the messages that carry it,
+the two differ by one increment (probability ~ 2 p^3 per link and exchange for a loss rate p:
+0.002 at p = 0.1), which then stays in the sum as an error of the size of one increment (of
+the neighbours' disagreement, small once they track). The weights keep sum_j alpha w_ij < 1
+because every link i applies at e is one it heard at e.
 
 A neighbour that joins: its links start with f = 0, so its own state starts at its own signal
 and every other estimate moves only by its flows as they come (no jump). A neighbour that leaves
@@ -46,10 +47,12 @@ and every other estimate moves only by its flows as they come (no jump). A neigh
 exchanges, both ends drop it, subtracting its accumulated flow f_ij from their states (the
 "robust" correction): the sum over the remaining nodes is again the sum of their own moments and
 their estimates re-converge to their average. Both ends decide the drop on the same evidence
-(the applications of exchanges at least four old, final at both ends), and a drop discards the
+(the applications of exchanges ACK_DEPTH + 2 or more old, final at both ends), and a drop
+discards the
 link's applications not yet final at both ends too, so the two flows leave together. A node that
 comes back is a new link (f = 0) on both sides. A node that restarts from nothing must stay
-silent for `forget_after` + 4 exchanges first, so that its neighbours have dropped its old links.
+silent for `forget_after` + ACK_DEPTH + 2 exchanges first, so that its neighbours have dropped
+its old links.
 
 The reference and float32. The moments are products of up to four coordinates; of positions 3 km
 from the origin, avg(p^4) ~ 8e13 m^4 against a centred fourth moment of ~1e8 m^4 (a 100 m
@@ -68,6 +71,7 @@ Nodes are numbered 0 .. MAX_NODES - 1 (the `heard` masks are 32 bits).
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
@@ -85,6 +89,10 @@ REFERENCE_CELL_M = 128.0
 """The reference grid's cell: a node's reference is a multiple of it (exact in float32)."""
 MAX_NODES = 32
 """Nodes a `heard` mask can name."""
+ACK_DEPTH = 3
+"""Masks per message: who the node heard in each of the last ACK_DEPTH exchanges (the chances
+a neighbour has to learn whether its message of an exchange arrived)."""
+_NONE = -(2**62)
 MAX_CELL = 2**15 - 1
 """A cell index's bound (int16 on the wire): +-4194 km at 128 m."""
 
@@ -115,23 +123,36 @@ def _shift_cells(dcell: tuple[int, int, int], cell_m: float) -> tuple[np.ndarray
 _SHIFTS: dict = {}
 
 
+def _expansion() -> list[tuple[int, int, tuple[int, ...]]]:
+    """(row, column or -1 for the constant, the coordinates of d in the coefficient) for every
+    term of every column's binomial expansion (shift_map)."""
+    terms = []
+    for c, (w, idx) in enumerate(_COLS):
+        for keep in itertools.product((True, False), repeat=len(idx)):
+            kept = tuple(sorted(i for i, k in zip(idx, keep, strict=True) if k))
+            dropped = tuple(i for i, k in zip(idx, keep, strict=True) if not k)
+            terms.append((c, -1 if w == "1" and not kept else _INDEX[(w, kept)], dropped))
+    return terms
+
+
+_EXPANSION = _expansion()
+
+
 def shift_map(d_ned_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(A (29, 29), b (29,)) with local_moments(p - d, sigma) = A @ local_moments(p, sigma) + b:
     the moments about a reference moved by d. Each product prod_k (p_k - d_k) expands over the
     subsets S of its factors kept, prod_{k not in S} (-d_k) times the moment of S (the empty
     product of weight "1" is the constant 1, which goes to b). A difference of two moment vectors
     (a flow) moves by A alone."""
-    d = np.asarray(d_ned_m, dtype=float).reshape(3)
+    d = [-float(v) for v in np.asarray(d_ned_m, dtype=float).reshape(3)]
     A = np.zeros((MOMENT_WIDTH, MOMENT_WIDTH))
     b = np.zeros(MOMENT_WIDTH)
-    for c, (w, idx) in enumerate(_COLS):
-        for keep in itertools.product((True, False), repeat=len(idx)):
-            kept = tuple(sorted(i for i, k in zip(idx, keep, strict=True) if k))
-            coef = float(np.prod([-d[i] for i, k in zip(idx, keep, strict=True) if not k]))
-            if w == "1" and not kept:
-                b[c] += coef
-            else:
-                A[c, _INDEX[(w, kept)]] += coef
+    for row, col, dropped in _EXPANSION:
+        coef = math.prod(d[i] for i in dropped)
+        if col < 0:
+            b[row] += coef
+        else:
+            A[row, col] += coef
     return A, b
 
 
@@ -163,8 +184,7 @@ class MeshState:
     exchange: int
     moments: np.ndarray  # (29,) float32: the consensus state about ref_cell * cell_m
     ref_cell: tuple[int, int, int]
-    heard: int  # bit j: node j's message of exchange - 1 arrived
-    heard_before: int  # bit j: node j's message of exchange - 2 arrived
+    heard: tuple[int, ...]  # ACK_DEPTH masks: bit j of heard[q], j's exchange - 1 - q arrived
 
 
 def _mask(nodes: Iterable[int]) -> int:
@@ -205,8 +225,8 @@ def _check_signal(pos_ned_m, sigma) -> tuple[np.ndarray, float]:
 @dataclass
 class _Link:
     flow: np.ndarray = field(default_factory=lambda: np.zeros(MOMENT_WIDTH))
-    epoch: int = -(2**62)  # exchanges before this do not count (reset)
-    applied: list[int] = field(default_factory=list)  # the latest three applied exchanges
+    epoch: int = _NONE  # exchanges before this do not count (reset)
+    applied: list[int] = field(default_factory=list)  # the latest ACK_DEPTH + 1 applied
 
 
 class DynamicConsensusNode:
@@ -275,12 +295,10 @@ class DynamicConsensusNode:
         self.last_exchange = k
         self._forget(k)
         self._decide(k)
-        for old in [e for e in self._got if e < k - 3]:
-            del self._got[old]
-        for old in [e for e in self._sent if e < k - 3]:
-            del self._sent[old]
-        for old in [e for e in self._heard if e < k - 3]:
-            del self._heard[old]
+        keep = k - 1 - ACK_DEPTH
+        for store in (self._got, self._sent, self._heard):
+            for old in [e for e in store if e < keep]:
+                del store[old]
         r = local_moments((p - self.reference_ned_m)[None, :], np.array([s]))[0]
         self.state = r + sum((link.flow for link in self.links.values()), np.zeros(MOMENT_WIDTH))
         sent = self.state.astype(np.float32)
@@ -290,36 +308,37 @@ class DynamicConsensusNode:
             exchange=k,
             moments=sent,
             ref_cell=tuple(int(c) for c in self.cell),
-            heard=self._heard[k],
-            heard_before=self._heard.get(k - 1, 0),
+            heard=tuple(self._heard.get(k - q, 0) for q in range(ACK_DEPTH)),
         )
 
     def _forget(self, k: int) -> None:
-        """Drop a link with no flow applied in the exchanges [k-3-L, k-4] (final at both ends)
-        after one that was: subtract its flow, discard its applications not yet final."""
+        """Drop a link with no flow applied in the last forget_after exchanges final at both ends
+        (e <= k - 2 - ACK_DEPTH) after one that was: subtract its flow, discard its applications
+        not yet final."""
         for link in self.links.values():
-            final = [e for e in link.applied if e <= k - 4]
-            if final and max(final) < k - 3 - self.forget_after:
+            final = [e for e in link.applied if e <= k - 2 - ACK_DEPTH]
+            if final and max(final) < k - 1 - ACK_DEPTH - self.forget_after:
                 link.flow = np.zeros(MOMENT_WIDTH)
                 link.epoch = k - 1
                 link.applied = []
 
     def _decide(self, k: int) -> None:
-        """Apply the flows of exchanges k-2 (from the messages of k-1) and k-3 (from their
-        heard_before, when the message of k-2 was lost)."""
+        """Apply the flows of exchanges e = k-2-q, q < ACK_DEPTH, for which j's message of k-1
+        (its heard[q] says whether i's e arrived) is the first of j's messages since e to arrive."""
         now = self._got.get(k - 1, {})
-        for e, late in ((k - 3, True), (k - 2, False)):
+        for q in range(ACK_DEPTH - 1, -1, -1):
+            e = k - 2 - q
             mine = self._heard.get(e + 1, 0)
             theirs = self._got.get(e, {})
             for j, m in now.items():
                 if not mine >> j & 1 or j not in theirs or e not in self._sent:
                     continue  # i did not hear j's e (or did not send its own)
-                if late and (k - 2) in self._got and j in self._got[k - 2]:
-                    continue  # decided from j's message of e + 1 already
+                if any(j in self._got.get(e2, {}) for e2 in range(e + 1, k - 1)):
+                    continue  # decided from an earlier message of j's already
                 link = self.links.setdefault(j, _Link())
                 if e < link.epoch:
                     continue
-                their_heard = m.heard_before if late else m.heard
+                their_heard = m.heard[q]
                 if not their_heard >> self.node & 1:
                     continue  # j did not hear i's e
                 d_i = bin(mine).count("1")
@@ -328,7 +347,7 @@ class DynamicConsensusNode:
                 x_j = self._into_mine(theirs[j].moments, np.asarray(theirs[j].ref_cell))
                 own, own_cell = self._sent[e]
                 link.flow = link.flow + w * (x_j - self._into_mine(own, own_cell))
-                link.applied = sorted(link.applied + [e])[-3:]
+                link.applied = sorted(link.applied + [e])[-(ACK_DEPTH + 1) :]
 
 
 class DynamicConsensus:
@@ -360,8 +379,8 @@ class DynamicConsensus:
         self.started = np.zeros(n, dtype=bool)
         self.state = np.zeros((n, MOMENT_WIDTH))
         self.flow = np.zeros((n, n, MOMENT_WIDTH))
-        self.epoch = np.full((n, n), -(2**62), dtype=np.int64)
-        self.applied = np.full((n, n, 3), -(2**62), dtype=np.int64)  # ascending, latest last
+        self.epoch = np.full((n, n), _NONE, dtype=np.int64)
+        self.applied = np.full((n, n, ACK_DEPTH + 1), _NONE, dtype=np.int64)  # ascending
         self.last_exchange: int | None = None
         self._heard: dict[int, np.ndarray] = {}  # e -> (N, N): i received j's e - 1
         self._sent: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # moments, cell, who
@@ -406,10 +425,9 @@ class DynamicConsensus:
         self.last_exchange = k
         self._forget(k, act)
         self._decide(k, act)
-        for old in [e for e in self._heard if e < k - 3]:
-            del self._heard[old]
-        for old in [e for e in self._sent if e < k - 3]:
-            del self._sent[old]
+        for store in (self._heard, self._sent):
+            for old in [e for e in store if e < k - 1 - ACK_DEPTH]:
+                del store[old]
         ref = self.reference_ned_m
         r = np.zeros((n, MOMENT_WIDTH))
         r[act] = local_moments(p[act] - ref[act], s[act])
@@ -420,34 +438,45 @@ class DynamicConsensus:
         return self.state.copy()
 
     def _forget(self, k: int, act: np.ndarray) -> None:
-        final = np.where(self.applied <= k - 4, self.applied, -(2**62)).max(axis=2)
-        drop = (final > -(2**62)) & (final < k - 3 - self.forget_after) & act[:, None]
+        applied = self.applied
+        final = np.where(applied <= k - 2 - ACK_DEPTH, applied, _NONE).max(axis=2)
+        drop = (final > _NONE) & (final < k - 1 - ACK_DEPTH - self.forget_after) & act[:, None]
         self.flow[drop] = 0.0
         self.epoch[drop] = k - 1
-        self.applied[drop] = -(2**62)
+        self.applied[drop] = _NONE
 
     def _decide(self, k: int, act: np.ndarray) -> None:
         n = self.n
         none = np.zeros((n, n), dtype=bool)
-        now = self._heard[k]  # i received j's k - 1: carries j's heard of k - 1 and of k - 2
-        got_k2 = self._heard.get(k - 1, none)  # i received j's k - 2
-        for e, late in ((k - 3, True), (k - 2, False)):
-            mine = self._heard.get(e + 1, none)  # i received j's e
+        now = self._heard[k]  # i received j's k - 1, which carries j's heard of k-1-q, q < D
+        for q in range(ACK_DEPTH - 1, -1, -1):
+            e = k - 2 - q
             if e not in self._sent or e + 1 not in self._heard:
                 continue
+            mine = self._heard[e + 1]  # i received j's e
             theirs = mine.T  # j received i's e: what j's message says
             deg = mine.sum(axis=1)
             sent_e, cell_e, _ = self._sent[e]
             ok = now & mine & (e >= self.epoch) & act[:, None]
-            if late:
-                ok &= ~got_k2
+            for e2 in range(e + 1, k - 1):  # not decided from an earlier message of j's
+                ok &= ~self._heard.get(e2 + 1, none)
             apply = ok & theirs
-            for i, j in zip(*np.nonzero(apply), strict=True):
-                w = self.step / (1.0 + max(deg[i], deg[j]))
-                x_j = self._shift(sent_e[j], cell_e[j], self.cell[i])
-                x_i = self._shift(sent_e[i], cell_e[i], self.cell[i])
-                self.flow[i, j] += w * (x_j - x_i)
-                self.applied[i, j] = np.sort(np.append(self.applied[i, j], e))[-3:]
+            if not apply.any():
+                continue
+            # every sent state about one cell near the swarm, then each row into its node's own
+            # reference: A_i (y_j - y_i) is the per-node form's T_ji(x_j) - T_ii(x_i)
+            hub = np.round(self.cell[act].mean(axis=0)).astype(np.int64)
+            y = np.stack([self._shift(sent_e[j], cell_e[j], hub) for j in range(n)])
+            w = self.step / (1.0 + np.maximum(deg[:, None], deg[None, :]))
+            for i in np.flatnonzero(apply.any(axis=1)):
+                A, _ = _shift_cells(_cells(self.cell[i] - hub), self.cell_m)
+                inc = (y - y[i]) @ A.T
+                js = np.flatnonzero(apply[i])
+                self.flow[i, js] += w[i, js, None] * inc[js]
+                self.applied[i, js] = np.sort(
+                    np.concatenate([self.applied[i, js], np.full((len(js), 1), e)], axis=1),
+                    axis=1,
+                )[:, -(ACK_DEPTH + 1) :]
 
     def _shift(self, moments: np.ndarray, cell: np.ndarray, to: np.ndarray) -> np.ndarray:
         if np.array_equal(cell, to):
