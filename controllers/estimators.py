@@ -11,6 +11,9 @@ not know which estimator feeds it (DESIGN.md section 9):
 - `ConsensusEstimator` (estimator "consensus"): each aircraft's own m_d_i, from K rounds of
   Metropolis consensus among the aircraft it hears on the tick's mesh graph (controllers/
   consensus.py), in one process.
+- `NodeEstimator` (one aircraft's companion computer, bridge/node.py): its own aircraft's m_d_i
+  from a dynamic consensus node (controllers/dynamic_consensus.py) fed by the mesh messages it
+  received, one exchange per mesh slot.
 
 Each returns `EstimateRows` for the step: per aircraft the direction its estimate gives (NaN where
 it has none), whether it follows it (`follow`), the point it flies back to when it does not
@@ -23,13 +26,15 @@ coordinator's, the same for every estimator (`rally_or_hold`).
 from __future__ import annotations
 
 import logging
+import math
 from typing import NamedTuple, Protocol
 
 import numpy as np
 
-from controllers import consensus, source_seeking
+from controllers import checks, consensus, source_seeking
 from controllers import path_frame as pf
 from controllers.coordinator_config import CoordinatorConfig
+from controllers.dynamic_consensus import DynamicConsensusNode, MeshState
 from controllers.steering import hold_course_direction
 
 log = logging.getLogger("controllers.coordinator")
@@ -174,6 +179,166 @@ class ConsensusEstimator:
         return connected, n_comp
 
 
+_SLOT_EPS = 1e-9
+"""A step within this of a slot's time runs that slot (steps at 24 Hz land on 10 Hz slots in
+float)."""
+_INBOX_AHEAD = 8
+"""Exchanges ahead of the next slot a received message is kept for (later ones are dropped)."""
+
+
+class NodeEstimator:
+    """The estimator of one aircraft's node: a Coordinator of n_aircraft = 1 (the node's own
+    aircraft is row 0) whose direction comes from a dynamic consensus node fed by the mesh.
+
+    The mesh clock: exchange k is due at t = k / mesh_rate_hz (the node's t_s, shared by every
+    node of the swarm). At each step the node runs the exchange whose slot fell due last (slots
+    missed by a late step are skipped, not run in a burst: the radio carries at most one message
+    per slot) with the messages of exchange k - 1 it received (`receive`), and queues its own
+    message (`take_outgoing`). An aircraft with no usable report (not in the estimate) runs no
+    exchange and sends nothing.
+
+    Its estimate: m_d_i from the node's state (consensus.estimates, the centroid translated back
+    by the node's reference). It follows m_d_i when that is usable and its `reach` is at least
+    min_live; its rally point is its last centroid estimate; m_d_i is the compensated form with
+    reach >= source_seeking.MIN_COMPENSATED_ROBOTS and the full Hessian's with
+    MIN_HESSIAN_ROBOTS, as the static consensus decides from W^K.
+
+    How many aircraft an estimate reaches (`reach`), derived from what the frames already carry
+    (no field of the 150-byte frame is spent on it): the node itself, the senders of the frames it
+    received, and the nodes named in their frames' newest `heard` mask (its neighbours'
+    neighbours), each counted while it was heard of within `forget_after` exchanges (the
+    consensus's own link timeout, so a node that left is forgotten when its flows are). It is a
+    lower bound of the aircraft the dynamic consensus averages over (the connected component,
+    which may reach further than two hops), so an aircraft errs toward holding, never toward
+    following an estimate of fewer aircraft than it says. `neighbours` is how many nodes' messages
+    of the last exchange arrived (the consensus's degree)."""
+
+    def __init__(
+        self,
+        config: CoordinatorConfig,
+        node_index: int,
+        node: DynamicConsensusNode,
+        mesh_rate_hz: float,
+    ) -> None:
+        if int(config.n_aircraft) != 1:
+            raise ValueError(
+                f"a node's coordinator flies its own aircraft only: n_aircraft must be 1, got "
+                f"{config.n_aircraft}"
+            )
+        problem = checks.positive(mesh_rate_hz)
+        if problem is not None:
+            raise ValueError(f"mesh_rate_hz {problem}")
+        if not isinstance(node, DynamicConsensusNode):
+            raise ValueError(f"node must be a DynamicConsensusNode, got {type(node).__name__}")
+        if node.node != node_index:
+            raise ValueError(f"node_index {node_index} is not the consensus node's ({node.node})")
+        self.config = config
+        self.node_index = int(node_index)
+        self.node = node
+        self.mesh_rate_hz = float(mesh_rate_hz)
+        self.forget_after = int(node.forget_after)
+        self._inbox: dict[int, list[MeshState]] = {}
+        self._outbox: list[MeshState] = []
+        self._next_k: int | None = None
+        self._heard_of: dict[int, int] = {}  # node -> the latest exchange it was heard of in
+        self._c_last = np.full((1, 3), np.nan)
+        self._ok = False
+        self._m = np.full((1, 3), np.nan)
+        self.reach = 1
+        self.neighbours = 0
+        self.exchanges = 0
+        self.skipped = 0  # slots that fell due between two steps and were not run
+        self.late = 0  # messages of an exchange already run (or of its own node)
+
+    def receive(self, states: list[MeshState]) -> None:
+        """Keep received messages for the exchange that uses them (k - 1's for exchange k)."""
+        for m in states:
+            j, e = int(m.node), int(m.exchange)
+            if j == self.node_index or (self._next_k is not None and e < self._next_k - 1):
+                self.late += 1
+                continue
+            if self._next_k is not None and e > self._next_k + _INBOX_AHEAD:
+                self.late += 1
+                continue
+            self._inbox.setdefault(e, []).append(m)
+            self._heard_of[j] = max(self._heard_of.get(j, e), e)
+            mask = int(m.heard[0])
+            for b in range(mask.bit_length()):
+                if mask >> b & 1 and b != self.node_index:
+                    self._heard_of[b] = max(self._heard_of.get(b, e - 1), e - 1)
+
+    def take_outgoing(self) -> list[MeshState]:
+        """The node's messages queued since the last call (at most one per exchange run)."""
+        out, self._outbox = self._outbox, []
+        return out
+
+    @property
+    def next_exchange(self) -> int | None:
+        """The exchange the node runs next (None before its first step)."""
+        return self._next_k
+
+    def _run_due(self, t_s: float, pos: np.ndarray, sigma: float, usable: bool) -> bool:
+        """Run the exchange of the latest slot due, if not run yet; True when one ran."""
+        due = math.floor(t_s * self.mesh_rate_hz + _SLOT_EPS)
+        if self._next_k is None:
+            self._next_k = due
+        if due < self._next_k:
+            return False
+        self.skipped += due - self._next_k
+        k = due
+        self._next_k = k + 1
+        received = self._inbox.pop(k - 1, [])
+        for old in [e for e in self._inbox if e < k]:
+            del self._inbox[old]
+        if usable:
+            self._outbox.append(self.node.exchange(k, pos, sigma, received))
+            self.exchanges += 1
+            self.neighbours = len({m.node for m in received})
+        for j in [j for j, e in self._heard_of.items() if e < k - self.forget_after]:
+            del self._heard_of[j]
+        self.reach = 1 + len(self._heard_of)
+        return usable
+
+    def _estimate(self) -> None:
+        """The node's estimate from its state after an exchange (kept until the next one: the
+        state moves only at exchanges)."""
+        cfg = self.config
+        reach = self.reach
+        c, _, _, _, m, usable = consensus.estimates(
+            self.node.state[None, :],
+            cfg.min_lambda_m2,
+            cfg.rel_lambda,
+            ascent=cfg.ascent,
+            compensate=reach >= source_seeking.MIN_COMPENSATED_ROBOTS,
+            hessian=reach >= source_seeking.MIN_HESSIAN_ROBOTS,
+        )
+        self._ok = bool(usable[0]) and reach >= cfg.min_live
+        self._m = m if self._ok else np.full((1, 3), np.nan)
+        if self._ok:
+            self._c_last = c + self.node.reference_ned_m
+
+    def rows(self, t_s, pos_ned_m, sigma, in_est, commandable, m_d, hold, compensated):
+        cfg = self.config
+        p = np.asarray(pos_ned_m, dtype=float).reshape(1, 3)[0]
+        s = float(np.asarray(sigma, dtype=float).reshape(1)[0])
+        usable_in = bool(np.asarray(in_est).reshape(1)[0]) and bool(np.all(np.isfinite(p)))
+        if self._run_due(float(t_s), p, s, usable_in and math.isfinite(s)):
+            self._estimate()
+        ok = usable_in and self._ok
+        m_est = self._m if ok else np.full((1, 3), np.nan)
+        follow = np.array([ok])
+        comp = np.array([ok and cfg.ascent == "compensated"
+                         and self.reach >= source_seeking.MIN_COMPENSATED_ROBOTS])  # fmt: skip
+        extra = dict(
+            m_d_estimate_ned=m_est,
+            hold_each=~follow,
+            m_d_spread_rad=float("nan"),
+            graph_connected=None,
+            n_components=0,
+        )
+        return EstimateRows(m_est, follow, self._c_last.copy(), comp, extra)
+
+
 def make_estimator(config: CoordinatorConfig, mesh: consensus.Mesh | None = None) -> Estimator:
     """The estimator config.estimator names ("central", or "consensus" over `mesh`)."""
     if config.estimator == "consensus":
@@ -216,6 +381,7 @@ __all__ = [
     "ConsensusEstimator",
     "EstimateRows",
     "Estimator",
+    "NodeEstimator",
     "make_estimator",
     "rally_or_hold",
 ]

@@ -93,3 +93,170 @@ def test_a_coordinator_flies_the_estimator_it_is_given(heading):
     for i in range(4):
         central.report(0.0, i, pos[i], 25.0 * NORTH, np.eye(3), 25.0)
     assert np.allclose(central.step(0.0).m_d_each_ned, NORTH)
+
+
+# --- NodeEstimator: one aircraft's estimator fed by the mesh -------------------------------------
+
+MESH_HZ = 10.0
+NODE_CFG = CoordinatorConfig(n_aircraft=1, airspeed_cmd_mps=25.0, estimator="consensus")
+# eight aircraft about 3 km from the origin (the moments need the references), spread in 3D
+SWARM_NED_M = np.array(
+    [[3000, 2000, -300], [3100, 2000, -320], [3000, 2110, -280], [3090, 2100, -310],
+     [2950, 2050, -340], [3050, 1940, -260], [3120, 2060, -295], [2980, 1980, -330.0]]
+)  # fmt: skip
+FIELD_A = np.array([0.3, 0.8, -0.2])
+
+
+def _sigma(pos):
+    return 10.0 + 1e-3 * (pos @ FIELD_A) + 1e-6 * np.sum((pos - pos.mean(axis=0)) ** 2, axis=1)
+
+
+def _nodes(n, cfg=NODE_CFG, forget_after=20):
+    from controllers.dynamic_consensus import DynamicConsensusNode
+
+    return [
+        estimators.NodeEstimator(
+            cfg, i, DynamicConsensusNode(i, forget_after=forget_after), MESH_HZ
+        )
+        for i in range(n)
+    ]
+
+
+def _fly(nodes, pos, sigma, links, k0, k1, active=None):
+    """Steps at the mesh slots k0..k1-1; what node j sent at slot k reaches i at slot k + 1
+    when links[i][j]. Returns each node's rows at the last slot."""
+    n = len(nodes)
+    active = np.ones(n, bool) if active is None else active
+    rows = [None] * n
+    for k in range(k0, k1):
+        t = k / MESH_HZ
+        out = []
+        for i, e in enumerate(nodes):
+            if not active[i]:
+                out.append([])
+                continue
+            rows[i] = e.rows(t, pos[i : i + 1], sigma[i : i + 1], np.ones(1, bool),
+                             np.ones(1, bool), np.full(3, np.nan), True, False)  # fmt: skip
+            out.append(e.take_outgoing())
+        for i, e in enumerate(nodes):
+            e.receive([m for j in range(n) if links[i][j] and i != j for m in out[j]])
+    return rows
+
+
+def _exact(pos, sigma, reach):
+    """What every node converges to: consensus.estimates of the exact average moments."""
+    from controllers import consensus, source_seeking
+
+    z = consensus.local_moments(pos, sigma).mean(axis=0)[None, :]
+    c, _, _, _, m, usable = consensus.estimates(
+        z, NODE_CFG.min_lambda_m2, NODE_CFG.rel_lambda, ascent=NODE_CFG.ascent,
+        compensate=reach >= source_seeking.MIN_COMPENSATED_ROBOTS,
+        hessian=reach >= source_seeking.MIN_HESSIAN_ROBOTS,
+    )  # fmt: skip
+    assert usable[0]
+    return c[0], m[0]
+
+
+def test_nodes_of_a_complete_mesh_converge_to_the_swarms_estimate_and_follow_it():
+    n = len(SWARM_NED_M)
+    nodes = _nodes(n)
+    sigma = _sigma(SWARM_NED_M)
+    rows = _fly(nodes, SWARM_NED_M, sigma, np.ones((n, n), bool), 0, 60)
+    c, m = _exact(SWARM_NED_M, sigma, n)
+    for e, r in zip(nodes, rows, strict=True):
+        assert e.reach == n and e.neighbours == n - 1 and e.exchanges == 60
+        assert r.follow[0] and r.compensated[0]
+        assert np.degrees(np.arccos(np.clip(r.m_est[0] @ m, -1, 1))) < 0.05
+        # the rally point is the centroid estimate, back in the shared frame (3 km out)
+        assert np.allclose(r.rally_ned_m[0], c, atol=0.05)
+        assert np.allclose(c, SWARM_NED_M.mean(axis=0))
+
+
+def test_before_the_mesh_has_spread_the_moments_no_node_follows():
+    n = len(SWARM_NED_M)
+    nodes = _nodes(n)
+    rows = _fly(nodes, SWARM_NED_M, _sigma(SWARM_NED_M), np.ones((n, n), bool), 0, 1)
+    # one exchange: each node has only its own moments (a point: degenerate), no rally point
+    for r in rows:
+        assert not r.follow[0] and not np.isfinite(r.rally_ned_m).any()
+        assert r.extra["hold_each"][0]
+
+
+def _line(n):
+    links = np.zeros((n, n), bool)
+    for i in range(n - 1):
+        links[i, i + 1] = links[i + 1, i] = True
+    return links
+
+
+def test_reach_counts_the_node_its_neighbours_and_theirs_and_gates_following():
+    n = 6
+    nodes = _nodes(n)
+    pos = SWARM_NED_M[:n]
+    rows = _fly(nodes, pos, _sigma(pos), _line(n), 0, 40)
+    # a line 0-1-2-3-4-5: two hops each way
+    assert [e.reach for e in nodes] == [3, 4, 5, 5, 4, 3]
+    assert [e.neighbours for e in nodes] == [1, 2, 2, 2, 2, 1]
+    # min_live 4: the ends do not follow (too few reach them), whatever their state says
+    assert not rows[0].follow[0] and not rows[5].follow[0]
+    # fewer than 6 reach node 1: its direction is not the compensated form
+    assert not rows[1].compensated[0]
+
+
+def test_a_node_that_goes_silent_is_forgotten_after_forget_after_exchanges():
+    n = 5
+    forget = 10
+    nodes = _nodes(n, forget_after=forget)
+    pos = SWARM_NED_M[:n]
+    sigma = _sigma(pos)
+    full = np.ones((n, n), bool)
+    _fly(nodes, pos, sigma, full, 0, 30)
+    assert nodes[0].reach == 5
+    active = np.array([True, True, True, True, False])
+    _fly(nodes, pos, sigma, full, 30, 30 + forget)
+    _fly(nodes, pos, sigma, full, 30 + forget, 31 + forget, active)  # its last heard: 30+forget-1
+    assert nodes[0].reach == 5  # heard of within forget_after exchanges still
+    _fly(nodes, pos, sigma, full, 31 + forget, 32 + 2 * forget, active)
+    assert nodes[0].reach == 4 and nodes[1].reach == 4
+
+
+def test_one_exchange_per_slot_whatever_the_step_rate_and_missed_slots_skipped():
+    (e,) = _nodes(1)
+    one = np.ones(1, bool)
+    sent = []
+    for step in range(48):  # 2 s at 24 Hz
+        e.rows(step / 24.0, SWARM_NED_M[:1], np.ones(1), one, one, np.full(3, np.nan), True, False)
+        sent += e.take_outgoing()
+    assert [m.exchange for m in sent] == list(range(20))  # slots 0 .. 19, once each
+    e.rows(2.55, SWARM_NED_M[:1], np.ones(1), one, one, np.full(3, np.nan), True, False)
+    (m,) = e.take_outgoing()
+    assert m.exchange == 25 and e.skipped == 5  # slots 20 .. 24 passed between two steps
+    # no usable report (not in the estimate): no exchange, nothing sent
+    e.rows(2.7, SWARM_NED_M[:1], np.ones(1), ~one, one, np.full(3, np.nan), True, False)
+    assert e.take_outgoing() == []
+
+
+def test_late_messages_and_its_own_are_not_used():
+    from controllers.dynamic_consensus import MeshState
+
+    a, b = _nodes(2)
+    one = np.ones(1, bool)
+    for t in (0.0, 0.1, 0.2, 0.3):
+        a.rows(t, SWARM_NED_M[:1], np.ones(1), one, one, np.full(3, np.nan), True, False)
+    old = MeshState(1, 1, np.zeros(29, np.float32), (0, 0, 0), (0, 0, 0))
+    mine = MeshState(0, 3, np.zeros(29, np.float32), (0, 0, 0), (0, 0, 0))
+    a.receive([old, mine])
+    assert a.late == 2 and a.reach == 1
+
+
+def test_a_node_estimator_is_for_one_aircraft_and_its_own_consensus_node():
+    from controllers.dynamic_consensus import DynamicConsensusNode
+
+    with pytest.raises(ValueError, match="n_aircraft must be 1"):
+        estimators.NodeEstimator(
+            CoordinatorConfig(n_aircraft=3, airspeed_cmd_mps=25.0), 0, DynamicConsensusNode(0), 10
+        )
+    with pytest.raises(ValueError, match="node_index 2"):
+        estimators.NodeEstimator(NODE_CFG, 2, DynamicConsensusNode(1), 10.0)
+    with pytest.raises(ValueError, match="mesh_rate_hz"):
+        estimators.NodeEstimator(NODE_CFG, 0, DynamicConsensusNode(0), 0.0)
