@@ -14,6 +14,7 @@ import ctypes
 import dataclasses
 import json
 import logging
+import math
 import os
 import signal
 import subprocess
@@ -115,8 +116,11 @@ def _stop_vehicles(procs: list[subprocess.Popen]) -> dict[int, dict]:
 
 
 def run_realtime(cfg: RunConfig) -> Flight:
-    """One sitl.vehicle process per aircraft over UDP, the bridge here, paced to the wall clock."""
+    """One sitl.vehicle process per aircraft over UDP, the bridge here, paced to the wall clock
+    (with `bridges = "per-aircraft"`: run_realtime_nodes)."""
     sc = cfg.scenario
+    if getattr(sc, "bridges", "one") == "per-aircraft":
+        return run_realtime_nodes(cfg)
     limits = limits_for(sc)
     descriptions = sc.vehicles()
     links: list[VehicleLink] = []
@@ -313,3 +317,373 @@ def _link_stats(links: list[VehicleLink], vstats: dict[int, dict], speedup: floa
             vehicle=vstats.get(i + 1),
         )
     return out
+
+
+# --- one bridge per aircraft ----------------------------------------------------------------
+
+NODE_NICENESS = 5
+"""Node processes run below the runner (which relays the mesh and watches) and above the
+vehicles (whose physics only has to keep up on average)."""
+NODE_START_MARGIN_WALL_S = 0.3
+"""The swarm's t = 0 is this long after the last node said it is ready."""
+NODE_STOP_WAIT_WALL_S = 8.0
+"""How long the nodes get to release their vehicles (PX4 Hold) after SIGTERM."""
+NODE_ROW_MAX_AGE_S = 0.5
+"""A node's recorded row stands for the series' instants up to this long after it (3 setpoint
+ticks at 24 Hz); later, the node is taken as not commanding its aircraft."""
+HOLD_MODES = ("AUTO.LOITER", "HOLD", "LOITER")
+"""The modes a vehicle falls back to (PX4's Hold, ArduPlane's LOITER)."""
+
+
+def node_command(sc, i: int, mesh_url: str, record: str) -> list[str]:
+    """The command line of aircraft i's companion computer (`python -m bridge --node`): its
+    vehicle on base_port + i, the relay's socket `mesh_url`, the scenario's outer loop."""
+    src = ",".join(f"{v:g}" for v in sc.source_ned_m)
+    scale = ",".join(f"{v:g}" for v in sc.field_scale_m)
+    origin = ",".join(repr(float(v)) for v in sc.origin)
+    argv = [
+        sys.executable, "-m", "bridge", "--node", "--sysid", str(i + 1),
+        "--connect", f"udpin:127.0.0.1:{sc.base_port + i}", "--mesh", mesh_url,
+        "--field", "gaussian" if sc.field == "virtual" else "mavlink",
+        "--source-ned", src, "--field-scale-m", scale, "--origin", origin,
+        "--airframe", sc.airframe, "--airspeed-mps", repr(float(sc.airspeed_mps)),
+        "--ascent", sc.ascent, "--desired-roll", sc.desired_roll,
+        "--mu-star-deg", repr(math.degrees(sc.mu_star_rad)), "--dialect", sc.autopilot,
+        "--setpoint-hz", repr(float(sc.setpoint_hz)),
+        "--mesh-rate-hz", repr(float(getattr(sc, "mesh_rate_hz", 10.0))),
+        "--speedup", repr(float(sc.speedup)), "--start-on-stdin", "--record", record, "--quiet",
+    ]  # fmt: skip
+    if sc.min_height_m is not None:
+        argv += ["--min-height-m", repr(float(sc.min_height_m))]
+    if getattr(sc, "signing_key_file", None):
+        argv += ["--signing-key", str(sc.signing_key_file)]
+    return argv
+
+
+def _node_preexec(parent_pid: int) -> Callable[[], None]:
+    """A node process: its own group, the parent-death signal, below the runner's priority."""
+
+    def preexec() -> None:
+        os.setpgid(0, 0)
+        if _LIBC is not None:
+            _LIBC.prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+            if os.getppid() != parent_pid:
+                os._exit(1)
+        os.nice(NODE_NICENESS)
+
+    return preexec
+
+
+def _bridge_kill_time(plan, sysid: int) -> float | None:
+    """When `--kill-bridge SYSID@T` ends aircraft sysid's node (None: never)."""
+    if hasattr(plan, "bridge_kill_time"):
+        return plan.bridge_kill_time(sysid)
+    times = [t for s, t in getattr(plan, "bridge_kills", ()) if s == sysid]
+    return min(times) if times else None
+
+
+def _stats_line(out: str) -> dict | None:
+    for line in (out or "").splitlines():
+        if line.startswith("stats "):
+            with contextlib.suppress(ValueError):
+                return json.loads(line[6:])
+    return None
+
+
+def _read_records(path) -> list[dict]:
+    """A node's recorded rows (a line cut short by a kill is left out)."""
+    rows = []
+    with contextlib.suppress(OSError), open(path) as f:
+        for line in f:
+            with contextlib.suppress(ValueError):
+                rows.append(json.loads(line))
+    return rows
+
+
+class _Watch:
+    """What the runner sees of the vehicles: each one's ground-station link (its telemetry, as a
+    ground station would), never a node's report. Sends nothing."""
+
+    def __init__(self, sc, key: bytes | None) -> None:
+        self.links: list[VehicleLink] = []
+        self.origin = sc.geodetic_origin
+        try:
+            for i in range(sc.n):
+                tr = open_transport("udpin:127.0.0.1:0")
+                stream = bridge_stream(key, signing_timestamp(time.time()))
+                self.links.append(VehicleLink(tr, f"ground station of {i + 1}", stream=stream,
+                                              expected_sysid=i + 1))  # fmt: skip
+        except BaseException:
+            self.close()
+            raise
+        self.urls = [f"udpout:127.0.0.1:{lk.transport.local_address[1]}" for lk in self.links]
+
+    def states(self, t_s: float) -> list:
+        out = []
+        for lk in self.links:
+            lk.poll(t_s)
+            out.append(lk.state(t_s, self.origin))
+        return out
+
+    def close(self) -> None:
+        for lk in self.links:
+            lk.transport.close()
+
+
+def _nodes_series(runlog: RunLog, sc, watched: list, node_rows: list[list[dict]]) -> None:
+    """The run's series: positions, attitude and airspeed from the watched telemetry, the swarm's
+    figures (centroid, lambda_min(P), the mesh's range graph) from them; each aircraft's
+    direction, setpoint and estimate from its own node's records (the row at or before each
+    instant, at most NODE_ROW_MAX_AGE_S old)."""
+    from controllers import consensus, source_seeking
+
+    n = sc.n
+    times = [np.array([r["t_s"] for r in rows]) for rows in node_rows]
+    keys = runlog.rec.keys
+    for t, pos, vel, R, V in watched:
+        live = np.all(np.isfinite(pos), axis=1)
+        row: dict = {}
+        per = dict(
+            delta_rad=np.full(n, np.nan), mu_rad=np.full(n, np.nan), sigma=np.full(n, np.nan),
+            rate_sp_frd_rps=np.full((n, 3), np.nan), thrust_sp=np.full(n, np.nan),
+            bank_cmd_rad=np.full(n, np.nan), commanded=np.zeros(n, bool),
+            m_d_flown_ned=np.full((n, 3), np.nan), m_d_estimate_ned=np.full((n, 3), np.nan),
+            hold_each=np.ones(n, bool), neighbours=np.zeros(n), reach=np.zeros(n),
+        )  # fmt: skip
+        for i in range(n):
+            k = int(np.searchsorted(times[i], t, side="right")) - 1
+            if k < 0 or t - times[i][k] > NODE_ROW_MAX_AGE_S:
+                continue
+            r = node_rows[i][k]
+            for name, arr in per.items():
+                v = r.get(name)
+                if v is not None:
+                    arr[i] = np.asarray(v, dtype=float) if arr.dtype != bool else bool(v)
+        c = source_seeking.centroid(pos[live]) if live.sum() else np.full(3, np.nan)
+        lam = float("nan")
+        if live.sum() >= 4:
+            lam = float(source_seeking.lambda_min(source_seeking.covariance(pos[live] - c)))
+        m = per["m_d_estimate_ned"]
+        ok = np.all(np.isfinite(m), axis=1) & ~per["hold_each"]
+        m_sw = m[ok].mean(axis=0) if ok.any() else np.full(3, np.nan)
+        if ok.any() and np.linalg.norm(m_sw) > 0:
+            m_sw = m_sw / np.linalg.norm(m_sw)
+        adj = consensus.comm_graph(pos, live, sc.comm_range_m)
+        labels = consensus.components(adj)[live] if live.any() else np.array([])
+        row.update(per, live=live, centroid_ned_m=c, m_d_ned=m_sw, lambda_min_P_m2=lam,
+                   turn_side=0.0, m_d_spread_rad=consensus.max_pairwise_angle(m, ok),
+                   graph_connected=len(set(labels.tolist())) <= 1,
+                   n_components=len(set(labels.tolist())))  # fmt: skip
+        row = {k: v for k, v in row.items() if k in keys}
+        runlog.log(t, pos, vel, R, V, row)
+
+
+def run_realtime_nodes(cfg: RunConfig) -> Flight:
+    """`bridges = "per-aircraft"` in real time: N vehicle processes, N node processes (`python -m
+    bridge --node`, one per aircraft, its own companion computer), and here only the mesh's radio
+    relay (sitl/radio_relay.py) and the watch (each vehicle's ground-station telemetry, from which
+    the relay takes the true positions and the series its positions). Every process is ended on
+    every exit path: SIGTERM to the nodes first (each releases its vehicle and prints its stats),
+    then to the vehicles; the parent-death signal ends both when this process is killed."""
+    from sitl.radio import RadioConfig
+    from sitl.radio_relay import RadioRelay
+    from sitl.wiring import MESH_SEED_STREAM
+
+    sc = cfg.scenario
+    plan = sc.fault_plan()
+    key = sc.signing_key()
+    radio_cfg = RadioConfig(
+        comm_range_m=sc.comm_range_m, mesh_drop_rate=sc.mesh_drop_rate,
+        mesh_latency_ms=getattr(sc, "mesh_latency_ms", 20.0),
+        mesh_bandwidth_bps=getattr(sc, "mesh_bandwidth_bps", 1500.0),
+        mesh_rate_hz=getattr(sc, "mesh_rate_hz", 10.0),
+    )  # fmt: skip
+    runlog = RunLog(sc)
+    events = runlog.events
+    vprocs: list[subprocess.Popen] = []
+    nprocs: list[subprocess.Popen] = []
+    errlogs: list = []
+    relay = watch = None
+    killed: list[int] = []
+    bridges_killed: list[int] = []
+    node_stats: dict[int, dict] = {}
+    try:
+        relay = RadioRelay(sc.n, radio_cfg, np.random.default_rng([sc.seed, MESH_SEED_STREAM]))
+        watch = _Watch(sc, key)
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        reports = []
+        for i, desc in enumerate(sc.vehicles()):
+            desc = dataclasses.replace(desc, gcs_connect=watch.urls[i])
+            errlog = open(cfg.out_dir / f"vehicle-{i + 1}.log", "w")  # noqa: SIM115
+            errlogs.append(errlog)
+            vprocs.append(subprocess.Popen(
+                vehicle_command(desc), stdout=subprocess.PIPE, stderr=errlog, text=True, env=env,
+                preexec_fn=_vehicle_preexec(os.getpid()),
+            ))  # fmt: skip
+        for i, p in enumerate(vprocs):
+            line = p.stdout.readline()
+            if not line:
+                p.wait(timeout=10)
+                err = (cfg.out_dir / f"vehicle-{i + 1}.log").read_text().strip()
+                raise RunError(f"vehicle {i + 1} did not start: {err or 'no output'}")
+            reports.append(parse_ready_line(line.strip()))
+        records = [cfg.out_dir / f"node-{i + 1}.jsonl" for i in range(sc.n)]
+        for i in range(sc.n):
+            with contextlib.suppress(FileNotFoundError):
+                records[i].unlink()
+            errlog = open(cfg.out_dir / f"node-{i + 1}.log", "w")  # noqa: SIM115
+            errlogs.append(errlog)
+            nprocs.append(subprocess.Popen(
+                node_command(sc, i, relay.url(i), str(records[i])), stdin=subprocess.PIPE,
+                stdout=subprocess.PIPE, stderr=errlog, text=True, env=env,
+                preexec_fn=_node_preexec(os.getpid()),
+            ))  # fmt: skip
+        for i, p in enumerate(nprocs):  # each says when its vehicle's telemetry arrived
+            line = p.stdout.readline()
+            if not line.startswith(f"node {i + 1} ready"):
+                p.wait(timeout=10)
+                err = (cfg.out_dir / f"node-{i + 1}.log").read_text().strip()
+                raise RunError(f"node {i + 1} did not start: {err or line.strip() or 'no output'}")
+        epoch = time.time() + NODE_START_MARGIN_WALL_S
+        for p in nprocs:  # one epoch for every node's clock: their mesh slots fall together
+            p.stdin.write(f"start {epoch!r}\n")
+            p.stdin.flush()
+
+        def now() -> float:
+            return (time.time() - epoch) * sc.speedup
+
+        wall0 = time.monotonic()
+        bar = progress(sc.t_end_s, cfg.quiet)
+        last_bar = 0
+        watched = []
+        next_row = 0.0
+        n = sc.n
+        stopped = reason = trace = None
+        t = 0.0
+        try:
+            while True:
+                t = now()
+                if t >= sc.t_end_s:
+                    break
+                for i in range(n):
+                    kt = plan.kill_time(i + 1)
+                    if kt is not None and t >= kt and (i + 1) not in killed:
+                        vprocs[i].send_signal(signal.SIGTERM)
+                        killed.append(i + 1)
+                        events.append(dict(t_s=t, sysid=i + 1, event="killed"))
+                    bt = _bridge_kill_time(plan, i + 1)
+                    if bt is not None and t >= bt and (i + 1) not in bridges_killed:
+                        # the companion computer dies: no release, its vehicle's own failsafe
+                        _end_group(nprocs[i], signal.SIGKILL)
+                        bridges_killed.append(i + 1)
+                        events.append(dict(t_s=t, sysid=i + 1, event="bridge_killed"))
+                states = watch.states(t)
+                pos = np.full((n, 3), np.nan)
+                for i, st in enumerate(states):
+                    if st is not None:
+                        pos[i] = st.pos_ned_m
+                relay.pump(t, pos)
+                if t >= next_row:
+                    next_row = t + 1.0 / SERIES_HZ_NODES
+                    vel = np.full((n, 3), np.nan)
+                    R = np.full((n, 3, 3), np.nan)
+                    V = np.full(n, np.nan)
+                    for i, st in enumerate(states):
+                        if st is not None:
+                            vel[i], R[i], V[i] = st.vel_ned_mps, st.R_ned_frd, st.airspeed_mps
+                    watched.append((t, pos, vel, R, V))
+                if bar is not None and int(t) > last_bar:
+                    bar.update(int(t) - last_bar)
+                    last_bar = int(t)
+                time.sleep(RELAY_PERIOD_WALL_S)
+        except (KeyboardInterrupt, Interrupted, Exception) as exc:
+            stopped, reason = stop_reason(exc, t)
+            if stopped == "error":
+                trace = traceback.format_exc()
+        loop_wall = time.monotonic() - wall0
+        if bar is not None:
+            bar.close()
+        # the nodes release their vehicles (PX4 Hold) and say what they did
+        for p in nprocs:
+            if p.poll() is None:
+                _end_group(p)
+        t_stop = time.monotonic() + NODE_STOP_WAIT_WALL_S
+        while any(p.poll() is None for p in nprocs) and time.monotonic() < t_stop:
+            watch.states(now())
+            time.sleep(0.02)
+        for i, p in enumerate(nprocs):
+            if p.poll() is None:
+                _end_group(p, signal.SIGKILL)
+            out, _ = p.communicate()
+            if (st := _stats_line(out)) is not None:
+                node_stats[i + 1] = st
+        for _ in range(10):  # the modes they ended in, as the ground station hears them
+            watch.states(now())
+            time.sleep(0.02)
+        final_modes = {str(lk.sysid or i + 1): lk.mode_name for i, lk in enumerate(watch.links)}
+        lost = sorted(set(killed) | {i + 1 for i, p in enumerate(vprocs) if p.poll() is not None})
+        vstats = _stop_vehicles(vprocs)
+        node_rows = [_read_records(r) for r in records]
+        _nodes_series(runlog, sc, watched, node_rows)
+        nodes = []
+        for i, p in enumerate(nprocs):
+            c = relay.node_counters(i)
+            st = node_stats.get(i + 1, {})
+            nodes.append(dict(
+                sysid=i + 1, pid=p.pid, msgs_sent=c["tx_msgs"], msgs_received=c["rx_msgs"],
+                bytes_sent=c["tx_bytes"], bytes_received=c["rx_bytes"],
+                tx_bytes_per_s_max=c["tx_bytes_per_s_max"],
+                tx_msgs_per_s_max=c["tx_msgs_per_s_max"], dropped_by_caps=c["dropped_rate"]
+                + c["dropped_bandwidth"], lost_range=c["lost_range"], lost_drop=c["lost_drop"],
+                killed=(i + 1) in bridges_killed, exit_status=p.returncode, stats=st or None,
+                cpu_s=st.get("cpu_s"), final_mode=final_modes.get(str(i + 1)),
+            ))  # fmt: skip
+        released = [int(s) for s, m in final_modes.items() if m in HOLD_MODES]
+        failsafes = {str(lk.sysid or i + 1): lk.counters.failsafes
+                     for i, lk in enumerate(watch.links)}  # fmt: skip
+        extra = dict(
+            aircraft=[i + 1 for i in range(n)], vehicles=reports, crashed=[], lost=lost,
+            faults=faults_summary(plan, watch.links, events, sc),
+            failsafes=sum(failsafes.values()), failsafes_by_sysid=failsafes, released=released,
+            taken_over_by_pilot={}, steps=sum(int(s.get("ticks", 0)) for s in node_stats.values()),
+            ascent_counts=None, realtime_factor=t / loop_wall if loop_wall > 0 else None,
+            wall_s=loop_wall, setpoint_hz=sc.setpoint_hz, bridges="per-aircraft", nodes=nodes,
+            final_modes=final_modes, bridges_killed=bridges_killed,
+            mesh_latency_ms=radio_cfg.mesh_latency_ms, mesh_relay_foreign=int(relay.foreign.sum()),
+            vehicle_stats={str(k): v for k, v in vstats.items()},
+            **relay.radio.summary(),
+        )  # fmt: skip
+        return Flight(
+            runlog.rec.arrays(), None, extra, t_flown_s=min(t, sc.t_end_s), stopped_by=stopped,
+            reason=reason, traceback=trace,
+        )  # fmt: skip
+    finally:  # every exit path ends every node's and every vehicle's process group
+        for p in nprocs + vprocs:
+            if p.poll() is None:
+                _end_group(p)
+        for p in nprocs + vprocs:
+            try:
+                p.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                _end_group(p, signal.SIGKILL)
+                p.wait()
+            for f in (p.stdin, p.stdout):
+                if f:
+                    with contextlib.suppress(OSError):
+                        f.close()
+        for f in errlogs:
+            f.close()
+            with contextlib.suppress(OSError):
+                if os.path.getsize(f.name) == 0:
+                    os.unlink(f.name)
+        if watch is not None:
+            watch.close()
+        if relay is not None:
+            relay.close()
+
+
+SERIES_HZ_NODES = 8.0
+"""The series' rate in a per-aircraft run (the one-bridge runs' 24 Hz / LOG_EVERY_TICKS)."""
+RELAY_PERIOD_WALL_S = 0.004
+"""The relay's and the watch's poll period, wall s (a frame waits at most this beyond its
+latency)."""
