@@ -44,6 +44,7 @@ REALTIME: dict[str, tuple[str, ...]] = {
     "sitl/test_swarm.py": ("*realtime*", "*real_time*"),
     "sitl/test_ascent_flown.py": ("*real_time*",),
     "sitl/test_outputs.py": ("*subprocess*", "*file_size*", "*limit*"),
+    "sitl/test_realtime_nodes.py": EVERY,
 }
 
 SLOW: dict[str, tuple[str, ...]] = {
