@@ -119,7 +119,7 @@ def run_realtime(cfg: RunConfig) -> Flight:
     """One sitl.vehicle process per aircraft over UDP, the bridge here, paced to the wall clock
     (with `bridges = "per-aircraft"`: run_realtime_nodes)."""
     sc = cfg.scenario
-    if getattr(sc, "bridges", "one") == "per-aircraft":
+    if sc.bridges == "per-aircraft":
         return run_realtime_nodes(cfg)
     limits = limits_for(sc)
     descriptions = sc.vehicles()
@@ -350,7 +350,7 @@ def node_command(sc, i: int, mesh_url: str, record: str) -> list[str]:
         "--ascent", sc.ascent, "--desired-roll", sc.desired_roll,
         "--mu-star-deg", repr(math.degrees(sc.mu_star_rad)), "--dialect", sc.autopilot,
         "--setpoint-hz", repr(float(sc.setpoint_hz)),
-        "--mesh-rate-hz", repr(float(getattr(sc, "mesh_rate_hz", 10.0))),
+        "--mesh-rate-hz", repr(float(sc.mesh_rate_hz)),
         "--speedup", repr(float(sc.speedup)), "--start-on-stdin", "--record", record, "--quiet",
     ]  # fmt: skip
     if sc.min_height_m is not None:
@@ -372,14 +372,6 @@ def _node_preexec(parent_pid: int) -> Callable[[], None]:
         os.nice(NODE_NICENESS)
 
     return preexec
-
-
-def _bridge_kill_time(plan, sysid: int) -> float | None:
-    """When `--kill-bridge SYSID@T` ends aircraft sysid's node (None: never)."""
-    if hasattr(plan, "bridge_kill_time"):
-        return plan.bridge_kill_time(sysid)
-    times = [t for s, t in getattr(plan, "bridge_kills", ()) if s == sysid]
-    return min(times) if times else None
 
 
 def _stats_line(out: str) -> dict | None:
@@ -487,16 +479,18 @@ def run_realtime_nodes(cfg: RunConfig) -> Flight:
     then to the vehicles; the parent-death signal ends both when this process is killed."""
     from sitl.radio import RadioConfig
     from sitl.radio_relay import RadioRelay
+    from sitl.scenario import bridge_kill_times
     from sitl.wiring import MESH_SEED_STREAM
 
     sc = cfg.scenario
     plan = sc.fault_plan()
+    bridge_kills = bridge_kill_times(sc)  # {node index: t}
     key = sc.signing_key()
     radio_cfg = RadioConfig(
         comm_range_m=sc.comm_range_m, mesh_drop_rate=sc.mesh_drop_rate,
-        mesh_latency_ms=getattr(sc, "mesh_latency_ms", 20.0),
-        mesh_bandwidth_bps=getattr(sc, "mesh_bandwidth_bps", 1500.0),
-        mesh_rate_hz=getattr(sc, "mesh_rate_hz", 10.0),
+        mesh_latency_ms=sc.mesh_latency_ms,
+        mesh_bandwidth_bps=sc.mesh_bandwidth_bps,
+        mesh_rate_hz=sc.mesh_rate_hz,
     )  # fmt: skip
     runlog = RunLog(sc)
     events = runlog.events
@@ -571,7 +565,7 @@ def run_realtime_nodes(cfg: RunConfig) -> Flight:
                         vprocs[i].send_signal(signal.SIGTERM)
                         killed.append(i + 1)
                         events.append(dict(t_s=t, sysid=i + 1, event="killed"))
-                    bt = _bridge_kill_time(plan, i + 1)
+                    bt = bridge_kills.get(i)
                     if bt is not None and t >= bt and (i + 1) not in bridges_killed:
                         # the companion computer dies: no release, its vehicle's own failsafe
                         _end_group(nprocs[i], signal.SIGKILL)
@@ -639,8 +633,9 @@ def run_realtime_nodes(cfg: RunConfig) -> Flight:
                 cpu_s=st.get("cpu_s"), final_mode=final_modes.get(str(i + 1)),
             ))  # fmt: skip
         released = [int(s) for s, m in final_modes.items() if m in HOLD_MODES]
-        failsafes = {str(lk.sysid or i + 1): lk.counters.failsafes
-                     for i, lk in enumerate(watch.links)}  # fmt: skip
+        # the vehicles' own count (the watch engages nothing, so it counts none)
+        failsafes = {str(i + 1): int((vstats.get(i + 1) or {}).get("failsafes", 0))
+                     for i in range(n)}  # fmt: skip
         extra = dict(
             aircraft=[i + 1 for i in range(n)], vehicles=reports, crashed=[], lost=lost,
             faults=faults_summary(plan, watch.links, events, sc),

@@ -1,0 +1,247 @@
+"""The parts of a per-aircraft real-time run that need no flight: the mesh relay between node
+processes (sitl/radio_relay.py: the radio applied to real datagrams on loopback, the sender
+known by its socket, the range from the positions the runner gives), the node's command line
+(`python -m bridge --node`: the coordinator it builds is the scenario's, refusals name the
+option), and the record a node writes of its own row."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import socket
+import time
+
+import numpy as np
+import pytest
+
+from bridge import node_cli
+from bridge.mesh_codec import MeshLink
+from controllers.dynamic_consensus import ACK_DEPTH, MeshState
+from sitl.radio import RadioConfig
+from sitl.radio_relay import RadioRelay
+from sitl.realtime import node_command
+from sitl.scenario import SwarmScenario
+from sitl.wiring import coordinator_config_for, limits_for
+
+FRAME = b"\xfd" + bytes(149)
+
+
+class Nodes:
+    """n node-side sockets, each sending to its own relay socket."""
+
+    def __init__(self, relay: RadioRelay) -> None:
+        self.relay = relay
+        self.socks = []
+        for port in relay.ports:
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.bind(("127.0.0.1", 0))
+            s.connect(("127.0.0.1", port))
+            s.setblocking(False)
+            self.socks.append(s)
+
+    def send(self, i: int, data: bytes) -> None:
+        self.socks[i].send(data)
+
+    def recv(self, i: int) -> list[bytes]:
+        out = []
+        while True:
+            try:
+                out.append(self.socks[i].recv(4096))
+            except BlockingIOError:
+                return out
+
+    def close(self) -> None:
+        for s in self.socks:
+            s.close()
+
+
+def _settle() -> None:
+    time.sleep(0.02)  # loopback datagrams arrive within microseconds; leave them a margin
+
+
+@pytest.fixture
+def mesh():
+    made = []
+
+    def make(n=3, **cfg):
+        values = dict(comm_range_m=100.0, mesh_drop_rate=0.0, mesh_latency_ms=0.0)
+        values.update(cfg)
+        relay = RadioRelay(n, RadioConfig(**values), np.random.default_rng(0))
+        nodes = Nodes(relay)
+        made.append((relay, nodes))
+        return relay, nodes
+
+    yield make
+    for relay, nodes in made:
+        nodes.close()
+        relay.close()
+
+
+def line(*north_m) -> np.ndarray:
+    return np.array([[x, 0.0, 0.0] for x in north_m])
+
+
+def test_relay_delivers_by_true_range_and_sender_socket(mesh):
+    relay, nodes = mesh(3)
+    for i in range(3):  # every node speaks once so the relay knows where it listens
+        nodes.send(i, bytes([i]))
+    _settle()
+    relay.pump(0.0, line(0.0, 1000.0, 2000.0))  # all out of range: nothing delivered
+    _settle()
+    assert [nodes.recv(i) for i in range(3)] == [[], [], []]
+    # node 0's frame: 1 is within 100 m, 2 is not (the positions given, whatever the frame says)
+    nodes.send(0, FRAME)
+    _settle()
+    assert relay.pump(0.1, line(0.0, 99.0, 101.0)) == 1
+    _settle()
+    assert [nodes.recv(i) for i in range(3)] == [[], [FRAME], []]
+    c = relay.node_counters(0)
+    assert c["tx_msgs"] == 2 and c["tx_bytes"] == 1 + len(FRAME)
+    assert relay.node_counters(1)["rx_msgs"] == 1
+    assert c["lost_range"] == 2 + 1  # the first datagram to both, the frame to 2
+
+
+def test_relay_holds_a_frame_for_its_latency_in_run_time(mesh):
+    relay, nodes = mesh(2, mesh_latency_ms=50.0)
+    nodes.send(1, b"x")
+    nodes.send(0, FRAME)
+    _settle()
+    pos = line(0.0, 10.0)
+    relay.pump(1.0, pos)
+    _settle()
+    assert nodes.recv(1) == []  # sent at 1.0 s: due at 1.05 s of the run's time
+    relay.pump(1.049, pos)
+    _settle()
+    assert nodes.recv(1) == []
+    relay.pump(1.05, pos)
+    _settle()
+    assert nodes.recv(1) == [FRAME]
+
+
+def test_relay_caps_a_nodes_rate_per_second_of_run_time(mesh):
+    relay, nodes = mesh(2, mesh_rate_hz=10.0, mesh_bandwidth_bps=1e9)
+    nodes.send(1, b"x")
+    pos = line(0.0, 10.0)
+    for k in range(15):  # 15 frames within 0.7 s: the 11th to 15th are over the 10 a second
+        nodes.send(0, FRAME)
+        _settle() if k == 14 else None
+        relay.pump(0.05 * k, pos)
+    _settle()
+    relay.pump(0.8, pos)
+    _settle()
+    assert len(nodes.recv(1)) == 10
+    assert relay.node_counters(0)["dropped_rate"] == 5
+
+
+def test_relay_drops_datagrams_from_another_address(mesh):
+    relay, nodes = mesh(2)
+    nodes.send(0, FRAME)
+    nodes.send(1, b"x")
+    _settle()
+    relay.pump(0.0, line(0.0, 10.0))
+    intruder = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        intruder.sendto(b"forged", ("127.0.0.1", relay.ports[0]))  # to node 0's socket
+        _settle()
+        relay.pump(0.2, line(0.0, 10.0))
+        _settle()
+    finally:
+        intruder.close()
+    assert relay.foreign.tolist() == [1, 0]
+    assert nodes.recv(1) == [FRAME]  # the real frame, not the forged one
+
+
+def test_relay_frames_survive_as_the_bytes_a_node_decodes(mesh):
+    relay, nodes = mesh(2)
+    state = MeshState(node=0, exchange=7, moments=np.arange(29, dtype=np.float32),
+                      ref_cell=(1, -2, 0), heard=(0b10,) + (0,) * (ACK_DEPTH - 1))  # fmt: skip
+    frame = MeshLink(0).encode(state)
+    nodes.send(1, b"x")
+    nodes.send(0, frame)
+    _settle()
+    relay.pump(0.0, line(0.0, 10.0))
+    _settle()
+    (got,) = MeshLink(1).decode(nodes.recv(1)[0])
+    assert got.node == 0 and got.exchange == 7 and got.ref_cell == (1, -2, 0)
+    np.testing.assert_array_equal(got.moments, state.moments)
+
+
+# --- the node's command line -----------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "changes",
+    [
+        {},
+        dict(airframe="c172x", airspeed_mps=30.0, min_height_m=120.0, ascent="paper"),
+        dict(autopilot="ardupilot", field="virtual", mu_star_rad=0.3, desired_roll="level"),
+    ],
+)
+def test_node_command_builds_the_scenarios_coordinator_for_one_aircraft(changes):
+    """What the runner's command line makes the node fly is what a lockstep node of the same
+    scenario flies (sitl/wiring.py coordinator_config_for, one aircraft, the consensus)."""
+    sc = SwarmScenario(**changes)
+    argv = node_command(sc, 2, "udpout:127.0.0.1:9", "/tmp/none.jsonl")
+    assert argv[1:4] == ["-m", "bridge", "--node"]
+    args = node_cli.parser().parse_args(argv[4:])
+    assert args.sysid == 3 and args.connect == f"udpin:127.0.0.1:{sc.base_port + 2}"
+    got = node_cli.node_coordinator_config(args)
+    want = dataclasses.replace(
+        coordinator_config_for(sc, limits_for(sc)), n_aircraft=1, estimator="consensus"
+    )
+    diff = {
+        f.name: (getattr(got, f.name), getattr(want, f.name))
+        for f in dataclasses.fields(want)
+        if f.name != "consensus_rounds" and not _same(getattr(got, f.name), getattr(want, f.name))
+    }
+    assert diff == {}
+
+
+def _same(a, b) -> bool:
+    # mu* crosses the command line in degrees (an edge): equal to the last bits' rounding
+    if isinstance(a, float) and isinstance(b, float):
+        return math.isclose(a, b, rel_tol=1e-12)
+    return a == b
+
+
+@pytest.mark.parametrize(
+    "argv, words",
+    [
+        (["--sysid", "33"], "--sysid must be in 1..32"),
+        (["--sysid", "0"], "--sysid must be in 1..32"),
+        (["--mesh-rate-hz", "0"], "--mesh-rate-hz"),
+        (["--speedup", "-1"], "--speedup"),
+        (["--duration-s", "0"], "--duration-s"),
+        (["--mesh", "bogus:1:2:3"], "--mesh"),
+        (["--signing-key", "/nonexistent/key"], "--signing-key"),
+        (["--field", "gaussian"], "--source-ned"),
+        (["--airspeed-mps", "200"], "--airspeed-mps"),
+    ],
+)
+def test_node_command_refuses_bad_input_naming_the_option(argv, words, capsys, udp_port):
+    base = {"--sysid": "1", "--connect": f"udpin:127.0.0.1:{udp_port}",
+            "--mesh": "udpout:127.0.0.1:9"}  # fmt: skip
+    for k in range(0, len(argv), 2):
+        base[argv[k]] = argv[k + 1]
+    flat = [x for kv in base.items() for x in kv]
+    assert node_cli.main(flat) == 2
+    err = capsys.readouterr().err
+    assert words in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1
+
+
+def test_record_row_is_row_zero_of_the_output_with_the_series_names():
+    from controllers.coordinator import Coordinator
+
+    sc = SwarmScenario()
+    cfg = dataclasses.replace(
+        coordinator_config_for(sc, limits_for(sc)), n_aircraft=1, estimator="central"
+    )
+    out = Coordinator(cfg).step(0.0)  # nobody heard: NaN diagnostics, not commanded
+    row = node_cli.record_row(1.5, out, {"reach": 3})
+    assert row["t_s"] == 1.5 and row["reach"] == 3
+    assert row["commanded"] is False and row["live"] is False
+    assert row["mu_rad"] is None  # NaN is written as null
+    assert len(row["rate_sp_frd_rps"]) == 3 and len(row["m_d_flown_ned"]) == 3
+    assert row["thrust_sp"] == pytest.approx(float(out.thrust[0]))
+    assert math.isfinite(row["thrust_sp"])
