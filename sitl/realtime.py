@@ -321,9 +321,11 @@ def _link_stats(links: list[VehicleLink], vstats: dict[int, dict], speedup: floa
 
 # --- one bridge per aircraft ----------------------------------------------------------------
 
-NODE_NICENESS = 5
-"""Node processes run below the runner (which relays the mesh and watches) and above the
-vehicles (whose physics only has to keep up on average)."""
+NODE_NICENESS = 0
+"""Node processes run at the runner's priority: each is a bridge, whose setpoint ticks and mesh
+slots must keep time, where the vehicles' physics only has to keep up on average (measured on a
+loaded machine, nodes at niceness 5 ran their 24 Hz ticks at 5 Hz and sent 3.7 of their 10
+messages a second)."""
 NODE_START_MARGIN_WALL_S = 0.3
 """The swarm's t = 0 is this long after the last node said it is ready."""
 NODE_STOP_WAIT_WALL_S = 8.0
@@ -361,7 +363,7 @@ def node_command(sc, i: int, mesh_url: str, record: str) -> list[str]:
 
 
 def _node_preexec(parent_pid: int) -> Callable[[], None]:
-    """A node process: its own group, the parent-death signal, below the runner's priority."""
+    """A node process: its own group, the parent-death signal, at NODE_NICENESS."""
 
     def preexec() -> None:
         os.setpgid(0, 0)
@@ -369,7 +371,8 @@ def _node_preexec(parent_pid: int) -> Callable[[], None]:
             _LIBC.prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
             if os.getppid() != parent_pid:
                 os._exit(1)
-        os.nice(NODE_NICENESS)
+        if NODE_NICENESS:
+            os.nice(NODE_NICENESS)
 
     return preexec
 
