@@ -459,7 +459,7 @@ def _nodes_series(runlog: RunLog, sc, watched: list, node_rows: list[list[dict]]
         if live.sum() >= 4:
             lam = float(source_seeking.lambda_min(source_seeking.covariance(pos[live] - c)))
         m = per["m_d_estimate_ned"]
-        ok = np.all(np.isfinite(m), axis=1) & ~per["hold_each"]
+        ok = np.all(np.isfinite(m), axis=1) & ~per["hold_each"] & per["commanded"]
         m_sw = m[ok].mean(axis=0) if ok.any() else np.full(3, np.nan)
         if ok.any() and np.linalg.norm(m_sw) > 0:
             m_sw = m_sw / np.linalg.norm(m_sw)

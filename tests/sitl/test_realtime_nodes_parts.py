@@ -245,3 +245,45 @@ def test_record_row_is_row_zero_of_the_output_with_the_series_names():
     assert len(row["rate_sp_frd_rps"]) == 3 and len(row["m_d_flown_ned"]) == 3
     assert row["thrust_sp"] == pytest.approx(float(out.thrust[0]))
     assert math.isfinite(row["thrust_sp"])
+
+
+# --- the series of a per-aircraft real-time run ------------------------------------------------
+
+
+def test_series_takes_each_nodes_row_at_or_before_the_instant_and_the_truth_from_the_watch():
+    from sitl.realtime import NODE_ROW_MAX_AGE_S, _nodes_series
+    from sitl.wiring import RunLog
+
+    sc = SwarmScenario(n=4, bridges="per-aircraft", estimator="consensus", comm_range_m=150.0)
+    runlog = RunLog(sc)
+    pos = np.array([[0.0, 0, -300], [100.0, 0, -300], [0.0, 100, -300], [1000.0, 0, -400]])
+    vel, R, V = np.zeros((4, 3)), np.tile(np.eye(3), (4, 1, 1)), np.full(4, 25.0)
+    watched = [(1.0, pos, vel, R, V), (2.0, pos, vel, R, V)]
+
+    def row(t, m, hold=False, mu=0.1):
+        return dict(t_s=t, mu_rad=mu, commanded=True, hold_each=hold, m_d_estimate_ned=m,
+                    neighbours=2, reach=3)  # fmt: skip
+
+    north, east = [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]
+    rows = [
+        [row(0.9, north, mu=0.1), row(1.1, north, mu=0.9)],  # at 1.0 s: the 0.9 s row
+        [row(1.0, east)],  # exactly at the instant: taken; at 2.0 s it is 1 s old: not
+        [row(0.2, north)],  # 0.8 s old at 1.0 s: too old
+        [row(1.0, [-1.0, 0.0, 0.0], hold=True)],  # holding: its estimate is not followed
+    ]
+    assert 0.8 > NODE_ROW_MAX_AGE_S
+    _nodes_series(runlog, sc, watched, rows)
+    s = runlog.rec.arrays()
+    assert s["commanded"][0].tolist() == [True, True, False, True]
+    assert s["mu_rad"][0, 0] == pytest.approx(0.1)
+    assert s["commanded"][1].tolist() == [False] * 4  # the newest rows are 0.9 s old or more
+    assert np.isnan(s["mu_rad"][1, 0])
+    assert s["neighbours"][0].tolist() == [2, 2, 0, 2]
+    assert s["hold_each"][0].tolist() == [False, False, True, True]
+    # the swarm's columns from the watched positions, not from any node
+    np.testing.assert_allclose(s["centroid_ned_m"][0], pos.mean(axis=0))
+    assert s["n_components"][0] == 2 and not s["graph_connected"][0]  # aircraft 4 is 900 m off
+    # north against east; the holding aircraft's south is in no spread and no mean
+    assert s["m_d_spread_rad"][0] == pytest.approx(math.pi / 2)
+    assert s["m_d_spread_rad"][1] == 0.0  # one estimate left
+    np.testing.assert_allclose(s["m_d_ned"][0], np.array([1.0, 1.0, 0.0]) / math.sqrt(2))
