@@ -63,7 +63,7 @@ from bridge.link import BRIDGE_COMPID, BRIDGE_SYSID, VehicleLink
 from bridge.mavlink import MavlinkStream
 from bridge.mesh_codec import MAX_NODES, MeshLink
 from bridge.outer_loop import BridgeTiming
-from bridge.signing import signing_timestamp
+from bridge.signing import SigningKeyError, load_signing_key, signing_timestamp
 from bridge.transport import TransportError, open_transport
 from controllers import checks, guidance
 from controllers.coordinator_config import CoordinatorConfig
@@ -176,19 +176,9 @@ def _read_key(path: Path | None) -> bytes | None:
     if path is None:
         return None
     try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise NodeRefusedError(f"--signing-key {path}: {exc.strerror}") from None
-    text = raw.strip()
-    if len(raw) == 32:
-        return raw
-    try:
-        key = bytes.fromhex(text.decode("ascii"))
-    except (UnicodeDecodeError, ValueError):
-        key = b""
-    if len(key) != 32:
-        raise NodeRefusedError(f"--signing-key {path}: must hold 32 raw bytes or 64 hex digits")
-    return key
+        return load_signing_key(path)
+    except SigningKeyError as exc:
+        raise NodeRefusedError(f"--signing-key: {exc}") from None
 
 
 def node_coordinator_config(args: argparse.Namespace) -> CoordinatorConfig:
