@@ -347,8 +347,12 @@ def run(args: argparse.Namespace, stop: _Stop) -> int:
         else:
             epoch = time.time() if args.epoch_unix_s is None else args.epoch_unix_s
 
+        # the epoch on the monotonic clock: a wall clock stepped during the flight (NTP) moves
+        # neither the setpoint schedule nor the mesh slots
+        mono_epoch = time.monotonic() - (time.time() - epoch)
+
         def now() -> float:
-            return (time.time() - epoch) * args.speedup
+            return (time.monotonic() - mono_epoch) * args.speedup
 
         while now() < 0.0 and not stop.event.is_set():  # the swarm's start
             mesh_tr.recv()  # frames of a mesh that has not started are not ours yet

@@ -546,8 +546,12 @@ def run_realtime_nodes(cfg: RunConfig) -> Flight:
             p.stdin.write(f"start {epoch!r}\n")
             p.stdin.flush()
 
+        # the same epoch on the monotonic clock (a wall clock stepped during the run does not
+        # take the radio's time back), as each node does
+        mono_epoch = time.monotonic() - (time.time() - epoch)
+
         def now() -> float:
-            return (time.time() - epoch) * sc.speedup
+            return (time.monotonic() - mono_epoch) * sc.speedup
 
         wall0 = time.monotonic()
         bar = progress(sc.t_end_s, cfg.quiet)
