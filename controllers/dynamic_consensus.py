@@ -16,40 +16,40 @@ exact:
     w_ij   = 1 / (1 + max(d_i, d_j))                        (Metropolis-Hastings, consensus.py)
 
 with x^ the float32 values that went on the wire. As x_i(k+1) - x_i(k) = r_i(k+1) - r_i(k) + the
-flows of the exchange, this is x <- x + alpha (W - I) x + (r(k+1) - r(k)), the first-order form.
-Because both ends compute the same increment from the same two wire values, f_ji = -f_ij exactly
-(in the reals; each node keeps its flows in float64), so sum_i x_i = sum_i r_i at every exchange:
-the average is tracked with no drift, and on a connected graph the disagreement decays at the
-rate of alpha (I - W)'s smallest non-zero eigenvalue; for signals that stop moving x_i converges
-to the exact average, for signals that move the error is bounded by their increments over that
-rate.
+increments of the exchange, this is x <- x + alpha (W - I) x + (r(k+1) - r(k)), the first-order
+form. Both ends compute the same increment from the same two wire values, so f_ji = -f_ij
+(exactly in the reals; each node keeps its flows in float64) and sum_i x_i = sum_i r_i: the
+average is tracked with no drift, and on a connected graph the disagreement decays at the rate
+of alpha (I - W)'s smallest non-zero eigenvalue. For signals that stop moving x_i converges to
+the exact average; for signals that move the error is bounded by their change per exchange over
+that rate (on a complete graph, by one exchange's change: W = (1/N) 1 1^T).
 
-The step: alpha = `DEFAULT_STEP` (0.25). An exchange's flow is applied two exchanges later (the
-acknowledgement below; later still when that message is lost), so the disagreement obeys
-y(k) - y(k-1) = -alpha mu y(k-2) for each eigenvalue mu in [0, 2) of I - W; that delayed
-iteration is stable for alpha mu < 2 sin(pi / 10) = 0.62, hence alpha = 0.25 (alpha mu < 0.5).
+The step: alpha = `DEFAULT_STEP` (1, the whole Metropolis step): the iteration is stable for
+alpha (1 - lambda_min(W)) < 2, and Metropolis weights keep lambda_min(W) > -1.
 
 Symmetry (a link lost in one direction is dropped both ways). Each message of exchange k carries
 `heard`, ACK_DEPTH (3) masks: heard[q] names the nodes whose message of exchange k-1-q arrived.
-The flow of exchange e on {i, j} is applied by i iff i received j's message e and j received
-i's message e, which i learns from the first of j's messages e+1 .. e+3 to arrive (its heard of
-exchange e); the weight uses d_i = |heard_i(e+1)| and d_j = |heard_j(e+1)|, which both ends
-then know. Node j applies the same flow on the same evidence. It stays a two generals' problem:
-when one end learns the evidence and the other loses all three of the messages that carry it,
-the two differ by one increment (probability ~ 2 p^3 per link and exchange for a loss rate p:
-0.002 at p = 0.1), which then stays in the sum as an error of the size of one increment (of
-the neighbours' disagreement, small once they track). The weights keep sum_j alpha w_ij < 1
-because every link i applies at e is one it heard at e.
+Node i adds the increment of exchange e on {i, j} as soon as j's message e arrives, PROVISIONALLY,
+when the two were neighbours both ways in the exchange before (j in heard_i(e), i in heard_j(e),
+the latter read from j's message e); the weight uses d_i = |heard_i(e)| and d_j = |heard_j(e)|,
+which both ends know then, and every link i uses at e is one of its d_i, so sum_j alpha w_ij < 1.
+The first of j's messages e+1 .. e+3 to arrive says whether i's message e reached j, that is
+whether j added the mirror increment: i then commits it, or takes it back. With no word from j
+by then, i commits (the message most likely arrived). What is left of the two generals' problem:
+a wrong guess needs three messages lost in a row and the one it is about (~ p^4 per link and
+exchange for a loss rate p: 1e-4 at p = 0.1), and leaves one increment (of the neighbours'
+disagreement, small once they track) in the sum while the link lives; a link that is dropped
+takes both its flows, and any such error, with it. A provisional increment that is taken back
+moves the node's estimate by that increment, once.
 
 A neighbour that joins: its links start with f = 0, so its own state starts at its own signal
-and every other estimate moves only by its flows as they come (no jump). A neighbour that leaves
-(or a link that fades out of range): when a link has had no flow applied for `forget_after`
-exchanges, both ends drop it, subtracting its accumulated flow f_ij from their states (the
-"robust" correction): the sum over the remaining nodes is again the sum of their own moments and
-their estimates re-converge to their average. Both ends decide the drop on the same evidence
-(the applications of exchanges ACK_DEPTH + 2 or more old, final at both ends), and a drop
-discards the
-link's applications not yet final at both ends too, so the two flows leave together. A node that
+and every other estimate moves only by its increments as they come (no jump). A neighbour that
+leaves (or a link that fades out of range): when a link has had no increment committed for
+`forget_after` exchanges, both ends drop it, subtracting its accumulated flow f_ij from their
+states (the "robust" correction): the sum over the remaining nodes is again the sum of their own
+moments and their estimates re-converge to their average. Both ends decide the drop on the same
+evidence (the commitments of exchanges ACK_DEPTH + 2 or more old, final at both ends), and a
+drop takes the provisional increments with it, so the two flows leave together. A node that
 comes back is a new link (f = 0) on both sides. A node that restarts from nothing must stay
 silent for `forget_after` + ACK_DEPTH + 2 exchanges first, so that its neighbours have dropped
 its old links.
@@ -80,9 +80,9 @@ import numpy as np
 from controllers.consensus import _FOURTH, _IU, _THIRD, MOMENT_WIDTH, local_moments
 from controllers.source_seeking import HESSIAN_TERMS
 
-DEFAULT_STEP = 0.25
-"""alpha: the fraction of the Metropolis step taken per exchange (stable with the 2-exchange
-delay of the acknowledgement for alpha (1 - lambda(W)) < 0.62)."""
+DEFAULT_STEP = 1.0
+"""alpha: the fraction of the Metropolis step taken per exchange (the whole step: on a complete
+graph one exchange averages exactly)."""
 DEFAULT_FORGET_AFTER = 20
 """Exchanges without a flow after which both ends drop a link (2 s at 10 Hz)."""
 REFERENCE_CELL_M = 128.0
@@ -203,9 +203,8 @@ def _check_node(node) -> int:
 
 
 def _check_params(step: float, forget_after: int, cell_m: float) -> None:
-    if not 0.0 < step <= 0.3:
-        raise ValueError(f"step must be in (0, 0.3] (stable with the acknowledgement's delay), "
-                         f"got {step}")  # fmt: skip
+    if not 0.0 < step <= 1.0:
+        raise ValueError(f"step must be in (0, 1], got {step}")
     if isinstance(forget_after, bool) or int(forget_after) != forget_after or forget_after < 1:
         raise ValueError(f"forget_after must be an integer >= 1 (exchanges), got {forget_after}")
     if not (np.isfinite(cell_m) and cell_m > 0.0):
@@ -226,12 +225,13 @@ def _check_signal(pos_ned_m, sigma) -> tuple[np.ndarray, float]:
 class _Link:
     flow: np.ndarray = field(default_factory=lambda: np.zeros(MOMENT_WIDTH))
     epoch: int = _NONE  # exchanges before this do not count (reset)
-    applied: list[int] = field(default_factory=list)  # the latest ACK_DEPTH + 1 applied
+    applied: list[int] = field(default_factory=list)  # the latest ACK_DEPTH + 1 committed
+    pending: dict[int, np.ndarray] = field(default_factory=dict)  # e -> provisional increment
 
 
 class DynamicConsensusNode:
     """One node of the dynamic consensus: its own moments, its flows to each neighbour, and what
-    it keeps of the last exchanges to apply a flow once both ends know both messages arrived.
+    it keeps of the last exchanges to settle its provisional increments.
 
     `exchange(k, pos_ned_m, sigma, received)` runs exchange k: `received` are the MeshStates of
     exchange k - 1 that arrived (others are ignored: late, duplicated or its own) and it returns
@@ -283,6 +283,7 @@ class DynamicConsensusNode:
                 A, _ = shift_map((new - self.cell) * self.cell_m)
                 for link in self.links.values():
                     link.flow = A @ link.flow
+                    link.pending = {e: A @ v for e, v in link.pending.items()}
             self.cell = new
         got: dict[int, MeshState] = {}
         for m in received:
@@ -312,42 +313,53 @@ class DynamicConsensusNode:
         )
 
     def _forget(self, k: int) -> None:
-        """Drop a link with no flow applied in the last forget_after exchanges final at both ends
-        (e <= k - 2 - ACK_DEPTH) after one that was: subtract its flow, discard its applications
-        not yet final."""
+        """Drop a link with no flow committed in the last forget_after exchanges final at both
+        ends (e <= k - 2 - ACK_DEPTH) after one that was: subtract its flow, provisional
+        increments included, and forget what is pending."""
         for link in self.links.values():
             final = [e for e in link.applied if e <= k - 2 - ACK_DEPTH]
             if final and max(final) < k - 1 - ACK_DEPTH - self.forget_after:
                 link.flow = np.zeros(MOMENT_WIDTH)
                 link.epoch = k - 1
                 link.applied = []
+                link.pending = {}
 
     def _decide(self, k: int) -> None:
-        """Apply the flows of exchanges e = k-2-q, q < ACK_DEPTH, for which j's message of k-1
-        (its heard[q] says whether i's e arrived) is the first of j's messages since e to arrive."""
+        """Settle the provisional increments of exchanges k-2-q (q < ACK_DEPTH) from j's message
+        of k-1 (its heard[q]: did i's message of that exchange reach j?), commit those left
+        at their deadline, then add the provisional increments of exchange k-1."""
         now = self._got.get(k - 1, {})
-        for q in range(ACK_DEPTH - 1, -1, -1):
-            e = k - 2 - q
-            mine = self._heard.get(e + 1, 0)
-            theirs = self._got.get(e, {})
-            for j, m in now.items():
-                if not mine >> j & 1 or j not in theirs or e not in self._sent:
-                    continue  # i did not hear j's e (or did not send its own)
-                if any(j in self._got.get(e2, {}) for e2 in range(e + 1, k - 1)):
-                    continue  # decided from an earlier message of j's already
-                link = self.links.setdefault(j, _Link())
-                if e < link.epoch:
-                    continue
-                their_heard = m.heard[q]
-                if not their_heard >> self.node & 1:
-                    continue  # j did not hear i's e
-                d_i = bin(mine).count("1")
-                d_j = bin(their_heard).count("1")
-                w = self.step / (1.0 + max(d_i, d_j))
-                x_j = self._into_mine(theirs[j].moments, np.asarray(theirs[j].ref_cell))
-                own, own_cell = self._sent[e]
-                link.flow = link.flow + w * (x_j - self._into_mine(own, own_cell))
-                link.applied = sorted(link.applied + [e])[-(ACK_DEPTH + 1) :]
+        for j, link in self.links.items():
+            m = now.get(j)
+            for e in sorted(link.pending):
+                if m is not None and e >= k - 1 - ACK_DEPTH:
+                    if m.heard[k - 2 - e] >> self.node & 1:
+                        self._commit(link, e)
+                    else:  # j never had i's message e: it has no increment to match
+                        link.flow = link.flow - link.pending.pop(e)
+                elif e <= k - 1 - ACK_DEPTH:
+                    self._commit(link, e)  # no word from j in time: most likely it arrived
+        e = k - 1
+        if e not in self._sent:
+            return
+        mine = self._heard.get(e, 0)  # i's heard of e: its neighbours then
+        own, own_cell = self._sent[e]
+        for j, m in now.items():
+            if not (mine >> j & 1 and m.heard[0] >> self.node & 1):
+                continue  # not neighbours both ways in the exchange before
+            link = self.links.setdefault(j, _Link())
+            if e < link.epoch:
+                continue
+            w = self.step / (1.0 + max(bin(mine).count("1"), bin(m.heard[0]).count("1")))
+            x_j = self._into_mine(m.moments, np.asarray(m.ref_cell))
+            inc = w * (x_j - self._into_mine(own, own_cell))
+            link.flow = link.flow + inc
+            link.pending[e] = inc
+
+    @staticmethod
+    def _commit(link: _Link, e: int) -> None:
+        del link.pending[e]
+        link.applied = sorted(link.applied + [e])[-(ACK_DEPTH + 1) :]
 
 
 class DynamicConsensus:
@@ -381,6 +393,7 @@ class DynamicConsensus:
         self.flow = np.zeros((n, n, MOMENT_WIDTH))
         self.epoch = np.full((n, n), _NONE, dtype=np.int64)
         self.applied = np.full((n, n, ACK_DEPTH + 1), _NONE, dtype=np.int64)  # ascending
+        self._pending: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # e -> (mask, increments)
         self.last_exchange: int | None = None
         self._heard: dict[int, np.ndarray] = {}  # e -> (N, N): i received j's e - 1
         self._sent: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # moments, cell, who
@@ -415,6 +428,8 @@ class DynamicConsensus:
                 if self.started[i]:
                     A, _ = shift_map((new - self.cell[i]) * self.cell_m)
                     self.flow[i] = self.flow[i] @ A.T
+                    for _, inc in self._pending.values():
+                        inc[i] = inc[i] @ A.T
                 self.cell[i] = new
                 self.started[i] = True
         prev = self._sent.get(k - 1)
@@ -444,39 +459,54 @@ class DynamicConsensus:
         self.flow[drop] = 0.0
         self.epoch[drop] = k - 1
         self.applied[drop] = _NONE
+        for mask, _ in self._pending.values():
+            mask &= ~drop
+
+    def _commit(self, where: np.ndarray, e: int) -> None:
+        if where.any():
+            self.applied[where] = np.sort(
+                np.concatenate([self.applied[where], np.full((int(where.sum()), 1), e)], axis=1),
+                axis=1,
+            )[:, -(ACK_DEPTH + 1) :]
 
     def _decide(self, k: int, act: np.ndarray) -> None:
         n = self.n
-        none = np.zeros((n, n), dtype=bool)
         now = self._heard[k]  # i received j's k - 1, which carries j's heard of k-1-q, q < D
-        for q in range(ACK_DEPTH - 1, -1, -1):
-            e = k - 2 - q
-            if e not in self._sent or e + 1 not in self._heard:
-                continue
-            mine = self._heard[e + 1]  # i received j's e
-            theirs = mine.T  # j received i's e: what j's message says
-            deg = mine.sum(axis=1)
-            sent_e, cell_e, _ = self._sent[e]
-            ok = now & mine & (e >= self.epoch) & act[:, None]
-            for e2 in range(e + 1, k - 1):  # not decided from an earlier message of j's
-                ok &= ~self._heard.get(e2 + 1, none)
-            apply = ok & theirs
-            if not apply.any():
-                continue
-            # every sent state about one cell near the swarm, then each row into its node's own
-            # reference: A_i (y_j - y_i) is the per-node form's T_ji(x_j) - T_ii(x_i)
-            hub = np.round(self.cell[act].mean(axis=0)).astype(np.int64)
-            y = np.stack([self._shift(sent_e[j], cell_e[j], hub) for j in range(n)])
-            w = self.step / (1.0 + np.maximum(deg[:, None], deg[None, :]))
-            for i in np.flatnonzero(apply.any(axis=1)):
-                A, _ = _shift_cells(_cells(self.cell[i] - hub), self.cell_m)
-                inc = (y - y[i]) @ A.T
-                js = np.flatnonzero(apply[i])
-                self.flow[i, js] += w[i, js, None] * inc[js]
-                self.applied[i, js] = np.sort(
-                    np.concatenate([self.applied[i, js], np.full((len(js), 1), e)], axis=1),
-                    axis=1,
-                )[:, -(ACK_DEPTH + 1) :]
+        for e in sorted(self._pending):
+            mask, inc = self._pending[e]
+            if e >= k - 1 - ACK_DEPTH:
+                told = mask & now
+                arrived = self._heard[e + 1].T  # [i, j]: j received i's e
+                self._commit(told & arrived, e)
+                revoke = told & ~arrived
+                self.flow[revoke] -= inc[revoke]
+                mask &= ~told
+            if e <= k - 1 - ACK_DEPTH:  # an inactive node settles nothing until it is back
+                self._commit(mask & act[:, None], e)
+                mask &= ~act[:, None]
+            if not mask.any():
+                del self._pending[e]
+        e = k - 1
+        if e not in self._sent or e not in self._heard:
+            return
+        before = self._heard[e]  # [i, j]: i received j's e - 1
+        sent_e, cell_e, who = self._sent[e]
+        new = now & before & before.T & (e >= self.epoch) & act[:, None] & who[:, None]
+        if not new.any():
+            return
+        deg = before.sum(axis=1)
+        w = self.step / (1.0 + np.maximum(deg[:, None], deg[None, :]))
+        # every sent state about one cell near the swarm, then each row into its node's own
+        # reference: A_i (y_j - y_i) is the per-node form's T_ji(x_j) - T_ii(x_i)
+        hub = np.round(self.cell[act].mean(axis=0)).astype(np.int64)
+        y = np.stack([self._shift(sent_e[j], cell_e[j], hub) for j in range(n)])
+        inc = np.zeros((n, n, MOMENT_WIDTH))
+        for i in np.flatnonzero(new.any(axis=1)):
+            A, _ = _shift_cells(_cells(self.cell[i] - hub), self.cell_m)
+            js = np.flatnonzero(new[i])
+            inc[i, js] = w[i, js, None] * ((y[js] - y[i]) @ A.T)
+        self.flow += inc
+        self._pending[e] = (new, inc)
 
     def _shift(self, moments: np.ndarray, cell: np.ndarray, to: np.ndarray) -> np.ndarray:
         if np.array_equal(cell, to):

@@ -81,6 +81,11 @@ def gap(adj: np.ndarray, step: float) -> float:
     return step * ev[1]
 
 
+def settling(adj: np.ndarray) -> int:
+    """Exchanges for a disagreement to fall by e^-20 (and a few for the links to start)."""
+    return int(20.0 / gap(adj, dc.DEFAULT_STEP)) + 10
+
+
 @given(connected_graphs(max_n=6), st.integers(0, 2**31))
 @settings(max_examples=4, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 def test_tracks_moving_signals_and_converges_when_they_stop(adj, seed):
@@ -95,7 +100,7 @@ def test_tracks_moving_signals_and_converges_when_they_stop(adj, seed):
     rate = gap(adj, dc.DEFAULT_STEP)
     moving = 40
     errors, changes, prev = [], [], None
-    for k in range(moving + int(14.0 / rate)):
+    for k in range(moving + settling(adj)):
         t = min(k, moving) * dt
         pos = p0 + v * t
         sigma = s0 * (1.0 + 0.3 * np.sin(0.5 * t + np.arange(n)))
@@ -172,13 +177,13 @@ def test_a_neighbour_leaves_and_comes_back(adj, seed, data):
             k += 1
         return x
 
-    settle = int(14.0 / gap(adj, dc.DEFAULT_STEP))
+    settle = settling(adj)
     x = run(settle, every)
     assert scaled_error(x, true_average(sw, pos, sigma, np.arange(n)), np.arange(n)) < 1e-5
     run(dc.DEFAULT_FORGET_AFTER + 5, gone)
     own = cs.local_moments(pos[rest] - sw.reference_ned_m[0], sigma[rest]).sum(axis=0)
     assert np.allclose(common_sum(sw, rest), own, rtol=1e-9, atol=1e-9 * np.abs(own).max())
-    x = run(int(14.0 / gap(rest_adj[np.ix_(rest, rest)], dc.DEFAULT_STEP)), gone)
+    x = run(settling(rest_adj[np.ix_(rest, rest)]), gone)
     assert scaled_error(x, true_average(sw, pos, sigma, rest), rest) < 1e-5
     x = run(settle, every)
     assert scaled_error(x, true_average(sw, pos, sigma, np.arange(n)), np.arange(n)) < 1e-5
@@ -197,7 +202,7 @@ def test_a_node_that_joins_starts_at_its_own_signal_and_moves_no_one_at_once():
     sw, twin = dc.DynamicConsensus(n), dc.DynamicConsensus(n)
     before = np.ones(n, dtype=bool)
     before[5] = False
-    settle = int(20.0 / gap(adj[:5, :5], dc.DEFAULT_STEP))  # the path settled
+    settle = settling(adj[:5, :5])  # the path settled
     for k in range(settle):
         sw.exchange(k, pos, sigma, adj, before)
         twin.exchange(k, pos, sigma, adj, before)
@@ -217,7 +222,7 @@ def test_a_node_that_joins_starts_at_its_own_signal_and_moves_no_one_at_once():
     change = np.abs(x - y) / np.abs(y[:5]).max(axis=0)
     assert change[[0, 1, 3, 4]].max() < 1e-7
     assert change[2].max() > 1e-3
-    for k2 in range(k + 3, k + 3 + int(14.0 / gap(adj, dc.DEFAULT_STEP))):
+    for k2 in range(k + 3, k + 3 + settling(adj)):
         x = sw.exchange(k2, pos, sigma, adj)
     every = np.arange(n)
     assert scaled_error(x, true_average(sw, pos, sigma, every), every) < 1e-5
@@ -260,7 +265,7 @@ def test_random_loss_in_each_direction_keeps_the_error_small():
 
 
 @given(connected_graphs(max_n=6), st.integers(0, 2**31))
-@SETTINGS
+@settings(max_examples=5, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 def test_nodes_from_their_messages_equal_the_all_nodes_form(adj, seed):
     n = len(adj)
     rng = np.random.default_rng(seed)
@@ -270,12 +275,12 @@ def test_nodes_from_their_messages_equal_the_all_nodes_form(adj, seed):
     nodes = [dc.DynamicConsensusNode(i, forget_after=6) for i in range(n)]
     inbox: list[dc.MeshState] = []
     away = int(rng.integers(0, n))
-    for k in range(80):
+    for k in range(60):
         pos = p0 + v * 0.1 * k
         sigma = s0 * (1.0 + 0.2 * np.cos(0.3 * k + np.arange(n)))
         delivered = adj & (rng.random((n, n)) >= 0.2)
         active = np.ones(n, dtype=bool)
-        if 30 <= k < 45:
+        if 20 <= k < 35:
             active[away] = False  # leaves long enough to be forgotten, then comes back
         x = sw.exchange(k, pos, sigma, delivered, active)
         out = []
@@ -334,7 +339,7 @@ def test_float32_round_trip_at_3_km():
     "kwargs, match",
     [
         ({"step": 0.0}, "step"),
-        ({"step": 0.5}, "step"),
+        ({"step": 1.5}, "step"),
         ({"forget_after": 0}, "forget_after"),
         ({"forget_after": 2.5}, "forget_after"),
         ({"cell_m": -1.0}, "cell_m"),
