@@ -131,9 +131,9 @@ def test_counters_count_both_ends():
     assert c["rx_bytes_per_s_max"].tolist() == [500, 750, 0]
 
 
-def _run(seed: int, pos_scale: float) -> list:
+def _run(seed: int, pos_scale: float, last_m: float = 3.0) -> list:
     r = radio(n=4, seed=seed, comm_range_m=1e6, mesh_drop_rate=0.3)
-    pos = line(0.0, 1.0, 2.0, 3.0) * pos_scale
+    pos = line(0.0, 1.0, 2.0, last_m) * pos_scale
     out = []
     for k in range(40):
         for i in range(4):
@@ -146,6 +146,11 @@ def test_deterministic_for_a_seed_and_the_draws_do_not_depend_on_positions():
     assert _run(1, 1.0) == _run(1, 1.0)
     assert _run(1, 1.0) != _run(2, 1.0)
     assert _run(1, 1.0) == _run(1, 1000.0)  # all in range either way: the same draws
+    # node 3 out of everyone's range: what the others hear of one another is unchanged
+    near, far = _run(1, 1.0), _run(1, 1.0, last_m=2e6)
+    first3 = [[[f for f in got[j] if f[0] < 3] for j in range(3)] for got in near]
+    assert first3 == [[got[j] for j in range(3)] for got in far]
+    assert all(got[3] == [] for got in far)
 
 
 @pytest.mark.parametrize(
