@@ -19,7 +19,9 @@ What a frame sent by node i at t goes through, in this order:
    are within `comm_range_m`, and the draw is at least `mesh_drop_rate`. The loss is per
    direction, as a broadcast radio's: the consensus drops a link lost one way on both sides.
 3. Delivery `mesh_latency_ms` after the send: `deliver(t)` returns, per receiver, the frames due
-   by t in the order they fell due (ties by send order).
+   by t in the order they fell due (ties by send order). The consensus takes a message of
+   exchange k - 1 at its exchange k only, so a latency of a whole exchange period (100 ms at
+   10 Hz) or more loses every message.
 
 Counters per node (`counters`, and `summary` for a run's summary.json): frames and bytes sent
 and received, frames dropped by the caps, lost to range or to the draw, and the maxima of frames

@@ -179,3 +179,35 @@ def test_time_going_back_and_bad_nodes_are_refused():
         r.send(2.0, 3, FRAME, line(0.0, 1.0, 2.0))
     with pytest.raises(ValueError, match="pos_ned_m"):
         r.send(2.0, 0, FRAME, line(0.0, 1.0))
+
+
+def test_nodes_over_the_radio_keep_within_the_caps_and_agree():
+    """Ten nodes of the dynamic consensus exchanging real MESH_MOMENTS frames through the radio
+    at 10 Hz (a ring of 120 m spacing, 250 m range, 10 % loss, 20 ms latency) for 6 s: every
+    node sends at most 10 frames and 1500 bytes a second, nothing is dropped by the caps, and
+    the nodes' centroid estimates agree with the true centroid to a metre."""
+    from bridge.mesh_codec import MeshLink
+    from controllers.dynamic_consensus import DynamicConsensusNode
+
+    n = 10
+    ang = 2 * np.pi * np.arange(n) / n
+    pos = np.stack([190.0 * np.cos(ang), 190.0 * np.sin(ang), np.full(n, -300.0)], axis=1)
+    pos += np.array([3000.0, -1000.0, 0.0])
+    sigma = np.linspace(0.2, 0.9, n)
+    r = Radio(n, RadioConfig(comm_range_m=250.0, mesh_drop_rate=0.1, mesh_latency_ms=20.0),
+              np.random.default_rng(5))  # fmt: skip
+    nodes = [DynamicConsensusNode(i) for i in range(n)]
+    links = [MeshLink(i) for i in range(n)]
+    inbox = [[] for _ in range(n)]
+    for k in range(60):
+        t = 0.1 * k
+        for i in range(n):
+            got = [m for f in inbox[i] for m in links[i].decode(f)]
+            frame = links[i].encode(nodes[i].exchange(k, pos[i], sigma[i], got))
+            assert r.send(t + 1e-4 * i, i, frame, pos)
+        inbox = r.deliver(t + 0.099)
+    s = r.summary()
+    assert s["mesh_msgs_per_s_max"] <= 10 and s["mesh_tx_bytes_per_s_max"] <= 1500
+    assert s["mesh_dropped_by_caps"] == 0 and r.counters["lost_range"].sum() > 0
+    c = np.stack([nd.state[:3] + nd.reference_ned_m for nd in nodes])
+    assert np.abs(c - pos.mean(axis=0)).max() < 1.0
