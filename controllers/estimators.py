@@ -182,6 +182,8 @@ class ConsensusEstimator:
 _SLOT_EPS = 1e-9
 """A step within this of a slot's time runs that slot (steps at 24 Hz land on 10 Hz slots in
 float)."""
+LAG_SECANT = 5
+"""Exchanges over which a node's own lead (NodeEstimator.estimate_moments) is measured."""
 _INBOX_AHEAD = 8
 """Exchanges ahead of the next slot a received message is kept for (later ones are dropped)."""
 
@@ -219,6 +221,8 @@ class NodeEstimator:
         node_index: int,
         node: DynamicConsensusNode,
         mesh_rate_hz: float,
+        *,
+        lag_compensation: bool = True,
     ) -> None:
         if int(config.n_aircraft) != 1:
             raise ValueError(
@@ -241,6 +245,10 @@ class NodeEstimator:
         self._outbox: list[MeshState] = []
         self._next_k: int | None = None
         self._heard_of: dict[int, int] = {}  # node -> the latest exchange it was heard of in
+        self.lag_compensation = bool(lag_compensation)
+        self._hist: list[tuple] = []  # (exchange, position, sigma) of the last exchanges run
+        self._d_r = np.zeros(consensus.MOMENT_WIDTH)
+        self._pull = 0.0
         self._c_last = np.full((1, 3), np.nan)
         self._ok = False
         self._m = np.full((1, 3), np.nan)
@@ -294,10 +302,61 @@ class NodeEstimator:
             self._outbox.append(self.node.exchange(k, pos, sigma, received))
             self.exchanges += 1
             self.neighbours = len({m.node for m in received})
+            self._lag_terms(k, pos, sigma, received)
         for j in [j for j, e in self._heard_of.items() if e < k - self.forget_after]:
             del self._heard_of[j]
         self.reach = 1 + len(self._heard_of)
         return usable
+
+    def _lag_terms(self, k: int, pos: np.ndarray, sigma: float, received) -> None:
+        """The own signal's increment per exchange (about the node's reference now; the secant
+        over the last LAG_SECANT exchanges, so that a noisy reading's step is not taken for a
+        lead) and the rate at which the node's state lets go of it (alpha sum_j w_ij over the
+        neighbours heard), for `estimate_moments`."""
+        ref = self.node.reference_ned_m
+        hist = self._hist
+        if hist and k - hist[-1][0] > 2:
+            hist.clear()  # a gap: the secant would span it
+        hist.append((k, pos.copy(), sigma))
+        while len(hist) > LAG_SECANT + 1:
+            hist.pop(0)
+        self._d_r = np.zeros(consensus.MOMENT_WIDTH)
+        self._pull = 0.0
+        if len(hist) < 2 or not received:
+            return
+        k0, p0, s0 = hist[0]
+        r_now = consensus.local_moments((pos - ref)[None, :], np.array([sigma]))[0]
+        r_old = consensus.local_moments((p0 - ref)[None, :], np.array([s0]))[0]
+        self._d_r = (r_now - r_old) / (k - k0)
+        d_i = len({m.node for m in received})
+        self._pull = self.node.step * sum(
+            1.0 / (1.0 + max(d_i, int(m.heard[0]).bit_count())) for m in received
+        )
+
+    def estimate_moments(self) -> np.ndarray:
+        """The moments the node's estimate is formed from, (29,) about its reference: its
+        consensus state less its own signal's lead (with `lag_compensation`).
+
+        Why: the first-order dynamic consensus tracks moving signals with a steady error. Where
+        node i's signal moves by dr_i per exchange and the others' by dr_j, its state settles
+        near the average plus (dr_i - avg dr) / (alpha mu) (mu of I - W, 1 on a complete graph;
+        the acknowledgement's delay does not change the steady state). Its own signal is ahead
+        of the others' contributions, which reach it late: a mixture of moments of different
+        times, which is no deployment's (P loses its smallest eigenvalue, the third and fourth
+        moments the compensated form fits disagree with it). Aircraft that fly apart at
+        several m/s in a 300 m swarm move their second moments by hundreds of m^2 a tenth of
+        a second, against a vertical lambda_min(P) of about 100 m^2. Subtracting
+        dr_i / (alpha sum_j w_ij), the node's own lead at the rate its state lets go of it,
+        leaves about the average less avg dr / (alpha mu): the swarm's moments of a moment ago,
+        one consistent set. Local only (the wire carries the state itself); exact in the
+        steady state of a complete graph, a first-order correction on others (measured:
+        every node's m_d within 1 deg of the exact average's, on ten aircraft flying apart at
+        up to 13 m/s on a complete graph, against up to 6 deg without and some nodes with no
+        usable estimate at all)."""
+        x = self.node.state
+        if not self.lag_compensation or self._pull <= 0.0:
+            return x
+        return x - self._d_r / self._pull
 
     def _estimate(self) -> None:
         """The node's estimate from its state after an exchange (kept until the next one: the
@@ -305,7 +364,7 @@ class NodeEstimator:
         cfg = self.config
         reach = self.reach
         c, _, _, _, m, usable = consensus.estimates(
-            self.node.state[None, :],
+            self.estimate_moments()[None, :],
             cfg.min_lambda_m2,
             cfg.rel_lambda,
             ascent=cfg.ascent,

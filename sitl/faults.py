@@ -85,11 +85,12 @@ def parse_outage(text: str) -> tuple[int, float, float]:
     return int(m[1]), float(m[2]), float(m[3])
 
 
-def parse_kill(text: str) -> tuple[int, float]:
-    """'SYSID@T' (seconds) -> (sysid, t)."""
+def parse_kill(text: str, what: str = "kill") -> tuple[int, float]:
+    """'SYSID@T' (seconds) -> (sysid, t); `what` names it in the error (a "kill" of an aircraft,
+    a "bridge kill" of its per-aircraft bridge)."""
     m = re.fullmatch(rf"\s*([0-9]+)@({_NUM})\s*", text)
     if not m:
-        raise FaultSpecError(f"kill {text!r}: expected SYSID@T, e.g. 3@60")
+        raise FaultSpecError(f"{what} {text!r}: expected SYSID@T, e.g. 3@60")
     return int(m[1]), float(m[2])
 
 

@@ -34,8 +34,9 @@ from sitl.outputs import PLOT_FORMATS, OutputError, atomic_write
 SHEETS = ("swarm", "fixed_wing")
 """The sheets, by name; "all" (the run's figure set) draws both, one above the other."""
 SWARM_PANELS = ("3d", "top", "side", "distance", "delta", "mu", "lambda")
-CONSENSUS_PANELS = ("spread", "graph")
-"""The panels a series of estimator "consensus" adds to the swarm sheet."""
+CONSENSUS_PANELS = ("spread", "graph", "neighbours")
+"""The panels a series of estimator "consensus" adds to the swarm sheet (neighbours: with one
+bridge per aircraft, each node's neighbour count and the aircraft its estimate reaches)."""
 FIXED_WING_PANELS = ("roll_rate", "pitch_rate", "yaw_rate", "thrust", "bank", "airspeed",
                      "alpha", "height")  # fmt: skip
 PANELS = SWARM_PANELS + FIXED_WING_PANELS
@@ -215,7 +216,7 @@ def swarm_panels(series: dict) -> list[str]:
     need = dict(
         top=("pos_ned_m",), side=("pos_ned_m",), distance=("dist_source_m",),
         delta=("delta_rad",), mu=("mu_rad",), lambda_=("lambda_min_P_m2",),
-        spread=("m_d_spread_rad",), graph=("graph_connected",),
+        spread=("m_d_spread_rad",), graph=("graph_connected",), neighbours=("neighbours",),
     )  # fmt: skip
     names = ["3d"] if _has(series, "pos_ned_m") else []
     for n in (*SWARM_PANELS[1:], *CONSENSUS_PANELS):
@@ -400,7 +401,11 @@ def draw_swarm_sheet(fig, series: dict, ctx: RunContext, baseline: dict | None =
         ax.legend(loc="best", fontsize=FONT_PT - 1)
         ax.set_title(f"{letter['side']} side view", fontsize=FONT_PT + 1)
 
-    timed = [k for k in ("distance", "delta", "mu", "lambda", "spread", "graph") if k in axes]
+    timed = [
+        k
+        for k in ("distance", "delta", "mu", "lambda", "spread", "graph", "neighbours")
+        if k in axes
+    ]
     if "distance" in axes:
         ax = axes["distance"]
         d = _live(series, "dist_source_m")
@@ -473,6 +478,18 @@ def draw_swarm_sheet(fig, series: dict, ctx: RunContext, baseline: dict | None =
         ax.set_ylabel(f"share of {WINDOW_S:g} s window")
         ax.legend(loc="center right", fontsize=FONT_PT - 2)
         ax.set_title(f"{letter['graph']} communication graph", fontsize=FONT_PT + 1)
+    if "neighbours" in axes:
+        ax = axes["neighbours"]
+        nb = np.asarray(series["neighbours"], float)
+        for i in range(nb.shape[1]):
+            ax.plot(t, nb[:, i], lw=0.6, alpha=0.7, color=f"C{i % 10}")
+        if _has(series, "reach"):
+            reach = np.asarray(series["reach"], float)
+            ax.plot(t, reach.min(axis=1), color="k", lw=1.2, ls="--", label="fewest reached")
+            ax.legend(loc="lower right", fontsize=FONT_PT - 2)
+        _marks(ax, t, ctx)
+        ax.set_ylabel("nodes heard last exchange")
+        ax.set_title(f"{letter['neighbours']} each node's neighbours", fontsize=FONT_PT + 1)
     for k in timed:
         axes[k].set_xlabel(r"$t$ [s]")
     for ax in axes.values():

@@ -23,7 +23,9 @@ from bridge.transport import memory_pair
 from sitl import description
 from sitl.description import vehicle_report
 from sitl.faults import FaultyTransport
+from sitl.lockstep_nodes import NodeSwarm
 from sitl.outputs import TlogWriter, utc_text
+from sitl.scenario import bridge_kill_times
 from sitl.wiring import (
     Flight,
     FlightError,
@@ -33,6 +35,7 @@ from sitl.wiring import (
     SimClock,
     alpha_summary,
     bridge_stream,
+    coordinator_config_for,
     coordinator_for,
     faults_summary,
     limits_for,
@@ -72,17 +75,36 @@ def run_lockstep(cfg: RunConfig) -> Flight:
         links.append(link)
         tlogs.append(tl)
 
-    coord = coordinator_for(sc, limits)
-    bridge = SwarmBridge(
-        links, coord, origin=sc.geodetic_origin, timing=BridgeTiming(setpoint_hz=sc.setpoint_hz)
-    )
+    crashed: list[int] = []
+    killed: list[int] = []
+    per_aircraft = sc.bridges == "per-aircraft"
+    if per_aircraft:
+        # one bridge per aircraft, the mesh radio between them (sitl/lockstep_nodes.py); the
+        # radio's range from where the aircraft truly are (a lost one is nowhere)
+        def true_positions() -> np.ndarray:
+            gone = set(crashed) | set(killed)
+            return np.array(
+                [
+                    np.full(3, np.nan) if i + 1 in gone else s.state().pos_ned_m
+                    for i, s in enumerate(stacks)
+                ]
+            )
+
+        coord = None
+        bridge = NodeSwarm(
+            sc, links, coordinator_config_for(sc, limits), true_positions, key=key,
+            sign_t0=sign_t0, kill_at=bridge_kill_times(sc),
+        )  # fmt: skip
+    else:
+        coord = coordinator_for(sc, limits)
+        bridge = SwarmBridge(
+            links, coord, origin=sc.geodetic_origin, timing=BridgeTiming(setpoint_hz=sc.setpoint_hz)
+        )
     runlog = RunLog(sc)
     dec_ctrl = sc.physics_hz // sc.control_hz
     dec_sp = sc.physics_hz // sc.setpoint_hz
     n_steps = int(round(sc.t_end_s * sc.physics_hz))
     dt = 1.0 / sc.physics_hz
-    crashed: list[int] = []
-    killed: list[int] = []
     kill_at = {i: plan.kill_time(i + 1) for i in range(sc.n)}
     events = runlog.events
     # The live vehicles in sysid order, each as (index, stack.step, endpoint.poll,
@@ -188,6 +210,9 @@ def run_lockstep(cfg: RunConfig) -> Flight:
     released = [
         lk.sysid for lk in links if lk.engage_state.value == "released" and lk.sysid is not None
     ]
+    if per_aircraft:
+        events.extend(bridge.events)
+        events.sort(key=lambda e: (e["t_s"], e.get("sysid") or 0))
     extra = dict(
         tlog_epoch_utc=utc_text(tlogs[0].epoch_us) if tlogs else None,
         aircraft=[i + 1 for i in range(sc.n)],
@@ -199,7 +224,7 @@ def run_lockstep(cfg: RunConfig) -> Flight:
         failsafes_by_sysid=failsafes,
         released=released,
         graph_connected_fraction=runlog.graph_connected_fraction(),
-        ascent_counts=coord.ascent_counts,
+        ascent_counts=bridge.ascent_counts if per_aircraft else coord.ascent_counts,
         steps=n_steps,
         realtime_factor=t_flown / loop_wall if loop_wall > 0 else None,
         wall_s=loop_wall,
@@ -211,8 +236,10 @@ def run_lockstep(cfg: RunConfig) -> Flight:
             str(i + 1): s.status().setpoints_accepted for i, s in enumerate(stacks)
         },
         **alpha_summary([s.alpha_report for s in stacks]),
+        **(bridge.summary() if per_aircraft else {}),
     )
+    k2_report = None if per_aircraft else coord.k2_report  # (no node flies the swarm's k2)
     return Flight(
-        runlog.rec.arrays(), coord.k2_report, extra, t_flown_s=t_flown, stopped_by=stopped,
+        runlog.rec.arrays(), k2_report, extra, t_flown_s=t_flown, stopped_by=stopped,
         reason=reason, traceback=trace, write_errors=[tl.error for tl in tlogs if tl.error],
     )  # fmt: skip

@@ -198,6 +198,13 @@ CONSENSUS_SERIES_KEYS = {
     "graph_connected": (),  # the communication graph among the estimate's aircraft is connected
     "n_components": (),  # its components
 }
+NODE_SERIES_KEYS = {
+    # bridges "per-aircraft" only (sitl/lockstep_nodes.py): per node, how many nodes' messages of
+    # its last exchange arrived, and how many aircraft its estimate reaches (itself, those it
+    # heard, and theirs; controllers.estimators.NodeEstimator); 0 where its bridge does not run
+    "neighbours": ("N",),
+    "reach": ("N",),
+}
 FLOWN_SERIES_KEYS = {
     # the coordinator's runs (not the ideal unicycles'): each aircraft's flown m_d, after the
     # rate bound and the height floor (NaN where not commanded)

@@ -26,6 +26,7 @@ from bridge.outer_loop import ON_TAKEOVER
 from bridge.signing import SigningKeyError, load_signing_key
 from controllers import checks
 from controllers.airframes import DEFAULT_AIRFRAME, airframe_names, load_airframe
+from controllers.dynamic_consensus import MAX_NODES
 from controllers.fields import GaussianField
 from controllers.geodesy import GeodeticOrigin
 from controllers.source_seeking import ASCENT_FORMS
@@ -56,6 +57,8 @@ TURBULENCE_SEEDS = ("shared", "per-aircraft")
 MIN_T_END_S = 1.0
 MAX_T_END_S = 86_400.0
 MAX_CONSENSUS_ROUNDS = 1000
+BRIDGES = ("one", "per-aircraft")
+"""One bridge for the whole swarm, or one per aircraft (scenario key `bridges`)."""
 """More rounds per control tick than this is no mesh a radio could carry."""
 MAX_LATENCY_MS = 10_000.0
 """A link later than 10 s delivers nothing a 1.5 s estimate timeout can use."""
@@ -186,6 +189,17 @@ class SwarmScenario:
     comm_range_m: float = 5000.0
     mesh_drop_rate: float = 0.0
     consensus_rounds: int = 50
+    # "one" bridge for the whole swarm, or one "per-aircraft" (a companion computer each, its own
+    # estimate from a dynamic consensus over the mesh radio: sitl/lockstep_nodes.py, DESIGN.md
+    # section 9); per-aircraft implies estimator "consensus" (scenario_from_mapping sets it)
+    bridges: str = "one"
+    # the mesh radio between per-aircraft bridges (sitl/radio.py): messages a second per node
+    # (one consensus exchange per slot), the delivery latency, and the bytes a second a node may
+    # send; comm_range_m and mesh_drop_rate are its range and loss (per direction)
+    mesh_rate_hz: float = 10.0
+    mesh_latency_ms: float = 20.0
+    mesh_bandwidth_bps: float = 1500.0
+    bridge_kills: tuple[str, ...] = ()  # "SYSID@T": that aircraft's bridge ends at T
     # the field sensor of each vehicle (aircraft/sensor.py), applied where the vehicle measures:
     # reading = sigma (1 + reading_noise_rel e_rel) + reading_noise_abs e_abs, with e_rel, e_abs
     # unit-variance noise, white (reading_noise_tau_s = 0) or first-order Gauss-Markov of
@@ -322,11 +336,12 @@ _CHOICES = {
     "turbulence": TURBULENCE,
     "turbulence_seeds": TURBULENCE_SEEDS,
     "estimator": ("central", "consensus"),
+    "bridges": BRIDGES,
     "ascent": ASCENT_FORMS,
     "desired_roll": DESIRED_ROLLS,
 }
 _VECTORS = {"origin": 3, "source_ned_m": 3, "field_scale_m": 3, "wind_ned_mps": 3}
-_STRING_LISTS = ("link_outages", "kills")
+_STRING_LISTS = ("link_outages", "kills", "bridge_kills")
 _FAULT_KEYS = (
     ("drop rate", "drop_rate"),
     ("latency", "latency_ms"),
@@ -484,14 +499,15 @@ def _validate(s: SwarmScenario) -> None:
             "consensus_rounds",
             f"must be in [1, {MAX_CONSENSUS_ROUNDS}], got {s.consensus_rounds}",
         )
-    if s.estimator == "consensus" and (s.realtime or s.model != "jsbsim"):
+    if s.estimator == "consensus" and s.bridges == "one" and (s.realtime or s.model != "jsbsim"):
         raise bad(
             "estimator",
-            "consensus is lockstep-only for now (the jsbsim model without --realtime); "
-            "use estimator central there",
+            "consensus in one bridge is lockstep-only (the jsbsim model without --realtime); "
+            "use estimator central there, or bridges per-aircraft",
             "realtime",
             "model",
         )
+    _validate_mesh(s)
     if why := checks.either(s.on_takeover, ON_TAKEOVER):
         raise bad("on_takeover", why)
     try:
@@ -523,6 +539,61 @@ def _validate(s: SwarmScenario) -> None:
                 )
     if any(abs(w) > 40.0 for w in s.wind_ned_mps):
         raise bad("wind_ned_mps", f"wind above 40 m/s is beyond the airframe, got {s.wind_ned_mps}")
+
+
+def _validate_mesh(s: SwarmScenario) -> None:
+    """The per-aircraft bridges' keys and the mesh radio's."""
+    bad = key_error
+    if s.bridges == "per-aircraft":
+        if s.estimator != "consensus":
+            raise bad(
+                "bridges",
+                f"per-aircraft bridges each estimate from the mesh (estimator consensus); "
+                f"estimator {s.estimator!r} is one bridge's",
+                "estimator",
+            )
+        if s.model != "jsbsim":
+            raise bad("bridges", f"per-aircraft needs model jsbsim, got {s.model!r}", "model")
+        if s.n > MAX_NODES:
+            raise bad("bridges", f"per-aircraft takes at most {MAX_NODES} aircraft, got {s.n}", "n")
+    if why := checks.in_interval(s.mesh_rate_hz, 0.0, float(s.setpoint_hz), "Hz", open_low=True):
+        raise bad("mesh_rate_hz", why + " (one exchange per slot, at most one per setpoint tick)",
+                  "setpoint_hz")  # fmt: skip
+    # a message goes at the first setpoint tick of its slot and must arrive by the next slot
+    room_ms = 1000.0 / s.mesh_rate_hz - 1000.0 / s.setpoint_hz
+    if why := checks.in_interval(s.mesh_latency_ms, 0.0, max(room_ms, 0.0), "ms"):
+        raise bad(
+            "mesh_latency_ms",
+            f"{why}: a message sent up to one setpoint tick into its slot and later than the "
+            f"slot's end (1000 / mesh_rate_hz - 1000 / setpoint_hz = {room_ms:.1f} ms) misses "
+            "its exchange",
+            "mesh_rate_hz",
+            "setpoint_hz",
+        )
+    if why := checks.positive(s.mesh_bandwidth_bps):
+        raise bad("mesh_bandwidth_bps", why)
+    if s.bridge_kills and s.bridges != "per-aircraft":
+        raise bad("bridge_kills", "ends a per-aircraft bridge: needs bridges per-aircraft",
+                  "bridges")  # fmt: skip
+    for text in s.bridge_kills:
+        try:
+            sysid, t = parse_kill(text, "bridge kill")
+        except FaultSpecError as exc:
+            raise bad("bridge_kills", str(exc)) from None
+        if not 1 <= sysid <= s.n:
+            raise bad("bridge_kills", f"{text!r}: system id {sysid} is not one of 1..{s.n}", "n")
+        if t >= s.t_end_s:
+            raise bad("bridge_kills", f"{text!r} is at {t:g} s, not before the run's end "
+                      f"(t_end_s = {s.t_end_s:g} s): it would never happen", "t_end_s")  # fmt: skip
+
+
+def bridge_kill_times(s: SwarmScenario) -> dict[int, float]:
+    """{node index: when its bridge ends} from bridge_kills (the earliest per aircraft)."""
+    out: dict[int, float] = {}
+    for text in s.bridge_kills:
+        sysid, t = parse_kill(text)
+        out[sysid - 1] = min(t, out.get(sysid - 1, math.inf))
+    return out
 
 
 def _validate_sensor(s: SwarmScenario) -> None:
@@ -613,6 +684,18 @@ KEY_HELP: dict[str, tuple[str, str]] = {
     "comm_range_m": ("m", "consensus: aircraft within this range hear each other"),
     "mesh_drop_rate": ("", "consensus: probability a mesh link is lost for a tick, in [0, 1)"),
     "consensus_rounds": ("", f"consensus: rounds per control tick, 1 to {MAX_CONSENSUS_ROUNDS}"),
+    "bridges": (
+        "",
+        "one bridge for the swarm, or per-aircraft (a node each over the mesh radio; implies "
+        "estimator consensus)",
+    ),
+    "mesh_rate_hz": ("Hz", "per-aircraft: mesh messages a second per node, at most setpoint_hz"),
+    "mesh_latency_ms": (
+        "ms",
+        "per-aircraft: mesh delivery latency, at most 1000 / mesh_rate_hz - 1000 / setpoint_hz",
+    ),
+    "mesh_bandwidth_bps": ("B/s", "per-aircraft: bytes a second a node may send on the mesh"),
+    "bridge_kills": ("s", 'per-aircraft: list of "SYSID@T": that aircraft\'s bridge ends at T'),
     "reading_noise_rel": (
         "",
         f"each vehicle's field sensor: noise standard deviation relative to the reading, in "
@@ -715,6 +798,14 @@ def scenario_from_mapping(values: dict, base: SwarmScenario | None = None) -> Sw
         # an airspeed nobody gave stays the airframe's cruise, also in the scenario made here
         # (so that a file without one, then --airframe, flies that airframe's own cruise)
         changes["airspeed_mps"] = None
+    if (
+        changes.get("bridges") == "per-aircraft"
+        and "estimator" not in changes
+        and base.estimator == "central"
+    ):
+        # per-aircraft bridges estimate from the mesh: consensus unless central is asked for
+        # (which the checks then refuse, naming both keys)
+        changes["estimator"] = "consensus"
     if (
         "n" in changes
         and "spread_horizontal_m" not in changes

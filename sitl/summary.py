@@ -71,6 +71,14 @@ def summarise(cfg: RunConfig, flight: Flight, limits: fw.FixedWingLimits) -> dic
         **estimator_figures(sc, s, t_reach),
         **guidance_figures(s, t_reach, limits.turn_rate_max_rps(sc.airspeed_mps)),
     )
+    # one bridge per aircraft: the runner's mesh keys (sitl/lockstep_nodes.py) replace these
+    summary.update(
+        bridges=sc.bridges,
+        nodes=None,
+        mesh_msgs_per_s_max=None,
+        mesh_tx_bytes_per_s_max=None,
+        mesh_latency_ms=None,
+    )
     summary.update(flight.extra)
     summary.update(ascent_figures(sc, summary.get("ascent_counts")))
     summary.update(

@@ -44,6 +44,7 @@ from sitl.lockstep import run_lockstep
 from sitl.outputs import PLOT_FORMATS, OutputError, atomic_write, first_time_within
 from sitl.realtime import run_realtime
 from sitl.scenario import (
+    BRIDGES,
     DEFAULT_SPREAD_M,
     ScenarioError,
     SwarmScenario,
@@ -452,7 +453,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--mesh-drop-rate",
         type=float,
         metavar="P",
-        help="consensus: probability that a mesh link is lost for a control tick, in [0, 1) "
+        help="consensus: probability that a mesh link is lost for a control tick (per-aircraft: "
+        "that a node misses a message), in [0, 1) "
         f"(default {_D.mesh_drop_rate:g})",
     )
     e.add_argument(
@@ -460,6 +462,39 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         metavar="K",
         help=f"consensus: rounds of averaging per control tick (default {_D.consensus_rounds})",
+    )
+    e.add_argument(
+        "--bridges",
+        choices=BRIDGES,
+        help="one bridge for the swarm, or per-aircraft: a node each that estimates from what "
+        "it hears over the mesh radio (implies --estimator consensus; default "
+        f"{_D.bridges})",
+    )
+    e.add_argument(
+        "--mesh-rate-hz",
+        type=float,
+        metavar="HZ",
+        help=f"per-aircraft: mesh messages a second per node (default {_D.mesh_rate_hz:g} Hz)",
+    )
+    e.add_argument(
+        "--mesh-latency-ms",
+        type=float,
+        metavar="MS",
+        help=f"per-aircraft: mesh delivery latency (default {_D.mesh_latency_ms:g} ms)",
+    )
+    e.add_argument(
+        "--mesh-bandwidth-bps",
+        type=float,
+        metavar="B",
+        help="per-aircraft: bytes a second a node may send on the mesh (default "
+        f"{_D.mesh_bandwidth_bps:g} B/s)",
+    )
+    e.add_argument(
+        "--kill-bridge",
+        action="append",
+        metavar="SYSID@T",
+        help="per-aircraft: aircraft SYSID's bridge ends at T s (its autopilot falls back to "
+        "HOLD), before --t-end-s (repeatable; default none)",
     )
     p.add_argument(
         "--signing-key",
@@ -504,6 +539,8 @@ _FLAG_KEYS = {
     "desired_roll": "desired_roll",
     "comm_range_m": "comm_range_m",
     "mesh_drop_rate": "mesh_drop_rate", "consensus_rounds": "consensus_rounds",
+    "bridges": "bridges", "mesh_rate_hz": "mesh_rate_hz", "mesh_latency_ms": "mesh_latency_ms",
+    "mesh_bandwidth_bps": "mesh_bandwidth_bps", "kill_bridge": "bridge_kills",
     "alt_m": "alt_m", "spread_m": "spread_horizontal_m",
     "spread_vertical_m": "spread_vertical_m",
     "reading_noise_rel": "reading_noise_rel", "reading_noise_abs": "reading_noise_abs",

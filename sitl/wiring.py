@@ -24,7 +24,12 @@ from controllers.coordinator_output import SwarmStatus
 from controllers.types import G_MPS2
 from sitl import memory
 from sitl.faults import FaultPlan
-from sitl.outputs import CONSENSUS_SERIES_KEYS, FLOWN_SERIES_KEYS, SeriesRecorder
+from sitl.outputs import (
+    CONSENSUS_SERIES_KEYS,
+    FLOWN_SERIES_KEYS,
+    NODE_SERIES_KEYS,
+    SeriesRecorder,
+)
 from sitl.scenario import MIN_AIRCRAFT, SwarmScenario
 
 LOG_EVERY_TICKS = 3
@@ -195,32 +200,35 @@ def mesh_for(sc: SwarmScenario) -> DiskMesh | None:
     return DiskMesh(sc.comm_range_m, sc.mesh_drop_rate, rng)
 
 
+def coordinator_config_for(sc: SwarmScenario, limits: fw.FixedWingLimits):
+    """The swarm coordinator's config of a scenario (`coordinator_for`'s)."""
+    return guidance.coordinator_config(
+        load_airframe(sc.airframe),
+        airspeed_cmd_mps=sc.airspeed_mps,
+        limits=limits,
+        n_aircraft=sc.n,
+        field_mode=sc.field,
+        field=sc.gaussian_field(),
+        mu_star_rad=sc.mu_star_rad,
+        # a state goes stale 0.5 s after its telemetry (bridge/link.py): a silent aircraft
+        # leaves the estimate 2 s after it was last heard
+        timeout_s=COORDINATOR_TIMEOUT_S,
+        min_height_m=sc.min_height_m,
+        # an autopilot that takes body rates only needs no attitude form of the setpoint
+        attitude_form=dialect_for(sc.autopilot).uses_attitude_setpoint,
+        estimator=sc.estimator,
+        ascent=sc.ascent,
+        desired_roll=sc.desired_roll,
+        consensus_rounds=sc.consensus_rounds,
+    )
+
+
 def coordinator_for(sc: SwarmScenario, limits: fw.FixedWingLimits) -> Coordinator:
     """The swarm coordinator of a scenario: the airframe's limits, throttle model and energy
     settings (aircraft.guidance), the scenario's field and height floor, and with estimator
-    "consensus" its mesh."""
-    return Coordinator(
-        guidance.coordinator_config(
-            load_airframe(sc.airframe),
-            airspeed_cmd_mps=sc.airspeed_mps,
-            limits=limits,
-            n_aircraft=sc.n,
-            field_mode=sc.field,
-            field=sc.gaussian_field(),
-            mu_star_rad=sc.mu_star_rad,
-            # a state goes stale 0.5 s after its telemetry (bridge/link.py): a silent aircraft
-            # leaves the estimate 2 s after it was last heard
-            timeout_s=COORDINATOR_TIMEOUT_S,
-            min_height_m=sc.min_height_m,
-            # an autopilot that takes body rates only needs no attitude form of the setpoint
-            attitude_form=dialect_for(sc.autopilot).uses_attitude_setpoint,
-            estimator=sc.estimator,
-            ascent=sc.ascent,
-            desired_roll=sc.desired_roll,
-            consensus_rounds=sc.consensus_rounds,
-        ),
-        mesh=mesh_for(sc),
-    )
+    "consensus" its mesh. (With bridges "per-aircraft" each node builds its own from
+    `coordinator_config_for`: sitl/lockstep_nodes.py.)"""
+    return Coordinator(coordinator_config_for(sc, limits), mesh=mesh_for(sc))
 
 
 def bridge_stream(key: bytes | None, sign_t0: int) -> MavlinkStream:
@@ -290,7 +298,11 @@ class RunLog:
     def __init__(self, sc: SwarmScenario) -> None:
         self.rec = SeriesRecorder(
             sc.n,
-            {**FLOWN_SERIES_KEYS, **(CONSENSUS_SERIES_KEYS if sc.estimator == "consensus" else {})},
+            {
+                **FLOWN_SERIES_KEYS,
+                **(CONSENSUS_SERIES_KEYS if sc.estimator == "consensus" else {}),
+                **(NODE_SERIES_KEYS if sc.bridges == "per-aircraft" else {}),
+            },
         )
         self.src = sc.source
         self.events: list[dict] = []
@@ -364,7 +376,9 @@ class RunLog:
                     st.R_ned_frd,
                     st.airspeed_mps,
                 )
-        self.log(tick.t_s, pos, vel, R, V, row_from_output(tick.output))
+        # one bridge per aircraft: the nodes' own columns (sitl/lockstep_nodes.py's NodesTick)
+        more = getattr(tick, "row", None) or {}
+        self.log(tick.t_s, pos, vel, R, V, {**row_from_output(tick.output), **more})
 
 
 def row_from_output(out) -> dict:
