@@ -69,7 +69,7 @@ PR_SET_PDEATHSIG = 1  # linux/prctl.h
 _LIBC = ctypes.CDLL(None, use_errno=True) if sys.platform.startswith("linux") else None
 
 
-def _vehicle_preexec(parent_pid: int) -> Callable[[], None]:
+def _vehicle_preexec(parent_pid: int, niceness: int = VEHICLE_NICENESS) -> Callable[[], None]:
     """What a vehicle process does between fork and exec: its own process group (a terminal's
     Ctrl-C reaches the runner, which stops the vehicles after writing what was flown), SIGTERM
     when the runner dies however it dies (Linux's parent-death signal, checked against a runner
@@ -81,7 +81,7 @@ def _vehicle_preexec(parent_pid: int) -> Callable[[], None]:
             _LIBC.prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
             if os.getppid() != parent_pid:
                 os._exit(1)
-        os.nice(VEHICLE_NICENESS)
+        os.nice(niceness)
 
     return preexec
 
@@ -326,6 +326,11 @@ NODE_NICENESS = 0
 slots must keep time, where the vehicles' physics only has to keep up on average (measured on a
 loaded machine, nodes at niceness 5 ran their 24 Hz ticks at 5 Hz and sent 3.7 of their 10
 messages a second)."""
+NODES_VEHICLE_NICENESS = 5
+"""A per-aircraft run's vehicles: below the nodes, which need little CPU each (3 % of a core
+measured at N = 10) but must keep time, and not at the one bridge's VEHICLE_NICENESS, at which
+any other load on the machine starves them (measured at a load average of 18 on 2 cores: a
+vehicle's simulated time 10.8 s at the run's 24 s)."""
 NODE_START_MARGIN_WALL_S = 0.3
 """The swarm's t = 0 is this long after the last node said it is ready."""
 NODE_STOP_WAIT_WALL_S = 8.0
@@ -515,7 +520,7 @@ def run_realtime_nodes(cfg: RunConfig) -> Flight:
             errlogs.append(errlog)
             vprocs.append(subprocess.Popen(
                 vehicle_command(desc), stdout=subprocess.PIPE, stderr=errlog, text=True, env=env,
-                preexec_fn=_vehicle_preexec(os.getpid()),
+                preexec_fn=_vehicle_preexec(os.getpid(), NODES_VEHICLE_NICENESS),
             ))  # fmt: skip
         for i, p in enumerate(vprocs):
             line = p.stdout.readline()

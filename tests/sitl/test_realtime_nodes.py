@@ -73,7 +73,7 @@ def _cleanup(port: int, p: subprocess.Popen) -> None:
 )  # a port range of its own per test
 def test_a_run_ends_every_node_and_kill_bridge_leaves_its_aircraft_in_hold(tmp_path, port):
     out = tmp_path / "run"
-    p = _swarm(out, port, "--t-end-s", "24", "--kill-bridge", "2@8")
+    p = _swarm(out, port, "--t-end-s", "24", "--kill-bridge", "2@10")
     try:
         _, err = p.communicate(timeout=120)
     finally:
@@ -87,24 +87,27 @@ def test_a_run_ends_every_node_and_kill_bridge_leaves_its_aircraft_in_hold(tmp_p
     assert len(set(pids)) == N and os.getpid() not in pids
     assert not any(_alive(pid) for pid in pids)  # each ended with the run
     assert _pids(port) == {"node": [], "vehicle": []}
-    # the killed node: ended outright at 8 s (no stats, SIGKILL), its aircraft in HOLD by its own
+    # the killed node: ended outright at 10 s (no stats, SIGKILL), its aircraft in HOLD by its own
     # failsafe; the others stopped cleanly, released theirs, and said what they sent
     assert nodes[2]["killed"] and nodes[2]["exit_status"] == -signal.SIGKILL
     assert nodes[2]["stats"] is None
-    assert s["final_modes"]["2"] == "AUTO.LOITER"
-    assert s["failsafes_by_sysid"]["2"] >= 1
-    modes = [m["mode"] for m in s["faults"]["links"]["2"]["mode_changes"]]
-    assert "OFFBOARD" in modes and modes[-1] == "AUTO.LOITER"
+    # (a vehicle starved of CPU by other load on the machine falls behind the run's time: its
+    # simulated time at the end says so in the message)
+    seen = (s["faults"]["links"]["2"]["mode_changes"], s["vehicle_stats"]["2"])
+    assert s["final_modes"]["2"] == "AUTO.LOITER", seen
+    assert s["failsafes_by_sysid"]["2"] >= 1, seen
+    modes = [m["mode"] for m in seen[0]]
+    assert "OFFBOARD" in modes and modes[-1] == "AUTO.LOITER", seen
     for i in (1, 3, 4):
         assert nodes[i]["exit_status"] == 0 and nodes[i]["stats"]["sysid"] == i
-        assert nodes[i]["msgs_sent"] > nodes[2]["msgs_sent"]  # they went on after 8 s
+        assert nodes[i]["msgs_sent"] > nodes[2]["msgs_sent"]  # they went on after 10 s
     # the radio's caps, per second of run time, on the frames that really crossed
     assert 0 < s["mesh_msgs_per_s_max"] <= 10
     assert 0 < s["mesh_tx_bytes_per_s_max"] <= 1500
     assert s["mesh_latency_ms"] == 20.0
     # node 2's own record stops at its kill; the series has each node's neighbour count
     rows = [json.loads(x) for x in (out / "node-2.jsonl").read_text().splitlines()]
-    assert rows and 6.0 < rows[-1]["t_s"] < 8.5
+    assert rows and 8.0 < rows[-1]["t_s"] < 10.5
 
 
 @pytest.mark.parametrize(
