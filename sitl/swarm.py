@@ -648,6 +648,13 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
             f"estimator's mesh, and the estimator is {sc.estimator}, which has none: give "
             f"--estimator consensus, or leave {'it' if len(mesh) == 1 else 'them'} out"
         )
+    radio = [given[_FLAG_KEYS[d]] for d in _NODE_FLAGS if getattr(args, d) is not None]
+    if radio and sc.bridges != "per-aircraft":
+        raise ScenarioError(
+            f"{', '.join(radio)}: {'sets' if len(radio) == 1 else 'set'} the mesh radio between "
+            "per-aircraft bridges, and the run has one bridge: give --bridges per-aircraft, or "
+            f"leave {'it' if len(radio) == 1 else 'them'} out"
+        )
     return RunConfig(
         scenario=sc,
         out_dir=args.out,
@@ -660,6 +667,8 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
 
 _CONSENSUS_FLAGS = ("comm_range_m", "mesh_drop_rate", "consensus_rounds")
 """The flags of the consensus estimator's mesh, which no other estimator has."""
+_NODE_FLAGS = ("mesh_rate_hz", "mesh_latency_ms", "mesh_bandwidth_bps", "kill_bridge")
+"""The flags of the per-aircraft bridges' radio, which one bridge has not."""
 EXIT_SIGNAL = {"SIGINT": 130, "SIGTERM": 143, "error": 1}
 EXIT_DEGENERATE = 3
 
