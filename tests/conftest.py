@@ -54,6 +54,7 @@ SLOW: dict[str, tuple[str, ...]] = {
     "sitl/test_campaign_stats.py": ("*campaign_png*",),
     "sitl/test_figures.py": ("*drawn*", "*sitl_plot_redraws*"),
     "sitl/test_consensus_runs.py": EVERY,
+    "sitl/test_per_aircraft_flight.py": EVERY,
     "sitl/test_reading_noise.py": EVERY,
     "sitl/test_ascent_flown.py": EVERY,
     "sitl/test_faults.py": EVERY,
