@@ -72,6 +72,7 @@ SLOW: dict[str, tuple[str, ...]] = {
     "bridge/test_fuzz.py": EVERY,
     "aircraft/test_flight_stack.py": ("*every_parameter*",),
     "controllers/test_coordinator.py": ("*closed_loop*",),
+    "controllers/test_estimators.py": ("*flies_apart*",),
     "controllers/test_attitude.py": ("*prop2*",),
 }
 

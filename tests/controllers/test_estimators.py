@@ -260,3 +260,43 @@ def test_a_node_estimator_is_for_one_aircraft_and_its_own_consensus_node():
         estimators.NodeEstimator(NODE_CFG, 2, DynamicConsensusNode(1), 10.0)
     with pytest.raises(ValueError, match="mesh_rate_hz"):
         estimators.NodeEstimator(NODE_CFG, 0, DynamicConsensusNode(0), 0.0)
+
+
+def _moving_error_deg(lag_compensation: bool, exchanges: int = 40) -> float:
+    """Six nodes on a complete mesh flying apart (headings 20 deg apart, 25 m/s): the largest
+    angle between a node's m_d_i and the exact average's at the last exchange."""
+    from controllers.dynamic_consensus import DynamicConsensusNode
+
+    n = 6
+    nodes = [
+        estimators.NodeEstimator(
+            NODE_CFG, i, DynamicConsensusNode(i), MESH_HZ, lag_compensation=lag_compensation
+        )
+        for i in range(n)
+    ]
+    heading = np.radians(np.linspace(-10.0, 10.0, n) + 20.0)
+    vel = 25.0 * np.c_[np.cos(heading), np.sin(heading), np.zeros(n)]
+    one = np.ones(1, bool)
+    out = [[] for _ in range(n)]
+    for k in range(exchanges):
+        pos = SWARM_NED_M[:n] + vel * k / MESH_HZ
+        sigma = _sigma(pos)
+        for i, e in enumerate(nodes):
+            e.receive([m for j in range(n) if j != i for m in out[j]])
+        rows = []
+        for i, e in enumerate(nodes):
+            rows.append(e.rows(k / MESH_HZ, pos[i : i + 1], sigma[i : i + 1], one, one,
+                               np.full(3, np.nan), True, False))  # fmt: skip
+        out = [e.take_outgoing() for e in nodes]
+    _, m = _exact(pos, sigma, n)
+    return max(
+        float(np.degrees(np.arccos(np.clip(r.m_est[0] @ m, -1, 1)))) if r.follow[0] else 180.0
+        for r in rows
+    )
+
+
+def test_a_nodes_own_lead_taken_out_its_estimate_tracks_a_swarm_that_flies_apart():
+    # the first-order consensus alone: each node's own moments ahead of the others' (28.7 deg
+    # off at 40 exchanges); less its own lead, 1.25 deg
+    assert _moving_error_deg(True) < 2.0
+    assert _moving_error_deg(False) > 10.0
