@@ -4,7 +4,8 @@
         [--source-ned N,E,D] [--field-scale-m S[,S,S]] [--origin LAT,LON,ALT] [--airframe NAME]
         [--airspeed-mps V]
         [--ascent compensated|paper] [--desired-roll ...] [--min-height-m H] [--mu-star-deg M]
-        [--dialect px4|ardupilot] [--setpoint-hz F] [--mesh-rate-hz F] [--signing-key FILE]
+        [--dialect px4|ardupilot] [--setpoint-hz F] [--mesh-rate-hz F] [--mesh-bandwidth-bps B]
+        [--signing-key FILE]
         [--speedup X] [--epoch-unix-s T | --start-on-stdin] [--duration-s S]
         [--record FILE.jsonl] [--quiet]
 
@@ -74,12 +75,64 @@ log = logging.getLogger(__name__)
 
 EXIT_NO_VEHICLE = 1
 DEFAULT_MESH_RATE_HZ = 10.0
+DEFAULT_MESH_BANDWIDTH_BPS = 1500.0
 COORDINATOR_TIMEOUT_S = 1.5
 """A state goes stale 0.5 s after its telemetry: the node's own aircraft leaves its estimate 2 s
 after it was last heard (the value of the swarm runners, sitl/wiring.py)."""
 RECORD_EVERY_TICKS = 3
 _MAX_SLEEP_WALL_S = 0.01
 RELEASE_WAIT_WALL_S = 5.0
+
+
+class SendPacer:
+    """The node's own radio discipline: at most `rate_hz` frames and `bandwidth_bps` bytes in any
+    window of 1 s + `margin_s` of its clock, a frame over either held until the window lets it
+    go (not sent to be dropped by the radio's caps, sitl/radio.py, which count the same sliding
+    window). One exchange a slot keeps within the caps on average; it is the jitter of the
+    exchange's time within its slot (the first setpoint tick after the slot's start, later on a
+    busy computer) that would put rate + 1 frames in some window. A frame held longer than one
+    slot would miss its exchange at the receivers: it is dropped (`dropped`). No margin by
+    default: one exchange a slot is exactly the cap, so any margin would hold frames ever longer
+    (10 per 1.01 s is less than 10 a second) until they are dropped; the radio's own clock (the
+    relay's, which stamps a frame when it reads it) may still see rate + 1 in a window when it
+    read an earlier frame later than a later one."""
+
+    def __init__(self, rate_hz: float, bandwidth_bps: float, margin_s: float = 0.0) -> None:
+        self.rate_hz = float(rate_hz)
+        self.bandwidth_bps = float(bandwidth_bps)
+        self.window_s = 1.0 + float(margin_s)
+        self.sent: list[tuple[float, int]] = []  # (t, size) within the window
+        self.queue: list[tuple[float, bytes]] = []  # (offered at, frame)
+        self.held = 0
+        self.dropped = 0
+
+    def offer(self, t_s: float, frames: list[bytes]) -> None:
+        self.queue.extend((t_s, bytes(f)) for f in frames)
+
+    def take(self, t_s: float) -> list[bytes]:
+        """The frames that may go at t_s, oldest first."""
+        self.sent = [e for e in self.sent if e[0] > t_s - self.window_s]
+        out = []
+        while self.queue:
+            t0, frame = self.queue[0]
+            if t_s - t0 > 1.0 / self.rate_hz:
+                self.queue.pop(0)
+                self.dropped += 1
+                continue
+            size = sum(n for _, n in self.sent)
+            if len(self.sent) + 1 > self.rate_hz or size + len(frame) > self.bandwidth_bps:
+                break
+            self.queue.pop(0)
+            self.held += t_s > t0
+            self.sent.append((t_s, len(frame)))
+            out.append(frame)
+        return out
+
+    def next_t_s(self) -> float:
+        """When a held frame may go next (inf with none held)."""
+        if not self.queue or not self.sent:
+            return math.inf
+        return self.sent[0][0] + self.window_s
 
 
 class NodeRefusedError(Exception):
@@ -150,6 +203,12 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--dialect", default="px4", choices=("px4", "ardupilot"))
     p.add_argument("--setpoint-hz", type=float, default=24.0)
     p.add_argument("--mesh-rate-hz", type=float, default=DEFAULT_MESH_RATE_HZ)
+    p.add_argument(
+        "--mesh-bandwidth-bps",
+        type=float,
+        default=DEFAULT_MESH_BANDWIDTH_BPS,
+        help="bytes a second the node may send on the mesh (its radio's)",
+    )
     p.add_argument(
         "--signing-key",
         type=Path,
@@ -226,7 +285,7 @@ def check_args(args: argparse.Namespace) -> None:
     """NodeRefusedError naming the first bad option."""
     if not 1 <= args.sysid <= MAX_NODES:
         raise NodeRefusedError(f"--sysid must be in 1..{MAX_NODES}, got {args.sysid}")
-    for name in ("mesh_rate_hz", "speedup", "setpoint_hz", "wait_s"):
+    for name in ("mesh_rate_hz", "mesh_bandwidth_bps", "speedup", "setpoint_hz", "wait_s"):
         if why := checks.positive(getattr(args, name)):
             raise NodeRefusedError(f"--{name.replace('_', '-')} {why}")
     if args.duration_s is not None and (why := checks.positive(args.duration_s)):
@@ -357,6 +416,7 @@ def run(args: argparse.Namespace, stop: _Stop) -> int:
         while now() < 0.0 and not stop.event.is_set():  # the swarm's start
             mesh_tr.recv()  # frames of a mesh that has not started are not ours yet
             time.sleep(min(0.05, -now() / args.speedup))
+        pacer = SendPacer(args.mesh_rate_hz, args.mesh_bandwidth_bps)
         rec = open(args.record, "a") if args.record else None  # noqa: SIM115
         try:
             node.engage(now())
@@ -368,7 +428,8 @@ def run(args: argparse.Namespace, stop: _Stop) -> int:
                 for data in mesh_tr.recv():
                     node.receive_mesh(data, t)
                 tick = node.step(t)
-                for frame in node.mesh_out():
+                pacer.offer(t, node.mesh_out())
+                for frame in pacer.take(t):
                     mesh_tr.send(frame)
                 if tick is not None:
                     ticks += 1
@@ -376,7 +437,11 @@ def run(args: argparse.Namespace, stop: _Stop) -> int:
                         rec.write(json.dumps(record_row(t, tick.output, _node_extra(node)))
                                   + "\n")  # fmt: skip
                         rec.flush()
-                wake = min(node.bridge.next_setpoint_t_s, t + _MAX_SLEEP_WALL_S * args.speedup)
+                wake = min(
+                    node.bridge.next_setpoint_t_s,
+                    pacer.next_t_s(),
+                    t + _MAX_SLEEP_WALL_S * args.speedup,
+                )
                 sleep = (wake - now()) / args.speedup
                 if sleep > 0:
                     time.sleep(sleep)
@@ -390,7 +455,8 @@ def run(args: argparse.Namespace, stop: _Stop) -> int:
                 rec.close()
         stats = dict(sysid=args.sysid, pid=os.getpid(), cpu_s=time.process_time() - cpu0,
                      stopped_by=stop.signame,
-                     setpoints_sent=link.counters.setpoints_sent,
+                     setpoints_sent=link.counters.setpoints_sent, paced_held=pacer.held,
+                     paced_dropped=pacer.dropped,
                      **dataclasses.asdict(node.counters))  # fmt: skip
         print("stats " + json.dumps(stats), flush=True)
         return 0

@@ -358,6 +358,7 @@ def node_command(sc, i: int, mesh_url: str, record: str) -> list[str]:
         "--mu-star-deg", repr(math.degrees(sc.mu_star_rad)), "--dialect", sc.autopilot,
         "--setpoint-hz", repr(float(sc.setpoint_hz)),
         "--mesh-rate-hz", repr(float(sc.mesh_rate_hz)),
+        "--mesh-bandwidth-bps", repr(float(sc.mesh_bandwidth_bps)),
         "--speedup", repr(float(sc.speedup)), "--start-on-stdin", "--record", record, "--quiet",
     ]  # fmt: skip
     if sc.min_height_m is not None:

@@ -166,6 +166,48 @@ def test_relay_frames_survive_as_the_bytes_a_node_decodes(mesh):
     np.testing.assert_array_equal(got.moments, state.moments)
 
 
+def test_node_pacer_keeps_jittered_exchanges_within_the_radios_caps():
+    """One exchange a slot, each sent at the first tick after its slot's start plus a random delay
+    (a busy computer): straight to the radio some windows hold 11 frames and the radio drops
+    them; through the node's pacer none is dropped and each frame waits a few ms at most."""
+    from sitl.radio import Radio
+
+    rng = np.random.default_rng(1)
+    cfg = RadioConfig(comm_range_m=100.0, mesh_latency_ms=0.0)  # 10 a second, 1500 B/s
+    pos = line(0.0, 10.0)
+    frame = bytes(150)
+    times = np.arange(300) / 10.0 + rng.uniform(0.0, 0.06, 300)
+    bare = Radio(2, cfg, np.random.default_rng(0))
+    for t in times:
+        bare.send(t, 0, frame, pos)
+    assert bare.counters["dropped_rate"][0] + bare.counters["dropped_bandwidth"][0] > 0
+    paced = Radio(2, cfg, np.random.default_rng(0))
+    pacer = node_cli.SendPacer(10.0, 1500.0)
+    waits = []
+    clock = np.round(np.arange(0.0, 31.0, 0.004), 6)  # the node's loop, every 4 ms
+    k = 0
+    for t in clock:
+        while k < len(times) and times[k] <= t:
+            pacer.offer(t, [frame])
+            offered = t
+            k += 1
+        for f in pacer.take(t):
+            assert paced.send(t, 0, f, pos)
+            waits.append(t - offered)
+    assert paced.counters["tx_msgs"][0] == 300 and pacer.dropped == 0
+    assert paced.counters["tx_msgs_per_s_max"][0] <= 10
+    assert paced.counters["tx_bytes_per_s_max"][0] <= 1500
+    assert pacer.held > 0 and max(waits) < 0.07
+
+
+def test_node_pacer_drops_a_frame_held_past_its_slot():
+    pacer = node_cli.SendPacer(10.0, 300.0)  # two 150-byte frames a second
+    pacer.offer(0.0, [bytes(150), bytes(150), bytes(150)])
+    assert len(pacer.take(0.0)) == 2
+    assert pacer.take(0.05) == [] and pacer.next_t_s() == pytest.approx(1.0)
+    assert pacer.take(0.2) == [] and pacer.dropped == 1  # 0.2 s old: its exchange has passed
+
+
 # --- the node's command line -----------------------------------------------------------------
 
 
@@ -185,6 +227,7 @@ def test_node_command_builds_the_scenarios_coordinator_for_one_aircraft(changes)
     assert argv[1:4] == ["-m", "bridge", "--node"]
     args = node_cli.parser().parse_args(argv[4:])
     assert args.sysid == 3 and args.connect == f"udpin:127.0.0.1:{sc.base_port + 2}"
+    assert (args.mesh_rate_hz, args.mesh_bandwidth_bps) == (sc.mesh_rate_hz, sc.mesh_bandwidth_bps)
     got = node_cli.node_coordinator_config(args)
     want = dataclasses.replace(
         coordinator_config_for(sc, limits_for(sc)), n_aircraft=1, estimator="consensus"
