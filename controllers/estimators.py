@@ -289,7 +289,9 @@ class NodeEstimator:
         """Run the exchange of the latest slot due, if not run yet; True when one ran."""
         due = math.floor(t_s * self.mesh_rate_hz + _SLOT_EPS)
         if self._next_k is None:
-            self._next_k = due
+            # the first slot that falls due at or after the first step: a slot run late would
+            # put 11 frames in the 1 s window that ends with the slot ten later, run on time
+            self._next_k = math.ceil(t_s * self.mesh_rate_hz - _SLOT_EPS)
         if due < self._next_k:
             return False
         self.skipped += due - self._next_k

@@ -130,7 +130,7 @@ def test_with_enough_peers_heard_it_follows_its_own_estimate_of_the_swarms_direc
     cos = float(out.m_d_estimate_ned[0] @ m[0])
     assert np.degrees(np.arccos(min(1.0, cos))) < 0.5
     c = rig.node.counters
-    assert c.msgs_received == 5 * rig.node.estimator.exchanges  # every peer's every slot
+    assert c.msgs_received == 5 * (rig._slot + 1)  # every peer's every slot, 0 .. the last
     assert c.bad_frames == 0
 
 
