@@ -80,13 +80,13 @@ def one(n: int, wall_s: float, comm_range_m: float, speedup: float, port: int) -
                 if p.poll() is not None or time.monotonic() - t0 > 120:
                     raise SystemExit(f"N = {n}: the nodes never flew: {p.communicate()[1]}")
                 time.sleep(0.2)
+            t_fly = time.monotonic()  # the swarm's t = 0, within a row's time
             time.sleep(3.0)
             procs = processes(port, n)
             pids = procs["node"] + procs["vehicle"] + [p.pid]
             load0 = os.getloadavg()[0]
             a, wa = sample(pids), time.monotonic()
-            flying_s = wall_s - (time.monotonic() - t0) - 3.0
-            time.sleep(max(flying_s - 2.0, 1.0))
+            time.sleep(max(t_fly + wall_s - 2.0 - time.monotonic(), 1.0))
             b, wb = sample(pids), time.monotonic()
             load1 = os.getloadavg()[0]
             _, err = p.communicate(timeout=120)
