@@ -44,6 +44,7 @@ REALTIME: dict[str, tuple[str, ...]] = {
     "sitl/test_swarm.py": ("*realtime*", "*real_time*"),
     "sitl/test_ascent_flown.py": ("*real_time*",),
     "sitl/test_outputs.py": ("*subprocess*", "*file_size*", "*limit*"),
+    "sitl/test_realtime_nodes.py": EVERY,
 }
 
 SLOW: dict[str, tuple[str, ...]] = {
@@ -53,6 +54,7 @@ SLOW: dict[str, tuple[str, ...]] = {
     "sitl/test_campaign_stats.py": ("*campaign_png*",),
     "sitl/test_figures.py": ("*drawn*", "*sitl_plot_redraws*"),
     "sitl/test_consensus_runs.py": EVERY,
+    "sitl/test_per_aircraft_flight.py": EVERY,
     "sitl/test_reading_noise.py": EVERY,
     "sitl/test_ascent_flown.py": EVERY,
     "sitl/test_faults.py": EVERY,
@@ -71,6 +73,7 @@ SLOW: dict[str, tuple[str, ...]] = {
     "bridge/test_fuzz.py": EVERY,
     "aircraft/test_flight_stack.py": ("*every_parameter*",),
     "controllers/test_coordinator.py": ("*closed_loop*",),
+    "controllers/test_estimators.py": ("*flies_apart*",),
     "controllers/test_attitude.py": ("*prop2*",),
 }
 
