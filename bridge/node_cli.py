@@ -70,6 +70,11 @@ from controllers import checks, guidance
 from controllers.coordinator_config import CoordinatorConfig
 from controllers.fields import GaussianField
 from controllers.geodesy import GeodeticOrigin
+from controllers.separation import (
+    DEFAULT_DISPERSION_FLOOR_M2,
+    MAX_DISPERSION_FLOOR_M2,
+    MAX_SEPARATION_M,
+)
 
 log = logging.getLogger(__name__)
 
@@ -195,6 +200,18 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--desired-roll", default="transported")
     p.add_argument("--min-height-m", type=float, default=None)
     p.add_argument(
+        "--separation-m",
+        type=float,
+        default=None,
+        help="the separation minimum, m (0: the term off; default: the airframe's)",
+    )
+    p.add_argument(
+        "--dispersion-floor-m2",
+        type=float,
+        default=DEFAULT_DISPERSION_FLOOR_M2,
+        help="the dispersion term's floor on lambda_min(P), m^2 (0: the term off)",
+    )
+    p.add_argument(
         "--mu-star-deg",
         type=float,
         default=None,
@@ -277,6 +294,8 @@ def node_coordinator_config(args: argparse.Namespace) -> CoordinatorConfig:
         estimator="consensus",
         ascent=args.ascent,
         desired_roll=args.desired_roll,
+        separation_m=args.separation_m,
+        dispersion_floor_m2=args.dispersion_floor_m2,
         **extra,
     )
 
@@ -285,6 +304,12 @@ def check_args(args: argparse.Namespace) -> None:
     """NodeRefusedError naming the first bad option."""
     if not 1 <= args.sysid <= MAX_NODES:
         raise NodeRefusedError(f"--sysid must be in 1..{MAX_NODES}, got {args.sysid}")
+    if args.separation_m is not None and (
+        why := checks.in_interval(args.separation_m, 0.0, MAX_SEPARATION_M, "m")
+    ):
+        raise NodeRefusedError(f"--separation-m {why}")
+    if why := checks.in_interval(args.dispersion_floor_m2, 0.0, MAX_DISPERSION_FLOOR_M2, "m^2"):
+        raise NodeRefusedError(f"--dispersion-floor-m2 {why}")
     for name in ("mesh_rate_hz", "mesh_bandwidth_bps", "speedup", "setpoint_hz", "wait_s"):
         if why := checks.positive(getattr(args, name)):
             raise NodeRefusedError(f"--{name.replace('_', '-')} {why}")

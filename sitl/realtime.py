@@ -363,6 +363,9 @@ def node_command(sc, i: int, mesh_url: str, record: str) -> list[str]:
     ]  # fmt: skip
     if sc.min_height_m is not None:
         argv += ["--min-height-m", repr(float(sc.min_height_m))]
+    if sc.separation_m is not None:
+        argv += ["--separation-m", repr(float(sc.separation_m))]
+    argv += ["--dispersion-floor-m2", repr(float(sc.dispersion_floor_m2))]
     if getattr(sc, "signing_key_file", None):
         argv += ["--signing-key", str(sc.signing_key_file)]
     return argv

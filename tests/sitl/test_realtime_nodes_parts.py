@@ -217,6 +217,8 @@ def test_node_pacer_drops_a_frame_held_past_its_slot():
         {},
         dict(airframe="c172x", airspeed_mps=30.0, min_height_m=120.0, ascent="paper"),
         dict(autopilot="ardupilot", field="virtual", mu_star_rad=0.3, desired_roll="level"),
+        dict(separation_m=0.0, dispersion_floor_m2=0.0),
+        dict(airframe="c172x", separation_m=45.0, dispersion_floor_m2=120.0),
     ],
 )
 def test_node_command_builds_the_scenarios_coordinator_for_one_aircraft(changes):
