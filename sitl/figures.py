@@ -36,9 +36,11 @@ from sitl.outputs import PLOT_FORMATS, OutputError, atomic_write
 SHEETS = ("swarm", "fixed_wing")
 """The sheets, by name; "all" (the run's figure set) draws both, one above the other."""
 SWARM_PANELS = ("3d", "top", "side", "distance", "delta", "mu", "lambda", "separation")
-CONSENSUS_PANELS = ("spread", "graph", "neighbours")
-"""The panels a series of estimator "consensus" adds to the swarm sheet (neighbours: with one
-bridge per aircraft, each node's neighbour count and the aircraft its estimate reaches)."""
+CONSENSUS_PANELS = ("spread", "graph")
+"""The panels a series of estimator "consensus" adds to the swarm sheet."""
+NODE_PANELS = ("neighbours",)
+"""The panel a series of per-aircraft bridges adds after them: each node's neighbour count and
+the aircraft its estimate reaches."""
 FIXED_WING_PANELS = ("roll_rate", "pitch_rate", "yaw_rate", "thrust", "bank", "airspeed",
                      "alpha", "height")  # fmt: skip
 PANELS = SWARM_PANELS + FIXED_WING_PANELS
@@ -226,7 +228,7 @@ def swarm_panels(series: dict) -> list[str]:
         neighbours=("neighbours",),
     )  # fmt: skip
     names = ["3d"] if _has(series, "pos_ned_m") else []
-    for n in (*SWARM_PANELS[1:], *CONSENSUS_PANELS):
+    for n in (*SWARM_PANELS[1:], *CONSENSUS_PANELS, *NODE_PANELS):
         if _has(series, *need["lambda_" if n == "lambda" else n]):
             names.append(n)
     return names

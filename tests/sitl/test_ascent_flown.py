@@ -130,10 +130,11 @@ def test_six_aircraft_fly_the_compensated_m_d_and_say_so(tmp_path, capsys):
 
 
 def test_a_deployment_that_is_flat_is_a_degenerate_run(tmp_path, capsys):
-    """Four aircraft within +-0.5 m of one height: lambda_min(P) about 0.1 m^2, below the floor
-    from the start, so the coordinator holds their course; the run warns and exits 3."""
+    """Four aircraft within +-0.5 m of one height, flying the paper's law alone (no dispersion
+    term): lambda_min(P) about 0.1 m^2, below the degeneracy floor from the start, so the
+    coordinator holds their course; the run warns and exits 3."""
     scen = tmp_path / "flat.toml"
-    scen.write_text("n = 4\nspread_vertical_m = 0.5\nt_end_s = 20.0\n")
+    scen.write_text("n = 4\nspread_vertical_m = 0.5\nt_end_s = 20.0\ndispersion_floor_m2 = 0.0\n")
     out = tmp_path / "run"
     assert main(["--scenario", str(scen), "--out", str(out), "--no-plot", "--quiet"]) == 3
     err = capsys.readouterr().err
@@ -145,6 +146,23 @@ def test_a_deployment_that_is_flat_is_a_degenerate_run(tmp_path, capsys):
     assert s["ascent"] == "none"  # it never followed an ascent direction
     events = [e for e in s["faults"]["events"] if e["event"] == "hold_course"]
     assert events and events[-1]["why"] == "degenerate_deployment"
+
+
+def test_the_dispersion_term_spreads_a_flat_deployment_until_it_can_fly(tmp_path, capsys):
+    """The same flat start with the default dispersion floor (controllers.separation): the term
+    spreads the deployment out of its plane, lambda_min(P) rises past the degeneracy floor and
+    the swarm follows an ascent direction: not a degenerate run (the paper's assumption made
+    true rather than assumed)."""
+    scen = tmp_path / "flat.toml"
+    scen.write_text("n = 4\nspread_vertical_m = 0.5\nt_end_s = 20.0\n")
+    out = tmp_path / "run"
+    assert main(["--scenario", str(scen), "--out", str(out), "--no-plot", "--quiet"]) == 0
+    s = _summary(out)
+    assert s["dispersion_floor_m2"] > 0.0 and s["degenerate"] == []
+    assert s["ascent"] != "none"  # it followed an ascent direction
+    with np.load(out / "series.npz") as z:
+        lam = z["lambda_min_P_m2"]
+    assert lam[-1] > 10.0 * max(lam[1], sm.DEGENERATE_LAMBDA_M2)
 
 
 def test_a_small_real_time_swarm_warns_that_it_flew_the_paper_s_m_d(tmp_path):
