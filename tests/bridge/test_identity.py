@@ -15,6 +15,7 @@ import os
 import re
 import signal
 import socket
+import statistics
 import subprocess
 import sys
 import time
@@ -273,8 +274,9 @@ def test_realtime_swarm_signed_ignores_a_forged_header_and_keeps_commanding_the_
     assert link["forged_datagrams"] == 1 and link["foreign_datagrams"] == 1
     assert link["restarts"] == 0
     assert s["lost"] == [] and s["taken_over_by_pilot"] == {}
-    # still commanded to the end: as many setpoints as the others, all taken by the vehicle
+    # still commanded to the end: as many setpoints as the others (their median: one that was
+    # engaged a few ticks earlier under load is no reference), all taken by the vehicle
     sent = s["setpoints_sent"]
-    assert sent["2"] >= 0.95 * max(sent.values())
+    assert sent["2"] >= 0.95 * statistics.median(v for k, v in sent.items() if k != "2")
     assert s["setpoints_received"]["2"] == sent["2"]
     assert link["vehicle"]["signature_errors"] == 0
