@@ -257,7 +257,10 @@ def test_resume_reruns_nothing_that_is_in_runs_csv(four_runs, cluster):
 
 def test_sigint_keeps_the_finished_rows_and_resume_flies_only_the_rest(cluster, tmp_path):
     (tmp_path / "c.toml").write_text(
-        "baseline = false\n[base]\nn = 4\nt_end_s = 5.0\n[sweep]\nseed = [11, 12, 13, 14, 15, 16]\n"
+        # runs long enough (and more of them than the workers) that the ones after the first
+        # row cannot all finish before the interrupt lands, on an idle machine too
+        "baseline = false\n[base]\nn = 4\nt_end_s = 20.0\n[sweep]\n"
+        "seed = [11, 12, 13, 14, 15, 16, 17, 18]\n"
     )
     out = tmp_path / "out"
     p = _campaign(str(tmp_path / "c.toml"), "--out", str(out), "--scheduler", cluster.address)
@@ -270,8 +273,8 @@ def test_sigint_keeps_the_finished_rows_and_resume_flies_only_the_rest(cluster, 
     assert p.returncode == 130, stderr
     assert "Traceback" not in stderr
     first = _rows(out)
-    assert 1 <= len(first) < 6
-    assert all(r["status"] == "ok" and float(r["t_flown_s"]) == 5.0 for r in first)
+    assert 1 <= len(first) < 8
+    assert all(r["status"] == "ok" and float(r["t_flown_s"]) == 20.0 for r in first)
     meta = json.loads((out / "campaign.json").read_text())
     assert meta["counts"]["interrupted"] and not meta["complete"]
     p = _campaign(str(tmp_path / "c.toml"), "--out", str(out), "--scheduler", cluster.address,
@@ -281,9 +284,9 @@ def test_sigint_keeps_the_finished_rows_and_resume_flies_only_the_rest(cluster, 
     rows = _rows(out)
     by_id = {r["run_id"]: r for r in rows}
     assert all(by_id.get(r["run_id"]) == r for r in first)  # what was there stays as it was
-    assert [int(r["index"]) for r in rows] == list(range(6))  # in index order at the end
-    assert sorted(int(r["seed"]) for r in rows) == [11, 12, 13, 14, 15, 16]
-    assert len({r["run_id"] for r in rows}) == 6
+    assert [int(r["index"]) for r in rows] == list(range(8))  # in index order at the end
+    assert sorted(int(r["seed"]) for r in rows) == list(range(11, 19))
+    assert len({r["run_id"] for r in rows}) == 8
 
 
 def test_a_run_that_fails_on_its_worker_is_tried_twice_and_recorded(cluster, tmp_path):
