@@ -126,6 +126,14 @@ def cluster(tmp_path_factory):
         c.close()
 
 
+def _interruptible() -> None:
+    """In the campaign's process, before exec: SIGINT as a terminal gives it (default). An
+    ignored SIGINT is inherited across exec, and Python then keeps ignoring it: a test run whose
+    worker process ignores SIGINT (as some do) would otherwise start a campaign that no Ctrl-C
+    reaches."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _campaign(*args: str, cwd: Path = REPO, **kw) -> subprocess.Popen:
     return subprocess.Popen(
         [sys.executable, "-m", "sitl.campaign", *args],
@@ -134,6 +142,7 @@ def _campaign(*args: str, cwd: Path = REPO, **kw) -> subprocess.Popen:
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        preexec_fn=_interruptible,
         **kw,
     )
 
