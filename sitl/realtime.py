@@ -371,21 +371,6 @@ def node_command(sc, i: int, mesh_url: str, record: str) -> list[str]:
     return argv
 
 
-def _node_preexec(parent_pid: int) -> Callable[[], None]:
-    """A node process: its own group, the parent-death signal, at NODE_NICENESS."""
-
-    def preexec() -> None:
-        os.setpgid(0, 0)
-        if _LIBC is not None:
-            _LIBC.prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
-            if os.getppid() != parent_pid:
-                os._exit(1)
-        if NODE_NICENESS:
-            os.nice(NODE_NICENESS)
-
-    return preexec
-
-
 def _stats_line(out: str) -> dict | None:
     for line in (out or "").splitlines():
         if line.startswith("stats "):
@@ -542,7 +527,7 @@ def run_realtime_nodes(cfg: RunConfig) -> Flight:
             nprocs.append(subprocess.Popen(
                 node_command(sc, i, relay.url(i), str(records[i])), stdin=subprocess.PIPE,
                 stdout=subprocess.PIPE, stderr=errlog, text=True, env=env,
-                preexec_fn=_node_preexec(os.getpid()),
+                preexec_fn=_vehicle_preexec(os.getpid(), NODE_NICENESS),
             ))  # fmt: skip
         for i, p in enumerate(nprocs):  # each says when its vehicle's telemetry arrived
             line = p.stdout.readline()
