@@ -209,7 +209,8 @@ def parser() -> argparse.ArgumentParser:
         "--dispersion-floor-m2",
         type=float,
         default=DEFAULT_DISPERSION_FLOOR_M2,
-        help="the dispersion term's floor on lambda_min(P), m^2 (0: the term off)",
+        help="the dispersion term's floor on lambda_min(P), m^2 "
+        "(0: the term off; default %(default)g)",
     )
     p.add_argument(
         "--mu-star-deg",
