@@ -213,6 +213,14 @@ def parser() -> argparse.ArgumentParser:
         "(0: the term off; default %(default)g)",
     )
     p.add_argument(
+        "--cohesion-radius-m",
+        type=float,
+        default=0.0,
+        help="how far (m, horizontally) the aircraft may be from the centroid it estimates "
+        "before it turns back in, so that the swarm stays within the radio's reach; e.g. 0.6 of "
+        "the radio's range (0: the term off; default %(default)g)",
+    )
+    p.add_argument(
         "--mu-star-deg",
         type=float,
         default=None,
@@ -297,6 +305,7 @@ def node_coordinator_config(args: argparse.Namespace) -> CoordinatorConfig:
         desired_roll=args.desired_roll,
         separation_m=args.separation_m,
         dispersion_floor_m2=args.dispersion_floor_m2,
+        cohesion_radius_m=args.cohesion_radius_m,
         **extra,
     )
 
@@ -311,6 +320,8 @@ def check_args(args: argparse.Namespace) -> None:
         raise NodeRefusedError(f"--separation-m {why}")
     if why := checks.in_interval(args.dispersion_floor_m2, 0.0, MAX_DISPERSION_FLOOR_M2, "m^2"):
         raise NodeRefusedError(f"--dispersion-floor-m2 {why}")
+    if why := checks.in_interval(args.cohesion_radius_m, 0.0, 100_000.0, "m"):
+        raise NodeRefusedError(f"--cohesion-radius-m {why}")
     for name in ("mesh_rate_hz", "mesh_bandwidth_bps", "speedup", "setpoint_hz", "wait_s"):
         if why := checks.positive(getattr(args, name)):
             raise NodeRefusedError(f"--{name.replace('_', '-')} {why}")

@@ -71,6 +71,9 @@ class CoordinatorConfig:
     separation_m (m; 0, the default, turns the term off) is the separation minimum that
     controllers.separation keeps between two aircraft; dispersion_floor_m2 (m^2; 0 off) the floor
     on lambda_min(P) that its dispersion term keeps (DESIGN.md section 6, item 9).
+    cohesion_radius_m (m; 0, the default, off) is how far from the centroid it estimates a
+    per-aircraft node's aircraft may be before it turns back in (estimators.cohesion; DESIGN.md
+    section 9).
     """
 
     n_aircraft: int
@@ -109,6 +112,7 @@ class CoordinatorConfig:
     m_d_rate_bound: bool = True
     separation_m: float = 0.0
     dispersion_floor_m2: float = 0.0
+    cohesion_radius_m: float = 0.0
 
     def __post_init__(self) -> None:
         if int(self.n_aircraft) != self.n_aircraft or self.n_aircraft < 1:
@@ -182,7 +186,7 @@ class CoordinatorConfig:
             raise ValueError(
                 f"height_error_max_m must be finite and > 0, got {self.height_error_max_m}"
             )
-        for name in ("separation_m", "dispersion_floor_m2"):
+        for name in ("separation_m", "dispersion_floor_m2", "cohesion_radius_m"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0.0):
                 raise ValueError(f"{name} must be finite and >= 0, got {value}")

@@ -224,7 +224,9 @@ class NodeEstimator:
 
     Its estimate: m_d_i from the node's state (consensus.estimates, the centroid translated back
     by the node's reference). It follows m_d_i when that is usable and its `reach` is at least
-    min_live; its rally point is its last centroid estimate; m_d_i is the compensated form with
+    min_live, turned back toward its centroid estimate beyond config.cohesion_radius_m from it
+    (`cohesion`; the diagnostics' m_d_estimate_ned is m_d_i before the turn); its rally point is
+    its last centroid estimate; m_d_i is the compensated form with
     reach >= source_seeking.MIN_COMPENSATED_ROBOTS and the full Hessian's with
     MIN_HESSIAN_ROBOTS, as the static consensus decides from W^K.
 
@@ -409,18 +411,57 @@ class NodeEstimator:
         if self._run_due(float(t_s), p, s, usable_in and math.isfinite(s)):
             self._estimate()
         ok = usable_in and self._ok
-        m_est = self._m if ok else np.full((1, 3), np.nan)
+        m_raw = self._m if ok else np.full((1, 3), np.nan)
+        m_est = m_raw
+        if ok and cfg.cohesion_radius_m > 0.0:
+            m_est = cohesion(m_raw, p[None, :], self._c_last, cfg.cohesion_radius_m)
         follow = np.array([ok])
         comp = np.array([ok and cfg.ascent == "compensated"
                          and self.reach >= source_seeking.MIN_COMPENSATED_ROBOTS])  # fmt: skip
         extra = dict(
-            m_d_estimate_ned=m_est,
+            m_d_estimate_ned=m_raw,
             hold_each=~follow,
             m_d_spread_rad=float("nan"),
             graph_connected=None,
             n_components=0,
         )
         return EstimateRows(m_est, follow, self._c_last.copy(), comp, extra)
+
+
+def cohesion(
+    m_ned: np.ndarray, pos_ned_m: np.ndarray, centroid_ned_m: np.ndarray, radius_m: float
+) -> np.ndarray:
+    """Each aircraft's direction turned back toward the centroid it estimates when it is more
+    than radius_m from it horizontally, (N, 3) unit: m + w e, renormalised, with e the unit
+    horizontal direction from the aircraft to its centroid estimate and w = min(1, (r - R) / R)
+    for a horizontal distance r > R (0 within R; at r = 2 R the correction weighs as much as
+    m, a turn of up to 45 deg toward the centroid).
+
+    Why: Reynolds' cohesion rule (Reynolds, "Flocks, herds and schools", SIGGRAPH 1987), the
+    term flocking laws add so that a flock stays a connected group (Olfati-Saber, "Flocking for
+    multi-agent dynamic systems", IEEE TAC 51(3), 2006). A swarm of per-aircraft nodes each
+    flies its own estimate; where those disagree (a dynamic consensus over a sparse radio
+    graph lags the moving moments) the aircraft drift apart, the graph thins and its estimates
+    disagree more, until it splits into groups that each seek alone. Measured,
+    `--bridges per-aircraft --comm-range-m 250 --mesh-drop-rate 0.1 --mesh-latency-ms 50` in
+    8 m/s of wind and moderate turbulence (seed 1): without it the swarm split at 90 s
+    (diameter 895 m) and reached at 184.5 s; with R = 150 m it stayed connected and reached at
+    102.4 s (central: 103.75 s). Horizontal only: the vertical spread is the dispersion term's
+    and the height floor's. Rows with a NaN direction or no centroid estimate are returned as
+    they are."""
+    m = np.asarray(m_ned, dtype=float)
+    d = np.asarray(centroid_ned_m, dtype=float) - np.asarray(pos_ned_m, dtype=float)
+    d = d * np.array([1.0, 1.0, 0.0])
+    r = np.linalg.norm(d, axis=-1)
+    R = float(radius_m)
+    act = np.isfinite(r) & (r > R) & np.isfinite(m).all(axis=-1)
+    if not act.any():
+        return m
+    w = np.minimum(1.0, (np.where(act, r, R) - R) / R)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        e = d / np.where(act, r, 1.0)[:, None]
+    v = m + np.where(act[:, None], w[:, None] * e, 0.0)
+    return np.where(act[:, None], v / np.linalg.norm(v, axis=-1, keepdims=True), m)
 
 
 def make_estimator(config: CoordinatorConfig, mesh: consensus.Mesh | None = None) -> Estimator:
@@ -466,6 +507,7 @@ __all__ = [
     "EstimateRows",
     "Estimator",
     "NodeEstimator",
+    "cohesion",
     "make_estimator",
     "rally_or_hold",
 ]

@@ -366,6 +366,7 @@ def node_command(sc, i: int, mesh_url: str, record: str) -> list[str]:
     if sc.separation_m is not None:
         argv += ["--separation-m", repr(float(sc.separation_m))]
     argv += ["--dispersion-floor-m2", repr(float(sc.dispersion_floor_m2))]
+    argv += ["--cohesion-radius-m", repr(float(sc.cohesion_radius_flown_m))]
     if getattr(sc, "signing_key_file", None):
         argv += ["--signing-key", str(sc.signing_key_file)]
     return argv

@@ -76,6 +76,10 @@ BRIDGES = ("one", "per-aircraft")
 MAX_LATENCY_MS = 10_000.0
 """A link later than 10 s delivers nothing a 1.5 s estimate timeout can use."""
 MAX_EXTENT_M = 100_000.0
+COHESION_SHARE = 0.6
+"""A per-aircraft node's cohesion radius when the scenario gives none, as a share of the radio's
+range: aircraft within 0.6 R of one centroid are at most 1.2 R apart across it, and the nearer
+ones, within R, relay between them (150 m at the 250 m of the acceptance runs)."""
 """The local frame is flat about its origin: a start height, spread or separation beyond 100 km
 is no swarm of this frame."""
 FIELD_SCALE_RANGE_M = (1.0, 1e7)
@@ -222,6 +226,10 @@ class SwarmScenario:
     mesh_latency_ms: float = 20.0
     mesh_bandwidth_bps: float = 1500.0
     bridge_kills: tuple[str, ...] = ()  # "SYSID@T": that aircraft's bridge ends at T
+    # per-aircraft: how far (horizontally, m) a node's aircraft may be from the centroid it
+    # estimates before it turns back in (controllers.estimators.cohesion); None (the default):
+    # COHESION_SHARE of comm_range_m; 0 turns it off (`cohesion_radius_flown_m`)
+    cohesion_radius_m: float | None = None
     # the field sensor of each vehicle (aircraft/sensor.py), applied where the vehicle measures:
     # reading = sigma (1 + reading_noise_rel e_rel) + reading_noise_abs e_abs, with e_rel, e_abs
     # unit-variance noise, white (reading_noise_tau_s = 0) or first-order Gauss-Markov of
@@ -257,6 +265,16 @@ class SwarmScenario:
     def separation_is_the_airframes(self) -> bool:
         """True when no separation minimum was given: separation_m is the airframe's."""
         return self._separation_is_the_airframes
+
+    @property
+    def cohesion_radius_flown_m(self) -> float:
+        """The cohesion radius the nodes fly: cohesion_radius_m, or COHESION_SHARE of the radio's
+        range when not given; 0 (no term) with one bridge."""
+        if self.bridges != "per-aircraft":
+            return 0.0
+        if self.cohesion_radius_m is None:
+            return COHESION_SHARE * float(self.comm_range_m)
+        return float(self.cohesion_radius_m)
 
     # --- derived ------------------------------------------------------------------------------
 
@@ -403,6 +421,8 @@ def _validate(s: SwarmScenario) -> None:
         )
     for f in dataclasses.fields(s):
         v = getattr(s, f.name)
+        if v is None and f.type == "float | None":
+            continue  # not given: its default is derived (cohesion_radius_flown_m)
         if f.name in _VECTORS:
             if not (isinstance(v, (tuple, list)) and len(v) == _VECTORS[f.name]):
                 raise bad(f.name, f"needs {_VECTORS[f.name]} numbers, got {v!r}")
@@ -480,6 +500,10 @@ def _validate(s: SwarmScenario) -> None:
         )
     if why := checks.in_interval(s.separation_m, 0.0, MAX_SEPARATION_M, "m"):
         raise bad("separation_m", why + " (0 turns the separation term off)")
+    if s.cohesion_radius_m is not None and (
+        why := checks.in_interval(s.cohesion_radius_m, 0.0, MAX_EXTENT_M, "m")
+    ):
+        raise bad("cohesion_radius_m", why + " (0 turns the cohesion term off)")
     if why := checks.in_interval(s.dispersion_floor_m2, 0.0, MAX_DISPERSION_FLOOR_M2, "m^2"):
         raise bad("dispersion_floor_m2", why + " (0 turns the dispersion term off)")
     _validate_starts(s)
@@ -786,6 +810,12 @@ KEY_HELP: dict[str, tuple[str, str]] = {
         f"the dispersion term's floor on lambda_min(P), in [0, {MAX_DISPERSION_FLOOR_M2:g}]; 0 "
         "turns it off",
     ),
+    "cohesion_radius_m": (
+        "m",
+        "per-aircraft: how far a node's aircraft may be from the centroid it estimates before it "
+        f"turns back in, in [0, {MAX_EXTENT_M:g}]; not given: {COHESION_SHARE:g} of comm_range_m; "
+        "0 turns it off",
+    ),
     "source_ned_m": ("m", "the source, north, east, down of the origin (down < 0 is up)"),
     "field_scale_m": (
         "m",
@@ -877,6 +907,8 @@ def describe_keys(default: SwarmScenario | None = None) -> list[tuple[str, str, 
         shown["separation_m"] = f"{AIRFRAMES_SEPARATION} ({d.separation_m:g} for the {d.airframe})"
     if d.starts is None:
         shown["starts"] = "none (drawn from seed)"
+    if d.cohesion_radius_m is None:
+        shown["cohesion_radius_m"] = f"{COHESION_SHARE:g} of comm_range_m"
     return [(k, shown[k], *KEY_HELP[k]) for k in field_names()]
 
 

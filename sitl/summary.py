@@ -86,6 +86,7 @@ def summarise(cfg: RunConfig, flight: Flight, limits: fw.FixedWingLimits) -> dic
         mesh_msgs_per_s_max=None,
         mesh_tx_bytes_per_s_max=None,
         mesh_latency_ms=None,
+        cohesion_radius_m=sc.cohesion_radius_flown_m,
     )
     summary.update(flight.extra)
     summary.update(ascent_figures(sc, summary.get("ascent_counts")))

@@ -45,6 +45,7 @@ from sitl.outputs import PLOT_FORMATS, OutputError, atomic_write, first_time_wit
 from sitl.realtime import run_realtime
 from sitl.scenario import (
     BRIDGES,
+    COHESION_SHARE,
     DEFAULT_SPREAD_M,
     ScenarioError,
     SwarmScenario,
@@ -505,6 +506,14 @@ def build_parser() -> argparse.ArgumentParser:
         f"{_D.mesh_bandwidth_bps:g} B/s)",
     )
     e.add_argument(
+        "--cohesion-radius-m",
+        type=float,
+        metavar="R",
+        help="per-aircraft: how far (m, horizontally) a node's aircraft may be from the centroid "
+        "it estimates before it turns back in; 0 turns it off (default: "
+        f"{COHESION_SHARE:g} of --comm-range-m)",
+    )
+    e.add_argument(
         "--kill-bridge",
         action="append",
         metavar="SYSID@T",
@@ -553,6 +562,7 @@ _FLAG_KEYS = {
     "on_takeover": "on_takeover", "estimator": "estimator", "ascent": "ascent",
     "desired_roll": "desired_roll",
     "separation_m": "separation_m", "dispersion_floor_m2": "dispersion_floor_m2",
+    "cohesion_radius_m": "cohesion_radius_m",
     "comm_range_m": "comm_range_m",
     "mesh_drop_rate": "mesh_drop_rate", "consensus_rounds": "consensus_rounds",
     "bridges": "bridges", "mesh_rate_hz": "mesh_rate_hz", "mesh_latency_ms": "mesh_latency_ms",
@@ -683,8 +693,14 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
 
 _CONSENSUS_FLAGS = ("comm_range_m", "mesh_drop_rate", "consensus_rounds")
 """The flags of the consensus estimator's mesh, which no other estimator has."""
-_NODE_FLAGS = ("mesh_rate_hz", "mesh_latency_ms", "mesh_bandwidth_bps", "kill_bridge")
-"""The flags of the per-aircraft bridges' radio, which one bridge has not."""
+_NODE_FLAGS = (
+    "mesh_rate_hz",
+    "mesh_latency_ms",
+    "mesh_bandwidth_bps",
+    "kill_bridge",
+    "cohesion_radius_m",
+)
+"""The flags of the per-aircraft bridges (their radio, their cohesion), which one bridge has not."""
 EXIT_SIGNAL = {"SIGINT": 130, "SIGTERM": 143, "error": 1}
 EXIT_DEGENERATE = 3
 

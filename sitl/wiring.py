@@ -223,6 +223,7 @@ def coordinator_config_for(sc: SwarmScenario, limits: fw.FixedWingLimits):
         consensus_rounds=sc.consensus_rounds,
         separation_m=sc.separation_m,
         dispersion_floor_m2=sc.dispersion_floor_m2,
+        cohesion_radius_m=sc.cohesion_radius_flown_m,
     )
 
 

@@ -300,3 +300,47 @@ def test_a_nodes_own_lead_taken_out_its_estimate_tracks_a_swarm_that_flies_apart
     # off at 40 exchanges); less its own lead, 1.25 deg
     assert _moving_error_deg(True) < 2.0
     assert _moving_error_deg(False) > 10.0
+
+
+# --- cohesion: a node's aircraft turned back toward its centroid estimate ---------------------
+
+R_COH = 150.0
+
+
+def _cohere(centroid, m=NORTH, pos=(0.0, 0.0, -300.0)):
+    pos = np.asarray(pos, float)[None, :]
+    return estimators.cohesion(np.asarray(m, float)[None, :], pos, pos + centroid, R_COH)[0]
+
+
+def test_cohesion_leaves_an_aircraft_within_the_radius_alone():
+    assert np.array_equal(_cohere([0.0, 149.0, 0.0]), NORTH)
+    assert np.array_equal(_cohere([-100.0, -100.0, 0.0]), NORTH)  # 141 m: within
+
+
+def test_cohesion_turns_toward_the_centroid_by_the_closed_form_weight():
+    # r = 2 R east of it: w = 1, m + e = (1, 1, 0) / sqrt 2, 45 deg toward the centroid
+    assert np.allclose(_cohere([0.0, 2 * R_COH, 0.0]), [2**-0.5, 2**-0.5, 0.0], atol=1e-12)
+    # r = 1.5 R west: w = 0.5, (1, -0.5, 0) / |.|
+    v = np.array([1.0, -0.5, 0.0])
+    assert np.allclose(_cohere([0.0, -1.5 * R_COH, 0.0]), v / np.linalg.norm(v), atol=1e-12)
+    # far beyond: w stays 1 (no more than 45 deg off m for a perpendicular centroid)
+    assert np.allclose(_cohere([0.0, 40 * R_COH, 0.0]), [2**-0.5, 2**-0.5, 0.0], atol=1e-12)
+
+
+def test_cohesion_is_horizontal_and_keeps_m_d_s_climb():
+    # the centroid 500 m straight above: no horizontal offset, nothing to do
+    assert np.array_equal(_cohere([0.0, 0.0, -500.0]), NORTH)
+    # a climbing m and a centroid 2 R east and 100 m below: e is horizontal, the climb kept
+    m = np.array([0.8, 0.0, -0.6])
+    got = _cohere([0.0, 2 * R_COH, 100.0], m=m)
+    v = m + np.array([0.0, 1.0, 0.0])
+    assert np.allclose(got, v / np.linalg.norm(v), atol=1e-12) and got[2] < 0.0
+
+
+def test_cohesion_passes_rows_without_a_direction_or_a_centroid_through():
+    m = np.array([[np.nan] * 3, NORTH, NORTH])
+    pos = np.zeros((3, 3))
+    c = np.array([[0.0, 500.0, 0.0], [np.nan] * 3, [0.0, 500.0, 0.0]])
+    got = estimators.cohesion(m, pos, c, R_COH)
+    assert np.isnan(got[0]).all() and np.array_equal(got[1], NORTH)
+    assert np.allclose(got[2], [2**-0.5, 2**-0.5, 0.0])

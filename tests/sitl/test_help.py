@@ -102,6 +102,9 @@ def test_help_lists_every_scenario_key_with_its_default_and_unit(name):
         if key == "separation_m":  # likewise the airframe's separation minimum
             assert text.startswith("the airframe's (30 for the aerosonde) m:"), text
             continue
+        if key == "cohesion_radius_m":  # not given: a share of the radio's range
+            assert text.startswith("0.6 of comm_range_m m:"), text
+            continue
         if key == "starts":  # not given: the positions drawn from seed
             assert text.startswith("none (drawn from seed) m, m, m, deg:"), text
             continue

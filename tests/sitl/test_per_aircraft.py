@@ -78,3 +78,17 @@ def test_the_flags_set_the_keys_and_the_radio_flags_need_per_aircraft():
         config_from_args(one)
     with pytest.raises(ScenarioError, match="--kill-bridge.*needs bridges per-aircraft"):
         config_from_args(build_parser().parse_args(["--kill-bridge", "3@60"]))
+
+
+def test_the_cohesion_radius_is_a_share_of_the_radios_range_unless_given():
+    one = scenario_from_mapping({"comm_range_m": 250.0, "estimator": "consensus"})
+    assert one.cohesion_radius_flown_m == 0.0  # one bridge: no node to cohere
+    sc = scenario_from_mapping({"bridges": "per-aircraft", "comm_range_m": 250.0})
+    assert sc.cohesion_radius_m is None and sc.cohesion_radius_flown_m == pytest.approx(150.0)
+    given = scenario_from_mapping({"bridges": "per-aircraft", "cohesion_radius_m": 90.0})
+    assert given.cohesion_radius_flown_m == 90.0
+    off = scenario_from_mapping({"bridges": "per-aircraft", "cohesion_radius_m": 0.0})
+    assert off.cohesion_radius_flown_m == 0.0
+    for v in (-1.0, float("nan"), "far"):
+        with pytest.raises(ScenarioError, match="'cohesion_radius_m'"):
+            scenario_from_mapping({"bridges": "per-aircraft", "cohesion_radius_m": v})

@@ -219,6 +219,8 @@ def test_node_pacer_drops_a_frame_held_past_its_slot():
         dict(autopilot="ardupilot", field="virtual", mu_star_rad=0.3, desired_roll="level"),
         dict(separation_m=0.0, dispersion_floor_m2=0.0),
         dict(airframe="c172x", separation_m=45.0, dispersion_floor_m2=120.0),
+        dict(bridges="per-aircraft", estimator="consensus", comm_range_m=400.0),
+        dict(bridges="per-aircraft", estimator="consensus", cohesion_radius_m=0.0),
     ],
 )
 def test_node_command_builds_the_scenarios_coordinator_for_one_aircraft(changes):
@@ -261,6 +263,7 @@ def _same(a, b) -> bool:
         (["--signing-key", "/nonexistent/key"], "--signing-key"),
         (["--field", "gaussian"], "--source-ned"),
         (["--airspeed-mps", "200"], "--airspeed-mps"),
+        (["--cohesion-radius-m", "-5"], "--cohesion-radius-m"),
     ],
 )
 def test_node_command_refuses_bad_input_naming_the_option(argv, words, capsys, udp_port):
