@@ -344,3 +344,25 @@ def test_cohesion_passes_rows_without_a_direction_or_a_centroid_through():
     got = estimators.cohesion(m, pos, c, R_COH)
     assert np.isnan(got[0]).all() and np.array_equal(got[1], NORTH)
     assert np.allclose(got[2], [2**-0.5, 2**-0.5, 0.0])
+
+
+def test_a_node_beyond_its_cohesion_radius_flies_back_toward_its_centroid_estimate():
+    """The node applies `cohesion` to its own estimate (the diagnostics keep the estimate as it
+    was): with a 60 m radius, the aircraft about 90 m from the centroid turn in, those within
+    stay on m_d_i."""
+    import dataclasses
+
+    n = len(SWARM_NED_M)
+    cfg = dataclasses.replace(NODE_CFG, cohesion_radius_m=60.0)
+    sigma = _sigma(SWARM_NED_M)
+    plain = _fly(_nodes(n), SWARM_NED_M, sigma, np.ones((n, n), bool), 0, 20)
+    cohered = _fly(_nodes(n, cfg), SWARM_NED_M, sigma, np.ones((n, n), bool), 0, 20)
+    c = SWARM_NED_M.mean(axis=0)
+    r = np.linalg.norm((c - SWARM_NED_M)[:, :2], axis=1)
+    assert (r > 60.0).any() and (r <= 60.0).any()
+    for i in range(n):
+        raw = plain[i].m_est[0]
+        assert np.allclose(cohered[i].extra["m_d_estimate_ned"][0], raw, atol=1e-12)
+        want = estimators.cohesion(raw[None, :], SWARM_NED_M[i : i + 1], c[None, :], 60.0)[0]
+        assert np.allclose(cohered[i].m_est[0], want, atol=1e-3)
+        assert np.allclose(cohered[i].m_est[0], raw) == (r[i] <= 60.0)
