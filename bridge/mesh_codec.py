@@ -9,10 +9,9 @@ may be 150 bytes. DEBUG_FLOAT_ARRAY's fixed fields (time_usec, name, array_id: 2
 `heard` masks would have to be bit-packed into time_usec and array_id, fields that mean something
 else. MESH_MOMENTS carries them as typed fields (uint32 exchange, uint32[3] heard, int16[3]
 ref_cell, float[29] moments): 150 bytes unsigned (1500 B/s at 10 Hz: the cap, just), 163 signed
-(13 bytes of signature: 1630 B/s at 10 Hz; at the nodes' 9 Hz slots, 0.9 of the cap
-(dynamic_consensus.SLOT_DUTY), 1467 B/s, within 1500). The message is the only one on the mesh
-link, so its dialect is its own, apart from the autopilot links' ardupilotmega (its id, 42700,
-is not one of ardupilotmega's).
+(13 bytes of signature: 1630 B/s at 10 Hz, so a signed mesh fits 1500 B/s at mesh_rate_hz 9,
+1467 B/s). The message is the only one on the mesh link, so its dialect is its own, apart
+from the autopilot links' ardupilotmega (its id, 42700, is not one of ardupilotmega's).
 
 The sender's node number is its system id minus one (node 0 .. 31 is system id 1 .. 32); the
 component id is MAV_COMP_ID_ONBOARD_COMPUTER (191). The moments are float32 on the wire, as the

@@ -1,9 +1,7 @@
 """One aircraft's companion computer: its own outer loop, fed by its autopilot and the mesh.
 
 A `BridgeNode` sits next to one autopilot (one `VehicleLink`) and speaks on the swarm's mesh
-(one `MeshLink`, bridge/mesh_codec.py), at most `mesh_rate_hz` frames a second (its slots run at
-dynamic_consensus.SLOT_DUTY of that, `slot_hz`: a margin under the radio's cap). It is a
-`SwarmBridge` of that one link whose
+(one `MeshLink`, bridge/mesh_codec.py). It is a `SwarmBridge` of that one link whose
 `Coordinator` flies one aircraft (n_aircraft = 1) from a `NodeEstimator`
 (controllers/estimators.py): a dynamic consensus node (controllers/dynamic_consensus.py) that
 runs one exchange per mesh slot with the messages of the other nodes that reached it. It knows
@@ -11,7 +9,7 @@ nothing of any other aircraft but what their frames bring (DESIGN.md section 9, 
 aircraft").
 
 What its owner does with it, on one clock t_s that every node of the swarm shares (the mesh's
-slots are k / slot_hz on it): `receive_mesh(data, t_s)` with each datagram the mesh brought
+slots are k / mesh_rate_hz on it): `receive_mesh(data, t_s)` with each datagram the mesh brought
 (decoded and kept for the exchange that uses it; a bad frame is counted, never raised),
 `step(t_s)` (the SwarmBridge's tick: telemetry in, the setpoint out, and at a slot one exchange),
 then `mesh_out()`, the frames to broadcast since the last call (at most one per slot).
@@ -34,7 +32,6 @@ from controllers.dynamic_consensus import (
     DEFAULT_STEP,
     MAX_NODES,
     DynamicConsensusNode,
-    slot_rate_hz,
 )
 from controllers.estimators import NodeEstimator
 from controllers.geodesy import GeodeticOrigin
@@ -83,9 +80,7 @@ class BridgeNode:
         self.mesh_link = mesh_link
         cfg1 = dataclasses.replace(coordinator_config, n_aircraft=1, estimator="consensus")
         self.consensus = DynamicConsensusNode(node, step=step, forget_after=forget_after)
-        # the slots keep a margin under the radio's cap (dynamic_consensus.SLOT_DUTY)
-        self.slot_hz = slot_rate_hz(mesh_rate_hz)
-        self.estimator = NodeEstimator(cfg1, node, self.consensus, self.slot_hz)
+        self.estimator = NodeEstimator(cfg1, node, self.consensus, mesh_rate_hz)
         self.coordinator = Coordinator(cfg1, estimator=self.estimator)
         self.bridge = SwarmBridge(
             [link], self.coordinator, origin=origin, timing=timing, on_takeover=on_takeover

@@ -84,30 +84,7 @@ DEFAULT_STEP = 1.0
 """alpha: the fraction of the Metropolis step taken per exchange (the whole step: on a complete
 graph one exchange averages exactly)."""
 DEFAULT_FORGET_AFTER = 20
-"""Exchanges without a flow after which both ends drop a link (2.2 s at 9 Hz, the default slots)."""
-SLOT_DUTY = 0.9
-"""The share of the radio's message budget the mesh's slots use: slots at SLOT_DUTY x
-mesh_rate_hz (`slot_rate_hz`), not at the cap itself.
-
-Why: the radio counts every sender's frames over every window of 1 s (sitl/radio.py), and a real
-computer sends each slot's frame a little late by a varying amount. At exactly the cap, frame k
-may go no earlier than 1 s after frame k - 10, so each delay is inherited by every later frame of
-its residue and the delays only grow (the sender's pacer holds the frame, or the radio drops
-it), until frames reach their receivers after the exchange that uses them. Measured in real time
-(`--n 10 --realtime --speedup 2 --bridges per-aircraft --comm-range-m 250 --mesh-drop-rate
-0.1`, slots at the 10 Hz cap): 66 % of frames held by the pacer, 7.6 % dropped by the radio's
-cap and 35 % of those that arrived too late for their exchange. At 0.9 of the cap ten slots span
-1.11 s, so a frame may be up to 111 ms later than the one ten before without touching the cap,
-and a delay is forgotten within ten slots. A signed frame (163 bytes) also fits 1500 B/s then
-(1467 B/s at 9 Hz)."""
-
-
-def slot_rate_hz(mesh_rate_hz: float) -> float:
-    """The mesh's slot rate (exchanges a second) under a radio cap of mesh_rate_hz messages a
-    second per node (SLOT_DUTY)."""
-    return SLOT_DUTY * float(mesh_rate_hz)
-
-
+"""Exchanges without a flow after which both ends drop a link (2 s at 10 Hz)."""
 REFERENCE_CELL_M = 128.0
 """The reference grid's cell: a node's reference is a multiple of it (exact in float32)."""
 MAX_NODES = 32

@@ -26,7 +26,7 @@ from bridge.outer_loop import ON_TAKEOVER
 from bridge.signing import SigningKeyError, load_signing_key
 from controllers import checks
 from controllers.airframes import DEFAULT_AIRFRAME, airframe_names, load_airframe
-from controllers.dynamic_consensus import MAX_NODES, slot_rate_hz
+from controllers.dynamic_consensus import MAX_NODES
 from controllers.fields import GaussianField
 from controllers.geodesy import GeodeticOrigin
 from controllers.separation import (
@@ -700,14 +700,12 @@ def _validate_mesh(s: SwarmScenario) -> None:
         raise bad("mesh_rate_hz", why + " (one exchange per slot, at most one per setpoint tick)",
                   "setpoint_hz")  # fmt: skip
     # a message goes at the first setpoint tick of its slot and must arrive by the next slot
-    # (slots at dynamic_consensus.SLOT_DUTY of the radio's cap)
-    room_ms = 1000.0 / slot_rate_hz(s.mesh_rate_hz) - 1000.0 / s.setpoint_hz
+    room_ms = 1000.0 / s.mesh_rate_hz - 1000.0 / s.setpoint_hz
     if why := checks.in_interval(s.mesh_latency_ms, 0.0, max(room_ms, 0.0), "ms"):
         raise bad(
             "mesh_latency_ms",
             f"{why}: a message sent up to one setpoint tick into its slot and later than the "
-            f"slot's end (1000 / (0.9 mesh_rate_hz) - 1000 / setpoint_hz = {room_ms:.1f} ms) "
-            "misses "
+            f"slot's end (1000 / mesh_rate_hz - 1000 / setpoint_hz = {room_ms:.1f} ms) misses "
             "its exchange",
             "mesh_rate_hz",
             "setpoint_hz",
@@ -859,8 +857,7 @@ KEY_HELP: dict[str, tuple[str, str]] = {
     "mesh_rate_hz": ("Hz", "per-aircraft: mesh messages a second per node, at most setpoint_hz"),
     "mesh_latency_ms": (
         "ms",
-        "per-aircraft: mesh delivery latency, at most 1000 / (0.9 mesh_rate_hz) - 1000 / "
-        "setpoint_hz",
+        "per-aircraft: mesh delivery latency, at most 1000 / mesh_rate_hz - 1000 / setpoint_hz",
     ),
     "mesh_bandwidth_bps": ("B/s", "per-aircraft: bytes a second a node may send on the mesh"),
     "bridge_kills": ("s", 'per-aircraft: list of "SYSID@T": that aircraft\'s bridge ends at T'),

@@ -17,13 +17,12 @@ from bridge.node import BridgeNode
 from bridge.outer_loop import BridgeTiming
 from bridge.transport import memory_pair
 from controllers.coordinator_config import CoordinatorConfig
-from controllers.dynamic_consensus import DynamicConsensusNode, slot_rate_hz
+from controllers.dynamic_consensus import DynamicConsensusNode
 from controllers.fields import GaussianField
 from controllers.types import FlightMode, Personality
 from tests.bridge.test_link import ORIGIN, FakeAutopilot
 
-MESH_HZ = 10.0  # the radio's cap
-SLOT_HZ = slot_rate_hz(MESH_HZ)  # the node's slots, under it
+MESH_HZ = 10.0
 SETPOINT_HZ = 24.0
 SOURCE_NED_M = (2000.0, 1500.0, -400.0)
 FIELD = GaussianField(SOURCE_NED_M, (1500.0, 1500.0, 800.0))
@@ -64,7 +63,7 @@ class Rig:
             t = self.step_k / SETPOINT_HZ
             for frame in self.ep.poll(t):
                 self.vehicle_end.send(frame)
-            slot = int(np.floor(t * SLOT_HZ + 1e-9))
+            slot = int(np.floor(t * MESH_HZ + 1e-9))
             new_slot = slot > getattr(self, "_slot", -1)
             tick = self.node.step(t)
             if tick is not None:
@@ -106,9 +105,7 @@ def test_one_frame_per_mesh_slot_each_a_mesh_moments_of_its_own_node():
     rig = Rig(peers=PEERS_NED_M[:0])
     rig.run(3.0)
     ex = [m.exchange for m in rig.from_node]
-    # slots at 0.9 of the radio's 10 Hz cap: 9 Hz, the last at t = 27 / 9 = 3.0 s
-    assert rig.node.slot_hz == pytest.approx(9.0)
-    assert ex == list(range(ex[0], 28)) and len(ex) >= 22  # slots once the origin is known
+    assert ex == list(range(ex[0], 31)) and len(ex) >= 25  # slots once the origin is known
     assert {m.node for m in rig.from_node} == {0}
     c = rig.node.counters
     assert c.msgs_sent == len(ex) and c.bytes_sent == len(ex) * FRAME_BYTES_UNSIGNED

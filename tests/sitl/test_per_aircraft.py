@@ -26,11 +26,10 @@ def test_the_mesh_keys_defaults_and_their_bounds():
         scenario_from_mapping({"mesh_rate_hz": 30.0})  # above the 24 Hz setpoint rate
     with pytest.raises(ScenarioError, match="'mesh_rate_hz'"):
         scenario_from_mapping({"mesh_rate_hz": 0.0})
-    # slots at 0.9 of the 10 Hz cap are 111.1 ms; a message goes up to 1/24 s into one: 69.4 ms
-    # of room
-    scenario_from_mapping({"mesh_latency_ms": 69.0})
-    with pytest.raises(ScenarioError, match="'mesh_latency_ms'.*69.4 ms"):
-        scenario_from_mapping({"mesh_latency_ms": 70.0})
+    # a slot is 100 ms; a message goes up to 1/24 s into it: 58.3 ms of room
+    scenario_from_mapping({"mesh_latency_ms": 58.0})
+    with pytest.raises(ScenarioError, match="'mesh_latency_ms'.*58.3 ms"):
+        scenario_from_mapping({"mesh_latency_ms": 59.0})
     with pytest.raises(ScenarioError, match="'mesh_bandwidth_bps'"):
         scenario_from_mapping({"mesh_bandwidth_bps": -1.0})
 
