@@ -445,8 +445,8 @@ def cohesion(
     disagree more, until it splits into groups that each seek alone. Measured,
     `--bridges per-aircraft --comm-range-m 250 --mesh-drop-rate 0.1 --mesh-latency-ms 50` in
     8 m/s of wind and moderate turbulence (seed 1): without it the swarm split at 90 s
-    (diameter 895 m) and reached at 184.5 s; with R = 150 m it stayed connected and reached at
-    102.4 s (central: 103.75 s). Horizontal only: the vertical spread is the dispersion term's
+    (diameter 895 m) and reached at 148.0 s; with R = 150 m it stayed connected and reached at
+    103.6 s (central: 103.75 s). Horizontal only: the vertical spread is the dispersion term's
     and the height floor's. Rows with a NaN direction or no centroid estimate are returned as
     they are."""
     m = np.asarray(m_ned, dtype=float)
