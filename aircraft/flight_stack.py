@@ -206,6 +206,8 @@ class FlightStack:
         )
         self._us_on = False
         self._recovering = False
+        self._v_min_mps: float | None = None  # HOLD's v_min (its underspeed protection's)
+        self._e_rate = float("nan")  # HOLD's energy-rate error, low-passed
         # the angle of attack flown (JSBSim's, for reports): its maximum and the control steps
         # spent above the airframe's alpha limit
         self._alpha_max = -math.inf
@@ -392,6 +394,7 @@ class FlightStack:
         self._c_e = self._pos_e + radius * math.cos(chi)
         self._h_ref = st.alt_msl_m
         self._alt_int = 0.0
+        self._e_rate = float("nan")
         self._climb_cmd = 0.0
         self._theta0 = ac.trim_alpha_rad
 
@@ -535,6 +538,7 @@ class FlightStack:
             self.airframe.min_cruise_airspeed_mps,
             self._values["cruise_airspeed_mps"] - band,
         )
+        self._v_min_mps = v_min
         v_est = self._hold_airspeed()
         self._us_on = bool(
             self._underspeed.update(np.array([v_est]), v_min, self._tecs.underspeed_hysteresis_mps)[
@@ -611,12 +615,18 @@ class FlightStack:
                         self._climb_cmd / max(v, 1.0), climb_mps, max(v, 1.0), self._v_dot
                     )
                 )
+                e_rate = float(tecs.lowpass(self._e_rate, e_rate, self._dt_c, ts.ste_rate_tau_s))
+                self._e_rate = e_rate
                 ff += self.airframe.guidance.throttle_per_sin_gamma * ts.k_ste_rate * e_rate
         self._thr_int = clip(self._thr_int + hd.speed_ki * e_v * self._dt_c, 0.0, 1.0)
         thr = clip(self._thr_int + hd.speed_kp * e_v + ff, 0.0, 1.0)
         if hold:
             if self._descent is not None:
-                err = float(tecs.specific_energy_error(self._h_ref, self._h_ref - e_h_m, v_cmd, v))
+                err = float(
+                    tecs.specific_energy_error(
+                        self._h_ref, self._h_ref - e_h_m, v_cmd, v, self._v_min_mps
+                    )
+                )
                 rate = G_MPS2 * climb_mps + v * self._v_dot
                 on = self._descent.update(err, rate, self._throttle, 1.0, self._us_on)
                 self._recovering = bool(on[0])

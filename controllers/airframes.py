@@ -154,14 +154,16 @@ class GuidanceData:
     # TECS's protections (controllers.tecs.TecsSettings; each 0 or None is off): the
     # complementary airspeed filter's crossover (rad/s), the underspeed latch's hysteresis (m/s),
     # the throttle slew limit (1/s), the idle glide and the margin above it that make the lower
-    # flight-path bound (rad), the energy-rate damping (a fraction of throttle_per_sin_gamma) and
-    # the total-energy shortfall that starts descent recovery (J/kg)
+    # flight-path bound (rad), the energy-rate damping (a fraction of throttle_per_sin_gamma),
+    # the time constant of the low-pass on its error (s) and the total-energy shortfall that
+    # starts descent recovery (J/kg)
     airspeed_filter_omega_rps: float = 0.0
     underspeed_hysteresis_mps: float = 2.0
     throttle_slew_per_s: float = 0.0
     idle_glide_rad: float | None = None
     glide_margin_rad: float = 0.0
     energy_rate_damping: float = 0.0
+    energy_rate_tau_s: float = 0.0
     descent_energy_error_j_per_kg: float = 0.0
     # the separation minimum the guidance keeps between two aircraft (m; 0: no separation term;
     # controllers.separation)
@@ -333,6 +335,7 @@ def _check_guidance(name: str, g: GuidanceData, af: Airframe) -> None:
         "underspeed_hysteresis_mps",
         "throttle_slew_per_s",
         "energy_rate_damping",
+        "energy_rate_tau_s",
         "descent_energy_error_j_per_kg",
         "separation_m",
     ):
@@ -500,6 +503,7 @@ def _build_airframe(name: str, path: Path) -> Airframe:
                 idle_glide_rad=rad(float(gd["idle_glide_deg"])) if "idle_glide_deg" in gd else None,
                 glide_margin_rad=rad(float(gd.get("glide_margin_deg", 0.0))),
                 energy_rate_damping=float(gd.get("energy_rate_damping", 0.0)),
+                energy_rate_tau_s=float(gd.get("energy_rate_tau_s", 0.0)),
                 descent_energy_error_j_per_kg=float(gd.get("descent_energy_error_j_per_kg", 0.0)),
                 separation_m=float(gd.get("separation_m", 0.0)),
             ),

@@ -196,6 +196,7 @@ class Coordinator:
             else None
         )
         self._thrust_prev = np.full(n, np.nan)  # the thrust last output (the slew limit's)
+        self._e_rate = np.full(n, np.nan)  # the energy-rate error, low-passed (the damping's)
         self._h_dem = np.full(n, np.nan)  # descent recovery's demanded height (_height_demand)
         self._k2 = self._D0 = self._lam0 = float("nan")
         self.rejected_reports = 0
@@ -424,9 +425,7 @@ class Coordinator:
             gamma_bounds_rad=bounds,
             turn_side=side,
             gamma_offset_rad=offset,
-            pitch_max_rad=None
-            if cfg.alpha_limit_rad is None
-            else np.maximum(bounds[1], 0.0) + cfg.alpha_limit_rad,
+            pitch_max_rad=self._pitch_cap(bounds[1]),
         )
         commanded = roll.commandable & ac.command.valid
         n_following, n_comp = self._count_ascent(commanded, dirs.rows)
@@ -434,6 +433,15 @@ class Coordinator:
         return self._output(
             t_s, roll, sigma, in_est, est, hold, dirs, ac, commanded, thrust, n_following, n_comp
         )
+
+    def _pitch_cap(self, gamma_hi_rad: np.ndarray) -> np.ndarray | None:
+        """The pitch-attitude cap of the alpha limit (None: no limit): max(gamma_hi, 0) +
+        alpha_limit, (N,). (A bank-aware cap, max(gamma_hi, 0) + (alpha_limit - 1 deg) cos(phi),
+        was flown and left: DESIGN.md section 6, item 5.)"""
+        cfg = self.config
+        if cfg.alpha_limit_rad is None:
+            return None
+        return np.maximum(gamma_hi_rad, 0.0) + cfg.alpha_limit_rad
 
     def _roll_call(self, t_s: float) -> _RollCall:
         """Who is live (heard within timeout_s), commandable (and its latest report usable and
@@ -718,8 +726,9 @@ class Coordinator:
         balance: np.ndarray | None,
     ) -> np.ndarray:
         """The thrust of the airspeed hold with TECS's protections (config.tecs): the
-        energy-rate damping, full throttle while underspeed or recovering from an uncommanded
-        descent, the slew limit (the trim thrust where not commanded)."""
+        energy-rate damping (its error low-passed), full throttle while underspeed or recovering
+        from an uncommanded descent (the energy shortfall's height part at most the kinetic
+        energy above v_min), the slew limit (the trim thrust where not commanded)."""
         cfg = self.config
         ts = cfg.tecs
         g_max = cfg.limits.gamma_max_rad
@@ -749,14 +758,17 @@ class Coordinator:
             # throttle on the total energy rate: what the commanded flight path asks less what
             # the aircraft climbs and accelerates (a downdraft at constant airspeed gets throttle)
             e_rate = tecs.ste_rate_error(np.sin(gamma_ff), climb_mps, speed, self._v_dot)
-            thrust = (thrust + gn.k_climb * ts.k_ste_rate * nan_to_num(e_rate, nan=0.0)).clip(
+            e_rate = nan_to_num(e_rate, nan=0.0)
+            e_rate = tecs.lowpass(self._e_rate, e_rate, dt_s, ts.ste_rate_tau_s)
+            self._e_rate = np.where(commanded, e_rate, np.nan)
+            thrust = (thrust + gn.k_climb * ts.k_ste_rate * e_rate).clip(
                 gn.thrust_min, gn.thrust_max
             )
         full = self._us if cfg.v_min_mps is not None else np.zeros(self._n, dtype=bool)
         if self._descent is not None:
             h = -self._pos[:, 2]
             h_dem = self._height_demand(dt_s, cmd.gamma_cmd_rad, commanded)
-            err = tecs.specific_energy_error(h_dem, h, cfg.airspeed_cmd_mps, speed)
+            err = tecs.specific_energy_error(h_dem, h, cfg.airspeed_cmd_mps, speed, cfg.v_min_mps)
             rate = tecs.G_MPS2 * climb_mps + speed * self._v_dot
             prev = nan_to_num(self._thrust_prev, nan=gn.trim_thrust)
             full = full | self._descent.update(

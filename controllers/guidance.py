@@ -132,6 +132,7 @@ def tecs_settings(airframe: Airframe) -> TecsSettings:
         gamma_min_rad=gamma_min,
         k_ste_rate=g.energy_rate_damping,
         descent_ste_error_j_per_kg=g.descent_energy_error_j_per_kg,
+        ste_rate_tau_s=g.energy_rate_tau_s,
     )
 
 

@@ -19,11 +19,14 @@ written for this project's vectorised loops (one row per aircraft):
 - `DescentMonitor`: uncommanded-descent recovery: the total energy is short of its demand by more
   than `ste_error_j_per_kg` (200 J/kg, about 20 m, in both), still falling, with the throttle
   near its maximum, and not underspeed: throttle at its maximum and speed priority until the
-  energy error is gone (PX4's _detect_uncommanded_descent, ArduPilot's _detect_bad_descent).
+  energy error is gone (PX4's _detect_uncommanded_descent, ArduPilot's _detect_bad_descent);
+  the shortfall's height part at most the kinetic energy above v_min, as ArduPilot bounds it
+  (`specific_energy_error`).
 - `slew`: a throttle slew limit (ArduPilot's THR_SLEWRATE, 100 %/s by default; PX4's
   FW_THR_SLEW_MAX).
 - `ste_rate_error`: the total specific energy rate error in flight-path units, the throttle's
-  damping term: a downdraft at constant airspeed lowers sin(gamma) and is met with throttle.
+  damping term: a downdraft at constant airspeed lowers sin(gamma) and is met with throttle;
+  `lowpass` filters it (ArduPilot's 0.5 s) before it reaches the throttle.
 - `TecsSettings`: the constants, from the airframe's guidance table (controllers.guidance);
   each defaults to off, so that a CoordinatorConfig built without an airframe flies as before.
 """
@@ -49,6 +52,8 @@ class TecsSettings:
       the climb feed-forward's k_climb (0: none).
     descent_ste_error_j_per_kg: the total-energy shortfall that starts descent recovery
       (0: no recovery).
+    ste_rate_tau_s: the time constant of the first-order low-pass on the energy-rate error the
+      damping acts on (0: none; ArduPilot's 0.5 s).
     """
 
     airspeed_omega_rps: float = 0.0
@@ -57,6 +62,7 @@ class TecsSettings:
     gamma_min_rad: float | None = None
     k_ste_rate: float = 0.0
     descent_ste_error_j_per_kg: float = 0.0
+    ste_rate_tau_s: float = 0.0
 
     def __post_init__(self) -> None:
         for name in (
@@ -65,6 +71,7 @@ class TecsSettings:
             "throttle_slew_per_s",
             "k_ste_rate",
             "descent_ste_error_j_per_kg",
+            "ste_rate_tau_s",
         ):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0.0):
@@ -179,12 +186,26 @@ class UnderspeedLatch:
 
 
 def specific_energy_error(
-    height_ref_m: np.ndarray, height_m: np.ndarray, airspeed_cmd_mps, airspeed_mps: np.ndarray
+    height_ref_m: np.ndarray,
+    height_m: np.ndarray,
+    airspeed_cmd_mps,
+    airspeed_mps: np.ndarray,
+    v_min_mps: float | None = None,
 ) -> np.ndarray:
-    """The total specific energy's shortfall, J/kg: g (h_ref - h) + (V_cmd^2 - V^2) / 2."""
+    """The total specific energy's shortfall, J/kg: g (h_ref - h) + (V_cmd^2 - V^2) / 2.
+
+    With v_min_mps, the potential part is at most the kinetic energy above v_min,
+    max((V^2 - v_min^2) / 2, 0), as ArduPilot bounds its STE error (AP_TECS.cpp,
+    _update_throttle_with_airspeed: SPE_err_max = max(SKE_est - TASmin^2 / 2, 0)): height the
+    aircraft could only regain by pitching below v_min is not counted, so the whole shortfall
+    is at most (V_cmd^2 - v_min^2) / 2 while V >= v_min."""
     V = np.asarray(airspeed_mps, dtype=float)
     Vc = np.asarray(airspeed_cmd_mps, dtype=float)
-    return G_MPS2 * (np.asarray(height_ref_m) - np.asarray(height_m)) + 0.5 * (Vc * Vc - V * V)
+    spe = G_MPS2 * (np.asarray(height_ref_m, dtype=float) - np.asarray(height_m, dtype=float))
+    if v_min_mps is not None:
+        with np.errstate(invalid="ignore"):
+            spe = np.minimum(spe, np.maximum(0.5 * (V * V - v_min_mps * v_min_mps), 0.0))
+    return spe + 0.5 * (Vc * Vc - V * V)
 
 
 def ste_rate_error(
@@ -240,6 +261,20 @@ class DescentMonitor:
         return self._on.copy()
 
 
+def lowpass(previous: np.ndarray, value: np.ndarray, dt_s: float, tau_s: float) -> np.ndarray:
+    """One step of a first-order low-pass of time constant tau_s: previous + a (value -
+    previous), a = min(1, dt_s / tau_s) (tau 0: value as it is; a previous value that is not
+    finite: value as it is). ArduPilot filters its STE rate error so, over 0.5 s (AP_TECS.cpp:
+    STEdot_error = 2 dt STEdot_error + (1 - 2 dt) last), to keep accelerometer and gust noise
+    off the throttle."""
+    x = np.asarray(value, dtype=float)
+    if tau_s <= 0.0:
+        return x
+    p = np.asarray(previous, dtype=float)
+    a = min(1.0, dt_s / tau_s)
+    return np.where(np.isfinite(p), p + a * (x - p), x)
+
+
 def slew(previous: np.ndarray, target: np.ndarray, dt_s: float, rate_per_s: float) -> np.ndarray:
     """target moved toward from previous by at most rate_per_s dt_s (rate 0: no limit; a
     previous value that is not finite: target as it is)."""
@@ -259,6 +294,7 @@ __all__ = [
     "TecsSettings",
     "UnderspeedLatch",
     "glide_gamma_min_rad",
+    "lowpass",
     "slew",
     "specific_energy_error",
     "ste_rate_error",

@@ -164,19 +164,20 @@ def test_airframe_tables_give_the_tecs_settings(name, glide_deg):
     assert cfg.tecs == ts
     assert ts.airspeed_omega_rps > 0 and ts.throttle_slew_per_s > 0
     assert ts.descent_ste_error_j_per_kg > 0 and ts.k_ste_rate > 0
+    assert ts.ste_rate_tau_s == g.energy_rate_tau_s == 0.5  # ArduPilot's STEdot_error filter
 
 
 # --- the coordinator's thrust with TECS on ------------------------------------------------------
 
 
-def _coordinator(**tecs_kw):
+def _coordinator(v_min_mps=18.0, **tecs_kw):
     ts = tecs.TecsSettings(**tecs_kw)
     cfg = CoordinatorConfig(
         n_aircraft=4,
         airspeed_cmd_mps=25.0,
         limits=fw.FixedWingLimits(gamma_max_rad=math.radians(5.0)),
         airspeed_gains=AirspeedHoldGains(trim_thrust=0.2, k_climb=1.9, kp_per_mps=0.05),
-        v_min_mps=18.0,
+        v_min_mps=v_min_mps,
         underspeed_band_mps=3.0,
         tecs=ts,
     )
@@ -241,23 +242,25 @@ def test_energy_rate_damping_meets_a_downdraft_with_throttle():
 K_DESCENT = 0.45  # the energy-rate damping that has the throttle at 0.88-0.98 in this flight
 
 
+def _descent_flight(threshold, v_min_mps=12.0):
+    c = _coordinator(v_min_mps, k_ste_rate=K_DESCENT, descent_ste_error_j_per_kg=threshold)
+    _fly(c, 0.0, 21.0)
+    out = []
+    for k in range(1, 51):
+        t = 0.1 * k
+        o = _fly(c, t, 21.0, vd=4.0, down_m=4.0 * t)
+        out.append((t, o.thrust[0], o.fixed_wing.gamma_cmd_rad[0]))
+    return c, np.array(out)
+
+
 def test_descent_recovery_gives_full_throttle_once_the_energy_shortfall_passes_200_j_per_kg():
-    """Sinking at 4 m/s at 21 m/s with level flight asked: the energy shortfall grows at
+    """Sinking at 4 m/s at 21 m/s with level flight asked (v_min 12 m/s, so the height part of
+    the shortfall may reach (21^2 - 12^2) / 2 = 148.5 J/kg): the energy shortfall grows at
     g 4 W/kg plus the speed deficit's; past 200 J/kg with the throttle near its maximum the
     recovery holds full throttle. Without the monitor the same flight stays below it."""
 
-    def flight(threshold):
-        c = _coordinator(k_ste_rate=K_DESCENT, descent_ste_error_j_per_kg=threshold)
-        _fly(c, 0.0, 21.0)
-        out = []
-        for k in range(1, 51):
-            t = 0.1 * k
-            o = _fly(c, t, 21.0, vd=4.0, down_m=4.0 * t)
-            out.append((t, o.thrust[0], o.fixed_wing.gamma_cmd_rad[0]))
-        return c, np.array(out)
-
-    c, on = flight(200.0)
-    _, off = flight(0.0)
+    c, on = _descent_flight(200.0)
+    _, off = _descent_flight(0.0)
     # shortfall g (4 + V_cmd sin(gamma_c)) t + (25^2 - 21^2) / 2 (92 J/kg at the start), the
     # demanded height advancing at the commanded (climb-back) flight path: 200 J/kg within
     # 2.75 s, sooner by what gamma_c > 0 adds
@@ -269,3 +272,72 @@ def test_descent_recovery_gives_full_throttle_once_the_energy_shortfall_passes_2
     assert c._descent.active.all()
     # speed priority: no climb is asked while recovering (without: the climb back, > 0)
     assert np.all(on[after, 2] <= 1e-9) and np.all(off[after, 2] > 0.01)
+
+
+def test_descent_recovery_counts_no_height_below_v_min_s_kinetic_energy():
+    """The same sinking flight with v_min 18 m/s: the height part of the shortfall is at most
+    (21^2 - 18^2) / 2 = 58.5 J/kg, the whole at most (25^2 - 18^2) / 2 = 150.5 < 200 J/kg
+    (ArduPilot's SPE_err_max), so the recovery never starts and the throttle stays below the
+    stop, as without the monitor."""
+    c, on = _descent_flight(200.0, v_min_mps=18.0)
+    _, off = _descent_flight(0.0, v_min_mps=18.0)
+    assert not c._descent.active.any()
+    np.testing.assert_allclose(on[:, 1], off[:, 1], atol=1e-12)
+    assert np.all(on[:, 1] < 0.99)
+
+
+def test_energy_error_caps_the_height_part_at_the_kinetic_energy_above_v_min():
+    # 100 m low at 20 m/s, 25 commanded, v_min 18: min(g 100, (400 - 324) / 2) + (625 - 400) / 2
+    e = tecs.specific_energy_error(100.0, 0.0, 25.0, 20.0, v_min_mps=18.0)
+    assert e == pytest.approx(38.0 + 112.5)
+    # a small height error is counted whole; below v_min no height at all; high: not capped
+    e = tecs.specific_energy_error(
+        np.array([1.0, 100.0, 0.0]), 0.0, 25.0, np.array([20.0, 17.0, 25.0]), v_min_mps=18.0
+    )
+    np.testing.assert_allclose(e, [G + 112.5, 0.5 * (625.0 - 289.0), 0.0])
+    high = tecs.specific_energy_error(0.0, 50.0, 25.0, 25.0, v_min_mps=18.0)
+    assert high == pytest.approx(-G * 50.0)
+    assert tecs.specific_energy_error(100.0, 0.0, 25.0, 20.0) == pytest.approx(G * 100 + 112.5)
+
+
+def test_lowpass_is_a_first_order_step_response():
+    assert tecs.lowpass(np.array([np.nan]), np.array([1.0]), 0.1, 0.5) == pytest.approx([1.0])
+    x = np.array([0.0])
+    out = []
+    for _ in range(5):
+        x = tecs.lowpass(x, np.array([1.0]), 0.1, 0.5)
+        out.append(x[0])
+    np.testing.assert_allclose(out, 1.0 - 0.8 ** np.arange(1, 6))
+    assert tecs.lowpass(np.array([0.0]), np.array([1.0]), 0.1, 0.0) == pytest.approx([1.0])
+    assert tecs.lowpass(np.array([0.0]), np.array([1.0]), 1.0, 0.5) == pytest.approx([1.0])
+    with pytest.raises(ValueError, match="ste_rate_tau_s"):
+        tecs.TecsSettings(ste_rate_tau_s=-0.5)
+
+
+def test_energy_rate_damping_acts_on_its_error_low_passed():
+    """A 1 m/s sink from t = 0.1 s: with tau 0.5 s and 0.1 s steps the damping's throttle is
+    k k_climb f_j, f_j = f_(j-1) + 0.2 (e_j - f_(j-1)), f_0 = e_0, of the unfiltered errors e_j
+    (the unfiltered damping's throttle over k k_climb)."""
+    k = 0.5
+    c_f = _coordinator(k_ste_rate=k, ste_rate_tau_s=0.5)
+    c_now, c_off = _coordinator(k_ste_rate=k), _coordinator()
+    f = None
+    for j in range(6):
+        t, vd = 0.1 * j, (1.0 if j else 0.0)
+        u_off = _fly(c_off, t, 25.0, vd=vd).thrust
+        e = (_fly(c_now, t, 25.0, vd=vd).thrust - u_off) / (k * 1.9)
+        f = e if f is None else f + 0.2 * (e - f)
+        d = _fly(c_f, t, 25.0, vd=vd).thrust - u_off
+        np.testing.assert_allclose(d, k * 1.9 * f, atol=1e-9)
+    assert np.all(f < e - 0.005)  # still short of the unfiltered error after 0.5 s
+
+
+def test_pitch_cap_is_the_alpha_limit_above_the_climb_bound():
+    """The cap is max(gamma_hi, 0) + alpha_limit; no alpha limit, no cap."""
+    import dataclasses
+
+    a_lim = math.radians(14.0)
+    c = Coordinator(dataclasses.replace(_coordinator().config, alpha_limit_rad=a_lim))
+    hi = np.array([0.05, 0.0, -0.02, 0.08])
+    np.testing.assert_allclose(c._pitch_cap(hi), np.maximum(hi, 0.0) + a_lim, atol=1e-12)
+    assert _coordinator()._pitch_cap(hi) is None
