@@ -179,7 +179,8 @@ def test_the_stall_envelope_comes_from_the_airframe_the_vehicle_publishes():
     from sitl.description import airframe_params
 
     s = _session_against(airframe_params("c172x", "px4"), engage=True, min_height_m=100.0)
-    assert s["stall_ref_airspeed_mps"] == pytest.approx(33.0)  # 22 m/s stall, n_max 1.8
+    # 22 m/s stall, n_max 1.8, stall lift fraction 0.7
+    assert s["stall_ref_airspeed_mps"] == pytest.approx(22.0 * (1.8 / 0.7) ** 0.5)
     assert s["min_height_m"] == 100.0 and s["engaged"] == [1]
 
 

@@ -26,7 +26,15 @@ def test_c172x_limits_are_the_conversions_documented_defaults():
     base = fw.FixedWingLimits()
     for name in ("gamma_max_rad", "phi_max_rad", "n_min", "n_max", "max_rate_frd_rps"):
         assert getattr(lim, name) == getattr(base, name), name  # to the bit
-    assert lim.n_ref_airspeed_mps == 33.0  # 22 sqrt(1.8 / 0.8)
+    assert lim.n_ref_airspeed_mps == pytest.approx(22.0 * math.sqrt(1.8 / 0.7), rel=1e-15)
+    # the envelope at 27 m/s, where the c172x's alpha peaked in turbulence (airframes.toml):
+    # 0.7 (27 / 22)^2 = 1.054 g, a level turn of 18 deg of bank (1.21 g and 34 deg with 0.8);
+    # at its 30 m/s cruise 1.30 g, all but the 40 deg bank's 1.305 g
+    n_27 = lim.n_max * (27.0 / lim.n_ref_airspeed_mps) ** 2
+    assert n_27 == pytest.approx(0.7 * (27.0 / 22.0) ** 2, rel=1e-12)
+    assert 1.05 < n_27 < 1.06 and math.degrees(math.acos(1.0 / n_27)) < 19.0
+    n_30 = lim.n_max * (30.0 / lim.n_ref_airspeed_mps) ** 2
+    assert 1.30 < n_30 < 1.0 / math.cos(lim.phi_max_rad) < 1.31
     assert lim.alpha_max_rad is None
     assert guidance.airspeed_gains(load_airframe("c172x"), 30.0) == AirspeedHoldGains()
 
@@ -99,8 +107,11 @@ def test_an_edited_catalogue_changes_what_the_coordinator_commands(tmp_path):
     bank0, thrust0 = _turning_command(AIRFRAMES_TOML)
     bank1, thrust1 = _turning_command(narrow)
     bank2, thrust2 = _turning_command(more)
-    # turning round, the shipped bank limit binds at 40 deg and the narrowed one at 20 deg
-    np.testing.assert_allclose(bank0, math.radians(40.0), atol=1e-9)
+    # turning round, the narrowed bank limit binds at 20 deg; the shipped 40 deg one all but
+    # binds: at 30 m/s the stall envelope (lift fraction 0.7) allows 1.302 g, the 40 deg bank
+    # 1.305 g, so the turn banks 39.6-40 deg (its flight path and pitch add to the lift asked)
+    assert np.all(bank0 <= math.radians(40.0) + 1e-9) and np.all(bank0 > math.radians(39.6))
+    assert np.all(bank0 > bank1 + math.radians(19.0))
     np.testing.assert_allclose(bank1, math.radians(20.0), atol=1e-9)
     # the trim throttle enters the thrust one for one (with the same bank and load factor)
     np.testing.assert_allclose(thrust2 - thrust0, 0.1, atol=1e-9)

@@ -164,7 +164,8 @@ def test_airframe_tables_give_the_tecs_settings(name, glide_deg):
     assert cfg.tecs == ts
     assert ts.airspeed_omega_rps > 0 and ts.throttle_slew_per_s > 0
     assert ts.descent_ste_error_j_per_kg > 0 and ts.k_ste_rate > 0
-    assert ts.ste_rate_tau_s == g.energy_rate_tau_s == 0.5  # ArduPilot's STEdot_error filter
+    # ArduPilot's STEdot_error filter on the c172x; the Aerosonde's damping acts unfiltered
+    assert ts.ste_rate_tau_s == g.energy_rate_tau_s == (0.5 if name == "c172x" else 0.0)
 
 
 # --- the coordinator's thrust with TECS on ------------------------------------------------------
