@@ -521,3 +521,54 @@ def test_the_stand_in_publishes_its_steady_wind():
     fs = make()
     fs.aircraft.set_wind_ned_mps([1.0, 8.0, 0.0])
     np.testing.assert_allclose(fs.wind_estimate_ned_mps(), [1.0, 8.0, 0.0], atol=1e-9)
+
+
+def test_hold_descent_recovery_counts_no_height_below_v_min_s_kinetic_energy():
+    """HOLD's descent recovery on the bounded shortfall (controllers.tecs.specific_energy_error
+    with v_min, ArduPilot's SPE_err_max): a c172x at 30 m/s, 100 m under its held height, energy
+    falling, throttle at its maximum. The whole height would be g 100 = 981 J/kg, past the 200
+    J/kg that starts the recovery; bounded by the kinetic energy above v_min (24 m/s) it is
+    (30^2 - 24^2) / 2 = 162 J/kg, and the recovery does not start."""
+    fs = make()
+    for _ in range(5):
+        fs.step()
+    assert fs._modes.mode is FlightMode.HOLD and fs._v_min_mps == 24.0
+    fs._h_ref = fs.aircraft.read("alt_msl_m") + 100.0
+    fs._throttle, fs._v_dot = 1.0, -0.1
+    fs._speed_loop()
+    assert not fs._recovering
+    # the same shortfall with v_min at 10 m/s counts (900 - 100) / 2 = 400 J/kg: recovering
+    fs._v_min_mps = 10.0
+    fs._speed_loop()
+    assert fs._recovering
+
+
+def test_hold_energy_rate_damping_acts_on_its_error_low_passed():
+    """HOLD's energy-rate damping (the c172x's: 0.1 of throttle_per_sin_gamma, tau 0.5 s): from a
+    filtered error of 0, one control step of an error e moves it to (dt / tau) e, and the throttle
+    by throttle_per_sin_gamma k_ste (dt / tau) e more than with the damping's error at 0."""
+    from controllers import tecs
+
+    fs = make()
+    for _ in range(5):
+        fs.step()
+    ts = fs._tecs
+    assert ts.k_ste_rate == 0.1 and ts.ste_rate_tau_s == 0.5
+    fs._v_dot = -0.981  # V_dot / g = -0.1: the energy rate 0.1 short, in flight-path units
+    v = fs._v_est
+    e = float(
+        tecs.ste_rate_error(
+            fs._climb_cmd / v, -fs.aircraft.read("vd_mps"), v, fs._v_dot
+        )
+    )
+    assert e == pytest.approx(0.1, abs=0.01)
+    a = fs._dt_c / ts.ste_rate_tau_s
+    thr_int, throttle = fs._thr_int, fs._throttle
+    fs._e_rate = 0.0
+    u = fs._speed_loop()
+    assert fs._e_rate == pytest.approx(a * e, rel=1e-9)
+    fs._thr_int, fs._throttle, fs._e_rate = thr_int, throttle, float("nan")
+    fs._v_dot = 0.0
+    v0 = fs._speed_loop()  # the damping's error as it is now, about 0 (trimmed, level)
+    k = fs.airframe.guidance.throttle_per_sin_gamma * ts.k_ste_rate
+    assert u - v0 == pytest.approx(k * (a * e - fs._e_rate), abs=1e-6)
