@@ -556,11 +556,7 @@ def test_hold_energy_rate_damping_acts_on_its_error_low_passed():
     assert ts.k_ste_rate == 0.1 and ts.ste_rate_tau_s == 0.5
     fs._v_dot = -0.981  # V_dot / g = -0.1: the energy rate 0.1 short, in flight-path units
     v = fs._v_est
-    e = float(
-        tecs.ste_rate_error(
-            fs._climb_cmd / v, -fs.aircraft.read("vd_mps"), v, fs._v_dot
-        )
-    )
+    e = float(tecs.ste_rate_error(fs._climb_cmd / v, -fs.aircraft.read("vd_mps"), v, fs._v_dot))
     assert e == pytest.approx(0.1, abs=0.01)
     a = fs._dt_c / ts.ste_rate_tau_s
     thr_int, throttle = fs._thr_int, fs._throttle
