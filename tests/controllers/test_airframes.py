@@ -108,7 +108,7 @@ def _edited(tmp_path, old: str, new: str, name: str = "edited.toml"):
         ("load_factor = [0.5, 1.8]", "load_factor = [0.5, 1.2]", "level turn"),
         ("load_factor = [0.5, 1.8]", "load_factor = [0.5]", "load_factor needs"),
         ("flight_path_max_deg = 5.0", "flight_path_max_deg = 20.0", "flight_path_max_deg"),
-        ("stall_lift_fraction = 0.8", "stall_lift_fraction = 1.5", "stall_lift_fraction"),
+        ("stall_lift_fraction = 0.7", "stall_lift_fraction = 1.5", "stall_lift_fraction"),
         ("underspeed_band_mps = 4.0", "underspeed_band_mps = 0.0", "underspeed_band_mps"),
         ("speed_kp = 0.10", "speed_kp = -1.0", "speed_kp"),
         ("energy_balance_rad = 1.0", "energy_balance_rad = -1.0", "energy_balance_rad"),
