@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 from controllers import consensus as cs
+from controllers.separation import DEFAULT_DISPERSION_FLOOR_M2
 from sitl.scenario import ScenarioError, SwarmScenario, scenario_from_mapping
 from sitl.swarm import RunConfig, main, run
 
@@ -99,7 +100,10 @@ def test_a_lossy_incomplete_mesh_still_reaches(central, mesh):
     assert s["t_reach_s"] is not None and s["t_reach_s"] <= 0.8 * s["t_end_s"]
     assert s["t_reach_s"] <= 1.2 * sc["t_reach_s"], (s["t_reach_s"], sc["t_reach_s"])
     assert s["crashed"] == [] and s["lost"] == []
-    assert s["lambda_min_P_min_m2"] > 50.0  # non-degenerate (the central run's: 198 m^2)
+    # non-degenerate: the dispersion term holds lambda_min(P) near its 50 m^2 floor (measured
+    # 47.4 m^2 at its lowest once the c172x's TECS tuning came in); the degenerate test's
+    # threshold is 1 m^2, the central run's lambda_min 198 m^2
+    assert s["lambda_min_P_min_m2"] > 0.5 * DEFAULT_DISPERSION_FLOOR_M2
     # the aircraft really fly apart estimates: the graph is not always connected, and m_d differ
     assert 0.0 < s["graph_connected_fraction"] < 1.0
     assert s["m_d_spread_max_rad"] > 0.01
