@@ -644,9 +644,9 @@ class Coordinator:
         # Energy control flies a low-passed airspeed (time constant airspeed_tau_s): a gust
         # moves the measured airspeed by metres per second for a second or two, and a throttle
         # that answers each gust at full gain sits at its stops (as TECS filters its airspeed).
-        a_f = 1.0 if cfg.airspeed_tau_s <= 0.0 else min(1.0, dt_s / cfg.airspeed_tau_s)
-        fresh = ~np.isfinite(self._v_filt) | joined_mask
-        self._v_filt = np.where(fresh, speed_now, self._v_filt + a_f * (speed_now - self._v_filt))
+        # (an aircraft that joined starts from its measured airspeed)
+        previous = np.where(joined_mask, np.nan, self._v_filt)
+        self._v_filt = tecs.lowpass(previous, speed_now, dt_s, cfg.airspeed_tau_s)
         self._v_filt = np.where(np.isfinite(self._v_filt), self._v_filt, speed_now)
         return self._v_filt
 
