@@ -68,6 +68,7 @@ from bridge.signing import SigningKeyError, load_signing_key, signing_timestamp
 from bridge.transport import TransportError, open_transport
 from controllers import checks, guidance
 from controllers.coordinator_config import CoordinatorConfig
+from controllers.estimators import MAX_COHESION_RADIUS_M
 from controllers.fields import GaussianField
 from controllers.geodesy import GeodeticOrigin
 from controllers.separation import (
@@ -320,7 +321,7 @@ def check_args(args: argparse.Namespace) -> None:
         raise NodeRefusedError(f"--separation-m {why}")
     if why := checks.in_interval(args.dispersion_floor_m2, 0.0, MAX_DISPERSION_FLOOR_M2, "m^2"):
         raise NodeRefusedError(f"--dispersion-floor-m2 {why}")
-    if why := checks.in_interval(args.cohesion_radius_m, 0.0, 100_000.0, "m"):
+    if why := checks.in_interval(args.cohesion_radius_m, 0.0, MAX_COHESION_RADIUS_M, "m"):
         raise NodeRefusedError(f"--cohesion-radius-m {why}")
     for name in ("mesh_rate_hz", "mesh_bandwidth_bps", "speedup", "setpoint_hz", "wait_s"):
         if why := checks.positive(getattr(args, name)):

@@ -428,6 +428,10 @@ class NodeEstimator:
         return EstimateRows(m_est, follow, self._c_last.copy(), comp, extra)
 
 
+MAX_COHESION_RADIUS_M = 100_000.0
+"""The largest cohesion radius a scenario or a node takes (the local frame's extent)."""
+
+
 def cohesion(
     m_ned: np.ndarray, pos_ned_m: np.ndarray, centroid_ned_m: np.ndarray, radius_m: float
 ) -> np.ndarray:
@@ -507,6 +511,7 @@ __all__ = [
     "EstimateRows",
     "Estimator",
     "NodeEstimator",
+    "MAX_COHESION_RADIUS_M",
     "cohesion",
     "make_estimator",
     "rally_or_hold",

@@ -27,6 +27,7 @@ from bridge.signing import SigningKeyError, load_signing_key
 from controllers import checks
 from controllers.airframes import DEFAULT_AIRFRAME, airframe_names, load_airframe
 from controllers.dynamic_consensus import MAX_NODES
+from controllers.estimators import MAX_COHESION_RADIUS_M
 from controllers.fields import GaussianField
 from controllers.geodesy import GeodeticOrigin
 from controllers.separation import (
@@ -501,7 +502,7 @@ def _validate(s: SwarmScenario) -> None:
     if why := checks.in_interval(s.separation_m, 0.0, MAX_SEPARATION_M, "m"):
         raise bad("separation_m", why + " (0 turns the separation term off)")
     if s.cohesion_radius_m is not None and (
-        why := checks.in_interval(s.cohesion_radius_m, 0.0, MAX_EXTENT_M, "m")
+        why := checks.in_interval(s.cohesion_radius_m, 0.0, MAX_COHESION_RADIUS_M, "m")
     ):
         raise bad("cohesion_radius_m", why + " (0 turns the cohesion term off)")
     if why := checks.in_interval(s.dispersion_floor_m2, 0.0, MAX_DISPERSION_FLOOR_M2, "m^2"):
@@ -811,7 +812,8 @@ KEY_HELP: dict[str, tuple[str, str]] = {
     "cohesion_radius_m": (
         "m",
         "per-aircraft: how far a node's aircraft may be from the centroid it estimates before it "
-        f"turns back in, in [0, {MAX_EXTENT_M:g}]; not given: {COHESION_SHARE:g} of comm_range_m; "
+        f"turns back in, in [0, {MAX_COHESION_RADIUS_M:g}]; not given: {COHESION_SHARE:g} of "
+        "comm_range_m; "
         "0 turns it off",
     ),
     "source_ned_m": ("m", "the source, north, east, down of the origin (down < 0 is up)"),
