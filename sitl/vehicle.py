@@ -176,17 +176,14 @@ def serve(
     dt = 1.0 / stack.physics_hz
     crashed = False
     while not stop.is_set():
-        t_sim = stack.t_s
+        target = sim0 + (clock() - wall0) * speedup  # simulated time due now
         if crashed:
-            t_sim = sim0 + (clock() - wall0) * speedup
-        for link, tr in enumerate(links):
-            for chunk in tr.recv():
-                endpoint.receive(chunk, t_sim, link=link)
-        if crashed:
-            send(endpoint.poll(t_sim))
+            for link, tr in enumerate(links):
+                for chunk in tr.recv():
+                    endpoint.receive(chunk, target, link=link)
+            send(endpoint.poll(target))
             sleep(_MAX_SLEEP_S)
             continue
-        target = sim0 + (clock() - wall0) * speedup  # simulated time due now
         if target - stack.t_s > _BEHIND_RESET_S * speedup:
             log.warning(
                 "vehicle %d: %.1f s behind the wall clock; pacing from now",
@@ -195,6 +192,15 @@ def serve(
             )
             wall0, sim0 = clock(), stack.t_s
             target = stack.t_s + dt
+        # What arrived is stamped with the time due now, not the physics' time: a vehicle that
+        # was kept off the CPU (a loaded machine) catches up below in one burst, and counting
+        # that burst against the setpoints already queued would make a setpoint loss of the
+        # simulator's lateness. The flight stack's clock is the swarm's; a stream that really
+        # stopped still times out on it.
+        t_rx = max(stack.t_s, target)
+        for link, tr in enumerate(links):
+            for chunk in tr.recv():
+                endpoint.receive(chunk, t_rx, link=link)
         while stack.t_s + 0.5 * dt <= target:
             try:
                 stack.step()

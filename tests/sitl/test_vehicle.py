@@ -23,6 +23,7 @@ import signal
 import struct
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -239,6 +240,80 @@ def test_nan_wrong_target_and_corrupt_input_change_nothing():
     assert e.parse_errors >= 60
     assert noisy.acks().count((mavlink.MAV_CMD_NAV_TAKEOFF, mavlink.MAV_RESULT_UNSUPPORTED)) == 6
     assert clean.stack.status().setpoints_accepted == noisy.stack.status().setpoints_accepted
+
+
+class PacedStation:
+    """`sv.serve` on a clock of our own: a station sends a 20 Hz setpoint stream (OFFBOARD asked
+    for after 0.5 s of it) until `quiet_after_s` of wall time, and the vehicle is kept off the CPU
+    from `starve_at_s` for `starve_s` (the clock jumps; what the station sent meanwhile waits in
+    the transport, as it would in a socket's buffer)."""
+
+    def __init__(self, *, speedup: float, starve_at_s: float, starve_s: float,
+                 quiet_after_s: float = 1e9, stop_at_s: float = 6.0) -> None:  # fmt: skip
+        self.config = VehicleDescription(instance=3)
+        self.stack, self.endpoint = build_vehicle(self.config)
+        self.vehicle_end, self.gcs_end = memory_pair()
+        self.tx = MavlinkStream(*GCS)
+        self.speedup, self.quiet_after_s, self.stop_at_s = speedup, quiet_after_s, stop_at_s
+        self.starve = (starve_at_s, starve_s)
+        self.wall = 0.0
+        self.next_sp = 0.0
+        self.mode_sent = False
+        self.stop = threading.Event()
+
+    def _send_due(self) -> None:
+        while self.next_sp <= self.wall and self.next_sp < self.quiet_after_s:
+            fields = codec.attitude_target_fields(rates(0.05), self.config.sysid, 1, 0)
+            self.gcs_end.send(self.tx.encode("SET_ATTITUDE_TARGET", fields))
+            self.next_sp += 0.05
+        if not self.mode_sent and self.wall >= 0.5:
+            p = [129.0, 6.0] + [0.0] * 5
+            self.gcs_end.send(self.tx.encode("COMMAND_LONG", dict(
+                target_system=self.config.sysid, target_component=1, command=SET_MODE,
+                confirmation=0, **{f"param{k + 1}": p[k] for k in range(7)})))  # fmt: skip
+            self.mode_sent = True
+
+    def sleep(self, dt: float) -> None:
+        t0, length = self.starve
+        if self.wall < t0 <= self.wall + dt:
+            self.wall = t0 + length
+        else:
+            self.wall += dt
+        self._send_due()
+        self.gcs_end.recv()  # what the vehicle sent: not looked at here
+        if self.wall >= self.stop_at_s:
+            self.stop.set()
+
+    def run(self):
+        sv.serve(self.stack, self.endpoint, self.vehicle_end, self.stop, speedup=self.speedup,
+                 clock=lambda: self.wall, sleep=self.sleep)  # fmt: skip
+        return self.stack.status()
+
+
+def test_a_vehicle_kept_off_the_cpu_does_not_count_its_catch_up_as_a_setpoint_loss():
+    """At speedup 2 a vehicle off the CPU for 0.8 s of wall time catches up 1.6 s of simulated
+    time in one burst, longer than COM_OF_LOSS_T = 1 s. The setpoints the station sent meanwhile
+    were waiting for it: no failsafe, and it stays in OFFBOARD (measured on a loaded 2-core
+    machine: four such losses in one real-time run whose bridge never paused over 0.15 s)."""
+    st = PacedStation(speedup=2.0, starve_at_s=3.0, starve_s=0.8)
+    status = st.run()
+    assert st.stack.t_s == pytest.approx(2.0 * st.stop_at_s, abs=0.1)  # it caught up
+    assert status.failsafes == 0
+    assert st.stack.mode is FlightMode.EXTERNAL
+
+
+def test_a_paced_vehicle_still_fails_safe_when_the_stream_stops():
+    """The same vehicle, not starved, whose station goes quiet at 3 s of wall time (6 s
+    simulated): HOLD between 1 and 1 + 1 / control_hz s of simulated time after the last
+    setpoint, once. And starved across the silence, it still fails safe, once."""
+    for starve_at in (1e9, 3.2):
+        st = PacedStation(speedup=2.0, starve_at_s=starve_at, starve_s=0.8, quiet_after_s=3.0)
+        status = st.run()
+        assert status.failsafes == 1, starve_at
+        assert st.stack.mode is FlightMode.HOLD
+        last_sp, failsafe_t = (status.extra[k] for k in ("last_setpoint_t_s", "last_failsafe_t_s"))
+        assert 2.0 * 2.95 <= last_sp <= 2.0 * 3.0 + 0.05, (starve_at, last_sp)  # 2.95 s of wall
+        assert 1.0 <= failsafe_t - last_sp <= 1.0 + 1.0 / 60.0 + 1e-9, (starve_at, failsafe_t)
 
 
 # --- processes over loopback UDP ---------------------------------------------------------------
