@@ -117,6 +117,11 @@ class Radio:
         self._order = 0
         self._t_s = -np.inf
 
+    @property
+    def t_s(self) -> float:
+        """The latest time the radio was called with (-inf before the first call)."""
+        return self._t_s
+
     def _clock(self, t_s: float) -> float:
         t_s = float(t_s)
         if not np.isfinite(t_s) or t_s < self._t_s:

@@ -544,6 +544,7 @@ def run_realtime_nodes(cfg: RunConfig) -> Flight:
         # the same epoch on the monotonic clock (a wall clock stepped during the run does not
         # take the radio's time back), as each node does
         mono_epoch = time.monotonic() - (time.time() - epoch)
+        relay.set_clock(epoch, sc.speedup)  # the kernel's receive timestamps, on this clock
 
         def now() -> float:
             return (time.monotonic() - mono_epoch) * sc.speedup

@@ -17,6 +17,7 @@ import pytest
 from bridge import node_cli
 from bridge.mesh_codec import MeshLink
 from controllers.dynamic_consensus import ACK_DEPTH, MeshState
+from sitl import radio_relay
 from sitl.radio import RadioConfig
 from sitl.radio_relay import RadioRelay
 from sitl.realtime import node_command
@@ -79,6 +80,33 @@ def mesh():
 
 def line(*north_m) -> np.ndarray:
     return np.array([[x, 0.0, 0.0] for x in north_m])
+
+
+@pytest.mark.skipif(radio_relay.SO_TIMESTAMPNS is None, reason="kernel timestamps are Linux's")
+def test_relay_sends_a_frame_through_the_radio_when_it_arrived_not_when_read(mesh):
+    """Eleven frames from one node 0.05 s of wall time apart (0.1 s of the run's time at speedup
+    2), read by the relay in one pump at the end: the radio sees them when they arrived, 0.1 s
+    apart, so its cap of 10 a second lets all eleven through; stamped at the pump's time they
+    were eleven at once and the cap dropped one."""
+    for stamped in (True, False):
+        relay, nodes = mesh(2)
+        nodes.send(1, b"x")  # node 1 speaks, so the relay knows where it listens
+        epoch = time.time()
+        if stamped:
+            relay.set_clock(epoch, 2.0)
+        for _ in range(11):
+            nodes.send(0, FRAME)
+            time.sleep(0.05)
+        t_pump = (time.time() - epoch) * 2.0
+        relay.pump(t_pump, line(0.0, 10.0))
+        c = relay.node_counters(0)
+        if stamped:
+            assert relay.stamped == 12 and c["tx_msgs"] == 11 and c["dropped_rate"] == 0
+            times = [t for t, _ in relay.radio._tx[0].events]
+            assert np.diff(times) == pytest.approx([0.1] * 9, abs=0.04)  # the last 1 s
+            assert t_pump - 0.1 - 0.04 < times[-1] <= t_pump
+        else:
+            assert relay.stamped == 0 and c["tx_msgs"] == 10 and c["dropped_rate"] == 1
 
 
 def test_relay_delivers_by_true_range_and_sender_socket(mesh):
@@ -168,8 +196,9 @@ def test_relay_frames_survive_as_the_bytes_a_node_decodes(mesh):
 
 def test_node_pacer_keeps_jittered_exchanges_within_the_radios_caps():
     """One exchange a slot, each sent at the first tick after its slot's start plus a random delay
-    (a busy computer): straight to the radio some windows hold 11 frames and the radio drops
-    them; through the node's pacer none is dropped and each frame waits a few ms at most."""
+    (a busy computer, up to 60 ms): straight to the radio some windows hold 11 frames and the radio
+    drops them; through the node's pacer none is over the caps, none waits over half a slot, and
+    a few are dropped (those that would have waited longer)."""
     from sitl.radio import Radio
 
     rng = np.random.default_rng(1)
@@ -194,18 +223,69 @@ def test_node_pacer_keeps_jittered_exchanges_within_the_radios_caps():
         for f in pacer.take(t):
             assert paced.send(t, 0, f, pos)
             waits.append(t - offered)
-    assert paced.counters["tx_msgs"][0] == 300 and pacer.dropped == 0
+    assert paced.counters["tx_msgs"][0] + pacer.dropped == 300 and pacer.dropped <= 10
     assert paced.counters["tx_msgs_per_s_max"][0] <= 10
     assert paced.counters["tx_bytes_per_s_max"][0] <= 1500
-    assert pacer.held > 0 and max(waits) < 0.07
+    assert pacer.held > 0 and max(waits) <= pacer.max_hold_s
 
 
-def test_node_pacer_drops_a_frame_held_past_its_slot():
+def test_node_pacer_does_not_inherit_a_late_frame_s_lateness():
+    """Frames late by 0-5 ms, and 3 % of them by 80 ms more (a node kept off the CPU): without a
+    bound on the hold, each late frame's lateness passes to the frame a second after it, and to
+    the one after that, until 40 % of all frames go over half a slot late; with the default
+    bound (half a slot) only the late frames themselves are, at the cost of one frame dropped
+    for each."""
+    from sitl.radio import Radio
+
+    n = 600
+    rng = np.random.default_rng(1)
+    delay = rng.uniform(0.0, 0.005, n) + np.where(rng.random(n) < 0.03, 0.08, 0.0)
+    times = np.arange(n) / 10.0 + delay
+    pos = line(0.0, 10.0)
+
+    def fly(max_hold_s):
+        radio = Radio(2, RadioConfig(comm_range_m=100.0), np.random.default_rng(0))
+        pacer = node_cli.SendPacer(10.0, 1500.0, max_hold_s=max_hold_s)
+        late, k = [], 0
+        for t in np.round(np.arange(0.0, n / 10.0 + 1.0, 0.002), 6):  # the node's loop
+            while k < n and times[k] <= t:
+                pacer.offer(t, [k.to_bytes(2, "big") + bytes(148)])
+                k += 1
+            for f in pacer.take(t):
+                assert radio.send(t, 0, f, pos)  # never over the radio's caps
+                late.append(t - int.from_bytes(f[:2], "big") / 10.0)
+        assert radio.counters["tx_msgs_per_s_max"][0] <= 10
+        return np.array(late), pacer.dropped
+
+    late_inf, dropped_inf = fly(math.inf)
+    assert dropped_inf == 0 and (late_inf > 0.05).mean() > 0.3
+    late, dropped = fly(None)
+    assert (late > 0.05).sum() <= (delay > 0.05).sum()  # the late frames themselves at most
+    assert 0 < dropped <= 2 * (delay > 0.05).sum()
+
+
+def test_node_pacer_drops_a_frame_the_window_would_hold_past_half_a_slot():
     pacer = node_cli.SendPacer(10.0, 300.0)  # two 150-byte frames a second
     pacer.offer(0.0, [bytes(150), bytes(150), bytes(150)])
-    assert len(pacer.take(0.0)) == 2
-    assert pacer.take(0.05) == [] and pacer.next_t_s() == pytest.approx(1.0)
-    assert pacer.take(0.2) == [] and pacer.dropped == 1  # 0.2 s old: its exchange has passed
+    assert len(pacer.take(0.0)) == 2  # the third fits at 1.0 s: its exchange would be long past
+    assert pacer.dropped == 1 and pacer.queue == [] and pacer.next_t_s() == math.inf
+    # a frame the window lets go within half a slot waits for it
+    pacer = node_cli.SendPacer(10.0, 1500.0)
+    for k in range(10):
+        pacer.offer(k / 10.0, [bytes(150)])
+        assert len(pacer.take(k / 10.0)) == 1
+    pacer.offer(0.98, [bytes(150)])
+    assert pacer.take(0.98) == [] and pacer.next_t_s() == pytest.approx(1.0)
+    assert len(pacer.take(1.0)) == 1 and pacer.held == 1 and pacer.dropped == 0
+    # one held a hair longer than half a slot is dropped, and the next goes on time
+    pacer = node_cli.SendPacer(10.0, 1500.0)
+    for k in range(10):
+        pacer.offer(0.06 + k / 10.0 if k == 0 else k / 10.0, [bytes(150)])
+        assert len(pacer.take(0.06 + k / 10.0 if k == 0 else k / 10.0)) == 1
+    pacer.offer(1.0, [bytes(150)])  # fits at 1.06: 60 ms > 50 ms
+    assert pacer.take(1.0) == [] and pacer.dropped == 1
+    pacer.offer(1.1, [bytes(150)])  # its place in the window is free: it goes at once
+    assert len(pacer.take(1.1)) == 1 and pacer.dropped == 1
 
 
 # --- the node's command line -----------------------------------------------------------------
