@@ -104,15 +104,19 @@ class SendPacer:
     `--speedup 1`, N = 10: 98 % of the frames held, 12 % arriving late). A dropped frame leaves
     its place in the window free, so the frame a second later goes on time. Half a slot is what
     a held frame can spend and still be received, after the radio's latency, before the next
-    exchange at the receivers (slots 83-125 ms apart on 24 Hz ticks). No margin by default: one
-    exchange a slot is exactly the cap, so any margin would drop one frame a slot's place every
-    few seconds."""
+    exchange at the receivers (slots 83-125 ms apart on 24 Hz ticks). The window is 1 s and a
+    quarter of a millisecond by default (`margin_s`): the radio stamps a frame when it reaches
+    it, some microseconds after this clock was read, so a frame let go on the dot could be the
+    eleventh in the radio's window (measured at `--speedup 1`, N = 10: about 100 frames a node
+    dropped by the radio's cap with no margin). The margin adds to the lateness of a slot's
+    place in the window each time it holds a frame, 50 ms after 200 holds: then one frame is
+    dropped."""
 
     def __init__(
         self,
         rate_hz: float,
         bandwidth_bps: float,
-        margin_s: float = 0.0,
+        margin_s: float = 2.5e-4,
         max_hold_s: float | None = None,
     ) -> None:
         self.rate_hz = float(rate_hz)
