@@ -103,6 +103,11 @@ REJOIN_MIN_M = estimators.REJOIN_MIN_M
 TURN_RELEASE_RAD = float(np.radians(90.0))
 """The swarm's turn side, chosen when an aircraft's delta passes path_frame.TURN_BLEND_RAD[0],
 is kept until every commanded aircraft is within this of m_d again (hysteresis)."""
+SEPARATION_TURN_FACTOR = 4.0
+"""The separation term's flown direction turns at most this many times omega_m_max
+(Coordinator._bound_separation_turn)."""
+SEPARATION_RETURNED = 1e-9
+"""A row is back on its seeking direction when the flown one is within this of it (a chord)."""
 
 
 class _RollCall(NamedTuple):
@@ -179,6 +184,10 @@ class Coordinator:
         self._latest_bad = np.zeros(n, dtype=bool)
         self._was_live = np.zeros(n, dtype=bool)
         self._m_flown = np.full((n, 3), np.nan)  # each aircraft's last flown m_d (the bound's)
+        # the direction flown after the separation term, and the rows in a conflict or still
+        # turning back from one (_bound_separation_turn)
+        self._m_out = np.full((n, 3), np.nan)
+        self._sep_engaged = np.zeros(n, dtype=bool)
         self._last_step_t_s: float | None = None
         self._hold = AirspeedHold(n, config.airspeed_gains)
         # TECS's protections (controllers.tecs; config.tecs says which are on)
@@ -401,7 +410,10 @@ class Coordinator:
         hold = est.status is not SwarmStatus.OK
         dirs = self._directions(t_s, est, hold, sigma, in_est, roll.commandable)
         dirs = dirs._replace(m_each=self._bound_m_d_rate(dt_s, dirs.m_each, roll.commandable))
-        dirs = self._separate(t_s, dirs, roll.live, roll.commandable)
+        dirs = self._bound_separation_turn(
+            dt_s, dirs.m_each, self._separate(t_s, dirs, roll.live, roll.commandable),
+            roll.commandable,
+        )  # fmt: skip
         speed = self._airspeed_flown(dt_s, roll.joined_mask)
         # the aircraft that follow their estimate vote (none while the central one holds)
         followers = roll.commandable & ~dirs.floor & dirs.rows.follow
@@ -596,6 +608,43 @@ class Coordinator:
             m_each, low = height_floor(m_each, self._pos, cfg.min_height_m, cfg.limits)
             floor = floor | (low & commandable)
         return dirs._replace(m_each=m_each, floor=floor, separation=active)
+
+    def _bound_separation_turn(
+        self, dt_s: float, m_law: np.ndarray, dirs: _Directions, commandable: np.ndarray
+    ) -> _Directions:
+        """The separation term's flown direction turned from the last one flown by at most
+        SEPARATION_TURN_FACTOR omega_m_max dt_s on the sphere, in a conflict and after it, until
+        the flown direction is the rate-bounded seeking one (`m_law`) again; every other row
+        is its direction exactly. The term's direction may cross the aircraft's track from one
+        step to the next (a conflict that appears with the seeking direction on the other side,
+        or one that ends), and the bank command then reversed at full authority between two
+        setpoints (DESIGN.md section 6, item 9). At four times the aircraft's own turn rate the
+        flown direction still crosses the track within a second, faster than the aircraft can
+        roll through it, so the answer to a conflict is not slowed by it. The height floor is
+        applied again after the turn: near the ground the climb still wins. A row first
+        commanded, or again after a step without a command, takes its direction as it is."""
+        out = dirs.m_each
+        engaged = (dirs.separation | self._sep_engaged) & commandable
+        if engaged.any():
+            prev = self._m_out
+            ok = engaged & vec.finite_rows(prev, 1) & vec.finite_rows(out, 1)
+            if ok.any():
+                lim = SEPARATION_TURN_FACTOR * self.config.omega_m_max_rps * dt_s
+                turned = vec.rotate_toward(np.where(ok[:, None], prev, out), out, lim)
+                out = np.where(ok[:, None], turned, out)
+            gap = vec.norm2(np.where(engaged[:, None], out - m_law, 0.0))
+            self._sep_engaged = engaged & ~(gap <= SEPARATION_RETURNED)
+            floor = dirs.floor
+            if self.config.min_height_m is not None:  # near the ground the climb still wins
+                low_m, low = height_floor(out, self._pos, self.config.min_height_m,
+                                          self.config.limits)  # fmt: skip
+                out = np.where((engaged & low)[:, None], low_m, out)
+                floor = floor | (engaged & low)
+            dirs = dirs._replace(m_each=out, floor=floor)
+        else:
+            self._sep_engaged = engaged
+        self._m_out = np.where(commandable[:, None], out, np.nan)
+        return dirs
 
     def _bound_m_d_rate(
         self, dt_s: float, m_each: np.ndarray, commandable: np.ndarray

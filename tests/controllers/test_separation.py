@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from controllers import separation as sep
-from controllers.coordinator import Coordinator
+from controllers.coordinator import SEPARATION_TURN_FACTOR, Coordinator
 from controllers.coordinator_config import CoordinatorConfig
 from controllers.fields import GaussianField
 
@@ -298,11 +298,50 @@ def test_coordinator_head_on_turns_both_right_at_once_past_the_rate_bound():
     assert not off.separation_active.any()
     cfg, on = _head_on_coordinator(S)
     assert on.separation_active.all()
-    assert on.m_d_each_ned[0, 1] > 0.2 and on.m_d_each_ned[1, 1] < -0.2
-    # the correction is flown at once: more than the m_d rate bound's omega_m_max dt allows
+    assert on.m_d_each_ned[0, 1] > 0.1 and on.m_d_each_ned[1, 1] < -0.1
+    # the correction is flown at once: at four times what the m_d rate bound's omega_m_max dt
+    # allows (the separation term's own turn bound), in the horizontal plane
     turned = math.acos(on.m_d_each_ned[0] @ NORTH)
-    assert turned > 5.0 * cfg.omega_m_max_rps * 0.1
+    assert turned == pytest.approx(SEPARATION_TURN_FACTOR * cfg.omega_m_max_rps * 0.1, rel=1e-9)
     assert on.bank_cmd_rad[0] > 0.0 and on.bank_cmd_rad[1] > 0.0  # both bank right
+
+
+def test_coordinator_separation_turn_is_bounded_into_a_conflict_and_back_out_of_it():
+    """The flown direction turns toward the separation term's at most 4 omega_m_max dt a step,
+    reaches it, and when the conflict is gone turns back to the seeking direction at the same
+    rate, then flies it exactly; the m_d rate bound's own memory is the seeking direction
+    throughout."""
+    cfg = CoordinatorConfig(
+        n_aircraft=2, field_mode="virtual",
+        field=GaussianField((5000.0, 0.0, -300.0), (800.0, 800.0, 800.0)),
+        airspeed_cmd_mps=25.0, separation_m=S,
+    )  # fmt: skip
+    c = Coordinator(cfg)
+    vel = np.array([25.0 * NORTH, 25.0 * SOUTH])
+    R = np.array([np.eye(3), np.diag([-1.0, -1.0, 1.0])])
+    step_max = SEPARATION_TURN_FACTOR * cfg.omega_m_max_rps * 0.1
+    c.report(0.0, np.arange(2), np.array([[0.0, 0.0, -300.0], [900.0, 0.0, -300.0]]), vel, R,
+             np.full(2, 25.0))  # fmt: skip
+    last = c.step(0.0).m_d_each_ned[0]
+    np.testing.assert_allclose(last, NORTH, atol=1e-12)
+    angles, active = [], []
+    for k in range(1, 40):
+        t = 0.1 * k
+        # 300 m apart head-on for 2 s (a conflict), then 900 m apart again (none)
+        gap = 300.0 if t <= 2.0 else 900.0
+        c.report(t, np.arange(2), np.array([[0.0, 0.0, -300.0], [gap, 0.0, -300.0]]), vel, R,
+                 np.full(2, 25.0))  # fmt: skip
+        out = c.step(t)
+        m = out.m_d_each_ned[0]
+        angles.append(math.acos(np.clip(m @ last, -1.0, 1.0)))
+        active.append(bool(out.separation_active[0]))
+        last = m
+    assert all(a <= step_max * (1.0 + 1e-9) for a in angles)
+    assert active[:19] == [True] * 19 and not any(active[20:])
+    assert max(angles[:19]) == pytest.approx(step_max, rel=1e-9)  # into the conflict, bounded
+    assert angles[20] == pytest.approx(step_max, rel=1e-9)  # and back out of it, bounded
+    np.testing.assert_allclose(last, NORTH, atol=1e-12)  # then the seeking direction exactly
+    assert angles[-1] == 0.0
 
 
 def test_coordinator_height_floor_still_wins_over_separation():
