@@ -77,12 +77,12 @@ BRIDGES = ("one", "per-aircraft")
 MAX_LATENCY_MS = 10_000.0
 """A link later than 10 s delivers nothing a 1.5 s estimate timeout can use."""
 MAX_EXTENT_M = 100_000.0
+"""The local frame is flat about its origin: a start height, spread or separation beyond 100 km
+is no swarm of this frame."""
 COHESION_SHARE = 0.6
 """A per-aircraft node's cohesion radius when the scenario gives none, as a share of the radio's
 range: aircraft within 0.6 R of one centroid are at most 1.2 R apart across it, and the nearer
 ones, within R, relay between them (150 m at the 250 m of the acceptance runs)."""
-"""The local frame is flat about its origin: a start height, spread or separation beyond 100 km
-is no swarm of this frame."""
 FIELD_SCALE_RANGE_M = (1.0, 1e7)
 """A Gaussian field's scale lengths: no smaller than an aircraft, no larger than the Earth."""
 _VEHICLE = VehicleDescription()  # the vehicle defaults, which the scenario's defaults are
