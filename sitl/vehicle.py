@@ -172,15 +172,18 @@ def serve(
             for _, frame in endpoint.take_link_frames():
                 gcs.send(frame)
 
+    def receive(t_s: float) -> None:
+        for link, tr in enumerate(links):
+            for chunk in tr.recv():
+                endpoint.receive(chunk, t_s, link=link)
+
     wall0, sim0 = clock(), stack.t_s
     dt = 1.0 / stack.physics_hz
     crashed = False
     while not stop.is_set():
         target = sim0 + (clock() - wall0) * speedup  # simulated time due now
         if crashed:
-            for link, tr in enumerate(links):
-                for chunk in tr.recv():
-                    endpoint.receive(chunk, target, link=link)
+            receive(target)
             send(endpoint.poll(target))
             sleep(_MAX_SLEEP_S)
             continue
@@ -197,10 +200,7 @@ def serve(
         # that burst against the setpoints already queued would make a setpoint loss of the
         # simulator's lateness. The flight stack's clock is the swarm's; a stream that really
         # stopped still times out on it.
-        t_rx = max(stack.t_s, target)
-        for link, tr in enumerate(links):
-            for chunk in tr.recv():
-                endpoint.receive(chunk, t_rx, link=link)
+        receive(max(stack.t_s, target))
         while stack.t_s + 0.5 * dt <= target:
             try:
                 stack.step()
