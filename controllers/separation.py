@@ -165,16 +165,16 @@ def predicted_paths(
     has = np.isfinite(mh) & (mh > 1e-6)
     psi_m = np.where(has, np.arctan2(np.nan_to_num(m[:, 1]), np.nan_to_num(m[:, 0])), psi)
     turn = (psi_m - psi + np.pi) % (2.0 * np.pi) - np.pi  # the smallest turn onto it, rad
+    # the course at mid-step, so that the arc's chord is followed (all steps at once; the running
+    # sums below add the steps in order, as a step-by-step loop would)
+    tau = (np.arange(1, k + 1) - 0.5)[:, None] * step
+    heading = psi + np.sign(turn) * np.minimum(turn_rate_rps * tau, np.abs(turn))
     out = np.empty((k + 1,) + p.shape)
     out[0] = p
-    climb = v[:, 2]
-    for n in range(1, k + 1):
-        # the course at mid-step, so that the arc's chord is followed
-        tau = (n - 0.5) * step
-        heading = psi + np.sign(turn) * np.minimum(turn_rate_rps * tau, np.abs(turn))
-        out[n, :, 0] = out[n - 1, :, 0] + speed_h * np.cos(heading) * step
-        out[n, :, 1] = out[n - 1, :, 1] + speed_h * np.sin(heading) * step
-        out[n, :, 2] = out[n - 1, :, 2] + climb * step
+    out[1:, :, 0] = speed_h * np.cos(heading) * step
+    out[1:, :, 1] = speed_h * np.sin(heading) * step
+    out[1:, :, 2] = v[:, 2] * step
+    np.cumsum(out, axis=0, out=out)
     return times, out
 
 
@@ -206,7 +206,11 @@ def conflicts(
     if intent_ned is not None and turn_rate_rps is not None:
         # the intended paths too: the pair's conflict is the heavier of the two predictions
         times, path = predicted_paths(p, v, intent_ned, turn_rate_rps, horizon_s)
-        rel = path[:, None, :, :] - path[:, :, None, :]  # (K, N, N, 3): j seen from i
+        # j seen from i at every step, (K, N, N, 3), one component at a time (the broadcast of
+        # the whole (K, 1, N, 3) against (K, N, 1, 3) takes twice as long, the same numbers)
+        rel = np.empty((len(times),) + r.shape)
+        for c in range(3):
+            np.subtract(path[:, None, :, c], path[:, :, None, c], out=rel[..., c])
         dist2 = np.einsum("kijc,kijc->kij", rel, rel)
         kmin = np.argmin(np.nan_to_num(dist2, nan=np.inf), axis=0)
         t_i = times[kmin]
