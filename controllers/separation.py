@@ -119,6 +119,11 @@ DISPERSION_BAND = 0.5
 DISPERSION_ON_PLANE_M = 0.1
 """An aircraft within this of the thinnest plane through the centroid takes its side by parity."""
 
+REACH_SLACK = 0.01
+REACH_SLACK_M = 1.0
+"""conflicts() follows the predicted paths of the pairs within (|v_i| + |v_j|) T_h plus the
+conflict's reach of each other, that widened by this fraction and these metres."""
+
 PREDICTION_STEP_S = 0.125
 """The sampling step of the predicted paths (the control tick's)."""
 TIME_WEIGHT_SLOPE = 4.0
@@ -206,20 +211,33 @@ def conflicts(
     if intent_ned is not None and turn_rate_rps is not None:
         # the intended paths too: the pair's conflict is the heavier of the two predictions
         times, path = predicted_paths(p, v, intent_ned, turn_rate_rps, horizon_s)
-        # j seen from i at every step, (K, N, N, 3), one component at a time (the broadcast of
-        # the whole (K, 1, N, 3) against (K, N, 1, 3) takes twice as long, the same numbers)
-        rel = np.empty((len(times),) + r.shape)
-        for c in range(3):
-            np.subtract(path[:, None, :, c], path[:, :, None, c], out=rel[..., c])
-        dist2 = np.einsum("kijc,kijc->kij", rel, rel)
-        kmin = np.argmin(np.nan_to_num(dist2, nan=np.inf), axis=0)
-        t_i = times[kmin]
-        d_i = np.take_along_axis(rel, kmin[None, :, :, None], axis=0)[0]
-        g_i = _weight(d_i, t_i, closing, separation_m, horizon_s)
-        turned = g_i > g
-        t = np.where(turned, t_i, t)
-        d = np.where(turned[:, :, None], d_i, d)
-        g = np.where(turned, g_i, g)
+        # Only the pairs that can come within the conflict's reach in the horizon: a path of
+        # `predicted_paths` moves at its aircraft's speed |v| (its ground speed and climb rate
+        # kept), so a pair farther apart than (|v_i| + |v_j|) T_h plus (1 + ACTIVATION_MARGIN)
+        # s weighs 0 on any pair of such paths, and keeps its straight-line (t, d, g) as it
+        # would (with REACH_SLACK for the sums' rounding).
+        speed = np.sqrt(np.einsum("ik,ik->i", v, v))
+        reach = (speed[:, None] + speed[None, :]) * horizon_s * (1.0 + REACH_SLACK) + (
+            (1.0 + ACTIVATION_MARGIN) * separation_m * (1.0 + REACH_SLACK) + REACH_SLACK_M
+        )
+        near = np.sqrt(np.einsum("ijk,ijk->ij", r, r)) <= reach
+        np.fill_diagonal(near, False)
+        i_p, j_p = np.nonzero(near)
+        if len(i_p):
+            # j seen from i at every step, (K, P, 3) for the P pairs, one component at a time
+            rel = np.empty((len(times), len(i_p), 3))
+            for c in range(3):
+                np.subtract(path[:, j_p, c], path[:, i_p, c], out=rel[..., c])
+            dist2 = np.einsum("kpc,kpc->kp", rel, rel)
+            kmin = np.argmin(np.nan_to_num(dist2, nan=np.inf), axis=0)
+            t_p = times[kmin]
+            d_p = rel[kmin, np.arange(len(i_p))]
+            g_p = _weight(d_p, t_p, closing[i_p, j_p], separation_m, horizon_s)
+            turned = g_p > g[i_p, j_p]
+            it, jt = i_p[turned], j_p[turned]
+            t[it, jt] = t_p[turned]
+            d[it, jt] = d_p[turned]
+            g[it, jt] = g_p[turned]
     np.fill_diagonal(g, 0.0)
     return t, d, g
 

@@ -154,6 +154,50 @@ def test_predicted_paths_turn_onto_the_intent_then_fly_straight():
     assert path[-1, 0, 2] == pytest.approx(-8.0)
 
 
+def _conflicts_every_pair(p, v, s, horizon, intent, rate):
+    """conflicts() as first written: every pair's offsets at every predicted step."""
+    t, d, g = sep.conflicts(p, v, s, horizon)  # the straight-line part
+    times, path = sep.predicted_paths(p, v, intent, rate, horizon)
+    rel = path[:, None, :, :] - path[:, :, None, :]
+    dist2 = np.einsum("kijc,kijc->kij", rel, rel)
+    kmin = np.argmin(np.nan_to_num(dist2, nan=np.inf), axis=0)
+    t_i = times[kmin]
+    d_i = np.take_along_axis(rel, kmin[None, :, :, None], axis=0)[0]
+    w = v[None, :, :] - v[:, None, :]
+    g_i = sep._weight(d_i, t_i, np.sqrt(np.einsum("ijk,ijk->ij", w, w)), s, horizon)
+    g_i[np.diag_indices(len(p))] = 0.0
+    turned = g_i > g
+    return (np.where(turned, t_i, t), np.where(turned[:, :, None], d_i, d),
+            np.where(turned, g_i, g))  # fmt: skip
+
+
+@pytest.mark.parametrize("spread_m", [100.0, 1500.0])
+def test_pairs_out_of_reach_are_skipped_without_changing_a_bit(spread_m):
+    """conflicts() follows the predicted paths only of the pairs that can come within the
+    conflict's reach inside the horizon ((|v_i| + |v_j|) T_h apart or less): the same numbers,
+    bit for bit, as following every pair, in a dense deployment (every pair followed) and a
+    wide one (most skipped, some in conflict). A reach without the speeds' term skips pairs
+    that turn into each other and fails this."""
+    rng = np.random.default_rng(7)
+    n = 40
+    p = rng.uniform(-spread_m, spread_m, (n, 3))
+    p[:, 2] *= 0.05
+    p[1] = p[0] + [200.0, -60.0, 0.0]  # a pair that turns into each other from 209 m
+    v = rng.normal(size=(n, 3))
+    v[:, 2] *= 0.05
+    v = 25.0 * v / np.linalg.norm(v, axis=1, keepdims=True)
+    v[0], v[1] = [25.0, 0.0, 0.0], [0.0, 25.0, 0.0]
+    m = rng.normal(size=(n, 3))
+    m /= np.linalg.norm(m, axis=1, keepdims=True)
+    m[0], m[1] = [1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]  # 0 flies on north, 1 turns south into it
+    horizon = sep.horizon_s(0.39)
+    got = sep.conflicts(p, v, 30.0, horizon, m, 0.39)
+    want = _conflicts_every_pair(p, v, 30.0, horizon, m, 0.39)
+    assert got[2][0, 1] > 0.0  # the pair from 209 m is a conflict on its intended paths
+    for a, b in zip(got, want, strict=True):
+        assert a.tobytes() == b.tobytes()
+
+
 def test_two_aircraft_turning_into_each_other_are_a_conflict_only_with_their_intent():
     # side by side 80 m apart, both northbound, each about to turn toward the other
     pos = np.array([[0.0, 0.0, -300.0], [0.0, 80.0, -300.0]])
