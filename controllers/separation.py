@@ -216,11 +216,11 @@ def conflicts(
         # kept), so a pair farther apart than (|v_i| + |v_j|) T_h plus (1 + ACTIVATION_MARGIN)
         # s weighs 0 on any pair of such paths, and keeps its straight-line (t, d, g) as it
         # would (with REACH_SLACK for the sums' rounding).
-        speed = np.sqrt(np.einsum("ik,ik->i", v, v))
+        speed = np.linalg.norm(v, axis=-1)
         reach = (speed[:, None] + speed[None, :]) * horizon_s * (1.0 + REACH_SLACK) + (
             (1.0 + ACTIVATION_MARGIN) * separation_m * (1.0 + REACH_SLACK) + REACH_SLACK_M
         )
-        near = np.sqrt(np.einsum("ijk,ijk->ij", r, r)) <= reach
+        near = np.linalg.norm(r, axis=-1) <= reach
         np.fill_diagonal(near, False)
         i_p, j_p = np.nonzero(near)
         if len(i_p):

@@ -275,7 +275,8 @@ def test_node_pacer_drops_a_frame_the_window_would_hold_past_half_a_slot():
         pacer.offer(k / 10.0, [bytes(150)])
         assert len(pacer.take(k / 10.0)) == 1
     pacer.offer(0.98, [bytes(150)])
-    assert pacer.take(0.98) == [] and pacer.next_t_s() == pytest.approx(1.0 + pacer.window_s - 1.0)
+    # the slot frees a window after the first frame of it went (at 0.0): 1 s and the margin
+    assert pacer.take(0.98) == [] and pacer.next_t_s() == pytest.approx(pacer.window_s)
     assert pacer.take(1.0) == []  # on the dot of the 1 s: the radio could still count 11
     assert len(pacer.take(1.001)) == 1 and pacer.held == 1 and pacer.dropped == 0
     # one held a hair longer than half a slot is dropped, and the next goes on time
