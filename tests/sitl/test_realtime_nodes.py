@@ -73,7 +73,10 @@ def _cleanup(port: int, p: subprocess.Popen) -> None:
 )  # a port range of its own per test
 def test_a_run_ends_every_node_and_kill_bridge_leaves_its_aircraft_in_hold(tmp_path, port):
     out = tmp_path / "run"
-    p = _swarm(out, port, "--t-end-s", "24", "--kill-bridge", "2@10")
+    # seed 9: four aircraft that start well spread in 3D (lambda_min(P) 352 m^2; seed 1's four
+    # start nearly in one plane, 10 m^2, and under CPU load the real-time timing could flatten
+    # them below the 1 m^2 line long enough for the run to end degenerate, exit 3)
+    p = _swarm(out, port, "--t-end-s", "24", "--kill-bridge", "2@10", "--seed", "9")
     try:
         _, err = p.communicate(timeout=120)
     finally:
