@@ -188,6 +188,7 @@ class Coordinator:
         # turning back from one (_bound_separation_turn)
         self._m_out = np.full((n, 3), np.nan)
         self._sep_engaged = np.zeros(n, dtype=bool)
+        self._sep_course_rad = np.full(n, np.nan)  # the course each conflict's answer chose
         self._last_step_t_s: float | None = None
         self._hold = AirspeedHold(n, config.airspeed_gains)
         # TECS's protections (controllers.tecs; config.tecs says which are on)
@@ -600,7 +601,7 @@ class Coordinator:
             known = np.broadcast_to(live[None, :] & live[:, None], (self._n, self._n))
         m_each, active = separation.separation_directions(
             dirs.m_each, pos, vel, known, cfg.separation_m, self._horizon_s,
-            turn_rate_rps=cfg.omega_m_max_rps,
+            turn_rate_rps=cfg.omega_m_max_rps, chosen_rad=self._sep_course_rad,
         )  # fmt: skip
         active &= commandable
         floor = dirs.floor

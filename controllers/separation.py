@@ -61,6 +61,20 @@ of the avoidance, both the same way). T_h (`horizon_s`) is HORIZON_HALF_TURNS ha
 bank limit, pi V / (g tan(phi_max)): the time a fixed-wing takes to fly its course round by 180
 deg, in which two aircraft that turn away from each other gain two turn diameters.
 
+The course flown (`candidate_courses`, where each aircraft's intent is given): the horizontal part
+of unit(x_i + GAIN c_i) is replaced by the best of a fan of candidate courses, each predicted along
+its turn against the neighbours' predicted paths. The vector sum alone has two failures that the
+flown runs showed (`--n 10 --estimator consensus --comm-range-m 140 --mesh-drop-rate 0.1`): an
+aircraft between two conflicts, one on each side, gets corrections that cancel and flies straight
+on between them; and a predicted miss that sweeps through zero as the aircraft turn (or as the
+heavier prediction switches between the straight and the intended paths) flips the correction
+from one side to the other between two ticks. The fan is the velocity-obstacle choice itself
+(Fiorini and Shiller 1998: the velocity outside every obstacle nearest the preferred one), in the
+course a fixed-wing can fly (as the selective velocity obstacle method of Jenie, van Kampen, de
+Visser, Ellerbroek and Hoekstra, J. Guidance, Control, and Dynamics, 2015, deconflicts UAVs), kept
+reciprocal by a cost on the side against the antisymmetric correction's, and held by a cost on
+changing its mind (W_HOLD).
+
 `dispersion_directions`: while lambda_min(P) is below a floor (plus DISPERSION_BAND of it), each
 aircraft's m_i gains a component along the gradient of lambda_min(P) with respect to its own
 position, which for a simple smallest eigenvalue with unit eigenvector v is (2 / N) (v . (p_i - c))
@@ -123,6 +137,24 @@ REACH_SLACK = 0.01
 REACH_SLACK_M = 1.0
 """conflicts() follows the predicted paths of the pairs within (|v_i| + |v_j|) T_h plus the
 conflict's reach of each other, that widened by this fraction and these metres."""
+
+CANDIDATE_STEP_DEG = 15.0
+CANDIDATE_MAX_DEG = 90.0
+"""The course flown in a conflict is chosen among the course plus multiples of the step, up to the
+largest offset either way (candidate_courses): 90 deg is a turn at the bank limit for the whole
+conflict, and an offset beyond it (the course behind the aircraft) the law would fly as a turn
+round on the swarm's side, not the candidate's."""
+W_DEVIATION = 0.3
+"""A candidate's cost per half turn away from the seeking course, against a whole conflict's 1."""
+W_SIDE = 0.3
+"""A candidate's cost on the side against the correction's (the reciprocal part of the choice)."""
+W_HOLD = 0.4
+"""A candidate's cost per half turn away from the course chosen at the last step: a conflict's
+answer does not change its mind for less (measured: at 0.1 the two aircraft of one conflict each
+turned back toward their seeking courses mid-conflict, and the bank reversal this took let them
+meet 6 m apart; at 1.0 the choice stayed on answers the geometry had left)."""
+RIGHT_BONUS = 0.01
+"""A right turn's edge over a left one of equal cost (head-on, both turn right: ICAO Annex 2)."""
 
 PREDICTION_STEP_S = 0.125
 """The sampling step of the predicted paths (the control tick's)."""
@@ -313,6 +345,7 @@ def separation_directions(
     separation_m: float,
     horizon_s: float,
     turn_rate_rps: float | None = None,
+    chosen_rad: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Each aircraft's direction turned away from its conflicts (the module's docstring):
     (m' (N, 3), active (N,) bool). neighbours (N, N) bool: row i the aircraft i knows of (its
@@ -333,10 +366,104 @@ def separation_directions(
         return m, active
     x = _unit_rows(np.where(active[:, None], v, 0.0), np.zeros(3))
     avoid = _unit_rows(x + GAIN * c, x)
+    if turn_rate_rps is not None:  # the course flown: the candidate of least cost
+        avoid = candidate_courses(
+            avoid, m, pos_ned_m, v, known, c, active, separation_m, horizon_s, turn_rate_rps,
+            chosen_rad,
+        )  # fmt: skip
     G = severity[:, None]
     mixed = (1.0 - G) * np.where(active[:, None], m, 0.0) + G * avoid
     m_new = _unit_rows(mixed, avoid)
     return np.where(active[:, None], m_new, m), active
+
+
+def _wrap(angle: np.ndarray) -> np.ndarray:
+    """Angles wrapped to [-pi, pi)."""
+    return (angle + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def candidate_courses(
+    avoid_ned: np.ndarray,
+    m_ned: np.ndarray,
+    pos_ned_m: np.ndarray,
+    vel_ned_mps: np.ndarray,
+    neighbours: np.ndarray,
+    correction: np.ndarray,
+    active: np.ndarray,
+    separation_m: float,
+    horizon_s: float,
+    turn_rate_rps: float,
+    chosen_rad: np.ndarray | None = None,
+) -> np.ndarray:
+    """Each active aircraft's avoidance direction with its horizontal course chosen among
+    candidates (the module's docstring, "the course flown"): (N, 3) unit, avoid_ned's vertical
+    part kept, every other row avoid_ned exactly. The candidates are the aircraft's course plus
+    k CANDIDATE_STEP_DEG up to CANDIDATE_MAX_DEG either way, each predicted as
+    `predicted_paths` flies an intent (the course turned onto it at turn_rate_rps, then straight
+    on), against the predicted paths of the neighbours it knows of, flying their own intents
+    (m_ned). Each candidate costs
+
+        max_j g_j + W_DEVIATION |course - seeking course| / pi + W_SIDE (against the correction's
+        side) + W_HOLD |course - last chosen| / pi - RIGHT_BONUS (a right turn)
+
+    with g_j the conflict's weight along the candidate (`conflicts`' form), the correction's
+    side the sign of `correction` across the course (the reciprocal part: two aircraft in one
+    conflict each take the side that their antisymmetric corrections give them; 0.5 of it for
+    flying straight on), and the candidate of least cost is flown. chosen_rad (N,) or None: each
+    row's last chosen course, rad (NaN: none), read and updated in place (NaN where not active).
+    """
+    p = np.asarray(pos_ned_m, dtype=float)
+    v = np.asarray(vel_ned_mps, dtype=float)
+    m = np.asarray(m_ned, dtype=float)
+    out = np.array(avoid_ned, dtype=float)
+    ok = np.isfinite(p).all(axis=-1) & np.isfinite(v).all(axis=-1) & np.isfinite(m).all(axis=-1)
+    times, paths = predicted_paths(
+        np.where(ok[:, None], p, 0.0), np.where(ok[:, None], v, 0.0),
+        np.where(ok[:, None], m, np.nan), turn_rate_rps, horizon_s,
+    )  # fmt: skip
+    offsets = np.radians(
+        np.arange(-CANDIDATE_MAX_DEG, CANDIDATE_MAX_DEG + 1e-9, CANDIDATE_STEP_DEG)
+    )
+    n_c = len(offsets)
+    psi = np.arctan2(v[:, 1], v[:, 0])
+    for i in np.flatnonzero(active & ok):
+        nb = np.flatnonzero(np.asarray(neighbours[i], dtype=bool) & ok)
+        nb = nb[nb != i]
+        if not len(nb):
+            continue
+        courses = psi[i] + offsets
+        intents = np.stack([np.cos(courses), np.sin(courses), np.zeros(n_c)], axis=-1)
+        _, mine = predicted_paths(
+            np.repeat(p[i : i + 1], n_c, axis=0), np.repeat(v[i : i + 1], n_c, axis=0),
+            intents, turn_rate_rps, horizon_s,
+        )  # fmt: skip
+        rel = paths[:, None, nb, :] - mine[:, :, None, :]  # (K, candidates, neighbours, 3)
+        kmin = np.argmin(np.einsum("kcjx,kcjx->kcj", rel, rel), axis=0)
+        cand, nbr = np.meshgrid(np.arange(n_c), np.arange(len(nb)), indexing="ij")
+        closing = np.broadcast_to(np.linalg.norm(v[nb] - v[i], axis=-1), kmin.shape)
+        g = _weight(rel[kmin, cand, nbr], times[kmin], closing, separation_m, horizon_s)
+        seeking = psi[i] if math.hypot(m[i, 0], m[i, 1]) <= 1e-6 else math.atan2(m[i, 1], m[i, 0])
+        right = np.array([-math.sin(psi[i]), math.cos(psi[i])])
+        across = float(np.clip(correction[i, :2] @ right, -1.0, 1.0))
+        against = np.where(offsets == 0.0, 0.5 * abs(across),
+                           np.clip(-np.sign(offsets) * across, 0.0, 1.0))  # fmt: skip
+        cost = (
+            g.max(axis=1)
+            + W_DEVIATION * np.abs(_wrap(courses - seeking)) / np.pi
+            + W_SIDE * against
+            - RIGHT_BONUS * (offsets > 0.0)
+        )
+        if chosen_rad is not None and np.isfinite(chosen_rad[i]):
+            cost = cost + W_HOLD * np.abs(_wrap(courses - chosen_rad[i])) / np.pi
+        best = int(np.argmin(cost))
+        if chosen_rad is not None:
+            chosen_rad[i] = courses[best]
+        z = float(np.clip(out[i, 2], -1.0, 1.0))
+        h = math.sqrt(1.0 - z * z)
+        out[i] = (h * math.cos(courses[best]), h * math.sin(courses[best]), z)
+    if chosen_rad is not None:
+        chosen_rad[~active] = np.nan
+    return out
 
 
 def dispersion_directions(
@@ -393,7 +520,14 @@ __all__ = [
     "MAX_DISPERSION_FLOOR_M2",
     "MAX_SEPARATION_M",
     "PREDICTION_STEP_S",
+    "CANDIDATE_MAX_DEG",
+    "CANDIDATE_STEP_DEG",
+    "RIGHT_BONUS",
     "TIE_GAIN",
+    "W_DEVIATION",
+    "W_HOLD",
+    "W_SIDE",
+    "candidate_courses",
     "TIME_WEIGHT_SLOPE",
     "VERTICAL_SHARE",
     "VERTICAL_TIE",

@@ -461,3 +461,87 @@ def test_consensus_knows_of_the_aircraft_that_reach_it_within_the_rounds(rounds,
     c.report(0.0, np.arange(n), pos, vel, R, np.full(n, 25.0))
     out = c.step(0.0)
     assert out.separation_active.tolist() == [known, False, False, False, False, known]
+
+
+# --- the course flown in a conflict: the fan of candidate courses (candidate_courses) ---
+
+W_TURN = 9.80665 / 25.0  # the Aerosonde's turn rate at 45 deg of bank and 25 m/s, rad/s
+
+
+def _course_deg(u):
+    return math.degrees(math.atan2(u[1], u[0]))
+
+
+def _miss_along(p, v, course_rad, others_p, others_v, others_m):
+    """The closest one aircraft comes to the others within the horizon, flying course_rad as an
+    intent while they fly theirs (the paths of predicted_paths, as the fan predicts them)."""
+    intent = np.array([[math.cos(course_rad), math.sin(course_rad), 0.0]])
+    _, mine = sep.predicted_paths(p[None, :], v[None, :], intent, W_TURN, T_H)
+    _, theirs = sep.predicted_paths(others_p, others_v, others_m, W_TURN, T_H)
+    return float(np.linalg.norm(theirs - mine, axis=-1).min())
+
+
+def test_the_fan_head_on_both_turn_right_and_clear_the_minimum():
+    pos = np.array([[0.0, 0.0, -300.0], [300.0, 0.0, -300.0]])
+    vel = np.array([25.0 * NORTH, 25.0 * SOUTH])
+    m = np.array([NORTH, SOUTH])
+    chosen = np.full(2, np.nan)
+    out, active = sep.separation_directions(
+        m, pos, vel, np.ones((2, 2), bool), S, T_H, turn_rate_rps=W_TURN, chosen_rad=chosen
+    )
+    assert active.all()
+    # each to its own right: i (north) east of north, j (south) west of south, mirrored
+    assert out[0] @ _right_of(vel[0]) > 0.2 and out[1] @ _right_of(vel[1]) > 0.2
+    assert out[0] @ _right_of(vel[0]) == pytest.approx(out[1] @ _right_of(vel[1]))
+    # the course chosen is remembered, and flown along it neither is in conflict with the other
+    # flying on as it meant to
+    assert np.isfinite(chosen).all()
+    assert _miss_along(pos[0], vel[0], chosen[0], pos[1:], vel[1:], m[1:]) >= S
+    assert _miss_along(pos[1], vel[1], chosen[1], pos[:1], vel[:1], m[:1]) >= S
+    assert _miss_along(pos[0], vel[0], 0.0, pos[1:], vel[1:], m[1:]) < 1.0  # straight on: met
+
+
+def test_the_fan_between_two_oncoming_aircraft_clears_both():
+    # i northbound between two oncoming aircraft 300 m ahead, 20 m to either side of its track
+    pos = np.array([[0.0, 0.0, -300.0], [300.0, -20.0, -300.0], [300.0, 20.0, -300.0]])
+    vel = np.array([25.0 * NORTH, 25.0 * SOUTH, 25.0 * SOUTH])
+    m = vel / np.linalg.norm(vel, axis=-1, keepdims=True)
+    assert _miss_along(pos[0], vel[0], 0.0, pos[1:], vel[1:], m[1:]) < S  # straight on
+    chosen = np.full(3, np.nan)
+    out, active = sep.separation_directions(
+        m, pos, vel, np.ones((3, 3), bool), S, T_H, turn_rate_rps=W_TURN, chosen_rad=chosen
+    )
+    assert active[0]
+    assert _course_deg(out[0]) > 10.0  # to its right, off the track
+    assert _miss_along(pos[0], vel[0], chosen[0], pos[1:], vel[1:], m[1:]) >= S
+
+
+def test_the_fan_holds_its_last_choice():
+    # head-on: afresh each turns right by the least course that clears; a conflict that chose
+    # a turn at the limit at the last step keeps to it (W_HOLD), rather than easing off
+    pos = np.array([[0.0, 0.0, -300.0], [300.0, 0.0, -300.0]])
+    vel = np.array([25.0 * NORTH, 25.0 * SOUTH])
+    m = np.array([NORTH, SOUTH])
+    known = np.ones((2, 2), bool)
+    fresh = np.full(2, np.nan)
+    sep.separation_directions(m, pos, vel, known, S, T_H, turn_rate_rps=W_TURN, chosen_rad=fresh)
+    held = np.array([math.pi / 2.0, 1.5 * math.pi])  # each 90 deg to its right
+    sep.separation_directions(m, pos, vel, known, S, T_H, turn_rate_rps=W_TURN, chosen_rad=held)
+    # each one's course turned right from its own, deg
+    right_of_course = np.degrees((np.array([fresh, held]) - [0.0, math.pi] + math.pi)
+                                 % (2.0 * math.pi) - math.pi)  # fmt: skip
+    assert (0.0 < right_of_course[0]).all() and (right_of_course[0] < 60.0).all()
+    assert (right_of_course[1] >= 75.0).all()
+
+
+def test_the_fan_leaves_rows_without_a_conflict_exactly_and_forgets_their_choice():
+    pos = np.array([[0.0, 0.0, -300.0], [300.0, 0.0, -300.0], [0.0, 2000.0, -300.0]])
+    vel = np.array([25.0 * NORTH, 25.0 * SOUTH, 25.0 * NORTH])
+    m = np.array([NORTH, SOUTH, NORTH])
+    chosen = np.array([np.nan, np.nan, 1.0])
+    out, active = sep.separation_directions(
+        m, pos, vel, np.ones((3, 3), bool), S, T_H, turn_rate_rps=W_TURN, chosen_rad=chosen
+    )
+    assert active.tolist() == [True, True, False]
+    np.testing.assert_array_equal(out[2], m[2])
+    assert np.isnan(chosen[2]) and np.isfinite(chosen[:2]).all()
