@@ -96,6 +96,8 @@ import math
 
 import numpy as np
 
+from controllers import vec
+
 DEFAULT_DISPERSION_FLOOR_M2 = 50.0
 """The dispersion term's default floor on lambda_min(P), m^2 (an RMS spread of about 7 m along the
 deployment's thinnest direction). The default deployment's lambda_min(P) is about 199 m^2 and
@@ -377,11 +379,6 @@ def separation_directions(
     return np.where(active[:, None], m_new, m), active
 
 
-def _wrap(angle: np.ndarray) -> np.ndarray:
-    """Angles wrapped to [-pi, pi)."""
-    return (angle + np.pi) % (2.0 * np.pi) - np.pi
-
-
 def candidate_courses(
     avoid_ned: np.ndarray,
     m_ned: np.ndarray,
@@ -449,12 +446,12 @@ def candidate_courses(
                            np.clip(-np.sign(offsets) * across, 0.0, 1.0))  # fmt: skip
         cost = (
             g.max(axis=1)
-            + W_DEVIATION * np.abs(_wrap(courses - seeking)) / np.pi
+            + W_DEVIATION * np.abs(vec.wrap(courses - seeking)) / np.pi
             + W_SIDE * against
             - RIGHT_BONUS * (offsets > 0.0)
         )
         if chosen_rad is not None and np.isfinite(chosen_rad[i]):
-            cost = cost + W_HOLD * np.abs(_wrap(courses - chosen_rad[i])) / np.pi
+            cost = cost + W_HOLD * np.abs(vec.wrap(courses - chosen_rad[i])) / np.pi
         best = int(np.argmin(cost))
         if chosen_rad is not None:
             chosen_rad[i] = courses[best]
@@ -511,6 +508,8 @@ def dispersion_directions(
 
 __all__ = [
     "ACTIVATION_MARGIN",
+    "CANDIDATE_MAX_DEG",
+    "CANDIDATE_STEP_DEG",
     "DEFAULT_DISPERSION_FLOOR_M2",
     "DISPERSION_BAND",
     "DISPERSION_GAIN",
@@ -520,17 +519,15 @@ __all__ = [
     "MAX_DISPERSION_FLOOR_M2",
     "MAX_SEPARATION_M",
     "PREDICTION_STEP_S",
-    "CANDIDATE_MAX_DEG",
-    "CANDIDATE_STEP_DEG",
     "RIGHT_BONUS",
     "TIE_GAIN",
+    "TIME_WEIGHT_SLOPE",
+    "VERTICAL_SHARE",
+    "VERTICAL_TIE",
     "W_DEVIATION",
     "W_HOLD",
     "W_SIDE",
     "candidate_courses",
-    "TIME_WEIGHT_SLOPE",
-    "VERTICAL_SHARE",
-    "VERTICAL_TIE",
     "conflicts",
     "corrections",
     "dispersion_directions",
